@@ -1,0 +1,215 @@
+"""The ``cryo-gym`` command line.
+
+Subcommands:
+  steady-state   a steady state that holds the bath level (table, or --json: one flat object)
+  bench-plant    real-time factor of the coupled plant (table, or --json)
+
+Every value in JSON output is SI (Pa, K, kg/s, W, J/kg; openings and level in %). Bad
+option values print which option and its valid range, and exit with status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from typing import Any
+
+from cryo_gym.parameters import BAR
+
+STEADY_STATE_TAGS = [
+    "Feb150", "M_out", "TTb104", "TTb106", "TTb108", "TTb113", "TTb114", "TTb128", "TTb130",
+    "TTb230", "TTb231", "LTB131", "PTb207", "PTb218",
+]  # fmt: skip
+STEADY_STATE_KEYS = STEADY_STATE_TAGS + [
+    "m_jt", "m_turbine", "m_total", "W_T", "Q_bath",
+    "CV155", "CV156", "DeltaP156", "NCR22_a", "NCR22_w",
+    "P_hp_in", "T_hp_in", "h_hp_in", "P_lp_out", "T_lp_out", "h_lp_out",
+]  # fmt: skip
+
+
+class OptionError(ValueError):
+    """A command-line option out of its range."""
+
+
+def _in_range(option: str, value: float | None, lo: float, hi: float, unit: str) -> None:
+    if value is not None and not lo <= value <= hi:
+        raise OptionError(f"{option} must be in [{lo:g}, {hi:g}] {unit}, got {value:g}")
+
+
+def _parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="cryo-gym", description=__doc__.split("\n")[0])
+    sub = ap.add_subparsers(dest="command", required=True)
+
+    ss = sub.add_parser(
+        "steady-state",
+        help="steady state holding the bath level",
+        description="Solve for a steady state that holds the bath level LTB131. By default "
+        "(or with --hold-level) the unknown is the heat load NCR22_w; with --load W given, "
+        "the unknown is the heater NCR22_a (or CV155 with --solve-for cv155).",
+    )
+    ss.add_argument("--cv155", type=float, default=55.0, help="JT valve opening, %% [0, 100]")
+    g = ss.add_mutually_exclusive_group()
+    g.add_argument("--cv156", type=float, help="CV156 opening, %% [0, 100] (default 50)")
+    g.add_argument("--dp156", type=float, help="DeltaP156 through the PI loop, bar [0, 12]")
+    ss.add_argument("--level", type=float, default=60.5, help="bath level LTB131, %% [1, 99]")
+    ss.add_argument("--load", type=float, help="heat load NCR22_w, W [0, 1000]")
+    ss.add_argument("--heater", type=float, help="heater NCR22_a, W [0, 55] (default 0)")
+    ss.add_argument(
+        "--hold-level",
+        action="store_true",
+        help="solve for the heat load that holds the level (the default without --load)",
+    )
+    ss.add_argument(
+        "--solve-for",
+        choices=["load", "heater", "cv155"],
+        help="the unknown that holds the level (default: load, or heater if --load given)",
+    )
+    ss.add_argument("--json", action="store_true", help="print one flat JSON object (SI)")
+
+    bp = sub.add_parser("bench-plant", help="real-time factor of the coupled plant")
+    bp.add_argument("--seconds", type=float, default=600.0, help="simulated s per run [10, 1e5]")
+    bp.add_argument("--runs", type=int, default=5, help="runs, the median is reported [1, 50]")
+    bp.add_argument("--dt", type=float, default=1.0, help="step, s (0, 10]")
+    bp.add_argument("--json", action="store_true", help="print one JSON object")
+    return ap
+
+
+def steady_state_command(args: argparse.Namespace) -> dict[str, Any]:
+    """Run ``cryo-gym steady-state``; returns the flat SI dictionary."""
+    from cryo_gym.plant import ColdBoxPlant
+    from cryo_gym.steady_state import solve_steady_state
+
+    _in_range("--cv155", args.cv155, 0.0, 100.0, "%")
+    _in_range("--cv156", args.cv156, 0.0, 100.0, "%")
+    _in_range("--dp156", args.dp156, 0.0, 12.0, "bar")
+    _in_range("--level", args.level, 1.0, 99.0, "%")
+    _in_range("--load", args.load, 0.0, 1000.0, "W")
+    _in_range("--heater", args.heater, 0.0, 55.0, "W")
+    solve_for = args.solve_for or ("heater" if args.load is not None else "load")
+    if args.hold_level:
+        if args.solve_for not in (None, "load"):
+            raise OptionError(
+                f"--hold-level solves for the load; it excludes --solve-for {args.solve_for}"
+            )
+        if args.load is not None:
+            raise OptionError("--hold-level solves for the load; do not also give --load")
+        solve_for = "load"
+    if solve_for != "load" and args.load is None:
+        raise OptionError(f"--solve-for {solve_for} needs --load W")
+    if solve_for == "heater" and args.heater is not None:
+        raise OptionError("--solve-for heater: the heater is the unknown; drop --heater")
+    mode = "pi" if args.dp156 is not None else "direct"
+    plant = ColdBoxPlant(cv156_mode=mode)
+    inputs = {"CV155": args.cv155, "NCR22_a": args.heater or 0.0}
+    if mode == "pi":
+        inputs["DeltaP156"] = args.dp156 * BAR
+    else:
+        inputs["CV156"] = 50.0 if args.cv156 is None else args.cv156
+    ss = solve_steady_state(plant, inputs, load=args.load, level=args.level, solve_for=solve_for)
+    return steady_state_record(ss)
+
+
+def steady_state_record(ss: Any) -> dict[str, Any]:
+    """Flat SI dictionary of a SteadyState with the documented keys (and extras)."""
+    t = dict(ss.outputs.tags)
+    t["PTb218"] = t["P_bath"]
+    t["m_total"] = t["Feb150"]
+    t["DeltaP156"] = t["DeltaP156_measured"]
+    t["NCR22_w"] = float(ss.d[0])
+    t["NCR22_a"] = t["Q_bath"] - t["NCR22_w"]
+    t["CV155"] = float(ss.u[0])
+    rec = {k: float(t[k]) for k in STEADY_STATE_KEYS}
+    rec |= {
+        "x_jt": t["x_jt"],
+        "level_geometric": t["level_geometric"],
+        "P_bath": t["P_bath"],
+        "T_bath": t["T_bath"],
+        "energy_balance_error": t["W_T"]
+        - t["Q_bath"]
+        - t["m_total"] * (t["h_hp_in"] - t["h_lp_out"]),
+        "solve_for": ss.solve_for,
+        "residual": ss.residual,
+        "coupling_residual": ss.outputs.coupling_residual,
+        "property_margin": ss.outputs.margin,
+    }
+    return rec
+
+
+_TABLE = [  # key, label, scale, unit
+    ("Q_bath", "bath heat load Q_bath", 1.0, "W"),
+    ("NCR22_w", "  load NCR22_w", 1.0, "W"),
+    ("NCR22_a", "  heater NCR22_a", 1.0, "W"),
+    ("CV155", "CV155 opening", 1.0, "%"),
+    ("CV156", "CV156 opening", 1.0, "%"),
+    ("DeltaP156", "DeltaP156", 1 / BAR, "bar"),
+    ("LTB131", "LTB131 level", 1.0, "%"),
+    ("m_total", "total flow Feb150", 1e3, "g/s"),
+    ("m_jt", "JT flow", 1e3, "g/s"),
+    ("m_turbine", "turbine flow", 1e3, "g/s"),
+    ("M_out", "M_out (cap 70 g/s)", 1e3, "g/s"),
+    ("W_T", "turbine power W_T", 1e-3, "kW"),
+    ("TTb104", "TTb104 HP inlet", 1.0, "K"),
+    ("TTb106", "TTb106 NEF34 hot outlet", 1.0, "K"),
+    ("TTb128", "TTb128 turbine inlet", 1.0, "K"),
+    ("PTb207", "PTb207 turbine inlet", 1 / BAR, "bar"),
+    ("TTb130", "TTb130 turbine outlet", 1.0, "K"),
+    ("TTb108", "TTb108 JT inlet", 1.0, "K"),
+    ("x_jt", "JT outlet vapour fraction", 1.0, "-"),
+    ("PTb218", "PTb218 bath pressure", 1 / BAR, "bar"),
+    ("T_bath", "bath temperature", 1.0, "K"),
+    ("TTb230", "TTb230 NEF1 cold outlet", 1.0, "K"),
+    ("TTb231", "TTb231 mixer outlet", 1.0, "K"),
+    ("TTb113", "TTb113 NEF2 cold outlet", 1.0, "K"),
+    ("TTb114", "TTb114 NEF34 cold outlet", 1.0, "K"),
+    ("energy_balance_error", "W_T - Q_bath - m (h_in - h_out)", 1.0, "W"),
+]
+
+
+def _print_table(rec: dict[str, Any]) -> None:
+    print(f"steady state (unknown holding the level: {rec['solve_for']})")
+    for key, label, scale, unit in _TABLE:
+        print(f"  {label:<34s} {rec[key] * scale:12.4f} {unit}")
+
+
+def bench_plant_command(args: argparse.Namespace) -> dict[str, Any]:
+    """Run ``cryo-gym bench-plant``; returns the JSON record."""
+    from cryo_gym.bench import bench_plant
+
+    _in_range("--seconds", args.seconds, 10.0, 1e5, "s")
+    _in_range("--runs", args.runs, 1, 50, "")
+    if not 0 < args.dt <= 10:
+        raise OptionError(f"--dt must be in (0, 10] s, got {args.dt:g}")
+    return bench_plant(seconds=args.seconds, runs=args.runs, dt=args.dt)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``cryo-gym`` console script."""
+    args = _parser().parse_args(argv)
+    try:
+        if args.command == "steady-state":
+            rec = steady_state_command(args)
+            if args.json:
+                print(json.dumps(rec))
+            else:
+                _print_table(rec)
+        elif args.command == "bench-plant":
+            rec = bench_plant_command(args)
+            if args.json:
+                print(json.dumps(rec))
+            else:
+                from cryo_gym.bench import print_bench
+
+                print_bench(rec)
+    except OptionError as err:
+        print(f"cryo-gym {args.command}: error: {err}", file=sys.stderr)
+        return 2
+    except RuntimeError as err:
+        print(f"cryo-gym {args.command}: failed: {err}", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

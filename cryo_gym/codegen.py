@@ -1,0 +1,81 @@
+"""Compile CasADi functions to C once and cache the shared library.
+
+The plant step and output functions are generated as C (``Function.generate``), compiled
+with the system C compiler and loaded back with ``casadi.external``. Builds are cached in
+``$CRYO_GYM_CACHE`` (default ``~/.cache/cryo-gym``) under a hash of the serialised function,
+so a given model compiles once per machine. Set ``CRYO_GYM_JIT=0`` to skip compilation and
+use CasADi's virtual machine (slower, same numbers); a failed compilation falls back to it
+with a warning.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+import warnings
+from pathlib import Path
+
+import casadi as ca
+
+OPT_FLAGS = ["-O2", "-fPIC", "-shared"]
+
+
+def cache_dir() -> Path:
+    """Directory holding the compiled libraries."""
+    root = os.environ.get("CRYO_GYM_CACHE") or Path.home() / ".cache" / "cryo-gym"
+    path = Path(root) / f"casadi-{ca.__version__}"
+    path.mkdir(parents=True, exist_ok=True)
+    return path
+
+
+def jit_enabled() -> bool:
+    """Whether compilation is enabled (``CRYO_GYM_JIT`` unset or not 0) and a compiler
+    exists."""
+    if os.environ.get("CRYO_GYM_JIT", "1").strip().lower() in ("0", "false", "no", "off"):
+        return False
+    return _compiler() is not None
+
+
+def _compiler() -> str | None:
+    return os.environ.get("CC") or shutil.which("gcc") or shutil.which("cc")
+
+
+def compiled(f: ca.Function, enabled: bool | None = None) -> ca.Function:
+    """A compiled copy of ``f`` (same inputs and outputs), or ``f`` itself if compilation is
+    disabled or fails."""
+    if enabled is None:
+        enabled = jit_enabled()
+    if not enabled:
+        return f
+    digest = hashlib.sha256(f.serialize().encode()).hexdigest()[:20]
+    name = f.name()
+    lib = cache_dir() / f"{name}_{digest}.so"
+    if not lib.exists():
+        try:
+            _build(f, lib)
+        except (OSError, subprocess.CalledProcessError) as err:
+            warnings.warn(
+                f"compiling {name} failed ({err}); using the CasADi virtual machine",
+                RuntimeWarning,
+                stacklevel=2,
+            )
+            return f
+    return ca.external(name, str(lib))
+
+
+def _build(f: ca.Function, lib: Path) -> None:
+    with tempfile.TemporaryDirectory() as tmp:
+        src = f"{f.name()}.c"
+        cg = ca.CodeGenerator(src, {"with_header": False})
+        cg.add(f)
+        cg.generate(tmp + os.sep)
+        tmp_lib = Path(tmp) / lib.name
+        subprocess.run(
+            [_compiler(), *OPT_FLAGS, str(Path(tmp) / src), "-o", str(tmp_lib), "-lm"],
+            check=True,
+            capture_output=True,
+        )
+        shutil.move(str(tmp_lib), lib)  # atomic enough: a half-written file is never named

@@ -1,0 +1,73 @@
+"""Time integration of the plant ODE: a fixed-step ROS2 scheme and a CVODES reference.
+
+The plant is stiff (exchanger cells of about 1 s against a bath that integrates for hours)
+and is stepped thousands of times per simulated hour, so the default integrator is the
+two-stage Rosenbrock method ROS2 (Verwer et al. 1999): L-stable, second order, one Jacobian
+(CasADi AD) and one linear system matrix per step, no Newton iterations to fail:
+
+    W  = I - gamma h J(x_n),  gamma = 1 + 1/sqrt(2)
+    W k1 = f(x_n)
+    W k2 = f(x_n + h k1) - 2 k1
+    x_{n+1} = x_n + h (3/2 k1 + 1/2 k2)
+
+CasADi's own integrators are either variable-step with per-call overhead (CVODES, IDAS) or
+Newton-based collocation, both 10-100x slower per simulated second here; ROS2 is written in
+CasADi so that the whole step is one generated-C function. CVODES (BDF, tight tolerances) is
+kept as the accuracy reference, and the tests compare the two.
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+
+GAMMA = 1.0 + 1.0 / 2.0**0.5
+
+
+def ros2_step(
+    ode: ca.Function,
+    dt: float,
+    n_sub: int = 1,
+    name: str = "ros2",
+    jacobian: ca.Function | None = None,
+) -> ca.Function:
+    """Function (x0, p) -> xf advancing ``ode`` (x, p) -> xdot by dt [s] in n_sub steps.
+
+    p is held constant over the step. ``jacobian`` (x, p) -> d xdot/dx defaults to CasADi
+    AD of ``ode``. The Jacobian is evaluated once at x0 and W^-1 reused by all sub-steps:
+    ROS2 keeps its second order with any matrix W (it is a W-method), and the tests check
+    the step against CVODES.
+    """
+    if dt <= 0 or n_sub < 1:
+        raise ValueError(f"dt must be > 0 and n_sub >= 1, got dt={dt}, n_sub={n_sub}")
+    nx, npar = ode.size1_in(0), ode.size1_in(1)
+    h = dt / n_sub
+    x0 = ca.SX.sym("x", nx)
+    p = ca.SX.sym("p", npar)
+    J = jacobian(x0, p) if jacobian is not None else ca.jacobian(ode(x0, p), x0)
+    W_inv = ca.solve(ca.SX.eye(nx) - GAMMA * h * J, ca.SX.eye(nx))
+    xk = x0
+    for _ in range(n_sub):
+        k1 = ca.mtimes(W_inv, ode(xk, p))
+        k2 = ca.mtimes(W_inv, ode(xk + h * k1, p) - 2.0 * k1)
+        xk = xk + h * (1.5 * k1 + 0.5 * k2)
+    return ca.Function(name, [x0, p], [xk], ["x0", "p"], ["xf"])
+
+
+def cvodes_step(
+    ode: ca.Function, dt: float, reltol: float = 1e-9, abstol: float = 1e-9, name: str = "cvodes"
+) -> ca.Function:
+    """Reference integrator: CVODES (variable-order BDF) over dt [s], same signature."""
+    nx, npar = ode.size1_in(0), ode.size1_in(1)
+    x = ca.SX.sym("x", nx)
+    p = ca.SX.sym("p", npar)
+    integ = ca.integrator(
+        name,
+        "cvodes",
+        {"x": x, "p": p, "ode": ode(x, p)},
+        0.0,
+        dt,
+        {"reltol": reltol, "abstol": abstol, "max_num_steps": 100000},
+    )
+    x0 = ca.MX.sym("x0", nx)
+    pm = ca.MX.sym("p", npar)
+    return ca.Function(name, [x0, pm], [integ(x0=x0, p=pm)["xf"]], ["x0", "p"], ["xf"])

@@ -1,0 +1,308 @@
+"""The coupled cold-box plant: S1..S4 with their coupling closed, built once.
+
+The four subsystems' equations are instantiated on shared symbols; every coupling signal
+v_{s->s'} is first a free symbol z. Signals whose expression does not depend on any other
+free signal (temperatures read off exchanger states, for instance) are substituted away in
+order; what remains is the plant's algebraic loop (the pressures and flows of the HP and LP
+lines, which have no volume of their own, and what depends on them). That loop is closed
+by ``newton_iterations`` Newton steps on z = v_out(x, u, d, z) started from the nominal
+values in ``NEWTON_START``, written into the expression graph, so the coupled plant is an
+explicit ODE
+
+    dx/dt = F(x, u, d),   x = (x_S1, x_S2, x_S3, x_S4),   u = (CV155 %, NCR22_a W,
+    DeltaP156 Pa) or (CV155 %, NCR22_a W, CV156 %) in ``cv156_mode="direct"``, d = NCR22_w W
+
+that the ROS2 integrator steps and CasADi differentiates. The loop residual left by the
+Newton steps is reported (``coupling_residual``, scaled by 1 bar, 10 g/s and 1 K) at every
+output evaluation.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from cryo_gym.codegen import compiled
+from cryo_gym.components.stream import DomainChecks
+from cryo_gym.integrators import cvodes_step, ros2_step
+from cryo_gym.parameters import BAR, DEFAULT_PARAMS, PlantParams
+from cryo_gym.subsystems import (
+    S1JouleThomson,
+    S2Nef2Mixer,
+    S3Nef34,
+    S4BraytonBranch,
+    Signal,
+    Subsystem,
+)
+
+# Starting point of the Newton iterations on the algebraic loop (not a result: any point
+# near normal operation converges; the residual is reported).
+NEWTON_START: dict[str, float] = {
+    "M_H[1->2]": 0.040, "M_C[1->2]": 0.040, "T_C[1->2]": 8.0,
+    "T_H[2->1]": 9.5, "P_H[2->1]": 15.93 * BAR, "P_C[2->1]": 1.10 * BAR,
+    "M_H[2->3]": 0.040, "M_C[2->3]": 0.070, "T_C[2->3]": 16.5, "P_C[2->4]": 1.10 * BAR,
+    "T_H[3->2]": 20.6, "P_H[3->2]": 15.96 * BAR, "P_C[3->2]": 1.075 * BAR,
+    "T_H[3->4]": 20.6, "P_H[3->4]": 15.96 * BAR,
+    "M_C[4->2]": 0.030, "T_C[4->2]": 10.0, "M_H[4->3]": 0.030,
+}  # fmt: skip
+SIGNAL_SCALE = {"P": BAR, "M": 0.01, "T": 1.0}
+
+INPUT_UNITS = {"CV155": "%", "NCR22_a": "W", "DeltaP156": "Pa", "CV156": "%"}
+
+
+@dataclass
+class PlantOutputs:
+    """Numeric outputs at one point: ``tags`` (name -> value, SI), ``v`` (signal -> value),
+    ``xdot`` (n_x,), ``margin`` (min property-domain margin, < 0 outside),
+    ``coupling_residual`` (scaled, dimensionless), ``energy`` (balance terms, W)."""
+
+    tags: dict[str, float]
+    v: dict[str, float]
+    xdot: np.ndarray
+    margin: float
+    coupling_residual: float
+    energy: dict[str, float]
+
+
+class ColdBoxPlant:
+    """The coupled plant. Build once (a few seconds), then step many times.
+
+    Parameters: ``params`` (PlantParams), ``cv156_mode`` "pi" (DeltaP156 through the CV156
+    PI loop) or "direct" (CV156 opening), ``newton_iterations`` on the algebraic loop,
+    ``jit`` whether to compile the step/output functions to C (None: automatic).
+    """
+
+    def __init__(
+        self,
+        params: PlantParams = DEFAULT_PARAMS,
+        cv156_mode: str = "pi",
+        newton_iterations: int = 2,
+        jit: bool | None = None,
+    ) -> None:
+        if newton_iterations < 1:
+            raise ValueError(f"newton_iterations must be >= 1, got {newton_iterations}")
+        self.params = params
+        self.cv156_mode = cv156_mode
+        self.newton_iterations = newton_iterations
+        self.jit = jit
+        self.subsystems: dict[str, Subsystem] = {
+            "S1": S1JouleThomson(params),
+            "S2": S2Nef2Mixer(params),
+            "S3": S3Nef34(params),
+            "S4": S4BraytonBranch(params, cv156_mode),
+        }
+        self.input_names = ["CV155", "NCR22_a", "DeltaP156" if cv156_mode == "pi" else "CV156"]
+        self.disturbance_names = ["NCR22_w"]
+        self.state_names = [n for s in self.subsystems.values() for n in s.state_names]
+        self.signals: list[Signal] = [
+            sig for s in self.subsystems.values() for sig in s.v_out_signals
+        ]
+        self._steps: dict[tuple[float, int, str], ca.Function] = {}
+        self._build()
+
+    # -- construction -------------------------------------------------------------------
+    def _build(self) -> None:
+        x = ca.SX.sym("x", len(self.state_names))
+        u = ca.SX.sym("u", len(self.input_names))
+        d = ca.SX.sym("d", len(self.disturbance_names))
+        xd = dict(zip(self.state_names, ca.vertsplit(x)))
+        ud = dict(zip(self.input_names, ca.vertsplit(u)))
+        dd = dict(zip(self.disturbance_names, ca.vertsplit(d)))
+        z = {sig: ca.SX.sym(str(sig)) for sig in self.signals}
+        checks = DomainChecks()
+        eqs = {}
+        for name, sub in self.subsystems.items():
+            eqs[name] = sub.equations(
+                {n: xd[n] for n in sub.state_names},
+                {n: ud[n] for n in sub.input_names},
+                {sig: z[sig] for sig in sub.v_in_signals},
+                {n: dd[n] for n in sub.disturbance_names},
+                checks,
+            )
+        out = {sig: eqs[sig.src].v_out[sig] for sig in self.signals}
+
+        # Close the coupling block by block: the strongly connected components of the
+        # signal dependency graph, in topological order. A component of one signal that does
+        # not depend on itself is substituted; a loop is solved by Newton steps.
+        zval: dict[Signal, Any] = {}
+        self.loop_blocks: list[list[Signal]] = []
+        loop_residuals = []
+        deps = {s: [o for o in self.signals if ca.depends_on(out[s], z[o])] for s in self.signals}
+        for block in _strongly_connected(self.signals, deps):
+            known = list(zval)
+            exprs = ca.substitute(
+                [out[s] for s in block], [z[k] for k in known], [zval[k] for k in known]
+            )
+            if len(block) == 1 and block[0] not in deps[block[0]]:
+                zval[block[0]] = exprs[0]
+                continue
+            self.loop_blocks.append(block)
+            zb = ca.vertcat(*[z[s] for s in block])
+            resid = zb - ca.vertcat(*exprs)
+            G = ca.Function("loop", [zb, x, u, d], [resid, ca.jacobian(resid, zb)])
+            zk = ca.DM([NEWTON_START[str(s)] for s in block])
+            for _ in range(self.newton_iterations):
+                r, Jr = G(zk, x, u, d)
+                zk = zk - ca.solve(Jr, r)
+            scales = ca.DM([SIGNAL_SCALE[s.name[0]] for s in block])
+            loop_residuals.append(ca.fabs(G(zk, x, u, d)[0] / scales))
+            zval |= dict(zip(block, ca.vertsplit(zk)))
+        self.loop_signals = [s for b in self.loop_blocks for s in b]
+        zsyms = [z[s] for s in self.signals]
+        zexprs = [zval[s] for s in self.signals]
+
+        def close(e: Any) -> Any:
+            return ca.substitute(e, ca.vertcat(*zsyms), ca.vertcat(*zexprs))
+
+        xdot = ca.vertcat(
+            *[eqs[s.name].xdot[n] for s in self.subsystems.values() for n in s.state_names]
+        )
+        # Jacobian of the closed ODE by the implicit function theorem on R(z) = z - v_out(z):
+        # dz/dx = -R_z^-1 R_x at the solution, so no derivative runs through Newton steps.
+        zs = ca.vertcat(*zsyms)
+        R = zs - ca.vertcat(*[out[s] for s in self.signals])
+        J_open = ca.jacobian(xdot, x) - ca.mtimes(
+            ca.jacobian(xdot, zs), ca.solve(ca.jacobian(R, zs), ca.jacobian(R, x))
+        )
+        # common subexpressions (repeated property calls at the same state) are merged
+        xdot, J = ca.cse(close(xdot)), ca.cse(close(J_open))
+        residual = ca.mmax(ca.vertcat(*loop_residuals)) if loop_residuals else ca.SX(0.0)
+
+        self.tag_names: list[str] = []
+        tag_exprs = []
+        for eq in eqs.values():
+            for k, v in eq.tags.items():
+                if k not in self.tag_names:
+                    self.tag_names.append(k)
+                    tag_exprs.append(v)
+        self.y_names = [n for s in self.subsystems.values() for n in s.output_names]
+        y = ca.vertcat(
+            *[eqs[s.name].y[n] for s in self.subsystems.values() for n in s.output_names]
+        )
+        self.check_labels = checks.labels
+        margins = ca.vertcat(*checks.margins())
+        self.energy_names = [f"{n}.{k}" for n, eq in eqs.items() for k in eq.energy]
+        energy = ca.vertcat(*[ca.SX(v) for eq in eqs.values() for v in eq.energy.values()])
+
+        self.ode = ca.Function("coldbox_ode", [x, u, d], [xdot], ["x", "u", "d"], ["xdot"])
+        self.ode_jacobian = ca.Function(
+            "coldbox_ode_jac", [x, u, d], [J], ["x", "u", "d"], ["dxdot_dx"]
+        )
+        closed = close(ca.vertcat(ca.vertcat(*tag_exprs), y, margins, energy))
+        self.output_function = ca.Function(
+            "coldbox_outputs",
+            [x, u, d],
+            [
+                closed[: len(tag_exprs)],
+                closed[len(tag_exprs) : len(tag_exprs) + y.numel()],
+                ca.vertcat(*zexprs),
+                xdot,
+                closed[len(tag_exprs) + y.numel() : len(tag_exprs) + y.numel() + margins.numel()],
+                residual,
+                closed[len(tag_exprs) + y.numel() + margins.numel() :],
+            ],
+            ["x", "u", "d"],
+            ["tags", "y", "v", "xdot", "margins", "coupling_residual", "energy"],
+        )
+
+    # -- numeric API ----------------------------------------------------------------------
+    @cached_property
+    def fast_outputs(self) -> ca.Function:
+        """``output_function``, compiled when JIT is available."""
+        return compiled(self.output_function, self.jit)
+
+    def outputs(self, x: Any, u: Any, d: Any) -> PlantOutputs:
+        """All tags, coupling signals and diagnostics at state x, inputs u, disturbance d."""
+        res = self.fast_outputs(
+            np.asarray(x, float), np.asarray(u, float), np.atleast_1d(np.asarray(d, float))
+        )
+        tags, y, v, xdot, margins, resid, energy = (np.asarray(r).ravel() for r in res)
+        return PlantOutputs(
+            tags=dict(zip(self.tag_names, tags.tolist())),
+            v=dict(zip((str(s) for s in self.signals), v.tolist())),
+            xdot=xdot,
+            margin=float(margins.min()),
+            coupling_residual=float(resid[0]),
+            energy=dict(zip(self.energy_names, energy.tolist())),
+        )
+
+    def margins(self, x: Any, u: Any, d: Any) -> dict[str, float]:
+        """Property-domain margin of every query, by label (< 0 means outside the tables)."""
+        m = np.asarray(self.fast_outputs(x, u, np.atleast_1d(d))[4]).ravel()
+        return dict(zip(self.check_labels, m.tolist()))
+
+    def step_function(self, dt: float, n_sub: int = 1, method: str = "ros2") -> ca.Function:
+        """Function (x0, p = [u; d]) -> xf over dt [s]. method "ros2" (fixed step, compiled)
+        or "cvodes" (reference)."""
+        key = (float(dt), int(n_sub), method)
+        if key not in self._steps:
+            xs = ca.SX.sym("x", len(self.state_names))
+            nu = len(self.input_names)
+            p = ca.SX.sym("p", nu + len(self.disturbance_names))
+            ode = ca.Function("coldbox_ode_p", [xs, p], [self.ode(xs, p[:nu], p[nu:])])
+            if method == "ros2":
+                jac = ca.Function("coldbox_jac_p", [xs, p], [self.ode_jacobian(xs, p[:nu], p[nu:])])
+                f = compiled(ros2_step(ode, dt, n_sub, f"coldbox_ros2_{n_sub}", jac), self.jit)
+            elif method == "cvodes":
+                f = cvodes_step(ode, dt)
+            else:
+                raise ValueError(f"method must be 'ros2' or 'cvodes', got {method!r}")
+            self._steps[key] = f
+        return self._steps[key]
+
+    def state_vector(self, values: dict[str, float]) -> np.ndarray:
+        """State vector in ``state_names`` order from a name -> value mapping."""
+        missing = [n for n in self.state_names if n not in values]
+        if missing:
+            raise KeyError(f"missing states: {missing}")
+        return np.array([values[n] for n in self.state_names], dtype=float)
+
+    def subsystem_states(self, x: Any) -> dict[str, np.ndarray]:
+        """Split a plant state vector into the subsystems' own state vectors."""
+        x = np.asarray(x, float).ravel()
+        out, i = {}, 0
+        for name, s in self.subsystems.items():
+            out[name] = x[i : i + len(s.state_names)]
+            i += len(s.state_names)
+        return out
+
+
+def _strongly_connected(
+    nodes: list[Signal], deps: dict[Signal, list[Signal]]
+) -> list[list[Signal]]:
+    """Tarjan's algorithm: strongly connected components of ``deps`` (node -> the nodes it
+    depends on), each listed after the components it depends on."""
+    index: dict[Signal, int] = {}
+    low: dict[Signal, int] = {}
+    stack: list[Signal] = []
+    on_stack: set[Signal] = set()
+    result: list[list[Signal]] = []
+
+    def visit(v: Signal) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on_stack.add(v)
+        for w in deps[v]:
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on_stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                on_stack.discard(w)
+                comp.append(w)
+                if w == v:
+                    break
+            result.append(sorted(comp, key=nodes.index))
+
+    for v in nodes:
+        if v not in index:
+            visit(v)
+    return result

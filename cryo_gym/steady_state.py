@@ -1,0 +1,278 @@
+"""Steady states of the cold box that hold the bath level.
+
+The bath level is an integrator, so a steady state holds it constant: the bath mass is
+eliminated through ``mass_from_level`` (level given) and one quantity becomes the unknown
+that holds the level:
+
+- ``solve_for="load"``: the heat load NCR22_w [W] (valve openings or DeltaP156 given);
+- ``solve_for="heater"``: the heater power NCR22_a [W] (load given);
+- ``solve_for="cv155"``: the JT valve opening CV155 [%] (load and heater given).
+
+The remaining states solve dx/dt = 0 with CasADi's Newton rootfinder on scaled unknowns,
+started from a state laid out from the reference operating point (``initial_guess``). If
+Newton fails there, the inputs are moved from the reference inputs to the requested ones by
+continuation (``n_homotopy`` stages), each stage warm-started from the previous solution.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from cryo_gym.components.bath import mass_from_level
+from cryo_gym.parameters import BAR
+from cryo_gym.plant import ColdBoxPlant, PlantOutputs
+from cryo_gym.properties import hp, lp
+
+SOLVE_FOR = ("load", "heater", "cv155")
+
+# Reference operating point (plant-model.md section 5): cell temperatures are laid out
+# linearly between these inlet/outlet values to start Newton (K, Pa).
+_REF_T = {
+    "NEF34_hot": (78.0, 20.65), "NEF34_cold": (16.48, 75.6),
+    "NEF2_hot": (20.65, 9.47), "NEF2_cold": (8.78, 16.48),
+    "NEF1_hot": (9.47, 5.23), "NEF1_cold": (4.34, 7.80),
+}  # fmt: skip
+_REF_P = {"hot": 15.95 * BAR, "cold": 1.09 * BAR, "buffer": 15.24 * BAR, "bath": 1.126 * BAR}
+_REF_INPUTS = {"CV155": 55.0, "NCR22_a": 0.0, "DeltaP156": 0.72 * BAR, "CV156": 50.0}
+_REF_LOAD = 414.0
+
+
+class SteadyStateError(RuntimeError):
+    """Raised when no steady state is found; ``.details`` says what was tried."""
+
+    def __init__(self, message: str, details: dict[str, Any] | None = None) -> None:
+        super().__init__(message)
+        self.details = details or {}
+
+
+@dataclass
+class SteadyState:
+    """A steady state: ``x`` (plant state vector), ``u`` (inputs in the plant's order),
+    ``d`` ([NCR22_w]), ``outputs`` (PlantOutputs there), ``level`` [%], ``solve_for`` and
+    solver diagnostics (``residual``: max |scaled dx/dt|, ``homotopy_stages``)."""
+
+    x: np.ndarray
+    u: np.ndarray
+    d: np.ndarray
+    outputs: PlantOutputs
+    level: float
+    solve_for: str
+    residual: float
+    homotopy_stages: int
+    info: dict[str, Any] = field(default_factory=dict)
+
+
+def initial_guess(plant: ColdBoxPlant, level: float = 60.5) -> np.ndarray:
+    """A state near the reference operating point (a Newton start, not a steady state)."""
+    HP, LP = hp(), lp()
+    values: dict[str, float] = {}
+    for key, (t_in, t_out) in _REF_T.items():
+        ex, side = key.split("_")
+        table, P = (HP, _REF_P["hot"]) if side == "hot" else (LP, _REF_P["cold"])
+        for i in range(3):
+            T = t_in + (t_out - t_in) * (i + 1) / 3
+            values[f"h_{ex}_{side}_{i}"] = float(table.h_PT(P, T))
+    values["P_buffer"] = _REF_P["buffer"]
+    values["h_buffer"] = float(HP.h_PT(_REF_P["buffer"], _REF_T["NEF34_hot"][1]))
+    values["I156"] = 50.0
+    values["P_bath"] = _REF_P["bath"]
+    values["M_bath"] = float(mass_from_level(plant.params.V_bath, _REF_P["bath"], level))
+    return plant.state_vector(values)
+
+
+def _scales(plant: ColdBoxPlant) -> np.ndarray:
+    s = []
+    for n in plant.state_names:
+        if n.startswith("h_"):
+            s.append(1e4)
+        elif n.startswith("P_"):
+            s.append(BAR)
+        else:
+            s.append({"I156": 10.0, "M_bath": 1.0}[n])
+    return np.array(s)
+
+
+def solve_steady_state(
+    plant: ColdBoxPlant,
+    inputs: dict[str, float],
+    load: float | None = None,
+    level: float = 60.5,
+    solve_for: str = "load",
+    x0: np.ndarray | None = None,
+    n_homotopy: int = 8,
+    tol: float = 1e-9,
+) -> SteadyState:
+    """Steady state holding the bath level at ``level`` [%].
+
+    inputs: the plant inputs by name (CV155 %, NCR22_a W, DeltaP156 Pa or CV156 %); the one
+    named by ``solve_for`` is an unknown and its value in ``inputs`` (if any) is ignored.
+    load: NCR22_w [W] (required unless solve_for == "load").
+    """
+    if solve_for not in SOLVE_FOR:
+        raise ValueError(f"solve_for must be one of {SOLVE_FOR}, got {solve_for!r}")
+    if solve_for != "load" and load is None:
+        raise ValueError(f"solve_for={solve_for!r} needs the heat load (load=...)")
+    if not 1.0 <= level <= 99.0:
+        raise ValueError(f"level must be in [1, 99] %, got {level}")
+    u_target = _input_vector(plant, inputs, solve_for)
+    u_ref = np.array([_REF_INPUTS[n] for n in plant.input_names])
+    if solve_for == "heater":
+        u_ref[1] = u_target[1] = 0.0
+    load_ref = _REF_LOAD
+    solver, names = _rootfinder(plant, solve_for, level, tol)
+    guess = initial_guess(plant, level) if x0 is None else np.asarray(x0, float)
+    free_idx = [i for i, n in enumerate(plant.state_names) if n != "M_bath"]
+    sc = _scales(plant)[free_idx]
+    unknown_scale = {"load": 100.0, "heater": 10.0, "cv155": 10.0}[solve_for]
+    unknown0 = {"load": _REF_LOAD if load is None else load, "heater": 10.0, "cv155": 55.0}[
+        solve_for
+    ]
+    w = np.concatenate([guess[free_idx] / sc, [unknown0 / unknown_scale]])
+
+    stages = [1.0] + [k / n_homotopy for k in range(1, n_homotopy + 1)]
+    attempts: list[str] = []
+    for n_stage, ramp in enumerate(stages):
+        lam_path = [1.0] if n_stage == 0 else [k / n_homotopy for k in range(1, n_homotopy + 1)]
+        if n_stage > 1:
+            break
+        w_try = w.copy()
+        ok = True
+        for lam in lam_path:
+            u = u_ref + lam * (u_target - u_ref) if n_stage else u_target
+            ld = None if load is None else (load_ref + lam * (load - load_ref) if n_stage else load)
+            p = np.concatenate([u, [0.0 if ld is None else ld]])
+            try:
+                w_new = np.asarray(solver(w_try, p)).ravel()
+            except RuntimeError as err:
+                attempts.append(f"stage lambda={lam:.3f}: {err}")
+                ok = False
+                break
+            if not np.all(np.isfinite(w_new)):
+                attempts.append(f"stage lambda={lam:.3f}: non-finite iterate")
+                ok = False
+                break
+            w_try = w_new
+        del ramp
+        if ok:
+            return _finish(
+                plant,
+                w_try,
+                sc,
+                free_idx,
+                unknown_scale,
+                u_target,
+                load,
+                level,
+                solve_for,
+                len(lam_path) if n_stage else 0,
+                names,
+            )
+    raise SteadyStateError(
+        f"no steady state found for inputs={inputs}, load={load}, level={level}, "
+        f"solve_for={solve_for}",
+        {"attempts": attempts},
+    )
+
+
+def _input_vector(plant: ColdBoxPlant, inputs: dict[str, float], solve_for: str) -> np.ndarray:
+    unknown_input = {"heater": "NCR22_a", "cv155": "CV155"}.get(solve_for)
+    u = []
+    for n in plant.input_names:
+        if n == unknown_input:
+            u.append(0.0)
+        elif n in inputs:
+            u.append(float(inputs[n]))
+        elif n == "NCR22_a":
+            u.append(0.0)
+        else:
+            raise ValueError(f"input {n!r} is required (plant inputs: {plant.input_names})")
+    return np.array(u)
+
+
+def _rootfinder(
+    plant: ColdBoxPlant, solve_for: str, level: float, tol: float
+) -> tuple[ca.Function, list[str]]:
+    key = ("_ss_solver", solve_for, float(level), tol)
+    cache = plant.__dict__.setdefault("_steady_cache", {})
+    if key in cache:
+        return cache[key]
+    nx = len(plant.state_names)
+    i_M = plant.state_names.index("M_bath")
+    i_P = plant.state_names.index("P_bath")
+    free_idx = [i for i in range(nx) if i != i_M]
+    sc = _scales(plant)
+    unknown_scale = {"load": 100.0, "heater": 10.0, "cv155": 10.0}[solve_for]
+    w = ca.SX.sym("w", nx)  # nx - 1 free states (scaled) + the unknown (scaled)
+    p = ca.SX.sym("p", len(plant.input_names) + 1)  # u ; load
+    x = [None] * nx
+    for k, i in enumerate(free_idx):
+        x[i] = w[k] * sc[i]
+    x[i_M] = mass_from_level(plant.params.V_bath, x[i_P], level)
+    x = ca.vertcat(*x)
+    q = w[nx - 1] * unknown_scale
+    u = [p[i] for i in range(len(plant.input_names))]
+    load = p[-1]
+    if solve_for == "load":
+        load = q
+    elif solve_for == "heater":
+        u[plant.input_names.index("NCR22_a")] = q
+    else:
+        u[plant.input_names.index("CV155")] = q
+    xdot = plant.ode(x, ca.vertcat(*u), load)
+    if plant.cv156_mode == "direct":  # the PI state is frozen: pin it instead
+        i_I = plant.state_names.index("I156")
+        xdot[i_I] = x[i_I] - 50.0
+    res = xdot / ca.DM(sc)
+    g = ca.Function("ss_residual", [w, p], [res])
+    solver = ca.rootfinder(
+        "ss", "newton", g, {"abstol": tol, "max_iter": 60, "error_on_fail": True}
+    )
+    cache[key] = (solver, [plant.state_names[i] for i in free_idx] + [solve_for])
+    return cache[key]
+
+
+def _finish(
+    plant: ColdBoxPlant,
+    w: np.ndarray,
+    sc: np.ndarray,
+    free_idx: list[int],
+    unknown_scale: float,
+    u: np.ndarray,
+    load: float | None,
+    level: float,
+    solve_for: str,
+    stages: int,
+    names: list[str],
+) -> SteadyState:
+    nx = len(plant.state_names)
+    x = np.zeros(nx)
+    x[free_idx] = w[:-1] * sc
+    i_M = plant.state_names.index("M_bath")
+    i_P = plant.state_names.index("P_bath")
+    x[i_M] = float(mass_from_level(plant.params.V_bath, x[i_P], level))
+    q = float(w[-1] * unknown_scale)
+    u = u.copy()
+    if solve_for == "load":
+        load = q
+    elif solve_for == "heater":
+        u[plant.input_names.index("NCR22_a")] = q
+    else:
+        u[plant.input_names.index("CV155")] = q
+    d = np.array([float(load)])
+    out = plant.outputs(x, u, d)
+    residual = float(np.max(np.abs(out.xdot / _scales(plant))))
+    return SteadyState(
+        x=x,
+        u=u,
+        d=d,
+        outputs=out,
+        level=level,
+        solve_for=solve_for,
+        residual=residual,
+        homotopy_stages=stages,
+        info={"unknowns": names},
+    )

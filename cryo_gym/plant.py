@@ -57,7 +57,7 @@ INPUT_UNITS = {"CV155": "%", "NCR22_a": "W", "DeltaP156": "Pa", "CV156": "%"}
 @dataclass
 class PlantOutputs:
     """Numeric outputs at one point: ``tags`` (name -> value, SI), ``v`` (signal -> value),
-    ``xdot`` (n_x,), ``margin`` (min property-domain margin, < 0 outside),
+    ``xdot`` (n_x,), ``margin`` (min property-domain margin, < 0 outside, -inf for NaN),
     ``coupling_residual`` (scaled, dimensionless), ``energy`` (balance terms, W)."""
 
     tags: dict[str, float]
@@ -149,7 +149,8 @@ class ColdBoxPlant:
                 r, Jr = G(zk, x, u, d)
                 zk = zk - ca.solve(Jr, r)
             scales = ca.DM([SIGNAL_SCALE[s.name[0]] for s in block])
-            loop_residuals.append(ca.fabs(G(zk, x, u, d)[0] / scales))
+            r_scaled = ca.fabs(G(zk, x, u, d)[0] / scales)
+            loop_residuals.append(r_scaled + 0.0 * ca.sum1(r_scaled))  # NaN propagates
             zval |= dict(zip(block, ca.vertsplit(zk)))
         self.loop_signals = [s for b in self.loop_blocks for s in b]
         zsyms = [z[s] for s in self.signals]
@@ -225,13 +226,14 @@ class ColdBoxPlant:
             tags=dict(zip(self.tag_names, tags.tolist())),
             v=dict(zip((str(s) for s in self.signals), v.tolist())),
             xdot=xdot,
-            margin=float(margins.min()),
+            margin=_min_margin(margins),
             coupling_residual=float(resid[0]),
             energy=dict(zip(self.energy_names, energy.tolist())),
         )
 
     def margins(self, x: Any, u: Any, d: Any) -> dict[str, float]:
-        """Property-domain margin of every query, by label (< 0 means outside the tables)."""
+        """Property-domain margin of every query, by label (< 0 or NaN: outside the tables;
+        a NaN is what a query downstream of an out-of-domain state sees)."""
         m = np.asarray(self.fast_outputs(x, u, np.atleast_1d(d))[4]).ravel()
         return dict(zip(self.check_labels, m.tolist()))
 
@@ -306,3 +308,8 @@ def _strongly_connected(
         if v not in index:
             visit(v)
     return result
+
+
+def _min_margin(margins: np.ndarray) -> float:
+    """Smallest margin, a NaN counting as -inf (it comes from an out-of-domain query)."""
+    return float(np.min(np.where(np.isnan(margins), -np.inf, margins)))

@@ -122,7 +122,6 @@ def solve_steady_state(
     u_ref = np.array([_REF_INPUTS[n] for n in plant.input_names])
     if solve_for == "heater":
         u_ref[1] = u_target[1] = 0.0
-    load_ref = _REF_LOAD
     solver, names = _rootfinder(plant, solve_for, level, tol)
     guess = initial_guess(plant, level) if x0 is None else np.asarray(x0, float)
     free_idx = [i for i, n in enumerate(plant.state_names) if n != "M_bath"]
@@ -133,44 +132,23 @@ def solve_steady_state(
     ]
     w = np.concatenate([guess[free_idx] / sc, [unknown0 / unknown_scale]])
 
-    stages = [1.0] + [k / n_homotopy for k in range(1, n_homotopy + 1)]
     attempts: list[str] = []
-    for n_stage, ramp in enumerate(stages):
-        lam_path = [1.0] if n_stage == 0 else [k / n_homotopy for k in range(1, n_homotopy + 1)]
-        if n_stage > 1:
-            break
+    # first straight from the reference-point guess, then by continuation in the inputs
+    for path in ([1.0], [k / n_homotopy for k in range(1, n_homotopy + 1)]):
         w_try = w.copy()
-        ok = True
-        for lam in lam_path:
-            u = u_ref + lam * (u_target - u_ref) if n_stage else u_target
-            ld = None if load is None else (load_ref + lam * (load - load_ref) if n_stage else load)
-            p = np.concatenate([u, [0.0 if ld is None else ld]])
-            try:
-                w_new = np.asarray(solver(w_try, p)).ravel()
-            except RuntimeError as err:
-                attempts.append(f"stage lambda={lam:.3f}: {err}")
-                ok = False
-                break
-            if not np.all(np.isfinite(w_new)):
-                attempts.append(f"stage lambda={lam:.3f}: non-finite iterate")
-                ok = False
-                break
-            w_try = w_new
-        del ramp
-        if ok:
+        try:
+            for lam in path:
+                u = u_ref + lam * (u_target - u_ref)
+                ld = 0.0 if load is None else _REF_LOAD + lam * (load - _REF_LOAD)
+                w_try = np.asarray(solver(w_try, np.concatenate([u, [ld]]))).ravel()
+                if not np.all(np.isfinite(w_try)):
+                    raise SteadyStateError(f"non-finite iterate at lambda={lam:.3f}")
             return _finish(
-                plant,
-                w_try,
-                sc,
-                free_idx,
-                unknown_scale,
-                u_target,
-                load,
-                level,
-                solve_for,
-                len(lam_path) if n_stage else 0,
-                names,
-            )
+                plant, w_try, sc, free_idx, unknown_scale, u_target, load, level, solve_for,
+                len(path) if len(path) > 1 else 0, names,
+            )  # fmt: skip
+        except (RuntimeError, SteadyStateError) as err:
+            attempts.append(f"{len(path)}-stage path: {err}")
     raise SteadyStateError(
         f"no steady state found for inputs={inputs}, load={load}, level={level}, "
         f"solve_for={solve_for}",
@@ -265,6 +243,20 @@ def _finish(
     d = np.array([float(load)])
     out = plant.outputs(x, u, d)
     residual = float(np.max(np.abs(out.xdot / _scales(plant))))
+    if not np.isfinite(residual) or out.margin < 0:
+        bad = [k for k, m in plant.margins(x, u, d).items() if not m >= 0]
+        raise SteadyStateError(
+            f"the solution leaves the helium property domain at {bad}", {"out_of_domain": bad}
+        )
+    warnings = []
+    heater = float(u[plant.input_names.index("NCR22_a")])
+    if load < 0:
+        warnings.append(f"the level needs a negative heat load ({load:.1f} W): not physical")
+    if not 0.0 <= heater <= 55.0:
+        warnings.append(f"the heater NCR22_a = {heater:.2f} W is outside [0, 55] W")
+    cv155 = float(u[plant.input_names.index("CV155")])
+    if not 0.0 <= cv155 <= 100.0:
+        warnings.append(f"CV155 = {cv155:.2f} % is outside [0, 100] %")
     return SteadyState(
         x=x,
         u=u,
@@ -274,5 +266,5 @@ def _finish(
         solve_for=solve_for,
         residual=residual,
         homotopy_stages=stages,
-        info={"unknowns": names},
+        info={"unknowns": names, "warnings": warnings},
     )

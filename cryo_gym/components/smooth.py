@@ -37,6 +37,17 @@ def softplus(x: Any, w: float) -> Any:
     return ca.fmax(x, 0.0) + w * ca.log(1.0 + ca.exp(-ca.fabs(x) / w))
 
 
+def positive_part(x: Any, w: float) -> Any:
+    """Smooth max(x, 0) = (x + sqrt(x^2 + w^2)) / 2, evaluated without cancellation.
+
+    Strictly positive (about w^2 / (4 |x|) for x << -w, never an underflow to 0), so that
+    sqrt(positive_part(x)) keeps a finite derivative everywhere. Equals w/2 at x = 0.
+    """
+    xn = ca.fmin(x, 0.0)  # both branches stay finite (if_else evaluates both)
+    negative = 0.5 * w**2 / (ca.sqrt(xn**2 + w**2) - xn)
+    return ca.if_else(x > 0, 0.5 * (x + ca.sqrt(x**2 + w**2)), negative)
+
+
 def clip(x: Any, lo: float, hi: float) -> Any:
     """Hard clip to [lo, hi] (used where the bound is an actuator range, not a physics law)."""
     return ca.fmin(ca.fmax(x, lo), hi)

@@ -16,7 +16,7 @@ from typing import Any
 
 import casadi as ca
 
-from cryo_gym.components.smooth import smax, smin
+from cryo_gym.components.smooth import positive_part, smax, smin
 from cryo_gym.parameters import TurbineParams
 from cryo_gym.properties import R_SPECIFIC
 
@@ -42,7 +42,7 @@ def critical_ratio(gamma: Any) -> Any:
 def nozzle_coefficient(gamma: Any, r: Any) -> Any:
     """Flow function C(gamma, r) of the subsonic nozzle law (r already limited)."""
     arg = 2.0 * gamma / (gamma - 1.0) * (r ** (2.0 / gamma) - r ** ((gamma + 1.0) / gamma))
-    return ca.sqrt(smax(arg, 0.0, 1e-9))
+    return ca.sqrt(positive_part(arg, 1e-9))
 
 
 def turbine(

@@ -5,8 +5,9 @@
     subsonic (X <= Xc): Y = 1 - X / (3 Xc);   choked: X = Xc, Y = 2/3
     m  = 2.4e-5 sqrt(1e5) Cv Y sqrt(rho_in X P_in[bar])        [kg/s]
 
-The valve is isenthalpic (h_out = h_in). For gradients the X >= 0 clip is a softplus of
-width ``X_SOFT`` (so a valve with no pressure drop leaks ~1e-3 of its flow at X = 0.045) and
+The valve is isenthalpic (h_out = h_in). For gradients the X >= 0 clip is a smooth positive
+part of width ``X_SOFT`` (X = 5e-6 at zero drop: CV156 then passes about 1 % of its flow at
+its nominal X = 0.045; with reverse pressure the flow falls as 1/sqrt|X| towards 0) and
 the choke switch a C1 quadratic blend on |X - Xc| < ``CHOKE_SOFT`` * Xc (exact outside).
 Because d(Y sqrt X)/dX = 0 at X = Xc, the blend changes the flow by less than 1e-4 relative.
 """
@@ -17,7 +18,7 @@ from typing import Any
 
 import casadi as ca
 
-from cryo_gym.components.smooth import clip, smin_c1, softplus
+from cryo_gym.components.smooth import clip, positive_part, smin_c1
 from cryo_gym.parameters import ValveParams
 
 SIZING_CONSTANT = 2.4e-5 * 1e5**0.5  # kg/s per (Cv sqrt(kg/m3 bar)), about 7.59e-3
@@ -39,7 +40,7 @@ def valve_flow(
     opening [%], P_in/P_out [Pa], rho_in [kg/m3] and gamma_in = cp/cv [-] at the inlet.
     Zero (to the softplus leak) for reverse pressure.
     """
-    X = softplus((P_in - P_out) / P_in, X_SOFT)
+    X = positive_part((P_in - P_out) / P_in, X_SOFT)
     Xc = gamma_in * p.Xt / 1.4
     Xe = smin_c1(X, Xc, CHOKE_SOFT * Xc)
     Y = 1.0 - Xe / (3.0 * Xc)

@@ -1,0 +1,204 @@
+"""The coupled plant: reference operating point, balances, dynamics, integrator accuracy."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from cryo_gym.disturbance import paper_pulses_load
+from cryo_gym.parameters import BAR
+from cryo_gym.plant import ColdBoxPlant
+from cryo_gym.steady_state import SteadyState, SteadyStateError, solve_steady_state
+
+# plant-model.md section 5 (CV155 55 %, CV156 50 %, level held)
+REFERENCE_FLOWS = {"Feb150": 0.0695, "m_jt": 0.0395, "m_turbine": 0.0300}
+REFERENCE_TEMPERATURES = {
+    "TTb106": 20.65, "TTb130": 10.08, "T_NEF2_hot_out": 9.47, "TTb108": 5.23,
+    "T_bath": 4.34, "TTb230": 7.80, "TTb231": 8.78, "TTb113": 16.48, "TTb114": 75.6,
+}  # fmt: skip
+
+
+def test_reference_operating_point(ref_ss: SteadyState) -> None:
+    t = ref_ss.outputs.tags
+    for k, v in REFERENCE_FLOWS.items():
+        assert t[k] == pytest.approx(v, rel=0.03), k
+    for k, v in REFERENCE_TEMPERATURES.items():
+        assert t[k] == pytest.approx(v, abs=0.3), k
+    assert t["Q_bath"] == pytest.approx(414.0, rel=0.05)
+    assert t["PTb207"] == pytest.approx(15.24 * BAR, abs=0.1 * BAR)
+    assert t["P_bath"] == pytest.approx(1.126 * BAR, abs=0.01 * BAR)
+    assert t["x_jt"] == pytest.approx(0.47, abs=0.03)
+    assert t["W_T"] == pytest.approx(1500.0, rel=0.05)
+    assert t["LTB131"] == pytest.approx(60.5, abs=1e-9)
+    assert ref_ss.residual < 1e-8
+    assert ref_ss.outputs.coupling_residual < 1e-9
+    assert ref_ss.outputs.margin > 0
+
+
+def test_steady_state_energy_balance_closes(ref_ss: SteadyState) -> None:
+    t = ref_ss.outputs.tags
+    lhs = t["W_T"] - t["Q_bath"]
+    rhs = t["Feb150"] * (t["h_hp_in"] - t["h_lp_out"])
+    assert abs(lhs - rhs) <= 1e-3 * t["W_T"]
+    assert t["Feb150"] == pytest.approx(t["M_out"], rel=1e-9)  # no storage at steady state
+
+
+def _energy_terms(plant: ColdBoxPlant, x: np.ndarray, u: np.ndarray, d: float) -> tuple:
+    o = plant.outputs(x, u, [d])
+    e, t = o.energy, o.tags
+    stored = e["S1.stored"] + e["S2.stored"] + e["S3.stored"] + e["S4.stored"]
+    boundary = t["Feb150"] * t["h_hp_in"] - t["M_out"] * t["h_lp_out"] + t["Q_bath"] - t["W_T"]
+    mass_stored = e["S1.mass_stored"] + e["S4.mass_stored"]
+    return stored, boundary, mass_stored, t["Feb150"] - t["M_out"], t["W_T"]
+
+
+def test_balances_hold_away_from_steady_state(plant_pi: ColdBoxPlant, ref_ss_pi) -> None:
+    """Inventory and energy change only by the boundary flows, the heat and the work."""
+    rng = np.random.default_rng(1)
+    for _ in range(10):
+        x = ref_ss_pi.x * (1 + 0.02 * rng.standard_normal(ref_ss_pi.x.size))
+        u = np.array([rng.uniform(20, 90), rng.uniform(0, 55), rng.uniform(0.2, 5) * BAR])
+        stored, boundary, m_stored, m_boundary, W_T = _energy_terms(plant_pi, x, u, 300.0)
+        assert stored == pytest.approx(boundary, abs=1e-3 * W_T)
+        assert m_stored == pytest.approx(m_boundary, abs=1e-9)
+
+
+def test_pi_loop_reaches_the_same_point_as_the_direct_opening(ref_ss, ref_ss_pi) -> None:
+    assert ref_ss_pi.outputs.tags["CV156"] == pytest.approx(50.0, abs=0.05)
+    for k in ("TTb130", "TTb108", "Q_bath", "m_turbine"):
+        assert ref_ss_pi.outputs.tags[k] == pytest.approx(ref_ss.outputs.tags[k], rel=1e-4)
+
+
+def test_steady_state_solves_for_heater_and_cv155(plant_direct: ColdBoxPlant, ref_ss) -> None:
+    load = ref_ss.outputs.tags["Q_bath"] - 30.0
+    ss_h = solve_steady_state(
+        plant_direct, {"CV155": 55.0, "CV156": 50.0}, load=load, solve_for="heater"
+    )
+    assert ss_h.u[1] == pytest.approx(30.0, abs=1e-3)  # the heater replaces the missing load
+    ss_v = solve_steady_state(
+        plant_direct, {"CV156": 50.0, "NCR22_a": 0.0}, load=380.0, solve_for="cv155"
+    )
+    assert ss_v.outputs.tags["Q_bath"] == pytest.approx(380.0)
+    assert ss_v.outputs.tags["LTB131"] == pytest.approx(60.5)
+    # round trip: at that opening, the load that holds the level is 380 W again
+    back = solve_steady_state(plant_direct, {"CV155": float(ss_v.u[0]), "CV156": 50.0})
+    assert back.outputs.tags["Q_bath"] == pytest.approx(380.0, rel=1e-6)
+
+
+def test_steady_state_bad_input_is_reported(plant_direct: ColdBoxPlant) -> None:
+    with pytest.raises(ValueError, match="solve_for"):
+        solve_steady_state(plant_direct, {"CV155": 55, "CV156": 50}, solve_for="level")
+    with pytest.raises(ValueError, match="level"):
+        solve_steady_state(plant_direct, {"CV155": 55, "CV156": 50}, level=120.0)
+    with pytest.raises(ValueError, match="load"):
+        solve_steady_state(plant_direct, {"CV155": 55, "CV156": 50}, solve_for="heater")
+    with pytest.raises(SteadyStateError):  # 5 kW is far beyond what the JT cycle can lift
+        solve_steady_state(
+            plant_direct, {"CV156": 50}, load=5000.0, solve_for="cv155", n_homotopy=2
+        )
+
+
+def _run(plant: ColdBoxPlant, ss: SteadyState, seconds: int, dt: float = 1.0, **kw) -> dict:
+    step = plant.step_function(dt, **kw)
+    x = ss.x.copy()
+    p = np.concatenate([ss.u, [0.0]])
+    rows = {k: [] for k in ("t", "LTB131", "TTb106", "TTb108", "TTb130", "M_out", "margin")}
+    for k in range(int(seconds / dt) + 1):
+        p[-1] = paper_pulses_load(k * dt)
+        o = plant.outputs(x, ss.u, [p[-1]])
+        rows["t"].append(k * dt)
+        rows["margin"].append(o.margin)
+        for key in ("LTB131", "TTb106", "TTb108", "TTb130", "M_out"):
+            rows[key].append(o.tags[key])
+        x = step(x, p).full().ravel()
+    return {k: np.array(v) for k, v in rows.items()}
+
+
+@pytest.fixture(scope="module")
+def pulses_run(plant_pi: ColdBoxPlant, ref_ss_pi: SteadyState) -> dict:
+    return _run(plant_pi, ref_ss_pi, 900)
+
+
+def test_reference_pulses_move_the_level_at_about_a_tenth_percent_per_second(pulses_run) -> None:
+    r = pulses_run
+    assert np.all(np.isfinite(r["LTB131"]))
+    # %/s: the level rises as soon as 225 W of load disappear ...
+    first = (r["t"] >= 181) & (r["t"] <= 211)
+    slope = np.polyfit(r["t"][first], r["LTB131"][first], 1)[0]
+    assert 0.03 < slope < 0.3
+    # ... then slower, as the smaller gas return cools the JT stream less (TTb108 rises)
+    late = (r["t"] >= 400) & (r["t"] < 540)
+    late_slope = np.polyfit(r["t"][late], r["LTB131"][late], 1)[0]
+    assert 0.003 < late_slope < slope
+    before = r["t"] < 180  # the plant starts at a steady state holding 423 W, not 407 W
+    assert np.ptp(r["LTB131"][before]) < 2.0
+
+
+def test_exchangers_settle_over_minutes(pulses_run) -> None:
+    r = pulses_run
+    T = r["TTb106"]  # NEF34 hot outlet
+    i0, i1, i2 = (np.searchsorted(r["t"], s) for s in (180, 200, 540))
+    total = T[i2] - T[i0]
+    assert abs(total) > 0.05  # it does move
+    assert abs(T[i1] - T[i0]) < 0.5 * abs(total)  # ... but not within 20 s
+
+
+def test_no_domain_exit_or_reverse_flow(pulses_run) -> None:
+    assert np.all(pulses_run["margin"] > 0)
+    assert np.all(pulses_run["M_out"] > 0)
+
+
+def test_ros2_matches_cvodes(plant_pi_vm: ColdBoxPlant, ref_ss_pi: SteadyState) -> None:
+    """Fixed-step ROS2 (1 s) against CVODES (tolerance 1e-9) after a 225 W load drop."""
+    ros = plant_pi_vm.step_function(1.0)
+    ref = plant_pi_vm.step_function(1.0, method="cvodes")
+    p = np.concatenate([ref_ss_pi.u, [ref_ss_pi.d[0] - 225.0]])
+    xa = xb = ref_ss_pi.x.copy()
+    err_level, err_T = 0.0, 0.0
+    for _ in range(60):
+        xa = ros(xa, p).full().ravel()
+        xb = ref(xb, p).full().ravel()
+        ta = plant_pi_vm.outputs(xa, ref_ss_pi.u, p[-1:]).tags
+        tb = plant_pi_vm.outputs(xb, ref_ss_pi.u, p[-1:]).tags
+        err_level = max(err_level, abs(ta["LTB131"] - tb["LTB131"]))
+        err_T = max(err_T, *(abs(ta[k] - tb[k]) for k in ("TTb108", "TTb130", "TTb106")))
+    assert err_level < 0.02  # %
+    assert err_T < 0.02  # K
+
+
+def test_same_inputs_give_bitwise_identical_trajectories(plant_pi, ref_ss_pi) -> None:
+    a = _run(plant_pi, ref_ss_pi, 30)
+    b = _run(plant_pi, ref_ss_pi, 30)
+    for k in a:
+        assert np.array_equal(a[k], b[k])
+
+
+def test_out_of_domain_states_are_detected(plant_pi: ColdBoxPlant, ref_ss_pi) -> None:
+    x = ref_ss_pi.x.copy()
+    i = plant_pi.state_names.index("h_buffer")
+    x[i] = 2.0e6  # far above the 85 K edge of the HP table
+    o = plant_pi.outputs(x, ref_ss_pi.u, ref_ss_pi.d)
+    assert o.margin < 0
+    bad = [k for k, m in plant_pi.margins(x, ref_ss_pi.u, ref_ss_pi.d).items() if not m >= 0]
+    assert "buffer" in bad
+
+
+def test_coupling_loop_blocks_are_the_pressure_flow_networks(plant_pi: ColdBoxPlant) -> None:
+    names = [sorted(str(s) for s in b) for b in plant_pi.loop_blocks]
+    assert any("P_C[2->1]" in b and "M_C[1->2]" in b for b in names)  # LP return line
+    assert any("P_H[3->4]" in b and "M_H[4->3]" in b for b in names)  # HP supply line
+    assert "T_C[1->2]" not in sum(names, [])  # temperatures read off states: substituted
+
+
+@pytest.mark.slow
+def test_an_hour_with_a_level_holding_valve(plant_pi: ColdBoxPlant, ref_ss_pi) -> None:
+    """One hour of the reference profile with a proportional level loop on CV155."""
+    step = plant_pi.step_function(1.0)
+    x, u = ref_ss_pi.x.copy(), ref_ss_pi.u.copy()
+    for k in range(3600):
+        load = paper_pulses_load(k)
+        o = plant_pi.outputs(x, u, [load])
+        assert o.margin > 0 and np.all(np.isfinite(o.xdot))
+        u[0] = np.clip(55.0 - 5.0 * (o.tags["LTB131"] - 60.5), 0.0, 100.0)
+        x = step(x, np.concatenate([u, [load]])).full().ravel()
+    assert abs(o.tags["LTB131"] - 60.5) < 5.0

@@ -16,6 +16,7 @@ import shutil
 import subprocess
 import tempfile
 import warnings
+from collections.abc import Callable
 from pathlib import Path
 
 import casadi as ca
@@ -41,6 +42,25 @@ def jit_enabled() -> bool:
 
 def _compiler() -> str | None:
     return os.environ.get("CC") or shutil.which("gcc") or shutil.which("cc")
+
+
+def cached_transform(
+    f: ca.Function, transform: Callable[[ca.Function], ca.Function], tag: str
+) -> ca.Function:
+    """``transform(f)``, computed once per machine and kept in the cache (CasADi's own
+    serialisation), keyed by a hash of ``f``. For slow symbolic passes such as ``ca.cse``."""
+    digest = hashlib.sha256(f.serialize().encode()).hexdigest()[:20]
+    path = cache_dir() / f"{f.name()}_{tag}_{digest}.casadi"
+    if path.exists():
+        try:
+            return ca.Function.load(str(path))
+        except RuntimeError:
+            path.unlink(missing_ok=True)  # a corrupt cache entry: rebuild it
+    g = transform(f)
+    tmp = path.with_suffix(f".{os.getpid()}.tmp")
+    g.save(str(tmp))
+    os.replace(tmp, path)
+    return g
 
 
 def compiled(f: ca.Function, enabled: bool | None = None) -> ca.Function:

@@ -26,7 +26,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from cryo_gym.codegen import compiled
+from cryo_gym.codegen import cached_transform, compiled
 from cryo_gym.components.stream import DomainChecks
 from cryo_gym.integrators import cvodes_step, ros2_step
 from cryo_gym.parameters import BAR, DEFAULT_PARAMS, PlantParams
@@ -169,8 +169,14 @@ class ColdBoxPlant:
         J_open = ca.jacobian(xdot, x) - ca.mtimes(
             ca.jacobian(xdot, zs), ca.solve(ca.jacobian(R, zs), ca.jacobian(R, x))
         )
-        # common subexpressions (repeated property calls at the same state) are merged
-        xdot, J = ca.cse(close(xdot)), ca.cse(close(J_open))
+        xdot, J = close(xdot), close(J_open)
+        # Merging common subexpressions (repeated property calls at the same state) halves
+        # the Jacobian's cost but takes ~15 s: done once per machine and cached.
+        J = cached_transform(
+            ca.Function("coldbox_ode_jac_raw", [x, u, d], [J]),
+            lambda f: ca.Function(f.name(), [x, u, d], [ca.cse(f(x, u, d))]),
+            "cse",
+        )(x, u, d)
         residual = ca.mmax(ca.vertcat(*loop_residuals)) if loop_residuals else ca.SX(0.0)
 
         self.tag_names: list[str] = []

@@ -1,15 +1,17 @@
 """``cryo-gym bench-plant``: how fast the coupled plant runs, and where the time goes.
 
 The plant (CV156 through its PI loop) starts at the reference steady state and follows the
-reference load profile with constant inputs, in steps of dt simulated seconds, on one core.
-Reported: the real-time factor (simulated s per wall s, median over runs) and the median
-cost of one step split into the compiled ODE right-hand side, its Jacobian and the Python
-call overhead.
+reference load profile with constant inputs, in steps of dt simulated seconds, on one core,
+through ``PlantSimulator`` (compiled ROS2, zero-copy calls). Reported: the real-time factor
+(simulated s per wall s, median over runs) with W^-1 re-evaluated every step (the default)
+and, side by side, every ``reuse`` steps; the cost of one step; and its parts measured alone:
+the compiled ODE right-hand side (two per step), the W^-1 evaluation (Jacobian and
+inversion, one per step by default) and the Python call overhead of a plain CasADi call that
+the buffers avoid.
 """
 
 from __future__ import annotations
 
-import os
 import time
 from statistics import median
 from typing import Any
@@ -21,83 +23,106 @@ from cryo_gym.codegen import compiled, jit_enabled
 from cryo_gym.disturbance import paper_pulses_load
 
 
-def _time_calls(f: ca.Function, args: list[Any], n: int) -> float:
-    t0 = time.perf_counter()
-    for _ in range(n):
-        f(*args)
-    return (time.perf_counter() - t0) / n
+def _per_call(f: Any, n: int, repeats: int = 5) -> float:
+    out = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(n):
+            f()
+        out.append((time.perf_counter() - t0) / n)
+    return median(out)
 
 
-def bench_plant(seconds: float = 600.0, runs: int = 5, dt: float = 1.0) -> dict[str, Any]:
-    """Benchmark record (JSON keys documented in docs/plant.md)."""
+def bench_plant(
+    seconds: float = 600.0, runs: int = 5, dt: float = 1.0, reuse: int = 5
+) -> dict[str, Any]:
+    """Benchmark record; keys documented in docs/plant.md."""
     from cryo_gym.plant import ColdBoxPlant
+    from cryo_gym.simulator import PlantSimulator, _Buffered
     from cryo_gym.steady_state import solve_steady_state
 
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
     t0 = time.perf_counter()
     plant = ColdBoxPlant(cv156_mode="pi")
     t_build = time.perf_counter() - t0
     ss = solve_steady_state(plant, {"CV155": 55.0, "DeltaP156": 0.72e5}, level=60.5)
     t0 = time.perf_counter()
-    step = plant.step_function(dt)
+    sims = {1: PlantSimulator(plant, dt), reuse: PlantSimulator(plant, dt, jacobian_every=reuse)}
     t_compile = time.perf_counter() - t0
     n = max(1, int(round(seconds / dt)))
     loads = paper_pulses_load(np.arange(n) * dt)
-    rtf = []
-    finite = True
+    rtf: dict[int, list[float]] = {k: [] for k in sims}
+    final: dict[int, np.ndarray] = {}
     for _ in range(runs):
-        x = ss.x.copy()
-        p = np.concatenate([ss.u, [0.0]])
-        t0 = time.perf_counter()
-        for k in range(n):
-            p[-1] = loads[k]
-            x = step(x, p).full().ravel()
-        rtf.append(n * dt / (time.perf_counter() - t0))
-        finite &= bool(np.all(np.isfinite(x)))
-    # where the time goes
-    xs, us, ds = ca.SX.sym("x", len(plant.state_names)), ca.SX.sym("u", 3), ca.SX.sym("d")
-    rhs = compiled(ca.Function("bench_rhs", [xs, us, ds], [plant.ode(xs, us, ds)]))
-    jac = compiled(ca.Function("bench_jac", [xs, us, ds], [plant.ode_jacobian(xs, us, ds)]))
-    nop = compiled(ca.Function("bench_nop", [xs, us, ds], [xs]))
-    args = [ss.x, ss.u, ss.d]
-    reps = 300
-    t_rhs = median(_time_calls(rhs, args, reps) for _ in range(3))
-    t_jac = median(_time_calls(jac, args, reps) for _ in range(3))
-    t_nop = median(_time_calls(nop, args, reps) for _ in range(3))
-    t_step = dt / median(rtf)
+        for k, sim in sims.items():
+            sim.reset_jacobian()
+            x = ss.x.copy()
+            t0 = time.perf_counter()
+            for i in range(n):
+                x = sim.step(x, ss.u, loads[i])
+            rtf[k].append(n * dt / (time.perf_counter() - t0))
+            final[k] = x
+    level = {k: sims[1].outputs(final[k], ss.u, loads[-1]).tags["LTB131"] for k in sims}
+
+    # where the time goes: each compiled part alone, through its buffer
+    p = np.concatenate([ss.u, ss.d])
+    winv, step_w = plant.ros2_functions(dt)
+    xs, ps = ca.SX.sym("x", len(plant.state_names)), ca.SX.sym("p", p.size)
+    nu = len(plant.input_names)
+    rhs = _Buffered(compiled(ca.Function("bench_rhs", [xs, ps], [plant.ode(xs, ps[:nu], ps[nu:])])))
+    rhs(ss.x, p)
+    bw = _Buffered(winv)
+    bw(ss.x, p)
+    plain = compiled(ca.Function("bench_nop", [xs, ps], [xs]))
+    t_rhs = _per_call(rhs.trigger, 300)
+    t_winv = _per_call(bw.trigger, 100)
+    t_plain = _per_call(lambda: plain(ss.x, p), 300)
+    t_step = dt / median(rtf[1])
     return {
-        "real_time_factor": median(rtf),
-        "real_time_factor_runs": rtf,
+        "real_time_factor": median(rtf[1]),
+        "real_time_factor_runs": rtf[1],
+        f"real_time_factor_jacobian_every_{reuse}": median(rtf[reuse]),
+        "jacobian_reuse_level_difference": abs(level[1] - level[reuse]),
         "step_ms": t_step * 1e3,
         "dt_s": dt,
         "simulated_s_per_run": n * dt,
         "runs": runs,
-        "rhs_us": (t_rhs - t_nop) * 1e6,
-        "jacobian_us": (t_jac - t_nop) * 1e6,
-        "python_call_overhead_us": t_nop * 1e6,
+        "rhs_us": t_rhs * 1e6,
         "rhs_evaluations_per_step": 2,
-        "jacobian_evaluations_per_step": 1,
+        "jacobian_and_inverse_us": t_winv * 1e6,
+        "other_us": max(t_step - 2 * t_rhs - t_winv, 0.0) * 1e6,
+        "plain_python_call_us": t_plain * 1e6,
         "build_s": t_build,
         "compile_s": t_compile,
         "compiled": jit_enabled(),
-        "finite": finite,
+        "finite": bool(np.all(np.isfinite(final[1]))),
         "n_states": len(plant.state_names),
+        "reuse": reuse,
     }
 
 
 def print_bench(rec: dict[str, Any]) -> None:
     """Readable report of a bench record."""
+    r = rec["reuse"]
     print(
         f"coupled plant, dt = {rec['dt_s']:g} s, {rec['runs']} runs of "
-        f"{rec['simulated_s_per_run']:g} simulated s, one core"
+        f"{rec['simulated_s_per_run']:g} simulated s, one core (medians)"
     )
-    print(f"  real-time factor (median)   {rec['real_time_factor']:10.0f} x")
-    print(f"  one step                    {rec['step_ms']:10.3f} ms")
-    print("  where the time goes (per call):")
-    print(f"    ODE right-hand side x2    {rec['rhs_us']:10.1f} us")
-    print(f"    ODE Jacobian x1           {rec['jacobian_us']:10.1f} us")
-    print(f"    Python call overhead      {rec['python_call_overhead_us']:10.1f} us")
+    print(f"  real-time factor, W^-1 every step      {rec['real_time_factor']:10.0f} x")
     print(
-        f"  build {rec['build_s']:.1f} s, compile/load step {rec['compile_s']:.1f} s, "
+        f"  real-time factor, W^-1 every {r} steps   "
+        f"{rec[f'real_time_factor_jacobian_every_{r}']:10.0f} x"
+        f"  (level differs by {rec['jacobian_reuse_level_difference']:.2e} % at the end)"
+    )
+    print(f"  one step                               {rec['step_ms']:10.3f} ms")
+    print("  where the time goes in one step:")
+    print(f"    ODE right-hand side, 2 x {rec['rhs_us']:8.1f} us")
+    print(f"    Jacobian + W^-1,     1 x {rec['jacobian_and_inverse_us']:8.1f} us")
+    print(f"    the rest (ROS2 algebra, Python)  {rec['other_us']:8.1f} us")
+    print(
+        f"  (a plain CasADi call from Python costs {rec['plain_python_call_us']:.0f} us; "
+        "the simulator's buffers avoid it)"
+    )
+    print(
+        f"  build {rec['build_s']:.1f} s, compile/load {rec['compile_s']:.1f} s, "
         f"compiled: {rec['compiled']}"
     )

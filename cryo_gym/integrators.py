@@ -37,6 +37,24 @@ def ros2_step(
     ROS2 keeps its second order with any matrix W (it is a W-method), and the tests check
     the step against CVODES.
     """
+    winv, step_w = ros2_parts(ode, dt, n_sub, name, jacobian)
+    nx, npar = ode.size1_in(0), ode.size1_in(1)
+    x0, p = ca.SX.sym("x", nx), ca.SX.sym("p", npar)
+    return ca.Function(name, [x0, p], [step_w(x0, p, winv(x0, p))], ["x0", "p"], ["xf"])
+
+
+def ros2_parts(
+    ode: ca.Function,
+    dt: float,
+    n_sub: int = 1,
+    name: str = "ros2",
+    jacobian: ca.Function | None = None,
+) -> tuple[ca.Function, ca.Function]:
+    """The two halves of a ROS2 step, for reusing W^-1 over several steps (a W-method):
+
+    - ``{name}_winv``: (x, p) -> W^-1 = (I - gamma h J(x, p))^-1, h = dt / n_sub;
+    - ``{name}_w``: (x0, p, W_inv) -> xf, n_sub ROS2 sub-steps with that matrix.
+    """
     if dt <= 0 or n_sub < 1:
         raise ValueError(f"dt must be > 0 and n_sub >= 1, got dt={dt}, n_sub={n_sub}")
     nx, npar = ode.size1_in(0), ode.size1_in(1)
@@ -45,12 +63,15 @@ def ros2_step(
     p = ca.SX.sym("p", npar)
     J = jacobian(x0, p) if jacobian is not None else ca.jacobian(ode(x0, p), x0)
     W_inv = ca.solve(ca.SX.eye(nx) - GAMMA * h * J, ca.SX.eye(nx))
+    winv = ca.Function(f"{name}_winv", [x0, p], [W_inv], ["x", "p"], ["W_inv"])
+    Wm = ca.SX.sym("W_inv", nx, nx)
     xk = x0
     for _ in range(n_sub):
-        k1 = ca.mtimes(W_inv, ode(xk, p))
-        k2 = ca.mtimes(W_inv, ode(xk + h * k1, p) - 2.0 * k1)
+        k1 = ca.mtimes(Wm, ode(xk, p))
+        k2 = ca.mtimes(Wm, ode(xk + h * k1, p) - 2.0 * k1)
         xk = xk + h * (1.5 * k1 + 0.5 * k2)
-    return ca.Function(name, [x0, p], [xk], ["x0", "p"], ["xf"])
+    step_w = ca.Function(f"{name}_w", [x0, p, Wm], [xk], ["x0", "p", "W_inv"], ["xf"])
+    return winv, step_w
 
 
 def cvodes_step(

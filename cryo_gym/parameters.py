@@ -99,6 +99,9 @@ class PlantParams:
     K_gas_line: float = (0.0001 / 0.03 + 0.01 / 0.03) * BAR  # Pa s/kg
     pi156: PIParams = field(default_factory=PIParams)
     flow_dependent_UA: bool = False  # default: constant UA as in the reference model
+    # where rho and cp_He of an exchanger cell's storage term are evaluated: "mean" (the
+    # reference model's mean state) or "outlet" (the cell state; see components/exchanger.py)
+    storage_state: str = "mean"
 
     def with_(self, **changes: object) -> PlantParams:
         """A copy with some fields replaced (dataclasses.replace)."""

@@ -28,7 +28,7 @@ import numpy as np
 
 from cryo_gym.codegen import cached_transform, compiled
 from cryo_gym.components.stream import DomainChecks
-from cryo_gym.integrators import cvodes_step, ros2_step
+from cryo_gym.integrators import cvodes_step, ros2_parts
 from cryo_gym.parameters import BAR, DEFAULT_PARAMS, PlantParams
 from cryo_gym.subsystems import (
     S1JouleThomson,
@@ -248,19 +248,38 @@ class ColdBoxPlant:
         or "cvodes" (reference)."""
         key = (float(dt), int(n_sub), method)
         if key not in self._steps:
-            xs = ca.SX.sym("x", len(self.state_names))
-            nu = len(self.input_names)
-            p = ca.SX.sym("p", nu + len(self.disturbance_names))
-            ode = ca.Function("coldbox_ode_p", [xs, p], [self.ode(xs, p[:nu], p[nu:])])
             if method == "ros2":
-                jac = ca.Function("coldbox_jac_p", [xs, p], [self.ode_jacobian(xs, p[:nu], p[nu:])])
-                f = compiled(ros2_step(ode, dt, n_sub, f"coldbox_ros2_{n_sub}", jac), self.jit)
+                winv, step_w = self.ros2_functions(dt, n_sub)
+                x0 = ca.MX.sym("x0", len(self.state_names))
+                p = ca.MX.sym("p", len(self.input_names) + len(self.disturbance_names))
+                f = ca.Function(
+                    f"coldbox_ros2_{n_sub}", [x0, p], [step_w(x0, p, winv(x0, p))], ["x0", "p"],
+                    ["xf"],
+                )  # fmt: skip
             elif method == "cvodes":
-                f = cvodes_step(ode, dt)
+                f = cvodes_step(self._ode_p(), dt)
             else:
                 raise ValueError(f"method must be 'ros2' or 'cvodes', got {method!r}")
             self._steps[key] = f
         return self._steps[key]
+
+    def ros2_functions(self, dt: float, n_sub: int = 1) -> tuple[ca.Function, ca.Function]:
+        """Compiled ROS2 halves (x, p) -> W_inv and (x0, p, W_inv) -> xf (see
+        ``integrators.ros2_parts``), p = [u; d]."""
+        key = (float(dt), int(n_sub), "ros2_parts")
+        if key not in self._steps:
+            nx, nu = len(self.state_names), len(self.input_names)
+            xs, p = ca.SX.sym("x", nx), ca.SX.sym("p", nu + len(self.disturbance_names))
+            jac = ca.Function("coldbox_jac_p", [xs, p], [self.ode_jacobian(xs, p[:nu], p[nu:])])
+            tag = f"coldbox_ros2_{self.cv156_mode}_{n_sub}"
+            winv, step_w = ros2_parts(self._ode_p(), dt, n_sub, tag, jac)
+            self._steps[key] = (compiled(winv, self.jit), compiled(step_w, self.jit))
+        return self._steps[key]
+
+    def _ode_p(self) -> ca.Function:
+        nx, nu = len(self.state_names), len(self.input_names)
+        xs, p = ca.SX.sym("x", nx), ca.SX.sym("p", nu + len(self.disturbance_names))
+        return ca.Function("coldbox_ode_p", [xs, p], [self.ode(xs, p[:nu], p[nu:])])
 
     def state_vector(self, values: dict[str, float]) -> np.ndarray:
         """State vector in ``state_names`` order from a name -> value mapping."""

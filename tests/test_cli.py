@@ -68,5 +68,5 @@ def test_bench_plant_json(capsys) -> None:
     rec = _json(capsys, ["bench-plant", "--seconds", "20", "--runs", "1", "--json"])
     assert rec["real_time_factor"] > 0
     assert rec["finite"] is True
-    for k in ("step_ms", "rhs_us", "jacobian_us", "python_call_overhead_us"):
+    for k in ("step_ms", "rhs_us", "jacobian_and_inverse_us", "other_us"):
         assert rec[k] >= 0

@@ -202,3 +202,24 @@ def test_an_hour_with_a_level_holding_valve(plant_pi: ColdBoxPlant, ref_ss_pi) -
         u[0] = np.clip(55.0 - 5.0 * (o.tags["LTB131"] - 60.5), 0.0, 100.0)
         x = step(x, np.concatenate([u, [load]])).full().ravel()
     assert abs(o.tags["LTB131"] - 60.5) < 5.0
+
+
+def test_simulator_matches_the_plain_step_and_reuses_w(plant_pi: ColdBoxPlant, ref_ss_pi) -> None:
+    from cryo_gym.simulator import PlantSimulator
+
+    step = plant_pi.step_function(1.0)
+    sim = PlantSimulator(plant_pi, 1.0)
+    reuse = PlantSimulator(plant_pi, 1.0, jacobian_every=5)
+    u = ref_ss_pi.u.copy()
+    u[0] = 65.0
+    xa = xb = xc = ref_ss_pi.x.copy()
+    for _ in range(30):
+        xa = step(xa, np.concatenate([u, [300.0]])).full().ravel()
+        xb = sim.step(xb, u, 300.0)
+        xc = reuse.step(xc, u, 300.0)
+    np.testing.assert_allclose(xb, xa, rtol=1e-12)
+    la = sim.outputs(xa, u, 300.0).tags["LTB131"]
+    assert sim.outputs(xc, u, 300.0).tags["LTB131"] == pytest.approx(la, abs=0.02)
+    assert sim.tags_array(xa, u, 300.0)[plant_pi.tag_names.index("LTB131")] == la
+    with pytest.raises(ValueError, match="jacobian_every"):
+        PlantSimulator(plant_pi, 1.0, jacobian_every=0)

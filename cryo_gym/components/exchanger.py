@@ -59,6 +59,9 @@ def _ua_cell(p: ExchangerParams, m_hot: Any, m_cold: Any, flow_dependent: bool) 
     return ua_h * ua_c / (ua_h + ua_c)
 
 
+STORAGE_STATES = ("mean", "outlet")
+
+
 def _side(
     table: Any,
     h_states: list[Any],
@@ -67,8 +70,10 @@ def _side(
     N: int,
     checks: DomainChecks,
     label: str,
+    storage_state: str,
 ) -> tuple[list[Stream], list[dict[str, Any]]]:
-    """Outlet stream of each cell and the properties at each cell's mean state."""
+    """Outlet stream of each cell and the properties of its storage term (at the cell's
+    mean state, or at its outlet state)."""
     outs: list[Stream] = []
     means: list[dict[str, Any]] = []
     up = inlet
@@ -76,9 +81,10 @@ def _side(
         P_out = up.P - K / N * inlet.m
         props_out = table.props(P_out, h_out)
         checks.add(f"{label}[{i}] outlet", table.margin(P_out, h_out))
-        P_mean = 0.5 * (up.P + P_out)
-        h_mean = 0.5 * (up.h + h_out)
-        means.append(table.props(P_mean, h_mean))
+        if storage_state == "mean":
+            means.append(table.props(0.5 * (up.P + P_out), 0.5 * (up.h + h_out)))
+        else:
+            means.append(dict(props_out))
         out = Stream(P_out, h_out, props_out["T"], inlet.m)
         means[-1]["T_bar"] = 0.5 * (up.T + out.T)
         means[-1]["h_in"] = up.h
@@ -97,17 +103,27 @@ def counterflow_exchanger(
     cold_table: Any,
     checks: DomainChecks,
     flow_dependent_UA: bool = False,
+    storage_state: str = "mean",
 ) -> ExchangerResult:
     """Evaluate exchanger ``p`` at cell states ``h_hot``, ``h_cold`` (N each, J/kg).
 
     ``hot_in``/``cold_in`` are the inlet streams (P Pa, h J/kg, T K, m kg/s >= 0);
     ``hot_table``/``cold_table`` the property tables of each side (HP/LP).
+    ``storage_state``: where rho and cp_He of the storage term are taken, "mean" (the
+    reference) or "outlet" (the cell's own state: one property evaluation per cell instead
+    of two; steady states are identical, since the storage term is then zero).
     """
     N = p.N
     if len(h_hot) != N or len(h_cold) != N:
         raise ValueError(f"{p.name}: expected {N} cell states per side")
-    hot, hot_mean = _side(hot_table, h_hot, hot_in, p.K_hot, N, checks, f"{p.name} hot")
-    cold, cold_mean = _side(cold_table, h_cold, cold_in, p.K_cold, N, checks, f"{p.name} cold")
+    if storage_state not in STORAGE_STATES:
+        raise ValueError(f"storage_state must be one of {STORAGE_STATES}, got {storage_state!r}")
+    hot, hot_mean = _side(
+        hot_table, h_hot, hot_in, p.K_hot, N, checks, f"{p.name} hot", storage_state
+    )
+    cold, cold_mean = _side(
+        cold_table, h_cold, cold_in, p.K_cold, N, checks, f"{p.name} cold", storage_state
+    )
     ua = _ua_cell(p, hot_in.m, cold_in.m, flow_dependent_UA)
     Q_hot = [ua * (cold_mean[N - 1 - i]["T_bar"] - hot_mean[i]["T_bar"]) for i in range(N)]
     Q_cold = [-Q_hot[N - 1 - j] for j in range(N)]

@@ -86,6 +86,7 @@ class S1JouleThomson(Subsystem):
             LP,
             checks,
             p.flow_dependent_UA,
+            p.storage_state,
         )
         Q_heat = d["NCR22_w"] + u["NCR22_a"]
         b = bath(p.V_bath, P_b, M_b, m_jt, h_jt, m_gas, Q_heat)

@@ -71,6 +71,7 @@ class S2Nef2Mixer(Subsystem):
             LP,
             checks,
             p.flow_dependent_UA,
+            p.storage_state,
         )
         xdot = {f"h_NEF2_hot_{i}": ex.hdot_hot[i] for i in range(3)}
         xdot |= {f"h_NEF2_cold_{i}": ex.hdot_cold[i] for i in range(3)}

@@ -63,6 +63,7 @@ class S3Nef34(Subsystem):
             LP,
             checks,
             p.flow_dependent_UA,
+            p.storage_state,
         )
         xdot = {f"h_NEF34_hot_{i}": ex.hdot_hot[i] for i in range(3)}
         xdot |= {f"h_NEF34_cold_{i}": ex.hdot_cold[i] for i in range(3)}

@@ -1,0 +1,95 @@
+"""Fast numeric stepping of the coupled plant.
+
+``PlantSimulator`` calls the compiled ROS2 halves and the output function through CasADi
+evaluation buffers (zero-copy, about 0.3 us per call instead of about 80 us for a normal
+Python call), and can reuse the ROS2 matrix W^-1 for ``jacobian_every`` steps. ROS2 keeps
+its second order with any W (a W-method); reusing W only trades stability margin for
+speed, and the default (``jacobian_every=1``) re-evaluates it at every step.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from cryo_gym.plant import ColdBoxPlant, PlantOutputs, _min_margin
+
+
+class _Buffered:
+    """A CasADi Function with preallocated, column-major numpy in/out arrays."""
+
+    def __init__(self, f: Any) -> None:
+        self.f = f
+        self.buf, self.trigger = f.buffer()
+        self.args = [np.zeros(f.nnz_in(i)) for i in range(f.n_in())]
+        self.res = [np.zeros(f.nnz_out(i)) for i in range(f.n_out())]
+        for i, a in enumerate(self.args):
+            self.buf.set_arg(i, memoryview(a))
+        for i, r in enumerate(self.res):
+            self.buf.set_res(i, memoryview(r))
+
+    def __call__(self, *args: Any) -> list[np.ndarray]:
+        for a, v in zip(self.args, args):
+            a[:] = v
+        self.trigger()
+        return self.res
+
+
+class PlantSimulator:
+    """Steps ``plant`` by ``dt`` seconds (``n_sub`` ROS2 sub-steps) with inputs held.
+
+    ``jacobian_every``: re-evaluate W^-1 every so many steps (1: every step). Raises
+    ValueError for a non-positive dt, n_sub or jacobian_every.
+    """
+
+    def __init__(
+        self, plant: ColdBoxPlant, dt: float = 1.0, n_sub: int = 1, jacobian_every: int = 1
+    ) -> None:
+        if jacobian_every < 1:
+            raise ValueError(f"jacobian_every must be >= 1, got {jacobian_every}")
+        self.plant = plant
+        self.dt = float(dt)
+        self.jacobian_every = int(jacobian_every)
+        winv, step_w = plant.ros2_functions(dt, n_sub)
+        self._winv = _Buffered(winv)
+        self._step = _Buffered(step_w)
+        self._out = _Buffered(plant.fast_outputs)
+        self._nu = len(plant.input_names)
+        self._p = np.zeros(self._nu + len(plant.disturbance_names))
+        self._steps_since_jacobian = self.jacobian_every  # evaluate at the first step
+
+    def reset_jacobian(self) -> None:
+        """Force W^-1 to be re-evaluated at the next step (after a jump in state)."""
+        self._steps_since_jacobian = self.jacobian_every
+
+    def step(self, x: Any, u: Any, d: Any) -> np.ndarray:
+        """State after dt [s] from x with inputs u and disturbance d held (a new array)."""
+        self._p[: self._nu] = u
+        self._p[self._nu :] = d
+        if self._steps_since_jacobian >= self.jacobian_every:
+            W = self._winv(x, self._p)[0]
+            self._step.args[2][:] = W
+            self._steps_since_jacobian = 0
+        self._steps_since_jacobian += 1
+        self._step.args[0][:] = x
+        self._step.args[1][:] = self._p
+        self._step.trigger()
+        return self._step.res[0].copy()
+
+    def outputs(self, x: Any, u: Any, d: Any) -> PlantOutputs:
+        """Same as ``ColdBoxPlant.outputs``, through the buffer."""
+        tags, _y, v, xdot, margins, resid, energy = self._out(x, u, np.atleast_1d(d))
+        p = self.plant
+        return PlantOutputs(
+            tags=dict(zip(p.tag_names, tags.tolist())),
+            v=dict(zip((str(s) for s in p.signals), v.tolist())),
+            xdot=xdot.copy(),
+            margin=_min_margin(margins),
+            coupling_residual=float(resid[0]),
+            energy=dict(zip(p.energy_names, energy.tolist())),
+        )
+
+    def tags_array(self, x: Any, u: Any, d: Any) -> np.ndarray:
+        """Tag values only, in ``plant.tag_names`` order (no dict building)."""
+        return self._out(x, u, np.atleast_1d(d))[0].copy()

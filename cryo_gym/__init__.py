@@ -7,3 +7,15 @@ valve openings and the bath level are in %.
 """
 
 __version__ = "0.1.0"
+
+from gymnasium.envs.registration import register as _register
+
+from cryo_gym.scenarios import get_scenario, list_scenarios, register_scenario
+
+_register(
+    id="CryoColdBox-v0",
+    entry_point="cryo_gym.envs.cold_box:CryoColdBoxEnv",
+    kwargs={"scenario": "paper-pulses", "dt": 2.0},
+)
+
+__all__ = ["get_scenario", "list_scenarios", "register_scenario", "__version__"]

@@ -65,13 +65,13 @@ def bench_plant(
 
     # where the time goes: each compiled part alone, through its buffer
     p = np.concatenate([ss.u, ss.d])
-    winv, step_w = plant.ros2_functions(dt)
+    winv, _ = plant.ros2_functions()
     xs, ps = ca.SX.sym("x", len(plant.state_names)), ca.SX.sym("p", p.size)
     nu = len(plant.input_names)
     rhs = _Buffered(compiled(ca.Function("bench_rhs", [xs, ps], [plant.ode(xs, ps[:nu], ps[nu:])])))
     rhs(ss.x, p)
     bw = _Buffered(winv)
-    bw(ss.x, p)
+    bw(ss.x, p, dt)
     plain = compiled(ca.Function("bench_nop", [xs, ps], [xs]))
     t_rhs = _per_call(rhs.trigger, 300)
     t_winv = _per_call(bw.trigger, 100)

@@ -114,7 +114,6 @@ def steady_state_command(args: argparse.Namespace) -> dict[str, Any]:
 def steady_state_record(ss: Any) -> dict[str, Any]:
     """Flat SI dictionary of a SteadyState with the documented keys (and extras)."""
     t = dict(ss.outputs.tags)
-    t["PTb218"] = t["P_bath"]
     t["m_total"] = t["Feb150"]
     t["DeltaP156"] = t["DeltaP156_measured"]
     t["NCR22_w"] = float(ss.d[0])

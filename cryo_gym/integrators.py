@@ -37,40 +37,43 @@ def ros2_step(
     ROS2 keeps its second order with any matrix W (it is a W-method), and the tests check
     the step against CVODES.
     """
-    winv, step_w = ros2_parts(ode, dt, n_sub, name, jacobian)
+    if dt <= 0:
+        raise ValueError(f"dt must be > 0, got dt={dt}")
+    winv, step_w = ros2_parts(ode, n_sub, name, jacobian)
     nx, npar = ode.size1_in(0), ode.size1_in(1)
     x0, p = ca.SX.sym("x", nx), ca.SX.sym("p", npar)
-    return ca.Function(name, [x0, p], [step_w(x0, p, winv(x0, p))], ["x0", "p"], ["xf"])
+    h = dt / n_sub
+    return ca.Function(name, [x0, p], [step_w(x0, p, winv(x0, p, h), h)], ["x0", "p"], ["xf"])
 
 
 def ros2_parts(
     ode: ca.Function,
-    dt: float,
     n_sub: int = 1,
     name: str = "ros2",
     jacobian: ca.Function | None = None,
 ) -> tuple[ca.Function, ca.Function]:
-    """The two halves of a ROS2 step, for reusing W^-1 over several steps (a W-method):
+    """The two halves of a ROS2 step, with the sub-step h [s] an input, so that one build
+    serves every step size and W^-1 can be reused over several steps (a W-method):
 
-    - ``{name}_winv``: (x, p) -> W^-1 = (I - gamma h J(x, p))^-1, h = dt / n_sub;
-    - ``{name}_w``: (x0, p, W_inv) -> xf, n_sub ROS2 sub-steps with that matrix.
+    - ``{name}_winv``: (x, p, h) -> W^-1 = (I - gamma h J(x, p))^-1;
+    - ``{name}_w``: (x0, p, W_inv, h) -> xf after n_sub ROS2 sub-steps of h with that W.
     """
-    if dt <= 0 or n_sub < 1:
-        raise ValueError(f"dt must be > 0 and n_sub >= 1, got dt={dt}, n_sub={n_sub}")
+    if n_sub < 1:
+        raise ValueError(f"n_sub must be >= 1, got {n_sub}")
     nx, npar = ode.size1_in(0), ode.size1_in(1)
-    h = dt / n_sub
+    h = ca.SX.sym("h")
     x0 = ca.SX.sym("x", nx)
     p = ca.SX.sym("p", npar)
     J = jacobian(x0, p) if jacobian is not None else ca.jacobian(ode(x0, p), x0)
     W_inv = ca.solve(ca.SX.eye(nx) - GAMMA * h * J, ca.SX.eye(nx))
-    winv = ca.Function(f"{name}_winv", [x0, p], [W_inv], ["x", "p"], ["W_inv"])
+    winv = ca.Function(f"{name}_winv", [x0, p, h], [W_inv], ["x", "p", "h"], ["W_inv"])
     Wm = ca.SX.sym("W_inv", nx, nx)
     xk = x0
     for _ in range(n_sub):
         k1 = ca.mtimes(Wm, ode(xk, p))
         k2 = ca.mtimes(Wm, ode(xk + h * k1, p) - 2.0 * k1)
         xk = xk + h * (1.5 * k1 + 0.5 * k2)
-    step_w = ca.Function(f"{name}_w", [x0, p, Wm], [xk], ["x0", "p", "W_inv"], ["xf"])
+    step_w = ca.Function(f"{name}_w", [x0, p, Wm, h], [xk], ["x0", "p", "W_inv", "h"], ["xf"])
     return winv, step_w
 
 

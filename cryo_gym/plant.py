@@ -200,6 +200,9 @@ class ColdBoxPlant:
             "coldbox_ode_jac", [x, u, d], [J], ["x", "u", "d"], ["dxdot_dx"]
         )
         closed = close(ca.vertcat(ca.vertcat(*tag_exprs), y, margins, energy))
+        self.y_function = ca.Function(
+            "coldbox_y", [x, u, d], [close(y)], ["x", "u", "d"], ["y"]
+        )  # the regulated outputs alone (LTB131, TTb108, M_out, TTb130), for cost grids
         self.output_function = ca.Function(
             "coldbox_outputs",
             [x, u, d],
@@ -221,6 +224,11 @@ class ColdBoxPlant:
     def fast_outputs(self) -> ca.Function:
         """``output_function``, compiled when JIT is available."""
         return compiled(self.output_function, self.jit)
+
+    @cached_property
+    def fast_y(self) -> ca.Function:
+        """``y_function``, compiled when JIT is available."""
+        return compiled(self.y_function, self.jit)
 
     def outputs(self, x: Any, u: Any, d: Any) -> PlantOutputs:
         """All tags, coupling signals and diagnostics at state x, inputs u, disturbance d."""
@@ -249,13 +257,12 @@ class ColdBoxPlant:
         key = (float(dt), int(n_sub), method)
         if key not in self._steps:
             if method == "ros2":
-                winv, step_w = self.ros2_functions(dt, n_sub)
+                winv, step_w = self.ros2_functions(n_sub)
                 x0 = ca.MX.sym("x0", len(self.state_names))
                 p = ca.MX.sym("p", len(self.input_names) + len(self.disturbance_names))
-                f = ca.Function(
-                    f"coldbox_ros2_{n_sub}", [x0, p], [step_w(x0, p, winv(x0, p))], ["x0", "p"],
-                    ["xf"],
-                )  # fmt: skip
+                h = dt / n_sub
+                xf = step_w(x0, p, winv(x0, p, h), h)
+                f = ca.Function(f"coldbox_ros2_{n_sub}", [x0, p], [xf], ["x0", "p"], ["xf"])
             elif method == "cvodes":
                 f = cvodes_step(self._ode_p(), dt)
             else:
@@ -263,16 +270,16 @@ class ColdBoxPlant:
             self._steps[key] = f
         return self._steps[key]
 
-    def ros2_functions(self, dt: float, n_sub: int = 1) -> tuple[ca.Function, ca.Function]:
-        """Compiled ROS2 halves (x, p) -> W_inv and (x0, p, W_inv) -> xf (see
-        ``integrators.ros2_parts``), p = [u; d]."""
-        key = (float(dt), int(n_sub), "ros2_parts")
+    def ros2_functions(self, n_sub: int = 1) -> tuple[ca.Function, ca.Function]:
+        """Compiled ROS2 halves (x, p, h) -> W_inv and (x0, p, W_inv, h) -> xf (see
+        ``integrators.ros2_parts``), p = [u; d], h the sub-step [s]."""
+        key = (0.0, int(n_sub), "ros2_parts")
         if key not in self._steps:
             nx, nu = len(self.state_names), len(self.input_names)
             xs, p = ca.SX.sym("x", nx), ca.SX.sym("p", nu + len(self.disturbance_names))
             jac = ca.Function("coldbox_jac_p", [xs, p], [self.ode_jacobian(xs, p[:nu], p[nu:])])
             tag = f"coldbox_ros2_{self.cv156_mode}_{n_sub}"
-            winv, step_w = ros2_parts(self._ode_p(), dt, n_sub, tag, jac)
+            winv, step_w = ros2_parts(self._ode_p(), n_sub, tag, jac)
             self._steps[key] = (compiled(winv, self.jit), compiled(step_w, self.jit))
         return self._steps[key]
 

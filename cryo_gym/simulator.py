@@ -1,10 +1,12 @@
 """Fast numeric stepping of the coupled plant.
 
-``PlantSimulator`` calls the compiled ROS2 halves and the output function through CasADi
+``PlantSimulator`` calls the compiled ROS2 halves and the output functions through CasADi
 evaluation buffers (zero-copy, about 0.3 us per call instead of about 80 us for a normal
-Python call), and can reuse the ROS2 matrix W^-1 for ``jacobian_every`` steps. ROS2 keeps
-its second order with any W (a W-method); reusing W only trades stability margin for
-speed, and the default (``jacobian_every=1``) re-evaluates it at every step.
+Python call). The step size is an input of the compiled functions, so any dt runs without
+a new build. W^-1 = (I - gamma h J)^-1 can be reused for ``jacobian_every`` steps of the
+same size: ROS2 keeps its second order with any W (a W-method); reuse only trades
+stability margin for speed, and the default (``jacobian_every=1``) re-evaluates it at every
+step.
 """
 
 from __future__ import annotations
@@ -37,43 +39,47 @@ class _Buffered:
 
 
 class PlantSimulator:
-    """Steps ``plant`` by ``dt`` seconds (``n_sub`` ROS2 sub-steps) with inputs held.
+    """Steps ``plant`` with inputs held over each step; default step ``dt`` [s].
 
-    ``jacobian_every``: re-evaluate W^-1 every so many steps (1: every step). Raises
-    ValueError for a non-positive dt, n_sub or jacobian_every.
+    ``jacobian_every``: re-evaluate W^-1 every so many steps of the same size (1: every
+    step). Raises ValueError for a non-positive dt or jacobian_every.
     """
 
-    def __init__(
-        self, plant: ColdBoxPlant, dt: float = 1.0, n_sub: int = 1, jacobian_every: int = 1
-    ) -> None:
+    def __init__(self, plant: ColdBoxPlant, dt: float = 1.0, jacobian_every: int = 1) -> None:
         if jacobian_every < 1:
             raise ValueError(f"jacobian_every must be >= 1, got {jacobian_every}")
+        if not dt > 0:
+            raise ValueError(f"dt must be > 0 s, got {dt}")
         self.plant = plant
         self.dt = float(dt)
         self.jacobian_every = int(jacobian_every)
-        winv, step_w = plant.ros2_functions(dt, n_sub)
+        winv, step_w = plant.ros2_functions()
         self._winv = _Buffered(winv)
         self._step = _Buffered(step_w)
         self._out = _Buffered(plant.fast_outputs)
+        self._y = _Buffered(plant.fast_y)
         self._nu = len(plant.input_names)
         self._p = np.zeros(self._nu + len(plant.disturbance_names))
-        self._steps_since_jacobian = self.jacobian_every  # evaluate at the first step
+        self._w_age = self.jacobian_every  # evaluate W at the first step
+        self._w_h = float("nan")
 
     def reset_jacobian(self) -> None:
         """Force W^-1 to be re-evaluated at the next step (after a jump in state)."""
-        self._steps_since_jacobian = self.jacobian_every
+        self._w_age = self.jacobian_every
 
-    def step(self, x: Any, u: Any, d: Any) -> np.ndarray:
-        """State after dt [s] from x with inputs u and disturbance d held (a new array)."""
+    def step(self, x: Any, u: Any, d: Any, dt: float | None = None) -> np.ndarray:
+        """State after dt [s] (default ``self.dt``) from x with inputs u and disturbance d
+        held (a new array)."""
+        h = self.dt if dt is None else float(dt)
         self._p[: self._nu] = u
         self._p[self._nu :] = d
-        if self._steps_since_jacobian >= self.jacobian_every:
-            W = self._winv(x, self._p)[0]
-            self._step.args[2][:] = W
-            self._steps_since_jacobian = 0
-        self._steps_since_jacobian += 1
+        if self._w_age >= self.jacobian_every or h != self._w_h:
+            self._step.args[2][:] = self._winv(x, self._p, h)[0]
+            self._w_age, self._w_h = 0, h
+        self._w_age += 1
         self._step.args[0][:] = x
         self._step.args[1][:] = self._p
+        self._step.args[3][:] = h
         self._step.trigger()
         return self._step.res[0].copy()
 
@@ -93,3 +99,7 @@ class PlantSimulator:
     def tags_array(self, x: Any, u: Any, d: Any) -> np.ndarray:
         """Tag values only, in ``plant.tag_names`` order (no dict building)."""
         return self._out(x, u, np.atleast_1d(d))[0].copy()
+
+    def y(self, x: Any, u: Any, d: Any) -> np.ndarray:
+        """Regulated outputs in ``plant.y_names`` order (LTB131, TTb108, M_out, TTb130)."""
+        return self._y(x, u, np.atleast_1d(d))[0].copy()

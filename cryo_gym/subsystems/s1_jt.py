@@ -101,6 +101,7 @@ class S1JouleThomson(Subsystem):
             "TTb108": props_jt["T"],
             "TTb230": ex.cold_out.T,
             "P_bath": P_b,
+            "PTb218": P_b,  # estimate: the bath pressure (see docs/plant.md)
             "T_bath": sat["T"],
             "M_bath": M_b,
             "level_geometric": b.level_geometric,

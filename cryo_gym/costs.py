@@ -1,0 +1,67 @@
+"""The paper's stage costs J_s and the closed-loop index J_c_cl (paper, section 5).
+
+    J_1 = 1e3 (LTB131 - r_LTB131)^2 + 1e3 (TTb108 - r_TTb108)^2   (LTB131 in %, T in K)
+    J_2 = 0
+    J_3 = 1e10 max(M_out - 0.07, 0)^2                               (M_out in kg/s)
+    J_4 = 1e3 (TTb130 - r_TTb130)^2
+    (R = 0: inputs are not penalised)
+
+    J_c_cl = (1 / N_sim) sum_{i=1}^{N_sim} sum_s J_s(i)
+
+cryo-gym evaluates J_c_cl on a fixed grid of simulated time (every ``COST_GRID_DT`` = 1 s
+from t = 1 s to the end of the episode) whatever the control period, so that controllers
+with different periods are compared at the same instants. Functions take floats or CasADi
+expressions.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+Q1 = (1e3, 1e3)  # on (LTB131 %, TTb108 K)
+Q3 = 1e10  # on max(M_out - M_OUT_MAX, 0) in kg/s
+Q4 = 1e3  # on TTb130 K
+M_OUT_MAX = 0.07  # kg/s
+COST_GRID_DT = 1.0  # s
+SUBSYSTEMS = ("S1", "S2", "S3", "S4")
+
+
+def J_S1(LTB131: Any, TTb108: Any, r_LTB131: Any, r_TTb108: Any) -> Any:
+    """Stage cost of S1 [-]: level in %, temperature in K."""
+    return Q1[0] * (LTB131 - r_LTB131) ** 2 + Q1[1] * (TTb108 - r_TTb108) ** 2
+
+
+def J_S3(M_out: Any) -> Any:
+    """Stage cost of S3 [-]: the M_out constraint violation, M_out in kg/s."""
+    return Q3 * ca.fmax(M_out - M_OUT_MAX, 0.0) ** 2
+
+
+def J_S4(TTb130: Any, r_TTb130: Any) -> Any:
+    """Stage cost of S4 [-]: turbine outlet temperature in K."""
+    return Q4 * (TTb130 - r_TTb130) ** 2
+
+
+def stage_costs(y: Mapping[str, float], r: Mapping[str, float]) -> dict[str, float]:
+    """J_s for S1..S4 from the outputs ``y`` (LTB131, TTb108, M_out, TTb130) and the desired
+    set-points ``r`` (LTB131, TTb108, TTb130)."""
+    return {
+        "S1": float(J_S1(y["LTB131"], y["TTb108"], r["LTB131"], r["TTb108"])),
+        "S2": 0.0,
+        "S3": float(J_S3(y["M_out"])),
+        "S4": float(J_S4(y["TTb130"], r["TTb130"])),
+    }
+
+
+def J_c_cl(grid_costs: np.ndarray) -> dict[str, float]:
+    """J_c_cl from the (N_sim, 4) array of J_s on the cost grid: per subsystem and total."""
+    grid_costs = np.asarray(grid_costs, dtype=float).reshape(-1, len(SUBSYSTEMS))
+    if grid_costs.shape[0] == 0:
+        raise ValueError("J_c_cl needs at least one cost-grid instant")
+    per = grid_costs.mean(axis=0)
+    out = dict(zip(SUBSYSTEMS, per.tolist()))
+    out["total"] = float(per.sum())
+    return out

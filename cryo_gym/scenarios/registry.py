@@ -1,0 +1,60 @@
+"""Scenario registry: built-in scenarios, users' own, and scenario files by path."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+
+from cryo_gym.scenarios.base import Scenario, ScenarioError
+
+_REGISTRY: dict[str, Scenario] = {}
+
+
+def register_scenario(
+    name: str, scenario: Scenario | Callable[[], Scenario] | None = None, *,
+    overwrite: bool = False, **definition: object,
+) -> Scenario:  # fmt: skip
+    """Register a scenario under ``name``.
+
+    Either pass a ``Scenario`` (or a zero-argument factory returning one), or the fields of
+    a definition as keywords: ``register_scenario("mine", duration=600, load=[[0, 407.39],
+    [100, 300]])``. Raises ScenarioError for a taken name (unless overwrite) or a bad
+    definition.
+    """
+    if name in _REGISTRY and not overwrite:
+        raise ScenarioError(f"scenario {name!r} is already registered (overwrite=True replaces)")
+    if scenario is None:
+        scenario = Scenario(name=name, **definition)  # type: ignore[arg-type]
+    elif callable(scenario) and not isinstance(scenario, Scenario):
+        scenario = scenario()
+    if not isinstance(scenario, Scenario):
+        raise ScenarioError(f"register_scenario({name!r}): expected a Scenario")
+    if scenario.name != name:
+        scenario = Scenario(
+            name=name, duration=scenario.duration, load=scenario.load,
+            setpoints=scenario.setpoints, prbs=scenario.prbs, description=scenario.description,
+        )  # fmt: skip
+    _REGISTRY[name] = scenario
+    return scenario
+
+
+def list_scenarios() -> list[str]:
+    """Names of the registered scenarios, sorted."""
+    return sorted(_REGISTRY)
+
+
+def get_scenario(name_or_path: str | Path | Scenario) -> Scenario:
+    """A registered scenario by name, a scenario file (.yaml/.yml/.toml) by path, or a
+    Scenario passed through."""
+    if isinstance(name_or_path, Scenario):
+        return name_or_path
+    key = str(name_or_path)
+    if key in _REGISTRY:
+        return _REGISTRY[key]
+    if key.endswith((".yaml", ".yml", ".toml")) or Path(key).is_file():
+        from cryo_gym.scenarios.files import load_scenario_file
+
+        return load_scenario_file(key)
+    raise ScenarioError(
+        f"unknown scenario {key!r}: registered are {list_scenarios()}, or give a .yaml/.toml path"
+    )

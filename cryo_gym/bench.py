@@ -126,3 +126,62 @@ def print_bench(rec: dict[str, Any]) -> None:
         f"  build {rec['build_s']:.1f} s, compile/load {rec['compile_s']:.1f} s, "
         f"compiled: {rec['compiled']}"
     )
+
+
+def bench_env(steps: int = 300, runs: int = 5, n_envs: int = 4, dt: float = 2.0) -> dict[str, Any]:
+    """Env steps per second (single env and ``gymnasium.make_vec`` sync), medians of runs.
+
+    The action is the one that holds the starting steady state (the cost of the plant, not
+    of a controller, is measured); episodes that end are reset and not timed.
+    """
+    import gymnasium as gym
+
+    import cryo_gym  # noqa: F401
+
+    env = gym.make("CryoColdBox-v0", scenario="paper-pulses", dt=dt)
+    _obs, info = env.reset(seed=0)
+    a = info["initial_action"]
+    single = []
+    for _ in range(runs):
+        env.reset(seed=0)
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            _o, _r, term, trunc, _i = env.step(a)
+            if term or trunc:
+                env.reset(seed=0)
+        single.append(steps / (time.perf_counter() - t0))
+    env.close()
+    venv = gym.make_vec(
+        "CryoColdBox-v0", num_envs=n_envs, vectorization_mode="sync",
+        scenario="paper-pulses", dt=dt,
+    )  # fmt: skip
+    venv.reset(seed=0)
+    actions = np.tile(a, (n_envs, 1))
+    vec = []
+    for _ in range(runs):
+        venv.reset(seed=0)
+        t0 = time.perf_counter()
+        for _ in range(max(1, steps // n_envs)):
+            venv.step(actions)
+        vec.append(max(1, steps // n_envs) * n_envs / (time.perf_counter() - t0))
+    venv.close()
+    sps = median(single)
+    return {
+        "steps_per_s": sps,
+        "vector_steps_per_s": median(vec),
+        "real_time_factor": sps * dt,
+        "n_envs": n_envs,
+        "dt": dt,
+        "steps": steps,
+        "runs": runs,
+        "steps_per_s_runs": single,
+    }
+
+
+def print_bench_env(rec: dict[str, Any]) -> None:
+    """Readable report of a bench-env record."""
+    print(f"CryoColdBox-v0, dt = {rec['dt']:g} s, {rec['runs']} runs of {rec['steps']} steps "
+          "(medians, one core)")  # fmt: skip
+    print(f"  single env        {rec['steps_per_s']:10.0f} steps/s")
+    print(f"  make_vec sync x{rec['n_envs']:<2d} {rec['vector_steps_per_s']:10.0f} env steps/s")
+    print(f"  real-time factor  {rec['real_time_factor']:10.0f} x")

@@ -68,6 +68,29 @@ def _parser() -> argparse.ArgumentParser:
     )
     ss.add_argument("--json", action="store_true", help="print one flat JSON object (SI)")
 
+    rn = sub.add_parser(
+        "run",
+        help="run a controller on a scenario and score it with J_c_cl",
+        description="Closed-loop episode of a controller on a scenario (a registered name or "
+        "a .yaml/.toml file). Prints J_c_cl per subsystem and in total; --json prints one "
+        "JSON object instead (docs/evaluation.md). A progress bar goes to stderr.",
+    )
+    rn.add_argument("--controller", default="pi", help="controller name (default pi)")
+    rn.add_argument("--scenario", default="paper-pulses", help="scenario name or file path")
+    rn.add_argument("--dt", type=float, default=2.0, help="control period, s (0, 600]")
+    rn.add_argument("--seed", type=int, default=0, help="episode seed (default 0)")
+    rn.add_argument("--episode-length", type=float, help="s (default: the scenario's)")
+    rn.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    rn.add_argument("--plot", metavar="PNG", help="write the trajectory figure to this file")
+    rn.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+    be = sub.add_parser("bench-env", help="environment steps per second")
+    be.add_argument("--steps", type=int, default=300, help="steps per run [10, 1e5]")
+    be.add_argument("--runs", type=int, default=5, help="runs, the median is reported [1, 50]")
+    be.add_argument("--n-envs", type=int, default=4, help="vectorised envs [1, 64]")
+    be.add_argument("--dt", type=float, default=2.0, help="control period, s (0, 600]")
+    be.add_argument("--json", action="store_true", help="print one JSON object")
+
     bp = sub.add_parser("bench-plant", help="real-time factor of the coupled plant")
     bp.add_argument("--seconds", type=float, default=600.0, help="simulated s per run [10, 1e5]")
     bp.add_argument("--runs", type=int, default=5, help="runs, the median is reported [1, 50]")
@@ -183,6 +206,68 @@ def bench_plant_command(args: argparse.Namespace) -> dict[str, Any]:
     return bench_plant(seconds=args.seconds, runs=args.runs, dt=args.dt)
 
 
+def run_command(args: argparse.Namespace) -> dict[str, Any]:
+    """Run ``cryo-gym run``; returns the JSON record."""
+    from controllers import make_controller
+    from cryo_gym.scenarios import ScenarioError, get_scenario
+    from evaluation import plot_episode, run_episode
+
+    if not 0 < args.dt <= 600:
+        raise OptionError(f"--dt must be in (0, 600] s, got {args.dt:g}")
+    try:
+        get_scenario(args.scenario)
+    except ScenarioError as err:
+        raise OptionError(f"--scenario: {err}") from err
+    try:
+        controller = make_controller(args.controller, period=args.dt)
+    except ValueError as err:
+        raise OptionError(f"--controller: {err}") from err
+    kwargs = {}
+    if args.episode_length is not None:
+        kwargs["episode_length"] = args.episode_length
+    try:
+        result = run_episode(
+            controller, args.scenario, dt=args.dt, seed=args.seed,
+            progress=not args.no_progress, **kwargs,
+        )  # fmt: skip
+    except ValueError as err:
+        raise OptionError(str(err)) from err
+    rec = result.summary()
+    if args.plot:
+        rec["plot"] = str(plot_episode(result, args.plot))
+    return rec
+
+
+def _print_run(rec: dict[str, Any]) -> None:
+    print(f"{rec['controller']} on {rec['scenario']}, dt = {rec['dt']:g} s, seed {rec['seed']}")
+    print(f"  J_c_cl = {rec['J_c_cl']:.6g}")
+    for k, v in rec["J_s"].items():
+        print(f"    J_{k} = {v:.6g}")
+    e = rec["max_abs_error"]
+    print(f"  max |error|: LTB131 {e['LTB131']:.3f} %, TTb108 {e['TTb108']:.3f} K, "
+          f"TTb130 {e['TTb130']:.3f} K")  # fmt: skip
+    print(f"  M_out max {rec['M_out_max'] * 1e3:.2f} g/s, above 70 g/s for "
+          f"{rec['violation_time_s']:g} s")  # fmt: skip
+    ct = rec["compute_time_s"]
+    print(f"  control update: median {ct['median'] * 1e3:.3f} ms, max {ct['max'] * 1e3:.3f} ms; "
+          f"{rec['env_steps_per_s']:.0f} env steps/s")  # fmt: skip
+    print(f"  terminated: {rec['terminated']} ({rec['termination_reason']})")
+    if "plot" in rec:
+        print(f"  figure: {rec['plot']}")
+
+
+def bench_env_command(args: argparse.Namespace) -> dict[str, Any]:
+    """Run ``cryo-gym bench-env``; returns the JSON record."""
+    from cryo_gym.bench import bench_env
+
+    _in_range("--steps", args.steps, 10, 100000, "")
+    _in_range("--runs", args.runs, 1, 50, "")
+    _in_range("--n-envs", args.n_envs, 1, 64, "")
+    if not 0 < args.dt <= 600:
+        raise OptionError(f"--dt must be in (0, 600] s, got {args.dt:g}")
+    return bench_env(steps=args.steps, runs=args.runs, n_envs=args.n_envs, dt=args.dt)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``cryo-gym`` console script."""
     args = _parser().parse_args(argv)
@@ -193,6 +278,20 @@ def main(argv: Sequence[str] | None = None) -> int:
                 print(json.dumps(rec))
             else:
                 _print_table(rec)
+        elif args.command == "run":
+            rec = run_command(args)
+            if args.json:
+                print(json.dumps(rec))
+            else:
+                _print_run(rec)
+        elif args.command == "bench-env":
+            rec = bench_env_command(args)
+            if args.json:
+                print(json.dumps(rec))
+            else:
+                from cryo_gym.bench import print_bench_env
+
+                print_bench_env(rec)
         elif args.command == "bench-plant":
             rec = bench_plant_command(args)
             if args.json:

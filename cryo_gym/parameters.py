@@ -53,7 +53,9 @@ class TurbineParams:
 
 @dataclass(frozen=True)
 class PIParams:
-    """CV156 PI loop tracking DeltaP156 (continuous time, inside the plant ODE).
+    """CV156 PI loop tracking DeltaP156 (continuous time, inside the plant ODE). The gains
+    are **estimates** (the reference does not give them): tuned for a ~5 s closed loop on the
+    ~3 s buffer-pressure mode.
 
     Kp [%/bar] proportional gain on (DeltaP_measured - DeltaP_setpoint); Ti [s] integral time;
     T_aw [s] anti-windup back-calculation time; opening limits [%].

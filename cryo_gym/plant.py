@@ -51,6 +51,18 @@ NEWTON_START: dict[str, float] = {
 }  # fmt: skip
 SIGNAL_SCALE = {"P": BAR, "M": 0.01, "T": 1.0}
 
+# Property margins down to -DOMAIN_TOLERANCE count as inside the tables. On the LP side this
+# is about 40 J/kg below the saturated-vapour line (vapour fraction > 0.998), where the
+# tables continue linearly: such slightly wet returns do occur at the NEF1 cold inlet when
+# the JT flow is small (CV155 below ~45 %), and are physical.
+DOMAIN_TOLERANCE = 1e-4
+
+
+def in_domain(margin: float) -> bool:
+    """Whether a (min) property margin is inside the tables, within DOMAIN_TOLERANCE."""
+    return bool(margin >= -DOMAIN_TOLERANCE)
+
+
 INPUT_UNITS = {"CV155": "%", "NCR22_a": "W", "DeltaP156": "Pa", "CV156": "%"}
 
 

@@ -24,7 +24,7 @@ import numpy as np
 
 from cryo_gym.components.bath import mass_from_level
 from cryo_gym.parameters import BAR
-from cryo_gym.plant import ColdBoxPlant, PlantOutputs
+from cryo_gym.plant import ColdBoxPlant, PlantOutputs, in_domain
 from cryo_gym.properties import hp, lp
 
 SOLVE_FOR = ("load", "heater", "cv155")
@@ -73,8 +73,9 @@ def initial_guess(plant: ColdBoxPlant, level: float = 60.5) -> np.ndarray:
     for key, (t_in, t_out) in _REF_T.items():
         ex, side = key.split("_")
         table, P = (HP, _REF_P["hot"]) if side == "hot" else (LP, _REF_P["cold"])
-        for i in range(3):
-            T = t_in + (t_out - t_in) * (i + 1) / 3
+        n = getattr(plant.params, ex).N
+        for i in range(n):
+            T = t_in + (t_out - t_in) * (i + 1) / n
             values[f"h_{ex}_{side}_{i}"] = float(table.h_PT(P, T))
     values["P_buffer"] = _REF_P["buffer"]
     values["h_buffer"] = float(HP.h_PT(_REF_P["buffer"], _REF_T["NEF34_hot"][1]))
@@ -243,8 +244,8 @@ def _finish(
     d = np.array([float(load)])
     out = plant.outputs(x, u, d)
     residual = float(np.max(np.abs(out.xdot / _scales(plant))))
-    if not np.isfinite(residual) or out.margin < 0:
-        bad = [k for k, m in plant.margins(x, u, d).items() if not m >= 0]
+    if not np.isfinite(residual) or not in_domain(out.margin):
+        bad = [k for k, m in plant.margins(x, u, d).items() if not in_domain(m)]
         raise SteadyStateError(
             f"the solution leaves the helium property domain at {bad}", {"out_of_domain": bad}
         )

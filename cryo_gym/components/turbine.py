@@ -6,7 +6,8 @@
     h_out = h_in - eta (h_in - h_is),  h_is = h(P_out, s_in),   W_T = m (h_in - h_out)
 
 Properties at the inlet. The rotor settles in milliseconds: flow and outlet enthalpy are
-static maps. The max/min on r are smoothed (width ``R_SOFT``).
+static maps. The limits on r are smooth (width ``R_SOFT``): r = 1 - 5e-4 at zero drop,
+where the flow is about 4 % of the choked one.
 """
 
 from __future__ import annotations
@@ -16,11 +17,11 @@ from typing import Any
 
 import casadi as ca
 
-from cryo_gym.components.smooth import positive_part, smax, smin
+from cryo_gym.components.smooth import positive_part, smax
 from cryo_gym.parameters import TurbineParams
 from cryo_gym.properties import R_SPECIFIC
 
-R_SOFT = 0.01
+R_SOFT = 1e-3
 
 
 @dataclass
@@ -55,7 +56,9 @@ def turbine(
 ) -> TurbineResult:
     """Turbine from inlet state (P_in Pa, h_in J/kg, HP-table properties) to P_out [Pa]."""
     gamma = inlet_props["gamma"]
-    r = smax(critical_ratio(gamma), smin(P_out / P_in, 1.0, R_SOFT), R_SOFT * 0.1)
+    # r <= 1 through a smooth positive part of 1 - r (no flow is forced at zero drop)
+    r_upper = 1.0 - positive_part(1.0 - P_out / P_in, R_SOFT)
+    r = smax(critical_ratio(gamma), r_upper, R_SOFT)
     C = nozzle_coefficient(gamma, r)
     m = C * P_in * p.A / ca.sqrt(inlet_props["Z"] * R_SPECIFIC * inlet_props["T"])
     h_is = lp_table.h_Ps(P_out, inlet_props["s"])

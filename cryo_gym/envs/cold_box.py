@@ -77,7 +77,7 @@ import numpy as np
 
 from cryo_gym import costs
 from cryo_gym.parameters import BAR, PlantParams
-from cryo_gym.plant import ColdBoxPlant
+from cryo_gym.plant import ColdBoxPlant, in_domain
 from cryo_gym.scenarios import SETPOINT_NAMES, Scenario, get_scenario
 from cryo_gym.simulator import PlantSimulator
 from cryo_gym.steady_state import SteadyStateError, solve_steady_state
@@ -364,7 +364,7 @@ class CryoColdBoxEnv(gym.Env):
         level = out.tags["LTB131"]
         if not np.all(np.isfinite(out.xdot)):
             return "integrator_failure"
-        if out.margin < 0:
+        if not in_domain(out.margin):
             return "property_domain"
         if level <= 0.0:
             return "bath_empty"

@@ -229,6 +229,11 @@ class Subsystem:
         )
 
 
+def cell_states(exchanger: str, n: int) -> list[str]:
+    """State names of an exchanger's cells: h_<name>_hot_0.., h_<name>_cold_0.. (J/kg)."""
+    return [f"h_{exchanger}_{side}_{i}" for side in ("hot", "cold") for i in range(n)]
+
+
 def _vec(items: Any) -> Any:
     items = [i if isinstance(i, ca.SX) else ca.SX(i) for i in items]
     return ca.vertcat(*items) if items else ca.SX(0, 1)

@@ -25,8 +25,9 @@ from cryo_gym.components.exchanger import counterflow_exchanger
 from cryo_gym.components.line import flow, outlet_pressure
 from cryo_gym.components.stream import DomainChecks, Stream
 from cryo_gym.components.valve import valve_flow
+from cryo_gym.parameters import DEFAULT_PARAMS, PlantParams
 from cryo_gym.properties import hp, lp, saturation, saturation_margin
-from cryo_gym.subsystems.base import Signal, Subsystem, SubsystemEquations
+from cryo_gym.subsystems.base import Signal, Subsystem, SubsystemEquations, cell_states
 
 _JT_FIXED_POINT_PASSES = 2
 
@@ -34,16 +35,15 @@ _JT_FIXED_POINT_PASSES = 2
 class S1JouleThomson(Subsystem):
     name = "S1"
     description = "Joule-Thomson cycle: NEF1, CV155, bath NS1 (LTB131, NCR22), gas line"
-    state_names = [
-        "h_NEF1_hot_0", "h_NEF1_hot_1", "h_NEF1_hot_2",
-        "h_NEF1_cold_0", "h_NEF1_cold_1", "h_NEF1_cold_2",
-        "P_bath", "M_bath",
-    ]  # fmt: skip
     input_names = ["NCR22_a", "CV155"]
     output_names = ["LTB131", "TTb108"]
     disturbance_names = ["NCR22_w"]
     v_in_spec = {"S2": ["T_H", "P_H", "P_C"]}
     v_out_spec = {"S2": ["M_H", "M_C", "T_C"]}
+
+    def __init__(self, params: PlantParams = DEFAULT_PARAMS) -> None:
+        super().__init__(params)
+        self.state_names = cell_states("NEF1", params.NEF1.N) + ["P_bath", "M_bath"]
 
     def equations(
         self,
@@ -57,8 +57,8 @@ class S1JouleThomson(Subsystem):
         HP, LP = hp(), lp()
         T_H, P_H, P_C = (v_in[Signal("S2", "S1", n)] for n in ("T_H", "P_H", "P_C"))
         P_b, M_b = x["P_bath"], x["M_bath"]
-        h_hot = [x[f"h_NEF1_hot_{i}"] for i in range(3)]
-        h_cold = [x[f"h_NEF1_cold_{i}"] for i in range(3)]
+        h_hot = [x[f"h_NEF1_hot_{i}"] for i in range(p.NEF1.N)]
+        h_cold = [x[f"h_NEF1_cold_{i}"] for i in range(p.NEF1.N)]
 
         # JT valve CV155 fed by the NEF1 hot outlet (isenthalpic expansion into the bath).
         h_jt = h_hot[-1]
@@ -92,8 +92,8 @@ class S1JouleThomson(Subsystem):
         b = bath(p.V_bath, P_b, M_b, m_jt, h_jt, m_gas, Q_heat)
         x_jt = (h_jt - sat["h_L"]) / (sat["h_V"] - sat["h_L"])
 
-        xdot = {f"h_NEF1_hot_{i}": ex.hdot_hot[i] for i in range(3)}
-        xdot |= {f"h_NEF1_cold_{i}": ex.hdot_cold[i] for i in range(3)}
+        xdot = {f"h_NEF1_hot_{i}": ex.hdot_hot[i] for i in range(p.NEF1.N)}
+        xdot |= {f"h_NEF1_cold_{i}": ex.hdot_cold[i] for i in range(p.NEF1.N)}
         xdot |= {"P_bath": b.Pdot, "M_bath": b.Mdot}
         y = {"LTB131": b.LTB131, "TTb108": props_jt["T"]}
         tags = {

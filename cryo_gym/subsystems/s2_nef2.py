@@ -17,22 +17,23 @@ from cryo_gym.components.exchanger import counterflow_exchanger
 from cryo_gym.components.line import inlet_pressure
 from cryo_gym.components.mixer import mix
 from cryo_gym.components.stream import DomainChecks, Stream
+from cryo_gym.parameters import DEFAULT_PARAMS, PlantParams
 from cryo_gym.properties import hp, lp
-from cryo_gym.subsystems.base import Signal, Subsystem, SubsystemEquations
+from cryo_gym.subsystems.base import Signal, Subsystem, SubsystemEquations, cell_states
 
 
 class S2Nef2Mixer(Subsystem):
     name = "S2"
     description = "NEF2 and the mixer of the JT return with the turbine exhaust"
-    state_names = [
-        "h_NEF2_hot_0", "h_NEF2_hot_1", "h_NEF2_hot_2",
-        "h_NEF2_cold_0", "h_NEF2_cold_1", "h_NEF2_cold_2",
-    ]  # fmt: skip
     input_names: list[str] = []
     output_names: list[str] = []
     disturbance_names: list[str] = []
     v_in_spec = {"S1": ["M_H", "M_C", "T_C"], "S3": ["T_H", "P_H", "P_C"], "S4": ["M_C", "T_C"]}
     v_out_spec = {"S1": ["T_H", "P_H", "P_C"], "S3": ["M_H", "M_C", "T_C"], "S4": ["P_C"]}
+
+    def __init__(self, params: PlantParams = DEFAULT_PARAMS) -> None:
+        super().__init__(params)
+        self.state_names = cell_states("NEF2", params.NEF2.N) + []
 
     def equations(
         self,
@@ -63,8 +64,8 @@ class S2Nef2Mixer(Subsystem):
         checks.add("NEF2 hot inlet", HP.margin(P_H3, h_H))
         ex = counterflow_exchanger(
             p.NEF2,
-            [x[f"h_NEF2_hot_{i}"] for i in range(3)],
-            [x[f"h_NEF2_cold_{i}"] for i in range(3)],
+            [x[f"h_NEF2_hot_{i}"] for i in range(p.NEF2.N)],
+            [x[f"h_NEF2_cold_{i}"] for i in range(p.NEF2.N)],
             Stream(P_H3, h_H, T_H3, M_H),
             Stream(P_mix, h_c, T_mix, m_c),
             HP,
@@ -73,8 +74,8 @@ class S2Nef2Mixer(Subsystem):
             p.flow_dependent_UA,
             p.storage_state,
         )
-        xdot = {f"h_NEF2_hot_{i}": ex.hdot_hot[i] for i in range(3)}
-        xdot |= {f"h_NEF2_cold_{i}": ex.hdot_cold[i] for i in range(3)}
+        xdot = {f"h_NEF2_hot_{i}": ex.hdot_hot[i] for i in range(p.NEF2.N)}
+        xdot |= {f"h_NEF2_cold_{i}": ex.hdot_cold[i] for i in range(p.NEF2.N)}
         tags = {
             "TTb231": T_mix,
             "T_NEF2_hot_out": ex.hot_out.T,

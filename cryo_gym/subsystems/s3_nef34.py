@@ -16,22 +16,23 @@ from cryo_gym.components.exchanger import counterflow_exchanger
 from cryo_gym.components.line import inlet_pressure
 from cryo_gym.components.split import inlet_flow
 from cryo_gym.components.stream import DomainChecks, Stream
+from cryo_gym.parameters import DEFAULT_PARAMS, PlantParams
 from cryo_gym.properties import hp, lp
-from cryo_gym.subsystems.base import Signal, Subsystem, SubsystemEquations
+from cryo_gym.subsystems.base import Signal, Subsystem, SubsystemEquations, cell_states
 
 
 class S3Nef34(Subsystem):
     name = "S3"
     description = "NEF34, warm exchanger between the HP supply and the LP return"
-    state_names = [
-        "h_NEF34_hot_0", "h_NEF34_hot_1", "h_NEF34_hot_2",
-        "h_NEF34_cold_0", "h_NEF34_cold_1", "h_NEF34_cold_2",
-    ]  # fmt: skip
     input_names: list[str] = []
     output_names = ["M_out"]
     disturbance_names: list[str] = []
     v_in_spec = {"S2": ["M_H", "M_C", "T_C"], "S4": ["M_H"]}
     v_out_spec = {"S2": ["T_H", "P_H", "P_C"], "S4": ["T_H", "P_H"]}
+
+    def __init__(self, params: PlantParams = DEFAULT_PARAMS) -> None:
+        super().__init__(params)
+        self.state_names = cell_states("NEF34", params.NEF34.N) + []
 
     def equations(
         self,
@@ -55,8 +56,8 @@ class S3Nef34(Subsystem):
         checks.add("NEF34 cold inlet", LP.margin(P_c_in, h_c_in))
         ex = counterflow_exchanger(
             p.NEF34,
-            [x[f"h_NEF34_hot_{i}"] for i in range(3)],
-            [x[f"h_NEF34_cold_{i}"] for i in range(3)],
+            [x[f"h_NEF34_hot_{i}"] for i in range(p.NEF34.N)],
+            [x[f"h_NEF34_cold_{i}"] for i in range(p.NEF34.N)],
             Stream(p.P_hp_in, h_hp_in, p.T_hp_in, m_total),
             Stream(P_c_in, h_c_in, T_C2, M_C2),
             HP,
@@ -65,8 +66,8 @@ class S3Nef34(Subsystem):
             p.flow_dependent_UA,
             p.storage_state,
         )
-        xdot = {f"h_NEF34_hot_{i}": ex.hdot_hot[i] for i in range(3)}
-        xdot |= {f"h_NEF34_cold_{i}": ex.hdot_cold[i] for i in range(3)}
+        xdot = {f"h_NEF34_hot_{i}": ex.hdot_hot[i] for i in range(p.NEF34.N)}
+        xdot |= {f"h_NEF34_cold_{i}": ex.hdot_cold[i] for i in range(p.NEF34.N)}
         tags = {
             "Feb150": m_total,
             "M_out": M_C2,

@@ -70,6 +70,7 @@ class S4BraytonBranch(Subsystem):
         m_in = valve_flow(p.CV156, opening, P_H, P_buf, props_in["rho"], props_in["gamma"])
         t1 = turbine(p.turbine, P_buf, h_buf, props_buf, P_C, LP)
         checks.add("turbine outlet", LP.margin(P_C, t1.h_out))
+        checks.add("turbine isentropic outlet", LP.margin(P_C, t1.h_is))
         Pdot, hdot, M_buf = volume_ph(p.V_buffer, P_buf, h_buf, m_in, h_in, t1.m, HP)
         T_out = LP.props(P_C, t1.h_out)["T"]
         tags = {

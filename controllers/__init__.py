@@ -1,0 +1,14 @@
+"""Controllers scored by the cryo-gym runner. Select one by name with ``make_controller``."""
+
+from controllers.base import Controller
+from controllers.pi import DecentralizedPI, PILoop
+from controllers.registry import CONTROLLERS, make_controller, register_controller
+
+__all__ = [
+    "CONTROLLERS",
+    "Controller",
+    "DecentralizedPI",
+    "PILoop",
+    "make_controller",
+    "register_controller",
+]

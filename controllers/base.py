@@ -1,0 +1,34 @@
+"""What a controller is: a policy with a control period, reset per episode.
+
+Every cryo-gym controller (PI, NMPC, coordinator, DNN, RL) implements this interface so
+that one runner (``evaluation.runner``) scores them all:
+
+- ``period`` [s]: the control period it is designed for (the runner's default env dt);
+- ``reset(obs, info, env)``: start of an episode (``info["initial_action"]`` is the input
+  that holds the starting steady state; ``env`` the unwrapped env, for controllers that
+  need the model or full-state feedback);
+- ``act(obs, info) -> action``: the action [CV155 %, NCR22_a W, DeltaP156 bar] for the next
+  period, from the observation vector and the info of the last step.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from typing import Any
+
+import numpy as np
+
+
+class Controller(ABC):
+    """Base class of cryo-gym controllers."""
+
+    name: str = "controller"
+    period: float = 2.0
+
+    @abstractmethod
+    def reset(self, obs: np.ndarray, info: dict[str, Any], env: Any = None) -> None:
+        """Prepare for an episode starting at ``obs``/``info``."""
+
+    @abstractmethod
+    def act(self, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
+        """Action [CV155 %, NCR22_a W, DeltaP156 bar] for the next control period."""

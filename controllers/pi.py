@@ -1,0 +1,97 @@
+"""DecentralizedPI: the baseline that hierarchical NMPC is compared with.
+
+Three discrete PI loops in velocity form, which makes anti-windup inherent: the output is
+clipped to its range and the next increment starts from the clipped value, so nothing
+winds up while an actuator is saturated.
+
+Pairing (``pairing="mid-range"``, the default), and why:
+- NCR22_a (heater) on LTB131: the fastest, most direct level actuator;
+- DeltaP156 mid-ranges the heater: a slow loop moves DeltaP156 so that the heater returns to
+  the middle of its range. The heater alone has 55 W of authority against the 225 W load
+  pulses; a larger DeltaP156 lowers the turbine flow and with it the refrigeration (about
+  -55 W of held load per bar near the reference point), which is what absorbs large load
+  changes;
+- CV155 on TTb108: the JT inlet temperature answers CV155 within seconds (+0.12 K per %).
+TTb130 is not paired: near the reference point DeltaP156 moves it little and with sign
+changes (its steady gain is ~0.1 K/bar), so a TTb130 loop on DeltaP156 lets the level go.
+
+``pairing="classic"`` is the textbook alternative of the issue (heater on LTB131, CV155 on
+TTb108, DeltaP156 on TTb130); the README compares both on ``paper-pulses``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from controllers.base import Controller
+
+OBS = {"LTB131": 0, "TTb108": 1, "TTb130": 2, "LTB131_sp": 8, "TTb108_sp": 9, "TTb130_sp": 10}
+
+
+@dataclass
+class PILoop:
+    """u_k = clip(u_{k-1} + sign (Kp (e_k - e_{k-1}) + Kp dt / Ti e_k), lo, hi), e = y - r.
+
+    sign = +1: the input rises when the measurement is above its target.
+    """
+
+    Kp: float
+    Ti: float
+    lo: float
+    hi: float
+    sign: float = 1.0
+    u: float = 0.0
+    e_prev: float | None = None
+
+    def reset(self, u0: float) -> None:
+        self.u, self.e_prev = float(np.clip(u0, self.lo, self.hi)), None
+
+    def update(self, e: float, dt: float) -> float:
+        de = 0.0 if self.e_prev is None else e - self.e_prev
+        self.e_prev = e
+        self.u = float(np.clip(self.u + self.sign * self.Kp * (de + dt / self.Ti * e),
+                               self.lo, self.hi))  # fmt: skip
+        return self.u
+
+
+class DecentralizedPI(Controller):
+    """Three PI loops (see the module docstring); ``period`` [s] the control period."""
+
+    name = "pi"
+
+    def __init__(self, period: float = 2.0, pairing: str = "mid-range") -> None:
+        if pairing not in ("mid-range", "classic"):
+            raise ValueError(f"pairing must be 'mid-range' or 'classic', got {pairing!r}")
+        if not period > 0:
+            raise ValueError(f"period must be > 0 s, got {period}")
+        self.period = float(period)
+        self.pairing = pairing
+        self.heater_mid = 27.5  # W, the heater's target in mid-range pairing
+        # Gains: W/%, %/K, bar/W (mid-range) or bar/K (classic); integral times in s. Chosen
+        # by a grid search of J_c_cl on paper-pulses at dt = 2 s (docs/controllers.md).
+        self.level = PILoop(Kp=40.0, Ti=120.0, lo=0.0, hi=55.0, sign=+1.0)
+        self.jt = PILoop(Kp=1.0, Ti=100.0, lo=0.0, hi=100.0, sign=-1.0)
+        if pairing == "mid-range":
+            self.brayton = PILoop(Kp=0.3, Ti=30.0, lo=0.0, hi=12.0, sign=+1.0)
+        else:
+            self.brayton = PILoop(Kp=0.5, Ti=60.0, lo=0.0, hi=12.0, sign=-1.0)
+
+    def reset(self, obs: np.ndarray, info: dict[str, Any], env: Any = None) -> None:
+        a0 = np.asarray(info.get("initial_action", [55.0, 0.0, 0.72]), dtype=float)
+        self.jt.reset(a0[0])
+        self.level.reset(a0[1])
+        self.brayton.reset(a0[2])
+
+    def act(self, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
+        o = np.asarray(obs, dtype=float)
+        dt = self.period
+        heater = self.level.update(o[OBS["LTB131"]] - o[OBS["LTB131_sp"]], dt)
+        cv155 = self.jt.update(o[OBS["TTb108"]] - o[OBS["TTb108_sp"]], dt)
+        if self.pairing == "mid-range":
+            dp = self.brayton.update(heater - self.heater_mid, dt)
+        else:
+            dp = self.brayton.update(o[OBS["TTb130"]] - o[OBS["TTb130_sp"]], dt)
+        return np.array([cv155, heater, dp], dtype=np.float32)

@@ -1,0 +1,26 @@
+"""Controllers by name, for the command line (``cryo-gym run --controller NAME``)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+from controllers.base import Controller
+from controllers.pi import DecentralizedPI
+
+CONTROLLERS: dict[str, Callable[..., Controller]] = {
+    "pi": DecentralizedPI,
+    "pi-classic": lambda **kw: DecentralizedPI(pairing="classic", **kw),
+}
+
+
+def register_controller(name: str, factory: Callable[..., Controller]) -> None:
+    """Make ``factory(period=...)`` available as ``--controller name``."""
+    CONTROLLERS[name] = factory
+
+
+def make_controller(name: str, **kwargs: Any) -> Controller:
+    """A controller by name; ValueError lists the known names."""
+    if name not in CONTROLLERS:
+        raise ValueError(f"unknown controller {name!r}; known: {sorted(CONTROLLERS)}")
+    return CONTROLLERS[name](**kwargs)

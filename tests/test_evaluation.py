@@ -1,0 +1,79 @@
+"""The PI baseline and the closed-loop runner."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from controllers import DecentralizedPI, make_controller
+from cryo_gym.cli import main
+from evaluation import plot_episode, run_episode
+
+RUN_KEYS = {
+    "J_c_cl", "J_s", "max_abs_error", "M_out_max", "violation_time_s", "terminated",
+    "compute_time_s", "env_steps_per_s", "controller", "scenario", "dt", "seed",
+}  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def pi_run():
+    return run_episode(DecentralizedPI(), "paper-pulses", dt=2.0, seed=0)
+
+
+def test_pi_holds_the_plant_through_the_paper_pulses(pi_run) -> None:
+    s = pi_run.summary()
+    assert not s["terminated"]
+    assert s["max_abs_error"]["LTB131"] < 10.0  # % (the heater has 55 W against 225 W pulses)
+    assert s["J_c_cl"] < 3e4
+    assert s["n_cost_grid"] == 1500
+    assert np.all((pi_run.actions >= 0) & (pi_run.actions <= [100, 55, 12]))
+
+
+def test_pi_beats_holding_the_initial_inputs(pi_run) -> None:
+    class Hold(DecentralizedPI):
+        name = "hold"
+
+        def act(self, obs, info):
+            return self.a0
+
+        def reset(self, obs, info, env=None):
+            self.a0 = np.asarray(info["initial_action"])
+
+    hold = run_episode(Hold(), "paper-pulses", dt=2.0, seed=0).summary()
+    assert pi_run.summary()["J_c_cl"] < 0.5 * hold["J_c_cl"]
+
+
+def test_summary_keys_and_plot(pi_run, tmp_path) -> None:
+    s = pi_run.summary()
+    assert RUN_KEYS <= set(s)
+    assert set(s["J_s"]) == {"S1", "S2", "S3", "S4"}
+    assert set(s["compute_time_s"]) == {"max", "median"}
+    assert s["J_c_cl"] == pytest.approx(sum(s["J_s"].values()))
+    png = plot_episode(pi_run, tmp_path / "pi.png")
+    assert png.stat().st_size > 10_000
+
+
+def test_cli_run_json_and_errors(capsys, tmp_path) -> None:
+    argv = ["run", "--controller", "pi", "--scenario", "nominal", "--episode-length", "60",
+            "--json", "--no-progress", "--plot", str(tmp_path / "p.png")]  # fmt: skip
+    assert main(argv) == 0
+    rec = json.loads(capsys.readouterr().out)
+    assert RUN_KEYS <= set(rec) and rec["scenario"] == "nominal" and rec["dt"] == 2.0
+    assert (tmp_path / "p.png").exists()
+    scen = tmp_path / "s.yaml"
+    scen.write_text("duration: 20\nload: [[0, 407.39], [10, 380]]\n")
+    assert main(["run", "--scenario", str(scen), "--json", "--no-progress"]) == 0
+    assert json.loads(capsys.readouterr().out)["scenario"] == "s"
+    assert main(["run", "--controller", "nope"]) == 2
+    assert "known" in capsys.readouterr().err
+    assert main(["run", "--scenario", "nope"]) == 2
+    assert "unknown scenario" in capsys.readouterr().err
+    assert main(["run", "--dt", "0"]) == 2
+
+
+def test_controller_registry() -> None:
+    assert make_controller("pi-classic").pairing == "classic"
+    with pytest.raises(ValueError, match="pairing"):
+        DecentralizedPI(pairing="diagonal")

@@ -69,6 +69,7 @@ class DecentralizedPI(Controller):
             raise ValueError(f"period must be > 0 s, got {period}")
         self.period = float(period)
         self.pairing = pairing
+        self.name = "pi" if pairing == "mid-range" else "pi-classic"
         self.heater_mid = 27.5  # W, the heater's target in mid-range pairing
         # Gains: W/%, %/K, bar/W (mid-range) or bar/K (classic); integral times in s. Chosen
         # by a grid search of J_c_cl on paper-pulses at dt = 2 s (docs/controllers.md).

@@ -58,6 +58,7 @@ class PlantSimulator:
         self._step = _Buffered(step_w)
         self._out = _Buffered(plant.fast_outputs)
         self._y = _Buffered(plant.fast_y)
+        self._signal_names = [str(s) for s in plant.signals]
         self._nu = len(plant.input_names)
         self._p = np.zeros(self._nu + len(plant.disturbance_names))
         self._w_age = self.jacobian_every  # evaluate W at the first step
@@ -89,7 +90,7 @@ class PlantSimulator:
         p = self.plant
         return PlantOutputs(
             tags=dict(zip(p.tag_names, tags.tolist())),
-            v=dict(zip((str(s) for s in p.signals), v.tolist())),
+            v=dict(zip(self._signal_names, v.tolist())),
             xdot=xdot.copy(),
             margin=_min_margin(margins),
             coupling_residual=float(resid[0]),

@@ -62,7 +62,9 @@ scenario (name, YAML/TOML path or Scenario; default "paper-pulses"), dt (control
 s; default 2.0), episode_length (s), setpoints (dict overriding the scenario's, constant
 values), observation_noise (multiple of SENSOR_NOISE_STD, default 0), observe_load (bool),
 initial_state, reward_scale (default 1.0), sim_dt (max integration sub-step, default 1.0
-s), jacobian_every (ROS2 W reuse, default 1), render_mode (None, "rgb_array", "human"),
+s), jacobian_every (ROS2 W^-1 reuse in sub-steps; default None: once per control step,
+i.e. every ceil(dt / sim_dt) sub-steps of the same size), render_mode (None, "rgb_array",
+"human"),
 render_window (s of history drawn, default 1800).
 """
 
@@ -148,7 +150,7 @@ class CryoColdBoxEnv(gym.Env):
         initial_state: Any = None,
         reward_scale: float = 1.0,
         sim_dt: float = 1.0,
-        jacobian_every: int = 1,
+        jacobian_every: int | None = None,
         render_mode: str | None = None,
         render_window: float = 1800.0,
         params: PlantParams | None = None,
@@ -180,6 +182,8 @@ class CryoColdBoxEnv(gym.Env):
         self.render_window = float(render_window)
 
         self.plant = _plant(params or PlantParams())
+        if jacobian_every is None:
+            jacobian_every = max(1, math.ceil(self.dt / self.sim_dt - 1e-9))
         self.sim = PlantSimulator(self.plant, self.sim_dt, jacobian_every=jacobian_every)
         self.tag_names = list(self.plant.tag_names)
         self._tag_index = {n: i for i, n in enumerate(self.tag_names)}
@@ -243,6 +247,7 @@ class CryoColdBoxEnv(gym.Env):
         a = self._check_action(action)
         clipped = np.clip(a, ACTION_LOW, ACTION_HIGH)
         self._u = self._plant_input(clipped)
+        self.sim.reset_jacobian()  # W^-1 at the new input, reused within the step
         t_end = self.t + self.dt
         grid_rows: list[list[float]] = []
         reason = None

@@ -4,7 +4,7 @@
 - ``paper-pulses``: the reference profile of plant-model.md section 6 (407.39 W baseline,
   -225 W over [180, 540) and [840, 1020) s, -50 W over [1200, 1380) s), 1500 s.
 - ``load-step-up`` / ``load-step-down``: 407.39 W, then +/- 100 W from t = 120 s, 900 s.
-- ``prbs``: the paper's data-generation recipe: PRBS of the load in [250, 450] W and of the
+- ``prbs``: the paper's data-generation recipe: PRBS of the load in [300, 420] W and of the
   set-points LTB131 in [55, 66] %, TTb108 in [5.0, 5.6] K and TTb130 in [9.5, 10.8] K, each
   level held 60-300 s (load) or 300-900 s (set-points), 3600 s; drawn from the episode seed.
 """
@@ -36,7 +36,7 @@ BUILTIN = [
         3600.0,
         BASELINE_LOAD,
         prbs=(
-            PRBS("load", 250.0, 450.0, 60.0, 300.0),
+            PRBS("load", 300.0, 420.0, 60.0, 300.0),
             PRBS("LTB131", 55.0, 66.0, 300.0, 900.0),
             PRBS("TTb108", 5.0, 5.6, 300.0, 900.0),
             PRBS("TTb130", 9.5, 10.8, 300.0, 900.0),

@@ -223,3 +223,16 @@ def test_simulator_matches_the_plain_step_and_reuses_w(plant_pi: ColdBoxPlant, r
     assert sim.tags_array(xa, u, 300.0)[plant_pi.tag_names.index("LTB131")] == la
     with pytest.raises(ValueError, match="jacobian_every"):
         PlantSimulator(plant_pi, 1.0, jacobian_every=0)
+
+
+def test_exchanger_cell_count_is_a_parameter() -> None:
+    from dataclasses import replace
+
+    from cryo_gym.parameters import PlantParams
+
+    base = PlantParams()
+    params = PlantParams(NEF1=replace(base.NEF1, N=5))
+    plant = ColdBoxPlant(params, cv156_mode="direct", jit=False)
+    assert "h_NEF1_hot_4" in plant.state_names and len(plant.state_names) == 27
+    ss = solve_steady_state(plant, {"CV155": 55.0, "CV156": 50.0})
+    assert ss.outputs.tags["Q_bath"] == pytest.approx(423.6, rel=0.02)

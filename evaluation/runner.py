@@ -99,7 +99,7 @@ def run_episode(
 
         bar = tqdm(total=n_steps, desc=f"{controller.name} on {env.scenario.name}", unit="step")
     rows: dict[str, list[float]] = {n: [] for n in env.tag_names}
-    t_list, acts, loads, grid, ctime = [], [], [], [], []
+    t_list, acts, loads, grid, ctime, margins = [], [], [], [], [], []
     sps: dict[str, list[float]] = {k: [] for k in TRACKED}
     terminated, reason = False, None
     t0 = time.perf_counter()
@@ -111,6 +111,7 @@ def run_episode(
         t_list.append(info["time"])
         acts.append(info["applied_action"])
         loads.append(info["load"])
+        margins.append(info["property_margin"])
         grid.extend(info["cost_grid"])
         for n in env.tag_names:
             rows[n].append(info["tags"][n])
@@ -140,4 +141,5 @@ def run_episode(
         terminated=terminated,
         termination_reason=reason,
         wall_time=wall,
+        extra={"property_margin": np.array(margins)},
     )

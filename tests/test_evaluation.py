@@ -9,6 +9,7 @@ import pytest
 
 from controllers import DecentralizedPI, make_controller
 from cryo_gym.cli import main
+from cryo_gym.plant import in_domain
 from evaluation import plot_episode, run_episode
 
 RUN_KEYS = {
@@ -77,3 +78,15 @@ def test_controller_registry() -> None:
     assert make_controller("pi-classic").pairing == "classic"
     with pytest.raises(ValueError, match="pairing"):
         DecentralizedPI(pairing="diagonal")
+
+
+def test_an_hour_under_the_pi_baseline_stays_in_the_domain() -> None:
+    """One hour of simulated time (the reference profile, then the baseline load): no NaN,
+    no property-domain exit, no termination."""
+    res = run_episode(DecentralizedPI(), "paper-pulses", dt=2.0, seed=0, episode_length=3600.0)
+    assert not res.terminated and res.t[-1] == pytest.approx(3600.0)
+    for k in ("LTB131", "TTb108", "TTb130", "M_out"):
+        assert np.all(np.isfinite(res.tags[k]))
+    assert all(in_domain(m) for m in res.extra["property_margin"])
+    assert np.all(res.tags["m_jt"] > 0) and np.all(res.tags["m_turbine"] > 0)
+    assert abs(res.tags["LTB131"][-1] - 60.5) < 2.0  # back near the set-point at the end

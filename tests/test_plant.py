@@ -190,20 +190,6 @@ def test_coupling_loop_blocks_are_the_pressure_flow_networks(plant_pi: ColdBoxPl
     assert "T_C[1->2]" not in sum(names, [])  # temperatures read off states: substituted
 
 
-@pytest.mark.slow
-def test_an_hour_with_a_level_holding_valve(plant_pi: ColdBoxPlant, ref_ss_pi) -> None:
-    """One hour of the reference profile with a proportional level loop on CV155."""
-    step = plant_pi.step_function(1.0)
-    x, u = ref_ss_pi.x.copy(), ref_ss_pi.u.copy()
-    for k in range(3600):
-        load = paper_pulses_load(k)
-        o = plant_pi.outputs(x, u, [load])
-        assert o.margin > 0 and np.all(np.isfinite(o.xdot))
-        u[0] = np.clip(55.0 - 5.0 * (o.tags["LTB131"] - 60.5), 0.0, 100.0)
-        x = step(x, np.concatenate([u, [load]])).full().ravel()
-    assert abs(o.tags["LTB131"] - 60.5) < 5.0
-
-
 def test_simulator_matches_the_plain_step_and_reuses_w(plant_pi: ColdBoxPlant, ref_ss_pi) -> None:
     from cryo_gym.simulator import PlantSimulator
 

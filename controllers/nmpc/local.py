@@ -1,0 +1,128 @@
+"""LocalNMPC: the local controller of S1 or S4, built once, solved many times.
+
+``solve(data, warm=None, solver="fast_gradient")`` returns a ``LocalSolution``: the input
+profile (N, n_u) in plant units, J_loc, iterations, wall time and status. Solvers:
+
+- ``"fast_gradient"``: Algorithm 1 (``fast_gradient.py``) with N_max = 50, n_rstr = 5,
+  c = 0.5 by default, on the compiled cost-and-gradient function; always feasible;
+- ``"ipopt"``: IPOPT through CasADi ``nlpsol`` in the paper's truncated setting (max_iter 5,
+  tol 1e-1), L-BFGS Hessian;
+- ``"ipopt_converged"``: the same with max_iter 200, tol 1e-8.
+
+Failures are counted, never hidden: a non-converged IPOPT returns its last iterate with
+status ``"ipopt:<return_status>"``; a non-finite cost gives status ``"nan"`` and the warm
+start (projected), which is feasible.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from controllers.nmpc.fast_gradient import fast_gradient
+from controllers.nmpc.problem import LocalProblem, ProblemData
+from cryo_gym.plant import ColdBoxPlant
+
+SOLVERS = ("fast_gradient", "ipopt", "ipopt_converged")
+IPOPT_TRUNCATED = {"max_iter": 5, "tol": 1e-1}
+IPOPT_CONVERGED = {"max_iter": 200, "tol": 1e-8}
+
+
+@dataclass
+class LocalSolution:
+    """u: (N, n_u) plant units; z: scaled decisions; J: J_loc; iterations; time_s; status
+    ("ok", "max_iter", "nan", "ipopt:<IPOPT return status>"); success (usable result)."""
+
+    u: np.ndarray
+    z: np.ndarray
+    J: float
+    iterations: int
+    time_s: float
+    status: str
+    success: bool
+
+
+class LocalNMPC:
+    """Local NMPC of subsystem ``name`` ("S1" or "S4"); see the module docstring."""
+
+    def __init__(
+        self,
+        plant: ColdBoxPlant,
+        name: str = "S1",
+        N: int = 6,
+        step: float = 10.0,
+        n_sub: int = 1,
+        N_max: int = 50,
+        n_rstr: int = 5,
+        c: float = 0.5,
+    ) -> None:
+        self.problem = LocalProblem(plant, name, N, step, n_sub)
+        self.N_max, self.n_rstr, self.c = N_max, n_rstr, c
+        self._ipopt: dict[str, ca.Function] = {}
+        self.failures = {s: 0 for s in SOLVERS}
+
+    @property
+    def name(self) -> str:
+        return self.problem.name
+
+    def _ipopt_solver(self, which: str) -> ca.Function:
+        if which not in self._ipopt:
+            opts = IPOPT_TRUNCATED if which == "ipopt" else IPOPT_CONVERGED
+            pb = self.problem
+            self._ipopt[which] = ca.nlpsol(
+                f"{pb.name}_{which}",
+                "ipopt",
+                {"x": pb.z, "p": pb.params, "f": pb.J_expr},
+                {
+                    "ipopt": {
+                        **opts,
+                        "hessian_approximation": "limited-memory",
+                        "print_level": 0,
+                        "sb": "yes",
+                        "acceptable_tol": opts["tol"],
+                    },
+                    "print_time": False,
+                    "error_on_fail": False,
+                },
+            )
+        return self._ipopt[which]
+
+    def solve(
+        self, data: ProblemData, warm: np.ndarray | None = None, solver: str = "fast_gradient"
+    ) -> LocalSolution:
+        """Solve the instance ``data`` from ``warm`` ((N, n_u) or (n_u,) plant units)."""
+        if solver not in SOLVERS:
+            raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
+        pb = self.problem
+        z0 = np.clip(pb.to_scaled(warm if warm is not None else 0.5 * (pb.lo + pb.hi)), 0, 1)
+        t0 = time.perf_counter()
+        p = pb.parameters(data, z0)
+        if solver == "fast_gradient":
+            pb.set_parameters(p)
+            res = fast_gradient(
+                pb.cost_grad, z0, np.zeros(pb.n_dec), np.ones(pb.n_dec),
+                N_max=self.N_max, n_rstr=self.n_rstr, c=self.c,
+            )  # fmt: skip
+            z, J, iters, status = res.u, res.J, res.iterations, res.status
+        else:
+            S = self._ipopt_solver(solver)
+            out = S(x0=z0, p=p, lbx=0.0, ubx=1.0)
+            st = S.stats()
+            z = np.clip(np.asarray(out["x"]).ravel(), 0.0, 1.0)
+            J = float(out["f"])
+            iters = int(st.get("iter_count", -1))
+            ok = bool(st.get("success", False))
+            status = "ok" if ok else f"ipopt:{st.get('return_status', 'unknown')}"
+            if ok is False and st.get("return_status") == "Maximum_Iterations_Exceeded":
+                status = "max_iter"  # the truncated setting's normal end
+        elapsed = time.perf_counter() - t0
+        finite = bool(np.isfinite(J) and np.all(np.isfinite(z)))
+        if not finite:
+            z, status = z0, "nan"
+        success = finite and status in ("ok", "max_iter")
+        if not success:
+            self.failures[solver] += 1
+        return LocalSolution(pb.to_inputs(z), z, float(J), iters, elapsed, status, success)

@@ -1,0 +1,79 @@
+"""Algorithm 1 on small problems with known optima."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from controllers.nmpc.fast_gradient import bb_step, fast_gradient, project
+
+
+def quadratic(A: np.ndarray, b: np.ndarray):
+    def f(u: np.ndarray) -> tuple[float, np.ndarray]:
+        return float(0.5 * u @ A @ u - b @ u), A @ u - b
+
+    return f
+
+
+def test_projection_on_the_box() -> None:
+    lo, hi = np.zeros(3), np.ones(3)
+    np.testing.assert_array_equal(project(np.array([-1.0, 0.5, 2.0]), lo, hi), [0.0, 0.5, 1.0])
+
+
+def test_bb_step_is_the_inverse_curvature_on_a_scalar_quadratic() -> None:
+    # J = 2 u^2: g = 4 u, s = 1, y = 4 -> |s y| / y^2 = 1/4 = 1/curvature
+    assert bb_step(np.array([1.0]), np.array([4.0]), 0.7) == pytest.approx(0.25)
+    assert bb_step(np.array([1.0]), np.array([0.0]), 0.7) == 0.7  # no curvature: keep
+
+
+def test_unconstrained_convex_quadratic_reaches_the_optimum() -> None:
+    rng = np.random.default_rng(0)
+    M = rng.standard_normal((6, 6))
+    A = M @ M.T + 6 * np.eye(6)
+    b = rng.standard_normal(6)
+    res = fast_gradient(quadratic(A, b), np.zeros(6), -1e3 * np.ones(6), 1e3 * np.ones(6),
+                        N_max=200)  # fmt: skip
+    np.testing.assert_allclose(res.u, np.linalg.solve(A, b), atol=1e-6)
+
+
+def test_box_constrained_optimum_is_the_projection_for_a_separable_quadratic() -> None:
+    A = np.diag([1.0, 10.0, 100.0])
+    b = A @ np.array([2.0, -0.5, 0.3])  # unconstrained optimum (2, -0.5, 0.3)
+    res = fast_gradient(quadratic(A, b), np.full(3, 0.5), np.zeros(3), np.ones(3), N_max=100)
+    np.testing.assert_allclose(res.u, [1.0, 0.0, 0.3], atol=1e-6)
+    assert np.all((res.u >= 0) & (res.u <= 1))
+
+
+def test_momentum_is_applied_except_at_restarts() -> None:
+    A = np.diag(np.logspace(0, 3, 8))
+    b = A @ np.linspace(0.1, 0.9, 8)
+    lo, hi, f = np.zeros(8), np.ones(8), quadratic(A, b)
+    run = lambda c, n: fast_gradient(f, np.zeros(8), lo, hi, N_max=12, n_rstr=n, c=c).u  # noqa: E731
+    assert not np.allclose(run(0.9, 5), run(0.1, 5))  # momentum changes the iterates ...
+    np.testing.assert_array_equal(run(0.9, 1), run(0.1, 1))  # ... unless every step restarts
+    # and with the paper's settings it gets close to the optimum in 50 iterations
+    res = fast_gradient(f, np.zeros(8), lo, hi, N_max=50, n_rstr=5, c=0.5)
+    J_opt = f(np.linspace(0.1, 0.9, 8))[0]
+    assert res.J - J_opt < 1e-3 * abs(J_opt)
+
+
+def test_truncation_runs_exactly_N_max_iterations_and_returns_the_best() -> None:
+    calls = []
+
+    def f(u: np.ndarray) -> tuple[float, np.ndarray]:
+        calls.append(1)
+        return float((u[0] - 0.3) ** 2), np.array([2 * (u[0] - 0.3)])
+
+    res = fast_gradient(f, np.array([0.9]), np.zeros(1), np.ones(1), N_max=7)
+    assert res.iterations == 7 and len(calls) == 8 and res.status == "max_iter"
+    assert res.J <= 0.36
+
+
+def test_nan_is_reported_and_a_feasible_point_returned() -> None:
+    def f(u: np.ndarray) -> tuple[float, np.ndarray]:
+        return (float("nan"), u) if u[0] < 0.5 else (float(u[0]), np.ones(1))
+
+    res = fast_gradient(f, np.array([0.9]), np.zeros(1), np.ones(1), N_max=10)
+    assert res.status == "nan" and 0.0 <= res.u[0] <= 1.0 and np.isfinite(res.J)
+    with pytest.raises(ValueError, match="momentum"):
+        fast_gradient(f, np.array([0.9]), np.zeros(1), np.ones(1), c=1.5)

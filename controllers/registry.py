@@ -8,9 +8,21 @@ from typing import Any
 from controllers.base import Controller
 from controllers.pi import DecentralizedPI
 
+
+def _nmpc(solver: str) -> Callable[..., Controller]:
+    def make(**kw: Any) -> Controller:
+        from controllers.nmpc_decentralized import DecentralizedNMPC
+
+        return DecentralizedNMPC(solver=solver, **kw)
+
+    return make
+
+
 CONTROLLERS: dict[str, Callable[..., Controller]] = {
     "pi": DecentralizedPI,
     "pi-classic": lambda **kw: DecentralizedPI(pairing="classic", **kw),
+    "nmpc-fg": _nmpc("fast_gradient"),
+    "nmpc-ipopt": _nmpc("ipopt"),
 }
 
 

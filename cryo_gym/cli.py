@@ -91,6 +91,18 @@ def _parser() -> argparse.ArgumentParser:
     be.add_argument("--dt", type=float, default=2.0, help="control period, s (0, 600]")
     be.add_argument("--json", action="store_true", help="print one JSON object")
 
+    sb = sub.add_parser(
+        "solver-benchmark",
+        help="truncated fast gradient against IPOPT on a local NMPC (paper Table 3)",
+    )
+    sb.add_argument("--subsystem", choices=["S1", "S4"], default="S1")
+    sb.add_argument("--n-data", type=int, default=500, help="instances [1, 100000]")
+    sb.add_argument("--n-converged", type=int, default=30,
+                    help="instances also solved by converged IPOPT [0, n-data]")  # fmt: skip
+    sb.add_argument("--seed", type=int, default=0)
+    sb.add_argument("--json", action="store_true", help="print one JSON object")
+    sb.add_argument("--no-progress", action="store_true")
+
     bp = sub.add_parser("bench-plant", help="real-time factor of the coupled plant")
     bp.add_argument("--seconds", type=float, default=600.0, help="simulated s per run [10, 1e5]")
     bp.add_argument("--runs", type=int, default=5, help="runs, the median is reported [1, 50]")
@@ -268,6 +280,18 @@ def bench_env_command(args: argparse.Namespace) -> dict[str, Any]:
     return bench_env(steps=args.steps, runs=args.runs, n_envs=args.n_envs, dt=args.dt)
 
 
+def solver_benchmark_command(args: argparse.Namespace) -> dict[str, Any]:
+    """Run ``cryo-gym solver-benchmark``; returns the JSON record."""
+    from evaluation.solver_benchmark import run_solver_benchmark
+
+    _in_range("--n-data", args.n_data, 1, 100000, "")
+    _in_range("--n-converged", args.n_converged, 0, args.n_data, "")
+    return run_solver_benchmark(
+        args.subsystem, args.n_data, args.n_converged, seed=args.seed,
+        progress=not args.no_progress,
+    )  # fmt: skip
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``cryo-gym`` console script."""
     args = _parser().parse_args(argv)
@@ -284,6 +308,14 @@ def main(argv: Sequence[str] | None = None) -> int:
                 print(json.dumps(rec))
             else:
                 _print_run(rec)
+        elif args.command == "solver-benchmark":
+            rec = solver_benchmark_command(args)
+            if args.json:
+                print(json.dumps(rec))
+            else:
+                from evaluation.solver_benchmark import markdown_table
+
+                print(markdown_table(rec))
         elif args.command == "bench-env":
             rec = bench_env_command(args)
             if args.json:

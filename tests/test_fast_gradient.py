@@ -74,6 +74,14 @@ def test_nan_is_reported_and_a_feasible_point_returned() -> None:
         return (float("nan"), u) if u[0] < 0.5 else (float(u[0]), np.ones(1))
 
     res = fast_gradient(f, np.array([0.9]), np.zeros(1), np.ones(1), N_max=10)
-    assert res.status == "nan" and 0.0 <= res.u[0] <= 1.0 and np.isfinite(res.J)
+    # non-finite iterates are rejected with a halved step: it ends at the finite edge
+    assert res.rejected > 0 and 0.5 <= res.u[0] <= 0.9 and np.isfinite(res.J)
+    assert res.J == pytest.approx(res.u[0])
+
+    def always_nan(u: np.ndarray) -> tuple[float, np.ndarray]:
+        return (0.0, np.ones(1)) if u[0] == 0.9 else (float("nan"), u)
+
+    res = fast_gradient(always_nan, np.array([0.9]), np.zeros(1), np.ones(1), N_max=5)
+    assert res.status == "nan" and res.u[0] == 0.9
     with pytest.raises(ValueError, match="momentum"):
         fast_gradient(f, np.array([0.9]), np.zeros(1), np.ones(1), c=1.5)

@@ -9,8 +9,10 @@ for i = 1..N_max, Pr the projection on the box [lo, hi]. Departures from the pap
 listing, and why: the iteration starts from a warm start (not from 0); the first step is
 gamma^0 = step0 / ||grad J(u^0)||_inf, so that the first move is at most ``step0`` in the
 scaled variables whatever the cost's magnitude; a BB step that is not finite and positive
-keeps the previous one; the best iterate seen is returned (the iterates are feasible by
-projection, the cost is not monotone).
+keeps the previous one; an iterate whose cost or gradient is not finite (the prediction
+left the property tables) is rejected: the step is halved and the momentum restarted from
+the last finite iterate (counted in ``rejected``); the best iterate seen is returned (the
+iterates are feasible by projection, the cost is not monotone).
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ class FastGradientResult:
     J: float
     iterations: int
     status: str
+    rejected: int = 0
 
 
 def project(u: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
@@ -76,15 +79,17 @@ def fast_gradient(
     gamma = step0 / gnorm if gnorm > 0 else 1.0
     z_prev = u.copy()
     status = "max_iter"
-    i = 0
+    i, rejected = 0, 0
     for i in range(1, N_max + 1):
         z = u - gamma * g
         u_new = project(z, lo, hi) if i % n_rstr == 0 else project(z + c * (z - z_prev), lo, hi)
         z_prev = z
         J_new, g_new = cost_grad(u_new)
         if not (np.isfinite(J_new) and np.all(np.isfinite(g_new))):
-            status = "nan"
-            break
+            rejected += 1
+            gamma *= 0.5
+            z_prev = u.copy()
+            continue
         if J_new < best_J:
             best_u, best_J = u_new.copy(), float(J_new)
         gamma = bb_step(u_new - u, g_new - g, gamma)
@@ -93,4 +98,6 @@ def fast_gradient(
         if tol > 0 and moved < tol:
             status = "ok"
             break
-    return FastGradientResult(best_u, best_J, i, status)
+    if rejected == N_max:
+        status = "nan"
+    return FastGradientResult(best_u, best_J, i, status, rejected)

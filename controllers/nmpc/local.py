@@ -7,7 +7,7 @@ profile (N, n_u) in plant units, J_loc, iterations, wall time and status. Solver
   c = 0.5 by default, on the compiled cost-and-gradient function; always feasible;
 - ``"ipopt"``: IPOPT through CasADi ``nlpsol`` in the paper's truncated setting (max_iter 5,
   tol 1e-1), L-BFGS Hessian;
-- ``"ipopt_converged"``: the same with max_iter 200, tol 1e-8.
+- ``"ipopt_converged"``: the same with max_iter 100, tol 1e-8.
 
 Failures are counted, never hidden: a non-converged IPOPT returns its last iterate with
 status ``"ipopt:<return_status>"``; a non-finite cost gives status ``"nan"`` and the warm
@@ -28,7 +28,7 @@ from cryo_gym.plant import ColdBoxPlant
 
 SOLVERS = ("fast_gradient", "ipopt", "ipopt_converged")
 IPOPT_TRUNCATED = {"max_iter": 5, "tol": 1e-1}
-IPOPT_CONVERGED = {"max_iter": 200, "tol": 1e-8}
+IPOPT_CONVERGED = {"max_iter": 100, "tol": 1e-8}
 
 
 @dataclass

@@ -29,7 +29,11 @@ from cryo_gym.integrators import GAMMA
 from cryo_gym.parameters import BAR
 from cryo_gym.plant import ColdBoxPlant
 
-INPUT_RANGES = {"NCR22_a": (0.0, 55.0), "CV155": (0.0, 100.0), "DeltaP156": (0.0, 12.0 * BAR)}
+# Actuator ranges of the paper, except CV155's lower bound: below about 45 % the JT stream
+# leaves NEF1 colder than the bath and the return gas turns wet beyond what the LP tables
+# cover (docs/plant.md), so the local problems keep CV155 >= 45 % (an operating constraint
+# of the controller, documented in docs/nmpc.md; the environment itself accepts 0-100 %).
+INPUT_RANGES = {"NCR22_a": (0.0, 55.0), "CV155": (45.0, 100.0), "DeltaP156": (0.0, 12.0 * BAR)}
 WEIGHTS = {"S1": [costs.Q1[0], costs.Q1[1]], "S4": [costs.Q4]}
 
 

@@ -1,0 +1,131 @@
+"""Local NMPC of S1 and S4: gradient, solvers, failure reporting, closed loop."""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from controllers.nmpc.fast_gradient import fast_gradient
+from controllers.nmpc.local import LocalNMPC
+from controllers.nmpc.problem import ProblemData
+from cryo_gym.envs.cold_box import _initial_steady_state, _plant
+from cryo_gym.parameters import PlantParams
+
+
+@pytest.fixture(scope="module")
+def setting():
+    plant = _plant(PlantParams())
+    x, u, _ = _initial_steady_state(plant, 407.39, 60.5)
+    out = plant.outputs(x, u, [407.39])
+    return plant, x, u, out
+
+
+def _data(plant, x, out, name: str, r: np.ndarray, N: int = 6) -> ProblemData:
+    sub = plant.subsystems[name]
+    v = np.tile([out.v[str(s)] for s in sub.v_in_signals], (N, 1))
+    d = np.array([407.39]) if name == "S1" else np.zeros(0)
+    return ProblemData(plant.subsystem_states(x)[name], r, v, d)
+
+
+@pytest.fixture(scope="module")
+def s1(setting):
+    return LocalNMPC(setting[0], "S1")
+
+
+def test_gradient_matches_finite_differences(setting, s1) -> None:
+    plant, x, u, out = setting
+    pb = s1.problem
+    data = _data(plant, x, out, "S1", np.array([61.0, 5.3]))
+    z = pb.to_scaled([30.0, 60.0]) + 0.01 * np.arange(pb.n_dec) / pb.n_dec
+    pb.set_parameters(pb.parameters(data, z))
+    J, g = pb.cost_grad(z)
+    for i in (0, 1, 5, 11):
+        e = np.zeros(pb.n_dec)
+        e[i] = 1e-6
+        fd = (pb.cost_grad(z + e)[0] - pb.cost_grad(z - e)[0]) / 2e-6
+        assert g[i] == pytest.approx(fd, rel=1e-4, abs=1e-6 * max(1.0, abs(J)))
+
+
+def test_at_the_reference_point_the_steady_inputs_are_optimal(setting, s1) -> None:
+    plant, x, u, out = setting
+    t = out.tags
+    data = _data(plant, x, out, "S1", np.array([t["LTB131"], t["TTb108"]]))
+    steady = np.array([u[1], u[0]])  # (NCR22_a, CV155)
+    sol = s1.solve(data, steady, "fast_gradient")
+    assert sol.success and sol.J < 1e-3  # it stays at the steady inputs, which cost nothing
+    np.testing.assert_allclose(sol.u[0], steady, atol=0.5)
+    # from a disturbed warm start, it moves the JT valve back towards its steady opening
+    sol2 = s1.solve(data, [u[1], 65.0], "fast_gradient")
+    assert abs(sol2.u[0, 1] - u[0]) < 0.5 * abs(65.0 - u[0])
+
+
+def test_fast_gradient_beats_or_matches_truncated_ipopt(setting, s1) -> None:
+    plant, x, u, out = setting
+    data = _data(plant, x, out, "S1", np.array([61.5, 5.3]))
+    fg = s1.solve(data, [u[1], u[0]], "fast_gradient")
+    ip = s1.solve(data, [u[1], u[0]], "ipopt")
+    assert fg.success and ip.iterations <= 5
+    assert fg.J <= 1.05 * ip.J
+    assert np.all(fg.u >= s1.problem.lo - 1e-12) and np.all(fg.u <= s1.problem.hi + 1e-12)
+
+
+def test_fast_gradient_reaches_ipopts_optimum_on_a_convex_qp() -> None:
+    rng = np.random.default_rng(2)
+    M = rng.standard_normal((5, 5))
+    A = M @ M.T + np.eye(5)
+    b = 3 * rng.standard_normal(5)
+    z = ca.SX.sym("z", 5)
+    S = ca.nlpsol(
+        "qp",
+        "ipopt",
+        {"x": z, "f": 0.5 * ca.bilin(A, z, z) - ca.dot(b, z)},
+        {"ipopt": {"print_level": 0, "sb": "yes", "tol": 1e-10}, "print_time": False},
+    )
+    z_ip = np.asarray(S(x0=np.zeros(5), lbx=0, ubx=1)["x"]).ravel()
+    res = fast_gradient(lambda u: (0.5 * u @ A @ u - b @ u, A @ u - b), np.zeros(5),
+                        np.zeros(5), np.ones(5), N_max=300)  # fmt: skip
+    np.testing.assert_allclose(res.u, z_ip, atol=1e-5)
+
+
+def test_failures_are_counted_and_the_answer_stays_feasible(setting, s1) -> None:
+    plant, x, u, out = setting
+    data = _data(plant, x, out, "S1", np.array([60.5, 5.15]))
+    data.x = data.x.copy()
+    data.x[0] = np.nan
+    before = s1.failures["fast_gradient"]
+    sol = s1.solve(data, [u[1], u[0]], "fast_gradient")
+    assert sol.status == "nan" and not sol.success
+    assert s1.failures["fast_gradient"] == before + 1
+    assert np.all(np.isfinite(sol.u))
+    assert np.all(sol.u >= s1.problem.lo) and np.all(sol.u <= s1.problem.hi)
+    with pytest.raises(ValueError, match="solver"):
+        s1.solve(data, None, "sqp")
+
+
+def test_s4_tracks_a_turbine_outlet_set_point(setting) -> None:
+    plant, x, u, out = setting
+    s4 = LocalNMPC(plant, "S4")
+    r = out.tags["TTb130"] + 0.5
+    sol = s4.solve(_data(plant, x, out, "S4", np.array([r])), [u[2]], "fast_gradient")
+    J0 = s4.solve(_data(plant, x, out, "S4", np.array([r])), [u[2]], "fast_gradient")
+    assert sol.success and sol.u.shape == (6, 1)
+    assert sol.u[0, 0] != pytest.approx(u[2])  # it moves DeltaP156 to warm the outlet
+    assert J0.J == pytest.approx(sol.J)  # deterministic
+
+
+def test_decentralized_nmpc_in_closed_loop(capsys) -> None:
+    import json
+
+    from controllers import make_controller
+    from cryo_gym.cli import main
+    from evaluation import run_episode
+
+    res = run_episode(make_controller("nmpc-fg"), "load-step-down", dt=2.0, episode_length=240.0)
+    s = res.summary()
+    assert not s["terminated"] and s["controller"] == "nmpc-fg"
+    assert s["compute_time_s"]["max"] > 0 and np.all(np.isfinite(res.actions))
+    assert main(["run", "--controller", "nmpc-ipopt", "--scenario", "nominal",
+                 "--episode-length", "6", "--json", "--no-progress"]) == 0  # fmt: skip
+    rec = json.loads(capsys.readouterr().out)
+    assert rec["controller"] == "nmpc-ipopt" and rec["compute_time_s"]["median"] > 0

@@ -83,6 +83,14 @@ def _parser() -> argparse.ArgumentParser:
     rn.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     rn.add_argument("--plot", metavar="PNG", help="write the trajectory figure to this file")
     rn.add_argument("--no-progress", action="store_true", help="no progress bar")
+    rn.add_argument(
+        "--option",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="controller option, repeatable (e.g. --option step=20 --option N=6 for NMPC, "
+        "--option pairing=classic for pi)",
+    )
 
     be = sub.add_parser("bench-env", help="environment steps per second")
     be.add_argument("--steps", type=int, default=300, help="steps per run [10, 1e5]")
@@ -230,10 +238,16 @@ def run_command(args: argparse.Namespace) -> dict[str, Any]:
         get_scenario(args.scenario)
     except ScenarioError as err:
         raise OptionError(f"--scenario: {err}") from err
+    options = {}
+    for item in args.option:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise OptionError(f"--option must be KEY=VALUE, got {item!r}")
+        options[key] = _parse_value(value)
     try:
-        controller = make_controller(args.controller, period=args.dt)
-    except ValueError as err:
-        raise OptionError(f"--controller: {err}") from err
+        controller = make_controller(args.controller, period=args.dt, **options)
+    except (ValueError, TypeError) as err:
+        raise OptionError(f"--controller {args.controller}: {err}") from err
     kwargs = {}
     if args.episode_length is not None:
         kwargs["episode_length"] = args.episode_length
@@ -248,6 +262,15 @@ def run_command(args: argparse.Namespace) -> dict[str, Any]:
     if args.plot:
         rec["plot"] = str(plot_episode(result, args.plot))
     return rec
+
+
+def _parse_value(text: str) -> Any:
+    for cast in (int, float):
+        try:
+            return cast(text)
+        except ValueError:
+            pass
+    return text
 
 
 def _print_run(rec: dict[str, Any]) -> None:

@@ -72,6 +72,13 @@ def test_cli_run_json_and_errors(capsys, tmp_path) -> None:
     assert main(["run", "--scenario", "nope"]) == 2
     assert "unknown scenario" in capsys.readouterr().err
     assert main(["run", "--dt", "0"]) == 2
+    assert main(["run", "--option", "pairing"]) == 2
+    assert main(["run", "--option", "pairing=diagonal"]) == 2
+    assert "pairing" in capsys.readouterr().err
+    argv = ["run", "--option", "pairing=classic", "--scenario", "nominal", "--episode-length",
+            "10", "--json", "--no-progress"]  # fmt: skip
+    assert main(argv) == 0
+    assert json.loads(capsys.readouterr().out)["controller"] == "pi-classic"
 
 
 def test_controller_registry() -> None:

@@ -86,11 +86,35 @@ def compiled(f: ca.Function, enabled: bool | None = None) -> ca.Function:
     return ca.external(name, str(lib))
 
 
-def _build(f: ca.Function, lib: Path) -> None:
+def compiled_with_jacobian(f: ca.Function, enabled: bool | None = None) -> ca.Function:
+    """Like ``compiled``, with ``f.jacobian()`` in the same library, so that CasADi can
+    differentiate the compiled function (e.g. for ``nlpsol``)."""
+    if enabled is None:
+        enabled = jit_enabled()
+    if not enabled:
+        return f
+    digest = hashlib.sha256(f.serialize().encode()).hexdigest()[:20]
+    lib = cache_dir() / f"{f.name()}_jac_{digest}.so"
+    if not lib.exists():
+        try:
+            _build(f, lib, extra=[f.jacobian()])
+        except (OSError, subprocess.CalledProcessError) as err:
+            warnings.warn(
+                f"compiling {f.name()} failed ({err}); using the CasADi virtual machine",
+                RuntimeWarning,
+                stacklevel=2,
+            )
+            return f
+    return ca.external(f.name(), str(lib))
+
+
+def _build(f: ca.Function, lib: Path, extra: list[ca.Function] | None = None) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         src = f"{f.name()}.c"
         cg = ca.CodeGenerator(src, {"with_header": False})
         cg.add(f)
+        for g in extra or []:
+            cg.add(g)
         cg.generate(tmp + os.sep)
         tmp_lib = Path(tmp) / lib.name
         subprocess.run(

@@ -6,7 +6,7 @@ profile (N, n_u) in plant units, J_loc, iterations, wall time and status. Solver
 - ``"fast_gradient"``: Algorithm 1 (``fast_gradient.py``) with N_max = 50, n_rstr = 5,
   c = 0.5 by default, on the compiled cost-and-gradient function; always feasible;
 - ``"ipopt"``: IPOPT through CasADi ``nlpsol`` in the paper's truncated setting (max_iter 5,
-  tol 1e-1), L-BFGS Hessian;
+  tol 1e-1), L-BFGS Hessian, on the same cost compiled to C with its Jacobian;
 - ``"ipopt_converged"``: the same with max_iter 100, tol 1e-8.
 
 Failures are counted, never hidden: a non-converged IPOPT returns its last iterate with
@@ -24,6 +24,7 @@ import numpy as np
 
 from controllers.nmpc.fast_gradient import fast_gradient
 from controllers.nmpc.problem import LocalProblem, ProblemData
+from cryo_gym.codegen import compiled_with_jacobian
 from cryo_gym.plant import ColdBoxPlant
 
 SOLVERS = ("fast_gradient", "ipopt", "ipopt_converged")
@@ -72,10 +73,12 @@ class LocalNMPC:
         if which not in self._ipopt:
             opts = IPOPT_TRUNCATED if which == "ipopt" else IPOPT_CONVERGED
             pb = self.problem
+            f = compiled_with_jacobian(pb.cost_function())
+            z, p = ca.MX.sym("z", pb.n_dec), ca.MX.sym("p", pb.params.numel())
             self._ipopt[which] = ca.nlpsol(
                 f"{pb.name}_{which}",
                 "ipopt",
-                {"x": pb.z, "p": pb.params, "f": pb.J_expr},
+                {"x": z, "p": p, "f": f(z, p)},
                 {
                     "ipopt": {
                         **opts,

@@ -112,6 +112,13 @@ class LocalProblem:
         self._cg_buf = _Buffer(self.cost_grad_fn)
         self._p = np.zeros(self.params.numel())
 
+    def cost_function(self) -> ca.Function:
+        """(z, params) -> J_loc, uncompiled (for solvers that differentiate it themselves)."""
+        return ca.Function(
+            f"{self.cost_grad_fn.name()}_f", [self.z, self.params], [self.J_expr], ["z", "p"],
+            ["J"],
+        )  # fmt: skip
+
     # -- scaling --------------------------------------------------------------------------
     def to_inputs(self, z: np.ndarray) -> np.ndarray:
         """(N, n_u) physical inputs (plant units) from scaled decisions z."""

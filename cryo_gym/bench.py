@@ -38,7 +38,7 @@ def bench_plant(
 ) -> dict[str, Any]:
     """Benchmark record; keys documented in docs/plant.md."""
     from cryo_gym.plant import ColdBoxPlant
-    from cryo_gym.simulator import PlantSimulator, _Buffered
+    from cryo_gym.simulator import Buffered, PlantSimulator
     from cryo_gym.steady_state import solve_steady_state
 
     t0 = time.perf_counter()
@@ -68,9 +68,9 @@ def bench_plant(
     winv, _ = plant.ros2_functions()
     xs, ps = ca.SX.sym("x", len(plant.state_names)), ca.SX.sym("p", p.size)
     nu = len(plant.input_names)
-    rhs = _Buffered(compiled(ca.Function("bench_rhs", [xs, ps], [plant.ode(xs, ps[:nu], ps[nu:])])))
+    rhs = Buffered(compiled(ca.Function("bench_rhs", [xs, ps], [plant.ode(xs, ps[:nu], ps[nu:])])))
     rhs(ss.x, p)
-    bw = _Buffered(winv)
+    bw = Buffered(winv)
     bw(ss.x, p, dt)
     plain = compiled(ca.Function("bench_nop", [xs, ps], [xs]))
     t_rhs = _per_call(rhs.trigger, 300)

@@ -315,46 +315,43 @@ def solver_benchmark_command(args: argparse.Namespace) -> dict[str, Any]:
     )  # fmt: skip
 
 
+def _print_solver_benchmark(rec: dict[str, Any]) -> None:
+    from evaluation.solver_benchmark import markdown_table
+
+    print(markdown_table(rec))
+
+
+def _print_bench_env(rec: dict[str, Any]) -> None:
+    from cryo_gym.bench import print_bench_env
+
+    print_bench_env(rec)
+
+
+def _print_bench_plant(rec: dict[str, Any]) -> None:
+    from cryo_gym.bench import print_bench
+
+    print_bench(rec)
+
+
+_COMMANDS = {  # subcommand -> (run it and return the JSON record, print it as text)
+    "steady-state": (steady_state_command, _print_table),
+    "run": (run_command, _print_run),
+    "solver-benchmark": (solver_benchmark_command, _print_solver_benchmark),
+    "bench-env": (bench_env_command, _print_bench_env),
+    "bench-plant": (bench_plant_command, _print_bench_plant),
+}
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``cryo-gym`` console script."""
     args = _parser().parse_args(argv)
+    command, printer = _COMMANDS[args.command]
     try:
-        if args.command == "steady-state":
-            rec = steady_state_command(args)
-            if args.json:
-                print(json.dumps(rec))
-            else:
-                _print_table(rec)
-        elif args.command == "run":
-            rec = run_command(args)
-            if args.json:
-                print(json.dumps(rec))
-            else:
-                _print_run(rec)
-        elif args.command == "solver-benchmark":
-            rec = solver_benchmark_command(args)
-            if args.json:
-                print(json.dumps(rec))
-            else:
-                from evaluation.solver_benchmark import markdown_table
-
-                print(markdown_table(rec))
-        elif args.command == "bench-env":
-            rec = bench_env_command(args)
-            if args.json:
-                print(json.dumps(rec))
-            else:
-                from cryo_gym.bench import print_bench_env
-
-                print_bench_env(rec)
-        elif args.command == "bench-plant":
-            rec = bench_plant_command(args)
-            if args.json:
-                print(json.dumps(rec))
-            else:
-                from cryo_gym.bench import print_bench
-
-                print_bench(rec)
+        rec = command(args)
+        if args.json:
+            print(json.dumps(rec))
+        else:
+            printer(rec)
     except OptionError as err:
         print(f"cryo-gym {args.command}: error: {err}", file=sys.stderr)
         return 2

@@ -18,7 +18,7 @@ import numpy as np
 from cryo_gym.plant import ColdBoxPlant, PlantOutputs, _min_margin
 
 
-class _Buffered:
+class Buffered:
     """A CasADi Function with preallocated, column-major numpy in/out arrays."""
 
     def __init__(self, f: Any) -> None:
@@ -54,10 +54,10 @@ class PlantSimulator:
         self.dt = float(dt)
         self.jacobian_every = int(jacobian_every)
         winv, step_w = plant.ros2_functions()
-        self._winv = _Buffered(winv)
-        self._step = _Buffered(step_w)
-        self._out = _Buffered(plant.fast_outputs)
-        self._y = _Buffered(plant.fast_y)
+        self._winv = Buffered(winv)
+        self._step = Buffered(step_w)
+        self._out = Buffered(plant.fast_outputs)
+        self._y = Buffered(plant.fast_y)
         self._signal_names = [str(s) for s in plant.signals]
         self._nu = len(plant.input_names)
         self._p = np.zeros(self._nu + len(plant.disturbance_names))

@@ -18,7 +18,6 @@ CV155 [0, 100] %), S4 (DeltaP156 [0, 12] bar); the box is the unit box.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -28,6 +27,7 @@ from cryo_gym.codegen import compiled
 from cryo_gym.integrators import GAMMA
 from cryo_gym.parameters import BAR
 from cryo_gym.plant import ColdBoxPlant
+from cryo_gym.simulator import Buffered
 
 # Actuator ranges of the paper, except CV155's lower bound: below about 45 % the JT stream
 # leaves NEF1 colder than the bath and the return gas turns wet beyond what the LP tables
@@ -109,7 +109,7 @@ class LocalProblem:
         self.winv_fn = compiled(
             ca.Function(f"{tag}_winv", [xs, us, ca.vec(V[:, 0]), d], [ca.vec(W_inv)]), jit
         )
-        self._cg_buf = _Buffer(self.cost_grad_fn)
+        self._cg_buf = Buffered(self.cost_grad_fn)
         self._p = np.zeros(self.params.numel())
 
     def cost_function(self) -> ca.Function:
@@ -144,20 +144,3 @@ class LocalProblem:
         """(J_loc, dJ/dz) at scaled z for the parameters last set."""
         J, g = self._cg_buf(z, self._p)
         return float(J[0]), g.copy()
-
-
-class _Buffer:
-    def __init__(self, f: Any) -> None:
-        self.buf, self.trigger = f.buffer()
-        self.args = [np.zeros(f.nnz_in(i)) for i in range(f.n_in())]
-        self.res = [np.zeros(f.nnz_out(i)) for i in range(f.n_out())]
-        for i, a in enumerate(self.args):
-            self.buf.set_arg(i, memoryview(a))
-        for i, r in enumerate(self.res):
-            self.buf.set_res(i, memoryview(r))
-
-    def __call__(self, *args: Any) -> list[np.ndarray]:
-        for a, v in zip(self.args, args):
-            a[:] = v
-        self.trigger()
-        return self.res

@@ -56,6 +56,9 @@ class DecentralizedNMPC(Controller):
         plant = env.plant
         self.s1 = local_nmpc(plant, "S1", self.N, self.step)
         self.s4 = local_nmpc(plant, "S4", self.N, self.step)
+        if self.solver != "fast_gradient":  # build IPOPT now, not in the first update
+            self.s1._ipopt_solver(self.solver)
+            self.s4._ipopt_solver(self.solver)
         a0 = np.asarray(info["initial_action"], dtype=float)
         self.warm1 = np.tile([a0[1], a0[0]], (self.N, 1))
         self.warm4 = np.tile([a0[2] * BAR], (self.N, 1))

@@ -12,7 +12,7 @@ from cryo_gym.components.bath import bath, mass_from_level, vapour_fraction
 from cryo_gym.components.exchanger import counterflow_exchanger
 from cryo_gym.components.mixer import mix
 from cryo_gym.components.pi_loop import pi_opening
-from cryo_gym.components.smooth import smax, smin, smin_c1, softplus
+from cryo_gym.components.smooth import positive_part, smax, smin, smin_c1
 from cryo_gym.components.stream import DomainChecks, Stream
 from cryo_gym.components.turbine import critical_ratio, turbine
 from cryo_gym.components.valve import flow_coefficient, valve_flow
@@ -30,11 +30,12 @@ def f(v: object) -> float:
 def test_smooth_helpers_bound_the_exact_functions() -> None:
     assert f(smax(3.0, 1.0, 1e-3)) == pytest.approx(3.0, abs=1e-3)
     assert f(smin(3.0, 1.0, 1e-3)) == pytest.approx(1.0, abs=1e-3)
-    assert f(softplus(-50.0, 0.1)) >= 0.0
+    assert 0.0 < f(positive_part(-50.0, 0.1)) < 1e-4  # strictly positive, never 0
     assert f(smin_c1(3.0, 1.0, 0.1)) == 1.0 and f(smin_c1(1.0, 3.0, 0.1)) == 1.0
     assert f(smin_c1(1.0, 1.0, 0.1)) == pytest.approx(1.0 - 0.025)
-    assert f(softplus(2.0, 0.01)) == pytest.approx(2.0, abs=1e-9)
-    assert f(softplus(0.0, 0.01)) == pytest.approx(0.01 * math.log(2.0))
+    assert f(positive_part(2.0, 0.01)) == pytest.approx(2.0, abs=1e-4)
+    assert f(positive_part(0.0, 0.01)) == pytest.approx(0.005)
+    assert f(positive_part(-1e6, 1e-5)) > 0.0
 
 
 def test_valve_flow_coefficient_ends_of_the_characteristic() -> None:

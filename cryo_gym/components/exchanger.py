@@ -153,8 +153,3 @@ def counterflow_exchanger(
         T_hot=[c.T for c in hot],
         T_cold=[c.T for c in cold],
     )
-
-
-def total_heat(result: ExchangerResult) -> Any:
-    """Heat transferred from the hot to the cold stream [W] (positive when cooling hot)."""
-    return -sum(result.Q_hot)

@@ -32,11 +32,6 @@ def smin_c1(a: Any, b: Any, eps: float) -> Any:
     return b + ca.if_else(d <= -eps, d, ca.if_else(d >= eps, 0.0, blend))
 
 
-def softplus(x: Any, w: float) -> Any:
-    """Smooth max(x, 0) = w log(1 + exp(x / w)), written overflow-free; > 0 everywhere."""
-    return ca.fmax(x, 0.0) + w * ca.log(1.0 + ca.exp(-ca.fabs(x) / w))
-
-
 def positive_part(x: Any, w: float) -> Any:
     """Smooth max(x, 0) = (x + sqrt(x^2 + w^2)) / 2, evaluated without cancellation.
 

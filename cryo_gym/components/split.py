@@ -1,15 +1,9 @@
-"""Split (tee) with no volume: the branches leave at the inlet's P, h and T."""
+"""Split (tee) with no volume after NEF34 hot: both branches (NEF2 hot, CV156) leave at the
+inlet's P, h and T, which S3 sends to S2 and S4 as T_H, P_H; the inlet flow is the sum."""
 
 from __future__ import annotations
 
 from typing import Any
-
-from cryo_gym.components.stream import Stream
-
-
-def split(inlet_P: Any, inlet_h: Any, inlet_T: Any, branch_flows: list[Any]) -> list[Stream]:
-    """Branch streams of a split fed at (P Pa, h J/kg, T K); the inlet flow is the sum."""
-    return [Stream(inlet_P, inlet_h, inlet_T, m) for m in branch_flows]
 
 
 def inlet_flow(branch_flows: list[Any]) -> Any:

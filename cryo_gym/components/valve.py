@@ -38,15 +38,10 @@ def valve_flow(
     """Mass flow [kg/s] through valve ``p``.
 
     opening [%], P_in/P_out [Pa], rho_in [kg/m3] and gamma_in = cp/cv [-] at the inlet.
-    Zero (to the softplus leak) for reverse pressure.
+    Zero (to a leak of about 1e-6 of the nominal flow) for reverse pressure.
     """
     X = positive_part((P_in - P_out) / P_in, X_SOFT)
     Xc = gamma_in * p.Xt / 1.4
     Xe = smin_c1(X, Xc, CHOKE_SOFT * Xc)
     Y = 1.0 - Xe / (3.0 * Xc)
     return SIZING_CONSTANT * flow_coefficient(p, opening) * Y * ca.sqrt(rho_in * Xe * P_in / 1e5)
-
-
-def is_choked(p: ValveParams, P_in: float, P_out: float, gamma_in: float) -> bool:
-    """Whether the valve runs choked (X >= Xc), for reports."""
-    return (P_in - P_out) / P_in >= gamma_in * p.Xt / 1.4

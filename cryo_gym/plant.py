@@ -1,13 +1,13 @@
 """The coupled cold-box plant: S1..S4 with their coupling closed, built once.
 
 The four subsystems' equations are instantiated on shared symbols; every coupling signal
-v_{s->s'} is first a free symbol z. Signals whose expression does not depend on any other
-free signal (temperatures read off exchanger states, for instance) are substituted away in
-order; what remains is the plant's algebraic loop (the pressures and flows of the HP and LP
-lines, which have no volume of their own, and what depends on them). That loop is closed
-by ``newton_iterations`` Newton steps on z = v_out(x, u, d, z) started from the nominal
-values in ``NEWTON_START``, written into the expression graph, so the coupled plant is an
-explicit ODE
+v_{s->s'} is first a free symbol z. The signals are grouped into the strongly connected
+components of their dependency graph and closed in topological order: a signal that does
+not depend on itself (temperatures read off exchanger states, for instance) is substituted;
+a loop (the pressures and flows of the HP and LP lines, which have no volume of their own,
+and what depends on them) is solved by ``newton_iterations`` Newton steps on
+z = v_out(x, u, d, z) from the nominal values in ``NEWTON_START``, written into the
+expression graph. So the coupled plant is an explicit ODE
 
     dx/dt = F(x, u, d),   x = (x_S1, x_S2, x_S3, x_S4),   u = (CV155 %, NCR22_a W,
     DeltaP156 Pa) or (CV155 %, NCR22_a W, CV156 %) in ``cv156_mode="direct"``, d = NCR22_w W

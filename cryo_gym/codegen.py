@@ -63,19 +63,22 @@ def cached_transform(
     return g
 
 
-def compiled(f: ca.Function, enabled: bool | None = None) -> ca.Function:
+def compiled(
+    f: ca.Function, enabled: bool | None = None, with_jacobian: bool = False
+) -> ca.Function:
     """A compiled copy of ``f`` (same inputs and outputs), or ``f`` itself if compilation is
-    disabled or fails."""
+    disabled or fails. ``with_jacobian`` puts ``f.jacobian()`` in the same library, so that
+    CasADi can differentiate the compiled function (e.g. for ``nlpsol``)."""
     if enabled is None:
         enabled = jit_enabled()
     if not enabled:
         return f
     digest = hashlib.sha256(f.serialize().encode()).hexdigest()[:20]
     name = f.name()
-    lib = cache_dir() / f"{name}_{digest}.so"
+    lib = cache_dir() / f"{name}{'_jac' if with_jacobian else ''}_{digest}.so"
     if not lib.exists():
         try:
-            _build(f, lib)
+            _build(f, lib, extra=[f.jacobian()] if with_jacobian else None)
         except (OSError, subprocess.CalledProcessError) as err:
             warnings.warn(
                 f"compiling {name} failed ({err}); using the CasADi virtual machine",
@@ -87,25 +90,8 @@ def compiled(f: ca.Function, enabled: bool | None = None) -> ca.Function:
 
 
 def compiled_with_jacobian(f: ca.Function, enabled: bool | None = None) -> ca.Function:
-    """Like ``compiled``, with ``f.jacobian()`` in the same library, so that CasADi can
-    differentiate the compiled function (e.g. for ``nlpsol``)."""
-    if enabled is None:
-        enabled = jit_enabled()
-    if not enabled:
-        return f
-    digest = hashlib.sha256(f.serialize().encode()).hexdigest()[:20]
-    lib = cache_dir() / f"{f.name()}_jac_{digest}.so"
-    if not lib.exists():
-        try:
-            _build(f, lib, extra=[f.jacobian()])
-        except (OSError, subprocess.CalledProcessError) as err:
-            warnings.warn(
-                f"compiling {f.name()} failed ({err}); using the CasADi virtual machine",
-                RuntimeWarning,
-                stacklevel=2,
-            )
-            return f
-    return ca.external(f.name(), str(lib))
+    """``compiled(f, enabled, with_jacobian=True)``."""
+    return compiled(f, enabled, with_jacobian=True)
 
 
 def _build(f: ca.Function, lib: Path, extra: list[ca.Function] | None = None) -> None:

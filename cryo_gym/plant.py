@@ -63,9 +63,6 @@ def in_domain(margin: float) -> bool:
     return bool(margin >= -DOMAIN_TOLERANCE)
 
 
-INPUT_UNITS = {"CV155": "%", "NCR22_a": "W", "DeltaP156": "Pa", "CV156": "%"}
-
-
 @dataclass
 class PlantOutputs:
     """Numeric outputs at one point: ``tags`` (name -> value, SI), ``v`` (signal -> value),
@@ -164,7 +161,6 @@ class ColdBoxPlant:
             r_scaled = ca.fabs(G(zk, x, u, d)[0] / scales)
             loop_residuals.append(r_scaled + 0.0 * ca.sum1(r_scaled))  # NaN propagates
             zval |= dict(zip(block, ca.vertsplit(zk)))
-        self.loop_signals = [s for b in self.loop_blocks for s in b]
         zsyms = [z[s] for s in self.signals]
         zexprs = [zval[s] for s in self.signals]
 

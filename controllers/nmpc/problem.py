@@ -51,9 +51,9 @@ class ProblemData:
 class LocalProblem:
     """Local problem of subsystem ``name`` ("S1" or "S4") on ``plant`` (cv156_mode "pi").
 
-    N moves of ``step`` s, ``n_sub`` ROS2 sub-steps per move. ``cost_grad(z, data, W)``,
-    ``cost(z, data, W)`` and ``winv(data, z)`` are compiled CasADi functions called through
-    buffers.
+    N moves of ``step`` s, ``n_sub`` ROS2 sub-steps per move. ``parameters(data, z)`` builds
+    the parameter vector (with W^-1 from the compiled ``winv_fn``); ``cost_grad(z)`` calls the
+    compiled cost-and-gradient function through a buffer for the parameters last set.
     """
 
     def __init__(

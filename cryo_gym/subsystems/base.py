@@ -141,7 +141,6 @@ class Subsystem:
             checks = DomainChecks()
             eq = self.equations(x, u, v, d, checks)
             self._tag_names = list(eq.tags)
-            self._check_labels = checks.labels
             margins = checks.margins()
             self._function = ca.Function(
                 self.name,

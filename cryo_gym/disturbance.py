@@ -1,4 +1,8 @@
-"""The reference heat-load profile of the 400 W cold-end model (plant-model.md section 6).
+"""Piecewise-constant profiles, and the reference heat-load profile of the 400 W cold-end
+model (plant-model.md section 6).
+
+A profile is a list of (t_start [s], value) breakpoints, each value held until the next
+breakpoint; ``profile_at`` is the one lookup used by the scenarios and the benchmarks.
 
 NCR22_w(t) = 407.39 W + y(t), t in s from the start of the episode (the reference model's
 t0, the end of its settling phase):
@@ -9,6 +13,8 @@ t0, the end of its settling phase):
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 
 BASELINE_LOAD = 407.39  # W
@@ -18,12 +24,29 @@ PAPER_PULSES = [  # (start s, offset W)
 ]  # fmt: skip
 
 
+def profile_arrays(profile: Sequence[tuple[float, float]]) -> tuple[np.ndarray, np.ndarray]:
+    """(starts [s], values) of a profile, for repeated lookups with ``lookup``."""
+    starts = np.fromiter((s for s, _ in profile), float, len(profile))
+    values = np.fromiter((v for _, v in profile), float, len(profile))
+    return starts, values
+
+
+def lookup(starts: np.ndarray, values: np.ndarray, t: float | np.ndarray) -> float | np.ndarray:
+    """Value at time(s) ``t`` [s] of the profile (starts, values); before the first
+    breakpoint, the first value."""
+    idx = np.searchsorted(starts, np.asarray(t, dtype=float), side="right") - 1
+    out = values[np.clip(idx, 0, None)]
+    return float(out) if np.ndim(out) == 0 else out
+
+
+def profile_at(profile: Sequence[tuple[float, float]], t: float | np.ndarray) -> float | np.ndarray:
+    """Value of the piecewise-constant ``profile`` at time(s) ``t`` [s]."""
+    return lookup(*profile_arrays(profile), t)
+
+
+PAPER_PULSES_LOAD = [(t, BASELINE_LOAD + y) for t, y in PAPER_PULSES]  # (start s, NCR22_w W)
+
+
 def paper_pulses_load(t: float | np.ndarray) -> float | np.ndarray:
     """Heat load NCR22_w [W] of the reference profile at time(s) t [s] (t < 0: baseline)."""
-    t_arr = np.asarray(t, dtype=float)
-    starts = np.array([s for s, _ in PAPER_PULSES])
-    offsets = np.array([o for _, o in PAPER_PULSES])
-    idx = np.searchsorted(starts, t_arr, side="right") - 1
-    y = np.where(idx >= 0, offsets[np.clip(idx, 0, None)], 0.0)
-    out = BASELINE_LOAD + y
-    return float(out) if np.ndim(out) == 0 else out
+    return profile_at(PAPER_PULSES_LOAD, t)

@@ -71,6 +71,8 @@ render_window (s of history drawn, default 1800).
 from __future__ import annotations
 
 import math
+import warnings
+from collections.abc import Mapping
 from functools import cache
 from typing import Any
 
@@ -80,9 +82,11 @@ import numpy as np
 from cryo_gym import costs
 from cryo_gym.parameters import BAR, PlantParams
 from cryo_gym.plant import ColdBoxPlant, in_domain
-from cryo_gym.scenarios import SETPOINT_NAMES, Scenario, get_scenario
+from cryo_gym.scenarios import SETPOINT_NAMES, SETPOINT_RANGES, Scenario, get_scenario
+from cryo_gym.scenarios.base import LOAD_RANGE
 from cryo_gym.simulator import PlantSimulator
 from cryo_gym.steady_state import SteadyStateError, solve_steady_state
+from cryo_gym.validation import flag, integer, real
 
 ACTION_NAMES = ("CV155", "NCR22_a", "DeltaP156")
 ACTION_UNITS = ("%", "W", "bar")
@@ -93,11 +97,17 @@ SENSOR_NOISE_STD = {  # one sensor standard deviation, SI
     "LTB131": 0.1, "TTb108": 0.01, "TTb130": 0.01, "M_out": 1e-4,
     "PTb207": 200.0, "PTb218": 50.0, "TTb128": 0.01, "Feb150": 1e-4,
 }  # fmt: skip
+# Observation bounds, SI: they contain every value a state inside the property domain
+# (3.5-85 K, HP P <= 20 bar, LP P <= 2.2 bar) and the level (0-100 %) can show with up to
+# 10 sensor standard deviations of noise, the set-point ranges and the load range, so
+# observations are never clipped.
 _OBS_BOUNDS = {
-    "LTB131": (0.0, 100.0), "TTb108": (0.0, 100.0), "TTb130": (0.0, 100.0),
-    "M_out": (0.0, 1.0), "PTb207": (0.0, 3.0e6), "PTb218": (0.0, 5.0e5),
-    "TTb128": (0.0, 100.0), "Feb150": (0.0, 1.0), "NCR22_w": (0.0, 2000.0),
+    "LTB131": (-50.0, 150.0), "TTb108": (0.0, 100.0), "TTb130": (0.0, 100.0),
+    "M_out": (-1.0, 1.0), "PTb207": (0.0, 3.0e6), "PTb218": (0.0, 5.0e5),
+    "TTb128": (0.0, 100.0), "Feb150": (-1.0, 1.0), "NCR22_w": LOAD_RANGE,
 }  # fmt: skip
+_UNIT_WORDS = {"%": "percent"}  # messages avoid the percent sign (see cryo_gym.validation)
+RESET_OPTIONS = ("scenario", "setpoints", "initial_state")
 REFERENCE_DP156 = 0.7212 * BAR  # Pa, DeltaP156 of the reference operating point
 
 
@@ -155,44 +165,48 @@ class CryoColdBoxEnv(gym.Env):
         render_window: float = 1800.0,
         params: PlantParams | None = None,
     ) -> None:
-        self.scenario = get_scenario(scenario)
-        _positive("dt", dt, 0.01, 600.0)
-        _positive("sim_dt", sim_dt, 0.01, 10.0)
-        self.dt = float(dt)
-        self.sim_dt = float(sim_dt)
-        self.episode_length = float(
-            self.scenario.duration if episode_length is None else episode_length
-        )
-        _positive("episode_length", self.episode_length, self.dt, 1e6)
-        if not (math.isfinite(observation_noise) and observation_noise >= 0):
-            raise ValueError(f"observation_noise must be >= 0, got {observation_noise}")
-        if not (math.isfinite(reward_scale) and reward_scale > 0):
-            raise ValueError(f"reward_scale must be > 0, got {reward_scale}")
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']}")
+        if params is not None and not isinstance(params, PlantParams):
+            raise ValueError(f"params must be a PlantParams or None, got {type(params).__name__}")
+        self.params = params or PlantParams()
+        self.dt = real("dt", dt, 0.01, 600.0, "s", example=2.0)
+        self.sim_dt = real("sim_dt", sim_dt, 0.01, 10.0, "s", example=1.0)
+        if setpoints is not None and not isinstance(setpoints, Mapping):
+            raise ValueError(f"setpoints must be a dict of set-points, got {setpoints!r}")
         self.setpoint_override = dict(setpoints or {})
-        bad = set(self.setpoint_override) - set(SETPOINT_NAMES)
-        if bad:
-            raise ValueError(f"setpoints: unknown names {sorted(bad)}; use {SETPOINT_NAMES}")
-        self.observation_noise = float(observation_noise)
-        self.observe_load = bool(observe_load)
-        self.initial_state = initial_state
-        self.reward_scale = float(reward_scale)
+        self._episode_length_arg = episode_length
+        self._base_scenario = get_scenario(scenario).with_setpoints(self.setpoint_override)
+        self.scenario = self._base_scenario
+        self.episode_length = self._episode_length(self.scenario)
+        self.observation_noise = real(
+            "observation_noise", observation_noise, 0.0, 10.0, example=1.0
+        )
+        self.observe_load = flag("observe_load", observe_load)
+        self.reward_scale = real("reward_scale", reward_scale, 0.0, 1e6, lo_open=True, example=1.0)
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(
+                f"render_mode must be None or one of {self.metadata['render_modes']}, "
+                f"got {render_mode!r}"
+            )
         self.render_mode = render_mode
-        self.render_window = float(render_window)
+        self.render_window = real(
+            "render_window", render_window, 0.0, 1e6, "s", lo_open=True, example=1800.0
+        )
+        if jacobian_every is not None:
+            jacobian_every = integer("jacobian_every", jacobian_every, 1, 100_000)
 
-        self.plant = _plant(params or PlantParams())
-        if jacobian_every is None:
-            jacobian_every = max(1, math.ceil(self.dt / self.sim_dt - 1e-9))
-        self.sim = PlantSimulator(self.plant, self.sim_dt, jacobian_every=jacobian_every)
+        self.jacobian_every = jacobian_every
+        self._build_simulator()
+        self._base_initial = self._check_initial_state(initial_state)
+        self.initial_state = initial_state
         self.tag_names = list(self.plant.tag_names)
         self._tag_index = {n: i for i, n in enumerate(self.tag_names)}
         self._y_index = {n: i for i, n in enumerate(self.plant.y_names)}
         self.observation_names = [*MEASURED_TAGS, *(f"{k}_sp" for k in SETPOINT_NAMES)]
         if self.observe_load:
             self.observation_names.append("NCR22_w")
-        lo = [_OBS_BOUNDS[n.removesuffix("_sp")][0] for n in self.observation_names]
-        hi = [_OBS_BOUNDS[n.removesuffix("_sp")][1] for n in self.observation_names]
+        bounds = {**_OBS_BOUNDS, **{f"{k}_sp": v for k, v in SETPOINT_RANGES.items()}}
+        lo = [bounds[n][0] for n in self.observation_names]
+        hi = [bounds[n][1] for n in self.observation_names]
         self.observation_space = gym.spaces.Box(
             np.array(lo, np.float32), np.array(hi, np.float32), dtype=np.float32
         )
@@ -201,24 +215,80 @@ class CryoColdBoxEnv(gym.Env):
         )
         self._noise_std = np.array([SENSOR_NOISE_STD[n] for n in MEASURED_TAGS])
         self._x: np.ndarray | None = None
+        self._done: str | None = None  # why the episode ended, until the next reset
         self._history: dict[str, list[float]] = {}
         self._fig = None
+
+    def _build_simulator(self) -> None:
+        """The plant and its simulator (CasADi buffers: rebuilt, never copied or pickled)."""
+        self.plant = _plant(self.params)
+        every = self.jacobian_every
+        if every is None:
+            every = max(1, math.ceil(self.dt / self.sim_dt - 1e-9))
+        self.sim = PlantSimulator(self.plant, self.sim_dt, jacobian_every=every)
+
+    def _episode_length(self, scenario: Scenario) -> float:
+        length = self._episode_length_arg
+        if length is None:
+            length = scenario.duration
+        return real("episode_length", length, self.dt, 1e6, "s", example=max(self.dt, 1500.0))
+
+    # -- copy and pickle ----------------------------------------------------------------
+    def __getstate__(self) -> dict[str, Any]:
+        """Everything but the plant, the simulator's CasADi buffers and the figure; the
+        copy rebuilds them (a step starts by re-evaluating W^-1, so it continues the same
+        trajectory)."""
+        state = self.__dict__.copy()
+        for key in ("plant", "sim", "_fig"):
+            state.pop(key, None)
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._fig = None
+        self._build_simulator()
 
     # -- gymnasium API ------------------------------------------------------------------
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
-        """Start an episode: draw the scenario (seeded), start from the steady state."""
+        """Start an episode: draw the scenario (seeded), start from the steady state.
+
+        ``options`` (this episode only): ``scenario`` (name, file or Scenario),
+        ``setpoints`` (overrides, checked like the constructor's), ``initial_state``
+        (a state vector or {"x": ..., "action": ...}); other keys raise ValueError.
+        """
         super().reset(seed=seed)
-        self.instance = self.scenario.instantiate(self.np_random)
+        scenario, initial = self._base_scenario, self._base_initial
+        if options is not None:
+            if not isinstance(options, Mapping):
+                raise ValueError(f"reset options must be a dict, got {options!r}")
+            unknown = set(options) - set(RESET_OPTIONS)
+            if unknown:
+                raise ValueError(
+                    f"reset options: unknown keys {sorted(unknown)}; use {RESET_OPTIONS}"
+                )
+            if "scenario" in options:
+                scenario = get_scenario(options["scenario"]).with_setpoints(self.setpoint_override)
+            if "setpoints" in options:
+                scenario = scenario.with_setpoints(options["setpoints"])
+            if "initial_state" in options:
+                initial = self._check_initial_state(options["initial_state"])
+        self.episode_length = self._episode_length(scenario)
+        self.scenario = scenario
+        self.instance = scenario.instantiate(self.np_random, self.params)
         self.t = 0.0
+        self._done = None
         load0 = self.instance.load_at(0.0)
         r0 = self._setpoints(0.0)
-        if self.initial_state is None:
+        if initial is None:
             x, u, note = _initial_steady_state(self.plant, load0, r0["LTB131"])
             self.initial_action = np.array([u[0], u[1], u[2] / BAR])
+            if note.startswith("not steady"):
+                warnings.warn(f"CryoColdBox reset: {note}", UserWarning, stacklevel=2)
         else:
-            x, self.initial_action, note = self._given_initial_state(self.initial_state)
+            x, self.initial_action = initial
+            note = "given"
         self._x = np.array(x, dtype=float)
         self._u = self._plant_input(self.initial_action)
         self.sim.reset_jacobian()
@@ -244,6 +314,11 @@ class CryoColdBoxEnv(gym.Env):
         """Apply ``action`` for dt seconds; see the module docstring for the return values."""
         if self._x is None:
             raise RuntimeError("call reset() before step()")
+        if self._done is not None:
+            raise RuntimeError(
+                f"the episode has ended ({self._done}) at t = {self.t:g} s: call reset() "
+                "before stepping again"
+            )
         a = self._check_action(action)
         clipped = np.clip(a, ACTION_LOW, ACTION_HIGH)
         self._u = self._plant_input(clipped)
@@ -274,6 +349,8 @@ class CryoColdBoxEnv(gym.Env):
             reason = self._termination(out)
         terminated = reason is not None
         truncated = (not terminated) and self.t >= self.episode_length - 1e-9
+        if terminated or truncated:
+            self._done = f"terminated: {reason}" if terminated else "truncated"
         J_end = costs.stage_costs(out.tags, r)
         reward = -self.reward_scale * float(sum(sum(row[1:]) for row in grid_rows))
         self._record(tags, load, r)
@@ -329,13 +406,18 @@ class CryoColdBoxEnv(gym.Env):
         return list(self.plant.state_names)
 
     def _check_action(self, action: Any) -> np.ndarray:
-        a = np.asarray(action, dtype=np.float64).reshape(-1)
+        try:
+            a = np.asarray(action, dtype=np.float64).reshape(-1)
+        except (TypeError, ValueError) as err:
+            raise ValueError(f"action must be 3 numbers {ACTION_NAMES}, got {action!r}") from err
         if a.shape != (3,):
             raise ValueError(f"action must have 3 entries {ACTION_NAMES}, got shape {a.shape}")
         for i, v in enumerate(a):
             if not math.isfinite(v):
+                unit = _UNIT_WORDS.get(ACTION_UNITS[i], ACTION_UNITS[i])
                 raise ValueError(
-                    f"action[{i}] ({ACTION_NAMES[i]}, {ACTION_UNITS[i]}) is {v}: must be finite"
+                    f"action[{i}] ({ACTION_NAMES[i]}, {unit}) is {v}: must be finite, in "
+                    f"[{ACTION_LOW[i]:g}, {ACTION_HIGH[i]:g}]"
                 )
         return a
 
@@ -343,9 +425,7 @@ class CryoColdBoxEnv(gym.Env):
         return np.array([a[0], a[1], a[2] * BAR], dtype=float)
 
     def _setpoints(self, t: float) -> dict[str, float]:
-        r = self.instance.setpoint_at(t)
-        r.update({k: float(v) for k, v in self.setpoint_override.items()})
-        return r
+        return self.instance.setpoint_at(t)
 
     def _y_dict(self, y: np.ndarray) -> dict[str, float]:
         return {n: float(y[i]) for n, i in self._y_index.items()}
@@ -361,8 +441,7 @@ class CryoColdBoxEnv(gym.Env):
         values = [*meas, *(r[k] for k in SETPOINT_NAMES)]
         if self.observe_load:
             values.append(load)
-        obs = np.clip(np.array(values), self.observation_space.low, self.observation_space.high)
-        obs = obs.astype(np.float32)
+        obs = np.array(values, dtype=np.float32)  # not clipped: the bounds contain the values
         return obs, dict(zip(self.observation_names, obs.astype(float).tolist()))
 
     def _termination(self, out: Any) -> str | None:
@@ -389,21 +468,32 @@ class CryoColdBoxEnv(gym.Env):
         for k in SETPOINT_NAMES:
             h[f"r_{k}"].append(r[k])
 
-    def _given_initial_state(self, given: Any) -> tuple[np.ndarray, np.ndarray, str]:
+    def _check_initial_state(self, given: Any) -> tuple[np.ndarray, np.ndarray] | None:
+        """None, or (x, action) from a state vector or {"x": state, "action": action}."""
+        if given is None:
+            return None
         n = len(self.plant.state_names)
-        if isinstance(given, dict):
-            x = np.asarray(given.get("x"), dtype=float)
-            a = np.asarray(given.get("action", [55.0, 0.0, REFERENCE_DP156 / BAR]), dtype=float)
+        a = np.array([55.0, 0.0, REFERENCE_DP156 / BAR])
+        if isinstance(given, Mapping):
+            unknown = set(given) - {"x", "action"}
+            if unknown or "x" not in given:
+                raise ValueError(
+                    f"initial_state: expected a state vector or {{'x': state, 'action': "
+                    f"[CV155, NCR22_a, DeltaP156]}}, got keys {sorted(given)}"
+                )
+            x, a = given["x"], given.get("action", a)
         else:
-            x = np.asarray(given, dtype=float)
-            a = np.array([55.0, 0.0, REFERENCE_DP156 / BAR])
+            x = given
+        try:
+            x = np.asarray(x, dtype=float)
+            a = np.asarray(a, dtype=float)
+        except (TypeError, ValueError) as err:
+            raise ValueError(f"initial_state: expected numbers ({err})") from err
         if x.shape != (n,) or not np.all(np.isfinite(x)):
-            raise ValueError(f"initial_state must be a finite state vector of {n} entries")
+            raise ValueError(
+                f"initial_state must be a finite state vector of {n} entries "
+                f"(env.unwrapped.state_names), got shape {x.shape}"
+            )
         if a.shape != (3,) or not np.all(np.isfinite(a)):
-            raise ValueError("initial_state['action'] must be 3 finite entries")
-        return x, np.clip(a, ACTION_LOW, ACTION_HIGH), "given"
-
-
-def _positive(name: str, value: float, lo: float, hi: float) -> None:
-    if not (isinstance(value, (int, float)) and math.isfinite(value) and lo <= value <= hi):
-        raise ValueError(f"{name} must be in [{lo:g}, {hi:g}] s, got {value!r}")
+            raise ValueError(f"initial_state['action'] must be 3 finite entries {ACTION_NAMES}")
+        return x, np.clip(a, ACTION_LOW, ACTION_HIGH)

@@ -8,9 +8,11 @@ from cryo_gym.scenarios import builtin as _builtin  # noqa: F401  (registers the
 from cryo_gym.scenarios.base import (
     PRBS,
     SETPOINT_NAMES,
+    SETPOINT_RANGES,
     Scenario,
     ScenarioError,
     ScenarioInstance,
+    check_setpoint,
     reference_setpoints,
 )
 from cryo_gym.scenarios.files import load_scenario_file
@@ -21,9 +23,11 @@ list = list_scenarios  # noqa: A001  (the documented name: cryo_gym.scenarios.li
 __all__ = [
     "PRBS",
     "SETPOINT_NAMES",
+    "SETPOINT_RANGES",
     "Scenario",
     "ScenarioError",
     "ScenarioInstance",
+    "check_setpoint",
     "get_scenario",
     "list_scenarios",
     "load_scenario_file",

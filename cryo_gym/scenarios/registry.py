@@ -24,7 +24,10 @@ def register_scenario(
     if name in _REGISTRY and not overwrite:
         raise ScenarioError(f"scenario {name!r} is already registered (overwrite=True replaces)")
     if scenario is None:
-        scenario = Scenario(name=name, **definition)  # type: ignore[arg-type]
+        try:
+            scenario = Scenario(name=name, **definition)  # type: ignore[arg-type]
+        except TypeError as err:  # an unknown keyword
+            raise ScenarioError(f"register_scenario({name!r}): {err}") from err
     elif callable(scenario) and not isinstance(scenario, Scenario):
         scenario = scenario()
     if not isinstance(scenario, Scenario):

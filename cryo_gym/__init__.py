@@ -17,5 +17,10 @@ _register(
     entry_point="cryo_gym.envs.cold_box:CryoColdBoxEnv",
     kwargs={"scenario": "paper-pulses", "dt": 2.0},
 )
+_register(  # actions in [-1, 1]^3, observations and rewards of order one (envs/wrappers.py)
+    id="CryoColdBoxNormalized-v0",
+    entry_point="cryo_gym.envs.wrappers:CryoColdBoxNormalizedEnv",
+    kwargs={"scenario": "paper-pulses", "dt": 2.0},
+)
 
 __all__ = ["get_scenario", "list_scenarios", "register_scenario", "__version__"]

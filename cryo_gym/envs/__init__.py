@@ -1,6 +1,6 @@
-"""Gymnasium environments of cryo-gym."""
+"""Gymnasium environments of cryo-gym: the physical cold box and its normalised variant."""
 
 from cryo_gym.envs.cold_box import CryoColdBoxEnv
-from cryo_gym.envs.wrappers import NormalizedActions
+from cryo_gym.envs.wrappers import CryoColdBoxNormalizedEnv, NormalizedActions
 
-__all__ = ["CryoColdBoxEnv", "NormalizedActions"]
+__all__ = ["CryoColdBoxEnv", "CryoColdBoxNormalizedEnv", "NormalizedActions"]

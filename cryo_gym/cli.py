@@ -1,11 +1,17 @@
 """The ``cryo-gym`` command line.
 
 Subcommands:
-  steady-state   a steady state that holds the bath level (table, or --json: one flat object)
-  bench-plant    real-time factor of the coupled plant (table, or --json)
+  run               a controller on a scenario, scored with J_c_cl (text, or --json)
+  solver-benchmark  truncated fast gradient against IPOPT on a local NMPC (paper Table 3)
+  bench-env         environment steps per second (text, or --json)
+  steady-state      a steady state that holds the bath level (table, or --json: one flat object)
+  bench-plant       real-time factor of the coupled plant (table, or --json)
 
-Every value in JSON output is SI (Pa, K, kg/s, W, J/kg; openings and level in %). Bad
-option values print which option and its valid range, and exit with status 2.
+Every value in JSON output is SI (Pa, K, kg/s, W, J/kg; openings and level in %).
+Exit status: 0 done; 2 a bad option value (the message names the option and its valid
+range), a request that has no answer in range (``steady-state``: no steady state holds the
+level with the unknown inside its range), or an output file that cannot be written
+(checked before running); 1 a solver failure.
 """
 
 from __future__ import annotations
@@ -14,6 +20,7 @@ import argparse
 import json
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 from cryo_gym.parameters import BAR
@@ -30,12 +37,18 @@ STEADY_STATE_KEYS = STEADY_STATE_TAGS + [
 
 
 class OptionError(ValueError):
-    """A command-line option out of its range."""
+    """A command-line option out of its range (exit status 2)."""
+
+
+class NoSteadyStateError(OptionError):
+    """The steady state asked for needs its unknown outside its range (exit status 2)."""
 
 
 def _in_range(option: str, value: float | None, lo: float, hi: float, unit: str) -> None:
     if value is not None and not lo <= value <= hi:
-        raise OptionError(f"{option} must be in [{lo:g}, {hi:g}] {unit}, got {value:g}")
+        span = f"[{lo}, {hi}]" if isinstance(hi, int) else f"[{lo:g}, {hi:g}]"
+        unit = f" {unit}" if unit else ""
+        raise OptionError(f"{option} must be in {span}{unit}, got {value:g}")
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -78,10 +91,15 @@ def _parser() -> argparse.ArgumentParser:
     rn.add_argument("--controller", default="pi", help="controller name (default pi)")
     rn.add_argument("--scenario", default="paper-pulses", help="scenario name or file path")
     rn.add_argument("--dt", type=float, default=2.0, help="control period, s (0, 600]")
-    rn.add_argument("--seed", type=int, default=0, help="episode seed (default 0)")
+    rn.add_argument("--seed", type=int, default=0, help="episode seed [0, 2^63) (default 0)")
     rn.add_argument("--episode-length", type=float, help="s (default: the scenario's)")
     rn.add_argument("--json", action="store_true", help="print one JSON object on stdout")
-    rn.add_argument("--plot", metavar="PNG", help="write the trajectory figure to this file")
+    rn.add_argument(
+        "--plot",
+        metavar="PNG",
+        help="write the trajectory figure to this .png file (checked before the run; "
+        "creates at most its missing directory)",
+    )
     rn.add_argument("--no-progress", action="store_true", help="no progress bar")
     rn.add_argument(
         "--option",
@@ -107,7 +125,7 @@ def _parser() -> argparse.ArgumentParser:
     sb.add_argument("--n-data", type=int, default=500, help="instances [1, 100000]")
     sb.add_argument("--n-converged", type=int, default=30,
                     help="instances also solved by converged IPOPT [0, n-data]")  # fmt: skip
-    sb.add_argument("--seed", type=int, default=0)
+    sb.add_argument("--seed", type=int, default=0, help="instance seed [0, 2^63)")
     sb.add_argument("--json", action="store_true", help="print one JSON object")
     sb.add_argument("--no-progress", action="store_true")
 
@@ -151,7 +169,31 @@ def steady_state_command(args: argparse.Namespace) -> dict[str, Any]:
     else:
         inputs["CV156"] = 50.0 if args.cv156 is None else args.cv156
     ss = solve_steady_state(plant, inputs, load=args.load, level=args.level, solve_for=solve_for)
-    return steady_state_record(ss)
+    rec = steady_state_record(ss)
+    _check_unknown_in_range(rec, solve_for, args)
+    return rec
+
+
+def _check_unknown_in_range(rec: dict[str, Any], solve_for: str, args: argparse.Namespace) -> None:
+    """NoSteadyStateError if the solved unknown lies outside its physical range."""
+    level = f"LTB131 at {args.level:g} %"
+    if solve_for == "heater" and not 0.0 <= rec["NCR22_a"] <= 55.0:
+        raise NoSteadyStateError(
+            f"no steady state holds {level} with the heater in [0, 55] W at --load "
+            f"{args.load:g} W: the heater would have to be {rec['NCR22_a']:.1f} W. "
+            "--solve-for cv155 lets CV155 hold the level instead; without --load the load "
+            "that is held is solved for"
+        )
+    if solve_for == "cv155" and not 0.0 <= rec["CV155"] <= 100.0:
+        raise NoSteadyStateError(
+            f"no steady state holds {level} with CV155 in [0, 100] % at --load {args.load:g} W "
+            f"and heater {args.heater or 0.0:g} W: CV155 would have to be {rec['CV155']:.1f} %"
+        )
+    if solve_for == "load" and rec["NCR22_w"] < 0.0:
+        raise NoSteadyStateError(
+            f"no steady state holds {level} with a non-negative load at these inputs: the "
+            f"load would have to be {rec['NCR22_w']:.1f} W"
+        )
 
 
 def steady_state_record(ss: Any) -> dict[str, Any]:
@@ -234,6 +276,9 @@ def run_command(args: argparse.Namespace) -> dict[str, Any]:
 
     if not 0 < args.dt <= 600:
         raise OptionError(f"--dt must be in (0, 600] s, got {args.dt:g}")
+    _in_range("--seed", args.seed, 0, 2**63 - 1, "")
+    if args.plot:
+        _check_plot_path(args.plot)
     try:
         get_scenario(args.scenario)
     except ScenarioError as err:
@@ -262,6 +307,35 @@ def run_command(args: argparse.Namespace) -> dict[str, Any]:
     if args.plot:
         rec["plot"] = str(plot_episode(result, args.plot))
     return rec
+
+
+def _check_plot_path(name: str) -> None:
+    """Before the episode runs: ``--plot`` names a writable .png file whose directory exists
+    (or is a single missing directory inside an existing one, created now, as ``out/`` in
+    ``--plot out/pi.png``); nothing else is created."""
+    path = Path(name)
+    if path.suffix.lower() != ".png":
+        raise OptionError(f"--plot must name a .png file, got {name!r}")
+    if path.is_dir():
+        raise OptionError(f"--plot: {name!r} is a directory; name a .png file")
+    parent = path.parent
+    if not parent.exists():
+        if not parent.parent.is_dir():
+            raise OptionError(f"--plot: directory {str(parent.parent)!r} does not exist")
+        try:
+            parent.mkdir()
+        except OSError as err:
+            raise OptionError(f"--plot: cannot create directory {str(parent)!r}: {err}") from err
+    elif not parent.is_dir():
+        raise OptionError(f"--plot: {str(parent)!r} is not a directory")
+    existed = path.exists()
+    try:
+        with open(path, "ab"):
+            pass
+    except OSError as err:
+        raise OptionError(f"--plot: cannot write {name!r}: {err.strerror}") from err
+    if not existed:
+        path.unlink()
 
 
 def _parse_value(text: str) -> Any:
@@ -308,6 +382,7 @@ def solver_benchmark_command(args: argparse.Namespace) -> dict[str, Any]:
     from evaluation.solver_benchmark import run_solver_benchmark
 
     _in_range("--n-data", args.n_data, 1, 100000, "")
+    _in_range("--seed", args.seed, 0, 2**63 - 1, "")
     _in_range("--n-converged", args.n_converged, 0, args.n_data, "")
     return run_solver_benchmark(
         args.subsystem, args.n_data, args.n_converged, seed=args.seed,

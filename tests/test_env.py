@@ -1,6 +1,11 @@
-"""CryoColdBox-v0: checkers, determinism, costs, scenarios, errors, rendering."""
+"""CryoColdBox-v0 and CryoColdBoxNormalized-v0: checkers, determinism, costs, scenarios,
+errors, lifecycle, copies, rendering."""
 
 from __future__ import annotations
+
+import copy
+import pickle
+import warnings
 
 import gymnasium as gym
 import numpy as np
@@ -9,7 +14,13 @@ import pytest
 import cryo_gym
 from cryo_gym import costs
 from cryo_gym.envs import NormalizedActions
-from cryo_gym.scenarios import Scenario, ScenarioError, get_scenario
+from cryo_gym.parameters import PlantParams
+from cryo_gym.scenarios import PRBS, Scenario, ScenarioError, get_scenario, reference_setpoints
+
+# Both checkers recommend a [-1, 1] action Box; CryoColdBox-v0 keeps physical units by
+# contract (CryoColdBoxNormalized-v0 is the [-1, 1] variant), so only that advice is let
+# through for the physical env.
+_ACTION_RANGE_ADVICE = r".*symmetric and normalized.*"
 
 
 @pytest.fixture(scope="module")
@@ -19,14 +30,19 @@ def env() -> gym.Env:
     e.close()
 
 
-def test_gymnasium_and_sb3_checkers_pass() -> None:
+@pytest.mark.parametrize("env_id", ["CryoColdBox-v0", "CryoColdBoxNormalized-v0"])
+def test_gymnasium_and_sb3_checkers_pass_with_warnings_as_errors(env_id: str) -> None:
     from gymnasium.utils.env_checker import check_env
     from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
-    e = gym.make("CryoColdBox-v0", scenario="nominal", dt=2.0, observation_noise=1.0)
-    check_env(e.unwrapped, skip_render_check=True)
-    sb3_check_env(e.unwrapped, warn=False)
-    sb3_check_env(NormalizedActions(e.unwrapped), warn=False)
+    e = gym.make(env_id, scenario="nominal", dt=2.0, observation_noise=1.0).unwrapped
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        if env_id == "CryoColdBox-v0":
+            warnings.filterwarnings("ignore", message=_ACTION_RANGE_ADVICE)
+        check_env(e, skip_render_check=True)
+        sb3_check_env(e, warn=True)
+    e.close()
 
 
 def test_reset_starts_at_a_steady_state_and_holding_it_costs_little(env) -> None:
@@ -35,12 +51,13 @@ def test_reset_starts_at_a_steady_state_and_holding_it_costs_little(env) -> None
     names = env.unwrapped.observation_names
     assert names[:3] == ["LTB131", "TTb108", "TTb130"]
     assert obs[0] == pytest.approx(60.5, abs=1e-3)
-    assert 0 <= info["initial_action"][1] <= 55  # the heater holds the level at 407.39 W
+    assert info["initial_state_note"] == "steady (heater holds the level)"
     obs2, r, term, trunc, info2 = env.step(info["initial_action"])
     assert not term and not trunc
     assert len(info2["cost_grid"]) == 2  # dt = 2 s, grid every 1 s
     assert r == pytest.approx(-sum(sum(row[1:]) for row in info2["cost_grid"]))
     assert -r < 1.0  # at the set-points
+    assert obs2[0] == pytest.approx(60.5, abs=1e-3)  # the initial action holds the level
     assert set(info2["J_s"]) == {"S1", "S2", "S3", "S4"}
     for key in ("tags", "state", "M_out_violation", "coupling_residual", "property_margin"):
         assert key in info2
@@ -71,13 +88,172 @@ def test_bad_actions(env) -> None:
     assert info["action_clipped"] and info["applied_action"][0] == 100.0
 
 
-def test_bad_options() -> None:
-    with pytest.raises(ValueError, match="dt"):
-        gym.make("CryoColdBox-v0", dt=-1.0)
-    with pytest.raises(ScenarioError, match="unknown scenario"):
-        gym.make("CryoColdBox-v0", scenario="no-such-scenario")
-    with pytest.raises(ValueError, match="setpoints"):
-        gym.make("CryoColdBox-v0", setpoints={"TTb999": 4.0})
+@pytest.mark.parametrize(
+    ("kwargs", "needle"),
+    [
+        ({"dt": -1.0}, r"dt must be in \[0.01, 600\] s \(e.g. 2\)"),
+        ({"dt": True}, r"dt must be a real number .* got True \(bool\)"),
+        ({"dt": "2"}, r"dt must be a real number .* got '2' \(str\)"),
+        ({"episode_length": 1.0}, r"episode_length must be in \[2, 1e\+06\] s"),
+        ({"jacobian_every": 2.5}, r"jacobian_every must be an integer in \[1, 100000\]"),
+        ({"jacobian_every": True}, r"jacobian_every must be an integer"),
+        ({"render_window": -10}, r"render_window must be in \(0, 1e\+06\] s"),
+        ({"render_mode": "window"}, r"render_mode must be None or one of"),
+        ({"observe_load": "no"}, r"observe_load must be True or False, got 'no'"),
+        ({"observation_noise": -1.0}, r"observation_noise must be in \[0, 10\]"),
+        ({"reward_scale": 0.0}, r"reward_scale must be in \(0, 1e\+06\]"),
+        ({"setpoints": {"TTb999": 4.0}}, r"setpoints: unknown names \['TTb999'\]"),
+        ({"setpoints": {"TTb108": -3.0}}, r"setpoints.TTb108\[0\]: value -3 outside \[4.4, 8\] K"),
+        ({"setpoints": {"TTb108": True}}, r"setpoints.TTb108: expected a number .* got True"),
+        ({"setpoints": {"TTb108": "refrence"}}, r"setpoints.TTb108: .* got 'refrence'"),
+        ({"setpoints": [60.5]}, r"setpoints must be a dict"),
+        ({"initial_state": [1.0, 2.0]}, r"initial_state must be a finite state vector of"),
+        ({"initial_state": {"state": [1.0]}}, r"initial_state: expected a state vector or"),
+        ({"params": {"T_hp_in": 80.0}}, r"params must be a PlantParams"),
+        ({"scenario": "no-such-scenario"}, r"unknown scenario"),
+    ],
+)
+def test_bad_arguments_name_the_argument_and_its_range(kwargs: dict, needle: str) -> None:
+    with pytest.raises(ValueError, match=needle):
+        gym.make("CryoColdBox-v0", **kwargs)
+
+
+def test_numpy_scalars_are_accepted_as_numbers() -> None:
+    e = gym.make(
+        "CryoColdBox-v0", scenario="nominal", dt=np.float32(2.0), episode_length=np.int64(4),
+        jacobian_every=np.int64(2), observe_load=np.bool_(True), reward_scale=np.float64(0.5),
+    ).unwrapped  # fmt: skip
+    assert (e.dt, e.episode_length, e.reward_scale) == (2.0, 4.0, 0.5)
+    assert isinstance(e.dt, float) and e.sim.jacobian_every == 2
+    obs, info = e.reset(seed=0)
+    assert obs.shape == (12,) and obs[11] == pytest.approx(407.39, rel=1e-6)
+
+
+def test_setpoint_override_is_what_is_observed_and_scored() -> None:
+    e = gym.make("CryoColdBox-v0", scenario="prbs", dt=2.0, setpoints={"TTb108": 5.3})
+    obs, info = e.reset(seed=0)
+    names = e.unwrapped.observation_names
+    assert obs[names.index("TTb108_sp")] == pytest.approx(5.3)
+    assert e.unwrapped.instance.setpoints["TTb108"] == [(0.0, 5.3)]  # its PRBS is dropped
+    _, _, _, _, info = e.step(info["initial_action"])
+    J = costs.stage_costs(info["tags"], {**info["setpoints"], "TTb108": 5.3})
+    assert info["setpoints"]["TTb108"] == 5.3 and info["J_s"] == pytest.approx(J)
+    # an override at the edge of its range is observed as given, not clipped
+    e2 = gym.make("CryoColdBox-v0", scenario="nominal", setpoints={"TTb130": 14.0})
+    obs2, _ = e2.reset(seed=0)
+    assert obs2[e2.unwrapped.observation_names.index("TTb130_sp")] == pytest.approx(14.0)
+
+
+def test_stepping_after_the_end_raises_until_reset() -> None:
+    e = gym.make("CryoColdBox-v0", scenario="nominal", dt=5.0, episode_length=10.0)
+    _, info = e.reset(seed=0)
+    a = info["initial_action"]
+    assert [e.step(a)[3] for _ in range(2)] == [False, True]
+    t_end = e.unwrapped.t
+    with pytest.raises(RuntimeError, match=r"episode has ended \(truncated\).*call reset"):
+        e.step(a)
+    assert e.unwrapped.t == t_end  # nothing was integrated
+    e.reset(seed=0)
+    assert e.step(a)[3] is False
+
+
+def test_reset_options_scenario_setpoints_initial_state() -> None:
+    e = gym.make("CryoColdBox-v0", scenario="nominal", dt=2.0).unwrapped
+    obs, info = e.reset(seed=0, options={"setpoints": {"LTB131": 62.0}})
+    assert obs[8] == pytest.approx(62.0) and info["setpoints"]["LTB131"] == 62.0
+    obs, info = e.reset(seed=0)  # options hold for one episode only
+    assert obs[8] == pytest.approx(60.5)
+    _, info = e.reset(seed=0, options={"scenario": "load-step-up"})
+    assert info["scenario"] == "load-step-up" and e.episode_length == 900.0
+    for _ in range(3):
+        e.step(info["initial_action"])
+    x = e.state
+    obs_given, info = e.reset(seed=0, options={"initial_state": {"x": x, "action": [55, 10, 0.7]}})
+    assert info["initial_state_note"] == "given" and np.array_equal(e.state, x)
+    with pytest.raises(ValueError, match=r"reset options: unknown keys \['level'\]"):
+        e.reset(options={"level": 60.0})
+    with pytest.raises(ValueError, match=r"setpoints.LTB131\[0\]: value 99"):
+        e.reset(options={"setpoints": {"LTB131": 99.0}})
+
+
+def test_loads_the_plant_cannot_hold_warn_at_reset() -> None:
+    e = gym.make("CryoColdBox-v0", scenario=Scenario("overload", 100.0, load=480.0))
+    with pytest.warns(UserWarning, match=r"not steady: no input holds 480.0 W"):
+        _, info = e.reset(seed=0)
+    assert info["initial_state_note"].startswith("not steady")
+
+
+def test_nan_action_in_an_async_vector_env_gives_the_single_env_error() -> None:
+    a = np.tile([55.0, 10.0, 0.7], (2, 1)).astype(np.float32)
+    a[1, 0] = np.nan
+    single = gym.make("CryoColdBox-v0", scenario="nominal")
+    single.reset(seed=0)
+    with pytest.raises(ValueError) as err_single:
+        single.step(a[1])
+    assert str(err_single.value).startswith("action[0] (CV155, percent) is nan")
+    venv = gym.make_vec("CryoColdBox-v0", num_envs=2, vectorization_mode="async",
+                        scenario="nominal")  # fmt: skip
+    venv.reset(seed=[0, 1])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # Gymnasium logs the worker's traceback as warnings
+        with pytest.raises(ValueError) as err_vec:
+            venv.step(a)
+        venv.close()
+    assert str(err_vec.value) == str(err_single.value)
+    assert venv.closed
+
+
+def test_copy_and_pickle_continue_the_same_trajectory() -> None:
+    e = gym.make("CryoColdBox-v0", scenario="prbs", dt=2.0, observation_noise=1.0).unwrapped
+    _, info = e.reset(seed=5)
+    a = info["initial_action"] + np.array([3.0, 5.0, 0.1], dtype=np.float32)
+    for _ in range(3):
+        e.step(a)
+    copies = [copy.deepcopy(e), pickle.loads(pickle.dumps(e))]
+    runs = [[env.step(a)[:2] for _ in range(5)] for env in (e, *copies)]
+    for other in runs[1:]:
+        for (o1, r1), (o2, r2) in zip(runs[0], other):
+            assert np.array_equal(o1, o2) and r1 == r2
+    wrapped = copy.deepcopy(gym.make("CryoColdBoxNormalized-v0", scenario="nominal"))
+    assert wrapped.reset(seed=0)[0].shape == (11,)
+
+
+@pytest.mark.parametrize(
+    ("prbs", "needle"),
+    [
+        ({"signal": "load", "low": 300, "high": 400, "min_hold": 1e-7}, r"need 1 <= min_hold"),
+        ({"signal": "load", "low": 300, "high": 400, "min_hold": 1e-3}, r"need 1 <= min_hold"),
+        ({"signal": "load", "low": 300, "high": 400, "max_hold": float("inf")},
+         r"prbs\[0\].max_hold: expected a finite real number"),
+        ({"signal": "load", "low": 300, "high": 400, "min_hold": 300, "max_hold": 60},
+         r"min_hold <= max_hold"),
+        ({"signal": "level", "low": 1, "high": 2}, r"prbs\[0\].signal: 'level' is not load"),
+        ({"signal": "load", "lo": 300, "high": 400}, r"prbs\[0\]: unknown fields \['lo'\]"),
+        ({"signal": "load", "high": 400}, r"prbs\[0\]: missing \['low'\]"),
+        ({"signal": "load", "low": "300", "high": 400}, r"prbs\[0\].low: expected a finite"),
+        ("load 300 400", r"prbs\[0\]: expected a mapping \{signal"),
+        (3, r"prbs\[0\]: expected a mapping"),
+    ],
+)  # fmt: skip
+def test_bad_prbs_entries_are_rejected_at_definition(prbs, needle: str) -> None:
+    with pytest.raises(ScenarioError, match=needle):
+        Scenario("bad-prbs", 600.0, prbs=[prbs])
+
+
+def test_prbs_breakpoints_are_capped_by_the_hold_bounds() -> None:
+    with pytest.raises(ScenarioError, match=r"need 10 <= min_hold"):  # 1e6 s / 1e5 holds
+        Scenario("long", 1e6, prbs=[PRBS("load", 300.0, 400.0, 5.0, 10.0)])
+    s = Scenario("fast", 3600.0, prbs=[PRBS("load", 300.0, 400.0, 1.0, 1.0)])
+    load = s.instantiate(np.random.default_rng(0)).load
+    assert len(load) == 3600 and {v for _, v in load} == {300.0, 400.0}
+
+
+def test_reference_setpoints_come_from_the_given_plant() -> None:
+    warm = PlantParams(T_hp_in=82.0)
+    ref, ref_warm = reference_setpoints(), reference_setpoints(warm)
+    assert ref_warm["TTb108"] != pytest.approx(ref["TTb108"], abs=1e-4)
+    inst = get_scenario("nominal").instantiate(params=warm)
+    assert inst.setpoint_at(0.0)["TTb108"] == ref_warm["TTb108"]
 
 
 def test_truncation_at_the_end_of_the_episode() -> None:
@@ -198,8 +374,37 @@ def test_make_vec_sync() -> None:
     venv.close()
 
 
-def test_normalized_actions_map_to_the_ranges() -> None:
-    e = NormalizedActions(gym.make("CryoColdBox-v0", scenario="nominal").unwrapped)
-    np.testing.assert_allclose(e.action([-1, 0, 1]), [0.0, 27.5, 12.0])
-    np.testing.assert_allclose(e.reverse_action(e.action([0.3, -0.2, 0.9])), [0.3, -0.2, 0.9],
-                               rtol=1e-6)  # fmt: skip
+def test_normalized_env_maps_actions_observations_and_rewards() -> None:
+    e = gym.make("CryoColdBoxNormalized-v0", scenario="nominal", dt=2.0)
+    obs, info = e.reset(seed=0)
+    assert e.action_space.low.tolist() == [-1.0] * 3 and e.action_space.high.tolist() == [1.0] * 3
+    phys = e.unwrapped.physical
+    np.testing.assert_allclose(obs * e.unwrapped.observation_scale + e.unwrapped.observation_center,
+                               list(info["observation"].values()), rtol=1e-5)  # fmt: skip
+    _, r, _, _, i = e.step(np.array([-1.0, 0.0, 1.0], dtype=np.float32))
+    np.testing.assert_allclose(i["applied_action"], [0.0, 27.5, 12.0], rtol=1e-6)
+    assert r == pytest.approx(-phys.reward_scale * sum(sum(row[1:]) for row in i["cost_grid"]))
+    assert NormalizedActions(phys).action_space == e.action_space
+
+
+def test_normalized_env_is_of_order_one_under_the_pi_baseline() -> None:
+    from controllers import DecentralizedPI
+
+    e = gym.make("CryoColdBoxNormalized-v0", scenario="paper-pulses", dt=2.0)
+    obs, info = e.reset(seed=0)
+    phys = e.unwrapped.physical
+    pi = DecentralizedPI()
+    pi.reset(np.array(list(info["observation"].values())), info, phys)
+    lo, hi = phys.action_space.low, phys.action_space.high
+    rewards, scaled, done = [], [obs], False
+    while not done:
+        a = pi.act(np.array(list(info["observation"].values())), info)
+        obs, r, term, trunc, info = e.step(
+            (2 * (np.asarray(a) - lo) / (hi - lo) - 1).astype(np.float32)
+        )
+        rewards.append(r)
+        scaled.append(obs)
+        done = term or trunc
+    assert not term
+    assert -2.0 < np.mean(rewards) < -0.5  # about -1 per 2 s step
+    assert np.max(np.abs(scaled)) < 4.0

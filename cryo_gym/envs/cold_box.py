@@ -80,6 +80,7 @@ import gymnasium as gym
 import numpy as np
 
 from cryo_gym import costs
+from cryo_gym.envs.render import HISTORY_KEYS
 from cryo_gym.parameters import BAR, PlantParams
 from cryo_gym.plant import ColdBoxPlant, in_domain
 from cryo_gym.scenarios import SETPOINT_NAMES, SETPOINT_RANGES, Scenario, get_scenario
@@ -293,9 +294,7 @@ class CryoColdBoxEnv(gym.Env):
         self._u = self._plant_input(self.initial_action)
         self.sim.reset_jacobian()
         tags = self.sim.tags_array(self._x, self._u, load0)
-        self._history = {k: [] for k in ("t", "LTB131", "TTb108", "TTb130", "M_out", "CV155",
-                                         "NCR22_a", "DeltaP156", "NCR22_w", "r_LTB131",
-                                         "r_TTb108", "r_TTb130")}  # fmt: skip
+        self._history = {k: [] for k in HISTORY_KEYS}
         self._record(tags, load0, r0)
         obs, obs_map = self._observe(tags, r0, load0)
         info = {
@@ -381,7 +380,7 @@ class CryoColdBoxEnv(gym.Env):
         if self.render_mode is None:
             gym.logger.warn("render() without render_mode: pass render_mode='rgb_array'")
             return None
-        from cryo_gym.envs.render import draw
+        from cryo_gym.envs.render import draw  # matplotlib is imported on first render
 
         self._fig, image = draw(self._history, self.render_window, self._fig, self.render_mode)
         return image

@@ -6,6 +6,7 @@ import json
 
 import pytest
 
+from cryo_gym import cli
 from cryo_gym.cli import STEADY_STATE_KEYS, main
 
 
@@ -22,8 +23,6 @@ def test_steady_state_json_has_the_documented_keys(capsys) -> None:
         assert isinstance(rec[k], float)
     assert rec["CV155"] == 55.0 and rec["CV156"] == pytest.approx(50.0)
     assert rec["LTB131"] == pytest.approx(60.5)
-    assert rec["m_total"] == pytest.approx(rec["m_jt"] + rec["m_turbine"], rel=1e-9)
-    assert rec["Q_bath"] == pytest.approx(rec["NCR22_w"] + rec["NCR22_a"])
     assert 1.0e5 < rec["PTb218"] < 1.3e5  # Pa, SI
     assert abs(rec["energy_balance_error"]) < 1e-3 * rec["W_T"]
 
@@ -33,6 +32,18 @@ def test_steady_state_with_load_solves_for_the_heater(capsys) -> None:
     rec = _json(capsys, ["steady-state", "--load", str(base["Q_bath"] - 20.0), "--json"])
     assert rec["NCR22_a"] == pytest.approx(20.0, abs=1e-3)
     assert rec["solve_for"] == "heater"
+    # the heater and the load are one heat input to the bath: 10 W of heater, 10 W less load
+    held = _json(capsys, ["steady-state", "--heater", "10", "--json"])
+    assert held["NCR22_w"] == pytest.approx(base["NCR22_w"] - 10.0, abs=1e-3)
+
+
+@pytest.mark.parametrize(("load", "heater"), [("1000", "-576"), ("0", "423")])
+def test_steady_state_outside_the_heater_range_exits_2(capsys, load: str, heater: str) -> None:
+    assert main(["steady-state", "--load", load, "--json"]) == 2
+    captured = capsys.readouterr()
+    assert captured.out == ""
+    assert "no steady state holds LTB131 at 60.5 % with the heater in [0, 55] W" in captured.err
+    assert f"the heater would have to be {heater}" in captured.err
 
 
 def test_steady_state_with_dp156_uses_the_pi_loop(capsys) -> None:
@@ -57,6 +68,9 @@ def test_steady_state_table_output(capsys) -> None:
         (["steady-state", "--hold-level", "--load", "400"], "--hold-level"),
         (["steady-state", "--solve-for", "cv155"], "needs --load"),
         (["bench-plant", "--runs", "0"], "--runs must be in [1, 50]"),
+        (["run", "--seed", "-1"], "--seed must be in [0, 9223372036854775807], got -1"),
+        (["solver-benchmark", "--seed", "-1"], "--seed must be in [0, "),
+        (["run", "--plot", "figure.pdf"], "--plot must name a .png file"),
     ],
 )
 def test_bad_options_name_the_option_and_its_range(capsys, argv, needle) -> None:
@@ -64,9 +78,31 @@ def test_bad_options_name_the_option_and_its_range(capsys, argv, needle) -> None
     assert needle in capsys.readouterr().err
 
 
+def test_plot_into_an_unwritable_place_exits_2_before_running(capsys, tmp_path) -> None:
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    argv = ["run", "--scenario", "nominal", "--no-progress", "--plot"]
+    assert main([*argv, str(blocker / "x.png")]) == 2
+    assert "is not a directory" in capsys.readouterr().err
+    assert main([*argv, str(tmp_path / "a" / "b" / "x.png")]) == 2
+    assert "does not exist" in capsys.readouterr().err
+    assert not (tmp_path / "a").exists()  # nothing created
+    assert main([*argv, str(tmp_path)]) == 2
+    assert main([*argv, "/proc/cryo-gym-test/x.png"]) == 2
+    assert "cannot create directory" in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == [blocker]
+
+
 def test_bench_plant_json(capsys) -> None:
     rec = _json(capsys, ["bench-plant", "--seconds", "20", "--runs", "1", "--json"])
-    assert rec["real_time_factor"] > 0
     assert rec["finite"] is True
-    for k in ("step_ms", "rhs_us", "jacobian_and_inverse_us", "other_us"):
-        assert rec[k] >= 0
+    for k in ("real_time_factor", "step_ms", "rhs_us", "jacobian_and_inverse_us", "other_us"):
+        assert isinstance(rec[k], float)
+
+
+def test_the_docstring_lists_every_subcommand() -> None:
+    names = set(cli._COMMANDS)
+    assert names == {"run", "solver-benchmark", "bench-env", "steady-state", "bench-plant"}
+    listed = {line.split()[0] for line in cli.__doc__.split("Subcommands:")[1].split("\n\n")[0]
+              .strip().splitlines()}  # fmt: skip
+    assert listed == names

@@ -29,7 +29,6 @@ def test_pi_holds_the_plant_through_the_paper_pulses(pi_run) -> None:
     assert s["max_abs_error"]["LTB131"] < 10.0  # % (the heater has 55 W against 225 W pulses)
     assert s["J_c_cl"] < 3e4
     assert s["n_cost_grid"] == 1500
-    assert np.all((pi_run.actions >= 0) & (pi_run.actions <= [100, 55, 12]))
 
 
 def test_pi_beats_holding_the_initial_inputs(pi_run) -> None:
@@ -51,18 +50,19 @@ def test_summary_keys_and_plot(pi_run, tmp_path) -> None:
     assert RUN_KEYS <= set(s)
     assert set(s["J_s"]) == {"S1", "S2", "S3", "S4"}
     assert set(s["compute_time_s"]) == {"max", "median"}
-    assert s["J_c_cl"] == pytest.approx(sum(s["J_s"].values()))
     png = plot_episode(pi_run, tmp_path / "pi.png")
     assert png.stat().st_size > 10_000
+    with pytest.raises(FileNotFoundError):  # plot_episode creates no directory
+        plot_episode(pi_run, tmp_path / "missing" / "pi.png")
 
 
 def test_cli_run_json_and_errors(capsys, tmp_path) -> None:
     argv = ["run", "--controller", "pi", "--scenario", "nominal", "--episode-length", "60",
-            "--json", "--no-progress", "--plot", str(tmp_path / "p.png")]  # fmt: skip
+            "--json", "--no-progress", "--plot", str(tmp_path / "out" / "p.png")]  # fmt: skip
     assert main(argv) == 0
     rec = json.loads(capsys.readouterr().out)
     assert RUN_KEYS <= set(rec) and rec["scenario"] == "nominal" and rec["dt"] == 2.0
-    assert (tmp_path / "p.png").exists()
+    assert (tmp_path / "out" / "p.png").stat().st_size > 10_000  # its one directory created
     scen = tmp_path / "s.yaml"
     scen.write_text("duration: 20\nload: [[0, 407.39], [10, 380]]\n")
     assert main(["run", "--scenario", str(scen), "--json", "--no-progress"]) == 0

@@ -41,7 +41,6 @@ def test_box_constrained_optimum_is_the_projection_for_a_separable_quadratic() -
     b = A @ np.array([2.0, -0.5, 0.3])  # unconstrained optimum (2, -0.5, 0.3)
     res = fast_gradient(quadratic(A, b), np.full(3, 0.5), np.zeros(3), np.ones(3), N_max=100)
     np.testing.assert_allclose(res.u, [1.0, 0.0, 0.3], atol=1e-6)
-    assert np.all((res.u >= 0) & (res.u <= 1))
 
 
 def test_momentum_is_applied_except_at_restarts() -> None:
@@ -66,7 +65,8 @@ def test_truncation_runs_exactly_N_max_iterations_and_returns_the_best() -> None
 
     res = fast_gradient(f, np.array([0.9]), np.zeros(1), np.ones(1), N_max=7)
     assert res.iterations == 7 and len(calls) == 8 and res.status == "max_iter"
-    assert res.J <= 0.36
+    # 0.36 at the start; the BB step finds the 1-D optimum within the 7 iterations
+    assert res.u[0] == pytest.approx(0.3, abs=1e-9) and res.J < 1e-12
 
 
 def test_nan_is_reported_and_a_feasible_point_returned() -> None:

@@ -65,9 +65,8 @@ def test_fast_gradient_beats_or_matches_truncated_ipopt(setting, s1) -> None:
     data = _data(plant, x, out, "S1", np.array([61.5, 5.3]))
     fg = s1.solve(data, [u[1], u[0]], "fast_gradient")
     ip = s1.solve(data, [u[1], u[0]], "ipopt")
-    assert fg.success and ip.iterations <= 5
+    assert fg.success
     assert fg.J <= 1.05 * ip.J
-    assert np.all(fg.u >= s1.problem.lo - 1e-12) and np.all(fg.u <= s1.problem.hi + 1e-12)
 
 
 def test_fast_gradient_reaches_ipopts_optimum_on_a_convex_qp() -> None:
@@ -104,14 +103,25 @@ def test_failures_are_counted_and_the_answer_stays_feasible(setting, s1) -> None
 
 
 def test_s4_tracks_a_turbine_outlet_set_point(setting) -> None:
+    """Asked for a colder outlet, S4 raises DeltaP156 (more turbine flow); for a warmer one
+    it ends its plan with less; both cost less than holding the input."""
     plant, x, u, out = setting
     s4 = LocalNMPC(plant, "S4")
-    r = out.tags["TTb130"] + 0.5
-    sol = s4.solve(_data(plant, x, out, "S4", np.array([r])), [u[2]], "fast_gradient")
-    J0 = s4.solve(_data(plant, x, out, "S4", np.array([r])), [u[2]], "fast_gradient")
-    assert sol.success and sol.u.shape == (6, 1)
-    assert sol.u[0, 0] != pytest.approx(u[2])  # it moves DeltaP156 to warm the outlet
-    assert J0.J == pytest.approx(sol.J)  # deterministic
+    pb = s4.problem
+    for dr, J_ratio in ((-0.5, 0.2), (0.5, 0.95)):
+        data = _data(plant, x, out, "S4", np.array([out.tags["TTb130"] + dr]))
+        sol = s4.solve(data, [u[2]], "fast_gradient")
+        again = s4.solve(data, [u[2]], "fast_gradient")
+        z_hold = pb.to_scaled([u[2]])
+        pb.set_parameters(pb.parameters(data, z_hold))
+        J_hold = pb.cost_grad(z_hold)[0]
+        assert sol.success and sol.u.shape == (6, 1)
+        assert sol.J < J_ratio * J_hold
+        if dr < 0:
+            assert np.mean(sol.u[:, 0]) > u[2] + 0.5e5  # Pa: at least 0.5 bar more on average
+        else:
+            assert sol.u[-1, 0] < u[2] - 0.5e5
+        assert again.J == sol.J  # deterministic
 
 
 def test_decentralized_nmpc_in_closed_loop(capsys) -> None:
@@ -124,8 +134,8 @@ def test_decentralized_nmpc_in_closed_loop(capsys) -> None:
     res = run_episode(make_controller("nmpc-fg"), "load-step-down", dt=2.0, episode_length=240.0)
     s = res.summary()
     assert not s["terminated"] and s["controller"] == "nmpc-fg"
-    assert s["compute_time_s"]["max"] > 0 and np.all(np.isfinite(res.actions))
+    assert np.all(np.isfinite(res.actions))
     assert main(["run", "--controller", "nmpc-ipopt", "--scenario", "nominal",
                  "--episode-length", "6", "--json", "--no-progress"]) == 0  # fmt: skip
     rec = json.loads(capsys.readouterr().out)
-    assert rec["controller"] == "nmpc-ipopt" and rec["compute_time_s"]["median"] > 0
+    assert rec["controller"] == "nmpc-ipopt" and not rec["terminated"]

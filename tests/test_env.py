@@ -30,19 +30,28 @@ def env() -> gym.Env:
     e.close()
 
 
-@pytest.mark.parametrize("env_id", ["CryoColdBox-v0", "CryoColdBoxNormalized-v0"])
-def test_gymnasium_and_sb3_checkers_pass_with_warnings_as_errors(env_id: str) -> None:
-    from gymnasium.utils.env_checker import check_env
-    from stable_baselines3.common.env_checker import check_env as sb3_check_env
-
+def _check_with_warnings_as_errors(env_id: str, check) -> None:
     e = gym.make(env_id, scenario="nominal", dt=2.0, observation_noise=1.0).unwrapped
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         if env_id == "CryoColdBox-v0":
             warnings.filterwarnings("ignore", message=_ACTION_RANGE_ADVICE)
-        check_env(e, skip_render_check=True)
-        sb3_check_env(e, warn=True)
+        check(e)
     e.close()
+
+
+@pytest.mark.parametrize("env_id", ["CryoColdBox-v0", "CryoColdBoxNormalized-v0"])
+def test_gymnasium_checker_passes_with_warnings_as_errors(env_id: str) -> None:
+    from gymnasium.utils.env_checker import check_env
+
+    _check_with_warnings_as_errors(env_id, lambda e: check_env(e, skip_render_check=True))
+
+
+@pytest.mark.parametrize("env_id", ["CryoColdBox-v0", "CryoColdBoxNormalized-v0"])
+def test_sb3_checker_passes_with_warnings_as_errors(env_id: str) -> None:
+    # stable-baselines3 needs torch: not installed in CI's Python 3.10 run (docs/environment.md)
+    checker = pytest.importorskip("stable_baselines3.common.env_checker")
+    _check_with_warnings_as_errors(env_id, lambda e: checker.check_env(e, warn=True))
 
 
 def test_reset_starts_at_a_steady_state_and_holding_it_costs_little(env) -> None:

@@ -20,7 +20,8 @@ plant integrates in sub-steps of at most ``sim_dt`` that also stop at every inst
 | 2 | DeltaP156 set-point of the CV156 PI loop | bar | [0, 12] |
 
 A NaN or infinite entry raises ValueError naming it; an out-of-range action is clipped and
-``info["action_clipped"]`` is True. ``NormalizedActions`` maps [-1, 1]^3 to these ranges.
+``info["action_clipped"]`` is True. ``CryoColdBoxNormalized-v0`` (``envs/wrappers.py``)
+takes actions in [-1, 1]^3 through Gymnasium's ``RescaleAction``.
 
 ## Observation Space
 ``Box(11,)`` (or 12 with ``observe_load=True``) float32, SI units, in ``OBSERVATION_NAMES``
@@ -37,7 +38,10 @@ order:
 
 ``info["observation"]`` maps the same names to the values. Gaussian measurement noise
 ``observation_noise`` x ``SENSOR_NOISE_STD`` is added to the measured tags (not to the
-set-points); the true load is not observed by default.
+set-points); the true load is not observed by default. Observations are never clipped: the
+bounds contain every value of a state inside the property domain (with up to 10 sensor
+standard deviations of noise), the set-point ranges (``SETPOINT_RANGES``) and the load
+range.
 
 ## Rewards
 ``-reward_scale * sum over the cost-grid instants inside the step of sum_s J_s`` with the
@@ -48,24 +52,38 @@ step, ``info["cost_grid"]`` the (t, J_S1..J_S4) rows of the step.
 ## Starting State
 A steady state at the scenario's t = 0 load and LTB131 set-point: CV155 55 %, DeltaP156 at
 the reference drop, the heater solving for the level (else CV155 solving with the heater at
-its nearest bound); ``info["initial_action"]`` is the input that holds it. ``initial_state``
-may instead give a state vector, or {"x": state, "action": initial action}.
+its nearest bound); ``info["initial_action"]`` is the input that holds it. A load that no
+input holds (above about 430 W) starts at the steady state of the largest held load, with a
+UserWarning and ``info["initial_state_note"]`` saying so. ``initial_state`` may instead
+give a state vector, or {"x": state, "action": initial action}. ``reset(options=...)``
+takes ``scenario``, ``setpoints`` and ``initial_state`` for that episode only; other keys
+raise ValueError.
 
 ## Episode End
 ``terminated``: the plant leaves its physical domain: bath empty (LTB131 <= 0) or full of
 liquid (LTB131 >= 100), a helium-property query outside the tables, or a non-finite state
 (integrator failure); ``info["termination_reason"]`` says which. ``truncated``: the end of
-the episode (``episode_length``, default the scenario's duration).
+the episode (``episode_length``, default the scenario's duration). After either, ``step``
+raises RuntimeError until ``reset()`` (nothing is integrated past the end).
 
 ## Arguments
-scenario (name, YAML/TOML path or Scenario; default "paper-pulses"), dt (control period,
-s; default 2.0), episode_length (s), setpoints (dict overriding the scenario's, constant
-values), observation_noise (multiple of SENSOR_NOISE_STD, default 0), observe_load (bool),
-initial_state, reward_scale (default 1.0), sim_dt (max integration sub-step, default 1.0
-s), jacobian_every (ROS2 W^-1 reuse in sub-steps; default None: once per control step,
-i.e. every ceil(dt / sim_dt) sub-steps of the same size), render_mode (None, "rgb_array",
-"human"),
-render_window (s of history drawn, default 1800).
+scenario (name, YAML/TOML path or Scenario; default "paper-pulses"), dt (control period
+[0.01, 600] s; default 2.0), episode_length ([dt, 1e6] s; default the scenario's duration),
+setpoints (dict overriding the scenario's: a number, a [[t, value], ...] profile or
+"reference"), observation_noise (multiple of SENSOR_NOISE_STD in [0, 10], default 0),
+observe_load (bool), initial_state, reward_scale ((0, 1e6], default 1.0), sim_dt (max
+integration sub-step [0.01, 10] s, default 1.0), jacobian_every (integer >= 1: ROS2 W^-1
+reuse in sub-steps; default None: once per control step, i.e. every ceil(dt / sim_dt)
+sub-steps of the same size), render_mode (None, "rgb_array", "human"), render_window
+(s of history drawn, (0, 1e6], default 1800), params (PlantParams; the plant, and the
+"reference" set-points, come from them).
+
+Numbers may be of any real type (int, float, numpy scalars); booleans and strings are
+rejected; every out-of-range value raises ValueError naming the argument and its range.
+Set-point overrides are checked like a scenario's set-points (``cryo_gym.scenarios``) and
+replace the scenario's profile (and its PRBS) for that set-point. The env can be copied
+(``copy.deepcopy``) and pickled: the copy rebuilds its compiled plant and continues the
+same trajectory.
 """
 
 from __future__ import annotations

@@ -13,6 +13,7 @@ t0, the end of its settling phase):
 
 from __future__ import annotations
 
+import bisect
 from collections.abc import Sequence
 
 import numpy as np
@@ -24,19 +25,23 @@ PAPER_PULSES = [  # (start s, offset W)
 ]  # fmt: skip
 
 
-def profile_arrays(profile: Sequence[tuple[float, float]]) -> tuple[np.ndarray, np.ndarray]:
+def profile_arrays(
+    profile: Sequence[tuple[float, float]],
+) -> tuple[tuple[float, ...], tuple[float, ...]]:
     """(starts [s], values) of a profile, for repeated lookups with ``lookup``."""
-    starts = np.fromiter((s for s, _ in profile), float, len(profile))
-    values = np.fromiter((v for _, v in profile), float, len(profile))
-    return starts, values
+    return tuple(float(s) for s, _ in profile), tuple(float(v) for _, v in profile)
 
 
-def lookup(starts: np.ndarray, values: np.ndarray, t: float | np.ndarray) -> float | np.ndarray:
-    """Value at time(s) ``t`` [s] of the profile (starts, values); before the first
-    breakpoint, the first value."""
-    idx = np.searchsorted(starts, np.asarray(t, dtype=float), side="right") - 1
-    out = values[np.clip(idx, 0, None)]
-    return float(out) if np.ndim(out) == 0 else out
+def lookup(
+    starts: Sequence[float], values: Sequence[float], t: float | np.ndarray
+) -> float | np.ndarray:
+    """Value at time(s) ``t`` [s] of the profile (starts, values): the value of the last
+    breakpoint at or before t; before the first breakpoint, the first value. A scalar t
+    is looked up by bisection (about 0.3 us), an array at once."""
+    if not isinstance(t, (np.ndarray, list, tuple)) or np.ndim(t) == 0:
+        return values[max(bisect.bisect_right(starts, float(t)) - 1, 0)]
+    idx = np.searchsorted(np.asarray(starts), np.asarray(t, dtype=float), side="right") - 1
+    return np.asarray(values)[np.clip(idx, 0, None)]
 
 
 def profile_at(profile: Sequence[tuple[float, float]], t: float | np.ndarray) -> float | np.ndarray:

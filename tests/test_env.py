@@ -340,6 +340,14 @@ def test_users_scenario_in_python_and_as_a_file(tmp_path) -> None:
         ("duration: 100\nsetpoints: {LTB999: 3}\n", "unknown names"),
         ("duration: 100\ncolour: red\n", "unknown fields"),
         ("duration: 100\nprbs: [{signal: load, low: 500, high: 100}]\n", "low < high"),
+        ("duration: 100\nload: true\n", r"load: expected a number in \[0, 800\] W .* got True"),
+        ("duration: true\n", r"duration: must be a number in \(0, 1e6\] s, got True"),
+        ("duration: 100\nsetpoints: {TTb130: refrence}\n", r"setpoints.TTb130: expected 'ref"),
+        (
+            "duration: 100\nprbs: [{signal: load, low: 300, high: 400, min_hold: 1e-7}]\n",
+            "min_hold",
+        ),
+        ("duration: 100\nprbs: {signal: load}\n", r"prbs: expected a list"),
     ],
 )
 def test_bad_scenario_files_get_clear_errors(tmp_path, text: str, needle: str) -> None:
@@ -361,6 +369,8 @@ def test_builtin_scenarios() -> None:
         get_scenario("prbs").instantiate()
     with pytest.raises(ScenarioError, match="already registered"):
         cryo_gym.register_scenario("nominal", Scenario("nominal", 10.0))
+    with pytest.raises(ScenarioError, match="unexpected keyword argument 'lod'"):
+        cryo_gym.register_scenario("typo", duration=60.0, lod=400.0)
 
 
 def test_render_rgb_array() -> None:

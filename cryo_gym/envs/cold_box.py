@@ -24,7 +24,7 @@ A NaN or infinite entry raises ValueError naming it; an out-of-range action is c
 takes actions in [-1, 1]^3 through Gymnasium's ``RescaleAction``.
 
 ## Observation Space
-``Box(11,)`` (or 12 with ``observe_load=True``) float32, SI units, in ``OBSERVATION_NAMES``
+``Box(11,)`` (or 12 with ``observe_load=True``) float32, SI units, in ``env.observation_names``
 order:
 
 | index | name | unit | | index | name | unit |

@@ -1,4 +1,5 @@
-"""Controllers by name, for the command line (``cryo-gym run --controller NAME``)."""
+"""Controllers by name, for the command line (``cryo-gym run --controller NAME``, or
+``rl:DIR`` for a policy saved by ``cryo-gym rl train``)."""
 
 from __future__ import annotations
 
@@ -32,7 +33,12 @@ def register_controller(name: str, factory: Callable[..., Controller]) -> None:
 
 
 def make_controller(name: str, **kwargs: Any) -> Controller:
-    """A controller by name; ValueError lists the known names."""
+    """A controller by name, or ``rl:DIR`` (a saved RL policy, controllers.rl_policy);
+    ValueError lists the known names."""
+    if name.startswith("rl:"):
+        from controllers.rl_policy import RLPolicy
+
+        return RLPolicy(name[3:], **kwargs)
     if name not in CONTROLLERS:
         raise ValueError(f"unknown controller {name!r}; known: {sorted(CONTROLLERS)}")
     return CONTROLLERS[name](**kwargs)

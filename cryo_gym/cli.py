@@ -3,6 +3,8 @@
 Subcommands:
   steady-state   a steady state that holds the bath level (table, or --json: one flat object)
   bench-plant    real-time factor of the coupled plant (table, or --json)
+  rl train       train PPO / SAC / TD3 with Stable-Baselines3 (cryo_gym.rl.cli)
+  leaderboard    every controller on every scenario and seed (evaluation.leaderboard_cli)
 
 Every value in JSON output is SI (Pa, K, kg/s, W, J/kg; openings and level in %). Bad
 option values print which option and its valid range, and exit with status 2.
@@ -116,6 +118,12 @@ def _parser() -> argparse.ArgumentParser:
     bp.add_argument("--runs", type=int, default=5, help="runs, the median is reported [1, 50]")
     bp.add_argument("--dt", type=float, default=1.0, help="step, s (0, 10]")
     bp.add_argument("--json", action="store_true", help="print one JSON object")
+
+    from cryo_gym.rl.cli import add_rl_parser
+    from evaluation.leaderboard_cli import add_leaderboard_parser
+
+    add_rl_parser(sub)
+    add_leaderboard_parser(sub)
     return ap
 
 
@@ -339,13 +347,28 @@ _COMMANDS = {  # subcommand -> (run it and return the JSON record, print it as t
     "solver-benchmark": (solver_benchmark_command, _print_solver_benchmark),
     "bench-env": (bench_env_command, _print_bench_env),
     "bench-plant": (bench_plant_command, _print_bench_plant),
+    "rl": ("cryo_gym.rl.cli:rl_command", "cryo_gym.rl.cli:print_rl"),
+    "leaderboard": (
+        "evaluation.leaderboard_cli:leaderboard_command",
+        "evaluation.leaderboard_cli:print_leaderboard",
+    ),
 }
+
+
+def _resolve(f: Any) -> Any:
+    """A function, or "module:name" imported on use (commands in their own modules)."""
+    if isinstance(f, str):
+        import importlib
+
+        module, name = f.split(":")
+        return getattr(importlib.import_module(module), name)
+    return f
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``cryo-gym`` console script."""
     args = _parser().parse_args(argv)
-    command, printer = _COMMANDS[args.command]
+    command, printer = (_resolve(f) for f in _COMMANDS[args.command])
     try:
         rec = command(args)
         if args.json:

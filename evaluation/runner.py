@@ -84,21 +84,38 @@ def run_episode(
     dt: float | None = None,
     seed: int | None = 0,
     progress: bool = False,
+    env: gym.Env | None = None,
     **env_kwargs: Any,
 ) -> EpisodeResult:
-    """One episode of ``controller`` (dt defaults to its period) on ``scenario``."""
-    dt = float(controller.period if dt is None else dt)
+    """One episode of ``controller`` (dt defaults to its period) on ``scenario``.
+
+    ``env``: a CryoColdBox-v0, possibly wrapped (then ``scenario``, ``dt`` and
+    ``env_kwargs`` are its own). Without it the runner makes one, with the controller's
+    ``env_kwargs`` attribute (if any) under ``env_kwargs``, and passes it through the
+    controller's ``wrap_env(env)`` (if any; e.g. the RL policies' training wrappers). The
+    recorded tags, actions and costs always come from the plant env's ``info``.
+    """
+    if env is None:
+        dt = float(controller.period if dt is None else dt)
+        kwargs = {**getattr(controller, "env_kwargs", {}), **env_kwargs}
+        env = gym.make("CryoColdBox-v0", scenario=scenario, dt=dt, **kwargs).unwrapped
+        wrap = getattr(controller, "wrap_env", None)
+        if wrap is not None:
+            env = wrap(env)
+    base = env.unwrapped
+    if dt is not None and abs(float(dt) - base.dt) > 1e-9:
+        raise ValueError(f"dt = {dt:g} s differs from the given env's dt = {base.dt:g} s")
+    dt = float(base.dt)
     controller.period = dt
-    env = gym.make("CryoColdBox-v0", scenario=scenario, dt=dt, **env_kwargs).unwrapped
     obs, info = env.reset(seed=seed)
-    controller.reset(obs, info, env)
-    n_steps = int(np.ceil(env.episode_length / dt - 1e-9))
+    controller.reset(obs, info, base)
+    n_steps = int(np.ceil(base.episode_length / dt - 1e-9))
     bar = None
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=n_steps, desc=f"{controller.name} on {env.scenario.name}", unit="step")
-    rows: dict[str, list[float]] = {n: [] for n in env.tag_names}
+        bar = tqdm(total=n_steps, desc=f"{controller.name} on {base.scenario.name}", unit="step")
+    rows: dict[str, list[float]] = {n: [] for n in base.tag_names}
     t_list, acts, loads, grid, ctime, margins = [], [], [], [], [], []
     sps: dict[str, list[float]] = {k: [] for k in TRACKED}
     terminated, reason = False, None
@@ -113,7 +130,7 @@ def run_episode(
         loads.append(info["load"])
         margins.append(info["property_margin"])
         grid.extend(info["cost_grid"])
-        for n in env.tag_names:
+        for n in base.tag_names:
             rows[n].append(info["tags"][n])
         for k in TRACKED:
             sps[k].append(info["setpoints"][k])
@@ -128,7 +145,7 @@ def run_episode(
     env.close()
     return EpisodeResult(
         controller=controller.name,
-        scenario=env.scenario.name,
+        scenario=base.scenario.name,
         dt=dt,
         seed=seed,
         t=np.array(t_list),

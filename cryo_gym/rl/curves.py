@@ -1,0 +1,76 @@
+"""Learning curves of a training run (``learning_curves.png`` in its folder)."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+
+def plot_learning_curves(folder: str | Path, path: str | Path | None = None) -> Path:
+    """Training episodes' J_c_cl per scenario (x: the plant left its domain) and the
+    evaluation J_c_cl against the PI baseline, over env steps; log scale. Returns the PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from cryo_gym.rl.train import _monitor_rows
+
+    folder = Path(folder)
+    record = json.loads((folder / "config.json").read_text())
+    episodes = _monitor_rows(folder / "monitor")
+    episodes.sort(key=lambda e: float(e["t"]))
+    steps = 0
+    fig, ax = plt.subplots(2, 1, figsize=(9, 8), sharex=True)
+    colours: dict[str, str] = {}
+    for e in episodes:
+        steps += int(e["l"])
+        c = colours.setdefault(e["scenario"], f"C{len(colours)}")
+        marker = "x" if e["terminated_early"] else "o"
+        label = e["scenario"] if marker == "o" else f"{e['scenario']} (left the domain)"
+        ax[0].scatter(steps, float(e["J_c_cl"]), color=c, marker=marker, s=14, label=label)
+    handles, labels = ax[0].get_legend_handles_labels()
+    unique = dict(zip(labels, handles))
+    ax[0].legend(unique.values(), unique.keys(), fontsize=7)
+    ax[0].set_ylabel("J_c_cl of training episodes")
+    ax[0].set_yscale("log")
+    with (folder / "eval.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    x = [int(r["timesteps"]) for r in rows]
+    y = [float(r["J_c_cl"]) for r in rows]
+    term = [r["terminated"] == "True" for r in rows]
+    ax[1].plot(x, y, "k-", lw=0.8)
+    ax[1].scatter(
+        [a for a, t in zip(x, term) if not t],
+        [b for b, t in zip(y, term) if not t],
+        color="k",
+        label="policy (deterministic)",
+    )
+    ax[1].scatter(
+        [a for a, t in zip(x, term) if t],
+        [b for b, t in zip(y, term) if t],
+        color="r",
+        marker="x",
+        label="policy, left the domain",
+    )
+    ax[1].axhline(record["eval_pi_J_c_cl"], color="C2", ls="--", label="pi")
+    ax[1].set_yscale("log")
+    ax[1].set_ylabel(f"J_c_cl on {record['eval_scenario']}")
+    ax[1].set_xlabel("env steps")
+    ax[1].legend(fontsize=7)
+    wall = record.get("wall_time_s", float("nan"))
+    fig.suptitle(
+        f"{record['algo'].upper()} on {', '.join(record['scenarios'])}: "
+        f"{record.get('timesteps_done', 0)} steps, {wall / 60:.1f} min wall"
+    )
+    for a in ax:
+        a.grid(alpha=0.3)
+    fig.tight_layout()
+    out = Path(path) if path is not None else folder / "learning_curves.png"
+    fig.savefig(out, dpi=90)
+    plt.close(fig)
+    return out
+
+
+__all__ = ["plot_learning_curves"]

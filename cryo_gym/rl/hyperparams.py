@@ -1,0 +1,229 @@
+"""Hyperparameter files in the rl-zoo3 format: one YAML section per env id.
+
+A file maps ``CryoColdBox-v0`` (or any id; a file with one section is used whatever its id)
+to the keys of one algorithm. The rl-zoo3 keys understood here:
+
+- ``n_envs``, ``n_timesteps``, ``policy``;
+- ``normalize``: ``true`` / ``false`` or a string/mapping of ``VecNormalize`` keywords,
+  e.g. ``"{'norm_obs': True, 'norm_reward': False}"``;
+- ``policy_kwargs``: a mapping or rl-zoo3's string ``"dict(net_arch=[64, 64],
+  activation_fn=nn.Tanh)"``, read without ``eval`` (literals, ``dict(...)`` and the names
+  ``nn.<Module>`` / ``th.nn.<Module>`` only);
+- ``learning_rate``, ``clip_range``: a number or ``"lin_<value>"`` (linear decay to 0);
+- ``noise_type`` (``normal`` | ``ornstein-uhlenbeck``) and ``noise_std`` for TD3/SAC.
+
+cryo-gym extensions: ``env_kwargs`` (keywords of ``CryoColdBox-v0``, e.g. ``dt``,
+``reward_scale``, ``observe_load``), ``termination_cost`` (J per s, docs/rl.md) and
+``init_action`` (``steady``: the untrained policy's mean action is the starting steady-state
+input; ``zero``: SB3's initialisation, mid-range inputs). Every other key
+is passed to the SB3 algorithm's constructor as it is; SB3 rejects unknown ones.
+"""
+
+from __future__ import annotations
+
+import ast
+import copy
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+ALGOS = ("ppo", "sac", "td3")
+ENV_ID = "CryoColdBox-v0"
+_UNSUPPORTED = ("env_wrapper", "frame_stack", "callback", "vec_env_wrapper")
+
+
+class HyperparameterError(ValueError):
+    """A hyperparameter file that cannot be used (the message names the file and key)."""
+
+
+@dataclass
+class Hyperparameters:
+    """One algorithm's settings, split into what cryo-gym uses and what goes to SB3."""
+
+    algo: str
+    source: str
+    raw: dict[str, Any]
+    n_envs: int = 1
+    n_timesteps: int = 100_000
+    policy: str = "MlpPolicy"
+    normalize: dict[str, Any] | None = None
+    noise_type: str | None = None
+    noise_std: float = 0.1
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+    termination_cost: float = 1e6
+    init_action: str = "steady"
+    algo_kwargs: dict[str, Any] = field(default_factory=dict)
+
+
+def default_file(algo: str) -> Path:
+    """The hyperparameter file shipped with cryo-gym for ``algo``."""
+    check_algo(algo)
+    return Path(str(resources.files("cryo_gym.rl") / "configs" / f"{algo}.yml"))
+
+
+def check_algo(algo: str) -> str:
+    if algo not in ALGOS:
+        raise ValueError(f"algo must be one of {list(ALGOS)}, got {algo!r}")
+    return algo
+
+
+def load_hyperparameters(algo: str, path: str | Path | None = None) -> Hyperparameters:
+    """Read the ``algo`` settings from ``path`` (default: the shipped file)."""
+    check_algo(algo)
+    path = Path(path) if path is not None else default_file(algo)
+    if not path.is_file():
+        raise HyperparameterError(f"hyperparameter file {str(path)!r} does not exist")
+    try:
+        data = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as err:
+        raise HyperparameterError(f"{path}: not valid YAML: {err}") from err
+    if not isinstance(data, dict) or not data:
+        raise HyperparameterError(f"{path}: expected a mapping of env id -> hyperparameters")
+    if ENV_ID in data:
+        section = data[ENV_ID]
+    elif len(data) == 1:
+        section = next(iter(data.values()))
+    else:
+        raise HyperparameterError(f"{path}: no section {ENV_ID!r} (found {sorted(data)})")
+    if not isinstance(section, dict):
+        raise HyperparameterError(f"{path}: the section must be a mapping of keys")
+    return parse_section(algo, section, str(path))
+
+
+def parse_section(algo: str, section: dict[str, Any], source: str = "<dict>") -> Hyperparameters:
+    """Hyperparameters from one rl-zoo3 section (a dict as read from the YAML)."""
+    for key in _UNSUPPORTED:
+        if key in section:
+            raise HyperparameterError(f"{source}: key {key!r} is not supported by cryo-gym")
+    hp = Hyperparameters(algo=algo, source=source, raw=copy.deepcopy(section))
+    rest = dict(section)
+    if "n_envs" in rest:
+        hp.n_envs = _int(source, "n_envs", rest.pop("n_envs"), 1, 64)
+    if "n_timesteps" in rest:
+        hp.n_timesteps = _int(source, "n_timesteps", rest.pop("n_timesteps"), 1, 10**9)
+    hp.policy = str(rest.pop("policy", hp.policy))
+    hp.normalize = _normalize(source, rest.pop("normalize", False))
+    if "noise_type" in rest:
+        hp.noise_type = str(rest.pop("noise_type"))
+        if hp.noise_type not in ("normal", "ornstein-uhlenbeck"):
+            raise HyperparameterError(
+                f"{source}: noise_type must be 'normal' or 'ornstein-uhlenbeck', "
+                f"got {hp.noise_type!r}"
+            )
+    hp.noise_std = float(rest.pop("noise_std", hp.noise_std))
+    hp.env_kwargs = dict(rest.pop("env_kwargs", None) or {})
+    hp.termination_cost = float(rest.pop("termination_cost", hp.termination_cost))
+    if not hp.termination_cost >= 0:
+        raise HyperparameterError(f"{source}: termination_cost must be >= 0")
+    hp.init_action = str(rest.pop("init_action", hp.init_action))
+    if hp.init_action not in ("steady", "zero"):
+        raise HyperparameterError(f"{source}: init_action must be 'steady' or 'zero'")
+    if "policy_kwargs" in rest:
+        rest["policy_kwargs"] = parse_policy_kwargs(source, rest["policy_kwargs"])
+    for key in ("learning_rate", "clip_range"):
+        if key in rest:
+            rest[key] = _schedule(source, key, rest[key])
+    hp.algo_kwargs = rest
+    return hp
+
+
+def _int(source: str, key: str, value: Any, lo: int, hi: int) -> int:
+    try:
+        v = int(float(value))
+    except (TypeError, ValueError) as err:
+        raise HyperparameterError(f"{source}: {key} must be an integer, got {value!r}") from err
+    if not lo <= v <= hi:
+        raise HyperparameterError(f"{source}: {key} must be in [{lo}, {hi}], got {v}")
+    return v
+
+
+def _normalize(source: str, value: Any) -> dict[str, Any] | None:
+    if isinstance(value, str):
+        value = _literal(source, "normalize", value)
+    if value is True:
+        return {}
+    if value in (False, None):
+        return None
+    if isinstance(value, dict):
+        return dict(value)
+    raise HyperparameterError(f"{source}: normalize must be a bool or a mapping, got {value!r}")
+
+
+def _schedule(source: str, key: str, value: Any) -> Any:
+    if isinstance(value, str) and value.startswith("lin_"):
+        start = float(value[4:])
+
+        def linear(progress_remaining: float) -> float:
+            return progress_remaining * start
+
+        return linear
+    try:
+        return float(value)
+    except (TypeError, ValueError) as err:
+        raise HyperparameterError(f"{source}: {key} must be a number or 'lin_<value>'") from err
+
+
+def parse_policy_kwargs(source: str, value: Any) -> dict[str, Any]:
+    """``policy_kwargs`` as a dict: a mapping, or rl-zoo3's ``"dict(...)"`` string."""
+    if isinstance(value, dict):
+        out = dict(value)
+    elif isinstance(value, str):
+        out = _literal(source, "policy_kwargs", value)
+        if not isinstance(out, dict):
+            raise HyperparameterError(f"{source}: policy_kwargs must be a dict, got {value!r}")
+    else:
+        raise HyperparameterError(f"{source}: policy_kwargs must be a mapping or a string")
+    if isinstance(out.get("activation_fn"), str):
+        out["activation_fn"] = _torch_module(source, out["activation_fn"])
+    return out
+
+
+def _literal(source: str, key: str, text: str) -> Any:
+    try:
+        tree = ast.parse(text.strip(), mode="eval")
+        return _eval_node(tree.body)
+    except (SyntaxError, ValueError) as err:
+        raise HyperparameterError(f"{source}: cannot read {key} {text!r}: {err}") from err
+
+
+def _eval_node(node: ast.AST) -> Any:
+    """Literals, lists/tuples/dicts, dict(k=v), and nn.<Module> names (nothing else)."""
+    if isinstance(node, ast.Call):
+        if not (isinstance(node.func, ast.Name) and node.func.id == "dict") or node.args:
+            raise ValueError("only dict(key=value, ...) calls are allowed")
+        return {kw.arg: _eval_node(kw.value) for kw in node.keywords}
+    if isinstance(node, ast.Dict):
+        return {_eval_node(k): _eval_node(v) for k, v in zip(node.keys, node.values)}
+    if isinstance(node, (ast.List, ast.Tuple)):
+        items = [_eval_node(e) for e in node.elts]
+        return items if isinstance(node, ast.List) else tuple(items)
+    if isinstance(node, ast.Attribute):
+        return _torch_module("", ast.unparse(node))
+    if isinstance(node, ast.Name) and node.id in ("True", "False", "None"):
+        return {"True": True, "False": False, "None": None}[node.id]
+    return ast.literal_eval(node)
+
+
+def _torch_module(source: str, name: str) -> Any:
+    import torch.nn as nn
+
+    short = name.removeprefix("th.").removeprefix("torch.").removeprefix("nn.")
+    module = getattr(nn, short, None)
+    if module is None or not isinstance(module, type) or not issubclass(module, nn.Module):
+        raise ValueError(f"{name!r} is not a torch.nn module")
+    return module
+
+
+__all__ = [
+    "ALGOS",
+    "HyperparameterError",
+    "Hyperparameters",
+    "check_algo",
+    "default_file",
+    "load_hyperparameters",
+    "parse_policy_kwargs",
+    "parse_section",
+]

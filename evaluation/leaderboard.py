@@ -1,0 +1,348 @@
+"""``cryo-gym leaderboard``: every controller on every scenario and seed, one table.
+
+Each (controller, scenario, seed) episode runs through ``evaluation.run_episode`` (the same
+runner and J_c_cl as ``cryo-gym run``) in a process pool; the episodes of a pair are then
+aggregated into one row (keys in ``ROW_KEYS``, documented in docs/leaderboard.md) and
+written as ``leaderboard.md`` (a markdown table), ``leaderboard.json`` and
+``leaderboard.png`` (J_c_cl per controller and scenario) in the output folder.
+
+Fairness: the scenario instance is drawn from the episode seed by ``env.reset(seed=...)``,
+so every controller sees the same load and set-point profiles for a seed; each row lists
+the oracles its controller declares (``controller.oracles``, e.g. ``{"state": "true",
+"load": "true"}`` for full-state feedback with the true load; ``{}`` when it declares none).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from pathlib import Path
+from statistics import median
+from typing import Any
+
+import numpy as np
+
+DEFAULT_SCENARIOS = ("paper-pulses", "load-step-up", "load-step-down", "prbs")
+DEFAULT_SEEDS = (0, 1, 2)
+QUICK_SCENARIOS = ("paper-pulses", "load-step-up")
+QUICK_SEEDS = (0,)
+ROW_KEYS = (
+    "controller",
+    "scenario",
+    "seeds",
+    "dt",
+    "J_c_cl_mean",
+    "J_c_cl_std",
+    "J_c_cl_per_seed",
+    "J_s",
+    "max_abs_error",
+    "M_out_max",
+    "violation_time_s",
+    "terminated",
+    "terminated_seeds",
+    "termination_reasons",
+    "simulated_s_min",
+    "compute_time_s_median",
+    "compute_time_s_max",
+    "real_time_margin",
+    "oracles",
+    "wall_time_s",
+    "errors",
+)
+
+
+def default_controllers() -> list[str]:
+    """Every registered controller (pi, pi-classic, nmpc-fg, nmpc-ipopt, and whatever else
+    is registered, e.g. hierarchical and DNN controllers), in registration order."""
+    from controllers.registry import CONTROLLERS
+
+    return list(CONTROLLERS)
+
+
+def run_one(
+    controller: str, scenario: str, seed: int, dt: float, episode_length: float | None
+) -> dict[str, Any]:
+    """One episode; the runner's summary plus ``oracles``, or ``{"error": ...}``."""
+    from controllers import make_controller
+    from evaluation.runner import run_episode
+
+    t0 = time.perf_counter()
+    try:
+        c = make_controller(controller, period=dt)
+        kwargs = {} if episode_length is None else {"episode_length": episode_length}
+        s = run_episode(c, scenario, dt=dt, seed=seed, **kwargs).summary()
+        s["oracles"] = dict(getattr(c, "oracles", {}) or {})
+    except Exception as err:  # noqa: BLE001  (a failing controller is a row, not a crash)
+        s = {"error": f"{type(err).__name__}: {err}"}
+    s.update(
+        controller_key=controller,
+        scenario_key=scenario,
+        seed=seed,
+        wall_time_s=time.perf_counter() - t0,
+    )
+    return s
+
+
+def _std(values: Sequence[float]) -> float:
+    return float(np.std(values, ddof=1)) if len(values) > 1 else 0.0
+
+
+def aggregate(
+    controller: str, scenario: str, dt: float, episodes: Sequence[dict[str, Any]]
+) -> dict[str, Any]:
+    """One leaderboard row from the episodes (one per seed) of a pair."""
+    ok = [e for e in episodes if "error" not in e]
+    ok.sort(key=lambda e: e["seed"])
+    errors = {str(e["seed"]): e["error"] for e in episodes if "error" in e}
+    row: dict[str, Any] = {
+        "controller": controller,
+        "scenario": ok[0]["scenario"] if ok else scenario,
+        "seeds": sorted(e["seed"] for e in episodes),
+        "dt": dt,
+        "errors": errors,
+        "wall_time_s": float(sum(e["wall_time_s"] for e in episodes)),
+    }
+    if not ok:
+        row |= {
+            k: None
+            for k in (
+                "J_c_cl_mean",
+                "J_c_cl_std",
+                "M_out_max",
+                "violation_time_s",
+                "simulated_s_min",
+                "compute_time_s_median",
+                "compute_time_s_max",
+                "real_time_margin",
+            )
+        }
+        row |= {
+            "J_c_cl_per_seed": [],
+            "J_s": {},
+            "max_abs_error": {},
+            "terminated": False,
+            "terminated_seeds": [],
+            "termination_reasons": {},
+            "oracles": {},
+        }
+        return row
+    J = [e["J_c_cl"] for e in ok]
+    ct_max = max(e["compute_time_s"]["max"] for e in ok)
+    term = [e for e in ok if e["terminated"]]
+    row |= {
+        "J_c_cl_mean": float(np.mean(J)),
+        "J_c_cl_std": _std(J),
+        "J_c_cl_per_seed": J,
+        "J_s": {k: float(np.mean([e["J_s"][k] for e in ok])) for k in ok[0]["J_s"]},
+        "max_abs_error": {
+            k: float(max(e["max_abs_error"][k] for e in ok)) for k in ok[0]["max_abs_error"]
+        },
+        "M_out_max": float(max(e["M_out_max"] for e in ok)),
+        "violation_time_s": float(np.mean([e["violation_time_s"] for e in ok])),
+        "terminated": bool(term),
+        "terminated_seeds": [e["seed"] for e in term],
+        "termination_reasons": {str(e["seed"]): e["termination_reason"] for e in term},
+        "simulated_s_min": float(min(e["simulated_s"] for e in ok)),
+        "compute_time_s_median": float(median(e["compute_time_s"]["median"] for e in ok)),
+        "compute_time_s_max": float(ct_max),
+        "real_time_margin": float(dt / ct_max) if ct_max > 0 else None,  # JSON: no inf
+        "oracles": ok[0]["oracles"],
+    }
+    return row
+
+
+def run_leaderboard(
+    controllers: Sequence[str] | None = None,
+    scenarios: Sequence[str] | None = None,
+    seeds: Sequence[int] | None = None,
+    workers: int | None = None,
+    out: str | Path | None = "out/leaderboard",
+    dt: float = 2.0,
+    episode_length: float | None = None,
+    progress: bool = False,
+) -> dict[str, Any]:
+    """Run every (controller, scenario, seed); write the table, JSON and figure to ``out``
+    (None: write nothing). Returns ``{"rows": [...], "controllers", "scenarios", "seeds",
+    "dt", "episode_length", "workers", "wall_time_s", "files"}``."""
+    from controllers import make_controller
+    from cryo_gym.scenarios import get_scenario
+
+    controllers = list(controllers) if controllers else default_controllers()
+    scenarios = list(scenarios) if scenarios else list(DEFAULT_SCENARIOS)
+    seeds = [int(s) for s in (seeds if seeds is not None else DEFAULT_SEEDS)]
+    if not seeds or any(s < 0 for s in seeds):
+        raise ValueError(f"seeds must be one or more integers >= 0, got {seeds}")
+    workers = int(workers) if workers is not None else (os.cpu_count() or 1)
+    if not 1 <= workers <= 64:
+        raise ValueError(f"workers must be in [1, 64], got {workers}")
+    if not 0 < dt <= 600:
+        raise ValueError(f"dt must be in (0, 600] s, got {dt}")
+    durations = {s: get_scenario(s).duration for s in scenarios}  # ScenarioError if unknown
+    for name in controllers:  # fail before running anything
+        make_controller(name, period=dt)
+
+    jobs = [(c, s, seed) for c in controllers for s in scenarios for seed in seeds]
+    jobs.sort(key=lambda j: -durations[j[1]])  # long episodes first: better packing
+    t0 = time.perf_counter()
+    results: list[dict[str, Any]] = []
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(jobs), unit="episode", desc="leaderboard")
+    if workers == 1:
+        for c, s, seed in jobs:
+            results.append(run_one(c, s, seed, dt, episode_length))
+            if bar is not None:
+                bar.update(1)
+    else:
+        import multiprocessing as mp
+
+        with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
+            futures = [pool.submit(run_one, c, s, seed, dt, episode_length) for c, s, seed in jobs]
+            for f in as_completed(futures):
+                results.append(f.result())
+                if bar is not None:
+                    bar.update(1)
+    if bar is not None:
+        bar.close()
+    rows = []
+    for c in controllers:
+        for s in scenarios:
+            eps = [r for r in results if r["controller_key"] == c and r["scenario_key"] == s]
+            rows.append(aggregate(c, s, dt, eps))
+    record: dict[str, Any] = {
+        "rows": rows,
+        "controllers": controllers,
+        "scenarios": [r["scenario"] for r in rows[: len(scenarios)]],
+        "seeds": seeds,
+        "dt": dt,
+        "episode_length": episode_length,
+        "workers": workers,
+        "wall_time_s": time.perf_counter() - t0,
+    }
+    if out is not None:
+        record["files"] = write_outputs(record, Path(out))
+    return record
+
+
+def _fmt(x: float | None, digits: int = 4) -> str:
+    if x is None or not math.isfinite(x):
+        return "-"
+    return f"{x:,.0f}" if abs(x) >= 10**digits else f"{x:.{digits}g}"
+
+
+def _oracles(o: dict[str, Any]) -> str:
+    return ", ".join(f"{k}: {v}" for k, v in sorted(o.items())) if o else "none declared"
+
+
+def markdown_table(record: dict[str, Any]) -> str:
+    """The leaderboard as a markdown table (one row per controller and scenario)."""
+    lines = [
+        "| controller | scenario | J_c_cl mean ± std | J_S1 | J_S2 | J_S3 | J_S4 | "
+        "max error LTB131 / TTb108 / TTb130 | M_out > 70 g/s | terminated | "
+        "update median / max | real-time margin | oracles |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in record["rows"]:
+        if not r["J_c_cl_per_seed"]:
+            lines.append(
+                f"| `{r['controller']}` | {r['scenario']} | failed: "
+                f"{next(iter(r['errors'].values()))[:80]} |" + " |" * 10
+            )
+            continue
+        flag = " †" if r["terminated"] else ""
+        e = r["max_abs_error"]
+        term = (
+            f"{len(r['terminated_seeds'])}/{len(r['seeds'])} "
+            f"({', '.join(sorted(set(r['termination_reasons'].values())))})"
+            if r["terminated"]
+            else "no"
+        )
+        if r["errors"]:
+            term += f"; {len(r['errors'])} failed"
+        lines.append(
+            f"| `{r['controller']}` | {r['scenario']} | "
+            f"{_fmt(r['J_c_cl_mean'])} ± {_fmt(r['J_c_cl_std'])}{flag} | "
+            + " | ".join(_fmt(r["J_s"].get(k)) for k in ("S1", "S2", "S3", "S4"))
+            + f" | {e['LTB131']:.2f} % / {e['TTb108']:.2f} K / {e['TTb130']:.2f} K | "
+            f"{r['violation_time_s']:.0f} s | {term} | "
+            f"{r['compute_time_s_median'] * 1e3:.2f} / {r['compute_time_s_max'] * 1e3:.2f} ms | "
+            f"{_fmt(r['real_time_margin'], 3)}x | {_oracles(r['oracles'])} |"
+        )
+    lines.append("")
+    lines.append(
+        f"Seeds {', '.join(map(str, record['seeds']))}; dt = {record['dt']:g} s; J_c_cl mean "
+        "± standard deviation over seeds; J_S1..J_S4, M_out violation time: means over seeds; "
+        "max errors: the largest over seeds. † the plant left its domain in some seed: that "
+        "seed's J_c_cl is over the time it survived. Real-time margin: dt / the slowest "
+        "control update."
+    )
+    return "\n".join(lines)
+
+
+def plot_leaderboard(record: dict[str, Any], path: Path) -> Path:
+    """Grouped bars of J_c_cl (log scale, std as error bars) per scenario and controller;
+    hatched where the plant left its domain."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    controllers, scenarios = record["controllers"], record["scenarios"]
+    width = 0.8 / max(len(controllers), 1)
+    fig, ax = plt.subplots(
+        figsize=(max(6, 1.6 * len(scenarios) * max(1, len(controllers) / 3)), 4.5)
+    )
+    for i, c in enumerate(controllers):
+        rows = [r for r in record["rows"] if r["controller"] == c]
+        x = np.arange(len(rows)) + (i - (len(controllers) - 1) / 2) * width
+        y = [r["J_c_cl_mean"] for r in rows]
+        err = [r["J_c_cl_std"] for r in rows]
+        bars = ax.bar(x, y, width, yerr=err, label=c, color=f"C{i}", capsize=2)
+        for b, r in zip(bars, rows):
+            if r["terminated"]:
+                b.set_hatch("//")
+    ax.set_xticks(np.arange(len(scenarios)))
+    ax.set_xticklabels(scenarios)
+    ax.set_yscale("log")
+    ax.set_ylabel("J_c_cl (lower is better)")
+    ax.set_title(
+        f"cryo-gym leaderboard, seeds {record['seeds']}, dt = {record['dt']:g} s "
+        "(hatched: left the domain)",
+        fontsize=9,
+    )
+    ax.grid(alpha=0.3, axis="y")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
+
+
+def write_outputs(record: dict[str, Any], out: Path) -> dict[str, str]:
+    """leaderboard.md, leaderboard.json and leaderboard.png in ``out``."""
+    out.mkdir(parents=True, exist_ok=True)
+    md = out / "leaderboard.md"
+    md.write_text(markdown_table(record) + "\n")
+    js = out / "leaderboard.json"
+    files = {"markdown": str(md), "json": str(js), "figure": str(out / "leaderboard.png")}
+    js.write_text(json.dumps({**record, "files": files}, indent=2))
+    plot_leaderboard(record, out / "leaderboard.png")
+    return files
+
+
+__all__ = [
+    "DEFAULT_SCENARIOS",
+    "DEFAULT_SEEDS",
+    "ROW_KEYS",
+    "aggregate",
+    "default_controllers",
+    "markdown_table",
+    "run_leaderboard",
+    "write_outputs",
+]

@@ -1,0 +1,209 @@
+"""RL training with SB3: a short PPO run saved, reloaded and scored by the runner."""
+
+from __future__ import annotations
+
+import csv
+import json
+import pickle
+import shutil
+
+import numpy as np
+import pytest
+
+from controllers import make_controller
+from controllers.rl_policy import PolicyLoadError
+from cryo_gym.cli import main
+from cryo_gym.envs import CryoColdBoxEnv
+from cryo_gym.rl.hyperparams import HyperparameterError, load_hyperparameters
+from cryo_gym.rl.train import train
+from cryo_gym.rl.wrappers import ScenarioCycle, TerminationPenalty
+from evaluation import run_episode
+
+TINY_PPO = """
+CryoColdBox-v0:
+  n_envs: 2
+  policy: 'MlpPolicy'
+  normalize: "{'norm_obs': True, 'norm_reward': False}"
+  n_steps: 64
+  batch_size: 64
+  n_epochs: 2
+  learning_rate: lin_3e-4
+  policy_kwargs: "dict(net_arch=[16, 16], activation_fn=nn.Tanh, log_std_init=-1.0)"
+  env_kwargs:
+    dt: 2.0
+    reward_scale: !!float 1e-5
+    episode_length: 120.0
+  termination_cost: !!float 1e6
+"""
+
+
+@pytest.fixture(scope="module")
+def ppo_run(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("rl")
+    hp = folder / "ppo.yml"
+    hp.write_text(TINY_PPO)
+    rec = train(
+        "ppo",
+        timesteps=256,
+        seed=3,
+        scenarios=["load-step-up", "prbs"],
+        out=folder / "run",
+        hyperparams=hp,
+        progress=False,
+        eval_freq=0,
+        eval_scenario="load-step-down",
+    )
+    return folder / "run", rec
+
+
+def test_short_ppo_run_saves_what_it_documents(ppo_run) -> None:
+    out, rec = ppo_run
+    for name in ("model.zip", "vecnormalize.pkl", "config.json", "eval.csv", "learning_curves.png"):
+        assert (out / name).is_file(), name
+    saved = json.loads((out / "config.json").read_text())
+    assert saved["algo"] == "ppo" and saved["seed"] == 3
+    assert saved["timesteps_done"] == 256  # 2 rollouts of 2 envs x 64 steps
+    assert saved["scenarios"] == ["load-step-up", "prbs"]
+    assert {"stable_baselines3", "torch", "gymnasium", "cryo_gym"} <= set(saved["versions"])
+    assert saved["hyperparams"]["n_steps"] == 64
+    # 120 s episodes of 60 steps: 256 steps over 2 envs hold at least 2 finished episodes
+    # per env, and the cycle alternates the two scenarios
+    with open(next((out / "monitor").glob("0.monitor.csv"))) as f:
+        f.readline()
+        episodes = list(csv.DictReader(f))
+    assert len(episodes) >= 2
+    assert [e["scenario"] for e in episodes[:2]] == ["load-step-up", "prbs"]
+
+
+def test_reloaded_policy_scores_like_the_trained_one(ppo_run) -> None:
+    """rl:DIR through the runner gives exactly the J_c_cl measured in memory at the end
+    of training (same model, same frozen statistics, same wrappers)."""
+    out, rec = ppo_run
+    policy = make_controller(f"rl:{out}", period=2.0)
+    result = run_episode(policy, "load-step-down", seed=0)
+    assert result.summary()["J_c_cl"] == pytest.approx(rec["final_eval"]["J_c_cl"], rel=1e-12)
+    assert policy.oracles == {"state": "measured", "load": "none"}
+
+
+def test_runner_applies_the_training_wrappers(ppo_run) -> None:
+    """The first applied action is the model's output on the normalised observation,
+    mapped from [-1, 1] to the physical ranges."""
+    out, _ = ppo_run
+    policy = make_controller(f"rl:{out}")
+    result = run_episode(policy, "load-step-up", seed=0, episode_length=10.0)
+    env = CryoColdBoxEnv("load-step-up", dt=2.0)
+    obs, _ = env.reset(seed=0)
+    with open(out / "vecnormalize.pkl", "rb") as f:
+        stats = pickle.load(f).obs_rms
+    z = np.clip((obs - stats.mean) / np.sqrt(stats.var + 1e-8), -10, 10).astype(np.float32)
+    a, _ = policy.model.predict(z, deterministic=True)
+    physical = env.action_space.low + (np.asarray(a) + 1) / 2 * (
+        env.action_space.high - env.action_space.low
+    )
+    physical = np.clip(physical, env.action_space.low, env.action_space.high)
+    np.testing.assert_allclose(result.actions[0], physical, rtol=1e-5, atol=1e-5)
+
+
+def test_run_cli_with_rl_controller(ppo_run, capsys) -> None:
+    out, _ = ppo_run
+    argv = [
+        "run",
+        "--controller",
+        f"rl:{out}",
+        "--scenario",
+        "nominal",
+        "--episode-length",
+        "20",
+        "--json",
+        "--no-progress",
+    ]
+    assert main(argv) == 0
+    rec = json.loads(capsys.readouterr().out)
+    assert rec["controller"] == f"rl:{out}" and rec["n_cost_grid"] == 20
+
+
+def test_bad_arguments_give_clear_errors(ppo_run, tmp_path, capsys) -> None:
+    out, _ = ppo_run
+    with pytest.raises(ValueError, match="algo must be one of"):
+        train("dqn", out=tmp_path / "x")
+    with pytest.raises(SystemExit) as exc:
+        main(["rl", "train", "--algo", "dqn"])
+    assert exc.value.code == 2
+    assert "invalid choice: 'dqn'" in capsys.readouterr().err
+    # missing model file
+    broken = tmp_path / "broken"
+    shutil.copytree(out, broken)
+    (broken / "model.zip").unlink()
+    with pytest.raises(PolicyLoadError, match="missing model.zip"):
+        make_controller(f"rl:{broken}")
+    assert main(["run", "--controller", f"rl:{broken}", "--no-progress"]) == 2
+    assert "missing model.zip" in capsys.readouterr().err
+    with pytest.raises(PolicyLoadError, match="no such folder"):
+        make_controller(f"rl:{tmp_path / 'nowhere'}")
+    # a model trained on 11 observations, asked to run on 12 (observe_load=True)
+    with pytest.raises(ValueError, match=r"shape \(11,\), the env gives \(12,\)"):
+        run_episode(make_controller(f"rl:{out}"), "nominal", observe_load=True)
+    with pytest.raises(ValueError, match="trained at dt = 2 s"):
+        run_episode(make_controller(f"rl:{out}"), "nominal", dt=5.0)
+    # bad training options
+    with pytest.raises(ValueError, match="timesteps must be in"):
+        train("ppo", timesteps=0, out=tmp_path / "x")
+    with pytest.raises(ValueError, match="unknown scenario"):
+        train("ppo", timesteps=10, scenarios=["no-such-scenario"], out=tmp_path / "x")
+
+
+def test_hyperparameter_files(tmp_path) -> None:
+    for algo in ("ppo", "sac", "td3"):
+        hp = load_hyperparameters(algo)
+        assert hp.normalize == {"norm_obs": True, "norm_reward": False}
+        assert hp.env_kwargs["reward_scale"] > 0
+    import torch.nn as nn
+
+    ppo = load_hyperparameters("ppo")
+    assert ppo.algo_kwargs["policy_kwargs"]["activation_fn"] is nn.Tanh
+    evil = tmp_path / "evil.yml"
+    evil.write_text("CryoColdBox-v0:\n  policy_kwargs: \"__import__('os').getcwd()\"\n")
+    with pytest.raises(HyperparameterError, match="cannot read policy_kwargs"):
+        load_hyperparameters("ppo", evil)
+    unknown = tmp_path / "unknown.yml"
+    unknown.write_text("CryoColdBox-v0:\n  n_steps: 64\n  not_a_ppo_option: 1\n")
+    with pytest.raises(ValueError, match="not accepted by PPO.*not_a_ppo_option"):
+        train("ppo", timesteps=10, hyperparams=unknown, out=tmp_path / "u", progress=False)
+    with pytest.raises(HyperparameterError, match="does not exist"):
+        load_hyperparameters("sac", tmp_path / "missing.yml")
+
+
+def test_termination_is_charged_for_the_time_not_survived() -> None:
+    """CV155 fully open with the heater off empties the bath in about a minute; the last
+    reward then also carries reward_scale x termination_cost x the time left."""
+    env = TerminationPenalty(CryoColdBoxEnv("nominal", dt=10.0, reward_scale=1e-5), 1e6)
+    plain = CryoColdBoxEnv("nominal", dt=10.0, reward_scale=1e-5)
+    env.reset(seed=0)
+    plain.reset(seed=0)
+    for _ in range(30):
+        _, r, term, trunc, info = env.step([100.0, 0.0, 0.0])
+        _, r_plain, *_ = plain.step([100.0, 0.0, 0.0])
+        if term or trunc:
+            break
+    assert term and info["termination_reason"] == "bath_empty"
+    left = 1500.0 - info["time"]
+    assert left > 1000.0
+    assert r == pytest.approx(r_plain - 1e-5 * 1e6 * left)
+
+
+def test_scenario_cycle_alternates_and_is_seeded() -> None:
+    def episodes(seed: int) -> tuple[list[str], list]:
+        cyc = ScenarioCycle([CryoColdBoxEnv("prbs"), CryoColdBoxEnv("nominal")], offset=1)
+        names, prbs_loads = [], []
+        for k in range(4):
+            cyc.reset(seed=seed if k == 0 else None)
+            names.append(cyc.active.scenario.name)
+            if names[-1] == "prbs":
+                prbs_loads.append(cyc.active.instance.load)
+        return names, prbs_loads
+
+    names, loads = episodes(5)
+    assert names == ["nominal", "prbs", "nominal", "prbs"]
+    assert loads[0] != loads[1]  # a new draw per episode
+    assert episodes(5)[1] == loads  # the same draws for the same seed
+    assert episodes(6)[1] != loads

@@ -54,6 +54,12 @@ def add_rl_parser(sub: Any) -> None:
         type=int,
         help="env steps between evaluations (default timesteps/10; 0: end only)",
     )
+    tr.add_argument(
+        "--max-wall-time",
+        type=float,
+        metavar="S",
+        help="stop and save after S wall seconds, even before --timesteps",
+    )
     tr.add_argument("--threads", type=int, default=1, help="torch CPU threads [1, 64] (1)")
     tr.add_argument("--no-progress", action="store_true", help="no progress bar")
     tr.add_argument("--json", action="store_true", help="print the config record as JSON")
@@ -78,6 +84,7 @@ def rl_command(args: argparse.Namespace) -> dict[str, Any]:
             eval_scenario=args.eval_scenario,
             eval_freq=args.eval_freq,
             threads=args.threads,
+            max_wall_time=args.max_wall_time,
         )
     except ValueError as err:
         raise OptionError(str(err)) from err

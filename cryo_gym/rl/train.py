@@ -179,12 +179,16 @@ class _Callbacks:
     """Progress bar and periodic evaluation, as one SB3 callback (built lazily: SB3 import)."""
 
     @staticmethod
-    def make(total: int, progress: bool, evaluate: Any, eval_freq: int) -> Any:
+    def make(
+        total: int, progress: bool, evaluate: Any, eval_freq: int, max_wall_time: float | None
+    ) -> Any:
         from stable_baselines3.common.callbacks import BaseCallback
 
         class Callback(BaseCallback):
             def _on_training_start(self) -> None:
                 self.bar = None
+                self.t0 = time.perf_counter()
+                self.stopped_by_wall_time = False
                 self.next_eval = eval_freq if eval_freq > 0 else math.inf
                 if progress:
                     from tqdm import tqdm
@@ -197,6 +201,9 @@ class _Callbacks:
                 if self.num_timesteps >= self.next_eval:
                     evaluate(self.num_timesteps)
                     self.next_eval += eval_freq
+                if max_wall_time is not None and time.perf_counter() - self.t0 > max_wall_time:
+                    self.stopped_by_wall_time = True
+                    return False
                 return True
 
             def _on_training_end(self) -> None:
@@ -219,12 +226,14 @@ def train(
     eval_scenario: str = "paper-pulses",
     eval_freq: int | None = None,
     threads: int = 1,
+    max_wall_time: float | None = None,
 ) -> dict[str, Any]:
     """Train ``algo`` and save it to ``out`` (module docstring); returns the config record.
 
     timesteps / n_envs override the hyperparameter file's n_timesteps / n_envs; eval_freq
     (env steps, default timesteps / 10; 0: only at the end) evaluates on eval_scenario;
-    threads: torch CPU threads.
+    threads: torch CPU threads; max_wall_time [s]: stop (and save) after this much wall
+    time even if fewer than timesteps steps are done (recorded in config.json).
     """
     import stable_baselines3 as sb3  # noqa: F401  (fail early if missing)
     import torch
@@ -253,6 +262,8 @@ def train(
         eval_freq = max(hp.n_timesteps // 10, 1)
     if eval_freq < 0:
         raise ValueError(f"eval_freq must be >= 0 steps, got {eval_freq}")
+    if max_wall_time is not None and not max_wall_time > 0:
+        raise ValueError(f"max_wall_time must be > 0 s, got {max_wall_time}")
     if not 1 <= threads <= 64:
         raise ValueError(f"threads must be in [1, 64], got {threads}")
     tb_dir = None
@@ -325,7 +336,7 @@ def train(
             }
         )
 
-    callback = _Callbacks.make(hp.n_timesteps, progress, evaluate, eval_freq)
+    callback = _Callbacks.make(hp.n_timesteps, progress, evaluate, eval_freq, max_wall_time)
     model.learn(total_timesteps=hp.n_timesteps, callback=callback, tb_log_name=algo)
     wall = time.perf_counter() - t_start
     if not eval_rows or eval_rows[-1]["timesteps"] != model.num_timesteps:
@@ -342,6 +353,8 @@ def train(
     episodes = _monitor_rows(out / "monitor")
     record |= {
         "timesteps_done": int(model.num_timesteps),
+        "max_wall_time_s": max_wall_time,
+        "stopped_by_wall_time": bool(callback.stopped_by_wall_time),
         "wall_time_s": wall,
         "eval_wall_time_s": eval_time[0],
         "steps_per_s": model.num_timesteps / max(wall - eval_time[0], 1e-9),

@@ -1,0 +1,121 @@
+"""The leaderboard: every (controller, scenario, seed) through the runner, one table."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from controllers import DecentralizedPI, register_controller
+from controllers.registry import CONTROLLERS
+from cryo_gym.cli import main
+from evaluation import run_episode
+from evaluation.leaderboard import default_controllers, run_leaderboard
+
+DOCUMENTED = {
+    "controller", "scenario", "seeds", "J_c_cl_mean", "J_c_cl_std", "terminated",
+    "violation_time_s", "compute_time_s_max", "oracles", "J_s", "max_abs_error",
+    "compute_time_s_median", "real_time_margin",
+}  # fmt: skip
+
+
+class _LoadOraclePI(DecentralizedPI):
+    """A PI that declares it reads the true load (to check the oracles column)."""
+
+    oracles = {"state": "measured", "load": "true"}
+
+
+@pytest.fixture(scope="module")
+def board(tmp_path_factory):
+    register_controller("pi-load-oracle", lambda **kw: _LoadOraclePI(**kw))
+    out = tmp_path_factory.mktemp("board")
+    try:
+        rec = run_leaderboard(["pi", "pi-load-oracle"], ["prbs"], [0, 1], workers=1,
+                              out=out, episode_length=120.0)  # fmt: skip
+    finally:
+        CONTROLLERS.pop("pi-load-oracle")
+    return rec, out
+
+
+def test_rows_keys_and_files(board) -> None:
+    rec, out = board
+    assert [(r["controller"], r["scenario"]) for r in rec["rows"]] == [
+        ("pi", "prbs"), ("pi-load-oracle", "prbs")
+    ]  # fmt: skip
+    for r in rec["rows"]:
+        assert DOCUMENTED <= set(r)
+        assert r["seeds"] == [0, 1]
+    saved = json.loads((out / "leaderboard.json").read_text())
+    assert saved["rows"] == json.loads(json.dumps(rec["rows"]))
+    table = (out / "leaderboard.md").read_text()
+    assert "| `pi` | prbs |" in table and "load: true" in table and "none declared" in table
+    assert (out / "leaderboard.png").stat().st_size > 5000
+
+
+def test_rows_are_the_runner_scores_over_seeds(board) -> None:
+    """J_c_cl per seed is the runner's, mean/std are over the seeds (prbs draws a new
+    profile per seed, so the spread is not zero)."""
+    rec, _ = board
+    row = rec["rows"][0]
+    direct = [
+        run_episode(DecentralizedPI(), "prbs", seed=s, episode_length=120.0).summary()
+        for s in (0, 1)
+    ]
+    assert row["J_c_cl_per_seed"] == pytest.approx([d["J_c_cl"] for d in direct], rel=1e-12)
+    assert row["J_c_cl_mean"] == pytest.approx(sum(d["J_c_cl"] for d in direct) / 2)
+    assert row["J_c_cl_std"] > 0
+    assert row["max_abs_error"]["LTB131"] == max(d["max_abs_error"]["LTB131"] for d in direct)
+    assert row["real_time_margin"] == pytest.approx(2.0 / row["compute_time_s_max"])
+    # the same controller law with an oracle label scores the same: same instance per seed
+    assert rec["rows"][1]["J_c_cl_per_seed"] == pytest.approx(row["J_c_cl_per_seed"])
+    assert rec["rows"][1]["oracles"] == {"state": "measured", "load": "true"}
+    assert row["oracles"] == getattr(DecentralizedPI(), "oracles", {})
+
+
+def test_every_controller_sees_the_same_instance_per_seed() -> None:
+    a = run_episode(DecentralizedPI(), "prbs", seed=4, episode_length=600.0)
+    b = run_episode(DecentralizedPI(pairing="classic"), "prbs", seed=4, episode_length=600.0)
+    assert a.load.tolist() == b.load.tolist()
+    assert a.setpoints["LTB131"].tolist() == b.setpoints["LTB131"].tolist()
+    assert not (a.actions == b.actions).all()
+
+
+def test_default_controllers_come_from_the_registry() -> None:
+    names = default_controllers()
+    assert names[:4] == ["pi", "pi-classic", "nmpc-fg", "nmpc-ipopt"]
+    register_controller("my-controller", DecentralizedPI)
+    try:
+        assert default_controllers()[-1] == "my-controller"
+    finally:
+        CONTROLLERS.pop("my-controller")
+
+
+def test_cli_json_in_a_process_pool(tmp_path, capsys) -> None:
+    argv = ["leaderboard", "--controllers", "pi", "pi-classic", "--scenarios", "load-step-up",
+            "--seeds", "0", "--episode-length", "60", "--workers", "2", "--out",
+            str(tmp_path), "--json", "--no-progress"]  # fmt: skip
+    assert main(argv) == 0
+    rec = json.loads(capsys.readouterr().out)
+    assert [r["controller"] for r in rec["rows"]] == ["pi", "pi-classic"]
+    for r in rec["rows"]:
+        assert DOCUMENTED <= set(r)
+        assert r["terminated"] is False and not r["errors"]
+    assert rec["rows"][0]["J_c_cl_mean"] == pytest.approx(
+        run_episode(DecentralizedPI(), "load-step-up", seed=0, episode_length=60.0).summary()[
+            "J_c_cl"
+        ]
+    )
+
+
+def test_bad_arguments(tmp_path, capsys) -> None:
+    base = ["leaderboard", "--out", str(tmp_path), "--no-progress", "--workers", "1"]
+    assert main([*base, "--controllers", "no-such"]) == 2
+    assert "unknown controller 'no-such'" in capsys.readouterr().err
+    assert main([*base, "--controllers", "pi", "--scenarios", "no-such"]) == 2
+    assert "unknown scenario 'no-such'" in capsys.readouterr().err
+    assert main([*base, "--controllers", "pi", "--seeds", "-1"]) == 2
+    assert "seeds must be" in capsys.readouterr().err
+    assert main([*base, "--controllers", "pi", "--workers", "0"]) == 2
+    assert "workers must be in [1, 64]" in capsys.readouterr().err
+    assert main([*base, "--rl", str(tmp_path / "nowhere")]) == 2
+    assert "no such folder" in capsys.readouterr().err

@@ -81,6 +81,11 @@ class RLPolicy(Controller):
         env_kwargs = record.get("env_kwargs", {})
         self.trained_dt = float(env_kwargs.get("dt", 2.0))
         self.period = self.trained_dt if period is None else float(period)
+        if abs(self.period - self.trained_dt) > 1e-9:
+            raise ValueError(
+                f"{name} was trained at dt = {self.trained_dt:g} s; it cannot run at "
+                f"dt = {self.period:g} s"
+            )
         self.env_kwargs = {"observe_load": bool(env_kwargs.get("observe_load", False))}
         self.oracles = {
             "state": "measured",

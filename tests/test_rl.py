@@ -145,6 +145,8 @@ def test_bad_arguments_give_clear_errors(ppo_run, tmp_path, capsys) -> None:
         run_episode(make_controller(f"rl:{out}"), "nominal", observe_load=True)
     with pytest.raises(ValueError, match="trained at dt = 2 s"):
         run_episode(make_controller(f"rl:{out}"), "nominal", dt=5.0)
+    with pytest.raises(ValueError, match="trained at dt = 2 s"):
+        make_controller(f"rl:{out}", period=1.0)
     # bad training options
     with pytest.raises(ValueError, match="timesteps must be in"):
         train("ppo", timesteps=0, out=tmp_path / "x")

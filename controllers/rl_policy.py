@@ -5,7 +5,9 @@
 builds its env with the run's observation settings (``env_kwargs``: ``observe_load``) and
 passes it through ``wrap_env``, which applies the training wrappers with the saved
 statistics frozen (actions in [-1, 1]^3 through gymnasium's ``RescaleAction``, observations
-through the saved ``VecNormalize``). ``act`` is the deterministic policy.
+through the saved ``VecNormalize``). ``act`` is the deterministic policy. Loading sets torch
+to one CPU thread (process-wide): the policy's small MLP runs about 6x faster that way on
+this 2-core machine (0.5 ms vs 3 ms per action).
 """
 
 from __future__ import annotations
@@ -52,6 +54,10 @@ class RLPolicy(Controller):
             record = json.loads((folder / CONFIG_FILE).read_text())
         except json.JSONDecodeError as err:
             raise PolicyLoadError(f"rl:{path}: {CONFIG_FILE} is not valid JSON: {err}") from err
+        import torch
+
+        # One thread: a small MLP evaluates several times faster than on two busy cores.
+        torch.set_num_threads(1)
         model = _algo_class(record.get("algo", "?")).load(folder / MODEL_FILE, device="cpu")
         vec_normalize = None
         if record.get("normalize") is not None:

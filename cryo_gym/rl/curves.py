@@ -23,10 +23,10 @@ def plot_learning_curves(folder: str | Path, path: str | Path | None = None) -> 
     episodes.sort(key=lambda e: float(e["t"]))
     steps = 0
     fig, ax = plt.subplots(2, 1, figsize=(9, 8), sharex=True)
-    colours: dict[str, str] = {}
+    colours = {name: f"C{i}" for i, name in enumerate(record["scenarios"])}
     for e in episodes:
         steps += int(e["l"])
-        c = colours.setdefault(e["scenario"], f"C{len(colours)}")
+        c = colours.get(e["scenario"], "k")
         marker = "x" if e["terminated_early"] else "o"
         label = e["scenario"] if marker == "o" else f"{e['scenario']} (left the domain)"
         ax[0].scatter(steps, float(e["J_c_cl"]), color=c, marker=marker, s=14, label=label)

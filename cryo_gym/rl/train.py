@@ -11,8 +11,8 @@ observations with ``VecNormalize`` when the hyperparameters say so, trains, and 
   scenarios, seed, timesteps, wall time, versions of Python and the libraries, git commit;
 - ``monitor/*.monitor.csv``: one row per training episode (return, length, J_c_cl over the
   time survived, whether the plant left its domain, scenario);
-- ``eval.csv``: J_c_cl of the deterministic policy on ``eval_scenario`` every ``eval_freq``
-  steps and at the end, through the same runner as every controller;
+- ``eval.csv``: J_c_cl of the deterministic policy on ``eval_scenario`` before training,
+  every ``eval_freq`` steps and at the end, through the same runner as every controller;
 - ``learning_curves.png``: both curves, with the PI baseline's J_c_cl on ``eval_scenario``.
 """
 
@@ -337,6 +337,8 @@ def train(
         )
 
     callback = _Callbacks.make(hp.n_timesteps, progress, evaluate, eval_freq, max_wall_time)
+    if eval_freq > 0:
+        evaluate(0)  # the untrained policy (with init_action steady: about the held start)
     model.learn(total_timesteps=hp.n_timesteps, callback=callback, tb_log_name=algo)
     wall = time.perf_counter() - t_start
     if not eval_rows or eval_rows[-1]["timesteps"] != model.num_timesteps:

@@ -182,8 +182,13 @@ def run_leaderboard(
     if not 0 < dt <= 600:
         raise ValueError(f"dt must be in (0, 600] s, got {dt}")
     durations = {s: get_scenario(s).duration for s in scenarios}  # ScenarioError if unknown
-    for name in controllers:  # fail before running anything
-        make_controller(name, period=dt)
+    from controllers.registry import CONTROLLERS
+
+    for name in controllers:  # fail before running anything on a name that cannot run
+        if name.startswith("rl:"):
+            make_controller(name, period=dt)  # checks the folder, its files and dt
+        elif name not in CONTROLLERS:
+            raise ValueError(f"unknown controller {name!r}; known: {sorted(CONTROLLERS)}")
 
     jobs = [(c, s, seed) for c in controllers for s in scenarios for seed in seeds]
     jobs.sort(key=lambda j: -durations[j[1]])  # long episodes first: better packing

@@ -10,7 +10,7 @@ from controllers import DecentralizedPI, register_controller
 from controllers.registry import CONTROLLERS
 from cryo_gym.cli import main
 from evaluation import run_episode
-from evaluation.leaderboard import default_controllers, run_leaderboard
+from evaluation.leaderboard import default_controllers, markdown_table, run_leaderboard
 
 DOCUMENTED = {
     "controller", "scenario", "seeds", "J_c_cl_mean", "J_c_cl_std", "terminated",
@@ -119,3 +119,20 @@ def test_bad_arguments(tmp_path, capsys) -> None:
     assert "workers must be in [1, 64]" in capsys.readouterr().err
     assert main([*base, "--rl", str(tmp_path / "nowhere")]) == 2
     assert "no such folder" in capsys.readouterr().err
+
+
+def test_a_controller_that_fails_is_a_row_not_a_crash() -> None:
+    def broken(**kw):
+        raise RuntimeError("no trained weights")
+
+    register_controller("broken", broken)
+    try:
+        rec = run_leaderboard(["pi", "broken"], ["nominal"], [0], workers=1, out=None,
+                              episode_length=10.0)  # fmt: skip
+    finally:
+        CONTROLLERS.pop("broken")
+    ok, bad = rec["rows"]
+    assert not ok["errors"] and ok["J_c_cl_mean"] is not None
+    assert bad["errors"] == {"0": "RuntimeError: no trained weights"}
+    assert bad["J_c_cl_mean"] is None
+    assert "| `broken` | nominal | failed: RuntimeError: no trained weights" in markdown_table(rec)

@@ -241,6 +241,13 @@ def _fmt(x: float | None, digits: int = 4) -> str:
     return f"{x:,.0f}" if abs(x) >= 10**digits else f"{x:.{digits}g}"
 
 
+def _spread(row: dict[str, Any]) -> float:
+    """The std over seeds, shown as 0 below 1e-9 of the mean (rounding between processes
+    on a deterministic scenario)."""
+    std, mean = row["J_c_cl_std"], row["J_c_cl_mean"]
+    return 0.0 if std < 1e-9 * abs(mean) else std
+
+
 def _oracles(o: dict[str, Any]) -> str:
     return ", ".join(f"{k}: {v}" for k, v in sorted(o.items())) if o else "none declared"
 
@@ -272,7 +279,7 @@ def markdown_table(record: dict[str, Any]) -> str:
             term += f"; {len(r['errors'])} failed"
         lines.append(
             f"| `{r['controller']}` | {r['scenario']} | "
-            f"{_fmt(r['J_c_cl_mean'])} ± {_fmt(r['J_c_cl_std'])}{flag} | "
+            f"{_fmt(r['J_c_cl_mean'])} ± {_fmt(_spread(r))}{flag} | "
             + " | ".join(_fmt(r["J_s"].get(k)) for k in ("S1", "S2", "S3", "S4"))
             + f" | {e['LTB131']:.2f} % / {e['TTb108']:.2f} K / {e['TTb130']:.2f} K | "
             f"{r['violation_time_s']:.0f} s | {term} | "

@@ -136,3 +136,22 @@ def test_a_controller_that_fails_is_a_row_not_a_crash() -> None:
     assert bad["errors"] == {"0": "RuntimeError: no trained weights"}
     assert bad["J_c_cl_mean"] is None
     assert "| `broken` | nominal | failed: RuntimeError: no trained weights" in markdown_table(rec)
+
+
+def test_quick_and_rl_options_choose_the_runs(monkeypatch) -> None:
+    import evaluation.leaderboard as lb
+
+    seen = {}
+
+    def fake(controllers, scenarios, seeds, **kw):
+        seen.update(controllers=controllers, scenarios=scenarios, seeds=seeds)
+        return {"rows": []}
+
+    monkeypatch.setattr(lb, "run_leaderboard", fake)
+    assert main(["leaderboard", "--quick", "--rl", "runs/ppo", "--json"]) == 0
+    assert seen["controllers"] == [*default_controllers(), "rl:runs/ppo"]
+    assert (seen["scenarios"], seen["seeds"]) == (["paper-pulses", "load-step-up"], [0])
+    assert main(["leaderboard", "--quick", "--seeds", "4", "5", "--json"]) == 0
+    assert (seen["scenarios"], seen["seeds"]) == (["paper-pulses", "load-step-up"], [4, 5])
+    assert main(["leaderboard", "--controllers", "pi", "--json"]) == 0
+    assert (seen["controllers"], seen["scenarios"], seen["seeds"]) == (["pi"], None, None)

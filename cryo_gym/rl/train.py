@@ -175,42 +175,39 @@ def _make_model(hp: Hyperparameters, venv: Any, seed: int, tensorboard_log: str 
         ) from err
 
 
-class _Callbacks:
-    """Progress bar and periodic evaluation, as one SB3 callback (built lazily: SB3 import)."""
+def _make_callback(
+    total: int, progress: bool, evaluate: Any, eval_freq: int, max_wall_time: float | None
+) -> Any:
+    """Progress bar, periodic evaluation and the wall-time budget, as one SB3 callback."""
+    from stable_baselines3.common.callbacks import BaseCallback
 
-    @staticmethod
-    def make(
-        total: int, progress: bool, evaluate: Any, eval_freq: int, max_wall_time: float | None
-    ) -> Any:
-        from stable_baselines3.common.callbacks import BaseCallback
+    class Callback(BaseCallback):
+        def _on_training_start(self) -> None:
+            self.bar = None
+            self.t0 = time.perf_counter()
+            self.stopped_by_wall_time = False
+            self.next_eval = eval_freq if eval_freq > 0 else math.inf
+            if progress:
+                from tqdm import tqdm
 
-        class Callback(BaseCallback):
-            def _on_training_start(self) -> None:
-                self.bar = None
-                self.t0 = time.perf_counter()
-                self.stopped_by_wall_time = False
-                self.next_eval = eval_freq if eval_freq > 0 else math.inf
-                if progress:
-                    from tqdm import tqdm
+                self.bar = tqdm(total=total, unit="step", desc="training", file=sys.stderr)
 
-                    self.bar = tqdm(total=total, unit="step", desc="training", file=sys.stderr)
+        def _on_step(self) -> bool:
+            if self.bar is not None:
+                self.bar.update(min(self.num_timesteps, total) - self.bar.n)
+            if self.num_timesteps >= self.next_eval:
+                evaluate(self.num_timesteps)
+                self.next_eval += eval_freq
+            if max_wall_time is not None and time.perf_counter() - self.t0 > max_wall_time:
+                self.stopped_by_wall_time = True
+                return False
+            return True
 
-            def _on_step(self) -> bool:
-                if self.bar is not None:
-                    self.bar.update(min(self.num_timesteps, total) - self.bar.n)
-                if self.num_timesteps >= self.next_eval:
-                    evaluate(self.num_timesteps)
-                    self.next_eval += eval_freq
-                if max_wall_time is not None and time.perf_counter() - self.t0 > max_wall_time:
-                    self.stopped_by_wall_time = True
-                    return False
-                return True
+        def _on_training_end(self) -> None:
+            if self.bar is not None:
+                self.bar.close()
 
-            def _on_training_end(self) -> None:
-                if self.bar is not None:
-                    self.bar.close()
-
-        return Callback()
+    return Callback()
 
 
 def train(
@@ -336,7 +333,7 @@ def train(
             }
         )
 
-    callback = _Callbacks.make(hp.n_timesteps, progress, evaluate, eval_freq, max_wall_time)
+    callback = _make_callback(hp.n_timesteps, progress, evaluate, eval_freq, max_wall_time)
     if eval_freq > 0:
         evaluate(0)  # the untrained policy (with init_action steady: about the held start)
     model.learn(total_timesteps=hp.n_timesteps, callback=callback, tb_log_name=algo)

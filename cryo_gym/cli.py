@@ -385,4 +385,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    # run the imported module's main, so that OptionError raised by commands in other
+    # modules (which import cryo_gym.cli) is the class main catches under `python -m`
+    from cryo_gym.cli import main as _main
+
+    sys.exit(_main())

@@ -148,6 +148,11 @@ def test_bad_arguments_give_clear_errors(ppo_run, tmp_path, capsys) -> None:
     with pytest.raises(ValueError, match="trained at dt = 2 s"):
         make_controller(f"rl:{out}", period=1.0)
     # bad training options
+    import importlib.util
+
+    if importlib.util.find_spec("tensorboard") is None:
+        assert main(["rl", "train", "--algo", "ppo", "--tensorboard", "--out", str(tmp_path)]) == 2
+        assert "pip install 'cryo-gym[tensorboard]'" in capsys.readouterr().err
     with pytest.raises(ValueError, match="timesteps must be in"):
         train("ppo", timesteps=0, out=tmp_path / "x")
     with pytest.raises(ValueError, match="unknown scenario"):

@@ -10,7 +10,12 @@ from controllers import DecentralizedPI, register_controller
 from controllers.registry import CONTROLLERS
 from cryo_gym.cli import main
 from evaluation import run_episode
-from evaluation.leaderboard import default_controllers, markdown_table, run_leaderboard
+from evaluation.leaderboard import (
+    _oracles,
+    default_controllers,
+    markdown_table,
+    run_leaderboard,
+)
 
 DOCUMENTED = {
     "controller", "scenario", "seeds", "J_c_cl_mean", "J_c_cl_std", "terminated",
@@ -48,7 +53,9 @@ def test_rows_keys_and_files(board) -> None:
     saved = json.loads((out / "leaderboard.json").read_text())
     assert saved["rows"] == json.loads(json.dumps(rec["rows"]))
     table = (out / "leaderboard.md").read_text()
-    assert "| `pi` | prbs |" in table and "load: true" in table and "none declared" in table
+    assert "| `pi` | prbs |" in table and "load: true" in table
+    pi_oracles = getattr(DecentralizedPI(), "oracles", {})  # none before issue 10's merge
+    assert (_oracles(pi_oracles) + " |") in table.splitlines()[2]
     assert (out / "leaderboard.png").stat().st_size > 5000
 
 

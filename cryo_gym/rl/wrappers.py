@@ -5,7 +5,8 @@ Training stack of one vectorised sub-env (inside out):
 1. ``CryoColdBoxEnv`` per scenario, reward ``-reward_scale * sum of J_s`` (its docstring);
 2. ``TerminationPenalty``: when the plant leaves its domain, the step's reward also gets
    ``-reward_scale * termination_cost * (episode_length - t)``: the time not survived is
-   charged at ``termination_cost`` (J per s), so ending an episode early never pays;
+   charged at ``termination_cost`` (J per s), so ending an episode early pays only when the
+   running cost is above that;
 3. ``EpisodeScore``: at the episode's end ``info`` gets ``J_c_cl`` over the time survived,
    ``survived_s``, ``terminated_early`` and ``scenario`` (for the Monitor's CSV);
 4. ``ScenarioCycle``: several scenarios behind one env; each reset takes the next one;

@@ -65,7 +65,9 @@ def ros2_parts(
     x0 = ca.SX.sym("x", nx)
     p = ca.SX.sym("p", npar)
     J = jacobian(x0, p) if jacobian is not None else ca.jacobian(ode(x0, p), x0)
-    W_inv = ca.solve(ca.SX.eye(nx) - GAMMA * h * J, ca.SX.eye(nx))
+    # dense: the step half takes a dense W_inv (a state whose row of J is zero, like the
+    # frozen I156 in cv156_mode="direct", makes the inverse structurally sparse)
+    W_inv = ca.densify(ca.solve(ca.SX.eye(nx) - GAMMA * h * J, ca.SX.eye(nx)))
     winv = ca.Function(f"{name}_winv", [x0, p, h], [W_inv], ["x", "p", "h"], ["W_inv"])
     Wm = ca.SX.sym("W_inv", nx, nx)
     xk = x0

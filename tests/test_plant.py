@@ -222,3 +222,25 @@ def test_exchanger_cell_count_is_a_parameter() -> None:
     assert "h_NEF1_hot_4" in plant.state_names and len(plant.state_names) == 27
     ss = solve_steady_state(plant, {"CV155": 55.0, "CV156": 50.0})
     assert ss.outputs.tags["Q_bath"] == pytest.approx(423.6, rel=0.02)
+
+
+@pytest.mark.parametrize("mode", ["pi", "direct"])
+def test_simulator_steps_both_cv156_modes(mode: str, plant_pi, plant_direct, ref_ss, ref_ss_pi):
+    """Both CV156 modes step through PlantSimulator: the steady state is held, and opening
+    CV156 (directly, or by asking for a smaller drop) raises the turbine flow."""
+    from cryo_gym.simulator import PlantSimulator
+
+    plant, ss = (plant_pi, ref_ss_pi) if mode == "pi" else (plant_direct, ref_ss)
+    sim = PlantSimulator(plant, 1.0)
+    x = ss.x.copy()
+    for _ in range(20):
+        x = sim.step(x, ss.u, ss.d)
+    np.testing.assert_allclose(x, ss.x, rtol=1e-6, atol=1e-6)
+    u = ss.u.copy()
+    u[2] = 60.0 if mode == "direct" else 0.5 * u[2]
+    for _ in range(60):
+        x = sim.step(x, u, ss.d)
+    m0 = ss.outputs.tags["m_turbine"]
+    assert sim.outputs(x, u, ss.d).tags["m_turbine"] > 1.01 * m0
+    if mode == "direct":  # the PI state is frozen
+        assert x[plant.state_names.index("I156")] == ss.x[plant.state_names.index("I156")]

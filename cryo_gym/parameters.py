@@ -104,6 +104,9 @@ class PlantParams:
     # where rho and cp_He of an exchanger cell's storage term are evaluated: "mean" (the
     # reference model's mean state) or "outlet" (the cell state; see components/exchanger.py)
     storage_state: str = "mean"
+    # exchanger cell law: "eps_ntu" (counter-flow effectiveness per cell pair, no temperature
+    # cross by construction) or "mean_temperature" (the reference model's law, for comparison)
+    cell_law: str = "eps_ntu"
 
     def with_(self, **changes: object) -> PlantParams:
         """A copy with some fields replaced (dataclasses.replace)."""

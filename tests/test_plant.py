@@ -23,7 +23,9 @@ def test_reference_operating_point(ref_ss: SteadyState) -> None:
     for k, v in REFERENCE_FLOWS.items():
         assert t[k] == pytest.approx(v, rel=0.03), k
     for k, v in REFERENCE_TEMPERATURES.items():
-        assert t[k] == pytest.approx(v, abs=0.3), k
+        # TTb106, TTb230: the 3-cell default sits 0.3-0.4 K below the reference (the
+        # cell-converged values are 20.70 and about 7.6 K; docs/plant.md, convergence)
+        assert t[k] == pytest.approx(v, abs=0.45 if k in ("TTb106", "TTb230") else 0.3), k
     assert t["Q_bath"] == pytest.approx(414.0, rel=0.05)
     assert t["PTb207"] == pytest.approx(15.24 * BAR, abs=0.1 * BAR)
     assert t["P_bath"] == pytest.approx(1.126 * BAR, abs=0.01 * BAR)
@@ -211,17 +213,23 @@ def test_simulator_matches_the_plain_step_and_reuses_w(plant_pi: ColdBoxPlant, r
         PlantSimulator(plant_pi, 1.0, jacobian_every=0)
 
 
-def test_exchanger_cell_count_is_a_parameter() -> None:
+def test_exchanger_cell_count_is_a_parameter_and_converged(ref_ss: SteadyState) -> None:
+    """Convergence study key numbers (docs/plant.md): refining every exchanger from 3 to 4
+    cells moves the held load by less than 0.5 % (the default 3 is within 1 % of the
+    20-cell value, 411.6 W) and the cold end by less than 0.02 K."""
     from dataclasses import replace
 
     from cryo_gym.parameters import PlantParams
 
     base = PlantParams()
-    params = PlantParams(NEF1=replace(base.NEF1, N=5))
+    params = PlantParams(**{k: replace(getattr(base, k), N=4) for k in ("NEF1", "NEF2", "NEF34")})
     plant = ColdBoxPlant(params, cv156_mode="direct", jit=False)
-    assert "h_NEF1_hot_4" in plant.state_names and len(plant.state_names) == 27
+    assert "h_NEF34_cold_3" in plant.state_names and len(plant.state_names) == 29
     ss = solve_steady_state(plant, {"CV155": 55.0, "CV156": 50.0})
-    assert ss.outputs.tags["Q_bath"] == pytest.approx(423.6, rel=0.02)
+    q3, q4 = ref_ss.outputs.tags["Q_bath"], ss.outputs.tags["Q_bath"]
+    assert abs(q3 / q4 - 1) < 5e-3
+    assert q3 == pytest.approx(411.6, rel=0.01)
+    assert ss.outputs.tags["TTb108"] == pytest.approx(ref_ss.outputs.tags["TTb108"], abs=0.02)
 
 
 @pytest.mark.parametrize("mode", ["pi", "direct"])
@@ -244,3 +252,49 @@ def test_simulator_steps_both_cv156_modes(mode: str, plant_pi, plant_direct, ref
     assert sim.outputs(x, u, ss.d).tags["m_turbine"] > 1.01 * m0
     if mode == "direct":  # the PI state is frozen
         assert x[plant.state_names.index("I156")] == ss.x[plant.state_names.index("I156")]
+
+
+def _worst_cross(tags: dict[str, float], params) -> float:
+    """Smallest signed approach [K] over every facing cell pair: the hot outlet against the
+    facing cold inlet and the cold outlet against the facing hot inlet, signed by the
+    direction of the pair's inlet temperature difference (< 0: a cross)."""
+    worst = np.inf
+    for ex in ("NEF1", "NEF2", "NEF34"):
+        n = getattr(params, ex).N
+        for i in range(n):
+            j = n - 1 - i
+            th_in = tags[f"T_{ex}_hot_{i - 1}" if i else f"T_{ex}_hot_in"]
+            tc_in = tags[f"T_{ex}_cold_{j - 1}" if j else f"T_{ex}_cold_in"]
+            sign = 1.0 if th_in >= tc_in else -1.0
+            worst = min(
+                worst,
+                sign * (tags[f"T_{ex}_hot_{i}"] - tc_in),
+                sign * (th_in - tags[f"T_{ex}_cold_{j}"]),
+            )
+    return worst
+
+
+def test_envelope_steady_states_without_temperature_cross(plant_direct, ref_ss) -> None:
+    """Steady states exist from CV155 20 % to the largest opening that holds a positive load,
+    hold the loads the plant physically holds at 25-35 % (issue 7: about 168, 211, 235,
+    259 W), and no cell crosses by more than the few mK that a cell's isenthalpic pressure
+    drop moves a stream at a pinch (the mean-temperature law crossed by 2.3 K at 30 %)."""
+    expected = {35.0: 259.0, 32.5: 235.0, 30.0: 211.0, 25.0: 168.0}
+    x0 = ref_ss.x
+    for cv in (55.0, 50.0, 45.0, 40.0, 35.0, 32.5, 30.0, 25.0, 20.0):
+        ss = solve_steady_state(plant_direct, {"CV155": cv, "CV156": 50.0}, x0=x0)
+        x0 = ss.x
+        t = ss.outputs.tags
+        assert ss.outputs.margin > 0 and t["Q_bath"] > 0, cv
+        if cv in expected:
+            assert t["Q_bath"] == pytest.approx(expected[cv], rel=0.03), cv
+        assert _worst_cross(t, plant_direct.params) > -5e-3, cv
+        # the NEF1 cold inlet is the bath vapour after the line drop (slightly wet)
+        assert t["T_NEF1_cold_in"] < t["T_bath"] and 0.99 < t["x_NEF1_cold_in"] < 1.0
+    for cv in (60.0, 65.0):
+        ss = solve_steady_state(plant_direct, {"CV155": cv, "CV156": 50.0}, x0=ref_ss.x)
+        assert (
+            ss.outputs.tags["Q_bath"] > 0 and _worst_cross(ss.outputs.tags, plant_direct.params) > 0
+        )
+    ss = solve_steady_state(plant_direct, {"CV155": 70.0, "CV156": 50.0}, x0=ref_ss.x)
+    assert ss.outputs.tags["Q_bath"] < 0 and ss.info["warnings"]  # beyond the envelope

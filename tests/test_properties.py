@@ -13,6 +13,7 @@ from cryo_gym.properties import (
     PROPS_KEYS,
     R_SPECIFIC,
     SATURATION_KEYS,
+    WET_QUALITY_MIN,
     cp_aluminium,
     hp,
     lp,
@@ -38,6 +39,12 @@ def heos_PT(P: float, T: float) -> dict[str, float]:
         return {"h": _AS.hmass(), "rho": _AS.rhomass(), "s": _AS.smass(), "cp": _AS.cpmass()}
     finally:
         _AS.unspecify_phase()
+
+
+def heos_PQ(P: float, Q: float) -> dict[str, float]:
+    """HEOS h, T, rho, s of the two-phase mixture of vapour quality Q at P."""
+    _AS.update(CP.PQ_INPUTS, P, Q)
+    return {"h": _AS.hmass(), "T": _AS.T(), "rho": _AS.rhomass(), "s": _AS.smass()}
 
 
 def heos_sat(P: float) -> dict[str, float]:
@@ -131,7 +138,10 @@ def test_domain_edges(name: str) -> None:
         assert np.allclose(table.T_min(P), 3.5)
     else:
         assert np.allclose(table.T_min(P), [heos_sat(p)["T"] for p in P], atol=1e-6)
-    h_lo = [heos_PT(p, t)["h"] for p, t in zip(P, table.T_min(P) + 1e-9, strict=True)]
+    if name == "HP":
+        h_lo = [heos_PT(p, t)["h"] for p, t in zip(P, table.T_min(P) + 1e-9, strict=True)]
+    else:  # the wet continuation ends at vapour quality WET_QUALITY_MIN
+        h_lo = [heos_PQ(p, WET_QUALITY_MIN)["h"] for p in P]
     h_hi = [heos_PT(p, T_HIGH)["h"] for p in P]
     assert np.allclose(table.h_min(P), h_lo, atol=0.5)
     assert np.allclose(table.h_max(P), h_hi, rtol=1e-6)
@@ -184,7 +194,8 @@ def test_saturation_check_values(P, T, rho_L, rho_V, h_L, h_V) -> None:
     assert sat["rho_V"] == pytest.approx(rho_V, abs=0.01)
     assert sat["h_L"] == pytest.approx(h_L, abs=1.0)
     assert sat["h_V"] == pytest.approx(h_V, abs=10.0)
-    assert lp().h_min(P) == pytest.approx(sat["h_V"], rel=1e-12)
+    h_V, h_L = sat["h_V"], sat["h_L"]
+    assert lp().h_min(P) == pytest.approx(h_V - (1 - WET_QUALITY_MIN) * (h_V - h_L), rel=1e-12)
 
 
 def test_saturation_vs_heos() -> None:
@@ -235,7 +246,10 @@ def test_extrapolation_is_linear_not_clipped(name: str) -> None:
     assert T_HIGH < T[0] < T[1] < T[2] < 150.0
     assert T[2] - T[1] == pytest.approx(T[1] - T[0], rel=1e-9)
     T_low = table.props(P, table.h_min(P) - 200.0)["T"]
-    assert 0 < T_low < table.T_min(P)
+    if name == "HP":
+        assert 0 < T_low < table.T_min(P)
+    else:  # below the wet edge the two-phase mixture continues at T_sat
+        assert T_low == pytest.approx(table.T_min(P), abs=1e-9)
     assert table.props(1.05 * table.P_max, h_hi)["rho"] > table.props(P, h_hi)["rho"]
 
 
@@ -251,7 +265,8 @@ def test_dT_dh_is_inverse_cp(name: str) -> None:
     check = ca.Function("check", [Ps, hs], [ca.jacobian(props["T"], hs) * props["cp"]])
     rng = np.random.default_rng(17)
     P = np.exp(rng.uniform(np.log(table.P_min), np.log(table.P_max), 300))
-    h = rng.uniform(table.h_min(P), table.h_max(P))
+    h_lo = table.h_min(P) if name == "HP" else saturation(P)["h_V"]  # single phase only
+    h = rng.uniform(h_lo, table.h_max(P))
     ratio = np.asarray(check(ca.DM(P).T, ca.DM(h).T)).ravel()
     assert np.max(np.abs(ratio - 1)) <= 1e-2
 
@@ -339,3 +354,22 @@ def test_dense_sweep(name: str) -> None:
     h = table.h_PT(P, T)
     assert np.max(np.abs(h - ref["h"]) / np.maximum(np.abs(ref["h"]), 1e4)) <= 2e-3
     assert np.max(np.abs(table.props(P, h)["T"] - T)) <= 1e-3
+
+
+def test_lp_wet_continuation_matches_heos() -> None:
+    """Below the saturated-vapour line the LP table is the two-phase mixture: T, rho and s
+    agree with HEOS at (P, quality) over the continuation (quality WET_QUALITY_MIN..1)."""
+    table = lp()
+    err = {"T": 0.0, "rho": 0.0, "s": 0.0}
+    for P in np.exp(np.linspace(np.log(table.P_min), np.log(table.P_max), 7)):
+        for q in np.linspace(WET_QUALITY_MIN, 0.999, 6):
+            ref = heos_PQ(float(P), float(q))
+            got = table.props(float(P), ref["h"])
+            err["T"] = max(err["T"], abs(got["T"] - ref["T"]))
+            err["rho"] = max(err["rho"], abs(got["rho"] / ref["rho"] - 1))
+            err["s"] = max(err["s"], abs(got["s"] / ref["s"] - 1))
+            assert table.margin(float(P), ref["h"]) >= -1e-9
+    assert err["T"] < 1e-4 and err["rho"] < 1e-4 and err["s"] < 1e-4, err
+    # the margin turns negative below the continuation's lowest quality
+    P = 1.1e5
+    assert table.margin(P, heos_PQ(P, WET_QUALITY_MIN - 0.02)["h"]) < 0

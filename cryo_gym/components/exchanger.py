@@ -1,4 +1,4 @@
-"""Counter-flow heat exchanger chain (NEF1, NEF2, NEF34), SimCryogenics cell model.
+"""Counter-flow heat exchanger chain (NEF1, NEF2, NEF34) in N cells per stream.
 
 Each stream is a chain of N cells (volume V/N, pressure-drop coefficient K/N, metal mass
 M/(2N) lumped with the fluid of the cell). The state of a cell is its outlet enthalpy:
@@ -7,8 +7,28 @@ M/(2N) lumped with the fluid of the cell). The state of a cell is its outlet ent
 
 with rho, cp_He at the cell's mean state (mean pressure, mean enthalpy) and Tbar the mean
 of the cell's inlet and outlet temperatures. Hot cell i faces cold cell j = N - 1 - i
-(counter-current, 0-based), Q_hot_i = (UA/N) (Tbar_cold_j - Tbar_hot_i) = -Q_cold_j.
-Pressure: P_out = P_in - (K/N) m per cell; no mass storage in the cells.
+(counter-current, 0-based). Pressure: P_out = P_in - (K/N) m per cell; no mass storage.
+
+Cell law (``cell_law``):
+
+- ``"eps_ntu"`` (default): each facing pair is a counter-flow exchanger of conductance
+  UA/N, its heat set by the pair's two *inlet* temperatures,
+
+      Q = G dT_in / (1 + G / C_max),   G = UA_cell phi(UA_cell (1/C_min - 1/C_max)),
+      phi(x) = (1 - exp(-x)) / x,
+
+  which is the counter-flow effectiveness eps C_min dT_in written without its 0/0 at
+  balanced flows. The capacity rates are secants of the tables over the pair's span:
+  C_hot = m_hot (h_hot(P, T_hot_in) - h_hot(P, T_cold_in)) / dT_in, and the same for the
+  cold side. So Q never exceeds what either stream can exchange before reaching the other
+  inlet's temperature (eps <= 1): at steady state a hot outlet never falls below the
+  facing cold inlet, a cold outlet never rises above the facing hot inlet, and the heat
+  always flows from the warmer inlet (no temperature cross, by construction). For constant
+  cp a chain of such cells is exactly the counter-flow exchanger for any N; the cell count
+  only resolves the variation of cp (see docs/plant.md for the convergence study).
+- ``"mean_temperature"``: the SimCryogenics reference law, Q_hot_i = (UA/N) (Tbar_cold_j -
+  Tbar_hot_i), which needs many cells to converge and lets temperatures cross at small
+  JT flows (kept for comparison).
 
 Options: constant UA (default, reference model) or flow-dependent UA, each side's
 conductance 2 UA (m / m_nom)^0.8, the two sides in series (equal to UA at nominal flows).
@@ -19,11 +39,16 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
+import casadi as ca
+
 from cryo_gym.components.stream import DomainChecks, Stream
 from cryo_gym.parameters import ExchangerParams
 from cryo_gym.properties import cp_aluminium
 
 _FLOW_EPS = 1e-4  # kg/s, regularises (m/m_nom)^0.8 at zero flow
+_C_FLOOR = 1e-6  # W/K, smallest capacity rate of the eps-NTU law (a stream at zero flow)
+_DT_SECANT = 1e-4  # K, below this inlet difference the secant cp is the inlet's cp
+CELL_LAWS = ("eps_ntu", "mean_temperature")
 
 
 @dataclass
@@ -45,6 +70,15 @@ class ExchangerResult:
     E_rate_cold: list[Any]
     T_hot: list[Any]
     T_cold: list[Any]
+    T_hot_in: Any = None
+    T_cold_in: Any = None
+
+    def cell_tags(self, name: str) -> dict[str, Any]:
+        """Inlet and cell outlet temperatures [K] as tags T_<name>_<side>_in / _<i>."""
+        tags = {f"T_{name}_hot_in": self.T_hot_in, f"T_{name}_cold_in": self.T_cold_in}
+        tags |= {f"T_{name}_hot_{i}": T for i, T in enumerate(self.T_hot)}
+        tags |= {f"T_{name}_cold_{i}": T for i, T in enumerate(self.T_cold)}
+        return tags
 
 
 def _ua_cell(p: ExchangerParams, m_hot: Any, m_cold: Any, flow_dependent: bool) -> Any:
@@ -93,6 +127,42 @@ def _side(
     return outs, means
 
 
+def _phi(x: Any) -> Any:
+    """(1 - exp(-x)) / x for x >= 0, with its limit 1 - x/2 near 0."""
+    small = x < 1e-8
+    return ca.if_else(small, 1.0 - 0.5 * x, -ca.expm1(-x) / ca.if_else(small, 1.0, x))
+
+
+def _pair_heat(
+    ua: Any,
+    hot: Stream,
+    cold: Stream,
+    P_hot_out: Any,
+    P_cold_out: Any,
+    hot_table: Any,
+    cold_table: Any,
+    hot_mean: dict[str, Any],
+    cold_mean: dict[str, Any],
+) -> Any:
+    """Heat [W] from the hot to the cold stream of a counter-flow cell pair with inlets
+    ``hot`` and ``cold``, conductance ``ua`` [W/K] (eps-NTU, secant capacity rates). Each
+    secant ends at the other inlet's temperature at the stream's own outlet pressure
+    ``P_hot_out``/``P_cold_out`` [Pa], so that the isenthalpic temperature change of the
+    cell's pressure drop is accounted for."""
+    dT = hot.T - cold.T
+    tiny = ca.fabs(dT) < _DT_SECANT
+    dT_safe = ca.if_else(tiny, 1.0, dT)
+    cp_h = ca.if_else(tiny, hot_mean["cp"], (hot.h - hot_table.h_PT(P_hot_out, cold.T)) / dT_safe)
+    cp_c = ca.if_else(
+        tiny, cold_mean["cp"], (cold_table.h_PT(P_cold_out, hot.T) - cold.h) / dT_safe
+    )
+    C_h = ca.fmax(hot.m * cp_h, _C_FLOOR)
+    C_c = ca.fmax(cold.m * cp_c, _C_FLOOR)
+    C_min, C_max = ca.fmin(C_h, C_c), ca.fmax(C_h, C_c)
+    G = ua * _phi(ua * (1.0 / C_min - 1.0 / C_max))
+    return G * dT / (1.0 + G / C_max)
+
+
 def counterflow_exchanger(
     p: ExchangerParams,
     h_hot: list[Any],
@@ -104,6 +174,7 @@ def counterflow_exchanger(
     checks: DomainChecks,
     flow_dependent_UA: bool = False,
     storage_state: str = "mean",
+    cell_law: str = "eps_ntu",
 ) -> ExchangerResult:
     """Evaluate exchanger ``p`` at cell states ``h_hot``, ``h_cold`` (N each, J/kg).
 
@@ -112,12 +183,15 @@ def counterflow_exchanger(
     ``storage_state``: where rho and cp_He of the storage term are taken, "mean" (the
     reference) or "outlet" (the cell's own state: one property evaluation per cell instead
     of two; steady states are identical, since the storage term is then zero).
+    ``cell_law``: "eps_ntu" (default) or "mean_temperature" (see the module docstring).
     """
     N = p.N
     if len(h_hot) != N or len(h_cold) != N:
         raise ValueError(f"{p.name}: expected {N} cell states per side")
     if storage_state not in STORAGE_STATES:
         raise ValueError(f"storage_state must be one of {STORAGE_STATES}, got {storage_state!r}")
+    if cell_law not in CELL_LAWS:
+        raise ValueError(f"cell_law must be one of {CELL_LAWS}, got {cell_law!r}")
     hot, hot_mean = _side(
         hot_table, h_hot, hot_in, p.K_hot, N, checks, f"{p.name} hot", storage_state
     )
@@ -125,7 +199,16 @@ def counterflow_exchanger(
         cold_table, h_cold, cold_in, p.K_cold, N, checks, f"{p.name} cold", storage_state
     )
     ua = _ua_cell(p, hot_in.m, cold_in.m, flow_dependent_UA)
-    Q_hot = [ua * (cold_mean[N - 1 - i]["T_bar"] - hot_mean[i]["T_bar"]) for i in range(N)]
+    if cell_law == "mean_temperature":
+        Q_hot = [ua * (cold_mean[N - 1 - i]["T_bar"] - hot_mean[i]["T_bar"]) for i in range(N)]
+    else:
+        hot_ins = [hot_in, *hot[:-1]]
+        cold_ins = [cold_in, *cold[:-1]]
+        Q_hot = [
+            -_pair_heat(ua, hot_ins[i], cold_ins[N - 1 - i], hot[i].P, cold[N - 1 - i].P,
+                        hot_table, cold_table, hot_mean[i], cold_mean[N - 1 - i])
+            for i in range(N)
+        ]  # fmt: skip
     Q_cold = [-Q_hot[N - 1 - j] for j in range(N)]
 
     def rates(
@@ -152,4 +235,6 @@ def counterflow_exchanger(
         E_rate_cold=e_cold,
         T_hot=[c.T for c in hot],
         T_cold=[c.T for c in cold],
+        T_hot_in=hot_in.T,
+        T_cold_in=cold_in.T,
     )

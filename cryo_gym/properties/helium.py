@@ -7,7 +7,8 @@ run time.
 Coordinates are phase-following (see ``docs/properties.md``):
 
 * HP stream (supercritical): ``(ln P, h - h(P, T_low))`` with ``T_low`` = 3.5 K.
-* LP stream (vapour): ``(ln P, h - h_V(P))`` starting on the saturated-vapour line.
+* LP stream (vapour): ``(ln P, h - h_V(P))`` starting on the saturated-vapour line, and
+  continued below it into the wet region (two-phase mixture, quality >= WET_QUALITY_MIN).
 
 Units are SI throughout: P in Pa, T in K, h and u in J/kg, rho in kg/m3, cp and s in J/kg/K.
 
@@ -41,6 +42,7 @@ __all__ = [
     "PROPS_KEYS",
     "R_SPECIFIC",
     "SATURATION_KEYS",
+    "WET_QUALITY_MIN",
     "LowPressureTable",
     "StreamTable",
     "hp",
@@ -61,6 +63,11 @@ SATURATION_KEYS: tuple[str, ...] = ("T", "rho_L", "rho_V", "h_L", "h_V", "u_L", 
 NEWTON_STEPS = 2
 """Newton corrections of h_PT / h_Ps on the forward (P, h) table (see docs/properties.md)."""
 _I_T, _I_CP, _I_S = (PROPS_KEYS.index(k) for k in ("T", "cp", "s"))
+
+WET_QUALITY_MIN = 0.8
+"""Lowest vapour quality of the LP table's wet continuation (its lower domain edge)."""
+WET_CP = 1.0e9
+"""cp [J/kg/K] reported in the wet region, where (dh/dT)_P is infinite."""
 
 TABLES_ENV = "CRYO_GYM_HELIUM_TABLES"
 """Environment variable that overrides the path of the npz table file."""
@@ -357,7 +364,9 @@ class StreamTable:
 
 
 class LowPressureTable(StreamTable):
-    """LP (vapour) table; the lower domain edge is the saturated-vapour line."""
+    """LP (vapour) table. Below the saturated-vapour line it continues into the wet region
+    as the exact two-phase mixture of the saturation splines (lever rule), down to vapour
+    quality ``WET_QUALITY_MIN`` (the lower domain edge; ``T_min`` stays T_sat)."""
 
     def _setup(self) -> None:
         props = _bspline("lp_props")
@@ -370,13 +379,34 @@ class LowPressureTable(StreamTable):
         self.P_min, self.P_max = float(np.exp(lo)), float(np.exp(hi))
         T_high = float(_data()["meta/T_high"])
 
+        i_hL, i_rL, i_rV = (SATURATION_KEYS.index(k) for k in ("h_L", "rho_L", "rho_V"))
+
         def h_edges(P: ca.MX) -> ca.MX:
             lnP = ca.log(P)
-            return ca.vertcat(sat(lnP)[i_hV], edges(lnP)[0])
+            s = sat(lnP)
+            h_low = s[i_hV] - (1.0 - WET_QUALITY_MIN) * (s[i_hV] - s[i_hL])
+            return ca.vertcat(h_low, edges(lnP)[0])
 
         def f_props(P: ca.MX, h: ca.MX) -> ca.MX:
             lnP = ca.log(P)
-            return props(ca.vertcat(lnP, h - sat(lnP)[i_hV]))
+            s = sat(lnP)
+            dry = props(ca.vertcat(lnP, h - s[i_hV]))
+            # wet continuation (h below h_V): the two-phase mixture of quality x at P,
+            # T = T_sat, 1/rho by the lever rule, s = s_V + (h - h_V) / T_sat (dh = T ds at
+            # constant P and T); cp is infinite there (WET_CP stands for it), gamma and the
+            # ideal-gas factor Z continue the saturated vapour's (gamma) and follow rho (Z)
+            x = (h - s[i_hL]) / (s[i_hV] - s[i_hL])
+            rho = 1.0 / (x / s[i_rV] + (1.0 - x) / s[i_rL])
+            T = s[i_T]
+            wet = ca.vertcat(
+                T,
+                rho,
+                WET_CP,
+                s[i_sV] + (h - s[i_hV]) / T,
+                dry[PROPS_KEYS.index("gamma")],
+                P / (rho * R_SPECIFIC * T),
+            )
+            return ca.if_else(h < s[i_hV], wet, dry)
 
         def f_h_PT(P: ca.MX, T: ca.MX) -> ca.MX:
             lnP = ca.log(P)

@@ -76,17 +76,24 @@ class S1JouleThomson(Subsystem):
         m_gas = flow(P_b, P_C, p.K_gas_line + p.NEF1.K_cold)
         h_H = HP.h_PT(P_H, T_H)
         checks.add("NEF1 hot inlet", HP.margin(P_H, h_H))
+        # the saturated bath vapour reaches NEF1 cold after the line drop: its state there is
+        # (P_line, h_V(P_bath)), slightly wet or superheated (T_sat(P_line) when wet)
+        P_line = outlet_pressure(P_b, p.K_gas_line, m_gas)
+        T_line = LP.props(P_line, sat["h_V"])["T"]
+        sat_line = saturation(P_line)  # for the quality there (tag x_NEF1_cold_in, > 1: dry)
+        checks.add("NEF1 cold inlet", LP.margin(P_line, sat["h_V"]))
         ex = counterflow_exchanger(
             p.NEF1,
             h_hot,
             h_cold,
             Stream(P_H, h_H, T_H, m_jt),
-            Stream(outlet_pressure(P_b, p.K_gas_line, m_gas), sat["h_V"], sat["T"], m_gas),
+            Stream(P_line, sat["h_V"], T_line, m_gas),
             HP,
             LP,
             checks,
             p.flow_dependent_UA,
             p.storage_state,
+            p.cell_law,
         )
         Q_heat = d["NCR22_w"] + u["NCR22_a"]
         b = bath(p.V_bath, P_b, M_b, m_jt, h_jt, m_gas, Q_heat)
@@ -100,6 +107,7 @@ class S1JouleThomson(Subsystem):
             "LTB131": b.LTB131,
             "TTb108": props_jt["T"],
             "TTb230": ex.cold_out.T,
+            "x_NEF1_cold_in": (sat["h_V"] - sat_line["h_L"]) / (sat_line["h_V"] - sat_line["h_L"]),
             "P_bath": P_b,
             "PTb218": P_b,  # estimate: the bath pressure (see docs/plant.md)
             "T_bath": sat["T"],
@@ -112,6 +120,7 @@ class S1JouleThomson(Subsystem):
             "Q_bath": Q_heat,
             "Q_NEF1": -sum(ex.Q_hot),
         }
+        tags |= ex.cell_tags("NEF1")
         energy = {
             "stored": sum(ex.E_rate_hot) + sum(ex.E_rate_cold) + b.E_rate,
             "mass_stored": b.Mdot,

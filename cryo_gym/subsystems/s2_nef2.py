@@ -73,6 +73,7 @@ class S2Nef2Mixer(Subsystem):
             checks,
             p.flow_dependent_UA,
             p.storage_state,
+            p.cell_law,
         )
         xdot = {f"h_NEF2_hot_{i}": ex.hdot_hot[i] for i in range(p.NEF2.N)}
         xdot |= {f"h_NEF2_cold_{i}": ex.hdot_cold[i] for i in range(p.NEF2.N)}
@@ -84,6 +85,7 @@ class S2Nef2Mixer(Subsystem):
             "Q_NEF2": -sum(ex.Q_hot),
             "mixer_energy_in": M_C1 * h_C1 + M_C4 * h_C4,
         }
+        tags |= ex.cell_tags("NEF2")
         energy = {"stored": sum(ex.E_rate_hot) + sum(ex.E_rate_cold)}
         v_out = {
             Signal("S2", "S1", "T_H"): ex.hot_out.T,

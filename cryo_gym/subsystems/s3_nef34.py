@@ -65,6 +65,7 @@ class S3Nef34(Subsystem):
             checks,
             p.flow_dependent_UA,
             p.storage_state,
+            p.cell_law,
         )
         xdot = {f"h_NEF34_hot_{i}": ex.hdot_hot[i] for i in range(p.NEF34.N)}
         xdot |= {f"h_NEF34_cold_{i}": ex.hdot_cold[i] for i in range(p.NEF34.N)}
@@ -84,6 +85,7 @@ class S3Nef34(Subsystem):
             "h_lp_out": ex.cold_out.h,
             "Q_NEF34": -sum(ex.Q_hot),
         }
+        tags |= ex.cell_tags("NEF34")
         energy = {
             "stored": sum(ex.E_rate_hot) + sum(ex.E_rate_cold),
             "boundary_in": m_total * h_hp_in,

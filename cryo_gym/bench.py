@@ -33,10 +33,74 @@ def _per_call(f: Any, n: int, repeats: int = 5) -> float:
     return median(out)
 
 
+def bench_cells(
+    cells: list[int], seconds: float = 600.0, runs: int = 5, dt: float = 1.0
+) -> list[dict[str, Any]]:
+    """Cost of each exchanger cell count (every exchanger with N cells), side by side: the
+    build and compile/load time, the compiled step (W^-1 every step, median real-time
+    factor over ``runs`` runs of ``seconds`` simulated s of the reference load profile), and
+    the reference point's Q_bath [W], TTb108 and TTb130 [K] at that count."""
+    from dataclasses import replace
+
+    from cryo_gym.parameters import PlantParams
+    from cryo_gym.plant import ColdBoxPlant
+    from cryo_gym.simulator import PlantSimulator
+    from cryo_gym.steady_state import solve_steady_state
+
+    base = PlantParams()
+    out = []
+    n = max(1, int(round(seconds / dt)))
+    loads = paper_pulses_load(np.arange(n) * dt)
+    for N in cells:
+        if not 1 <= int(N) <= 40:
+            raise ValueError(f"cell counts must be in [1, 40], got {N}")
+        params = base.with_(**{k: replace(getattr(base, k), N=int(N)) for k in EXCHANGERS})
+        t0 = time.perf_counter()
+        plant = ColdBoxPlant(params, cv156_mode="pi")
+        t_build = time.perf_counter() - t0
+        ss = solve_steady_state(plant, {"CV155": 55.0, "DeltaP156": 0.72e5}, level=60.5)
+        t0 = time.perf_counter()
+        sim = PlantSimulator(plant, dt)
+        sim.step(ss.x, ss.u, ss.d)
+        t_compile = time.perf_counter() - t0
+        rtf = []
+        for _ in range(runs):
+            sim.reset_jacobian()
+            x = ss.x.copy()
+            t0 = time.perf_counter()
+            for i in range(n):
+                x = sim.step(x, ss.u, loads[i])
+            rtf.append(n * dt / (time.perf_counter() - t0))
+        tags = ss.outputs.tags
+        out.append(
+            {
+                "cells": int(N),
+                "n_states": len(plant.state_names),
+                "real_time_factor": median(rtf),
+                "step_ms": dt / median(rtf) * 1e3,
+                "build_s": t_build,
+                "compile_s": t_compile,
+                "Q_bath": tags["Q_bath"],
+                "TTb108": tags["TTb108"],
+                "TTb130": tags["TTb130"],
+                "finite": bool(np.all(np.isfinite(x))),
+            }
+        )
+    return out
+
+
+EXCHANGERS = ("NEF1", "NEF2", "NEF34")
+
+
 def bench_plant(
-    seconds: float = 600.0, runs: int = 5, dt: float = 1.0, reuse: int = 5
+    seconds: float = 600.0,
+    runs: int = 5,
+    dt: float = 1.0,
+    reuse: int = 5,
+    cells: list[int] | None = None,
 ) -> dict[str, Any]:
-    """Benchmark record; keys documented in docs/plant.md."""
+    """Benchmark record; keys documented in docs/plant.md. ``cells``: also measure these
+    exchanger cell counts side by side (key ``cells``, see ``bench_cells``)."""
     from cryo_gym.plant import ColdBoxPlant
     from cryo_gym.simulator import Buffered, PlantSimulator
     from cryo_gym.steady_state import solve_steady_state
@@ -97,6 +161,7 @@ def bench_plant(
         "finite": bool(np.all(np.isfinite(final[1]))),
         "n_states": len(plant.state_names),
         "reuse": reuse,
+        "cells": bench_cells(cells, seconds, runs, dt) if cells else [],
     }
 
 
@@ -126,6 +191,15 @@ def print_bench(rec: dict[str, Any]) -> None:
         f"  build {rec['build_s']:.1f} s, compile/load {rec['compile_s']:.1f} s, "
         f"compiled: {rec['compiled']}"
     )
+    if rec.get("cells"):
+        print("  cost per exchanger cell count (every exchanger N cells; reference point):")
+        print("    N  states  real-time  step ms  build s  compile s  Q_bath W  TTb108 K  TTb130 K")
+        for c in rec["cells"]:
+            print(
+                f"  {c['cells']:3d}  {c['n_states']:6d}  {c['real_time_factor']:8.0f}x"
+                f"  {c['step_ms']:7.3f}  {c['build_s']:7.1f}  {c['compile_s']:9.1f}"
+                f"  {c['Q_bath']:8.2f}  {c['TTb108']:8.4f}  {c['TTb130']:8.4f}"
+            )
 
 
 def bench_env(steps: int = 300, runs: int = 5, n_envs: int = 4, dt: float = 2.0) -> dict[str, Any]:

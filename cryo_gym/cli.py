@@ -115,6 +115,9 @@ def _parser() -> argparse.ArgumentParser:
     bp.add_argument("--seconds", type=float, default=600.0, help="simulated s per run [10, 1e5]")
     bp.add_argument("--runs", type=int, default=5, help="runs, the median is reported [1, 50]")
     bp.add_argument("--dt", type=float, default=1.0, help="step, s (0, 10]")
+    bp.add_argument(
+        "--cells", default="", help="also measure these exchanger cell counts, e.g. 2,3,4,6"
+    )
     bp.add_argument("--json", action="store_true", help="print one JSON object")
     return ap
 
@@ -223,7 +226,14 @@ def bench_plant_command(args: argparse.Namespace) -> dict[str, Any]:
     _in_range("--runs", args.runs, 1, 50, "")
     if not 0 < args.dt <= 10:
         raise OptionError(f"--dt must be in (0, 10] s, got {args.dt:g}")
-    return bench_plant(seconds=args.seconds, runs=args.runs, dt=args.dt)
+    try:
+        cells = [int(c) for c in args.cells.split(",") if c.strip()]
+    except ValueError:
+        msg = f"--cells must be a comma-separated list of integers, got {args.cells!r}"
+        raise OptionError(msg) from None
+    if any(not 1 <= c <= 40 for c in cells):
+        raise OptionError(f"--cells must be in [1, 40], got {args.cells!r}")
+    return bench_plant(seconds=args.seconds, runs=args.runs, dt=args.dt, cells=cells)
 
 
 def run_command(args: argparse.Namespace) -> dict[str, Any]:

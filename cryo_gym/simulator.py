@@ -16,6 +16,11 @@ from typing import Any
 import numpy as np
 
 from cryo_gym.plant import ColdBoxPlant, PlantOutputs, _min_margin
+from cryo_gym.properties import saturation
+
+BATH_EMPTY = "bath_empty"
+BATH_OVERFULL = "bath_overfull"
+BATH_LIMIT_BISECTIONS = 30
 
 
 class Buffered:
@@ -63,6 +68,9 @@ class PlantSimulator:
         self._p = np.zeros(self._nu + len(plant.disturbance_names))
         self._w_age = self.jacobian_every  # evaluate W at the first step
         self._w_h = float("nan")
+        self._i_P = plant.state_names.index("P_bath")
+        self._i_M = plant.state_names.index("M_bath")
+        self._V_bath = plant.params.V_bath
 
     def reset_jacobian(self) -> None:
         """Force W^-1 to be re-evaluated at the next step (after a jump in state)."""
@@ -83,6 +91,41 @@ class PlantSimulator:
         self._step.args[3][:] = h
         self._step.trigger()
         return self._step.res[0].copy()
+
+    def level(self, x: Any) -> float:
+        """LTB131 [%] of state x: the liquid share of the bath's helium mass, (1 - X) 100,
+        outside [0, 100] when the state has left the two-phase bath."""
+        P, M = float(x[self._i_P]), float(x[self._i_M])
+        sat = saturation(P)
+        v_L, v_V = 1.0 / sat["rho_L"], 1.0 / sat["rho_V"]
+        return float((1.0 - (self._V_bath / M - v_L) / (v_V - v_L)) * 100.0)
+
+    def step_in_bath_range(
+        self, x: Any, u: Any, d: Any, dt: float | None = None
+    ) -> tuple[np.ndarray, float, str | None]:
+        """One step like ``step``, stopped where the bath empties or fills.
+
+        Returns (state, step taken [s], reason): reason is None for a full step that keeps
+        0 <= LTB131 <= 100 %; otherwise ``"bath_empty"`` or ``"bath_overfull"``, and the step
+        is shortened (bisection, ``BATH_LIMIT_BISECTIONS`` halvings) to the last state inside
+        the range, within dt 2^-30 of the moment the level reaches it.
+        """
+        h = self.dt if dt is None else float(dt)
+        x_new = self.step(x, u, d, h)
+        level = self.level(x_new)
+        if 0.0 <= level <= 100.0 or not np.isfinite(level):
+            return x_new, h, None
+        reason = BATH_EMPTY if level < 0.0 else BATH_OVERFULL
+        lo, hi, x_lo = 0.0, h, np.asarray(x, dtype=float).copy()
+        for _ in range(BATH_LIMIT_BISECTIONS):
+            mid = 0.5 * (lo + hi)
+            x_mid = self.step(x, u, d, mid)
+            if 0.0 <= self.level(x_mid) <= 100.0:
+                lo, x_lo = mid, x_mid
+            else:
+                hi = mid
+        self.reset_jacobian()
+        return x_lo, lo, reason
 
     def outputs(self, x: Any, u: Any, d: Any) -> PlantOutputs:
         """Same as ``ColdBoxPlant.outputs``, through the buffer."""

@@ -298,3 +298,47 @@ def test_envelope_steady_states_without_temperature_cross(plant_direct, ref_ss) 
         )
     ss = solve_steady_state(plant_direct, {"CV155": 70.0, "CV156": 50.0}, x0=ref_ss.x)
     assert ss.outputs.tags["Q_bath"] < 0 and ss.info["warnings"]  # beyond the envelope
+
+
+@pytest.mark.parametrize(
+    ("cv155", "load", "reason"), [(55.0, 700.0, "bath_empty"), (55.0, 0.0, "bath_overfull")]
+)
+def test_simulator_stops_where_the_bath_empties_or_fills(plant_pi, ref_ss_pi, cv155, load, reason):
+    """Valves held with too much (or no) load: the bath drains (or fills); the step that
+    crosses the limit is cut where LTB131 reaches 0 (or 100) %, with the named reason, and
+    no level outside [0, 100] % is ever returned."""
+    from cryo_gym.simulator import PlantSimulator
+
+    sim = PlantSimulator(plant_pi, 10.0)
+    x, u, t, why = ref_ss_pi.x.copy(), ref_ss_pi.u.copy(), 0.0, None
+    u[0] = cv155
+    levels = []
+    while why is None and t < 8000.0:
+        x, h, why = sim.step_in_bath_range(x, u, load)
+        t += h
+        levels.append(sim.outputs(x, u, load).tags["LTB131"])
+    assert why == reason
+    assert min(levels) >= 0.0 and max(levels) <= 100.0
+    assert levels[-1] == pytest.approx(0.0 if reason == "bath_empty" else 100.0, abs=1e-3)
+    beyond = sim.level(sim.step(x, u, load, 10.0))  # the plain step goes on past the limit
+    assert not 0.0 <= beyond <= 100.0
+
+
+def test_environment_terminates_with_the_bath_reason() -> None:
+    """The environment ends the episode with ``terminated`` and the named reason when the
+    bath empties, and reports a level inside [0, 100] %."""
+    import gymnasium as gym
+
+    import cryo_gym  # noqa: F401
+
+    env = gym.make("CryoColdBox-v0", scenario="nominal", dt=50.0)
+    env.reset(seed=0)
+    action = np.array([30.0, 55.0, 0.72], dtype=np.float32)  # JT nearly shut, heater full
+    for _ in range(400):
+        obs, _r, terminated, truncated, info = env.step(action)
+        assert 0.0 <= info["tags"]["LTB131"] <= 100.0
+        if terminated or truncated:
+            break
+    assert terminated and info["termination_reason"] == "bath_empty"
+    assert info["tags"]["LTB131"] == pytest.approx(0.0, abs=1e-3) and obs[0] >= 0.0
+    env.close()

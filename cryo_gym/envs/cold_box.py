@@ -255,12 +255,15 @@ class CryoColdBoxEnv(gym.Env):
             next_grid = (math.floor(self.t / costs.COST_GRID_DT + 1e-9) + 1) * costs.COST_GRID_DT
             h = min(self.sim_dt, t_end - self.t, next_grid - self.t)
             load = self.instance.load_at(self.t)
-            x_new = self.sim.step(self._x, self._u, load, h)
+            x_new, h, bath_limit = self.sim.step_in_bath_range(self._x, self._u, load, h)
             self.t += h
             if not np.all(np.isfinite(x_new)):
                 reason = "integrator_failure"
                 break
             self._x = x_new
+            if bath_limit is not None:  # stopped where the bath emptied or filled
+                reason = bath_limit
+                break
             if abs(self.t - round(self.t / costs.COST_GRID_DT) * costs.COST_GRID_DT) < 1e-9:
                 y = self.sim.y(self._x, self._u, self.instance.load_at(self.t))
                 r = self._setpoints(self.t)

@@ -107,6 +107,9 @@ class PlantParams:
     # exchanger cell law: "eps_ntu" (counter-flow effectiveness per cell pair, no temperature
     # cross by construction) or "mean_temperature" (the reference model's law, for comparison)
     cell_law: str = "eps_ntu"
+    # helium held by the exchanger cells (mass and energy balance per cell); off by default,
+    # as in the reference model (see components/exchanger.py)
+    exchanger_inventory: bool = False
 
     def with_(self, **changes: object) -> PlantParams:
         """A copy with some fields replaced (dataclasses.replace)."""

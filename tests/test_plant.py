@@ -23,9 +23,11 @@ def test_reference_operating_point(ref_ss: SteadyState) -> None:
     for k, v in REFERENCE_FLOWS.items():
         assert t[k] == pytest.approx(v, rel=0.03), k
     for k, v in REFERENCE_TEMPERATURES.items():
-        # TTb106, TTb230: the 3-cell default sits 0.3-0.4 K below the reference (the
-        # cell-converged values are 20.70 and about 7.6 K; docs/plant.md, convergence)
-        assert t[k] == pytest.approx(v, abs=0.45 if k in ("TTb106", "TTb230") else 0.3), k
+        # inside the exchanger chain the 3-cell default sits up to 0.37 K below the reference
+        # (cell-converged: TTb106 20.70 K, TTb130 10.09 K; docs/plant.md, cell convergence)
+        assert t[k] == pytest.approx(v, abs=0.4), k
+    assert t["TTb108"] == pytest.approx(5.23, abs=0.05)  # the cold end converges at 3 cells
+    assert t["T_bath"] == pytest.approx(4.34, abs=0.01)
     assert t["Q_bath"] == pytest.approx(414.0, rel=0.05)
     assert t["PTb207"] == pytest.approx(15.24 * BAR, abs=0.1 * BAR)
     assert t["P_bath"] == pytest.approx(1.126 * BAR, abs=0.01 * BAR)
@@ -50,7 +52,7 @@ def _energy_terms(plant: ColdBoxPlant, x: np.ndarray, u: np.ndarray, d: float) -
     e, t = o.energy, o.tags
     stored = e["S1.stored"] + e["S2.stored"] + e["S3.stored"] + e["S4.stored"]
     boundary = t["Feb150"] * t["h_hp_in"] - t["M_out"] * t["h_lp_out"] + t["Q_bath"] - t["W_T"]
-    mass_stored = e["S1.mass_stored"] + e["S4.mass_stored"]
+    mass_stored = sum(e.get(f"S{i}.mass_stored", 0.0) for i in (1, 2, 3, 4))
     return stored, boundary, mass_stored, t["Feb150"] - t["M_out"], t["W_T"]
 
 
@@ -342,3 +344,37 @@ def test_environment_terminates_with_the_bath_reason() -> None:
     assert terminated and info["termination_reason"] == "bath_empty"
     assert info["tags"]["LTB131"] == pytest.approx(0.0, abs=1e-3) and obs[0] >= 0.0
     env.close()
+
+
+@pytest.mark.slow
+def test_exchanger_inventory_option_conserves_helium(ref_ss_pi) -> None:
+    """With the cells' helium inventory on, the exchangers hold about 4.6 kg at the reference
+    point (CoolProp: 4.6 kg), the steady state is the default's, and in a CV155 step the
+    helium held by the plant changes by the integral of Feb150 - M_out (the pressure terms
+    neglected in the cells' mass balance leave well under 2 %); the stored energy matches
+    the boundary terms at every instant."""
+    from cryo_gym.parameters import PlantParams
+    from cryo_gym.simulator import PlantSimulator
+
+    plant = ColdBoxPlant(PlantParams(exchanger_inventory=True), cv156_mode="pi", jit=False)
+    ss = solve_steady_state(plant, {"CV155": 55.0, "DeltaP156": float(ref_ss_pi.u[2])})
+    t = ss.outputs.tags
+    assert t["Q_bath"] == pytest.approx(ref_ss_pi.outputs.tags["Q_bath"], rel=1e-3)
+    held = ("M_NEF1", "M_NEF2", "M_NEF34", "M_bath", "M_buffer")
+    assert t["M_NEF1"] + t["M_NEF2"] + t["M_NEF34"] == pytest.approx(4.6, rel=0.03)
+    sim = PlantSimulator(plant, 2.0)
+    x, u, d = ss.x.copy(), ss.u.copy(), 350.0
+    u[0] = 45.0
+    o = sim.outputs(x, u, d)
+    m0, net, gap = sum(o.tags[k] for k in held), [o.tags["Feb150"] - o.tags["M_out"]], []
+    for _ in range(200):
+        x = sim.step(x, u, d)
+        o = sim.outputs(x, u, d)
+        net.append(o.tags["Feb150"] - o.tags["M_out"])
+        stored, boundary, m_stored, m_boundary, W_T = _energy_terms(plant, x, u, d)
+        gap.append(abs(stored - boundary) / W_T)
+        assert m_stored == pytest.approx(m_boundary, abs=1e-9)
+    change = sum(o.tags[k] for k in held) - m0
+    assert abs(change) > 0.3  # the step moves helium into the plant
+    assert change == pytest.approx(np.trapezoid(net, dx=2.0), rel=0.02)
+    assert max(gap) < 1e-3

@@ -19,7 +19,7 @@ Cell law (``cell_law``):
 
   which is the counter-flow effectiveness eps C_min dT_in written without its 0/0 at
   balanced flows. The capacity rates are secants of the tables over the pair's span:
-  C_hot = m_hot (h_hot(P, T_hot_in) - h_hot(P, T_cold_in)) / dT_in, and the same for the
+  C_hot = m_hot (h_hot_in - h_hot(P_hot_out, T_cold_in)) / dT_in, and the same for the
   cold side. So Q never exceeds what either stream can exchange before reaching the other
   inlet's temperature (eps <= 1): at steady state a hot outlet never falls below the
   facing cold inlet, a cold outlet never rises above the facing hot inlet, and the heat
@@ -32,6 +32,18 @@ Cell law (``cell_law``):
 
 Options: constant UA (default, reference model) or flow-dependent UA, each side's
 conductance 2 UA (m / m_nom)^0.8, the two sides in series (equal to UA at nominal flows).
+
+Helium inventory (``inventory=True``, default off as in the reference model): each cell
+holds M = rho(P_out, h_out) V_cell of helium. With the cell's pressure taken as
+quasi-steady (the pressure network has no volume; dP/dt is neglected in the mass balance),
+the balances of a cell are
+
+    dM/dt = V_cell (drho/dh)_P dh_out/dt = m_in - m_out
+    (rho V_cell + M_cell cp_Al / cp_He) dh_out/dt = m_in (h_in - h_out) + Q
+
+(the enthalpy form of the energy balance, exact with the mass balance above). The cold side
+is solved forward from its inlet flow, the hot side backward from its outlet flow (the
+downstream demand); the cell law's capacity rates use the side's boundary flow.
 """
 
 from __future__ import annotations
@@ -58,7 +70,10 @@ class ExchangerResult:
     hdot_hot, hdot_cold: lists of N state derivatives [J/kg/s] in flow order.
     Q_hot: heat received by each hot cell [W] (negative: the hot stream is cooled).
     E_rate_hot/E_rate_cold: energy-storage rate of each cell, m (h_in - h_out) + Q [W].
-    T_hot/T_cold: outlet temperature of each cell [K].
+    T_hot/T_cold: outlet temperature of each cell [K]; T_hot_in/T_cold_in the inlets'.
+    m_hot_in/m_cold_out: flows [kg/s] at the hot inlet and the cold outlet (equal to the
+    side's flow without inventory); M_hot/M_cold: helium held by each side [kg] (at the
+    cell states); Mdot: rate of change of the held helium [kg/s] (0 without inventory).
     """
 
     hot_out: Stream
@@ -72,6 +87,11 @@ class ExchangerResult:
     T_cold: list[Any]
     T_hot_in: Any = None
     T_cold_in: Any = None
+    m_hot_in: Any = None
+    m_cold_out: Any = None
+    M_hot: Any = None
+    M_cold: Any = None
+    Mdot: Any = 0.0
 
     def cell_tags(self, name: str) -> dict[str, Any]:
         """Inlet and cell outlet temperatures [K] as tags T_<name>_<side>_in / _<i>."""
@@ -122,6 +142,7 @@ def _side(
         out = Stream(P_out, h_out, props_out["T"], inlet.m)
         means[-1]["T_bar"] = 0.5 * (up.T + out.T)
         means[-1]["h_in"] = up.h
+        means[-1]["rho_cell"] = props_out["rho"]
         outs.append(out)
         up = out
     return outs, means
@@ -175,6 +196,7 @@ def counterflow_exchanger(
     flow_dependent_UA: bool = False,
     storage_state: str = "mean",
     cell_law: str = "eps_ntu",
+    inventory: bool = False,
 ) -> ExchangerResult:
     """Evaluate exchanger ``p`` at cell states ``h_hot``, ``h_cold`` (N each, J/kg).
 
@@ -184,6 +206,9 @@ def counterflow_exchanger(
     reference) or "outlet" (the cell's own state: one property evaluation per cell instead
     of two; steady states are identical, since the storage term is then zero).
     ``cell_law``: "eps_ntu" (default) or "mean_temperature" (see the module docstring).
+    ``inventory``: the cells store helium (see the module docstring); then ``hot_in.m`` is
+    the hot side's *outlet* flow (the demand downstream) and ``cold_in.m`` the cold side's
+    inlet flow, and the result's ``m_hot_in``/``m_cold_out`` are the flows at the other ends.
     """
     N = p.N
     if len(h_hot) != N or len(h_cold) != N:
@@ -211,20 +236,54 @@ def counterflow_exchanger(
         ]  # fmt: skip
     Q_cold = [-Q_hot[N - 1 - j] for j in range(N)]
 
+    m_metal_cell = p.M_metal / (2 * N)
+
+    def cap(mean: dict[str, Any], V: float) -> Any:
+        rho = mean["rho_cell"] if inventory else mean["rho"]
+        return rho * V / N + m_metal_cell * cp_aluminium(mean["T_bar"]) / mean["cp"]
+
     def rates(
         cells: list[Stream], means: list[dict[str, Any]], Q: list[Any], V: float, m: Any
     ) -> tuple[list[Any], list[Any]]:
         hdot, erate = [], []
-        m_metal_cell = p.M_metal / (2 * N)
         for cell, mean, q in zip(cells, means, Q):
             e = m * (mean["h_in"] - cell.h) + q
-            cap = mean["rho"] * V / N + m_metal_cell * cp_aluminium(mean["T_bar"]) / mean["cp"]
-            hdot.append(e / cap)
+            hdot.append(e / cap(mean, V))
             erate.append(e)
         return hdot, erate
 
-    hdot_hot, e_hot = rates(hot, hot_mean, Q_hot, p.V_hot, hot_in.m)
-    hdot_cold, e_cold = rates(cold, cold_mean, Q_cold, p.V_cold, cold_in.m)
+    if not inventory:
+        hdot_hot, e_hot = rates(hot, hot_mean, Q_hot, p.V_hot, hot_in.m)
+        hdot_cold, e_cold = rates(cold, cold_mean, Q_cold, p.V_cold, cold_in.m)
+        m_hot_in, m_cold_out, mdot_hot, mdot_cold = hot_in.m, cold_in.m, [], []
+    else:
+        # cold side, forward from its known inlet flow: m_out = m_in - V drho/dh|_P hdot
+        hdot_cold, e_cold, mdot_cold = [], [], []
+        m = cold_in.m
+        for cell, mean, q in zip(cold, cold_mean, Q_cold):
+            c = cap(mean, p.V_cold)
+            hd = (m * (mean["h_in"] - cell.h) + q) / c
+            md = p.V_cold / N * cold_table.drho_dh(cell.P, cell.h) * hd
+            hdot_cold.append(hd)
+            mdot_cold.append(md)
+            e_cold.append(m * mean["h_in"] - (m - md) * cell.h + q)
+            m = m - md
+        m_cold_out = m
+        # hot side, backward from its known outlet flow: each cell's inlet flow solves
+        # m_in = m_out + a (m_in dh + Q) / cap (a = V_cell drho/dh|_P), linear in m_in
+        hdot_hot, e_hot, mdot_hot = [None] * N, [None] * N, [None] * N
+        m = hot_in.m
+        for i in reversed(range(N)):
+            cell, mean, q = hot[i], hot_mean[i], Q_hot[i]
+            c = cap(mean, p.V_hot)
+            a = p.V_hot / N * hot_table.drho_dh(cell.P, cell.h)
+            dh = mean["h_in"] - cell.h
+            m_in = (m + a * q / c) / (1.0 - a * dh / c)
+            hdot_hot[i] = (m_in * dh + q) / c
+            mdot_hot[i] = a * hdot_hot[i]
+            e_hot[i] = m_in * mean["h_in"] - m * cell.h + q
+            m = m_in
+        m_hot_in = m
     return ExchangerResult(
         hot_out=hot[-1],
         cold_out=cold[-1],
@@ -237,4 +296,9 @@ def counterflow_exchanger(
         T_cold=[c.T for c in cold],
         T_hot_in=hot_in.T,
         T_cold_in=cold_in.T,
+        m_hot_in=m_hot_in,
+        m_cold_out=m_cold_out,
+        M_hot=sum(mn["rho_cell"] for mn in hot_mean) * p.V_hot / N,
+        M_cold=sum(mn["rho_cell"] for mn in cold_mean) * p.V_cold / N,
+        Mdot=sum(mdot_hot) + sum(mdot_cold),
     )

@@ -321,6 +321,11 @@ class StreamTable:
         self.functions["T_min"] = _function(f"{tag}_T_min", 1, f_T_min)
         self.functions["T_max"] = _function(f"{tag}_T_max", 1, lambda P: T_high + 0 * P)
         self.functions["margin"] = _function(f"{tag}_margin", 2, margin)
+        Ps, hs = ca.MX.sym("P"), ca.MX.sym("h")
+        rho = f_props(Ps, hs)[PROPS_KEYS.index("rho")]
+        self.functions["drho_dh"] = ca.Function(
+            f"{tag}_drho_dh", [Ps, hs], [ca.jacobian(rho, hs)], {"never_inline": True}
+        )
 
     # -- public API ----------------------------------------------------------------------
     def props(self, P: Any, h: Any) -> dict[str, Any]:
@@ -350,6 +355,10 @@ class StreamTable:
     def h_max(self, P: Any) -> Any:
         """Upper enthalpy edge of the domain at P (J/kg), h(P, T_max(P))."""
         return _scalar(self._eval["h_max"](P))
+
+    def drho_dh(self, P: Any, h: Any) -> Any:
+        """(d rho / d h) at constant P [kg/m3 per J/kg], the derivative of the table."""
+        return _scalar(self._eval["drho_dh"](P, h))
 
     def margin(self, P: Any, h: Any) -> Any:
         """Dimensionless domain margin: >= 0 inside the (P, h) domain, < 0 outside.

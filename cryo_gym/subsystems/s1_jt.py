@@ -94,6 +94,7 @@ class S1JouleThomson(Subsystem):
             p.flow_dependent_UA,
             p.storage_state,
             p.cell_law,
+            p.exchanger_inventory,
         )
         Q_heat = d["NCR22_w"] + u["NCR22_a"]
         b = bath(p.V_bath, P_b, M_b, m_jt, h_jt, m_gas, Q_heat)
@@ -121,13 +122,14 @@ class S1JouleThomson(Subsystem):
             "Q_NEF1": -sum(ex.Q_hot),
         }
         tags |= ex.cell_tags("NEF1")
+        tags["M_NEF1"] = ex.M_hot + ex.M_cold
         energy = {
             "stored": sum(ex.E_rate_hot) + sum(ex.E_rate_cold) + b.E_rate,
-            "mass_stored": b.Mdot,
+            "mass_stored": b.Mdot + ex.Mdot,
         }
         v_out = {
-            Signal("S1", "S2", "M_H"): m_jt,
-            Signal("S1", "S2", "M_C"): m_gas,
+            Signal("S1", "S2", "M_H"): ex.m_hot_in,  # m_jt unless the cells store helium
+            Signal("S1", "S2", "M_C"): ex.m_cold_out,
             Signal("S1", "S2", "T_C"): ex.cold_out.T,
         }
         return SubsystemEquations(xdot=xdot, y=y, v_out=v_out, tags=tags, energy=energy)

@@ -74,6 +74,7 @@ class S2Nef2Mixer(Subsystem):
             p.flow_dependent_UA,
             p.storage_state,
             p.cell_law,
+            p.exchanger_inventory,
         )
         xdot = {f"h_NEF2_hot_{i}": ex.hdot_hot[i] for i in range(p.NEF2.N)}
         xdot |= {f"h_NEF2_cold_{i}": ex.hdot_cold[i] for i in range(p.NEF2.N)}
@@ -86,13 +87,14 @@ class S2Nef2Mixer(Subsystem):
             "mixer_energy_in": M_C1 * h_C1 + M_C4 * h_C4,
         }
         tags |= ex.cell_tags("NEF2")
-        energy = {"stored": sum(ex.E_rate_hot) + sum(ex.E_rate_cold)}
+        tags["M_NEF2"] = ex.M_hot + ex.M_cold
+        energy = {"stored": sum(ex.E_rate_hot) + sum(ex.E_rate_cold), "mass_stored": ex.Mdot}
         v_out = {
             Signal("S2", "S1", "T_H"): ex.hot_out.T,
             Signal("S2", "S1", "P_H"): ex.hot_out.P,
             Signal("S2", "S1", "P_C"): P_mix,
-            Signal("S2", "S3", "M_H"): M_H,
-            Signal("S2", "S3", "M_C"): m_c,
+            Signal("S2", "S3", "M_H"): ex.m_hot_in,  # M_H unless the cells store helium
+            Signal("S2", "S3", "M_C"): ex.m_cold_out,
             Signal("S2", "S3", "T_C"): ex.cold_out.T,
             Signal("S2", "S4", "P_C"): P_mix,
         }

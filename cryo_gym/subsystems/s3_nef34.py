@@ -66,12 +66,13 @@ class S3Nef34(Subsystem):
             p.flow_dependent_UA,
             p.storage_state,
             p.cell_law,
+            p.exchanger_inventory,
         )
         xdot = {f"h_NEF34_hot_{i}": ex.hdot_hot[i] for i in range(p.NEF34.N)}
         xdot |= {f"h_NEF34_cold_{i}": ex.hdot_cold[i] for i in range(p.NEF34.N)}
         tags = {
-            "Feb150": m_total,
-            "M_out": M_C2,
+            "Feb150": ex.m_hot_in,  # m_total unless the cells store helium
+            "M_out": ex.m_cold_out,
             "TTb104": p.T_hp_in,
             "TTb106": ex.hot_out.T,
             "TTb113": T_C2,
@@ -86,10 +87,12 @@ class S3Nef34(Subsystem):
             "Q_NEF34": -sum(ex.Q_hot),
         }
         tags |= ex.cell_tags("NEF34")
+        tags["M_NEF34"] = ex.M_hot + ex.M_cold
         energy = {
             "stored": sum(ex.E_rate_hot) + sum(ex.E_rate_cold),
-            "boundary_in": m_total * h_hp_in,
-            "boundary_out": M_C2 * ex.cold_out.h,
+            "boundary_in": ex.m_hot_in * h_hp_in,
+            "boundary_out": ex.m_cold_out * ex.cold_out.h,
+            "mass_stored": ex.Mdot,
             "cold_inlet_energy": M_C2 * h_c_in,
         }
         v_out = {
@@ -100,5 +103,5 @@ class S3Nef34(Subsystem):
             Signal("S3", "S4", "P_H"): ex.hot_out.P,
         }
         return SubsystemEquations(
-            xdot=xdot, y={"M_out": M_C2}, v_out=v_out, tags=tags, energy=energy
+            xdot=xdot, y={"M_out": ex.m_cold_out}, v_out=v_out, tags=tags, energy=energy
         )

@@ -23,9 +23,9 @@ def test_reference_operating_point(ref_ss: SteadyState) -> None:
     for k, v in REFERENCE_FLOWS.items():
         assert t[k] == pytest.approx(v, rel=0.03), k
     for k, v in REFERENCE_TEMPERATURES.items():
-        # inside the exchanger chain the 3-cell default sits up to 0.37 K below the reference
-        # (cell-converged: TTb106 20.70 K, TTb130 10.09 K; docs/plant.md, cell convergence)
-        assert t[k] == pytest.approx(v, abs=0.4), k
+        # inside the exchanger chain the 3-cell default sits up to 0.3 K below the reference
+        # (cell-converged: TTb106 20.72 K, TTb130 10.10 K; docs/plant.md, cell convergence)
+        assert t[k] == pytest.approx(v, abs=0.3), k
     assert t["TTb108"] == pytest.approx(5.23, abs=0.05)  # the cold end converges at 3 cells
     assert t["T_bath"] == pytest.approx(4.34, abs=0.01)
     assert t["Q_bath"] == pytest.approx(414.0, rel=0.05)
@@ -218,7 +218,7 @@ def test_simulator_matches_the_plain_step_and_reuses_w(plant_pi: ColdBoxPlant, r
 def test_exchanger_cell_count_is_a_parameter_and_converged(ref_ss: SteadyState) -> None:
     """Convergence study key numbers (docs/plant.md): refining every exchanger from 3 to 4
     cells moves the held load by less than 0.5 % (the default 3 is within 1 % of the
-    20-cell value, 411.6 W) and the cold end by less than 0.02 K."""
+    20-cell value, 412.6 W) and the cold end by less than 0.02 K."""
     from dataclasses import replace
 
     from cryo_gym.parameters import PlantParams
@@ -230,7 +230,7 @@ def test_exchanger_cell_count_is_a_parameter_and_converged(ref_ss: SteadyState) 
     ss = solve_steady_state(plant, {"CV155": 55.0, "CV156": 50.0})
     q3, q4 = ref_ss.outputs.tags["Q_bath"], ss.outputs.tags["Q_bath"]
     assert abs(q3 / q4 - 1) < 5e-3
-    assert q3 == pytest.approx(411.6, rel=0.01)
+    assert q3 == pytest.approx(412.6, rel=0.01)
     assert ss.outputs.tags["TTb108"] == pytest.approx(ref_ss.outputs.tags["TTb108"], abs=0.02)
 
 
@@ -283,7 +283,7 @@ def test_envelope_steady_states_without_temperature_cross(plant_direct, ref_ss) 
     drop moves a stream at a pinch (the mean-temperature law crossed by 2.3 K at 30 %)."""
     expected = {35.0: 259.0, 32.5: 235.0, 30.0: 211.0, 25.0: 168.0}
     x0 = ref_ss.x
-    for cv in (55.0, 50.0, 45.0, 40.0, 35.0, 32.5, 30.0, 25.0, 20.0):
+    for cv in (55.0, 50.0, 45.0, 40.0, 37.5, 35.0, 32.5, 30.0, 27.5, 25.0, 22.5, 20.0):
         ss = solve_steady_state(plant_direct, {"CV155": cv, "CV156": 50.0}, x0=x0)
         x0 = ss.x
         t = ss.outputs.tags

@@ -18,12 +18,13 @@ Cell law (``cell_law``):
       phi(x) = (1 - exp(-x)) / x,
 
   which is the counter-flow effectiveness eps C_min dT_in written without its 0/0 at
-  balanced flows. The capacity rates are secants of the tables over the pair's span:
-  C_hot = m_hot (h_hot_in - h_hot(P_hot_out, T_cold_in)) / dT_in, and the same for the
-  cold side. So Q never exceeds what either stream can exchange before reaching the other
-  inlet's temperature (eps <= 1): at steady state a hot outlet never falls below the
-  facing cold inlet, a cold outlet never rises above the facing hot inlet, and the heat
-  always flows from the warmer inlet (no temperature cross, by construction). For constant
+  balanced flows. The capacity rates are secants over the pair's span, C_hot = m_hot
+  (h_hot_in - h_hot(T_cold_in)) / dT_in and the same for the cold side, with h(T) from the
+  tables linearised at the stream's own outlet state (its cp there). So Q never exceeds
+  what either stream can exchange before reaching the other inlet's temperature
+  (eps <= 1): at steady state a hot outlet never falls below the facing cold inlet, a cold
+  outlet never rises above the facing hot inlet, and the heat always flows from the warmer
+  inlet (no temperature cross, by construction; see ``_pair_heat``). For constant
   cp a chain of such cells is exactly the counter-flow exchanger for any N; the cell count
   only resolves the variation of cp (see docs/plant.md for the convergence study).
 - ``"mean_temperature"``: the SimCryogenics reference law, Q_hot_i = (UA/N) (Tbar_cold_j -
@@ -143,6 +144,7 @@ def _side(
         means[-1]["T_bar"] = 0.5 * (up.T + out.T)
         means[-1]["h_in"] = up.h
         means[-1]["rho_cell"] = props_out["rho"]
+        means[-1]["cp_cell"] = props_out["cp"]
         outs.append(out)
         up = out
     return outs, means
@@ -158,25 +160,28 @@ def _pair_heat(
     ua: Any,
     hot: Stream,
     cold: Stream,
-    P_hot_out: Any,
-    P_cold_out: Any,
-    hot_table: Any,
-    cold_table: Any,
-    hot_mean: dict[str, Any],
-    cold_mean: dict[str, Any],
+    hot_out: Stream,
+    cold_out: Stream,
+    hot_cell: dict[str, Any],
+    cold_cell: dict[str, Any],
 ) -> Any:
     """Heat [W] from the hot to the cold stream of a counter-flow cell pair with inlets
-    ``hot`` and ``cold``, conductance ``ua`` [W/K] (eps-NTU, secant capacity rates). Each
-    secant ends at the other inlet's temperature at the stream's own outlet pressure
-    ``P_hot_out``/``P_cold_out`` [Pa], so that the isenthalpic temperature change of the
-    cell's pressure drop is accounted for."""
+    ``hot``/``cold`` and outlets (the cell states) ``hot_out``/``cold_out``, conductance
+    ``ua`` [W/K]: eps-NTU with secant capacity rates. The enthalpy each stream would have at
+    the other inlet's temperature is the table's, linearised at the stream's own outlet
+    state (h_out + cp_out (T - T_out)): exact where it matters, as the outlet approaches
+    that temperature, and no property call beyond the cell's own (an h(P, T) call per side
+    and pair instead doubled the cost of a plant step). At a steady state the hot outlet
+    then stays at or above the facing cold inlet, exactly: m (h_in - h_out) = Q <= m (h_in -
+    h_out - cp_out (T_cold_in - T_out)) means T_out >= T_cold_in; the same holds for the
+    cold outlet against the facing hot inlet."""
     dT = hot.T - cold.T
     tiny = ca.fabs(dT) < _DT_SECANT
     dT_safe = ca.if_else(tiny, 1.0, dT)
-    cp_h = ca.if_else(tiny, hot_mean["cp"], (hot.h - hot_table.h_PT(P_hot_out, cold.T)) / dT_safe)
-    cp_c = ca.if_else(
-        tiny, cold_mean["cp"], (cold_table.h_PT(P_cold_out, hot.T) - cold.h) / dT_safe
-    )
+    h_hot_at_cold = hot_out.h + hot_cell["cp_cell"] * (cold.T - hot_out.T)
+    h_cold_at_hot = cold_out.h + cold_cell["cp_cell"] * (hot.T - cold_out.T)
+    cp_h = ca.if_else(tiny, hot_cell["cp"], (hot.h - h_hot_at_cold) / dT_safe)
+    cp_c = ca.if_else(tiny, cold_cell["cp"], (h_cold_at_hot - cold.h) / dT_safe)
     C_h = ca.fmax(hot.m * cp_h, _C_FLOOR)
     C_c = ca.fmax(cold.m * cp_c, _C_FLOOR)
     C_min, C_max = ca.fmin(C_h, C_c), ca.fmax(C_h, C_c)
@@ -230,8 +235,8 @@ def counterflow_exchanger(
         hot_ins = [hot_in, *hot[:-1]]
         cold_ins = [cold_in, *cold[:-1]]
         Q_hot = [
-            -_pair_heat(ua, hot_ins[i], cold_ins[N - 1 - i], hot[i].P, cold[N - 1 - i].P,
-                        hot_table, cold_table, hot_mean[i], cold_mean[N - 1 - i])
+            -_pair_heat(ua, hot_ins[i], cold_ins[N - 1 - i], hot[i], cold[N - 1 - i],
+                        hot_mean[i], cold_mean[N - 1 - i])
             for i in range(N)
         ]  # fmt: skip
     Q_cold = [-Q_hot[N - 1 - j] for j in range(N)]

@@ -48,9 +48,9 @@ def bench_cells(
     from cryo_gym.steady_state import solve_steady_state
 
     base = PlantParams()
-    out = []
     n = max(1, int(round(seconds / dt)))
     loads = paper_pulses_load(np.arange(n) * dt)
+    setups = []
     for N in cells:
         if not 1 <= int(N) <= 40:
             raise ValueError(f"cell counts must be in [1, 40], got {N}")
@@ -62,28 +62,34 @@ def bench_cells(
         t0 = time.perf_counter()
         sim = PlantSimulator(plant, dt)
         sim.step(ss.x, ss.u, ss.d)
-        t_compile = time.perf_counter() - t0
-        rtf = []
-        for _ in range(runs):
+        setups.append((int(N), plant, ss, sim, t_build, time.perf_counter() - t0))
+    # runs interleaved over the cell counts, so that a busy machine slows all alike
+    rtf: list[list[float]] = [[] for _ in setups]
+    finals: list[Any] = [None] * len(setups)
+    for _ in range(runs):
+        for k, (_N, _plant, ss, sim, _tb, _tc) in enumerate(setups):
             sim.reset_jacobian()
             x = ss.x.copy()
             t0 = time.perf_counter()
             for i in range(n):
                 x = sim.step(x, ss.u, loads[i])
-            rtf.append(n * dt / (time.perf_counter() - t0))
+            rtf[k].append(n * dt / (time.perf_counter() - t0))
+            finals[k] = x
+    out = []
+    for k, (N, plant, ss, _sim, t_build, t_compile) in enumerate(setups):
         tags = ss.outputs.tags
         out.append(
             {
-                "cells": int(N),
+                "cells": N,
                 "n_states": len(plant.state_names),
-                "real_time_factor": median(rtf),
-                "step_ms": dt / median(rtf) * 1e3,
+                "real_time_factor": median(rtf[k]),
+                "step_ms": dt / median(rtf[k]) * 1e3,
                 "build_s": t_build,
                 "compile_s": t_compile,
                 "Q_bath": tags["Q_bath"],
                 "TTb108": tags["TTb108"],
                 "TTb130": tags["TTb130"],
-                "finite": bool(np.all(np.isfinite(x))),
+                "finite": bool(np.all(np.isfinite(finals[k]))),
             }
         )
     return out

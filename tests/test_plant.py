@@ -373,7 +373,10 @@ def test_exchanger_inventory_option_conserves_helium(ref_ss_pi) -> None:
         net.append(o.tags["Feb150"] - o.tags["M_out"])
         stored, boundary, m_stored, m_boundary, W_T = _energy_terms(plant, x, u, d)
         gap.append(abs(stored - boundary) / W_T)
-        assert m_stored == pytest.approx(m_boundary, abs=1e-9)
+        # the flows close through the Newton-solved HP loop, which now holds the exchanger
+        # equations: its residual (reported) leaves up to ~0.2 % between sent and received
+        assert o.coupling_residual < 1e-3
+        assert m_stored == pytest.approx(m_boundary, rel=5e-3, abs=1e-6)
     change = sum(o.tags[k] for k in held) - m0
     assert abs(change) > 0.3  # the step moves helium into the plant
     assert change == pytest.approx(np.trapezoid(net, dx=2.0), rel=0.02)

@@ -51,10 +51,9 @@ NEWTON_START: dict[str, float] = {
 }  # fmt: skip
 SIGNAL_SCALE = {"P": BAR, "M": 0.01, "T": 1.0}
 
-# Property margins down to -DOMAIN_TOLERANCE count as inside the tables. On the LP side this
-# is about 40 J/kg below the saturated-vapour line (vapour fraction > 0.998), where the
-# tables continue linearly: such slightly wet returns do occur at the NEF1 cold inlet when
-# the JT flow is small (CV155 below ~45 %), and are physical.
+# Property margins down to -DOMAIN_TOLERANCE count as inside the tables (a seam tolerance:
+# the splines continue linearly past their edges). The slightly wet LP returns the plant
+# visits (the NEF1 cold inlet, quality > 0.998) are inside the LP table's wet continuation.
 DOMAIN_TOLERANCE = 1e-4
 
 

@@ -11,7 +11,8 @@ that holds the level:
 The remaining states solve dx/dt = 0 with CasADi's Newton rootfinder on scaled unknowns,
 started from a state laid out from the reference operating point (``initial_guess``). If
 Newton fails there, the inputs are moved from the reference inputs to the requested ones by
-continuation (``n_homotopy`` stages), each stage warm-started from the previous solution.
+continuation (``n_homotopy`` stages, then 4 ``n_homotopy``), each stage warm-started from the
+previous solution.
 """
 
 from __future__ import annotations
@@ -135,7 +136,11 @@ def solve_steady_state(
 
     attempts: list[str] = []
     # first straight from the reference-point guess, then by continuation in the inputs
-    for path in ([1.0], [k / n_homotopy for k in range(1, n_homotopy + 1)]):
+    # (n_homotopy stages, then four times finer: far inputs such as DeltaP156 of 8-12 bar
+    # need the finer path)
+    fine = 4 * n_homotopy
+    paths = ([1.0], [k / n_homotopy for k in range(1, n_homotopy + 1)])
+    for path in (*paths, [k / fine for k in range(1, fine + 1)]):
         w_try = w.copy()
         try:
             for lam in path:

@@ -381,3 +381,20 @@ def test_exchanger_inventory_option_conserves_helium(ref_ss_pi) -> None:
     assert abs(change) > 0.3  # the step moves helium into the plant
     assert change == pytest.approx(np.trapezoid(net, dx=2.0), rel=0.02)
     assert max(gap) < 1e-3
+
+
+@pytest.mark.parametrize(("cv155", "dps"), [(55.0, (0.05, 0.72, 4.0, 12.0)), (20.0, (0.05, 4.0))])
+def test_steady_states_over_the_deltap156_and_heater_ranges(plant_pi, cv155, dps) -> None:
+    """Steady states exist over DeltaP156's and the heater's ranges (0.05-12 bar at the
+    reference opening, to 4 bar at CV155 20 %; 0-55 W); at the reference opening a larger
+    drop (less turbine flow) holds less load (at 20 % the JT flow, not the turbine, limits)."""
+    loads = []
+    for dp in dps:
+        for heater in (0.0, 55.0):
+            inputs = {"CV155": cv155, "DeltaP156": dp * BAR, "NCR22_a": heater}
+            ss = solve_steady_state(plant_pi, inputs)
+            assert ss.outputs.margin > 0 and ss.residual < 1e-8
+            if heater == 0.0:
+                loads.append(float(ss.d[0]))
+    if cv155 == 55.0:
+        assert loads == sorted(loads, reverse=True)

@@ -293,6 +293,15 @@ def test_envelope_steady_states_without_temperature_cross(plant_direct, ref_ss) 
         assert _worst_cross(t, plant_direct.params) > -5e-3, cv
         # the NEF1 cold inlet is the bath vapour after the line drop (slightly wet)
         assert t["T_NEF1_cold_in"] < t["T_bath"] and 0.99 < t["x_NEF1_cold_in"] < 1.0
+    # transients run at the envelope's low end: 300 s with 30 W more load at CV155 20 %
+    from cryo_gym.simulator import PlantSimulator
+
+    sim = PlantSimulator(plant_direct, 2.0)
+    x = ss.x.copy()
+    for _ in range(150):
+        x = sim.step(x, ss.u, ss.d + 30.0)
+        assert plant_direct.outputs(x, ss.u, ss.d + 30.0).margin > -1e-4
+    assert sim.level(x) < ss.level - 0.5
     for cv in (60.0, 65.0):
         ss = solve_steady_state(plant_direct, {"CV155": cv, "CV156": 50.0}, x0=ref_ss.x)
         assert (

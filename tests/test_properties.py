@@ -357,10 +357,10 @@ def test_dense_sweep(name: str) -> None:
 
 
 def test_lp_wet_continuation_matches_heos() -> None:
-    """Below the saturated-vapour line the LP table is the two-phase mixture: T, rho and s
-    agree with HEOS at (P, quality) over the continuation (quality WET_QUALITY_MIN..1)."""
+    """Below the saturated-vapour line the LP table is the two-phase mixture: T, rho, s and
+    h(P, s) agree with HEOS at (P, quality) over the continuation (WET_QUALITY_MIN..1)."""
     table = lp()
-    err = {"T": 0.0, "rho": 0.0, "s": 0.0}
+    err = {"T": 0.0, "rho": 0.0, "s": 0.0, "h_Ps": 0.0}
     for P in np.exp(np.linspace(np.log(table.P_min), np.log(table.P_max), 7)):
         for q in np.linspace(WET_QUALITY_MIN, 0.999, 6):
             ref = heos_PQ(float(P), float(q))
@@ -368,8 +368,10 @@ def test_lp_wet_continuation_matches_heos() -> None:
             err["T"] = max(err["T"], abs(got["T"] - ref["T"]))
             err["rho"] = max(err["rho"], abs(got["rho"] / ref["rho"] - 1))
             err["s"] = max(err["s"], abs(got["s"] / ref["s"] - 1))
+            err["h_Ps"] = max(err["h_Ps"], abs(table.h_Ps(float(P), ref["s"]) - ref["h"]))
             assert table.margin(float(P), ref["h"]) >= -1e-9
     assert err["T"] < 1e-4 and err["rho"] < 1e-4 and err["s"] < 1e-4, err
+    assert err["h_Ps"] < 0.1, err  # J/kg: h = h_V - T_sat (s_V - s) in the dome
     # the margin turns negative below the continuation's lowest quality
     P = 1.1e5
     assert table.margin(P, heos_PQ(P, WET_QUALITY_MIN - 0.02)["h"]) < 0

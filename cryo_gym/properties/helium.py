@@ -64,7 +64,7 @@ NEWTON_STEPS = 2
 """Newton corrections of h_PT / h_Ps on the forward (P, h) table (see docs/properties.md)."""
 _I_T, _I_CP, _I_S = (PROPS_KEYS.index(k) for k in ("T", "cp", "s"))
 
-WET_QUALITY_MIN = 0.8
+WET_QUALITY_MIN = 0.5
 """Lowest vapour quality of the LP table's wet continuation (its lower domain edge)."""
 WET_CP = 1.0e9
 """cp [J/kg/K] reported in the wet region, where (dh/dT)_P is infinite."""
@@ -433,7 +433,8 @@ class LowPressureTable(StreamTable):
             for _ in range(NEWTON_STEPS):
                 y = props(ca.vertcat(lnP, h - s[i_hV]))
                 h = h + y[_I_T] * (s_in - y[_I_S])  # (dh/ds)_P = T
-            return h
+            # below s_V the state is wet: dh = T_sat ds along the isobar, exactly
+            return ca.if_else(s_in < s[i_sV], s[i_hV] + s[i_T] * (s_in - s[i_sV]), h)
 
         self._define(lo, hi, f_props, f_h_PT, h_edges, lambda P: sat(ca.log(P))[i_T], T_high)
         self.functions["h_Ps"] = _function("he_lp_h_Ps", 2, f_h_Ps)
@@ -441,7 +442,8 @@ class LowPressureTable(StreamTable):
     def h_Ps(self, P: Any, s: Any) -> Any:
         """Specific enthalpy (J/kg) at pressure P (Pa) and specific entropy s (J/kg/K).
 
-        Used for the isentropic turbine outlet; valid for s >= s_V(P) (superheated vapour).
+        Used for the isentropic turbine outlet; superheated vapour for s >= s_V(P), and the
+        wet continuation (h_V - T_sat (s_V - s), exact in the dome) below it.
         """
         return _scalar(self._eval["h_Ps"](P, s))
 

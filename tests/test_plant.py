@@ -23,7 +23,11 @@ def test_reference_operating_point(ref_ss: SteadyState) -> None:
     for k, v in REFERENCE_FLOWS.items():
         assert t[k] == pytest.approx(v, rel=0.03), k
     for k, v in REFERENCE_TEMPERATURES.items():
+        # inside the exchanger chain the 3-cell default sits up to 0.3 K below the reference
+        # (cell-converged: TTb106 20.72 K, TTb130 10.10 K; docs/plant.md, cell convergence)
         assert t[k] == pytest.approx(v, abs=0.3), k
+    assert t["TTb108"] == pytest.approx(5.23, abs=0.05)  # the cold end converges at 3 cells
+    assert t["T_bath"] == pytest.approx(4.34, abs=0.01)
     assert t["Q_bath"] == pytest.approx(414.0, rel=0.05)
     assert t["PTb207"] == pytest.approx(15.24 * BAR, abs=0.1 * BAR)
     assert t["P_bath"] == pytest.approx(1.126 * BAR, abs=0.01 * BAR)
@@ -48,7 +52,7 @@ def _energy_terms(plant: ColdBoxPlant, x: np.ndarray, u: np.ndarray, d: float) -
     e, t = o.energy, o.tags
     stored = e["S1.stored"] + e["S2.stored"] + e["S3.stored"] + e["S4.stored"]
     boundary = t["Feb150"] * t["h_hp_in"] - t["M_out"] * t["h_lp_out"] + t["Q_bath"] - t["W_T"]
-    mass_stored = e["S1.mass_stored"] + e["S4.mass_stored"]
+    mass_stored = sum(e.get(f"S{i}.mass_stored", 0.0) for i in (1, 2, 3, 4))
     return stored, boundary, mass_stored, t["Feb150"] - t["M_out"], t["W_T"]
 
 
@@ -211,14 +215,195 @@ def test_simulator_matches_the_plain_step_and_reuses_w(plant_pi: ColdBoxPlant, r
         PlantSimulator(plant_pi, 1.0, jacobian_every=0)
 
 
-def test_exchanger_cell_count_is_a_parameter() -> None:
+def test_exchanger_cell_count_is_a_parameter_and_converged(ref_ss: SteadyState) -> None:
+    """Convergence study key numbers (docs/plant.md): refining every exchanger from 3 to 4
+    cells moves the held load by less than 0.5 % (the default 3 is within 1 % of the
+    20-cell value, 412.6 W) and the cold end by less than 0.02 K."""
     from dataclasses import replace
 
     from cryo_gym.parameters import PlantParams
 
     base = PlantParams()
-    params = PlantParams(NEF1=replace(base.NEF1, N=5))
+    params = PlantParams(**{k: replace(getattr(base, k), N=4) for k in ("NEF1", "NEF2", "NEF34")})
     plant = ColdBoxPlant(params, cv156_mode="direct", jit=False)
-    assert "h_NEF1_hot_4" in plant.state_names and len(plant.state_names) == 27
+    assert "h_NEF34_cold_3" in plant.state_names and len(plant.state_names) == 29
     ss = solve_steady_state(plant, {"CV155": 55.0, "CV156": 50.0})
-    assert ss.outputs.tags["Q_bath"] == pytest.approx(423.6, rel=0.02)
+    q3, q4 = ref_ss.outputs.tags["Q_bath"], ss.outputs.tags["Q_bath"]
+    assert abs(q3 / q4 - 1) < 5e-3
+    assert q3 == pytest.approx(412.6, rel=0.01)
+    assert ss.outputs.tags["TTb108"] == pytest.approx(ref_ss.outputs.tags["TTb108"], abs=0.02)
+
+
+@pytest.mark.parametrize("mode", ["pi", "direct"])
+def test_simulator_steps_both_cv156_modes(mode: str, plant_pi, plant_direct, ref_ss, ref_ss_pi):
+    """Both CV156 modes step through PlantSimulator: the steady state is held, and opening
+    CV156 (directly, or by asking for a smaller drop) raises the turbine flow."""
+    from cryo_gym.simulator import PlantSimulator
+
+    plant, ss = (plant_pi, ref_ss_pi) if mode == "pi" else (plant_direct, ref_ss)
+    sim = PlantSimulator(plant, 1.0)
+    x = ss.x.copy()
+    for _ in range(20):
+        x = sim.step(x, ss.u, ss.d)
+    np.testing.assert_allclose(x, ss.x, rtol=1e-6, atol=1e-6)
+    u = ss.u.copy()
+    u[2] = 60.0 if mode == "direct" else 0.5 * u[2]
+    for _ in range(60):
+        x = sim.step(x, u, ss.d)
+    m0 = ss.outputs.tags["m_turbine"]
+    assert sim.outputs(x, u, ss.d).tags["m_turbine"] > 1.01 * m0
+    if mode == "direct":  # the PI state is frozen
+        assert x[plant.state_names.index("I156")] == ss.x[plant.state_names.index("I156")]
+
+
+def _worst_cross(tags: dict[str, float], params) -> float:
+    """Smallest signed approach [K] over every facing cell pair: the hot outlet against the
+    facing cold inlet and the cold outlet against the facing hot inlet, signed by the
+    direction of the pair's inlet temperature difference (< 0: a cross)."""
+    worst = np.inf
+    for ex in ("NEF1", "NEF2", "NEF34"):
+        n = getattr(params, ex).N
+        for i in range(n):
+            j = n - 1 - i
+            th_in = tags[f"T_{ex}_hot_{i - 1}" if i else f"T_{ex}_hot_in"]
+            tc_in = tags[f"T_{ex}_cold_{j - 1}" if j else f"T_{ex}_cold_in"]
+            sign = 1.0 if th_in >= tc_in else -1.0
+            worst = min(
+                worst,
+                sign * (tags[f"T_{ex}_hot_{i}"] - tc_in),
+                sign * (th_in - tags[f"T_{ex}_cold_{j}"]),
+            )
+    return worst
+
+
+def test_envelope_steady_states_without_temperature_cross(plant_direct, ref_ss) -> None:
+    """Steady states exist from CV155 20 % to the largest opening that holds a positive load,
+    hold the loads the plant physically holds at 25-35 % (issue 7: about 168, 211, 235,
+    259 W), and no cell crosses by more than the few mK that a cell's isenthalpic pressure
+    drop moves a stream at a pinch (the mean-temperature law crossed by 2.3 K at 30 %)."""
+    expected = {35.0: 259.0, 32.5: 235.0, 30.0: 211.0, 25.0: 168.0}
+    x0 = ref_ss.x
+    for cv in (55.0, 50.0, 45.0, 40.0, 37.5, 35.0, 32.5, 30.0, 27.5, 25.0, 22.5, 20.0):
+        ss = solve_steady_state(plant_direct, {"CV155": cv, "CV156": 50.0}, x0=x0)
+        x0 = ss.x
+        t = ss.outputs.tags
+        assert ss.outputs.margin > 0 and t["Q_bath"] > 0, cv
+        if cv in expected:
+            assert t["Q_bath"] == pytest.approx(expected[cv], rel=0.03), cv
+        assert _worst_cross(t, plant_direct.params) > -5e-3, cv
+        # the NEF1 cold inlet is the bath vapour after the line drop (slightly wet)
+        assert t["T_NEF1_cold_in"] < t["T_bath"] and 0.99 < t["x_NEF1_cold_in"] < 1.0
+    # transients run at the envelope's low end: 300 s with 30 W more load at CV155 20 %
+    from cryo_gym.simulator import PlantSimulator
+
+    sim = PlantSimulator(plant_direct, 2.0)
+    x = ss.x.copy()
+    for _ in range(150):
+        x = sim.step(x, ss.u, ss.d + 30.0)
+        assert plant_direct.outputs(x, ss.u, ss.d + 30.0).margin > -1e-4
+    assert sim.level(x) < ss.level - 0.5
+    for cv in (60.0, 65.0):
+        ss = solve_steady_state(plant_direct, {"CV155": cv, "CV156": 50.0}, x0=ref_ss.x)
+        assert (
+            ss.outputs.tags["Q_bath"] > 0 and _worst_cross(ss.outputs.tags, plant_direct.params) > 0
+        )
+    ss = solve_steady_state(plant_direct, {"CV155": 70.0, "CV156": 50.0}, x0=ref_ss.x)
+    assert ss.outputs.tags["Q_bath"] < 0 and ss.info["warnings"]  # beyond the envelope
+
+
+@pytest.mark.parametrize(
+    ("cv155", "load", "reason"), [(55.0, 700.0, "bath_empty"), (55.0, 0.0, "bath_overfull")]
+)
+def test_simulator_stops_where_the_bath_empties_or_fills(plant_pi, ref_ss_pi, cv155, load, reason):
+    """Valves held with too much (or no) load: the bath drains (or fills); the step that
+    crosses the limit is cut where LTB131 reaches 0 (or 100) %, with the named reason, and
+    no level outside [0, 100] % is ever returned."""
+    from cryo_gym.simulator import PlantSimulator
+
+    sim = PlantSimulator(plant_pi, 10.0)
+    x, u, t, why = ref_ss_pi.x.copy(), ref_ss_pi.u.copy(), 0.0, None
+    u[0] = cv155
+    levels = []
+    while why is None and t < 8000.0:
+        x, h, why = sim.step_in_bath_range(x, u, load)
+        t += h
+        levels.append(sim.outputs(x, u, load).tags["LTB131"])
+    assert why == reason
+    assert min(levels) >= 0.0 and max(levels) <= 100.0
+    assert levels[-1] == pytest.approx(0.0 if reason == "bath_empty" else 100.0, abs=1e-3)
+    beyond = sim.level(sim.step(x, u, load, 10.0))  # the plain step goes on past the limit
+    assert not 0.0 <= beyond <= 100.0
+
+
+def test_environment_terminates_with_the_bath_reason() -> None:
+    """The environment ends the episode with ``terminated`` and the named reason when the
+    bath empties, and reports a level inside [0, 100] %."""
+    import gymnasium as gym
+
+    import cryo_gym  # noqa: F401
+
+    env = gym.make("CryoColdBox-v0", scenario="nominal", dt=50.0)
+    env.reset(seed=0)
+    action = np.array([30.0, 55.0, 0.72], dtype=np.float32)  # JT nearly shut, heater full
+    for _ in range(400):
+        obs, _r, terminated, truncated, info = env.step(action)
+        assert 0.0 <= info["tags"]["LTB131"] <= 100.0
+        if terminated or truncated:
+            break
+    assert terminated and info["termination_reason"] == "bath_empty"
+    assert info["tags"]["LTB131"] == pytest.approx(0.0, abs=1e-3) and obs[0] >= 0.0
+    env.close()
+
+
+@pytest.mark.slow
+def test_exchanger_inventory_option_conserves_helium(ref_ss_pi) -> None:
+    """With the cells' helium inventory on, the exchangers hold about 4.6 kg at the reference
+    point (CoolProp: 4.6 kg), the steady state is the default's, and in a CV155 step the
+    helium held by the plant changes by the integral of Feb150 - M_out (the pressure terms
+    neglected in the cells' mass balance leave well under 2 %); the stored energy matches
+    the boundary terms at every instant."""
+    from cryo_gym.parameters import PlantParams
+    from cryo_gym.simulator import PlantSimulator
+
+    plant = ColdBoxPlant(PlantParams(exchanger_inventory=True), cv156_mode="pi", jit=False)
+    ss = solve_steady_state(plant, {"CV155": 55.0, "DeltaP156": float(ref_ss_pi.u[2])})
+    t = ss.outputs.tags
+    assert t["Q_bath"] == pytest.approx(ref_ss_pi.outputs.tags["Q_bath"], rel=1e-3)
+    held = ("M_NEF1", "M_NEF2", "M_NEF34", "M_bath", "M_buffer")
+    assert t["M_NEF1"] + t["M_NEF2"] + t["M_NEF34"] == pytest.approx(4.6, rel=0.03)
+    sim = PlantSimulator(plant, 2.0)
+    x, u, d = ss.x.copy(), ss.u.copy(), 350.0
+    u[0] = 45.0
+    o = sim.outputs(x, u, d)
+    m0, net, gap = sum(o.tags[k] for k in held), [o.tags["Feb150"] - o.tags["M_out"]], []
+    for _ in range(200):
+        x = sim.step(x, u, d)
+        o = sim.outputs(x, u, d)
+        net.append(o.tags["Feb150"] - o.tags["M_out"])
+        stored, boundary, m_stored, m_boundary, W_T = _energy_terms(plant, x, u, d)
+        gap.append(abs(stored - boundary) / W_T)
+        # the flows close through the Newton-solved HP loop, which now holds the exchanger
+        # equations: its residual (reported) leaves up to ~0.2 % between sent and received
+        assert o.coupling_residual < 1e-3
+        assert m_stored == pytest.approx(m_boundary, rel=5e-3, abs=1e-6)
+    change = sum(o.tags[k] for k in held) - m0
+    assert abs(change) > 0.3  # the step moves helium into the plant
+    assert change == pytest.approx(np.trapezoid(net, dx=2.0), rel=0.02)
+    assert max(gap) < 1e-3
+
+
+@pytest.mark.parametrize(("cv155", "dps"), [(55.0, (0.05, 0.72, 4.0, 12.0)), (20.0, (0.05, 4.0))])
+def test_steady_states_over_the_deltap156_and_heater_ranges(plant_pi, cv155, dps) -> None:
+    """Steady states exist over DeltaP156's and the heater's ranges (0.05-12 bar at the
+    reference opening, to 4 bar at CV155 20 %; 0-55 W); at the reference opening a larger
+    drop (less turbine flow) holds less load (at 20 % the JT flow, not the turbine, limits)."""
+    loads = []
+    for dp in dps:
+        for heater in (0.0, 55.0):
+            inputs = {"CV155": cv155, "DeltaP156": dp * BAR, "NCR22_a": heater}
+            ss = solve_steady_state(plant_pi, inputs)
+            assert ss.outputs.margin > 0 and ss.residual < 1e-8
+            if heater == 0.0:
+                loads.append(float(ss.d[0]))
+    if cv155 == 55.0:
+        assert loads == sorted(loads, reverse=True)

@@ -1,4 +1,4 @@
-"""Counter-flow heat exchanger chain (NEF1, NEF2, NEF34), SimCryogenics cell model.
+"""Counter-flow heat exchanger chain (NEF1, NEF2, NEF34) in N cells per stream.
 
 Each stream is a chain of N cells (volume V/N, pressure-drop coefficient K/N, metal mass
 M/(2N) lumped with the fluid of the cell). The state of a cell is its outlet enthalpy:
@@ -7,11 +7,44 @@ M/(2N) lumped with the fluid of the cell). The state of a cell is its outlet ent
 
 with rho, cp_He at the cell's mean state (mean pressure, mean enthalpy) and Tbar the mean
 of the cell's inlet and outlet temperatures. Hot cell i faces cold cell j = N - 1 - i
-(counter-current, 0-based), Q_hot_i = (UA/N) (Tbar_cold_j - Tbar_hot_i) = -Q_cold_j.
-Pressure: P_out = P_in - (K/N) m per cell; no mass storage in the cells.
+(counter-current, 0-based). Pressure: P_out = P_in - (K/N) m per cell; no mass storage.
+
+Cell law (``cell_law``):
+
+- ``"eps_ntu"`` (default): each facing pair is a counter-flow exchanger of conductance
+  UA/N, its heat set by the pair's two *inlet* temperatures,
+
+      Q = G dT_in / (1 + G / C_max),   G = UA_cell phi(UA_cell (1/C_min - 1/C_max)),
+      phi(x) = (1 - exp(-x)) / x,
+
+  which is the counter-flow effectiveness eps C_min dT_in written without its 0/0 at
+  balanced flows. The capacity rates are secants over the pair's span, C_hot = m_hot
+  (h_hot_in - h_hot(T_cold_in)) / dT_in and the same for the cold side, with h(T) from the
+  tables linearised at the stream's own outlet state (its cp there). So Q never exceeds
+  what either stream can exchange before reaching the other inlet's temperature
+  (eps <= 1): at steady state a hot outlet never falls below the facing cold inlet, a cold
+  outlet never rises above the facing hot inlet, and the heat always flows from the warmer
+  inlet (no temperature cross, by construction; see ``_pair_heat``). For constant
+  cp a chain of such cells is exactly the counter-flow exchanger for any N; the cell count
+  only resolves the variation of cp (see docs/plant.md for the convergence study).
+- ``"mean_temperature"``: the SimCryogenics reference law, Q_hot_i = (UA/N) (Tbar_cold_j -
+  Tbar_hot_i), which needs many cells to converge and lets temperatures cross at small
+  JT flows (kept for comparison).
 
 Options: constant UA (default, reference model) or flow-dependent UA, each side's
 conductance 2 UA (m / m_nom)^0.8, the two sides in series (equal to UA at nominal flows).
+
+Helium inventory (``inventory=True``, default off as in the reference model): each cell
+holds M = rho(P_out, h_out) V_cell of helium. With the cell's pressure taken as
+quasi-steady (the pressure network has no volume; dP/dt is neglected in the mass balance),
+the balances of a cell are
+
+    dM/dt = V_cell (drho/dh)_P dh_out/dt = m_in - m_out
+    (rho V_cell + M_cell cp_Al / cp_He) dh_out/dt = m_in (h_in - h_out) + Q
+
+(the enthalpy form of the energy balance, exact with the mass balance above). The cold side
+is solved forward from its inlet flow, the hot side backward from its outlet flow (the
+downstream demand); the cell law's capacity rates use the side's boundary flow.
 """
 
 from __future__ import annotations
@@ -19,11 +52,16 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
+import casadi as ca
+
 from cryo_gym.components.stream import DomainChecks, Stream
 from cryo_gym.parameters import ExchangerParams
 from cryo_gym.properties import cp_aluminium
 
 _FLOW_EPS = 1e-4  # kg/s, regularises (m/m_nom)^0.8 at zero flow
+_C_FLOOR = 1e-6  # W/K, smallest capacity rate of the eps-NTU law (a stream at zero flow)
+_DT_SECANT = 1e-4  # K, below this inlet difference the secant cp is the inlet's cp
+CELL_LAWS = ("eps_ntu", "mean_temperature")
 
 
 @dataclass
@@ -33,7 +71,10 @@ class ExchangerResult:
     hdot_hot, hdot_cold: lists of N state derivatives [J/kg/s] in flow order.
     Q_hot: heat received by each hot cell [W] (negative: the hot stream is cooled).
     E_rate_hot/E_rate_cold: energy-storage rate of each cell, m (h_in - h_out) + Q [W].
-    T_hot/T_cold: outlet temperature of each cell [K].
+    T_hot/T_cold: outlet temperature of each cell [K]; T_hot_in/T_cold_in the inlets'.
+    m_hot_in/m_cold_out: flows [kg/s] at the hot inlet and the cold outlet (equal to the
+    side's flow without inventory); M_hot/M_cold: helium held by each side [kg] (at the
+    cell states); Mdot: rate of change of the held helium [kg/s] (0 without inventory).
     """
 
     hot_out: Stream
@@ -45,6 +86,20 @@ class ExchangerResult:
     E_rate_cold: list[Any]
     T_hot: list[Any]
     T_cold: list[Any]
+    T_hot_in: Any = None
+    T_cold_in: Any = None
+    m_hot_in: Any = None
+    m_cold_out: Any = None
+    M_hot: Any = None
+    M_cold: Any = None
+    Mdot: Any = 0.0
+
+    def cell_tags(self, name: str) -> dict[str, Any]:
+        """Inlet and cell outlet temperatures [K] as tags T_<name>_<side>_in / _<i>."""
+        tags = {f"T_{name}_hot_in": self.T_hot_in, f"T_{name}_cold_in": self.T_cold_in}
+        tags |= {f"T_{name}_hot_{i}": T for i, T in enumerate(self.T_hot)}
+        tags |= {f"T_{name}_cold_{i}": T for i, T in enumerate(self.T_cold)}
+        return tags
 
 
 def _ua_cell(p: ExchangerParams, m_hot: Any, m_cold: Any, flow_dependent: bool) -> Any:
@@ -88,9 +143,50 @@ def _side(
         out = Stream(P_out, h_out, props_out["T"], inlet.m)
         means[-1]["T_bar"] = 0.5 * (up.T + out.T)
         means[-1]["h_in"] = up.h
+        means[-1]["rho_cell"] = props_out["rho"]
+        means[-1]["cp_cell"] = props_out["cp"]
         outs.append(out)
         up = out
     return outs, means
+
+
+def _phi(x: Any) -> Any:
+    """(1 - exp(-x)) / x for x >= 0, with its limit 1 - x/2 near 0."""
+    small = x < 1e-8
+    return ca.if_else(small, 1.0 - 0.5 * x, -ca.expm1(-x) / ca.if_else(small, 1.0, x))
+
+
+def _pair_heat(
+    ua: Any,
+    hot: Stream,
+    cold: Stream,
+    hot_out: Stream,
+    cold_out: Stream,
+    hot_cell: dict[str, Any],
+    cold_cell: dict[str, Any],
+) -> Any:
+    """Heat [W] from the hot to the cold stream of a counter-flow cell pair with inlets
+    ``hot``/``cold`` and outlets (the cell states) ``hot_out``/``cold_out``, conductance
+    ``ua`` [W/K]: eps-NTU with secant capacity rates. The enthalpy each stream would have at
+    the other inlet's temperature is the table's, linearised at the stream's own outlet
+    state (h_out + cp_out (T - T_out)): exact where it matters, as the outlet approaches
+    that temperature, and no property call beyond the cell's own (an h(P, T) call per side
+    and pair instead doubled the cost of a plant step). At a steady state the hot outlet
+    then stays at or above the facing cold inlet, exactly: m (h_in - h_out) = Q <= m (h_in -
+    h_out - cp_out (T_cold_in - T_out)) means T_out >= T_cold_in; the same holds for the
+    cold outlet against the facing hot inlet."""
+    dT = hot.T - cold.T
+    tiny = ca.fabs(dT) < _DT_SECANT
+    dT_safe = ca.if_else(tiny, 1.0, dT)
+    h_hot_at_cold = hot_out.h + hot_cell["cp_cell"] * (cold.T - hot_out.T)
+    h_cold_at_hot = cold_out.h + cold_cell["cp_cell"] * (hot.T - cold_out.T)
+    cp_h = ca.if_else(tiny, hot_cell["cp"], (hot.h - h_hot_at_cold) / dT_safe)
+    cp_c = ca.if_else(tiny, cold_cell["cp"], (h_cold_at_hot - cold.h) / dT_safe)
+    C_h = ca.fmax(hot.m * cp_h, _C_FLOOR)
+    C_c = ca.fmax(cold.m * cp_c, _C_FLOOR)
+    C_min, C_max = ca.fmin(C_h, C_c), ca.fmax(C_h, C_c)
+    G = ua * _phi(ua * (1.0 / C_min - 1.0 / C_max))
+    return G * dT / (1.0 + G / C_max)
 
 
 def counterflow_exchanger(
@@ -104,6 +200,8 @@ def counterflow_exchanger(
     checks: DomainChecks,
     flow_dependent_UA: bool = False,
     storage_state: str = "mean",
+    cell_law: str = "eps_ntu",
+    inventory: bool = False,
 ) -> ExchangerResult:
     """Evaluate exchanger ``p`` at cell states ``h_hot``, ``h_cold`` (N each, J/kg).
 
@@ -112,12 +210,18 @@ def counterflow_exchanger(
     ``storage_state``: where rho and cp_He of the storage term are taken, "mean" (the
     reference) or "outlet" (the cell's own state: one property evaluation per cell instead
     of two; steady states are identical, since the storage term is then zero).
+    ``cell_law``: "eps_ntu" (default) or "mean_temperature" (see the module docstring).
+    ``inventory``: the cells store helium (see the module docstring); then ``hot_in.m`` is
+    the hot side's *outlet* flow (the demand downstream) and ``cold_in.m`` the cold side's
+    inlet flow, and the result's ``m_hot_in``/``m_cold_out`` are the flows at the other ends.
     """
     N = p.N
     if len(h_hot) != N or len(h_cold) != N:
         raise ValueError(f"{p.name}: expected {N} cell states per side")
     if storage_state not in STORAGE_STATES:
         raise ValueError(f"storage_state must be one of {STORAGE_STATES}, got {storage_state!r}")
+    if cell_law not in CELL_LAWS:
+        raise ValueError(f"cell_law must be one of {CELL_LAWS}, got {cell_law!r}")
     hot, hot_mean = _side(
         hot_table, h_hot, hot_in, p.K_hot, N, checks, f"{p.name} hot", storage_state
     )
@@ -125,23 +229,66 @@ def counterflow_exchanger(
         cold_table, h_cold, cold_in, p.K_cold, N, checks, f"{p.name} cold", storage_state
     )
     ua = _ua_cell(p, hot_in.m, cold_in.m, flow_dependent_UA)
-    Q_hot = [ua * (cold_mean[N - 1 - i]["T_bar"] - hot_mean[i]["T_bar"]) for i in range(N)]
+    if cell_law == "mean_temperature":
+        Q_hot = [ua * (cold_mean[N - 1 - i]["T_bar"] - hot_mean[i]["T_bar"]) for i in range(N)]
+    else:
+        hot_ins = [hot_in, *hot[:-1]]
+        cold_ins = [cold_in, *cold[:-1]]
+        Q_hot = [
+            -_pair_heat(ua, hot_ins[i], cold_ins[N - 1 - i], hot[i], cold[N - 1 - i],
+                        hot_mean[i], cold_mean[N - 1 - i])
+            for i in range(N)
+        ]  # fmt: skip
     Q_cold = [-Q_hot[N - 1 - j] for j in range(N)]
+
+    m_metal_cell = p.M_metal / (2 * N)
+
+    def cap(mean: dict[str, Any], V: float) -> Any:
+        rho = mean["rho_cell"] if inventory else mean["rho"]
+        return rho * V / N + m_metal_cell * cp_aluminium(mean["T_bar"]) / mean["cp"]
 
     def rates(
         cells: list[Stream], means: list[dict[str, Any]], Q: list[Any], V: float, m: Any
     ) -> tuple[list[Any], list[Any]]:
         hdot, erate = [], []
-        m_metal_cell = p.M_metal / (2 * N)
         for cell, mean, q in zip(cells, means, Q):
             e = m * (mean["h_in"] - cell.h) + q
-            cap = mean["rho"] * V / N + m_metal_cell * cp_aluminium(mean["T_bar"]) / mean["cp"]
-            hdot.append(e / cap)
+            hdot.append(e / cap(mean, V))
             erate.append(e)
         return hdot, erate
 
-    hdot_hot, e_hot = rates(hot, hot_mean, Q_hot, p.V_hot, hot_in.m)
-    hdot_cold, e_cold = rates(cold, cold_mean, Q_cold, p.V_cold, cold_in.m)
+    if not inventory:
+        hdot_hot, e_hot = rates(hot, hot_mean, Q_hot, p.V_hot, hot_in.m)
+        hdot_cold, e_cold = rates(cold, cold_mean, Q_cold, p.V_cold, cold_in.m)
+        m_hot_in, m_cold_out, mdot_hot, mdot_cold = hot_in.m, cold_in.m, [], []
+    else:
+        # cold side, forward from its known inlet flow: m_out = m_in - V drho/dh|_P hdot
+        hdot_cold, e_cold, mdot_cold = [], [], []
+        m = cold_in.m
+        for cell, mean, q in zip(cold, cold_mean, Q_cold):
+            c = cap(mean, p.V_cold)
+            hd = (m * (mean["h_in"] - cell.h) + q) / c
+            md = p.V_cold / N * cold_table.drho_dh(cell.P, cell.h) * hd
+            hdot_cold.append(hd)
+            mdot_cold.append(md)
+            e_cold.append(m * mean["h_in"] - (m - md) * cell.h + q)
+            m = m - md
+        m_cold_out = m
+        # hot side, backward from its known outlet flow: each cell's inlet flow solves
+        # m_in = m_out + a (m_in dh + Q) / cap (a = V_cell drho/dh|_P), linear in m_in
+        hdot_hot, e_hot, mdot_hot = [None] * N, [None] * N, [None] * N
+        m = hot_in.m
+        for i in reversed(range(N)):
+            cell, mean, q = hot[i], hot_mean[i], Q_hot[i]
+            c = cap(mean, p.V_hot)
+            a = p.V_hot / N * hot_table.drho_dh(cell.P, cell.h)
+            dh = mean["h_in"] - cell.h
+            m_in = (m + a * q / c) / (1.0 - a * dh / c)
+            hdot_hot[i] = (m_in * dh + q) / c
+            mdot_hot[i] = a * hdot_hot[i]
+            e_hot[i] = m_in * mean["h_in"] - m * cell.h + q
+            m = m_in
+        m_hot_in = m
     return ExchangerResult(
         hot_out=hot[-1],
         cold_out=cold[-1],
@@ -152,4 +299,11 @@ def counterflow_exchanger(
         E_rate_cold=e_cold,
         T_hot=[c.T for c in hot],
         T_cold=[c.T for c in cold],
+        T_hot_in=hot_in.T,
+        T_cold_in=cold_in.T,
+        m_hot_in=m_hot_in,
+        m_cold_out=m_cold_out,
+        M_hot=sum(mn["rho_cell"] for mn in hot_mean) * p.V_hot / N,
+        M_cold=sum(mn["rho_cell"] for mn in cold_mean) * p.V_cold / N,
+        Mdot=sum(mdot_hot) + sum(mdot_cold),
     )

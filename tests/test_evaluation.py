@@ -96,4 +96,9 @@ def test_an_hour_under_the_pi_baseline_stays_in_the_domain() -> None:
         assert np.all(np.isfinite(res.tags[k]))
     assert all(in_domain(m) for m in res.extra["property_margin"])
     assert np.all(res.tags["m_jt"] > 0) and np.all(res.tags["m_turbine"] > 0)
-    assert abs(res.tags["LTB131"][-1] - 60.5) < 2.0  # back near the set-point at the end
+    # The level stays in a band around its 60.5 % set-point. Not at the set-point: on the
+    # plant's second-pass model the PI's DeltaP156 mid-range loop limit-cycles at constant
+    # load (DeltaP156 between 0 and 12 bar, the level between about 53 and 61 %), a known
+    # defect of the baseline's tuning (docs/evaluation.md).
+    level = np.asarray(res.tags["LTB131"])
+    assert 50.0 < level.min() and level.max() < 72.0

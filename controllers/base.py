@@ -8,7 +8,12 @@ that one runner (``evaluation.runner``) scores them all:
   that holds the starting steady state; ``env`` the unwrapped env, for controllers that
   need the model or full-state feedback);
 - ``act(obs, info) -> action``: the action [CV155 %, NCR22_a W, DeltaP156 bar] for the next
-  period, from the observation vector and the info of the last step.
+  period, from the observation vector and the info of the last step;
+- ``oracles``: what the controller takes from the simulator beyond the observation, e.g.
+  ``{"state": "true", "load": "measured", "coupling": "true"}`` (full-state feedback
+  through ``env.snapshot()``, the current load, the coupled plant's coupling values);
+  ``{}`` for output feedback. The runner records it in the run's JSON (``oracles``), so
+  that a controller with an estimator can later be compared fairly.
 """
 
 from __future__ import annotations
@@ -24,6 +29,7 @@ class Controller(ABC):
 
     name: str = "controller"
     period: float = 2.0
+    oracles: dict[str, str] = {}
 
     @abstractmethod
     def reset(self, obs: np.ndarray, info: dict[str, Any], env: Any = None) -> None:

@@ -1,8 +1,8 @@
 """DecentralizedNMPC: the S1 and S4 local NMPCs side by side, without a coordinator.
 
-At each control update, with full-state feedback (the plant state ``env.state``, the
-coupling signals the plant computes there, and the current heat load NCR22_w, all held over
-the horizon):
+At each control update, with full-state feedback read from the env's public snapshot
+(``env.snapshot()``: the plant state, the coupling signals the plant computes there, and the
+current heat load NCR22_w, all held over the horizon):
 
 - S1 solves for (NCR22_a, CV155) against the desired (LTB131, TTb108);
 - S4 solves for DeltaP156 against the desired TTb130;
@@ -21,7 +21,7 @@ import numpy as np
 from controllers.base import Controller
 from controllers.nmpc.local import LocalNMPC
 from controllers.nmpc.problem import ProblemData
-from cryo_gym.parameters import BAR
+from cryo_gym.signals import SETPOINT_ORDER, plant_from_subsystems, plant_to_action
 
 _CACHE: dict[tuple, LocalNMPC] = {}
 
@@ -39,6 +39,8 @@ class DecentralizedNMPC(Controller):
 
     N: moves per horizon (6); step: prediction step [s] (10); period: control period [s].
     """
+
+    oracles = {"state": "true", "load": "measured", "coupling": "true"}
 
     def __init__(
         self, period: float = 2.0, solver: str = "fast_gradient", N: int = 6, step: float = 10.0
@@ -59,36 +61,28 @@ class DecentralizedNMPC(Controller):
         if self.solver != "fast_gradient":  # build IPOPT now, not in the first update
             self.s1._ipopt_solver(self.solver)
             self.s4._ipopt_solver(self.solver)
-        a0 = np.asarray(info["initial_action"], dtype=float)
-        self.warm1 = np.tile([a0[1], a0[0]], (self.N, 1))
-        self.warm4 = np.tile([a0[2] * BAR], (self.N, 1))
+        snap = env.snapshot()
+        self.warm = {
+            n: np.tile([snap.u[plant.input_names.index(i)] for i in s.problem.input_names],
+                       (self.N, 1))
+            for n, s in (("S1", self.s1), ("S4", self.s4))
+        }  # fmt: skip
         self.stats = {"time_S1": [], "time_S4": [], "status_S1": [], "status_S4": []}
 
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
-        env = self.env
-        x = env.state
-        u = env._u
-        load = float(info["load"])
-        out = env.sim.outputs(x, u, load)
-        xs = env.plant.subsystem_states(x)
-        o = np.asarray(obs, dtype=float)
-        r1 = np.array([o[8], o[9]])
-        r4 = np.array([o[10]])
-
-        def v_in(sub: Any) -> np.ndarray:
-            return np.tile([out.v[str(s)] for s in sub.problem.sub.v_in_signals], (self.N, 1))
-
-        t0 = time.perf_counter()
-        sol1 = self.s1.solve(ProblemData(xs["S1"], r1, v_in(self.s1), np.array([load])),
-                             self.warm1, self.solver)  # fmt: skip
-        t1 = time.perf_counter()
-        sol4 = self.s4.solve(ProblemData(xs["S4"], r4, v_in(self.s4), np.zeros(0)),
-                             self.warm4, self.solver)  # fmt: skip
-        t2 = time.perf_counter()
-        self.stats["time_S1"].append(t1 - t0)
-        self.stats["time_S4"].append(t2 - t1)
-        self.stats["status_S1"].append(sol1.status)
-        self.stats["status_S4"].append(sol4.status)
-        self.warm1 = np.vstack([sol1.u[1:], sol1.u[-1:]])
-        self.warm4 = np.vstack([sol4.u[1:], sol4.u[-1:]])
-        return np.array([sol1.u[0, 1], sol1.u[0, 0], sol4.u[0, 0] / BAR], dtype=np.float32)
+        snap = self.env.snapshot()
+        r = np.array([snap.setpoints[k] for k in SETPOINT_ORDER])
+        parts: dict[str, float] = {}
+        for name, nmpc in (("S1", self.s1), ("S4", self.s4)):
+            sub = nmpc.problem.sub
+            v_in = np.tile([snap.coupling[str(s)] for s in sub.v_in_signals], (self.N, 1))
+            r_s = np.array([r[SETPOINT_ORDER.index(o)] for o in sub.output_names])
+            d = np.array([snap.load if n == "NCR22_w" else 0.0 for n in sub.disturbance_names])
+            t0 = time.perf_counter()
+            sol = nmpc.solve(ProblemData(snap.x_sub[name], r_s, v_in, d), self.warm[name],
+                             self.solver)  # fmt: skip
+            self.stats[f"time_{name}"].append(time.perf_counter() - t0)
+            self.stats[f"status_{name}"].append(sol.status)
+            self.warm[name] = np.vstack([sol.u[1:], sol.u[-1:]])
+            parts |= dict(zip(sub.input_names, sol.u[0]))
+        return plant_to_action(plant_from_subsystems(parts)).astype(np.float32)

@@ -27,8 +27,11 @@ from typing import Any
 import numpy as np
 
 from controllers.base import Controller
+from cryo_gym.envs.cold_box import MEASURED_TAGS
+from cryo_gym.signals import REFERENCE_ACTION, SETPOINT_ORDER
 
-OBS = {"LTB131": 0, "TTb108": 1, "TTb130": 2, "LTB131_sp": 8, "TTb108_sp": 9, "TTb130_sp": 10}
+# Observation indices by name, from the env's documented observation order.
+OBS = {n: i for i, n in enumerate([*MEASURED_TAGS, *(f"{k}_sp" for k in SETPOINT_ORDER)])}
 
 
 @dataclass
@@ -61,6 +64,7 @@ class DecentralizedPI(Controller):
     """Three PI loops (see the module docstring); ``period`` [s] the control period."""
 
     name = "pi"
+    oracles: dict[str, str] = {}  # output feedback: the observation only
 
     def __init__(self, period: float = 2.0, pairing: str = "mid-range") -> None:
         if pairing not in ("mid-range", "classic"):
@@ -81,7 +85,7 @@ class DecentralizedPI(Controller):
             self.brayton = PILoop(Kp=0.5, Ti=60.0, lo=0.0, hi=12.0, sign=-1.0)
 
     def reset(self, obs: np.ndarray, info: dict[str, Any], env: Any = None) -> None:
-        a0 = np.asarray(info.get("initial_action", [55.0, 0.0, 0.72]), dtype=float)
+        a0 = np.asarray(info.get("initial_action", REFERENCE_ACTION), dtype=float)
         self.jt.reset(a0[0])
         self.level.reset(a0[1])
         self.brayton.reset(a0[2])

@@ -18,11 +18,22 @@ def _nmpc(solver: str) -> Callable[..., Controller]:
     return make
 
 
+def _hier(solver: str) -> Callable[..., Controller]:
+    def make(**kw: Any) -> Controller:
+        from controllers.hierarchy import HierarchicalController
+
+        return HierarchicalController(solver=solver, **kw)
+
+    return make
+
+
 CONTROLLERS: dict[str, Callable[..., Controller]] = {
     "pi": DecentralizedPI,
     "pi-classic": lambda **kw: DecentralizedPI(pairing="classic", **kw),
     "nmpc-fg": _nmpc("fast_gradient"),
     "nmpc-ipopt": _nmpc("ipopt"),
+    "hier-fg": _hier("fast_gradient"),
+    "hier-ipopt": _hier("ipopt"),
 }
 
 

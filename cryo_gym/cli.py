@@ -287,8 +287,33 @@ def _print_run(rec: dict[str, Any]) -> None:
     print(f"  control update: median {ct['median'] * 1e3:.3f} ms, max {ct['max'] * 1e3:.3f} ms; "
           f"{rec['env_steps_per_s']:.0f} env steps/s")  # fmt: skip
     print(f"  terminated: {rec['terminated']} ({rec['termination_reason']})")
+    if rec.get("oracles"):
+        print("  oracles: " + ", ".join(f"{k} {v}" for k, v in rec["oracles"].items()))
+    if "hierarchy" in rec:
+        _print_hierarchy(rec["hierarchy"])
     if "plot" in rec:
         print(f"  figure: {rec['plot']}")
+
+
+def _print_hierarchy(h: dict[str, Any]) -> None:
+    ms = 1e3
+    u, c, m = h["update_time_s"], h["critical_path_s"], h["real_time_margin"]
+    print(f"  coordinator: {h['updates']} updates; update (sequential, one core) median "
+          f"{u['median'] * ms:.0f} ms, max {u['max'] * ms:.0f} ms; critical path (parallel "
+          f"agents) median {c['median'] * ms:.0f} ms, max {c['max'] * ms:.0f} ms")  # fmt: skip
+    print(f"    real-time margin (update / period): median {m['median']:.2f}, max {m['max']:.2f}")
+    it, ev = h["fp_iterations_per_evaluation"], h["evaluations"]
+    print(f"    fixed-point iterations per evaluation: median {it['median']:g}, max "
+          f"{it['max']:g}; J_c evaluations per update: median {ev['median']:g}, max "
+          f"{ev['max']:g}")  # fmt: skip
+    print(f"    not converged: {h['not_converged_updates']} updates "
+          f"({h['not_converged_evaluations']} evaluations); failed updates: "
+          f"{h['failed_updates']}; final eps median {h['eps']['median']:.3g}")  # fmt: skip
+    solves = ", ".join(
+        f"{n} {v['median'] * ms:.1f}/{v['max'] * ms:.1f} ms"
+        for n, v in h["local_solve_time_s"].items()
+    )
+    print(f"    local solve time median/max: {solves}")
 
 
 def bench_env_command(args: argparse.Namespace) -> dict[str, Any]:

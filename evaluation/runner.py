@@ -75,7 +75,8 @@ class EpisodeResult:
             "seed": self.seed,
             "simulated_s": float(self.t[-1]) if len(self.t) else 0.0,
             "n_cost_grid": int(self.cost_grid.shape[0]),
-        }
+            "oracles": dict(self.extra.get("oracles", {})),
+        } | ({"hierarchy": self.extra["hierarchy"]} if self.extra.get("hierarchy") else {})
 
 
 def run_episode(
@@ -141,5 +142,10 @@ def run_episode(
         terminated=terminated,
         termination_reason=reason,
         wall_time=wall,
-        extra={"property_margin": np.array(margins)},
+        extra={
+            "property_margin": np.array(margins),
+            "oracles": dict(getattr(controller, "oracles", {})),
+            # a coordinator's real-time accounting (HierarchicalController.statistics)
+            "hierarchy": controller.statistics() if hasattr(controller, "statistics") else {},
+        },
     )

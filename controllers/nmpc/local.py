@@ -23,7 +23,8 @@ import casadi as ca
 import numpy as np
 
 from controllers.nmpc.fast_gradient import fast_gradient
-from controllers.nmpc.problem import LocalProblem, ProblemData
+from controllers.nmpc.prediction import Prediction
+from controllers.nmpc.problem import WEIGHTS, LocalProblem, ProblemData
 from cryo_gym.codegen import compiled_with_jacobian
 from cryo_gym.plant import ColdBoxPlant
 
@@ -35,7 +36,9 @@ IPOPT_CONVERGED = {"max_iter": 100, "tol": 1e-8}
 @dataclass
 class LocalSolution:
     """u: (N, n_u) plant units; z: scaled decisions; J: J_loc; iterations; time_s; status
-    ("ok", "max_iter", "nan", "ipopt:<IPOPT return status>"); success (usable result)."""
+    ("ok", "max_iter", "nan", "ipopt:<IPOPT return status>"); success (usable result);
+    prediction: y, v_out and states of u from the same prediction as J (rows: ends of
+    moves); time_s includes it."""
 
     u: np.ndarray
     z: np.ndarray
@@ -44,6 +47,7 @@ class LocalSolution:
     time_s: float
     status: str
     success: bool
+    prediction: Prediction | None = None
 
 
 class LocalNMPC:
@@ -94,9 +98,16 @@ class LocalNMPC:
         return self._ipopt[which]
 
     def solve(
-        self, data: ProblemData, warm: np.ndarray | None = None, solver: str = "fast_gradient"
+        self,
+        data: ProblemData,
+        warm: np.ndarray | None = None,
+        solver: str = "fast_gradient",
+        N_max: int | None = None,
     ) -> LocalSolution:
-        """Solve the instance ``data`` from ``warm`` ((N, n_u) or (n_u,) plant units)."""
+        """Solve the instance ``data`` from ``warm`` ((N, n_u) or (n_u,) plant units).
+
+        ``N_max`` overrides the iteration budget of this solve (fast gradient iterations, or
+        IPOPT's max_iter is kept: its solvers are built once)."""
         if solver not in SOLVERS:
             raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
         pb = self.problem
@@ -109,7 +120,7 @@ class LocalNMPC:
             pb.set_parameters(p)
             res = fast_gradient(
                 pb.cost_grad, z0, np.zeros(pb.n_dec), np.ones(pb.n_dec),
-                N_max=self.N_max, n_rstr=self.n_rstr, c=self.c,
+                N_max=self.N_max if N_max is None else N_max, n_rstr=self.n_rstr, c=self.c,
             )  # fmt: skip
             z, J, iters, status = res.u, res.J, res.iterations, res.status
         else:
@@ -123,11 +134,15 @@ class LocalNMPC:
             status = "ok" if ok else f"ipopt:{st.get('return_status', 'unknown')}"
             if ok is False and st.get("return_status") == "Maximum_Iterations_Exceeded":
                 status = "max_iter"  # the truncated setting's normal end
-        elapsed = time.perf_counter() - t0
         finite = bool(np.isfinite(J) and np.all(np.isfinite(z)))
         if not finite:
             z, status = z0, "nan"
+        u = pb.to_inputs(z)
+        pred = pb.predict(p, u)
+        if not finite:
+            J = float(np.sum(np.asarray(WEIGHTS[pb.name]) * (pred.y - data.r) ** 2))
+        elapsed = time.perf_counter() - t0
         success = finite and status in ("ok", "max_iter")
         if not success:
             self.failures[solver] += 1
-        return LocalSolution(pb.to_inputs(z), z, float(J), iters, elapsed, status, success)
+        return LocalSolution(u, z, float(J), iters, elapsed, status, success, pred)

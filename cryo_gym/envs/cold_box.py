@@ -78,6 +78,7 @@ import gymnasium as gym
 import numpy as np
 
 from cryo_gym import costs
+from cryo_gym.envs.snapshot import PlantSnapshot
 from cryo_gym.parameters import BAR, PlantParams
 from cryo_gym.plant import ColdBoxPlant, in_domain
 from cryo_gym.scenarios import SETPOINT_NAMES, Scenario, get_scenario
@@ -327,6 +328,20 @@ class CryoColdBoxEnv(gym.Env):
     @property
     def state_names(self) -> list[str]:
         return list(self.plant.state_names)
+
+    def snapshot(self) -> PlantSnapshot:
+        """The plant now, in plant units (``cryo_gym.envs.snapshot``): for model-based
+        controllers, instead of private attributes."""
+        if self._x is None:
+            raise RuntimeError("call reset() first")
+        load = self.instance.load_at(self.t)
+        out = self.sim.outputs(self._x, self._u, load)
+        return PlantSnapshot(
+            t=self.t, x=self._x.copy(),
+            x_sub={k: v.copy() for k, v in self.plant.subsystem_states(self._x).items()},
+            state_names=tuple(self.plant.state_names), u=self._u.copy(), load=float(load),
+            coupling=dict(out.v), tags=dict(out.tags), setpoints=self._setpoints(self.t),
+        )  # fmt: skip
 
     def _check_action(self, action: Any) -> np.ndarray:
         a = np.asarray(action, dtype=np.float64).reshape(-1)

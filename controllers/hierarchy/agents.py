@@ -1,0 +1,153 @@
+"""Local agents: the lower layer's answer to the coordinator, one interface per subsystem.
+
+The coordinator asks every agent the same question (an ``AgentQuery``): from the subsystem
+state x_s, a set-point r_s (controlled subsystems only), a presumed incoming coupling
+profile v_in_s (N, n_vin_s), one row per move, and the disturbance profile d_s, what would
+you do? The ``AgentAnswer`` holds the input profile u_s, the outputs y_s, the outgoing
+coupling v_out_s, the local cost J_loc against r_s and J_s against the *desired* set-point
+r_s^d (the central cost's term), plus status, iterations and wall time. All of them come
+from one ``HorizonPrediction`` of the subsystem (``controllers.nmpc.prediction``): row i of
+u, y and v_out is move i, y and v_out read at the end of the move.
+
+Implementations:
+
+- ``NMPCAgent``: S1 or S4 with its ``LocalNMPC`` (solver "fast_gradient", "ipopt" or
+  "ipopt_converged"), warm-started from the query's ``warm`` profile;
+- ``OpenLoopAgent``: S2 or S3 (no input): one compiled horizon simulation, no Python loop
+  over moves.
+
+A learned agent (a DNN in place of S1's NMPC) implements ``LocalAgent.answer`` the same way
+and plugs into the coordinator unchanged.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from controllers.nmpc.local import SOLVERS, LocalNMPC
+from controllers.nmpc.prediction import HorizonPrediction
+from controllers.nmpc.problem import ProblemData
+from cryo_gym import costs
+from cryo_gym.subsystems.base import Subsystem
+
+
+@dataclass
+class AgentQuery:
+    """x: (n_x,) subsystem state; r: (n_y,) set-point sent by the coordinator (None for an
+    uncontrolled subsystem); r_desired: (n_y,) the desired set-point r^d; v_in: (N, n_vin)
+    presumed incoming profile; d: (N, n_d) disturbance profile; warm: (N, n_u) warm start of
+    the inputs (None: the agent's own), all plant units."""
+
+    x: np.ndarray
+    r: np.ndarray | None
+    r_desired: np.ndarray | None
+    v_in: np.ndarray
+    d: np.ndarray
+    warm: np.ndarray | None = None
+
+
+@dataclass
+class AgentAnswer:
+    """u: (N, n_u); y: (N, n_y); v_out: (N, n_vout), rows = moves (y, v_out at their end);
+    J_s: central-cost term (against r^d; the M_out violation for S3; 0 for S2); J_loc: the
+    local NMPC's cost against r (= J_s for uncontrolled agents); status (the solver's:
+    "ok", "max_iter", "nan", "ipopt:..."); success (the profiles are finite and usable, even
+    when the solver failed and returned its warm start: the status then says so),
+    iterations, time_s (wall time of the answer); margin: min property margin of the
+    prediction (< 0: it left the tables)."""
+
+    u: np.ndarray
+    y: np.ndarray
+    v_out: np.ndarray
+    J_s: float
+    J_loc: float
+    status: str
+    success: bool
+    iterations: int
+    time_s: float
+    margin: float
+
+
+class LocalAgent(Protocol):
+    """What the coordinator needs from a subsystem's lower layer."""
+
+    name: str
+    controlled: bool
+    sub: Subsystem
+    N: int
+
+    def answer(self, query: AgentQuery) -> AgentAnswer:
+        """Answer one query (see the module docstring)."""
+        ...
+
+
+def stage_cost(name: str, y: np.ndarray, r: np.ndarray | None) -> float:
+    """J_s summed over the horizon rows of y (N, n_y), paper eq. for J_1, J_3, J_4 (R = 0),
+    with the weights of ``cryo_gym.costs``; S2 has no cost."""
+    y = np.atleast_2d(y)
+    if name == "S1":
+        return float(np.sum(costs.J_S1(y[:, 0], y[:, 1], r[0], r[1])))
+    if name == "S4":
+        return float(np.sum(costs.J_S4(y[:, 0], r[0])))
+    if name == "S3":
+        return float(np.sum(costs.Q3 * np.maximum(y[:, 0] - costs.M_OUT_MAX, 0.0) ** 2))
+    return 0.0
+
+
+class NMPCAgent:
+    """S1 or S4 answered by its local NMPC (``solver``, optional FG budget ``N_max``)."""
+
+    controlled = True
+
+    def __init__(self, nmpc: LocalNMPC, solver: str = "fast_gradient", N_max: int | None = None):
+        if solver not in SOLVERS:
+            raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
+        if N_max is not None and N_max < 1:
+            raise ValueError(f"N_max must be >= 1, got {N_max}")
+        self.nmpc, self.solver, self.N_max = nmpc, solver, N_max
+        self.name, self.sub, self.N = nmpc.name, nmpc.problem.sub, nmpc.problem.N
+        if solver != "fast_gradient":
+            nmpc._ipopt_solver(solver)  # build once, outside any timing
+
+    def answer(self, query: AgentQuery) -> AgentAnswer:
+        data = ProblemData(query.x, query.r, query.v_in, query.d)
+        sol = self.nmpc.solve(data, query.warm, self.solver, self.N_max)
+        pred = sol.prediction
+        J_s = stage_cost(self.name, pred.y, query.r_desired)
+        # a failed solve still answers with the prediction of the inputs it returns (its
+        # projected warm start): usable when finite; the status says the solve failed
+        usable = bool(np.all(np.isfinite(pred.v_out)) and np.all(np.isfinite(pred.y)))
+        J_loc = sol.J if np.isfinite(sol.J) else stage_cost(self.name, pred.y, query.r)
+        return AgentAnswer(
+            u=sol.u, y=pred.y, v_out=pred.v_out, J_s=J_s, J_loc=J_loc, status=sol.status,
+            success=usable,
+            iterations=sol.iterations, time_s=sol.time_s, margin=float(np.min(pred.margin)),
+        )  # fmt: skip
+
+
+class OpenLoopAgent:
+    """S2 or S3 (no input): the compiled horizon prediction alone."""
+
+    controlled = False
+
+    def __init__(self, sub: Subsystem, N: int, step: float, n_sub: int = 1) -> None:
+        if len(sub.input_names):
+            raise ValueError(f"{sub.name} has inputs; use an NMPCAgent")
+        self.name, self.sub, self.N = sub.name, sub, int(N)
+        self.prediction = HorizonPrediction(sub, N, step, n_sub)
+
+    def answer(self, query: AgentQuery) -> AgentAnswer:
+        t0 = time.perf_counter()
+        d = query.d if self.prediction.nd else None
+        pred = self.prediction.predict(query.x, None, query.v_in, d)
+        J = stage_cost(self.name, pred.y, None)
+        ok = bool(np.all(np.isfinite(pred.v_out)) and np.all(np.isfinite(pred.y)))
+        return AgentAnswer(
+            u=np.zeros((self.N, 0)), y=pred.y, v_out=pred.v_out, J_s=J, J_loc=J,
+            status="ok" if ok else "nan", success=ok, iterations=1,
+            time_s=time.perf_counter() - t0, margin=float(np.min(pred.margin)),
+        )  # fmt: skip

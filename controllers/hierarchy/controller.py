@@ -1,0 +1,218 @@
+"""HierarchicalController: the coordinator over the S1-S4 local agents as a cryo-gym controller.
+
+``--controller hier-fg`` (S1 and S4 NMPCs with the truncated fast gradient) and
+``--controller hier-ipopt`` (IPOPT truncated at 5 iterations); S2 and S3 are open-loop
+agents. At each control period:
+
+1. read the plant through ``env.snapshot()`` (full-state feedback, the current load, the
+   coupling values of the coupled plant: the oracles listed in ``oracles``);
+2. build the incoming guess: the previous update's fixed-point profile shifted by one
+   control period and anchored at the plant's current coupling (``guess="shifted"``), or
+   the current coupling held over the horizon (``guess="held"``, also the first update);
+3. ``Coordinator.update``: Py-BOBYQA on r within its budget, each J_c(r) at the fixed point;
+4. apply the first move of the best evaluation's S1 and S4 input profiles.
+
+Options (``--option KEY=VALUE``): solver, N, step, budget, cyclic, fp_max, fp_tol,
+relaxation, anderson (0/1), anderson_memory, fg_iters (FG iterations per local solve),
+guess, bound_LTB131, bound_TTb108, bound_TTb130 (half-widths around r^d), rhobeg.
+``statistics()`` summarises the real-time accounting of the episode (docs/hierarchy.md).
+"""
+
+from __future__ import annotations
+
+from statistics import median
+from typing import Any
+
+import numpy as np
+
+from controllers.base import Controller
+from controllers.hierarchy.agents import NMPCAgent, OpenLoopAgent
+from controllers.hierarchy.coordinator import (
+    DEFAULT_BOUNDS,
+    Context,
+    Coordinator,
+    CoordinatorSettings,
+    Recorder,
+    UpdateStats,
+)
+from controllers.hierarchy.fixed_point import FixedPointSettings
+from controllers.nmpc.local import SOLVERS
+from controllers.nmpc_decentralized import local_nmpc
+from cryo_gym.signals import SETPOINT_ORDER, plant_from_subsystems, plant_to_action
+
+GUESSES = ("shifted", "held")
+_OPEN_LOOP: dict[tuple, OpenLoopAgent] = {}
+
+
+def _open_loop_agent(plant: Any, name: str, N: int, step: float) -> OpenLoopAgent:
+    key = (id(plant), name, N, step)
+    if key not in _OPEN_LOOP:
+        _OPEN_LOOP[key] = OpenLoopAgent(plant.subsystems[name], N, step)
+    return _OPEN_LOOP[key]
+
+
+def shift_rows(P: np.ndarray, frac: float, anchor: np.ndarray | None = None) -> np.ndarray:
+    """Profile P (N, n) whose row i stands for the end of move i, advanced by ``frac`` moves:
+    linear interpolation in time, the last row held, ``anchor`` the value at time 0 (the
+    present); without an anchor, the piecewise-constant shift of an input profile."""
+    N = P.shape[0]
+    if anchor is None:
+        idx = np.minimum(np.floor(np.arange(N) + frac + 1e-9).astype(int), N - 1)
+        return P[idx].copy()
+    t = np.arange(N + 1, dtype=float)
+    data = np.vstack([anchor, P])
+    tq = np.minimum(np.arange(1, N + 1) + frac, N)
+    return np.column_stack([np.interp(tq, t, data[:, j]) for j in range(P.shape[1])])
+
+
+class HierarchicalController(Controller):
+    """The paper's fixed-point hierarchical controller (see the module docstring)."""
+
+    oracles = {"state": "true", "load": "measured", "coupling": "true"}
+
+    def __init__(
+        self,
+        period: float = 2.0,
+        solver: str = "fast_gradient",
+        N: int = 6,
+        step: float = 10.0,
+        budget: int = 4,
+        cyclic: int = 1,
+        fp_max: int = 3,
+        fp_tol: float = 0.05,
+        relaxation: float = 1.0,
+        anderson: int | bool = False,
+        anderson_memory: int = 3,
+        fg_iters: int | None = None,
+        guess: str = "shifted",
+        bound_LTB131: float = DEFAULT_BOUNDS["LTB131"],
+        bound_TTb108: float = DEFAULT_BOUNDS["TTb108"],
+        bound_TTb130: float = DEFAULT_BOUNDS["TTb130"],
+        rhobeg: float = 0.25,
+        recorder: Recorder | None = None,
+    ) -> None:
+        if solver not in SOLVERS:
+            raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
+        if not (isinstance(period, (int, float)) and period > 0):
+            raise ValueError(f"period must be > 0 s, got {period!r}")
+        if not (isinstance(N, int) and N >= 1):
+            raise ValueError(f"N (moves per horizon) must be an integer >= 1, got {N!r}")
+        if not (isinstance(step, (int, float)) and step > 0):
+            raise ValueError(f"step (prediction move) must be > 0 s, got {step!r}")
+        if fg_iters is not None and not (isinstance(fg_iters, int) and fg_iters >= 1):
+            raise ValueError(f"fg_iters must be an integer >= 1, got {fg_iters!r}")
+        if guess not in GUESSES:
+            raise ValueError(f"guess must be one of {GUESSES}, got {guess!r}")
+        if anderson not in (0, 1, True, False):
+            raise ValueError(f"anderson must be 0 or 1, got {anderson!r}")
+        self.period = float(period)
+        self.solver, self.N, self.step = solver, N, float(step)
+        self.fg_iters, self.guess = fg_iters, guess
+        self.name = "hier-fg" if solver == "fast_gradient" else f"hier-{solver}"
+        self.settings = CoordinatorSettings(
+            fp=FixedPointSettings(n_max=fp_max, tol=fp_tol, relaxation=relaxation,
+                                  anderson=bool(anderson), memory=anderson_memory),
+            budget=budget, cyclic=cyclic, rhobeg=rhobeg,
+            bounds={"LTB131": bound_LTB131, "TTb108": bound_TTb108, "TTb130": bound_TTb130},
+        )  # fmt: skip
+        self.recorder = recorder
+        self.updates: list[UpdateStats] = []
+
+    def reset(self, obs: np.ndarray, info: dict[str, Any], env: Any = None) -> None:
+        if env is None or not hasattr(env, "snapshot"):
+            raise ValueError("HierarchicalController needs the env (its snapshot())")
+        self.env = env
+        plant = env.plant
+        agents: dict[str, Any] = {}
+        for name, sub in plant.subsystems.items():
+            if sub.input_names:
+                nmpc = local_nmpc(plant, name, self.N, self.step)
+                agents[name] = NMPCAgent(nmpc, self.solver, self.fg_iters)
+            else:
+                agents[name] = _open_loop_agent(plant, name, self.N, self.step)
+        self.coordinator = Coordinator(agents, self.settings, self.recorder)
+        snap = env.snapshot()
+        self.r = np.array([snap.setpoints[k] for k in SETPOINT_ORDER])
+        self.warm = {
+            n: np.tile([snap.u[plant.input_names.index(i)] for i in a.sub.input_names],
+                       (self.N, 1))
+            for n, a in agents.items() if a.controlled
+        }  # fmt: skip
+        self.v_prev: np.ndarray | None = None
+        self.updates = []
+        self.failures = 0
+        self.r_history: list[np.ndarray] = []
+
+    def act(self, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
+        snap = self.env.snapshot()
+        routing = self.coordinator.routing
+        v_now = np.array([snap.coupling[str(s)] for s in routing.v_in_signals])
+        frac = self.period / self.step
+        if self.guess == "shifted" and self.v_prev is not None:
+            v_guess = shift_rows(self.v_prev, frac, v_now)
+        else:
+            v_guess = np.tile(v_now, (self.N, 1))
+        r_d = np.array([snap.setpoints[k] for k in SETPOINT_ORDER])
+        ctx = Context(
+            x=snap.x_sub, d={"NCR22_w": snap.load}, r_desired=r_d, v_guess=v_guess,
+            warm={n: w for n, w in self.warm.items()},
+        )  # fmt: skip
+        best, stats = self.coordinator.update(ctx, self.r)
+        self.updates.append(stats)
+        if not best.success:
+            self.failures += 1
+            parts = {}
+            for n, w in self.warm.items():  # hold the last plan (documented fallback)
+                sub = self.coordinator.agents[n].sub
+                parts |= dict(zip(sub.input_names, w[0]))
+            self.v_prev = None
+        else:
+            parts = {}
+            for n in self.warm:
+                ans = best.answers[n]
+                parts |= dict(zip(self.coordinator.agents[n].sub.input_names, ans.u[0]))
+                self.warm[n] = shift_rows(ans.u, frac)
+            self.r = best.r.copy()
+            self.v_prev = best.v_in
+        self.r_history.append(self.r.copy())
+        return plant_to_action(plant_from_subsystems(parts)).astype(np.float32)
+
+    def statistics(self) -> dict[str, Any]:
+        """The episode's real-time accounting (keys in docs/hierarchy.md)."""
+        u = self.updates
+        if not u:
+            return {}
+
+        def mm(values: list[float]) -> dict[str, float]:
+            return {"median": float(median(values)), "max": float(max(values))}
+
+        names = list(u[0].solves)
+        per_solve = {n: [s.solve_time_s[n] / s.solves[n] for s in u if s.solves[n]] for n in names}
+        wall = [s.wall_s for s in u]
+        return {
+            "updates": len(u),
+            "update_time_s": mm(wall) | {"label": "sequential, one core"},
+            "critical_path_s": mm([s.critical_path_s for s in u])
+            | {"label": "parallel lower layer: slowest agent per fixed-point iteration"},
+            "real_time_margin": mm([w / self.period for w in wall])
+            | {"label": "update time / control period (< 1: real time)"},
+            "fp_iterations": mm([s.fp_iterations for s in u]),
+            "fp_iterations_per_evaluation": mm([s.fp_iterations / max(s.evaluations, 1)
+                                                for s in u]),  # fmt: skip
+            "evaluations": mm([s.evaluations for s in u]),
+            "eps": mm([s.eps for s in u]),
+            "not_converged_updates": int(sum(not s.converged for s in u)),
+            "not_converged_evaluations": int(sum(s.not_converged for s in u)),
+            "failed_updates": int(self.failures),
+            "local_solves": {n: mm([s.solves[n] for s in u]) for n in names},
+            "local_solve_time_s": {n: mm(v) for n, v in per_solve.items() if v},
+            "J_c_improvement": mm([s.J_c_at_warm - s.J_c for s in u]),
+            "settings": {
+                "solver": self.solver, "N": self.N, "step": self.step,
+                "budget": self.settings.budget, "cyclic": self.settings.cyclic,
+                "fp_max": self.settings.fp.n_max, "fp_tol": self.settings.fp.tol,
+                "relaxation": self.settings.fp.relaxation,
+                "anderson": self.settings.fp.anderson, "fg_iters": self.fg_iters,
+                "guess": self.guess, "bounds": dict(self.settings.bounds),
+            },
+        }  # fmt: skip

@@ -1,0 +1,275 @@
+"""The coordinator: central cost J_c(r) at the fixed point, and the set-point optimiser.
+
+For a set-point vector r = (LTB131, TTb108, TTb130) sent to the controlled agents (S1 gets
+(LTB131, TTb108), S4 gets TTb130: each its ``output_names``), ``evaluate(r)`` runs the
+fixed-point iteration (``fixed_point.py``) on the stacked incoming profiles: ask every agent
+(Jacobi: all with the same v_in, as a parallel lower layer would), route their outgoing
+profiles with G_in (``routing.py``), filter, repeat. The central cost at the (approximate)
+fixed point is
+
+    J_c(r) = J_S1(r | r^d) + J_S3 + J_S4(r | r^d)        (paper, section 5; J_S2 = 0)
+
+summed over the horizon's N moves, each J_s against the *desired* set-point r^d.
+
+``update`` chooses r by Py-BOBYQA (bound-constrained, derivative-free), warm-started at the
+last update's r, within ``bounds`` (half-widths around r^d) and at most ``budget``
+evaluations of J_c. ``cyclic`` = k > 0 optimises only k components of r per update, cycling
+through them (Pham 2021), the others kept at their last value; k = 0 optimises all three.
+Every evaluation in one update starts from the same incoming guess and warm starts, so J_c
+is a deterministic function of r for the optimiser. The answers of the best evaluation are
+returned (their first moves are the control).
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from controllers.hierarchy.agents import AgentAnswer, AgentQuery, LocalAgent
+from controllers.hierarchy.fixed_point import FixedPointSettings, fixed_point
+from controllers.hierarchy.routing import Routing
+from cryo_gym.signals import SETPOINT_ORDER
+
+# Default half-widths of the set-point box around r^d [%, K, K].
+DEFAULT_BOUNDS = {"LTB131": 5.0, "TTb108": 0.3, "TTb130": 1.5}
+
+
+@dataclass(frozen=True)
+class CoordinatorSettings:
+    """fp: fixed-point settings; budget: J_c evaluations per update, the first at the warm
+    r (0: no optimisation, r = r^d, one evaluation); cyclic: components of r optimised per
+    update (0: all); bounds: half-widths of the box around r^d (SETPOINT_ORDER names; 0
+    pins a component at r^d); rhobeg: initial trust radius as a fraction of each box width."""
+
+    fp: FixedPointSettings = field(default_factory=FixedPointSettings)
+    budget: int = 4
+    cyclic: int = 1
+    bounds: Mapping[str, float] = field(default_factory=lambda: dict(DEFAULT_BOUNDS))
+    rhobeg: float = 0.25
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.budget, int) and self.budget >= 0):
+            raise ValueError(f"budget (J_c evaluations per update) must be an integer >= 0, "
+                             f"got {self.budget!r}")  # fmt: skip
+        if not (isinstance(self.cyclic, int) and 0 <= self.cyclic <= len(SETPOINT_ORDER)):
+            raise ValueError(f"cyclic must be an integer in [0, {len(SETPOINT_ORDER)}], got "
+                             f"{self.cyclic!r}")  # fmt: skip
+        bad = set(self.bounds) - set(SETPOINT_ORDER)
+        if bad:
+            raise ValueError(f"bounds: unknown set-points {sorted(bad)}; use {SETPOINT_ORDER}")
+        for k, w in self.bounds.items():
+            if not (np.isfinite(w) and w >= 0):
+                raise ValueError(f"bounds[{k}] must be a half-width >= 0, got {w!r}")
+        if not 0 < self.rhobeg <= 0.5:
+            raise ValueError(f"rhobeg must be in (0, 0.5], got {self.rhobeg!r}")
+
+
+@dataclass
+class Context:
+    """What one update is about: subsystem states, disturbances, the desired set-points,
+    the incoming guess (N, n_vin) and the agents' warm starts."""
+
+    x: dict[str, np.ndarray]
+    d: dict[str, float]
+    r_desired: np.ndarray
+    v_guess: np.ndarray
+    warm: dict[str, np.ndarray | None]
+
+
+@dataclass
+class Evaluation:
+    """J_c(r) at the fixed point: the answers, the stacked incoming profile behind them, the
+    fixed-point iterations/eps/convergence, the local solves' times per subsystem and the
+    critical-path time (per iteration the slowest agent, summed)."""
+
+    r: np.ndarray
+    J_c: float
+    answers: dict[str, AgentAnswer]
+    v_in: np.ndarray
+    iterations: int
+    eps: float
+    converged: bool
+    status: str
+    solve_times: dict[str, list[float]]
+    critical_path_s: float
+    success: bool
+
+
+@dataclass
+class UpdateStats:
+    """One update: wall time [s] (sequential, one core), critical_path_s (a parallel lower
+    layer: per fixed-point iteration the slowest agent, summed over evaluations), fixed-point
+    iterations (all evaluations), optimiser evaluations, local solves and their summed time
+    per subsystem, the chosen evaluation's eps/convergence, and the number of evaluations
+    whose fixed point did not converge."""
+
+    wall_s: float
+    critical_path_s: float
+    fp_iterations: int
+    evaluations: int
+    solves: dict[str, int]
+    solve_time_s: dict[str, float]
+    eps: float
+    converged: bool
+    not_converged: int
+    J_c: float
+    J_c_at_warm: float
+
+
+Recorder = Callable[[dict[str, Any]], None]
+
+
+class Coordinator:
+    """Fixed-point coordinator over ``agents`` (name -> LocalAgent, S1..S4 in plant order).
+
+    ``recorder``: called with a sample dict (subsystem, x, r, v_in, d, u, J_loc, status) for
+    every local solve of a controlled agent; None (default) records nothing and costs
+    nothing.
+    """
+
+    def __init__(
+        self,
+        agents: Mapping[str, LocalAgent],
+        settings: CoordinatorSettings | None = None,
+        recorder: Recorder | None = None,
+    ) -> None:
+        self.agents = dict(agents)
+        self.settings = settings or CoordinatorSettings()
+        self.recorder = recorder
+        self.routing = Routing({n: a.sub for n, a in self.agents.items()})
+        Ns = {a.N for a in self.agents.values()}
+        if len(Ns) != 1:
+            raise ValueError(f"all agents need the same horizon N, got {sorted(Ns)}")
+        self.N = Ns.pop()
+        self._cycle = 0
+        self.r_index = {
+            n: [SETPOINT_ORDER.index(o) for o in a.sub.output_names]
+            for n, a in self.agents.items()
+            if a.controlled
+        }
+
+    # -- one evaluation of J_c ---------------------------------------------------------------
+    def _query(self, name: str, ctx: Context, r: np.ndarray, v_in: np.ndarray, warm) -> AgentQuery:
+        a = self.agents[name]
+        idx = self.r_index.get(name)
+        d = np.tile([ctx.d[k] for k in a.sub.disturbance_names], (self.N, 1))
+        return AgentQuery(
+            x=ctx.x[name],
+            r=None if idx is None else r[idx],
+            r_desired=None if idx is None else ctx.r_desired[idx],
+            v_in=v_in,
+            d=d.reshape(self.N, len(a.sub.disturbance_names)),
+            warm=warm,
+        )
+
+    def evaluate(self, r: np.ndarray, ctx: Context) -> Evaluation:
+        """J_c(r) at the fixed point from the context's guess and warm starts."""
+        r = np.asarray(r, dtype=float)
+        scale = self.routing.scale
+        warm = dict(ctx.warm)
+        times: dict[str, list[float]] = {n: [] for n in self.agents}
+        critical = [0.0]
+        last: dict[str, Any] = {}
+
+        def G(v_scaled: np.ndarray) -> np.ndarray:
+            v = v_scaled * scale
+            parts = self.routing.split(v)
+            answers = {}
+            slowest = 0.0
+            for n, a in self.agents.items():
+                q = self._query(n, ctx, r, parts[n], warm.get(n))
+                ans = a.answer(q)
+                answers[n] = ans
+                times[n].append(ans.time_s)
+                slowest = max(slowest, ans.time_s)
+                if a.controlled:
+                    warm[n] = ans.u
+                    if self.recorder is not None:
+                        self.recorder(_sample(n, q, ans))
+            critical[0] += slowest
+            last["answers"], last["v"] = answers, v
+            if not all(ans.success for ans in answers.values()):
+                return np.full_like(v_scaled, np.nan)
+            return self.routing.route({n: ans.v_out for n, ans in answers.items()}) / scale
+
+        res = fixed_point(G, ctx.v_guess / scale, self.settings.fp)
+        answers = last["answers"]
+        success = res.status != "nan"
+        J_c = float(sum(ans.J_s for ans in answers.values())) if success else float("inf")
+        return Evaluation(
+            r=r, J_c=J_c, answers=answers, v_in=last["v"], iterations=max(res.iterations, 1),
+            eps=res.eps, converged=res.converged, status=res.status, solve_times=times,
+            critical_path_s=critical[0], success=success,
+        )  # fmt: skip
+
+    # -- one update -----------------------------------------------------------------------
+    def bounds(self, r_desired: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The optimiser's box around r^d (``settings.bounds`` half-widths)."""
+        w = np.array([self.settings.bounds.get(k, 0.0) for k in SETPOINT_ORDER])
+        return r_desired - w, r_desired + w
+
+    def update(self, ctx: Context, r_warm: np.ndarray) -> tuple[Evaluation, UpdateStats]:
+        """Choose r (see the module docstring); returns the best evaluation and the stats."""
+        t0 = time.perf_counter()
+        s = self.settings
+        lo, hi = self.bounds(ctx.r_desired)
+        r0 = np.clip(np.asarray(r_warm, dtype=float), lo, hi) if s.budget else ctx.r_desired
+        evals: list[Evaluation] = []
+        seen: dict[tuple, float] = {}
+
+        def J(r: np.ndarray) -> float:
+            key = tuple(np.round(r, 12))
+            if key not in seen:
+                e = self.evaluate(r, ctx)
+                evals.append(e)
+                seen[key] = e.J_c if np.isfinite(e.J_c) else 1e30
+            return seen[key]
+
+        free = [i for i in range(len(SETPOINT_ORDER)) if hi[i] > lo[i]]
+        if s.cyclic and free:
+            k = min(s.cyclic, len(free))
+            start = self._cycle % len(free)
+            free = [free[(start + j) % len(free)] for j in range(k)]
+            self._cycle += k
+        J(r0)
+        if s.budget > 1 and free:
+            import pybobyqa
+
+            def J_free(z: np.ndarray) -> float:
+                r = r0.copy()
+                r[free] = z
+                return J(r)
+
+            n = len(free)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                pybobyqa.solve(
+                    J_free, r0[free], bounds=(lo[free], hi[free]), maxfun=s.budget,
+                    npt=n + 2 if n > 1 else 3, rhobeg=s.rhobeg, rhoend=1e-3 * s.rhobeg,
+                    scaling_within_bounds=True, objfun_has_noise=False,
+                )  # fmt: skip
+        best = min(evals, key=lambda e: e.J_c if e.success else float("inf"))
+        solves = {n: sum(len(e.solve_times[n]) for e in evals) for n in self.agents}
+        stimes = {n: float(sum(sum(e.solve_times[n]) for e in evals)) for n in self.agents}
+        stats = UpdateStats(
+            wall_s=time.perf_counter() - t0,
+            critical_path_s=float(sum(e.critical_path_s for e in evals)),
+            fp_iterations=int(sum(e.iterations for e in evals)),
+            evaluations=len(evals) if s.budget else 0,
+            solves=solves, solve_time_s=stimes, eps=best.eps, converged=best.converged,
+            not_converged=sum(not e.converged for e in evals), J_c=best.J_c,
+            J_c_at_warm=evals[0].J_c,
+        )  # fmt: skip
+        return best, stats
+
+
+def _sample(name: str, q: AgentQuery, ans: AgentAnswer) -> dict[str, Any]:
+    return {
+        "subsystem": name, "x": q.x.copy(), "r": q.r.copy(), "v_in": q.v_in.copy(),
+        "d": q.d.copy(), "u": ans.u.copy(), "J_loc": ans.J_loc, "status": ans.status,
+    }  # fmt: skip

@@ -1,0 +1,147 @@
+"""HorizonPrediction: one discretised prediction of a subsystem alone over N moves.
+
+Every consumer of a subsystem's prediction (the local NMPC's cost and gradient, the local
+agents' answers to the coordinator, the open-loop S2/S3 agents) calls this one function, so
+the input profile, the outputs, the outgoing coupling and the costs always agree.
+
+Discretisation (the same for all subsystems):
+
+- move i (i = 0..N-1) lasts ``step`` seconds, t_k + i step to t_k + (i+1) step; the input
+  u_i, the incoming coupling v_in_i and the disturbance d_i are held over it;
+- it is integrated by ``n_sub`` ROS2 sub-steps with W^-1 = (I - gamma h J)^-1 evaluated
+  once per prediction at (x_0, u_0, v_in_0, d_0) and frozen (a W-method: second order with
+  any W; freezing W keeps the Jacobian out of the NMPC's gradient);
+- **row i of every profile stands for the end of move i**, t_k + (i+1) step: the state
+  x_{i+1}, and y_i, v_out_i evaluated at (x_{i+1}, u_i, v_in_i, d_i). Row i of an outgoing
+  profile is what the receiving subsystem holds over its move i (an implicit, end-of-move
+  coupling; at a steady state every row equals the plant's current coupling).
+
+``function``: (x0 (n_x,), U (n_u, N), V (n_vin, N), D (n_d, N), W_inv (n_x^2,)) ->
+(X (n_x, N+1), Y (n_y, N), V_out (n_vout, N), margin (1, N)); ``winv_function``: (x, u,
+v_in, d) -> vec(W^-1) for the sub-step. Both compiled to C when a compiler exists.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from cryo_gym.codegen import compiled
+from cryo_gym.integrators import GAMMA
+from cryo_gym.simulator import Buffered
+from cryo_gym.subsystems.base import Subsystem
+
+
+@dataclass
+class Prediction:
+    """Numeric result of ``HorizonPrediction.predict``, rows = ends of moves (see module).
+
+    x: (N+1, n_x) with x[0] the initial state; y: (N, n_y); v_out: (N, n_vout);
+    margin: (N,) min property-domain margin (< 0: outside the tables)."""
+
+    x: np.ndarray
+    y: np.ndarray
+    v_out: np.ndarray
+    margin: np.ndarray
+
+
+class HorizonPrediction:
+    """The prediction of ``sub`` over N moves of ``step`` s, ``n_sub`` ROS2 sub-steps each."""
+
+    def __init__(
+        self, sub: Subsystem, N: int, step: float, n_sub: int = 1, jit: bool | None = None
+    ) -> None:
+        if N < 1 or not step > 0 or n_sub < 1:
+            raise ValueError(f"N >= 1, step > 0 and n_sub >= 1 are required, got {N}, {step}, "
+                             f"{n_sub}")  # fmt: skip
+        self.sub, self.N, self.step, self.n_sub = sub, int(N), float(step), int(n_sub)
+        f = sub.function
+        self.nx, self.nu, self.nv, self.nd = (f.size1_in(i) for i in range(4))
+        self.ny, self.nvo = f.size1_out(1), f.size1_out(2)
+        h = self.step / self.n_sub
+        x0 = ca.SX.sym("x0", self.nx)
+        U = ca.SX.sym("U", self.nu, self.N)
+        V = ca.SX.sym("V", self.nv, self.N)
+        D = ca.SX.sym("D", self.nd, self.N)
+        Wi = ca.SX.sym("W_inv", self.nx * self.nx)
+        W = ca.reshape(Wi, self.nx, self.nx)
+        x, xs, ys, vs, ms = x0, [x0], [], [], []
+        for i in range(self.N):
+            u, v, d = U[:, i], V[:, i], D[:, i]
+            for _ in range(self.n_sub):
+                k1 = ca.mtimes(W, f(x, u, v, d)[0])
+                k2 = ca.mtimes(W, f(x + h * k1, u, v, d)[0] - 2.0 * k1)
+                x = x + h * (1.5 * k1 + 0.5 * k2)
+            out = f(x, u, v, d)
+            xs.append(x)
+            ys.append(out[1])
+            vs.append(out[2])
+            ms.append(out[4])
+        mode = getattr(sub, "cv156_mode", "")
+        tag = f"pred_{sub.name}{mode}_N{self.N}_s{self.step:g}_n{n_sub}".replace(".", "p")
+        self.symbolic = ca.Function(
+            tag,
+            [x0, U, V, D, Wi],
+            [ca.horzcat(*xs), ca.horzcat(*ys), ca.horzcat(*vs), ca.horzcat(*ms)],
+            ["x0", "U", "V", "D", "W_inv"],
+            ["X", "Y", "V_out", "margin"],
+        )
+        self.function = compiled(self.symbolic, jit)
+        xw, uw = ca.SX.sym("x", self.nx), ca.SX.sym("u", self.nu)
+        vw, dw = ca.SX.sym("v", self.nv), ca.SX.sym("d", self.nd)
+        jac = ca.jacobian(f(xw, uw, vw, dw)[0], xw)
+        W_inv = ca.solve(ca.SX.eye(self.nx) - GAMMA * h * jac, ca.SX.eye(self.nx))
+        self.winv_function = compiled(
+            ca.Function(f"{tag}_winv", [xw, uw, vw, dw], [ca.vec(W_inv)]), jit
+        )
+        self._fn = Buffered(self.function)
+        self._winv = Buffered(self.winv_function)
+
+    # -- profile shapes -------------------------------------------------------------------
+    def profile(self, a: np.ndarray | None, width: int, name: str) -> np.ndarray:
+        """(N, width) profile from (N, width), (width,) (held) or None (zeros if width 0)."""
+        if a is None:
+            if width:
+                raise ValueError(f"{name}: a profile of {width} columns is required")
+            return np.zeros((self.N, 0))
+        a = np.asarray(a, dtype=float)
+        if a.ndim <= 1 and a.size == width:
+            a = np.tile(a.reshape(1, width), (self.N, 1))
+        if a.shape != (self.N, width):
+            raise ValueError(f"{name} must have shape ({self.N}, {width}), got {a.shape}")
+        return a
+
+    def w_inv(self, x0: np.ndarray, u0: np.ndarray, v0: np.ndarray, d0: np.ndarray) -> np.ndarray:
+        """vec(W^-1) at (x0, u0, v0, d0), the frozen matrix of a prediction."""
+        return self._winv(x0, u0, v0, d0)[0].copy()
+
+    def predict(
+        self,
+        x0: np.ndarray,
+        u: np.ndarray | None,
+        v_in: np.ndarray,
+        d: np.ndarray | None = None,
+        w_inv: np.ndarray | None = None,
+    ) -> Prediction:
+        """Predict from x0 with input profile u (N, n_u), incoming profile v_in (N, n_vin) and
+        disturbance d (N, n_d) or (n_d,), all plant units; ``w_inv`` the frozen W^-1 (default:
+        at the first move)."""
+        U = self.profile(u, self.nu, "u")
+        V = self.profile(v_in, self.nv, "v_in")
+        D = self.profile(d, self.nd, "d")
+        x0 = np.asarray(x0, dtype=float).ravel()
+        if x0.shape != (self.nx,):
+            raise ValueError(f"x0 must have {self.nx} entries, got {x0.shape}")
+        if w_inv is None:
+            w_inv = self.w_inv(x0, U[0], V[0], D[0])
+        # column-major (n, N) buffers: move after move, i.e. the (N, n) profile row-major
+        X, Y, Vo, M = self._fn(x0, U.ravel(), V.ravel(), D.ravel(), w_inv)
+        n = self.N
+        return Prediction(
+            x=X.reshape(n + 1, self.nx).copy(),
+            y=Y.reshape(n, self.ny).copy(),
+            v_out=Vo.reshape(n, self.nvo).copy(),
+            margin=M.copy(),
+        )

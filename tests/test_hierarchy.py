@@ -1,0 +1,223 @@
+"""The fixed-point hierarchical controller: routing, agents, fixed point, optimiser, runs."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from controllers import make_controller
+from controllers.hierarchy import (
+    AgentQuery,
+    Context,
+    Coordinator,
+    CoordinatorSettings,
+    FixedPointSettings,
+    NMPCAgent,
+    OpenLoopAgent,
+    Routing,
+    fixed_point,
+    stage_cost,
+)
+from controllers.nmpc_decentralized import local_nmpc
+from cryo_gym.cli import main
+from cryo_gym.envs.cold_box import _initial_steady_state, _plant
+from cryo_gym.parameters import PlantParams
+from cryo_gym.plant import SIGNAL_SCALE
+from cryo_gym.signals import SETPOINT_ORDER
+
+LOAD = 407.39
+
+
+@pytest.fixture(scope="module")
+def plant():
+    return _plant(PlantParams())
+
+
+@pytest.fixture(scope="module")
+def steady(plant):
+    x, u, _ = _initial_steady_state(plant, LOAD, 60.5)
+    return x, u, plant.outputs(x, u, [LOAD])
+
+
+@pytest.fixture(scope="module")
+def agents(plant):
+    out = {}
+    for name, sub in plant.subsystems.items():
+        if sub.input_names:
+            out[name] = NMPCAgent(local_nmpc(plant, name, 6, 10.0), "fast_gradient")
+        else:
+            out[name] = OpenLoopAgent(sub, 6, 10.0)
+    return out
+
+
+def _perturbed(plant, steady):
+    """A state 30 s after a -150 W load step at the steady inputs: nothing is steady."""
+    x, u, _ = steady
+    step = plant.step_function(10.0)
+    for _ in range(3):
+        x = np.asarray(step(x, np.concatenate([u, [LOAD - 150.0]]))).ravel()
+    return x, LOAD - 150.0
+
+
+def _context(plant, x, u, load, routing, N=6):
+    out = plant.outputs(x, u, [load])
+    r_d = np.array([60.5, 5.15, 10.0])
+    xs = plant.subsystem_states(x)
+    warm = {
+        n: np.tile([u[plant.input_names.index(i)] for i in s.input_names], (N, 1))
+        for n, s in plant.subsystems.items()
+        if s.input_names
+    }
+    return Context(xs, {"NCR22_w": load}, r_d, routing.stack_from_values(out.v, N), warm), out
+
+
+def test_routing_reproduces_the_coupled_plants_incoming_signals(plant, steady) -> None:
+    x, u, _ = steady
+    x, load = _perturbed(plant, steady)
+    out = plant.outputs(x, u, [load])
+    routing = Routing(plant.subsystems)
+    G = routing.G_in
+    assert G.shape == (len(routing.v_in_signals), len(routing.v_out_signals))
+    assert np.all(G.sum(axis=1) == 1) and np.all(G.sum(axis=0) == 1)  # a permutation
+    # each subsystem alone, fed the plant's coupling, sends what the plant's others receive
+    xs = plant.subsystem_states(x)
+    v_in = routing.stack_from_values(out.v, 1)
+    parts = routing.split(v_in)
+    v_out = {}
+    for name, sub in plant.subsystems.items():
+        us = [u[plant.input_names.index(i)] for i in sub.input_names]
+        d = [load] if sub.disturbance_names else []
+        v_out[name] = sub.evaluate(xs[name], us, parts[name][0], d)["v_out"][None, :]
+    routed = routing.route(v_out)
+    stacked = np.hstack([v_out[n] for n in routing.names])[0]
+    np.testing.assert_allclose(G @ stacked, routed[0])
+    np.testing.assert_allclose(routed[0] / routing.scale, v_in[0] / routing.scale, atol=1e-6)
+
+
+def test_agent_profiles_match_a_resimulation_of_its_own_inputs(plant, steady, agents) -> None:
+    x, u, _ = steady
+    x, load = _perturbed(plant, steady)
+    routing = Routing(plant.subsystems)
+    ctx, out = _context(plant, x, u, load, routing)
+    sub = plant.subsystems["S1"]
+    v1 = routing.split(ctx.v_guess)["S1"]
+    r, r_d = np.array([61.0, 5.2]), np.array([60.5, 5.15])
+    q = AgentQuery(ctx.x["S1"], r, r_d, v1, np.full((6, 1), load), ctx.warm["S1"])
+    ans = agents["S1"].answer(q)
+    assert ans.success and ans.u.shape == (6, 2) and ans.v_out.shape == (6, 3)
+    # J_loc and J_s are the costs of the very y profile the agent returns
+    assert ans.J_loc == pytest.approx(stage_cost("S1", ans.y, q.r), rel=1e-9)
+    assert ans.J_s == pytest.approx(stage_cost("S1", ans.y, q.r_desired), rel=1e-12)
+    # re-simulate u with the subsystem's own step (W re-evaluated at every move), reading
+    # y and v_out at the end of each move: the same profiles up to the frozen-W error
+    step = sub.step_function(10.0)
+    scale_out = np.array([SIGNAL_SCALE[s.name[0]] for s in sub.v_out_signals])
+    err = np.zeros(6)
+    xk = q.x
+    for i in range(6):
+        p = np.concatenate([ans.u[i], q.v_in[i], q.d[i]])
+        xk = np.asarray(step(xk, p)).ravel()
+        ev = sub.evaluate(xk, ans.u[i], q.v_in[i], q.d[i])
+        np.testing.assert_allclose(ev["y"], ans.y[i], atol=0.05)
+        err[i] = np.max(np.abs(ev["v_out"] - ans.v_out[i]) / scale_out)
+    assert np.max(err) < 0.02  # 0.02 K, 0.2 g/s
+
+
+def test_fixed_point_at_a_steady_state_converges_at_once(plant, steady, agents) -> None:
+    x, u, out = steady
+    coord = Coordinator(agents, CoordinatorSettings(fp=FixedPointSettings(n_max=5, tol=1e-3)))
+    ctx, _ = _context(plant, x, u, LOAD, coord.routing)
+    t = out.tags
+    ctx.r_desired = np.array([t[k] for k in SETPOINT_ORDER])
+    ev = coord.evaluate(ctx.r_desired, ctx)
+    assert ev.converged and ev.iterations == 1
+    np.testing.assert_allclose(ev.v_in / coord.routing.scale,
+                               ctx.v_guess / coord.routing.scale, atol=1e-6)  # fmt: skip
+    assert ev.J_c < 1e-3
+
+
+def test_filter_and_anderson_converge_on_a_contraction() -> None:
+    rng = np.random.default_rng(0)
+    Q, _ = np.linalg.qr(rng.standard_normal((4, 4)))
+    A = Q @ np.diag([0.9, -0.8, 0.5, 0.1]) @ Q.T
+    b = rng.standard_normal(4)
+    v_star = np.linalg.solve(np.eye(4) - A, b)
+
+    def G(v):
+        return A @ v + b
+
+    plain = fixed_point(G, np.zeros(4), FixedPointSettings(n_max=500, tol=1e-10))
+    aa = fixed_point(G, np.zeros(4), FixedPointSettings(n_max=500, tol=1e-10, anderson=True,
+                                                        memory=4))  # fmt: skip
+    assert plain.converged and aa.converged
+    np.testing.assert_allclose(plain.v, v_star, atol=1e-8)
+    np.testing.assert_allclose(aa.v, v_star, atol=1e-8)
+    assert aa.iterations < plain.iterations / 5
+    # an oscillating map (gain -1.5) diverges undamped and converges with the filter
+    osc = fixed_point(lambda v: -1.5 * v + 1.0, np.zeros(1), FixedPointSettings(n_max=60))
+    damped = fixed_point(lambda v: -1.5 * v + 1.0, np.zeros(1),
+                         FixedPointSettings(n_max=60, tol=1e-9, relaxation=0.4))  # fmt: skip
+    assert not osc.converged
+    assert damped.converged and damped.v[0] == pytest.approx(0.4, abs=1e-8)
+
+
+def test_optimiser_improves_J_c_over_the_desired_setpoints(plant, steady, agents) -> None:
+    x, u, _ = steady
+    x, load = _perturbed(plant, steady)
+    settings = CoordinatorSettings(budget=10, cyclic=0, fp=FixedPointSettings(n_max=4))
+    coord = Coordinator(agents, settings)
+    ctx, _ = _context(plant, x, u, load, coord.routing)
+    at_rd = coord.evaluate(ctx.r_desired, ctx)
+    best, stats = coord.update(ctx, ctx.r_desired)
+    assert stats.evaluations > 1
+    assert best.J_c < 0.99 * at_rd.J_c
+    lo, hi = coord.bounds(ctx.r_desired)
+    assert np.all(best.r >= lo - 1e-9) and np.all(best.r <= hi + 1e-9)
+
+
+@pytest.mark.parametrize(
+    ("option", "value"),
+    [("budget", -1), ("fp_tol", 0.0), ("fp_tol", -1e-3), ("relaxation", 0.0),
+     ("relaxation", 1.5), ("solver", "newton"), ("fp_max", 0), ("cyclic", 4)],
+)  # fmt: skip
+def test_bad_options_name_the_option(option, value) -> None:
+    with pytest.raises(ValueError, match=option):
+        make_controller("hier-fg", **{option: value})
+
+
+def test_bad_option_on_the_command_line_exits_2(capsys) -> None:
+    assert main(["run", "--controller", "hier-fg", "--option", "relaxation=2"]) == 2
+    assert "relaxation" in capsys.readouterr().err
+
+
+def test_closed_loop_smoke_run_reports_statistics_and_oracles(capsys) -> None:
+    argv = ["run", "--controller", "hier-fg", "--episode-length", "8", "--json",
+            "--no-progress", "--option", "budget=3"]  # fmt: skip
+    assert main(argv) == 0
+    rec = json.loads(capsys.readouterr().out)
+    assert rec["oracles"] == {"state": "true", "load": "measured", "coupling": "true"}
+    h = rec["hierarchy"]
+    assert h["updates"] == 4
+    for key in ("update_time_s", "critical_path_s", "real_time_margin", "fp_iterations",
+                "evaluations", "eps", "local_solves", "local_solve_time_s"):  # fmt: skip
+        assert {"median", "max"} <= set(h[key]) or key.startswith("local")
+    assert set(h["local_solves"]) == {"S1", "S2", "S3", "S4"}
+    assert h["critical_path_s"]["max"] <= h["update_time_s"]["max"]
+    assert not rec["terminated"] and rec["J_c_cl"] < 1.0  # it holds the steady start
+    assert main(["run", "--controller", "pi", "--episode-length", "4", "--json",
+                 "--no-progress"]) == 0  # fmt: skip
+    assert json.loads(capsys.readouterr().out)["oracles"] == {}
+
+
+def test_recorder_gets_every_controlled_local_solve(plant, steady, agents) -> None:
+    x, u, _ = steady
+    samples = []
+    coord = Coordinator(agents, CoordinatorSettings(budget=0), recorder=samples.append)
+    ctx, _ = _context(plant, x, u, LOAD, coord.routing)
+    ev = coord.evaluate(ctx.r_desired, ctx)
+    assert len(samples) == 2 * ev.iterations  # S1 and S4 at each fixed-point iteration
+    s1 = [s for s in samples if s["subsystem"] == "S1"]
+    assert s1[0]["u"].shape == (6, 2) and s1[0]["v_in"].shape == (6, 3)
+    assert set(s1[0]) == {"subsystem", "x", "r", "v_in", "d", "u", "J_loc", "status"}

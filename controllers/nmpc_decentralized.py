@@ -26,11 +26,13 @@ from cryo_gym.signals import SETPOINT_ORDER, plant_from_subsystems, plant_to_act
 _CACHE: dict[tuple, LocalNMPC] = {}
 
 
-def local_nmpc(plant: Any, name: str, N: int, step: float) -> LocalNMPC:
-    """A LocalNMPC per (plant, subsystem, N, step), built once per process."""
-    key = (id(plant), name, N, step)
+def local_nmpc(
+    plant: Any, name: str, N: int, step: float, steps: tuple[float, ...] | None = None
+) -> LocalNMPC:
+    """A LocalNMPC per (plant, subsystem, N, step or steps), built once per process."""
+    key = (id(plant), name, N, step, steps)
     if key not in _CACHE:
-        _CACHE[key] = LocalNMPC(plant, name, N=N, step=step)
+        _CACHE[key] = LocalNMPC(plant, name, N=N, step=step, steps=steps)
     return _CACHE[key]
 
 

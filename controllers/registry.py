@@ -22,7 +22,8 @@ def _hier(solver: str) -> Callable[..., Controller]:
     def make(**kw: Any) -> Controller:
         from controllers.hierarchy import HierarchicalController
 
-        return HierarchicalController(solver=solver, **kw)
+        kw.setdefault("solver", solver)  # --option solver=ipopt_converged overrides it
+        return HierarchicalController(**kw)
 
     return make
 

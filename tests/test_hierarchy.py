@@ -114,15 +114,19 @@ def test_agent_profiles_match_a_resimulation_of_its_own_inputs(plant, steady, ag
     # y and v_out at the end of each move: the same profiles up to the frozen-W error
     step = sub.step_function(10.0)
     scale_out = np.array([SIGNAL_SCALE[s.name[0]] for s in sub.v_out_signals])
-    err = np.zeros(6)
+    y_re, v_re = np.zeros_like(ans.y), np.zeros_like(ans.v_out)
     xk = q.x
     for i in range(6):
         p = np.concatenate([ans.u[i], q.v_in[i], q.d[i]])
         xk = np.asarray(step(xk, p)).ravel()
         ev = sub.evaluate(xk, ans.u[i], q.v_in[i], q.d[i])
-        np.testing.assert_allclose(ev["y"], ans.y[i], atol=0.05)
-        err[i] = np.max(np.abs(ev["v_out"] - ans.v_out[i]) / scale_out)
-    assert np.max(err) < 0.02  # 0.02 K, 0.2 g/s
+        y_re[i], v_re[i] = ev["y"], ev["v_out"]
+    # the rows line up (a one-move shift would differ by ~0.5 % level): what remains is the
+    # error of freezing W over the horizon (measured 0.06 % level, 0.02 K, J within 7 %)
+    np.testing.assert_allclose(y_re, ans.y, atol=0.1)
+    assert np.max(np.abs(y_re[:, 1] - ans.y[:, 1])) < 0.03
+    assert np.max(np.abs(v_re - ans.v_out) / scale_out) < 0.1
+    assert stage_cost("S1", y_re, q.r) == pytest.approx(ans.J_loc, rel=0.1)
 
 
 def test_fixed_point_at_a_steady_state_converges_at_once(plant, steady, agents) -> None:

@@ -79,6 +79,7 @@ class LocalAgent(Protocol):
     controlled: bool
     sub: Subsystem
     N: int
+    prediction: HorizonPrediction  # its discretisation (row_times) for the coordinator
 
     def answer(self, query: AgentQuery) -> AgentAnswer:
         """Answer one query (see the module docstring)."""
@@ -110,6 +111,7 @@ class NMPCAgent:
             raise ValueError(f"N_max must be >= 1, got {N_max}")
         self.nmpc, self.solver, self.N_max = nmpc, solver, N_max
         self.name, self.sub, self.N = nmpc.name, nmpc.problem.sub, nmpc.problem.N
+        self.prediction = nmpc.problem.prediction
         if solver != "fast_gradient":
             nmpc._ipopt_solver(solver)  # build once, outside any timing
 
@@ -134,11 +136,18 @@ class OpenLoopAgent:
 
     controlled = False
 
-    def __init__(self, sub: Subsystem, N: int, step: float, n_sub: int = 1) -> None:
+    def __init__(
+        self,
+        sub: Subsystem,
+        N: int,
+        step: float,
+        n_sub: int = 1,
+        steps: tuple[float, ...] | None = None,
+    ) -> None:
         if len(sub.input_names):
             raise ValueError(f"{sub.name} has inputs; use an NMPCAgent")
-        self.name, self.sub, self.N = sub.name, sub, int(N)
-        self.prediction = HorizonPrediction(sub, N, step, n_sub)
+        self.prediction = HorizonPrediction(sub, N, step, n_sub, steps=steps)
+        self.name, self.sub, self.N = sub.name, sub, self.prediction.N
 
     def answer(self, query: AgentQuery) -> AgentAnswer:
         t0 = time.perf_counter()

@@ -14,7 +14,8 @@ agents. At each control period:
 
 Options (``--option KEY=VALUE``): solver, N, step, budget, cyclic, fp_max, fp_tol,
 relaxation, anderson (0/1), anderson_memory, fg_iters (FG iterations per local solve),
-guess, bound_LTB131, bound_TTb108, bound_TTb130 (half-widths around r^d), rhobeg.
+guess, steps (move lengths, e.g. "5,10,20,40,80,160": moves growing along the horizon),
+bound_LTB131, bound_TTb108, bound_TTb130 (half-widths around r^d), rhobeg.
 ``statistics()`` summarises the real-time accounting of the episode (docs/hierarchy.md).
 """
 
@@ -44,24 +45,42 @@ GUESSES = ("shifted", "held")
 _OPEN_LOOP: dict[tuple, OpenLoopAgent] = {}
 
 
-def _open_loop_agent(plant: Any, name: str, N: int, step: float) -> OpenLoopAgent:
-    key = (id(plant), name, N, step)
+def _open_loop_agent(plant: Any, name: str, N: int, step: float, steps: Any) -> OpenLoopAgent:
+    key = (id(plant), name, N, step, steps)
     if key not in _OPEN_LOOP:
-        _OPEN_LOOP[key] = OpenLoopAgent(plant.subsystems[name], N, step)
+        _OPEN_LOOP[key] = OpenLoopAgent(plant.subsystems[name], N, step, steps=steps)
     return _OPEN_LOOP[key]
 
 
-def shift_rows(P: np.ndarray, frac: float, anchor: np.ndarray | None = None) -> np.ndarray:
-    """Profile P (N, n) whose row i stands for the end of move i, advanced by ``frac`` moves:
-    linear interpolation in time, the last row held, ``anchor`` the value at time 0 (the
-    present); without an anchor, the piecewise-constant shift of an input profile."""
+def parse_steps(steps: Any) -> tuple[float, ...] | None:
+    """Move lengths [s] from a tuple or a "5,10,20" string; None keeps uniform moves."""
+    if steps is None or steps == "":
+        return None
+    items = steps.split(",") if isinstance(steps, str) else list(np.atleast_1d(steps))
+    try:
+        out = tuple(float(s) for s in items)
+    except ValueError as err:
+        raise ValueError(f"steps must be move lengths in s, e.g. 5,10,20; got {steps!r}") from err
+    if not out or min(out) <= 0:
+        raise ValueError(f"steps must be > 0 s, got {steps!r}")
+    return out
+
+
+def shift_rows(
+    P: np.ndarray, dt: float, row_times: np.ndarray, anchor: np.ndarray | None = None
+) -> np.ndarray:
+    """Profile P (N, n) whose row i stands for the end of move i (``row_times`` [s] after
+    now), advanced by dt [s]: linear interpolation in time, the last row held, ``anchor``
+    the value now; without an anchor, the piecewise-constant shift of an input profile
+    (row i holds over the move ending at row_times[i])."""
     N = P.shape[0]
+    starts = np.concatenate([[0.0], row_times[:-1]])
     if anchor is None:
-        idx = np.minimum(np.floor(np.arange(N) + frac + 1e-9).astype(int), N - 1)
-        return P[idx].copy()
-    t = np.arange(N + 1, dtype=float)
+        idx = np.searchsorted(row_times, starts + dt + 1e-9, side="right")
+        return P[np.minimum(idx, N - 1)].copy()
+    t = np.concatenate([[0.0], row_times])
     data = np.vstack([anchor, P])
-    tq = np.minimum(np.arange(1, N + 1) + frac, N)
+    tq = np.minimum(row_times + dt, row_times[-1])
     return np.column_stack([np.interp(tq, t, data[:, j]) for j in range(P.shape[1])])
 
 
@@ -85,6 +104,7 @@ class HierarchicalController(Controller):
         anderson_memory: int = 3,
         fg_iters: int | None = None,
         guess: str = "shifted",
+        steps: Any = None,
         bound_LTB131: float = DEFAULT_BOUNDS["LTB131"],
         bound_TTb108: float = DEFAULT_BOUNDS["TTb108"],
         bound_TTb130: float = DEFAULT_BOUNDS["TTb130"],
@@ -108,6 +128,9 @@ class HierarchicalController(Controller):
         self.period = float(period)
         self.solver, self.N, self.step = solver, N, float(step)
         self.fg_iters, self.guess = fg_iters, guess
+        self.steps = parse_steps(steps)
+        if self.steps is not None:
+            self.N = len(self.steps)
         self.name = "hier-fg" if solver == "fast_gradient" else f"hier-{solver}"
         self.settings = CoordinatorSettings(
             fp=FixedPointSettings(n_max=fp_max, tol=fp_tol, relaxation=relaxation,
@@ -126,11 +149,12 @@ class HierarchicalController(Controller):
         agents: dict[str, Any] = {}
         for name, sub in plant.subsystems.items():
             if sub.input_names:
-                nmpc = local_nmpc(plant, name, self.N, self.step)
+                nmpc = local_nmpc(plant, name, self.N, self.step, self.steps)
                 agents[name] = NMPCAgent(nmpc, self.solver, self.fg_iters)
             else:
-                agents[name] = _open_loop_agent(plant, name, self.N, self.step)
+                agents[name] = _open_loop_agent(plant, name, self.N, self.step, self.steps)
         self.coordinator = Coordinator(agents, self.settings, self.recorder)
+        self.row_times = next(iter(agents.values())).prediction.row_times
         snap = env.snapshot()
         self.r = np.array([snap.setpoints[k] for k in SETPOINT_ORDER])
         self.warm = {
@@ -147,15 +171,18 @@ class HierarchicalController(Controller):
         snap = self.env.snapshot()
         routing = self.coordinator.routing
         v_now = np.array([snap.coupling[str(s)] for s in routing.v_in_signals])
-        frac = self.period / self.step
+        times = self.row_times
         if self.guess == "shifted" and self.v_prev is not None:
-            v_guess = shift_rows(self.v_prev, frac, v_now)
+            v_guess = shift_rows(self.v_prev, self.period, times, v_now)
         else:
             v_guess = np.tile(v_now, (self.N, 1))
         r_d = np.array([snap.setpoints[k] for k in SETPOINT_ORDER])
         ctx = Context(
             x=snap.x_sub, d={"NCR22_w": snap.load}, r_desired=r_d, v_guess=v_guess,
             warm={n: w for n, w in self.warm.items()},
+            hold={n: np.tile(snap.u[[self.env.plant.input_names.index(i)
+                                     for i in self.coordinator.agents[n].sub.input_names]],
+                             (self.N, 1)) for n in self.warm},
         )  # fmt: skip
         best, stats = self.coordinator.update(ctx, self.r)
         self.updates.append(stats)
@@ -171,7 +198,7 @@ class HierarchicalController(Controller):
             for n in self.warm:
                 ans = best.answers[n]
                 parts |= dict(zip(self.coordinator.agents[n].sub.input_names, ans.u[0]))
-                self.warm[n] = shift_rows(ans.u, frac)
+                self.warm[n] = shift_rows(ans.u, self.period, times)
             self.r = best.r.copy()
             self.v_prev = best.v_in
         self.r_history.append(self.r.copy())
@@ -209,6 +236,7 @@ class HierarchicalController(Controller):
             "J_c_improvement": mm([s.J_c_at_warm - s.J_c for s in u]),
             "settings": {
                 "solver": self.solver, "N": self.N, "step": self.step,
+                "steps": list(self.steps) if self.steps else None,
                 "budget": self.settings.budget, "cyclic": self.settings.cyclic,
                 "fp_max": self.settings.fp.n_max, "fp_tol": self.settings.fp.tol,
                 "relaxation": self.settings.fp.relaxation,

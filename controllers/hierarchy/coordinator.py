@@ -72,13 +72,16 @@ class CoordinatorSettings:
 @dataclass
 class Context:
     """What one update is about: subsystem states, disturbances, the desired set-points,
-    the incoming guess (N, n_vin) and the agents' warm starts."""
+    the incoming guess (N, n_vin), the agents' warm starts and ``hold``: the inputs applied
+    now, held over the horizon, the warm start of a second attempt when an agent's answer
+    is not usable (its prediction left the property tables)."""
 
     x: dict[str, np.ndarray]
     d: dict[str, float]
     r_desired: np.ndarray
     v_guess: np.ndarray
     warm: dict[str, np.ndarray | None]
+    hold: dict[str, np.ndarray] = field(default_factory=dict)
 
 
 @dataclass
@@ -184,6 +187,10 @@ class Coordinator:
             for n, a in self.agents.items():
                 q = self._query(n, ctx, r, parts[n], warm.get(n))
                 ans = a.answer(q)
+                if not ans.success and n in ctx.hold:  # second attempt from the held input
+                    times[n].append(ans.time_s)
+                    q.warm = ctx.hold[n]
+                    ans = a.answer(q)
                 answers[n] = ans
                 times[n].append(ans.time_s)
                 slowest = max(slowest, ans.time_s)

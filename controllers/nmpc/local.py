@@ -63,8 +63,9 @@ class LocalNMPC:
         N_max: int = 50,
         n_rstr: int = 5,
         c: float = 0.5,
+        steps: tuple[float, ...] | None = None,
     ) -> None:
-        self.problem = LocalProblem(plant, name, N, step, n_sub)
+        self.problem = LocalProblem(plant, name, N, step, n_sub, steps=steps)
         self.N_max, self.n_rstr, self.c = N_max, n_rstr, c
         self._ipopt: dict[str, ca.Function] = {}
         self.failures = {s: 0 for s in SOLVERS}

@@ -6,19 +6,21 @@ the input profile, the outputs, the outgoing coupling and the costs always agree
 
 Discretisation (the same for all subsystems):
 
-- move i (i = 0..N-1) lasts ``step`` seconds, t_k + i step to t_k + (i+1) step; the input
-  u_i, the incoming coupling v_in_i and the disturbance d_i are held over it;
+- move i (i = 0..N-1) lasts ``step`` seconds (or ``steps[i]``: moves may grow along the
+  horizon), from t_k + t_i to t_k + t_{i+1}; the input u_i, the incoming coupling v_in_i and
+  the disturbance d_i are held over it;
 - it is integrated by ``n_sub`` ROS2 sub-steps with W^-1 = (I - gamma h J)^-1 evaluated
-  once per prediction at (x_0, u_0, v_in_0, d_0) and frozen (a W-method: second order with
-  any W; freezing W keeps the Jacobian out of the NMPC's gradient);
-- **row i of every profile stands for the end of move i**, t_k + (i+1) step: the state
-  x_{i+1}, and y_i, v_out_i evaluated at (x_{i+1}, u_i, v_in_i, d_i). Row i of an outgoing
+  once per prediction at (x_0, u_0, v_in_0, d_0) and frozen, one per distinct move length (a
+  W-method: second order with any W; freezing W keeps the Jacobian out of the NMPC's
+  gradient);
+- **row i of every profile stands for the end of move i**, t_k + t_{i+1} (``row_times``): the
+  state x_{i+1}, and y_i, v_out_i evaluated at (x_{i+1}, u_i, v_in_i, d_i). Row i of an outgoing
   profile is what the receiving subsystem holds over its move i (an implicit, end-of-move
   coupling; at a steady state every row equals the plant's current coupling).
 
-``function``: (x0 (n_x,), U (n_u, N), V (n_vin, N), D (n_d, N), W_inv (n_x^2,)) ->
-(X (n_x, N+1), Y (n_y, N), V_out (n_vout, N), margin (1, N)); ``winv_function``: (x, u,
-v_in, d) -> vec(W^-1) for the sub-step. Both compiled to C when a compiler exists.
+``function``: (x0 (n_x,), U (n_u, N), V (n_vin, N), D (n_d, N), W_inv) -> (X (n_x, N+1),
+Y (n_y, N), V_out (n_vout, N), margin (1, N)); ``winv_function``: (x, u, v_in, d) -> W_inv,
+the stacked vec(W^-1), one per distinct move length. Both compiled to C when possible.
 """
 
 from __future__ import annotations
@@ -51,25 +53,38 @@ class HorizonPrediction:
     """The prediction of ``sub`` over N moves of ``step`` s, ``n_sub`` ROS2 sub-steps each."""
 
     def __init__(
-        self, sub: Subsystem, N: int, step: float, n_sub: int = 1, jit: bool | None = None
+        self,
+        sub: Subsystem,
+        N: int,
+        step: float,
+        n_sub: int = 1,
+        jit: bool | None = None,
+        steps: tuple[float, ...] | None = None,
     ) -> None:
-        if N < 1 or not step > 0 or n_sub < 1:
-            raise ValueError(f"N >= 1, step > 0 and n_sub >= 1 are required, got {N}, {step}, "
-                             f"{n_sub}")  # fmt: skip
-        self.sub, self.N, self.step, self.n_sub = sub, int(N), float(step), int(n_sub)
+        steps = tuple(float(s) for s in steps) if steps else (float(step),) * int(N)
+        if len(steps) < 1 or min(steps) <= 0 or n_sub < 1:
+            raise ValueError(f"N >= 1, steps > 0 and n_sub >= 1 are required, got {N}, "
+                             f"{steps}, {n_sub}")  # fmt: skip
+        self.sub, self.N, self.n_sub = sub, len(steps), int(n_sub)
+        self.steps = np.array(steps)
+        self.step = float(steps[0])
+        self.row_times = np.cumsum(self.steps)  # s after now: the end of each move
         f = sub.function
         self.nx, self.nu, self.nv, self.nd = (f.size1_in(i) for i in range(4))
         self.ny, self.nvo = f.size1_out(1), f.size1_out(2)
-        h = self.step / self.n_sub
+        self.h_values = sorted(set(steps))  # one frozen W per distinct move length
         x0 = ca.SX.sym("x0", self.nx)
         U = ca.SX.sym("U", self.nu, self.N)
         V = ca.SX.sym("V", self.nv, self.N)
         D = ca.SX.sym("D", self.nd, self.N)
-        Wi = ca.SX.sym("W_inv", self.nx * self.nx)
-        W = ca.reshape(Wi, self.nx, self.nx)
+        nW = self.nx * self.nx
+        Wi = ca.SX.sym("W_inv", nW * len(self.h_values))
         x, xs, ys, vs, ms = x0, [x0], [], [], []
         for i in range(self.N):
             u, v, d = U[:, i], V[:, i], D[:, i]
+            k = self.h_values.index(steps[i])
+            W = ca.reshape(Wi[k * nW : (k + 1) * nW], self.nx, self.nx)
+            h = steps[i] / self.n_sub
             for _ in range(self.n_sub):
                 k1 = ca.mtimes(W, f(x, u, v, d)[0])
                 k2 = ca.mtimes(W, f(x + h * k1, u, v, d)[0] - 2.0 * k1)
@@ -80,7 +95,8 @@ class HorizonPrediction:
             vs.append(out[2])
             ms.append(out[4])
         mode = getattr(sub, "cv156_mode", "")
-        tag = f"pred_{sub.name}{mode}_N{self.N}_s{self.step:g}_n{n_sub}".replace(".", "p")
+        tag = f"pred_{sub.name}{mode}_N{self.N}_s{'_'.join(f'{s:g}' for s in self.h_values)}"
+        tag = f"{tag}_n{n_sub}".replace(".", "p")
         self.symbolic = ca.Function(
             tag,
             [x0, U, V, D, Wi],
@@ -92,9 +108,13 @@ class HorizonPrediction:
         xw, uw = ca.SX.sym("x", self.nx), ca.SX.sym("u", self.nu)
         vw, dw = ca.SX.sym("v", self.nv), ca.SX.sym("d", self.nd)
         jac = ca.jacobian(f(xw, uw, vw, dw)[0], xw)
-        W_inv = ca.solve(ca.SX.eye(self.nx) - GAMMA * h * jac, ca.SX.eye(self.nx))
+        W_inv = [
+            ca.vec(ca.solve(ca.SX.eye(self.nx) - GAMMA * (hv / self.n_sub) * jac,
+                            ca.SX.eye(self.nx)))
+            for hv in self.h_values
+        ]  # fmt: skip
         self.winv_function = compiled(
-            ca.Function(f"{tag}_winv", [xw, uw, vw, dw], [ca.vec(W_inv)]), jit
+            ca.Function(f"{tag}_winv", [xw, uw, vw, dw], [ca.vertcat(*W_inv)]), jit
         )
         self._fn = Buffered(self.function)
         self._winv = Buffered(self.winv_function)

@@ -61,13 +61,14 @@ class LocalProblem:
         step: float = 10.0,
         n_sub: int = 1,
         jit: bool | None = None,
+        steps: tuple[float, ...] | None = None,
     ) -> None:
         if name not in WEIGHTS:
             raise ValueError(f"local NMPC exists for S1 and S4, not {name!r}")
         if N < 1 or not step > 0 or n_sub < 1:
             raise ValueError(f"N >= 1, step > 0 and n_sub >= 1 are required, got {N}, {step}, "
                              f"{n_sub}")  # fmt: skip
-        self.name, self.N, self.step, self.n_sub = name, int(N), float(step), int(n_sub)
+        self.name, self.n_sub = name, int(n_sub)
         self.sub = plant.subsystems[name]
         f = self.sub.function
         self.nx, self.nu, self.nv, self.nd = (f.size1_in(i) for i in range(4))
@@ -75,15 +76,16 @@ class LocalProblem:
         self.input_names = list(self.sub.input_names)
         self.lo = np.array([INPUT_RANGES[n][0] for n in self.input_names])
         self.hi = np.array([INPUT_RANGES[n][1] for n in self.input_names])
+        self.prediction = HorizonPrediction(self.sub, N, step, self.n_sub, jit, steps)
+        self.N, self.step = self.prediction.N, self.prediction.step
         self.n_dec = self.N * self.nu
-        self.prediction = HorizonPrediction(self.sub, self.N, self.step, self.n_sub, jit)
 
         z = ca.SX.sym("z", self.n_dec)
         x0 = ca.SX.sym("x0", self.nx)
         r = ca.SX.sym("r", self.ny)
         V = ca.SX.sym("V", self.nv, self.N)
         D = ca.SX.sym("D", self.nd, self.N)
-        Wi = ca.SX.sym("W_inv", self.nx * self.nx)
+        Wi = ca.SX.sym("W_inv", self.nx * self.nx * len(self.prediction.h_values))
         Q = ca.DM(WEIGHTS[name])
         U = ca.DM(self.lo) + ca.diag(ca.DM(self.hi - self.lo)) @ ca.reshape(z, self.nu, self.N)
         Y = self.prediction.symbolic(x0, U, V, D, Wi)[1]
@@ -91,7 +93,7 @@ class LocalProblem:
         J = ca.sum2(ca.sum1(ca.repmat(Q, 1, self.N) * E**2))
         args = [z, x0, r, ca.vec(V), ca.vec(D), Wi]
         self.J_expr, self.z, self.params = J, z, ca.vertcat(*args[1:])
-        tag = f"nmpc_{name}_{plant.cv156_mode}_N{self.N}_s{self.step:g}_{self.n_sub}"
+        tag = self.prediction.function.name().replace("pred_", f"nmpc_{plant.cv156_mode}_")
         self.cost_grad_fn = compiled(
             ca.Function(f"{tag}_cg", [z, self.params], [J, ca.gradient(J, z)]), jit
         )

@@ -1,0 +1,177 @@
+"""Benchmark of the hierarchical controller against PI and decentralised NMPC (one command).
+
+    python -m evaluation.hierarchy_benchmark [--quick] [--jobs 2] [--out results/hierarchy]
+        [--controllers pi,nmpc-fg,...] [--scenarios paper-pulses,...] [--ablation]
+        [--option KEY=VALUE ...]   (options of hier-fg / hier-ipopt)
+
+Runs every (controller, scenario) episode at dt = 2 s, seed 0, in a pool of ``--jobs``
+processes (one core each), writes ``results.json`` (one ``cryo-gym run --json`` record per
+run, with ``hierarchy`` for the coordinators), ``table.md`` (the results table of
+docs/hierarchy.md) and ``overlay-paper-pulses.png`` (the trajectories of every controller
+on paper-pulses, the paper's comparison figure). ``--quick``: paper-pulses only.
+``--ablation``: hier-fg on paper-pulses with the cuts of docs/hierarchy.md (budget, cyclic
+mode, fixed-point iterations, FG iterations), to measure what each costs in J_c_cl.
+
+Update times are measured while the other job of the pool runs on the other core.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+CONTROLLERS = ("pi", "nmpc-fg", "nmpc-ipopt", "hier-fg", "hier-ipopt")
+SCENARIOS = ("paper-pulses", "load-step-up", "load-step-down", "prbs")
+ABLATION: list[tuple[str, dict[str, Any]]] = [
+    ("default", {}),
+    ("budget 0 (r = r^d, fixed point only)", {"budget": 0}),
+    ("budget 8, all components", {"budget": 8, "cyclic": 0}),
+    ("fixed point 1 iteration", {"fp_max": 1}),
+    ("fixed point 6 iterations, Anderson", {"fp_max": 6, "anderson": 1}),
+    ("FG 20 iterations per solve", {"fg_iters": 20}),
+]
+TRACES = ("LTB131", "TTb108", "TTb130", "M_out")
+
+
+def _run(job: tuple[str, str, dict[str, Any], str]) -> dict[str, Any]:
+    """One episode; returns its JSON record plus the traces for the overlay figure."""
+    name, scenario, options, label = job
+    from controllers import make_controller
+    from evaluation import run_episode
+
+    kw = options if name.startswith("hier") else {}
+    ctrl = make_controller(name, period=2.0, **kw)
+    t0 = time.perf_counter()
+    res = run_episode(ctrl, scenario, dt=2.0, seed=0)
+    rec = res.summary()
+    rec["label"] = label
+    rec["options"] = kw
+    rec["episode_wall_s"] = time.perf_counter() - t0
+    rec["traces"] = {
+        "t": res.t.tolist(),
+        **{k: res.tags[k].tolist() for k in TRACES},
+        "actions": res.actions.tolist(),
+        **{f"r_{k}": res.setpoints[k].tolist() for k in res.setpoints},
+    }
+    return rec
+
+
+def table(records: list[dict[str, Any]]) -> str:
+    """The markdown results table (J_s per subsystem, max errors, violation, update time)."""
+    head = (
+        "| scenario | controller | J_c_cl | J_S1 | J_S3 | J_S4 | max err LTB131 / TTb108 / "
+        "TTb130 | M_out > 70 g/s | update median / max (ms) | critical path max (ms) | "
+        "terminated |\n|---|---|---|---|---|---|---|---|---|---|---|"
+    )
+    rows = [head]
+    for r in records:
+        e, ct = r["max_abs_error"], r["compute_time_s"]
+        h = r.get("hierarchy") or {}
+        cp = f"{h['critical_path_s']['max'] * 1e3:.0f}" if h else "-"
+        rows.append(
+            f"| {r['scenario']} | {r['label']} | {r['J_c_cl']:,.0f} | {r['J_s']['S1']:,.0f} | "
+            f"{r['J_s']['S3']:,.0f} | {r['J_s']['S4']:,.0f} | {e['LTB131']:.2f} % / "
+            f"{e['TTb108']:.2f} K / {e['TTb130']:.2f} K | {r['violation_time_s']:g} s | "
+            f"{ct['median'] * 1e3:.1f} / {ct['max'] * 1e3:.1f} | {cp} | "
+            f"{'yes (' + str(r['termination_reason']) + ')' if r['terminated'] else 'no'} |"
+        )
+    return "\n".join(rows)
+
+
+def overlay(records: list[dict[str, Any]], path: Path, scenario: str = "paper-pulses") -> None:
+    """Trajectories of every controller on ``scenario``, one panel per output and input."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    recs = [r for r in records if r["scenario"] == scenario]
+    if not recs:
+        return
+    panels = [("LTB131", "%"), ("TTb108", "K"), ("TTb130", "K"), ("M_out", "g/s")]
+    inputs = [("CV155", "%"), ("NCR22_a", "W"), ("DeltaP156", "bar")]
+    fig, axes = plt.subplots(len(panels) + len(inputs), 1, figsize=(9, 14), sharex=True)
+    for r in recs:
+        tr = r["traces"]
+        t = np.array(tr["t"])
+        for ax, (k, unit) in zip(axes, panels):
+            y = np.array(tr[k]) * (1e3 if k == "M_out" else 1.0)
+            ax.plot(t, y, lw=1, label=r["label"])
+            ax.set_ylabel(f"{k} [{unit}]")
+        a = np.array(tr["actions"])
+        for i, (ax, (k, unit)) in enumerate(zip(axes[len(panels) :], inputs)):
+            ax.plot(t, a[:, i], lw=1, label=r["label"])
+            ax.set_ylabel(f"{k} [{unit}]")
+    tr = recs[0]["traces"]
+    for ax, k in zip(axes, ("LTB131", "TTb108", "TTb130")):
+        ax.plot(tr["t"], tr[f"r_{k}"], "k--", lw=0.8, label="r^d")
+    axes[3].axhline(70.0, color="k", ls="--", lw=0.8)
+    axes[0].legend(fontsize=7, ncol=3)
+    axes[-1].set_xlabel("t [s]")
+    fig.suptitle(f"{scenario}, dt = 2 s, seed 0")
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m evaluation.hierarchy_benchmark",
+                                 description=__doc__.split("\n")[0])  # fmt: skip
+    ap.add_argument("--quick", action="store_true", help="paper-pulses only")
+    ap.add_argument("--ablation", action="store_true", help="hier-fg cuts on paper-pulses")
+    ap.add_argument("--jobs", type=int, default=2, help="processes (default 2)")
+    ap.add_argument("--out", default="results/hierarchy", help="output directory")
+    ap.add_argument("--controllers", default=",".join(CONTROLLERS))
+    ap.add_argument("--scenarios", default=",".join(SCENARIOS))
+    ap.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
+                    help="option of hier-fg / hier-ipopt, repeatable")  # fmt: skip
+    args = ap.parse_args(argv)
+    if args.jobs < 1:
+        ap.error("--jobs must be >= 1")
+    from cryo_gym.cli import _parse_value
+
+    opts = {}
+    for item in args.option:
+        k, sep, v = item.partition("=")
+        if not sep:
+            ap.error(f"--option must be KEY=VALUE, got {item!r}")
+        opts[k] = _parse_value(v)
+    if args.ablation:
+        jobs = [("hier-fg", "paper-pulses", opts | o, f"hier-fg {lab}") for lab, o in ABLATION]
+    else:
+        scen = ["paper-pulses"] if args.quick else args.scenarios.split(",")
+        ctrls = args.controllers.split(",")
+        jobs = [(c, s, opts, c) for s in scen for c in ctrls]
+    # longest first, so that the pool's two cores finish together
+    weight = {"hier-fg": 4, "hier-ipopt": 3, "nmpc-fg": 1, "nmpc-ipopt": 1, "pi": 0}
+    length = {"prbs": 4, "paper-pulses": 1.7, "load-step-up": 1, "load-step-down": 1}
+    jobs.sort(key=lambda j: -weight.get(j[0], 1) * length.get(j[1], 1))
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    with ProcessPoolExecutor(max_workers=args.jobs) as pool:
+        records = list(pool.map(_run, jobs))
+    order = {(c, s): i for i, (c, s, _, _) in enumerate(jobs)}
+    records.sort(key=lambda r: (r["scenario"], order[(r["controller"], r["scenario"])]))
+    name = "ablation" if args.ablation else "results"
+    (out / f"{name}.json").write_text(
+        json.dumps([{k: v for k, v in r.items() if k != "traces"} for r in records], indent=1)
+    )
+    md = table(records)
+    (out / f"{name}.md").write_text(md + "\n")
+    if not args.ablation:
+        overlay(records, out / "overlay-paper-pulses.png")
+    print(md)
+    print(f"\n{len(records)} runs in {time.perf_counter() - t0:.0f} s with {args.jobs} jobs; "
+          f"written to {out}/")  # fmt: skip
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -97,7 +97,7 @@ class HierarchicalController(Controller):
         step: float = 10.0,
         budget: int = 4,
         cyclic: int = 1,
-        fp_max: int = 3,
+        fp_max: int = 2,
         fp_tol: float = 0.05,
         relaxation: float = 1.0,
         anderson: int | bool = False,

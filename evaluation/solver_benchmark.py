@@ -25,7 +25,8 @@ from controllers import DecentralizedPI
 from controllers.nmpc.local import SOLVERS, LocalNMPC
 from controllers.nmpc.problem import ProblemData
 from cryo_gym.envs.cold_box import _plant
-from cryo_gym.parameters import BAR, PlantParams
+from cryo_gym.parameters import PlantParams
+from cryo_gym.signals import action_to_plant, subsystem_inputs
 
 EPS = 1e-3
 RUNS = [("paper-pulses", 0), ("load-step-up", 0), ("load-step-down", 0), ("prbs", 0), ("prbs", 1)]
@@ -67,18 +68,13 @@ def build_dataset(name: str, n_data: int, N: int, seed: int = 0) -> list[Instanc
 
 
 def _instance(env: Any, name: str, obs: np.ndarray, info: dict, a: np.ndarray, N: int) -> Instance:
-    x, u = env.state, env._u
-    load = float(info["load"])
-    out = env.sim.outputs(x, u, load)
+    snap = env.snapshot()
     sub = env.plant.subsystems[name]
-    v = np.tile([out.v[str(s)] for s in sub.v_in_signals], (N, 1))
-    xs = env.plant.subsystem_states(x)[name]
-    if name == "S1":
-        data = ProblemData(xs, np.array([obs[8], obs[9]]), v, np.array([load]))
-        warm = np.array([a[1], a[0]])
-    else:
-        data = ProblemData(xs, np.array([obs[10]]), v, np.zeros(0))
-        warm = np.array([a[2] * BAR])
+    v = np.tile([snap.coupling[str(s)] for s in sub.v_in_signals], (N, 1))
+    r = np.array([snap.setpoints[o] for o in sub.output_names])
+    d = np.array([snap.load if n == "NCR22_w" else 0.0 for n in sub.disturbance_names])
+    data = ProblemData(snap.x_sub[name], r, v, d)
+    warm = subsystem_inputs(action_to_plant(a), sub.input_names)  # the PI's action now
     return Instance(data, warm, env.scenario.name, env.t)
 
 

@@ -20,6 +20,7 @@ from controllers.hierarchy import (
     fixed_point,
     stage_cost,
 )
+from controllers.hierarchy.controller import parse_steps, shift_rows
 from controllers.nmpc_decentralized import local_nmpc
 from cryo_gym.cli import main
 from cryo_gym.envs.cold_box import _initial_steady_state, _plant
@@ -225,3 +226,20 @@ def test_recorder_gets_every_controlled_local_solve(plant, steady, agents) -> No
     s1 = [s for s in samples if s["subsystem"] == "S1"]
     assert s1[0]["u"].shape == (6, 2) and s1[0]["v_in"].shape == (6, 3)
     assert set(s1[0]) == {"subsystem", "x", "r", "v_in", "d", "u", "J_loc", "status"}
+
+
+def test_shifting_profiles_by_one_control_period() -> None:
+    times = np.array([10.0, 20.0, 30.0])
+    P = np.array([[1.0], [2.0], [4.0]])  # values at the ends of the moves
+    # an incoming profile: linear in time from the present value (0 now), last row held
+    np.testing.assert_allclose(shift_rows(P, 2.0, times, np.array([0.0]))[:, 0],
+                               [1.2, 2.4, 4.0])  # fmt: skip
+    # an input profile: piecewise constant, a move is dropped only once it has passed
+    np.testing.assert_allclose(shift_rows(P, 2.0, times)[:, 0], [1.0, 2.0, 4.0])
+    np.testing.assert_allclose(shift_rows(P, 10.0, times)[:, 0], [2.0, 4.0, 4.0])
+    grow = np.array([5.0, 15.0, 35.0])  # moves of 5, 10, 20 s
+    # new moves start at 6, 11, 21 s of the old timeline: old moves 1, 1, 2
+    np.testing.assert_allclose(shift_rows(P, 6.0, grow)[:, 0], [2.0, 2.0, 4.0])
+    with pytest.raises(ValueError, match="steps"):
+        parse_steps("5,-1")
+    assert parse_steps("5,10,20") == (5.0, 10.0, 20.0)

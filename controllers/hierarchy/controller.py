@@ -233,7 +233,10 @@ class HierarchicalController(Controller):
             "failed_updates": int(self.failures),
             "local_solves": {n: mm([s.solves[n] for s in u]) for n in names},
             "local_solve_time_s": {n: mm(v) for n, v in per_solve.items() if v},
-            "J_c_improvement": mm([s.J_c_at_warm - s.J_c for s in u]),
+            "J_c_improvement": mm(
+                [s.J_c_at_warm - s.J_c for s in u if np.isfinite(s.J_c_at_warm - s.J_c)]
+                or [0.0]
+            ),
             "settings": {
                 "solver": self.solver, "N": self.N, "step": self.step,
                 "steps": list(self.steps) if self.steps else None,

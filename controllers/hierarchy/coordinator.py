@@ -187,13 +187,15 @@ class Coordinator:
             for n, a in self.agents.items():
                 q = self._query(n, ctx, r, parts[n], warm.get(n))
                 ans = a.answer(q)
+                spent = ans.time_s
                 if not ans.success and n in ctx.hold:  # second attempt from the held input
                     times[n].append(ans.time_s)
                     q.warm = ctx.hold[n]
                     ans = a.answer(q)
+                    spent += ans.time_s
                 answers[n] = ans
                 times[n].append(ans.time_s)
-                slowest = max(slowest, ans.time_s)
+                slowest = max(slowest, spent)
                 if a.controlled:
                     warm[n] = ans.u
                     if self.recorder is not None:
@@ -202,11 +204,15 @@ class Coordinator:
             last["answers"], last["v"] = answers, v
             if not all(ans.success for ans in answers.values()):
                 return np.full_like(v_scaled, np.nan)
+            last["ok"] = (answers, v)  # the last iteration whose answers are all usable
             return self.routing.route({n: ans.v_out for n, ans in answers.items()}) / scale
 
         res = fixed_point(G, ctx.v_guess / scale, self.settings.fp)
+        # a failed iteration after usable ones: keep the last usable answers (unconverged)
+        success = "ok" in last
+        if success:
+            last["answers"], last["v"] = last["ok"]
         answers = last["answers"]
-        success = res.status != "nan"
         J_c = float(sum(ans.J_s for ans in answers.values())) if success else float("inf")
         return Evaluation(
             r=r, J_c=J_c, answers=answers, v_in=last["v"], iterations=max(res.iterations, 1),

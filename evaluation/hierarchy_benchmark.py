@@ -10,7 +10,8 @@ run, with ``hierarchy`` for the coordinators), ``table.md`` (the results table o
 docs/hierarchy.md) and ``overlay-paper-pulses.png`` (the trajectories of every controller
 on paper-pulses, the paper's comparison figure). ``--quick``: paper-pulses only.
 ``--ablation``: hier-fg on paper-pulses with the cuts of docs/hierarchy.md (budget, cyclic
-mode, fixed-point iterations, FG iterations), to measure what each costs in J_c_cl.
+mode, fixed-point iterations, FG iterations), to measure what each costs in J_c_cl against
+the default run of the main table (``ablation.json``, ``ablation.md``).
 
 Update times are measured while the other job of the pool runs on the other core.
 """
@@ -28,12 +29,11 @@ import numpy as np
 
 CONTROLLERS = ("pi", "nmpc-fg", "nmpc-ipopt", "hier-fg", "hier-ipopt")
 SCENARIOS = ("paper-pulses", "load-step-up", "load-step-down", "prbs")
-ABLATION: list[tuple[str, dict[str, Any]]] = [
-    ("default", {}),
+ABLATION: list[tuple[str, dict[str, Any]]] = [  # the default run is in the main table
     ("budget 0 (r = r^d, fixed point only)", {"budget": 0}),
-    ("budget 8, all components", {"budget": 8, "cyclic": 0}),
+    ("budget 8, all components (cyclic 0)", {"budget": 8, "cyclic": 0}),
     ("fixed point 1 iteration", {"fp_max": 1}),
-    ("fixed point 6 iterations, Anderson", {"fp_max": 6, "anderson": 1}),
+    ("fixed point 4 iterations, Anderson", {"fp_max": 4, "anderson": 1}),
     ("FG 20 iterations per solve", {"fg_iters": 20}),
 ]
 TRACES = ("LTB131", "TTb108", "TTb130", "M_out")

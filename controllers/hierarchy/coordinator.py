@@ -29,6 +29,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+import pybobyqa
 
 from controllers.hierarchy.agents import AgentAnswer, AgentQuery, LocalAgent
 from controllers.hierarchy.fixed_point import FixedPointSettings, fixed_point
@@ -251,7 +252,6 @@ class Coordinator:
             self._cycle += k
         J(r0)
         if s.budget > 1 and free:
-            import pybobyqa
 
             def J_free(z: np.ndarray) -> float:
                 r = r0.copy()

@@ -62,6 +62,37 @@ def _run(job: tuple[str, str, dict[str, Any], str]) -> dict[str, Any]:
     return rec
 
 
+def level_response(
+    dps: tuple[float, ...] = (2.0, 4.0), times: tuple[int, ...] = (20, 60, 120, 180, 300, 600)
+) -> str:
+    """LTB131 after a DeltaP156 step from the reference steady state (other inputs held):
+    why a 60 s horizon cannot use DeltaP156 for the level (docs/hierarchy.md)."""
+    from cryo_gym.envs.cold_box import _initial_steady_state, _plant
+    from cryo_gym.parameters import PlantParams
+    from cryo_gym.signals import INPUTS
+    from cryo_gym.simulator import PlantSimulator
+
+    plant = _plant(PlantParams())
+    load = 407.39
+    x0, u0, _ = _initial_steady_state(plant, load, 60.5)
+    sim = PlantSimulator(plant, 1.0)
+    i_dp = plant.input_names.index("DeltaP156")
+    head = "| DeltaP156 step | " + " | ".join(f"{t} s" for t in times) + " |"
+    rows = [head, "|---" * (len(times) + 1) + "|"]
+    for dp in dps:
+        x, u = x0.copy(), u0.copy()
+        u[i_dp] = dp * INPUTS["DeltaP156"].action_to_plant
+        vals = {}
+        for t in range(1, max(times) + 1):
+            x = sim.step(x, u, load, 1.0)
+            if t in times:
+                vals[t] = sim.outputs(x, u, load).tags["LTB131"]
+        start = u0[i_dp] / INPUTS["DeltaP156"].action_to_plant
+        rows.append(f"| {start:.2f} -> {dp:g} bar | "
+                    + " | ".join(f"{vals[t] - 60.5:+.3f} %" for t in times) + " |")  # fmt: skip
+    return "\n".join(rows)
+
+
 def table(records: list[dict[str, Any]]) -> str:
     """The markdown results table (J_s per subsystem, max errors, violation, update time)."""
     head = (
@@ -125,6 +156,8 @@ def main(argv: list[str] | None = None) -> int:
                                  description=__doc__.split("\n")[0])  # fmt: skip
     ap.add_argument("--quick", action="store_true", help="paper-pulses only")
     ap.add_argument("--ablation", action="store_true", help="hier-fg cuts on paper-pulses")
+    ap.add_argument("--sensitivity", action="store_true",
+                    help="print the level's response to DeltaP156 steps")  # fmt: skip
     ap.add_argument("--jobs", type=int, default=2, help="processes (default 2)")
     ap.add_argument("--out", default="results/hierarchy", help="output directory")
     ap.add_argument("--controllers", default=",".join(CONTROLLERS))
@@ -134,6 +167,9 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.jobs < 1:
         ap.error("--jobs must be >= 1")
+    if args.sensitivity:
+        print(level_response())
+        return 0
     from cryo_gym.cli import _parse_value
 
     opts = {}

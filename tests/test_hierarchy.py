@@ -243,3 +243,18 @@ def test_shifting_profiles_by_one_control_period() -> None:
     with pytest.raises(ValueError, match="steps"):
         parse_steps("5,-1")
     assert parse_steps("5,10,20") == (5.0, 10.0, 20.0)
+
+
+def test_snapshot_is_the_plant_now_in_plant_units() -> None:
+    import gymnasium as gym
+
+    env = gym.make("CryoColdBox-v0", scenario="load-step-up", dt=2.0).unwrapped
+    env.reset(seed=0)
+    env.step([60.0, 20.0, 1.5])
+    snap = env.snapshot()
+    np.testing.assert_allclose(snap.u, [60.0, 20.0, 1.5e5])  # DeltaP156 in Pa
+    np.testing.assert_allclose(np.concatenate(list(snap.x_sub.values())), snap.x)
+    assert snap.t == 2.0 and snap.load == pytest.approx(LOAD)
+    assert set(snap.coupling) == {str(s) for s in Routing(env.plant.subsystems).v_in_signals}
+    assert snap.setpoints["LTB131"] == 60.5
+    env.close()

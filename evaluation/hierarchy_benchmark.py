@@ -35,6 +35,7 @@ ABLATION: list[tuple[str, dict[str, Any]]] = [  # the default run is in the main
     ("fixed point 1 iteration", {"fp_max": 1}),
     ("fixed point 4 iterations, Anderson", {"fp_max": 4, "anderson": 1}),
     ("FG 20 iterations per solve", {"fg_iters": 20}),
+    ("growing moves 5..160 s (315 s horizon)", {"steps": "5,10,20,40,80,160"}),
 ]
 TRACES = ("LTB131", "TTb108", "TTb130", "M_out")
 
@@ -187,7 +188,7 @@ def main(argv: list[str] | None = None) -> int:
     # longest first, so that the pool's two cores finish together
     weight = {"hier-fg": 4, "hier-ipopt": 3, "nmpc-fg": 1, "nmpc-ipopt": 1, "pi": 0}
     length = {"prbs": 4, "paper-pulses": 1.7, "load-step-up": 1, "load-step-down": 1}
-    jobs.sort(key=lambda j: -weight.get(j[0], 1) * length.get(j[1], 1))
+    jobs.sort(key=lambda j: -weight.get(j[0], 1) * length.get(j[1], 1) - ("steps" in j[2]))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()

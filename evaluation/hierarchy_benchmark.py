@@ -6,9 +6,10 @@
 
 Runs every (controller, scenario) episode at dt = 2 s, seed 0, in a pool of ``--jobs``
 processes (one core each), writes ``results.json`` (one ``cryo-gym run --json`` record per
-run, with ``hierarchy`` for the coordinators), ``table.md`` (the results table of
-docs/hierarchy.md) and ``overlay-paper-pulses.png`` (the trajectories of every controller
-on paper-pulses, the paper's comparison figure). ``--quick``: paper-pulses only.
+run, with ``hierarchy`` for the coordinators), ``results.md`` (the results table of
+docs/hierarchy.md) and the overlay figure ``--figure`` (default
+docs/img/hierarchy-paper-pulses.png: the trajectories of every controller on paper-pulses,
+the paper's comparison figure). ``--quick``: paper-pulses only.
 ``--ablation``: hier-fg on paper-pulses with the cuts of docs/hierarchy.md (budget, cyclic
 mode, fixed-point iterations, FG iterations), to measure what each costs in J_c_cl against
 the default run of the main table (``ablation.json``, ``ablation.md``).
@@ -161,6 +162,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="print the level's response to DeltaP156 steps")  # fmt: skip
     ap.add_argument("--jobs", type=int, default=2, help="processes (default 2)")
     ap.add_argument("--out", default="results/hierarchy", help="output directory")
+    ap.add_argument("--figure", default="docs/img/hierarchy-paper-pulses.png",
+                    help="overlay figure path (default: the one docs/hierarchy.md shows)")  # fmt: skip
     ap.add_argument("--controllers", default=",".join(CONTROLLERS))
     ap.add_argument("--scenarios", default=",".join(SCENARIOS))
     ap.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
@@ -203,7 +206,8 @@ def main(argv: list[str] | None = None) -> int:
     md = table(records)
     (out / f"{name}.md").write_text(md + "\n")
     if not args.ablation:
-        overlay(records, out / "overlay-paper-pulses.png")
+        Path(args.figure).parent.mkdir(parents=True, exist_ok=True)
+        overlay(records, Path(args.figure))
     print(md)
     print(f"\n{len(records)} runs in {time.perf_counter() - t0:.0f} s with {args.jobs} jobs; "
           f"written to {out}/")  # fmt: skip

@@ -163,7 +163,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--jobs", type=int, default=2, help="processes (default 2)")
     ap.add_argument("--out", default="results/hierarchy", help="output directory")
     ap.add_argument("--figure", default="docs/img/hierarchy-paper-pulses.png",
-                    help="overlay figure path (default: the one docs/hierarchy.md shows)")  # fmt: skip
+                    help="overlay figure (default: the one in docs/hierarchy.md)")  # fmt: skip
     ap.add_argument("--controllers", default=",".join(CONTROLLERS))
     ap.add_argument("--scenarios", default=",".join(SCENARIOS))
     ap.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",

@@ -1,0 +1,238 @@
+"""DNN imitation pieces: features, model file, numpy inference, training, sharded data."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from controllers.dnn.dataset import ShardedDataset
+from controllers.dnn.features import FeatureSpec
+from controllers.dnn.model import DNNModel
+from controllers.dnn.train import TrainConfig, parse_arch, standardisation, train
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _spec() -> FeatureSpec:
+    return FeatureSpec(("LTB131", "TTb108"), ("a", "b", "c"), ("T", "P"), ("w",),
+                       ("NCR22_a", "CV155"), 3)  # fmt: skip
+
+
+def test_features_round_trip_and_names() -> None:
+    spec = _spec()
+    assert spec.n_in == 2 + 3 + 3 * 2 + 3 and spec.n_out == 6
+    rng = np.random.default_rng(0)
+    r, x, v, d = (
+        rng.normal(size=2),
+        rng.normal(size=3),
+        rng.normal(size=(3, 2)),
+        rng.normal(size=(3, 1)),
+    )
+    z = spec.build(r, x, v, d)
+    assert len(spec.input_feature_names) == z.size
+    assert spec.input_feature_names[5] == "v_in[0]:T" and spec.input_feature_names[6] == "v_in[0]:P"
+    r2, x2, v2, d2 = spec.split(z)
+    assert np.array_equal(r2, r) and np.array_equal(x2, x)
+    assert np.array_equal(v2, v) and np.array_equal(d2, d)
+    with pytest.raises(ValueError, match="x must have 3"):
+        spec.build(r, x[:2], v, d)
+
+
+def test_feature_spec_of_s1(plant_pi) -> None:
+    spec = FeatureSpec.for_subsystem(plant_pi.subsystems["S1"], N=6)
+    assert spec.n_out == 12  # the paper's 2 x 6 outputs
+    assert spec.output_feature_names[:2] == ["u[0]:NCR22_a", "u[0]:CV155"]
+    assert spec.input_feature_names[:2] == ["r:LTB131", "r:TTb108"]
+
+
+def test_standardisation_round_trip() -> None:
+    rng = np.random.default_rng(1)
+    a = rng.normal(3.0, 5.0, size=(200, 4))
+    a[:, 2] = 7.0  # a constant column keeps a unit std, not a division by zero
+    mean, std = standardisation(a)
+    assert std[2] == 1.0
+    s = (a - mean) / std
+    assert np.allclose(s[:, [0, 1, 3]].mean(0), 0, atol=1e-12)
+    assert np.allclose(s[:, [0, 1, 3]].std(0), 1, atol=1e-12)
+    assert np.allclose(s * std + mean, a, atol=1e-12)
+
+
+def _toy(n: int = 600, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    Z = rng.normal(size=(n, 5)) * [1, 2, 3, 4, 5] + [0, 10, 0, 0, 100]
+    U = np.stack([np.tanh(Z[:, 0]) * 20 + 30, 0.1 * Z[:, 1] * Z[:, 2] + 50], 1)
+    return Z, U
+
+
+def test_training_lowers_validation_loss_and_is_seeded() -> None:
+    Z, U = _toy()
+    cfg = TrainConfig(hidden=(8,), epochs=200, eval_every=10, seed=3)
+    m, rec = train(Z, U, cfg, np.full(2, -1e9), np.full(2, 1e9))
+    first_val = rec["history"][0][2]
+    assert rec["val_mse"] < 0.5 * first_val
+    assert rec["n_train"] + rec["n_val"] == len(Z) and rec["n_val"] == len(Z) // 2
+    m2, rec2 = train(Z, U, cfg, np.full(2, -1e9), np.full(2, 1e9))
+    assert rec2["val_mse"] == rec["val_mse"]
+    assert np.array_equal(m2.weights[0][0], m.weights[0][0])
+
+
+def test_numpy_inference_matches_torch() -> None:
+    torch = pytest.importorskip("torch")
+    Z, U = _toy(300)
+    m, _ = train(Z, U, TrainConfig(hidden=(6, 6), epochs=30, eval_every=10), np.full(2, -1e9),
+                 np.full(2, 1e9))  # fmt: skip
+    layers = []
+    for W, b in m.weights[:-1]:
+        lin = torch.nn.Linear(W.shape[1], W.shape[0]).double()
+        lin.weight.data[:], lin.bias.data[:] = torch.from_numpy(W), torch.from_numpy(b)
+        layers += [lin, torch.nn.Sigmoid()]
+    W, b = m.weights[-1]
+    lin = torch.nn.Linear(W.shape[1], W.shape[0]).double()
+    lin.weight.data[:], lin.bias.data[:] = torch.from_numpy(W), torch.from_numpy(b)
+    net = torch.nn.Sequential(*layers, lin)
+    with torch.no_grad():
+        ref = net(torch.from_numpy((Z - m.x_mean) / m.x_std)).numpy() * m.y_std + m.y_mean
+    ours = np.array([m(z) for z in Z])
+    assert np.max(np.abs(ours - ref)) < 1e-6
+    assert np.max(np.abs(m.predict(Z) - ref)) < 1e-6
+
+
+def test_outputs_projected_on_bounds_and_out_of_range_flag() -> None:
+    Z, U = _toy(300)
+    lo, hi = np.array([25.0, 49.0]), np.array([35.0, 51.0])
+    m, _ = train(Z, U, TrainConfig(hidden=(6,), epochs=20, eval_every=10), lo, hi)
+    far = Z * 50.0  # far outside the data: outputs must still respect the bounds
+    out = np.array([m(z) for z in far])
+    assert np.all(out >= lo) and np.all(out <= hi)
+    assert np.any(np.abs(m.predict(far) - (lo + hi) / 2) > (hi - lo) / 2)  # projection acted
+    assert not m.out_of_range(Z[0]) and m.out_of_range(Z[0] + [0, 0, 0, 0, 1e3])
+
+
+def test_model_file_round_trip_and_rejections(tmp_path: Path) -> None:
+    Z, U = _toy(200)
+    names = [f"z{i}" for i in range(5)]
+    m, _ = train(Z, U, TrainConfig(hidden=(4,), epochs=10, eval_every=5), np.full(2, -1e9),
+                 np.full(2, 1e9), meta={"input_names": names, "output_names": ["a", "b"],
+                                        "data_hash": "abc"})  # fmt: skip
+    path = m.save(tmp_path / "m.npz")
+    m2 = DNNModel.load(path, input_names=names, output_names=["a", "b"], data_hash="abc")
+    assert np.array_equal(m2(Z[0]), m(Z[0]))
+    assert m2.architecture == [5, 4, 2]
+    with pytest.raises(ValueError, match="5 input_names, this problem 6"):
+        DNNModel.load(path, input_names=names + ["z5"])
+    with pytest.raises(ValueError, match=r"input_names\[1\] is 'z1', this problem 'q'"):
+        DNNModel.load(path, input_names=["z0", "q", "z2", "z3", "z4"])
+    with pytest.raises(ValueError, match="trained on data 'abc', not 'other'"):
+        DNNModel.load(path, data_hash="other")
+    bad = tmp_path / "bad.npz"
+    bad.write_bytes(b"not a zip file")
+    with pytest.raises(ValueError, match="not a readable cryo-gym DNN model"):
+        DNNModel.load(bad)
+    with pytest.raises(FileNotFoundError):
+        DNNModel.load(tmp_path / "missing.npz")
+
+
+def test_parse_arch() -> None:
+    assert parse_arch("2x25") == (25, 25) and parse_arch("25,10") == (25, 10)
+    for bad in ("x", "0x25", "2x0", ""):
+        with pytest.raises(ValueError, match="--arch"):
+            parse_arch(bad)
+
+
+# -- sharded data -----------------------------------------------------------------------
+EPISODES = textwrap.dedent(
+    """
+    import time
+    import numpy as np
+
+    def episode(e, seq, config):
+        rng = np.random.default_rng(seq)
+        n = 3 + e % 4
+        time.sleep(config.get("sleep", 0.0))
+        return {"z": rng.normal(size=(n, 4)), "u": rng.normal(size=(n, 2)),
+                "episode": np.full(n, e), "success": rng.random(n) > 0.2,
+                "status": np.array(["ok"] * n)}
+    """
+)
+
+
+@pytest.fixture()
+def episodes_module(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+    mod = tmp_path / "mods"
+    mod.mkdir()
+    (mod / "toy_episodes.py").write_text(EPISODES)
+    monkeypatch.syspath_prepend(str(mod))
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(mod), str(ROOT)]))
+    return mod
+
+
+def test_same_data_for_one_and_two_workers(tmp_path: Path, episodes_module: Path) -> None:
+    a = ShardedDataset(tmp_path / "a").generate("toy_episodes:episode", 6, 7, {}, workers=1)
+    b = ShardedDataset(tmp_path / "b").generate("toy_episodes:episode", 6, 7, {}, workers=2)
+    assert a["hash"] == b["hash"] and a["complete"] and a["n_samples"] == b["n_samples"]
+    da, db = ShardedDataset(tmp_path / "a").load(), ShardedDataset(tmp_path / "b").load()
+    for k in da:
+        assert np.array_equal(da[k], db[k])
+    assert a["n_failed"] == int(np.count_nonzero(~da["success"]))
+    other = ShardedDataset(tmp_path / "c").generate("toy_episodes:episode", 6, 8, {})
+    assert other["hash"] != a["hash"]
+
+
+def test_resume_after_kill_loses_and_duplicates_nothing(
+    tmp_path: Path, episodes_module: Path
+) -> None:
+    ref = ShardedDataset(tmp_path / "ref").generate("toy_episodes:episode", 10, 1, {"sleep": 0.15})
+    out = tmp_path / "killed"
+    code = (
+        "from controllers.dnn.dataset import ShardedDataset; "
+        f"ShardedDataset({str(out)!r}).generate('toy_episodes:episode', 10, 1, {{'sleep': 0.15}})"
+    )
+    proc = subprocess.Popen([sys.executable, "-c", code], env=os.environ.copy())
+    deadline = time.time() + 60
+    while time.time() < deadline:
+        m = out / "manifest.json"
+        if m.is_file() and len(json.loads(m.read_text())["shards"]) >= 3:
+            break
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    partial = json.loads((out / "manifest.json").read_text())
+    assert 3 <= len(partial["shards"]) < 10 and not partial["complete"]
+    # A torn shard (killed mid-write elsewhere) must be redone, not trusted.
+    (out / "shard-00009.npz").write_bytes(b"torn")
+    with pytest.raises(ValueError, match="another config"):
+        ShardedDataset(out).generate("toy_episodes:episode", 10, 1, {"sleep": 0.1})
+    done = ShardedDataset(out).generate("toy_episodes:episode", 10, 1, {"sleep": 0.15})
+    assert done["complete"] and done["hash"] == ref["hash"]
+    a, b = ShardedDataset(out).load(), ShardedDataset(tmp_path / "ref").load()
+    assert len(a["z"]) == len(b["z"]) == ref["n_samples"]
+    for k in a:
+        assert np.array_equal(a[k], b[k])
+    assert np.array_equal(np.unique(a["episode"]), np.arange(10))
+
+
+def test_dataset_rejections(tmp_path: Path, episodes_module: Path) -> None:
+    ds = ShardedDataset(tmp_path / "d")
+    with pytest.raises(FileNotFoundError, match="no data set"):
+        ds.load()
+    for kw, msg in (({"workers": 0}, "workers"), ({"backend": "mpi"}, "backend")):
+        with pytest.raises(ValueError, match=msg):
+            ds.generate("toy_episodes:episode", 2, 0, {}, **kw)
+    with pytest.raises(ValueError, match="n_episodes"):
+        ds.generate("toy_episodes:episode", 0, 0, {})
+    ds.generate("toy_episodes:episode", 2, 0, {})
+    shard = tmp_path / "d" / "shard-00001.npz"
+    arrays = dict(np.load(shard))
+    arrays["z"] = arrays["z"] + 1.0
+    np.savez(shard, **arrays)
+    with pytest.raises(ValueError, match="does not match its hash"):
+        ds.load()

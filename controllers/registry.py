@@ -27,6 +27,12 @@ def _hier(solver: str) -> Callable[..., Controller]:
     return make
 
 
+def _hier_dnn(**kw: Any) -> Controller:
+    from controllers.dnn.controller import HierarchicalDNN
+
+    return HierarchicalDNN(**kw)
+
+
 CONTROLLERS: dict[str, Callable[..., Controller]] = {
     "pi": DecentralizedPI,
     "pi-classic": lambda **kw: DecentralizedPI(pairing="classic", **kw),
@@ -34,6 +40,7 @@ CONTROLLERS: dict[str, Callable[..., Controller]] = {
     "nmpc-ipopt": _nmpc("ipopt"),
     "hier-fg": _hier("fast_gradient"),
     "hier-ipopt": _hier("ipopt"),
+    "hier-dnn": _hier_dnn,
 }
 
 

@@ -3,6 +3,7 @@
 Subcommands:
   steady-state   a steady state that holds the bath level (table, or --json: one flat object)
   bench-plant    real-time factor of the coupled plant (table, or --json)
+  dnn            DNN imitation of S1's NMPC: generate, train, table2, bench (docs/dnn.md)
 
 Every value in JSON output is SI (Pa, K, kg/s, W, J/kg; openings and level in %). Bad
 option values print which option and its valid range, and exit with status 2.
@@ -116,6 +117,10 @@ def _parser() -> argparse.ArgumentParser:
     bp.add_argument("--runs", type=int, default=5, help="runs, the median is reported [1, 50]")
     bp.add_argument("--dt", type=float, default=1.0, help="step, s (0, 10]")
     bp.add_argument("--json", action="store_true", help="print one JSON object")
+
+    from controllers.dnn.cli import add_parser as add_dnn_parser
+
+    add_dnn_parser(sub)
     return ap
 
 
@@ -358,12 +363,30 @@ def _print_bench_plant(rec: dict[str, Any]) -> None:
     print_bench(rec)
 
 
+def dnn_command(args: argparse.Namespace) -> dict[str, Any]:
+    """Run ``cryo-gym dnn ...`` (controllers/dnn/cli.py); returns the JSON record."""
+    from controllers.dnn.cli import DNNOptionError
+    from controllers.dnn.cli import dnn_command as run
+
+    try:
+        return run(args)
+    except DNNOptionError as err:
+        raise OptionError(str(err)) from err
+
+
+def _print_dnn(rec: dict[str, Any]) -> None:
+    from controllers.dnn.cli import print_dnn
+
+    print_dnn(rec)
+
+
 _COMMANDS = {  # subcommand -> (run it and return the JSON record, print it as text)
     "steady-state": (steady_state_command, _print_table),
     "run": (run_command, _print_run),
     "solver-benchmark": (solver_benchmark_command, _print_solver_benchmark),
     "bench-env": (bench_env_command, _print_bench_env),
     "bench-plant": (bench_plant_command, _print_bench_plant),
+    "dnn": (dnn_command, _print_dnn),
 }
 
 

@@ -236,3 +236,73 @@ def test_dataset_rejections(tmp_path: Path, episodes_module: Path) -> None:
     np.savez(shard, **arrays)
     with pytest.raises(ValueError, match="does not match its hash"):
         ds.load()
+
+
+# -- the pipeline on the plant: data from the hierarchy, a network, the agent, hier-dnn ----
+@pytest.fixture(scope="module")
+def tiny_pipeline(tmp_path_factory: pytest.TempPathFactory) -> dict:
+    """One 12 s closed-loop episode of hier-fg (about 70 S1 solves), a small network."""
+    from controllers.dnn.generate import feature_config, make_config
+
+    root = tmp_path_factory.mktemp("dnn")
+    cfg = make_config(episode_length=12.0)
+    cfg["features"] = feature_config(cfg)
+    ds = ShardedDataset(root / "data")
+    m = ds.generate("controllers.dnn.generate:hierarchy_episode", 1, 5, cfg)
+    data = ds.load()
+    ok = data["success"]
+    lo, hi = np.array(cfg["features"]["u_lo"]), np.array(cfg["features"]["u_hi"])
+    meta = {"input_names": cfg["features"]["input_names"], "N": 6, "step": 10.0,
+            "output_names": cfg["features"]["output_names"], "data_hash": m["hash"]}  # fmt: skip
+    cfg_train = TrainConfig(hidden=(10, 10), epochs=100, eval_every=10)
+    model, rec = train(data["z"][ok], data["u"][ok], cfg_train, lo, hi, meta)
+    path = model.save(root / "nn-2-10.npz")
+    return {"manifest": m, "data": data, "model": model, "path": path, "cfg": cfg, "rec": rec}
+
+
+def test_generated_samples_are_s1_solves(tiny_pipeline: dict, plant_pi) -> None:
+    d, cfg = tiny_pipeline["data"], tiny_pipeline["cfg"]
+    spec = FeatureSpec.for_subsystem(plant_pi.subsystems["S1"], 6)
+    assert d["z"].shape[1] == spec.n_in and d["u"].shape[1] == 12
+    assert len(d["z"]) >= 6 * 4  # >= one S1 solve per fixed-point iteration and update
+    assert np.all(d["u"] >= np.array(cfg["features"]["u_lo"]) - 1e-9)
+    assert np.all(d["u"] <= np.array(cfg["features"]["u_hi"]) + 1e-9)
+    r = d["z"][:, :2]  # set-points inside the coordinator's box around the PRBS ranges
+    assert np.all((r[:, 0] > 45) & (r[:, 0] < 75) & (r[:, 1] > 4.5) & (r[:, 1] < 6.2))
+    loads = d["z"][:, -6:]
+    assert np.all((loads >= 300) & (loads <= 420))
+
+
+def test_dnn_agent_answers_inside_bounds_and_counts_extrapolation(
+    tiny_pipeline: dict, plant_pi
+) -> None:
+    from controllers.dnn.agent import DNNAgent
+    from controllers.hierarchy.agents import AgentQuery
+
+    agent = DNNAgent(plant_pi.subsystems["S1"], tiny_pipeline["model"], 6, 10.0)
+    spec, d = agent.spec, tiny_pipeline["data"]
+    r, x, v, dd = spec.split(d["z"][0])
+    ans = agent.answer(AgentQuery(x, r, r, v, dd))
+    assert ans.success and ans.u.shape == (6, 2) and ans.v_out.shape[0] == 6
+    assert np.all(ans.u[:, 0] >= 0) and np.all(ans.u[:, 0] <= 55)
+    assert np.all(ans.u[:, 1] >= 45) and np.all(ans.u[:, 1] <= 100)
+    assert agent.out_of_range == 0 and ans.status == "ok"
+    ans = agent.answer(AgentQuery(x, r + [30.0, 0.0], r, v, dd))  # LTB131 far off the data
+    assert agent.out_of_range == 1 and ans.status == "extrapolated"
+    # A model of another layout (e.g. another cell count or horizon) is refused by name.
+    with pytest.raises(ValueError, match="do not match S1 over N = 5"):
+        DNNAgent(plant_pi.subsystems["S1"], tiny_pipeline["model"], 5, 10.0)
+
+
+def test_hier_dnn_runs_in_closed_loop(tiny_pipeline: dict) -> None:
+    from controllers import make_controller
+    from evaluation import run_episode
+
+    ctrl = make_controller("hier-dnn", period=0.7, model=str(tiny_pipeline["path"]))
+    res = run_episode(ctrl, "nominal", dt=0.7, episode_length=7.0)
+    s = res.summary()
+    assert not s["terminated"]
+    stats = ctrl.statistics()
+    assert stats["dnn"]["calls"] >= 10 and stats["updates"] == 10
+    with pytest.raises(ValueError, match="no DNN model file"):
+        make_controller("hier-dnn", model=str(tiny_pipeline["path"]) + ".missing")

@@ -1,8 +1,14 @@
 """``cryo-gym dnn``: the DNN imitation of S1's local NMPC from the command line.
 
-  cryo-gym dnn train  --data DIR [--arch 1x25|2x25|3x25|all] [--epochs N] [--seed S]
-                      [--val-fraction F] [--threads K] [--out DIR] [--json]
-  cryo-gym dnn table2 [--models DIR] [--json]
+  cryo-gym dnn generate [--out DIR] [--episodes N] [--seed S] [--workers W]
+                        [--backend process|ray] [--address ADDR] [--episode-length S] [--json]
+  cryo-gym dnn train    --data DIR [--arch 1x25|2x25|3x25|all] [--epochs N] [--seed S]
+                        [--val-fraction F] [--threads K] [--out DIR] [--json]
+  cryo-gym dnn table2   [--models DIR] [--json]
+  cryo-gym dnn bench    [--model PATH] [--data DIR] [--n N] [--json]
+
+``generate`` writes a sharded data set of closed-loop S1 solves (``controllers.dnn.generate``)
+and resumes a killed run when called again with the same arguments.
 
 ``train`` fits one network (or the three of Table 2 with ``--arch all``) on the successful
 samples of a data set written by ``dnn generate`` and saves ``nn-<L>-<H>.npz`` in ``--out``
@@ -21,6 +27,7 @@ from typing import Any
 from controllers.dnn.train import STRUCTURES, parse_arch
 
 DEFAULT_MODELS = Path("out/dnn/models")
+DEFAULT_DATA = Path("out/dnn/data")
 
 
 class DNNOptionError(ValueError):
@@ -31,6 +38,18 @@ def add_parser(sub: Any) -> None:
     """Add ``dnn`` and its subcommands to the ``cryo-gym`` parser's subparsers."""
     dn = sub.add_parser("dnn", help="DNN imitation of S1's local NMPC (paper, section 4)")
     dsub = dn.add_subparsers(dest="dnn_command", required=True)
+
+    ge = dsub.add_parser("generate", help="closed-loop data of S1's NMPC in the hierarchy")
+    ge.add_argument("--out", default=str(DEFAULT_DATA), help="data set folder")
+    ge.add_argument("--episodes", type=int, default=4, help="episodes [1, 100000]")
+    ge.add_argument("--seed", type=int, default=0, help="data set seed >= 0")
+    ge.add_argument("--workers", type=int, default=1, help="local processes [1, 256]")
+    ge.add_argument("--backend", choices=["process", "ray"], default="process")
+    ge.add_argument("--address", help="Ray cluster address (with --backend ray)")
+    ge.add_argument("--episode-length", type=float, default=600.0, help="s per episode (0, 1e5]")
+    ge.add_argument("--dt", type=float, default=2.0, help="control period of the data, s")
+    ge.add_argument("--no-progress", action="store_true")
+    ge.add_argument("--json", action="store_true", help="print one JSON object")
 
     tr = dsub.add_parser("train", help="train NN-L-25 networks by RPROP (Table 2)")
     tr.add_argument("--data", required=True, help="data set folder (from dnn generate)")
@@ -46,6 +65,12 @@ def add_parser(sub: Any) -> None:
     t2 = dsub.add_parser("table2", help="the paper's Table 2 from trained model files")
     t2.add_argument("--models", default=str(DEFAULT_MODELS), help="folder of nn-*.npz files")
     t2.add_argument("--json", action="store_true", help="print one JSON object")
+
+    bn = dsub.add_parser("bench", help="DNN inference against S1's fast-gradient solve")
+    bn.add_argument("--model", help="model file (default: the shipped NN-2-25)")
+    bn.add_argument("--data", help="data set for the inputs (default: the model's own)")
+    bn.add_argument("--n", type=int, default=200, help="instances [1, 100000]")
+    bn.add_argument("--json", action="store_true", help="print one JSON object")
 
 
 def model_filename(hidden: tuple[int, ...]) -> str:
@@ -91,6 +116,7 @@ def train_command(args: argparse.Namespace) -> dict[str, Any]:
     meta = {
         "subsystem": manifest["config"].get("subsystem", "S1"),
         "N": manifest["config"].get("N"),
+        "step": manifest["config"].get("step"),
         "input_names": spec["input_names"],
         "output_names": spec["output_names"],
         "data_hash": manifest["hash"],
@@ -157,7 +183,118 @@ def markdown_table2(rec: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-COMMANDS = {"train": train_command, "table2": table2_command}
+def generate_command(args: argparse.Namespace) -> dict[str, Any]:
+    """Generate (or resume) a data set; returns its manifest summary and the speed."""
+    import time
+
+    from controllers.dnn.dataset import ShardedDataset
+    from controllers.dnn.generate import feature_config, make_config
+
+    for opt, v, lo, hi in (("--episodes", args.episodes, 1, 100_000),
+                           ("--workers", args.workers, 1, 256)):  # fmt: skip
+        if not lo <= v <= hi:
+            raise DNNOptionError(f"{opt} must be in [{lo}, {hi}], got {v}")
+    if args.seed < 0:
+        raise DNNOptionError(f"--seed must be >= 0, got {args.seed}")
+    if not 0 < args.episode_length <= 1e5:
+        raise DNNOptionError(f"--episode-length must be in (0, 1e5] s, got {args.episode_length}")
+    if not 0 < args.dt <= 60:
+        raise DNNOptionError(f"--dt must be in (0, 60] s, got {args.dt}")
+    cfg = make_config(episode_length=args.episode_length, dt=args.dt)
+    cfg["features"] = feature_config(cfg)
+    ds = ShardedDataset(args.out)
+    before = len(ds.manifest()["shards"]) if ds.manifest_path.is_file() else 0
+    t0 = time.perf_counter()
+    try:
+        m = ds.generate("controllers.dnn.generate:hierarchy_episode", args.episodes, args.seed,
+                        cfg, workers=args.workers, backend=args.backend, address=args.address,
+                        progress=not args.no_progress)  # fmt: skip
+    except ValueError as err:
+        raise DNNOptionError(f"--out: {err}") from err
+    wall = time.perf_counter() - t0
+    made = len(m["shards"]) - before
+    # Samples made in this call per second and worker (the mean shard size times made).
+    per_worker = m["n_samples"] * made / max(len(m["shards"]), 1) / wall / args.workers
+    return {
+        "out": str(ds.out), "hash": m["hash"], "complete": m["complete"],
+        "episodes": len(m["shards"]), "episodes_generated_now": made,
+        "n_samples": m["n_samples"], "n_failed": m["n_failed"], "wall_s": wall,
+        "samples_per_s_per_worker": per_worker if made else None,
+        "hours_for_900k_per_worker": 9e5 / per_worker / 3600 if made and per_worker else None,
+    }  # fmt: skip
+
+
+def bench_command(args: argparse.Namespace) -> dict[str, Any]:
+    """DNN inference against the fast gradient on the same S1 instances."""
+    import time
+
+    import numpy as np
+
+    from controllers.dnn.controller import default_model_path
+    from controllers.dnn.dataset import ShardedDataset
+    from controllers.dnn.features import FeatureSpec
+    from controllers.dnn.model import DNNModel
+    from controllers.hierarchy.agents import stage_cost
+    from controllers.nmpc.problem import ProblemData
+    from controllers.nmpc_decentralized import local_nmpc
+    from cryo_gym.plant import ColdBoxPlant
+
+    if not 1 <= args.n <= 100_000:
+        raise DNNOptionError(f"--n must be in [1, 100000], got {args.n}")
+    path = Path(args.model) if args.model else default_model_path()
+    try:
+        model = DNNModel.load(path)
+    except (FileNotFoundError, ValueError) as err:
+        raise DNNOptionError(f"--model: {err}") from err
+    data_dir = args.data or model.meta.get("data_dir")
+    if not data_dir:
+        raise DNNOptionError("--data: the model names no data set; give --data DIR")
+    try:
+        data = ShardedDataset(data_dir).load()
+    except (FileNotFoundError, ValueError) as err:
+        raise DNNOptionError(f"--data: {err}") from err
+    plant = ColdBoxPlant(cv156_mode="pi")
+    N = int(model.meta.get("N") or 6)
+    spec = FeatureSpec.for_subsystem(plant.subsystems["S1"], N)
+    if model.meta.get("input_names") != spec.input_feature_names:
+        raise DNNOptionError(f"--model: {path} does not fit S1 of this plant (retrain it)")
+    nmpc = local_nmpc(plant, "S1", N, float(model.meta.get("step") or 10.0))
+    pred = nmpc.problem.prediction
+    rng = np.random.default_rng(0)
+    ok = np.flatnonzero(data["success"])
+    idx = rng.choice(ok, size=min(args.n, ok.size), replace=False)
+    t_dnn, t_fg, ratios = [], [], []
+    for i in idx:
+        z = data["z"][i]
+        r, x, v, d = spec.split(z)
+        for _ in range(3):  # the median of 3 calls per instance: one evaluation's cost
+            t0 = time.perf_counter()
+            u = model(z)
+            t_dnn.append(time.perf_counter() - t0)
+        sol = nmpc.solve(ProblemData(x, r, v, d), None, "fast_gradient")
+        t_fg.append(sol.time_s)
+        p = pred.predict(x, spec.profile(u), v, d)
+        ratios.append(stage_cost("S1", p.y, r) / max(sol.J, 1e-12))
+    us = np.array(t_dnn) * 1e6
+    fg = np.array(t_fg) * 1e6
+    rec = {
+        "model": str(path), "n": int(idx.size),
+        "inference_us_median": float(np.median(us)), "inference_us_max": float(np.max(us)),
+        "fast_gradient_us_median": float(np.median(fg)),
+        "fast_gradient_us_max": float(np.max(fg)),
+        "speedup_median": float(np.median(fg) / np.median(us)),
+    }  # fmt: skip
+    rec["J_loc_ratio_dnn_vs_fg_median"] = float(np.median(ratios))
+    rec["J_loc_ratio_dnn_vs_fg_mean"] = float(np.mean(ratios))
+    return rec
+
+
+COMMANDS = {
+    "generate": generate_command,
+    "train": train_command,
+    "table2": table2_command,
+    "bench": bench_command,
+}
 
 
 def dnn_command(args: argparse.Namespace) -> dict[str, Any]:
@@ -166,6 +303,10 @@ def dnn_command(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def print_dnn(rec: dict[str, Any]) -> None:
-    print(markdown_table2(rec))
-    for p in rec.get("models", []):
-        print(f"saved {p}")
+    if "rows" in rec:
+        print(markdown_table2(rec))
+        for p in rec.get("models", []):
+            print(f"saved {p}")
+    else:
+        for k, v in rec.items():
+            print(f"{k}: {v:.6g}" if isinstance(v, float) else f"{k}: {v}")

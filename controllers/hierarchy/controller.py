@@ -118,18 +118,21 @@ class HierarchicalController(Controller):
         self.recorder = recorder
         self.updates: list[UpdateStats] = []
 
+    def make_agent(self, plant: Any, name: str) -> Any:
+        """The local agent of subsystem ``name``: its NMPC if it has inputs, else its
+        open-loop prediction. Subclasses replace agents here (e.g. a DNN for S1)."""
+        sub = plant.subsystems[name]
+        if sub.input_names:
+            nmpc = local_nmpc(plant, name, self.N, self.step)
+            return NMPCAgent(nmpc, self.solver, self.fg_iters)
+        return _open_loop_agent(plant, name, self.N, self.step)
+
     def reset(self, obs: np.ndarray, info: dict[str, Any], env: Any = None) -> None:
         if env is None or not hasattr(env, "snapshot"):
             raise ValueError("HierarchicalController needs the env (its snapshot())")
         self.env = env
         plant = env.plant
-        agents: dict[str, Any] = {}
-        for name, sub in plant.subsystems.items():
-            if sub.input_names:
-                nmpc = local_nmpc(plant, name, self.N, self.step)
-                agents[name] = NMPCAgent(nmpc, self.solver, self.fg_iters)
-            else:
-                agents[name] = _open_loop_agent(plant, name, self.N, self.step)
+        agents = {name: self.make_agent(plant, name) for name in plant.subsystems}
         self.coordinator = Coordinator(agents, self.settings, self.recorder)
         snap = env.snapshot()
         self.r = np.array([snap.setpoints[k] for k in SETPOINT_ORDER])

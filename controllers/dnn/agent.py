@@ -1,0 +1,89 @@
+"""DNNAgent: S1's lower layer answered by a trained network instead of its NMPC.
+
+The coordinator asks the same ``AgentQuery`` as of an ``NMPCAgent``; the agent builds the
+argument z = (r, x, v_in, d) (``FeatureSpec``), evaluates the network in numpy (projected on
+the NMPC's input box), and takes y, v_out and the costs from the subsystem's one
+``HorizonPrediction`` of that input profile, exactly as the NMPC agent does, so the
+coordinator, the fixed point and the optimiser are unchanged. Calls whose z lies outside
+the training data's range (per input) are counted in ``out_of_range``; the answer is still
+given (the network extrapolates), and its status says ``"extrapolated"``.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from controllers.dnn.features import FeatureSpec
+from controllers.dnn.model import DNNModel
+from controllers.hierarchy.agents import AgentAnswer, AgentQuery, stage_cost
+from controllers.nmpc.prediction import HorizonPrediction
+from cryo_gym.signals import NMPC_INPUT_RANGES
+from cryo_gym.subsystems.base import Subsystem
+
+
+def input_bounds(sub: Subsystem, N: int) -> tuple[np.ndarray, np.ndarray]:
+    """The NMPC's input box (plant units), tiled over the N moves: (N n_u,) each."""
+    lo = np.array([NMPC_INPUT_RANGES[n][0] for n in sub.input_names])
+    hi = np.array([NMPC_INPUT_RANGES[n][1] for n in sub.input_names])
+    return np.tile(lo, N), np.tile(hi, N)
+
+
+class DNNAgent:
+    """A controlled subsystem's agent with a network in place of its NMPC (see module doc).
+
+    model: a ``DNNModel`` whose input and output names match ``sub`` over N moves (checked);
+    step: the prediction move [s] (the same as the NMPC the network imitates)."""
+
+    controlled = True
+
+    def __init__(self, sub: Subsystem, model: DNNModel, N: int = 6, step: float = 10.0) -> None:
+        self.name, self.sub, self.N = sub.name, sub, int(N)
+        self.spec = FeatureSpec.for_subsystem(sub, N)
+        stored_in = model.meta.get("input_names")
+        stored_out = model.meta.get("output_names")
+        if stored_in != self.spec.input_feature_names:
+            raise ValueError(
+                f"the DNN model's inputs do not match {sub.name} over N = {N} moves on this "
+                f"plant ({len(stored_in or [])} stored, {self.spec.n_in} expected): retrain "
+                "it with `cryo-gym dnn generate` and `cryo-gym dnn train`"
+            )
+        if stored_out != self.spec.output_feature_names:
+            raise ValueError(f"the DNN model's outputs do not match {sub.name}'s inputs")
+        if model.meta.get("step") not in (None, float(step)):
+            raise ValueError(f"the DNN model imitates moves of {model.meta['step']} s, not {step}")
+        self.model = model
+        self.prediction = HorizonPrediction(sub, N, step)
+        self.calls = 0
+        self.out_of_range = 0
+        self.inference_s: list[float] = []
+
+    def answer(self, query: AgentQuery) -> AgentAnswer:
+        t0 = time.perf_counter()
+        z = self.spec.build(query.r, query.x, query.v_in, query.d)
+        ti = time.perf_counter()
+        u = self.spec.profile(self.model(z))
+        self.inference_s.append(time.perf_counter() - ti)
+        self.calls += 1
+        extrapolated = self.model.out_of_range(z)
+        self.out_of_range += int(extrapolated)
+        pred = self.prediction.predict(query.x, u, query.v_in, query.d)
+        ok = bool(np.all(np.isfinite(pred.v_out)) and np.all(np.isfinite(pred.y)))
+        return AgentAnswer(
+            u=u, y=pred.y, v_out=pred.v_out,
+            J_s=stage_cost(self.name, pred.y, query.r_desired),
+            J_loc=stage_cost(self.name, pred.y, query.r),
+            status=("extrapolated" if extrapolated else "ok") if ok else "nan", success=ok,
+            iterations=1, time_s=time.perf_counter() - t0, margin=float(np.min(pred.margin)),
+        )  # fmt: skip
+
+    def statistics(self) -> dict[str, float]:
+        """Calls, out-of-range calls and the inference time (median, max) [s]."""
+        t = self.inference_s
+        return {
+            "calls": self.calls,
+            "out_of_range": self.out_of_range,
+            "inference_s_median": float(np.median(t)) if t else float("nan"),
+            "inference_s_max": float(np.max(t)) if t else float("nan"),
+        }

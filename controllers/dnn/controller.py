@@ -1,0 +1,54 @@
+"""hier-dnn: the hierarchical controller with S1's NMPC replaced by its DNN (paper, sec. 5).
+
+The coordinator, the fixed-point iteration, the set-point optimiser and S4's NMPC are those
+of ``hier-fg``; only S1's agent is a ``DNNAgent``. The default model is the NN-2-25 shipped
+in ``cryo_gym/data/dnn/nn-2-25.npz`` (rebuilt by the commands in docs/dnn.md); ``model``
+names another file. The control period is an option (``period``, the paper: 2 s and 0.7 s).
+``statistics()`` adds ``dnn``: calls, calls outside the training data's range, and the
+inference time.
+"""
+
+from __future__ import annotations
+
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from controllers.dnn.agent import DNNAgent
+from controllers.dnn.model import DNNModel
+from controllers.hierarchy.controller import HierarchicalController
+
+
+def default_model_path() -> Path:
+    """The shipped NN-2-25 model file."""
+    return Path(str(resources.files("cryo_gym") / "data" / "dnn" / "nn-2-25.npz"))
+
+
+class HierarchicalDNN(HierarchicalController):
+    """``HierarchicalController`` with a DNN agent for S1 (``model``: path of the file)."""
+
+    def __init__(self, period: float = 0.7, model: str | None = None, **kwargs: Any) -> None:
+        if "solver" in kwargs and kwargs["solver"] != "fast_gradient":
+            raise ValueError("hier-dnn runs S4 with the fast gradient; solver is not an option")
+        super().__init__(period=period, **kwargs)
+        self.model_path = Path(model) if model is not None else default_model_path()
+        if not self.model_path.is_file():
+            raise ValueError(
+                f"model: no DNN model file at {self.model_path}; train one with "
+                "`cryo-gym dnn generate` and `cryo-gym dnn train` (docs/dnn.md)"
+            )
+        self.model = DNNModel.load(self.model_path)
+        self.name = "hier-dnn"
+        self.dnn_agent: DNNAgent | None = None
+
+    def make_agent(self, plant: Any, name: str) -> Any:
+        if name != "S1":
+            return super().make_agent(plant, name)
+        self.dnn_agent = DNNAgent(plant.subsystems["S1"], self.model, self.N, self.step)
+        return self.dnn_agent
+
+    def statistics(self) -> dict[str, Any]:
+        stats = super().statistics()
+        if self.dnn_agent is not None:
+            stats["dnn"] = {**self.dnn_agent.statistics(), "model": str(self.model_path)}
+        return stats

@@ -74,6 +74,7 @@ def _toy(n: int = 600, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
 
 
 def test_training_lowers_validation_loss_and_is_seeded() -> None:
+    pytest.importorskip("torch")  # training needs torch (inference does not)
     Z, U = _toy()
     cfg = TrainConfig(hidden=(8,), epochs=200, eval_every=10, seed=3)
     m, rec = train(Z, U, cfg, np.full(2, -1e9), np.full(2, 1e9))
@@ -107,6 +108,7 @@ def test_numpy_inference_matches_torch() -> None:
 
 
 def test_outputs_projected_on_bounds_and_out_of_range_flag() -> None:
+    pytest.importorskip("torch")  # training needs torch (inference does not)
     Z, U = _toy(300)
     lo, hi = np.array([25.0, 49.0]), np.array([35.0, 51.0])
     m, _ = train(Z, U, TrainConfig(hidden=(6,), epochs=20, eval_every=10), lo, hi)
@@ -118,6 +120,7 @@ def test_outputs_projected_on_bounds_and_out_of_range_flag() -> None:
 
 
 def test_model_file_round_trip_and_rejections(tmp_path: Path) -> None:
+    pytest.importorskip("torch")  # training needs torch (inference does not)
     Z, U = _toy(200)
     names = [f"z{i}" for i in range(5)]
     m, _ = train(Z, U, TrainConfig(hidden=(4,), epochs=10, eval_every=5), np.full(2, -1e9),
@@ -242,6 +245,7 @@ def test_dataset_rejections(tmp_path: Path, episodes_module: Path) -> None:
 @pytest.fixture(scope="module")
 def tiny_pipeline(tmp_path_factory: pytest.TempPathFactory) -> dict:
     """One 12 s closed-loop episode of hier-fg (about 70 S1 solves), a small network."""
+    pytest.importorskip("torch")
     from controllers.dnn.generate import feature_config, make_config
 
     root = tmp_path_factory.mktemp("dnn")

@@ -8,6 +8,7 @@ Subcommands:
   bench-plant       real-time factor of the coupled plant (table, or --json)
   rl train          train PPO / SAC / TD3 with Stable-Baselines3 (cryo_gym.rl.cli)
   leaderboard       every controller on every scenario and seed (evaluation.leaderboard_cli)
+  dnn               DNN imitation of S1's NMPC: generate, train, table2, bench (docs/dnn.md)
 
 Every value in JSON output is SI (Pa, K, kg/s, W, J/kg; openings and level in %).
 Exit status: 0 done; 2 a bad option value (the message names the option and its valid
@@ -145,6 +146,10 @@ def _parser() -> argparse.ArgumentParser:
 
     add_rl_parser(sub)
     add_leaderboard_parser(sub)
+
+    from controllers.dnn.cli import add_parser as add_dnn_parser
+
+    add_dnn_parser(sub)
     return ap
 
 
@@ -451,6 +456,23 @@ def _print_bench_plant(rec: dict[str, Any]) -> None:
     print_bench(rec)
 
 
+def dnn_command(args: argparse.Namespace) -> dict[str, Any]:
+    """Run ``cryo-gym dnn ...`` (controllers/dnn/cli.py); returns the JSON record."""
+    from controllers.dnn.cli import DNNOptionError
+    from controllers.dnn.cli import dnn_command as run
+
+    try:
+        return run(args)
+    except DNNOptionError as err:
+        raise OptionError(str(err)) from err
+
+
+def _print_dnn(rec: dict[str, Any]) -> None:
+    from controllers.dnn.cli import print_dnn
+
+    print_dnn(rec)
+
+
 _COMMANDS = {  # subcommand -> (run it and return the JSON record, print it as text)
     "steady-state": (steady_state_command, _print_table),
     "run": (run_command, _print_run),
@@ -462,6 +484,7 @@ _COMMANDS = {  # subcommand -> (run it and return the JSON record, print it as t
         "evaluation.leaderboard_cli:leaderboard_command",
         "evaluation.leaderboard_cli:print_leaderboard",
     ),
+    "dnn": (dnn_command, _print_dnn),
 }
 
 

@@ -33,6 +33,17 @@ def _per_call(f: Any, n: int, repeats: int = 5) -> float:
     return median(out)
 
 
+def _timed_run(sim: Any, ss: Any, loads: np.ndarray, dt: float) -> tuple[float, np.ndarray]:
+    """Step ``sim`` from the steady state ``ss`` through ``loads`` (one per step of ``dt``
+    s); returns (simulated s per wall s, final state)."""
+    sim.reset_jacobian()
+    x = ss.x.copy()
+    t0 = time.perf_counter()
+    for load in loads:
+        x = sim.step(x, ss.u, load)
+    return len(loads) * dt / (time.perf_counter() - t0), x
+
+
 def bench_cells(
     cells: list[int], seconds: float = 600.0, runs: int = 5, dt: float = 1.0
 ) -> list[dict[str, Any]]:
@@ -68,13 +79,8 @@ def bench_cells(
     finals: list[Any] = [None] * len(setups)
     for _ in range(runs):
         for k, (_N, _plant, ss, sim, _tb, _tc) in enumerate(setups):
-            sim.reset_jacobian()
-            x = ss.x.copy()
-            t0 = time.perf_counter()
-            for i in range(n):
-                x = sim.step(x, ss.u, loads[i])
-            rtf[k].append(n * dt / (time.perf_counter() - t0))
-            finals[k] = x
+            factor, finals[k] = _timed_run(sim, ss, loads, dt)
+            rtf[k].append(factor)
     out = []
     for k, (N, plant, ss, _sim, t_build, t_compile) in enumerate(setups):
         tags = ss.outputs.tags
@@ -124,13 +130,8 @@ def bench_plant(
     final: dict[int, np.ndarray] = {}
     for _ in range(runs):
         for k, sim in sims.items():
-            sim.reset_jacobian()
-            x = ss.x.copy()
-            t0 = time.perf_counter()
-            for i in range(n):
-                x = sim.step(x, ss.u, loads[i])
-            rtf[k].append(n * dt / (time.perf_counter() - t0))
-            final[k] = x
+            factor, final[k] = _timed_run(sim, ss, loads, dt)
+            rtf[k].append(factor)
     level = {k: sims[1].outputs(final[k], ss.u, loads[-1]).tags["LTB131"] for k in sims}
 
     # where the time goes: each compiled part alone, through its buffer

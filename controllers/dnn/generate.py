@@ -84,13 +84,11 @@ def feature_config(config: dict[str, Any]) -> dict[str, Any]:
     }
 
 
-def _prbs(rng: np.random.Generator, lo: float, hi: float, hold: list, T: float) -> list:
-    t, high, out = 0.0, bool(rng.integers(2)), []
-    while t < T:
-        out.append((t, hi if high else lo))
-        t += float(rng.uniform(*hold))
-        high = not high
-    return out
+def _prbs(rng: np.random.Generator, name: str, lo: float, hi: float, hold: list, T: float):
+    """A drawn PRBS profile of ``name`` (the scenarios' own ``PRBS.draw``)."""
+    from cryo_gym.scenarios.base import PRBS
+
+    return PRBS(name, lo, hi, *hold).draw(rng, T)
 
 
 def _initial_state(rng: np.random.Generator, load: float, level: float, cfg: dict) -> dict:
@@ -124,9 +122,9 @@ def hierarchy_episode(
     cfg = make_config(**{k: v for k, v in config.items() if k in DEFAULT_CONFIG})
     rng = np.random.default_rng(seq)
     T = float(cfg["episode_length"])
-    load = _prbs(rng, *cfg["load_range"], cfg["load_hold"], T)
-    ltb = _prbs(rng, *cfg["LTB131_range"], cfg["setpoint_hold"], T)
-    ttb = _prbs(rng, *cfg["TTb108_range"], cfg["setpoint_hold"], T)
+    load = _prbs(rng, "load", *cfg["load_range"], cfg["load_hold"], T)
+    ltb = _prbs(rng, "LTB131", *cfg["LTB131_range"], cfg["setpoint_hold"], T)
+    ttb = _prbs(rng, "TTb108", *cfg["TTb108_range"], cfg["setpoint_hold"], T)
     init = _initial_state(rng, load[0][1], ltb[0][1], cfg)
     scenario = Scenario(f"dnn-data-{episode}", T, load, {"LTB131": ltb, "TTb108": ttb})
     spec = FeatureSpec.for_subsystem(_plant().subsystems[cfg["subsystem"]], cfg["N"])

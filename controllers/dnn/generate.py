@@ -27,7 +27,7 @@ import numpy as np
 
 from controllers.dnn.agent import input_bounds
 from controllers.dnn.features import FeatureSpec
-from cryo_gym.signals import REFERENCE_DP156
+from cryo_gym.signals import REFERENCE_DP156, plant_to_action
 
 DEFAULT_CONFIG: dict[str, Any] = {
     "subsystem": "S1",
@@ -104,7 +104,7 @@ def _initial_state(rng: np.random.Generator, load: float, level: float, cfg: dic
         except SteadyStateError:
             continue
         if 0.0 <= ss.u[1] <= 55.0:
-            action = np.array([ss.u[0], ss.u[1], ss.u[2] / 1e5])
+            action = plant_to_action(ss.u)
             return {"x": ss.x.copy(), "action": action, "CV155": cv, "level": lev}
     raise RuntimeError(f"no steady state with the heater in range near {load:.0f} W")
 

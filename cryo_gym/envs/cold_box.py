@@ -104,14 +104,16 @@ from cryo_gym.parameters import BAR, PlantParams
 from cryo_gym.plant import ColdBoxPlant, in_domain
 from cryo_gym.scenarios import SETPOINT_NAMES, SETPOINT_RANGES, Scenario, get_scenario
 from cryo_gym.scenarios.base import LOAD_RANGE
+from cryo_gym.signals import ACTION_ORDER, INPUTS, REFERENCE_DP156
 from cryo_gym.simulator import PlantSimulator
 from cryo_gym.steady_state import SteadyStateError, solve_steady_state
 from cryo_gym.validation import flag, integer, real
 
-ACTION_NAMES = ("CV155", "NCR22_a", "DeltaP156")
-ACTION_UNITS = ("%", "W", "bar")
-ACTION_LOW = np.array([0.0, 0.0, 0.0])
-ACTION_HIGH = np.array([100.0, 55.0, 12.0])
+# The action's names, units and ranges, from the one table of inputs (cryo_gym.signals).
+ACTION_NAMES = ACTION_ORDER
+ACTION_UNITS = tuple(INPUTS[n].action_unit for n in ACTION_ORDER)
+ACTION_LOW = np.array([INPUTS[n].lo / INPUTS[n].action_to_plant for n in ACTION_ORDER])
+ACTION_HIGH = np.array([INPUTS[n].hi / INPUTS[n].action_to_plant for n in ACTION_ORDER])
 MEASURED_TAGS = ("LTB131", "TTb108", "TTb130", "M_out", "PTb207", "PTb218", "TTb128", "Feb150")
 SENSOR_NOISE_STD = {  # one sensor standard deviation, SI
     "LTB131": 0.1, "TTb108": 0.01, "TTb130": 0.01, "M_out": 1e-4,
@@ -128,7 +130,6 @@ _OBS_BOUNDS = {
 }  # fmt: skip
 _UNIT_WORDS = {"%": "percent"}  # messages avoid the percent sign (see cryo_gym.validation)
 RESET_OPTIONS = ("scenario", "setpoints", "initial_state")
-REFERENCE_DP156 = 0.7212 * BAR  # Pa, DeltaP156 of the reference operating point
 
 
 @cache

@@ -103,8 +103,12 @@ def _build(f: ca.Function, lib: Path, extra: list[ca.Function] | None = None) ->
             cg.add(g)
         cg.generate(tmp + os.sep)
         tmp_lib = Path(tmp) / lib.name
+        # graphs that call the compiled helium property kernel link its library
+        from cryo_gym.properties.kernel_c import libraries
+
+        kernels = [str(p) for p in libraries()]
         subprocess.run(
-            [_compiler(), *OPT_FLAGS, str(Path(tmp) / src), "-o", str(tmp_lib), "-lm"],
+            [_compiler(), *OPT_FLAGS, str(Path(tmp) / src), *kernels, "-o", str(tmp_lib), "-lm"],
             check=True,
             capture_output=True,
         )

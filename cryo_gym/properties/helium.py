@@ -29,6 +29,8 @@ from __future__ import annotations
 
 import functools
 import os
+import subprocess
+import warnings
 from collections.abc import Callable
 from importlib import resources
 from pathlib import Path
@@ -36,6 +38,9 @@ from typing import Any
 
 import casadi as ca
 import numpy as np
+
+from cryo_gym.properties import kernel_c
+from cryo_gym.properties.kernel import CubicTable
 
 __all__ = [
     "MOLAR_MASS",
@@ -100,19 +105,87 @@ def metadata() -> dict[str, Any]:
 _INVERSE = {"none": lambda v: v, "inv": lambda v: 1 / v, "log": ca.exp}
 
 
-@functools.cache
-def _bspline(name: str) -> Callable[[ca.MX], ca.MX]:
-    """B-spline of table ``name`` as a map: MX input vector (ln P[, offset]) -> m outputs.
+KERNEL_ENV = "CRYO_GYM_PROPERTY_KERNEL"
+"""Environment variable choosing the table evaluation: "c", "cell" or "bspline"."""
+KERNELS: tuple[str, ...] = ("c", "cell", "bspline")
 
-    The B-spline interpolates transformed values (e.g. 1/cp); the inverse transforms are
+
+def kernel() -> str:
+    """The table evaluation in use, from ``CRYO_GYM_PROPERTY_KERNEL``:
+
+    * "c" (default when a C compiler exists): the compiled kernel of ``kernel_c.py``;
+    * "cell": the same cell arithmetic in CasADi MX (``kernel.CubicTable``);
+    * "bspline" (default without a compiler): CasADi's generic ``Function.bspline``.
+
+    All three evaluate the same splines (equal to rounding, tested).
+    """
+    name = os.environ.get(KERNEL_ENV, "").strip().lower()
+    if not name:
+        return "c" if _c_library() is not None else "bspline"
+    if name not in KERNELS:
+        raise ValueError(f"{KERNEL_ENV} must be one of {KERNELS}, got {name!r}")
+    return name
+
+
+def _table_names() -> list[str]:
+    return sorted(k[: -len("/coeffs")] for k in _data() if k.endswith("/coeffs"))
+
+
+@functools.cache
+def _cubic(name: str) -> CubicTable:
+    d = _data()
+    coeffs = d[f"{name}/coeffs"]
+    ndim = coeffs.ndim - 1
+    return CubicTable(
+        name,
+        [d[f"{name}/knots{i}"] for i in range(ndim)],
+        coeffs,
+        [d[f"{name}/grid{i}"] for i in range(ndim)],
+    )
+
+
+@functools.cache
+def _c_library() -> Path | None:
+    """The compiled kernel library of all tables (built once per machine), or None
+    without a C compiler or if the build fails (with a warning)."""
+    from cryo_gym.codegen import _compiler
+
+    cc = _compiler()
+    if cc is None:
+        return None
+    tables = {n: (_cubic(n), _data()[f"{n}/coeffs"]) for n in _table_names()}
+    try:
+        return kernel_c.build(tables, cc)
+    except (OSError, subprocess.CalledProcessError) as err:
+        warnings.warn(
+            f"building the helium property kernel failed ({err}); using CasADi B-splines",
+            RuntimeWarning,
+            stacklevel=2,
+        )
+        return None
+
+
+@functools.cache
+def _table(name: str, how: str) -> Callable[[ca.MX], ca.MX]:
+    """Spline of table ``name`` evaluated by ``how`` ("cell" or "bspline").
+
+    The spline interpolates transformed values (e.g. 1/cp); the inverse transforms are
     applied to its outputs.
     """
     d = _data()
     coeffs = d[f"{name}/coeffs"]
     ndim = coeffs.ndim - 1
-    knots = [d[f"{name}/knots{i}"].tolist() for i in range(ndim)]
-    flat = np.moveaxis(coeffs, -1, 0).ravel(order="F").tolist()
-    spline = ca.Function.bspline(name, knots, flat, [3] * ndim, coeffs.shape[-1], {})
+    if how == "c":
+        lib = _c_library()
+        if lib is None:
+            raise RuntimeError("the C property kernel needs a C compiler (set CC)")
+        spline = kernel_c.CKernel(name, _cubic(name), lib)
+    elif how == "cell":
+        spline = _cubic(name)
+    else:
+        knots = [d[f"{name}/knots{i}"].tolist() for i in range(ndim)]
+        flat = np.moveaxis(coeffs, -1, 0).ravel(order="F").tolist()
+        spline = ca.Function.bspline(name, knots, flat, [3] * ndim, coeffs.shape[-1], {})
     transforms = [str(t) for t in d[f"{name}/transforms"]]
     if all(t == "none" for t in transforms):
         return spline
@@ -204,8 +277,8 @@ def _fmin(*xs: ca.MX) -> ca.MX:
 class _Saturation:
     """1-D saturation splines in ln P."""
 
-    def __init__(self) -> None:
-        self.spline = _bspline("sat")
+    def __init__(self, how: str) -> None:
+        self.spline = _table("sat", how)
         lo, hi = _grid_bounds("sat", 0)
         self.lnP_min, self.lnP_max = lo, hi
         self.P_min, self.P_max = float(np.exp(lo)), float(np.exp(hi))
@@ -219,9 +292,13 @@ class _Saturation:
         self.margin = _Evaluator(_function("he_saturation_margin", 1, margin))
 
 
+def _saturation(how: str | None = None) -> _Saturation:
+    return _saturation_of(how or kernel())
+
+
 @functools.cache
-def _saturation() -> _Saturation:
-    return _Saturation()
+def _saturation_of(how: str) -> _Saturation:
+    return _Saturation(how)
 
 
 def saturation(P: Any) -> dict[str, Any]:
@@ -257,8 +334,11 @@ class StreamTable:
     P_min: float
     P_max: float
 
-    def __init__(self, name: str) -> None:
+    def __init__(self, name: str, how: str | None = None) -> None:
         self.name = name
+        self.kernel = how or kernel()
+        if self.kernel not in KERNELS:
+            raise ValueError(f"how must be one of {KERNELS}, got {self.kernel!r}")
         self.functions: dict[str, ca.Function] = {}
         self._eval: dict[str, _Evaluator] = {}
         self._setup()
@@ -269,9 +349,9 @@ class StreamTable:
     def _setup(self) -> None:
         if self.name != "HP":
             raise ValueError("construct the stream tables with hp() and lp()")
-        props = _bspline("hp_props")
-        hpt = _bspline("hp_hPT")
-        edges = _bspline("hp_edges")
+        props = _table("hp_props", self.kernel)
+        hpt = _table("hp_hPT", self.kernel)
+        edges = _table("hp_edges", self.kernel)
         lo, hi = _grid_bounds("hp_props", 0)
         self.P_min, self.P_max = float(np.exp(lo)), float(np.exp(hi))
         T_low = float(_data()["meta/T_low_hp"])
@@ -378,11 +458,11 @@ class LowPressureTable(StreamTable):
     quality ``WET_QUALITY_MIN`` (the lower domain edge; ``T_min`` stays T_sat)."""
 
     def _setup(self) -> None:
-        props = _bspline("lp_props")
-        hpt = _bspline("lp_hPT")
-        hps = _bspline("lp_hPs")
-        edges = _bspline("lp_edges")
-        sat = _saturation().spline
+        props = _table("lp_props", self.kernel)
+        hpt = _table("lp_hPT", self.kernel)
+        hps = _table("lp_hPs", self.kernel)
+        edges = _table("lp_edges", self.kernel)
+        sat = _saturation(self.kernel).spline
         i_T, i_hV, i_sV = (SATURATION_KEYS.index(k) for k in ("T", "h_V", "s_V"))
         lo, hi = _grid_bounds("lp_props", 0)
         self.P_min, self.P_max = float(np.exp(lo)), float(np.exp(hi))
@@ -448,13 +528,20 @@ class LowPressureTable(StreamTable):
         return _scalar(self._eval["h_Ps"](P, s))
 
 
-@functools.cache
-def hp() -> StreamTable:
-    """The HP-stream table (supercritical helium), built on first call."""
-    return StreamTable("HP")
+def hp(how: str | None = None) -> StreamTable:
+    """The HP-stream table (supercritical helium), built on first call; ``how``: the
+    evaluation ("cell" or "bspline", default ``kernel()``)."""
+    return _stream("HP", how or kernel())
+
+
+def lp(how: str | None = None) -> LowPressureTable:
+    """The LP-stream table (superheated vapour), built on first call; ``how`` as in
+    ``hp``."""
+    return _stream("LP", how or kernel())  # type: ignore[return-value]
 
 
 @functools.cache
-def lp() -> LowPressureTable:
-    """The LP-stream table (superheated vapour), built on first call."""
-    return LowPressureTable("LP")
+def _stream(name: str, how: str) -> StreamTable:
+    if how not in KERNELS:
+        raise ValueError(f"how must be one of {KERNELS}, got {how!r}")
+    return StreamTable(name, how) if name == "HP" else LowPressureTable(name, how)

@@ -9,14 +9,11 @@ for (``res[i] != NULL``). The C source is generated from the tables (coefficient
 exact hexadecimal floats), compiled once per machine into ``codegen.cache_dir()`` and loaded
 with ``casadi.external``.
 
-CasADi differentiates it through a second-order Taylor form around the evaluation point:
-
-    F(x) = y(x_s) + G(x_s) (x - x_s) + 1/2 (x - x_s)^T H(x_s) (x - x_s)
-
-where y, G, H and x_s (a copy of x) are the outputs of one external call whose Jacobian is
-declared structurally zero (a ``jac_`` function with empty sparsity). So F has the
-kernel's value, gradient and Hessian at x (exact) without CasADi ever differentiating the
-external; derivatives of third and higher order are zero. Code
+Each table is three C functions in CasADi's external calling convention: the values
+(``cryo_he_<table>``), their Jacobian (``jac_cryo_he_<table>``, m x n) and its Jacobian
+(``jac_jac_cryo_he_<table>``, the Hessian, m n x n), which ``casadi.external`` picks up by
+name, so CasADi's AD (forward, reverse, Jacobians) uses the analytic derivatives of the cell
+polynomial; derivatives of third order are not provided (CasADi raises if asked). Code
 generated from graphs that call the kernel links its library (``codegen`` does that).
 """
 
@@ -74,60 +71,47 @@ static void cryo_weights(const double* M, double t, double* w, double* dw, doubl
   }
 }
 
-static int cryo_fill(casadi_real** res, int n_out, const int* len, double v) {
-  int o, i;
-  for (o = 0; o < n_out; ++o)
-    if (res[o]) for (i = 0; i < len[o]; ++i) res[o][i] = v;
-  return 0;
-}
-
-/* 1-D table: res[0] y (m), res[1] dy/dx (m), res[2] d2y/dx2 (m) */
-static inline __attribute__((always_inline)) int cryo_eval1(
-    const cryo_axis* a, const double* coef, const int m, const casadi_real** arg,
-    casadi_real** res) {
-  double x = arg[0][0], t, w[4], dw[4], d2w[4];
-  int len[3] = {m, m, m}, i, k, f;
-  const double* row;
-  if (x != x) return cryo_fill(res, 3, len, NAN);
-  if (x < a->ext_lo || x > a->ext_hi) return cryo_fill(res, 3, len, 0.0);
-  row = cryo_locate(a, x, &t);
+/* value (level 0), gradient (1) or Hessian (2) of the m outputs at x, into out[]:
+   1-D: out = d^level y / dx^level (m); 2-D level 1: [dy/dx0, dy/dx1] (2m), level 2:
+   [d2/dx0dx0, d2/dx0dx1, d2/dx1dx1] (3m). Zero beyond the linear continuation, NaN for a
+   NaN input. */
+static inline __attribute__((always_inline)) void cryo_eval1(
+    const cryo_axis* a, const double* coef, const int m, const double* x, int level,
+    double* out) {
+  double t, w[4], dw[4], d2w[4];
+  const double *row, *wl;
+  int i, k, f;
+  if (x[0] != x[0]) { for (k = 0; k < m; ++k) out[k] = NAN; return; }
+  if (x[0] < a->ext_lo || x[0] > a->ext_hi) { for (k = 0; k < m; ++k) out[k] = 0.0; return; }
+  row = cryo_locate(a, x[0], &t);
   f = (int)row[1];
   cryo_weights(row, t, w, dw, d2w);
+  wl = level == 0 ? w : level == 1 ? dw : d2w;
   for (k = 0; k < m; ++k) {
-    double y = 0.0, g = 0.0, h = 0.0;
-    for (i = 0; i < 4; ++i) {
-      double c = coef[(f + i) * m + k];
-      y += w[i] * c;
-      g += dw[i] * c;
-      h += d2w[i] * c;
-    }
-    if (res[0]) res[0][k] = y;
-    if (res[1]) res[1][k] = g;
-    if (res[2]) res[2][k] = h;
+    double y = 0.0;
+    for (i = 0; i < 4; ++i) y += wl[i] * coef[(f + i) * m + k];
+    out[k] = y;
   }
-  return 0;
 }
 
-/* 2-D table: res[0] y (m), res[1] gradient (m x 2, column-major), res[2] Hessian entries
-   (m x 3: d2/dx0dx0, d2/dx0dx1, d2/dx1dx1); inlined with constant n1 and m */
-static inline __attribute__((always_inline)) int cryo_eval2(
+static inline __attribute__((always_inline)) void cryo_eval2(
     const cryo_axis* a0, const cryo_axis* a1, const double* coef, const int n1, const int m,
-    const casadi_real** arg, casadi_real** res) {
-  double x0 = arg[0][0], x1 = arg[0][1], t0, t1;
-  double u[4], du[4], d2u[4], v[4], dv[4], d2v[4];
-  double y[16], g0[16], g1[16], h00[16], h01[16], h11[16];
-  int len[3] = {m, 2 * m, 3 * m}, i, j, k, f0, f1;
+    const double* x, int level, double* out) {
+  double t0, t1, u[4], du[4], d2u[4], v[4], dv[4], d2v[4];
   const double *r0, *r1;
-  if (x0 != x0 || x1 != x1) return cryo_fill(res, 3, len, NAN);
-  if (x0 < a0->ext_lo || x0 > a0->ext_hi || x1 < a1->ext_lo || x1 > a1->ext_hi)
-    return cryo_fill(res, 3, len, 0.0);
-  r0 = cryo_locate(a0, x0, &t0);
-  r1 = cryo_locate(a1, x1, &t1);
+  int i, j, k, f0, f1, n_out = level == 0 ? m : level == 1 ? 2 * m : 3 * m;
+  if (x[0] != x[0] || x[1] != x[1]) { for (k = 0; k < n_out; ++k) out[k] = NAN; return; }
+  if (x[0] < a0->ext_lo || x[0] > a0->ext_hi || x[1] < a1->ext_lo || x[1] > a1->ext_hi) {
+    for (k = 0; k < n_out; ++k) out[k] = 0.0;
+    return;
+  }
+  r0 = cryo_locate(a0, x[0], &t0);
+  r1 = cryo_locate(a1, x[1], &t1);
   f0 = (int)r0[1];
   f1 = (int)r1[1];
   cryo_weights(r0, t0, u, du, d2u);
   cryo_weights(r1, t1, v, dv, d2v);
-  for (k = 0; k < m; ++k) y[k] = g0[k] = g1[k] = h00[k] = h01[k] = h11[k] = 0.0;
+  for (k = 0; k < n_out; ++k) out[k] = 0.0;
   for (i = 0; i < 4; ++i) {
     double s0[16], s1[16], s2[16];
     const double* c = coef + ((f0 + i) * n1 + f1) * m;
@@ -136,24 +120,22 @@ static inline __attribute__((always_inline)) int cryo_eval2(
       for (k = 0; k < m; ++k) {
         double cc = c[j * m + k];
         s0[k] += v[j] * cc;
-        s1[k] += dv[j] * cc;
-        s2[k] += d2v[j] * cc;
+        if (level > 0) s1[k] += dv[j] * cc;
+        if (level > 1) s2[k] += d2v[j] * cc;
       }
     for (k = 0; k < m; ++k) {
-      y[k] += u[i] * s0[k];
-      g0[k] += du[i] * s0[k];
-      g1[k] += u[i] * s1[k];
-      h00[k] += d2u[i] * s0[k];
-      h01[k] += du[i] * s1[k];
-      h11[k] += u[i] * s2[k];
+      if (level == 0) {
+        out[k] += u[i] * s0[k];
+      } else if (level == 1) {
+        out[k] += du[i] * s0[k];
+        out[m + k] += u[i] * s1[k];
+      } else {
+        out[k] += d2u[i] * s0[k];
+        out[m + k] += du[i] * s1[k];
+        out[2 * m + k] += u[i] * s2[k];
+      }
     }
   }
-  for (k = 0; k < m; ++k) {
-    if (res[0]) res[0][k] = y[k];
-    if (res[1]) { res[1][k] = g0[k]; res[1][m + k] = g1[k]; }
-    if (res[2]) { res[2][k] = h00[k]; res[2][m + k] = h01[k]; res[2][2 * m + k] = h11[k]; }
-  }
-  return 0;
 }
 """
 
@@ -193,42 +175,55 @@ def _table_source(fname: str, table: CubicTable, coeffs: np.ndarray) -> str:
     for a, ax in enumerate(table.axes):
         out.append(_axis_source(f"{sym}_a{a}", ax))
     m, nd = table.m, table.ndim
-    nh = nd * (nd + 1) // 2
-    sp_in = _sparsity(nd, 1)
-    outs = [_sparsity(m, 1), _sparsity(m, nd), _sparsity(m, nh), _sparsity(nd, 1)]
-    # the Jacobian blocks of the four outputs: structurally zero (see CKernel)
-    zeros = [np.r_[n, nd, np.zeros(nd + 1, dtype=int)] for n in (m, m * nd, m * nh, nd)]
-    out.append(f"static const casadi_int {sym}_sin[] = {{{_ints(sp_in)}}};\n")
-    for i, sp in enumerate(outs):
-        out.append(f"static const casadi_int {sym}_s{i}[] = {{{_ints(sp)}}};\n")
-    for i, sp in enumerate(zeros):
-        out.append(f"static const casadi_int {sym}_z{i}[] = {{{_ints(sp)}}};\n")
+    sp = {
+        "x": _sparsity(nd, 1),
+        "y": _sparsity(m, 1),
+        "J": _sparsity(m, nd),
+        "H": _sparsity(m * nd, nd),
+        "Z": np.r_[m * nd, m, np.zeros(m + 1, dtype=int)],  # d J / d y_nominal = 0
+    }
+    for key, v in sp.items():
+        out.append(f"static const casadi_int {sym}_{key}[] = {{{_ints(v)}}};\n")
     if nd == 1:
-        call = f"cryo_eval1(&{sym}_a0, {sym}_coef, {m}, arg, res)"
+        ev = f"cryo_eval1(&{sym}_a0, {sym}_coef, {m}, arg[0], {{level}}, {{dst}});"
     else:
         n1 = coeffs.shape[1]
-        call = f"cryo_eval2(&{sym}_a0, &{sym}_a1, {sym}_coef, {n1}, {m}, arg, res)"
-    sel = "i == 0 ? {p}0 : i == 1 ? {p}1 : i == 2 ? {p}2 : {p}3"
+        ev = f"cryo_eval2(&{sym}_a0, &{sym}_a1, {sym}_coef, {n1}, {m}, arg[0], {{level}}, {{dst}});"
+    # the Hessian block (m nd x nd, column-major): row k + m a, column b: d2 y_k / dx_a dx_b
+    if nd == 1:
+        hess = f"  {ev.format(level=2, dst='res[0]')}\n"
+    else:
+        hess = (
+            f"  double h[{3 * m}];\n  int k;\n  {ev.format(level=2, dst='h')}\n"
+            f"  for (k = 0; k < {m}; ++k) {{\n"
+            f"    res[0][k] = h[k]; res[0][{m} + k] = h[{m} + k];\n"
+            f"    res[0][{2 * m} + k] = h[{m} + k]; res[0][{3 * m} + k] = h[{2 * m} + k];\n"
+            f"  }}\n"
+        )
+    head = "const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem"
+    unused = "  (void)iw; (void)w; (void)mem;\n"
     out.append(
         f"int {fname}_n_in(void) {{ return 1; }}\n"
-        f"int {fname}_n_out(void) {{ return 4; }}\n"
-        f"const casadi_int* {fname}_sparsity_in(casadi_int i) {{ (void)i; return {sym}_sin; }}\n"
-        f"const casadi_int* {fname}_sparsity_out(casadi_int i) {{\n"
-        f"  return {sel.format(p=sym + '_s')};\n}}\n"
-        f"int {fname}(const casadi_real** arg, casadi_real** res, casadi_int* iw, "
-        f"casadi_real* w, int mem) {{\n  (void)iw; (void)w; (void)mem;\n"
-        f"  if (res[3]) {{ int a; for (a = 0; a < {nd}; ++a) res[3][a] = arg[0][a]; }}\n"
-        f"  return {call};\n}}\n"
-        f"int jac_{fname}_n_in(void) {{ return 5; }}\n"
-        f"int jac_{fname}_n_out(void) {{ return 4; }}\n"
+        f"int {fname}_n_out(void) {{ return 1; }}\n"
+        f"const casadi_int* {fname}_sparsity_in(casadi_int i) {{ (void)i; return {sym}_x; }}\n"
+        f"const casadi_int* {fname}_sparsity_out(casadi_int i) {{ (void)i; return {sym}_y; }}\n"
+        f"int {fname}({head}) {{\n{unused}"
+        f"  if (res[0]) {ev.format(level=0, dst='res[0]')}\n  return 0;\n}}\n"
+        f"int jac_{fname}_n_in(void) {{ return 2; }}\n"
+        f"int jac_{fname}_n_out(void) {{ return 1; }}\n"
         f"const casadi_int* jac_{fname}_sparsity_in(casadi_int i) {{\n"
-        f"  return i == 0 ? {sym}_sin : i == 1 ? {sym}_s0 : i == 2 ? {sym}_s1 : "
-        f"i == 3 ? {sym}_s2 : {sym}_s3;\n}}\n"
-        f"const casadi_int* jac_{fname}_sparsity_out(casadi_int i) {{\n"
-        f"  return {sel.format(p=sym + '_z')};\n}}\n"
-        f"int jac_{fname}(const casadi_real** arg, casadi_real** res, casadi_int* iw, "
-        f"casadi_real* w, int mem) {{\n"
-        f"  (void)arg; (void)res; (void)iw; (void)w; (void)mem;\n  return 0;\n}}\n"
+        f"  return i == 0 ? {sym}_x : {sym}_y;\n}}\n"
+        f"const casadi_int* jac_{fname}_sparsity_out(casadi_int i) {{ (void)i; return {sym}_J; }}\n"
+        f"int jac_{fname}({head}) {{\n{unused}"
+        f"  if (res[0]) {ev.format(level=1, dst='res[0]')}\n  return 0;\n}}\n"
+        f"int jac_jac_{fname}_n_in(void) {{ return 3; }}\n"
+        f"int jac_jac_{fname}_n_out(void) {{ return 2; }}\n"
+        f"const casadi_int* jac_jac_{fname}_sparsity_in(casadi_int i) {{\n"
+        f"  return i == 0 ? {sym}_x : i == 1 ? {sym}_y : {sym}_J;\n}}\n"
+        f"const casadi_int* jac_jac_{fname}_sparsity_out(casadi_int i) {{\n"
+        f"  return i == 0 ? {sym}_H : {sym}_Z;\n}}\n"
+        f"int jac_jac_{fname}({head}) {{\n{unused}"
+        f"  if (!res[0]) return 0;\n{{\n{hess}}}\n  return 0;\n}}\n"
     )
     return "".join(out)
 
@@ -273,11 +268,5 @@ class CKernel:
         self.external = ca.external(f"cryo_he_{name}", str(lib))
 
     def __call__(self, x: ca.MX) -> ca.MX:
-        """The m values, as the second-order Taylor form at x_s (see module doc)."""
-        y, G, H, x_s = self.external(x)
-        d = x - x_s
-        if self.ndim == 1:
-            return y + (G + 0.5 * H * d) * d
-        d0, d1 = d[0], d[1]
-        quad = 0.5 * H[:, 0] * (d0 * d0) + H[:, 1] * (d0 * d1) + 0.5 * H[:, 2] * (d1 * d1)
-        return y + G[:, 0] * d0 + G[:, 1] * d1 + quad
+        """The m values at x (MX): one call of the external."""
+        return self.external(x)

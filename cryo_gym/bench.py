@@ -7,12 +7,16 @@ through ``PlantSimulator`` (compiled ROS2, zero-copy calls). Reported: the real-
 and, side by side, every ``reuse`` steps; the cost of one step; and its parts measured alone:
 the compiled ODE right-hand side (two per step), the W^-1 evaluation (Jacobian and
 inversion, one per step by default) and the Python call overhead of a plain CasADi call that
-the buffers avoid.
+the buffers avoid. Also: the cost of one helium property call (HP props, compiled) with each
+table kernel side by side, alone and with its 6x2 Jacobian, and how many property calls
+one right-hand side and one Jacobian make.
 """
 
 from __future__ import annotations
 
+import re
 import time
+from collections import Counter
 from statistics import median
 from typing import Any
 
@@ -104,6 +108,42 @@ def bench_cells(
 EXCHANGERS = ("NEF1", "NEF2", "NEF34")
 
 
+def kernel_cost(points: int = 1000, runs: int = 7) -> dict[str, dict[str, float]]:
+    """Cost [ns] of one HP props call ``hp().props(P, h)`` in generated C, per table kernel
+    ("c", "cell", "bspline"; see ``cryo_gym.properties.helium.kernel``): the six values
+    alone (``value_ns``) and with their 6x2 Jacobian in (P, h) (``jacobian_ns``). Medians
+    over ``runs`` interleaved runs of a compiled map over ``points`` random states at
+    14.5-16 bar and 4.5-25 K (the HP stream's cold end in the plant)."""
+    from cryo_gym.properties import helium
+    from cryo_gym.simulator import Buffered
+
+    rng = np.random.default_rng(0)
+    P = np.exp(rng.uniform(np.log(14.5e5), np.log(16e5), points))
+    hows = [h for h in helium.KERNELS if h != "c" or helium._c_library() is not None]
+    h = np.asarray(helium.hp("bspline").h_PT(P, rng.uniform(4.5, 25.0, points)))
+    Ps, hs = ca.SX.sym("P"), ca.SX.sym("h")
+    bufs = {}
+    for how in hows:
+        y = helium.hp(how).functions["props"](Ps, hs)
+        for what, out in (("value_ns", y), ("jacobian_ns", ca.jacobian(y, ca.vertcat(Ps, hs)))):
+            f = ca.Function(f"bench_kernel_{how}_{what[:3]}", [Ps, hs], [out]).map(points)
+            b = Buffered(compiled(f))
+            b(P, h)
+            bufs[(how, what)] = b
+    times: dict[tuple[str, str], list[float]] = {k: [] for k in bufs}
+    for _ in range(runs):
+        for k, b in bufs.items():
+            times[k].append(_per_call(b.trigger, 10, repeats=1) / points * 1e9)
+    return {how: {w: median(times[(how, w)]) for w in ("value_ns", "jacobian_ns")} for how in hows}
+
+
+def property_calls(f: ca.Function) -> dict[str, int]:
+    """Helium property calls (CasADi call nodes of he_* Functions and their derivatives)
+    that one evaluation of the SX Function ``f`` makes, by called Function."""
+    names = re.findall(r"= (\w+)\(", f.str(True))
+    return dict(Counter(n for n in names if "he_" in n))
+
+
 def bench_plant(
     seconds: float = 600.0,
     runs: int = 5,
@@ -114,7 +154,7 @@ def bench_plant(
     """Benchmark record; keys documented in docs/plant.md. ``cells``: also measure these
     exchanger cell counts side by side (key ``cells``, see ``bench_cells``)."""
     from cryo_gym.plant import ColdBoxPlant
-    from cryo_gym.simulator import Buffered, PlantSimulator
+    from cryo_gym.simulator import JACOBIAN_EVERY, Buffered, PlantSimulator
     from cryo_gym.steady_state import solve_steady_state
 
     t0 = time.perf_counter()
@@ -148,6 +188,9 @@ def bench_plant(
     t_winv = _per_call(bw.trigger, 100)
     t_plain = _per_call(lambda: plain(ss.x, p), 300)
     t_step = dt / median(rtf[1])
+    calls_rhs, calls_jac = property_calls(plant.ode), property_calls(plant.ode_jacobian)
+    from cryo_gym.properties.helium import kernel
+
     return {
         "real_time_factor": median(rtf[1]),
         "real_time_factor_runs": rtf[1],
@@ -169,6 +212,12 @@ def bench_plant(
         "n_states": len(plant.state_names),
         "reuse": reuse,
         "cells": bench_cells(cells, seconds, runs, dt) if cells else [],
+        "property_kernel": kernel(),
+        "kernel_cost": kernel_cost(),
+        "property_calls_per_rhs": sum(calls_rhs.values()),
+        "property_calls_per_jacobian": sum(calls_jac.values()),
+        "property_calls_per_rhs_by_function": calls_rhs,
+        "jacobian_every_default": JACOBIAN_EVERY,
     }
 
 
@@ -198,6 +247,23 @@ def print_bench(rec: dict[str, Any]) -> None:
         f"  build {rec['build_s']:.1f} s, compile/load {rec['compile_s']:.1f} s, "
         f"compiled: {rec['compiled']}"
     )
+    if rec.get("kernel_cost"):
+        kc = rec["kernel_cost"]
+        print(f"  helium property kernel in use: {rec['property_kernel']}")
+        print("  one HP props call (6 values), generated C, ns:   value   with 6x2 Jacobian")
+        old = kc.get("bspline")
+        for how, c in kc.items():
+            ratio = (
+                f"   ({old['value_ns'] / c['value_ns']:.1f}x / "
+                f"{old['jacobian_ns'] / c['jacobian_ns']:.1f}x faster than bspline)"
+                if old and how != "bspline"
+                else ""
+            )
+            print(f"    {how:8s} {c['value_ns']:34.0f} {c['jacobian_ns']:10.0f}{ratio}")
+        print(
+            f"  property calls: {rec['property_calls_per_rhs']} per right-hand side, "
+            f"{rec['property_calls_per_jacobian']} per Jacobian"
+        )
     if rec.get("cells"):
         print("  cost per exchanger cell count (every exchanger N cells; reference point):")
         print("    N  states  real-time  step ms  build s  compile s  Q_bath W  TTb108 K  TTb130 K")

@@ -21,6 +21,8 @@ from cryo_gym.properties import saturation
 BATH_EMPTY = "bath_empty"
 BATH_OVERFULL = "bath_overfull"
 BATH_LIMIT_BISECTIONS = 30
+JACOBIAN_EVERY = 1
+"""Default W^-1 reuse: every step (docs/plant.md, "Integration", says why)."""
 
 
 class Buffered:
@@ -50,7 +52,9 @@ class PlantSimulator:
     step). Raises ValueError for a non-positive dt or jacobian_every.
     """
 
-    def __init__(self, plant: ColdBoxPlant, dt: float = 1.0, jacobian_every: int = 1) -> None:
+    def __init__(
+        self, plant: ColdBoxPlant, dt: float = 1.0, jacobian_every: int = JACOBIAN_EVERY
+    ) -> None:
         if jacobian_every < 1:
             raise ValueError(f"jacobian_every must be >= 1, got {jacobian_every}")
         if not dt > 0:

@@ -407,3 +407,29 @@ def test_steady_states_over_the_deltap156_and_heater_ranges(plant_pi, cv155, dps
                 loads.append(float(ss.d[0]))
     if cv155 == 55.0:
         assert loads == sorted(loads, reverse=True)
+
+
+def test_property_kernels_give_the_same_trajectory(plant_pi_vm, ref_ss_pi, monkeypatch) -> None:
+    """The plant with the compiled property kernel (default) and with CasADi's B-splines
+    (the same splines) follows the same 60 s of the reference load profile after a CV155
+    step: states within 1e-9 relative, far inside the ROS2-vs-CVODES table."""
+    from cryo_gym.properties import helium
+
+    if helium.kernel() == "bspline":
+        pytest.skip("no C compiler: the default kernel is the B-spline")
+    monkeypatch.setenv(helium.KERNEL_ENV, "bspline")
+    old = ColdBoxPlant(cv156_mode="pi", jit=False)
+    monkeypatch.delenv(helium.KERNEL_ENV)
+    u = ref_ss_pi.u.copy()
+    u[0] += 8.0  # CV155 +8 %
+    loads = paper_pulses_load(np.arange(60.0))
+    xa = xb = ref_ss_pi.x.copy()
+    step_a, step_b = plant_pi_vm.step_function(1.0), old.step_function(1.0)
+    worst = 0.0
+    for load in loads:
+        p = np.concatenate([u, [load]])
+        xa = step_a(xa, p).full().ravel()
+        xb = step_b(xb, p).full().ravel()
+        worst = max(worst, float(np.max(np.abs(xa - xb) / np.maximum(np.abs(xb), 1.0))))
+    assert np.max(np.abs(xb - ref_ss_pi.x) / np.maximum(np.abs(ref_ss_pi.x), 1.0)) > 1e-4
+    assert worst <= 1e-9

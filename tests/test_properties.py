@@ -375,3 +375,107 @@ def test_lp_wet_continuation_matches_heos() -> None:
     # the margin turns negative below the continuation's lowest quality
     P = 1.1e5
     assert table.margin(P, heos_PQ(P, WET_QUALITY_MIN - 0.02)["h"]) < 0
+
+
+# --------------------------------------------------------------------------------------
+# Table kernels: the compiled C kernel and the MX cell kernel against CasADi's B-splines
+# --------------------------------------------------------------------------------------
+def _kernel_functions(name: str, how: str) -> ca.Function:
+    """(x) -> (values, Jacobian, Hessian of output sum weights) of raw table ``name``."""
+    from cryo_gym.properties import helium
+
+    nd = helium._data()[f"{name}/coeffs"].ndim - 1
+    x = ca.SX.sym("x", nd)
+    mx = ca.MX.sym("x", nd)
+    raw = ca.Function(
+        f"raw_{name}_{how}", [mx], [helium._table(name, how)(mx)], {"never_inline": True}
+    )
+    y = raw(x)
+    J = ca.jacobian(y, x)
+    w = ca.DM(np.linspace(1.0, 2.0, y.numel()))  # a weighted sum: one Hessian for all outputs
+    H = ca.hessian(ca.dot(w, y), x)[0]
+    return ca.Function(f"k_{name}_{how}", [x], [y, J, H])
+
+
+@pytest.mark.parametrize("how", ["c", "cell"])
+@pytest.mark.parametrize(
+    "name", ["hp_props", "lp_props", "hp_hPT", "lp_hPT", "lp_hPs", "hp_edges", "lp_edges", "sat"]
+)
+def test_kernels_reproduce_the_bspline_tables(name: str, how: str) -> None:
+    """Values, first and second derivatives equal CasADi's B-spline of the same knots and
+    coefficients to rounding: inside the grid, in the linear continuation (one domain span
+    beyond each edge) and beyond it (zero)."""
+    from cryo_gym.properties import helium
+
+    if how == "c" and helium._c_library() is None:
+        pytest.skip("no C compiler")
+    d = helium._data()
+    nd = d[f"{name}/coeffs"].ndim - 1
+    rng = np.random.default_rng(7)
+    cols = []
+    for a in range(nd):
+        g = d[f"{name}/grid{a}"]
+        lo, hi = float(g[0]), float(g[-1])
+        cols.append(rng.uniform(lo - 1.3 * (hi - lo), hi + 1.3 * (hi - lo), 600))
+        cols[-1][:300] = rng.uniform(lo, hi, 300)  # half of them inside the grid
+    X = np.array(cols)
+    if nd == 2:
+        X[:, :300] = X[:, :300][:, np.argsort(X[0, :300])]
+    n = X.shape[1]
+
+    def run(how: str) -> list[np.ndarray]:  # each (rows, points, cols)
+        out = _kernel_functions(name, how).map(n)(X)
+        return [np.asarray(v).reshape(v.shape[0], n, -1) for v in out]
+
+    new, old = run(how), run("bspline")
+    for a, b, tol in zip(new, old, (1e-12, 1e-10, 1e-8), strict=True):
+        finite = np.isfinite(b)
+        assert np.array_equal(finite, np.isfinite(a))
+        a, b = np.where(finite, a, 0.0), np.where(finite, b, 0.0)
+        scale = np.max(np.abs(b), axis=1, keepdims=True)
+        assert np.max(np.abs(a - b) / np.maximum(scale, 1e-300)) <= tol
+    beyond = np.any([np.abs(X[a] - 0.5 * (d[f"{name}/grid{a}"][0] + d[f"{name}/grid{a}"][-1]))
+                     > 1.5 * (d[f"{name}/grid{a}"][-1] - d[f"{name}/grid{a}"][0])
+                     for a in range(nd)], axis=0)  # fmt: skip
+    far = new[0][:, beyond]
+    assert np.any(beyond) and np.all((far == 0.0) | np.isinf(far))  # 0, or 1/0 for 1/cp
+    assert np.all(np.isfinite(new[0][:, :300]))
+
+
+@pytest.mark.parametrize("how", ["c", "cell", "bspline"])
+def test_kernel_derivatives_against_heos(how: str) -> None:
+    """The kernels' first derivatives of the HP and LP tables against HEOS: dT/dh|P = 1/cp
+    within 8e-4 (docs/properties.md) and drho/dh|P within 1e-2 relative."""
+    from cryo_gym.properties import helium
+
+    if how == "c" and helium._c_library() is None:
+        pytest.skip("no C compiler")
+    rng = np.random.default_rng(23)
+    for table in (helium.hp(how), helium.lp(how)):
+        Ps, hs = ca.SX.sym("P"), ca.SX.sym("h")
+        props = table.props(Ps, hs)
+        f = ca.Function("d", [Ps, hs], [ca.jacobian(props["T"], hs), table.drho_dh(Ps, hs)])
+        P, T, ref = sample(table, 40, rng, T_range=(4.5, 40.0))
+        dTdh, drho = (np.asarray(v).ravel() for v in f.map(40)(P, ref["h"]))
+        _AS_ref = []
+        for p, t in zip(P, T, strict=True):
+            _AS.specify_phase(CP.iphase_gas if p < P_CRIT else CP.iphase_supercritical)
+            _AS.update(CP.PT_INPUTS, p, t)
+            _AS_ref.append(_AS.first_partial_deriv(CP.iDmass, CP.iHmass, CP.iP))
+            _AS.unspecify_phase()
+        assert np.max(np.abs(dTdh * ref["cp"] - 1.0)) <= 8e-4
+        assert np.max(np.abs(drho / np.array(_AS_ref) - 1.0)) <= 1e-2
+
+
+def test_c_kernel_propagates_nan_and_rejects_a_bad_kernel_name(monkeypatch) -> None:
+    from cryo_gym.properties import helium
+
+    if helium._c_library() is None:
+        pytest.skip("no C compiler")
+    vals = helium.hp("c").props(float("nan"), 3.0e4)
+    assert all(np.isnan(v) for v in vals.values())
+    monkeypatch.setenv(helium.KERNEL_ENV, "spline")
+    with pytest.raises(ValueError, match="CRYO_GYM_PROPERTY_KERNEL"):
+        helium.kernel()
+    with pytest.raises(ValueError, match="how must be one of"):
+        helium.hp("fast")

@@ -24,8 +24,9 @@ from typing import Any
 import casadi as ca
 
 from cryo_gym.properties import saturation
+from cryo_gym.properties.helium import kernel
 
-_U_FUNCTION: dict[float, ca.Function] = {}
+_U_FUNCTION: dict[tuple[float, str], ca.Function] = {}
 
 
 @dataclass
@@ -44,19 +45,20 @@ class BathResult:
 
 
 def _energy_function(V: float) -> ca.Function:
-    if V not in _U_FUNCTION:
+    key = (V, kernel())  # one per property kernel, so that a switch of kernel is seen
+    if key not in _U_FUNCTION:
         P, M = ca.SX.sym("P"), ca.SX.sym("M")
         sat = saturation(P)
         X = (V / M - 1.0 / sat["rho_L"]) / (1.0 / sat["rho_V"] - 1.0 / sat["rho_L"])
         U = M * (sat["u_L"] + X * (sat["u_V"] - sat["u_L"]))
-        _U_FUNCTION[V] = ca.Function(
+        _U_FUNCTION[key] = ca.Function(
             "bath_energy",
             [P, M],
             [U, ca.jacobian(U, P), ca.jacobian(U, M), X],
             ["P", "M"],
             ["U", "U_P", "U_M", "X"],
         )
-    return _U_FUNCTION[V]
+    return _U_FUNCTION[key]
 
 
 def vapour_fraction(V: float, P: Any, M: Any) -> Any:

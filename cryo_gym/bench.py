@@ -154,6 +154,7 @@ def bench_plant(
     """Benchmark record; keys documented in docs/plant.md. ``cells``: also measure these
     exchanger cell counts side by side (key ``cells``, see ``bench_cells``)."""
     from cryo_gym.plant import ColdBoxPlant
+    from cryo_gym.properties.helium import kernel
     from cryo_gym.simulator import JACOBIAN_EVERY, Buffered, PlantSimulator
     from cryo_gym.steady_state import solve_steady_state
 
@@ -162,12 +163,29 @@ def bench_plant(
     t_build = time.perf_counter() - t0
     ss = solve_steady_state(plant, {"CV155": 55.0, "DeltaP156": 0.72e5}, level=60.5)
     t0 = time.perf_counter()
-    sims = {1: PlantSimulator(plant, dt), reuse: PlantSimulator(plant, dt, jacobian_every=reuse)}
+    sims: dict[Any, Any] = {
+        1: PlantSimulator(plant, dt),
+        reuse: PlantSimulator(plant, dt, jacobian_every=reuse),
+    }
     t_compile = time.perf_counter() - t0
+    if kernel() != "bspline":  # the same plant on CasADi's B-splines, side by side
+        import os
+
+        from cryo_gym.properties.helium import KERNEL_ENV
+
+        before = os.environ.get(KERNEL_ENV)
+        os.environ[KERNEL_ENV] = "bspline"
+        try:
+            sims["bspline"] = PlantSimulator(ColdBoxPlant(cv156_mode="pi"), dt)
+        finally:
+            if before is None:
+                del os.environ[KERNEL_ENV]
+            else:
+                os.environ[KERNEL_ENV] = before
     n = max(1, int(round(seconds / dt)))
     loads = paper_pulses_load(np.arange(n) * dt)
-    rtf: dict[int, list[float]] = {k: [] for k in sims}
-    final: dict[int, np.ndarray] = {}
+    rtf: dict[Any, list[float]] = {k: [] for k in sims}
+    final: dict[Any, np.ndarray] = {}
     for _ in range(runs):
         for k, sim in sims.items():
             factor, final[k] = _timed_run(sim, ss, loads, dt)
@@ -189,8 +207,7 @@ def bench_plant(
     t_plain = _per_call(lambda: plain(ss.x, p), 300)
     t_step = dt / median(rtf[1])
     calls_rhs, calls_jac = property_calls(plant.ode), property_calls(plant.ode_jacobian)
-    from cryo_gym.properties.helium import kernel
-
+    old = "bspline" in sims
     return {
         "real_time_factor": median(rtf[1]),
         "real_time_factor_runs": rtf[1],
@@ -218,6 +235,8 @@ def bench_plant(
         "property_calls_per_jacobian": sum(calls_jac.values()),
         "property_calls_per_rhs_by_function": calls_rhs,
         "jacobian_every_default": JACOBIAN_EVERY,
+        "real_time_factor_bspline": median(rtf["bspline"]) if old else None,
+        "bspline_level_difference": abs(level["bspline"] - level[1]) if old else None,
     }
 
 
@@ -234,6 +253,11 @@ def print_bench(rec: dict[str, Any]) -> None:
         f"{rec[f'real_time_factor_jacobian_every_{r}']:10.0f} x"
         f"  (level differs by {rec['jacobian_reuse_level_difference']:.2e} % at the end)"
     )
+    if rec.get("real_time_factor_bspline"):
+        print(
+            f"  same, on the old B-spline kernel       {rec['real_time_factor_bspline']:10.0f} x"
+            f"  (level differs by {rec['bspline_level_difference']:.1e} % at the end)"
+        )
     print(f"  one step                               {rec['step_ms']:10.3f} ms")
     print("  where the time goes in one step:")
     print(f"    ODE right-hand side, 2 x {rec['rhs_us']:8.1f} us")

@@ -177,6 +177,14 @@ class ColdBoxPlant:
             ca.jacobian(xdot, zs), ca.solve(ca.jacobian(R, zs), ca.jacobian(R, x))
         )
         xdot, J = close(xdot), close(J_open)
+        # the same merge for the right-hand side: property calls of one state that several
+        # components make (the Newton steps re-evaluate the loop's states) are made once;
+        # the values are bitwise the same (the same operations on the same numbers)
+        xdot = cached_transform(
+            ca.Function("coldbox_ode_raw", [x, u, d], [xdot]),
+            lambda f: ca.Function(f.name(), [x, u, d], [ca.cse(f(x, u, d))]),
+            "cse",
+        )(x, u, d)
         # Merging common subexpressions (repeated property calls at the same state) halves
         # the Jacobian's cost but takes ~15 s: done once per machine and cached.
         J = cached_transform(

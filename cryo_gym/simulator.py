@@ -65,6 +65,9 @@ class PlantSimulator:
         winv, step_w = plant.ros2_functions()
         self._winv = Buffered(winv)
         self._step = Buffered(step_w)
+        # W^-1 is written straight into the step's input buffer (no copy per step)
+        self._winv.res[0] = self._step.args[2]
+        self._winv.buf.set_res(0, memoryview(self._step.args[2]))
         self._out = Buffered(plant.fast_outputs)
         self._y = Buffered(plant.fast_y)
         self._signal_names = [str(s) for s in plant.signals]
@@ -86,13 +89,18 @@ class PlantSimulator:
         h = self.dt if dt is None else float(dt)
         self._p[: self._nu] = u
         self._p[self._nu :] = d
+        args = self._step.args
+        args[0][:] = x
+        args[1][:] = self._p
+        args[3][0] = h
         if self._w_age >= self.jacobian_every or h != self._w_h:
-            self._step.args[2][:] = self._winv(x, self._p, h)[0]
+            w_args = self._winv.args
+            w_args[0][:] = args[0]
+            w_args[1][:] = self._p
+            w_args[2][0] = h
+            self._winv.trigger()  # into args[2]
             self._w_age, self._w_h = 0, h
         self._w_age += 1
-        self._step.args[0][:] = x
-        self._step.args[1][:] = self._p
-        self._step.args[3][:] = h
         self._step.trigger()
         return self._step.res[0].copy()
 

@@ -17,10 +17,16 @@ Every public function accepts either numbers or CasADi symbols:
 * Python / numpy scalars (and 1x1 DM) -> Python ``float`` (dicts of floats).
 * numpy arrays (broadcast together)    -> numpy arrays of the broadcast shape.
 * CasADi ``SX`` / ``MX`` (scalars, or vectors: evaluated element-wise) -> expressions of
-  the same type (call nodes of ``never_inline`` CasADi Functions; derivatives of any order).
+  the same type (call nodes of ``never_inline`` CasADi Functions; derivatives up to the
+  second order with the default "c" kernel, of any order with "cell" and "bspline").
+
+The splines are evaluated by one of three kernels (``kernel()``, environment variable
+``CRYO_GYM_PROPERTY_KERNEL``): "c", a compiled C kernel (``kernel_c.py``, the default when a
+C compiler exists), "cell", the same cell arithmetic in CasADi MX (``kernel.py``), or
+"bspline", CasADi's ``Function.bspline``; all three give the same numbers to rounding.
 
 Outside their domain the splines continue *linearly* (C1) for one grid span, and are zero
-beyond that (a CasADi B-spline property). Nothing is clipped: use ``StreamTable.margin``
+beyond that (the B-spline's own behaviour, which every kernel reproduces). Nothing is clipped: use ``StreamTable.margin``
 (< 0 outside) to detect out-of-domain queries. The scalar float path uses a preallocated
 CasADi evaluation buffer (~2 us per call) and is not thread-safe.
 """

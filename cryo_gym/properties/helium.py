@@ -26,9 +26,10 @@ C compiler exists), "cell", the same cell arithmetic in CasADi MX (``kernel.py``
 "bspline", CasADi's ``Function.bspline``; all three give the same numbers to rounding.
 
 Outside their domain the splines continue *linearly* (C1) for one grid span, and are zero
-beyond that (the B-spline's own behaviour, which every kernel reproduces). Nothing is clipped: use ``StreamTable.margin``
-(< 0 outside) to detect out-of-domain queries. The scalar float path uses a preallocated
-CasADi evaluation buffer (~2 us per call) and is not thread-safe.
+beyond that (the B-spline's own behaviour, which every kernel reproduces). Nothing is
+clipped: use ``StreamTable.margin`` (< 0 outside) to detect out-of-domain queries. The
+scalar float path uses a preallocated CasADi evaluation buffer (~2 us per call) and is not
+thread-safe.
 """
 
 from __future__ import annotations
@@ -208,8 +209,16 @@ def _grid_bounds(name: str, axis: int) -> tuple[float, float]:
     return float(g[0]), float(g[-1])
 
 
-def _function(name: str, n_in: int, body: Callable[..., ca.MX]) -> ca.Function:
-    """Scalar-input MX Function, never inlined (so that SX arguments work too)."""
+def _function(
+    name: str, n_in: int, body: Callable[..., ca.MX], how: str = "bspline"
+) -> ca.Function:
+    """Scalar-input Function of ``body``. With the "c" kernel an SX Function (inlined into
+    SX callers, so that their graphs see the kernel's external calls, whose duplicates
+    ``ca.cse`` merges and whose derivatives are the kernel's own); otherwise an MX
+    Function, never inlined (so that SX arguments work too)."""
+    if how == "c":
+        args = [ca.SX.sym(f"x{i}") for i in range(n_in)]
+        return ca.Function(name, args, [body(*args)])
     args = [ca.MX.sym(f"x{i}") for i in range(n_in)]
     return ca.Function(name, args, [body(*args)], {"never_inline": True})
 
@@ -288,14 +297,16 @@ class _Saturation:
         lo, hi = _grid_bounds("sat", 0)
         self.lnP_min, self.lnP_max = lo, hi
         self.P_min, self.P_max = float(np.exp(lo)), float(np.exp(hi))
-        self.props = _Evaluator(_function("he_saturation", 1, lambda P: self.spline(ca.log(P))))
+        self.props = _Evaluator(
+            _function("he_saturation", 1, lambda P: self.spline(ca.log(P)), how)
+        )
         span = hi - lo
 
         def margin(P: ca.MX) -> ca.MX:
             lnP = ca.log(P)
             return ca.fmin((lnP - lo) / span, (hi - lnP) / span)
 
-        self.margin = _Evaluator(_function("he_saturation_margin", 1, margin))
+        self.margin = _Evaluator(_function("he_saturation_margin", 1, margin, how))
 
 
 def _saturation(how: str | None = None) -> _Saturation:
@@ -393,6 +404,7 @@ class StreamTable:
     ) -> None:
         span = hi - lo
         tag = f"he_{self.name.lower()}"
+        k = self.kernel
 
         def margin(P: ca.MX, h: ca.MX) -> ca.MX:
             lnP = ca.log(P)
@@ -400,17 +412,19 @@ class StreamTable:
             dh = e[1] - e[0]
             return _fmin((lnP - lo) / span, (hi - lnP) / span, (h - e[0]) / dh, (e[1] - h) / dh)
 
-        self.functions["props"] = _function(f"{tag}_props", 2, f_props)
-        self.functions["h_PT"] = _function(f"{tag}_h_PT", 2, f_h_PT)
-        self.functions["h_min"] = _function(f"{tag}_h_min", 1, lambda P: h_edges(P)[0])
-        self.functions["h_max"] = _function(f"{tag}_h_max", 1, lambda P: h_edges(P)[1])
-        self.functions["T_min"] = _function(f"{tag}_T_min", 1, f_T_min)
-        self.functions["T_max"] = _function(f"{tag}_T_max", 1, lambda P: T_high + 0 * P)
-        self.functions["margin"] = _function(f"{tag}_margin", 2, margin)
-        Ps, hs = ca.MX.sym("P"), ca.MX.sym("h")
+        self.functions["props"] = _function(f"{tag}_props", 2, f_props, k)
+        self.functions["h_PT"] = _function(f"{tag}_h_PT", 2, f_h_PT, k)
+        self.functions["h_min"] = _function(f"{tag}_h_min", 1, lambda P: h_edges(P)[0], k)
+        self.functions["h_max"] = _function(f"{tag}_h_max", 1, lambda P: h_edges(P)[1], k)
+        self.functions["T_min"] = _function(f"{tag}_T_min", 1, f_T_min, k)
+        self.functions["T_max"] = _function(f"{tag}_T_max", 1, lambda P: T_high + 0 * P, k)
+        self.functions["margin"] = _function(f"{tag}_margin", 2, margin, k)
+        sym = ca.SX if k == "c" else ca.MX
+        Ps, hs = sym.sym("P"), sym.sym("h")
         rho = f_props(Ps, hs)[PROPS_KEYS.index("rho")]
+        opts = {} if k == "c" else {"never_inline": True}
         self.functions["drho_dh"] = ca.Function(
-            f"{tag}_drho_dh", [Ps, hs], [ca.jacobian(rho, hs)], {"never_inline": True}
+            f"{tag}_drho_dh", [Ps, hs], [ca.jacobian(rho, hs)], opts
         )
 
     # -- public API ----------------------------------------------------------------------
@@ -523,7 +537,7 @@ class LowPressureTable(StreamTable):
             return ca.if_else(s_in < s[i_sV], s[i_hV] + s[i_T] * (s_in - s[i_sV]), h)
 
         self._define(lo, hi, f_props, f_h_PT, h_edges, lambda P: sat(ca.log(P))[i_T], T_high)
-        self.functions["h_Ps"] = _function("he_lp_h_Ps", 2, f_h_Ps)
+        self.functions["h_Ps"] = _function("he_lp_h_Ps", 2, f_h_Ps, self.kernel)
 
     def h_Ps(self, P: Any, s: Any) -> Any:
         """Specific enthalpy (J/kg) at pressure P (Pa) and specific entropy s (J/kg/K).

@@ -13,8 +13,11 @@ Each table is three C functions in CasADi's external calling convention: the val
 (``cryo_he_<table>``), their Jacobian (``jac_cryo_he_<table>``, m x n) and its Jacobian
 (``jac_jac_cryo_he_<table>``, the Hessian, m n x n), which ``casadi.external`` picks up by
 name, so CasADi's AD (forward, reverse, Jacobians) uses the analytic derivatives of the cell
-polynomial; derivatives of third order are not provided (CasADi raises if asked). Code
-generated from graphs that call the kernel links its library (``codegen`` does that).
+polynomial; derivatives of third order are not provided (CasADi raises if asked). The
+property Functions built on this kernel are SX (``helium._function``), so that a caller's
+SX graph holds the external calls themselves and ``ca.cse`` merges the calls of one point
+(the edge spline of one pressure, shared by every property call at it). Code generated
+from graphs that call the kernel links its library (``codegen`` does that).
 """
 
 from __future__ import annotations

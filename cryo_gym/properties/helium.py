@@ -17,8 +17,9 @@ Every public function accepts either numbers or CasADi symbols:
 * Python / numpy scalars (and 1x1 DM) -> Python ``float`` (dicts of floats).
 * numpy arrays (broadcast together)    -> numpy arrays of the broadcast shape.
 * CasADi ``SX`` / ``MX`` (scalars, or vectors: evaluated element-wise) -> expressions of
-  the same type (call nodes of ``never_inline`` CasADi Functions; derivatives up to the
-  second order with the default "c" kernel, of any order with "cell" and "bspline").
+  the same type (SX inlined with the "c" kernel, else call nodes of ``never_inline`` MX
+  Functions; derivatives up to the second order with the default "c" kernel, of any order
+  with "cell" and "bspline").
 
 The splines are evaluated by one of three kernels (``kernel()``, environment variable
 ``CRYO_GYM_PROPERTY_KERNEL``): "c", a compiled C kernel (``kernel_c.py``, the default when a

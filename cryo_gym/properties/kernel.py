@@ -52,6 +52,7 @@ class TableAxis:
     ext_lo: float
     ext_hi: float
     rows: np.ndarray
+    grid: np.ndarray
 
     @staticmethod
     def build(grid: np.ndarray, knots: np.ndarray) -> TableAxis:
@@ -83,7 +84,7 @@ class TableAxis:
                     rows[r, 2 + _K1 * p + i] = float(basis(centre, nu=p)) / float(
                         np.prod(np.arange(1, p + 1))
                     )
-        return TableAxis(lo, hi, n, beta, float(knots[0]), float(knots[-1]), rows)
+        return TableAxis(lo, hi, n, beta, float(knots[0]), float(knots[-1]), rows, grid)
 
     def row(self, x: ca.MX) -> ca.MX:
         """Row index (MX, integer valued) of the cell holding x."""

@@ -42,35 +42,42 @@ _COMMON = r"""
 typedef long long int casadi_int;
 typedef double casadi_real;
 typedef struct {
-  double lo, hi, scale, k, ext_lo, ext_hi, top;
-  int beta_zero, n_cells;
+  double lo, hi, scale, ext_lo, ext_hi, top;
+  int uniform, n_cells;
   const double* rows;
+  const double* nodes; /* grid nodes - lo (stretched axes) */
+  const int* bucket;   /* cell of each bucket of width 1/scale (stretched axes) */
 } cryo_axis;
 
-/* local coordinate t and the row (centre, first basis index, M[16]) of the cell of x */
-static const double* cryo_locate(const cryo_axis* a, double x, double* t) {
-  double c;
-  int r;
-  if (a->beta_zero) {
-    c = floor((x - a->lo) * a->scale);
+/* local coordinate t and the row (centre, first basis index, M[16]) of the cell of x. On a
+   uniform axis the cell is floor((x - lo) / d); on a stretched one a table of buckets no
+   wider than the narrowest cell gives it up to one step, settled by one comparison. */
+static inline __attribute__((always_inline)) const double* cryo_locate(
+    const cryo_axis* a, double x, double* t) {
+  int c, r;
+  if (a->uniform) {
+    double f = floor((x - a->lo) * a->scale);
+    f = f < 0.0 ? 0.0 : (f > a->n_cells - 1 ? a->n_cells - 1 : f);
+    c = (int)f;
   } else {
     double xc = x - a->lo;
     xc = xc < 0.0 ? 0.0 : (xc > a->top ? a->top : xc);
-    c = floor(log1p(a->k * xc) * a->scale);
+    c = a->bucket[(int)(xc * a->scale)];
+    if (c < a->n_cells - 1 && xc >= a->nodes[c + 1]) ++c;
   }
-  if (c < 0.0) c = 0.0;
-  if (c > a->n_cells - 1) c = a->n_cells - 1;
-  r = (int)c + 1 + (x > a->hi) - (x < a->lo);
+  r = c + 1 + (x > a->hi) - (x < a->lo);
   *t = x - a->rows[18 * r];
   return a->rows + 18 * r;
 }
 
-static void cryo_weights(const double* M, double t, double* w, double* dw, double* d2w) {
+/* basis values (and their first / second derivatives up to ``level``) at t */
+static inline __attribute__((always_inline)) void cryo_weights(
+    const double* M, double t, int level, double* w, double* dw, double* d2w) {
   int i;
   for (i = 0; i < 4; ++i) {
     w[i] = ((M[14 + i] * t + M[10 + i]) * t + M[6 + i]) * t + M[2 + i];
-    dw[i] = (3.0 * M[14 + i] * t + 2.0 * M[10 + i]) * t + M[6 + i];
-    d2w[i] = 6.0 * M[14 + i] * t + 2.0 * M[10 + i];
+    if (level > 0) dw[i] = (3.0 * M[14 + i] * t + 2.0 * M[10 + i]) * t + M[6 + i];
+    if (level > 1) d2w[i] = 6.0 * M[14 + i] * t + 2.0 * M[10 + i];
   }
 }
 
@@ -88,7 +95,7 @@ static inline __attribute__((always_inline)) void cryo_eval1(
   if (x[0] < a->ext_lo || x[0] > a->ext_hi) { for (k = 0; k < m; ++k) out[k] = 0.0; return; }
   row = cryo_locate(a, x[0], &t);
   f = (int)row[1];
-  cryo_weights(row, t, w, dw, d2w);
+  cryo_weights(row, t, level, w, dw, d2w);
   wl = level == 0 ? w : level == 1 ? dw : d2w;
   for (k = 0; k < m; ++k) {
     double y = 0.0;
@@ -112,8 +119,8 @@ static inline __attribute__((always_inline)) void cryo_eval2(
   r1 = cryo_locate(a1, x[1], &t1);
   f0 = (int)r0[1];
   f1 = (int)r1[1];
-  cryo_weights(r0, t0, u, du, d2u);
-  cryo_weights(r1, t1, v, dv, d2v);
+  cryo_weights(r0, t0, level, u, du, d2u);
+  cryo_weights(r1, t1, level, v, dv, d2v);
   for (k = 0; k < n_out; ++k) out[k] = 0.0;
   for (i = 0; i < 4; ++i) {
     double s0[16], s1[16], s2[16];
@@ -159,16 +166,29 @@ def _sparsity(n: int, m: int) -> np.ndarray:
 
 def _axis_source(sym: str, ax: TableAxis) -> str:
     n_cells = ax.n - 1
+    top = ax.hi - ax.lo
+    extra = ""
     if ax.beta == 0.0:
-        scale, k = n_cells / (ax.hi - ax.lo), 0.0
+        scale = n_cells / top
+        nodes = bucket = "0"
     else:
-        scale, k = n_cells / ax.beta, float(np.expm1(ax.beta) / (ax.hi - ax.lo))
+        nodes_rel = ax.grid - ax.lo
+        width = float(np.min(np.diff(nodes_rel)))
+        n_b = int(np.ceil(top / width)) + 1
+        scale = (n_b - 1) / top  # bucket width top / (n_b - 1) <= the narrowest cell
+        starts = np.arange(n_b + 1) / scale
+        cells = np.clip(np.searchsorted(nodes_rel, starts, side="right") - 1, 0, n_cells - 1)
+        extra = (
+            f"static const double {sym}_nodes[] = {{\n  {_hex(nodes_rel)}\n}};\n"
+            f"static const int {sym}_bucket[] = {{{_ints(cells)}}};\n"
+        )
+        nodes, bucket = f"{sym}_nodes", f"{sym}_bucket"
     return (
-        f"static const double {sym}_rows[] = {{\n  {_hex(ax.rows)}\n}};\n"
+        f"static const double {sym}_rows[] = {{\n  {_hex(ax.rows)}\n}};\n{extra}"
         f"static const cryo_axis {sym} = {{{float(ax.lo).hex()}, {float(ax.hi).hex()}, "
-        f"{float(scale).hex()}, {float(k).hex()}, {float(ax.ext_lo).hex()}, "
-        f"{float(ax.ext_hi).hex()}, {float(ax.hi - ax.lo).hex()}, {int(ax.beta == 0.0)}, "
-        f"{n_cells}, {sym}_rows}};\n"
+        f"{float(scale).hex()}, {float(ax.ext_lo).hex()}, {float(ax.ext_hi).hex()}, "
+        f"{float(top).hex()}, {int(ax.beta == 0.0)}, {n_cells}, {sym}_rows, {nodes}, "
+        f"{bucket}}};\n"
     )
 
 

@@ -28,7 +28,6 @@ from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
-from scipy.interpolate import BSpline
 
 __all__ = ["CubicTable", "TableAxis"]
 
@@ -57,6 +56,8 @@ class TableAxis:
     @staticmethod
     def build(grid: np.ndarray, knots: np.ndarray) -> TableAxis:
         """Axis of ``grid`` (the interpolation nodes) and the spline's full knot vector."""
+        from scipy.interpolate import BSpline  # only when tables are built (slow import)
+
         grid = np.asarray(grid, dtype=float)
         knots = np.asarray(knots, dtype=float)
         lo, hi, n = float(grid[0]), float(grid[-1]), len(grid)

@@ -36,6 +36,8 @@ from cryo_gym.properties.kernel import CubicTable, TableAxis
 __all__ = ["CKernel", "build", "libraries"]
 
 _LIBS: dict[str, Path] = {}
+KERNEL_FLAGS = ["-O3", "-fPIC", "-shared"]
+"""Compiler flags of the kernel library (no fast-math: IEEE results, as the B-spline's)."""
 
 _COMMON = r"""
 #include <math.h>
@@ -260,7 +262,7 @@ def build(tables: dict[str, tuple[CubicTable, np.ndarray]], compiler: str) -> Pa
     for name, (table, coeffs) in sorted(tables.items()):
         parts.append(_table_source(f"cryo_he_{name}", table, coeffs))
     src = "".join(parts)
-    digest = hashlib.sha256(src.encode()).hexdigest()[:16]
+    digest = hashlib.sha256((" ".join(KERNEL_FLAGS) + src).encode()).hexdigest()[:16]
     lib = cache_dir() / f"cryo_he_kernel_{digest}.so"
     if not lib.exists():
         with tempfile.TemporaryDirectory() as tmp:
@@ -268,7 +270,7 @@ def build(tables: dict[str, tuple[CubicTable, np.ndarray]], compiler: str) -> Pa
             c_file.write_text(src)
             tmp_lib = Path(tmp) / lib.name
             subprocess.run(
-                [compiler, "-O2", "-fPIC", "-shared", str(c_file), "-o", str(tmp_lib), "-lm"],
+                [compiler, *KERNEL_FLAGS, str(c_file), "-o", str(tmp_lib), "-lm"],
                 check=True,
                 capture_output=True,
             )

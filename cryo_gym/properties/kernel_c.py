@@ -200,6 +200,8 @@ def _table_source(fname: str, table: CubicTable, coeffs: np.ndarray) -> str:
     for a, ax in enumerate(table.axes):
         out.append(_axis_source(f"{sym}_a{a}", ax))
     m, nd = table.m, table.ndim
+    if nd == 2 and m > 16:
+        raise ValueError(f"table {table.name}: the C kernel handles at most 16 outputs, got {m}")
     sp = {
         "x": _sparsity(nd, 1),
         "y": _sparsity(m, 1),

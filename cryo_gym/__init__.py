@@ -15,6 +15,7 @@ from cryo_gym.scenarios import get_scenario, list_scenarios, register_scenario
 _register(
     id="CryoColdBox-v0",
     entry_point="cryo_gym.envs.cold_box:CryoColdBoxEnv",
+    vector_entry_point="cryo_gym.envs.vector:CryoColdBoxVectorEnv",
     kwargs={"scenario": "paper-pulses", "dt": 2.0},
 )
 _register(  # actions in [-1, 1]^3, observations and rewards of order one (envs/wrappers.py)

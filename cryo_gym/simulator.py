@@ -76,6 +76,13 @@ class PlantSimulator:
         """Force W^-1 to be re-evaluated at the next step (after a jump in state)."""
         self._w_age = self.jacobian_every
 
+    def use_jacobian(self, w_inv: Any, h: float, age: int) -> None:
+        """Take ``w_inv`` as W^-1 for sub-steps of h [s], as if it had been evaluated
+        ``age`` steps ago (for a caller that evaluates W^-1 itself, such as the batched
+        env stepping many plants in one mapped call, ``cryo_gym.envs.vector``)."""
+        self._step.args[2][:] = np.asarray(w_inv, dtype=float).reshape(-1, order="F")
+        self._w_h, self._w_age = float(h), int(age)
+
     def step(self, x: Any, u: Any, d: Any, dt: float | None = None) -> np.ndarray:
         """State after dt [s] (default ``self.dt``) from x with inputs u and disturbance d
         held (a new array)."""

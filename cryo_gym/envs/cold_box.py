@@ -101,11 +101,11 @@ from cryo_gym import costs
 from cryo_gym.envs.render import HISTORY_KEYS
 from cryo_gym.envs.snapshot import PlantSnapshot
 from cryo_gym.parameters import BAR, PlantParams
-from cryo_gym.plant import ColdBoxPlant, in_domain
+from cryo_gym.plant import ColdBoxPlant, _min_margin, in_domain
 from cryo_gym.scenarios import SETPOINT_NAMES, SETPOINT_RANGES, Scenario, get_scenario
 from cryo_gym.scenarios.base import LOAD_RANGE
 from cryo_gym.signals import ACTION_ORDER, INPUTS, REFERENCE_DP156
-from cryo_gym.simulator import PlantSimulator
+from cryo_gym.simulator import Buffered, PlantSimulator
 from cryo_gym.steady_state import SteadyStateError, solve_steady_state
 from cryo_gym.validation import flag, integer, real
 
@@ -130,6 +130,17 @@ _OBS_BOUNDS = {
 }  # fmt: skip
 _UNIT_WORDS = {"%": "percent"}  # messages avoid the percent sign (see cryo_gym.validation)
 RESET_OPTIONS = ("scenario", "setpoints", "initial_state")
+INFO_LEVELS = ("full", "minimal")
+# info keys of every step; "full" adds INFO_FULL_KEYS (the dicts of all tags and of the
+# observation, the state, ...; about 90 values built per step)
+INFO_MINIMAL_KEYS = (
+    "time", "cost_grid", "action_clipped", "applied_action", "setpoints", "load",
+    "property_margin", "termination_reason",
+)  # fmt: skip
+INFO_FULL_KEYS = (
+    "tags", "state", "J_s", "M_out_violation", "observation", "coupling_residual",
+    "integrator_ok",
+)  # fmt: skip
 
 
 @cache
@@ -185,10 +196,14 @@ class CryoColdBoxEnv(gym.Env):
         render_mode: str | None = None,
         render_window: float = 1800.0,
         params: PlantParams | None = None,
+        info_level: str = "full",
     ) -> None:
         if params is not None and not isinstance(params, PlantParams):
             raise ValueError(f"params must be a PlantParams or None, got {type(params).__name__}")
         self.params = params or PlantParams()
+        if info_level not in INFO_LEVELS:
+            raise ValueError(f"info_level must be one of {INFO_LEVELS}, got {info_level!r}")
+        self.info_level = info_level
         self.dt = real("dt", dt, 0.01, 600.0, "s", example=2.0)
         self.sim_dt = real("sim_dt", sim_dt, 0.01, 10.0, "s", example=1.0)
         if setpoints is not None and not isinstance(setpoints, Mapping):
@@ -221,6 +236,8 @@ class CryoColdBoxEnv(gym.Env):
         self.initial_state = initial_state
         self.tag_names = list(self.plant.tag_names)
         self._tag_index = {n: i for i, n in enumerate(self.tag_names)}
+        self._i_measured = np.array([self._tag_index[n] for n in MEASURED_TAGS])
+        self._i_level = self._tag_index["LTB131"]
         self._y_index = {n: i for i, n in enumerate(self.plant.y_names)}
         self.observation_names = [*MEASURED_TAGS, *(f"{k}_sp" for k in SETPOINT_NAMES)]
         if self.observe_load:
@@ -243,10 +260,16 @@ class CryoColdBoxEnv(gym.Env):
     def _build_simulator(self) -> None:
         """The plant and its simulator (CasADi buffers: rebuilt, never copied or pickled)."""
         self.plant = _plant(self.params)
-        every = self.jacobian_every
-        if every is None:
-            every = max(1, math.ceil(self.dt / self.sim_dt - 1e-9))
-        self.sim = PlantSimulator(self.plant, self.sim_dt, jacobian_every=every)
+        self.sim = PlantSimulator(self.plant, self.sim_dt, jacobian_every=self._w_every())
+        self._out = Buffered(self.plant.fast_outputs)
+        self._y = Buffered(self.plant.fast_y)
+
+    def _w_every(self) -> int:
+        """Sub-steps over which W^-1 is reused (``jacobian_every``, default one control
+        step's sub-steps)."""
+        if self.jacobian_every is not None:
+            return self.jacobian_every
+        return max(1, math.ceil(self.dt / self.sim_dt - 1e-9))
 
     def _episode_length(self, scenario: Scenario) -> float:
         length = self._episode_length_arg
@@ -260,7 +283,7 @@ class CryoColdBoxEnv(gym.Env):
         copy rebuilds them (a step starts by re-evaluating W^-1, so it continues the same
         trajectory)."""
         state = self.__dict__.copy()
-        for key in ("plant", "sim", "_fig"):
+        for key in ("plant", "sim", "_out", "_y", "_fig"):
             state.pop(key, None)
         return state
 
@@ -313,24 +336,43 @@ class CryoColdBoxEnv(gym.Env):
         self._x = np.array(x, dtype=float)
         self._u = self._plant_input(self.initial_action)
         self.sim.reset_jacobian()
-        tags = self.sim.tags_array(self._x, self._u, load0)
+        tags = self._out(self._x, self._u, load0)[0]
         self._history = {k: [] for k in HISTORY_KEYS}
-        self._record(tags, load0, r0)
-        obs, obs_map = self._observe(tags, r0, load0)
+        if self.render_mode is not None:
+            self._record(tags, load0, r0)
+        obs = self._observe(tags, r0, load0)
         info = {
             "time": 0.0,
             "initial_action": self.initial_action.astype(np.float32),
             "initial_state_note": note,
-            "observation": obs_map,
-            "tags": dict(zip(self.tag_names, tags.tolist())),
             "setpoints": r0,
             "load": load0,
             "scenario": self.scenario.name,
         }
+        if self.info_level == "full":
+            info["observation"] = dict(zip(self.observation_names, obs.astype(float).tolist()))
+            info["tags"] = dict(zip(self.tag_names, tags.tolist()))
         return obs, info
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         """Apply ``action`` for dt seconds; see the module docstring for the return values."""
+        self._begin_step(action)
+        sim = self.sim
+        sim.reset_jacobian()  # W^-1 at the new input, reused within the step
+        while (h := self._next_substep()) is not None:
+            x_new, h, bath_limit = sim.step_in_bath_range(
+                self._x, self._u, self.instance.load_at(self.t), h
+            )
+            if self._advance(x_new, h, bath_limit):
+                self._add_grid_cost(self._y(self._x, self._u, self.instance.load_at(self.t))[0])
+        tags, y, _v, xdot, margins, resid, _e = self._out(
+            self._x, self._u, self.instance.load_at(self.t)
+        )
+        return self._end_step(tags, y, xdot, margins, float(resid[0]))
+
+    # -- one control step in phases (shared with the batched env, ``envs/vector.py``) ----
+    def _begin_step(self, action: Any) -> None:
+        """Check the action and the episode, hold the (clipped) input for the step."""
         if self._x is None:
             raise RuntimeError("call reset() before step()")
         if self._done is not None:
@@ -340,60 +382,93 @@ class CryoColdBoxEnv(gym.Env):
             )
         a = self._check_action(action)
         clipped = np.clip(a, ACTION_LOW, ACTION_HIGH)
+        self._action_clipped = bool(np.any(clipped != a))
+        self._applied = clipped
         self._u = self._plant_input(clipped)
-        self.sim.reset_jacobian()  # W^-1 at the new input, reused within the step
-        t_end = self.t + self.dt
-        grid_rows: list[list[float]] = []
-        reason = None
-        while self.t < t_end - 1e-9:
-            next_grid = (math.floor(self.t / costs.COST_GRID_DT + 1e-9) + 1) * costs.COST_GRID_DT
-            h = min(self.sim_dt, t_end - self.t, next_grid - self.t)
-            load = self.instance.load_at(self.t)
-            x_new, h, bath_limit = self.sim.step_in_bath_range(self._x, self._u, load, h)
-            self.t += h
-            if not np.all(np.isfinite(x_new)):
-                reason = "integrator_failure"
-                break
-            self._x = x_new
-            if bath_limit is not None:  # stopped where the bath emptied or filled
-                reason = bath_limit
-                break
-            if abs(self.t - round(self.t / costs.COST_GRID_DT) * costs.COST_GRID_DT) < 1e-9:
-                y = self.sim.y(self._x, self._u, self.instance.load_at(self.t))
-                r = self._setpoints(self.t)
-                J = costs.stage_costs(self._y_dict(y), r)
-                grid_rows.append([round(self.t, 9), J["S1"], J["S2"], J["S3"], J["S4"]])
+        self._t_end = self.t + self.dt
+        self._grid_rows: list[list[float]] = []
+        self._reason: str | None = None
+        self._grid_pending = False
+
+    def _next_substep(self) -> float | None:
+        """The next integration sub-step [s] (at most sim_dt, stopping at the end of the
+        control step and at every cost-grid instant), or None when the step is done."""
+        if self._reason is not None or self.t >= self._t_end - 1e-9:
+            return None
+        next_grid = (math.floor(self.t / costs.COST_GRID_DT + 1e-9) + 1) * costs.COST_GRID_DT
+        return min(self.sim_dt, self._t_end - self.t, next_grid - self.t)
+
+    def _advance(self, x_new: np.ndarray, h: float, bath_limit: str | None) -> bool:
+        """Take the sub-step's result (state after h [s], or the bath limit it stopped
+        at); True when the regulated outputs y are wanted now for the cost grid (a grid
+        instant before the end of the control step: the one at the end is scored from
+        the end-of-step outputs)."""
+        self.t += h
+        if not np.all(np.isfinite(x_new)):
+            self._reason = "integrator_failure"
+            return False
+        self._x = x_new
+        if bath_limit is not None:  # stopped where the bath emptied or filled
+            self._reason = bath_limit
+            return False
+        on_grid = abs(self.t - round(self.t / costs.COST_GRID_DT) * costs.COST_GRID_DT) < 1e-9
+        if on_grid and self.t >= self._t_end - 1e-9:
+            self._grid_pending = True
+            return False
+        return on_grid
+
+    def _add_grid_cost(self, y: np.ndarray) -> None:
+        """One cost-grid row (t, J_S1..J_S4) from the regulated outputs y at time t."""
+        J = costs.stage_costs(self._y_dict(y), self._setpoints(self.t))
+        self._grid_rows.append([round(self.t, 9), J["S1"], J["S2"], J["S3"], J["S4"]])
+
+    def _end_step(
+        self,
+        tags: np.ndarray,
+        y: np.ndarray,
+        xdot: np.ndarray,
+        margins: np.ndarray,
+        coupling_residual: float,
+    ) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        """Finish the control step from the plant outputs at its end (``plant.tag_names``
+        tags, y, xdot, property margins, coupling residual): costs, episode end,
+        observation, info."""
+        if self._grid_pending:
+            self._add_grid_cost(y)
         load = self.instance.load_at(self.t)
-        out = self.sim.outputs(self._x, self._u, load)
-        tags = np.array([out.tags[n] for n in self.tag_names])
         r = self._setpoints(self.t)
+        margin = _min_margin(margins)
+        reason = self._reason
         if reason is None:
-            reason = self._termination(out)
+            reason = self._termination(float(tags[self._i_level]), xdot, margin)
         terminated = reason is not None
         truncated = (not terminated) and self.t >= self.episode_length - 1e-9
         if terminated or truncated:
             self._done = f"terminated: {reason}" if terminated else "truncated"
-        J_end = costs.stage_costs(out.tags, r)
+        grid_rows = self._grid_rows
         reward = -self.reward_scale * float(sum(sum(row[1:]) for row in grid_rows))
-        self._record(tags, load, r)
-        obs, obs_map = self._observe(tags, r, load)
-        info = {
+        if self.render_mode is not None:
+            self._record(tags, load, r)
+        obs = self._observe(tags, r, load)
+        info: dict[str, Any] = {
             "time": self.t,
-            "tags": out.tags,
-            "state": self._x.copy(),
-            "J_s": J_end,
             "cost_grid": grid_rows,
-            "M_out_violation": max(out.tags["M_out"] - costs.M_OUT_MAX, 0.0),
-            "action_clipped": bool(np.any(clipped != a)),
-            "applied_action": clipped.astype(np.float32),
+            "action_clipped": self._action_clipped,
+            "applied_action": self._applied.astype(np.float32),
             "setpoints": r,
             "load": load,
-            "observation": obs_map,
-            "coupling_residual": out.coupling_residual,
-            "property_margin": out.margin,
-            "integrator_ok": reason != "integrator_failure",
+            "property_margin": margin,
             "termination_reason": reason,
         }
+        if self.info_level == "full":
+            tag_map = dict(zip(self.tag_names, tags.tolist()))
+            info["tags"] = tag_map
+            info["state"] = self._x.copy()
+            info["J_s"] = costs.stage_costs(tag_map, r)
+            info["M_out_violation"] = max(tag_map["M_out"] - costs.M_OUT_MAX, 0.0)
+            info["observation"] = dict(zip(self.observation_names, obs.astype(float).tolist()))
+            info["coupling_residual"] = coupling_residual
+            info["integrator_ok"] = reason != "integrator_failure"
         if self.render_mode == "human":
             self.render()
         return obs, reward, terminated, truncated, info
@@ -466,10 +541,8 @@ class CryoColdBoxEnv(gym.Env):
     def _y_dict(self, y: np.ndarray) -> dict[str, float]:
         return {n: float(y[i]) for n, i in self._y_index.items()}
 
-    def _observe(
-        self, tags: np.ndarray, r: dict[str, float], load: float
-    ) -> tuple[np.ndarray, dict[str, float]]:
-        meas = np.array([tags[self._tag_index[n]] for n in MEASURED_TAGS])
+    def _observe(self, tags: np.ndarray, r: dict[str, float], load: float) -> np.ndarray:
+        meas = tags[self._i_measured]
         if self.observation_noise > 0:
             meas = meas + self.observation_noise * self._noise_std * self.np_random.standard_normal(
                 meas.size
@@ -477,14 +550,13 @@ class CryoColdBoxEnv(gym.Env):
         values = [*meas, *(r[k] for k in SETPOINT_NAMES)]
         if self.observe_load:
             values.append(load)
-        obs = np.array(values, dtype=np.float32)  # not clipped: the bounds contain the values
-        return obs, dict(zip(self.observation_names, obs.astype(float).tolist()))
+        return np.array(values, dtype=np.float32)  # not clipped: the bounds contain the values
 
-    def _termination(self, out: Any) -> str | None:
-        level = out.tags["LTB131"]
-        if not np.all(np.isfinite(out.xdot)):
+    def _termination(self, level: float, xdot: np.ndarray, margin: float) -> str | None:
+        """Why the plant has left its physical domain at the end of a step, or None."""
+        if not np.all(np.isfinite(xdot)):
             return "integrator_failure"
-        if not in_domain(out.margin):
+        if not in_domain(margin):
             return "property_domain"
         if level <= 0.0:
             return "bath_empty"

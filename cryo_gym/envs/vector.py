@@ -1,0 +1,351 @@
+"""A native batched CryoColdBox: K plants stepped together in mapped compiled calls.
+
+``gym.make_vec("CryoColdBox-v0", num_envs=K, vectorization_mode="vector_entry_point")``
+builds ``CryoColdBoxVectorEnv``: Gymnasium's ``VectorEnv`` API over K cold boxes whose
+plant functions (W^-1, the ROS2 step, the cost-grid outputs y and the end-of-step outputs)
+are evaluated for all K plants in one call of CasADi's ``Function.map`` over the same
+compiled functions the single env uses, so every plant follows exactly (bitwise) the
+trajectory of a single ``CryoColdBoxEnv`` with the same seed, scenario and actions.
+
+Everything but the plant evaluations is the single env's own code: the vector env holds K
+``CryoColdBoxEnv`` objects and drives their control step in its phases (``_begin_step``,
+``_next_substep``, ``_advance``, ``_add_grid_cost``, ``_end_step``), so action checks,
+scenarios, set-points, costs, rewards, observations, episode ends and resets are shared.
+A sub-step that leaves the bath's range (LTB131 below 0 or above 100 %) is finished by that
+env's own ``PlantSimulator.step_in_bath_range`` (bisection), from the same W^-1.
+
+Autoreset follows Gymnasium 1.x (``metadata["autoreset_mode"]``): ``NEXT_STEP`` (default,
+as ``SyncVectorEnv``: the step after an episode ends resets that env, with reward 0),
+``SAME_STEP`` (reset in the same step, ``infos["final_obs"]``/``infos["final_info"]``) or
+``DISABLED`` (reset yourself with ``reset(options={"reset_mask": mask})``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from cryo_gym.envs.cold_box import ACTION_NAMES, CryoColdBoxEnv
+from cryo_gym.plant import ColdBoxPlant
+from cryo_gym.simulator import Buffered
+from cryo_gym.validation import integer
+
+PARALLEL_MODES = ("serial", "thread")
+MAX_NUM_ENVS = 100_000
+
+_MAPS: dict[tuple, tuple[Any, ...]] = {}
+
+
+def _mapped(plant: ColdBoxPlant, n: int, parallel: str, threads: int) -> tuple[Any, ...]:
+    """The plant's compiled (W^-1, ROS2 step, y, outputs) functions mapped over n plants."""
+    key = (id(plant), n, parallel, threads)
+    if key not in _MAPS:
+        winv, step_w = plant.ros2_functions()
+        fs = (winv, step_w, plant.fast_y, plant.fast_outputs)
+        if parallel == "thread":
+            _MAPS[key] = tuple(f.map(n, "thread", threads) for f in fs)
+        else:
+            _MAPS[key] = tuple(f.map(n, "serial") for f in fs)
+    return _MAPS[key]
+
+
+class BatchPlant:
+    """Preallocated column-major buffers of the mapped plant functions for n plants.
+
+    Inputs and outputs are exposed as (n, size) numpy views: row j is plant j's vector.
+    """
+
+    def __init__(self, plant: ColdBoxPlant, n: int, parallel: str, threads: int) -> None:
+        winv, step_w, y, out = _mapped(plant, n, parallel, threads)
+        self.n = n
+        self.winv, self.step, self.y, self.out = (Buffered(f) for f in (winv, step_w, y, out))
+        # single-plant calls of the same compiled functions, for subsets of the batch
+        w1, s1 = plant.ros2_functions()
+        self.winv1, self.step1, self.y1 = Buffered(w1), Buffered(s1), Buffered(plant.fast_y)
+
+    @staticmethod
+    def rows(a: np.ndarray, n: int) -> np.ndarray:
+        return a.reshape(n, -1)
+
+
+class CryoColdBoxVectorEnv(VectorEnv):
+    """K CryoColdBox-v0 plants stepped in one process by mapped compiled calls.
+
+    Arguments: ``num_envs`` K in [1, 100000]; ``autoreset_mode`` (an ``AutoresetMode`` or
+    its value, default NEXT_STEP); ``parallel`` "serial" (default) or "thread" (CasADi's
+    thread map, ``threads`` workers); ``info_level`` of the sub-envs' infos ("minimal",
+    default, or "full"); every other keyword is ``CryoColdBoxEnv``'s (same for every env),
+    except that ``scenario`` may also be a list of K scenarios, one per env. ``render_mode``
+    is not supported (ValueError).
+    """
+
+    def __init__(
+        self,
+        num_envs: int = 1,
+        autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
+        parallel: str = "serial",
+        threads: int = 2,
+        info_level: str = "minimal",
+        **env_kwargs: Any,
+    ) -> None:
+        self.num_envs = n = integer("num_envs", num_envs, 1, MAX_NUM_ENVS)
+        try:
+            self.autoreset_mode = AutoresetMode(autoreset_mode)
+        except ValueError as err:
+            modes = [m.value for m in AutoresetMode]
+            raise ValueError(f"autoreset_mode must be one of {modes}, got {autoreset_mode!r}") from err
+        if parallel not in PARALLEL_MODES:
+            raise ValueError(f"parallel must be one of {PARALLEL_MODES}, got {parallel!r}")
+        threads = integer("threads", threads, 1, 256)
+        if env_kwargs.get("render_mode") is not None:
+            raise ValueError("render_mode: the batched env does not render; use a single env")
+        env_kwargs.pop("render_mode", None)
+        env_kwargs.pop("max_episode_steps", None)  # Gymnasium's; the env has episode_length
+        scenarios = env_kwargs.pop("scenario", "paper-pulses")
+        if isinstance(scenarios, (list, tuple)):
+            if len(scenarios) != n:
+                raise ValueError(
+                    f"scenario: a list needs one scenario per env ({n}), got {len(scenarios)}"
+                )
+        else:
+            scenarios = [scenarios] * n
+        self.envs = [
+            CryoColdBoxEnv(scenario=s, info_level=info_level, **env_kwargs) for s in scenarios
+        ]
+        first = self.envs[0]
+        self.metadata = {"autoreset_mode": self.autoreset_mode, "render_modes": []}
+        self.render_mode = None
+        self.single_observation_space = first.observation_space
+        self.single_action_space = first.action_space
+        self.observation_space = batch_space(first.observation_space, n)
+        self.action_space = batch_space(first.action_space, n)
+        self.observation_names = list(first.observation_names)
+        self.tag_names = list(first.tag_names)
+        self.parallel, self.threads, self.info_level = parallel, threads, info_level
+        self._build()
+        self._obs = np.zeros((n, first.observation_space.shape[0]), dtype=np.float32)
+        self._autoreset = np.zeros(n, dtype=bool)
+        self._reset_done = False
+
+    def _build(self) -> None:
+        """Mapped functions and buffers (rebuilt, never copied or pickled)."""
+        first = self.envs[0]
+        self._batch = BatchPlant(first.plant, self.num_envs, self.parallel, self.threads)
+        nx = len(first.plant.state_names)
+        self._nx, self._nu = nx, len(first.plant.input_names)
+        self._W = np.zeros((self.num_envs, nx * nx))  # W^-1 of each plant (column-major)
+        self._w_age = np.zeros(self.num_envs, dtype=int)
+        self._w_h = np.full(self.num_envs, np.nan)
+        self._w_every = first._w_every()
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = self.__dict__.copy()
+        state.pop("_batch", None)
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        W, age, wh = state["_W"], state["_w_age"], state["_w_h"]
+        self.__dict__.update(state)
+        self._build()
+        self._W, self._w_age, self._w_h = W, age, wh
+
+    # -- gymnasium VectorEnv API ----------------------------------------------------------
+    def reset(
+        self,
+        *,
+        seed: int | Sequence[int | None] | None = None,
+        options: Mapping[str, Any] | Sequence[Mapping[str, Any] | None] | None = None,
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        """Reset the envs: ``seed`` None, an int (env j gets seed + j) or K seeds;
+        ``options`` one dict for every env or a list of K dicts (or None), each as
+        ``CryoColdBoxEnv.reset``'s; a ``reset_mask`` key (bool array of K) resets only
+        those envs."""
+        n = self.num_envs
+        if seed is None:
+            seeds: list[int | None] = [None] * n
+        elif isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
+            seeds = [int(seed) + j for j in range(n)]
+        elif isinstance(seed, Sequence) and len(seed) == n:
+            seeds = list(seed)
+        else:
+            raise ValueError(f"seed must be None, an int or a list of {n} seeds, got {seed!r}")
+        mask = np.ones(n, dtype=bool)
+        if options is None or isinstance(options, Mapping):
+            opts = dict(options or {})
+            if "reset_mask" in opts:
+                mask = self._reset_mask(opts.pop("reset_mask"))
+            per_env: list[Any] = [opts or None] * n
+        elif isinstance(options, Sequence) and not isinstance(options, str) and len(options) == n:
+            per_env = list(options)
+        else:
+            raise ValueError(f"options must be a dict or a list of {n} dicts, got {options!r}")
+        infos: dict[str, Any] = {}
+        for j in np.flatnonzero(mask):
+            self._obs[j], info = self.envs[j].reset(seed=seeds[j], options=per_env[j])
+            infos = self._add_info(infos, info, j)
+        self._autoreset[mask] = False
+        self._reset_done = True
+        return self._obs.copy(), infos
+
+    def step(
+        self, actions: Any
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        """Step every env by dt with its row of ``actions`` (K x 3, physical units)."""
+        if not self._reset_done:
+            raise RuntimeError("call reset() before step()")
+        n = self.num_envs
+        acts = self._check_actions(actions)
+        rewards = np.zeros(n)
+        terms = np.zeros(n, dtype=bool)
+        truncs = np.zeros(n, dtype=bool)
+        infos: dict[str, Any] = {}
+        if self.autoreset_mode == AutoresetMode.NEXT_STEP:
+            stepping = ~self._autoreset
+            for j in np.flatnonzero(self._autoreset):
+                self._obs[j], info = self.envs[j].reset()
+                infos = self._add_info(infos, info, j)
+        else:
+            stepping = np.ones(n, dtype=bool)
+        idx = np.flatnonzero(stepping)
+        results = self._step_batch(idx, acts)
+        for j, (obs, r, term, trunc, info) in zip(idx, results):
+            self._obs[j], rewards[j], terms[j], truncs[j] = obs, r, term, trunc
+            if self.autoreset_mode == AutoresetMode.SAME_STEP and (term or trunc):
+                infos = self._add_info(infos, {"final_obs": obs, "final_info": info}, j)
+                self._obs[j], info = self.envs[j].reset()
+            infos = self._add_info(infos, info, j)
+        self._autoreset = terms | truncs
+        return self._obs.copy(), rewards, terms, truncs, infos
+
+    def close_extras(self, **kwargs: Any) -> None:
+        for e in self.envs:
+            e.close()
+
+    # -- helpers --------------------------------------------------------------------------
+    def _reset_mask(self, mask: Any) -> np.ndarray:
+        m = np.asarray(mask)
+        if m.dtype != np.bool_ or m.shape != (self.num_envs,) or not m.any():
+            raise ValueError(
+                f"options['reset_mask'] must be a bool array of shape ({self.num_envs},) "
+                f"with at least one True, got {mask!r}"
+            )
+        return m
+
+    def _check_actions(self, actions: Any) -> np.ndarray:
+        n = self.num_envs
+        try:
+            a = np.asarray(actions, dtype=np.float64)
+        except (TypeError, ValueError) as err:
+            raise ValueError(
+                f"actions must be a ({n}, 3) array of {ACTION_NAMES}, got {actions!r}"
+            ) from err
+        if a.shape != (n, 3):
+            raise ValueError(f"actions must have shape ({n}, 3) {ACTION_NAMES}, got {a.shape}")
+        if not np.all(np.isfinite(a)):
+            j = int(np.flatnonzero(~np.all(np.isfinite(a), axis=1))[0])
+            try:
+                self.envs[j]._check_action(a[j])
+            except ValueError as err:
+                raise ValueError(f"actions[{j}]: {err}") from None
+        return a
+
+    def _step_batch(self, idx: np.ndarray, acts: np.ndarray) -> list[tuple]:
+        """One control step of the envs ``idx``: rounds of sub-steps, each evaluated for
+        all of them in mapped calls (or one by one when few take part)."""
+        envs, b, n, nx = self.envs, self._batch, self.num_envs, self._nx
+        for j in idx:
+            envs[j]._begin_step(acts[j])
+        self._w_age[idx] = self._w_every  # W^-1 at the new input (reset_jacobian)
+        X = b.rows(b.step.args[0], n)
+        P = b.rows(b.step.args[1], n)
+        H = b.step.args[3]
+        live = list(idx)
+        while True:
+            hs = [(j, envs[j]._next_substep()) for j in live]
+            live = [j for j, h in hs if h is not None]
+            if not live:
+                break
+            for j, h in hs:
+                if h is not None:
+                    e = envs[j]
+                    X[j] = e._x
+                    P[j, : self._nu] = e._u
+                    P[j, self._nu] = e.instance.load_at(e.t)
+                    H[j] = h
+            self._winv_update(live, X, P, H)
+            x_new = self._mapped_or_single(live, b.step, b.step1, (X, P, self._W, H))
+            need_y = []
+            for j in live:
+                e = envs[j]
+                xj, h, bath = x_new[j], float(H[j]), None
+                level = e.sim.level(xj)
+                if not (0.0 <= level <= 100.0 or not np.isfinite(level)):
+                    e.sim.use_jacobian(self._W[j], self._w_h[j], self._w_age[j] - 1)
+                    xj, h, bath = e.sim.step_in_bath_range(X[j], e._u, P[j, self._nu], h)
+                if e._advance(xj.copy(), h, bath):
+                    need_y.append(j)
+            if need_y:
+                Y = self._outputs_y(need_y)
+                for j in need_y:
+                    envs[j]._add_grid_cost(Y[j])
+        out = b.out
+        Xo, Uo, Do = (b.rows(out.args[k], n) for k in range(3))
+        for j in idx:
+            e = envs[j]
+            Xo[j], Uo[j], Do[j] = e._x, e._u, e.instance.load_at(e.t)
+        out.trigger()
+        tags, y, _v, xdot, margins, resid, _e = (b.rows(r, n) for r in out.res)
+        return [
+            envs[j]._end_step(tags[j], y[j], xdot[j], margins[j], float(resid[j, 0]))
+            for j in idx
+        ]
+
+    def _winv_update(self, live: list, X: np.ndarray, P: np.ndarray, H: np.ndarray) -> None:
+        """W^-1 for the envs whose reuse count is up or whose sub-step changed (as
+        ``PlantSimulator.step``), then count one use for every env stepping."""
+        need = [j for j in live if self._w_age[j] >= self._w_every or H[j] != self._w_h[j]]
+        if need:
+            W = self._mapped_or_single(need, self._batch.winv, self._batch.winv1, (X, P, H))
+            for j in need:
+                self._W[j] = W[j]
+                self._w_age[j], self._w_h[j] = 0, H[j]
+        self._w_age[live] += 1
+
+    def _mapped_or_single(self, js: list, mapped: Buffered, single: Buffered, args: tuple):
+        """mapped(args) as (n, size) rows for the envs js: one mapped call when they are
+        at least half the batch (the other columns are computed and ignored), else the
+        single-plant function once per env. Returns the rows (valid for js)."""
+        n = self.num_envs
+        if 2 * len(js) >= n:
+            for k, a in enumerate(args):
+                if mapped.args[k] is not a:
+                    mapped.args[k][:] = a.reshape(-1)
+            mapped.trigger()
+            return mapped.res[0].reshape(n, -1)
+        rows = np.empty((n, mapped.res[0].size // n))
+        for j in js:
+            for k, a in enumerate(args):
+                single.args[k][:] = a[j]
+            single.trigger()
+            rows[j] = single.res[0]
+        return rows
+
+    def _outputs_y(self, js: list) -> np.ndarray:
+        b, n, envs = self._batch, self.num_envs, self.envs
+        Xy, Uy, Dy = (b.rows(b.y.args[k], n) for k in range(3))
+        for j in js:
+            e = envs[j]
+            Xy[j], Uy[j], Dy[j] = e._x, e._u, e.instance.load_at(e.t)
+        return self._mapped_or_single(js, b.y, b.y1, (Xy, Uy, Dy))
+
+
+def make_vector_env(num_envs: int = 1, **kwargs: Any) -> CryoColdBoxVectorEnv:
+    """``vector_entry_point`` of CryoColdBox-v0."""
+    return CryoColdBoxVectorEnv(num_envs=num_envs, **kwargs)
+
+
+__all__ = ["PARALLEL_MODES", "BatchPlant", "CryoColdBoxVectorEnv", "make_vector_env"]

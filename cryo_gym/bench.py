@@ -209,60 +209,115 @@ def print_bench(rec: dict[str, Any]) -> None:
             )
 
 
-def bench_env(steps: int = 300, runs: int = 5, n_envs: int = 4, dt: float = 2.0) -> dict[str, Any]:
-    """Env steps per second (single env and ``gymnasium.make_vec`` sync), medians of runs.
+def bench_env(
+    steps: int = 300,
+    runs: int = 5,
+    n_envs: int | list[int] | None = None,
+    dt: float = 2.0,
+    sync_envs: int = 4,
+    parallel: str = "serial",
+) -> dict[str, Any]:
+    """Env steps per second, medians of ``runs`` runs interleaved (so that a busy machine
+    slows all alike): the single env, ``gymnasium.make_vec`` sync with ``sync_envs`` envs
+    and, for each K in ``n_envs``, the native batched env (``vectorization_mode=
+    "vector_entry_point"``, ``parallel`` "serial" or "thread"), each run at least ``steps``
+    env steps.
 
     The action is the one that holds the starting steady state (the cost of the plant, not
-    of a controller, is measured); episodes that end are reset and not timed.
+    of a controller, is measured); episodes that end are reset (the batched env by its own
+    autoreset, inside the timing).
     """
     import gymnasium as gym
 
     import cryo_gym  # noqa: F401
 
+    if n_envs is None:
+        n_envs = []
+    elif isinstance(n_envs, int):
+        n_envs = [n_envs]
     env = gym.make("CryoColdBox-v0", scenario="paper-pulses", dt=dt)
     _obs, info = env.reset(seed=0)
     a = info["initial_action"]
-    single = []
-    for _ in range(runs):
+    venv = gym.make_vec(
+        "CryoColdBox-v0", num_envs=sync_envs, vectorization_mode="sync",
+        scenario="paper-pulses", dt=dt,
+    )  # fmt: skip
+    venv.reset(seed=0)
+    batched = {
+        K: gym.make_vec(
+            "CryoColdBox-v0", num_envs=K, vectorization_mode="vector_entry_point",
+            scenario="paper-pulses", dt=dt, parallel=parallel,
+        )
+        for K in n_envs
+    }  # fmt: skip
+    for benv in batched.values():
+        benv.reset(seed=0)
+
+    def run_single() -> float:
         env.reset(seed=0)
         t0 = time.perf_counter()
         for _ in range(steps):
             _o, _r, term, trunc, _i = env.step(a)
             if term or trunc:
                 env.reset(seed=0)
-        single.append(steps / (time.perf_counter() - t0))
-    env.close()
-    venv = gym.make_vec(
-        "CryoColdBox-v0", num_envs=n_envs, vectorization_mode="sync",
-        scenario="paper-pulses", dt=dt,
-    )  # fmt: skip
-    venv.reset(seed=0)
-    actions = np.tile(a, (n_envs, 1))
-    vec = []
-    for _ in range(runs):
-        venv.reset(seed=0)
+        return steps / (time.perf_counter() - t0)
+
+    def run_vector(v: Any, k: int, batch_steps: int) -> float:
+        v.reset(seed=0)
+        actions = np.tile(a, (k, 1))
         t0 = time.perf_counter()
-        for _ in range(max(1, steps // n_envs)):
-            venv.step(actions)
-        vec.append(max(1, steps // n_envs) * n_envs / (time.perf_counter() - t0))
+        for _ in range(batch_steps):
+            v.step(actions)
+        return batch_steps * k / (time.perf_counter() - t0)
+
+    single: list[float] = []
+    vec: list[float] = []
+    bat: dict[int, list[float]] = {K: [] for K in batched}
+    for _ in range(runs):
+        single.append(run_single())
+        vec.append(run_vector(venv, sync_envs, max(1, steps // sync_envs)))
+        for K, benv in batched.items():
+            bat[K].append(run_vector(benv, K, max(2, -(-steps // K))))
+    env.close()
     venv.close()
+    for benv in batched.values():
+        benv.close()
     sps = median(single)
     return {
         "steps_per_s": sps,
         "vector_steps_per_s": median(vec),
         "real_time_factor": sps * dt,
-        "n_envs": n_envs,
+        "n_envs": sync_envs,
         "dt": dt,
         "steps": steps,
         "runs": runs,
         "steps_per_s_runs": single,
+        "parallel": parallel,
+        "batched": [
+            {
+                "n_envs": K,
+                "env_steps_per_s": median(bat[K]),
+                "env_steps_per_s_per_env": median(bat[K]) / K,
+                "speedup_over_single": median(bat[K]) / sps,
+                "env_steps_per_s_runs": bat[K],
+            }
+            for K in batched
+        ],
     }
 
 
 def print_bench_env(rec: dict[str, Any]) -> None:
     """Readable report of a bench-env record."""
     print(f"CryoColdBox-v0, dt = {rec['dt']:g} s, {rec['runs']} runs of {rec['steps']} steps "
-          "(medians, one core)")  # fmt: skip
+          "(medians, one process)")  # fmt: skip
     print(f"  single env        {rec['steps_per_s']:10.0f} steps/s")
     print(f"  make_vec sync x{rec['n_envs']:<2d} {rec['vector_steps_per_s']:10.0f} env steps/s")
     print(f"  real-time factor  {rec['real_time_factor']:10.0f} x")
+    if rec.get("batched"):
+        print(f"  native batched env (vector_entry_point, {rec['parallel']} map):")
+        print("        K   env steps/s summed   per env   x single")
+        for b in rec["batched"]:
+            print(
+                f"    {b['n_envs']:5d}   {b['env_steps_per_s']:18.0f}   "
+                f"{b['env_steps_per_s_per_env']:7.0f}   {b['speedup_over_single']:8.2f}"
+            )

@@ -116,7 +116,16 @@ def _parser() -> argparse.ArgumentParser:
     be = sub.add_parser("bench-env", help="environment steps per second")
     be.add_argument("--steps", type=int, default=300, help="steps per run [10, 1e5]")
     be.add_argument("--runs", type=int, default=5, help="runs, the median is reported [1, 50]")
-    be.add_argument("--n-envs", type=int, default=4, help="vectorised envs [1, 64]")
+    be.add_argument(
+        "--n-envs",
+        default="1,8,64",
+        help="batch sizes K of the native batched env, comma-separated, each in [1, 4096] "
+        "(default 1,8,64); 'none' skips it",
+    )
+    be.add_argument("--sync-envs", type=int, default=4,
+                    help="envs of the gymnasium make_vec sync comparison [1, 64]")  # fmt: skip
+    be.add_argument("--parallel", choices=["serial", "thread"], default="serial",
+                    help="CasADi map of the batched env (thread: 2 workers)")  # fmt: skip
     be.add_argument("--dt", type=float, default=2.0, help="control period, s (0, 600]")
     be.add_argument("--json", action="store_true", help="print one JSON object")
 
@@ -419,10 +428,24 @@ def bench_env_command(args: argparse.Namespace) -> dict[str, Any]:
 
     _in_range("--steps", args.steps, 10, 100000, "")
     _in_range("--runs", args.runs, 1, 50, "")
-    _in_range("--n-envs", args.n_envs, 1, 64, "")
+    _in_range("--sync-envs", args.sync_envs, 1, 64, "")
+    sizes: list[int] = []
+    if str(args.n_envs).strip().lower() != "none":
+        try:
+            sizes = [int(k) for k in str(args.n_envs).split(",")]
+        except ValueError:
+            raise OptionError(
+                f"--n-envs must be comma-separated integers in [1, 4096] or 'none', "
+                f"got {args.n_envs!r}"
+            ) from None
+        for k in sizes:
+            _in_range("--n-envs", k, 1, 4096, "")
     if not 0 < args.dt <= 600:
         raise OptionError(f"--dt must be in (0, 600] s, got {args.dt:g}")
-    return bench_env(steps=args.steps, runs=args.runs, n_envs=args.n_envs, dt=args.dt)
+    return bench_env(
+        steps=args.steps, runs=args.runs, n_envs=sizes, dt=args.dt,
+        sync_envs=args.sync_envs, parallel=args.parallel,
+    )  # fmt: skip
 
 
 def solver_benchmark_command(args: argparse.Namespace) -> dict[str, Any]:

@@ -97,7 +97,9 @@ class CryoColdBoxVectorEnv(VectorEnv):
             self.autoreset_mode = AutoresetMode(autoreset_mode)
         except ValueError as err:
             modes = [m.value for m in AutoresetMode]
-            raise ValueError(f"autoreset_mode must be one of {modes}, got {autoreset_mode!r}") from err
+            raise ValueError(
+                f"autoreset_mode must be one of {modes}, got {autoreset_mode!r}"
+            ) from err
         if parallel not in PARALLEL_MODES:
             raise ValueError(f"parallel must be one of {PARALLEL_MODES}, got {parallel!r}")
         threads = integer("threads", threads, 1, 256)
@@ -212,12 +214,16 @@ class CryoColdBoxVectorEnv(VectorEnv):
             stepping = np.ones(n, dtype=bool)
         idx = np.flatnonzero(stepping)
         results = self._step_batch(idx, acts)
+        step_infos = []
         for j, (obs, r, term, trunc, info) in zip(idx, results):
             self._obs[j], rewards[j], terms[j], truncs[j] = obs, r, term, trunc
             if self.autoreset_mode == AutoresetMode.SAME_STEP and (term or trunc):
                 infos = self._add_info(infos, {"final_obs": obs, "final_info": info}, j)
                 self._obs[j], info = self.envs[j].reset()
-            infos = self._add_info(infos, info, j)
+                infos = self._add_info(infos, info, j)
+            else:
+                step_infos.append((j, info))
+        infos = self._merge_infos(infos, step_infos)
         self._autoreset = terms | truncs
         return self._obs.copy(), rewards, terms, truncs, infos
 
@@ -226,6 +232,41 @@ class CryoColdBoxVectorEnv(VectorEnv):
             e.close()
 
     # -- helpers --------------------------------------------------------------------------
+    def _merge_infos(self, infos: dict[str, Any], items: list[tuple[int, dict]]) -> dict:
+        """``_add_info`` for many envs at once: the step infos of the envs stepped (all
+        with the same keys) merged key by key into Gymnasium's dict of arrays and masks;
+        the same arrays, dtypes and masks as ``_add_info`` one env at a time."""
+        if not items:
+            return infos
+        idx = np.array([j for j, _ in items])
+        first = items[0][1]
+        if any(info.keys() != first.keys() for _, info in items) or any(k in infos for k in first):
+            for j, info in items:
+                infos = self._add_info(infos, info, j)
+            return infos
+        n = self.num_envs
+        for key, value in first.items():
+            if isinstance(value, dict):
+                infos[key] = self._merge_infos({}, [(j, info[key]) for j, info in items])
+            else:
+                values = [info[key] for _, info in items]
+                if type(value) in (int, float, bool) or issubclass(type(value), np.number):
+                    array = np.zeros(n, dtype=type(value))
+                elif isinstance(value, np.ndarray):
+                    array = np.zeros((n, *value.shape), dtype=value.dtype)
+                else:
+                    array = np.full(n, fill_value=None, dtype=object)
+                if array.dtype == object:
+                    for j, v in zip(idx, values):
+                        array[j] = v
+                else:
+                    array[idx] = values
+                infos[key] = array
+            mask = np.zeros(n, dtype=np.bool_)
+            mask[idx] = True
+            infos[f"_{key}"] = mask
+        return infos
+
     def _reset_mask(self, mask: Any) -> np.ndarray:
         m = np.asarray(mask)
         if m.dtype != np.bool_ or m.shape != (self.num_envs,) or not m.any():
@@ -256,7 +297,7 @@ class CryoColdBoxVectorEnv(VectorEnv):
     def _step_batch(self, idx: np.ndarray, acts: np.ndarray) -> list[tuple]:
         """One control step of the envs ``idx``: rounds of sub-steps, each evaluated for
         all of them in mapped calls (or one by one when few take part)."""
-        envs, b, n, nx = self.envs, self._batch, self.num_envs, self._nx
+        envs, b, n = self.envs, self._batch, self.num_envs
         for j in idx:
             envs[j]._begin_step(acts[j])
         self._w_age[idx] = self._w_every  # W^-1 at the new input (reset_jacobian)
@@ -300,8 +341,7 @@ class CryoColdBoxVectorEnv(VectorEnv):
         out.trigger()
         tags, y, _v, xdot, margins, resid, _e = (b.rows(r, n) for r in out.res)
         return [
-            envs[j]._end_step(tags[j], y[j], xdot[j], margins[j], float(resid[j, 0]))
-            for j in idx
+            envs[j]._end_step(tags[j], y[j], xdot[j], margins[j], float(resid[j, 0])) for j in idx
         ]
 
     def _winv_update(self, live: list, X: np.ndarray, P: np.ndarray, H: np.ndarray) -> None:

@@ -1,0 +1,222 @@
+"""The native batched env (cryo_gym.envs.vector): the same trajectories as single envs with
+the same seeds, autoreset, per-env seeds and scenarios, bath termination per env, bad input."""
+
+from __future__ import annotations
+
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.vector import AutoresetMode, SyncVectorEnv
+
+import cryo_gym  # noqa: F401
+from cryo_gym.envs.cold_box import INFO_FULL_KEYS, INFO_MINIMAL_KEYS, CryoColdBoxEnv
+from cryo_gym.envs.vector import CryoColdBoxVectorEnv
+from cryo_gym.scenarios import Scenario
+
+HOLD = np.array([55.0, 9.1, 0.7212])
+# 800 W with the JT valve shut and the heater full: the bath empties within about 70 s
+DRAIN = Scenario("drain", duration=5000.0, load=800.0)
+
+
+def _singles(n: int, mode: AutoresetMode = AutoresetMode.NEXT_STEP, **kwargs) -> SyncVectorEnv:
+    """K single envs in Gymnasium's own sync vector env (its autoreset is the reference)."""
+    scenarios = kwargs.pop("scenario", ["prbs"] * n)
+    return SyncVectorEnv(
+        [lambda s=s: CryoColdBoxEnv(scenario=s, **kwargs) for s in scenarios],
+        autoreset_mode=mode,
+    )
+
+
+def _actions(rng: np.random.Generator, n: int) -> np.ndarray:
+    return np.tile(HOLD, (n, 1)) + rng.normal(0.0, 1.0, (n, 3)) * [4.0, 4.0, 0.1]
+
+
+def _assert_same_step(a: tuple, b: tuple, k: int) -> None:
+    for q, name in enumerate(("obs", "reward", "terminated", "truncated")):
+        np.testing.assert_array_equal(a[q], b[q], err_msg=f"{name} differs at step {k}")
+
+
+def _assert_same_info(a: dict, b: dict) -> None:
+    """Gymnasium's dict of arrays and masks, key by key (also the reset infos)."""
+    assert a.keys() == b.keys()
+    for key, va in a.items():
+        vb = b[key]
+        if isinstance(va, dict):
+            _assert_same_info(va, vb)
+        elif va.dtype == object:
+            assert [str(x) for x in va] == [str(x) for x in vb], key
+        else:
+            assert va.dtype == vb.dtype, key
+            np.testing.assert_array_equal(va, vb, err_msg=key)
+
+
+def test_make_vec_builds_the_native_env_with_its_spaces() -> None:
+    v = gym.make_vec("CryoColdBox-v0", num_envs=3, vectorization_mode="vector_entry_point")
+    assert isinstance(v.unwrapped, CryoColdBoxVectorEnv) and v.num_envs == 3
+    assert v.observation_space.shape == (3, 11) and v.action_space.shape == (3, 3)
+    assert v.metadata["autoreset_mode"] == AutoresetMode.NEXT_STEP
+    obs, info = v.reset(seed=0)
+    assert obs.shape == (3, 11) and v.observation_space.contains(obs)
+    assert info["initial_action"].shape == (3, 3) and list(info["scenario"]) == ["paper-pulses"] * 3
+    v.close()
+
+
+@pytest.mark.parametrize("parallel", ["serial", "thread"])
+def test_same_trajectories_as_single_envs_through_autoresets(parallel: str) -> None:
+    """Bitwise: noisy observations, PRBS scenarios, random actions, 3 autoresets."""
+    n, kw = 3, {"dt": 2.0, "episode_length": 40.0, "observation_noise": 1.0}
+    v = CryoColdBoxVectorEnv(n, scenario="prbs", parallel=parallel, **kw)
+    s = _singles(n, info_level="minimal", **kw)
+    o1, i1 = v.reset(seed=11)
+    o2, i2 = s.reset(seed=11)
+    np.testing.assert_array_equal(o1, o2)
+    np.testing.assert_array_equal(i1["initial_action"], i2["initial_action"])
+    rng = np.random.default_rng(0)
+    resets = 0
+    for k in range(70):
+        a = _actions(rng, n)
+        r1, r2 = v.step(a), s.step(a)
+        _assert_same_step(r1, r2, k)
+        _assert_same_info(r1[4], r2[4])
+        resets += int(np.sum(r1[3]))
+    assert resets == 3 * n  # 20 steps per episode: truncations at steps 20, 41, 62
+    v.close()
+    s.close()
+
+
+@pytest.mark.parametrize("dt", [0.7, 2.5])
+def test_same_trajectories_with_a_period_off_the_cost_grid(dt: float) -> None:
+    """Sub-steps stop at the 1 s grid (dt 2.5 s: 1, 1, 0.5 s then 0.5, 1, 1 s, W^-1
+    re-evaluated when the sub-step changes), and after a reset of one env the envs'
+    sub-step sequences differ (some rounds step only part of the batch)."""
+    n, kw = 3, {"dt": dt, "episode_length": 10.0, "scenario": ["prbs", "nominal", "prbs"]}
+    v = CryoColdBoxVectorEnv(n, **kw)
+    s = _singles(n, info_level="minimal", **kw)
+    v.reset(seed=[5, 6, 7], options=[None, {"setpoints": {"LTB131": 62.0}}, None])
+    s.reset(seed=[5, 6, 7])
+    s.envs[1].reset(seed=6, options={"setpoints": {"LTB131": 62.0}})
+    rng = np.random.default_rng(1)
+    for k in range(25):
+        if k == 3:  # reset env 0 alone: from then on it is out of phase with the others
+            mask = np.array([True, False, False])
+            v.reset(seed=[3, None, None], options={"reset_mask": mask})
+            s.reset(seed=[3, None, None], options={"reset_mask": mask})
+        a = _actions(rng, n)
+        r1, r2 = v.step(a), s.step(a)
+        _assert_same_step(r1, r2, k)
+        for j in range(n):
+            assert r1[4]["cost_grid"][j] == r2[4]["cost_grid"][j]
+    v.close()
+    s.close()
+
+
+def test_bath_dry_out_ends_one_env_only_as_in_a_single_env() -> None:
+    n, kw = 3, {"dt": 10.0, "scenario": ["nominal", DRAIN, "nominal"]}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # no input holds 800 W: "not steady" at reset
+        v = CryoColdBoxVectorEnv(n, autoreset_mode="SameStep", **kw)
+        s = _singles(n, mode=AutoresetMode.SAME_STEP, info_level="minimal", **kw)
+        v.reset(seed=0)
+        s.reset(seed=0)
+        a = np.tile(HOLD, (n, 1))
+        a[1] = [0.0, 55.0, 0.7]
+        ended = None
+        for k in range(12):
+            r1, r2 = v.step(a), s.step(a)
+            _assert_same_step(r1, r2, k)
+            if r1[2].any():
+                ended = (k, r1)
+                break
+    assert ended is not None, "the drained bath did not empty"
+    _, (obs, _r, term, trunc, info) = ended
+    assert term.tolist() == [False, True, False] and not trunc.any()
+    assert info["final_info"]["termination_reason"][1] == "bath_empty"
+    assert info["final_obs"][1][0] == pytest.approx(0.0, abs=1e-3)  # stopped where it empties
+    np.testing.assert_array_equal(info["final_obs"][1], r2[4]["final_obs"][1])
+    assert obs[1][0] > 10.0  # already reset in the same step: the bath is full again
+    v.close()
+    s.close()
+
+
+def test_seeds_per_env_and_reset_options_per_env() -> None:
+    v = CryoColdBoxVectorEnv(3, scenario="prbs", observation_noise=1.0)
+    o_int, _ = v.reset(seed=4)
+    o_list, _ = v.reset(seed=[4, 5, 6])
+    np.testing.assert_array_equal(o_int, o_list)  # an int seed s gives env j the seed s + j
+    assert not np.array_equal(o_list[0], o_list[1])  # different draws per env
+    o_same, _ = v.reset(seed=[9, 9, 9])
+    np.testing.assert_array_equal(o_same[0], o_same[2])
+    _, info = v.reset(seed=0, options=[{"scenario": "nominal"}, None, {"scenario": "load-step-up"}])
+    assert list(info["scenario"]) == ["nominal", "prbs", "load-step-up"]
+    assert v.envs[2].episode_length == 900.0
+    v.close()
+
+
+def test_bad_input_is_named() -> None:
+    v = CryoColdBoxVectorEnv(2, scenario="nominal")
+    with pytest.raises(RuntimeError, match="reset"):
+        v.step(np.tile(HOLD, (2, 1)))
+    v.reset(seed=0)
+    with pytest.raises(ValueError, match=r"shape \(2, 3\)"):
+        v.step(HOLD)
+    bad = np.tile(HOLD, (2, 1))
+    bad[1, 2] = np.nan
+    with pytest.raises(ValueError, match=r"actions\[1\]: action\[2\] \(DeltaP156"):
+        v.step(bad)
+    obs, *_ = v.step(np.tile(HOLD, (2, 1)))  # nothing was stepped by the failed calls
+    assert v.envs[0].t == 2.0 and v.envs[1].t == 2.0
+    with pytest.raises(ValueError, match="seed"):
+        v.reset(seed=[1, 2, 3])
+    with pytest.raises(ValueError, match="options"):
+        v.reset(options=[{}, {}, {}])
+    with pytest.raises(ValueError, match="reset_mask"):
+        v.reset(options={"reset_mask": np.array([False, False])})
+    with pytest.raises(ValueError, match="unknown keys"):
+        v.reset(options={"scenaro": "nominal"})
+    for kwargs, msg in [
+        ({"num_envs": 0}, "num_envs"),
+        ({"num_envs": 2, "parallel": "gpu"}, "parallel"),
+        ({"num_envs": 2, "autoreset_mode": "sometimes"}, "autoreset_mode"),
+        ({"num_envs": 2, "scenario": ["nominal"]}, "one scenario per env"),
+        ({"num_envs": 2, "render_mode": "rgb_array"}, "render_mode"),
+        ({"num_envs": 2, "dt": -1.0}, "dt must be"),
+    ]:
+        with pytest.raises(ValueError, match=msg):
+            CryoColdBoxVectorEnv(**kwargs)
+    v.close()
+
+
+def test_info_levels_of_the_single_env() -> None:
+    full = CryoColdBoxEnv(scenario="nominal")
+    mini = CryoColdBoxEnv(scenario="nominal", info_level="minimal")
+    for e in (full, mini):
+        e.reset(seed=0)
+    r_full, r_mini = full.step(HOLD), mini.step(HOLD)
+    assert set(r_mini[4]) == set(INFO_MINIMAL_KEYS)
+    assert set(r_full[4]) == set(INFO_MINIMAL_KEYS) | set(INFO_FULL_KEYS)
+    np.testing.assert_array_equal(r_full[0], r_mini[0])
+    assert r_full[1] == r_mini[1] and r_full[4]["cost_grid"] == r_mini[4]["cost_grid"]
+    assert len(r_full[4]["tags"]) == len(full.tag_names)
+    assert mini.snapshot().tags == r_full[4]["tags"]  # all tags on request
+    with pytest.raises(ValueError, match="info_level must be one of"):
+        CryoColdBoxEnv(info_level="all")
+
+
+def test_simulator_use_jacobian_continues_as_its_own_w_inverse() -> None:
+    """PlantSimulator.use_jacobian (the batched env hands W^-1 to a plant's simulator for
+    a bath-limit bisection): the step equals one with W^-1 evaluated by the simulator."""
+    from cryo_gym.simulator import PlantSimulator
+
+    e = CryoColdBoxEnv(scenario="nominal")
+    e.reset(seed=0)
+    x, u, d = e.state, e._u, 407.39
+    own = PlantSimulator(e.plant, 1.0, jacobian_every=2)
+    x1 = own.step(x, u, d)
+    x2 = own.step(x1, u, d)  # the second step reuses W^-1 from x
+    winv = e.plant.ros2_functions()[0]
+    W = np.asarray(winv(x, np.r_[u, d], 1.0))
+    given = PlantSimulator(e.plant, 1.0, jacobian_every=2)
+    given.use_jacobian(W, 1.0, 1)
+    np.testing.assert_array_equal(given.step(x1, u, d), x2)

@@ -253,6 +253,7 @@ class CryoColdBoxEnv(gym.Env):
         )
         self._noise_std = np.array([SENSOR_NOISE_STD[n] for n in MEASURED_TAGS])
         self._x: np.ndarray | None = None
+        self._last_setpoints: tuple | None = None
         self._done: str | None = None  # why the episode ended, until the next reset
         self._history: dict[str, list[float]] = {}
         self._fig = None
@@ -382,7 +383,7 @@ class CryoColdBoxEnv(gym.Env):
             )
         a = self._check_action(action)
         clipped = np.clip(a, ACTION_LOW, ACTION_HIGH)
-        self._action_clipped = bool(np.any(clipped != a))
+        self._action_clipped = bool((clipped != a).any())
         self._applied = clipped
         self._u = self._plant_input(clipped)
         self._t_end = self.t + self.dt
@@ -404,7 +405,7 @@ class CryoColdBoxEnv(gym.Env):
         instant before the end of the control step: the one at the end is scored from
         the end-of-step outputs)."""
         self.t += h
-        if not np.all(np.isfinite(x_new)):
+        if not np.isfinite(x_new).all():
             self._reason = "integrator_failure"
             return False
         self._x = x_new
@@ -437,7 +438,9 @@ class CryoColdBoxEnv(gym.Env):
             self._add_grid_cost(y)
         load = self.instance.load_at(self.t)
         r = self._setpoints(self.t)
-        margin = _min_margin(margins)
+        margin = float(margins.min())
+        if math.isnan(margin):  # a NaN margin comes from an out-of-domain query
+            margin = _min_margin(margins)
         reason = self._reason
         if reason is None:
             reason = self._termination(float(tags[self._i_level]), xdot, margin)
@@ -523,6 +526,8 @@ class CryoColdBoxEnv(gym.Env):
             raise ValueError(f"action must be 3 numbers {ACTION_NAMES}, got {action!r}") from err
         if a.shape != (3,):
             raise ValueError(f"action must have 3 entries {ACTION_NAMES}, got shape {a.shape}")
+        if np.isfinite(a).all():
+            return a
         for i, v in enumerate(a):
             if not math.isfinite(v):
                 unit = _UNIT_WORDS.get(ACTION_UNITS[i], ACTION_UNITS[i])
@@ -536,7 +541,14 @@ class CryoColdBoxEnv(gym.Env):
         return np.array([a[0], a[1], a[2] * BAR], dtype=float)
 
     def _setpoints(self, t: float) -> dict[str, float]:
-        return self.instance.setpoint_at(t)
+        """The desired set-points at t [s] (the last lookup is kept: a step asks at its
+        end twice)."""
+        last = self._last_setpoints
+        if last is not None and last[0] == t and last[1] is self.instance:
+            return dict(last[2])
+        r = self.instance.setpoint_at(t)
+        self._last_setpoints = (t, self.instance, r)
+        return dict(r)
 
     def _y_dict(self, y: np.ndarray) -> dict[str, float]:
         return {n: float(y[i]) for n, i in self._y_index.items()}
@@ -554,7 +566,7 @@ class CryoColdBoxEnv(gym.Env):
 
     def _termination(self, level: float, xdot: np.ndarray, margin: float) -> str | None:
         """Why the plant has left its physical domain at the end of a step, or None."""
-        if not np.all(np.isfinite(xdot)):
+        if not np.isfinite(xdot).all():
             return "integrator_failure"
         if not in_domain(margin):
             return "property_domain"

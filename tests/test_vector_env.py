@@ -220,3 +220,31 @@ def test_simulator_use_jacobian_continues_as_its_own_w_inverse() -> None:
     given = PlantSimulator(e.plant, 1.0, jacobian_every=2)
     given.use_jacobian(W, 1.0, 1)
     np.testing.assert_array_equal(given.step(x1, u, d), x2)
+
+
+def test_sb3_adapter_matches_dummy_vec_env_of_single_envs() -> None:
+    vec_env = pytest.importorskip("stable_baselines3.common.vec_env")
+    from cryo_gym.envs.sb3 import CryoColdBoxSB3VecEnv
+
+    n, kw = 2, {"scenario": "prbs", "dt": 2.0, "episode_length": 20.0, "info_level": "minimal"}
+    ours = CryoColdBoxSB3VecEnv(n, **kw)
+    ref = vec_env.DummyVecEnv([lambda: CryoColdBoxEnv(**kw) for _ in range(n)])
+    ours.seed(3)
+    ref.seed(3)
+    np.testing.assert_array_equal(ours.reset(), ref.reset())
+    rng = np.random.default_rng(2)
+    for k in range(25):  # an episode is 10 steps: two resets
+        a = _actions(rng, n).astype(np.float32)
+        ours.step_async(a)
+        ref.step_async(a)
+        (o1, r1, d1, i1), (o2, r2, d2, i2) = ours.step_wait(), ref.step_wait()
+        for x, y in ((o1, o2), (r1, r2), (d1, d2)):
+            np.testing.assert_array_equal(x, y, err_msg=f"step {k}")
+        for a1, a2 in zip(i1, i2):
+            assert a1["TimeLimit.truncated"] == a2["TimeLimit.truncated"]
+            assert a1["cost_grid"] == a2["cost_grid"]
+            if "terminal_observation" in a2:
+                np.testing.assert_array_equal(a1["terminal_observation"], a2["terminal_observation"])
+    assert ours.get_attr("dt") == [2.0, 2.0]
+    ours.close()
+    ref.close()

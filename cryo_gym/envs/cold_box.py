@@ -76,7 +76,18 @@ integration sub-step [0.01, 10] s, default 1.0), jacobian_every (integer >= 1: R
 reuse in sub-steps; default None: once per control step, i.e. every ceil(dt / sim_dt)
 sub-steps of the same size), render_mode (None, "rgb_array", "human"), render_window
 (s of history drawn, (0, 1e6], default 1800), params (PlantParams; the plant, and the
-"reference" set-points, come from them).
+"reference" set-points, come from them), info_level ("full", default, or "minimal").
+
+## Info
+Every step: ``time`` [s], ``cost_grid``, ``action_clipped``, ``applied_action``,
+``setpoints``, ``load`` [W], ``property_margin``, ``termination_reason``
+(``INFO_MINIMAL_KEYS``). With ``info_level="full"`` (default) also ``tags`` (all
+``plant.tag_names``, SI), ``state``, ``J_s``, ``M_out_violation``, ``observation``,
+``coupling_residual``, ``integrator_ok`` (``INFO_FULL_KEYS``); "minimal" skips building
+them (about 90 values a step), and ``snapshot()`` still gives every tag on request. At
+reset: ``time``, ``initial_action``, ``initial_state_note``, ``setpoints``, ``load``,
+``scenario``, and with "full" ``observation`` and ``tags``. The history drawn by
+``render`` is recorded only with a render_mode.
 
 Numbers may be of any real type (int, float, numpy scalars); booleans and strings are
 rejected; every out-of-range value raises ValueError naming the argument and its range.

@@ -21,6 +21,7 @@ _register(
 _register(  # actions in [-1, 1]^3, observations and rewards of order one (envs/wrappers.py)
     id="CryoColdBoxNormalized-v0",
     entry_point="cryo_gym.envs.wrappers:CryoColdBoxNormalizedEnv",
+    vector_entry_point="cryo_gym.envs.vector:CryoColdBoxNormalizedVectorEnv",
     kwargs={"scenario": "paper-pulses", "dt": 2.0},
 )
 

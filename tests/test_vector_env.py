@@ -244,7 +244,30 @@ def test_sb3_adapter_matches_dummy_vec_env_of_single_envs() -> None:
             assert a1["TimeLimit.truncated"] == a2["TimeLimit.truncated"]
             assert a1["cost_grid"] == a2["cost_grid"]
             if "terminal_observation" in a2:
-                np.testing.assert_array_equal(a1["terminal_observation"], a2["terminal_observation"])
+                np.testing.assert_array_equal(
+                    a1["terminal_observation"], a2["terminal_observation"]
+                )
     assert ours.get_attr("dt") == [2.0, 2.0]
     ours.close()
     ref.close()
+
+
+def test_normalized_batched_env_matches_single_normalized_envs() -> None:
+    from cryo_gym.envs.wrappers import CryoColdBoxNormalizedEnv
+
+    n, kw = 2, {"scenario": "prbs", "dt": 2.0, "episode_length": 20.0, "info_level": "minimal"}
+    v = gym.make_vec(
+        "CryoColdBoxNormalized-v0", num_envs=n, vectorization_mode="vector_entry_point", **kw
+    )
+    s = SyncVectorEnv([lambda: CryoColdBoxNormalizedEnv(**kw) for _ in range(n)])
+    assert v.single_action_space == s.single_action_space
+    assert v.single_observation_space == s.single_observation_space
+    (o1, i1), (o2, i2) = v.reset(seed=8), s.reset(seed=8)
+    np.testing.assert_array_equal(o1, o2)
+    np.testing.assert_array_equal(i1["initial_action_normalized"], i2["initial_action_normalized"])
+    rng = np.random.default_rng(4)
+    for k in range(25):
+        a = rng.uniform(-1.0, 1.0, (n, 3)).astype(np.float32)
+        _assert_same_step(v.step(a), s.step(a), k)
+    v.close()
+    s.close()

@@ -92,7 +92,9 @@ class CryoColdBoxSB3VecEnv(VecEnv):
     def env_method(
         self, method_name: str, *method_args: Any, indices: Any = None, **method_kwargs: Any
     ) -> list[Any]:
-        return [getattr(e, method_name)(*method_args, **method_kwargs) for e in self._targets(indices)]
+        return [
+            getattr(e, method_name)(*method_args, **method_kwargs) for e in self._targets(indices)
+        ]
 
     def env_is_wrapped(self, wrapper_class: type, indices: Any = None) -> list[bool]:
         return [False for _ in self._targets(indices)]

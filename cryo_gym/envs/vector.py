@@ -25,11 +25,19 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
+from gymnasium.wrappers.utils import rescale_box
 
 from cryo_gym.envs.cold_box import ACTION_NAMES, CryoColdBoxEnv
+from cryo_gym.envs.wrappers import (
+    NORMALIZED_REWARD_SCALE,
+    OBSERVATION_CENTER,
+    OBSERVATION_SCALE,
+    _scale,
+)
 from cryo_gym.plant import ColdBoxPlant
 from cryo_gym.simulator import Buffered
 from cryo_gym.validation import integer
@@ -383,9 +391,64 @@ class CryoColdBoxVectorEnv(VectorEnv):
         return self._mapped_or_single(js, b.y, b.y1, (Xy, Uy, Dy))
 
 
-def make_vector_env(num_envs: int = 1, **kwargs: Any) -> CryoColdBoxVectorEnv:
-    """``vector_entry_point`` of CryoColdBox-v0."""
-    return CryoColdBoxVectorEnv(num_envs=num_envs, **kwargs)
+class CryoColdBoxNormalizedVectorEnv(CryoColdBoxVectorEnv):
+    """The batched CryoColdBoxNormalized-v0: actions in [-1, 1]^3 (Gymnasium's
+    ``rescale_box``, the map of ``RescaleAction``), scaled observations and
+    ``reward_scale = NORMALIZED_REWARD_SCALE`` by default, as ``envs/wrappers.py`` (the same
+    trajectories as K ``CryoColdBoxNormalizedEnv``, tested); infos are physical, plus
+    ``initial_action_normalized`` at reset."""
+
+    def __init__(
+        self, num_envs: int = 1, reward_scale: float = NORMALIZED_REWARD_SCALE, **kwargs: Any
+    ) -> None:
+        super().__init__(num_envs, reward_scale=reward_scale, **kwargs)
+        names = [k.removesuffix("_sp") for k in self.observation_names]
+        self.observation_center = np.array([OBSERVATION_CENTER[k] for k in names])
+        self.observation_scale = np.array([OBSERVATION_SCALE[k] for k in names])
+        phys_obs, phys_act = self.single_observation_space, self.single_action_space
+        c, s = self.observation_center, self.observation_scale
+        self.single_observation_space = gym.spaces.Box(
+            _scale(phys_obs.low, c, s), _scale(phys_obs.high, c, s), dtype=np.float32
+        )
+        m = phys_act.shape[0]
+        self.single_action_space, _, self._to_physical = rescale_box(
+            phys_act, np.full(m, -1.0, np.float32), np.full(m, 1.0, np.float32)
+        )
+        self._physical_low, self._physical_high = phys_act.low, phys_act.high
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+
+    def reset(self, **kwargs: Any) -> tuple[np.ndarray, dict[str, Any]]:
+        obs, infos = super().reset(**kwargs)
+        return _scale(obs, self.observation_center, self.observation_scale), self._normalized(infos)
+
+    def step(
+        self, actions: Any
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        """As ``CryoColdBoxVectorEnv.step`` with actions in [-1, 1]^3 (K x 3)."""
+        a = np.asarray(actions)
+        if a.ndim != 2 or a.shape[0] != self.num_envs:
+            raise ValueError(f"actions must have shape ({self.num_envs}, 3), got {a.shape}")
+        physical = np.array([self._to_physical(row) for row in a])
+        obs, rewards, terms, truncs, infos = super().step(physical)
+        c, s = self.observation_center, self.observation_scale
+        if "final_obs" in infos:
+            for j in np.flatnonzero(infos["_final_obs"]):
+                infos["final_obs"][j] = _scale(infos["final_obs"][j], c, s)
+        return _scale(obs, c, s), rewards, terms, truncs, self._normalized(infos)
+
+    def _normalized(self, infos: dict[str, Any]) -> dict[str, Any]:
+        if "initial_action" in infos:
+            lo, hi = self._physical_low, self._physical_high
+            a0 = 2.0 * (infos["initial_action"] - lo) / (hi - lo) - 1.0
+            infos["initial_action_normalized"] = a0.astype(np.float32)
+            infos["_initial_action_normalized"] = infos["_initial_action"].copy()
+        return infos
 
 
-__all__ = ["PARALLEL_MODES", "BatchPlant", "CryoColdBoxVectorEnv", "make_vector_env"]
+__all__ = [
+    "PARALLEL_MODES",
+    "BatchPlant",
+    "CryoColdBoxNormalizedVectorEnv",
+    "CryoColdBoxVectorEnv",
+]

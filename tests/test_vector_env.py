@@ -271,3 +271,19 @@ def test_normalized_batched_env_matches_single_normalized_envs() -> None:
         _assert_same_step(v.step(a), s.step(a), k)
     v.close()
     s.close()
+
+
+def test_disabled_autoreset_needs_a_reset_mask() -> None:
+    v = CryoColdBoxVectorEnv(2, scenario="nominal", dt=5.0, episode_length=10.0,
+                             autoreset_mode=AutoresetMode.DISABLED)  # fmt: skip
+    v.reset(seed=0)
+    a = np.tile(HOLD, (2, 1))
+    v.step(a)
+    _, _, _, trunc, _ = v.step(a)
+    assert trunc.all()
+    with pytest.raises(RuntimeError, match="env 0: the episode has ended"):
+        v.step(a)
+    v.reset(options={"reset_mask": np.array([True, True])})
+    assert v.envs[0].t == 0.0 and v.envs[1].t == 0.0
+    v.step(a)
+    v.close()

@@ -208,19 +208,25 @@ class CryoColdBoxVectorEnv(VectorEnv):
         if not self._reset_done:
             raise RuntimeError("call reset() before step()")
         n = self.num_envs
-        acts = self._check_actions(actions)
+        if self.autoreset_mode == AutoresetMode.NEXT_STEP:
+            stepping = ~self._autoreset  # the others are reset; their actions are ignored
+        else:
+            stepping = np.ones(n, dtype=bool)
+        idx = np.flatnonzero(stepping)
+        acts = self._check_actions(actions, idx)
+        for j in idx:
+            if self.envs[j]._done is not None:
+                raise RuntimeError(
+                    f"env {j}: the episode has ended ({self.envs[j]._done}): reset it, e.g. "
+                    "reset(options={'reset_mask': mask}) (autoreset_mode DISABLED)"
+                )
         rewards = np.zeros(n)
         terms = np.zeros(n, dtype=bool)
         truncs = np.zeros(n, dtype=bool)
         infos: dict[str, Any] = {}
-        if self.autoreset_mode == AutoresetMode.NEXT_STEP:
-            stepping = ~self._autoreset
-            for j in np.flatnonzero(self._autoreset):
-                self._obs[j], info = self.envs[j].reset()
-                infos = self._add_info(infos, info, j)
-        else:
-            stepping = np.ones(n, dtype=bool)
-        idx = np.flatnonzero(stepping)
+        for j in np.flatnonzero(~stepping):
+            self._obs[j], info = self.envs[j].reset()
+            infos = self._add_info(infos, info, j)
         results = self._step_batch(idx, acts)
         step_infos = []
         for j, (obs, r, term, trunc, info) in zip(idx, results):
@@ -253,25 +259,34 @@ class CryoColdBoxVectorEnv(VectorEnv):
                 infos = self._add_info(infos, info, j)
             return infos
         n = self.num_envs
+        every = len(items) == n  # all envs: idx is 0..n-1 in order
         for key, value in first.items():
             if isinstance(value, dict):
                 infos[key] = self._merge_infos({}, [(j, info[key]) for j, info in items])
             else:
                 values = [info[key] for _, info in items]
                 if type(value) in (int, float, bool) or issubclass(type(value), np.number):
-                    array = np.zeros(n, dtype=type(value))
+                    dtype: Any = type(value)
                 elif isinstance(value, np.ndarray):
-                    array = np.zeros((n, *value.shape), dtype=value.dtype)
+                    dtype = value.dtype
                 else:
+                    dtype = object
+                if dtype is object:
                     array = np.full(n, fill_value=None, dtype=object)
-                if array.dtype == object:
                     for j, v in zip(idx, values):
                         array[j] = v
+                elif every:
+                    array = np.array(values, dtype=dtype)
                 else:
+                    shape = value.shape if isinstance(value, np.ndarray) else ()
+                    array = np.zeros((n, *shape), dtype=dtype)
                     array[idx] = values
                 infos[key] = array
-            mask = np.zeros(n, dtype=np.bool_)
-            mask[idx] = True
+            if every:
+                mask = np.ones(n, dtype=np.bool_)
+            else:
+                mask = np.zeros(n, dtype=np.bool_)
+                mask[idx] = True
             infos[f"_{key}"] = mask
         return infos
 
@@ -284,7 +299,9 @@ class CryoColdBoxVectorEnv(VectorEnv):
             )
         return m
 
-    def _check_actions(self, actions: Any) -> np.ndarray:
+    def _check_actions(self, actions: Any, idx: np.ndarray) -> np.ndarray:
+        """The (K, 3) actions as float64; a non-finite entry in a row of the envs ``idx``
+        (those stepping) raises ValueError naming the env and the entry."""
         n = self.num_envs
         try:
             a = np.asarray(actions, dtype=np.float64)
@@ -294,8 +311,9 @@ class CryoColdBoxVectorEnv(VectorEnv):
             ) from err
         if a.shape != (n, 3):
             raise ValueError(f"actions must have shape ({n}, 3) {ACTION_NAMES}, got {a.shape}")
-        if not np.all(np.isfinite(a)):
-            j = int(np.flatnonzero(~np.all(np.isfinite(a), axis=1))[0])
+        bad = ~np.isfinite(a[idx]).all(axis=1)
+        if bad.any():
+            j = int(idx[np.flatnonzero(bad)[0]])
             try:
                 self.envs[j]._check_action(a[j])
             except ValueError as err:

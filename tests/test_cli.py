@@ -106,3 +106,21 @@ def test_the_docstring_lists_every_subcommand() -> None:
     listed = {line.split()[0] for line in cli.__doc__.split("Subcommands:")[1].split("\n\n")[0]
               .strip().splitlines()}  # fmt: skip
     assert listed == names
+
+
+def test_bench_env_json_keeps_its_keys_and_adds_the_batched_env(capsys) -> None:
+    argv = ["bench-env", "--steps", "10", "--runs", "1", "--n-envs", "1,3", "--sync-envs", "2"]
+    rec = _json(capsys, [*argv, "--json"])
+    for k in ("steps_per_s", "vector_steps_per_s", "real_time_factor", "n_envs", "dt", "steps",
+              "runs", "steps_per_s_runs"):  # fmt: skip
+        assert k in rec
+    assert rec["n_envs"] == 2 and rec["parallel"] == "serial"
+    assert [b["n_envs"] for b in rec["batched"]] == [1, 3]
+    keys = {"env_steps_per_s", "env_steps_per_s_per_env", "speedup_over_single"}
+    assert all(keys <= set(b) and b["env_steps_per_s"] > 0 for b in rec["batched"])
+
+
+@pytest.mark.parametrize("value", ["0", "1,x", "5000", ""])
+def test_bench_env_rejects_bad_batch_sizes(capsys, value: str) -> None:
+    assert main(["bench-env", "--n-envs", value]) == 2
+    assert "--n-envs" in capsys.readouterr().err

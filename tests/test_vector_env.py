@@ -287,3 +287,19 @@ def test_disabled_autoreset_needs_a_reset_mask() -> None:
     assert v.envs[0].t == 0.0 and v.envs[1].t == 0.0
     v.step(a)
     v.close()
+
+
+def test_pickled_and_copied_batched_envs_continue_the_same_trajectories() -> None:
+    import copy
+    import pickle
+
+    v = CryoColdBoxVectorEnv(2, scenario="prbs", observation_noise=1.0)
+    _, info = v.reset(seed=0)
+    a = info["initial_action"]
+    for _ in range(3):
+        v.step(a)
+    copies = [pickle.loads(pickle.dumps(v)), copy.deepcopy(v)]
+    for k in range(4):
+        ref = v.step(a)
+        for c in copies:
+            _assert_same_step(c.step(a), ref, k)

@@ -303,3 +303,16 @@ def test_pickled_and_copied_batched_envs_continue_the_same_trajectories() -> Non
         ref = v.step(a)
         for c in copies:
             _assert_same_step(c.step(a), ref, k)
+
+
+def test_full_infos_match_those_of_single_envs() -> None:
+    kw = {"scenario": "prbs", "episode_length": 10.0}
+    v = CryoColdBoxVectorEnv(2, info_level="full", **kw)
+    s = _singles(2, **kw)  # single envs' default info_level is "full"
+    (_, i1), (_, i2) = v.reset(seed=0), s.reset(seed=0)
+    _assert_same_info(i1, i2)
+    for k in range(7):  # through an autoreset (5 steps per episode)
+        r1, r2 = v.step(i1["initial_action"]), s.step(i1["initial_action"])
+        _assert_same_step(r1, r2, k)
+        _assert_same_info(r1[4], r2[4])
+    assert len(r1[4]["tags"]) == 2 * len(v.tag_names)  # each tag and its mask

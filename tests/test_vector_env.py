@@ -22,7 +22,9 @@ DRAIN = Scenario("drain", duration=5000.0, load=800.0)
 
 def _singles(n: int, mode: AutoresetMode = AutoresetMode.NEXT_STEP, **kwargs) -> SyncVectorEnv:
     """K single envs in Gymnasium's own sync vector env (its autoreset is the reference)."""
-    scenarios = kwargs.pop("scenario", ["prbs"] * n)
+    scenarios = kwargs.pop("scenario", "prbs")
+    if not isinstance(scenarios, list):
+        scenarios = [scenarios] * n
     return SyncVectorEnv(
         [lambda s=s: CryoColdBoxEnv(scenario=s, **kwargs) for s in scenarios],
         autoreset_mode=mode,

@@ -147,7 +147,8 @@ class CryoColdBoxVectorEnv(VectorEnv):
         self._batch = BatchPlant(first.plant, self.num_envs, self.parallel, self.threads)
         nx = len(first.plant.state_names)
         self._nx, self._nu = nx, len(first.plant.input_names)
-        self._W = np.zeros((self.num_envs, nx * nx))  # W^-1 of each plant (column-major)
+        # W^-1 of each plant (column-major), kept in the mapped step's input buffer
+        self._W = BatchPlant.rows(self._batch.step.args[2], self.num_envs)
         self._w_age = np.zeros(self.num_envs, dtype=int)
         self._w_h = np.full(self.num_envs, np.nan)
         self._w_every = first._w_every()
@@ -161,7 +162,8 @@ class CryoColdBoxVectorEnv(VectorEnv):
         W, age, wh = state["_W"], state["_w_age"], state["_w_h"]
         self.__dict__.update(state)
         self._build()
-        self._W, self._w_age, self._w_h = W, age, wh
+        self._W[:] = W
+        self._w_age, self._w_h = age, wh
 
     # -- gymnasium VectorEnv API ----------------------------------------------------------
     def reset(
@@ -388,7 +390,7 @@ class CryoColdBoxVectorEnv(VectorEnv):
         n = self.num_envs
         if 2 * len(js) >= n:
             for k, a in enumerate(args):
-                if mapped.args[k] is not a:
+                if not np.may_share_memory(mapped.args[k], a):  # not a view of the buffer
                     mapped.args[k][:] = a.reshape(-1)
             mapped.trigger()
             return mapped.res[0].reshape(n, -1)

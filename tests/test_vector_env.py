@@ -184,6 +184,8 @@ def test_bad_input_is_named() -> None:
         ({"num_envs": 2, "scenario": ["nominal"]}, "one scenario per env"),
         ({"num_envs": 2, "render_mode": "rgb_array"}, "render_mode"),
         ({"num_envs": 2, "dt": -1.0}, "dt must be"),
+        ({"num_envs": 2, "max_episode_steps": 10}, "episode_length"),
+        ({"num_envs": 2, "info_level": "some"}, "info_level must be"),
     ]:
         with pytest.raises(ValueError, match=msg):
             CryoColdBoxVectorEnv(**kwargs)

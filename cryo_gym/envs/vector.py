@@ -114,7 +114,8 @@ class CryoColdBoxVectorEnv(VectorEnv):
         if env_kwargs.get("render_mode") is not None:
             raise ValueError("render_mode: the batched env does not render; use a single env")
         env_kwargs.pop("render_mode", None)
-        env_kwargs.pop("max_episode_steps", None)  # Gymnasium's; the env has episode_length
+        if env_kwargs.pop("max_episode_steps", None) is not None:
+            raise ValueError("max_episode_steps: give the episode length in s, episode_length")
         scenarios = env_kwargs.pop("scenario", "paper-pulses")
         if isinstance(scenarios, (list, tuple)):
             if len(scenarios) != n:

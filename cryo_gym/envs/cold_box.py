@@ -265,6 +265,7 @@ class CryoColdBoxEnv(gym.Env):
         self._noise_std = np.array([SENSOR_NOISE_STD[n] for n in MEASURED_TAGS])
         self._x: np.ndarray | None = None
         self._last_setpoints: tuple | None = None
+        self._last_load: tuple | None = None
         self._done: str | None = None  # why the episode ended, until the next reset
         self._history: dict[str, list[float]] = {}
         self._fig = None
@@ -372,14 +373,10 @@ class CryoColdBoxEnv(gym.Env):
         sim = self.sim
         sim.reset_jacobian()  # W^-1 at the new input, reused within the step
         while (h := self._next_substep()) is not None:
-            x_new, h, bath_limit = sim.step_in_bath_range(
-                self._x, self._u, self.instance.load_at(self.t), h
-            )
+            x_new, h, bath_limit = sim.step_in_bath_range(self._x, self._u, self._load(self.t), h)
             if self._advance(x_new, h, bath_limit):
-                self._add_grid_cost(self._y(self._x, self._u, self.instance.load_at(self.t))[0])
-        tags, y, _v, xdot, margins, resid, _e = self._out(
-            self._x, self._u, self.instance.load_at(self.t)
-        )
+                self._add_grid_cost(self._y(self._x, self._u, self._load(self.t))[0])
+        tags, y, _v, xdot, margins, resid, _e = self._out(self._x, self._u, self._load(self.t))
         return self._end_step(tags, y, xdot, margins, float(resid[0]))
 
     # -- one control step in phases (shared with the batched env, ``envs/vector.py``) ----
@@ -393,7 +390,7 @@ class CryoColdBoxEnv(gym.Env):
                 "before stepping again"
             )
         a = self._check_action(action)
-        clipped = np.clip(a, ACTION_LOW, ACTION_HIGH)
+        clipped = np.minimum(np.maximum(a, ACTION_LOW), ACTION_HIGH)  # a is finite
         self._action_clipped = bool((clipped != a).any())
         self._applied = clipped
         self._u = self._plant_input(clipped)
@@ -447,7 +444,7 @@ class CryoColdBoxEnv(gym.Env):
         observation, info."""
         if self._grid_pending:
             self._add_grid_cost(y)
-        load = self.instance.load_at(self.t)
+        load = self._load(self.t)
         r = self._setpoints(self.t)
         margin = float(margins.min())
         if math.isnan(margin):  # a NaN margin comes from an out-of-domain query
@@ -550,6 +547,15 @@ class CryoColdBoxEnv(gym.Env):
 
     def _plant_input(self, a: np.ndarray) -> np.ndarray:
         return np.array([a[0], a[1], a[2] * BAR], dtype=float)
+
+    def _load(self, t: float) -> float:
+        """NCR22_w [W] at t [s] (the last lookup is kept: a step asks several times)."""
+        last = self._last_load
+        if last is not None and last[0] == t and last[1] is self.instance:
+            return last[2]
+        load = self.instance.load_at(t)
+        self._last_load = (t, self.instance, load)
+        return load
 
     def _setpoints(self, t: float) -> dict[str, float]:
         """The desired set-points at t [s] (the last lookup is kept: a step asks at its

@@ -344,7 +344,7 @@ class CryoColdBoxVectorEnv(VectorEnv):
                     e = envs[j]
                     X[j] = e._x
                     P[j, : self._nu] = e._u
-                    P[j, self._nu] = e.instance.load_at(e.t)
+                    P[j, self._nu] = e._load(e.t)
                     H[j] = h
             self._winv_update(live, X, P, H)
             x_new = self._mapped_or_single(live, b.step, b.step1, (X, P, self._W, H))
@@ -366,7 +366,7 @@ class CryoColdBoxVectorEnv(VectorEnv):
         Xo, Uo, Do = (b.rows(out.args[k], n) for k in range(3))
         for j in idx:
             e = envs[j]
-            Xo[j], Uo[j], Do[j] = e._x, e._u, e.instance.load_at(e.t)
+            Xo[j], Uo[j], Do[j] = e._x, e._u, e._load(e.t)
         out.trigger()
         tags, y, _v, xdot, margins, resid, _e = (b.rows(r, n) for r in out.res)
         return [
@@ -408,7 +408,7 @@ class CryoColdBoxVectorEnv(VectorEnv):
         Xy, Uy, Dy = (b.rows(b.y.args[k], n) for k in range(3))
         for j in js:
             e = envs[j]
-            Xy[j], Uy[j], Dy[j] = e._x, e._u, e.instance.load_at(e.t)
+            Xy[j], Uy[j], Dy[j] = e._x, e._u, e._load(e.t)
         return self._mapped_or_single(js, b.y, b.y1, (Xy, Uy, Dy))
 
 

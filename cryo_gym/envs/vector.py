@@ -1,0 +1,475 @@
+"""A native batched CryoColdBox: K plants stepped together in mapped compiled calls.
+
+``gym.make_vec("CryoColdBox-v0", num_envs=K, vectorization_mode="vector_entry_point")``
+builds ``CryoColdBoxVectorEnv``: Gymnasium's ``VectorEnv`` API over K cold boxes whose
+plant functions (W^-1, the ROS2 step, the cost-grid outputs y and the end-of-step outputs)
+are evaluated for all K plants in one call of CasADi's ``Function.map`` over the same
+compiled functions the single env uses, so every plant follows exactly (bitwise) the
+trajectory of a single ``CryoColdBoxEnv`` with the same seed, scenario and actions.
+
+Everything but the plant evaluations is the single env's own code: the vector env holds K
+``CryoColdBoxEnv`` objects and drives their control step in its phases (``_begin_step``,
+``_next_substep``, ``_advance``, ``_add_grid_cost``, ``_end_step``), so action checks,
+scenarios, set-points, costs, rewards, observations, episode ends and resets are shared.
+A sub-step that leaves the bath's range (LTB131 below 0 or above 100 %) is finished by that
+env's own ``PlantSimulator.step_in_bath_range`` (bisection), from the same W^-1.
+
+Autoreset follows Gymnasium 1.x (``metadata["autoreset_mode"]``): ``NEXT_STEP`` (default,
+as ``SyncVectorEnv``: the step after an episode ends resets that env, with reward 0),
+``SAME_STEP`` (reset in the same step, ``infos["final_obs"]``/``infos["final_info"]``) or
+``DISABLED`` (reset yourself with ``reset(options={"reset_mask": mask})``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+from gymnasium.wrappers.utils import rescale_box
+
+from cryo_gym.envs.cold_box import ACTION_NAMES, CryoColdBoxEnv
+from cryo_gym.envs.wrappers import (
+    NORMALIZED_REWARD_SCALE,
+    OBSERVATION_CENTER,
+    OBSERVATION_SCALE,
+    _scale,
+)
+from cryo_gym.plant import ColdBoxPlant
+from cryo_gym.simulator import Buffered
+from cryo_gym.validation import integer
+
+PARALLEL_MODES = ("serial", "thread")
+MAX_NUM_ENVS = 100_000
+
+_MAPS: dict[tuple, tuple[Any, ...]] = {}
+
+
+def _mapped(plant: ColdBoxPlant, n: int, parallel: str, threads: int) -> tuple[Any, ...]:
+    """The plant's compiled (W^-1, ROS2 step, y, outputs) functions mapped over n plants."""
+    key = (id(plant), n, parallel, threads)
+    if key not in _MAPS:
+        winv, step_w = plant.ros2_functions()
+        fs = (winv, step_w, plant.fast_y, plant.fast_outputs)
+        if parallel == "thread":
+            _MAPS[key] = tuple(f.map(n, "thread", threads) for f in fs)
+        else:
+            _MAPS[key] = tuple(f.map(n, "serial") for f in fs)
+    return _MAPS[key]
+
+
+class BatchPlant:
+    """Preallocated column-major buffers of the mapped plant functions for n plants.
+
+    Inputs and outputs are exposed as (n, size) numpy views: row j is plant j's vector.
+    """
+
+    def __init__(self, plant: ColdBoxPlant, n: int, parallel: str, threads: int) -> None:
+        winv, step_w, y, out = _mapped(plant, n, parallel, threads)
+        self.n = n
+        self.winv, self.step, self.y, self.out = (Buffered(f) for f in (winv, step_w, y, out))
+        # single-plant calls of the same compiled functions, for subsets of the batch
+        w1, s1 = plant.ros2_functions()
+        self.winv1, self.step1, self.y1 = Buffered(w1), Buffered(s1), Buffered(plant.fast_y)
+
+    @staticmethod
+    def rows(a: np.ndarray, n: int) -> np.ndarray:
+        return a.reshape(n, -1)
+
+
+class CryoColdBoxVectorEnv(VectorEnv):
+    """K CryoColdBox-v0 plants stepped in one process by mapped compiled calls.
+
+    Arguments: ``num_envs`` K in [1, 100000]; ``autoreset_mode`` (an ``AutoresetMode`` or
+    its value, default NEXT_STEP); ``parallel`` "serial" (default) or "thread" (CasADi's
+    thread map, ``threads`` workers); ``info_level`` of the sub-envs' infos ("minimal",
+    default, or "full"); every other keyword is ``CryoColdBoxEnv``'s (same for every env),
+    except that ``scenario`` may also be a list of K scenarios, one per env. ``render_mode``
+    is not supported (ValueError).
+    """
+
+    def __init__(
+        self,
+        num_envs: int = 1,
+        autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
+        parallel: str = "serial",
+        threads: int = 2,
+        info_level: str = "minimal",
+        **env_kwargs: Any,
+    ) -> None:
+        self.num_envs = n = integer("num_envs", num_envs, 1, MAX_NUM_ENVS)
+        try:
+            self.autoreset_mode = AutoresetMode(autoreset_mode)
+        except ValueError as err:
+            modes = [m.value for m in AutoresetMode]
+            raise ValueError(
+                f"autoreset_mode must be one of {modes}, got {autoreset_mode!r}"
+            ) from err
+        if parallel not in PARALLEL_MODES:
+            raise ValueError(f"parallel must be one of {PARALLEL_MODES}, got {parallel!r}")
+        threads = integer("threads", threads, 1, 256)
+        if env_kwargs.get("render_mode") is not None:
+            raise ValueError("render_mode: the batched env does not render; use a single env")
+        env_kwargs.pop("render_mode", None)
+        if env_kwargs.pop("max_episode_steps", None) is not None:
+            raise ValueError("max_episode_steps: give the episode length in s, episode_length")
+        scenarios = env_kwargs.pop("scenario", "paper-pulses")
+        if isinstance(scenarios, (list, tuple)):
+            if len(scenarios) != n:
+                raise ValueError(
+                    f"scenario: a list needs one scenario per env ({n}), got {len(scenarios)}"
+                )
+        else:
+            scenarios = [scenarios] * n
+        self.envs = [
+            CryoColdBoxEnv(scenario=s, info_level=info_level, **env_kwargs) for s in scenarios
+        ]
+        first = self.envs[0]
+        self.metadata = {"autoreset_mode": self.autoreset_mode, "render_modes": []}
+        self.render_mode = None
+        self.single_observation_space = first.observation_space
+        self.single_action_space = first.action_space
+        self.observation_space = batch_space(first.observation_space, n)
+        self.action_space = batch_space(first.action_space, n)
+        self.observation_names = list(first.observation_names)
+        self.tag_names = list(first.tag_names)
+        self.parallel, self.threads, self.info_level = parallel, threads, info_level
+        self._build()
+        self._obs = np.zeros((n, first.observation_space.shape[0]), dtype=np.float32)
+        self._autoreset = np.zeros(n, dtype=bool)
+        self._reset_done = False
+
+    def _build(self) -> None:
+        """Mapped functions and buffers (rebuilt, never copied or pickled)."""
+        first = self.envs[0]
+        self._batch = BatchPlant(first.plant, self.num_envs, self.parallel, self.threads)
+        nx = len(first.plant.state_names)
+        self._nx, self._nu = nx, len(first.plant.input_names)
+        # W^-1 of each plant (column-major), kept in the mapped step's input buffer
+        self._W = BatchPlant.rows(self._batch.step.args[2], self.num_envs)
+        self._w_age = np.zeros(self.num_envs, dtype=int)
+        self._w_h = np.full(self.num_envs, np.nan)
+        self._w_every = first._w_every()
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = self.__dict__.copy()
+        state.pop("_batch", None)
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        W, age, wh = state["_W"], state["_w_age"], state["_w_h"]
+        self.__dict__.update(state)
+        self._build()
+        self._W[:] = W
+        self._w_age, self._w_h = age, wh
+
+    # -- gymnasium VectorEnv API ----------------------------------------------------------
+    def reset(
+        self,
+        *,
+        seed: int | Sequence[int | None] | None = None,
+        options: Mapping[str, Any] | Sequence[Mapping[str, Any] | None] | None = None,
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        """Reset the envs: ``seed`` None, an int (env j gets seed + j) or K seeds;
+        ``options`` one dict for every env or a list of K dicts (or None), each as
+        ``CryoColdBoxEnv.reset``'s; a ``reset_mask`` key (bool array of K) resets only
+        those envs."""
+        n = self.num_envs
+        if seed is None:
+            seeds: list[int | None] = [None] * n
+        elif isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
+            seeds = [int(seed) + j for j in range(n)]
+        elif isinstance(seed, Sequence) and len(seed) == n:
+            seeds = list(seed)
+        else:
+            raise ValueError(f"seed must be None, an int or a list of {n} seeds, got {seed!r}")
+        mask = np.ones(n, dtype=bool)
+        if options is None or isinstance(options, Mapping):
+            opts = dict(options or {})
+            if "reset_mask" in opts:
+                mask = self._reset_mask(opts.pop("reset_mask"))
+            per_env: list[Any] = [opts or None] * n
+        elif isinstance(options, Sequence) and not isinstance(options, str) and len(options) == n:
+            per_env = list(options)
+        else:
+            raise ValueError(f"options must be a dict or a list of {n} dicts, got {options!r}")
+        infos: dict[str, Any] = {}
+        for j in np.flatnonzero(mask):
+            self._obs[j], info = self.envs[j].reset(seed=seeds[j], options=per_env[j])
+            infos = self._add_info(infos, info, j)
+        self._autoreset[mask] = False
+        self._reset_done = True
+        return self._obs.copy(), infos
+
+    def step(
+        self, actions: Any
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        """Step every env by dt with its row of ``actions`` (K x 3, physical units)."""
+        if not self._reset_done:
+            raise RuntimeError("call reset() before step()")
+        n = self.num_envs
+        if self.autoreset_mode == AutoresetMode.NEXT_STEP:
+            stepping = ~self._autoreset  # the others are reset; their actions are ignored
+        else:
+            stepping = np.ones(n, dtype=bool)
+        idx = np.flatnonzero(stepping)
+        acts = self._check_actions(actions, idx)
+        for j in idx:
+            if self.envs[j]._done is not None:
+                raise RuntimeError(
+                    f"env {j}: the episode has ended ({self.envs[j]._done}): reset it, e.g. "
+                    "reset(options={'reset_mask': mask}) (autoreset_mode DISABLED)"
+                )
+        rewards = np.zeros(n)
+        terms = np.zeros(n, dtype=bool)
+        truncs = np.zeros(n, dtype=bool)
+        infos: dict[str, Any] = {}
+        for j in np.flatnonzero(~stepping):
+            self._obs[j], info = self.envs[j].reset()
+            infos = self._add_info(infos, info, j)
+        results = self._step_batch(idx, acts)
+        step_infos = []
+        for j, (obs, r, term, trunc, info) in zip(idx, results):
+            self._obs[j], rewards[j], terms[j], truncs[j] = obs, r, term, trunc
+            if self.autoreset_mode == AutoresetMode.SAME_STEP and (term or trunc):
+                infos = self._add_info(infos, {"final_obs": obs, "final_info": info}, j)
+                self._obs[j], info = self.envs[j].reset()
+                infos = self._add_info(infos, info, j)
+            else:
+                step_infos.append((j, info))
+        infos = self._merge_infos(infos, step_infos)
+        self._autoreset = terms | truncs
+        return self._obs.copy(), rewards, terms, truncs, infos
+
+    def close_extras(self, **kwargs: Any) -> None:
+        for e in self.envs:
+            e.close()
+
+    # -- helpers --------------------------------------------------------------------------
+    def _merge_infos(self, infos: dict[str, Any], items: list[tuple[int, dict]]) -> dict:
+        """``_add_info`` for many envs at once: the step infos of the envs stepped (all
+        with the same keys) merged key by key into Gymnasium's dict of arrays and masks;
+        the same arrays, dtypes and masks as ``_add_info`` one env at a time."""
+        if not items:
+            return infos
+        idx = np.array([j for j, _ in items])
+        first = items[0][1]
+        if any(info.keys() != first.keys() for _, info in items) or any(k in infos for k in first):
+            for j, info in items:
+                infos = self._add_info(infos, info, j)
+            return infos
+        n = self.num_envs
+        every = len(items) == n  # all envs: idx is 0..n-1 in order
+        for key, value in first.items():
+            if isinstance(value, dict):
+                infos[key] = self._merge_infos({}, [(j, info[key]) for j, info in items])
+            else:
+                values = [info[key] for _, info in items]
+                if type(value) in (int, float, bool) or issubclass(type(value), np.number):
+                    dtype: Any = type(value)
+                elif isinstance(value, np.ndarray):
+                    dtype = value.dtype
+                else:
+                    dtype = object
+                if dtype is object:
+                    array = np.full(n, fill_value=None, dtype=object)
+                    for j, v in zip(idx, values):
+                        array[j] = v
+                elif every:
+                    array = np.array(values, dtype=dtype)
+                else:
+                    shape = value.shape if isinstance(value, np.ndarray) else ()
+                    array = np.zeros((n, *shape), dtype=dtype)
+                    array[idx] = values
+                infos[key] = array
+            if every:
+                mask = np.ones(n, dtype=np.bool_)
+            else:
+                mask = np.zeros(n, dtype=np.bool_)
+                mask[idx] = True
+            infos[f"_{key}"] = mask
+        return infos
+
+    def _reset_mask(self, mask: Any) -> np.ndarray:
+        m = np.asarray(mask)
+        if m.dtype != np.bool_ or m.shape != (self.num_envs,) or not m.any():
+            raise ValueError(
+                f"options['reset_mask'] must be a bool array of shape ({self.num_envs},) "
+                f"with at least one True, got {mask!r}"
+            )
+        return m
+
+    def _check_actions(self, actions: Any, idx: np.ndarray) -> np.ndarray:
+        """The (K, 3) actions as float64; a non-finite entry in a row of the envs ``idx``
+        (those stepping) raises ValueError naming the env and the entry."""
+        n = self.num_envs
+        try:
+            a = np.asarray(actions, dtype=np.float64)
+        except (TypeError, ValueError) as err:
+            raise ValueError(
+                f"actions must be a ({n}, 3) array of {ACTION_NAMES}, got {actions!r}"
+            ) from err
+        if a.shape != (n, 3):
+            raise ValueError(f"actions must have shape ({n}, 3) {ACTION_NAMES}, got {a.shape}")
+        bad = ~np.isfinite(a[idx]).all(axis=1)
+        if bad.any():
+            j = int(idx[np.flatnonzero(bad)[0]])
+            try:
+                self.envs[j]._check_action(a[j])
+            except ValueError as err:
+                raise ValueError(f"actions[{j}]: {err}") from None
+        return a
+
+    def _step_batch(self, idx: np.ndarray, acts: np.ndarray) -> list[tuple]:
+        """One control step of the envs ``idx``: rounds of sub-steps, each evaluated for
+        all of them in mapped calls (or one by one when few take part)."""
+        envs, b, n = self.envs, self._batch, self.num_envs
+        for j in idx:
+            envs[j]._begin_step(acts[j])
+        self._w_age[idx] = self._w_every  # W^-1 at the new input (reset_jacobian)
+        X = b.rows(b.step.args[0], n)
+        P = b.rows(b.step.args[1], n)
+        H = b.step.args[3]
+        live = list(idx)
+        while True:
+            hs = [(j, envs[j]._next_substep()) for j in live]
+            live = [j for j, h in hs if h is not None]
+            if not live:
+                break
+            for j, h in hs:
+                if h is not None:
+                    e = envs[j]
+                    X[j] = e._x
+                    P[j, : self._nu] = e._u
+                    P[j, self._nu] = e._load(e.t)
+                    H[j] = h
+            self._winv_update(live, X, P, H)
+            x_new = self._mapped_or_single(live, b.step, b.step1, (X, P, self._W, H))
+            need_y = []
+            for j in live:
+                e = envs[j]
+                xj, h, bath = x_new[j], float(H[j]), None
+                level = e.sim.level(xj)
+                if not (0.0 <= level <= 100.0 or not np.isfinite(level)):
+                    e.sim.use_jacobian(self._W[j], self._w_h[j], self._w_age[j] - 1)
+                    xj, h, bath = e.sim.step_in_bath_range(X[j], e._u, P[j, self._nu], h)
+                if e._advance(xj.copy(), h, bath):
+                    need_y.append(j)
+            if need_y:
+                Y = self._outputs_y(need_y)
+                for j in need_y:
+                    envs[j]._add_grid_cost(Y[j])
+        out = b.out
+        Xo, Uo, Do = (b.rows(out.args[k], n) for k in range(3))
+        for j in idx:
+            e = envs[j]
+            Xo[j], Uo[j], Do[j] = e._x, e._u, e._load(e.t)
+        out.trigger()
+        tags, y, _v, xdot, margins, resid, _e = (b.rows(r, n) for r in out.res)
+        return [
+            envs[j]._end_step(tags[j], y[j], xdot[j], margins[j], float(resid[j, 0])) for j in idx
+        ]
+
+    def _winv_update(self, live: list, X: np.ndarray, P: np.ndarray, H: np.ndarray) -> None:
+        """W^-1 for the envs whose reuse count is up or whose sub-step changed (as
+        ``PlantSimulator.step``), then count one use for every env stepping."""
+        need = [j for j in live if self._w_age[j] >= self._w_every or H[j] != self._w_h[j]]
+        if need:
+            W = self._mapped_or_single(need, self._batch.winv, self._batch.winv1, (X, P, H))
+            for j in need:
+                self._W[j] = W[j]
+                self._w_age[j], self._w_h[j] = 0, H[j]
+        self._w_age[live] += 1
+
+    def _mapped_or_single(self, js: list, mapped: Buffered, single: Buffered, args: tuple):
+        """mapped(args) as (n, size) rows for the envs js: one mapped call when they are
+        at least half the batch (the other columns are computed and ignored), else the
+        single-plant function once per env. Returns the rows (valid for js)."""
+        n = self.num_envs
+        if 2 * len(js) >= n:
+            for k, a in enumerate(args):
+                if not np.may_share_memory(mapped.args[k], a):  # not a view of the buffer
+                    mapped.args[k][:] = a.reshape(-1)
+            mapped.trigger()
+            return mapped.res[0].reshape(n, -1)
+        rows = np.empty((n, mapped.res[0].size // n))
+        for j in js:
+            for k, a in enumerate(args):
+                single.args[k][:] = a[j]
+            single.trigger()
+            rows[j] = single.res[0]
+        return rows
+
+    def _outputs_y(self, js: list) -> np.ndarray:
+        b, n, envs = self._batch, self.num_envs, self.envs
+        Xy, Uy, Dy = (b.rows(b.y.args[k], n) for k in range(3))
+        for j in js:
+            e = envs[j]
+            Xy[j], Uy[j], Dy[j] = e._x, e._u, e._load(e.t)
+        return self._mapped_or_single(js, b.y, b.y1, (Xy, Uy, Dy))
+
+
+class CryoColdBoxNormalizedVectorEnv(CryoColdBoxVectorEnv):
+    """The batched CryoColdBoxNormalized-v0: actions in [-1, 1]^3 (Gymnasium's
+    ``rescale_box``, the map of ``RescaleAction``), scaled observations and
+    ``reward_scale = NORMALIZED_REWARD_SCALE`` by default, as ``envs/wrappers.py`` (the same
+    trajectories as K ``CryoColdBoxNormalizedEnv``, tested); infos are physical, plus
+    ``initial_action_normalized`` at reset."""
+
+    def __init__(
+        self, num_envs: int = 1, reward_scale: float = NORMALIZED_REWARD_SCALE, **kwargs: Any
+    ) -> None:
+        super().__init__(num_envs, reward_scale=reward_scale, **kwargs)
+        names = [k.removesuffix("_sp") for k in self.observation_names]
+        self.observation_center = np.array([OBSERVATION_CENTER[k] for k in names])
+        self.observation_scale = np.array([OBSERVATION_SCALE[k] for k in names])
+        phys_obs, phys_act = self.single_observation_space, self.single_action_space
+        c, s = self.observation_center, self.observation_scale
+        self.single_observation_space = gym.spaces.Box(
+            _scale(phys_obs.low, c, s), _scale(phys_obs.high, c, s), dtype=np.float32
+        )
+        m = phys_act.shape[0]
+        self.single_action_space, _, self._to_physical = rescale_box(
+            phys_act, np.full(m, -1.0, np.float32), np.full(m, 1.0, np.float32)
+        )
+        self._physical_low, self._physical_high = phys_act.low, phys_act.high
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+
+    def reset(self, **kwargs: Any) -> tuple[np.ndarray, dict[str, Any]]:
+        obs, infos = super().reset(**kwargs)
+        return _scale(obs, self.observation_center, self.observation_scale), self._normalized(infos)
+
+    def step(
+        self, actions: Any
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        """As ``CryoColdBoxVectorEnv.step`` with actions in [-1, 1]^3 (K x 3)."""
+        a = np.asarray(actions)
+        if a.ndim != 2 or a.shape[0] != self.num_envs:
+            raise ValueError(f"actions must have shape ({self.num_envs}, 3), got {a.shape}")
+        physical = np.array([self._to_physical(row) for row in a])
+        obs, rewards, terms, truncs, infos = super().step(physical)
+        c, s = self.observation_center, self.observation_scale
+        if "final_obs" in infos:
+            for j in np.flatnonzero(infos["_final_obs"]):
+                infos["final_obs"][j] = _scale(infos["final_obs"][j], c, s)
+        return _scale(obs, c, s), rewards, terms, truncs, self._normalized(infos)
+
+    def _normalized(self, infos: dict[str, Any]) -> dict[str, Any]:
+        if "initial_action" in infos:
+            lo, hi = self._physical_low, self._physical_high
+            a0 = 2.0 * (infos["initial_action"] - lo) / (hi - lo) - 1.0
+            infos["initial_action_normalized"] = a0.astype(np.float32)
+            infos["_initial_action_normalized"] = infos["_initial_action"].copy()
+        return infos
+
+
+__all__ = [
+    "PARALLEL_MODES",
+    "BatchPlant",
+    "CryoColdBoxNormalizedVectorEnv",
+    "CryoColdBoxVectorEnv",
+]

@@ -95,7 +95,8 @@ def compiled_with_jacobian(f: ca.Function, enabled: bool | None = None) -> ca.Fu
 
 
 def _build(f: ca.Function, lib: Path, extra: list[ca.Function] | None = None) -> None:
-    with tempfile.TemporaryDirectory() as tmp:
+    # built next to its final name, so that the rename is atomic (same file system)
+    with tempfile.TemporaryDirectory(dir=lib.parent) as tmp:
         src = f"{f.name()}.c"
         cg = ca.CodeGenerator(src, {"with_header": False})
         cg.add(f)
@@ -112,4 +113,4 @@ def _build(f: ca.Function, lib: Path, extra: list[ca.Function] | None = None) ->
             check=True,
             capture_output=True,
         )
-        shutil.move(str(tmp_lib), lib)  # atomic enough: a half-written file is never named
+        os.replace(tmp_lib, lib)  # atomic: a half-written library is never named

@@ -267,7 +267,8 @@ def build(tables: dict[str, tuple[CubicTable, np.ndarray]], compiler: str) -> Pa
     digest = hashlib.sha256((" ".join(KERNEL_FLAGS) + src).encode()).hexdigest()[:16]
     lib = cache_dir() / f"cryo_he_kernel_{digest}.so"
     if not lib.exists():
-        with tempfile.TemporaryDirectory() as tmp:
+        # built next to its final name, so that the rename is atomic (same file system)
+        with tempfile.TemporaryDirectory(dir=lib.parent) as tmp:
             c_file = Path(tmp) / "cryo_he_kernel.c"
             c_file.write_text(src)
             tmp_lib = Path(tmp) / lib.name

@@ -8,27 +8,58 @@ inputs applied at that step) by the fast gradient and by IPOPT(5); a subset of
 ``n_converged`` instances also by converged IPOPT (100 iterations, tol 1e-8), which costs
 about a second each.
 
-J_bar = mean_i (J_grd^(i) + eps) / (J_ipopt^(i) + eps) x 100 %, eps = 1e-3 (cost units),
-so that instances already at their optimum (J near 0) do not dominate the mean.
+The paper's J_bar = mean_i J_grd^(i) / J_ipopt^(i) x 100 % (``J_bar_paper_percent``); beside
+it the eps variant mean_i (J_grd^(i) + eps) / (J_ipopt^(i) + eps) x 100 %, eps = 1e-3 (cost
+units, ``J_bar_eps_percent``; ``J_bar_percent`` is the same, the key of earlier releases), so
+that instances already at their optimum (J near 0) do not dominate the mean.
+
+Rows (each instance solved by all of them in turn, so the ratios come from one run): the
+fast gradient as ``LocalNMPC`` runs it (compiled iteration, projected-gradient stopping rule),
+the paper's truncated setting (always 50 iterations) compiled and as a Python loop over the
+compiled cost and gradient, IPOPT(5) and converged IPOPT each on C code and in CasADi's
+virtual machine.
 """
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 from statistics import median
 from typing import Any
 
+import casadi as ca
 import gymnasium as gym
 import numpy as np
 
 from controllers import DecentralizedPI
 from controllers.nmpc.local import SOLVERS, LocalNMPC
 from controllers.nmpc.problem import ProblemData
+from cryo_gym.codegen import compiled
 from cryo_gym.envs.cold_box import _plant
 from cryo_gym.parameters import PlantParams
 from cryo_gym.signals import action_to_plant, subsystem_inputs
+from cryo_gym.simulator import Buffered
 
 EPS = 1e-3
+# rows of the table: key -> (LocalNMPC solver, pg_tol override, converged subset only)
+ROWS: dict[str, tuple[str, float | None, bool]] = {
+    "fast_gradient": ("fast_gradient", None, False),
+    "fast_gradient_truncated": ("fast_gradient", 0.0, False),
+    "fast_gradient_python": ("fast_gradient", 0.0, False),
+    "ipopt": ("ipopt", None, False),
+    "ipopt_vm": ("ipopt_vm", None, False),
+    "ipopt_converged": ("ipopt_converged", None, True),
+    "ipopt_converged_vm": ("ipopt_converged_vm", None, True),
+}
+LABELS = {
+    "fast_gradient": ("fast gradient, stopping rule", "C, one call", "50", "pg <= {pg_tol:g} pg_0"),
+    "fast_gradient_truncated": ("truncated fast gradient (paper)", "C, one call", "50", "-"),
+    "fast_gradient_python": ("truncated fast gradient", "Python loop + C", "50", "-"),
+    "ipopt": ("IPOPT", "C", "5", "tol 1e-1"),
+    "ipopt_vm": ("IPOPT", "CasADi VM", "5", "tol 1e-1"),
+    "ipopt_converged": ("IPOPT converged", "C", "100", "tol 1e-8"),
+    "ipopt_converged_vm": ("IPOPT converged", "CasADi VM", "100", "tol 1e-8"),
+}
 RUNS = [("paper-pulses", 0), ("load-step-up", 0), ("load-step-down", 0), ("prbs", 0), ("prbs", 1)]
 
 
@@ -85,8 +116,12 @@ def run_solver_benchmark(
     """The benchmark record (JSON keys in docs/nmpc.md)."""
     plant = _plant(PlantParams())
     nmpc = LocalNMPC(plant, name, N=N, step=step)
+    python_loop = LocalNMPC(plant, name, N=N, step=step, compiled_iteration=False)
     data = build_dataset(name, n_data, N, seed)
-    results: dict[str, list] = {s: [] for s in SOLVERS}
+    for s in SOLVERS:
+        if s != "fast_gradient":
+            nmpc._ipopt_solver(s)  # built (and compiled) before any timing
+    results: dict[str, list] = {s: [] for s in ROWS}
     it = range(len(data))
     if progress:
         from tqdm import tqdm
@@ -94,65 +129,123 @@ def run_solver_benchmark(
         it = tqdm(it, desc=f"solver benchmark {name}", unit="instance")
     for i in it:
         inst = data[i]
-        for s in SOLVERS:
-            if s == "ipopt_converged" and i >= n_converged:
+        for row, (solver, pg_tol, converged) in ROWS.items():
+            if converged and i >= n_converged:
                 continue
-            results[s].append(nmpc.solve(inst.data, inst.warm, s))
-    J = {s: np.array([r.J for r in results[s]]) for s in SOLVERS}
-    ratio = (J["fast_gradient"] + EPS) / (J["ipopt"] + EPS)
+            m = python_loop if row == "fast_gradient_python" else nmpc
+            results[row].append(m.solve(inst.data, inst.warm, solver, pg_tol=pg_tol))
+    J = {s: np.array([r.J for r in results[s]]) for s in ROWS}
     nc = len(results["ipopt_converged"])
-    ratio_c = (J["fast_gradient"][:nc] + EPS) / (J["ipopt_converged"] + EPS)
+    fg, ip = J["fast_gradient"], J["ipopt"]
     solvers = {}
-    for s in SOLVERS:
+    for s in ROWS:
         times = [r.time_s for r in results[s]]
+        n = len(times)
         solvers[s] = {
             "t_max_s": float(max(times)),
             "t_median_s": float(median(times)),
+            "t_p99_s": float(np.percentile(times, 99)),
             "failures": int(sum(not r.success for r in results[s])),
-            "n": len(times),
+            "n": n,
             "mean_J": float(np.mean(J[s])),
             "mean_iterations": float(np.mean([r.iterations for r in results[s]])),
+            "J_bar_paper_percent": j_bar(J[s], ip[:n]),
+            "J_bar_eps_percent": j_bar(J[s], ip[:n], EPS),
         }
-    fg, ip = solvers["fast_gradient"], solvers["ipopt"]
+    cg = cost_grad_timing(nmpc, data[: min(len(data), 20)])
+    t_fg, t_ip = solvers["fast_gradient"], solvers["ipopt"]
     return {
         "subsystem": name,
         "n_data": len(data),
         "n_converged": nc,
-        "J_bar_percent": float(100.0 * np.mean(ratio)),
-        "J_bar_vs_converged_percent": float(100.0 * np.mean(ratio_c)),
-        "J_ratio_median_percent": float(100.0 * np.median(ratio)),
-        "J_ratio_vs_converged_median_percent": float(100.0 * np.median(ratio_c)),
+        "eps": EPS,
+        "J_bar_percent": j_bar(fg, ip, EPS),
+        "J_bar_paper_percent": j_bar(fg, ip),
+        "J_bar_eps_percent": j_bar(fg, ip, EPS),
+        "J_bar_vs_converged_percent": j_bar(fg[:nc], J["ipopt_converged"], EPS),
+        "J_bar_paper_vs_converged_percent": j_bar(fg[:nc], J["ipopt_converged"]),
+        "J_ratio_median_percent": float(100.0 * np.median((fg + EPS) / (ip + EPS))),
+        "J_ratio_vs_converged_median_percent": float(
+            100.0 * np.median((fg[:nc] + EPS) / (J["ipopt_converged"] + EPS))
+        ),
+        "n_ipopt_zero_cost": int(np.sum(ip <= 0.0)),
         "solvers": solvers,
-        "t_max_ratio_ipopt_over_fg": ip["t_max_s"] / fg["t_max_s"],
-        "t_median_ratio_ipopt_over_fg": ip["t_median_s"] / fg["t_median_s"],
+        "t_max_ratio_ipopt_over_fg": t_ip["t_max_s"] / t_fg["t_max_s"],
+        "t_median_ratio_ipopt_over_fg": t_ip["t_median_s"] / t_fg["t_median_s"],
+        "t_max_ratio_ipopt_vm_over_fg": solvers["ipopt_vm"]["t_max_s"] / t_fg["t_max_s"],
+        "cost_grad_us_per_call": cg["merged"],
+        "cost_grad_unmerged_us_per_call": cg["unmerged"],
+        "pg_tol": nmpc.pg_tol,
         "N": N,
         "step_s": step,
         "scenarios": sorted({d.scenario for d in data}),
     }
 
 
+def j_bar(J: np.ndarray, J_ref: np.ndarray, eps: float = 0.0) -> float | None:
+    """mean_i (J^(i) + eps) / (J_ref^(i) + eps) x 100 %; eps = 0 is the paper's J_bar (None
+    when a reference cost is exactly 0 and the ratio has no value)."""
+    num, den = np.asarray(J, float) + eps, np.asarray(J_ref, float) + eps
+    if den.size == 0 or np.any(den <= 0.0):
+        return None
+    return float(100.0 * np.mean(num / den))
+
+
+def cost_grad_timing(nmpc: LocalNMPC, data: list[Instance], calls: int = 500) -> dict[str, float]:
+    """Median time of one compiled cost-and-gradient call [us] over ``data`` (each instance
+    ``calls`` calls through the buffer at its warm start), with the common subexpressions
+    merged (the cost the solvers use) and without (the graph before the merge)."""
+    pb = nmpc.problem
+    unmerged = compiled(ca.Function(f"{pb.cost_grad_symbolic.name()}_unmerged",
+                                    [pb.z, pb.params],
+                                    [pb.J_unmerged, ca.gradient(pb.J_unmerged, pb.z)]))  # fmt: skip
+    out = {}
+    for key, f in (("merged", pb.cost_grad_fn), ("unmerged", unmerged)):
+        buf, times = Buffered(f), []
+        for inst in data:
+            z = np.clip(pb.to_scaled(inst.warm), 0.0, 1.0)
+            buf(z, pb.parameters(inst.data, z))
+            t0 = time.perf_counter()
+            for _ in range(calls):
+                buf.trigger()
+            times.append((time.perf_counter() - t0) / calls)
+        out[key] = 1e6 * float(median(times))
+    return out
+
+
 def markdown_table(rec: dict[str, Any]) -> str:
-    """The record as a table like the paper's Table 3."""
+    """The record as a table like the paper's Table 3 (J_bar against IPOPT(5), the paper's
+    definition and the eps variant beside it)."""
     s = rec["solvers"]
+    pct = lambda v: "-" if v is None else f"{v:.2f} %"  # noqa: E731
     rows = [
         f"Solver comparison, {rec['subsystem']}, {rec['n_data']} instances "
         f"({rec['n_converged']} with converged IPOPT), N = {rec['N']}, step {rec['step_s']:g} s",
         "",
-        "| | N_max | tol | J_bar | t_max | t_median | failures |",
-        "|---|---|---|---|---|---|---|",
-        f"| truncated fast gradient | 50 | - | {rec['J_bar_percent']:.2f} % | "
-        f"{s['fast_gradient']['t_max_s'] * 1e3:.1f} ms | "
-        f"{s['fast_gradient']['t_median_s'] * 1e3:.1f} ms | {s['fast_gradient']['failures']} |",
-        f"| IPOPT | 5 | 1e-1 | 100 % | {s['ipopt']['t_max_s'] * 1e3:.1f} ms | "
-        f"{s['ipopt']['t_median_s'] * 1e3:.1f} ms | {s['ipopt']['failures']} |",
-        f"| IPOPT converged | 100 | 1e-8 | (FG: {rec['J_bar_vs_converged_percent']:.2f} %) | "
-        f"{s['ipopt_converged']['t_max_s'] * 1e3:.0f} ms | "
-        f"{s['ipopt_converged']['t_median_s'] * 1e3:.0f} ms | "
-        f"{s['ipopt_converged']['failures']} |",
+        "| solver | code | N_max | stop | J_bar (paper) | J_bar (eps 1e-3) | t_max | t_median "
+        "| mean iter. | failures |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for row, (label, code, nmax, stop) in LABELS.items():
+        r = s[row]
+        stop = stop.format(pg_tol=rec["pg_tol"])
+        rows.append(
+            f"| {label} | {code} | {nmax} | {stop} | {pct(r['J_bar_paper_percent'])} | "
+            f"{pct(r['J_bar_eps_percent'])} | {r['t_max_s'] * 1e3:.2f} ms | "
+            f"{r['t_median_s'] * 1e3:.2f} ms | {r['mean_iterations']:.1f} | {r['failures']} |"
+        )
+    rows += [
         "",
-        f"t_max ratio IPOPT(5) / FG: {rec['t_max_ratio_ipopt_over_fg']:.1f}x; "
-        f"t_median ratio: {rec['t_median_ratio_ipopt_over_fg']:.1f}x; median J ratio "
-        f"FG / IPOPT(5) {rec['J_ratio_median_percent']:.2f} %, FG / converged "
-        f"{rec['J_ratio_vs_converged_median_percent']:.2f} %",
+        f"J_bar: mean over the instances of J / J_IPOPT(5) x 100 % (converged rows: on their "
+        f"{rec['n_converged']} instances); FG against converged IPOPT: "
+        f"{pct(rec['J_bar_paper_vs_converged_percent'])} (paper), "
+        f"{pct(rec['J_bar_vs_converged_percent'])} (eps); median J ratio FG / IPOPT(5) "
+        f"{rec['J_ratio_median_percent']:.2f} %",
+        f"t_max ratio IPOPT(5) / FG: {rec['t_max_ratio_ipopt_over_fg']:.2f}x (IPOPT(5) in the "
+        f"virtual machine / FG: {rec['t_max_ratio_ipopt_vm_over_fg']:.2f}x); t_median ratio "
+        f"{rec['t_median_ratio_ipopt_over_fg']:.2f}x",
+        f"{rec['subsystem']} cost+gradient: {rec['cost_grad_us_per_call']:.1f} us per call "
+        f"(compiled; {rec['cost_grad_unmerged_us_per_call']:.1f} us without the merge of "
+        "common subexpressions)",
     ]
     return "\n".join(rows)

@@ -20,7 +20,11 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 
+import casadi as ca
 import numpy as np
+
+from cryo_gym.codegen import compiled
+from cryo_gym.simulator import Buffered
 
 
 @dataclass
@@ -50,6 +54,13 @@ def bb_step(s: np.ndarray, y: np.ndarray, previous: float) -> float:
     return g if np.isfinite(g) and g > 0.0 else previous
 
 
+def projected_gradient(u: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """The projected gradient of a box problem: g_j where lo_j < u_j < hi_j, min(g_j, 0) at
+    the lower bound, max(g_j, 0) at the upper one (the part of -g that the box lets one
+    follow); zero exactly at a stationary point (KKT)."""
+    return np.where(u <= lo, np.minimum(g, 0.0), np.where(u >= hi, np.maximum(g, 0.0), g))
+
+
 def fast_gradient(
     cost_grad: Callable[[np.ndarray], tuple[float, np.ndarray]],
     u0: np.ndarray,
@@ -60,11 +71,14 @@ def fast_gradient(
     c: float = 0.5,
     step0: float = 0.1,
     tol: float = 0.0,
+    pg_tol: float = 0.0,
 ) -> FastGradientResult:
     """Minimise ``cost_grad`` (u -> (J, grad J)) over [lo, hi] from ``u0``.
 
     ``tol`` > 0 stops early when the projected-gradient step moves u by less than tol
-    (inf-norm); the paper's truncated setting is tol = 0 (always N_max iterations).
+    (inf-norm); ``pg_tol`` > 0 stops after an accepted iterate u with
+    ||pg(u)||_inf <= pg_tol ||pg(u^0)||_inf (``projected_gradient``). The paper's truncated
+    setting is tol = pg_tol = 0 (always N_max iterations).
     """
     if not 0.0 < c < 1.0:
         raise ValueError(f"momentum c must be in (0, 1), got {c}")
@@ -75,6 +89,7 @@ def fast_gradient(
     if not (np.isfinite(J) and np.all(np.isfinite(g))):
         return FastGradientResult(u, float("nan"), 0, "nan")
     best_u, best_J = u.copy(), float(J)
+    pg0 = float(np.max(np.abs(projected_gradient(u, g, lo, hi)), initial=0.0))
     gnorm = float(np.max(np.abs(g)))
     gamma = step0 / gnorm if gnorm > 0 else 1.0
     z_prev = u.copy()
@@ -95,9 +110,168 @@ def fast_gradient(
         gamma = bb_step(u_new - u, g_new - g, gamma)
         moved = float(np.max(np.abs(u_new - u)))
         u, g = u_new, g_new
-        if tol > 0 and moved < tol:
+        if (tol > 0 and moved < tol) or (
+            pg_tol > 0
+            and np.max(np.abs(projected_gradient(u, g, lo, hi)), initial=0.0) <= pg_tol * pg0
+        ):
             status = "ok"
             break
     if rejected == N_max:
         status = "nan"
     return FastGradientResult(best_u, best_J, i, status, rejected)
+
+
+# -- the same iteration as one compiled function ------------------------------------------
+#
+# State vector of the compiled iteration (n decisions):
+#   [u (n), z_prev (n), g (n), best_u (n), J, best_J, gamma, rejected, iterations, stop,
+#    ||pg(u^0)||_inf]
+# ``stop`` is 1 once a stopping rule fired (the remaining iterations are skipped by a
+# short-circuit switch, so they cost a copy of the state, not a gradient).
+_TAIL = 7
+
+
+class CompiledFastGradient:
+    """Algorithm 1, the iteration of ``fast_gradient`` (same steps, same rejections, same
+    best-iterate rule), built as CasADi functions around ``cost_grad`` (z, p) -> (J, dJ/dz)
+    and compiled to C with it: one call does ``chunk`` iterations, so a solve is one or a
+    few C calls instead of N_max Python round trips.
+
+    Box [lo, hi] fixed at build time; ``solve(u0, p, N_max, n_rstr, c, step0, tol, pg_tol)``.
+    ``pg_tol`` > 0 adds the projected-gradient stopping rule: stop after an accepted
+    iterate u with ||pg(u)||_inf <= pg_tol ||pg(u^0)||_inf (``projected_gradient``; relative
+    to the warm start's, as the cost's scale spans orders of magnitude between instances);
+    ``tol`` is ``fast_gradient``'s step rule. Both 0: the paper's truncated
+    setting (always N_max iterations).
+    """
+
+    def __init__(
+        self,
+        cost_grad: ca.Function,
+        lo: np.ndarray,
+        hi: np.ndarray,
+        chunk: int = 50,
+        jit: bool | None = None,
+    ) -> None:
+        if chunk < 1:
+            raise ValueError(f"chunk must be >= 1, got {chunk}")
+        n = cost_grad.nnz_in(0)
+        lo, hi = np.asarray(lo, float).ravel(), np.asarray(hi, float).ravel()
+        if lo.shape != (n,) or hi.shape != (n,) or np.any(lo > hi):
+            raise ValueError(f"lo, hi must be ({n},) with lo <= hi")
+        self.n, self.n_p, self.chunk = n, cost_grad.nnz_in(1), chunk
+        self.lo, self.hi = lo, hi
+        init, step = _iteration_functions(cost_grad, lo, hi)
+        tag = cost_grad.name()
+        col = ca.MX.sym("col", 2, chunk)  # per iteration: index i (1-based), restart flag
+        s, p, st = ca.MX.sym("s", 4 * n + _TAIL), ca.MX.sym("p", self.n_p), ca.MX.sym("set", 4)
+        acc = step.mapaccum(f"{tag}_fg_acc", chunk, [0], [0])
+        X = acc(s, ca.repmat(p, 1, chunk), col, ca.repmat(st, 1, chunk))
+        self.chunk_function = compiled(
+            ca.Function(f"{tag}_fg{chunk}", [s, p, col, st], [X[:, -1]]), jit
+        )
+        self.init_function = compiled(init, jit)
+        self._chunk = Buffered(self.chunk_function)
+        self._init = Buffered(self.init_function)
+
+    def solve(
+        self,
+        u0: np.ndarray,
+        p: np.ndarray,
+        N_max: int = 50,
+        n_rstr: int = 5,
+        c: float = 0.5,
+        step0: float = 0.1,
+        tol: float = 0.0,
+        pg_tol: float = 0.0,
+    ) -> FastGradientResult:
+        """Minimise J(., p) over the box from ``u0``; see ``fast_gradient``."""
+        if not 0.0 < c < 1.0:
+            raise ValueError(f"momentum c must be in (0, 1), got {c}")
+        if N_max < 1 or n_rstr < 1:
+            raise ValueError("N_max and n_rstr must be >= 1")
+        n = self.n
+        s = self._init(u0, p, step0)[0]
+        if not np.isfinite(s[4 * n]):
+            return FastGradientResult(s[:n].copy(), float("nan"), 0, "nan")
+        st = np.array([N_max, c, tol, pg_tol], dtype=float)
+        col = np.zeros((self.chunk, 2))
+        for i0 in range(0, N_max, self.chunk):
+            idx = np.arange(i0 + 1, i0 + self.chunk + 1)
+            col[:, 0], col[:, 1] = idx, idx % n_rstr == 0
+            s = self._chunk(s, p, col.ravel(), st)[0]
+            if s[-2] > 0:
+                break
+        rejected, iterations = int(s[4 * n + 3]), int(s[4 * n + 4])
+        status = "ok" if s[-2] > 0 else "max_iter"
+        if rejected == iterations:
+            status = "nan"
+        return FastGradientResult(
+            s[3 * n : 4 * n].copy(), float(s[4 * n + 1]), iterations, status, rejected
+        )
+
+
+def _iteration_functions(
+    cost_grad: ca.Function, lo: np.ndarray, hi: np.ndarray
+) -> tuple[ca.Function, ca.Function]:
+    """(init, step) of the compiled iteration, see ``CompiledFastGradient``.
+
+    init: (u0, p, step0) -> state; step: (state, p, (i, restart), (N_max, c, tol, pg_tol))
+    -> state, a short-circuit switch between one iteration and the identity (iteration
+    limit reached or a stopping rule fired)."""
+    n, n_p = cost_grad.nnz_in(0), cost_grad.nnz_in(1)
+    LO, HI = ca.DM(lo), ca.DM(hi)
+    pr = lambda v: ca.fmin(ca.fmax(v, LO), HI)  # noqa: E731
+
+    def pgn(v: ca.MX, g: ca.MX) -> ca.MX:  # ||projected_gradient(v, g)||_inf
+        at_hi = ca.if_else(v >= HI, ca.fmax(g, 0), g)
+        return ca.mmax(ca.fabs(ca.if_else(v <= LO, ca.fmin(g, 0), at_hi)))
+
+    finite = lambda J, g: ca.fabs(J) + ca.sum1(ca.fabs(g)) < ca.inf  # noqa: E731  (NaN: 0)
+    tag = cost_grad.name()
+
+    u0, p, step0 = ca.MX.sym("u0", n), ca.MX.sym("p", n_p), ca.MX.sym("step0")
+    u = pr(u0)
+    J, g = cost_grad(u, p)
+    gnorm = ca.mmax(ca.fabs(g))
+    gamma = ca.if_else(gnorm > 0, step0 / gnorm, 1.0)
+    ok = finite(J, g)
+    s0 = ca.vertcat(u, u, g, u, ca.if_else(ok, J, np.nan), J, gamma, 0, 0, 0, pgn(u, g))
+    init = ca.Function(f"{tag}_fg_init", [u0, p, step0], [s0])
+
+    s, col, st = ca.MX.sym("s", 4 * n + _TAIL), ca.MX.sym("col", 2), ca.MX.sym("set", 4)
+    u, zp, g, bu = (s[k * n : (k + 1) * n] for k in range(4))
+    bJ, gamma, rej, it = (s[4 * n + k] for k in (1, 2, 3, 4))
+    restart, N_lim, c, tol, pg_tol = col[1], st[0], st[1], st[2], st[3]
+    z = u - gamma * g
+    u_new = ca.if_else(restart, pr(z), pr(z + c * (z - zp)))
+    J_new, g_new = cost_grad(u_new, p)
+    ok = finite(J_new, g_new)
+    better = ok * (J_new < bJ)
+    dS, dY = u_new - u, g_new - g
+    yy = ca.dot(dY, dY)
+    bb = ca.fabs(ca.dot(dS, dY)) / ca.if_else(yy > 0, yy, 1.0)
+    bb_ok = (yy > 0) * (yy < ca.inf) * (bb > 0) * (bb < ca.inf)
+    moved = ca.mmax(ca.fabs(dS))
+    pg = pgn(u_new, g_new)
+    stop = ok * (((tol > 0) * (moved < tol)) + ((pg_tol > 0) * (pg <= pg_tol * s[-1])) > 0)
+    s_new = ca.vertcat(
+        ca.if_else(ok, u_new, u),
+        ca.if_else(ok, z, u),
+        ca.if_else(ok, g_new, g),
+        ca.if_else(better, u_new, bu),
+        ca.if_else(ok, J_new, s[4 * n]),
+        ca.if_else(better, J_new, bJ),
+        ca.if_else(ok, ca.if_else(bb_ok, bb, gamma), 0.5 * gamma),
+        rej + 1 - ok,
+        it + 1,
+        stop,
+        s[-1],
+    )
+    args = [s, p, col, st]
+    one = ca.Function(f"{tag}_fg_it", args, [s_new])
+    same = ca.Function(f"{tag}_fg_skip", args, [s])
+    sw = ca.Function.conditional(f"{tag}_fg_sw", [one], same)
+    active = (s[-2] == 0) * (col[0] <= N_lim)
+    step = ca.Function(f"{tag}_fg_step", args, [sw(1 - active, *args)])
+    return init, step

@@ -4,10 +4,16 @@
 profile (N, n_u) in plant units, J_loc, iterations, wall time and status. Solvers:
 
 - ``"fast_gradient"``: Algorithm 1 (``fast_gradient.py``) with N_max = 50, n_rstr = 5,
-  c = 0.5 by default, on the compiled cost-and-gradient function; always feasible;
+  c = 0.5 by default, the whole iteration compiled to C with the cost and gradient
+  (``CompiledFastGradient``; ``compiled_iteration=False``: the Python loop of
+  ``fast_gradient`` on the compiled cost and gradient, same iterates), with the
+  projected-gradient stopping rule ``pg_tol`` (default ``PG_TOL`` per subsystem; 0: the
+  paper's truncated setting, always N_max iterations); always feasible;
 - ``"ipopt"``: IPOPT through CasADi ``nlpsol`` in the paper's truncated setting (max_iter 5,
   tol 1e-1), L-BFGS Hessian, on the same cost compiled to C with its Jacobian;
-- ``"ipopt_converged"``: the same with max_iter 100, tol 1e-8.
+- ``"ipopt_converged"``: the same with max_iter 100, tol 1e-8;
+- ``"ipopt_vm"``, ``"ipopt_converged_vm"``: the same two with the cost and its Jacobian
+  evaluated in CasADi's virtual machine (no C code), for the comparison of Table 3.
 
 Failures are counted, never hidden: a non-converged IPOPT returns its last iterate with
 status ``"ipopt:<return_status>"``; a non-finite cost gives status ``"nan"`` and the warm
@@ -22,15 +28,19 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from controllers.nmpc.fast_gradient import fast_gradient
+from controllers.nmpc.fast_gradient import FastGradientResult, fast_gradient
 from controllers.nmpc.prediction import Prediction
 from controllers.nmpc.problem import WEIGHTS, LocalProblem, ProblemData
 from cryo_gym.codegen import compiled_with_jacobian
 from cryo_gym.plant import ColdBoxPlant
 
-SOLVERS = ("fast_gradient", "ipopt", "ipopt_converged")
+SOLVERS = ("fast_gradient", "ipopt", "ipopt_converged", "ipopt_vm", "ipopt_converged_vm")
 IPOPT_TRUNCATED = {"max_iter": 5, "tol": 1e-1}
 IPOPT_CONVERGED = {"max_iter": 100, "tol": 1e-8}
+PG_TOL = {"S1": 1e-3, "S4": 1e-5}
+"""Default projected-gradient stopping tolerance (relative to the warm start's projected
+gradient), chosen on 150 solver-benchmark instances: the largest value that left every
+instance's J within 0.02 % (S1; S4 within 0.01 %) of the 50-iteration truncated solve."""
 
 
 @dataclass
@@ -64,9 +74,17 @@ class LocalNMPC:
         n_rstr: int = 5,
         c: float = 0.5,
         steps: tuple[float, ...] | None = None,
+        pg_tol: float | None = None,
+        compiled_iteration: bool = True,
     ) -> None:
         self.problem = LocalProblem(plant, name, N, step, n_sub, steps=steps)
         self.N_max, self.n_rstr, self.c = N_max, n_rstr, c
+        self.pg_tol = PG_TOL[name] if pg_tol is None else float(pg_tol)
+        if not self.pg_tol >= 0:
+            raise ValueError(f"pg_tol must be >= 0, got {pg_tol}")
+        self.compiled_iteration = bool(compiled_iteration)
+        # built and compiled here (once per machine), outside any timing
+        _ = self.problem.fast_gradient if compiled_iteration else self.problem.cost_grad_fn
         self._ipopt: dict[str, ca.Function] = {}
         self.failures = {s: 0 for s in SOLVERS}
 
@@ -76,9 +94,11 @@ class LocalNMPC:
 
     def _ipopt_solver(self, which: str) -> ca.Function:
         if which not in self._ipopt:
-            opts = IPOPT_TRUNCATED if which == "ipopt" else IPOPT_CONVERGED
+            opts = IPOPT_TRUNCATED if which in ("ipopt", "ipopt_vm") else IPOPT_CONVERGED
             pb = self.problem
-            f = compiled_with_jacobian(pb.cost_function())
+            f = pb.cost_function()
+            if not which.endswith("_vm"):
+                f = compiled_with_jacobian(f)
             z, p = ca.MX.sym("z", pb.n_dec), ca.MX.sym("p", pb.params.numel())
             self._ipopt[which] = ca.nlpsol(
                 f"{pb.name}_{which}",
@@ -98,17 +118,30 @@ class LocalNMPC:
             )
         return self._ipopt[which]
 
+    def _fast_gradient(
+        self, z0: np.ndarray, p: np.ndarray, N_max: int, pg_tol: float
+    ) -> FastGradientResult:
+        pb = self.problem
+        if self.compiled_iteration:
+            return pb.fast_gradient.solve(z0, p, N_max=N_max, n_rstr=self.n_rstr, c=self.c,
+                                          pg_tol=pg_tol)  # fmt: skip
+        pb.set_parameters(p)
+        return fast_gradient(pb.cost_grad, z0, np.zeros(pb.n_dec), np.ones(pb.n_dec),
+                             N_max=N_max, n_rstr=self.n_rstr, c=self.c, pg_tol=pg_tol)  # fmt: skip
+
     def solve(
         self,
         data: ProblemData,
         warm: np.ndarray | None = None,
         solver: str = "fast_gradient",
         N_max: int | None = None,
+        pg_tol: float | None = None,
     ) -> LocalSolution:
         """Solve the instance ``data`` from ``warm`` ((N, n_u) or (n_u,) plant units).
 
         ``N_max`` overrides the iteration budget of this solve (fast gradient iterations, or
-        IPOPT's max_iter is kept: its solvers are built once)."""
+        IPOPT's max_iter is kept: its solvers are built once); ``pg_tol`` the fast
+        gradient's stopping tolerance (0: always N_max iterations)."""
         if solver not in SOLVERS:
             raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
         pb = self.problem
@@ -118,11 +151,8 @@ class LocalNMPC:
         t0 = time.perf_counter()
         p = pb.parameters(data, z0)
         if solver == "fast_gradient":
-            pb.set_parameters(p)
-            res = fast_gradient(
-                pb.cost_grad, z0, np.zeros(pb.n_dec), np.ones(pb.n_dec),
-                N_max=self.N_max if N_max is None else N_max, n_rstr=self.n_rstr, c=self.c,
-            )  # fmt: skip
+            res = self._fast_gradient(z0, p, self.N_max if N_max is None else N_max,
+                                      self.pg_tol if pg_tol is None else pg_tol)  # fmt: skip
             z, J, iters, status = res.u, res.J, res.iterations, res.status
         else:
             S = self._ipopt_solver(solver)

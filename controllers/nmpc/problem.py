@@ -22,9 +22,10 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from controllers.nmpc.fast_gradient import CompiledFastGradient
 from controllers.nmpc.prediction import HorizonPrediction, Prediction
 from cryo_gym import costs
-from cryo_gym.codegen import compiled
+from cryo_gym.codegen import cached_transform, compiled
 from cryo_gym.plant import ColdBoxPlant
 from cryo_gym.signals import NMPC_INPUT_RANGES
 from cryo_gym.simulator import Buffered
@@ -92,13 +93,45 @@ class LocalProblem:
         E = Y - ca.repmat(r, 1, self.N)
         J = ca.sum2(ca.sum1(ca.repmat(Q, 1, self.N) * E**2))
         args = [z, x0, r, ca.vec(V), ca.vec(D), Wi]
-        self.J_expr, self.z, self.params = J, z, ca.vertcat(*args[1:])
+        self.z, self.params = z, ca.vertcat(*args[1:])
         tag = self.prediction.function.name().replace("pred_", f"nmpc_{plant.cv156_mode}_")
-        self.cost_grad_fn = compiled(
-            ca.Function(f"{tag}_cg", [z, self.params], [J, ca.gradient(J, z)]), jit
+        # common subexpressions merged (cached per machine): the property calls at the end
+        # of move i (y_i) and at the start of move i+1 (k1) share the state and become one
+        # call; about 11 % fewer calls and 15-20 % less time per cost-and-gradient (S1)
+        J_fn = cached_transform(
+            ca.Function(f"{tag}_J", [z, self.params], [J]),
+            lambda f: ca.Function(f.name(), [z, self.params], [ca.cse(f(z, self.params))]),
+            "cse",
         )
-        self._cg_buf = Buffered(self.cost_grad_fn)
+        self.J_unmerged = J  # the same cost before the merge (benchmarks compare the two)
+        self.J_expr = J = J_fn(z, self.params)
+        self.cost_grad_symbolic = ca.Function(
+            f"{tag}_cg", [z, self.params], [J, ca.gradient(J, z)], ["z", "p"], ["J", "grad"]
+        )
+        self._jit = jit
+        self._cg: ca.Function | None = None
+        self._cg_buf: Buffered | None = None
+        self._fg: CompiledFastGradient | None = None
         self._p = np.zeros(self.params.numel())
+
+    @property
+    def cost_grad_fn(self) -> ca.Function:
+        """(z, p) -> (J_loc, dJ/dz), compiled to C (on first use; the fast gradient has its
+        own copy inside ``fast_gradient``)."""
+        if self._cg is None:
+            self._cg = compiled(self.cost_grad_symbolic, self._jit)
+        return self._cg
+
+    @property
+    def fast_gradient(self) -> CompiledFastGradient:
+        """Algorithm 1 on the unit box compiled together with the cost and gradient (built,
+        and compiled once per machine, on first use)."""
+        if self._fg is None:
+            n = self.n_dec
+            self._fg = CompiledFastGradient(
+                self.cost_grad_symbolic, np.zeros(n), np.ones(n), jit=self._jit
+            )
+        return self._fg
 
     def cost_function(self) -> ca.Function:
         """(z, params) -> J_loc, uncompiled (for solvers that differentiate it themselves)."""
@@ -141,5 +174,7 @@ class LocalProblem:
 
     def cost_grad(self, z: np.ndarray) -> tuple[float, np.ndarray]:
         """(J_loc, dJ/dz) at scaled z for the parameters last set."""
+        if self._cg_buf is None:
+            self._cg_buf = Buffered(self.cost_grad_fn)
         J, g = self._cg_buf(z, self._p)
         return float(J[0]), g.copy()

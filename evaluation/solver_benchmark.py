@@ -15,9 +15,9 @@ that instances already at their optimum (J near 0) do not dominate the mean.
 
 Rows (each instance solved by all of them in turn, so the ratios come from one run): the
 fast gradient as ``LocalNMPC`` runs it (compiled iteration, projected-gradient stopping rule),
-the paper's truncated setting (always 50 iterations) compiled and as a Python loop over the
-compiled cost and gradient, IPOPT(5) and converged IPOPT each on C code and in CasADi's
-virtual machine.
+the paper's truncated setting (always 50 iterations) compiled and, as before issue 9, as a
+Python loop over the compiled cost and gradient with unscaled decisions, IPOPT(5) and
+converged IPOPT each on C code and in CasADi's virtual machine.
 """
 
 from __future__ import annotations
@@ -52,9 +52,24 @@ ROWS: dict[str, tuple[str, float | None, bool]] = {
     "ipopt_converged_vm": ("ipopt_converged_vm", None, True),
 }
 LABELS = {
-    "fast_gradient": ("fast gradient, stopping rule", "C, one call", "50", "pg <= {pg_tol:g} pg_0"),
-    "fast_gradient_truncated": ("truncated fast gradient (paper)", "C, one call", "50", "-"),
-    "fast_gradient_python": ("truncated fast gradient", "Python loop + C", "50", "-"),
+    "fast_gradient": (
+        "fast gradient, {scaling} scaling, stopping rule",
+        "C, one call",
+        "50",
+        "pg <= {pg_tol:g} pg_0",
+    ),
+    "fast_gradient_truncated": (
+        "truncated fast gradient, {scaling} scaling",
+        "C, one call",
+        "50",
+        "-",
+    ),
+    "fast_gradient_python": (
+        "truncated fast gradient, unscaled (before)",
+        "Python loop + C",
+        "50",
+        "-",
+    ),
     "ipopt": ("IPOPT", "C", "5", "tol 1e-1"),
     "ipopt_vm": ("IPOPT", "CasADi VM", "5", "tol 1e-1"),
     "ipopt_converged": ("IPOPT converged", "C", "100", "tol 1e-8"),
@@ -116,7 +131,9 @@ def run_solver_benchmark(
     """The benchmark record (JSON keys in docs/nmpc.md)."""
     plant = _plant(PlantParams())
     nmpc = LocalNMPC(plant, name, N=N, step=step)
-    python_loop = LocalNMPC(plant, name, N=N, step=step, compiled_iteration=False)
+    # the fast gradient as it was before (issue 9): Python loop, unscaled decisions
+    python_loop = LocalNMPC(plant, name, N=N, step=step, compiled_iteration=False,
+                            scaling="none")  # fmt: skip
     data = build_dataset(name, n_data, N, seed)
     for s in SOLVERS:
         if s != "fast_gradient":
@@ -176,6 +193,7 @@ def run_solver_benchmark(
         "cost_grad_us_per_call": cg["merged"],
         "cost_grad_unmerged_us_per_call": cg["unmerged"],
         "pg_tol": nmpc.pg_tol,
+        "scaling": nmpc.scaling,
         "N": N,
         "step_s": step,
         "scenarios": sorted({d.scenario for d in data}),
@@ -229,6 +247,7 @@ def markdown_table(rec: dict[str, Any]) -> str:
     for row, (label, code, nmax, stop) in LABELS.items():
         r = s[row]
         stop = stop.format(pg_tol=rec["pg_tol"])
+        label = label.format(scaling=rec["scaling"])
         rows.append(
             f"| {label} | {code} | {nmax} | {stop} | {pct(r['J_bar_paper_percent'])} | "
             f"{pct(r['J_bar_eps_percent'])} | {r['t_max_s'] * 1e3:.2f} ms | "

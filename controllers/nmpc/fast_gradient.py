@@ -137,7 +137,11 @@ class CompiledFastGradient:
     and compiled to C with it: one call does ``chunk`` iterations, so a solve is one or a
     few C calls instead of N_max Python round trips.
 
-    Box [lo, hi] fixed at build time; ``solve(u0, p, N_max, n_rstr, c, step0, tol, pg_tol)``.
+    Box [lo, hi] fixed at build time; ``solve(u0, p, N_max, n_rstr, c, step0, tol, pg_tol,
+    scale)``. ``scale`` (n,) > 0, default ones, is a diagonal change of variables: the
+    iteration runs on w = u / scale over the box [lo, hi] / scale (the paper's algorithm in
+    the variables w; with scale_j ~ 1 / sqrt(d2J/du_j2), a Jacobi preconditioning, one BB
+    step fits decisions of very different curvature).
     ``pg_tol`` > 0 adds the projected-gradient stopping rule: stop after an accepted
     iterate u with ||pg(u)||_inf <= pg_tol ||pg(u^0)||_inf (``projected_gradient``; relative
     to the warm start's, as the cost's scale spans orders of magnitude between instances);
@@ -165,10 +169,12 @@ class CompiledFastGradient:
         tag = cost_grad.name()
         col = ca.MX.sym("col", 2, chunk)  # per iteration: index i (1-based), restart flag
         s, p, st = ca.MX.sym("s", 4 * n + _TAIL), ca.MX.sym("p", self.n_p), ca.MX.sym("set", 4)
+        sc = ca.MX.sym("scale", n)
         acc = step.mapaccum(f"{tag}_fg_acc", chunk, [0], [0])
-        X = acc(s, ca.repmat(p, 1, chunk), col, ca.repmat(st, 1, chunk))
+        rep = lambda v: ca.repmat(v, 1, chunk)  # noqa: E731
+        X = acc(s, rep(p), col, rep(st), rep(sc))
         self.chunk_function = compiled(
-            ca.Function(f"{tag}_fg{chunk}", [s, p, col, st], [X[:, -1]]), jit
+            ca.Function(f"{tag}_fg{chunk}", [s, p, col, st, sc], [X[:, -1]]), jit
         )
         self.init_function = compiled(init, jit)
         self._chunk = Buffered(self.chunk_function)
@@ -184,6 +190,7 @@ class CompiledFastGradient:
         step0: float = 0.1,
         tol: float = 0.0,
         pg_tol: float = 0.0,
+        scale: np.ndarray | None = None,
     ) -> FastGradientResult:
         """Minimise J(., p) over the box from ``u0``; see ``fast_gradient``."""
         if not 0.0 < c < 1.0:
@@ -191,15 +198,18 @@ class CompiledFastGradient:
         if N_max < 1 or n_rstr < 1:
             raise ValueError("N_max and n_rstr must be >= 1")
         n = self.n
-        s = self._init(u0, p, step0)[0]
+        sc = np.ones(n) if scale is None else np.asarray(scale, float).ravel()
+        if sc.shape != (n,) or not np.all(sc > 0):
+            raise ValueError(f"scale must be ({n},) and > 0")
+        s = self._init(u0, p, step0, sc)[0]
         if not np.isfinite(s[4 * n]):
-            return FastGradientResult(s[:n].copy(), float("nan"), 0, "nan")
+            return FastGradientResult(sc * s[:n], float("nan"), 0, "nan")
         st = np.array([N_max, c, tol, pg_tol], dtype=float)
         col = np.zeros((self.chunk, 2))
         for i0 in range(0, N_max, self.chunk):
             idx = np.arange(i0 + 1, i0 + self.chunk + 1)
             col[:, 0], col[:, 1] = idx, idx % n_rstr == 0
-            s = self._chunk(s, p, col.ravel(), st)[0]
+            s = self._chunk(s, p, col.ravel(), st, sc)[0]
             if s[-2] > 0:
                 break
         rejected, iterations = int(s[4 * n + 3]), int(s[4 * n + 4])
@@ -207,7 +217,7 @@ class CompiledFastGradient:
         if rejected == iterations:
             status = "nan"
         return FastGradientResult(
-            s[3 * n : 4 * n].copy(), float(s[4 * n + 1]), iterations, status, rejected
+            sc * s[3 * n : 4 * n], float(s[4 * n + 1]), iterations, status, rejected
         )
 
 
@@ -216,28 +226,34 @@ def _iteration_functions(
 ) -> tuple[ca.Function, ca.Function]:
     """(init, step) of the compiled iteration, see ``CompiledFastGradient``.
 
-    init: (u0, p, step0) -> state; step: (state, p, (i, restart), (N_max, c, tol, pg_tol))
-    -> state, a short-circuit switch between one iteration and the identity (iteration
-    limit reached or a stopping rule fired)."""
+    init: (u0, p, step0, scale) -> state; step: (state, p, (i, restart), (N_max, c, tol,
+    pg_tol), scale) -> state, a short-circuit switch between one iteration and the identity
+    (iteration limit reached or a stopping rule fired). The state holds w = u / scale and
+    the gradient in w."""
     n, n_p = cost_grad.nnz_in(0), cost_grad.nnz_in(1)
-    LO, HI = ca.DM(lo), ca.DM(hi)
+    sc = ca.MX.sym("scale", n)
+    LO, HI = ca.DM(lo) / sc, ca.DM(hi) / sc
     pr = lambda v: ca.fmin(ca.fmax(v, LO), HI)  # noqa: E731
 
     def pgn(v: ca.MX, g: ca.MX) -> ca.MX:  # ||projected_gradient(v, g)||_inf
         at_hi = ca.if_else(v >= HI, ca.fmax(g, 0), g)
         return ca.mmax(ca.fabs(ca.if_else(v <= LO, ca.fmin(g, 0), at_hi)))
 
+    def cgw(w: ca.MX, p: ca.MX) -> tuple[ca.MX, ca.MX]:  # J and its gradient in w
+        J, g = cost_grad(sc * w, p)
+        return J, sc * g
+
     finite = lambda J, g: ca.fabs(J) + ca.sum1(ca.fabs(g)) < ca.inf  # noqa: E731  (NaN: 0)
     tag = cost_grad.name()
 
     u0, p, step0 = ca.MX.sym("u0", n), ca.MX.sym("p", n_p), ca.MX.sym("step0")
-    u = pr(u0)
-    J, g = cost_grad(u, p)
+    u = pr(u0 / sc)
+    J, g = cgw(u, p)
     gnorm = ca.mmax(ca.fabs(g))
     gamma = ca.if_else(gnorm > 0, step0 / gnorm, 1.0)
     ok = finite(J, g)
     s0 = ca.vertcat(u, u, g, u, ca.if_else(ok, J, np.nan), J, gamma, 0, 0, 0, pgn(u, g))
-    init = ca.Function(f"{tag}_fg_init", [u0, p, step0], [s0])
+    init = ca.Function(f"{tag}_fg_init", [u0, p, step0, sc], [s0])
 
     s, col, st = ca.MX.sym("s", 4 * n + _TAIL), ca.MX.sym("col", 2), ca.MX.sym("set", 4)
     u, zp, g, bu = (s[k * n : (k + 1) * n] for k in range(4))
@@ -245,7 +261,7 @@ def _iteration_functions(
     restart, N_lim, c, tol, pg_tol = col[1], st[0], st[1], st[2], st[3]
     z = u - gamma * g
     u_new = ca.if_else(restart, pr(z), pr(z + c * (z - zp)))
-    J_new, g_new = cost_grad(u_new, p)
+    J_new, g_new = cgw(u_new, p)
     ok = finite(J_new, g_new)
     better = ok * (J_new < bJ)
     dS, dY = u_new - u, g_new - g
@@ -268,7 +284,7 @@ def _iteration_functions(
         stop,
         s[-1],
     )
-    args = [s, p, col, st]
+    args = [s, p, col, st, sc]
     one = ca.Function(f"{tag}_fg_it", args, [s_new])
     same = ca.Function(f"{tag}_fg_skip", args, [s])
     sw = ca.Function.conditional(f"{tag}_fg_sw", [one], same)

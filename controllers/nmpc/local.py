@@ -8,7 +8,9 @@ profile (N, n_u) in plant units, J_loc, iterations, wall time and status. Solver
   (``CompiledFastGradient``; ``compiled_iteration=False``: the Python loop of
   ``fast_gradient`` on the compiled cost and gradient, same iterates), with the
   projected-gradient stopping rule ``pg_tol`` (default ``PG_TOL`` per subsystem; 0: the
-  paper's truncated setting, always N_max iterations); always feasible;
+  paper's truncated setting, always N_max iterations) and a diagonal scaling of the
+  decisions (``scaling``: "jacobi", ``jacobi_scale``, or "none"; default ``SCALING`` per
+  subsystem); always feasible;
 - ``"ipopt"``: IPOPT through CasADi ``nlpsol`` in the paper's truncated setting (max_iter 5,
   tol 1e-1), L-BFGS Hessian, on the same cost compiled to C with its Jacobian;
 - ``"ipopt_converged"``: the same with max_iter 100, tol 1e-8;
@@ -33,6 +35,8 @@ from controllers.nmpc.prediction import Prediction
 from controllers.nmpc.problem import WEIGHTS, LocalProblem, ProblemData
 from cryo_gym.codegen import compiled_with_jacobian
 from cryo_gym.plant import ColdBoxPlant
+from cryo_gym.signals import subsystem_inputs
+from cryo_gym.steady_state import SteadyStateError, solve_steady_state
 
 SOLVERS = ("fast_gradient", "ipopt", "ipopt_converged", "ipopt_vm", "ipopt_converged_vm")
 IPOPT_TRUNCATED = {"max_iter": 5, "tol": 1e-1}
@@ -41,6 +45,11 @@ PG_TOL = {"S1": 1e-3, "S4": 1e-5}
 """Default projected-gradient stopping tolerance (relative to the warm start's projected
 gradient), chosen on 150 solver-benchmark instances: the largest value that left every
 instance's J within 0.02 % (S1; S4 within 0.01 %) of the 50-iteration truncated solve."""
+SCALING = {"S1": "jacobi", "S4": "none"}
+"""Default scaling of the fast gradient's decisions (``jacobi_scale``): S1's two inputs
+differ ~100x in curvature, and the Jacobi scaling cut its mean iterations from 18.9 to 13.4
+with J 1 % lower on average (150 instances); S4 has one input, whose curvature varies by
+20 % along the horizon: no gain, so none."""
 
 
 @dataclass
@@ -76,6 +85,7 @@ class LocalNMPC:
         steps: tuple[float, ...] | None = None,
         pg_tol: float | None = None,
         compiled_iteration: bool = True,
+        scaling: str | None = None,
     ) -> None:
         self.problem = LocalProblem(plant, name, N, step, n_sub, steps=steps)
         self.N_max, self.n_rstr, self.c = N_max, n_rstr, c
@@ -83,6 +93,12 @@ class LocalNMPC:
         if not self.pg_tol >= 0:
             raise ValueError(f"pg_tol must be >= 0, got {pg_tol}")
         self.compiled_iteration = bool(compiled_iteration)
+        scaling = SCALING[name] if scaling is None else scaling
+        if scaling not in ("jacobi", "none"):
+            raise ValueError(f"scaling must be 'jacobi' or 'none', got {scaling!r}")
+        self.scaling = scaling
+        n = self.problem.n_dec
+        self.scale = jacobi_scale(plant, self.problem) if scaling == "jacobi" else np.ones(n)
         # built and compiled here (once per machine), outside any timing
         _ = self.problem.fast_gradient if compiled_iteration else self.problem.cost_grad_fn
         self._ipopt: dict[str, ca.Function] = {}
@@ -124,10 +140,18 @@ class LocalNMPC:
         pb = self.problem
         if self.compiled_iteration:
             return pb.fast_gradient.solve(z0, p, N_max=N_max, n_rstr=self.n_rstr, c=self.c,
-                                          pg_tol=pg_tol)  # fmt: skip
+                                          pg_tol=pg_tol, scale=self.scale)  # fmt: skip
         pb.set_parameters(p)
-        return fast_gradient(pb.cost_grad, z0, np.zeros(pb.n_dec), np.ones(pb.n_dec),
-                             N_max=N_max, n_rstr=self.n_rstr, c=self.c, pg_tol=pg_tol)  # fmt: skip
+        sc = self.scale
+
+        def cost_grad(w: np.ndarray) -> tuple[float, np.ndarray]:  # in w = z / scale
+            J, g = pb.cost_grad(sc * w)
+            return J, sc * g
+
+        res = fast_gradient(cost_grad, z0 / sc, np.zeros(pb.n_dec), 1.0 / sc, N_max=N_max,
+                            n_rstr=self.n_rstr, c=self.c, pg_tol=pg_tol)  # fmt: skip
+        res.u = sc * res.u
+        return res
 
     def solve(
         self,
@@ -177,3 +201,44 @@ class LocalNMPC:
         if not success:
             self.failures[solver] += 1
         return LocalSolution(u, z, float(J), iters, elapsed, status, success, pred)
+
+
+_REFERENCE: dict[int, tuple] = {}
+
+
+def jacobi_scale(plant: ColdBoxPlant, pb: LocalProblem, h: float = 1e-4) -> np.ndarray:
+    """Diagonal scaling of the fast gradient's decisions: 1 / sqrt(d2J/dz_j2) at the
+    reference operating point (CV155 55 %, DeltaP156 0.72 bar, level 60.5 %, its steady
+    load; set-points = its outputs, so J = 0 there and the Hessian is the Gauss-Newton one),
+    normalised to max 1. Second derivatives by central differences of the gradient in the
+    CasADi virtual machine (no compilation; a few ms). The curvature of CV155 is about 100x
+    that of NCR22_a and falls along the horizon (later moves act on fewer outputs): one BB
+    step for all decisions needs this scaling to fit both. Falls back to ones when the
+    reference point cannot be found or a curvature is not finite and positive."""
+    n = pb.n_dec
+    try:
+        if id(plant) not in _REFERENCE:
+            ss = solve_steady_state(plant, {"CV155": 55.0, "DeltaP156": 0.72e5}, level=60.5)
+            _REFERENCE[id(plant)] = (ss.x, ss.u, ss.d, plant.outputs(ss.x, ss.u, ss.d))
+    except SteadyStateError:
+        return np.ones(n)
+    x, u, d, out = _REFERENCE[id(plant)]
+    sub = pb.sub
+    v = np.tile([out.v[str(sig)] for sig in sub.v_in_signals], (pb.N, 1))
+    dist = np.array([float(d[0]) if m == "NCR22_w" else 0.0 for m in sub.disturbance_names])
+    data = ProblemData(
+        plant.subsystem_states(x)[sub.name], np.array([out.tags[o] for o in sub.output_names]),
+        v, dist,
+    )  # fmt: skip
+    z = np.clip(pb.to_scaled(subsystem_inputs(u, pb.input_names)), 2 * h, 1 - 2 * h)
+    p = pb.parameters(data, z)
+    f = pb.cost_grad_symbolic
+    H = np.empty(n)
+    for j in range(n):
+        e = np.zeros(n)
+        e[j] = h
+        H[j] = (float(f(z + e, p)[1][j]) - float(f(z - e, p)[1][j])) / (2 * h)
+    if not np.all(np.isfinite(H) & (H > 0)):
+        return np.ones(n)
+    sc = 1.0 / np.sqrt(H)
+    return sc / np.max(sc)

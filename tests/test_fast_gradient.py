@@ -1,11 +1,18 @@
-"""Algorithm 1 on small problems with known optima."""
+"""Algorithm 1 on small problems with known optima, in Python and compiled."""
 
 from __future__ import annotations
 
+import casadi as ca
 import numpy as np
 import pytest
 
-from controllers.nmpc.fast_gradient import bb_step, fast_gradient, project
+from controllers.nmpc.fast_gradient import (
+    CompiledFastGradient,
+    bb_step,
+    fast_gradient,
+    project,
+    projected_gradient,
+)
 
 
 def quadratic(A: np.ndarray, b: np.ndarray):
@@ -85,3 +92,66 @@ def test_nan_is_reported_and_a_feasible_point_returned() -> None:
     assert res.status == "nan" and res.u[0] == 0.9
     with pytest.raises(ValueError, match="momentum"):
         fast_gradient(f, np.array([0.9]), np.zeros(1), np.ones(1), c=1.5)
+
+
+# -- the compiled iteration ----------------------------------------------------------------
+def _casadi_quadratic(A: np.ndarray, b: np.ndarray) -> ca.Function:
+    z, p = ca.SX.sym("z", len(b)), ca.SX.sym("p", 1)
+    J = 0.5 * ca.bilin(ca.DM(A), z, z) - p * ca.dot(ca.DM(b), z)
+    return ca.Function("quad_test", [z, p], [J, ca.gradient(J, z)])
+
+
+def test_compiled_iteration_makes_the_same_iterates_as_the_python_loop() -> None:
+    A = np.diag(np.logspace(0, 3, 8))
+    b = A @ np.linspace(0.1, 1.4, 8)  # optimum partly outside the box: active bounds
+    lo, hi = np.zeros(8), np.ones(8)
+    C = CompiledFastGradient(_casadi_quadratic(A, b), lo, hi, chunk=20)
+    for N_max, n_rstr, c in ((7, 5, 0.5), (50, 5, 0.5), (45, 3, 0.8)):
+        ref = fast_gradient(quadratic(A, b), np.full(8, 0.3), lo, hi, N_max, n_rstr, c)
+        res = C.solve(np.full(8, 0.3), np.ones(1), N_max, n_rstr, c)
+        assert res.iterations == ref.iterations == N_max and res.status == ref.status
+        np.testing.assert_allclose(res.u, ref.u, rtol=0, atol=1e-12)
+        assert res.J == pytest.approx(ref.J, rel=1e-12)
+
+
+def test_stopping_rule_on_the_projected_gradient() -> None:
+    A = np.diag([1.0, 10.0, 100.0])
+    b = A @ np.array([2.0, -0.5, 0.3])  # box optimum (1, 0, 0.3): two bounds active
+    lo, hi = np.zeros(3), np.ones(3)
+    g_opt = A @ np.array([1.0, 0.0, 0.3]) - b
+    # at the box optimum the projected gradient is zero although the gradient is not
+    assert np.all(projected_gradient(np.array([1.0, 0.0, 0.3]), g_opt, lo, hi) == 0.0)
+    assert np.max(np.abs(g_opt)) > 1.0
+    C = CompiledFastGradient(_casadi_quadratic(A, b), lo, hi)
+    full = C.solve(np.full(3, 0.5), np.ones(1), N_max=100)
+    for solve in (
+        lambda: C.solve(np.full(3, 0.5), np.ones(1), N_max=100, pg_tol=1e-6),
+        lambda: fast_gradient(quadratic(A, b), np.full(3, 0.5), lo, hi, 100, pg_tol=1e-6),
+    ):
+        res = solve()
+        assert res.status == "ok" and res.iterations < full.iterations == 100
+        np.testing.assert_allclose(res.u, [1.0, 0.0, 0.3], atol=1e-5)
+
+
+def test_scaled_iteration_reaches_the_box_optimum_in_the_original_variables() -> None:
+    d = np.logspace(0, 4, 8)  # ill-conditioned; the scaling 1/sqrt(d) makes it round
+    u_opt = np.linspace(0.1, 0.8, 8)
+    C = CompiledFastGradient(_casadi_quadratic(np.diag(d), d * u_opt), np.zeros(8), np.ones(8))
+    u0 = np.full(8, 0.95)
+    scaled = C.solve(u0, np.ones(1), N_max=10, scale=1.0 / np.sqrt(d))
+    plain = C.solve(u0, np.ones(1), N_max=10)
+    np.testing.assert_allclose(scaled.u, u_opt, atol=1e-9)
+    assert np.max(np.abs(plain.u - u_opt)) > 1e-3  # unscaled: not there in 10 steps
+    with pytest.raises(ValueError, match="scale"):
+        C.solve(u0, np.ones(1), scale=np.zeros(8))
+
+
+def test_compiled_iteration_rejects_non_finite_iterates() -> None:
+    z, p = ca.SX.sym("z"), ca.SX.sym("p")
+    J = ca.if_else(z < 0.5, np.nan, z)
+    f = ca.Function("nan_test", [z, p], [J, ca.gradient(J, z)])
+    C = CompiledFastGradient(f, np.zeros(1), np.ones(1))
+    res = C.solve(np.array([0.9]), np.zeros(1), N_max=10)
+    assert res.rejected > 0 and 0.5 <= res.u[0] <= 0.9 and res.J == pytest.approx(res.u[0])
+    res = C.solve(np.array([0.2]), np.zeros(1), N_max=10)  # non-finite from the start
+    assert res.status == "nan" and res.iterations == 0

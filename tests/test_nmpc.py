@@ -139,3 +139,38 @@ def test_decentralized_nmpc_in_closed_loop(capsys) -> None:
                  "--episode-length", "6", "--json", "--no-progress"]) == 0  # fmt: skip
     rec = json.loads(capsys.readouterr().out)
     assert rec["controller"] == "nmpc-ipopt" and not rec["terminated"]
+
+
+def test_compiled_fast_gradient_makes_the_python_loops_iterates_on_s1(setting, s1) -> None:
+    plant, x, u, out = setting
+    pb = s1.problem
+    data = _data(plant, x, out, "S1", np.array([61.5, 5.3]))
+    z0 = pb.to_scaled([u[1], u[0]])
+    p = pb.parameters(data, z0)
+    pb.set_parameters(p)
+    ref = fast_gradient(pb.cost_grad, z0, np.zeros(pb.n_dec), np.ones(pb.n_dec), N_max=20)
+    res = pb.fast_gradient.solve(z0, p, N_max=20)
+    assert res.iterations == ref.iterations == 20
+    assert res.J == pytest.approx(ref.J, rel=1e-9)
+    np.testing.assert_allclose(res.u, ref.u, atol=1e-9)
+
+
+@pytest.mark.parametrize("name, n_data", [("S1", 30), ("S4", 20)])
+def test_fast_gradient_quality_kept_on_a_fixed_instance_set(setting, name, n_data) -> None:
+    """The fast gradient as LocalNMPC runs it now (compiled iteration, scaling, stopping rule)
+    against the one before (Python loop, unscaled, always N_max): on a fixed set of
+    solver-benchmark instances its J_bar (eps 1e-3) is at most 0.5 % worse, and no instance
+    more than 2 % worse."""
+    from evaluation.solver_benchmark import EPS, build_dataset, j_bar
+
+    plant = setting[0]
+    new = LocalNMPC(plant, name)
+    old = LocalNMPC(plant, name, pg_tol=0.0, scaling="none", compiled_iteration=False)
+    data = build_dataset(name, n_data, 6, seed=0)
+    sol_new = [new.solve(d.data, d.warm) for d in data]
+    sol_old = [old.solve(d.data, d.warm) for d in data]
+    assert all(s.success for s in sol_new + sol_old)
+    J_new, J_old = np.array([s.J for s in sol_new]), np.array([s.J for s in sol_old])
+    assert j_bar(J_new, J_old, EPS) <= 100.5
+    assert np.all((J_new + EPS) / (J_old + EPS) <= 1.02)
+    assert np.mean([s.iterations for s in sol_new]) < 50  # the stopping rule does stop

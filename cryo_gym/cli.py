@@ -129,6 +129,15 @@ def _parser() -> argparse.ArgumentParser:
     sb.add_argument("--n-converged", type=int, default=30,
                     help="instances also solved by converged IPOPT [0, n-data]")  # fmt: skip
     sb.add_argument("--seed", type=int, default=0, help="instance seed [0, 2^63)")
+    sb.add_argument("--pg-tol", type=float, default=None,
+                    help="fast gradient's projected-gradient stopping tolerance, relative "
+                         "[0, 1]; 0: always 50 iterations (default per subsystem)")  # fmt: skip
+    sb.add_argument(
+        "--scaling",
+        choices=["jacobi", "none"],
+        default=None,
+        help="fast gradient's decision scaling (default per subsystem)",
+    )
     sb.add_argument("--json", action="store_true", help="print one JSON object")
     sb.add_argument("--no-progress", action="store_true")
 
@@ -432,9 +441,10 @@ def solver_benchmark_command(args: argparse.Namespace) -> dict[str, Any]:
     _in_range("--n-data", args.n_data, 1, 100000, "")
     _in_range("--seed", args.seed, 0, 2**63 - 1, "")
     _in_range("--n-converged", args.n_converged, 0, args.n_data, "")
+    _in_range("--pg-tol", args.pg_tol, 0.0, 1.0, "")
     return run_solver_benchmark(
         args.subsystem, args.n_data, args.n_converged, seed=args.seed,
-        progress=not args.no_progress,
+        progress=not args.no_progress, pg_tol=args.pg_tol, scaling=args.scaling,
     )  # fmt: skip
 
 

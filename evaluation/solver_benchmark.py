@@ -126,11 +126,13 @@ def _instance(env: Any, name: str, obs: np.ndarray, info: dict, a: np.ndarray, N
 
 def run_solver_benchmark(
     name: str = "S1", n_data: int = 500, n_converged: int = 30, N: int = 6, step: float = 10.0,
-    seed: int = 0, progress: bool = False,
+    seed: int = 0, progress: bool = False, pg_tol: float | None = None,
+    scaling: str | None = None,
 ) -> dict[str, Any]:  # fmt: skip
-    """The benchmark record (JSON keys in docs/nmpc.md)."""
+    """The benchmark record (JSON keys in docs/nmpc.md); ``pg_tol`` and ``scaling`` those of
+    the first row's fast gradient (None: ``LocalNMPC``'s defaults)."""
     plant = _plant(PlantParams())
-    nmpc = LocalNMPC(plant, name, N=N, step=step)
+    nmpc = LocalNMPC(plant, name, N=N, step=step, pg_tol=pg_tol, scaling=scaling)
     # the fast gradient as it was before (issue 9): Python loop, unscaled decisions
     python_loop = LocalNMPC(plant, name, N=N, step=step, compiled_iteration=False,
                             scaling="none")  # fmt: skip

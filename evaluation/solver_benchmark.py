@@ -33,10 +33,11 @@ import numpy as np
 
 from controllers import DecentralizedPI
 from controllers.nmpc.local import SOLVERS, LocalNMPC
-from controllers.nmpc.problem import ProblemData
+from controllers.nmpc.problem import LocalProblem, ProblemData
 from cryo_gym.codegen import compiled
 from cryo_gym.envs.cold_box import _plant
 from cryo_gym.parameters import PlantParams
+from cryo_gym.plant import ColdBoxPlant
 from cryo_gym.signals import action_to_plant, subsystem_inputs
 from cryo_gym.simulator import Buffered
 
@@ -171,7 +172,7 @@ def run_solver_benchmark(
             "J_bar_paper_percent": j_bar(J[s], ip[:n]),
             "J_bar_eps_percent": j_bar(J[s], ip[:n], EPS),
         }
-    cg = cost_grad_timing(nmpc, data[: min(len(data), 20)])
+    cg = cost_grad_timing(plant, nmpc, data[: min(len(data), 20)])
     t_fg, t_ip = solvers["fast_gradient"], solvers["ipopt"]
     return {
         "subsystem": name,
@@ -194,6 +195,7 @@ def run_solver_benchmark(
         "t_max_ratio_ipopt_vm_over_fg": solvers["ipopt_vm"]["t_max_s"] / t_fg["t_max_s"],
         "cost_grad_us_per_call": cg["merged"],
         "cost_grad_unmerged_us_per_call": cg["unmerged"],
+        "cost_grad_mapaccum_us_per_call": cg["mapaccum"],
         "pg_tol": nmpc.pg_tol,
         "scaling": nmpc.scaling,
         "N": N,
@@ -211,26 +213,32 @@ def j_bar(J: np.ndarray, J_ref: np.ndarray, eps: float = 0.0) -> float | None:
     return float(100.0 * np.mean(num / den))
 
 
-def cost_grad_timing(nmpc: LocalNMPC, data: list[Instance], calls: int = 500) -> dict[str, float]:
+def cost_grad_timing(
+    plant: ColdBoxPlant, nmpc: LocalNMPC, data: list[Instance], calls: int = 500
+) -> dict[str, float]:
     """Median time of one compiled cost-and-gradient call [us] over ``data`` (each instance
-    ``calls`` calls through the buffer at its warm start), with the common subexpressions
-    merged (the cost the solvers use) and without (the graph before the merge)."""
+    ``calls`` calls through the buffer at its warm start, the variants in turn): "merged"
+    (common subexpressions merged: the cost the solvers use), "unmerged" (the same graph
+    before the merge) and "mapaccum" (the horizon as ``Function.mapaccum`` over one move,
+    ``LocalProblem(horizon="mapaccum")``)."""
     pb = nmpc.problem
     unmerged = compiled(ca.Function(f"{pb.cost_grad_symbolic.name()}_unmerged",
                                     [pb.z, pb.params],
                                     [pb.J_unmerged, ca.gradient(pb.J_unmerged, pb.z)]))  # fmt: skip
-    out = {}
-    for key, f in (("merged", pb.cost_grad_fn), ("unmerged", unmerged)):
-        buf, times = Buffered(f), []
-        for inst in data:
-            z = np.clip(pb.to_scaled(inst.warm), 0.0, 1.0)
-            buf(z, pb.parameters(inst.data, z))
+    acc = LocalProblem(plant, pb.name, pb.N, pb.step, pb.n_sub, horizon="mapaccum")
+    bufs = {"merged": Buffered(pb.cost_grad_fn), "unmerged": Buffered(unmerged),
+            "mapaccum": Buffered(acc.cost_grad_fn)}  # fmt: skip
+    times: dict[str, list[float]] = {k: [] for k in bufs}
+    for inst in data:
+        z = np.clip(pb.to_scaled(inst.warm), 0.0, 1.0)
+        p = pb.parameters(inst.data, z)
+        for key, buf in bufs.items():
+            buf(z, p)
             t0 = time.perf_counter()
             for _ in range(calls):
                 buf.trigger()
-            times.append((time.perf_counter() - t0) / calls)
-        out[key] = 1e6 * float(median(times))
-    return out
+            times[key].append((time.perf_counter() - t0) / calls)
+    return {k: 1e6 * float(median(v)) for k, v in times.items()}
 
 
 def markdown_table(rec: dict[str, Any]) -> str:
@@ -267,6 +275,7 @@ def markdown_table(rec: dict[str, Any]) -> str:
         f"{rec['t_median_ratio_ipopt_over_fg']:.2f}x",
         f"{rec['subsystem']} cost+gradient: {rec['cost_grad_us_per_call']:.1f} us per call "
         f"(compiled; {rec['cost_grad_unmerged_us_per_call']:.1f} us without the merge of "
-        "common subexpressions)",
+        f"common subexpressions, {rec['cost_grad_mapaccum_us_per_call']:.1f} us with the "
+        "horizon as mapaccum over one move)",
     ]
     return "\n".join(rows)

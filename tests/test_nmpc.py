@@ -174,3 +174,23 @@ def test_fast_gradient_quality_kept_on_a_fixed_instance_set(setting, name, n_dat
     assert j_bar(J_new, J_old, EPS) <= 100.5
     assert np.all((J_new + EPS) / (J_old + EPS) <= 1.02)
     assert np.mean([s.iterations for s in sol_new]) < 50  # the stopping rule does stop
+
+
+@pytest.mark.parametrize("name", ["S1", "S4"])
+def test_mapaccum_horizon_gives_the_unrolled_cost_and_gradient(setting, name) -> None:
+    from controllers.nmpc.problem import LocalProblem
+
+    plant, x, u, out = setting
+    r = np.array([61.0, 5.3]) if name == "S1" else np.array([out.tags["TTb130"] - 0.5])
+    data = _data(plant, x, out, name, r)
+    a = LocalProblem(plant, name, jit=False)
+    b = LocalProblem(plant, name, jit=False, horizon="mapaccum")
+    z = np.linspace(0.2, 0.8, a.n_dec)
+    p = a.parameters(data, z)
+    Ja, ga = (np.asarray(v).ravel() for v in a.cost_grad_symbolic(z, p))
+    Jb, gb = (np.asarray(v).ravel() for v in b.cost_grad_symbolic(z, p))
+    assert Ja[0] > 1.0  # away from the optimum: a gradient to compare
+    assert Jb[0] == pytest.approx(Ja[0], rel=1e-12)
+    np.testing.assert_allclose(gb, ga, rtol=1e-9, atol=1e-9 * np.max(np.abs(ga)))
+    with pytest.raises(ValueError, match="horizon"):
+        LocalProblem(plant, name, horizon="scan")

@@ -86,8 +86,9 @@ class LocalNMPC:
         pg_tol: float | None = None,
         compiled_iteration: bool = True,
         scaling: str | None = None,
+        horizon: str = "unrolled",
     ) -> None:
-        self.problem = LocalProblem(plant, name, N, step, n_sub, steps=steps)
+        self.problem = LocalProblem(plant, name, N, step, n_sub, steps=steps, horizon=horizon)
         self.N_max, self.n_rstr, self.c = N_max, n_rstr, c
         self.pg_tol = PG_TOL[name] if pg_tol is None else float(pg_tol)
         if not self.pg_tol >= 0:

@@ -52,6 +52,9 @@ class LocalProblem:
     the parameter vector (with W^-1 from the prediction's ``winv_function``);
     ``cost_grad(z)`` calls the compiled cost-and-gradient function through a buffer for the
     parameters last set; ``predict(p, u)`` is the prediction behind the cost.
+    ``horizon``: "unrolled" (default: the N moves in one SX graph, common subexpressions
+    merged) or "mapaccum" (``Function.mapaccum`` over one move: a smaller graph that
+    compiles faster, at a higher cost per call; same J and gradient to rounding).
     """
 
     def __init__(
@@ -63,7 +66,10 @@ class LocalProblem:
         n_sub: int = 1,
         jit: bool | None = None,
         steps: tuple[float, ...] | None = None,
+        horizon: str = "unrolled",
     ) -> None:
+        if horizon not in ("unrolled", "mapaccum"):
+            raise ValueError(f"horizon must be 'unrolled' or 'mapaccum', got {horizon!r}")
         if name not in WEIGHTS:
             raise ValueError(f"local NMPC exists for S1 and S4, not {name!r}")
         if N < 1 or not step > 0 or n_sub < 1:
@@ -80,21 +86,33 @@ class LocalProblem:
         self.prediction = HorizonPrediction(self.sub, N, step, self.n_sub, jit, steps)
         self.N, self.step = self.prediction.N, self.prediction.step
         self.n_dec = self.N * self.nu
+        self.horizon = horizon
+        self._jit = jit
+        self._cg: ca.Function | None = None
+        self._cg_buf: Buffered | None = None
+        self._fg: CompiledFastGradient | None = None
+        tag = self.prediction.function.name().replace("pred_", f"nmpc_{plant.cv156_mode}_")
+        if horizon == "mapaccum":
+            self._build_mapaccum(tag)
+        else:
+            self._build_unrolled(tag)
+        self._p = np.zeros(self.params.numel())
 
+    def _build_unrolled(self, tag: str) -> None:
+        """The horizon unrolled in one SX graph (the prediction's ``symbolic``)."""
         z = ca.SX.sym("z", self.n_dec)
         x0 = ca.SX.sym("x0", self.nx)
         r = ca.SX.sym("r", self.ny)
         V = ca.SX.sym("V", self.nv, self.N)
         D = ca.SX.sym("D", self.nd, self.N)
         Wi = ca.SX.sym("W_inv", self.nx * self.nx * len(self.prediction.h_values))
-        Q = ca.DM(WEIGHTS[name])
+        Q = ca.DM(WEIGHTS[self.name])
         U = ca.DM(self.lo) + ca.diag(ca.DM(self.hi - self.lo)) @ ca.reshape(z, self.nu, self.N)
         Y = self.prediction.symbolic(x0, U, V, D, Wi)[1]
         E = Y - ca.repmat(r, 1, self.N)
         J = ca.sum2(ca.sum1(ca.repmat(Q, 1, self.N) * E**2))
         args = [z, x0, r, ca.vec(V), ca.vec(D), Wi]
         self.z, self.params = z, ca.vertcat(*args[1:])
-        tag = self.prediction.function.name().replace("pred_", f"nmpc_{plant.cv156_mode}_")
         # common subexpressions merged (cached per machine): the property calls at the end
         # of move i (y_i) and at the start of move i+1 (k1) share the state and become one
         # call; about 11 % fewer calls and 15-20 % less time per cost-and-gradient (S1)
@@ -108,11 +126,45 @@ class LocalProblem:
         self.cost_grad_symbolic = ca.Function(
             f"{tag}_cg", [z, self.params], [J, ca.gradient(J, z)], ["z", "p"], ["J", "grad"]
         )
-        self._jit = jit
-        self._cg: ca.Function | None = None
-        self._cg_buf: Buffered | None = None
-        self._fg: CompiledFastGradient | None = None
-        self._p = np.zeros(self.params.numel())
+
+    def _build_mapaccum(self, tag: str) -> None:
+        """The horizon as ``Function.mapaccum`` over one move (ROS2 sub-steps and the move's
+        cost term, common subexpressions merged): the graph holds one move instead of N, so
+        it compiles several times faster, but the reverse sweep re-evaluates each move's
+        forward pass (about 1.6x the unrolled graph's time per cost and gradient on S1)."""
+        nx, nu, nv, nd, ny, N = self.nx, self.nu, self.nv, self.nd, self.ny, self.N
+        pr, f = self.prediction, self.sub.function
+        x, a = ca.SX.sym("x", nx), ca.SX.sym("a", nu + nv + nd)
+        W, h, r = ca.SX.sym("W", nx, nx), ca.SX.sym("h"), ca.SX.sym("r", ny)
+        u, v, d = a[:nu], a[nu : nu + nv], a[nu + nv :]
+        xe = x
+        for _ in range(self.n_sub):
+            k1 = ca.mtimes(W, f(xe, u, v, d)[0])
+            k2 = ca.mtimes(W, f(xe + h * k1, u, v, d)[0] - 2.0 * k1)
+            xe = xe + h * (1.5 * k1 + 0.5 * k2)
+        Ji = ca.sum1(ca.DM(WEIGHTS[self.name]) * (f(xe, u, v, d)[1] - r) ** 2)
+        move = ca.Function(f"{tag}_move", [x, a, ca.vec(W), h, r], [xe, Ji])
+        move = cached_transform(
+            move, lambda g: ca.Function(g.name(), g.sx_in(), ca.cse(g.call(g.sx_in()))), "cse"
+        )
+        z, p = ca.MX.sym("z", self.n_dec), ca.MX.sym("p", nx + ny + (nv + nd) * N +
+                                                   nx * nx * len(pr.h_values))  # fmt: skip
+        i = nx + ny
+        V = ca.reshape(p[i : i + nv * N], nv, N)
+        D = ca.reshape(p[i + nv * N : i + (nv + nd) * N], nd, N)
+        Wi = p[i + (nv + nd) * N :]
+        nW = nx * nx
+        ks = [pr.h_values.index(s) for s in pr.steps]
+        Ws = ca.horzcat(*[Wi[k * nW : (k + 1) * nW] for k in ks])
+        hs = ca.DM(pr.steps / self.n_sub).T
+        U = ca.DM(self.lo) + ca.diag(ca.DM(self.hi - self.lo)) @ ca.reshape(z, nu, N)
+        acc = move.mapaccum(f"{tag}_acc", N, [0], [0])
+        _, Js = acc(p[:nx], ca.vertcat(U, V, D), Ws, hs, ca.repmat(p[nx : nx + ny], 1, N))
+        J = ca.sum2(Js)
+        self.z, self.params, self.J_expr, self.J_unmerged = z, p, J, J
+        self.cost_grad_symbolic = ca.Function(
+            f"{tag}_cgacc", [z, p], [J, ca.gradient(J, z)], ["z", "p"], ["J", "grad"]
+        )
 
     @property
     def cost_grad_fn(self) -> ca.Function:

@@ -76,6 +76,7 @@ LABELS = {
     "ipopt_converged": ("IPOPT converged", "C", "100", "tol 1e-8"),
     "ipopt_converged_vm": ("IPOPT converged", "CasADi VM", "100", "tol 1e-8"),
 }
+N_SLOWEST, REPEATS = 10, 3  # t_max_best_of_3_s: the 10 slowest instances, best of 3
 RUNS = [("paper-pulses", 0), ("load-step-up", 0), ("load-step-down", 0), ("prbs", 0), ("prbs", 1)]
 
 
@@ -154,6 +155,18 @@ def run_solver_benchmark(
                 continue
             m = python_loop if row == "fast_gradient_python" else nmpc
             results[row].append(m.solve(inst.data, inst.warm, solver, pg_tol=pg_tol))
+    # the slowest instances solved again: their best of REPEATS times (a load spike on a
+    # shared machine inflates one measurement, not the instance's own cost)
+    t_slow: dict[str, float] = {}
+    for row, (solver, pg_tol, _c) in ROWS.items():
+        m = python_loop if row == "fast_gradient_python" else nmpc
+        times = np.array([r.time_s for r in results[row]])
+        best = times.copy()
+        for i in np.argsort(times)[-N_SLOWEST:]:
+            for _ in range(REPEATS - 1):
+                t = m.solve(data[i].data, data[i].warm, solver, pg_tol=pg_tol).time_s
+                best[i] = min(best[i], t)
+        t_slow[row] = float(np.max(best))
     J = {s: np.array([r.J for r in results[s]]) for s in ROWS}
     nc = len(results["ipopt_converged"])
     fg, ip = J["fast_gradient"], J["ipopt"]
@@ -165,6 +178,7 @@ def run_solver_benchmark(
             "t_max_s": float(max(times)),
             "t_median_s": float(median(times)),
             "t_p99_s": float(np.percentile(times, 99)),
+            "t_max_best_of_3_s": t_slow[s],
             "failures": int(sum(not r.success for r in results[s])),
             "n": n,
             "mean_J": float(np.mean(J[s])),
@@ -193,6 +207,8 @@ def run_solver_benchmark(
         "t_max_ratio_ipopt_over_fg": t_ip["t_max_s"] / t_fg["t_max_s"],
         "t_median_ratio_ipopt_over_fg": t_ip["t_median_s"] / t_fg["t_median_s"],
         "t_max_ratio_ipopt_vm_over_fg": solvers["ipopt_vm"]["t_max_s"] / t_fg["t_max_s"],
+        "t_max_best_of_3_ratio_ipopt_over_fg": t_ip["t_max_best_of_3_s"]
+        / t_fg["t_max_best_of_3_s"],
         "cost_grad_us_per_call": cg["merged"],
         "cost_grad_unmerged_us_per_call": cg["unmerged"],
         "cost_grad_mapaccum_us_per_call": cg["mapaccum"],
@@ -250,9 +266,9 @@ def markdown_table(rec: dict[str, Any]) -> str:
         f"Solver comparison, {rec['subsystem']}, {rec['n_data']} instances "
         f"({rec['n_converged']} with converged IPOPT), N = {rec['N']}, step {rec['step_s']:g} s",
         "",
-        "| solver | code | N_max | stop | J_bar (paper) | J_bar (eps 1e-3) | t_max | t_median "
-        "| mean iter. | failures |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| solver | code | N_max | stop | J_bar (paper) | J_bar (eps 1e-3) | t_max | t_max best "
+        "of 3 | t_median | mean iter. | failures |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for row, (label, code, nmax, stop) in LABELS.items():
         r = s[row]
@@ -261,6 +277,7 @@ def markdown_table(rec: dict[str, Any]) -> str:
         rows.append(
             f"| {label} | {code} | {nmax} | {stop} | {pct(r['J_bar_paper_percent'])} | "
             f"{pct(r['J_bar_eps_percent'])} | {r['t_max_s'] * 1e3:.2f} ms | "
+            f"{r['t_max_best_of_3_s'] * 1e3:.2f} ms | "
             f"{r['t_median_s'] * 1e3:.2f} ms | {r['mean_iterations']:.1f} | {r['failures']} |"
         )
     rows += [
@@ -270,7 +287,8 @@ def markdown_table(rec: dict[str, Any]) -> str:
         f"{pct(rec['J_bar_paper_vs_converged_percent'])} (paper), "
         f"{pct(rec['J_bar_vs_converged_percent'])} (eps); median J ratio FG / IPOPT(5) "
         f"{rec['J_ratio_median_percent']:.2f} %",
-        f"t_max ratio IPOPT(5) / FG: {rec['t_max_ratio_ipopt_over_fg']:.2f}x (IPOPT(5) in the "
+        f"t_max ratio IPOPT(5) / FG: {rec['t_max_ratio_ipopt_over_fg']:.2f}x (best of 3: "
+        f"{rec['t_max_best_of_3_ratio_ipopt_over_fg']:.2f}x; IPOPT(5) in the "
         f"virtual machine / FG: {rec['t_max_ratio_ipopt_vm_over_fg']:.2f}x); t_median ratio "
         f"{rec['t_median_ratio_ipopt_over_fg']:.2f}x",
         f"{rec['subsystem']} cost+gradient: {rec['cost_grad_us_per_call']:.1f} us per call "

@@ -25,6 +25,7 @@ start (projected), which is feasible.
 from __future__ import annotations
 
 import time
+import weakref
 from dataclasses import dataclass
 
 import casadi as ca
@@ -204,7 +205,7 @@ class LocalNMPC:
         return LocalSolution(u, z, float(J), iters, elapsed, status, success, pred)
 
 
-_REFERENCE: dict[int, tuple] = {}
+_REFERENCE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # plant -> point
 
 
 def jacobi_scale(plant: ColdBoxPlant, pb: LocalProblem, h: float = 1e-4) -> np.ndarray:
@@ -218,12 +219,12 @@ def jacobi_scale(plant: ColdBoxPlant, pb: LocalProblem, h: float = 1e-4) -> np.n
     reference point cannot be found or a curvature is not finite and positive."""
     n = pb.n_dec
     try:
-        if id(plant) not in _REFERENCE:
+        if plant not in _REFERENCE:
             ss = solve_steady_state(plant, {"CV155": 55.0, "DeltaP156": 0.72e5}, level=60.5)
-            _REFERENCE[id(plant)] = (ss.x, ss.u, ss.d, plant.outputs(ss.x, ss.u, ss.d))
+            _REFERENCE[plant] = (ss.x, ss.u, ss.d, plant.outputs(ss.x, ss.u, ss.d))
     except SteadyStateError:
         return np.ones(n)
-    x, u, d, out = _REFERENCE[id(plant)]
+    x, u, d, out = _REFERENCE[plant]
     sub = pb.sub
     v = np.tile([out.v[str(sig)] for sig in sub.v_in_signals], (pb.N, 1))
     dist = np.array([float(d[0]) if m == "NCR22_w" else 0.0 for m in sub.disturbance_names])

@@ -115,7 +115,8 @@ class LocalProblem:
         self.z, self.params = z, ca.vertcat(*args[1:])
         # common subexpressions merged (cached per machine): the property calls at the end
         # of move i (y_i) and at the start of move i+1 (k1) share the state and become one
-        # call; about 11 % fewer calls and 15-20 % less time per cost-and-gradient (S1)
+        # call; S1 253 instead of 288 forward calls, 3 % (S1) to 17 % (S4) less time per
+        # cost-and-gradient (solver-benchmark)
         J_fn = cached_transform(
             ca.Function(f"{tag}_J", [z, self.params], [J]),
             lambda f: ca.Function(f.name(), [z, self.params], [ca.cse(f(z, self.params))]),

@@ -169,16 +169,20 @@ class CompiledFastGradient:
         tag = cost_grad.name()
         col = ca.MX.sym("col", 2, chunk)  # per iteration: index i (1-based), restart flag
         s, p, st = ca.MX.sym("s", 4 * n + _TAIL), ca.MX.sym("p", self.n_p), ca.MX.sym("set", 4)
-        sc = ca.MX.sym("scale", n)
+        sc, u0, step0 = ca.MX.sym("scale", n), ca.MX.sym("u0", n), ca.MX.sym("step0")
         acc = step.mapaccum(f"{tag}_fg_acc", chunk, [0], [0])
         rep = lambda v: ca.repmat(v, 1, chunk)  # noqa: E731
-        X = acc(s, rep(p), col, rep(st), rep(sc))
-        self.chunk_function = compiled(
-            ca.Function(f"{tag}_fg{chunk}", [s, p, col, st, sc], [X[:, -1]]), jit
+        # the first chunk starts from init (one library: the cost and gradient compiled
+        # once); further chunks (N_max > chunk) continue from a state, built when needed
+        X = acc(init(u0, p, step0, sc), rep(p), col, rep(st), rep(sc))
+        self.first_function = compiled(
+            ca.Function(f"{tag}_fg{chunk}", [u0, p, step0, sc, col, st], [X[:, -1]]), jit
         )
-        self.init_function = compiled(init, jit)
-        self._chunk = Buffered(self.chunk_function)
-        self._init = Buffered(self.init_function)
+        X = acc(s, rep(p), col, rep(st), rep(sc))
+        self._next = ca.Function(f"{tag}_fg{chunk}_next", [s, p, col, st, sc], [X[:, -1]])
+        self._jit = jit
+        self._first = Buffered(self.first_function)
+        self._chunk: Buffered | None = None
 
     def solve(
         self,
@@ -201,15 +205,19 @@ class CompiledFastGradient:
         sc = np.ones(n) if scale is None else np.asarray(scale, float).ravel()
         if sc.shape != (n,) or not np.all(sc > 0):
             raise ValueError(f"scale must be ({n},) and > 0")
-        s = self._init(u0, p, step0, sc)[0]
-        if not np.isfinite(s[4 * n]):
-            return FastGradientResult(sc * s[:n], float("nan"), 0, "nan")
         st = np.array([N_max, c, tol, pg_tol], dtype=float)
         col = np.zeros((self.chunk, 2))
         for i0 in range(0, N_max, self.chunk):
             idx = np.arange(i0 + 1, i0 + self.chunk + 1)
             col[:, 0], col[:, 1] = idx, idx % n_rstr == 0
-            s = self._chunk(s, p, col.ravel(), st, sc)[0]
+            if i0 == 0:
+                s = self._first(u0, p, step0, sc, col.ravel(), st)[0]
+                if not np.isfinite(s[4 * n]):  # J at the warm start not finite
+                    return FastGradientResult(sc * s[:n], float("nan"), 0, "nan")
+            else:
+                if self._chunk is None:
+                    self._chunk = Buffered(compiled(self._next, self._jit))
+                s = self._chunk(s, p, col.ravel(), st, sc)[0]
             if s[-2] > 0:
                 break
         rejected, iterations = int(s[4 * n + 3]), int(s[4 * n + 4])
@@ -252,7 +260,8 @@ def _iteration_functions(
     gnorm = ca.mmax(ca.fabs(g))
     gamma = ca.if_else(gnorm > 0, step0 / gnorm, 1.0)
     ok = finite(J, g)
-    s0 = ca.vertcat(u, u, g, u, ca.if_else(ok, J, np.nan), J, gamma, 0, 0, 0, pgn(u, g))
+    # not finite at the warm start: J is NaN in the state and ``stop`` set (nothing runs)
+    s0 = ca.vertcat(u, u, g, u, ca.if_else(ok, J, np.nan), J, gamma, 0, 0, 1 - ok, pgn(u, g))
     init = ca.Function(f"{tag}_fg_init", [u0, p, step0, sc], [s0])
 
     s, col, st = ca.MX.sym("s", 4 * n + _TAIL), ca.MX.sym("col", 2), ca.MX.sym("set", 4)

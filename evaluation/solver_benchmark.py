@@ -143,6 +143,7 @@ def run_solver_benchmark(
         if s != "fast_gradient":
             nmpc._ipopt_solver(s)  # built (and compiled) before any timing
     results: dict[str, list] = {s: [] for s in ROWS}
+    cpu: dict[str, list[float]] = {s: [] for s in ROWS}  # thread CPU time of each solve
     it = range(len(data))
     if progress:
         from tqdm import tqdm
@@ -154,7 +155,9 @@ def run_solver_benchmark(
             if converged and i >= n_converged:
                 continue
             m = python_loop if row == "fast_gradient_python" else nmpc
+            c0 = time.thread_time()
             results[row].append(m.solve(inst.data, inst.warm, solver, pg_tol=pg_tol))
+            cpu[row].append(time.thread_time() - c0)
     # the slowest instances solved again: their best of REPEATS times (a load spike on a
     # shared machine inflates one measurement, not the instance's own cost)
     t_slow: dict[str, float] = {}
@@ -179,6 +182,8 @@ def run_solver_benchmark(
             "t_median_s": float(median(times)),
             "t_p99_s": float(np.percentile(times, 99)),
             "t_max_best_of_3_s": t_slow[s],
+            "t_cpu_max_s": float(max(cpu[s])),
+            "t_cpu_median_s": float(median(cpu[s])),
             "failures": int(sum(not r.success for r in results[s])),
             "n": n,
             "mean_J": float(np.mean(J[s])),
@@ -209,6 +214,8 @@ def run_solver_benchmark(
         "t_max_ratio_ipopt_vm_over_fg": solvers["ipopt_vm"]["t_max_s"] / t_fg["t_max_s"],
         "t_max_best_of_3_ratio_ipopt_over_fg": t_ip["t_max_best_of_3_s"]
         / t_fg["t_max_best_of_3_s"],
+        "t_cpu_max_ratio_ipopt_over_fg": t_ip["t_cpu_max_s"] / t_fg["t_cpu_max_s"],
+        "t_cpu_median_ratio_ipopt_over_fg": t_ip["t_cpu_median_s"] / t_fg["t_cpu_median_s"],
         "cost_grad_us_per_call": cg["merged"],
         "cost_grad_unmerged_us_per_call": cg["unmerged"],
         "cost_grad_mapaccum_us_per_call": cg["mapaccum"],
@@ -267,8 +274,8 @@ def markdown_table(rec: dict[str, Any]) -> str:
         f"({rec['n_converged']} with converged IPOPT), N = {rec['N']}, step {rec['step_s']:g} s",
         "",
         "| solver | code | N_max | stop | J_bar (paper) | J_bar (eps 1e-3) | t_max | t_max best "
-        "of 3 | t_median | mean iter. | failures |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "of 3 | t_median | CPU t_max | CPU t_median | mean iter. | failures |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for row, (label, code, nmax, stop) in LABELS.items():
         r = s[row]
@@ -278,7 +285,8 @@ def markdown_table(rec: dict[str, Any]) -> str:
             f"| {label} | {code} | {nmax} | {stop} | {pct(r['J_bar_paper_percent'])} | "
             f"{pct(r['J_bar_eps_percent'])} | {r['t_max_s'] * 1e3:.2f} ms | "
             f"{r['t_max_best_of_3_s'] * 1e3:.2f} ms | "
-            f"{r['t_median_s'] * 1e3:.2f} ms | {r['mean_iterations']:.1f} | {r['failures']} |"
+            f"{r['t_median_s'] * 1e3:.2f} ms | {r['t_cpu_max_s'] * 1e3:.2f} ms | "
+            f"{r['t_cpu_median_s'] * 1e3:.2f} ms | {r['mean_iterations']:.1f} | {r['failures']} |"
         )
     rows += [
         "",
@@ -290,7 +298,9 @@ def markdown_table(rec: dict[str, Any]) -> str:
         f"t_max ratio IPOPT(5) / FG: {rec['t_max_ratio_ipopt_over_fg']:.2f}x (best of 3: "
         f"{rec['t_max_best_of_3_ratio_ipopt_over_fg']:.2f}x; IPOPT(5) in the "
         f"virtual machine / FG: {rec['t_max_ratio_ipopt_vm_over_fg']:.2f}x); t_median ratio "
-        f"{rec['t_median_ratio_ipopt_over_fg']:.2f}x",
+        f"{rec['t_median_ratio_ipopt_over_fg']:.2f}x; on CPU time (the solving thread's, blind "
+        f"to other jobs): t_max {rec['t_cpu_max_ratio_ipopt_over_fg']:.2f}x, t_median "
+        f"{rec['t_cpu_median_ratio_ipopt_over_fg']:.2f}x",
         f"{rec['subsystem']} cost+gradient: {rec['cost_grad_us_per_call']:.1f} us per call "
         f"(compiled; {rec['cost_grad_unmerged_us_per_call']:.1f} us without the merge of "
         f"common subexpressions, {rec['cost_grad_mapaccum_us_per_call']:.1f} us with the "

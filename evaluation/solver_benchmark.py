@@ -217,6 +217,7 @@ def run_solver_benchmark(
         "t_cpu_max_ratio_ipopt_over_fg": t_ip["t_cpu_max_s"] / t_fg["t_cpu_max_s"],
         "t_cpu_median_ratio_ipopt_over_fg": t_ip["t_cpu_median_s"] / t_fg["t_cpu_median_s"],
         "cost_grad_us_per_call": cg["merged"],
+        "cost_grad_wall_us_per_call": cg["merged_wall"],
         "cost_grad_unmerged_us_per_call": cg["unmerged"],
         "cost_grad_mapaccum_us_per_call": cg["mapaccum"],
         "pg_tol": nmpc.pg_tol,
@@ -240,9 +241,10 @@ def cost_grad_timing(
     plant: ColdBoxPlant, nmpc: LocalNMPC, data: list[Instance], calls: int = 500
 ) -> dict[str, float]:
     """Median time of one compiled cost-and-gradient call [us] over ``data`` (each instance
-    ``calls`` calls through the buffer at its warm start, the variants in turn): "merged"
-    (common subexpressions merged: the cost the solvers use), "unmerged" (the same graph
-    before the merge) and "mapaccum" (the horizon as ``Function.mapaccum`` over one move,
+    ``calls`` calls through the buffer at its warm start, the variants in turn), as the
+    calling thread's CPU time (key) and as wall time (key + "_wall"): "merged" (common
+    subexpressions merged: the cost the solvers use), "unmerged" (the same graph before the
+    merge) and "mapaccum" (the horizon as ``Function.mapaccum`` over one move,
     ``LocalProblem(horizon="mapaccum")``)."""
     pb = nmpc.problem
     unmerged = compiled(ca.Function(f"{pb.cost_grad_symbolic.name()}_unmerged",
@@ -251,16 +253,17 @@ def cost_grad_timing(
     acc = LocalProblem(plant, pb.name, pb.N, pb.step, pb.n_sub, horizon="mapaccum")
     bufs = {"merged": Buffered(pb.cost_grad_fn), "unmerged": Buffered(unmerged),
             "mapaccum": Buffered(acc.cost_grad_fn)}  # fmt: skip
-    times: dict[str, list[float]] = {k: [] for k in bufs}
+    times: dict[str, list[float]] = {k: [] for k in [*bufs, *(f"{b}_wall" for b in bufs)]}
     for inst in data:
         z = np.clip(pb.to_scaled(inst.warm), 0.0, 1.0)
         p = pb.parameters(inst.data, z)
         for key, buf in bufs.items():
             buf(z, p)
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.thread_time()
             for _ in range(calls):
                 buf.trigger()
-            times[key].append((time.perf_counter() - t0) / calls)
+            times[key].append((time.thread_time() - c0) / calls)
+            times[f"{key}_wall"].append((time.perf_counter() - t0) / calls)
     return {k: 1e6 * float(median(v)) for k, v in times.items()}
 
 
@@ -302,7 +305,8 @@ def markdown_table(rec: dict[str, Any]) -> str:
         f"to other jobs): t_max {rec['t_cpu_max_ratio_ipopt_over_fg']:.2f}x, t_median "
         f"{rec['t_cpu_median_ratio_ipopt_over_fg']:.2f}x",
         f"{rec['subsystem']} cost+gradient: {rec['cost_grad_us_per_call']:.1f} us per call "
-        f"(compiled; {rec['cost_grad_unmerged_us_per_call']:.1f} us without the merge of "
+        f"(compiled, CPU time; wall {rec['cost_grad_wall_us_per_call']:.1f} us; "
+        f"{rec['cost_grad_unmerged_us_per_call']:.1f} us without the merge of "
         f"common subexpressions, {rec['cost_grad_mapaccum_us_per_call']:.1f} us with the "
         "horizon as mapaccum over one move)",
     ]

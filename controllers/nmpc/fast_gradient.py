@@ -13,6 +13,11 @@ keeps the previous one; an iterate whose cost or gradient is not finite (the pre
 left the property tables) is rejected: the step is halved and the momentum restarted from
 the last finite iterate (counted in ``rejected``); the best iterate seen is returned (the
 iterates are feasible by projection, the cost is not monotone).
+
+Additions (issue 9; both off by default here, so ``fast_gradient`` alone is the paper's
+truncated setting): a stopping rule on the projected gradient (``pg_tol``), and
+``CompiledFastGradient``, the same iteration compiled to C with the cost and gradient (one C
+call per solve), which also takes a diagonal scaling of the decisions (``scale``).
 """
 
 from __future__ import annotations

@@ -222,7 +222,7 @@ def jacobi_scale(plant: ColdBoxPlant, pb: LocalProblem, h: float = 1e-4) -> np.n
         if plant not in _REFERENCE:
             ss = solve_steady_state(plant, {"CV155": 55.0, "DeltaP156": 0.72e5}, level=60.5)
             _REFERENCE[plant] = (ss.x, ss.u, ss.d, plant.outputs(ss.x, ss.u, ss.d))
-    except SteadyStateError:
+    except (SteadyStateError, ValueError, KeyError):  # e.g. a plant without DeltaP156
         return np.ones(n)
     x, u, d, out = _REFERENCE[plant]
     sub = pb.sub

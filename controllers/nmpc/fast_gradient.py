@@ -15,7 +15,7 @@ the last finite iterate (counted in ``rejected``); the best iterate seen is retu
 iterates are feasible by projection, the cost is not monotone).
 
 Additions (issue 9; both off by default here, so ``fast_gradient`` alone is the paper's
-truncated setting): a stopping rule on the projected gradient (``pg_tol``), and
+truncated setting): a stopping rule on the projected gradient (``pg_tol``, ``pg_abs``), and
 ``CompiledFastGradient``, the same iteration compiled to C with the cost and gradient (one C
 call per solve), which also takes a diagonal scaling of the decisions (``scale``).
 """
@@ -77,13 +77,16 @@ def fast_gradient(
     step0: float = 0.1,
     tol: float = 0.0,
     pg_tol: float = 0.0,
+    pg_abs: float = 0.0,
 ) -> FastGradientResult:
     """Minimise ``cost_grad`` (u -> (J, grad J)) over [lo, hi] from ``u0``.
 
     ``tol`` > 0 stops early when the projected-gradient step moves u by less than tol
     (inf-norm); ``pg_tol`` > 0 stops after an accepted iterate u with
-    ||pg(u)||_inf <= pg_tol ||pg(u^0)||_inf (``projected_gradient``). The paper's truncated
-    setting is tol = pg_tol = 0 (always N_max iterations).
+    ||pg(u)||_inf <= pg_tol ||pg(u^0)||_inf (``projected_gradient``), ``pg_abs`` > 0 after one
+    with ||pg(u)||_inf <= pg_abs (for warm starts already near the optimum, whose pg_0 is
+    small). The paper's truncated setting is tol = pg_tol = pg_abs = 0 (always N_max
+    iterations).
     """
     if not 0.0 < c < 1.0:
         raise ValueError(f"momentum c must be in (0, 1), got {c}")
@@ -115,9 +118,11 @@ def fast_gradient(
         gamma = bb_step(u_new - u, g_new - g, gamma)
         moved = float(np.max(np.abs(u_new - u)))
         u, g = u_new, g_new
-        if (tol > 0 and moved < tol) or (
-            pg_tol > 0
-            and np.max(np.abs(projected_gradient(u, g, lo, hi)), initial=0.0) <= pg_tol * pg0
+        pg = np.max(np.abs(projected_gradient(u, g, lo, hi)), initial=0.0)
+        if (
+            (tol > 0 and moved < tol)
+            or (pg_tol > 0 and pg <= pg_tol * pg0)
+            or (pg_abs > 0 and pg <= pg_abs)
         ):
             status = "ok"
             break
@@ -143,15 +148,16 @@ class CompiledFastGradient:
     few C calls instead of N_max Python round trips.
 
     Box [lo, hi] fixed at build time; ``solve(u0, p, N_max, n_rstr, c, step0, tol, pg_tol,
-    scale)``. ``scale`` (n,) > 0, default ones, is a diagonal change of variables: the
+    scale, pg_abs)``. ``scale`` (n,) > 0, default ones, is a diagonal change of variables: the
     iteration runs on w = u / scale over the box [lo, hi] / scale (the paper's algorithm in
     the variables w; with scale_j ~ 1 / sqrt(d2J/du_j2), a Jacobi preconditioning, one BB
     step fits decisions of very different curvature).
     ``pg_tol`` > 0 adds the projected-gradient stopping rule: stop after an accepted
     iterate u with ||pg(u)||_inf <= pg_tol ||pg(u^0)||_inf (``projected_gradient``; relative
     to the warm start's, as the cost's scale spans orders of magnitude between instances);
-    ``tol`` is ``fast_gradient``'s step rule. Both 0: the paper's truncated
-    setting (always N_max iterations).
+    ``pg_abs`` > 0 also stops at ||pg(u)||_inf <= pg_abs (in the variables w); ``tol`` is
+    ``fast_gradient``'s step rule. All 0: the paper's truncated setting (always N_max
+    iterations).
     """
 
     def __init__(
@@ -173,7 +179,7 @@ class CompiledFastGradient:
         init, step = _iteration_functions(cost_grad, lo, hi)
         tag = cost_grad.name()
         col = ca.MX.sym("col", 2, chunk)  # per iteration: index i (1-based), restart flag
-        s, p, st = ca.MX.sym("s", 4 * n + _TAIL), ca.MX.sym("p", self.n_p), ca.MX.sym("set", 4)
+        s, p, st = ca.MX.sym("s", 4 * n + _TAIL), ca.MX.sym("p", self.n_p), ca.MX.sym("set", 5)
         sc, u0, step0 = ca.MX.sym("scale", n), ca.MX.sym("u0", n), ca.MX.sym("step0")
         acc = step.mapaccum(f"{tag}_fg_acc", chunk, [0], [0])
         rep = lambda v: ca.repmat(v, 1, chunk)  # noqa: E731
@@ -200,6 +206,7 @@ class CompiledFastGradient:
         tol: float = 0.0,
         pg_tol: float = 0.0,
         scale: np.ndarray | None = None,
+        pg_abs: float = 0.0,
     ) -> FastGradientResult:
         """Minimise J(., p) over the box from ``u0``; see ``fast_gradient``."""
         if not 0.0 < c < 1.0:
@@ -210,7 +217,7 @@ class CompiledFastGradient:
         sc = np.ones(n) if scale is None else np.asarray(scale, float).ravel()
         if sc.shape != (n,) or not np.all(sc > 0):
             raise ValueError(f"scale must be ({n},) and > 0")
-        st = np.array([N_max, c, tol, pg_tol], dtype=float)
+        st = np.array([N_max, c, tol, pg_tol, pg_abs], dtype=float)
         col = np.zeros((self.chunk, 2))
         for i0 in range(0, N_max, self.chunk):
             idx = np.arange(i0 + 1, i0 + self.chunk + 1)
@@ -240,7 +247,7 @@ def _iteration_functions(
     """(init, step) of the compiled iteration, see ``CompiledFastGradient``.
 
     init: (u0, p, step0, scale) -> state; step: (state, p, (i, restart), (N_max, c, tol,
-    pg_tol), scale) -> state, a short-circuit switch between one iteration and the identity
+    pg_tol, pg_abs), scale) -> state, a short-circuit switch between one iteration and the identity
     (iteration limit reached or a stopping rule fired). The state holds w = u / scale and
     the gradient in w."""
     n, n_p = cost_grad.nnz_in(0), cost_grad.nnz_in(1)
@@ -269,10 +276,10 @@ def _iteration_functions(
     s0 = ca.vertcat(u, u, g, u, ca.if_else(ok, J, np.nan), J, gamma, 0, 0, 1 - ok, pgn(u, g))
     init = ca.Function(f"{tag}_fg_init", [u0, p, step0, sc], [s0])
 
-    s, col, st = ca.MX.sym("s", 4 * n + _TAIL), ca.MX.sym("col", 2), ca.MX.sym("set", 4)
+    s, col, st = ca.MX.sym("s", 4 * n + _TAIL), ca.MX.sym("col", 2), ca.MX.sym("set", 5)
     u, zp, g, bu = (s[k * n : (k + 1) * n] for k in range(4))
     bJ, gamma, rej, it = (s[4 * n + k] for k in (1, 2, 3, 4))
-    restart, N_lim, c, tol, pg_tol = col[1], st[0], st[1], st[2], st[3]
+    restart, N_lim, c, tol, pg_tol, pg_abs = col[1], st[0], st[1], st[2], st[3], st[4]
     z = u - gamma * g
     u_new = ca.if_else(restart, pr(z), pr(z + c * (z - zp)))
     J_new, g_new = cgw(u_new, p)
@@ -284,7 +291,8 @@ def _iteration_functions(
     bb_ok = (yy > 0) * (yy < ca.inf) * (bb > 0) * (bb < ca.inf)
     moved = ca.mmax(ca.fabs(dS))
     pg = pgn(u_new, g_new)
-    stop = ok * (((tol > 0) * (moved < tol)) + ((pg_tol > 0) * (pg <= pg_tol * s[-1])) > 0)
+    rules = (tol > 0) * (moved < tol) + (pg_tol > 0) * (pg <= pg_tol * s[-1])
+    stop = ok * (rules + (pg_abs > 0) * (pg <= pg_abs) > 0)
     s_new = ca.vertcat(
         ca.if_else(ok, u_new, u),
         ca.if_else(ok, z, u),

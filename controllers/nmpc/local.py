@@ -46,6 +46,10 @@ PG_TOL = {"S1": 1e-3, "S4": 1e-5}
 """Default projected-gradient stopping tolerance (relative to the warm start's projected
 gradient), chosen on 150 solver-benchmark instances: the largest value that left every
 instance's J within 0.02 % (S1; S4 within 0.01 %) of the 50-iteration truncated solve."""
+PG_ABS = {"S1": 0.0, "S4": 0.0}
+"""Default absolute floor of the stopping rule (||pg||_inf in the iteration's variables, cost
+units): for warm starts already near the optimum (pg_0 small, the relative rule out of
+reach)."""
 SCALING = {"S1": "jacobi", "S4": "none"}
 """Default scaling of the fast gradient's decisions (``jacobi_scale``): S1's two inputs
 differ ~100x in curvature, and the Jacobi scaling cut its mean iterations from 18.9 to 13.4
@@ -88,12 +92,14 @@ class LocalNMPC:
         compiled_iteration: bool = True,
         scaling: str | None = None,
         horizon: str = "unrolled",
+        pg_abs: float | None = None,
     ) -> None:
         self.problem = LocalProblem(plant, name, N, step, n_sub, steps=steps, horizon=horizon)
         self.N_max, self.n_rstr, self.c = N_max, n_rstr, c
         self.pg_tol = PG_TOL[name] if pg_tol is None else float(pg_tol)
-        if not self.pg_tol >= 0:
-            raise ValueError(f"pg_tol must be >= 0, got {pg_tol}")
+        self.pg_abs = PG_ABS[name] if pg_abs is None else float(pg_abs)
+        if not (self.pg_tol >= 0 and self.pg_abs >= 0):
+            raise ValueError(f"pg_tol and pg_abs must be >= 0, got {pg_tol}, {pg_abs}")
         self.compiled_iteration = bool(compiled_iteration)
         scaling = SCALING[name] if scaling is None else scaling
         if scaling not in ("jacobi", "none"):
@@ -140,9 +146,12 @@ class LocalNMPC:
         self, z0: np.ndarray, p: np.ndarray, N_max: int, pg_tol: float
     ) -> FastGradientResult:
         pb = self.problem
+        pg_abs = self.pg_abs if pg_tol > 0 else 0.0  # pg_tol 0: no stopping rule at all
         if self.compiled_iteration:
-            return pb.fast_gradient.solve(z0, p, N_max=N_max, n_rstr=self.n_rstr, c=self.c,
-                                          pg_tol=pg_tol, scale=self.scale)  # fmt: skip
+            return pb.fast_gradient.solve(
+                z0, p, N_max=N_max, n_rstr=self.n_rstr, c=self.c, pg_tol=pg_tol,
+                scale=self.scale, pg_abs=pg_abs,
+            )  # fmt: skip
         pb.set_parameters(p)
         sc = self.scale
 
@@ -151,7 +160,7 @@ class LocalNMPC:
             return J, sc * g
 
         res = fast_gradient(cost_grad, z0 / sc, np.zeros(pb.n_dec), 1.0 / sc, N_max=N_max,
-                            n_rstr=self.n_rstr, c=self.c, pg_tol=pg_tol)  # fmt: skip
+                            n_rstr=self.n_rstr, c=self.c, pg_tol=pg_tol, pg_abs=pg_abs)  # fmt: skip
         res.u = sc * res.u
         return res
 

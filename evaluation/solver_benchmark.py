@@ -221,6 +221,7 @@ def run_solver_benchmark(
         "cost_grad_unmerged_us_per_call": cg["unmerged"],
         "cost_grad_mapaccum_us_per_call": cg["mapaccum"],
         "pg_tol": nmpc.pg_tol,
+        "pg_abs": nmpc.pg_abs,
         "scaling": nmpc.scaling,
         "N": N,
         "step_s": step,

@@ -36,7 +36,10 @@ def J_S1(LTB131: Any, TTb108: Any, r_LTB131: Any, r_TTb108: Any) -> Any:
 
 
 def J_S3(M_out: Any) -> Any:
-    """Stage cost of S3 [-]: the M_out constraint violation, M_out in kg/s."""
+    """Stage cost of S3 [-]: the M_out constraint violation, M_out in kg/s (numpy arrays
+    element-wise)."""
+    if isinstance(M_out, np.ndarray):
+        return Q3 * np.maximum(M_out - M_OUT_MAX, 0.0) ** 2
     return Q3 * ca.fmax(M_out - M_OUT_MAX, 0.0) ** 2
 
 

@@ -112,7 +112,7 @@ from cryo_gym import costs
 from cryo_gym.envs.render import HISTORY_KEYS
 from cryo_gym.envs.snapshot import PlantSnapshot
 from cryo_gym.parameters import BAR, PlantParams
-from cryo_gym.plant import ColdBoxPlant, _min_margin, in_domain
+from cryo_gym.plant import DOMAIN_TOLERANCE, ColdBoxPlant
 from cryo_gym.scenarios import SETPOINT_NAMES, SETPOINT_RANGES, Scenario, get_scenario
 from cryo_gym.scenarios.base import LOAD_RANGE
 from cryo_gym.signals import ACTION_ORDER, INPUTS, REFERENCE_DP156
@@ -152,6 +152,76 @@ INFO_FULL_KEYS = (
     "tags", "state", "J_s", "M_out_violation", "observation", "coupling_residual",
     "integrator_ok",
 )  # fmt: skip
+
+
+# -- the control step's bookkeeping as array functions, shared by the single env (one row)
+# and the batched env (``envs/vector.py``, one row per env), so both give the same bits
+_ACTION_TO_PLANT = np.array([INPUTS[n].action_to_plant for n in ACTION_ORDER])
+TERMINATION_REASONS = ("integrator_failure", "property_domain", "bath_empty", "bath_overfull")
+
+
+def clip_action(a: np.ndarray) -> np.ndarray:
+    """Finite action(s) (..., 3) clipped to [ACTION_LOW, ACTION_HIGH]."""
+    return np.minimum(np.maximum(a, ACTION_LOW), ACTION_HIGH)
+
+
+def plant_input(a: np.ndarray) -> np.ndarray:
+    """Plant inputs u (..., 3) [%, W, Pa] of action(s) a (..., 3) [%, W, bar]."""
+    return np.asarray(a, dtype=float) * _ACTION_TO_PLANT
+
+
+def substep_lengths(t: np.ndarray, t_end: np.ndarray, sim_dt: float) -> np.ndarray:
+    """The next integration sub-step(s) [s] from t [s]: at most sim_dt, stopping at t_end
+    and at the next cost-grid instant."""
+    next_grid = (np.floor(t / costs.COST_GRID_DT + 1e-9) + 1.0) * costs.COST_GRID_DT
+    return np.minimum(np.minimum(sim_dt, t_end - t), next_grid - t)
+
+
+def on_cost_grid(t: np.ndarray) -> np.ndarray:
+    """Whether t [s] is a cost-grid instant (within 1e-9 s)."""
+    return np.abs(t - np.rint(t / costs.COST_GRID_DT) * costs.COST_GRID_DT) < 1e-9
+
+
+def grid_stage_costs(y: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """(m, 4) stage costs J_S1..J_S4 (``cryo_gym.costs``) from (m, 4) regulated outputs y
+    (``plant.y_names``: LTB131 %, TTb108 K, M_out kg/s, TTb130 K) and (m, 3) set-points r
+    (``SETPOINT_NAMES``: LTB131 %, TTb108 K, TTb130 K)."""
+    J = np.zeros((y.shape[0], 4))
+    J[:, 0] = costs.J_S1(y[:, 0], y[:, 1], r[:, 0], r[:, 1])
+    J[:, 2] = costs.J_S3(y[:, 2])
+    J[:, 3] = costs.J_S4(y[:, 3], r[:, 2])
+    return J
+
+
+def grid_row_costs(J: np.ndarray) -> np.ndarray:
+    """(m,) sum over the subsystems of (m, 4) stage costs, added S1 to S4 in order."""
+    return ((J[:, 0] + J[:, 1]) + J[:, 2]) + J[:, 3]
+
+
+def min_margins(margins: np.ndarray) -> np.ndarray:
+    """(m,) smallest property margin of each row of (m, k) margins, a NaN counting as -inf
+    (it comes from an out-of-domain query)."""
+    m = margins.min(axis=1)
+    nan = np.isnan(m)
+    if nan.any():
+        m[nan] = np.where(np.isnan(margins[nan]), -np.inf, margins[nan]).min(axis=1)
+    return m
+
+
+def termination_codes(level: np.ndarray, xdot: np.ndarray, margin: np.ndarray) -> np.ndarray:
+    """(m,) why each plant has left its physical domain at the end of a step: an index into
+    ``TERMINATION_REASONS``, or -1 (still inside). level (m,) LTB131 [%], xdot (m, n_x),
+    margin (m,) smallest property margin."""
+    return np.select(
+        [
+            ~np.isfinite(xdot).all(axis=1),
+            ~(margin >= -DOMAIN_TOLERANCE),
+            level <= 0.0,
+            level >= 100.0,
+        ],
+        [0, 1, 2, 3],
+        -1,
+    )
 
 
 @cache
@@ -347,7 +417,7 @@ class CryoColdBoxEnv(gym.Env):
             x, self.initial_action = initial
             note = "given"
         self._x = np.array(x, dtype=float)
-        self._u = self._plant_input(self.initial_action)
+        self._u = plant_input(self.initial_action)
         self.sim.reset_jacobian()
         tags = self._out(self._x, self._u, load0)[0]
         self._history = {k: [] for k in HISTORY_KEYS}
@@ -390,12 +460,13 @@ class CryoColdBoxEnv(gym.Env):
                 "before stepping again"
             )
         a = self._check_action(action)
-        clipped = np.minimum(np.maximum(a, ACTION_LOW), ACTION_HIGH)  # a is finite
+        clipped = clip_action(a)  # a is finite
         self._action_clipped = bool((clipped != a).any())
         self._applied = clipped
-        self._u = self._plant_input(clipped)
+        self._u = plant_input(clipped)
         self._t_end = self.t + self.dt
         self._grid_rows: list[list[float]] = []
+        self._step_cost = 0.0
         self._reason: str | None = None
         self._grid_pending = False
 
@@ -404,8 +475,7 @@ class CryoColdBoxEnv(gym.Env):
         control step and at every cost-grid instant), or None when the step is done."""
         if self._reason is not None or self.t >= self._t_end - 1e-9:
             return None
-        next_grid = (math.floor(self.t / costs.COST_GRID_DT + 1e-9) + 1) * costs.COST_GRID_DT
-        return min(self.sim_dt, self._t_end - self.t, next_grid - self.t)
+        return float(substep_lengths(self.t, self._t_end, self.sim_dt))
 
     def _advance(self, x_new: np.ndarray, h: float, bath_limit: str | None) -> bool:
         """Take the sub-step's result (state after h [s], or the bath limit it stopped
@@ -420,7 +490,7 @@ class CryoColdBoxEnv(gym.Env):
         if bath_limit is not None:  # stopped where the bath emptied or filled
             self._reason = bath_limit
             return False
-        on_grid = abs(self.t - round(self.t / costs.COST_GRID_DT) * costs.COST_GRID_DT) < 1e-9
+        on_grid = bool(on_cost_grid(self.t))
         if on_grid and self.t >= self._t_end - 1e-9:
             self._grid_pending = True
             return False
@@ -428,8 +498,10 @@ class CryoColdBoxEnv(gym.Env):
 
     def _add_grid_cost(self, y: np.ndarray) -> None:
         """One cost-grid row (t, J_S1..J_S4) from the regulated outputs y at time t."""
-        J = costs.stage_costs(self._y_dict(y), self._setpoints(self.t))
-        self._grid_rows.append([round(self.t, 9), J["S1"], J["S2"], J["S3"], J["S4"]])
+        r = self._setpoints(self.t)
+        J = grid_stage_costs(y.reshape(1, -1), np.array([[r[k] for k in SETPOINT_NAMES]]))
+        self._grid_rows.append([round(self.t, 9), *J[0].tolist()])
+        self._step_cost += float(grid_row_costs(J)[0])
 
     def _end_step(
         self,
@@ -446,9 +518,7 @@ class CryoColdBoxEnv(gym.Env):
             self._add_grid_cost(y)
         load = self._load(self.t)
         r = self._setpoints(self.t)
-        margin = float(margins.min())
-        if math.isnan(margin):  # a NaN margin comes from an out-of-domain query
-            margin = _min_margin(margins)
+        margin = float(min_margins(margins.reshape(1, -1))[0])
         reason = self._reason
         if reason is None:
             reason = self._termination(float(tags[self._i_level]), xdot, margin)
@@ -457,7 +527,7 @@ class CryoColdBoxEnv(gym.Env):
         if terminated or truncated:
             self._done = f"terminated: {reason}" if terminated else "truncated"
         grid_rows = self._grid_rows
-        reward = -self.reward_scale * float(sum(sum(row[1:]) for row in grid_rows))
+        reward = -self.reward_scale * self._step_cost
         if self.render_mode is not None:
             self._record(tags, load, r)
         obs = self._observe(tags, r, load)
@@ -545,9 +615,6 @@ class CryoColdBoxEnv(gym.Env):
                 )
         return a
 
-    def _plant_input(self, a: np.ndarray) -> np.ndarray:
-        return np.array([a[0], a[1], a[2] * BAR], dtype=float)
-
     def _load(self, t: float) -> float:
         """NCR22_w [W] at t [s] (the last lookup is kept: a step asks several times)."""
         last = self._last_load
@@ -567,9 +634,6 @@ class CryoColdBoxEnv(gym.Env):
         self._last_setpoints = (t, self.instance, r)
         return dict(r)
 
-    def _y_dict(self, y: np.ndarray) -> dict[str, float]:
-        return {n: float(y[i]) for n, i in self._y_index.items()}
-
     def _observe(self, tags: np.ndarray, r: dict[str, float], load: float) -> np.ndarray:
         meas = tags[self._i_measured]
         if self.observation_noise > 0:
@@ -583,15 +647,8 @@ class CryoColdBoxEnv(gym.Env):
 
     def _termination(self, level: float, xdot: np.ndarray, margin: float) -> str | None:
         """Why the plant has left its physical domain at the end of a step, or None."""
-        if not np.isfinite(xdot).all():
-            return "integrator_failure"
-        if not in_domain(margin):
-            return "property_domain"
-        if level <= 0.0:
-            return "bath_empty"
-        if level >= 100.0:
-            return "bath_overfull"
-        return None
+        code = int(termination_codes(np.array([level]), xdot.reshape(1, -1), np.array([margin]))[0])
+        return None if code < 0 else TERMINATION_REASONS[code]
 
     def _record(self, tags: np.ndarray, load: float, r: dict[str, float]) -> None:
         h = self._history

@@ -25,6 +25,14 @@ JACOBIAN_EVERY = 1
 """Default W^-1 reuse: every step (docs/plant.md, "Integration", says why)."""
 
 
+def liquid_level(M: Any, rho_L: Any, rho_V: Any, V_bath: float) -> Any:
+    """LTB131 [%] of a bath of volume V_bath [m3] holding M [kg] of helium with saturated
+    densities rho_L, rho_V [kg/m3]: the liquid share of the mass, (1 - X) 100 (floats or
+    arrays)."""
+    v_L, v_V = 1.0 / rho_L, 1.0 / rho_V
+    return (1.0 - (V_bath / M - v_L) / (v_V - v_L)) * 100.0
+
+
 class Buffered:
     """A CasADi Function with preallocated, column-major numpy in/out arrays."""
 
@@ -116,8 +124,7 @@ class PlantSimulator:
         outside [0, 100] when the state has left the two-phase bath."""
         P, M = float(x[self._i_P]), float(x[self._i_M])
         sat = saturation(P)
-        v_L, v_V = 1.0 / sat["rho_L"], 1.0 / sat["rho_V"]
-        return float((1.0 - (self._V_bath / M - v_L) / (v_V - v_L)) * 100.0)
+        return float(liquid_level(M, sat["rho_L"], sat["rho_V"], self._V_bath))
 
     def step_in_bath_range(
         self, x: Any, u: Any, d: Any, dt: float | None = None

@@ -7,12 +7,17 @@ are evaluated for all K plants in one call of CasADi's ``Function.map`` over the
 compiled functions the single env uses, so every plant follows exactly (bitwise) the
 trajectory of a single ``CryoColdBoxEnv`` with the same seed, scenario and actions.
 
-Everything but the plant evaluations is the single env's own code: the vector env holds K
-``CryoColdBoxEnv`` objects and drives their control step in its phases (``_begin_step``,
-``_next_substep``, ``_advance``, ``_add_grid_cost``, ``_end_step``), so action checks,
-scenarios, set-points, costs, rewards, observations, episode ends and resets are shared.
-A sub-step that leaves the bath's range (LTB131 below 0 or above 100 %) is finished by that
-env's own ``PlantSimulator.step_in_bath_range`` (bisection), from the same W^-1.
+The vector env holds K ``CryoColdBoxEnv`` objects for what happens once an episode
+(resets: scenario draw, starting steady state, seeds, options) and for the sub-step that
+leaves the bath's range (LTB131 below 0 or above 100 %: finished by that env's own
+``PlantSimulator.step_in_bath_range``, bisection, from the same W^-1). The control step's
+bookkeeping (action clipping, sub-step lengths, scenario load and set-point lookups
+(``scenarios.batch.InstanceBatch``), the cost grid, rewards, margins, termination and
+truncation, observations and the "minimal" infos) runs in numpy arrays across the envs
+(``ARRAY_MIN_ENVS`` or more), through the same array functions of ``envs/cold_box.py``
+that the single env runs on one row, so the bits are the same. With ``info_level="full"``
+(or one env) the step is driven env by env through the single env's phases
+(``_begin_step``, ``_next_substep``, ``_advance``, ``_add_grid_cost``, ``_end_step``).
 
 Autoreset follows Gymnasium 1.x (``metadata["autoreset_mode"]``): ``NEXT_STEP`` (default,
 as ``SyncVectorEnv``: the step after an episode ends resets that env, with reward 0),
@@ -31,7 +36,19 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 from gymnasium.wrappers.utils import rescale_box
 
-from cryo_gym.envs.cold_box import ACTION_NAMES, CryoColdBoxEnv
+from cryo_gym.envs.cold_box import (
+    ACTION_NAMES,
+    TERMINATION_REASONS,
+    CryoColdBoxEnv,
+    clip_action,
+    grid_row_costs,
+    grid_stage_costs,
+    min_margins,
+    on_cost_grid,
+    plant_input,
+    substep_lengths,
+    termination_codes,
+)
 from cryo_gym.envs.wrappers import (
     NORMALIZED_REWARD_SCALE,
     OBSERVATION_CENTER,
@@ -39,11 +56,17 @@ from cryo_gym.envs.wrappers import (
     _scale,
 )
 from cryo_gym.plant import ColdBoxPlant
-from cryo_gym.simulator import Buffered
+from cryo_gym.properties.helium import SATURATION_KEYS, _saturation
+from cryo_gym.scenarios import SETPOINT_NAMES
+from cryo_gym.scenarios.batch import InstanceBatch
+from cryo_gym.simulator import Buffered, liquid_level
 from cryo_gym.validation import integer
 
 PARALLEL_MODES = ("serial", "thread")
 MAX_NUM_ENVS = 100_000
+ARRAY_MIN_ENVS = 2
+"""Smallest batch whose bookkeeping runs in arrays (one env: the env's own, cheaper)."""
+_I_RHO_L, _I_RHO_V = SATURATION_KEYS.index("rho_L"), SATURATION_KEYS.index("rho_V")
 
 _MAPS: dict[tuple, tuple[Any, ...]] = {}
 
@@ -74,6 +97,8 @@ class BatchPlant:
         # single-plant calls of the same compiled functions, for subsets of the batch
         w1, s1 = plant.ros2_functions()
         self.winv1, self.step1, self.y1 = Buffered(w1), Buffered(s1), Buffered(plant.fast_y)
+        # the saturation properties of the bath (for LTB131 after a sub-step)
+        self.sat = Buffered(_saturation().props.fun.map(n, "serial"))
 
     @staticmethod
     def rows(a: np.ndarray, n: int) -> np.ndarray:
@@ -138,6 +163,17 @@ class CryoColdBoxVectorEnv(VectorEnv):
         self.tag_names = list(first.tag_names)
         self.parallel, self.threads, self.info_level = parallel, threads, info_level
         self._build()
+        # the plants' state, time and input, one row per env (the envs' own copies are
+        # updated after each step); the scenario profiles of the running episodes
+        self._X = np.zeros((n, self._nx))
+        self._U = np.zeros((n, self._nu))
+        self._T = np.zeros(n)
+        self._episode_length = np.zeros(n)
+        self._instances = InstanceBatch(n)
+        # the bookkeeping in arrays across the envs ("minimal" infos), else env by env
+        self._fast = info_level == "minimal" and n >= ARRAY_MIN_ENVS
+        self._i_measured = first._i_measured
+        self._i_level = first._i_level
         self._obs = np.zeros((n, first.observation_space.shape[0]), dtype=np.float32)
         self._autoreset = np.zeros(n, dtype=bool)
         self._reset_done = False
@@ -153,6 +189,8 @@ class CryoColdBoxVectorEnv(VectorEnv):
         self._w_age = np.zeros(self.num_envs, dtype=int)
         self._w_h = np.full(self.num_envs, np.nan)
         self._w_every = first._w_every()
+        sim = first.sim
+        self._i_P, self._i_M, self._V_bath = sim._i_P, sim._i_M, sim._V_bath
 
     def __getstate__(self) -> dict[str, Any]:
         state = self.__dict__.copy()
@@ -199,6 +237,7 @@ class CryoColdBoxVectorEnv(VectorEnv):
         infos: dict[str, Any] = {}
         for j in np.flatnonzero(mask):
             self._obs[j], info = self.envs[j].reset(seed=seeds[j], options=per_env[j])
+            self._pull(j)
             infos = self._add_info(infos, info, j)
         self._autoreset[mask] = False
         self._reset_done = True
@@ -229,19 +268,41 @@ class CryoColdBoxVectorEnv(VectorEnv):
         infos: dict[str, Any] = {}
         for j in np.flatnonzero(~stepping):
             self._obs[j], info = self.envs[j].reset()
+            self._pull(j)
             infos = self._add_info(infos, info, j)
-        results = self._step_batch(idx, acts)
+        if self._fast:
+            obs, rewards[idx], terms[idx], truncs[idx], step_info = self._step_fast(idx, acts)
+            self._obs[idx] = obs
+            ended = terms | truncs
+            if (
+                not infos
+                and len(idx) == n
+                and not (self.autoreset_mode == AutoresetMode.SAME_STEP and ended.any())
+            ):
+                infos = self._minimal_infos(step_info)
+                self._autoreset = ended
+                return self._obs.copy(), rewards, terms, truncs, infos
+            results = [
+                (obs[q], rewards[j], terms[j], truncs[j], self._minimal_info(step_info, q))
+                for q, j in enumerate(idx)
+            ]
+        else:
+            results = self._step_batch(idx, acts)
         step_infos = []
         for j, (obs, r, term, trunc, info) in zip(idx, results):
             self._obs[j], rewards[j], terms[j], truncs[j] = obs, r, term, trunc
             if self.autoreset_mode == AutoresetMode.SAME_STEP and (term or trunc):
                 infos = self._add_info(infos, {"final_obs": obs, "final_info": info}, j)
                 self._obs[j], info = self.envs[j].reset()
+                self._pull(j)
                 infos = self._add_info(infos, info, j)
             else:
                 step_infos.append((j, info))
         infos = self._merge_infos(infos, step_infos)
         self._autoreset = terms | truncs
+        if not self._fast:
+            for j in idx:
+                self._pull(j)
         return self._obs.copy(), rewards, terms, truncs, infos
 
     def close_extras(self, **kwargs: Any) -> None:
@@ -323,6 +384,185 @@ class CryoColdBoxVectorEnv(VectorEnv):
                 raise ValueError(f"actions[{j}]: {err}") from None
         return a
 
+    # -- the step with the bookkeeping in arrays (info_level "minimal") -----------------
+    def _pull(self, j: int) -> None:
+        """Env j's plant, time and episode into the batch's arrays (after its reset)."""
+        e = self.envs[j]
+        self._X[j], self._U[j], self._T[j] = e._x, e._u, e.t
+        self._episode_length[j] = e.episode_length
+        self._instances.set(j, e.instance)
+
+    def _levels(self, x: np.ndarray) -> np.ndarray:
+        """LTB131 [%] of the states x (m, n_x), as ``PlantSimulator.level`` (the same
+        compiled saturation properties, mapped)."""
+        sat, n, m = self._batch.sat, self.num_envs, x.shape[0]
+        P = sat.args[0]
+        P[:m] = x[:, self._i_P]
+        sat.trigger()
+        props = sat.res[0].reshape(n, -1)[:m]
+        return liquid_level(x[:, self._i_M], props[:, _I_RHO_L], props[:, _I_RHO_V], self._V_bath)
+
+    def _step_fast(self, idx: np.ndarray, acts: np.ndarray) -> tuple:
+        """One control step of the envs ``idx`` with every env's bookkeeping in arrays
+        (the array functions of ``envs/cold_box.py`` that the single env runs on one row):
+        (obs, rewards, terminated, truncated) of those envs and the arrays of their infos."""
+        envs, b, n, nu = self.envs, self._batch, self.num_envs, self._nu
+        X, U, T = self._X, self._U, self._T
+        first = envs[0]
+        a = acts[idx]
+        clipped = clip_action(a)
+        was_clipped = (clipped != a).any(axis=1)
+        U[idx] = plant_input(clipped)
+        t_end = T.copy()
+        t_end[idx] = T[idx] + first.dt
+        reason = np.full(n, -1)  # index into TERMINATION_REASONS, -1: none
+        pending = np.zeros(n, dtype=bool)
+        cost = np.zeros(n)
+        grid: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # (envs, t, J) per instant
+        active = np.zeros(n, dtype=bool)
+        active[idx] = True
+        self._w_age[idx] = self._w_every  # W^-1 at the new input (reset_jacobian)
+        Xin, Pin = b.rows(b.step.args[0], n), b.rows(b.step.args[1], n)
+        H = b.step.args[3]
+
+        def add_grid_cost(js: np.ndarray, Y: np.ndarray) -> None:
+            J = grid_stage_costs(Y, self._instances.setpoints_at(T)[js])
+            cost[js] += grid_row_costs(J)
+            grid.append((js, T[js].copy(), J))
+
+        while True:
+            h = substep_lengths(T, t_end, first.sim_dt)
+            active &= (reason < 0) & ~(t_end - 1e-9 <= T)
+            live = np.flatnonzero(active)
+            if live.size == 0:
+                break
+            load = self._instances.load_at(T)
+            Xin[live], Pin[live, :nu], Pin[live, nu], H[live] = (
+                X[live],
+                U[live],
+                load[live],
+                h[live],
+            )
+            self._winv_update(live, Xin, Pin, H)
+            xl = self._mapped_or_single(live, b.step, b.step1, (Xin, Pin, self._W, H))[live]
+            hl = h[live]
+            bath = np.full(live.size, -1)
+            level = self._levels(xl)
+            for q in np.flatnonzero(~((0.0 <= level) & (level <= 100.0) | ~np.isfinite(level))):
+                j = live[q]  # left the bath's range: that env's own bisection, same W^-1
+                sim = envs[j].sim
+                sim.use_jacobian(self._W[j], self._w_h[j], self._w_age[j] - 1)
+                xl[q], hl[q], limit = sim.step_in_bath_range(Xin[j], U[j], Pin[j, nu], hl[q])
+                if limit is not None:
+                    bath[q] = TERMINATION_REASONS.index(limit)
+            T[live] += hl
+            finite = np.isfinite(xl).all(axis=1)
+            reason[live[~finite]] = TERMINATION_REASONS.index("integrator_failure")
+            X[live[finite]] = xl[finite]
+            limited = finite & (bath >= 0)
+            reason[live[limited]] = bath[limited]
+            on_grid = finite & (bath < 0) & on_cost_grid(T[live])
+            at_end = on_grid & (t_end[live] - 1e-9 <= T[live])
+            pending[live[at_end]] = True  # scored from the end-of-step outputs
+            need = live[on_grid & ~at_end]
+            if need.size:
+                Xy, Uy, Dy = (b.rows(b.y.args[k], n) for k in range(3))
+                Xy[need], Uy[need], Dy[need, 0] = X[need], U[need], self._instances.load_at(T)[need]
+                add_grid_cost(need, self._mapped_or_single(need, b.y, b.y1, (Xy, Uy, Dy))[need])
+        out = b.out
+        Xo, Uo, Do = (b.rows(out.args[k], n) for k in range(3))
+        load = self._instances.load_at(T)
+        Xo[idx], Uo[idx], Do[idx, 0] = X[idx], U[idx], load[idx]
+        out.trigger()
+        tags, y, _v, xdot, margins, _resid, _e = (b.rows(r, n) for r in out.res)
+        js = np.flatnonzero(pending)
+        if js.size:
+            add_grid_cost(js, y[js])
+        r = self._instances.setpoints_at(T)[idx]
+        margin = min_margins(margins[idx])
+        code = reason[idx]
+        code = np.where(
+            code < 0, termination_codes(tags[idx, self._i_level], xdot[idx], margin), code
+        )
+        terminated = code >= 0
+        truncated = ~terminated & (self._episode_length[idx] - 1e-9 <= T[idx])
+        rewards = -first.reward_scale * cost[idx]
+        meas = tags[idx][:, self._i_measured]
+        if first.observation_noise > 0:
+            for q, j in enumerate(idx):
+                e = envs[j]
+                meas[q] = meas[q] + e.observation_noise * e._noise_std * (
+                    e.np_random.standard_normal(meas.shape[1])
+                )
+        columns = [meas, r]
+        if first.observe_load:
+            columns.append(load[idx, None])
+        obs = np.concatenate(columns, axis=1).astype(np.float32)
+        rows = self._grid_rows(idx, grid)
+        for q, j in enumerate(idx):  # the envs' own state, for reset, snapshot and copies
+            e = envs[j]
+            e._x, e._u, e.t = X[j].copy(), U[j].copy(), float(T[j])
+            e._applied, e._action_clipped = clipped[q], bool(was_clipped[q])
+            if terminated[q]:
+                e._done = f"terminated: {TERMINATION_REASONS[code[q]]}"
+            elif truncated[q]:
+                e._done = "truncated"
+        info = {
+            "idx": idx, "time": T[idx].copy(), "cost_grid": rows,
+            "action_clipped": was_clipped, "applied_action": clipped.astype(np.float32),
+            "setpoints": r, "load": load[idx].copy(), "property_margin": margin, "code": code,
+        }  # fmt: skip
+        return obs, rewards, terminated, truncated, info
+
+    def _grid_rows(self, idx: np.ndarray, grid: list[tuple]) -> list[list[list[float]]]:
+        """Each env's cost-grid rows [t, J_S1..J_S4] of the step (as the single env's)."""
+        where = np.full(self.num_envs, -1)
+        where[idx] = np.arange(idx.size)
+        rows: list[list[list[float]]] = [[] for _ in idx]
+        for js, ts, J in grid:
+            for j, t, Jrow in zip(js.tolist(), ts.tolist(), J.tolist()):
+                rows[where[j]].append([round(t, 9), *Jrow])
+        return rows
+
+    def _minimal_info(self, info: dict[str, Any], q: int) -> dict[str, Any]:
+        """The single env's "minimal" step info of the q-th env stepped."""
+        code = int(info["code"][q])
+        return {
+            "time": float(info["time"][q]),
+            "cost_grid": info["cost_grid"][q],
+            "action_clipped": bool(info["action_clipped"][q]),
+            "applied_action": info["applied_action"][q],
+            "setpoints": dict(zip(SETPOINT_NAMES, info["setpoints"][q].tolist())),
+            "load": float(info["load"][q]),
+            "property_margin": float(info["property_margin"][q]),
+            "termination_reason": None if code < 0 else TERMINATION_REASONS[code],
+        }
+
+    def _minimal_infos(self, info: dict[str, Any]) -> dict[str, Any]:
+        """Gymnasium's dict of arrays and masks of the "minimal" step infos of all envs
+        (the arrays ``_add_info`` would build from the single envs' infos)."""
+        n = self.num_envs
+        mask = np.ones(n, dtype=np.bool_)
+        grid = np.full(n, fill_value=None, dtype=object)
+        reasons = np.full(n, fill_value=None, dtype=object)
+        for j, (rows, code) in enumerate(zip(info["cost_grid"], info["code"].tolist())):
+            grid[j] = rows
+            if code >= 0:
+                reasons[j] = TERMINATION_REASONS[code]
+        r = info["setpoints"]
+        setpoints: dict[str, Any] = {}
+        for i, k in enumerate(SETPOINT_NAMES):
+            setpoints[k], setpoints[f"_{k}"] = r[:, i].copy(), mask.copy()
+        out = {
+            "time": info["time"], "cost_grid": grid, "action_clipped": info["action_clipped"],
+            "applied_action": info["applied_action"], "setpoints": setpoints,
+            "load": info["load"], "property_margin": info["property_margin"],
+            "termination_reason": reasons,
+        }  # fmt: skip
+        for k in list(out):
+            out[f"_{k}"] = mask.copy()
+        return out
+
     def _step_batch(self, idx: np.ndarray, acts: np.ndarray) -> list[tuple]:
         """One control step of the envs ``idx``: rounds of sub-steps, each evaluated for
         all of them in mapped calls (or one by one when few take part)."""
@@ -373,15 +613,16 @@ class CryoColdBoxVectorEnv(VectorEnv):
             envs[j]._end_step(tags[j], y[j], xdot[j], margins[j], float(resid[j, 0])) for j in idx
         ]
 
-    def _winv_update(self, live: list, X: np.ndarray, P: np.ndarray, H: np.ndarray) -> None:
+    def _winv_update(self, live: Any, X: np.ndarray, P: np.ndarray, H: np.ndarray) -> None:
         """W^-1 for the envs whose reuse count is up or whose sub-step changed (as
         ``PlantSimulator.step``), then count one use for every env stepping."""
-        need = [j for j in live if self._w_age[j] >= self._w_every or H[j] != self._w_h[j]]
-        if need:
+        live = np.asarray(live, dtype=int)
+        stale = (self._w_age[live] >= self._w_every) | (H[live] != self._w_h[live])
+        need = live[stale]
+        if need.size:
             W = self._mapped_or_single(need, self._batch.winv, self._batch.winv1, (X, P, H))
-            for j in need:
-                self._W[j] = W[j]
-                self._w_age[j], self._w_h[j] = 0, H[j]
+            self._W[need] = W[need]
+            self._w_age[need], self._w_h[need] = 0, H[need]
         self._w_age[live] += 1
 
     def _mapped_or_single(self, js: list, mapped: Buffered, single: Buffered, args: tuple):

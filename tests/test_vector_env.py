@@ -11,9 +11,23 @@ import pytest
 from gymnasium.vector import AutoresetMode, SyncVectorEnv
 
 import cryo_gym  # noqa: F401
-from cryo_gym.envs.cold_box import INFO_FULL_KEYS, INFO_MINIMAL_KEYS, CryoColdBoxEnv
-from cryo_gym.envs.vector import CryoColdBoxVectorEnv
-from cryo_gym.scenarios import Scenario
+from cryo_gym.envs.cold_box import (
+    INFO_FULL_KEYS,
+    INFO_MINIMAL_KEYS,
+    TERMINATION_REASONS,
+    CryoColdBoxEnv,
+    clip_action,
+    grid_row_costs,
+    grid_stage_costs,
+    min_margins,
+    on_cost_grid,
+    plant_input,
+    substep_lengths,
+    termination_codes,
+)
+from cryo_gym.envs.vector import ARRAY_MIN_ENVS, CryoColdBoxVectorEnv
+from cryo_gym.scenarios import SETPOINT_NAMES, Scenario
+from cryo_gym.scenarios.batch import InstanceBatch
 
 HOLD = np.array([55.0, 9.1, 0.7212])
 # 800 W with the JT valve shut and the heater full: the bath empties within about 70 s
@@ -320,3 +334,90 @@ def test_full_infos_match_those_of_single_envs() -> None:
         _assert_same_step(r1, r2, k)
         _assert_same_info(r1[4], r2[4])
     assert len(r1[4]["tags"]) == 2 * len(v.tag_names)  # each tag and its mask
+
+
+@pytest.mark.parametrize("n", [1, 4])
+def test_same_step_autoreset_clipping_load_and_scale_as_single_envs(n: int) -> None:
+    """The bookkeeping in arrays (n >= ARRAY_MIN_ENVS) and env by env (n = 1) against
+    single envs: out-of-range actions (clipped), the load observed, a reward scale, noise,
+    SAME_STEP resets with their final infos."""
+    kw = {"dt": 1.5, "episode_length": 6.0, "observation_noise": 2.0, "observe_load": True,
+          "reward_scale": 3.0, "scenario": "prbs"}  # fmt: skip
+    v = CryoColdBoxVectorEnv(n, autoreset_mode="SameStep", **kw)
+    assert v._fast == (n >= ARRAY_MIN_ENVS)
+    s = _singles(n, mode=AutoresetMode.SAME_STEP, info_level="minimal", **kw)
+    (o1, _), (o2, _) = v.reset(seed=21), s.reset(seed=21)
+    np.testing.assert_array_equal(o1, o2)
+    rng = np.random.default_rng(2)
+    clipped = finals = 0
+    for k in range(9):  # episodes of 4 steps: reset within steps 3 and 7
+        a = _actions(rng, n) * [3.0, 8.0, 20.0]
+        r1, r2 = v.step(a), s.step(a)
+        _assert_same_step(r1, r2, k)
+        _assert_same_info(r1[4], r2[4])
+        info = r1[4].get("final_info", r1[4])  # the step's info of an env reset (SAME_STEP)
+        clipped += int(info["action_clipped"].sum())
+        finals += int("final_info" in r1[4])
+    assert clipped > 0 and finals == 2
+    v.close()
+    s.close()
+
+
+def test_batched_scenario_lookups_are_each_instances_own() -> None:
+    """InstanceBatch against ScenarioInstance.load_at / setpoint_at: PRBS instances (many
+    breakpoints), growing times in uneven steps, and a new instance for one env."""
+    prbs = [
+        {"signal": "load", "low": 200.0, "high": 450.0, "min_hold": 1.0, "max_hold": 20.0},
+        {"signal": "TTb130", "low": 8.0, "high": 10.0, "min_hold": 5.0},
+    ]
+    sc = Scenario("mixed", duration=2000.0, load=400.0, prbs=prbs)
+    rng = np.random.default_rng(3)
+    inst = [sc.instantiate(rng) for _ in range(5)]
+    batch = InstanceBatch(5)
+    for j, i in enumerate(inst):
+        batch.set(j, i)
+    t = np.zeros(5)
+    for step in range(400):
+        if step == 200:  # env 2 starts a new episode: its time starts again at 0
+            inst[2] = sc.instantiate(rng)
+            batch.set(2, inst[2])
+            t[2] = 0.0
+        want_load = [i.load_at(float(tj)) for i, tj in zip(inst, t)]
+        want_sp = [[i.setpoint_at(float(tj))[k] for k in SETPOINT_NAMES] for i, tj in zip(inst, t)]
+        np.testing.assert_array_equal(batch.load_at(t), want_load)
+        np.testing.assert_array_equal(batch.setpoints_at(t), want_sp)
+        t = t + rng.choice([0.5, 1.0, 2.5, 7.0], size=5)
+
+
+def test_step_bookkeeping_array_functions() -> None:
+    """Known values of the array functions the single and the batched env share."""
+    # dt 2.5 s from t = 0 and from t = 2.5 s: sub-steps 1, 1, 0.5 and 0.5, 1, 1 s
+    t, t_end, hs = np.array([0.0, 2.5]), np.array([2.5, 5.0]), []
+    while (t < t_end - 1e-9).any():
+        h = substep_lengths(t, t_end, 1.0)
+        hs.append(h.tolist())
+        t = t + h
+    assert hs == [[1.0, 0.5], [1.0, 1.0], [0.5, 1.0]]
+    assert on_cost_grid(np.array([1.0, 2.0 - 1e-12, 2.5, 0.999])).tolist() == [
+        True, True, False, False,
+    ]  # fmt: skip
+    y = np.array([[60.0, 5.0, 0.08, 10.0], [61.5, 5.1, 0.05, 9.0]])
+    r = np.array([[60.5, 5.0, 10.0], [60.5, 5.0, 10.0]])
+    J = grid_stage_costs(y, r)
+    np.testing.assert_allclose(J[0], [250.0, 0.0, 1e6, 0.0], rtol=1e-12)
+    np.testing.assert_allclose(J[1], [1e3 + 10.0, 0.0, 0.0, 1e3], rtol=1e-12)
+    np.testing.assert_allclose(grid_row_costs(J), [250.0 + 1e6, 2010.0], rtol=1e-12)
+    margins = np.array([[0.3, 0.1], [np.nan, 0.2], [0.5, -0.01]])
+    assert min_margins(margins).tolist() == [0.1, -np.inf, -0.01]
+    xdot = np.zeros((5, 3))
+    xdot[0, 1] = np.nan
+    codes = termination_codes(
+        np.array([50.0, 50.0, 0.0, 100.0, 50.0]), xdot, np.array([0.1, -1.0, 0.1, 0.1, 0.1])
+    )
+    assert codes.tolist() == [0, 1, 2, 3, -1]
+    assert [TERMINATION_REASONS[c] for c in codes[:4]] == [
+        "integrator_failure", "property_domain", "bath_empty", "bath_overfull",
+    ]  # fmt: skip
+    a = np.array([[120.0, -3.0, 0.5], [50.0, 10.0, 13.0]])
+    np.testing.assert_array_equal(clip_action(a), [[100.0, 0.0, 0.5], [50.0, 10.0, 12.0]])
+    np.testing.assert_array_equal(plant_input(clip_action(a))[:, 2], [0.5e5, 12e5])

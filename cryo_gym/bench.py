@@ -315,7 +315,10 @@ def bench_env(
 
     The action is the one that holds the starting steady state (the cost of the plant, not
     of a controller, is measured); episodes that end are reset (the batched env by its own
-    autoreset, inside the timing).
+    autoreset, inside the timing). Each batched run is followed by a run with the batched
+    env's compiled calls timed (``_batched_time_split``): the medians of the us per env
+    step in the plant's compiled calls and in the rest (the bookkeeping), and the calls per
+    batch step.
     """
     import gymnasium as gym
 
@@ -363,11 +366,21 @@ def bench_env(
     single: list[float] = []
     vec: list[float] = []
     bat: dict[int, list[float]] = {K: [] for K in batched}
+    splits: dict[int, list[dict[str, Any]]] = {K: [] for K in batched}
     for _ in range(runs):
         single.append(run_single())
         vec.append(run_vector(venv, sync_envs, max(1, steps // sync_envs)))
         for K, benv in batched.items():
             bat[K].append(run_vector(benv, K, max(2, -(-steps // K))))
+            splits[K].append(_batched_time_split(benv, K, max(2, -(-steps // K)), a))
+    split = {
+        K: {
+            "plant_us_per_env_step": median(r["plant_us_per_env_step"] for r in rs),
+            "bookkeeping_us_per_env_step": median(r["bookkeeping_us_per_env_step"] for r in rs),
+            "plant_calls_per_batch_step": rs[-1]["plant_calls_per_batch_step"],
+        }
+        for K, rs in splits.items()
+    }
     env.close()
     venv.close()
     for benv in batched.values():
@@ -390,9 +403,49 @@ def bench_env(
                 "env_steps_per_s_per_env": median(bat[K]) / K,
                 "speedup_over_single": median(bat[K]) / sps,
                 "env_steps_per_s_runs": bat[K],
+                **split[K],
             }
             for K in batched
         ],
+    }
+
+
+def _batched_time_split(v: Any, k: int, batch_steps: int, a: np.ndarray) -> dict[str, Any]:
+    """A run of the batched env with its compiled calls (the mapped and single-plant
+    W^-1, ROS2 step, y, outputs and saturation properties) timed: us per env step in them
+    ("plant") and in everything else ("bookkeeping"), and the calls per batch step."""
+    b = v.unwrapped._batch
+    spent = [0.0]
+    calls: Counter = Counter()
+    names = ("winv", "step", "y", "out", "winv1", "step1", "y1", "sat")
+
+    def timed(name: str, trigger: Any) -> Any:
+        def run() -> None:
+            t0 = time.perf_counter()
+            trigger()
+            spent[0] += time.perf_counter() - t0
+            calls[name] += 1
+
+        return run
+
+    originals = {n: getattr(b, n).trigger for n in names}
+    for n in names:
+        getattr(b, n).trigger = timed(n, originals[n])
+    try:
+        v.reset(seed=0)
+        actions = np.tile(a, (k, 1))
+        t0 = time.perf_counter()
+        for _ in range(batch_steps):
+            v.step(actions)
+        total = time.perf_counter() - t0
+    finally:
+        for n in names:
+            getattr(b, n).trigger = originals[n]
+    per = 1e6 / (batch_steps * k)
+    return {
+        "plant_us_per_env_step": spent[0] * per,
+        "bookkeeping_us_per_env_step": (total - spent[0]) * per,
+        "plant_calls_per_batch_step": {n: calls[n] / batch_steps for n in names if calls[n]},
     }
 
 
@@ -405,9 +458,13 @@ def print_bench_env(rec: dict[str, Any]) -> None:
     print(f"  real-time factor  {rec['real_time_factor']:10.0f} x")
     if rec.get("batched"):
         print(f"  native batched env (vector_entry_point, {rec['parallel']} map):")
-        print("        K   env steps/s summed   per env   x single")
+        print("        K   env steps/s summed   per env   x single   us/env step: plant  rest")
         for b in rec["batched"]:
             print(
                 f"    {b['n_envs']:5d}   {b['env_steps_per_s']:18.0f}   "
-                f"{b['env_steps_per_s_per_env']:7.0f}   {b['speedup_over_single']:8.2f}"
+                f"{b['env_steps_per_s_per_env']:7.0f}   {b['speedup_over_single']:8.2f}   "
+                f"{b['plant_us_per_env_step']:17.1f}  {b['bookkeeping_us_per_env_step']:4.1f}"
             )
+        calls = rec["batched"][-1]["plant_calls_per_batch_step"]
+        print("    compiled calls per batch step (largest K): "
+              + ", ".join(f"{n} {c:g}" for n, c in calls.items()))  # fmt: skip

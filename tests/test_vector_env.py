@@ -421,3 +421,21 @@ def test_step_bookkeeping_array_functions() -> None:
     a = np.array([[120.0, -3.0, 0.5], [50.0, 10.0, 13.0]])
     np.testing.assert_array_equal(clip_action(a), [[100.0, 0.0, 0.5], [50.0, 10.0, 12.0]])
     np.testing.assert_array_equal(plant_input(clip_action(a))[:, 2], [0.5e5, 12e5])
+
+
+CALLS_2 = {"winv": 1, "step": 2, "y": 1, "out": 1}
+CALLS_2_5 = {"winv": 2, "step": 3, "y": 2, "out": 1}
+
+
+@pytest.mark.parametrize(("dt", "calls"), [(2.0, CALLS_2), (2.5, CALLS_2_5)])
+def test_compiled_calls_per_batch_step(dt: float, calls: dict) -> None:
+    """bench-env's time split counts the batch's compiled calls: one mapped call per
+    sub-step for all envs, W^-1 once per control step and again when the sub-step changes
+    (dt 2.5 s: 1, 1, 0.5 s), y at the grid instants inside the step."""
+    from cryo_gym.bench import _batched_time_split
+
+    v = CryoColdBoxVectorEnv(4, scenario="nominal", dt=dt)
+    v.reset(seed=0)
+    split = _batched_time_split(v, 4, 4, HOLD)
+    assert {k: split["plant_calls_per_batch_step"][k] for k in calls} == calls
+    v.close()

@@ -418,6 +418,9 @@ def _batched_time_split(v: Any, k: int, batch_steps: int, a: np.ndarray) -> dict
     spent = [0.0]
     calls: Counter = Counter()
     names = ("winv", "step", "y", "out", "winv1", "step1", "y1", "sat")
+    buffers = [(n, getattr(b, n)) for n in names]
+    for e in v.unwrapped.envs:  # one env steps with its own (and a bath limit is bisected)
+        buffers += [("winv", e.sim._winv), ("step", e.sim._step), ("y", e._y), ("out", e._out)]
 
     def timed(name: str, trigger: Any) -> Any:
         def run() -> None:
@@ -428,19 +431,21 @@ def _batched_time_split(v: Any, k: int, batch_steps: int, a: np.ndarray) -> dict
 
         return run
 
-    originals = {n: getattr(b, n).trigger for n in names}
-    for n in names:
-        getattr(b, n).trigger = timed(n, originals[n])
+    originals = [buf.trigger for _, buf in buffers]
+    for (n, buf), trigger in zip(buffers, originals):
+        buf.trigger = timed(n, trigger)
     try:
         v.reset(seed=0)
+        spent[0] = 0.0
+        calls.clear()
         actions = np.tile(a, (k, 1))
         t0 = time.perf_counter()
         for _ in range(batch_steps):
             v.step(actions)
         total = time.perf_counter() - t0
     finally:
-        for n in names:
-            getattr(b, n).trigger = originals[n]
+        for (_, buf), trigger in zip(buffers, originals):
+            buf.trigger = trigger
     per = 1e6 / (batch_steps * k)
     return {
         "plant_us_per_env_step": spent[0] * per,

@@ -30,22 +30,31 @@ COST_GRID_DT = 1.0  # s
 SUBSYSTEMS = ("S1", "S2", "S3", "S4")
 
 
+def _sq(x: Any) -> Any:
+    """x squared: x * x for numbers and numpy arrays (so that floats and arrays give the
+    same bits: Python's x ** 2 calls pow, which can differ from x * x in the last bit),
+    x ** 2 for CasADi expressions."""
+    if isinstance(x, (ca.SX, ca.MX, ca.DM)):
+        return x**2
+    return x * x
+
+
 def J_S1(LTB131: Any, TTb108: Any, r_LTB131: Any, r_TTb108: Any) -> Any:
     """Stage cost of S1 [-]: level in %, temperature in K."""
-    return Q1[0] * (LTB131 - r_LTB131) ** 2 + Q1[1] * (TTb108 - r_TTb108) ** 2
+    return Q1[0] * _sq(LTB131 - r_LTB131) + Q1[1] * _sq(TTb108 - r_TTb108)
 
 
 def J_S3(M_out: Any) -> Any:
     """Stage cost of S3 [-]: the M_out constraint violation, M_out in kg/s (numpy arrays
     element-wise)."""
     if isinstance(M_out, np.ndarray):
-        return Q3 * np.maximum(M_out - M_OUT_MAX, 0.0) ** 2
-    return Q3 * ca.fmax(M_out - M_OUT_MAX, 0.0) ** 2
+        return Q3 * _sq(np.maximum(M_out - M_OUT_MAX, 0.0))
+    return Q3 * _sq(ca.fmax(M_out - M_OUT_MAX, 0.0))
 
 
 def J_S4(TTb130: Any, r_TTb130: Any) -> Any:
     """Stage cost of S4 [-]: turbine outlet temperature in K."""
-    return Q4 * (TTb130 - r_TTb130) ** 2
+    return Q4 * _sq(TTb130 - r_TTb130)
 
 
 def stage_costs(y: Mapping[str, float], r: Mapping[str, float]) -> dict[str, float]:

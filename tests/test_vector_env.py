@@ -415,6 +415,11 @@ def test_step_bookkeeping_array_functions() -> None:
         np.array([50.0, 50.0, 0.0, 100.0, 50.0]), xdot, np.array([0.1, -1.0, 0.1, 0.1, 0.1])
     )
     assert codes.tolist() == [0, 1, 2, 3, -1]
+    env = CryoColdBoxEnv(scenario="nominal")  # the single env's checks on floats
+    levels, margin_values = [50.0, 50.0, 0.0, 100.0, 50.0], [0.1, -1.0, 0.1, 0.1, 0.1]
+    for q, code in enumerate(codes):
+        want = None if code < 0 else TERMINATION_REASONS[code]
+        assert env._termination(levels[q], xdot[q], margin_values[q]) == want
     assert [TERMINATION_REASONS[c] for c in codes[:4]] == [
         "integrator_failure", "property_domain", "bath_empty", "bath_overfull",
     ]  # fmt: skip

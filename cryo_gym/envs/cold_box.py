@@ -170,16 +170,20 @@ def plant_input(a: np.ndarray) -> np.ndarray:
     return np.asarray(a, dtype=float) * _ACTION_TO_PLANT
 
 
-def substep_lengths(t: np.ndarray, t_end: np.ndarray, sim_dt: float) -> np.ndarray:
+def substep_lengths(
+    t: Any, t_end: Any, sim_dt: float, floor: Any = np.floor, minimum: Any = np.minimum
+) -> Any:
     """The next integration sub-step(s) [s] from t [s]: at most sim_dt, stopping at t_end
-    and at the next cost-grid instant."""
-    next_grid = (np.floor(t / costs.COST_GRID_DT + 1e-9) + 1.0) * costs.COST_GRID_DT
-    return np.minimum(np.minimum(sim_dt, t_end - t), next_grid - t)
+    and at the next cost-grid instant (arrays; floats with ``floor=math.floor,
+    minimum=min``, the same bits)."""
+    next_grid = (floor(t / costs.COST_GRID_DT + 1e-9) + 1.0) * costs.COST_GRID_DT
+    return minimum(minimum(sim_dt, t_end - t), next_grid - t)
 
 
-def on_cost_grid(t: np.ndarray) -> np.ndarray:
-    """Whether t [s] is a cost-grid instant (within 1e-9 s)."""
-    return np.abs(t - np.rint(t / costs.COST_GRID_DT) * costs.COST_GRID_DT) < 1e-9
+def on_cost_grid(t: Any, rint: Any = np.rint, absolute: Any = np.abs) -> Any:
+    """Whether t [s] is a cost-grid instant, within 1e-9 s (arrays; a float with
+    ``rint=round, absolute=abs``)."""
+    return absolute(t - rint(t / costs.COST_GRID_DT) * costs.COST_GRID_DT) < 1e-9
 
 
 def grid_stage_costs(y: np.ndarray, r: np.ndarray) -> np.ndarray:
@@ -211,7 +215,9 @@ def min_margins(margins: np.ndarray) -> np.ndarray:
 def termination_codes(level: np.ndarray, xdot: np.ndarray, margin: np.ndarray) -> np.ndarray:
     """(m,) why each plant has left its physical domain at the end of a step: an index into
     ``TERMINATION_REASONS``, or -1 (still inside). level (m,) LTB131 [%], xdot (m, n_x),
-    margin (m,) smallest property margin."""
+    margin (m,) smallest property margin. The first that holds of: a non-finite xdot, a
+    margin below -DOMAIN_TOLERANCE, LTB131 <= 0, LTB131 >= 100 % (the single env runs the
+    same checks on floats, ``CryoColdBoxEnv._termination``; tested equal)."""
     return np.select(
         [
             ~np.isfinite(xdot).all(axis=1),
@@ -475,7 +481,7 @@ class CryoColdBoxEnv(gym.Env):
         control step and at every cost-grid instant), or None when the step is done."""
         if self._reason is not None or self.t >= self._t_end - 1e-9:
             return None
-        return float(substep_lengths(self.t, self._t_end, self.sim_dt))
+        return substep_lengths(self.t, self._t_end, self.sim_dt, math.floor, min)
 
     def _advance(self, x_new: np.ndarray, h: float, bath_limit: str | None) -> bool:
         """Take the sub-step's result (state after h [s], or the bath limit it stopped
@@ -490,7 +496,7 @@ class CryoColdBoxEnv(gym.Env):
         if bath_limit is not None:  # stopped where the bath emptied or filled
             self._reason = bath_limit
             return False
-        on_grid = bool(on_cost_grid(self.t))
+        on_grid = on_cost_grid(self.t, round, abs)
         if on_grid and self.t >= self._t_end - 1e-9:
             self._grid_pending = True
             return False
@@ -498,10 +504,10 @@ class CryoColdBoxEnv(gym.Env):
 
     def _add_grid_cost(self, y: np.ndarray) -> None:
         """One cost-grid row (t, J_S1..J_S4) from the regulated outputs y at time t."""
-        r = self._setpoints(self.t)
-        J = grid_stage_costs(y.reshape(1, -1), np.array([[r[k] for k in SETPOINT_NAMES]]))
-        self._grid_rows.append([round(self.t, 9), *J[0].tolist()])
-        self._step_cost += float(grid_row_costs(J)[0])
+        J = costs.stage_costs(self._y_dict(y), self._setpoints(self.t))
+        row = [round(self.t, 9), J["S1"], J["S2"], J["S3"], J["S4"]]
+        self._grid_rows.append(row)
+        self._step_cost += ((row[1] + row[2]) + row[3]) + row[4]  # as grid_row_costs
 
     def _end_step(
         self,
@@ -518,7 +524,9 @@ class CryoColdBoxEnv(gym.Env):
             self._add_grid_cost(y)
         load = self._load(self.t)
         r = self._setpoints(self.t)
-        margin = float(min_margins(margins.reshape(1, -1))[0])
+        margin = float(margins.min())
+        if math.isnan(margin):  # a NaN margin comes from an out-of-domain query
+            margin = float(min_margins(margins.reshape(1, -1))[0])
         reason = self._reason
         if reason is None:
             reason = self._termination(float(tags[self._i_level]), xdot, margin)
@@ -597,6 +605,9 @@ class CryoColdBoxEnv(gym.Env):
             coupling=dict(out.v), tags=dict(out.tags), setpoints=self._setpoints(self.t),
         )  # fmt: skip
 
+    def _y_dict(self, y: np.ndarray) -> dict[str, float]:
+        return {n: float(y[i]) for n, i in self._y_index.items()}
+
     def _check_action(self, action: Any) -> np.ndarray:
         try:
             a = np.asarray(action, dtype=np.float64).reshape(-1)
@@ -647,8 +658,15 @@ class CryoColdBoxEnv(gym.Env):
 
     def _termination(self, level: float, xdot: np.ndarray, margin: float) -> str | None:
         """Why the plant has left its physical domain at the end of a step, or None."""
-        code = int(termination_codes(np.array([level]), xdot.reshape(1, -1), np.array([margin]))[0])
-        return None if code < 0 else TERMINATION_REASONS[code]
+        if not np.isfinite(xdot).all():  # the checks of termination_codes, in its order
+            return TERMINATION_REASONS[0]
+        if not margin >= -DOMAIN_TOLERANCE:
+            return TERMINATION_REASONS[1]
+        if level <= 0.0:
+            return TERMINATION_REASONS[2]
+        if level >= 100.0:
+            return TERMINATION_REASONS[3]
+        return None
 
     def _record(self, tags: np.ndarray, load: float, r: dict[str, float]) -> None:
         h = self._history

@@ -16,8 +16,9 @@ bookkeeping (action clipping, sub-step lengths, scenario load and set-point look
 truncation, observations and the "minimal" infos) runs in numpy arrays across the envs
 (``ARRAY_MIN_ENVS`` or more), through the same array functions of ``envs/cold_box.py``
 that the single env runs on one row, so the bits are the same. With ``info_level="full"``
-(or one env) the step is driven env by env through the single env's phases
-(``_begin_step``, ``_next_substep``, ``_advance``, ``_add_grid_cost``, ``_end_step``).
+the step is driven env by env through the single env's phases (``_begin_step``,
+``_next_substep``, ``_advance``, ``_add_grid_cost``, ``_end_step``); one env is stepped by
+its own ``step``.
 
 Autoreset follows Gymnasium 1.x (``metadata["autoreset_mode"]``): ``NEXT_STEP`` (default,
 as ``SyncVectorEnv``: the step after an episode ends resets that env, with reward 0),
@@ -286,6 +287,8 @@ class CryoColdBoxVectorEnv(VectorEnv):
                 (obs[q], rewards[j], terms[j], truncs[j], self._minimal_info(step_info, q))
                 for q, j in enumerate(idx)
             ]
+        elif n == 1:  # one plant: the env's own step (its own compiled calls)
+            results = [self.envs[j].step(acts[j]) for j in idx]
         else:
             results = self._step_batch(idx, acts)
         step_infos = []

@@ -289,6 +289,13 @@ class CryoColdBoxVectorEnv(VectorEnv):
             ]
         elif n == 1:  # one plant: the env's own step (its own compiled calls)
             results = [self.envs[j].step(acts[j]) for j in idx]
+            if results and not infos and self.info_level == "minimal":
+                obs, rewards[0], terms[0], truncs[0], info = results[0]
+                if not (self.autoreset_mode == AutoresetMode.SAME_STEP and (terms | truncs)[0]):
+                    self._obs[0] = obs
+                    self._pull(0)
+                    self._autoreset = terms | truncs
+                    return self._obs.copy(), rewards, terms, truncs, self._one_env_infos(info)
         else:
             results = self._step_batch(idx, acts)
         step_infos = []
@@ -540,6 +547,22 @@ class CryoColdBoxVectorEnv(VectorEnv):
             "property_margin": float(info["property_margin"][q]),
             "termination_reason": None if code < 0 else TERMINATION_REASONS[code],
         }
+
+    def _one_env_infos(self, info: dict[str, Any]) -> dict[str, Any]:
+        """``_minimal_infos`` of one env's "minimal" step info."""
+        reason = info["termination_reason"]
+        return self._minimal_infos(
+            {
+                "time": np.array([info["time"]]),
+                "cost_grid": [info["cost_grid"]],
+                "action_clipped": np.array([info["action_clipped"]]),
+                "applied_action": info["applied_action"][None],
+                "setpoints": np.array([[info["setpoints"][k] for k in SETPOINT_NAMES]]),
+                "load": np.array([info["load"]], dtype=float),
+                "property_margin": np.array([info["property_margin"]]),
+                "code": np.array([-1 if reason is None else TERMINATION_REASONS.index(reason)]),
+            }
+        )
 
     def _minimal_infos(self, info: dict[str, Any]) -> dict[str, Any]:
         """Gymnasium's dict of arrays and masks of the "minimal" step infos of all envs

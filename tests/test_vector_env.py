@@ -444,3 +444,27 @@ def test_compiled_calls_per_batch_step(dt: float, calls: dict) -> None:
     split = _batched_time_split(v, 4, 4, HOLD)
     assert {k: split["plant_calls_per_batch_step"][k] for k in calls} == calls
     v.close()
+
+
+def test_jacobian_across_steps_is_opt_in_and_within_the_accuracy_table() -> None:
+    """W^-1 kept over 4 sub-steps (2 control steps of 2 s): half the W^-1 evaluations,
+    a different trajectory, within the ROS2 errors of W^-1 reuse (docs/plant.md table)."""
+    from cryo_gym.bench import _batched_time_split
+
+    kw = {"scenario": "paper-pulses", "dt": 2.0, "episode_length": 400.0}
+    ref = CryoColdBoxVectorEnv(3, **kw)
+    fast = CryoColdBoxVectorEnv(3, jacobian_across_steps=True, jacobian_every=4, **kw)
+    split = _batched_time_split(fast, 3, 4, HOLD)
+    assert split["plant_calls_per_batch_step"]["winv"] == 0.5
+    (o1, _), (o2, _) = ref.reset(seed=0), fast.reset(seed=0)
+    np.testing.assert_array_equal(o1, o2)
+    rng = np.random.default_rng(4)
+    worst = np.zeros(3)
+    for _ in range(100):  # through the 180 s load step
+        a = _actions(rng, 3)
+        o1, o2 = ref.step(a)[0], fast.step(a)[0]
+        worst = np.maximum(worst, np.abs(o1[:, :3] - o2[:, :3]).max(axis=0))
+    assert worst.max() > 0.0  # not the single env's trajectory
+    assert worst[0] < 0.3 and worst[1] < 0.12 and worst[2] < 0.05, worst  # %, K, K
+    with pytest.raises(ValueError, match="jacobian_across_steps"):
+        CryoColdBoxVectorEnv(2, jacobian_across_steps="yes")

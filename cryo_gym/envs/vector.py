@@ -61,7 +61,7 @@ from cryo_gym.properties.helium import SATURATION_KEYS, _saturation
 from cryo_gym.scenarios import SETPOINT_NAMES
 from cryo_gym.scenarios.batch import InstanceBatch
 from cryo_gym.simulator import Buffered, liquid_level
-from cryo_gym.validation import integer
+from cryo_gym.validation import flag, integer
 
 PARALLEL_MODES = ("serial", "thread")
 MAX_NUM_ENVS = 100_000
@@ -112,9 +112,12 @@ class CryoColdBoxVectorEnv(VectorEnv):
     Arguments: ``num_envs`` K in [1, 100000]; ``autoreset_mode`` (an ``AutoresetMode`` or
     its value, default NEXT_STEP); ``parallel`` "serial" (default) or "thread" (CasADi's
     thread map, ``threads`` workers); ``info_level`` of the sub-envs' infos ("minimal",
-    default, or "full"); every other keyword is ``CryoColdBoxEnv``'s (same for every env),
-    except that ``scenario`` may also be a list of K scenarios, one per env. ``render_mode``
-    is not supported (ValueError).
+    default, or "full"); ``jacobian_across_steps`` (opt-in, default False): keep W^-1
+    across control steps, re-evaluated every ``jacobian_every`` sub-steps whatever the
+    input does (the single env re-evaluates it at each new input), faster but no longer
+    the single env's trajectory (errors: docs/environment.md, Speed); every other keyword
+    is ``CryoColdBoxEnv``'s (same for every env), except that ``scenario`` may also be a
+    list of K scenarios, one per env. ``render_mode`` is not supported (ValueError).
     """
 
     def __init__(
@@ -124,6 +127,7 @@ class CryoColdBoxVectorEnv(VectorEnv):
         parallel: str = "serial",
         threads: int = 2,
         info_level: str = "minimal",
+        jacobian_across_steps: bool = False,
         **env_kwargs: Any,
     ) -> None:
         self.num_envs = n = integer("num_envs", num_envs, 1, MAX_NUM_ENVS)
@@ -137,6 +141,7 @@ class CryoColdBoxVectorEnv(VectorEnv):
         if parallel not in PARALLEL_MODES:
             raise ValueError(f"parallel must be one of {PARALLEL_MODES}, got {parallel!r}")
         threads = integer("threads", threads, 1, 256)
+        self.jacobian_across_steps = flag("jacobian_across_steps", jacobian_across_steps)
         if env_kwargs.get("render_mode") is not None:
             raise ValueError("render_mode: the batched env does not render; use a single env")
         env_kwargs.pop("render_mode", None)
@@ -287,13 +292,13 @@ class CryoColdBoxVectorEnv(VectorEnv):
                 (obs[q], rewards[j], terms[j], truncs[j], self._minimal_info(step_info, q))
                 for q, j in enumerate(idx)
             ]
-        elif n == 1:  # one plant: the env's own step (its own compiled calls)
+        elif n == 1 and not self.jacobian_across_steps:  # the env's own step and calls
             results = [self.envs[j].step(acts[j]) for j in idx]
             if results and not infos and self.info_level == "minimal":
                 obs, rewards[0], terms[0], truncs[0], info = results[0]
                 if not (self.autoreset_mode == AutoresetMode.SAME_STEP and (terms | truncs)[0]):
                     self._obs[0] = obs
-                    self._pull(0)
+                    self._pull(0, reset=False)
                     self._autoreset = terms | truncs
                     return self._obs.copy(), rewards, terms, truncs, self._one_env_infos(info)
         else:
@@ -312,7 +317,7 @@ class CryoColdBoxVectorEnv(VectorEnv):
         self._autoreset = terms | truncs
         if not self._fast:
             for j in idx:
-                self._pull(j)
+                self._pull(j, reset=False)
         return self._obs.copy(), rewards, terms, truncs, infos
 
     def close_extras(self, **kwargs: Any) -> None:
@@ -395,12 +400,15 @@ class CryoColdBoxVectorEnv(VectorEnv):
         return a
 
     # -- the step with the bookkeeping in arrays (info_level "minimal") -----------------
-    def _pull(self, j: int) -> None:
-        """Env j's plant, time and episode into the batch's arrays (after its reset)."""
+    def _pull(self, j: int, reset: bool = True) -> None:
+        """Env j's plant, time and episode into the batch's arrays (after its reset, or
+        ``reset=False`` after a step it took itself)."""
         e = self.envs[j]
         self._X[j], self._U[j], self._T[j] = e._x, e._u, e.t
         self._episode_length[j] = e.episode_length
         self._instances.set(j, e.instance)
+        if reset:  # a new episode: W^-1 at its first sub-step
+            self._w_age[j] = self._w_every
 
     def _levels(self, x: np.ndarray) -> np.ndarray:
         """LTB131 [%] of the states x (m, n_x), as ``PlantSimulator.level`` (the same
@@ -431,7 +439,8 @@ class CryoColdBoxVectorEnv(VectorEnv):
         grid: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # (envs, t, J) per instant
         active = np.zeros(n, dtype=bool)
         active[idx] = True
-        self._w_age[idx] = self._w_every  # W^-1 at the new input (reset_jacobian)
+        if not self.jacobian_across_steps:  # W^-1 at the new input (reset_jacobian)
+            self._w_age[idx] = self._w_every
         Xin, Pin = b.rows(b.step.args[0], n), b.rows(b.step.args[1], n)
         H = b.step.args[3]
 
@@ -595,7 +604,8 @@ class CryoColdBoxVectorEnv(VectorEnv):
         envs, b, n = self.envs, self._batch, self.num_envs
         for j in idx:
             envs[j]._begin_step(acts[j])
-        self._w_age[idx] = self._w_every  # W^-1 at the new input (reset_jacobian)
+        if not self.jacobian_across_steps:  # W^-1 at the new input (reset_jacobian)
+            self._w_age[idx] = self._w_every
         X = b.rows(b.step.args[0], n)
         P = b.rows(b.step.args[1], n)
         H = b.step.args[3]

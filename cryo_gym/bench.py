@@ -306,6 +306,7 @@ def bench_env(
     dt: float = 2.0,
     sync_envs: int = 4,
     parallel: str = "serial",
+    jacobian_across_steps: int | None = None,
 ) -> dict[str, Any]:
     """Env steps per second, medians of ``runs`` runs interleaved (so that a busy machine
     slows all alike): the single env, ``gymnasium.make_vec`` sync with ``sync_envs`` envs
@@ -315,7 +316,9 @@ def bench_env(
 
     The action is the one that holds the starting steady state (the cost of the plant, not
     of a controller, is measured); episodes that end are reset (the batched env by its own
-    autoreset, inside the timing). Each batched run is followed by a run with the batched
+    autoreset, inside the timing). ``jacobian_across_steps`` k: the batched envs with that
+    opt-in (W^-1 every k sub-steps across control steps; not the single env's trajectory).
+    Each batched run is followed by a run with the batched
     env's compiled calls timed (``_batched_time_split``): the medians of the us per env
     step in the plant's compiled calls and in the rest (the bookkeeping), and the calls per
     batch step.
@@ -336,10 +339,13 @@ def bench_env(
         scenario="paper-pulses", dt=dt,
     )  # fmt: skip
     venv.reset(seed=0)
+    opt_in = {}
+    if jacobian_across_steps is not None:
+        opt_in = {"jacobian_across_steps": True, "jacobian_every": jacobian_across_steps}
     batched = {
         K: gym.make_vec(
             "CryoColdBox-v0", num_envs=K, vectorization_mode="vector_entry_point",
-            scenario="paper-pulses", dt=dt, parallel=parallel,
+            scenario="paper-pulses", dt=dt, parallel=parallel, **opt_in,
         )
         for K in n_envs
     }  # fmt: skip
@@ -396,6 +402,7 @@ def bench_env(
         "runs": runs,
         "steps_per_s_runs": single,
         "parallel": parallel,
+        "jacobian_across_steps": jacobian_across_steps,
         "batched": [
             {
                 "n_envs": K,
@@ -462,7 +469,9 @@ def print_bench_env(rec: dict[str, Any]) -> None:
     print(f"  make_vec sync x{rec['n_envs']:<2d} {rec['vector_steps_per_s']:10.0f} env steps/s")
     print(f"  real-time factor  {rec['real_time_factor']:10.0f} x")
     if rec.get("batched"):
-        print(f"  native batched env (vector_entry_point, {rec['parallel']} map):")
+        opt = rec.get("jacobian_across_steps")
+        opt_text = f", opt-in W^-1 every {opt} sub-steps across steps" if opt else ""
+        print(f"  native batched env (vector_entry_point, {rec['parallel']} map{opt_text}):")
         print("        K   env steps/s summed   per env   x single   us/env step: plant  rest")
         for b in rec["batched"]:
             print(

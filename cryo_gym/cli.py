@@ -126,6 +126,9 @@ def _parser() -> argparse.ArgumentParser:
                     help="envs of the gymnasium make_vec sync comparison [1, 64]")  # fmt: skip
     be.add_argument("--parallel", choices=["serial", "thread"], default="serial",
                     help="CasADi map of the batched env (thread: 2 workers)")  # fmt: skip
+    be.add_argument("--jacobian-across-steps", type=int, default=None, metavar="N",
+                    help="batched envs with the opt-in W^-1 every N sub-steps across "
+                    "control steps [1, 1000] (not the single env's trajectory)")  # fmt: skip
     be.add_argument("--dt", type=float, default=2.0, help="control period, s (0, 600]")
     be.add_argument("--json", action="store_true", help="print one JSON object")
 
@@ -442,9 +445,12 @@ def bench_env_command(args: argparse.Namespace) -> dict[str, Any]:
             _in_range("--n-envs", k, 1, 4096, "")
     if not 0 < args.dt <= 600:
         raise OptionError(f"--dt must be in (0, 600] s, got {args.dt:g}")
+    if args.jacobian_across_steps is not None:
+        _in_range("--jacobian-across-steps", args.jacobian_across_steps, 1, 1000, "")
     return bench_env(
         steps=args.steps, runs=args.runs, n_envs=sizes, dt=args.dt,
         sync_envs=args.sync_envs, parallel=args.parallel,
+        jacobian_across_steps=args.jacobian_across_steps,
     )  # fmt: skip
 
 

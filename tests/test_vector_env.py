@@ -11,9 +11,23 @@ import pytest
 from gymnasium.vector import AutoresetMode, SyncVectorEnv
 
 import cryo_gym  # noqa: F401
-from cryo_gym.envs.cold_box import INFO_FULL_KEYS, INFO_MINIMAL_KEYS, CryoColdBoxEnv
-from cryo_gym.envs.vector import CryoColdBoxVectorEnv
-from cryo_gym.scenarios import Scenario
+from cryo_gym.envs.cold_box import (
+    INFO_FULL_KEYS,
+    INFO_MINIMAL_KEYS,
+    TERMINATION_REASONS,
+    CryoColdBoxEnv,
+    clip_action,
+    grid_row_costs,
+    grid_stage_costs,
+    min_margins,
+    on_cost_grid,
+    plant_input,
+    substep_lengths,
+    termination_codes,
+)
+from cryo_gym.envs.vector import ARRAY_MIN_ENVS, CryoColdBoxVectorEnv
+from cryo_gym.scenarios import SETPOINT_NAMES, Scenario
+from cryo_gym.scenarios.batch import InstanceBatch
 
 HOLD = np.array([55.0, 9.1, 0.7212])
 # 800 W with the JT valve shut and the heater full: the bath empties within about 70 s
@@ -320,3 +334,168 @@ def test_full_infos_match_those_of_single_envs() -> None:
         _assert_same_step(r1, r2, k)
         _assert_same_info(r1[4], r2[4])
     assert len(r1[4]["tags"]) == 2 * len(v.tag_names)  # each tag and its mask
+
+
+@pytest.mark.parametrize("n", [1, 4])
+def test_same_step_autoreset_clipping_load_and_scale_as_single_envs(n: int) -> None:
+    """The bookkeeping in arrays (n >= ARRAY_MIN_ENVS) and env by env (n = 1) against
+    single envs: out-of-range actions (clipped), the load observed, a reward scale, noise,
+    SAME_STEP resets with their final infos."""
+    kw = {"dt": 1.5, "episode_length": 6.0, "observation_noise": 2.0, "observe_load": True,
+          "reward_scale": 3.0, "scenario": "prbs"}  # fmt: skip
+    v = CryoColdBoxVectorEnv(n, autoreset_mode="SameStep", **kw)
+    assert v._fast == (n >= ARRAY_MIN_ENVS)
+    s = _singles(n, mode=AutoresetMode.SAME_STEP, info_level="minimal", **kw)
+    (o1, _), (o2, _) = v.reset(seed=21), s.reset(seed=21)
+    np.testing.assert_array_equal(o1, o2)
+    rng = np.random.default_rng(2)
+    clipped = finals = 0
+    for k in range(9):  # episodes of 4 steps: reset within steps 3 and 7
+        a = _actions(rng, n) * [3.0, 8.0, 20.0]
+        r1, r2 = v.step(a), s.step(a)
+        _assert_same_step(r1, r2, k)
+        _assert_same_info(r1[4], r2[4])
+        info = r1[4].get("final_info", r1[4])  # the step's info of an env reset (SAME_STEP)
+        clipped += int(info["action_clipped"].sum())
+        finals += int("final_info" in r1[4])
+    assert clipped > 0 and finals == 2
+    v.close()
+    s.close()
+
+
+def test_batched_scenario_lookups_are_each_instances_own() -> None:
+    """InstanceBatch against ScenarioInstance.load_at / setpoint_at: PRBS instances (many
+    breakpoints), growing times in uneven steps, and a new instance for one env."""
+    prbs = [
+        {"signal": "load", "low": 200.0, "high": 450.0, "min_hold": 1.0, "max_hold": 20.0},
+        {"signal": "TTb130", "low": 8.0, "high": 10.0, "min_hold": 5.0},
+    ]
+    sc = Scenario("mixed", duration=2000.0, load=400.0, prbs=prbs)
+    rng = np.random.default_rng(3)
+    inst = [sc.instantiate(rng) for _ in range(5)]
+    batch = InstanceBatch(5)
+    for j, i in enumerate(inst):
+        batch.set(j, i)
+    t = np.zeros(5)
+    for step in range(400):
+        if step == 200:  # env 2 starts a new episode: its time starts again at 0
+            inst[2] = sc.instantiate(rng)
+            batch.set(2, inst[2])
+            t[2] = 0.0
+        want_load = [i.load_at(float(tj)) for i, tj in zip(inst, t)]
+        want_sp = [[i.setpoint_at(float(tj))[k] for k in SETPOINT_NAMES] for i, tj in zip(inst, t)]
+        np.testing.assert_array_equal(batch.load_at(t), want_load)
+        np.testing.assert_array_equal(batch.setpoints_at(t), want_sp)
+        t = t + rng.choice([0.5, 1.0, 2.5, 7.0], size=5)
+
+
+def test_step_bookkeeping_array_functions() -> None:
+    """Known values of the array functions the single and the batched env share."""
+    # dt 2.5 s from t = 0 and from t = 2.5 s: sub-steps 1, 1, 0.5 and 0.5, 1, 1 s
+    t, t_end, hs = np.array([0.0, 2.5]), np.array([2.5, 5.0]), []
+    while (t < t_end - 1e-9).any():
+        h = substep_lengths(t, t_end, 1.0)
+        hs.append(h.tolist())
+        t = t + h
+    assert hs == [[1.0, 0.5], [1.0, 1.0], [0.5, 1.0]]
+    assert on_cost_grid(np.array([1.0, 2.0 - 1e-12, 2.5, 0.999])).tolist() == [
+        True, True, False, False,
+    ]  # fmt: skip
+    y = np.array([[60.0, 5.0, 0.08, 10.0], [61.5, 5.1, 0.05, 9.0]])
+    r = np.array([[60.5, 5.0, 10.0], [60.5, 5.0, 10.0]])
+    J = grid_stage_costs(y, r)
+    np.testing.assert_allclose(J[0], [250.0, 0.0, 1e6, 0.0], rtol=1e-12)
+    np.testing.assert_allclose(J[1], [1e3 + 10.0, 0.0, 0.0, 1e3], rtol=1e-12)
+    np.testing.assert_allclose(grid_row_costs(J), [250.0 + 1e6, 2010.0], rtol=1e-12)
+    margins = np.array([[0.3, 0.1], [np.nan, 0.2], [0.5, -0.01]])
+    assert min_margins(margins).tolist() == [0.1, -np.inf, -0.01]
+    xdot = np.zeros((5, 3))
+    xdot[0, 1] = np.nan
+    codes = termination_codes(
+        np.array([50.0, 50.0, 0.0, 100.0, 50.0]), xdot, np.array([0.1, -1.0, 0.1, 0.1, 0.1])
+    )
+    assert codes.tolist() == [0, 1, 2, 3, -1]
+    env = CryoColdBoxEnv(scenario="nominal")  # the single env's checks on floats
+    levels, margin_values = [50.0, 50.0, 0.0, 100.0, 50.0], [0.1, -1.0, 0.1, 0.1, 0.1]
+    for q, code in enumerate(codes):
+        want = None if code < 0 else TERMINATION_REASONS[code]
+        assert env._termination(levels[q], xdot[q], margin_values[q]) == want
+    assert [TERMINATION_REASONS[c] for c in codes[:4]] == [
+        "integrator_failure", "property_domain", "bath_empty", "bath_overfull",
+    ]  # fmt: skip
+    a = np.array([[120.0, -3.0, 0.5], [50.0, 10.0, 13.0]])
+    np.testing.assert_array_equal(clip_action(a), [[100.0, 0.0, 0.5], [50.0, 10.0, 12.0]])
+    np.testing.assert_array_equal(plant_input(clip_action(a))[:, 2], [0.5e5, 12e5])
+
+
+CALLS_2 = {"winv": 1, "step": 2, "y": 1, "out": 1}
+CALLS_2_5 = {"winv": 2, "step": 3, "y": 2, "out": 1}
+
+
+@pytest.mark.parametrize(("dt", "calls"), [(2.0, CALLS_2), (2.5, CALLS_2_5)])
+def test_compiled_calls_per_batch_step(dt: float, calls: dict) -> None:
+    """bench-env's time split counts the batch's compiled calls: one mapped call per
+    sub-step for all envs, W^-1 once per control step and again when the sub-step changes
+    (dt 2.5 s: 1, 1, 0.5 s), y at the grid instants inside the step."""
+    from cryo_gym.bench import _batched_time_split
+
+    v = CryoColdBoxVectorEnv(4, scenario="nominal", dt=dt)
+    v.reset(seed=0)
+    split = _batched_time_split(v, 4, 4, HOLD)
+    assert {k: split["plant_calls_per_batch_step"][k] for k in calls} == calls
+    v.close()
+
+
+def test_jacobian_across_steps_is_opt_in_and_within_the_accuracy_table() -> None:
+    """W^-1 kept over 4 sub-steps (2 control steps of 2 s): half the W^-1 evaluations,
+    a different trajectory, within the ROS2 errors of W^-1 reuse (docs/plant.md table)."""
+    from cryo_gym.bench import _batched_time_split
+
+    kw = {"scenario": "paper-pulses", "dt": 2.0, "episode_length": 400.0}
+    ref = CryoColdBoxVectorEnv(3, **kw)
+    fast = CryoColdBoxVectorEnv(3, jacobian_across_steps=True, jacobian_every=4, **kw)
+    split = _batched_time_split(fast, 3, 4, HOLD)
+    assert split["plant_calls_per_batch_step"]["winv"] == 0.5
+    (o1, _), (o2, _) = ref.reset(seed=0), fast.reset(seed=0)
+    np.testing.assert_array_equal(o1, o2)
+    rng = np.random.default_rng(4)
+    worst = np.zeros(3)
+    for _ in range(100):  # through the 180 s load step
+        a = _actions(rng, 3)
+        o1, o2 = ref.step(a)[0], fast.step(a)[0]
+        worst = np.maximum(worst, np.abs(o1[:, :3] - o2[:, :3]).max(axis=0))
+    assert worst.max() > 0.0  # not the single env's trajectory
+    assert worst[0] < 0.3 and worst[1] < 0.12 and worst[2] < 0.05, worst  # %, K, K
+    with pytest.raises(ValueError, match="jacobian_across_steps"):
+        CryoColdBoxVectorEnv(2, jacobian_across_steps="yes")
+
+
+def test_property_domain_and_integrator_failure_end_one_env_each_as_single_envs() -> None:
+    """Envs 1 and 2 start off the tables (enthalpies x 0.05) and with a buffer pressure
+    the integrator cannot follow (x 10): each ends after one step with the single env's
+    reason, rewards and observations (the array path's termination codes)."""
+    e = CryoColdBoxEnv(scenario="nominal")
+    e.reset(seed=0)
+    x, names = e.state, e.state_names
+    off_tables, diverging = x.copy(), x.copy()
+    off_tables[[i for i, k in enumerate(names) if k.startswith("h_")]] *= 0.05
+    diverging[names.index("P_buffer")] *= 10.0
+    opts = [None, {"initial_state": off_tables}, {"initial_state": diverging}]
+    v = CryoColdBoxVectorEnv(3, scenario="nominal", autoreset_mode="SameStep")
+    s = _singles(3, mode=AutoresetMode.SAME_STEP, scenario="nominal", info_level="minimal")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        v.reset(seed=0, options=opts)
+        s.reset(seed=0)
+        for j in (1, 2):
+            s.envs[j].reset(seed=j, options=opts[j])
+        a = np.tile(HOLD, (3, 1))
+        r1, r2 = v.step(a), s.step(a)
+    _assert_same_step(r1, r2, 0)
+    assert r1[2].tolist() == [False, True, True]
+    assert list(r1[4]["final_info"]["termination_reason"])[1:] == [
+        "property_domain", "integrator_failure",
+    ]  # fmt: skip
+    _assert_same_info(r1[4]["final_info"], r2[4]["final_info"])
+    v.close()
+    s.close()

@@ -112,7 +112,7 @@ from cryo_gym import costs
 from cryo_gym.envs.render import HISTORY_KEYS
 from cryo_gym.envs.snapshot import PlantSnapshot
 from cryo_gym.parameters import BAR, PlantParams
-from cryo_gym.plant import ColdBoxPlant, _min_margin, in_domain
+from cryo_gym.plant import DOMAIN_TOLERANCE, ColdBoxPlant
 from cryo_gym.scenarios import SETPOINT_NAMES, SETPOINT_RANGES, Scenario, get_scenario
 from cryo_gym.scenarios.base import LOAD_RANGE
 from cryo_gym.signals import ACTION_ORDER, INPUTS, REFERENCE_DP156
@@ -152,6 +152,82 @@ INFO_FULL_KEYS = (
     "tags", "state", "J_s", "M_out_violation", "observation", "coupling_residual",
     "integrator_ok",
 )  # fmt: skip
+
+
+# -- the control step's bookkeeping as array functions, shared by the single env (one row)
+# and the batched env (``envs/vector.py``, one row per env), so both give the same bits
+_ACTION_TO_PLANT = np.array([INPUTS[n].action_to_plant for n in ACTION_ORDER])
+TERMINATION_REASONS = ("integrator_failure", "property_domain", "bath_empty", "bath_overfull")
+
+
+def clip_action(a: np.ndarray) -> np.ndarray:
+    """Finite action(s) (..., 3) clipped to [ACTION_LOW, ACTION_HIGH]."""
+    return np.minimum(np.maximum(a, ACTION_LOW), ACTION_HIGH)
+
+
+def plant_input(a: np.ndarray) -> np.ndarray:
+    """Plant inputs u (..., 3) [%, W, Pa] of action(s) a (..., 3) [%, W, bar]."""
+    return np.asarray(a, dtype=float) * _ACTION_TO_PLANT
+
+
+def substep_lengths(
+    t: Any, t_end: Any, sim_dt: float, floor: Any = np.floor, minimum: Any = np.minimum
+) -> Any:
+    """The next integration sub-step(s) [s] from t [s]: at most sim_dt, stopping at t_end
+    and at the next cost-grid instant (arrays; floats with ``floor=math.floor,
+    minimum=min``, the same bits)."""
+    next_grid = (floor(t / costs.COST_GRID_DT + 1e-9) + 1.0) * costs.COST_GRID_DT
+    return minimum(minimum(sim_dt, t_end - t), next_grid - t)
+
+
+def on_cost_grid(t: Any, rint: Any = np.rint, absolute: Any = np.abs) -> Any:
+    """Whether t [s] is a cost-grid instant, within 1e-9 s (arrays; a float with
+    ``rint=round, absolute=abs``)."""
+    return absolute(t - rint(t / costs.COST_GRID_DT) * costs.COST_GRID_DT) < 1e-9
+
+
+def grid_stage_costs(y: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """(m, 4) stage costs J_S1..J_S4 (``cryo_gym.costs``) from (m, 4) regulated outputs y
+    (``plant.y_names``: LTB131 %, TTb108 K, M_out kg/s, TTb130 K) and (m, 3) set-points r
+    (``SETPOINT_NAMES``: LTB131 %, TTb108 K, TTb130 K)."""
+    J = np.zeros((y.shape[0], 4))
+    J[:, 0] = costs.J_S1(y[:, 0], y[:, 1], r[:, 0], r[:, 1])
+    J[:, 2] = costs.J_S3(y[:, 2])
+    J[:, 3] = costs.J_S4(y[:, 3], r[:, 2])
+    return J
+
+
+def grid_row_costs(J: np.ndarray) -> np.ndarray:
+    """(m,) sum over the subsystems of (m, 4) stage costs, added S1 to S4 in order."""
+    return ((J[:, 0] + J[:, 1]) + J[:, 2]) + J[:, 3]
+
+
+def min_margins(margins: np.ndarray) -> np.ndarray:
+    """(m,) smallest property margin of each row of (m, k) margins, a NaN counting as -inf
+    (it comes from an out-of-domain query)."""
+    m = margins.min(axis=1)
+    nan = np.isnan(m)
+    if nan.any():
+        m[nan] = np.where(np.isnan(margins[nan]), -np.inf, margins[nan]).min(axis=1)
+    return m
+
+
+def termination_codes(level: np.ndarray, xdot: np.ndarray, margin: np.ndarray) -> np.ndarray:
+    """(m,) why each plant has left its physical domain at the end of a step: an index into
+    ``TERMINATION_REASONS``, or -1 (still inside). level (m,) LTB131 [%], xdot (m, n_x),
+    margin (m,) smallest property margin. The first that holds of: a non-finite xdot, a
+    margin below -DOMAIN_TOLERANCE, LTB131 <= 0, LTB131 >= 100 % (the single env runs the
+    same checks on floats, ``CryoColdBoxEnv._termination``; tested equal)."""
+    return np.select(
+        [
+            ~np.isfinite(xdot).all(axis=1),
+            ~(margin >= -DOMAIN_TOLERANCE),
+            level <= 0.0,
+            level >= 100.0,
+        ],
+        [0, 1, 2, 3],
+        -1,
+    )
 
 
 @cache
@@ -347,7 +423,7 @@ class CryoColdBoxEnv(gym.Env):
             x, self.initial_action = initial
             note = "given"
         self._x = np.array(x, dtype=float)
-        self._u = self._plant_input(self.initial_action)
+        self._u = plant_input(self.initial_action)
         self.sim.reset_jacobian()
         tags = self._out(self._x, self._u, load0)[0]
         self._history = {k: [] for k in HISTORY_KEYS}
@@ -390,12 +466,13 @@ class CryoColdBoxEnv(gym.Env):
                 "before stepping again"
             )
         a = self._check_action(action)
-        clipped = np.minimum(np.maximum(a, ACTION_LOW), ACTION_HIGH)  # a is finite
+        clipped = clip_action(a)  # a is finite
         self._action_clipped = bool((clipped != a).any())
         self._applied = clipped
-        self._u = self._plant_input(clipped)
+        self._u = plant_input(clipped)
         self._t_end = self.t + self.dt
         self._grid_rows: list[list[float]] = []
+        self._step_cost = 0.0
         self._reason: str | None = None
         self._grid_pending = False
 
@@ -404,8 +481,7 @@ class CryoColdBoxEnv(gym.Env):
         control step and at every cost-grid instant), or None when the step is done."""
         if self._reason is not None or self.t >= self._t_end - 1e-9:
             return None
-        next_grid = (math.floor(self.t / costs.COST_GRID_DT + 1e-9) + 1) * costs.COST_GRID_DT
-        return min(self.sim_dt, self._t_end - self.t, next_grid - self.t)
+        return substep_lengths(self.t, self._t_end, self.sim_dt, math.floor, min)
 
     def _advance(self, x_new: np.ndarray, h: float, bath_limit: str | None) -> bool:
         """Take the sub-step's result (state after h [s], or the bath limit it stopped
@@ -420,7 +496,7 @@ class CryoColdBoxEnv(gym.Env):
         if bath_limit is not None:  # stopped where the bath emptied or filled
             self._reason = bath_limit
             return False
-        on_grid = abs(self.t - round(self.t / costs.COST_GRID_DT) * costs.COST_GRID_DT) < 1e-9
+        on_grid = on_cost_grid(self.t, round, abs)
         if on_grid and self.t >= self._t_end - 1e-9:
             self._grid_pending = True
             return False
@@ -429,7 +505,9 @@ class CryoColdBoxEnv(gym.Env):
     def _add_grid_cost(self, y: np.ndarray) -> None:
         """One cost-grid row (t, J_S1..J_S4) from the regulated outputs y at time t."""
         J = costs.stage_costs(self._y_dict(y), self._setpoints(self.t))
-        self._grid_rows.append([round(self.t, 9), J["S1"], J["S2"], J["S3"], J["S4"]])
+        row = [round(self.t, 9), J["S1"], J["S2"], J["S3"], J["S4"]]
+        self._grid_rows.append(row)
+        self._step_cost += ((row[1] + row[2]) + row[3]) + row[4]  # as grid_row_costs
 
     def _end_step(
         self,
@@ -448,7 +526,7 @@ class CryoColdBoxEnv(gym.Env):
         r = self._setpoints(self.t)
         margin = float(margins.min())
         if math.isnan(margin):  # a NaN margin comes from an out-of-domain query
-            margin = _min_margin(margins)
+            margin = float(min_margins(margins.reshape(1, -1))[0])
         reason = self._reason
         if reason is None:
             reason = self._termination(float(tags[self._i_level]), xdot, margin)
@@ -457,7 +535,7 @@ class CryoColdBoxEnv(gym.Env):
         if terminated or truncated:
             self._done = f"terminated: {reason}" if terminated else "truncated"
         grid_rows = self._grid_rows
-        reward = -self.reward_scale * float(sum(sum(row[1:]) for row in grid_rows))
+        reward = -self.reward_scale * self._step_cost
         if self.render_mode is not None:
             self._record(tags, load, r)
         obs = self._observe(tags, r, load)
@@ -527,6 +605,9 @@ class CryoColdBoxEnv(gym.Env):
             coupling=dict(out.v), tags=dict(out.tags), setpoints=self._setpoints(self.t),
         )  # fmt: skip
 
+    def _y_dict(self, y: np.ndarray) -> dict[str, float]:
+        return {n: float(y[i]) for n, i in self._y_index.items()}
+
     def _check_action(self, action: Any) -> np.ndarray:
         try:
             a = np.asarray(action, dtype=np.float64).reshape(-1)
@@ -544,9 +625,6 @@ class CryoColdBoxEnv(gym.Env):
                     f"[{ACTION_LOW[i]:g}, {ACTION_HIGH[i]:g}]"
                 )
         return a
-
-    def _plant_input(self, a: np.ndarray) -> np.ndarray:
-        return np.array([a[0], a[1], a[2] * BAR], dtype=float)
 
     def _load(self, t: float) -> float:
         """NCR22_w [W] at t [s] (the last lookup is kept: a step asks several times)."""
@@ -567,9 +645,6 @@ class CryoColdBoxEnv(gym.Env):
         self._last_setpoints = (t, self.instance, r)
         return dict(r)
 
-    def _y_dict(self, y: np.ndarray) -> dict[str, float]:
-        return {n: float(y[i]) for n, i in self._y_index.items()}
-
     def _observe(self, tags: np.ndarray, r: dict[str, float], load: float) -> np.ndarray:
         meas = tags[self._i_measured]
         if self.observation_noise > 0:
@@ -583,14 +658,14 @@ class CryoColdBoxEnv(gym.Env):
 
     def _termination(self, level: float, xdot: np.ndarray, margin: float) -> str | None:
         """Why the plant has left its physical domain at the end of a step, or None."""
-        if not np.isfinite(xdot).all():
-            return "integrator_failure"
-        if not in_domain(margin):
-            return "property_domain"
+        if not np.isfinite(xdot).all():  # the checks of termination_codes, in its order
+            return TERMINATION_REASONS[0]
+        if not margin >= -DOMAIN_TOLERANCE:
+            return TERMINATION_REASONS[1]
         if level <= 0.0:
-            return "bath_empty"
+            return TERMINATION_REASONS[2]
         if level >= 100.0:
-            return "bath_overfull"
+            return TERMINATION_REASONS[3]
         return None
 
     def _record(self, tags: np.ndarray, load: float, r: dict[str, float]) -> None:

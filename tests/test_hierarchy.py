@@ -185,7 +185,8 @@ def test_optimiser_improves_J_c_over_the_desired_setpoints(plant, steady, agents
 @pytest.mark.parametrize(
     ("option", "value"),
     [("budget", -1), ("fp_tol", 0.0), ("fp_tol", -1e-3), ("relaxation", 0.0),
-     ("relaxation", 1.5), ("solver", "newton"), ("fp_max", 0), ("cyclic", 4)],
+     ("relaxation", 1.5), ("solver", "newton"), ("fp_max", 0), ("cyclic", 4),
+     ("cv155_min", -1.0), ("cv155_min", 100.0)],
 )  # fmt: skip
 def test_bad_options_name_the_option(option, value) -> None:
     with pytest.raises(ValueError, match=option):
@@ -214,6 +215,27 @@ def test_closed_loop_smoke_run_reports_statistics_and_oracles(capsys) -> None:
     assert main(["run", "--controller", "pi", "--episode-length", "4", "--json",
                  "--no-progress"]) == 0  # fmt: skip
     assert json.loads(capsys.readouterr().out)["oracles"] == {}
+
+
+def test_cv155_min_lets_S1_close_the_JT_valve_below_45_percent(plant, steady) -> None:
+    # 30 s after a -150 W load drop the bath fills: S1 closes CV155 as far as it may
+    x, load = _perturbed(plant, steady)
+    u = steady[1]
+    first = {}
+    for cv_min in (45.0, 25.0):
+        ctrl = make_controller("hier-fg", cv155_min=cv_min)
+        agent = ctrl.make_agent(plant, "S1")
+        assert agent.nmpc.problem.lo[agent.sub.input_names.index("CV155")] == cv_min
+        coord = Coordinator(
+            {n: (agent if n == "S1" else ctrl.make_agent(plant, n)) for n in plant.subsystems},
+            CoordinatorSettings(budget=0),
+        )
+        ctx, _ = _context(plant, x, u, load, coord.routing)
+        ctx.r_desired = np.array([55.0, 5.15, 10.0])  # level 5 % above: close the valve
+        ev = coord.evaluate(ctx.r_desired, ctx)
+        first[cv_min] = ev.answers["S1"].u[:, agent.sub.input_names.index("CV155")]
+    assert np.min(first[45.0]) >= 45.0 - 1e-9
+    assert np.min(first[25.0]) < 44.0  # the option reaches the local problem
 
 
 def test_recorder_gets_every_controlled_local_solve(plant, steady, agents) -> None:

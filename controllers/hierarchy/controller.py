@@ -37,12 +37,19 @@ from controllers.hierarchy.coordinator import (
     UpdateStats,
 )
 from controllers.hierarchy.fixed_point import FixedPointSettings
-from controllers.nmpc.local import SOLVERS
+from controllers.nmpc.local import SOLVERS, LocalNMPC
 from controllers.nmpc_decentralized import local_nmpc
-from cryo_gym.signals import SETPOINT_ORDER, plant_from_subsystems, plant_to_action
+from cryo_gym.signals import (
+    NMPC_INPUT_RANGES,
+    SETPOINT_ORDER,
+    plant_from_subsystems,
+    plant_to_action,
+)
 
 GUESSES = ("shifted", "held")
 _OPEN_LOOP: dict[tuple, OpenLoopAgent] = {}
+_RANGED: dict[tuple, LocalNMPC] = {}
+CV155_MIN_DEFAULT = NMPC_INPUT_RANGES["CV155"][0]  # 45 %: the local problems' default bound
 
 
 def _open_loop_agent(plant: Any, name: str, N: int, step: float, steps: Any) -> OpenLoopAgent:
@@ -50,6 +57,18 @@ def _open_loop_agent(plant: Any, name: str, N: int, step: float, steps: Any) -> 
     if key not in _OPEN_LOOP:
         _OPEN_LOOP[key] = OpenLoopAgent(plant.subsystems[name], N, step, steps=steps)
     return _OPEN_LOOP[key]
+
+
+def _nmpc(plant: Any, name: str, N: int, step: float, steps: Any, cv155_min: float) -> LocalNMPC:
+    """The local NMPC of ``name``: the shared one (``local_nmpc``) at the default CV155
+    bound, else one built once per process with CV155 in [cv155_min, 100] %."""
+    if name != "S1" or cv155_min == CV155_MIN_DEFAULT:
+        return local_nmpc(plant, name, N, step, steps)
+    key = (id(plant), name, N, step, steps, cv155_min)
+    if key not in _RANGED:
+        ranges = {"CV155": (cv155_min, NMPC_INPUT_RANGES["CV155"][1])}
+        _RANGED[key] = LocalNMPC(plant, name, N=N, step=step, steps=steps, input_ranges=ranges)
+    return _RANGED[key]
 
 
 def parse_steps(steps: Any) -> tuple[float, ...] | None:
@@ -109,6 +128,7 @@ class HierarchicalController(Controller):
         bound_TTb108: float = DEFAULT_BOUNDS["TTb108"],
         bound_TTb130: float = DEFAULT_BOUNDS["TTb130"],
         rhobeg: float = 0.25,
+        cv155_min: float = CV155_MIN_DEFAULT,
         recorder: Recorder | None = None,
     ) -> None:
         if solver not in SOLVERS:
@@ -123,11 +143,15 @@ class HierarchicalController(Controller):
             raise ValueError(f"fg_iters must be an integer >= 1, got {fg_iters!r}")
         if guess not in GUESSES:
             raise ValueError(f"guess must be one of {GUESSES}, got {guess!r}")
+        if not (isinstance(cv155_min, (int, float)) and 0.0 <= cv155_min < 100.0):
+            raise ValueError(f"cv155_min (S1's lower CV155 bound) must be in [0, 100) %, got "
+                             f"{cv155_min!r}")  # fmt: skip
         if anderson not in (0, 1, True, False):
             raise ValueError(f"anderson must be 0 or 1, got {anderson!r}")
         self.period = float(period)
         self.solver, self.N, self.step = solver, N, float(step)
         self.fg_iters, self.guess = fg_iters, guess
+        self.cv155_min = float(cv155_min)
         self.steps = parse_steps(steps)
         if self.steps is not None:
             self.N = len(self.steps)
@@ -146,7 +170,7 @@ class HierarchicalController(Controller):
         open-loop prediction. Subclasses replace agents here (e.g. a DNN for S1)."""
         sub = plant.subsystems[name]
         if sub.input_names:
-            nmpc = local_nmpc(plant, name, self.N, self.step, self.steps)
+            nmpc = _nmpc(plant, name, self.N, self.step, self.steps, self.cv155_min)
             return NMPCAgent(nmpc, self.solver, self.fg_iters)
         return _open_loop_agent(plant, name, self.N, self.step, self.steps)
 
@@ -248,5 +272,6 @@ class HierarchicalController(Controller):
                 "relaxation": self.settings.fp.relaxation,
                 "anderson": self.settings.fp.anderson, "fg_iters": self.fg_iters,
                 "guess": self.guess, "bounds": dict(self.settings.bounds),
+                "cv155_min": self.cv155_min,
             },
         }  # fmt: skip

@@ -64,8 +64,10 @@ class LocalNMPC:
         n_rstr: int = 5,
         c: float = 0.5,
         steps: tuple[float, ...] | None = None,
+        input_ranges: dict[str, tuple[float, float]] | None = None,
     ) -> None:
-        self.problem = LocalProblem(plant, name, N, step, n_sub, steps=steps)
+        self.problem = LocalProblem(plant, name, N, step, n_sub, steps=steps,
+                                    input_ranges=input_ranges)  # fmt: skip
         self.N_max, self.n_rstr, self.c = N_max, n_rstr, c
         self._ipopt: dict[str, ca.Function] = {}
         self.failures = {s: 0 for s in SOLVERS}

@@ -47,7 +47,8 @@ class ProblemData:
 class LocalProblem:
     """Local problem of subsystem ``name`` ("S1" or "S4") on ``plant`` (cv156_mode "pi").
 
-    N moves of ``step`` s, ``n_sub`` ROS2 sub-steps per move. ``parameters(data, z)`` builds
+    N moves of ``step`` s, ``n_sub`` ROS2 sub-steps per move. ``input_ranges`` (name ->
+    (lo, hi), plant units) overrides entries of ``NMPC_INPUT_RANGES`` (default: none). ``parameters(data, z)`` builds
     the parameter vector (with W^-1 from the prediction's ``winv_function``);
     ``cost_grad(z)`` calls the compiled cost-and-gradient function through a buffer for the
     parameters last set; ``predict(p, u)`` is the prediction behind the cost.
@@ -62,6 +63,7 @@ class LocalProblem:
         n_sub: int = 1,
         jit: bool | None = None,
         steps: tuple[float, ...] | None = None,
+        input_ranges: dict[str, tuple[float, float]] | None = None,
     ) -> None:
         if name not in WEIGHTS:
             raise ValueError(f"local NMPC exists for S1 and S4, not {name!r}")
@@ -74,8 +76,12 @@ class LocalProblem:
         self.nx, self.nu, self.nv, self.nd = (f.size1_in(i) for i in range(4))
         self.ny = f.size1_out(1)
         self.input_names = list(self.sub.input_names)
-        self.lo = np.array([INPUT_RANGES[n][0] for n in self.input_names])
-        self.hi = np.array([INPUT_RANGES[n][1] for n in self.input_names])
+        ranges = {**INPUT_RANGES, **(input_ranges or {})}
+        self.lo = np.array([ranges[n][0] for n in self.input_names])
+        self.hi = np.array([ranges[n][1] for n in self.input_names])
+        if not np.all(self.hi > self.lo):
+            raise ValueError(f"input_ranges: need lo < hi for {self.input_names}, got "
+                             f"{list(zip(self.lo, self.hi))}")  # fmt: skip
         self.prediction = HorizonPrediction(self.sub, N, step, self.n_sub, jit, steps)
         self.N, self.step = self.prediction.N, self.prediction.step
         self.n_dec = self.N * self.nu

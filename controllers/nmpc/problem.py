@@ -47,11 +47,12 @@ class ProblemData:
 class LocalProblem:
     """Local problem of subsystem ``name`` ("S1" or "S4") on ``plant`` (cv156_mode "pi").
 
-    N moves of ``step`` s, ``n_sub`` ROS2 sub-steps per move. ``input_ranges`` (name ->
-    (lo, hi), plant units) overrides entries of ``NMPC_INPUT_RANGES`` (default: none). ``parameters(data, z)`` builds
+    N moves of ``step`` s, ``n_sub`` ROS2 sub-steps per move. ``parameters(data, z)`` builds
     the parameter vector (with W^-1 from the prediction's ``winv_function``);
     ``cost_grad(z)`` calls the compiled cost-and-gradient function through a buffer for the
     parameters last set; ``predict(p, u)`` is the prediction behind the cost.
+    ``input_ranges`` (name -> (lo, hi), plant units) overrides entries of
+    ``NMPC_INPUT_RANGES`` (default: none, the ranges of the module docstring).
     """
 
     def __init__(

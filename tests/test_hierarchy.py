@@ -186,7 +186,7 @@ def test_optimiser_improves_J_c_over_the_desired_setpoints(plant, steady, agents
     ("option", "value"),
     [("budget", -1), ("fp_tol", 0.0), ("fp_tol", -1e-3), ("relaxation", 0.0),
      ("relaxation", 1.5), ("solver", "newton"), ("fp_max", 0), ("cyclic", 4),
-     ("cv155_min", -1.0), ("cv155_min", 100.0)],
+     ("cv155_min", -1.0), ("cv155_min", 100.0), ("R4", -1.0)],
 )  # fmt: skip
 def test_bad_options_name_the_option(option, value) -> None:
     with pytest.raises(ValueError, match=option):
@@ -236,6 +236,23 @@ def test_cv155_min_lets_S1_close_the_JT_valve_below_45_percent(plant, steady) ->
         first[cv_min] = ev.answers["S1"].u[:, agent.sub.input_names.index("CV155")]
     assert np.min(first[45.0]) >= 45.0 - 1e-9
     assert np.min(first[25.0]) < 44.0  # the option reaches the local problem
+
+
+def test_R4_penalises_DeltaP156_in_S4s_local_problem(plant, steady) -> None:
+    x, u, _ = steady
+    dp = {}
+    for R4 in (0.0, 1e5):
+        ctrl = make_controller("hier-fg", R4=R4)
+        agents = {n: ctrl.make_agent(plant, n) for n in plant.subsystems}
+        assert list(agents["S4"].nmpc.problem.R) == [R4]
+        coord = Coordinator(agents, CoordinatorSettings(budget=0))
+        ctx, _ = _context(plant, x, u, LOAD, coord.routing)
+        ctx.r_desired = np.array([60.5, 5.15, 9.0])  # TTb130 1 K below: S4 throttles
+        ans = coord.evaluate(ctx.r_desired, ctx).answers["S4"]
+        dp[R4] = float(np.mean(ans.u))
+        assert ans.J_loc >= ans.J_s - 1e-6  # J_loc adds R4's term; J_s (central) does not
+    assert dp[0.0] > 3e5  # > 3 bar without the input term
+    assert dp[1e5] < 0.5 * dp[0.0]
 
 
 def test_recorder_gets_every_controlled_local_solve(plant, steady, agents) -> None:

@@ -59,15 +59,24 @@ def _open_loop_agent(plant: Any, name: str, N: int, step: float, steps: Any) -> 
     return _OPEN_LOOP[key]
 
 
-def _nmpc(plant: Any, name: str, N: int, step: float, steps: Any, cv155_min: float) -> LocalNMPC:
-    """The local NMPC of ``name``: the shared one (``local_nmpc``) at the default CV155
-    bound, else one built once per process with CV155 in [cv155_min, 100] %."""
-    if name != "S1" or cv155_min == CV155_MIN_DEFAULT:
+def _nmpc(
+    plant: Any, name: str, N: int, step: float, steps: Any, cv155_min: float, R4: float
+) -> LocalNMPC:
+    """The local NMPC of ``name``: the shared one (``local_nmpc``) at the default problem
+    (CV155 >= 45 %, R = 0), else one built once per process with S1's CV155 in
+    [cv155_min, 100] % and S4's input weight R4 (on DeltaP156 / 12 bar)."""
+    s1 = name == "S1" and cv155_min != CV155_MIN_DEFAULT
+    s4 = name == "S4" and R4 > 0
+    if not (s1 or s4):
         return local_nmpc(plant, name, N, step, steps)
-    key = (id(plant), name, N, step, steps, cv155_min)
+    key = (id(plant), name, N, step, steps, cv155_min if s1 else None, R4 if s4 else None)
     if key not in _RANGED:
-        ranges = {"CV155": (cv155_min, NMPC_INPUT_RANGES["CV155"][1])}
-        _RANGED[key] = LocalNMPC(plant, name, N=N, step=step, steps=steps, input_ranges=ranges)
+        kw: dict[str, Any] = {}
+        if s1:
+            kw["input_ranges"] = {"CV155": (cv155_min, NMPC_INPUT_RANGES["CV155"][1])}
+        if s4:
+            kw["input_weights"] = (float(R4),)
+        _RANGED[key] = LocalNMPC(plant, name, N=N, step=step, steps=steps, **kw)
     return _RANGED[key]
 
 
@@ -129,6 +138,7 @@ class HierarchicalController(Controller):
         bound_TTb130: float = DEFAULT_BOUNDS["TTb130"],
         rhobeg: float = 0.25,
         cv155_min: float = CV155_MIN_DEFAULT,
+        R4: float = 0.0,
         recorder: Recorder | None = None,
     ) -> None:
         if solver not in SOLVERS:
@@ -146,12 +156,14 @@ class HierarchicalController(Controller):
         if not (isinstance(cv155_min, (int, float)) and 0.0 <= cv155_min < 100.0):
             raise ValueError(f"cv155_min (S1's lower CV155 bound) must be in [0, 100) %, got "
                              f"{cv155_min!r}")  # fmt: skip
+        if not (isinstance(R4, (int, float)) and np.isfinite(R4) and R4 >= 0):
+            raise ValueError(f"R4 (S4's weight on DeltaP156) must be >= 0, got {R4!r}")
         if anderson not in (0, 1, True, False):
             raise ValueError(f"anderson must be 0 or 1, got {anderson!r}")
         self.period = float(period)
         self.solver, self.N, self.step = solver, N, float(step)
         self.fg_iters, self.guess = fg_iters, guess
-        self.cv155_min = float(cv155_min)
+        self.cv155_min, self.R4 = float(cv155_min), float(R4)
         self.steps = parse_steps(steps)
         if self.steps is not None:
             self.N = len(self.steps)
@@ -170,7 +182,7 @@ class HierarchicalController(Controller):
         open-loop prediction. Subclasses replace agents here (e.g. a DNN for S1)."""
         sub = plant.subsystems[name]
         if sub.input_names:
-            nmpc = _nmpc(plant, name, self.N, self.step, self.steps, self.cv155_min)
+            nmpc = _nmpc(plant, name, self.N, self.step, self.steps, self.cv155_min, self.R4)
             return NMPCAgent(nmpc, self.solver, self.fg_iters)
         return _open_loop_agent(plant, name, self.N, self.step, self.steps)
 
@@ -272,6 +284,6 @@ class HierarchicalController(Controller):
                 "relaxation": self.settings.fp.relaxation,
                 "anderson": self.settings.fp.anderson, "fg_iters": self.fg_iters,
                 "guess": self.guess, "bounds": dict(self.settings.bounds),
-                "cv155_min": self.cv155_min,
+                "cv155_min": self.cv155_min, "R4": self.R4,
             },
         }  # fmt: skip

@@ -53,6 +53,8 @@ class LocalProblem:
     parameters last set; ``predict(p, u)`` is the prediction behind the cost.
     ``input_ranges`` (name -> (lo, hi), plant units) overrides entries of
     ``NMPC_INPUT_RANGES`` (default: none, the ranges of the module docstring).
+    ``input_weights`` (one per input, >= 0; default none: R = 0, the paper's setting) adds
+    the paper's input term sum_i ||u_i||^2_R to J_loc, u scaled to [0, 1] by its range.
     """
 
     def __init__(
@@ -65,6 +67,7 @@ class LocalProblem:
         jit: bool | None = None,
         steps: tuple[float, ...] | None = None,
         input_ranges: dict[str, tuple[float, float]] | None = None,
+        input_weights: tuple[float, ...] | None = None,
     ) -> None:
         if name not in WEIGHTS:
             raise ValueError(f"local NMPC exists for S1 and S4, not {name!r}")
@@ -98,6 +101,14 @@ class LocalProblem:
         Y = self.prediction.symbolic(x0, U, V, D, Wi)[1]
         E = Y - ca.repmat(r, 1, self.N)
         J = ca.sum2(ca.sum1(ca.repmat(Q, 1, self.N) * E**2))
+        R = np.zeros(self.nu) if input_weights is None else np.asarray(input_weights, float)
+        if R.shape != (self.nu,) or not np.all(np.isfinite(R) & (R >= 0)):
+            raise ValueError(f"input_weights: {self.nu} weights >= 0 for {self.input_names}, "
+                             f"got {input_weights!r}")  # fmt: skip
+        self.R = R
+        if np.any(R > 0):  # the paper's ||u||_R^2, on the scaled inputs (0..1 per range)
+            Z = ca.reshape(z, self.nu, self.N)
+            J = J + ca.sum2(ca.sum1(ca.repmat(ca.DM(R), 1, self.N) * Z**2))
         args = [z, x0, r, ca.vec(V), ca.vec(D), Wi]
         self.J_expr, self.z, self.params = J, z, ca.vertcat(*args[1:])
         tag = self.prediction.function.name().replace("pred_", f"nmpc_{plant.cv156_mode}_")

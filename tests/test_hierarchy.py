@@ -130,9 +130,11 @@ def test_agent_profiles_match_a_resimulation_of_its_own_inputs(plant, steady, ag
     assert stage_cost("S1", y_re, q.r) == pytest.approx(ans.J_loc, rel=0.1)
 
 
-def test_fixed_point_at_a_steady_state_converges_at_once(plant, steady, agents) -> None:
+@pytest.mark.parametrize("sweep", ["jacobi", "seidel"])
+def test_fixed_point_at_a_steady_state_converges_at_once(plant, steady, agents, sweep) -> None:
     x, u, out = steady
-    coord = Coordinator(agents, CoordinatorSettings(fp=FixedPointSettings(n_max=5, tol=1e-3)))
+    fp = FixedPointSettings(n_max=5, tol=1e-3)
+    coord = Coordinator(agents, CoordinatorSettings(fp=fp, sweep=sweep))
     ctx, _ = _context(plant, x, u, LOAD, coord.routing)
     t = out.tags
     ctx.r_desired = np.array([t[k] for k in SETPOINT_ORDER])
@@ -141,6 +143,46 @@ def test_fixed_point_at_a_steady_state_converges_at_once(plant, steady, agents) 
     np.testing.assert_allclose(ev.v_in / coord.routing.scale,
                                ctx.v_guess / coord.routing.scale, atol=1e-6)  # fmt: skip
     assert ev.J_c < 1e-3
+
+
+class _Spy:
+    """An agent that records the incoming profile of every query it answers."""
+
+    def __init__(self, agent):
+        self.agent, self.seen = agent, []
+        self.name, self.sub, self.N = agent.name, agent.sub, agent.N
+        self.controlled, self.prediction = agent.controlled, agent.prediction
+
+    def answer(self, q):
+        self.seen.append(q.v_in.copy())
+        ans = self.agent.answer(q)
+        self.last = ans
+        return ans
+
+
+@pytest.mark.parametrize("sweep", ["jacobi", "seidel"])
+def test_seidel_sweep_hands_this_iterations_profiles_to_S2_and_S3(
+    plant, steady, agents, sweep
+) -> None:
+    spies = {n: _Spy(a) for n, a in agents.items()}
+    fp = FixedPointSettings(n_max=1, tol=1e-9)
+    coord = Coordinator(spies, CoordinatorSettings(budget=0, fp=fp, sweep=sweep))
+    x, load = _perturbed(plant, steady)
+    ctx, _ = _context(plant, x, steady[1], load, coord.routing)
+    ev = coord.evaluate(ctx.r_desired, ctx)
+    R = coord.routing
+    fresh = R.split(R.route({n: spies[n].last.v_out for n in spies}))
+    guess = R.split(ctx.v_guess)
+    s3_from_s2 = [i for i, sig in enumerate(plant.subsystems["S3"].v_in_signals)
+                  if sig.src == "S2"]  # fmt: skip
+    got = spies["S3"].seen[0][:, s3_from_s2]
+    if sweep == "seidel":  # S3 saw the S2 answer of the same iteration, not the guess
+        np.testing.assert_allclose(got, fresh["S3"][:, s3_from_s2])
+        assert np.max(np.abs(got - guess["S3"][:, s3_from_s2])) > 1e-6
+    else:
+        np.testing.assert_allclose(got, guess["S3"][:, s3_from_s2])
+    np.testing.assert_allclose(spies["S1"].seen[0], guess["S1"])  # S1 answers first
+    assert ev.iterations == 1
 
 
 def test_filter_and_anderson_converge_on_a_contraction() -> None:
@@ -186,7 +228,8 @@ def test_optimiser_improves_J_c_over_the_desired_setpoints(plant, steady, agents
     ("option", "value"),
     [("budget", -1), ("fp_tol", 0.0), ("fp_tol", -1e-3), ("relaxation", 0.0),
      ("relaxation", 1.5), ("solver", "newton"), ("fp_max", 0), ("cyclic", 4),
-     ("cv155_min", -1.0), ("cv155_min", 100.0), ("R4", -1.0)],
+     ("cv155_min", -1.0), ("cv155_min", 100.0), ("R4", -1.0),
+     ("sweep", "random")],
 )  # fmt: skip
 def test_bad_options_name_the_option(option, value) -> None:
     with pytest.raises(ValueError, match=option):

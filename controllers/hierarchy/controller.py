@@ -41,6 +41,7 @@ from controllers.nmpc.local import SOLVERS, LocalNMPC
 from controllers.nmpc_decentralized import local_nmpc
 from cryo_gym.signals import (
     NMPC_INPUT_RANGES,
+    REFERENCE_DP156,
     SETPOINT_ORDER,
     plant_from_subsystems,
     plant_to_action,
@@ -64,7 +65,8 @@ def _nmpc(
 ) -> LocalNMPC:
     """The local NMPC of ``name``: the shared one (``local_nmpc``) at the default problem
     (CV155 >= 45 %, R = 0), else one built once per process with S1's CV155 in
-    [cv155_min, 100] % and S4's input weight R4 (on DeltaP156 / 12 bar)."""
+    [cv155_min, 100] % and S4's input weight R4 on ((DeltaP156 - 0.7212 bar) / 12 bar)^2,
+    centred on the reference operating point's DeltaP156."""
     s1 = name == "S1" and cv155_min != CV155_MIN_DEFAULT
     s4 = name == "S4" and R4 > 0
     if not (s1 or s4):
@@ -76,6 +78,7 @@ def _nmpc(
             kw["input_ranges"] = {"CV155": (cv155_min, NMPC_INPUT_RANGES["CV155"][1])}
         if s4:
             kw["input_weights"] = (float(R4),)
+            kw["input_reference"] = (REFERENCE_DP156,)
         _RANGED[key] = LocalNMPC(plant, name, N=N, step=step, steps=steps, **kw)
     return _RANGED[key]
 
@@ -139,6 +142,7 @@ class HierarchicalController(Controller):
         rhobeg: float = 0.25,
         cv155_min: float = CV155_MIN_DEFAULT,
         R4: float = 0.0,
+        sweep: str = "jacobi",
         recorder: Recorder | None = None,
     ) -> None:
         if solver not in SOLVERS:
@@ -171,7 +175,7 @@ class HierarchicalController(Controller):
         self.settings = CoordinatorSettings(
             fp=FixedPointSettings(n_max=fp_max, tol=fp_tol, relaxation=relaxation,
                                   anderson=bool(anderson), memory=anderson_memory),
-            budget=budget, cyclic=cyclic, rhobeg=rhobeg,
+            budget=budget, cyclic=cyclic, rhobeg=rhobeg, sweep=sweep,
             bounds={"LTB131": bound_LTB131, "TTb108": bound_TTb108, "TTb130": bound_TTb130},
         )  # fmt: skip
         self.recorder = recorder
@@ -284,6 +288,6 @@ class HierarchicalController(Controller):
                 "relaxation": self.settings.fp.relaxation,
                 "anderson": self.settings.fp.anderson, "fg_iters": self.fg_iters,
                 "guess": self.guess, "bounds": dict(self.settings.bounds),
-                "cv155_min": self.cv155_min, "R4": self.R4,
+                "cv155_min": self.cv155_min, "R4": self.R4, "sweep": self.settings.sweep,
             },
         }  # fmt: skip

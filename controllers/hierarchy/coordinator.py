@@ -36,6 +36,12 @@ from controllers.hierarchy.fixed_point import FixedPointSettings, fixed_point
 from controllers.hierarchy.routing import Routing
 from cryo_gym.signals import SETPOINT_ORDER
 
+# Order of the agents' answers within one fixed-point iteration: "jacobi", all with the
+# same incoming profile (a parallel lower layer); "seidel", the controlled agents first
+# (in parallel), then the open-loop agents one after the other, each with the profiles
+# just computed (S2 sees this iteration's S1 and S4, S3 this iteration's S2 and S4).
+SWEEPS = ("jacobi", "seidel")
+
 # Default half-widths of the set-point box around r^d [%, K, K].
 DEFAULT_BOUNDS = {"LTB131": 5.0, "TTb108": 0.3, "TTb130": 1.5}
 
@@ -45,15 +51,19 @@ class CoordinatorSettings:
     """fp: fixed-point settings; budget: J_c evaluations per update, the first at the warm
     r (0: no optimisation, r = r^d, one evaluation); cyclic: components of r optimised per
     update (0: all); bounds: half-widths of the box around r^d (SETPOINT_ORDER names; 0
-    pins a component at r^d); rhobeg: initial trust radius as a fraction of each box width."""
+    pins a component at r^d); rhobeg: initial trust radius as a fraction of each box width;
+    sweep: "jacobi" or "seidel" (``SWEEPS``)."""
 
     fp: FixedPointSettings = field(default_factory=FixedPointSettings)
     budget: int = 4
     cyclic: int = 1
     bounds: Mapping[str, float] = field(default_factory=lambda: dict(DEFAULT_BOUNDS))
     rhobeg: float = 0.25
+    sweep: str = "jacobi"
 
     def __post_init__(self) -> None:
+        if self.sweep not in SWEEPS:
+            raise ValueError(f"sweep must be one of {SWEEPS}, got {self.sweep!r}")
         if not (isinstance(self.budget, int) and self.budget >= 0):
             raise ValueError(f"budget (J_c evaluations per update) must be an integer >= 0, "
                              f"got {self.budget!r}")  # fmt: skip
@@ -180,13 +190,20 @@ class Coordinator:
         critical = [0.0]
         last: dict[str, Any] = {}
 
+        seidel = self.settings.sweep == "seidel"
+        order = sorted(self.agents, key=lambda n: not self.agents[n].controlled) if seidel \
+            else list(self.agents)  # fmt: skip
+        index = self.routing.index
+
         def G(v_scaled: np.ndarray) -> np.ndarray:
             v = v_scaled * scale
-            parts = self.routing.split(v)
+            work = v.copy()  # seidel: the incoming profiles updated as the agents answer
             answers = {}
-            slowest = 0.0
-            for n, a in self.agents.items():
-                q = self._query(n, ctx, r, parts[n], warm.get(n))
+            slowest, chain = 0.0, 0.0
+            for n in order:
+                a = self.agents[n]
+                part = self.routing.split(work if seidel else v)[n]
+                q = self._query(n, ctx, r, part, warm.get(n))
                 ans = a.answer(q)
                 spent = ans.time_s
                 if not ans.success and n in ctx.hold:  # second attempt from the held input
@@ -196,12 +213,19 @@ class Coordinator:
                     spent += ans.time_s
                 answers[n] = ans
                 times[n].append(ans.time_s)
-                slowest = max(slowest, spent)
+                if seidel and not a.controlled:
+                    chain += spent  # the open-loop agents answer one after the other
+                else:
+                    slowest = max(slowest, spent)
+                if seidel and ans.success:
+                    sl = self.routing.out_slices[n]
+                    cols = np.flatnonzero((index >= sl.start) & (index < sl.stop))
+                    work[:, cols] = ans.v_out[:, index[cols] - sl.start]
                 if a.controlled:
                     warm[n] = ans.u
                     if self.recorder is not None:
                         self.recorder(_sample(n, q, ans))
-            critical[0] += slowest
+            critical[0] += slowest + chain
             last["answers"], last["v"] = answers, v
             if not all(ans.success for ans in answers.values()):
                 return np.full_like(v_scaled, np.nan)

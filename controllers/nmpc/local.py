@@ -66,10 +66,12 @@ class LocalNMPC:
         steps: tuple[float, ...] | None = None,
         input_ranges: dict[str, tuple[float, float]] | None = None,
         input_weights: tuple[float, ...] | None = None,
+        input_reference: tuple[float, ...] | None = None,
     ) -> None:
         self.problem = LocalProblem(plant, name, N, step, n_sub, steps=steps,
                                     input_ranges=input_ranges,
-                                    input_weights=input_weights)  # fmt: skip
+                                    input_weights=input_weights,
+                                    input_reference=input_reference)  # fmt: skip
         self.N_max, self.n_rstr, self.c = N_max, n_rstr, c
         self._ipopt: dict[str, ca.Function] = {}
         self.failures = {s: 0 for s in SOLVERS}

@@ -54,7 +54,9 @@ class LocalProblem:
     ``input_ranges`` (name -> (lo, hi), plant units) overrides entries of
     ``NMPC_INPUT_RANGES`` (default: none, the ranges of the module docstring).
     ``input_weights`` (one per input, >= 0; default none: R = 0, the paper's setting) adds
-    the paper's input term sum_i ||u_i||^2_R to J_loc, u scaled to [0, 1] by its range.
+    the paper's input term sum_i ||u_i||^2_R to J_loc, u scaled to [0, 1] by its range;
+    ``input_reference`` (plant units) centres it: ||u_i - u_ref||^2_R (default: the range's
+    lower end, the paper's ||u||^2 for DeltaP156 in [0, 12] bar).
     """
 
     def __init__(
@@ -68,6 +70,7 @@ class LocalProblem:
         steps: tuple[float, ...] | None = None,
         input_ranges: dict[str, tuple[float, float]] | None = None,
         input_weights: tuple[float, ...] | None = None,
+        input_reference: tuple[float, ...] | None = None,
     ) -> None:
         if name not in WEIGHTS:
             raise ValueError(f"local NMPC exists for S1 and S4, not {name!r}")
@@ -106,8 +109,10 @@ class LocalProblem:
             raise ValueError(f"input_weights: {self.nu} weights >= 0 for {self.input_names}, "
                              f"got {input_weights!r}")  # fmt: skip
         self.R = R
+        ref = np.zeros(self.nu) if input_reference is None else np.asarray(input_reference)
+        self.z_ref = (ref - self.lo) / (self.hi - self.lo) if input_reference is not None else ref
         if np.any(R > 0):  # the paper's ||u||_R^2, on the scaled inputs (0..1 per range)
-            Z = ca.reshape(z, self.nu, self.N)
+            Z = ca.reshape(z, self.nu, self.N) - ca.repmat(ca.DM(self.z_ref), 1, self.N)
             J = J + ca.sum2(ca.sum1(ca.repmat(ca.DM(R), 1, self.N) * Z**2))
         args = [z, x0, r, ca.vec(V), ca.vec(D), Wi]
         self.J_expr, self.z, self.params = J, z, ca.vertcat(*args[1:])

@@ -10,9 +10,10 @@ run, with ``hierarchy`` for the coordinators), ``results.md`` (the results table
 docs/hierarchy.md) and the overlay figure ``--figure`` (default
 docs/img/hierarchy-paper-pulses.png: the trajectories of every controller on paper-pulses,
 the paper's comparison figure). ``--quick``: paper-pulses only.
-``--ablation``: hier-fg on paper-pulses with the cuts of docs/hierarchy.md (budget, cyclic
-mode, fixed-point iterations, FG iterations), to measure what each costs in J_c_cl against
-the default run of the main table (``ablation.json``, ``ablation.md``).
+``--ablation``: hier-fg on paper-pulses with each of the default's choices undone (CV155
+bound, R4, sweep: the issue-10 setting) and the cuts of docs/hierarchy.md (budget,
+fixed-point iterations, FG iterations), to measure what each costs in J_c_cl against the
+default run of the main table (``ablation.json``, ``ablation.md``).
 
 Update times are measured while the other job of the pool runs on the other core.
 """
@@ -31,13 +32,15 @@ import numpy as np
 CONTROLLERS = ("pi", "nmpc-fg", "nmpc-ipopt", "hier-fg", "hier-ipopt")
 SCENARIOS = ("paper-pulses", "load-step-up", "load-step-down", "prbs")
 ABLATION: list[tuple[str, dict[str, Any]]] = [  # the default run is in the main table
+    ("issue-10 setting (CV155 >= 45 %, R4 = 0, Jacobi)",
+     {"cv155_min": 45.0, "R4": 0.0, "sweep": "jacobi"}),
+    ("CV155 >= 45 %", {"cv155_min": 45.0}),
+    ("R4 = 0 (the paper's R)", {"R4": 0.0}),
+    ("Jacobi sweep", {"sweep": "jacobi"}),
     ("budget 0 (r = r^d, fixed point only)", {"budget": 0}),
-    ("budget 8, all components (cyclic 0)", {"budget": 8, "cyclic": 0}),
     ("fixed point 1 iteration", {"fp_max": 1}),
-    ("fixed point 4 iterations, Anderson", {"fp_max": 4, "anderson": 1}),
     ("FG 20 iterations per solve", {"fg_iters": 20}),
-    ("growing moves 5..160 s (315 s horizon)", {"steps": "5,10,20,40,80,160"}),
-]
+]  # fmt: skip
 TRACES = ("LTB131", "TTb108", "TTb130", "M_out")
 
 

@@ -15,7 +15,10 @@ agents. At each control period:
 Options (``--option KEY=VALUE``): solver, N, step, budget, cyclic, fp_max, fp_tol,
 relaxation, anderson (0/1), anderson_memory, fg_iters (FG iterations per local solve),
 guess, steps (move lengths, e.g. "5,10,20,40,80,160": moves growing along the horizon),
-bound_LTB131, bound_TTb108, bound_TTb130 (half-widths around r^d), rhobeg.
+bound_LTB131, bound_TTb108, bound_TTb130 (half-widths around r^d), rhobeg, cv155_min
+(S1's lower CV155 bound, % ; default 25, the plain local NMPC's is 45), R4 (S4's weight on
+((DeltaP156 - 0.7212 bar) / 12 bar)^2 per move; default 1e4, the paper's R = 0 is R4=0),
+sweep ("seidel", default, or "jacobi": the order of the answers in a fixed-point iteration).
 ``statistics()`` summarises the real-time accounting of the episode (docs/hierarchy.md).
 """
 
@@ -51,6 +54,11 @@ GUESSES = ("shifted", "held")
 _OPEN_LOOP: dict[tuple, OpenLoopAgent] = {}
 _RANGED: dict[tuple, LocalNMPC] = {}
 CV155_MIN_DEFAULT = NMPC_INPUT_RANGES["CV155"][0]  # 45 %: the local problems' default bound
+# The hierarchy's defaults for its local problems (docs/hierarchy.md, "What made it work"):
+# S1's CV155 down to 25 % (the second-pass plant holds steady states from 20 %,
+# docs/plant.md), and S4's input term R4 ((DeltaP156 - 0.7212 bar) / 12 bar)^2.
+HIER_CV155_MIN = 25.0
+HIER_R4 = 1e4
 
 
 def _open_loop_agent(plant: Any, name: str, N: int, step: float, steps: Any) -> OpenLoopAgent:
@@ -140,9 +148,9 @@ class HierarchicalController(Controller):
         bound_TTb108: float = DEFAULT_BOUNDS["TTb108"],
         bound_TTb130: float = DEFAULT_BOUNDS["TTb130"],
         rhobeg: float = 0.25,
-        cv155_min: float = CV155_MIN_DEFAULT,
-        R4: float = 0.0,
-        sweep: str = "jacobi",
+        cv155_min: float = HIER_CV155_MIN,
+        R4: float = HIER_R4,
+        sweep: str = "seidel",
         recorder: Recorder | None = None,
     ) -> None:
         if solver not in SOLVERS:

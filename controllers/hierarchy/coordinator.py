@@ -3,8 +3,10 @@
 For a set-point vector r = (LTB131, TTb108, TTb130) sent to the controlled agents (S1 gets
 (LTB131, TTb108), S4 gets TTb130: each its ``output_names``), ``evaluate(r)`` runs the
 fixed-point iteration (``fixed_point.py``) on the stacked incoming profiles: ask every agent
-(Jacobi: all with the same v_in, as a parallel lower layer would), route their outgoing
-profiles with G_in (``routing.py``), filter, repeat. The central cost at the (approximate)
+(``sweep`` "jacobi": all with the same v_in, as a parallel lower layer would; "seidel": the
+controlled agents so, then the open-loop ones in turn with the profiles just computed, so
+that S3's M_out sees this iteration's S1 and S4 through S2), route their outgoing profiles
+with G_in (``routing.py``), filter, repeat. The central cost at the (approximate)
 fixed point is
 
     J_c(r) = J_S1(r | r^d) + J_S3 + J_S4(r | r^d)        (paper, section 5; J_S2 = 0)
@@ -117,7 +119,8 @@ class Evaluation:
 @dataclass
 class UpdateStats:
     """One update: wall time [s] (sequential, one core), critical_path_s (a parallel lower
-    layer: per fixed-point iteration the slowest agent, summed over evaluations), fixed-point
+    layer: per fixed-point iteration the slowest agent, with "seidel" the slowest controlled
+    agent plus the open-loop ones in turn, summed over evaluations), fixed-point
     iterations (all evaluations), optimiser evaluations, local solves and their summed time
     per subsystem, the chosen evaluation's eps/convergence, and the number of evaluations
     whose fixed point did not converge."""

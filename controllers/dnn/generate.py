@@ -29,6 +29,11 @@ from controllers.dnn.agent import input_bounds
 from controllers.dnn.features import FeatureSpec
 from cryo_gym.signals import REFERENCE_DP156, plant_to_action
 
+# The hierarchy that generated the shipped data set (issue 10's first setting): S1's CV155
+# bound 45 % (the DNN's output range, ``input_bounds``), R4 = 0, Jacobi sweep; the
+# hierarchy's later defaults (docs/hierarchy.md) are not the data's. ``hierarchy`` overrides.
+DATA_HIERARCHY: dict[str, Any] = {"cv155_min": 45.0, "R4": 0.0, "sweep": "jacobi"}
+
 DEFAULT_CONFIG: dict[str, Any] = {
     "subsystem": "S1",
     "N": 6,
@@ -144,7 +149,7 @@ def hierarchy_episode(
 
     ctrl = HierarchicalController(
         period=cfg["dt"], solver="fast_gradient", N=cfg["N"], step=cfg["step"],
-        recorder=record, **cfg["hierarchy"],
+        recorder=record, **(DATA_HIERARCHY | cfg["hierarchy"]),
     )  # fmt: skip
     env = gym.make("CryoColdBox-v0", scenario=scenario, dt=cfg["dt"],
                    initial_state={"x": init["x"], "action": init["action"]}).unwrapped  # fmt: skip

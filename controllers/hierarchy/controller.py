@@ -15,7 +15,10 @@ agents. At each control period:
 Options (``--option KEY=VALUE``): solver, N, step, budget, cyclic, fp_max, fp_tol,
 relaxation, anderson (0/1), anderson_memory, fg_iters (FG iterations per local solve),
 guess, steps (move lengths, e.g. "5,10,20,40,80,160": moves growing along the horizon),
-bound_LTB131, bound_TTb108, bound_TTb130 (half-widths around r^d), rhobeg.
+bound_LTB131, bound_TTb108, bound_TTb130 (half-widths around r^d), rhobeg, cv155_min
+(S1's lower CV155 bound, % ; default 25, the plain local NMPC's is 45), R4 (S4's weight on
+((DeltaP156 - 0.7212 bar) / 12 bar)^2 per move; default 1e4, the paper's R = 0 is R4=0),
+sweep ("seidel", default, or "jacobi": the order of the answers in a fixed-point iteration).
 ``statistics()`` summarises the real-time accounting of the episode (docs/hierarchy.md).
 """
 
@@ -37,12 +40,25 @@ from controllers.hierarchy.coordinator import (
     UpdateStats,
 )
 from controllers.hierarchy.fixed_point import FixedPointSettings
-from controllers.nmpc.local import SOLVERS
+from controllers.nmpc.local import SOLVERS, LocalNMPC
 from controllers.nmpc_decentralized import local_nmpc
-from cryo_gym.signals import SETPOINT_ORDER, plant_from_subsystems, plant_to_action
+from cryo_gym.signals import (
+    NMPC_INPUT_RANGES,
+    REFERENCE_DP156,
+    SETPOINT_ORDER,
+    plant_from_subsystems,
+    plant_to_action,
+)
 
 GUESSES = ("shifted", "held")
 _OPEN_LOOP: dict[tuple, OpenLoopAgent] = {}
+_RANGED: dict[tuple, LocalNMPC] = {}
+CV155_MIN_DEFAULT = NMPC_INPUT_RANGES["CV155"][0]  # 45 %: the local problems' default bound
+# The hierarchy's defaults for its local problems (docs/hierarchy.md, "What made it work"):
+# S1's CV155 down to 25 % (the second-pass plant holds steady states from 20 %,
+# docs/plant.md), and S4's input term R4 ((DeltaP156 - 0.7212 bar) / 12 bar)^2.
+HIER_CV155_MIN = 25.0
+HIER_R4 = 1e4
 
 
 def _open_loop_agent(plant: Any, name: str, N: int, step: float, steps: Any) -> OpenLoopAgent:
@@ -50,6 +66,29 @@ def _open_loop_agent(plant: Any, name: str, N: int, step: float, steps: Any) -> 
     if key not in _OPEN_LOOP:
         _OPEN_LOOP[key] = OpenLoopAgent(plant.subsystems[name], N, step, steps=steps)
     return _OPEN_LOOP[key]
+
+
+def _nmpc(
+    plant: Any, name: str, N: int, step: float, steps: Any, cv155_min: float, R4: float
+) -> LocalNMPC:
+    """The local NMPC of ``name``: the shared one (``local_nmpc``) at the default problem
+    (CV155 >= 45 %, R = 0), else one built once per process with S1's CV155 in
+    [cv155_min, 100] % and S4's input weight R4 on ((DeltaP156 - 0.7212 bar) / 12 bar)^2,
+    centred on the reference operating point's DeltaP156."""
+    s1 = name == "S1" and cv155_min != CV155_MIN_DEFAULT
+    s4 = name == "S4" and R4 > 0
+    if not (s1 or s4):
+        return local_nmpc(plant, name, N, step, steps)
+    key = (id(plant), name, N, step, steps, cv155_min if s1 else None, R4 if s4 else None)
+    if key not in _RANGED:
+        kw: dict[str, Any] = {}
+        if s1:
+            kw["input_ranges"] = {"CV155": (cv155_min, NMPC_INPUT_RANGES["CV155"][1])}
+        if s4:
+            kw["input_weights"] = (float(R4),)
+            kw["input_reference"] = (REFERENCE_DP156,)
+        _RANGED[key] = LocalNMPC(plant, name, N=N, step=step, steps=steps, **kw)
+    return _RANGED[key]
 
 
 def parse_steps(steps: Any) -> tuple[float, ...] | None:
@@ -109,6 +148,9 @@ class HierarchicalController(Controller):
         bound_TTb108: float = DEFAULT_BOUNDS["TTb108"],
         bound_TTb130: float = DEFAULT_BOUNDS["TTb130"],
         rhobeg: float = 0.25,
+        cv155_min: float = HIER_CV155_MIN,
+        R4: float = HIER_R4,
+        sweep: str = "seidel",
         recorder: Recorder | None = None,
     ) -> None:
         if solver not in SOLVERS:
@@ -123,11 +165,17 @@ class HierarchicalController(Controller):
             raise ValueError(f"fg_iters must be an integer >= 1, got {fg_iters!r}")
         if guess not in GUESSES:
             raise ValueError(f"guess must be one of {GUESSES}, got {guess!r}")
+        if not (isinstance(cv155_min, (int, float)) and 0.0 <= cv155_min < 100.0):
+            raise ValueError(f"cv155_min (S1's lower CV155 bound) must be in [0, 100) %, got "
+                             f"{cv155_min!r}")  # fmt: skip
+        if not (isinstance(R4, (int, float)) and np.isfinite(R4) and R4 >= 0):
+            raise ValueError(f"R4 (S4's weight on DeltaP156) must be >= 0, got {R4!r}")
         if anderson not in (0, 1, True, False):
             raise ValueError(f"anderson must be 0 or 1, got {anderson!r}")
         self.period = float(period)
         self.solver, self.N, self.step = solver, N, float(step)
         self.fg_iters, self.guess = fg_iters, guess
+        self.cv155_min, self.R4 = float(cv155_min), float(R4)
         self.steps = parse_steps(steps)
         if self.steps is not None:
             self.N = len(self.steps)
@@ -135,7 +183,7 @@ class HierarchicalController(Controller):
         self.settings = CoordinatorSettings(
             fp=FixedPointSettings(n_max=fp_max, tol=fp_tol, relaxation=relaxation,
                                   anderson=bool(anderson), memory=anderson_memory),
-            budget=budget, cyclic=cyclic, rhobeg=rhobeg,
+            budget=budget, cyclic=cyclic, rhobeg=rhobeg, sweep=sweep,
             bounds={"LTB131": bound_LTB131, "TTb108": bound_TTb108, "TTb130": bound_TTb130},
         )  # fmt: skip
         self.recorder = recorder
@@ -146,7 +194,7 @@ class HierarchicalController(Controller):
         open-loop prediction. Subclasses replace agents here (e.g. a DNN for S1)."""
         sub = plant.subsystems[name]
         if sub.input_names:
-            nmpc = local_nmpc(plant, name, self.N, self.step, self.steps)
+            nmpc = _nmpc(plant, name, self.N, self.step, self.steps, self.cv155_min, self.R4)
             return NMPCAgent(nmpc, self.solver, self.fg_iters)
         return _open_loop_agent(plant, name, self.N, self.step, self.steps)
 
@@ -248,5 +296,6 @@ class HierarchicalController(Controller):
                 "relaxation": self.settings.fp.relaxation,
                 "anderson": self.settings.fp.anderson, "fg_iters": self.fg_iters,
                 "guess": self.guess, "bounds": dict(self.settings.bounds),
+                "cv155_min": self.cv155_min, "R4": self.R4, "sweep": self.settings.sweep,
             },
         }  # fmt: skip

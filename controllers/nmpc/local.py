@@ -93,8 +93,14 @@ class LocalNMPC:
         scaling: str | None = None,
         horizon: str = "unrolled",
         pg_abs: float | None = None,
+        input_ranges: dict[str, tuple[float, float]] | None = None,
+        input_weights: tuple[float, ...] | None = None,
+        input_reference: tuple[float, ...] | None = None,
     ) -> None:
-        self.problem = LocalProblem(plant, name, N, step, n_sub, steps=steps, horizon=horizon)
+        self.problem = LocalProblem(plant, name, N, step, n_sub, steps=steps, horizon=horizon,
+                                    input_ranges=input_ranges,
+                                    input_weights=input_weights,
+                                    input_reference=input_reference)  # fmt: skip
         self.N_max, self.n_rstr, self.c = N_max, n_rstr, c
         self.pg_tol = PG_TOL[name] if pg_tol is None else float(pg_tol)
         self.pg_abs = PG_ABS[name] if pg_abs is None else float(pg_abs)

@@ -55,6 +55,12 @@ class LocalProblem:
     ``horizon``: "unrolled" (default: the N moves in one SX graph, common subexpressions
     merged) or "mapaccum" (``Function.mapaccum`` over one move: a smaller graph that
     compiles faster, at a higher cost per call; same J and gradient to rounding).
+    ``input_ranges`` (name -> (lo, hi), plant units) overrides entries of
+    ``NMPC_INPUT_RANGES`` (default: none, the ranges of the module docstring).
+    ``input_weights`` (one per input, >= 0; default none: R = 0, the paper's setting) adds
+    the paper's input term sum_i ||u_i||^2_R to J_loc, u scaled to [0, 1] by its range;
+    ``input_reference`` (plant units) centres it: ||u_i - u_ref||^2_R (default: the range's
+    lower end, the paper's ||u||^2 for DeltaP156 in [0, 12] bar).
     """
 
     def __init__(
@@ -67,6 +73,9 @@ class LocalProblem:
         jit: bool | None = None,
         steps: tuple[float, ...] | None = None,
         horizon: str = "unrolled",
+        input_ranges: dict[str, tuple[float, float]] | None = None,
+        input_weights: tuple[float, ...] | None = None,
+        input_reference: tuple[float, ...] | None = None,
     ) -> None:
         if horizon not in ("unrolled", "mapaccum"):
             raise ValueError(f"horizon must be 'unrolled' or 'mapaccum', got {horizon!r}")
@@ -81,8 +90,19 @@ class LocalProblem:
         self.nx, self.nu, self.nv, self.nd = (f.size1_in(i) for i in range(4))
         self.ny = f.size1_out(1)
         self.input_names = list(self.sub.input_names)
-        self.lo = np.array([INPUT_RANGES[n][0] for n in self.input_names])
-        self.hi = np.array([INPUT_RANGES[n][1] for n in self.input_names])
+        ranges = {**INPUT_RANGES, **(input_ranges or {})}
+        self.lo = np.array([ranges[n][0] for n in self.input_names])
+        self.hi = np.array([ranges[n][1] for n in self.input_names])
+        if not np.all(self.hi > self.lo):
+            raise ValueError(f"input_ranges: need lo < hi for {self.input_names}, got "
+                             f"{list(zip(self.lo, self.hi))}")  # fmt: skip
+        R = np.zeros(self.nu) if input_weights is None else np.asarray(input_weights, float)
+        if R.shape != (self.nu,) or not np.all(np.isfinite(R) & (R >= 0)):
+            raise ValueError(f"input_weights: {self.nu} weights >= 0 for {self.input_names}, "
+                             f"got {input_weights!r}")  # fmt: skip
+        self.R = R
+        ref = np.zeros(self.nu) if input_reference is None else np.asarray(input_reference)
+        self.z_ref = (ref - self.lo) / (self.hi - self.lo) if input_reference is not None else ref
         self.prediction = HorizonPrediction(self.sub, N, step, self.n_sub, jit, steps)
         self.N, self.step = self.prediction.N, self.prediction.step
         self.n_dec = self.N * self.nu
@@ -110,7 +130,7 @@ class LocalProblem:
         U = ca.DM(self.lo) + ca.diag(ca.DM(self.hi - self.lo)) @ ca.reshape(z, self.nu, self.N)
         Y = self.prediction.symbolic(x0, U, V, D, Wi)[1]
         E = Y - ca.repmat(r, 1, self.N)
-        J = ca.sum2(ca.sum1(ca.repmat(Q, 1, self.N) * E**2))
+        J = ca.sum2(ca.sum1(ca.repmat(Q, 1, self.N) * E**2)) + self._input_term(z)
         args = [z, x0, r, ca.vec(V), ca.vec(D), Wi]
         self.z, self.params = z, ca.vertcat(*args[1:])
         # common subexpressions merged (cached per machine): the property calls at the end
@@ -161,11 +181,19 @@ class LocalProblem:
         U = ca.DM(self.lo) + ca.diag(ca.DM(self.hi - self.lo)) @ ca.reshape(z, nu, N)
         acc = move.mapaccum(f"{tag}_acc", N, [0], [0])
         _, Js = acc(p[:nx], ca.vertcat(U, V, D), Ws, hs, ca.repmat(p[nx : nx + ny], 1, N))
-        J = ca.sum2(Js)
+        J = ca.sum2(Js) + self._input_term(z)
         self.z, self.params, self.J_expr, self.J_unmerged = z, p, J, J
         self.cost_grad_symbolic = ca.Function(
             f"{tag}_cgacc", [z, p], [J, ca.gradient(J, z)], ["z", "p"], ["J", "grad"]
         )
+
+    def _input_term(self, z: ca.SX | ca.MX) -> ca.SX | ca.MX | float:
+        """The paper's input term sum_i ||u_i - u_ref||^2_R on the scaled decisions z
+        (0 when R = 0, the default)."""
+        if not np.any(self.R > 0):
+            return 0.0
+        Z = ca.reshape(z, self.nu, self.N) - ca.repmat(ca.DM(self.z_ref), 1, self.N)
+        return ca.sum2(ca.sum1(ca.repmat(ca.DM(self.R), 1, self.N) * Z**2))
 
     @property
     def cost_grad_fn(self) -> ca.Function:

@@ -86,6 +86,41 @@ def test_training_lowers_validation_loss_and_is_seeded() -> None:
     assert np.array_equal(m2.weights[0][0], m.weights[0][0])
 
 
+def test_training_time_budget_stops_early_and_records_epochs_run() -> None:
+    pytest.importorskip("torch")
+    Z, U = _toy()
+    cfg = TrainConfig(hidden=(8,), epochs=10**6, eval_every=10, time_budget_s=0.3)
+    _, rec = train(Z, U, cfg, np.full(2, -1e9), np.full(2, 1e9))
+    assert 1 <= rec["epochs"] < 10**6 and rec["epochs_requested"] == 10**6
+    assert rec["history"][-1][0] == rec["epochs"]  # the last epoch is evaluated
+    with pytest.raises(ValueError, match="time_budget_s"):
+        TrainConfig(time_budget_s=0.0)
+
+
+def test_data_records_the_hierarchy_setting_and_its_cv155_range() -> None:
+    from controllers.dnn.generate import feature_config, hierarchy_kwargs, make_config
+    from controllers.hierarchy.controller import HIER_CV155_MIN
+
+    names = None
+    for setting, cv_min, kw in (("defaults", HIER_CV155_MIN, {}),
+                                ("issue10", 45.0, {"cv155_min": 45.0, "R4": 0.0,
+                                                   "sweep": "jacobi"})):  # fmt: skip
+        cfg = make_config(hierarchy_setting=setting)
+        assert hierarchy_kwargs(cfg) == kw
+        f = feature_config(cfg)
+        names = f["output_names"]
+        cv = [i for i, n in enumerate(names) if n.endswith(":CV155")]
+        ncr = [i for i, n in enumerate(names) if n.endswith(":NCR22_a")]
+        assert [f["u_lo"][i] for i in cv] == [cv_min] * 6
+        assert [f["u_hi"][i] for i in cv] == [100.0] * 6
+        assert [(f["u_lo"][i], f["u_hi"][i]) for i in ncr] == [(0.0, 55.0)] * 6
+    # A single key of the config's hierarchy overrides the setting, and the bound follows it.
+    cfg = make_config(hierarchy={"cv155_min": 30.0})
+    assert feature_config(cfg)["u_lo"][1] == 30.0
+    with pytest.raises(ValueError, match="hierarchy_setting must be one of"):
+        make_config(hierarchy_setting="paper")
+
+
 def test_numpy_inference_matches_torch() -> None:
     torch = pytest.importorskip("torch")
     Z, U = _toy(300)
@@ -289,7 +324,9 @@ def test_dnn_agent_answers_inside_bounds_and_counts_extrapolation(
     ans = agent.answer(AgentQuery(x, r, r, v, dd))
     assert ans.success and ans.u.shape == (6, 2) and ans.v_out.shape[0] == 6
     assert np.all(ans.u[:, 0] >= 0) and np.all(ans.u[:, 0] <= 55)
-    assert np.all(ans.u[:, 1] >= 45) and np.all(ans.u[:, 1] <= 100)
+    cv_lo = tiny_pipeline["cfg"]["features"]["u_lo"][1]  # S1's bound in the hierarchy: 25 %
+    assert cv_lo == 25.0 and tiny_pipeline["model"].u_lo[1] == cv_lo
+    assert np.all(ans.u[:, 1] >= cv_lo) and np.all(ans.u[:, 1] <= 100)
     assert agent.out_of_range == 0 and ans.status == "ok"
     ans = agent.answer(AgentQuery(x, r + [30.0, 0.0], r, v, dd))  # LTB131 far off the data
     assert agent.out_of_range == 1 and ans.status == "extrapolated"

@@ -1,9 +1,11 @@
 """``cryo-gym dnn``: the DNN imitation of S1's local NMPC from the command line.
 
   cryo-gym dnn generate [--out DIR] [--episodes N] [--seed S] [--workers W]
-                        [--backend process|ray] [--address ADDR] [--episode-length S] [--json]
+                        [--backend process|ray] [--address ADDR] [--episode-length S]
+                        [--dt S] [--hierarchy-setting defaults|issue10] [--json]
   cryo-gym dnn train    --data DIR [--arch 1x25|2x25|3x25|all] [--epochs N] [--seed S]
-                        [--val-fraction F] [--threads K] [--out DIR] [--json]
+                        [--val-fraction F] [--threads K] [--time-budget S] [--out DIR]
+                        [--json]
   cryo-gym dnn table2   [--models DIR] [--json]
   cryo-gym dnn bench    [--model PATH] [--data DIR] [--n N] [--json]
 
@@ -48,6 +50,9 @@ def add_parser(sub: Any) -> None:
     ge.add_argument("--address", help="Ray cluster address (with --backend ray)")
     ge.add_argument("--episode-length", type=float, default=600.0, help="s per episode (0, 1e5]")
     ge.add_argument("--dt", type=float, default=2.0, help="control period of the data, s")
+    ge.add_argument("--hierarchy-setting", choices=["defaults", "issue10"], default="defaults",
+                    help="hierarchy the data are recorded with: its current defaults, or "
+                    "issue10 (CV155 >= 45 %%, R4 = 0, Jacobi; the first shipped data)")  # fmt: skip
     ge.add_argument("--no-progress", action="store_true")
     ge.add_argument("--json", action="store_true", help="print one JSON object")
 
@@ -58,6 +63,8 @@ def add_parser(sub: Any) -> None:
     tr.add_argument("--seed", type=int, default=0, help="split and initialisation seed >= 0")
     tr.add_argument("--val-fraction", type=float, default=0.5, help="validation share (0, 1)")
     tr.add_argument("--threads", type=int, default=0, help="torch threads (0: default)")
+    tr.add_argument("--time-budget", type=float, default=None,
+                    help="stop each network's training after this many s (> 0)")  # fmt: skip
     tr.add_argument("--out", default=str(DEFAULT_MODELS), help="folder for the model files")
     tr.add_argument("--no-progress", action="store_true")
     tr.add_argument("--json", action="store_true", help="print one JSON object")
@@ -96,6 +103,8 @@ def train_command(args: argparse.Namespace) -> dict[str, Any]:
         raise DNNOptionError(f"--val-fraction must be in (0, 1), got {args.val_fraction}")
     if args.threads < 0:
         raise DNNOptionError(f"--threads must be >= 0, got {args.threads}")
+    if args.time_budget is not None and not args.time_budget > 0:
+        raise DNNOptionError(f"--time-budget must be > 0 s, got {args.time_budget}")
     try:
         archs = list(STRUCTURES.values()) if args.arch == "all" else [parse_arch(args.arch)]
     except ValueError as err:
@@ -125,7 +134,8 @@ def train_command(args: argparse.Namespace) -> dict[str, Any]:
     rows, paths = [], []
     for hidden in archs:
         cfg = TrainConfig(hidden=hidden, epochs=args.epochs, val_fraction=args.val_fraction,
-                          seed=args.seed, threads=args.threads)  # fmt: skip
+                          seed=args.seed, threads=args.threads,
+                          time_budget_s=args.time_budget)  # fmt: skip
         model, rec = train(
             data["z"][ok], data["u"][ok], cfg, np.asarray(spec["u_lo"]), np.asarray(spec["u_hi"]),
             meta=meta, progress=not args.no_progress,
@@ -200,7 +210,8 @@ def generate_command(args: argparse.Namespace) -> dict[str, Any]:
         raise DNNOptionError(f"--episode-length must be in (0, 1e5] s, got {args.episode_length}")
     if not 0 < args.dt <= 60:
         raise DNNOptionError(f"--dt must be in (0, 60] s, got {args.dt}")
-    cfg = make_config(episode_length=args.episode_length, dt=args.dt)
+    cfg = make_config(episode_length=args.episode_length, dt=args.dt,
+                      hierarchy_setting=args.hierarchy_setting)  # fmt: skip
     cfg["features"] = feature_config(cfg)
     ds = ShardedDataset(args.out)
     before = len(ds.manifest()["shards"]) if ds.manifest_path.is_file() else 0

@@ -8,8 +8,9 @@ An episode (``hierarchy_episode``, the ``source`` of ``ShardedDataset.generate``
 2. draws a physically meaningful initial state: the steady state at the profiles' t = 0
    load, at a random CV155 opening and a level near the LTB131 set-point, the heater solving
    for the level (redrawn until the heater lies in [0, 55] W);
-3. runs the hierarchical controller (S1 and S4 by the truncated fast gradient, the paper's
-   choice for the data) on the plant, and records every S1 local solve made during the
+3. runs the hierarchical controller (S1 and S4 by the fast gradient, the paper's choice
+   for the data; in the setting ``hierarchy_setting``, by default the hierarchy's current
+   defaults) on the plant, and records every S1 local solve made during the
    fixed-point iterations: z = (r_S1, x_S1, v_in_S1 profile, load profile), the target u_S1
    profile (N x 2), J_loc, the solver status and success (failed solves are kept, flagged,
    and never trained on).
@@ -29,10 +30,15 @@ from controllers.dnn.agent import input_bounds
 from controllers.dnn.features import FeatureSpec
 from cryo_gym.signals import REFERENCE_DP156, plant_to_action
 
-# The hierarchy that generated the shipped data set (issue 10's first setting): S1's CV155
-# bound 45 % (the DNN's output range, ``input_bounds``), R4 = 0, Jacobi sweep; the
-# hierarchy's later defaults (docs/hierarchy.md) are not the data's. ``hierarchy`` overrides.
-DATA_HIERARCHY: dict[str, Any] = {"cv155_min": 45.0, "R4": 0.0, "sweep": "jacobi"}
+# The hierarchy settings data can be recorded with (config key ``hierarchy_setting``):
+# "defaults", the hierarchy's current defaults (docs/hierarchy.md: S1's CV155 bound
+# ``HIER_CV155_MIN`` = 25 %, S4's input term R4 = 1e4, seidel sweep); "issue10", the first
+# setting, which recorded the first shipped data set (CV155 >= 45 %, R4 = 0, Jacobi sweep).
+# The config's ``hierarchy`` overrides single keys on top of the setting.
+HIERARCHY_SETTINGS: dict[str, dict[str, Any]] = {
+    "defaults": {},
+    "issue10": {"cv155_min": 45.0, "R4": 0.0, "sweep": "jacobi"},
+}
 
 DEFAULT_CONFIG: dict[str, Any] = {
     "subsystem": "S1",
@@ -47,6 +53,7 @@ DEFAULT_CONFIG: dict[str, Any] = {
     "setpoint_hold": [100.0, 400.0],
     "cv155_range": [50.0, 65.0],
     "level_offset": 3.0,
+    "hierarchy_setting": "defaults",
     "hierarchy": {},
 }
 
@@ -62,6 +69,9 @@ def make_config(**overrides: Any) -> dict[str, Any]:
         lo, hi = cfg[key]
         if not lo <= hi:
             raise ValueError(f"{key} must be [low, high] with low <= high, got {cfg[key]}")
+    if cfg["hierarchy_setting"] not in HIERARCHY_SETTINGS:
+        raise ValueError(f"hierarchy_setting must be one of {sorted(HIERARCHY_SETTINGS)}, got "
+                         f"{cfg['hierarchy_setting']!r}")  # fmt: skip
     if cfg["load_hold"][0] <= 0 or cfg["setpoint_hold"][0] <= 0:
         raise ValueError("holds must be > 0 s")
     if not cfg["episode_length"] > 0 or not cfg["dt"] > 0:
@@ -76,11 +86,27 @@ def _plant() -> Any:
     return ColdBoxPlant(cv156_mode="pi")
 
 
+def hierarchy_kwargs(config: dict[str, Any]) -> dict[str, Any]:
+    """The ``HierarchicalController`` keywords the data are recorded with: the config's
+    ``hierarchy_setting`` (``HIERARCHY_SETTINGS``) with its ``hierarchy`` on top."""
+    return HIERARCHY_SETTINGS[config.get("hierarchy_setting", "defaults")] | dict(
+        config.get("hierarchy", {})
+    )
+
+
 def feature_config(config: dict[str, Any]) -> dict[str, Any]:
-    """The data set's layout (names and output bounds), stored in its config."""
+    """The data set's layout (names and output bounds), stored in its config. The output
+    bounds are S1's local-problem box in the recorded hierarchy: the NMPC's input ranges,
+    CV155 from the hierarchy's ``cv155_min`` (e.g. 25-100 % with the defaults)."""
+    from controllers.hierarchy.controller import HIER_CV155_MIN
+
     sub = _plant().subsystems[config["subsystem"]]
     spec = FeatureSpec.for_subsystem(sub, config["N"])
     lo, hi = input_bounds(sub, config["N"])
+    if config["subsystem"] == "S1":
+        cv_min = float(hierarchy_kwargs(config).get("cv155_min", HIER_CV155_MIN))
+        names = spec.output_feature_names
+        lo = np.array([cv_min if n.endswith(":CV155") else v for n, v in zip(names, lo)])
     return {
         "input_names": spec.input_feature_names,
         "output_names": spec.output_feature_names,
@@ -149,7 +175,7 @@ def hierarchy_episode(
 
     ctrl = HierarchicalController(
         period=cfg["dt"], solver="fast_gradient", N=cfg["N"], step=cfg["step"],
-        recorder=record, **(DATA_HIERARCHY | cfg["hierarchy"]),
+        recorder=record, **hierarchy_kwargs(cfg),
     )  # fmt: skip
     env = gym.make("CryoColdBox-v0", scenario=scenario, dt=cfg["dt"],
                    initial_state={"x": init["x"], "action": init["action"]}).unwrapped  # fmt: skip

@@ -44,7 +44,9 @@ def parse_arch(arch: str) -> tuple[int, ...]:
 @dataclass
 class TrainConfig:
     """hidden: hidden layer sizes; epochs (RPROP, full batch); val_fraction in (0, 1);
-    seed; eval_every [epochs]; threads: torch intra-op threads (0: torch's default)."""
+    seed; eval_every [epochs]; threads: torch intra-op threads (0: torch's default);
+    time_budget_s: stop after the first epoch that ends past this wall time [s] (None: run
+    all ``epochs``; the record's ``epochs`` is then the number of epochs run)."""
 
     hidden: tuple[int, ...] = (25, 25)
     epochs: int = 10_000
@@ -52,6 +54,7 @@ class TrainConfig:
     seed: int = 0
     eval_every: int = 20
     threads: int = 0
+    time_budget_s: float | None = None
 
     def __post_init__(self) -> None:
         if int(self.epochs) < 1:
@@ -60,6 +63,8 @@ class TrainConfig:
             raise ValueError(f"val_fraction must be in (0, 1), got {self.val_fraction}")
         if int(self.eval_every) < 1:
             raise ValueError(f"eval_every must be >= 1, got {self.eval_every}")
+        if self.time_budget_s is not None and not float(self.time_budget_s) > 0:
+            raise ValueError(f"time_budget_s must be > 0 s, got {self.time_budget_s}")
 
 
 def split(n: int, val_fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
@@ -129,12 +134,15 @@ def train(
                    unit="epoch")  # fmt: skip
     t0 = time.perf_counter()
     history = []
+    budget = float(config.time_budget_s) if config.time_budget_s else np.inf
+    epoch = 0
     for epoch in range(1, config.epochs + 1):
         opt.zero_grad(set_to_none=True)
         loss = loss_fn(net(Xt), Yt)
         loss.backward()
         opt.step()
-        if epoch % config.eval_every == 0 or epoch == config.epochs:
+        out_of_time = time.perf_counter() - t0 > budget
+        if epoch % config.eval_every == 0 or epoch == config.epochs or out_of_time:
             with torch.no_grad():
                 v = float(loss_fn(net(Xv), Yv))
             history.append((epoch, float(loss.detach()), v))
@@ -143,6 +151,8 @@ def train(
             if bar is not None:
                 bar.update(epoch - bar.n)
                 bar.set_postfix(train=f"{history[-1][1]:.4f}", val=f"{v:.4f}")
+        if out_of_time:
+            break
     train_time = time.perf_counter() - t0
     if bar is not None:
         bar.close()
@@ -156,7 +166,8 @@ def train(
         "val_mse": best[0],
         "train_mse": train_mse,
         "best_epoch": best[1],
-        "epochs": int(config.epochs),
+        "epochs": int(epoch),
+        "epochs_requested": int(config.epochs),
         "train_time_s": train_time,
         "n_train": int(len(i_tr)),
         "n_val": int(len(i_va)),

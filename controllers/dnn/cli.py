@@ -246,8 +246,8 @@ def bench_command(args: argparse.Namespace) -> dict[str, Any]:
     from controllers.dnn.features import FeatureSpec
     from controllers.dnn.model import DNNModel
     from controllers.hierarchy.agents import stage_cost
+    from controllers.hierarchy.controller import _nmpc as _hier_nmpc
     from controllers.nmpc.problem import ProblemData
-    from controllers.nmpc_decentralized import local_nmpc
     from cryo_gym.plant import ColdBoxPlant
 
     if not 1 <= args.n <= 100_000:
@@ -269,7 +269,12 @@ def bench_command(args: argparse.Namespace) -> dict[str, Any]:
     spec = FeatureSpec.for_subsystem(plant.subsystems["S1"], N)
     if model.meta.get("input_names") != spec.input_feature_names:
         raise DNNOptionError(f"--model: {path} does not fit S1 of this plant (retrain it)")
-    nmpc = local_nmpc(plant, "S1", N, float(model.meta.get("step") or 10.0))
+    # The fast gradient on S1's local problem of the model's data: CV155 from the model's
+    # lower output bound (25 % for data of the hierarchy's defaults, 45 % for issue10 data).
+    cv = [i for i, n in enumerate(spec.output_feature_names) if n.endswith(":CV155")]
+    cv155_min = float(np.min(model.u_lo[cv]))
+    step = float(model.meta.get("step") or 10.0)
+    nmpc = _hier_nmpc(plant, "S1", N, step, None, cv155_min, 0.0)
     pred = nmpc.problem.prediction
     rng = np.random.default_rng(0)
     ok = np.flatnonzero(data["success"])
@@ -289,7 +294,7 @@ def bench_command(args: argparse.Namespace) -> dict[str, Any]:
     us = np.array(t_dnn) * 1e6
     fg = np.array(t_fg) * 1e6
     rec = {
-        "model": str(path), "n": int(idx.size),
+        "model": str(path), "n": int(idx.size), "cv155_min": cv155_min,
         "inference_us_median": float(np.median(us)), "inference_us_max": float(np.max(us)),
         "fast_gradient_us_median": float(np.median(fg)),
         "fast_gradient_us_max": float(np.max(fg)),

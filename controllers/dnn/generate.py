@@ -7,7 +7,7 @@ An episode (``hierarchy_episode``, the ``source`` of ``ShardedDataset.generate``
    time in [min_hold, max_hold];
 2. draws a physically meaningful initial state: the steady state at the profiles' t = 0
    load, at a random CV155 opening and a level near the LTB131 set-point, the heater solving
-   for the level (redrawn until the heater lies in [0, 55] W);
+   for the level (redrawn, up to 200 times, until the heater lies in [0, 55] W);
 3. runs the hierarchical controller (S1 and S4 by the fast gradient, the paper's choice
    for the data; in the setting ``hierarchy_setting``, by default the hierarchy's current
    defaults) on the plant, and records every S1 local solve made during the
@@ -126,7 +126,10 @@ def _initial_state(rng: np.random.Generator, load: float, level: float, cfg: dic
     from cryo_gym.steady_state import SteadyStateError, solve_steady_state
 
     plant = _plant()
-    for _ in range(20):
+    # Up to 200 draws: near 300 W the heater is in range only for CV155 in about [58, 61] %
+    # (20 draws, the first limit, missed it for 1 of 64 episodes); episodes that found a state
+    # within 20 draws are unchanged.
+    for _ in range(200):
         cv = float(rng.uniform(*cfg["cv155_range"]))
         lev = float(np.clip(level + rng.uniform(-1, 1) * cfg["level_offset"], 5.0, 95.0))
         try:

@@ -94,23 +94,39 @@ def compiled_with_jacobian(f: ca.Function, enabled: bool | None = None) -> ca.Fu
     return compiled(f, enabled, with_jacobian=True)
 
 
-def _build(f: ca.Function, lib: Path, extra: list[ca.Function] | None = None) -> None:
-    # built next to its final name, so that the rename is atomic (same file system)
+def compile_library(
+    lib: Path,
+    write_source: Callable[[Path], Path],
+    flags: list[str],
+    compiler: str | None = None,
+    link: list[str] | None = None,
+) -> None:
+    """Compile the C source that ``write_source(folder)`` writes (it returns the file) into
+    the shared library ``lib``: in a temporary folder next to ``lib`` and renamed to it
+    atomically (same file system), so a half-written library is never named."""
     with tempfile.TemporaryDirectory(dir=lib.parent) as tmp:
+        c_file = write_source(Path(tmp))
+        tmp_lib = Path(tmp) / lib.name
+        subprocess.run(
+            [compiler or _compiler(), *flags, str(c_file), *(link or []), "-o", str(tmp_lib),
+             "-lm"],
+            check=True,
+            capture_output=True,
+        )  # fmt: skip
+        os.replace(tmp_lib, lib)
+
+
+def _build(f: ca.Function, lib: Path, extra: list[ca.Function] | None = None) -> None:
+    def write_source(folder: Path) -> Path:
         src = f"{f.name()}.c"
         cg = ca.CodeGenerator(src, {"with_header": False})
         cg.add(f)
         for g in extra or []:
             cg.add(g)
-        cg.generate(tmp + os.sep)
-        tmp_lib = Path(tmp) / lib.name
-        # graphs that call the compiled helium property kernel link its library
-        from cryo_gym.properties.kernel_c import libraries
+        cg.generate(str(folder) + os.sep)
+        return folder / src
 
-        kernels = [str(p) for p in libraries()]
-        subprocess.run(
-            [_compiler(), *OPT_FLAGS, str(Path(tmp) / src), *kernels, "-o", str(tmp_lib), "-lm"],
-            check=True,
-            capture_output=True,
-        )
-        os.replace(tmp_lib, lib)  # atomic: a half-written library is never named
+    # graphs that call the compiled helium property kernel link its library
+    from cryo_gym.properties.kernel_c import libraries
+
+    compile_library(lib, write_source, OPT_FLAGS, link=[str(p) for p in libraries()])

@@ -66,6 +66,14 @@ def projected_gradient(u: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndar
     return np.where(u <= lo, np.minimum(g, 0.0), np.where(u >= hi, np.maximum(g, 0.0), g))
 
 
+def _check_options(N_max: int, n_rstr: int, c: float) -> None:
+    """The options Algorithm 1 needs: momentum c in (0, 1), N_max and n_rstr >= 1."""
+    if not 0.0 < c < 1.0:
+        raise ValueError(f"momentum c must be in (0, 1), got {c}")
+    if N_max < 1 or n_rstr < 1:
+        raise ValueError("N_max and n_rstr must be >= 1")
+
+
 def fast_gradient(
     cost_grad: Callable[[np.ndarray], tuple[float, np.ndarray]],
     u0: np.ndarray,
@@ -88,10 +96,7 @@ def fast_gradient(
     small). The paper's truncated setting is tol = pg_tol = pg_abs = 0 (always N_max
     iterations).
     """
-    if not 0.0 < c < 1.0:
-        raise ValueError(f"momentum c must be in (0, 1), got {c}")
-    if N_max < 1 or n_rstr < 1:
-        raise ValueError("N_max and n_rstr must be >= 1")
+    _check_options(N_max, n_rstr, c)
     u = project(np.asarray(u0, dtype=float), lo, hi)
     J, g = cost_grad(u)
     if not (np.isfinite(J) and np.all(np.isfinite(g))):
@@ -209,10 +214,7 @@ class CompiledFastGradient:
         pg_abs: float = 0.0,
     ) -> FastGradientResult:
         """Minimise J(., p) over the box from ``u0``; see ``fast_gradient``."""
-        if not 0.0 < c < 1.0:
-            raise ValueError(f"momentum c must be in (0, 1), got {c}")
-        if N_max < 1 or n_rstr < 1:
-            raise ValueError("N_max and n_rstr must be >= 1")
+        _check_options(N_max, n_rstr, c)
         n = self.n
         sc = np.ones(n) if scale is None else np.asarray(scale, float).ravel()
         if sc.shape != (n,) or not np.all(sc > 0):

@@ -23,9 +23,6 @@ from graphs that call the kernel links its library (``codegen`` does that).
 from __future__ import annotations
 
 import hashlib
-import os
-import subprocess
-import tempfile
 from pathlib import Path
 
 import casadi as ca
@@ -258,7 +255,7 @@ def _table_source(fname: str, table: CubicTable, coeffs: np.ndarray) -> str:
 def build(tables: dict[str, tuple[CubicTable, np.ndarray]], compiler: str) -> Path:
     """Compile the kernel of ``tables`` (name -> (table, coefficient array)) into the
     cache, once per content; returns the library path."""
-    from cryo_gym.codegen import cache_dir
+    from cryo_gym.codegen import cache_dir, compile_library
 
     parts = [_COMMON]
     for name, (table, coeffs) in sorted(tables.items()):
@@ -267,17 +264,13 @@ def build(tables: dict[str, tuple[CubicTable, np.ndarray]], compiler: str) -> Pa
     digest = hashlib.sha256((" ".join(KERNEL_FLAGS) + src).encode()).hexdigest()[:16]
     lib = cache_dir() / f"cryo_he_kernel_{digest}.so"
     if not lib.exists():
-        # built next to its final name, so that the rename is atomic (same file system)
-        with tempfile.TemporaryDirectory(dir=lib.parent) as tmp:
-            c_file = Path(tmp) / "cryo_he_kernel.c"
+
+        def write_source(folder: Path) -> Path:
+            c_file = folder / "cryo_he_kernel.c"
             c_file.write_text(src)
-            tmp_lib = Path(tmp) / lib.name
-            subprocess.run(
-                [compiler, *KERNEL_FLAGS, str(c_file), "-o", str(tmp_lib), "-lm"],
-                check=True,
-                capture_output=True,
-            )
-            os.replace(tmp_lib, lib)
+            return c_file
+
+        compile_library(lib, write_source, KERNEL_FLAGS, compiler)
     _LIBS[digest] = lib
     return lib
 

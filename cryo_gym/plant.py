@@ -30,6 +30,7 @@ from cryo_gym.codegen import cached_transform, compiled
 from cryo_gym.components.stream import DomainChecks
 from cryo_gym.integrators import cvodes_step, ros2_parts
 from cryo_gym.parameters import BAR, DEFAULT_PARAMS, PlantParams
+from cryo_gym.site_jacobian import site_jacobian
 from cryo_gym.subsystems import (
     S1JouleThomson,
     S2Nef2Mixer,
@@ -57,6 +58,34 @@ SIGNAL_SCALE = {"P": BAR, "M": 0.01, "T": 1.0}
 DOMAIN_TOLERANCE = 1e-4
 
 
+JACOBIAN_METHODS = ("sites", "ad")
+"""How ``ColdBoxPlant`` builds d xdot/dx: "sites" (the chain rule through the property call
+sites, each differentiated once, ``site_jacobian``) or "ad" (CasADi SX AD of the whole
+graph, a forward call of each property per seed direction; the previous build)."""
+
+
+def _open_jacobian(f: ca.Function) -> ca.Function:
+    """(x, u, d, z) -> d xdot/dx of the open-loop graph ``f`` = (x, u, d, z) -> (xdot, R)
+    with the coupling closed by the implicit function theorem, by ``site_jacobian``."""
+    x, u, d, z = f.sx_in()
+    # merge repeated property calls of one state first, so that each site is one call
+    g = ca.Function("coldbox_open", [x, u, d, z], list(_cse_split(f(x, u, d, z))))
+    (f_x, f_z), (r_x, r_z) = site_jacobian(g, [0, 3])
+    J = f_x - ca.mtimes(f_z, ca.solve(r_z, r_x))
+    return ca.Function("coldbox_open_jac", [x, u, d, z], [J])
+
+
+def _cse_split(exprs: list[ca.SX]) -> list[ca.SX]:
+    """``ca.cse`` over several expressions at once (shared subexpressions merged)."""
+    sizes = [e.numel() for e in exprs]
+    merged = ca.cse(ca.vertcat(*exprs))
+    out, k = [], 0
+    for n in sizes:
+        out.append(merged[k : k + n])
+        k += n
+    return out
+
+
 def in_domain(margin: float) -> bool:
     """Whether a (min) property margin is inside the tables, within DOMAIN_TOLERANCE."""
     return bool(margin >= -DOMAIN_TOLERANCE)
@@ -81,7 +110,8 @@ class ColdBoxPlant:
 
     Parameters: ``params`` (PlantParams), ``cv156_mode`` "pi" (DeltaP156 through the CV156
     PI loop) or "direct" (CV156 opening), ``newton_iterations`` on the algebraic loop,
-    ``jit`` whether to compile the step/output functions to C (None: automatic).
+    ``jit`` whether to compile the step/output functions to C (None: automatic),
+    ``jacobian_method`` how d xdot/dx is built (``JACOBIAN_METHODS``).
     """
 
     def __init__(
@@ -90,9 +120,15 @@ class ColdBoxPlant:
         cv156_mode: str = "pi",
         newton_iterations: int = 2,
         jit: bool | None = None,
+        jacobian_method: str = "sites",
     ) -> None:
         if newton_iterations < 1:
             raise ValueError(f"newton_iterations must be >= 1, got {newton_iterations}")
+        if jacobian_method not in JACOBIAN_METHODS:
+            raise ValueError(
+                f"jacobian_method must be one of {JACOBIAN_METHODS}, got {jacobian_method!r}"
+            )
+        self.jacobian_method = jacobian_method
         self.params = params
         self.cv156_mode = cv156_mode
         self.newton_iterations = newton_iterations
@@ -173,9 +209,18 @@ class ColdBoxPlant:
         # dz/dx = -R_z^-1 R_x at the solution, so no derivative runs through Newton steps.
         zs = ca.vertcat(*zsyms)
         R = zs - ca.vertcat(*[out[s] for s in self.signals])
-        J_open = ca.jacobian(xdot, x) - ca.mtimes(
-            ca.jacobian(xdot, zs), ca.solve(ca.jacobian(R, zs), ca.jacobian(R, x))
-        )
+        if self.jacobian_method == "sites":
+            # the partial derivatives by the chain rule through the property call sites,
+            # each differentiated once with the kernel's own Jacobian (site_jacobian.py)
+            J_open = cached_transform(
+                ca.Function("coldbox_open_raw", [x, u, d, zs], [xdot, R]),
+                _open_jacobian,
+                "sites",
+            )(x, u, d, zs)
+        else:
+            J_open = ca.jacobian(xdot, x) - ca.mtimes(
+                ca.jacobian(xdot, zs), ca.solve(ca.jacobian(R, zs), ca.jacobian(R, x))
+            )
         xdot, J = close(xdot), close(J_open)
         # the same merge for the right-hand side: property calls of one state that several
         # components make (the Newton steps re-evaluate the loop's states) are made once;
@@ -186,7 +231,7 @@ class ColdBoxPlant:
             "cse",
         )(x, u, d)
         # Merging common subexpressions (repeated property calls at the same state) halves
-        # the Jacobian's cost but takes ~15 s: done once per machine and cached.
+        # the Jacobian's cost but takes a while: done once per machine and cached.
         J = cached_transform(
             ca.Function("coldbox_ode_jac_raw", [x, u, d], [J]),
             lambda f: ca.Function(f.name(), [x, u, d], [ca.cse(f(x, u, d))]),

@@ -1,0 +1,208 @@
+"""Jacobian of an SX graph that calls external Functions, by the chain rule through its
+call sites: each call is differentiated once, with the called Function's own Jacobian.
+
+CasADi's SX AD differentiates a call node once per seed direction (a forward call of the
+external per direction, each evaluating the value and the Jacobian of the call again).
+For the plant, whose right-hand side is a few hundred helium property calls, that made
+~480 kernel calls per Jacobian. Here the graph is replayed instruction by instruction
+(``Function.instruction_*``) into a *traced* copy in which the output of call site i is a
+fresh symbol y_i and its arguments are expressions a_i(w, y_<i). Then
+
+    dy_i/dw = K_i'(a_i) (da_i/dw + sum_j da_i/dy_j dy_j/dw)    (j < i, forward substitution)
+    dG/dw   = dG/dw|_y + dG/dy dy/dw
+
+with every partial derivative by CasADi AD of the traced graph (no call nodes left in it)
+and K_i' the called Function's Jacobian (``Function.jacobian()``: the helium kernel's
+analytic ``jac_`` entry), evaluated once per site at the site's real arguments. The real
+values (a_i, y_i) come from the same replay with the calls kept. The result equals
+``ca.jacobian(G, w)`` to rounding (the same derivatives, summed in another order; tested).
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+
+__all__ = ["site_jacobian"]
+
+
+def _split_args(fn: ca.Function, flat: list[ca.SX]) -> list[ca.SX]:
+    """The inputs of ``fn`` from the flat list of their nonzeros."""
+    out, k = [], 0
+    for i in range(fn.n_in()):
+        sp = fn.sparsity_in(i)
+        n = sp.nnz()
+        nz = ca.vertcat(*flat[k : k + n]) if n else ca.SX(0, 1)
+        out.append(ca.SX(sp, nz))
+        k += n
+    return out
+
+
+def _site_jacobian(fn: ca.Function, args: list[ca.SX], outs: list[ca.SX]) -> ca.SX:
+    """d (output nonzeros) / d (input nonzeros) of one call of ``fn`` (dense, SX), by one
+    call of ``fn.jacobian()`` at the site's arguments and nominal outputs."""
+    jf = fn.jacobian()
+    try:  # inlined into the SX graph where it can be (externals stay call nodes)
+        blocks = jf.call([*args, *outs])
+    except RuntimeError:  # an MX Jacobian that has no SX evaluation (Function.bspline)
+        mx = jf.mx_in()
+        jf = ca.Function(jf.name(), mx, jf.call(mx), {"never_inline": True})
+        blocks = jf.call([*args, *outs])
+    rows = []
+    for o in range(fn.n_out()):
+        r_nz = fn.sparsity_out(o).find()
+        row = []
+        for i in range(fn.n_in()):
+            c_nz = fn.sparsity_in(i).find()
+            if c_nz:
+                row.append(ca.densify(blocks[o * fn.n_in() + i])[r_nz, c_nz])
+        rows.append(ca.horzcat(*row))
+    return ca.vertcat(*rows)
+
+
+def site_jacobian(f: ca.Function, wrt: list[int]) -> list[list[ca.SX]]:
+    """Jacobians of the outputs of the SX Function ``f`` with respect to the inputs listed
+    in ``wrt``: ``result[o][k]`` = d out_o / d in_{wrt[k]}, as SX expressions of ``f``'s
+    own input symbols (``f.sx_in()``, dense inputs and outputs). Each call node is
+    differentiated once (module docstring)."""
+    if not f.is_a("SXFunction"):
+        raise TypeError(f"site_jacobian needs an SX Function, got {f.class_name()}")
+    ins = f.sx_in()
+    for i, x in enumerate(ins):
+        if x.nnz() != x.numel() or f.nnz_out(min(i, f.n_out() - 1)) < 0:
+            raise ValueError(f"input {i} of {f.name()} is not dense")
+    for i in range(f.n_out()):
+        if f.sparsity_out(i).nnz() != f.sparsity_out(i).numel():
+            raise ValueError(f"output {i} of {f.name()} is not dense")
+    sx = f.instructions_sx()
+    nz_in = [ca.vertsplit(ca.vec(x)) for x in ins]
+    work_t: dict[int, ca.SX] = {}  # traced graph: the outputs of a call are symbols
+    work_r: dict[int, ca.SX] = {}  # real graph: the calls kept
+    outs: list[list[ca.SX]] = [[ca.SX(0)] * f.nnz_out(i) for i in range(f.n_out())]
+    a_sites, y_sites, y_reals, kps = [], [], [], []
+    for k in range(f.n_instructions()):
+        op = f.instruction_id(k)
+        i_in, i_out = f.instruction_input(k), f.instruction_output(k)
+        if op == ca.OP_INPUT:
+            work_t[i_out[0]] = work_r[i_out[0]] = nz_in[i_in[0]][i_in[1]]
+        elif op == ca.OP_OUTPUT:
+            outs[i_out[0]][i_out[1]] = work_t[i_in[0]]
+        elif op == ca.OP_CONST:
+            work_t[i_out[0]] = work_r[i_out[0]] = ca.SX(f.instruction_constant(k))
+        elif op == ca.OP_CALL:
+            fn = sx[k].which_function()
+            args_r = _split_args(fn, [work_r[j] for j in i_in])
+            res = fn.call(args_r)
+            y_r = ca.vertcat(*[ca.vec(r) for r in res])
+            y_t = ca.SX.sym(f"y{len(y_sites)}", y_r.numel())
+            a_sites.append(ca.vertcat(*[work_t[j] for j in i_in]))
+            y_sites.append(y_t)
+            y_reals.append(y_r)
+            kps.append(_site_jacobian(fn, args_r, res))
+            for m, j in enumerate(i_out):
+                if j >= 0:
+                    work_t[j], work_r[j] = y_t[m], y_r[m]
+        elif len(i_in) == 1:
+            work_t[i_out[0]] = ca.SX.unary(op, work_t[i_in[0]])
+            work_r[i_out[0]] = ca.SX.unary(op, work_r[i_in[0]])
+        elif len(i_in) == 2:
+            work_t[i_out[0]] = ca.SX.binary(op, work_t[i_in[0]], work_t[i_in[1]])
+            work_r[i_out[0]] = ca.SX.binary(op, work_r[i_in[0]], work_r[i_in[1]])
+        else:
+            raise NotImplementedError(f"{f.name()}, instruction {k}: operation {op}")
+    w = ca.vertcat(*[ins[i] for i in wrt])
+    G = ca.vertcat(*[ca.vertcat(*o) for o in outs])
+    if not y_sites:
+        J = ca.jacobian(G, w)
+    else:
+        A, Y = ca.vertcat(*a_sites), ca.vertcat(*y_sites)
+        dA_dw, dA_dy = ca.jacobian(A, w), ca.jacobian(A, Y)
+        # forward substitution over the sites in graph order (a site reads earlier ones)
+        d_rows: list[ca.SX] = []  # dy/dw, one row per site output
+        a0 = 0
+        for a_t, kp in zip(a_sites, kps, strict=True):
+            rows = list(range(a0, a0 + a_t.numel()))
+            a0 += a_t.numel()
+            T = dA_dw[rows, :]
+            block = dA_dy[rows, :]
+            cols = sorted(set(block.sparsity().get_col()))
+            if cols:
+                T = T + ca.mtimes(block[:, cols], ca.vertcat(*[d_rows[c] for c in cols]))
+            d_rows.extend(ca.vertsplit(ca.mtimes(kp, T)))
+        J = ca.jacobian(G, w) + ca.mtimes(ca.jacobian(G, Y), ca.vertcat(*d_rows))
+        J = ca.substitute(J, Y, ca.vertcat(*y_reals))
+    result, r0 = [], 0
+    for o in range(f.n_out()):
+        n = f.nnz_out(o)
+        row, c0 = [], 0
+        for i in wrt:
+            m = ins[i].numel()
+            row.append(J[r0 : r0 + n, c0 : c0 + m])
+            c0 += m
+        result.append(row)
+        r0 += n
+    return result
+
+
+def _forward_of(fn: ca.Function) -> ca.Function | None:
+    """The Function of which ``fn`` is CasADi's first-order forward derivative wrapper
+    (``fwd1_wrap_<name>``, inputs (x, nominal y, seed)) when it has one input and output
+    and a Jacobian of its own (the helium kernel's externals); else None."""
+    name = fn.name()
+    if not name.startswith("fwd1_wrap_") or fn.n_in() != 3 or fn.n_out() != 1:
+        return None
+    for g in fn.find_functions():
+        external = g.name() == name[len("fwd1_wrap_") :] and g.is_a("External")
+        if external and g.n_in() == 1 and g.n_out() == 1:
+            return g
+    return None
+
+
+def forward_calls_to_jacobians(f: ca.Function) -> ca.Function:
+    """``f`` (SX) with each call of a forward-derivative wrapper of an external K (CasADi
+    makes one where an expression differentiates a K call, e.g. d rho/dh of a property
+    table) replaced by K's value and Jacobian calls, J_K(x, K(x)) seed. The wrapper
+    evaluates K and J_K at each call; the value call K(x) is the one the graph already
+    makes at x (merge them with ``ca.cse``), so a derivative costs one Jacobian call.
+    Equal to ``f`` to rounding (the same products)."""
+    if not f.is_a("SXFunction"):
+        raise TypeError(f"forward_calls_to_jacobians needs an SX Function, got {f.class_name()}")
+    ins = f.sx_in()
+    sx = f.instructions_sx()
+    nz_in = [ca.vertsplit(ca.vec(x)) for x in ins]
+    work: dict[int, ca.SX] = {}
+    outs: list[list[ca.SX]] = [[ca.SX(0)] * f.nnz_out(i) for i in range(f.n_out())]
+    for k in range(f.n_instructions()):
+        op = f.instruction_id(k)
+        i_in, i_out = f.instruction_input(k), f.instruction_output(k)
+        if op == ca.OP_INPUT:
+            work[i_out[0]] = nz_in[i_in[0]][i_in[1]]
+        elif op == ca.OP_OUTPUT:
+            outs[i_out[0]][i_out[1]] = work[i_in[0]]
+        elif op == ca.OP_CONST:
+            work[i_out[0]] = ca.SX(f.instruction_constant(k))
+        elif op == ca.OP_CALL:
+            fn = sx[k].which_function()
+            args = [work[j] for j in i_in]
+            K = _forward_of(fn)
+            if K is not None:
+                n = K.nnz_in(0)
+                x = ca.SX(K.sparsity_in(0), ca.vertcat(*args[:n]))
+                seed = ca.vertcat(*args[n:])
+                y = K.call([x])[0]
+                res = ca.vec(ca.mtimes(K.jacobian().call([x, y])[0], seed))
+            else:
+                res = ca.vertcat(*[ca.vec(r) for r in fn.call(_split_args(fn, args))])
+            for m, j in enumerate(i_out):
+                if j >= 0:
+                    work[j] = res[m]
+        elif len(i_in) == 1:
+            work[i_out[0]] = ca.SX.unary(op, work[i_in[0]])
+        elif len(i_in) == 2:
+            work[i_out[0]] = ca.SX.binary(op, work[i_in[0]], work[i_in[1]])
+        else:
+            raise NotImplementedError(f"{f.name()}, instruction {k}: operation {op}")
+    new_outs = [
+        ca.SX(f.sparsity_out(i), ca.vertcat(*o)) if o else ca.SX(f.sparsity_out(i))
+        for i, o in enumerate(outs)
+    ]
+    return ca.Function(f.name(), ins, new_outs, f.name_in(), f.name_out())

@@ -30,7 +30,7 @@ from cryo_gym.codegen import cached_transform, compiled
 from cryo_gym.components.stream import DomainChecks
 from cryo_gym.integrators import cvodes_step, ros2_parts
 from cryo_gym.parameters import BAR, DEFAULT_PARAMS, PlantParams
-from cryo_gym.site_jacobian import site_jacobian
+from cryo_gym.site_jacobian import forward_calls_to_jacobians, site_jacobian
 from cryo_gym.subsystems import (
     S1JouleThomson,
     S2Nef2Mixer,
@@ -58,10 +58,14 @@ SIGNAL_SCALE = {"P": BAR, "M": 0.01, "T": 1.0}
 DOMAIN_TOLERANCE = 1e-4
 
 
-JACOBIAN_METHODS = ("sites", "ad")
-"""How ``ColdBoxPlant`` builds d xdot/dx: "sites" (the chain rule through the property call
-sites, each differentiated once, ``site_jacobian``) or "ad" (CasADi SX AD of the whole
-graph, a forward call of each property per seed direction; the previous build)."""
+DERIVATIVES = ("sites", "ad")
+"""How ``ColdBoxPlant`` differentiates its property calls: "sites" (default) builds d xdot/dx
+by the chain rule through the property call sites, each differentiated once with the
+kernel's Jacobian (``site_jacobian.site_jacobian``), and evaluates the derivatives that the
+model itself takes (d rho/dh of the exchanger cells, ...) by the kernel's Jacobian calls
+(``site_jacobian.forward_calls_to_jacobians``); "ad" is the previous build: CasADi SX AD of
+the whole graph, one forward call of each property per seed direction. Both give the same
+numbers to rounding (tested)."""
 
 
 def _open_jacobian(f: ca.Function) -> ca.Function:
@@ -69,7 +73,8 @@ def _open_jacobian(f: ca.Function) -> ca.Function:
     with the coupling closed by the implicit function theorem, by ``site_jacobian``."""
     x, u, d, z = f.sx_in()
     # merge repeated property calls of one state first, so that each site is one call
-    g = ca.Function("coldbox_open", [x, u, d, z], list(_cse_split(f(x, u, d, z))))
+    g = forward_calls_to_jacobians(f)
+    g = ca.Function("coldbox_open", [x, u, d, z], list(_cse_split(g(x, u, d, z))))
     (f_x, f_z), (r_x, r_z) = site_jacobian(g, [0, 3])
     J = f_x - ca.mtimes(f_z, ca.solve(r_z, r_x))
     return ca.Function("coldbox_open_jac", [x, u, d, z], [J])
@@ -111,7 +116,7 @@ class ColdBoxPlant:
     Parameters: ``params`` (PlantParams), ``cv156_mode`` "pi" (DeltaP156 through the CV156
     PI loop) or "direct" (CV156 opening), ``newton_iterations`` on the algebraic loop,
     ``jit`` whether to compile the step/output functions to C (None: automatic),
-    ``jacobian_method`` how d xdot/dx is built (``JACOBIAN_METHODS``).
+    ``derivatives`` how the property calls are differentiated (``DERIVATIVES``).
     """
 
     def __init__(
@@ -120,15 +125,13 @@ class ColdBoxPlant:
         cv156_mode: str = "pi",
         newton_iterations: int = 2,
         jit: bool | None = None,
-        jacobian_method: str = "sites",
+        derivatives: str = "sites",
     ) -> None:
         if newton_iterations < 1:
             raise ValueError(f"newton_iterations must be >= 1, got {newton_iterations}")
-        if jacobian_method not in JACOBIAN_METHODS:
-            raise ValueError(
-                f"jacobian_method must be one of {JACOBIAN_METHODS}, got {jacobian_method!r}"
-            )
-        self.jacobian_method = jacobian_method
+        if derivatives not in DERIVATIVES:
+            raise ValueError(f"derivatives must be one of {DERIVATIVES}, got {derivatives!r}")
+        self.derivatives = derivatives
         self.params = params
         self.cv156_mode = cv156_mode
         self.newton_iterations = newton_iterations
@@ -209,13 +212,13 @@ class ColdBoxPlant:
         # dz/dx = -R_z^-1 R_x at the solution, so no derivative runs through Newton steps.
         zs = ca.vertcat(*zsyms)
         R = zs - ca.vertcat(*[out[s] for s in self.signals])
-        if self.jacobian_method == "sites":
+        if self.derivatives == "sites":
             # the partial derivatives by the chain rule through the property call sites,
             # each differentiated once with the kernel's own Jacobian (site_jacobian.py)
             J_open = cached_transform(
                 ca.Function("coldbox_open_raw", [x, u, d, zs], [xdot, R]),
                 _open_jacobian,
-                "sites",
+                "sites2",
             )(x, u, d, zs)
         else:
             J_open = ca.jacobian(xdot, x) - ca.mtimes(
@@ -226,16 +229,12 @@ class ColdBoxPlant:
         # components make (the Newton steps re-evaluate the loop's states) are made once;
         # the values are bitwise the same (the same operations on the same numbers)
         xdot = cached_transform(
-            ca.Function("coldbox_ode_raw", [x, u, d], [xdot]),
-            lambda f: ca.Function(f.name(), [x, u, d], [ca.cse(f(x, u, d))]),
-            "cse",
+            ca.Function("coldbox_ode_raw", [x, u, d], [xdot]), self._merged, self._merge_tag
         )(x, u, d)
         # Merging common subexpressions (repeated property calls at the same state) halves
         # the Jacobian's cost but takes a while: done once per machine and cached.
         J = cached_transform(
-            ca.Function("coldbox_ode_jac_raw", [x, u, d], [J]),
-            lambda f: ca.Function(f.name(), [x, u, d], [ca.cse(f(x, u, d))]),
-            "cse",
+            ca.Function("coldbox_ode_jac_raw", [x, u, d], [J]), self._merged, self._merge_tag
         )(x, u, d)
         residual = ca.mmax(ca.vertcat(*loop_residuals)) if loop_residuals else ca.SX(0.0)
 
@@ -278,6 +277,18 @@ class ColdBoxPlant:
             ["x", "u", "d"],
             ["tags", "y", "v", "xdot", "margins", "coupling_residual", "energy"],
         )
+
+    @property
+    def _merge_tag(self) -> str:
+        return "cse" if self.derivatives == "ad" else "cse_sites"
+
+    def _merged(self, f: ca.Function) -> ca.Function:
+        """``f`` with its repeated subexpressions merged (``ca.cse``), and with "sites"
+        its forward-derivative property calls made Jacobian calls first."""
+        if self.derivatives == "sites":
+            f = forward_calls_to_jacobians(f)
+        xs = f.sx_in()
+        return ca.Function(f.name(), xs, [ca.cse(e) for e in f.call(xs)], f.name_in(), f.name_out())
 
     # -- numeric API ----------------------------------------------------------------------
     @cached_property

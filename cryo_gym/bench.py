@@ -4,10 +4,11 @@ The plant (CV156 through its PI loop) starts at the reference steady state and f
 reference load profile with constant inputs, in steps of dt simulated seconds, on one core,
 through ``PlantSimulator`` (compiled ROS2, zero-copy calls). Reported: the real-time factor
 (simulated s per wall s, median over runs) with W^-1 re-evaluated every step (the default)
-and, side by side, every ``reuse`` steps; the cost of one step; and its parts measured alone:
-the compiled ODE right-hand side (two per step), the W^-1 evaluation (Jacobian and
-inversion, one per step by default) and the Python call overhead of a plain CasADi call that
-the buffers avoid. Also: the cost of one helium property call (HP props, compiled) with each
+and, side by side, every ``reuse`` steps and with the previous build (``derivatives="ad"``,
+W^-1 and the step in two calls); the cost of one step; the step with a fresh W^-1 (one
+compiled call: Jacobian, W^-1 and both stages) and, measured alone, the compiled ODE
+right-hand side and the W^-1 evaluation (Jacobian and inversion), and the Python call
+overhead of a plain CasADi call that the buffers avoid. Also: the cost of one helium property call (HP props, compiled) with each
 table kernel side by side, alone and with its 6x2 Jacobian, and how many property calls
 one right-hand side and one Jacobian make.
 """
@@ -168,6 +169,10 @@ def bench_plant(
         reuse: PlantSimulator(plant, dt, jacobian_every=reuse),
     }
     t_compile = time.perf_counter() - t0
+    # the previous build side by side: CasADi AD of every property call, W^-1 and the
+    # step in two calls
+    previous = ColdBoxPlant(cv156_mode="pi", derivatives="ad")
+    sims["previous"] = PlantSimulator(previous, dt, fused=False)
     if kernel() != "bspline":  # the same plant on CasADi's B-splines, side by side
         import os
 
@@ -195,6 +200,8 @@ def bench_plant(
     # where the time goes: each compiled part alone, through its buffer
     p = np.concatenate([ss.u, ss.d])
     winv, _ = plant.ros2_functions()
+    fresh = Buffered(plant.ros2_fresh())
+    fresh(ss.x, p, dt)
     xs, ps = ca.SX.sym("x", len(plant.state_names)), ca.SX.sym("p", p.size)
     nu = len(plant.input_names)
     rhs = Buffered(compiled(ca.Function("bench_rhs", [xs, ps], [plant.ode(xs, ps[:nu], ps[nu:])])))
@@ -204,9 +211,11 @@ def bench_plant(
     plain = compiled(ca.Function("bench_nop", [xs, ps], [xs]))
     t_rhs = _per_call(rhs.trigger, 300)
     t_winv = _per_call(bw.trigger, 100)
+    t_fresh = _per_call(fresh.trigger, 100)
     t_plain = _per_call(lambda: plain(ss.x, p), 300)
     t_step = dt / median(rtf[1])
     calls_rhs, calls_jac = property_calls(plant.ode), property_calls(plant.ode_jacobian)
+    calls_prev = (property_calls(previous.ode), property_calls(previous.ode_jacobian))
     old = "bspline" in sims
     return {
         "real_time_factor": median(rtf[1]),
@@ -220,7 +229,8 @@ def bench_plant(
         "rhs_us": t_rhs * 1e6,
         "rhs_evaluations_per_step": 2,
         "jacobian_and_inverse_us": t_winv * 1e6,
-        "other_us": max(t_step - 2 * t_rhs - t_winv, 0.0) * 1e6,
+        "fresh_step_us": t_fresh * 1e6,
+        "other_us": max(t_step - t_fresh, 0.0) * 1e6,
         "plain_python_call_us": t_plain * 1e6,
         "build_s": t_build,
         "compile_s": t_compile,
@@ -237,6 +247,10 @@ def bench_plant(
         "jacobian_every_default": JACOBIAN_EVERY,
         "real_time_factor_bspline": median(rtf["bspline"]) if old else None,
         "bspline_level_difference": abs(level["bspline"] - level[1]) if old else None,
+        "real_time_factor_previous": median(rtf["previous"]),
+        "previous_level_difference": abs(level["previous"] - level[1]),
+        "property_calls_per_rhs_previous": sum(calls_prev[0].values()),
+        "property_calls_per_jacobian_previous": sum(calls_prev[1].values()),
     }
 
 
@@ -253,16 +267,23 @@ def print_bench(rec: dict[str, Any]) -> None:
         f"{rec[f'real_time_factor_jacobian_every_{r}']:10.0f} x"
         f"  (level differs by {rec['jacobian_reuse_level_difference']:.2e} % at the end)"
     )
+    if rec.get("real_time_factor_previous"):
+        print(
+            f"  same, previous build (AD per direction) {rec['real_time_factor_previous']:9.0f} x"
+            f"  (level differs by {rec['previous_level_difference']:.1e} % at the end)"
+        )
     if rec.get("real_time_factor_bspline"):
         print(
             f"  same, on the old B-spline kernel       {rec['real_time_factor_bspline']:10.0f} x"
             f"  (level differs by {rec['bspline_level_difference']:.1e} % at the end)"
         )
     print(f"  one step                               {rec['step_ms']:10.3f} ms")
-    print("  where the time goes in one step:")
-    print(f"    ODE right-hand side, 2 x {rec['rhs_us']:8.1f} us")
-    print(f"    Jacobian + W^-1,     1 x {rec['jacobian_and_inverse_us']:8.1f} us")
-    print(f"    the rest (ROS2 algebra, Python)  {rec['other_us']:8.1f} us")
+    print("  where the time goes in one step (W^-1 every step: one compiled call):")
+    print(f"    the step with a fresh W^-1       {rec['fresh_step_us']:8.1f} us")
+    print(f"    the rest (Python)                {rec['other_us']:8.1f} us")
+    print("  its parts alone, for comparison:")
+    print(f"    ODE right-hand side              {rec['rhs_us']:8.1f} us")
+    print(f"    Jacobian + W^-1                  {rec['jacobian_and_inverse_us']:8.1f} us")
     print(
         f"  (a plain CasADi call from Python costs {rec['plain_python_call_us']:.0f} us; "
         "the simulator's buffers avoid it)"
@@ -286,7 +307,9 @@ def print_bench(rec: dict[str, Any]) -> None:
             print(f"    {how:8s} {c['value_ns']:34.0f} {c['jacobian_ns']:10.0f}{ratio}")
         print(
             f"  property calls: {rec['property_calls_per_rhs']} per right-hand side, "
-            f"{rec['property_calls_per_jacobian']} per Jacobian"
+            f"{rec['property_calls_per_jacobian']} per Jacobian (previous build: "
+            f"{rec.get('property_calls_per_rhs_previous')}, "
+            f"{rec.get('property_calls_per_jacobian_previous')})"
         )
     if rec.get("cells"):
         print("  cost per exchanger cell count (every exchanger N cells; reference point):")
@@ -419,15 +442,16 @@ def bench_env(
 
 def _batched_time_split(v: Any, k: int, batch_steps: int, a: np.ndarray) -> dict[str, Any]:
     """A run of the batched env with its compiled calls (the mapped and single-plant
-    W^-1, ROS2 step, y, outputs and saturation properties) timed: us per env step in them
-    ("plant") and in everything else ("bookkeeping"), and the calls per batch step."""
+    ROS2 steps with a fresh W^-1 ("fresh") and with a kept one ("step"), y, outputs and
+    saturation properties) timed: us per env step in them ("plant") and in everything
+    else ("bookkeeping"), and the calls per batch step."""
     b = v.unwrapped._batch
     spent = [0.0]
     calls: Counter = Counter()
-    names = ("winv", "step", "y", "out", "winv1", "step1", "y1", "sat")
+    names = ("fresh", "step", "y", "out", "fresh1", "step1", "y1", "sat")
     buffers = [(n, getattr(b, n)) for n in names]
     for e in v.unwrapped.envs:  # one env steps with its own (and a bath limit is bisected)
-        buffers += [("winv", e.sim._winv), ("step", e.sim._step), ("y", e._y), ("out", e._out)]
+        buffers += [("fresh", e.sim._fresh), ("step", e.sim._step), ("y", e._y), ("out", e._out)]
 
     def timed(name: str, trigger: Any) -> Any:
         def run() -> None:

@@ -65,18 +65,60 @@ def ros2_parts(
     x0 = ca.SX.sym("x", nx)
     p = ca.SX.sym("p", npar)
     J = jacobian(x0, p) if jacobian is not None else ca.jacobian(ode(x0, p), x0)
+    winv = ca.Function(f"{name}_winv", [x0, p, h], [_w_inv(J, h)], ["x", "p", "h"], ["W_inv"])
+    return winv, ros2_w(ode, n_sub, name)
+
+
+def ros2_fresh(
+    ode: ca.Function,
+    n_sub: int = 1,
+    name: str = "ros2",
+    jacobian_and_rhs: ca.Function | None = None,
+) -> ca.Function:
+    """``{name}_fresh``: (x0, p, h) -> (W_inv, xf), a step with W^-1 evaluated at x0, in one
+    function, so that f(x0) shares its property calls with the Jacobian (one right-hand
+    side fewer than ``{name}_winv`` then ``{name}_w``, the same numbers: the same
+    operations). ``jacobian_and_rhs`` (x, p) -> (d xdot/dx, xdot) defaults to CasADi AD
+    of ``ode``. W_inv is returned for reuse by ``{name}_w`` (``ros2_parts``)."""
+    if n_sub < 1:
+        raise ValueError(f"n_sub must be >= 1, got {n_sub}")
+    nx, npar = ode.size1_in(0), ode.size1_in(1)
+    h = ca.SX.sym("h")
+    x0 = ca.SX.sym("x", nx)
+    p = ca.SX.sym("p", npar)
+    if jacobian_and_rhs is not None:
+        J, f0 = jacobian_and_rhs(x0, p)
+    else:
+        f0 = ode(x0, p)
+        J = ca.jacobian(f0, x0)
+    W_inv = _w_inv(J, h)
+    xf = ros2_w(ode, n_sub, name)(x0, p, W_inv, h)
+    # the step's f(x0) is the f0 next to the Jacobian: merged
+    W_inv, xf, _ = ca.cse([W_inv, xf, f0])
+    return ca.Function(f"{name}_fresh", [x0, p, h], [W_inv, xf], ["x0", "p", "h"], ["W_inv", "xf"])
+
+
+def _w_inv(J: ca.SX, h: ca.SX) -> ca.SX:
+    """W^-1 = (I - gamma h J)^-1, dense."""
+    nx = J.size1()
     # dense: the step half takes a dense W_inv (a state whose row of J is zero, like the
     # frozen I156 in cv156_mode="direct", makes the inverse structurally sparse)
-    W_inv = ca.densify(ca.solve(ca.SX.eye(nx) - GAMMA * h * J, ca.SX.eye(nx)))
-    winv = ca.Function(f"{name}_winv", [x0, p, h], [W_inv], ["x", "p", "h"], ["W_inv"])
+    return ca.densify(ca.solve(ca.SX.eye(nx) - GAMMA * h * J, ca.SX.eye(nx)))
+
+
+def ros2_w(ode: ca.Function, n_sub: int = 1, name: str = "ros2") -> ca.Function:
+    """(x0, p, W_inv, h) -> xf after n_sub ROS2 sub-steps of h with that W."""
+    nx, npar = ode.size1_in(0), ode.size1_in(1)
+    h = ca.SX.sym("h")
+    x0 = ca.SX.sym("x", nx)
+    p = ca.SX.sym("p", npar)
     Wm = ca.SX.sym("W_inv", nx, nx)
     xk = x0
     for _ in range(n_sub):
         k1 = ca.mtimes(Wm, ode(xk, p))
         k2 = ca.mtimes(Wm, ode(xk + h * k1, p) - 2.0 * k1)
         xk = xk + h * (1.5 * k1 + 0.5 * k2)
-    step_w = ca.Function(f"{name}_w", [x0, p, Wm, h], [xk], ["x0", "p", "W_inv", "h"], ["xf"])
-    return winv, step_w
+    return ca.Function(f"{name}_w", [x0, p, Wm, h], [xk], ["x0", "p", "W_inv", "h"], ["xf"])
 
 
 def cvodes_step(

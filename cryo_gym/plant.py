@@ -28,7 +28,7 @@ import numpy as np
 
 from cryo_gym.codegen import cached_transform, compiled
 from cryo_gym.components.stream import DomainChecks
-from cryo_gym.integrators import cvodes_step, ros2_parts
+from cryo_gym.integrators import cvodes_step, ros2_fresh, ros2_parts, ros2_w
 from cryo_gym.parameters import BAR, DEFAULT_PARAMS, PlantParams
 from cryo_gym.site_jacobian import forward_calls_to_jacobians, site_jacobian
 from cryo_gym.subsystems import (
@@ -258,6 +258,12 @@ class ColdBoxPlant:
         self.ode_jacobian = ca.Function(
             "coldbox_ode_jac", [x, u, d], [J], ["x", "u", "d"], ["dxdot_dx"]
         )
+        # the two together, their common property calls merged (the Jacobian's graph
+        # holds every call of the right-hand side)
+        self.ode_and_jacobian = ca.Function(
+            "coldbox_ode_and_jac", [x, u, d], ca.cse([xdot, J]), ["x", "u", "d"],
+            ["xdot", "dxdot_dx"],
+        )  # fmt: skip
         closed = close(ca.vertcat(ca.vertcat(*tag_exprs), y, margins, energy))
         self.y_function = ca.Function(
             "coldbox_y", [x, u, d], [close(y)], ["x", "u", "d"], ["y"]
@@ -344,14 +350,38 @@ class ColdBoxPlant:
     def ros2_functions(self, n_sub: int = 1) -> tuple[ca.Function, ca.Function]:
         """Compiled ROS2 halves (x, p, h) -> W_inv and (x0, p, W_inv, h) -> xf (see
         ``integrators.ros2_parts``), p = [u; d], h the sub-step [s]."""
-        key = (0.0, int(n_sub), "ros2_parts")
+        key = (0.0, int(n_sub), "ros2_winv")
         if key not in self._steps:
             nx, nu = len(self.state_names), len(self.input_names)
             xs, p = ca.SX.sym("x", nx), ca.SX.sym("p", nu + len(self.disturbance_names))
             jac = ca.Function("coldbox_jac_p", [xs, p], [self.ode_jacobian(xs, p[:nu], p[nu:])])
-            tag = f"coldbox_ros2_{self.cv156_mode}_{n_sub}"
-            winv, step_w = ros2_parts(self._ode_p(), n_sub, tag, jac)
-            self._steps[key] = (compiled(winv, self.jit), compiled(step_w, self.jit))
+            winv, _ = ros2_parts(self._ode_p(), n_sub, self._ros2_tag(n_sub), jac)
+            self._steps[key] = compiled(winv, self.jit)
+        return self._steps[key], self.ros2_step_w(n_sub)
+
+    def ros2_step_w(self, n_sub: int = 1) -> ca.Function:
+        """The compiled step half (x0, p, W_inv, h) -> xf of ``ros2_functions`` alone."""
+        key = (0.0, int(n_sub), "ros2_w")
+        if key not in self._steps:
+            step_w = ros2_w(self._ode_p(), n_sub, self._ros2_tag(n_sub))
+            self._steps[key] = compiled(step_w, self.jit)
+        return self._steps[key]
+
+    def _ros2_tag(self, n_sub: int) -> str:
+        return f"coldbox_ros2_{self.cv156_mode}_{n_sub}"
+
+    def ros2_fresh(self, n_sub: int = 1) -> ca.Function:
+        """Compiled ROS2 step with a fresh W: (x0, p, h) -> (W_inv, xf) (see
+        ``integrators.ros2_fresh``), the same numbers as ``ros2_functions``' halves in
+        turn, one right-hand side cheaper."""
+        key = (0.0, int(n_sub), "ros2_fresh")
+        if key not in self._steps:
+            nx, nu = len(self.state_names), len(self.input_names)
+            xs, p = ca.SX.sym("x", nx), ca.SX.sym("p", nu + len(self.disturbance_names))
+            f0, J = self.ode_and_jacobian(xs, p[:nu], p[nu:])
+            both = ca.Function("coldbox_jac_rhs_p", [xs, p], [J, f0])
+            fresh = ros2_fresh(self._ode_p(), n_sub, self._ros2_tag(n_sub), both)
+            self._steps[key] = compiled(fresh, self.jit)
         return self._steps[key]
 
     def _ode_p(self) -> ca.Function:

@@ -57,11 +57,18 @@ class PlantSimulator:
     """Steps ``plant`` with inputs held over each step; default step ``dt`` [s].
 
     ``jacobian_every``: re-evaluate W^-1 every so many steps of the same size (1: every
-    step). Raises ValueError for a non-positive dt or jacobian_every.
+    step). ``fused``: a step that re-evaluates W^-1 is one call of ``plant.ros2_fresh``
+    (default); False calls the two halves of ``plant.ros2_functions`` in turn (one
+    right-hand side more, the same numbers; for comparison). Raises ValueError for a
+    non-positive dt or jacobian_every.
     """
 
     def __init__(
-        self, plant: ColdBoxPlant, dt: float = 1.0, jacobian_every: int = JACOBIAN_EVERY
+        self,
+        plant: ColdBoxPlant,
+        dt: float = 1.0,
+        jacobian_every: int = JACOBIAN_EVERY,
+        fused: bool = True,
     ) -> None:
         if jacobian_every < 1:
             raise ValueError(f"jacobian_every must be >= 1, got {jacobian_every}")
@@ -70,12 +77,17 @@ class PlantSimulator:
         self.plant = plant
         self.dt = float(dt)
         self.jacobian_every = int(jacobian_every)
-        winv, step_w = plant.ros2_functions()
-        self._winv = Buffered(winv)
-        self._step = Buffered(step_w)
-        # W^-1 is written straight into the step's input buffer (no copy per step)
-        self._winv.res[0] = self._step.args[2]
-        self._winv.buf.set_res(0, memoryview(self._step.args[2]))
+        self._step = Buffered(plant.ros2_step_w())
+        # a step with a fresh W^-1 (one call: its f(x0) shares the Jacobian's property
+        # calls); W^-1 is written straight into the step's input buffer (no copy per
+        # step) and the state into the step's output
+        self.fused = bool(fused)
+        self._fresh = Buffered(plant.ros2_fresh() if fused else plant.ros2_functions()[0])
+        self._fresh.res[0] = self._step.args[2]
+        self._fresh.buf.set_res(0, memoryview(self._step.args[2]))
+        if fused:
+            self._fresh.res[1] = self._step.res[0]
+            self._fresh.buf.set_res(1, memoryview(self._step.res[0]))
         self._out = Buffered(plant.fast_outputs)
         self._y = Buffered(plant.fast_y)
         self._signal_names = [str(s) for s in plant.signals]
@@ -104,17 +116,20 @@ class PlantSimulator:
         h = self.dt if dt is None else float(dt)
         self._p[: self._nu] = u
         self._p[self._nu :] = d
+        if self._w_age >= self.jacobian_every or h != self._w_h:
+            f_args = self._fresh.args
+            f_args[0][:] = x
+            f_args[1][:] = self._p
+            f_args[2][0] = h
+            self._fresh.trigger()  # W^-1 into the step's args[2] (fused: xf into its res[0])
+            self._w_age, self._w_h = 1, h
+            if self.fused:
+                return self._step.res[0].copy()
+            self._w_age = 0
         args = self._step.args
         args[0][:] = x
         args[1][:] = self._p
         args[3][0] = h
-        if self._w_age >= self.jacobian_every or h != self._w_h:
-            w_args = self._winv.args
-            w_args[0][:] = args[0]
-            w_args[1][:] = self._p
-            w_args[2][0] = h
-            self._winv.trigger()  # into args[2]
-            self._w_age, self._w_h = 0, h
         self._w_age += 1
         self._step.trigger()
         return self._step.res[0].copy()

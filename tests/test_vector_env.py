@@ -428,15 +428,16 @@ def test_step_bookkeeping_array_functions() -> None:
     np.testing.assert_array_equal(plant_input(clip_action(a))[:, 2], [0.5e5, 12e5])
 
 
-CALLS_2 = {"winv": 1, "step": 2, "y": 1, "out": 1}
-CALLS_2_5 = {"winv": 2, "step": 3, "y": 2, "out": 1}
+CALLS_2 = {"fresh": 1, "step": 1, "y": 1, "out": 1}
+CALLS_2_5 = {"fresh": 2, "step": 1, "y": 2, "out": 1}
 
 
 @pytest.mark.parametrize(("dt", "calls"), [(2.0, CALLS_2), (2.5, CALLS_2_5)])
 def test_compiled_calls_per_batch_step(dt: float, calls: dict) -> None:
     """bench-env's time split counts the batch's compiled calls: one mapped call per
-    sub-step for all envs, W^-1 once per control step and again when the sub-step changes
-    (dt 2.5 s: 1, 1, 0.5 s), y at the grid instants inside the step."""
+    sub-step for all envs, a step with a fresh W^-1 ("fresh") once per control step and
+    again when the sub-step changes (dt 2.5 s: 1, 1, 0.5 s), the others with the kept W^-1
+    ("step"), y at the grid instants inside the step."""
     from cryo_gym.bench import _batched_time_split
 
     v = CryoColdBoxVectorEnv(4, scenario="nominal", dt=dt)
@@ -455,7 +456,7 @@ def test_jacobian_across_steps_is_opt_in_and_within_the_accuracy_table() -> None
     ref = CryoColdBoxVectorEnv(3, **kw)
     fast = CryoColdBoxVectorEnv(3, jacobian_across_steps=True, jacobian_every=4, **kw)
     split = _batched_time_split(fast, 3, 4, HOLD)
-    assert split["plant_calls_per_batch_step"]["winv"] == 0.5
+    assert split["plant_calls_per_batch_step"]["fresh"] == 0.5
     (o1, _), (o2, _) = ref.reset(seed=0), fast.reset(seed=0)
     np.testing.assert_array_equal(o1, o2)
     rng = np.random.default_rng(4)

@@ -73,11 +73,11 @@ _MAPS: dict[tuple, tuple[Any, ...]] = {}
 
 
 def _mapped(plant: ColdBoxPlant, n: int, parallel: str, threads: int) -> tuple[Any, ...]:
-    """The plant's compiled (W^-1, ROS2 step, y, outputs) functions mapped over n plants."""
+    """The plant's compiled (ROS2 step with a fresh W^-1, ROS2 step with a given W^-1, y,
+    outputs) functions mapped over n plants."""
     key = (id(plant), n, parallel, threads)
     if key not in _MAPS:
-        winv, step_w = plant.ros2_functions()
-        fs = (winv, step_w, plant.fast_y, plant.fast_outputs)
+        fs = (plant.ros2_fresh(), plant.ros2_step_w(), plant.fast_y, plant.fast_outputs)
         if parallel == "thread":
             _MAPS[key] = tuple(f.map(n, "thread", threads) for f in fs)
         else:
@@ -92,12 +92,12 @@ class BatchPlant:
     """
 
     def __init__(self, plant: ColdBoxPlant, n: int, parallel: str, threads: int) -> None:
-        winv, step_w, y, out = _mapped(plant, n, parallel, threads)
+        fresh, step_w, y, out = _mapped(plant, n, parallel, threads)
         self.n = n
-        self.winv, self.step, self.y, self.out = (Buffered(f) for f in (winv, step_w, y, out))
+        self.fresh, self.step, self.y, self.out = (Buffered(f) for f in (fresh, step_w, y, out))
         # single-plant calls of the same compiled functions, for subsets of the batch
-        w1, s1 = plant.ros2_functions()
-        self.winv1, self.step1, self.y1 = Buffered(w1), Buffered(s1), Buffered(plant.fast_y)
+        self.fresh1, self.step1 = Buffered(plant.ros2_fresh()), Buffered(plant.ros2_step_w())
+        self.y1 = Buffered(plant.fast_y)
         # the saturation properties of the bath (for LTB131 after a sub-step)
         self.sat = Buffered(_saturation().props.fun.map(n, "serial"))
 
@@ -462,8 +462,7 @@ class CryoColdBoxVectorEnv(VectorEnv):
                 load[live],
                 h[live],
             )
-            self._winv_update(live, Xin, Pin, H)
-            xl = self._mapped_or_single(live, b.step, b.step1, (Xin, Pin, self._W, H))[live]
+            xl = self._ros2_rows(live, Xin, Pin, H)[live]
             hl = h[live]
             bath = np.full(live.size, -1)
             level = self._levels(xl)
@@ -622,8 +621,7 @@ class CryoColdBoxVectorEnv(VectorEnv):
                     P[j, : self._nu] = e._u
                     P[j, self._nu] = e._load(e.t)
                     H[j] = h
-            self._winv_update(live, X, P, H)
-            x_new = self._mapped_or_single(live, b.step, b.step1, (X, P, self._W, H))
+            x_new = self._ros2_rows(live, X, P, H)
             need_y = []
             for j in live:
                 e = envs[j]
@@ -649,36 +647,52 @@ class CryoColdBoxVectorEnv(VectorEnv):
             envs[j]._end_step(tags[j], y[j], xdot[j], margins[j], float(resid[j, 0])) for j in idx
         ]
 
-    def _winv_update(self, live: Any, X: np.ndarray, P: np.ndarray, H: np.ndarray) -> None:
-        """W^-1 for the envs whose reuse count is up or whose sub-step changed (as
-        ``PlantSimulator.step``), then count one use for every env stepping."""
+    def _ros2_rows(self, live: Any, X: np.ndarray, P: np.ndarray, H: np.ndarray) -> np.ndarray:
+        """States after one sub-step (rows, valid for the envs ``live``), with W^-1
+        re-evaluated for the envs whose reuse count is up or whose sub-step changed (as
+        ``PlantSimulator.step``: one call gives their W^-1 and step), the others stepped
+        with their W^-1; counts one use for every env stepping."""
+        b = self._batch
         live = np.asarray(live, dtype=int)
         stale = (self._w_age[live] >= self._w_every) | (H[live] != self._w_h[live])
-        need = live[stale]
+        need, rest = live[stale], live[~stale]
         if need.size:
-            W = self._mapped_or_single(need, self._batch.winv, self._batch.winv1, (X, P, H))
+            W, x_fresh = self._mapped_or_single(need, b.fresh, b.fresh1, (X, P, H), n_out=2)
             self._W[need] = W[need]
             self._w_age[need], self._w_h[need] = 0, H[need]
         self._w_age[live] += 1
+        if not rest.size:
+            return x_fresh
+        x_rest = self._mapped_or_single(rest, b.step, b.step1, (X, P, self._W, H))
+        if not need.size:
+            return x_rest
+        out = np.empty_like(x_rest)
+        out[need], out[rest] = x_fresh[need], x_rest[rest]
+        return out
 
-    def _mapped_or_single(self, js: list, mapped: Buffered, single: Buffered, args: tuple):
+    def _mapped_or_single(
+        self, js: Any, mapped: Buffered, single: Buffered, args: tuple, n_out: int = 1
+    ) -> Any:
         """mapped(args) as (n, size) rows for the envs js: one mapped call when they are
         at least half the batch (the other columns are computed and ignored), else the
-        single-plant function once per env. Returns the rows (valid for js)."""
+        single-plant function once per env. Returns the rows (valid for js) of the first
+        output, or a list of the first ``n_out`` outputs' rows when n_out > 1."""
         n = self.num_envs
         if 2 * len(js) >= n:
             for k, a in enumerate(args):
                 if not np.may_share_memory(mapped.args[k], a):  # not a view of the buffer
                     mapped.args[k][:] = a.reshape(-1)
             mapped.trigger()
-            return mapped.res[0].reshape(n, -1)
-        rows = np.empty((n, mapped.res[0].size // n))
-        for j in js:
-            for k, a in enumerate(args):
-                single.args[k][:] = a[j]
-            single.trigger()
-            rows[j] = single.res[0]
-        return rows
+            outs = [mapped.res[i].reshape(n, -1) for i in range(n_out)]
+        else:
+            outs = [np.empty((n, mapped.res[i].size // n)) for i in range(n_out)]
+            for j in js:
+                for k, a in enumerate(args):
+                    single.args[k][:] = a[j]
+                single.trigger()
+                for i in range(n_out):
+                    outs[i][j] = single.res[i]
+        return outs[0] if n_out == 1 else outs
 
     def _outputs_y(self, js: list) -> np.ndarray:
         b, n, envs = self._batch, self.num_envs, self.envs

@@ -8,9 +8,9 @@ and, side by side, every ``reuse`` steps and with the previous build (``derivati
 W^-1 and the step in two calls); the cost of one step; the step with a fresh W^-1 (one
 compiled call: Jacobian, W^-1 and both stages) and, measured alone, the compiled ODE
 right-hand side and the W^-1 evaluation (Jacobian and inversion), and the Python call
-overhead of a plain CasADi call that the buffers avoid. Also: the cost of one helium property call (HP props, compiled) with each
-table kernel side by side, alone and with its 6x2 Jacobian, and how many property calls
-one right-hand side and one Jacobian make.
+overhead of a plain CasADi call that the buffers avoid. Also: the cost of one helium
+property call (HP props, compiled) with each table kernel side by side, alone and with its
+6x2 Jacobian, and how many property calls one right-hand side and one Jacobian make.
 """
 
 from __future__ import annotations

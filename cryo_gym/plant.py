@@ -283,6 +283,11 @@ class ColdBoxPlant:
             ["x", "u", "d"],
             ["tags", "y", "v", "xdot", "margins", "coupling_residual", "energy"],
         )
+        if self.derivatives == "sites":  # each property call once (467 -> 180, 119 -> 66)
+            self.y_function = cached_transform(self.y_function, self._merged, self._merge_tag)
+            self.output_function = cached_transform(
+                self.output_function, self._merged, self._merge_tag
+            )
 
     @property
     def _merge_tag(self) -> str:
@@ -294,7 +299,7 @@ class ColdBoxPlant:
         if self.derivatives == "sites":
             f = forward_calls_to_jacobians(f)
         xs = f.sx_in()
-        return ca.Function(f.name(), xs, [ca.cse(e) for e in f.call(xs)], f.name_in(), f.name_out())
+        return ca.Function(f.name(), xs, ca.cse(f.call(xs)), f.name_in(), f.name_out())
 
     # -- numeric API ----------------------------------------------------------------------
     @cached_property

@@ -143,27 +143,34 @@ def site_jacobian(f: ca.Function, wrt: list[int]) -> list[list[ca.SX]]:
     return result
 
 
-def _forward_of(fn: ca.Function) -> ca.Function | None:
-    """The Function of which ``fn`` is CasADi's first-order forward derivative wrapper
-    (``fwd1_wrap_<name>``, inputs (x, nominal y, seed)) when it has one input and output
-    and a Jacobian of its own (the helium kernel's externals); else None."""
+_WRAPPERS = ("fwd1_wrap_", "adj1_wrap_")
+
+
+def _derivative_of(fn: ca.Function) -> tuple[ca.Function, bool] | None:
+    """(K, adjoint) when ``fn`` is CasADi's first-order forward (``fwd1_wrap_<name>``,
+    J seed) or reverse (``adj1_wrap_<name>``, J^T seed) derivative wrapper of an external K
+    with one input and output (the helium kernel's tables; inputs (x, nominal y, seed));
+    else None."""
     name = fn.name()
-    if not name.startswith("fwd1_wrap_") or fn.n_in() != 3 or fn.n_out() != 1:
+    prefix = next((p for p in _WRAPPERS if name.startswith(p)), None)
+    if prefix is None or fn.n_in() != 3 or fn.n_out() != 1:
         return None
     for g in fn.find_functions():
-        external = g.name() == name[len("fwd1_wrap_") :] and g.is_a("External")
+        external = g.name() == name[len(prefix) :] and g.is_a("External")
         if external and g.n_in() == 1 and g.n_out() == 1:
-            return g
+            return g, prefix == "adj1_wrap_"
     return None
 
 
 def forward_calls_to_jacobians(f: ca.Function) -> ca.Function:
-    """``f`` (SX) with each call of a forward-derivative wrapper of an external K (CasADi
-    makes one where an expression differentiates a K call, e.g. d rho/dh of a property
-    table) replaced by K's value and Jacobian calls, J_K(x, K(x)) seed. The wrapper
-    evaluates K and J_K at each call; the value call K(x) is the one the graph already
-    makes at x (merge them with ``ca.cse``), so a derivative costs one Jacobian call.
-    Equal to ``f`` to rounding (the same products)."""
+    """``f`` (SX) with each call of a first-order derivative wrapper of an external K
+    (CasADi makes one per seed direction where an expression differentiates a K call, e.g.
+    d rho/dh of a property table, forward; a gradient, reverse) replaced by K's value and
+    Jacobian calls, J_K(x, K(x)) seed (forward) or J_K^T seed (reverse). The wrapper
+    evaluates K and J_K at each call; here the value call K(x) is the one the graph
+    already makes at x and J_K(x) is the same for every direction (merge them with
+    ``ca.cse``), so the derivatives of one call cost one Jacobian call. Equal to ``f`` to
+    rounding (the same products)."""
     if not f.is_a("SXFunction"):
         raise TypeError(f"forward_calls_to_jacobians needs an SX Function, got {f.class_name()}")
     ins = f.sx_in()
@@ -183,13 +190,15 @@ def forward_calls_to_jacobians(f: ca.Function) -> ca.Function:
         elif op == ca.OP_CALL:
             fn = sx[k].which_function()
             args = [work[j] for j in i_in]
-            K = _forward_of(fn)
-            if K is not None:
+            wrapped = _derivative_of(fn)
+            if wrapped is not None:
+                K, adjoint = wrapped
                 n = K.nnz_in(0)
                 x = ca.SX(K.sparsity_in(0), ca.vertcat(*args[:n]))
                 seed = ca.vertcat(*args[n:])
                 y = K.call([x])[0]
-                res = ca.vec(ca.mtimes(K.jacobian().call([x, y])[0], seed))
+                J = K.jacobian().call([x, y])[0]
+                res = ca.vec(ca.mtimes(J.T if adjoint else J, seed))
             else:
                 res = ca.vertcat(*[ca.vec(r) for r in fn.call(_split_args(fn, args))])
             for m, j in enumerate(i_out):

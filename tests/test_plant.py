@@ -433,3 +433,83 @@ def test_property_kernels_give_the_same_trajectory(plant_pi_vm, ref_ss_pi, monke
         worst = max(worst, float(np.max(np.abs(xa - xb) / np.maximum(np.abs(xb), 1.0))))
     assert np.max(np.abs(xb - ref_ss_pi.x) / np.maximum(np.abs(ref_ss_pi.x), 1.0)) > 1e-4
     assert worst <= 1e-9
+
+
+def _call_counts(f) -> dict[str, int]:
+    from cryo_gym.bench import property_calls
+
+    return property_calls(f)
+
+
+def test_site_jacobian_equals_casadi_ad_with_fewer_kernel_calls() -> None:
+    """The chain rule through the call sites gives CasADi AD's Jacobian of a graph of
+    property calls (nested: h_PT feeds props; d rho/dh, a derivative inside the graph) to
+    rounding, with each kernel call differentiated once (no per-direction forward calls)."""
+    import casadi as ca
+
+    from cryo_gym.properties import helium
+    from cryo_gym.site_jacobian import site_jacobian
+
+    if helium.kernel() != "c":
+        pytest.skip("the call-site structure is the compiled kernel's")
+    HP, LP = helium.hp(), helium.lp()
+    x = ca.SX.sym("x", 3)  # P [Pa], h [J/kg], T [K]
+    P, h, T = x[0], x[1], x[2]
+    h_lp = LP.functions["h_PT"](0.07 * P, T)
+    e = ca.vertcat(
+        HP.functions["props"](P, h),
+        HP.functions["drho_dh"](P, h),
+        LP.functions["props"](0.07 * P, h_lp + 1e-3 * h),
+        helium._saturation().props.fun(0.07 * P),
+    )
+    f = ca.Function("f", [x], [ca.cse(e)])
+    J_sites = site_jacobian(f, [0])[0][0]
+    J_ad = ca.jacobian(f(x), x)
+    g = ca.Function("g", [x], [J_sites, J_ad])
+    for point in ([15.5e5, 3.0e4, 10.0], [14.8e5, 6.0e4, 6.5]):
+        a, b = (np.asarray(m) for m in g(point))
+        scale = np.maximum(np.max(np.abs(b), axis=1, keepdims=True), 1e-300)
+        assert np.max(np.abs(a - b) / scale) < 1e-12
+        assert np.abs(b).max() > 0
+    calls = _call_counts(ca.Function("j", [x], [J_sites]))
+    assert not any(n.startswith("fwd") for n in calls), calls
+    assert sum(calls.values()) < sum(_call_counts(ca.Function("j", [x], [J_ad])).values())
+
+
+def test_plant_derivatives_by_sites_equal_the_previous_ad_build(plant_pi_vm, ref_ss_pi) -> None:
+    """derivatives="sites" (default) and "ad" (the previous build) give the same
+    right-hand side, Jacobian and tags to rounding at a state away from the steady state,
+    and the sites build makes fewer property calls in each."""
+    old = ColdBoxPlant(cv156_mode="pi", jit=False, derivatives="ad")
+    rng = np.random.default_rng(3)
+    x = ref_ss_pi.x * (1.0 + 0.01 * rng.standard_normal(ref_ss_pi.x.size))
+    u, d = ref_ss_pi.u + np.array([5.0, 10.0, 0.2e5]), [390.0]
+    f_new, f_old = (np.asarray(p.ode(x, u, d)).ravel() for p in (plant_pi_vm, old))
+    np.testing.assert_allclose(f_new, f_old, rtol=1e-13, atol=1e-13 * np.abs(f_old).max())
+    J_new, J_old = (np.asarray(p.ode_jacobian(x, u, d)) for p in (plant_pi_vm, old))
+    scale = np.max(np.abs(J_old), axis=1, keepdims=True)
+    assert np.max(np.abs(J_new - J_old) / scale) < 1e-11
+    for name in ("ode", "ode_jacobian", "output_function"):
+        n_new = sum(_call_counts(getattr(plant_pi_vm, name)).values())
+        n_old = sum(_call_counts(getattr(old, name)).values())
+        assert n_new < n_old, name
+    o_new, o_old = plant_pi_vm.outputs(x, u, d), old.outputs(x, u, d)
+    for k, v in o_old.tags.items():
+        assert o_new.tags[k] == pytest.approx(v, rel=1e-13, abs=1e-300), k
+
+
+def test_fused_step_is_bitwise_the_two_halves(plant_pi, ref_ss_pi) -> None:
+    """The step with a fresh W^-1 in one call (default) and W^-1 then the step (fused=
+    False) give bitwise the same states, with W^-1 every step and every 3 steps."""
+    from cryo_gym.simulator import PlantSimulator
+
+    u = ref_ss_pi.u.copy()
+    u[0] += 8.0
+    for every in (1, 3):
+        a = PlantSimulator(plant_pi, 1.0, jacobian_every=every)
+        b = PlantSimulator(plant_pi, 1.0, jacobian_every=every, fused=False)
+        xa = xb = ref_ss_pi.x.copy()
+        for load in paper_pulses_load(np.arange(12.0)):
+            xa, xb = a.step(xa, u, load), b.step(xb, u, load)
+            np.testing.assert_array_equal(xa, xb)
+        assert np.max(np.abs(xa - ref_ss_pi.x) / np.maximum(np.abs(ref_ss_pi.x), 1.0)) > 1e-5

@@ -513,3 +513,31 @@ def test_fused_step_is_bitwise_the_two_halves(plant_pi, ref_ss_pi) -> None:
             xa, xb = a.step(xa, u, load), b.step(xb, u, load)
             np.testing.assert_array_equal(xa, xb)
         assert np.max(np.abs(xa - ref_ss_pi.x) / np.maximum(np.abs(ref_ss_pi.x), 1.0)) > 1e-5
+
+
+def test_derivative_wrappers_become_shared_jacobian_calls() -> None:
+    """forward_calls_to_jacobians: the forward (d rho/dh) and reverse (a gradient)
+    wrappers of the kernel become its Jacobian calls, merged with the value calls at the
+    same point; the values stay those of CasADi's wrappers to rounding."""
+    import casadi as ca
+
+    from cryo_gym.properties import helium
+    from cryo_gym.site_jacobian import forward_calls_to_jacobians
+
+    if helium.kernel() != "c":
+        pytest.skip("the wrappers are the compiled kernel's")
+    HP, LP = helium.hp(), helium.lp()
+    x = ca.SX.sym("x", 2)  # P [Pa], h [J/kg]
+    rho_h = LP.functions["drho_dh"](0.07 * x[0], 0.5 * x[1])
+    cost = ca.sumsqr(HP.functions["props"](x[0], x[1])) + rho_h
+    f = ca.Function("f", [x], [ca.vertcat(HP.functions["drho_dh"](x[0], x[1]), rho_h,
+                                          ca.gradient(cost, x))])  # fmt: skip
+    g = forward_calls_to_jacobians(f)
+    g = ca.Function("g", [x], [ca.cse(g(x))])
+    before, after = _call_counts(f), _call_counts(g)
+    assert any(n.startswith(("fwd1_", "adj1_")) for n in before), before
+    assert not any(n.startswith(("fwd1_", "adj1_")) for n in after), after
+    for point in ([15.5e5, 3.0e4], [15.0e5, 5.0e4]):
+        a, b = (np.asarray(h(point)).ravel() for h in (f, g))
+        np.testing.assert_allclose(b, a, rtol=1e-13)
+        assert np.all(np.abs(a) > 0)

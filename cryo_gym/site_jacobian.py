@@ -16,13 +16,19 @@ and K_i' the called Function's Jacobian (``Function.jacobian()``: the helium ker
 analytic ``jac_`` entry), evaluated once per site at the site's real arguments. The real
 values (a_i, y_i) come from the same replay with the calls kept. The result equals
 ``ca.jacobian(G, w)`` to rounding (the same derivatives, summed in another order; tested).
+
+``forward_calls_to_jacobians`` does the same for the derivatives a graph takes itself:
+CasADi's per-direction derivative wrappers of an external become its Jacobian call, one
+per point. The plant uses both (``cryo_gym.plant``, ``derivatives="sites"``); any SX graph
+of helium property calls can (e.g. an NMPC's cost gradient, whose reverse wrappers are
+rewritten the same way).
 """
 
 from __future__ import annotations
 
 import casadi as ca
 
-__all__ = ["site_jacobian"]
+__all__ = ["forward_calls_to_jacobians", "site_jacobian"]
 
 
 def _split_args(fn: ca.Function, flat: list[ca.SX]) -> list[ca.SX]:
@@ -68,7 +74,7 @@ def site_jacobian(f: ca.Function, wrt: list[int]) -> list[list[ca.SX]]:
         raise TypeError(f"site_jacobian needs an SX Function, got {f.class_name()}")
     ins = f.sx_in()
     for i, x in enumerate(ins):
-        if x.nnz() != x.numel() or f.nnz_out(min(i, f.n_out() - 1)) < 0:
+        if x.nnz() != x.numel():
             raise ValueError(f"input {i} of {f.name()} is not dense")
     for i in range(f.n_out()):
         if f.sparsity_out(i).nnz() != f.sparsity_out(i).numel():

@@ -28,8 +28,9 @@ import numpy as np
 
 from cryo_gym.codegen import cached_transform, compiled
 from cryo_gym.components.stream import DomainChecks
-from cryo_gym.integrators import cvodes_step, ros2_parts
+from cryo_gym.integrators import cvodes_step, ros2_fresh, ros2_parts, ros2_w
 from cryo_gym.parameters import BAR, DEFAULT_PARAMS, PlantParams
+from cryo_gym.site_jacobian import forward_calls_to_jacobians, site_jacobian
 from cryo_gym.subsystems import (
     S1JouleThomson,
     S2Nef2Mixer,
@@ -57,6 +58,39 @@ SIGNAL_SCALE = {"P": BAR, "M": 0.01, "T": 1.0}
 DOMAIN_TOLERANCE = 1e-4
 
 
+DERIVATIVES = ("sites", "ad")
+"""How ``ColdBoxPlant`` differentiates its property calls: "sites" (default) builds d xdot/dx
+by the chain rule through the property call sites, each differentiated once with the
+kernel's Jacobian (``site_jacobian.site_jacobian``), and evaluates the derivatives that the
+model itself takes (d rho/dh of the exchanger cells, ...) by the kernel's Jacobian calls
+(``site_jacobian.forward_calls_to_jacobians``); "ad" is the previous build: CasADi SX AD of
+the whole graph, one forward call of each property per seed direction. Both give the same
+numbers to rounding (tested)."""
+
+
+def _open_jacobian(f: ca.Function) -> ca.Function:
+    """(x, u, d, z) -> d xdot/dx of the open-loop graph ``f`` = (x, u, d, z) -> (xdot, R)
+    with the coupling closed by the implicit function theorem, by ``site_jacobian``."""
+    x, u, d, z = f.sx_in()
+    # merge repeated property calls of one state first, so that each site is one call
+    g = forward_calls_to_jacobians(f)
+    g = ca.Function("coldbox_open", [x, u, d, z], list(_cse_split(g(x, u, d, z))))
+    (f_x, f_z), (r_x, r_z) = site_jacobian(g, [0, 3])
+    J = f_x - ca.mtimes(f_z, ca.solve(r_z, r_x))
+    return ca.Function("coldbox_open_jac", [x, u, d, z], [J])
+
+
+def _cse_split(exprs: list[ca.SX]) -> list[ca.SX]:
+    """``ca.cse`` over several expressions at once (shared subexpressions merged)."""
+    sizes = [e.numel() for e in exprs]
+    merged = ca.cse(ca.vertcat(*exprs))
+    out, k = [], 0
+    for n in sizes:
+        out.append(merged[k : k + n])
+        k += n
+    return out
+
+
 def in_domain(margin: float) -> bool:
     """Whether a (min) property margin is inside the tables, within DOMAIN_TOLERANCE."""
     return bool(margin >= -DOMAIN_TOLERANCE)
@@ -81,7 +115,8 @@ class ColdBoxPlant:
 
     Parameters: ``params`` (PlantParams), ``cv156_mode`` "pi" (DeltaP156 through the CV156
     PI loop) or "direct" (CV156 opening), ``newton_iterations`` on the algebraic loop,
-    ``jit`` whether to compile the step/output functions to C (None: automatic).
+    ``jit`` whether to compile the step/output functions to C (None: automatic),
+    ``derivatives`` how the property calls are differentiated (``DERIVATIVES``).
     """
 
     def __init__(
@@ -90,9 +125,13 @@ class ColdBoxPlant:
         cv156_mode: str = "pi",
         newton_iterations: int = 2,
         jit: bool | None = None,
+        derivatives: str = "sites",
     ) -> None:
         if newton_iterations < 1:
             raise ValueError(f"newton_iterations must be >= 1, got {newton_iterations}")
+        if derivatives not in DERIVATIVES:
+            raise ValueError(f"derivatives must be one of {DERIVATIVES}, got {derivatives!r}")
+        self.derivatives = derivatives
         self.params = params
         self.cv156_mode = cv156_mode
         self.newton_iterations = newton_iterations
@@ -173,24 +212,29 @@ class ColdBoxPlant:
         # dz/dx = -R_z^-1 R_x at the solution, so no derivative runs through Newton steps.
         zs = ca.vertcat(*zsyms)
         R = zs - ca.vertcat(*[out[s] for s in self.signals])
-        J_open = ca.jacobian(xdot, x) - ca.mtimes(
-            ca.jacobian(xdot, zs), ca.solve(ca.jacobian(R, zs), ca.jacobian(R, x))
-        )
+        if self.derivatives == "sites":
+            # the partial derivatives by the chain rule through the property call sites,
+            # each differentiated once with the kernel's own Jacobian (site_jacobian.py)
+            J_open = cached_transform(
+                ca.Function("coldbox_open_raw", [x, u, d, zs], [xdot, R]),
+                _open_jacobian,
+                "sites2",
+            )(x, u, d, zs)
+        else:
+            J_open = ca.jacobian(xdot, x) - ca.mtimes(
+                ca.jacobian(xdot, zs), ca.solve(ca.jacobian(R, zs), ca.jacobian(R, x))
+            )
         xdot, J = close(xdot), close(J_open)
         # the same merge for the right-hand side: property calls of one state that several
         # components make (the Newton steps re-evaluate the loop's states) are made once;
         # the values are bitwise the same (the same operations on the same numbers)
         xdot = cached_transform(
-            ca.Function("coldbox_ode_raw", [x, u, d], [xdot]),
-            lambda f: ca.Function(f.name(), [x, u, d], [ca.cse(f(x, u, d))]),
-            "cse",
+            ca.Function("coldbox_ode_raw", [x, u, d], [xdot]), self._merged, self._merge_tag
         )(x, u, d)
         # Merging common subexpressions (repeated property calls at the same state) halves
-        # the Jacobian's cost but takes ~15 s: done once per machine and cached.
+        # the Jacobian's cost but takes a while: done once per machine and cached.
         J = cached_transform(
-            ca.Function("coldbox_ode_jac_raw", [x, u, d], [J]),
-            lambda f: ca.Function(f.name(), [x, u, d], [ca.cse(f(x, u, d))]),
-            "cse",
+            ca.Function("coldbox_ode_jac_raw", [x, u, d], [J]), self._merged, self._merge_tag
         )(x, u, d)
         residual = ca.mmax(ca.vertcat(*loop_residuals)) if loop_residuals else ca.SX(0.0)
 
@@ -214,6 +258,12 @@ class ColdBoxPlant:
         self.ode_jacobian = ca.Function(
             "coldbox_ode_jac", [x, u, d], [J], ["x", "u", "d"], ["dxdot_dx"]
         )
+        # the two together, their common property calls merged (the Jacobian's graph
+        # holds every call of the right-hand side)
+        self.ode_and_jacobian = ca.Function(
+            "coldbox_ode_and_jac", [x, u, d], ca.cse([xdot, J]), ["x", "u", "d"],
+            ["xdot", "dxdot_dx"],
+        )  # fmt: skip
         closed = close(ca.vertcat(ca.vertcat(*tag_exprs), y, margins, energy))
         self.y_function = ca.Function(
             "coldbox_y", [x, u, d], [close(y)], ["x", "u", "d"], ["y"]
@@ -233,6 +283,23 @@ class ColdBoxPlant:
             ["x", "u", "d"],
             ["tags", "y", "v", "xdot", "margins", "coupling_residual", "energy"],
         )
+        if self.derivatives == "sites":  # each property call once (467 -> 180, 119 -> 66)
+            self.y_function = cached_transform(self.y_function, self._merged, self._merge_tag)
+            self.output_function = cached_transform(
+                self.output_function, self._merged, self._merge_tag
+            )
+
+    @property
+    def _merge_tag(self) -> str:
+        return "cse" if self.derivatives == "ad" else "cse_sites"
+
+    def _merged(self, f: ca.Function) -> ca.Function:
+        """``f`` with its repeated subexpressions merged (``ca.cse``), and with "sites"
+        its forward-derivative property calls made Jacobian calls first."""
+        if self.derivatives == "sites":
+            f = forward_calls_to_jacobians(f)
+        xs = f.sx_in()
+        return ca.Function(f.name(), xs, ca.cse(f.call(xs)), f.name_in(), f.name_out())
 
     # -- numeric API ----------------------------------------------------------------------
     @cached_property
@@ -288,14 +355,38 @@ class ColdBoxPlant:
     def ros2_functions(self, n_sub: int = 1) -> tuple[ca.Function, ca.Function]:
         """Compiled ROS2 halves (x, p, h) -> W_inv and (x0, p, W_inv, h) -> xf (see
         ``integrators.ros2_parts``), p = [u; d], h the sub-step [s]."""
-        key = (0.0, int(n_sub), "ros2_parts")
+        key = (0.0, int(n_sub), "ros2_winv")
         if key not in self._steps:
             nx, nu = len(self.state_names), len(self.input_names)
             xs, p = ca.SX.sym("x", nx), ca.SX.sym("p", nu + len(self.disturbance_names))
             jac = ca.Function("coldbox_jac_p", [xs, p], [self.ode_jacobian(xs, p[:nu], p[nu:])])
-            tag = f"coldbox_ros2_{self.cv156_mode}_{n_sub}"
-            winv, step_w = ros2_parts(self._ode_p(), n_sub, tag, jac)
-            self._steps[key] = (compiled(winv, self.jit), compiled(step_w, self.jit))
+            winv, _ = ros2_parts(self._ode_p(), n_sub, self._ros2_tag(n_sub), jac)
+            self._steps[key] = compiled(winv, self.jit)
+        return self._steps[key], self.ros2_step_w(n_sub)
+
+    def ros2_step_w(self, n_sub: int = 1) -> ca.Function:
+        """The compiled step half (x0, p, W_inv, h) -> xf of ``ros2_functions`` alone."""
+        key = (0.0, int(n_sub), "ros2_w")
+        if key not in self._steps:
+            step_w = ros2_w(self._ode_p(), n_sub, self._ros2_tag(n_sub))
+            self._steps[key] = compiled(step_w, self.jit)
+        return self._steps[key]
+
+    def _ros2_tag(self, n_sub: int) -> str:
+        return f"coldbox_ros2_{self.cv156_mode}_{n_sub}"
+
+    def ros2_fresh(self, n_sub: int = 1) -> ca.Function:
+        """Compiled ROS2 step with a fresh W: (x0, p, h) -> (W_inv, xf) (see
+        ``integrators.ros2_fresh``), the same numbers as ``ros2_functions``' halves in
+        turn, one right-hand side cheaper."""
+        key = (0.0, int(n_sub), "ros2_fresh")
+        if key not in self._steps:
+            nx, nu = len(self.state_names), len(self.input_names)
+            xs, p = ca.SX.sym("x", nx), ca.SX.sym("p", nu + len(self.disturbance_names))
+            f0, J = self.ode_and_jacobian(xs, p[:nu], p[nu:])
+            both = ca.Function("coldbox_jac_rhs_p", [xs, p], [J, f0])
+            fresh = ros2_fresh(self._ode_p(), n_sub, self._ros2_tag(n_sub), both)
+            self._steps[key] = compiled(fresh, self.jit)
         return self._steps[key]
 
     def _ode_p(self) -> ca.Function:

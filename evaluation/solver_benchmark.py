@@ -220,6 +220,7 @@ def run_solver_benchmark(
         "cost_grad_wall_us_per_call": cg["merged_wall"],
         "cost_grad_unmerged_us_per_call": cg["unmerged"],
         "cost_grad_mapaccum_us_per_call": cg["mapaccum"],
+        "cost_grad_casadi_ad_us_per_call": cg["casadi_ad"],
         "pg_tol": nmpc.pg_tol,
         "pg_abs": nmpc.pg_abs,
         "scaling": nmpc.scaling,
@@ -244,16 +245,19 @@ def cost_grad_timing(
     """Median time of one compiled cost-and-gradient call [us] over ``data`` (each instance
     ``calls`` calls through the buffer at its warm start, the variants in turn), as the
     calling thread's CPU time (key) and as wall time (key + "_wall"): "merged" (common
-    subexpressions merged: the cost the solvers use), "unmerged" (the same graph before the
-    merge) and "mapaccum" (the horizon as ``Function.mapaccum`` over one move,
-    ``LocalProblem(horizon="mapaccum")``)."""
+    subexpressions merged, gradient by ``reverse.gradient_function``: the cost the solvers
+    use), "casadi_ad" (the same merged cost, gradient by CasADi's own reverse mode, which
+    evaluates the property kernel again in the reverse sweep), "unmerged" (the graph before
+    the merge, CasADi's reverse mode) and "mapaccum" (the horizon as ``Function.mapaccum``
+    over one move, ``LocalProblem(horizon="mapaccum")``)."""
     pb = nmpc.problem
     unmerged = compiled(ca.Function(f"{pb.cost_grad_symbolic.name()}_unmerged",
                                     [pb.z, pb.params],
                                     [pb.J_unmerged, ca.gradient(pb.J_unmerged, pb.z)]))  # fmt: skip
     acc = LocalProblem(plant, pb.name, pb.N, pb.step, pb.n_sub, horizon="mapaccum")
     bufs = {"merged": Buffered(pb.cost_grad_fn), "unmerged": Buffered(unmerged),
-            "mapaccum": Buffered(acc.cost_grad_fn)}  # fmt: skip
+            "mapaccum": Buffered(acc.cost_grad_fn),
+            "casadi_ad": Buffered(compiled(pb.cost_grad_casadi_ad))}  # fmt: skip
     times: dict[str, list[float]] = {k: [] for k in [*bufs, *(f"{b}_wall" for b in bufs)]}
     for inst in data:
         z = np.clip(pb.to_scaled(inst.warm), 0.0, 1.0)
@@ -307,6 +311,7 @@ def markdown_table(rec: dict[str, Any]) -> str:
         f"{rec['t_cpu_median_ratio_ipopt_over_fg']:.2f}x",
         f"{rec['subsystem']} cost+gradient: {rec['cost_grad_us_per_call']:.1f} us per call "
         f"(compiled, CPU time; wall {rec['cost_grad_wall_us_per_call']:.1f} us; "
+        f"{rec['cost_grad_casadi_ad_us_per_call']:.1f} us with CasADi's own reverse mode, "
         f"{rec['cost_grad_unmerged_us_per_call']:.1f} us without the merge of "
         f"common subexpressions, {rec['cost_grad_mapaccum_us_per_call']:.1f} us with the "
         "horizon as mapaccum over one move)",

@@ -194,3 +194,40 @@ def test_mapaccum_horizon_gives_the_unrolled_cost_and_gradient(setting, name) ->
     np.testing.assert_allclose(gb, ga, rtol=1e-9, atol=1e-9 * np.max(np.abs(ga)))
     with pytest.raises(ValueError, match="horizon"):
         LocalProblem(plant, name, horizon="scan")
+
+
+def _kernel_calls(f: ca.Function) -> dict[str, int]:
+    """Calls per called function in the instructions of the SX function f."""
+    isx, n = f.instructions_sx(), {}
+    for k in range(f.n_instructions()):
+        if f.instruction_id(k) == ca.OP_CALL:
+            name = isx[k].which_function().name()
+            n[name] = n.get(name, 0) + 1
+    return n
+
+
+@pytest.mark.parametrize("name", ["S1", "S4"])
+def test_reverse_sweep_gradient_equals_casadis_and_evaluates_no_value_twice(setting, name):
+    """The cost and gradient of ``reverse.gradient_function`` (the solvers' one) against
+    CasADi's own reverse mode on the same merged cost, away from the optimum; and the
+    property kernel's value functions are called as often as in the cost alone (the reverse
+    sweep calls only Jacobians)."""
+    from controllers.nmpc.problem import LocalProblem
+
+    plant, x, u, out = setting
+    r = np.array([61.0, 5.3]) if name == "S1" else np.array([out.tags["TTb130"] - 0.5])
+    pb = LocalProblem(plant, name, jit=False)
+    data = _data(plant, x, out, name, r)
+    for z in (np.linspace(0.2, 0.8, pb.n_dec), np.linspace(0.9, 0.1, pb.n_dec)):
+        p = pb.parameters(data, z)
+        Ja, ga = (np.asarray(v).ravel() for v in pb.cost_grad_casadi_ad(z, p))
+        Jb, gb = (np.asarray(v).ravel() for v in pb.cost_grad_symbolic(z, p))
+        assert Ja[0] > 1e-3 and np.max(np.abs(ga)) > 1e-3
+        assert Jb[0] == pytest.approx(Ja[0], rel=1e-14)
+        np.testing.assert_allclose(gb, ga, rtol=1e-11, atol=1e-11 * np.max(np.abs(ga)))
+    cost_only = _kernel_calls(ca.Function("J", [pb.z, pb.params], [pb.J_expr]))
+    with_grad = _kernel_calls(pb.cost_grad_symbolic)
+    values = [k for k in cost_only if not k.startswith(("jac_", "fwd", "adj"))]
+    assert values and all(with_grad[k] == cost_only[k] for k in values)
+    assert not any(k.startswith("adj") for k in with_grad)  # no reverse wrappers
+    assert _kernel_calls(pb.cost_grad_casadi_ad).get("adj1_wrap_" + values[0], 0) > 0

@@ -24,6 +24,7 @@ import numpy as np
 
 from controllers.nmpc.fast_gradient import CompiledFastGradient
 from controllers.nmpc.prediction import HorizonPrediction, Prediction
+from controllers.nmpc.reverse import REVERSE_VERSION, gradient_function
 from cryo_gym import costs
 from cryo_gym.codegen import cached_transform, compiled
 from cryo_gym.plant import ColdBoxPlant
@@ -144,9 +145,16 @@ class LocalProblem:
         )
         self.J_unmerged = J  # the same cost before the merge (benchmarks compare the two)
         self.J_expr = J = J_fn(z, self.params)
-        self.cost_grad_symbolic = ca.Function(
-            f"{tag}_cg", [z, self.params], [J, ca.gradient(J, z)], ["z", "p"], ["J", "grad"]
+        # the gradient by one reverse sweep that takes each property-kernel call's Jacobian
+        # at the forward sweep's outputs (``reverse.py``): CasADi's own reverse mode
+        # evaluates every kernel value again in the reverse sweep (S1 42 against 62 us per
+        # cost and gradient, solver-benchmark); cached per machine like the merge
+        self.cost_grad_symbolic = cached_transform(
+            J_fn, lambda f: gradient_function(f, f"{tag}_cg"), f"grad{REVERSE_VERSION}"
         )
+        self.cost_grad_casadi_ad = ca.Function(
+            f"{tag}_cgad", [z, self.params], [J, ca.gradient(J, z)], ["z", "p"], ["J", "grad"]
+        )  # CasADi's own reverse mode, for the benchmark's comparison
 
     def _build_mapaccum(self, tag: str) -> None:
         """The horizon as ``Function.mapaccum`` over one move (ROS2 sub-steps and the move's
@@ -186,6 +194,7 @@ class LocalProblem:
         self.cost_grad_symbolic = ca.Function(
             f"{tag}_cgacc", [z, p], [J, ca.gradient(J, z)], ["z", "p"], ["J", "grad"]
         )
+        self.cost_grad_casadi_ad = self.cost_grad_symbolic
 
     def _input_term(self, z: ca.SX | ca.MX) -> ca.SX | ca.MX | float:
         """The paper's input term sum_i ||u_i - u_ref||^2_R on the scaled decisions z

@@ -208,6 +208,7 @@ def run_solver_benchmark(
             100.0 * np.median((fg[:nc] + EPS) / (J["ipopt_converged"] + EPS))
         ),
         "n_ipopt_zero_cost": int(np.sum(ip <= 0.0)),
+        **converged_breakdown(fg[:nc], J["ipopt_converged"]),
         "solvers": solvers,
         "t_max_ratio_ipopt_over_fg": t_ip["t_max_s"] / t_fg["t_max_s"],
         "t_median_ratio_ipopt_over_fg": t_ip["t_median_s"] / t_fg["t_median_s"],
@@ -237,6 +238,27 @@ def j_bar(J: np.ndarray, J_ref: np.ndarray, eps: float = 0.0) -> float | None:
     if den.size == 0 or np.any(den <= 0.0):
         return None
     return float(100.0 * np.mean(num / den))
+
+
+def converged_breakdown(J: np.ndarray, J_conv: np.ndarray) -> dict[str, Any]:
+    """Why the paper's J_bar against converged IPOPT is huge: the mean of J / J_conv is
+    carried by the instances whose converged optimum is J ~ 0 (exact tracking reachable),
+    where any truncated solver's J / J_conv is 1e3-1e9. Counts the instances with
+    J_conv < ``EPS`` (``n_converged_near_zero``), the largest single ratio
+    (``J_ratio_vs_converged_max_percent``) and the paper's J_bar over the others
+    (``J_bar_paper_vs_converged_above_eps_percent``; None when none is left)."""
+    J, J_conv = np.asarray(J, float), np.asarray(J_conv, float)
+    keep = J_conv >= EPS
+    ratio = J / np.where(J_conv > 0, J_conv, np.nan)
+    return {
+        "n_converged_near_zero": int(np.sum(~keep)),
+        "J_ratio_vs_converged_max_percent": (
+            float(100.0 * np.nanmax(ratio)) if np.any(np.isfinite(ratio)) else None
+        ),
+        "J_bar_paper_vs_converged_above_eps_percent": (
+            j_bar(J[keep], J_conv[keep]) if np.any(keep) else None
+        ),
+    }
 
 
 def cost_grad_timing(
@@ -301,7 +323,11 @@ def markdown_table(rec: dict[str, Any]) -> str:
         f"J_bar: mean over the instances of J / J_IPOPT(5) x 100 % (converged rows: on their "
         f"{rec['n_converged']} instances); FG against converged IPOPT: "
         f"{pct(rec['J_bar_paper_vs_converged_percent'])} (paper), "
-        f"{pct(rec['J_bar_vs_converged_percent'])} (eps); median J ratio FG / IPOPT(5) "
+        f"{pct(rec['J_bar_vs_converged_percent'])} (eps); the paper's mean is carried by the "
+        f"{rec['n_converged_near_zero']} instances where converged IPOPT reaches J < {EPS:g} "
+        f"(largest single ratio {pct(rec['J_ratio_vs_converged_max_percent'])}; over the "
+        f"others {pct(rec['J_bar_paper_vs_converged_above_eps_percent'])}); median J ratio "
+        "FG / IPOPT(5) "
         f"{rec['J_ratio_median_percent']:.2f} %",
         f"t_max ratio IPOPT(5) / FG: {rec['t_max_ratio_ipopt_over_fg']:.2f}x (best of 3: "
         f"{rec['t_max_best_of_3_ratio_ipopt_over_fg']:.2f}x; IPOPT(5) in the "

@@ -231,3 +231,39 @@ def test_reverse_sweep_gradient_equals_casadis_and_evaluates_no_value_twice(sett
     assert values and all(with_grad[k] == cost_only[k] for k in values)
     assert not any(k.startswith("adj") for k in with_grad)  # no reverse wrappers
     assert _kernel_calls(pb.cost_grad_casadi_ad).get("adj1_wrap_" + values[0], 0) > 0
+
+
+def test_ipopts_compiled_cost_has_the_reverse_sweeps_gradient(setting) -> None:
+    """The cost IPOPT differentiates (``compiled_cost``): its Jacobian with respect to z is
+    the fast gradient's gradient, with respect to p that of CasADi's AD (S4, compiled)."""
+    from controllers.nmpc.problem import LocalProblem
+
+    plant, x, u, out = setting
+    pb = LocalProblem(plant, "S4")
+    data = _data(plant, x, out, "S4", np.array([out.tags["TTb130"] - 0.5]))
+    z = np.linspace(0.2, 0.8, pb.n_dec)
+    p = pb.parameters(data, z)
+    f = pb.compiled_cost()
+    J = float(f(z, p))
+    jz, jp = (np.asarray(v).ravel() for v in f.jacobian()(z, p, J))
+    J_ref, g_ref = (np.asarray(v).ravel() for v in pb.cost_grad_symbolic(z, p))
+    assert J == pytest.approx(J_ref[0], rel=1e-12)
+    np.testing.assert_allclose(jz, g_ref, rtol=1e-10, atol=1e-12 * np.max(np.abs(g_ref)))
+    gp = np.asarray(ca.Function("gp", [pb.z, pb.params], [ca.gradient(pb.J_expr, pb.params)])(
+        z, p)).ravel()  # fmt: skip
+    np.testing.assert_allclose(jp, gp, rtol=1e-9, atol=1e-9 * np.max(np.abs(gp)))
+
+
+def test_converged_breakdown_names_the_instances_that_carry_the_papers_mean() -> None:
+    from evaluation.solver_benchmark import EPS, converged_breakdown, j_bar
+
+    J = np.array([10.0, 5.0, 2e-5, 1e-4])
+    J_conv = np.array([9.0, 5.0, 1e-11, 2e-4])  # two optima below EPS = 1e-3
+    rec = converged_breakdown(J, J_conv)
+    assert j_bar(J, J_conv) > 1e7  # the paper's mean of ratios, carried by one instance
+    assert rec["n_converged_near_zero"] == 2
+    assert rec["J_ratio_vs_converged_max_percent"] == pytest.approx(100 * 2e-5 / 1e-11)
+    assert rec["J_bar_paper_vs_converged_above_eps_percent"] == pytest.approx(
+        100 * (10 / 9 + 1) / 2
+    )
+    assert EPS == 1e-3

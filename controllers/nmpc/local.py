@@ -34,7 +34,6 @@ import numpy as np
 from controllers.nmpc.fast_gradient import FastGradientResult, fast_gradient
 from controllers.nmpc.prediction import Prediction
 from controllers.nmpc.problem import WEIGHTS, LocalProblem, ProblemData
-from cryo_gym.codegen import compiled_with_jacobian
 from cryo_gym.plant import ColdBoxPlant
 from cryo_gym.signals import subsystem_inputs
 from cryo_gym.steady_state import SteadyStateError, solve_steady_state
@@ -126,9 +125,7 @@ class LocalNMPC:
         if which not in self._ipopt:
             opts = IPOPT_TRUNCATED if which in ("ipopt", "ipopt_vm") else IPOPT_CONVERGED
             pb = self.problem
-            f = pb.cost_function()
-            if not which.endswith("_vm"):
-                f = compiled_with_jacobian(f)
+            f = pb.cost_function() if which.endswith("_vm") else pb.compiled_cost()
             z, p = ca.MX.sym("z", pb.n_dec), ca.MX.sym("p", pb.params.numel())
             self._ipopt[which] = ca.nlpsol(
                 f"{pb.name}_{which}",

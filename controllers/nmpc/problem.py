@@ -22,11 +22,12 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from controllers.nmpc.compile import compiled_cost_with_gradient
 from controllers.nmpc.fast_gradient import CompiledFastGradient
 from controllers.nmpc.prediction import HorizonPrediction, Prediction
 from controllers.nmpc.reverse import REVERSE_VERSION, gradient_function
 from cryo_gym import costs
-from cryo_gym.codegen import cached_transform, compiled
+from cryo_gym.codegen import cached_transform, compiled, compiled_with_jacobian
 from cryo_gym.plant import ColdBoxPlant
 from cryo_gym.signals import NMPC_INPUT_RANGES
 from cryo_gym.simulator import Buffered
@@ -152,6 +153,7 @@ class LocalProblem:
         self.cost_grad_symbolic = cached_transform(
             J_fn, lambda f: gradient_function(f, f"{tag}_cg"), f"grad{REVERSE_VERSION}"
         )
+        self._J_fn, self._tag = J_fn, tag
         self.cost_grad_casadi_ad = ca.Function(
             f"{tag}_cgad", [z, self.params], [J, ca.gradient(J, z)], ["z", "p"], ["J", "grad"]
         )  # CasADi's own reverse mode, for the benchmark's comparison
@@ -195,6 +197,7 @@ class LocalProblem:
             f"{tag}_cgacc", [z, p], [J, ca.gradient(J, z)], ["z", "p"], ["J", "grad"]
         )
         self.cost_grad_casadi_ad = self.cost_grad_symbolic
+        self._J_fn = None  # no reverse sweep of the instructions through a mapaccum
 
     def _input_term(self, z: ca.SX | ca.MX) -> ca.SX | ca.MX | float:
         """The paper's input term sum_i ||u_i - u_ref||^2_R on the scaled decisions z
@@ -229,6 +232,22 @@ class LocalProblem:
             f"{self.cost_grad_fn.name()}_f", [self.z, self.params], [self.J_expr], ["z", "p"],
             ["J"],
         )  # fmt: skip
+
+    def compiled_cost(self) -> ca.Function:
+        """``cost_function`` compiled to C with a Jacobian CasADi's ``nlpsol`` uses (IPOPT):
+        the reverse sweep's gradient with respect to z and p (``compile.py``) for the
+        unrolled horizon, CasADi's own Jacobian (``codegen.compiled_with_jacobian``) for the
+        mapaccum one."""
+        f = self.cost_function()
+        if self._J_fn is None:
+            return compiled_with_jacobian(f, self._jit)
+        grad = cached_transform(
+            self._J_fn,
+            lambda g: gradient_function(g, f"{self._tag}_cgp", names_out=("J", "grad", "grad_p"),
+                                        wrt_p=True),
+            f"gradp{REVERSE_VERSION}",
+        )  # fmt: skip
+        return compiled_cost_with_gradient(f, grad, self._jit)
 
     # -- scaling --------------------------------------------------------------------------
     def to_inputs(self, z: np.ndarray) -> np.ndarray:

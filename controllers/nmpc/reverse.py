@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import casadi as ca
 
-REVERSE_VERSION = 1
+REVERSE_VERSION = 2
 """Bumped when the sweep changes (part of the cache key of the gradients built with it)."""
 _CALL_OUTPUT = -1  # kind of a node holding nonzero i of a call's outputs
 _NO_DERIVATIVE = {ca.OP_CONST, ca.OP_INPUT, ca.OP_OUTPUT, ca.OP_PARAMETER}
@@ -52,11 +52,14 @@ def gradient_function(
     f: ca.Function,
     name: str | None = None,
     names_in: tuple[str, str] = ("z", "p"),
-    names_out: tuple[str, str] = ("J", "grad"),
+    names_out: tuple[str, ...] = ("J", "grad"),
+    wrt_p: bool = False,
 ) -> ca.Function:
     """(x, p) -> (J, dJ/dx) for the scalar SX function ``f`` (x, p) -> J: the forward sweep
     of ``f`` rebuilt instruction by instruction, then the reverse sweep of the module
-    docstring (calls differentiated through their Jacobians, not evaluated again)."""
+    docstring (calls differentiated through their Jacobians, not evaluated again).
+    ``wrt_p``: a third output dJ/dp (the same sweep; for a Jacobian with respect to every
+    input, as ``casadi.external`` expects of a ``jac_`` function)."""
     if not f.is_a("SXFunction") or f.n_in() != 2 or f.n_out() != 1 or f.nnz_out(0) != 1:
         raise ValueError("f must be an SX Function (x, p) -> scalar J")
     x_in = [ca.SX.sym(f.name_in(i), f.sparsity_in(i)) for i in range(2)]
@@ -106,7 +109,7 @@ def gradient_function(
         raise ValueError("f has no output instruction")
     partials = _Partials()
     adj: dict[int, list[ca.SX]] = {out_node: [ca.SX(1.0)]}
-    grad: list[list[ca.SX]] = [[] for _ in nz_in[0]]
+    grad: list[list[list[ca.SX]]] = [[[] for _ in v] for v in nz_in]
     for n in range(len(nodes) - 1, -1, -1):
         kind = kinds[n]
         op = kind[0]
@@ -117,19 +120,22 @@ def gradient_function(
             continue  # a call's outputs are gathered at the call
         a = ca.sum1(ca.vertcat(*adj.pop(n)))
         if op == ca.OP_INPUT:
-            if kind[1] == 0:
-                grad[kind[2]].append(a)
+            grad[kind[1]][kind[2]].append(a)
             continue
         if op in _NO_DERIVATIVE:
             continue
         for d, pd in zip(deps[n], partials(op, [nodes[d] for d in deps[n]])):
             if not _is_zero(pd):
                 adj.setdefault(d, []).append(pd * a)
-    g = ca.vertcat(*[ca.sum1(ca.vertcat(*c)) if c else ca.SX(0.0) for c in grad])
-    g = ca.SX(f.sparsity_in(0), g)
+    g = [
+        ca.densify(ca.SX(f.sparsity_in(i), ca.vertcat(*[ca.sum1(ca.vertcat(*c)) if c
+                                                        else ca.SX(0.0) for c in grad[i]])))
+        for i in range(1 + wrt_p)
+    ]  # fmt: skip
+    names_out = tuple(names_out) + (("grad_p",) if wrt_p and len(names_out) == 2 else ())
     return ca.Function(
-        name or f"{f.name()}_grad", x_in, ca.cse([nodes[out_node], ca.densify(g)]),
-        list(names_in), list(names_out),
+        name or f"{f.name()}_grad", x_in, ca.cse([nodes[out_node], *g]), list(names_in),
+        list(names_out),
     )  # fmt: skip
 
 
@@ -151,6 +157,20 @@ def _call_adjoint(
         if m in adj:
             seed[i] = ca.sum1(ca.vertcat(*adj.pop(m)))
     if not seed:
+        return
+    if not fn.is_a("External"):  # e.g. a forward-derivative wrapper: its own reverse mode
+        seeds, pos = [], 0
+        for i in range(fn.n_out()):
+            sp = fn.sparsity_out(i)
+            nz = [seed.get(starts[i] + r, ca.SX(0.0)) for r in range(sp.nnz())]
+            seeds.append(ca.SX(sp, ca.vertcat(*nz)) if nz else ca.SX(sp))
+        rev = fn.reverse(1).call(list(args) + list(res) + seeds)
+        for j in range(fn.n_in()):
+            r = ca.project(rev[j], fn.sparsity_in(j))  # the adjoint on the input's nonzeros
+            for e in ca.vertsplit(r.nz[:]) if r.nnz() else []:
+                if not _is_zero(e):
+                    adj.setdefault(dep[pos], []).append(e)
+                pos += 1
         return
     blocks = fn.jacobian().call(list(args) + list(res))
     pos = 0

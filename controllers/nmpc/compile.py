@@ -1,0 +1,62 @@
+"""The local cost compiled to C with its Jacobian from the reverse sweep (``reverse.py``),
+for solvers that differentiate a compiled function themselves (IPOPT through ``nlpsol``).
+
+``codegen.compiled_with_jacobian`` puts CasADi's own Jacobian of a function in its library
+(``jac_<name>``, which ``casadi.external`` picks up); for the local NMPC cost that Jacobian
+evaluates every helium-kernel value again in its reverse sweep. Here the library holds the
+cost (z, p) -> J and ``jac_<name>``: (z, p, J) -> (dJ/dz, dJ/dp), both rows of the reverse
+sweep that calls only the kernel's Jacobians, so IPOPT and the fast gradient pay the same
+price for a gradient. Cached in ``codegen.cache_dir()`` under a hash of both functions.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import subprocess
+import warnings
+from pathlib import Path
+
+import casadi as ca
+
+from cryo_gym.codegen import OPT_FLAGS, cache_dir, compile_library, jit_enabled
+
+
+def compiled_cost_with_gradient(
+    cost: ca.Function, gradient: ca.Function, enabled: bool | None = None
+) -> ca.Function:
+    """``cost`` (z, p) -> J compiled with ``jac_<name>`` from ``gradient`` (z, p) -> (J,
+    dJ/dz, dJ/dp) (``reverse.gradient_function(..., wrt_p=True)``); the uncompiled ``cost``
+    when compilation is disabled or fails (CasADi's AD then, same values to rounding)."""
+    if enabled is None:
+        enabled = jit_enabled()
+    if not enabled:
+        return cost
+    name = cost.name()
+    z, p = ca.SX.sym("z", cost.sparsity_in(0)), ca.SX.sym("p", cost.sparsity_in(1))
+    J_nom = ca.SX.sym("out_J", cost.sparsity_out(0))
+    _, gz, gp = gradient(z, p)
+    jac = ca.Function(
+        f"jac_{name}", [z, p, J_nom], [gz.T, gp.T], ["z", "p", "out_J"],
+        ["jac_J_z", "jac_J_p"],
+    )  # fmt: skip
+    digest = hashlib.sha256((cost.serialize() + jac.serialize()).encode()).hexdigest()[:20]
+    lib = cache_dir() / f"{name}_revjac_{digest}.so"
+    if not lib.exists():
+
+        def write_source(folder: Path) -> Path:
+            cg = ca.CodeGenerator(f"{name}.c", {"with_header": False})
+            cg.add(cost)
+            cg.add(jac)
+            cg.generate(str(folder) + os.sep)
+            return folder / f"{name}.c"
+
+        from cryo_gym.properties.kernel_c import libraries
+
+        try:
+            compile_library(lib, write_source, OPT_FLAGS, link=[str(q) for q in libraries()])
+        except (OSError, subprocess.CalledProcessError) as err:
+            warnings.warn(f"compiling {name} failed ({err}); using the CasADi virtual machine",
+                          RuntimeWarning, stacklevel=2)  # fmt: skip
+            return cost
+    return ca.external(name, str(lib))

@@ -143,7 +143,10 @@ def _parser() -> argparse.ArgumentParser:
     sb.add_argument("--seed", type=int, default=0, help="instance seed [0, 2^63)")
     sb.add_argument("--pg-tol", type=float, default=None,
                     help="fast gradient's projected-gradient stopping tolerance, relative "
-                         "[0, 1]; 0: always 50 iterations (default per subsystem)")  # fmt: skip
+                         "[0, 1]; 0: always N_max iterations (default per subsystem)")  # fmt: skip
+    sb.add_argument("--n-max", type=int, default=None,
+                    help="fast gradient's iteration budget N_max [1, 1000] of the first row "
+                         "(default per subsystem: S1 40, S4 50)")  # fmt: skip
     sb.add_argument(
         "--scaling",
         choices=["jacobi", "none"],
@@ -471,9 +474,11 @@ def solver_benchmark_command(args: argparse.Namespace) -> dict[str, Any]:
     _in_range("--seed", args.seed, 0, 2**63 - 1, "")
     _in_range("--n-converged", args.n_converged, 0, args.n_data, "")
     _in_range("--pg-tol", args.pg_tol, 0.0, 1.0, "")
+    _in_range("--n-max", args.n_max, 1, 1000, "")
     return run_solver_benchmark(
         args.subsystem, args.n_data, args.n_converged, seed=args.seed,
         progress=not args.no_progress, pg_tol=args.pg_tol, scaling=args.scaling,
+        n_max=args.n_max,
     )  # fmt: skip
 
 

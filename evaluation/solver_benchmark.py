@@ -42,25 +42,27 @@ from cryo_gym.signals import action_to_plant, subsystem_inputs
 from cryo_gym.simulator import Buffered
 
 EPS = 1e-3
-# rows of the table: key -> (LocalNMPC solver, pg_tol override, converged subset only)
-ROWS: dict[str, tuple[str, float | None, bool]] = {
-    "fast_gradient": ("fast_gradient", None, False),
-    "fast_gradient_truncated": ("fast_gradient", 0.0, False),
-    "fast_gradient_python": ("fast_gradient", 0.0, False),
-    "ipopt": ("ipopt", None, False),
-    "ipopt_vm": ("ipopt_vm", None, False),
-    "ipopt_converged": ("ipopt_converged", None, True),
-    "ipopt_converged_vm": ("ipopt_converged_vm", None, True),
+PAPER_N_MAX = 50
+# rows of the table: key -> (LocalNMPC solver, pg_tol override, converged subset only,
+# N_max override)
+ROWS: dict[str, tuple[str, float | None, bool, int | None]] = {
+    "fast_gradient": ("fast_gradient", None, False, None),
+    "fast_gradient_truncated": ("fast_gradient", 0.0, False, PAPER_N_MAX),
+    "fast_gradient_python": ("fast_gradient", 0.0, False, PAPER_N_MAX),
+    "ipopt": ("ipopt", None, False, None),
+    "ipopt_vm": ("ipopt_vm", None, False, None),
+    "ipopt_converged": ("ipopt_converged", None, True, None),
+    "ipopt_converged_vm": ("ipopt_converged_vm", None, True, None),
 }
 LABELS = {
     "fast_gradient": (
         "fast gradient, {scaling} scaling, stopping rule",
         "C, one call",
-        "50",
+        "{n_max}",
         "pg <= {pg_tol:g} pg_0",
     ),
     "fast_gradient_truncated": (
-        "truncated fast gradient, {scaling} scaling",
+        "truncated fast gradient (paper's N_max), {scaling} scaling",
         "C, one call",
         "50",
         "-",
@@ -129,12 +131,12 @@ def _instance(env: Any, name: str, obs: np.ndarray, info: dict, a: np.ndarray, N
 def run_solver_benchmark(
     name: str = "S1", n_data: int = 500, n_converged: int = 30, N: int = 6, step: float = 10.0,
     seed: int = 0, progress: bool = False, pg_tol: float | None = None,
-    scaling: str | None = None,
+    scaling: str | None = None, n_max: int | None = None,
 ) -> dict[str, Any]:  # fmt: skip
-    """The benchmark record (JSON keys in docs/nmpc.md); ``pg_tol`` and ``scaling`` those of
-    the first row's fast gradient (None: ``LocalNMPC``'s defaults)."""
+    """The benchmark record (JSON keys in docs/nmpc.md); ``pg_tol``, ``scaling`` and
+    ``n_max`` those of the first row's fast gradient (None: ``LocalNMPC``'s defaults)."""
     plant = _plant(PlantParams())
-    nmpc = LocalNMPC(plant, name, N=N, step=step, pg_tol=pg_tol, scaling=scaling)
+    nmpc = LocalNMPC(plant, name, N=N, step=step, pg_tol=pg_tol, scaling=scaling, N_max=n_max)
     # the fast gradient as it was before (issue 9): Python loop, unscaled decisions
     python_loop = LocalNMPC(plant, name, N=N, step=step, compiled_iteration=False,
                             scaling="none")  # fmt: skip
@@ -151,23 +153,23 @@ def run_solver_benchmark(
         it = tqdm(it, desc=f"solver benchmark {name}", unit="instance")
     for i in it:
         inst = data[i]
-        for row, (solver, pg_tol, converged) in ROWS.items():
+        for row, (solver, pg_tol, converged, n_max) in ROWS.items():
             if converged and i >= n_converged:
                 continue
             m = python_loop if row == "fast_gradient_python" else nmpc
             c0 = time.thread_time()
-            results[row].append(m.solve(inst.data, inst.warm, solver, pg_tol=pg_tol))
+            results[row].append(m.solve(inst.data, inst.warm, solver, n_max, pg_tol))
             cpu[row].append(time.thread_time() - c0)
     # the slowest instances solved again: their best of REPEATS times (a load spike on a
     # shared machine inflates one measurement, not the instance's own cost)
     t_slow: dict[str, float] = {}
-    for row, (solver, pg_tol, _c) in ROWS.items():
+    for row, (solver, pg_tol, _c, n_max) in ROWS.items():
         m = python_loop if row == "fast_gradient_python" else nmpc
         times = np.array([r.time_s for r in results[row]])
         best = times.copy()
         for i in np.argsort(times)[-N_SLOWEST:]:
             for _ in range(REPEATS - 1):
-                t = m.solve(data[i].data, data[i].warm, solver, pg_tol=pg_tol).time_s
+                t = m.solve(data[i].data, data[i].warm, solver, n_max, pg_tol).time_s
                 best[i] = min(best[i], t)
         t_slow[row] = float(np.max(best))
     J = {s: np.array([r.J for r in results[s]]) for s in ROWS}
@@ -223,6 +225,7 @@ def run_solver_benchmark(
         "cost_grad_mapaccum_us_per_call": cg["mapaccum"],
         "cost_grad_casadi_ad_us_per_call": cg["casadi_ad"],
         "pg_tol": nmpc.pg_tol,
+        "n_max": nmpc.N_max,
         "pg_abs": nmpc.pg_abs,
         "scaling": nmpc.scaling,
         "N": N,
@@ -310,6 +313,7 @@ def markdown_table(rec: dict[str, Any]) -> str:
     for row, (label, code, nmax, stop) in LABELS.items():
         r = s[row]
         stop = stop.format(pg_tol=rec["pg_tol"])
+        nmax = nmax.format(n_max=rec.get("n_max", PAPER_N_MAX))
         label = label.format(scaling=rec["scaling"])
         rows.append(
             f"| {label} | {code} | {nmax} | {stop} | {pct(r['J_bar_paper_percent'])} | "

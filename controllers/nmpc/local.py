@@ -3,8 +3,9 @@
 ``solve(data, warm=None, solver="fast_gradient")`` returns a ``LocalSolution``: the input
 profile (N, n_u) in plant units, J_loc, iterations, wall time and status. Solvers:
 
-- ``"fast_gradient"``: Algorithm 1 (``fast_gradient.py``) with N_max = 50, n_rstr = 5,
-  c = 0.5 by default, the whole iteration compiled to C with the cost and gradient
+- ``"fast_gradient"``: Algorithm 1 (``fast_gradient.py``) with N_max = ``N_MAX`` per
+  subsystem (the paper's 50; S1 40), n_rstr = 5, c = 0.5 by default, the whole
+  iteration compiled to C with the cost and gradient
   (``CompiledFastGradient``; ``compiled_iteration=False``: the Python loop of
   ``fast_gradient`` on the compiled cost and gradient, same iterates), with the
   projected-gradient stopping rule ``pg_tol`` (default ``PG_TOL`` per subsystem; 0: the
@@ -41,6 +42,12 @@ from cryo_gym.steady_state import SteadyStateError, solve_steady_state
 SOLVERS = ("fast_gradient", "ipopt", "ipopt_converged", "ipopt_vm", "ipopt_converged_vm")
 IPOPT_TRUNCATED = {"max_iter": 5, "tol": 1e-1}
 IPOPT_CONVERGED = {"max_iter": 100, "tol": 1e-8}
+N_MAX = {"S1": 40, "S4": 50}
+"""Default iteration budget of the fast gradient (the paper's N_max = 50): S1 40 since
+issue 9's last pass. On the 500 solver-benchmark instances the 36 that reach 50 iterations
+gain at most 0.2 % of J (median 5e-7) from iterations 41-50, and the paper's J_bar against
+IPOPT(5) moves from 92.0510 to 92.0528 % (eps variant 92.6186 to 92.6194 %), while the
+worst-case solve is 20 % shorter. S4 keeps 50 (its worst case is within 1 ms already)."""
 PG_TOL = {"S1": 1e-3, "S4": 1e-5}
 """Default projected-gradient stopping tolerance (relative to the warm start's projected
 gradient), chosen on 150 solver-benchmark instances: the largest value that left every
@@ -83,7 +90,7 @@ class LocalNMPC:
         N: int = 6,
         step: float = 10.0,
         n_sub: int = 1,
-        N_max: int = 50,
+        N_max: int | None = None,
         n_rstr: int = 5,
         c: float = 0.5,
         steps: tuple[float, ...] | None = None,
@@ -100,7 +107,8 @@ class LocalNMPC:
                                     input_ranges=input_ranges,
                                     input_weights=input_weights,
                                     input_reference=input_reference)  # fmt: skip
-        self.N_max, self.n_rstr, self.c = N_max, n_rstr, c
+        self.N_max = N_MAX[name] if N_max is None else int(N_max)
+        self.n_rstr, self.c = n_rstr, c
         self.pg_tol = PG_TOL[name] if pg_tol is None else float(pg_tol)
         self.pg_abs = PG_ABS[name] if pg_abs is None else float(pg_abs)
         if not (self.pg_tol >= 0 and self.pg_abs >= 0):

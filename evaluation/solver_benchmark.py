@@ -42,25 +42,27 @@ from cryo_gym.signals import action_to_plant, subsystem_inputs
 from cryo_gym.simulator import Buffered
 
 EPS = 1e-3
-# rows of the table: key -> (LocalNMPC solver, pg_tol override, converged subset only)
-ROWS: dict[str, tuple[str, float | None, bool]] = {
-    "fast_gradient": ("fast_gradient", None, False),
-    "fast_gradient_truncated": ("fast_gradient", 0.0, False),
-    "fast_gradient_python": ("fast_gradient", 0.0, False),
-    "ipopt": ("ipopt", None, False),
-    "ipopt_vm": ("ipopt_vm", None, False),
-    "ipopt_converged": ("ipopt_converged", None, True),
-    "ipopt_converged_vm": ("ipopt_converged_vm", None, True),
+PAPER_N_MAX = 50
+# rows of the table: key -> (LocalNMPC solver, pg_tol override, converged subset only,
+# N_max override)
+ROWS: dict[str, tuple[str, float | None, bool, int | None]] = {
+    "fast_gradient": ("fast_gradient", None, False, None),
+    "fast_gradient_truncated": ("fast_gradient", 0.0, False, PAPER_N_MAX),
+    "fast_gradient_python": ("fast_gradient", 0.0, False, PAPER_N_MAX),
+    "ipopt": ("ipopt", None, False, None),
+    "ipopt_vm": ("ipopt_vm", None, False, None),
+    "ipopt_converged": ("ipopt_converged", None, True, None),
+    "ipopt_converged_vm": ("ipopt_converged_vm", None, True, None),
 }
 LABELS = {
     "fast_gradient": (
         "fast gradient, {scaling} scaling, stopping rule",
         "C, one call",
-        "50",
+        "{n_max}",
         "pg <= {pg_tol:g} pg_0",
     ),
     "fast_gradient_truncated": (
-        "truncated fast gradient, {scaling} scaling",
+        "truncated fast gradient (paper's N_max), {scaling} scaling",
         "C, one call",
         "50",
         "-",
@@ -129,12 +131,12 @@ def _instance(env: Any, name: str, obs: np.ndarray, info: dict, a: np.ndarray, N
 def run_solver_benchmark(
     name: str = "S1", n_data: int = 500, n_converged: int = 30, N: int = 6, step: float = 10.0,
     seed: int = 0, progress: bool = False, pg_tol: float | None = None,
-    scaling: str | None = None,
+    scaling: str | None = None, n_max: int | None = None,
 ) -> dict[str, Any]:  # fmt: skip
-    """The benchmark record (JSON keys in docs/nmpc.md); ``pg_tol`` and ``scaling`` those of
-    the first row's fast gradient (None: ``LocalNMPC``'s defaults)."""
+    """The benchmark record (JSON keys in docs/nmpc.md); ``pg_tol``, ``scaling`` and
+    ``n_max`` those of the first row's fast gradient (None: ``LocalNMPC``'s defaults)."""
     plant = _plant(PlantParams())
-    nmpc = LocalNMPC(plant, name, N=N, step=step, pg_tol=pg_tol, scaling=scaling)
+    nmpc = LocalNMPC(plant, name, N=N, step=step, pg_tol=pg_tol, scaling=scaling, N_max=n_max)
     # the fast gradient as it was before (issue 9): Python loop, unscaled decisions
     python_loop = LocalNMPC(plant, name, N=N, step=step, compiled_iteration=False,
                             scaling="none")  # fmt: skip
@@ -151,23 +153,23 @@ def run_solver_benchmark(
         it = tqdm(it, desc=f"solver benchmark {name}", unit="instance")
     for i in it:
         inst = data[i]
-        for row, (solver, pg_tol, converged) in ROWS.items():
+        for row, (solver, pg_tol, converged, n_max) in ROWS.items():
             if converged and i >= n_converged:
                 continue
             m = python_loop if row == "fast_gradient_python" else nmpc
             c0 = time.thread_time()
-            results[row].append(m.solve(inst.data, inst.warm, solver, pg_tol=pg_tol))
+            results[row].append(m.solve(inst.data, inst.warm, solver, n_max, pg_tol))
             cpu[row].append(time.thread_time() - c0)
     # the slowest instances solved again: their best of REPEATS times (a load spike on a
     # shared machine inflates one measurement, not the instance's own cost)
     t_slow: dict[str, float] = {}
-    for row, (solver, pg_tol, _c) in ROWS.items():
+    for row, (solver, pg_tol, _c, n_max) in ROWS.items():
         m = python_loop if row == "fast_gradient_python" else nmpc
         times = np.array([r.time_s for r in results[row]])
         best = times.copy()
         for i in np.argsort(times)[-N_SLOWEST:]:
             for _ in range(REPEATS - 1):
-                t = m.solve(data[i].data, data[i].warm, solver, pg_tol=pg_tol).time_s
+                t = m.solve(data[i].data, data[i].warm, solver, n_max, pg_tol).time_s
                 best[i] = min(best[i], t)
         t_slow[row] = float(np.max(best))
     J = {s: np.array([r.J for r in results[s]]) for s in ROWS}
@@ -208,6 +210,7 @@ def run_solver_benchmark(
             100.0 * np.median((fg[:nc] + EPS) / (J["ipopt_converged"] + EPS))
         ),
         "n_ipopt_zero_cost": int(np.sum(ip <= 0.0)),
+        **converged_breakdown(fg[:nc], J["ipopt_converged"]),
         "solvers": solvers,
         "t_max_ratio_ipopt_over_fg": t_ip["t_max_s"] / t_fg["t_max_s"],
         "t_median_ratio_ipopt_over_fg": t_ip["t_median_s"] / t_fg["t_median_s"],
@@ -220,7 +223,9 @@ def run_solver_benchmark(
         "cost_grad_wall_us_per_call": cg["merged_wall"],
         "cost_grad_unmerged_us_per_call": cg["unmerged"],
         "cost_grad_mapaccum_us_per_call": cg["mapaccum"],
+        "cost_grad_casadi_ad_us_per_call": cg["casadi_ad"],
         "pg_tol": nmpc.pg_tol,
+        "n_max": nmpc.N_max,
         "pg_abs": nmpc.pg_abs,
         "scaling": nmpc.scaling,
         "N": N,
@@ -238,22 +243,46 @@ def j_bar(J: np.ndarray, J_ref: np.ndarray, eps: float = 0.0) -> float | None:
     return float(100.0 * np.mean(num / den))
 
 
+def converged_breakdown(J: np.ndarray, J_conv: np.ndarray) -> dict[str, Any]:
+    """Why the paper's J_bar against converged IPOPT is huge: the mean of J / J_conv is
+    carried by the instances whose converged optimum is J ~ 0 (exact tracking reachable),
+    where any truncated solver's J / J_conv is 1e3-1e9. Counts the instances with
+    J_conv < ``EPS`` (``n_converged_near_zero``), the largest single ratio
+    (``J_ratio_vs_converged_max_percent``) and the paper's J_bar over the others
+    (``J_bar_paper_vs_converged_above_eps_percent``; None when none is left)."""
+    J, J_conv = np.asarray(J, float), np.asarray(J_conv, float)
+    keep = J_conv >= EPS
+    ratio = J / np.where(J_conv > 0, J_conv, np.nan)
+    return {
+        "n_converged_near_zero": int(np.sum(~keep)),
+        "J_ratio_vs_converged_max_percent": (
+            float(100.0 * np.nanmax(ratio)) if np.any(np.isfinite(ratio)) else None
+        ),
+        "J_bar_paper_vs_converged_above_eps_percent": (
+            j_bar(J[keep], J_conv[keep]) if np.any(keep) else None
+        ),
+    }
+
+
 def cost_grad_timing(
     plant: ColdBoxPlant, nmpc: LocalNMPC, data: list[Instance], calls: int = 500
 ) -> dict[str, float]:
     """Median time of one compiled cost-and-gradient call [us] over ``data`` (each instance
     ``calls`` calls through the buffer at its warm start, the variants in turn), as the
     calling thread's CPU time (key) and as wall time (key + "_wall"): "merged" (common
-    subexpressions merged: the cost the solvers use), "unmerged" (the same graph before the
-    merge) and "mapaccum" (the horizon as ``Function.mapaccum`` over one move,
-    ``LocalProblem(horizon="mapaccum")``)."""
+    subexpressions merged, gradient by ``reverse.gradient_function``: the cost the solvers
+    use), "casadi_ad" (the same merged cost, gradient by CasADi's own reverse mode, which
+    evaluates the property kernel again in the reverse sweep), "unmerged" (the graph before
+    the merge, CasADi's reverse mode) and "mapaccum" (the horizon as ``Function.mapaccum``
+    over one move, ``LocalProblem(horizon="mapaccum")``)."""
     pb = nmpc.problem
     unmerged = compiled(ca.Function(f"{pb.cost_grad_symbolic.name()}_unmerged",
                                     [pb.z, pb.params],
                                     [pb.J_unmerged, ca.gradient(pb.J_unmerged, pb.z)]))  # fmt: skip
     acc = LocalProblem(plant, pb.name, pb.N, pb.step, pb.n_sub, horizon="mapaccum")
     bufs = {"merged": Buffered(pb.cost_grad_fn), "unmerged": Buffered(unmerged),
-            "mapaccum": Buffered(acc.cost_grad_fn)}  # fmt: skip
+            "mapaccum": Buffered(acc.cost_grad_fn),
+            "casadi_ad": Buffered(compiled(pb.cost_grad_casadi_ad))}  # fmt: skip
     times: dict[str, list[float]] = {k: [] for k in [*bufs, *(f"{b}_wall" for b in bufs)]}
     for inst in data:
         z = np.clip(pb.to_scaled(inst.warm), 0.0, 1.0)
@@ -284,6 +313,7 @@ def markdown_table(rec: dict[str, Any]) -> str:
     for row, (label, code, nmax, stop) in LABELS.items():
         r = s[row]
         stop = stop.format(pg_tol=rec["pg_tol"])
+        nmax = nmax.format(n_max=rec.get("n_max", PAPER_N_MAX))
         label = label.format(scaling=rec["scaling"])
         rows.append(
             f"| {label} | {code} | {nmax} | {stop} | {pct(r['J_bar_paper_percent'])} | "
@@ -297,7 +327,11 @@ def markdown_table(rec: dict[str, Any]) -> str:
         f"J_bar: mean over the instances of J / J_IPOPT(5) x 100 % (converged rows: on their "
         f"{rec['n_converged']} instances); FG against converged IPOPT: "
         f"{pct(rec['J_bar_paper_vs_converged_percent'])} (paper), "
-        f"{pct(rec['J_bar_vs_converged_percent'])} (eps); median J ratio FG / IPOPT(5) "
+        f"{pct(rec['J_bar_vs_converged_percent'])} (eps); the paper's mean is carried by the "
+        f"{rec['n_converged_near_zero']} instances where converged IPOPT reaches J < {EPS:g} "
+        f"(largest single ratio {pct(rec['J_ratio_vs_converged_max_percent'])}; over the "
+        f"others {pct(rec['J_bar_paper_vs_converged_above_eps_percent'])}); median J ratio "
+        "FG / IPOPT(5) "
         f"{rec['J_ratio_median_percent']:.2f} %",
         f"t_max ratio IPOPT(5) / FG: {rec['t_max_ratio_ipopt_over_fg']:.2f}x (best of 3: "
         f"{rec['t_max_best_of_3_ratio_ipopt_over_fg']:.2f}x; IPOPT(5) in the "
@@ -307,6 +341,7 @@ def markdown_table(rec: dict[str, Any]) -> str:
         f"{rec['t_cpu_median_ratio_ipopt_over_fg']:.2f}x",
         f"{rec['subsystem']} cost+gradient: {rec['cost_grad_us_per_call']:.1f} us per call "
         f"(compiled, CPU time; wall {rec['cost_grad_wall_us_per_call']:.1f} us; "
+        f"{rec['cost_grad_casadi_ad_us_per_call']:.1f} us with CasADi's own reverse mode, "
         f"{rec['cost_grad_unmerged_us_per_call']:.1f} us without the merge of "
         f"common subexpressions, {rec['cost_grad_mapaccum_us_per_call']:.1f} us with the "
         "horizon as mapaccum over one move)",

@@ -28,7 +28,12 @@ from __future__ import annotations
 
 import casadi as ca
 
-__all__ = ["forward_calls_to_jacobians", "site_jacobian"]
+__all__ = ["REWRITE_VERSION", "forward_calls_to_jacobians", "site_gradient", "site_jacobian"]
+
+REWRITE_VERSION = 2
+"""Bumped when a rewrite here changes (part of the cache keys of functions built with it;
+2: the nonzeros of call outputs with structural zeros, e.g. a reverse wrapper's of a
+forward wrapper, ``adj1_fwd1_wrap_``)."""
 
 
 def _split_args(fn: ca.Function, flat: list[ca.SX]) -> list[ca.SX]:
@@ -41,6 +46,14 @@ def _split_args(fn: ca.Function, flat: list[ca.SX]) -> list[ca.SX]:
         out.append(ca.SX(sp, nz))
         k += n
     return out
+
+
+def _nonzeros(res: list[ca.SX]) -> ca.SX:
+    """The nonzeros of a call's outputs, output by output (the order of the call
+    instruction's outputs; an output with structural zeros, e.g. the empty nominal-output
+    slot of a reverse wrapper, has only its nonzeros there)."""
+    nz = [r.nz[:] for r in res if r.nnz()]
+    return ca.vertcat(*nz) if nz else ca.SX(0, 1)
 
 
 def _site_jacobian(fn: ca.Function, args: list[ca.SX], outs: list[ca.SX]) -> ca.SX:
@@ -98,7 +111,7 @@ def site_jacobian(f: ca.Function, wrt: list[int]) -> list[list[ca.SX]]:
             fn = sx[k].which_function()
             args_r = _split_args(fn, [work_r[j] for j in i_in])
             res = fn.call(args_r)
-            y_r = ca.vertcat(*[ca.vec(r) for r in res])
+            y_r = _nonzeros(res)
             y_t = ca.SX.sym(f"y{len(y_sites)}", y_r.numel())
             a_sites.append(ca.vertcat(*[work_t[j] for j in i_in]))
             y_sites.append(y_t)
@@ -199,14 +212,14 @@ def forward_calls_to_jacobians(f: ca.Function) -> ca.Function:
             wrapped = _derivative_of(fn)
             if wrapped is not None:
                 K, adjoint = wrapped
-                n = K.nnz_in(0)
+                n = K.nnz_in(0)  # the wrapper's inputs: x, nominal y (no nonzeros), seed
                 x = ca.SX(K.sparsity_in(0), ca.vertcat(*args[:n]))
-                seed = ca.vertcat(*args[n:])
+                seed = ca.vertcat(*args[len(args) - fn.nnz_in(2) :])
                 y = K.call([x])[0]
                 J = K.jacobian().call([x, y])[0]
                 res = ca.vec(ca.mtimes(J.T if adjoint else J, seed))
             else:
-                res = ca.vertcat(*[ca.vec(r) for r in fn.call(_split_args(fn, args))])
+                res = _nonzeros(fn.call(_split_args(fn, args)))
             for m, j in enumerate(i_out):
                 if j >= 0:
                     work[j] = res[m]
@@ -221,3 +234,31 @@ def forward_calls_to_jacobians(f: ca.Function) -> ca.Function:
         for i, o in enumerate(outs)
     ]
     return ca.Function(f.name(), ins, new_outs, f.name_in(), f.name_out())
+
+
+def site_gradient(
+    f: ca.Function,
+    wrt: tuple[int, ...] = (0,),
+    name: str | None = None,
+    names_in: tuple[str, ...] | None = None,
+    names_out: tuple[str, ...] | None = None,
+) -> ca.Function:
+    """(inputs of ``f``) -> (J, dJ/d in_k for k in ``wrt``, dense columns) for the scalar SX
+    Function ``f`` -> J: CasADi's reverse mode (``ca.gradient``), its derivative wrappers
+    of the property kernel then made Jacobian calls (``forward_calls_to_jacobians``) and
+    common subexpressions merged (``ca.cse``). CasADi's reverse sweep calls the kernel
+    again for each wrapper's nominal outputs; after the rewrite and the merge those are the
+    forward sweep's own value calls, so each property call of the cost costs one value and
+    one Jacobian call. Equal to ``ca.gradient`` to rounding (tested). ``names_in`` /
+    ``names_out`` default to ``f``'s input names and ("J", "grad_<input name>", ...)."""
+    if not f.is_a("SXFunction") or f.n_out() != 1 or f.nnz_out(0) != 1:
+        raise ValueError(f"site_gradient needs an SX Function with one scalar output, got {f}")
+    if not wrt or any(not 0 <= k < f.n_in() for k in wrt):
+        raise ValueError(f"wrt: input indices in [0, {f.n_in() - 1}], got {wrt!r}")
+    xs = f.sx_in()
+    J = f.call(xs)[0]
+    grads = [ca.densify(ca.gradient(J, xs[k])) for k in wrt]
+    names_in = list(names_in or f.name_in())
+    names_out = list(names_out or ["J", *(f"grad_{names_in[k]}" for k in wrt)])
+    g = forward_calls_to_jacobians(ca.Function("g", xs, [J, *grads]))
+    return ca.Function(name or f"{f.name()}_grad", xs, ca.cse(g.call(xs)), names_in, names_out)

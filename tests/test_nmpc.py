@@ -207,8 +207,8 @@ def _kernel_calls(f: ca.Function) -> dict[str, int]:
 
 
 @pytest.mark.parametrize("name", ["S1", "S4"])
-def test_reverse_sweep_gradient_equals_casadis_and_evaluates_no_value_twice(setting, name):
-    """The cost and gradient of ``reverse.gradient_function`` (the solvers' one) against
+def test_site_gradient_equals_casadis_and_evaluates_no_value_twice(setting, name):
+    """The cost and gradient of ``site_jacobian.site_gradient`` (the solvers' one) against
     CasADi's own reverse mode on the same merged cost, away from the optimum; and the
     property kernel's value functions are called as often as in the cost alone (the reverse
     sweep calls only Jacobians)."""
@@ -233,7 +233,7 @@ def test_reverse_sweep_gradient_equals_casadis_and_evaluates_no_value_twice(sett
     assert _kernel_calls(pb.cost_grad_casadi_ad).get("adj1_wrap_" + values[0], 0) > 0
 
 
-def test_ipopts_compiled_cost_has_the_reverse_sweeps_gradient(setting) -> None:
+def test_ipopts_compiled_cost_has_the_site_gradient(setting) -> None:
     """The cost IPOPT differentiates (``compiled_cost``): its Jacobian with respect to z is
     the fast gradient's gradient, with respect to p that of CasADi's AD (S4, compiled)."""
     from controllers.nmpc.problem import LocalProblem

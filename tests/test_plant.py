@@ -541,3 +541,36 @@ def test_derivative_wrappers_become_shared_jacobian_calls() -> None:
         a, b = (np.asarray(h(point)).ravel() for h in (f, g))
         np.testing.assert_allclose(b, a, rtol=1e-13)
         assert np.all(np.abs(a) > 0)
+
+
+def test_site_gradient_through_a_forward_derivative_equals_casadis() -> None:
+    """site_gradient of a cost that holds a forward derivative of a property call with a
+    seed that depends on the variables (its reverse wrapper returns the seed's adjoint
+    after an output with no nonzeros): CasADi's gradient to rounding, with no derivative
+    wrappers left and no more value calls than the cost's own."""
+    import casadi as ca
+
+    from cryo_gym.properties import helium
+    from cryo_gym.site_jacobian import site_gradient
+
+    if helium.kernel() != "c":
+        pytest.skip("the wrappers are the compiled kernel's")
+    HP = helium.hp()
+    x, q = ca.SX.sym("x", 2), ca.SX.sym("q")  # P [Pa], h [J/kg]; a weight
+    y = HP.functions["props"](x[0], x[1])
+    e = ca.jtimes(y, x, ca.vertcat(1e-5 * x[0], 1e-4 * x[1]))
+    f = ca.Function("f", [x, q], [q * ca.sumsqr(e) + ca.sumsqr(y)])
+    g = site_gradient(f, (0, 1))
+    ref = ca.Function("r", [x, q], [f(x, q), ca.gradient(f(x, q), x), ca.gradient(f(x, q), q)])
+    for point in ([15.5e5, 3.0e4], [15.0e5, 5.0e4]):
+        for a, b in zip(g(point, 2.0), ref(point, 2.0), strict=True):
+            a, b = np.asarray(a).ravel(), np.asarray(b).ravel()
+            np.testing.assert_allclose(a, b, rtol=1e-13, atol=1e-15 * np.abs(b).max())
+            assert np.abs(b).max() > 0
+    calls, cost_calls = _call_counts(g), _call_counts(f)
+    assert not any(n.startswith(("fwd1_", "adj1_")) for n in calls), calls
+    values = [n for n in cost_calls if not n.startswith(("jac_", "fwd1_"))]
+    assert values and all(calls[n] == cost_calls[n] for n in values), (calls, cost_calls)
+    assert g.name_out() == ["J", "grad_i0", "grad_i1"]
+    with pytest.raises(ValueError, match="wrt"):
+        site_gradient(f, (2,))

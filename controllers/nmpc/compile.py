@@ -1,12 +1,13 @@
-"""The local cost compiled to C with its Jacobian from the reverse sweep (``reverse.py``),
-for solvers that differentiate a compiled function themselves (IPOPT through ``nlpsol``).
+"""The local cost compiled to C with its Jacobian from ``site_jacobian.site_gradient``, for
+solvers that differentiate a compiled function themselves (IPOPT through ``nlpsol``).
 
 ``codegen.compiled_with_jacobian`` puts CasADi's own Jacobian of a function in its library
 (``jac_<name>``, which ``casadi.external`` picks up); for the local NMPC cost that Jacobian
 evaluates every helium-kernel value again in its reverse sweep. Here the library holds the
-cost (z, p) -> J and ``jac_<name>``: (z, p, J) -> (dJ/dz, dJ/dp), both rows of the reverse
-sweep that calls only the kernel's Jacobians, so IPOPT and the fast gradient pay the same
-price for a gradient. Cached in ``codegen.cache_dir()`` under a hash of both functions.
+cost (z, p) -> J and ``jac_<name>``: (z, p, J) -> (dJ/dz, dJ/dp), both rows of the
+gradient whose reverse sweep calls only the kernel's Jacobians, so IPOPT and the fast
+gradient pay the same price for a gradient. Cached in ``codegen.cache_dir()`` under a hash
+of both functions.
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ def compiled_cost_with_gradient(
     cost: ca.Function, gradient: ca.Function, enabled: bool | None = None
 ) -> ca.Function:
     """``cost`` (z, p) -> J compiled with ``jac_<name>`` from ``gradient`` (z, p) -> (J,
-    dJ/dz, dJ/dp) (``reverse.gradient_function(..., wrt_p=True)``); the uncompiled ``cost``
+    dJ/dz, dJ/dp) (``site_gradient(..., wrt=(0, 1))``); the uncompiled ``cost``
     when compilation is disabled or fails (CasADi's AD then, same values to rounding)."""
     if enabled is None:
         enabled = jit_enabled()

@@ -7,7 +7,8 @@ The prediction is the subsystem's ``HorizonPrediction`` (``prediction.py``): its
 incoming coupling profile v_in and its disturbance profile d (the load for S1), each row held
 over one move of ``step`` s integrated by ``n_sub`` ROS2 sub-steps with W^-1 frozen at the
 first move. y_s(k+i+1) is row i of the prediction's outputs (the end of move i). The cost
-and its gradient (reverse-mode AD of the whole prediction) are compiled to C together; the
+and its gradient (reverse-mode AD of the whole prediction, ``site_jacobian.site_gradient``)
+are compiled to C together; the
 outputs and outgoing coupling of a solution are read from the same prediction
 (``predict``), so J_loc, y and v_out always agree.
 
@@ -25,12 +26,12 @@ import numpy as np
 from controllers.nmpc.compile import compiled_cost_with_gradient
 from controllers.nmpc.fast_gradient import CompiledFastGradient
 from controllers.nmpc.prediction import HorizonPrediction, Prediction
-from controllers.nmpc.reverse import REVERSE_VERSION, gradient_function
 from cryo_gym import costs
 from cryo_gym.codegen import cached_transform, compiled, compiled_with_jacobian
 from cryo_gym.plant import ColdBoxPlant
 from cryo_gym.signals import NMPC_INPUT_RANGES
 from cryo_gym.simulator import Buffered
+from cryo_gym.site_jacobian import REWRITE_VERSION, site_gradient
 
 INPUT_RANGES = NMPC_INPUT_RANGES  # kept for callers of the old name
 WEIGHTS = {"S1": [costs.Q1[0], costs.Q1[1]], "S4": [costs.Q4]}
@@ -146,12 +147,14 @@ class LocalProblem:
         )
         self.J_unmerged = J  # the same cost before the merge (benchmarks compare the two)
         self.J_expr = J = J_fn(z, self.params)
-        # the gradient by one reverse sweep that takes each property-kernel call's Jacobian
-        # at the forward sweep's outputs (``reverse.py``): CasADi's own reverse mode
-        # evaluates every kernel value again in the reverse sweep (S1 42 against 62 us per
-        # cost and gradient, solver-benchmark); cached per machine like the merge
+        # the gradient by CasADi's reverse mode with its kernel derivative wrappers made
+        # Jacobian calls and merged (``site_jacobian.site_gradient``): CasADi's reverse mode
+        # alone evaluates every kernel value again in the reverse sweep (S1 43 against 62 us
+        # per cost and gradient, solver-benchmark); cached per machine like the merge
         self.cost_grad_symbolic = cached_transform(
-            J_fn, lambda f: gradient_function(f, f"{tag}_cg"), f"grad{REVERSE_VERSION}"
+            J_fn,
+            lambda f: site_gradient(f, (0,), f"{tag}_cg", ("z", "p"), ("J", "grad")),
+            f"sitegrad{REWRITE_VERSION}",
         )
         self._J_fn, self._tag = J_fn, tag
         self.cost_grad_casadi_ad = ca.Function(
@@ -197,7 +200,7 @@ class LocalProblem:
             f"{tag}_cgacc", [z, p], [J, ca.gradient(J, z)], ["z", "p"], ["J", "grad"]
         )
         self.cost_grad_casadi_ad = self.cost_grad_symbolic
-        self._J_fn = None  # no reverse sweep of the instructions through a mapaccum
+        self._J_fn = None  # no instruction rewrite through a mapaccum (an MX graph)
 
     def _input_term(self, z: ca.SX | ca.MX) -> ca.SX | ca.MX | float:
         """The paper's input term sum_i ||u_i - u_ref||^2_R on the scaled decisions z
@@ -235,7 +238,7 @@ class LocalProblem:
 
     def compiled_cost(self) -> ca.Function:
         """``cost_function`` compiled to C with a Jacobian CasADi's ``nlpsol`` uses (IPOPT):
-        the reverse sweep's gradient with respect to z and p (``compile.py``) for the
+        ``site_gradient``'s gradient with respect to z and p (``compile.py``) for the
         unrolled horizon, CasADi's own Jacobian (``codegen.compiled_with_jacobian``) for the
         mapaccum one."""
         f = self.cost_function()
@@ -243,9 +246,9 @@ class LocalProblem:
             return compiled_with_jacobian(f, self._jit)
         grad = cached_transform(
             self._J_fn,
-            lambda g: gradient_function(g, f"{self._tag}_cgp", names_out=("J", "grad", "grad_p"),
-                                        wrt_p=True),
-            f"gradp{REVERSE_VERSION}",
+            lambda g: site_gradient(g, (0, 1), f"{self._tag}_cgp", ("z", "p"),
+                                    ("J", "grad", "grad_p")),
+            f"sitegradp{REWRITE_VERSION}",
         )  # fmt: skip
         return compiled_cost_with_gradient(f, grad, self._jit)
 

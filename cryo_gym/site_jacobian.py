@@ -19,9 +19,9 @@ values (a_i, y_i) come from the same replay with the calls kept. The result equa
 
 ``forward_calls_to_jacobians`` does the same for the derivatives a graph takes itself:
 CasADi's per-direction derivative wrappers of an external become its Jacobian call, one
-per point. The plant uses both (``cryo_gym.plant``, ``derivatives="sites"``); any SX graph
-of helium property calls can (e.g. an NMPC's cost gradient, whose reverse wrappers are
-rewritten the same way).
+per point. The plant uses both (``cryo_gym.plant``, ``derivatives="sites"``).
+``site_gradient`` is CasADi's reverse mode of a scalar cost with the same rewrite of its
+reverse wrappers (the local NMPC's cost gradient, ``controllers.nmpc.problem``).
 """
 
 from __future__ import annotations

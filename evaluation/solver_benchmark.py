@@ -270,7 +270,7 @@ def cost_grad_timing(
     """Median time of one compiled cost-and-gradient call [us] over ``data`` (each instance
     ``calls`` calls through the buffer at its warm start, the variants in turn), as the
     calling thread's CPU time (key) and as wall time (key + "_wall"): "merged" (common
-    subexpressions merged, gradient by ``reverse.gradient_function``: the cost the solvers
+    subexpressions merged, gradient by ``site_jacobian.site_gradient``: the cost the solvers
     use), "casadi_ad" (the same merged cost, gradient by CasADi's own reverse mode, which
     evaluates the property kernel again in the reverse sweep), "unmerged" (the graph before
     the merge, CasADi's reverse mode) and "mapaccum" (the horizon as ``Function.mapaccum``

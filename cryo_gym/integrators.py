@@ -18,6 +18,8 @@ kept as the accuracy reference, and the tests compare the two.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import casadi as ca
 
 GAMMA = 1.0 + 1.0 / 2.0**0.5
@@ -33,17 +35,17 @@ def ros2_step(
     """Function (x0, p) -> xf advancing ``ode`` (x, p) -> xdot by dt [s] in n_sub steps.
 
     p is held constant over the step. ``jacobian`` (x, p) -> d xdot/dx defaults to CasADi
-    AD of ``ode``. The Jacobian is evaluated once at x0 and W^-1 reused by all sub-steps:
-    ROS2 keeps its second order with any matrix W (it is a W-method), and the tests check
-    the step against CVODES.
+    AD of ``ode``. The Jacobian is evaluated once at x0 and the factorisation of W reused
+    by all sub-steps: ROS2 keeps its second order with any matrix W (it is a W-method),
+    and the tests check the step against CVODES.
     """
     if dt <= 0:
         raise ValueError(f"dt must be > 0, got dt={dt}")
-    winv, step_w = ros2_parts(ode, n_sub, name, jacobian)
+    wqr, step_w = ros2_parts(ode, n_sub, name, jacobian)
     nx, npar = ode.size1_in(0), ode.size1_in(1)
     x0, p = ca.SX.sym("x", nx), ca.SX.sym("p", npar)
     h = dt / n_sub
-    return ca.Function(name, [x0, p], [step_w(x0, p, winv(x0, p, h), h)], ["x0", "p"], ["xf"])
+    return ca.Function(name, [x0, p], [step_w(x0, p, wqr(x0, p, h), h)], ["x0", "p"], ["xf"])
 
 
 def ros2_parts(
@@ -53,10 +55,11 @@ def ros2_parts(
     jacobian: ca.Function | None = None,
 ) -> tuple[ca.Function, ca.Function]:
     """The two halves of a ROS2 step, with the sub-step h [s] an input, so that one build
-    serves every step size and W^-1 can be reused over several steps (a W-method):
+    serves every step size and W can be reused over several steps (a W-method):
 
-    - ``{name}_winv``: (x, p, h) -> W^-1 = (I - gamma h J(x, p))^-1;
-    - ``{name}_w``: (x0, p, W_inv, h) -> xf after n_sub ROS2 sub-steps of h with that W.
+    - ``{name}_winv``: (x, p, h) -> W_qr, the sparse QR factors of W = I - gamma h J(x, p)
+      packed in one vector (``w_qr_layout``);
+    - ``{name}_w``: (x0, p, W_qr, h) -> xf after n_sub ROS2 sub-steps of h with that W.
     """
     if n_sub < 1:
         raise ValueError(f"n_sub must be >= 1, got {n_sub}")
@@ -65,8 +68,9 @@ def ros2_parts(
     x0 = ca.SX.sym("x", nx)
     p = ca.SX.sym("p", npar)
     J = jacobian(x0, p) if jacobian is not None else ca.jacobian(ode(x0, p), x0)
-    winv = ca.Function(f"{name}_winv", [x0, p, h], [_w_inv(J, h)], ["x", "p", "h"], ["W_inv"])
-    return winv, ros2_w(ode, n_sub, name)
+    layout = w_qr_layout(J.sparsity())
+    wqr = ca.Function(f"{name}_winv", [x0, p, h], [_w_qr(J, h, layout)], ["x", "p", "h"], ["W_qr"])
+    return wqr, ros2_w(ode, n_sub, name, J.sparsity())
 
 
 def ros2_fresh(
@@ -75,11 +79,11 @@ def ros2_fresh(
     name: str = "ros2",
     jacobian_and_rhs: ca.Function | None = None,
 ) -> ca.Function:
-    """``{name}_fresh``: (x0, p, h) -> (W_inv, xf), a step with W^-1 evaluated at x0, in one
+    """``{name}_fresh``: (x0, p, h) -> (W_qr, xf), a step with W factorised at x0, in one
     function, so that f(x0) shares its property calls with the Jacobian (one right-hand
     side fewer than ``{name}_winv`` then ``{name}_w``, the same numbers: the same
     operations). ``jacobian_and_rhs`` (x, p) -> (d xdot/dx, xdot) defaults to CasADi AD
-    of ``ode``. W_inv is returned for reuse by ``{name}_w`` (``ros2_parts``)."""
+    of ``ode``. W_qr is returned for reuse by ``{name}_w`` (``ros2_parts``)."""
     if n_sub < 1:
         raise ValueError(f"n_sub must be >= 1, got {n_sub}")
     nx, npar = ode.size1_in(0), ode.size1_in(1)
@@ -91,34 +95,80 @@ def ros2_fresh(
     else:
         f0 = ode(x0, p)
         J = ca.jacobian(f0, x0)
-    W_inv = _w_inv(J, h)
-    xf = ros2_w(ode, n_sub, name)(x0, p, W_inv, h)
+    W_qr = _w_qr(J, h, w_qr_layout(J.sparsity()))
+    xf = ros2_w(ode, n_sub, name, J.sparsity())(x0, p, W_qr, h)
     # the step's f(x0) is the f0 next to the Jacobian: merged
-    W_inv, xf, _ = ca.cse([W_inv, xf, f0])
-    return ca.Function(f"{name}_fresh", [x0, p, h], [W_inv, xf], ["x0", "p", "h"], ["W_inv", "xf"])
+    W_qr, xf, _ = ca.cse([W_qr, xf, f0])
+    return ca.Function(f"{name}_fresh", [x0, p, h], [W_qr, xf], ["x0", "p", "h"], ["W_qr", "xf"])
 
 
-def _w_inv(J: ca.SX, h: ca.SX) -> ca.SX:
-    """W^-1 = (I - gamma h J)^-1, dense."""
-    nx = J.size1()
-    # dense: the step half takes a dense W_inv (a state whose row of J is zero, like the
-    # frozen I156 in cv156_mode="direct", makes the inverse structurally sparse)
-    return ca.densify(ca.solve(ca.SX.eye(nx) - GAMMA * h * J, ca.SX.eye(nx)))
+class WQrLayout(NamedTuple):
+    """Where the sparse QR factors of W (``ca.qr_sparse``: Householder vectors V, R,
+    beta, row and column permutations) sit in the packed vector W_qr = [V; R; beta]
+    (nonzeros), for a given sparsity of W."""
+
+    w: ca.Sparsity
+    v: ca.Sparsity
+    r: ca.Sparsity
+    n_beta: int
+    prinv: list[int]
+    pc: list[int]
+
+    @property
+    def size(self) -> int:
+        return self.v.nnz() + self.r.nnz() + self.n_beta
 
 
-def ros2_w(ode: ca.Function, n_sub: int = 1, name: str = "ros2") -> ca.Function:
-    """(x0, p, W_inv, h) -> xf after n_sub ROS2 sub-steps of h with that W."""
+def w_qr_layout(jacobian_sparsity: ca.Sparsity) -> WQrLayout:
+    """The layout of W_qr for W = I - gamma h J with J of that sparsity (a structural
+    property: the factors' patterns and permutations follow from the pattern of W)."""
+    nx = jacobian_sparsity.size1()
+    sp = ca.Sparsity.diag(nx) + jacobian_sparsity
+    V, R, beta, prinv, pc = ca.qr_sparse(ca.SX.sym("W", sp))
+    return WQrLayout(sp, V.sparsity(), R.sparsity(), beta.numel(), list(prinv), list(pc))
+
+
+def _w_qr(J: ca.SX, h: ca.SX, layout: WQrLayout) -> ca.SX:
+    """W_qr: the sparse QR factors of W = I - gamma h J, packed (``WQrLayout``)."""
+    W = ca.project(ca.SX.eye(J.size1()) - GAMMA * h * J, layout.w)
+    V, R, beta, prinv, pc = ca.qr_sparse(W)
+    if V.sparsity() != layout.v or R.sparsity() != layout.r or list(pc) != layout.pc:
+        raise RuntimeError("the QR factors of W do not have the layout of its sparsity")
+    return ca.vertcat(V.nz[:], R.nz[:], beta)
+
+
+def ros2_w(
+    ode: ca.Function,
+    n_sub: int = 1,
+    name: str = "ros2",
+    jacobian_sparsity: ca.Sparsity | None = None,
+) -> ca.Function:
+    """(x0, p, W_qr, h) -> xf after n_sub ROS2 sub-steps of h with that W, given by its
+    packed QR factors (``w_qr_layout`` of ``jacobian_sparsity``, default that of CasADi's
+    Jacobian of ``ode``): each stage is a solve with the factors (Householder reflections,
+    a triangular solve), no inverse of W is formed."""
     nx, npar = ode.size1_in(0), ode.size1_in(1)
     h = ca.SX.sym("h")
     x0 = ca.SX.sym("x", nx)
     p = ca.SX.sym("p", npar)
-    Wm = ca.SX.sym("W_inv", nx, nx)
+    if jacobian_sparsity is None:
+        jacobian_sparsity = ca.jacobian(ode(x0, p), x0).sparsity()
+    lay = w_qr_layout(jacobian_sparsity)
+    Wq = ca.SX.sym("W_qr", lay.size)
+    nv, nr = lay.v.nnz(), lay.r.nnz()
+    V = ca.SX(lay.v, Wq[:nv])
+    R = ca.SX(lay.r, Wq[nv : nv + nr])
+    beta = Wq[nv + nr :]
+
+    def solve(b: ca.SX) -> ca.SX:
+        return ca.qr_solve(b, V, R, beta, lay.prinv, lay.pc)
+
     xk = x0
     for _ in range(n_sub):
-        k1 = ca.mtimes(Wm, ode(xk, p))
-        k2 = ca.mtimes(Wm, ode(xk + h * k1, p) - 2.0 * k1)
+        k1 = solve(ode(xk, p))
+        k2 = solve(ode(xk + h * k1, p) - 2.0 * k1)
         xk = xk + h * (1.5 * k1 + 0.5 * k2)
-    return ca.Function(f"{name}_w", [x0, p, Wm, h], [xk], ["x0", "p", "W_inv", "h"], ["xf"])
+    return ca.Function(f"{name}_w", [x0, p, Wq, h], [xk], ["x0", "p", "W_qr", "h"], ["xf"])
 
 
 def cvodes_step(

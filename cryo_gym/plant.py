@@ -134,6 +134,7 @@ class ColdBoxPlant:
         self.derivatives = derivatives
         self.params = params
         self.cv156_mode = cv156_mode
+        self._jac_sp: ca.Sparsity | None = None
         self.newton_iterations = newton_iterations
         self.jit = jit
         self.subsystems: dict[str, Subsystem] = {
@@ -353,7 +354,7 @@ class ColdBoxPlant:
         return self._steps[key]
 
     def ros2_functions(self, n_sub: int = 1) -> tuple[ca.Function, ca.Function]:
-        """Compiled ROS2 halves (x, p, h) -> W_inv and (x0, p, W_inv, h) -> xf (see
+        """Compiled ROS2 halves (x, p, h) -> W_qr and (x0, p, W_qr, h) -> xf (see
         ``integrators.ros2_parts``), p = [u; d], h the sub-step [s]."""
         key = (0.0, int(n_sub), "ros2_winv")
         if key not in self._steps:
@@ -365,18 +366,28 @@ class ColdBoxPlant:
         return self._steps[key], self.ros2_step_w(n_sub)
 
     def ros2_step_w(self, n_sub: int = 1) -> ca.Function:
-        """The compiled step half (x0, p, W_inv, h) -> xf of ``ros2_functions`` alone."""
+        """The compiled step half (x0, p, W_qr, h) -> xf of ``ros2_functions`` alone."""
         key = (0.0, int(n_sub), "ros2_w")
         if key not in self._steps:
-            step_w = ros2_w(self._ode_p(), n_sub, self._ros2_tag(n_sub))
+            step_w = ros2_w(self._ode_p(), n_sub, self._ros2_tag(n_sub), self._jacobian_sparsity())
             self._steps[key] = compiled(step_w, self.jit)
         return self._steps[key]
+
+    def _jacobian_sparsity(self) -> ca.Sparsity:
+        """Sparsity of the site Jacobian d xdot/dx (that of ``ode_jacobian`` and
+        ``ode_and_jacobian``): it fixes the layout of the QR factors of W that the ROS2
+        halves pass between them (``integrators.w_qr_layout``)."""
+        if self._jac_sp is None:
+            nx, nu = len(self.state_names), len(self.input_names)
+            xs, p = ca.SX.sym("x", nx), ca.SX.sym("p", nu + len(self.disturbance_names))
+            self._jac_sp = self.ode_and_jacobian(xs, p[:nu], p[nu:])[1].sparsity()
+        return self._jac_sp
 
     def _ros2_tag(self, n_sub: int) -> str:
         return f"coldbox_ros2_{self.cv156_mode}_{n_sub}"
 
     def ros2_fresh(self, n_sub: int = 1) -> ca.Function:
-        """Compiled ROS2 step with a fresh W: (x0, p, h) -> (W_inv, xf) (see
+        """Compiled ROS2 step with a fresh W: (x0, p, h) -> (W_qr, xf) (see
         ``integrators.ros2_fresh``), the same numbers as ``ros2_functions``' halves in
         turn, one right-hand side cheaper."""
         key = (0.0, int(n_sub), "ros2_fresh")

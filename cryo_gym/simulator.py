@@ -3,10 +3,11 @@
 ``PlantSimulator`` calls the compiled ROS2 halves and the output functions through CasADi
 evaluation buffers (zero-copy, about 0.3 us per call instead of about 80 us for a normal
 Python call). The step size is an input of the compiled functions, so any dt runs without
-a new build. W^-1 = (I - gamma h J)^-1 can be reused for ``jacobian_every`` steps of the
-same size: ROS2 keeps its second order with any W (a W-method); reuse only trades
-stability margin for speed, and the default (``jacobian_every=1``) re-evaluates it at every
-step.
+a new build. W = I - gamma h J, kept as its sparse QR factors (``W_qr``,
+``integrators.w_qr_layout``; "W^-1" in the names below), can be reused for
+``jacobian_every`` steps of the same size: ROS2 keeps its second order with any W (a
+W-method); reuse only trades stability margin for speed, and the default
+(``jacobian_every=1``) re-evaluates it at every step.
 """
 
 from __future__ import annotations
@@ -104,7 +105,8 @@ class PlantSimulator:
         self._w_age = self.jacobian_every
 
     def use_jacobian(self, w_inv: Any, h: float, age: int) -> None:
-        """Take ``w_inv`` as W^-1 for sub-steps of h [s], as if it had been evaluated
+        """Take ``w_inv`` (packed QR factors of W, as ``plant.ros2_fresh`` returns them)
+        as W for sub-steps of h [s], as if it had been evaluated
         ``age`` steps ago (for a caller that evaluates W^-1 itself, such as the batched
         env stepping many plants in one mapped call, ``cryo_gym.envs.vector``)."""
         self._step.args[2][:] = np.asarray(w_inv, dtype=float).reshape(-1, order="F")

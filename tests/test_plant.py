@@ -170,6 +170,34 @@ def test_ros2_matches_cvodes(plant_pi_vm: ColdBoxPlant, ref_ss_pi: SteadyState) 
     assert err_T < 0.02  # K
 
 
+def test_ros2_stages_are_solves_with_w(plant_pi, ref_ss_pi) -> None:
+    """The fresh step with W kept as sparse QR factors is the ROS2 step written with dense
+    numpy solves of W = I - gamma h J (to rounding), and the kept factors give the same
+    step again with ``ros2_step_w``, away from the steady state (f(x0) != 0)."""
+    import casadi as ca
+
+    from cryo_gym.integrators import GAMMA
+
+    nx, nu = len(plant_pi.state_names), len(plant_pi.input_names)
+    xs, ps = ca.SX.sym("x", nx), ca.SX.sym("p", nu + 1)
+    f0, J = plant_pi.ode_and_jacobian(xs, ps[:nu], ps[nu:])
+    fj = ca.Function("fj", [xs, ps], [f0, J])
+    x = ref_ss_pi.x.copy()
+    p = np.concatenate([ref_ss_pi.u + np.array([8.0, 20.0, 0.3e5])[:nu], ref_ss_pi.d - 150.0])
+    h = 1.0
+    f, Jn = (np.asarray(a) for a in fj(x, p))
+    W = np.eye(nx) - GAMMA * h * Jn
+    k1 = np.linalg.solve(W, f.ravel())
+    k2 = np.linalg.solve(W, np.asarray(fj(x + h * k1, p)[0]).ravel() - 2.0 * k1)
+    x_np = x + h * (1.5 * k1 + 0.5 * k2)
+    W_qr, xf = (np.asarray(a).ravel() for a in plant_pi.ros2_fresh()(x, p, h))
+    scale = np.maximum(np.abs(x), 1.0)
+    assert np.max(np.abs(x_np - x) / scale) > 1e-6  # a real step
+    np.testing.assert_allclose(xf / scale, x_np / scale, rtol=0, atol=1e-10)
+    again = np.asarray(plant_pi.ros2_step_w()(x, p, W_qr, h)).ravel()
+    np.testing.assert_array_equal(again, xf)
+
+
 def test_same_inputs_give_bitwise_identical_trajectories(plant_pi, ref_ss_pi) -> None:
     a = _run(plant_pi, ref_ss_pi, 30)
     b = _run(plant_pi, ref_ss_pi, 30)

@@ -10,6 +10,10 @@ two-stage Rosenbrock method ROS2 (Verwer et al. 1999): L-stable, second order, o
     W k2 = f(x_n + h k1) - 2 k1
     x_{n+1} = x_n + h (3/2 k1 + 1/2 k2)
 
+W is never inverted: it is factorised once (CasADi's sparse Householder QR, on the
+structure of J) and both stages are solves with the factors, which are also what a step
+that reuses W (a W-method) is given.
+
 CasADi's own integrators are either variable-step with per-call overhead (CVODES, IDAS) or
 Newton-based collocation, both 10-100x slower per simulated second here; ROS2 is written in
 CasADi so that the whole step is one generated-C function. CVODES (BDF, tight tolerances) is

@@ -27,6 +27,7 @@ from cryo_gym.components.bath import mass_from_level
 from cryo_gym.parameters import BAR
 from cryo_gym.plant import ColdBoxPlant, PlantOutputs, in_domain
 from cryo_gym.properties import hp, lp
+from cryo_gym.properties.helium import KERNEL_ENV
 
 SOLVE_FOR = ("load", "heater", "cv155")
 
@@ -212,9 +213,21 @@ def _rootfinder(
         xdot[i_I] = x[i_I] - 50.0
     res = xdot / ca.DM(sc)
     g = ca.Function("ss_residual", [w, p], [res])
-    solver = ca.rootfinder(
-        "ss", "newton", g, {"abstol": tol, "max_iter": 60, "error_on_fail": True}
-    )
+    try:
+        solver = ca.rootfinder(
+            "ss", "newton", g, {"abstol": tol, "max_iter": 60, "error_on_fail": True}
+        )
+    except RuntimeError as err:
+        if "Derivatives cannot be calculated" not in str(err):
+            raise
+        # Newton's Jacobian of a right-hand side that already holds second derivatives of
+        # the kernel (the inventory option's d rho/dh inside the coupling loop's Newton step)
+        raise RuntimeError(
+            "this plant's steady state needs third derivatives of the helium properties, "
+            "which the compiled kernel does not provide (plant option exchanger_inventory="
+            f"{plant.params.exchanger_inventory}); build the plant with the environment "
+            f"variable {KERNEL_ENV}=bspline (docs/plant.md)"
+        ) from err
     cache[key] = (solver, [plant.state_names[i] for i in free_idx] + [solve_for])
     return cache[key]
 

@@ -384,15 +384,24 @@ def test_environment_terminates_with_the_bath_reason() -> None:
 
 
 @pytest.mark.slow
-def test_exchanger_inventory_option_conserves_helium(ref_ss_pi) -> None:
+def test_exchanger_inventory_option_conserves_helium(ref_ss_pi, monkeypatch) -> None:
     """With the cells' helium inventory on, the exchangers hold about 4.6 kg at the reference
     point (CoolProp: 4.6 kg), the steady state is the default's, and in a CV155 step the
     helium held by the plant changes by the integral of Feb150 - M_out (the pressure terms
     neglected in the cells' mass balance leave well under 2 %); the stored energy matches
-    the boundary terms at every instant."""
+    the boundary terms at every instant. The steady state of this option needs third
+    derivatives of the properties: the B-spline kernel (the compiled one says so, below)."""
     from cryo_gym.parameters import PlantParams
+    from cryo_gym.properties.helium import KERNEL_ENV, kernel
     from cryo_gym.simulator import PlantSimulator
 
+    if kernel() == "c":
+        with pytest.raises(RuntimeError, match="third derivatives.*bspline"):
+            solve_steady_state(
+                ColdBoxPlant(PlantParams(exchanger_inventory=True), cv156_mode="pi", jit=False),
+                {"CV155": 55.0, "DeltaP156": float(ref_ss_pi.u[2])},
+            )
+    monkeypatch.setenv(KERNEL_ENV, "bspline")
     plant = ColdBoxPlant(PlantParams(exchanger_inventory=True), cv156_mode="pi", jit=False)
     ss = solve_steady_state(plant, {"CV155": 55.0, "DeltaP156": float(ref_ss_pi.u[2])})
     t = ss.outputs.tags

@@ -121,6 +121,66 @@ def test_data_records_the_hierarchy_setting_and_its_cv155_range() -> None:
         make_config(hierarchy_setting="paper")
 
 
+def test_data_config_validation_names_the_key() -> None:
+    from controllers.dnn.generate import DATA_DESIGNS, make_config
+
+    for bad, key in (({"load_signal": "sine"}, "load_signal"),
+                     ({"initial_state": "random"}, "initial_state"),
+                     ({"load_pulse_share": 1.5}, "load_pulse_share"),
+                     ({"load_range": [430.0, 170.0]}, "load_range"),
+                     ({"load_range": [0.0, 430.0]}, "load_range"),
+                     ({"load_range": "wide"}, "load_range"),
+                     ({"load_baseline_range": [150.0, 400.0]}, "load_baseline_range"),
+                     ({"initial_heater_range": [0.0, 80.0]}, "initial_heater_range"),
+                     ({"load_weather": 1}, "unknown")):  # fmt: skip
+        with pytest.raises(ValueError, match=key):
+            make_config(**bad)
+    # Levels only: the baseline range is not used, so it need not lie in the load range.
+    make_config(load_signal="levels", load_baseline_range=[150.0, 400.0])
+    for name, design in DATA_DESIGNS.items():
+        assert make_config(**design)["load_signal"] in ("mixed", "prbs"), name
+
+
+@pytest.mark.parametrize("signal", ["prbs", "levels", "pulses", "mixed"])
+def test_load_profiles_stay_in_their_design(signal: str) -> None:
+    from controllers.dnn.generate import load_profile, make_config
+
+    cfg = make_config(load_signal=signal)
+    lo, hi = cfg["load_range"]
+    seen_pulse = False
+    for e in range(20):
+        prof = load_profile(np.random.default_rng(e), cfg, 600.0)
+        t, v = np.array(prof).T
+        assert t[0] == 0.0 and np.all(np.diff(t) >= cfg["load_hold"][0]) and t[-1] < 600.0
+        assert np.all((v >= lo) & (v <= hi))
+        if signal == "prbs":
+            assert set(v) <= {lo, hi} and np.all(v[1:] != v[:-1])
+        if signal == "pulses":  # a baseline in its range, every other hold below it
+            b_lo, b_hi = cfg["load_baseline_range"]
+            assert b_lo <= v[0] <= b_hi and np.all(v[::2] == v[0]) and np.all(v[1::2] <= v[0])
+        seen_pulse |= len(v) > 2 and bool(np.all(v[::2] == v[0]))
+    if signal == "mixed":
+        assert seen_pulse  # some episodes have pulses, ...
+    prof = load_profile(np.random.default_rng(3), cfg, 600.0)
+    assert prof == load_profile(np.random.default_rng(3), cfg, 600.0)  # seeded
+
+
+def test_initial_state_is_a_steady_state_at_low_and_high_load(plant_pi) -> None:
+    from controllers.dnn.generate import _initial_state, make_config
+    from cryo_gym.signals import action_to_plant
+
+    cfg = make_config()
+    rng = np.random.default_rng(1)
+    for load in (175.0, 410.0):  # paper-pulses' low pulse and its baseline
+        init = _initial_state(rng, load, 60.0, cfg)
+        u = action_to_plant(init["action"])
+        xdot = np.asarray(plant_pi.ode(init["x"], u, [load])).ravel()
+        scale = np.maximum(np.abs(init["x"]), 1.0)
+        assert np.max(np.abs(xdot) / scale) < 1e-6  # a steady state, the bath level held
+        assert 0.0 <= u[1] <= 55.0 and abs(init["level"] - 60.0) <= cfg["level_offset"]
+        assert 20.0 <= u[0] <= 100.0 and init["CV155"] == u[0]
+
+
 def test_numpy_inference_matches_torch() -> None:
     torch = pytest.importorskip("torch")
     Z, U = _toy(300)
@@ -258,6 +318,25 @@ def test_resume_after_kill_loses_and_duplicates_nothing(
     assert np.array_equal(np.unique(a["episode"]), np.arange(10))
 
 
+def test_data_set_grows_keeping_its_shards(tmp_path: Path, episodes_module: Path) -> None:
+    out = tmp_path / "grow"
+    small = ShardedDataset(out).generate("toy_episodes:episode", 4, 3, {})
+    before = {p.name: p.stat().st_mtime_ns for p in out.glob("shard-*.npz")}
+    grown = ShardedDataset(out).generate("toy_episodes:episode", 7, 3, {})
+    ref = ShardedDataset(tmp_path / "ref").generate("toy_episodes:episode", 7, 3, {})
+    assert grown["complete"] and grown["n_episodes"] == 7 and grown["hash"] == ref["hash"]
+    assert grown["hash"] != small["hash"] and grown["grown"][0]["from"] == 4
+    after = {p.name: p.stat().st_mtime_ns for p in out.glob("shard-*.npz")}
+    assert all(after[k] == v for k, v in before.items())  # the first 4 shards were kept
+    a, b = ShardedDataset(out).load(), ShardedDataset(tmp_path / "ref").load()
+    for k in a:
+        assert np.array_equal(a[k], b[k])
+    with pytest.raises(ValueError, match="grows but does not shrink"):
+        ShardedDataset(out).generate("toy_episodes:episode", 5, 3, {})
+    with pytest.raises(ValueError, match="another seed"):
+        ShardedDataset(out).generate("toy_episodes:episode", 9, 4, {})
+
+
 def test_dataset_rejections(tmp_path: Path, episodes_module: Path) -> None:
     ds = ShardedDataset(tmp_path / "d")
     with pytest.raises(FileNotFoundError, match="no data set"):
@@ -309,7 +388,7 @@ def test_generated_samples_are_s1_solves(tiny_pipeline: dict, plant_pi) -> None:
     r = d["z"][:, :2]  # set-points inside the coordinator's box around the PRBS ranges
     assert np.all((r[:, 0] > 45) & (r[:, 0] < 75) & (r[:, 1] > 4.5) & (r[:, 1] < 6.2))
     loads = d["z"][:, -6:]
-    assert np.all((loads >= 300) & (loads <= 420))
+    assert np.all((loads >= cfg["load_range"][0]) & (loads <= cfg["load_range"][1]))
 
 
 def test_dnn_agent_answers_inside_bounds_and_counts_extrapolation(
@@ -330,9 +409,32 @@ def test_dnn_agent_answers_inside_bounds_and_counts_extrapolation(
     assert agent.out_of_range == 0 and ans.status == "ok"
     ans = agent.answer(AgentQuery(x, r + [30.0, 0.0], r, v, dd))  # LTB131 far off the data
     assert agent.out_of_range == 1 and ans.status == "extrapolated"
+    assert agent.statistics()["out_of_range_inputs"] == {"r:LTB131": 1}
     # A model of another layout (e.g. another cell count or horizon) is refused by name.
     with pytest.raises(ValueError, match="do not match S1 over N = 5"):
         DNNAgent(plant_pi.subsystems["S1"], tiny_pipeline["model"], 5, 10.0)
+
+
+def test_dnn_agent_fallback_answers_out_of_range_calls(tiny_pipeline: dict, plant_pi) -> None:
+    from controllers.dnn.agent import DNNAgent
+    from controllers.hierarchy.agents import AgentQuery, NMPCAgent
+    from controllers.hierarchy.controller import _nmpc
+
+    sub = plant_pi.subsystems["S1"]
+    fg = NMPCAgent(_nmpc(plant_pi, "S1", 6, 10.0, None, 25.0, 0.0), "fast_gradient")
+    agent = DNNAgent(sub, tiny_pipeline["model"], 6, 10.0, fallback=fg)
+    r, x, v, dd = agent.spec.split(tiny_pipeline["data"]["z"][0])
+    inside = agent.answer(AgentQuery(x, r, r, v, dd))
+    assert inside.status == "ok" and inside.iterations == 1  # the network's answer
+    far = AgentQuery(x, r + [30.0, 0.0], r, v, dd)
+    ans, ref = agent.answer(far), fg.answer(far)
+    assert np.array_equal(ans.u, ref.u) and ans.status == ref.status != "extrapolated"
+    st = agent.statistics()
+    assert (st["calls"], st["out_of_range"], st["fallbacks"]) == (2, 1, 1)
+    assert st["fallback_s_max"] > 0 and st["out_of_range_inputs"] == {"r:LTB131": 1}
+    s4 = NMPCAgent(_nmpc(plant_pi, "S4", 6, 10.0, None, 25.0, 0.0), "fast_gradient")
+    with pytest.raises(ValueError, match="fallback: an agent of S4"):
+        DNNAgent(sub, tiny_pipeline["model"], 6, 10.0, fallback=s4)
 
 
 def test_hier_dnn_runs_in_closed_loop(tiny_pipeline: dict) -> None:
@@ -347,3 +449,9 @@ def test_hier_dnn_runs_in_closed_loop(tiny_pipeline: dict) -> None:
     assert stats["dnn"]["calls"] >= 10 and stats["updates"] == 10
     with pytest.raises(ValueError, match="no DNN model file"):
         make_controller("hier-dnn", model=str(tiny_pipeline["path"]) + ".missing")
+    with pytest.raises(ValueError, match="fallback must be one of"):
+        make_controller("hier-dnn", model=str(tiny_pipeline["path"]), fallback="ipopt")
+    fb = make_controller("hier-dnn", period=0.7, model=str(tiny_pipeline["path"]), fallback="fg")
+    run_episode(fb, "paper-pulses", dt=0.7, episode_length=3.5)
+    st = fb.statistics()["dnn"]
+    assert st["fallback"] == "fg" and 0 < st["fallbacks"] == st["out_of_range"] <= st["calls"]

@@ -5,13 +5,17 @@ argument z = (r, x, v_in, d) (``FeatureSpec``), evaluates the network in numpy (
 the NMPC's input box), and takes y, v_out and the costs from the subsystem's one
 ``HorizonPrediction`` of that input profile, exactly as the NMPC agent does, so the
 coordinator, the fixed point and the optimiser are unchanged. Calls whose z lies outside
-the training data's range (per input) are counted in ``out_of_range``; the answer is still
-given (the network extrapolates), and its status says ``"extrapolated"``.
+the training data's range (per input) are counted in ``out_of_range`` (and per input in
+``out_of_range_inputs``); by default the answer is still the network's (it extrapolates,
+as in the paper), and its status says ``"extrapolated"``. With a ``fallback`` agent (e.g.
+S1's fast-gradient NMPC agent), such a call is answered by the fallback instead, counted in
+``fallbacks``, its status the fallback's.
 """
 
 from __future__ import annotations
 
 import time
+from typing import Any
 
 import numpy as np
 
@@ -35,7 +39,9 @@ class DNNAgent:
 
     model: a ``DNNModel`` whose input and output names match ``sub`` over N moves (checked);
     step: the prediction move [s], or steps: the move lengths [s] (the same as the NMPC the
-    network imitates; checked against the model's record)."""
+    network imitates; checked against the model's record); fallback: an agent of the same
+    subsystem (``answer(query)``) that answers the calls out of the training data's range
+    (None: the network answers every call)."""
 
     controlled = True
 
@@ -46,6 +52,7 @@ class DNNAgent:
         N: int = 6,
         step: float = 10.0,
         steps: tuple[float, ...] | None = None,
+        fallback: Any | None = None,
     ) -> None:
         if steps:
             N = len(steps)
@@ -69,19 +76,33 @@ class DNNAgent:
             raise ValueError(f"the DNN model imitates moves of {stored} s, not {moves} s")
         self.model = model
         self.prediction = HorizonPrediction(sub, self.N, moves[0], steps=tuple(moves))
+        if fallback is not None and getattr(fallback, "name", sub.name) != sub.name:
+            raise ValueError(f"fallback: an agent of {fallback.name}, not of {sub.name}")
+        self.fallback = fallback
         self.calls = 0
         self.out_of_range = 0
+        self.fallbacks = 0
+        self._oor_counts = np.zeros(self.spec.n_in, dtype=np.int64)
         self.inference_s: list[float] = []
+        self.fallback_s: list[float] = []
 
     def answer(self, query: AgentQuery) -> AgentAnswer:
         t0 = time.perf_counter()
         z = self.spec.build(query.r, query.x, query.v_in, query.d)
+        self.calls += 1
+        outside = (z < self.model.z_lo) | (z > self.model.z_hi)
+        extrapolated = bool(outside.any())
+        if extrapolated:
+            self.out_of_range += 1
+            self._oor_counts += outside
+            if self.fallback is not None:
+                self.fallbacks += 1
+                ans = self.fallback.answer(query)
+                self.fallback_s.append(time.perf_counter() - t0)
+                return ans
         ti = time.perf_counter()
         u = self.spec.profile(self.model(z))
         self.inference_s.append(time.perf_counter() - ti)
-        self.calls += 1
-        extrapolated = self.model.out_of_range(z)
-        self.out_of_range += int(extrapolated)
         pred = self.prediction.predict(query.x, u, query.v_in, query.d)
         ok = bool(np.all(np.isfinite(pred.v_out)) and np.all(np.isfinite(pred.y)))
         return AgentAnswer(
@@ -92,12 +113,20 @@ class DNNAgent:
             iterations=1, time_s=time.perf_counter() - t0, margin=float(np.min(pred.margin)),
         )  # fmt: skip
 
-    def statistics(self) -> dict[str, float]:
-        """Calls, out-of-range calls and the inference time (median, max) [s]."""
-        t = self.inference_s
+    def statistics(self) -> dict[str, Any]:
+        """Calls, out-of-range calls (and per input, the inputs most often out of range
+        first), fallback calls and their time, and the inference time (median, max) [s]."""
+        t, f = self.inference_s, self.fallback_s
+        order = np.argsort(-self._oor_counts, kind="stable")
+        names = self.spec.input_feature_names
         return {
             "calls": self.calls,
             "out_of_range": self.out_of_range,
+            "out_of_range_inputs": {names[i]: int(self._oor_counts[i]) for i in order
+                                    if self._oor_counts[i] > 0},
+            "fallbacks": self.fallbacks,
+            "fallback_s_median": float(np.median(f)) if f else float("nan"),
+            "fallback_s_max": float(np.max(f)) if f else float("nan"),
             "inference_s_median": float(np.median(t)) if t else float("nan"),
             "inference_s_max": float(np.max(t)) if t else float("nan"),
-        }
+        }  # fmt: skip

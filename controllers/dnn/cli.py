@@ -2,7 +2,8 @@
 
   cryo-gym dnn generate [--out DIR] [--episodes N] [--seed S] [--workers W]
                         [--backend process|ray] [--address ADDR] [--episode-length S]
-                        [--dt S] [--hierarchy-setting defaults|issue10] [--json]
+                        [--dt S] [--hierarchy-setting defaults|issue10]
+                        [--data-design cover|prbs] [--json]
   cryo-gym dnn train    --data DIR [--arch 1x25|2x25|3x25|all] [--epochs N] [--seed S]
                         [--val-fraction F] [--threads K] [--time-budget S] [--out DIR]
                         [--json]
@@ -10,7 +11,8 @@
   cryo-gym dnn bench    [--model PATH] [--data DIR] [--n N] [--json]
 
 ``generate`` writes a sharded data set of closed-loop S1 solves (``controllers.dnn.generate``)
-and resumes a killed run when called again with the same arguments.
+and resumes a killed run when called again with the same arguments; called again with more
+``--episodes`` (same other arguments), it grows the data set.
 
 ``train`` fits one network (or the three of Table 2 with ``--arch all``) on the successful
 samples of a data set written by ``dnn generate`` and saves ``nn-<L>-<H>.npz`` in ``--out``
@@ -53,6 +55,9 @@ def add_parser(sub: Any) -> None:
     ge.add_argument("--hierarchy-setting", choices=["defaults", "issue10"], default="defaults",
                     help="hierarchy the data are recorded with: its current defaults, or "
                     "issue10 (CV155 >= 45 %%, R4 = 0, Jacobi; the first shipped data)")  # fmt: skip
+    ge.add_argument("--data-design", choices=["cover", "prbs"], default="cover",
+                    help="cover: loads 170-430 W, levels and pulses, heater drawn (default); "
+                    "prbs: binary load 300/420 W, CV155 drawn (the data sets before)")  # fmt: skip
     ge.add_argument("--no-progress", action="store_true")
     ge.add_argument("--json", action="store_true", help="print one JSON object")
 
@@ -198,7 +203,7 @@ def generate_command(args: argparse.Namespace) -> dict[str, Any]:
     import time
 
     from controllers.dnn.dataset import ShardedDataset
-    from controllers.dnn.generate import feature_config, make_config
+    from controllers.dnn.generate import DATA_DESIGNS, feature_config, make_config
 
     for opt, v, lo, hi in (("--episodes", args.episodes, 1, 100_000),
                            ("--workers", args.workers, 1, 256)):  # fmt: skip
@@ -210,8 +215,8 @@ def generate_command(args: argparse.Namespace) -> dict[str, Any]:
         raise DNNOptionError(f"--episode-length must be in (0, 1e5] s, got {args.episode_length}")
     if not 0 < args.dt <= 60:
         raise DNNOptionError(f"--dt must be in (0, 60] s, got {args.dt}")
-    cfg = make_config(episode_length=args.episode_length, dt=args.dt,
-                      hierarchy_setting=args.hierarchy_setting)  # fmt: skip
+    cfg = make_config(**DATA_DESIGNS[args.data_design], episode_length=args.episode_length,
+                      dt=args.dt, hierarchy_setting=args.hierarchy_setting)  # fmt: skip
     cfg["features"] = feature_config(cfg)
     ds = ShardedDataset(args.out)
     before = len(ds.manifest()["shards"]) if ds.manifest_path.is_file() else 0

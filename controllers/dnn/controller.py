@@ -4,8 +4,11 @@ The coordinator, the fixed-point iteration, the set-point optimiser and S4's NMP
 of ``hier-fg``; only S1's agent is a ``DNNAgent``. The default model is the NN-2-25 shipped
 in ``cryo_gym/data/dnn/nn-2-25.npz`` (rebuilt by the commands in docs/dnn.md); ``model``
 names another file. The control period is an option (``period``, the paper: 2 s and 0.7 s).
-``statistics()`` adds ``dnn``: calls, calls outside the training data's range, and the
-inference time.
+``fallback="fg"`` answers the calls outside the training data's range by S1's
+fast-gradient NMPC (the ``hier-fg`` agent) instead of the network; the default,
+``fallback="none"``, is the pure network, as in the paper. ``statistics()`` adds ``dnn``:
+calls, calls outside the training data's range (per input too), fallback calls and their
+time, and the inference time.
 """
 
 from __future__ import annotations
@@ -24,13 +27,23 @@ def default_model_path() -> Path:
     return Path(str(resources.files("cryo_gym") / "data" / "dnn" / "nn-2-25.npz"))
 
 
-class HierarchicalDNN(HierarchicalController):
-    """``HierarchicalController`` with a DNN agent for S1 (``model``: path of the file)."""
+FALLBACKS = ("none", "fg")
 
-    def __init__(self, period: float = 0.7, model: str | None = None, **kwargs: Any) -> None:
+
+class HierarchicalDNN(HierarchicalController):
+    """``HierarchicalController`` with a DNN agent for S1 (``model``: path of the file;
+    ``fallback``: "none", or "fg" to answer out-of-range calls by S1's fast gradient)."""
+
+    def __init__(
+        self, period: float = 0.7, model: str | None = None, fallback: str = "none",
+        **kwargs: Any,
+    ) -> None:  # fmt: skip
         if "solver" in kwargs and kwargs["solver"] != "fast_gradient":
             raise ValueError("hier-dnn runs S4 with the fast gradient; solver is not an option")
+        if fallback not in FALLBACKS:
+            raise ValueError(f"fallback must be one of {FALLBACKS}, got {fallback!r}")
         super().__init__(period=period, **kwargs)
+        self.fallback = fallback
         self.model_path = Path(model) if model is not None else default_model_path()
         if not self.model_path.is_file():
             raise ValueError(
@@ -44,11 +57,14 @@ class HierarchicalDNN(HierarchicalController):
     def make_agent(self, plant: Any, name: str) -> Any:
         if name != "S1":
             return super().make_agent(plant, name)
-        self.dnn_agent = DNNAgent(plant.subsystems["S1"], self.model, self.N, self.step, self.steps)
+        fb = super().make_agent(plant, name) if self.fallback == "fg" else None
+        self.dnn_agent = DNNAgent(plant.subsystems["S1"], self.model, self.N, self.step,
+                                  self.steps, fallback=fb)  # fmt: skip
         return self.dnn_agent
 
     def statistics(self) -> dict[str, Any]:
         stats = super().statistics()
         if self.dnn_agent is not None:
-            stats["dnn"] = {**self.dnn_agent.statistics(), "model": str(self.model_path)}
+            stats["dnn"] = {**self.dnn_agent.statistics(), "model": str(self.model_path),
+                            "fallback": self.fallback}  # fmt: skip
         return stats

@@ -9,7 +9,9 @@ after each shard, so a run killed at any moment leaves only
 complete shards and a manifest naming a subset of them. Run again with the same arguments,
 it verifies what is there, skips finished episodes and (re)generates the rest: no sample
 lost, none duplicated. Episode e draws its randomness from ``SeedSequence([seed, e])``,
-so the data do not depend on the number of workers or on the order episodes finish.
+so the data do not depend on the number of workers or on the order episodes finish, and
+a data set grows: run again with the same config and seed and more episodes, it keeps the
+verified shards and adds the new episodes (the same data as a run of that size at once).
 
 Workers: a local process pool (``backend="process"``, default), or Ray (``backend="ray"``:
 ``ray.init()`` on this machine, or ``address=`` an existing cluster).
@@ -176,8 +178,11 @@ class ShardedDataset:
     ) -> dict[str, Any]:
         """Generate (or finish) ``n_episodes`` episodes; returns the manifest.
 
-        A folder that holds a data set of another config, seed or size is refused rather
-        than mixed. ``workers`` processes (``backend="process"``) or Ray tasks.
+        A folder that holds a data set of another config or seed is refused rather than
+        mixed; one of the same config and seed with fewer episodes grows (its verified
+        shards are kept, the new episodes added; the result equals a data set generated at
+        the larger size at once), one with more is refused (no shrinking). ``workers``
+        processes (``backend="process"``) or Ray tasks.
         """
         if int(n_episodes) < 1:
             raise ValueError(f"n_episodes must be >= 1, got {n_episodes}")
@@ -192,11 +197,23 @@ class ShardedDataset:
         if self.manifest_path.is_file():
             m = self.manifest()
             for k, v in ident.items():
-                if m.get(k) != v:
+                if k != "n_episodes" and m.get(k) != v:
                     raise ValueError(
                         f"{self.out} holds a data set with another {k} ({m.get(k)!r}, asked "
                         f"{v!r}): use another folder, or remove it to start afresh"
                     )
+            if int(n_episodes) < int(m["n_episodes"]):
+                raise ValueError(
+                    f"{self.out} holds a data set of {m['n_episodes']} episodes, asked "
+                    f"{n_episodes}: a data set grows but does not shrink (use another folder)"
+                )
+            # Growth: the same config and seed with more episodes keeps every verified
+            # shard and adds the new episodes (episode e's data depend on (seed, e) only).
+            if int(n_episodes) > int(m["n_episodes"]):
+                m.setdefault("grown", []).append({"from": int(m["n_episodes"]),
+                                                  "to": int(n_episodes),
+                                                  "code_version": code_version()})  # fmt: skip
+            m["n_episodes"] = int(n_episodes)
         else:
             m = {"format": FORMAT, **ident, "code_version": code_version(), "shards": {}}
         # Keep only the shards that verify; stray files of unfinished episodes are redone.

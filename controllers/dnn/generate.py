@@ -2,12 +2,16 @@
 
 An episode (``hierarchy_episode``, the ``source`` of ``ShardedDataset.generate``):
 
-1. draws PRBS profiles of the heat load and of S1's set-points (LTB131, TTb108) in the
-   operating ranges of ``config`` (TTb130 at the reference), with levels held for a random
-   time in [min_hold, max_hold];
+1. draws the heat-load profile in the design ``load_signal`` (``load_profile``: by default
+   "mixed", per episode either random levels in 170-430 W or pulses down from a 380-430 W
+   baseline, the shape of ``paper-pulses``) and PRBS profiles of S1's set-points (LTB131,
+   TTb108) in the operating ranges of ``config`` (TTb130 at the reference), with levels
+   held for a random time in [min_hold, max_hold];
 2. draws a physically meaningful initial state: the steady state at the profiles' t = 0
-   load, at a random CV155 opening and a level near the LTB131 set-point, the heater solving
-   for the level (redrawn, up to 200 times, until the heater lies in [0, 55] W);
+   load and a level near the LTB131 set-point, by default at a drawn heater power with
+   CV155 solving for the level (a steady state at any load of the range); or, as the
+   first data sets (``initial_state="cv155"``), at a drawn CV155 with the heater solving
+   for the level (``_initial_state``);
 3. runs the hierarchical controller (S1 and S4 by the fast gradient, the paper's choice
    for the data; in the setting ``hierarchy_setting``, by default the hierarchy's current
    defaults) on the plant, and records every S1 local solve made during the
@@ -40,22 +44,51 @@ HIERARCHY_SETTINGS: dict[str, dict[str, Any]] = {
     "issue10": {"cv155_min": 45.0, "R4": 0.0, "sweep": "jacobi"},
 }
 
+# The load designs (config key ``load_signal``), each a piecewise-constant profile with
+# levels held for a time drawn in ``load_hold``:
+# "prbs": binary between the ends of ``load_range`` (the first shipped data sets);
+# "levels": each hold at a level drawn uniformly in ``load_range``;
+# "pulses": a baseline drawn in ``load_baseline_range``, alternately held and lowered by a
+#   pulse of a depth drawn uniformly down to ``load_range``'s low end (the shape of
+#   ``paper-pulses``: -225 W and -50 W from 407 W);
+# "mixed": per episode "pulses" with probability ``load_pulse_share``, else "levels".
+LOAD_SIGNALS = ("prbs", "levels", "pulses", "mixed")
+# The initial-state draws (config key ``initial_state``): "heater", a heater power drawn in
+# ``initial_heater_range`` with CV155 solving for the level (a steady state at any load of
+# ``load_range``); "cv155", a CV155 opening drawn in ``cv155_range`` with the heater solving
+# for the level (the first data sets: near 300 W only CV155 in about [58, 61] % fits).
+INITIAL_STATES = ("heater", "cv155")
+
 DEFAULT_CONFIG: dict[str, Any] = {
     "subsystem": "S1",
     "N": 6,
     "step": 10.0,
     "dt": 2.0,
     "episode_length": 600.0,
-    "load_range": [300.0, 420.0],
-    "load_hold": [60.0, 300.0],
+    "load_signal": "mixed",
+    "load_range": [170.0, 430.0],
+    "load_hold": [60.0, 360.0],
+    "load_baseline_range": [380.0, 430.0],
+    "load_pulse_share": 0.5,
     "LTB131_range": [55.0, 66.0],
     "TTb108_range": [5.0, 5.6],
     "setpoint_hold": [100.0, 400.0],
+    "initial_state": "heater",
+    "initial_heater_range": [0.0, 55.0],
     "cv155_range": [50.0, 65.0],
     "level_offset": 3.0,
     "hierarchy_setting": "defaults",
     "hierarchy": {},
 }
+
+# Named data designs (``dnn generate --data-design``): "cover" (the default config above,
+# loads 170-430 W covering paper-pulses) and "prbs" (the design of the data sets recorded
+# before it: binary load 300/420 W, CV155 drawn, the heater solving for the level).
+DATA_DESIGNS: dict[str, dict[str, Any]] = {
+    "cover": {},
+    "prbs": {"load_signal": "prbs", "load_range": [300.0, 420.0], "load_hold": [60.0, 300.0],
+             "initial_state": "cv155"},
+}  # fmt: skip
 
 
 def make_config(**overrides: Any) -> dict[str, Any]:
@@ -64,14 +97,37 @@ def make_config(**overrides: Any) -> dict[str, Any]:
     if unknown:
         raise ValueError(f"unknown data-generation keys {sorted(unknown)}")
     cfg = {**DEFAULT_CONFIG, **overrides}
-    for key in ("load_range", "load_hold", "LTB131_range", "TTb108_range", "setpoint_hold",
-                "cv155_range"):  # fmt: skip
-        lo, hi = cfg[key]
+    for key in ("load_range", "load_hold", "load_baseline_range", "LTB131_range",
+                "TTb108_range", "setpoint_hold", "cv155_range",
+                "initial_heater_range"):  # fmt: skip
+        try:
+            lo, hi = (float(v) for v in cfg[key])
+        except (TypeError, ValueError):
+            raise ValueError(f"{key} must be [low, high], got {cfg[key]!r}") from None
         if not lo <= hi:
             raise ValueError(f"{key} must be [low, high] with low <= high, got {cfg[key]}")
     if cfg["hierarchy_setting"] not in HIERARCHY_SETTINGS:
         raise ValueError(f"hierarchy_setting must be one of {sorted(HIERARCHY_SETTINGS)}, got "
                          f"{cfg['hierarchy_setting']!r}")  # fmt: skip
+    if cfg["load_signal"] not in LOAD_SIGNALS:
+        raise ValueError(f"load_signal must be one of {LOAD_SIGNALS}, got {cfg['load_signal']!r}")
+    if cfg["initial_state"] not in INITIAL_STATES:
+        raise ValueError(f"initial_state must be one of {INITIAL_STATES}, got "
+                         f"{cfg['initial_state']!r}")  # fmt: skip
+    if not 0.0 <= float(cfg["load_pulse_share"]) <= 1.0:
+        raise ValueError(f"load_pulse_share must be in [0, 1], got {cfg['load_pulse_share']}")
+    if not 0.0 < cfg["load_range"][0]:
+        raise ValueError(f"load_range must be > 0 W, got {cfg['load_range']}")
+    b_lo, b_hi = cfg["load_baseline_range"]
+    if cfg["load_signal"] in ("pulses", "mixed") and not (
+        cfg["load_range"][0] <= b_lo and b_hi <= cfg["load_range"][1]
+    ):
+        raise ValueError(f"load_baseline_range {cfg['load_baseline_range']} must lie inside "
+                         f"load_range {cfg['load_range']}")  # fmt: skip
+    h_lo, h_hi = cfg["initial_heater_range"]
+    if not (0.0 <= h_lo and h_hi <= 55.0):
+        raise ValueError(f"initial_heater_range must lie in [0, 55] W (NCR22_a), got "
+                         f"{cfg['initial_heater_range']}")  # fmt: skip
     if cfg["load_hold"][0] <= 0 or cfg["setpoint_hold"][0] <= 0:
         raise ValueError("holds must be > 0 s")
     if not cfg["episode_length"] > 0 or not cfg["dt"] > 0:
@@ -122,24 +178,67 @@ def _prbs(rng: np.random.Generator, name: str, lo: float, hi: float, hold: list,
     return PRBS(name, lo, hi, *hold).draw(rng, T)
 
 
+def load_profile(rng: np.random.Generator, cfg: dict[str, Any], T: float) -> list:
+    """The episode's heat-load profile [(t s, NCR22_w W)] in the design ``load_signal``."""
+    signal = cfg["load_signal"]
+    lo, hi = (float(v) for v in cfg["load_range"])
+    if signal == "prbs":
+        return _prbs(rng, "load", lo, hi, cfg["load_hold"], T)
+    if signal == "mixed":
+        signal = "pulses" if rng.random() < float(cfg["load_pulse_share"]) else "levels"
+    out: list = []
+    t = 0.0
+    base = float(rng.uniform(*cfg["load_baseline_range"]))
+    pulse = False
+    while t < T:
+        if signal == "levels":
+            level = float(rng.uniform(lo, hi))
+        else:  # pulses: the baseline, then a pulse of a drawn depth, alternately
+            level = float(rng.uniform(lo, base)) if pulse else base
+            pulse = not pulse
+        out.append((t, level))
+        t += float(rng.uniform(*cfg["load_hold"]))
+    return out
+
+
 def _initial_state(rng: np.random.Generator, load: float, level: float, cfg: dict) -> dict:
+    """A steady state at ``load`` [W] near ``level`` [%] (``cfg["initial_state"]``):
+
+    "heater": NCR22_a drawn in ``initial_heater_range``, CV155 solving for the level; where
+    no steady state exists (near the plant's capacity a high heater power is too much), the
+    draw's upper end is lowered to halfway to the failed value and drawn again;
+    "cv155": CV155 drawn in ``cv155_range``, the heater solving for the level, redrawn until
+    the heater lies in [0, 55] W.
+    Up to 200 draws; RuntimeError if none gives a state.
+    """
     from cryo_gym.steady_state import SteadyStateError, solve_steady_state
 
     plant = _plant()
-    # Up to 200 draws: near 300 W the heater is in range only for CV155 in about [58, 61] %
-    # (20 draws, the first limit, missed it for 1 of 64 episodes); episodes that found a state
-    # within 20 draws are unchanged.
+    h_lo, h_hi = (float(v) for v in cfg["initial_heater_range"])
     for _ in range(200):
-        cv = float(rng.uniform(*cfg["cv155_range"]))
+        if cfg["initial_state"] == "heater":
+            heater = float(rng.uniform(h_lo, h_hi))
+            inputs = {"NCR22_a": heater, "DeltaP156": REFERENCE_DP156}
+            solve_for = "cv155"
+        else:
+            # Up to 200 draws: near 300 W the heater is in range only for CV155 in about
+            # [58, 61] % (20 draws, the first limit, missed it for 1 of 64 episodes).
+            cv = float(rng.uniform(*cfg["cv155_range"]))
+            inputs = {"CV155": cv, "DeltaP156": REFERENCE_DP156}
+            solve_for = "heater"
         lev = float(np.clip(level + rng.uniform(-1, 1) * cfg["level_offset"], 5.0, 95.0))
         try:
-            ss = solve_steady_state(plant, {"CV155": cv, "DeltaP156": REFERENCE_DP156},
-                                    load=load, level=lev, solve_for="heater")  # fmt: skip
+            ss = solve_steady_state(plant, inputs, load=load, level=lev, solve_for=solve_for)
         except SteadyStateError:
+            if solve_for == "cv155":  # too much heat for this load: draw lower
+                h_hi = h_lo + 0.5 * (heater - h_lo)
             continue
-        if 0.0 <= ss.u[1] <= 55.0:
+        cv = float(ss.u[plant.input_names.index("CV155")])
+        heater = float(ss.u[plant.input_names.index("NCR22_a")])
+        if 0.0 <= heater <= 55.0 and 0.0 <= cv <= 100.0:
             action = plant_to_action(ss.u)
-            return {"x": ss.x.copy(), "action": action, "CV155": cv, "level": lev}
+            return {"x": ss.x.copy(), "action": action, "CV155": cv, "level": lev,
+                    "NCR22_a": heater}  # fmt: skip
     raise RuntimeError(f"no steady state with the heater in range near {load:.0f} W")
 
 
@@ -156,7 +255,7 @@ def hierarchy_episode(
     cfg = make_config(**{k: v for k, v in config.items() if k in DEFAULT_CONFIG})
     rng = np.random.default_rng(seq)
     T = float(cfg["episode_length"])
-    load = _prbs(rng, "load", *cfg["load_range"], cfg["load_hold"], T)
+    load = load_profile(rng, cfg, T)
     ltb = _prbs(rng, "LTB131", *cfg["LTB131_range"], cfg["setpoint_hold"], T)
     ttb = _prbs(rng, "TTb108", *cfg["TTb108_range"], cfg["setpoint_hold"], T)
     init = _initial_state(rng, load[0][1], ltb[0][1], cfg)

@@ -209,7 +209,8 @@ def _initial_state(rng: np.random.Generator, load: float, level: float, cfg: dic
     draw's upper end is lowered to halfway to the failed value and drawn again;
     "cv155": CV155 drawn in ``cv155_range``, the heater solving for the level, redrawn until
     the heater lies in [0, 55] W.
-    Up to 200 draws; RuntimeError if none gives a state.
+    A solve that fails or lands off the property domain (an ArithmeticError in its
+    finishing) counts as a failed draw. Up to 200 draws; RuntimeError if none gives a state.
     """
     from cryo_gym.steady_state import SteadyStateError, solve_steady_state
 
@@ -229,13 +230,13 @@ def _initial_state(rng: np.random.Generator, load: float, level: float, cfg: dic
         lev = float(np.clip(level + rng.uniform(-1, 1) * cfg["level_offset"], 5.0, 95.0))
         try:
             ss = solve_steady_state(plant, inputs, load=load, level=lev, solve_for=solve_for)
-        except SteadyStateError:
+        except (SteadyStateError, ArithmeticError):  # no state, or one off the domain
             if solve_for == "cv155":  # too much heat for this load: draw lower
                 h_hi = h_lo + 0.5 * (heater - h_lo)
             continue
         cv = float(ss.u[plant.input_names.index("CV155")])
         heater = float(ss.u[plant.input_names.index("NCR22_a")])
-        if 0.0 <= heater <= 55.0 and 0.0 <= cv <= 100.0:
+        if 0.0 <= heater <= 55.0 and 0.0 <= cv <= 100.0 and np.all(np.isfinite(ss.x)):
             action = plant_to_action(ss.u)
             return {"x": ss.x.copy(), "action": action, "CV155": cv, "level": lev,
                     "NCR22_a": heater}  # fmt: skip

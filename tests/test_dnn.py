@@ -455,3 +455,13 @@ def test_hier_dnn_runs_in_closed_loop(tiny_pipeline: dict) -> None:
     run_episode(fb, "paper-pulses", dt=0.7, episode_length=3.5)
     st = fb.statistics()["dnn"]
     assert st["fallback"] == "fg" and 0 < st["fallbacks"] == st["out_of_range"] <= st["calls"]
+
+
+def test_shipped_models_are_selectable_by_name(tmp_path: Path) -> None:
+    from controllers.dnn.controller import default_model_path, resolve_model
+
+    assert resolve_model(None) == default_model_path() == resolve_model("nn-2-25")
+    assert default_model_path().is_file() and default_model_path().name == "nn-2-25.npz"
+    other = tmp_path / "nn-2-25.npz"
+    assert resolve_model(str(other)) == other  # a path stays a path, even a missing one
+    assert resolve_model("nn-9-99") == Path("nn-9-99")  # unknown name: reported as missing

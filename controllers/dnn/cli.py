@@ -79,7 +79,7 @@ def add_parser(sub: Any) -> None:
     t2.add_argument("--json", action="store_true", help="print one JSON object")
 
     bn = dsub.add_parser("bench", help="DNN inference against S1's fast-gradient solve")
-    bn.add_argument("--model", help="model file (default: the shipped NN-2-25)")
+    bn.add_argument("--model", help="model file or shipped name (default: nn-2-25)")
     bn.add_argument("--data", help="data set for the inputs (default: the model's own)")
     bn.add_argument("--n", type=int, default=200, help="instances [1, 100000]")
     bn.add_argument("--json", action="store_true", help="print one JSON object")
@@ -246,7 +246,7 @@ def bench_command(args: argparse.Namespace) -> dict[str, Any]:
 
     import numpy as np
 
-    from controllers.dnn.controller import default_model_path
+    from controllers.dnn.controller import resolve_model
     from controllers.dnn.dataset import ShardedDataset
     from controllers.dnn.features import FeatureSpec
     from controllers.dnn.model import DNNModel
@@ -257,7 +257,7 @@ def bench_command(args: argparse.Namespace) -> dict[str, Any]:
 
     if not 1 <= args.n <= 100_000:
         raise DNNOptionError(f"--n must be in [1, 100000], got {args.n}")
-    path = Path(args.model) if args.model else default_model_path()
+    path = resolve_model(args.model)
     try:
         model = DNNModel.load(path)
     except (FileNotFoundError, ValueError) as err:

@@ -3,7 +3,8 @@
 The coordinator, the fixed-point iteration, the set-point optimiser and S4's NMPC are those
 of ``hier-fg``; only S1's agent is a ``DNNAgent``. The default model is the NN-2-25 shipped
 in ``cryo_gym/data/dnn/nn-2-25.npz`` (rebuilt by the commands in docs/dnn.md); ``model``
-names another file. The control period is an option (``period``, the paper: 2 s and 0.7 s).
+names another file, or another shipped model by name (``model=nn-3-25``). The control
+period is an option (``period``, the paper: 2 s and 0.7 s).
 ``fallback="fg"`` answers the calls outside the training data's range by S1's
 fast-gradient NMPC (the ``hier-fg`` agent) instead of the network; the default,
 ``fallback="none"``, is the pure network, as in the paper. ``statistics()`` adds ``dnn``:
@@ -22,9 +23,25 @@ from controllers.dnn.model import DNNModel
 from controllers.hierarchy.controller import HierarchicalController
 
 
+def shipped_model_path(name: str = "nn-2-25") -> Path:
+    """The shipped model file ``name`` (e.g. "nn-2-25", "nn-3-25") in cryo_gym/data/dnn."""
+    return Path(str(resources.files("cryo_gym") / "data" / "dnn" / f"{name}.npz"))
+
+
 def default_model_path() -> Path:
-    """The shipped NN-2-25 model file."""
-    return Path(str(resources.files("cryo_gym") / "data" / "dnn" / "nn-2-25.npz"))
+    """The shipped NN-2-25 model file (the default, as in the paper)."""
+    return shipped_model_path("nn-2-25")
+
+
+def resolve_model(model: str | None) -> Path:
+    """``model``: a file path, or the name of a shipped model ("nn-2-25", "nn-3-25"), or
+    None for the default NN-2-25."""
+    if model is None:
+        return default_model_path()
+    path = Path(model)
+    if not path.is_file() and path.suffix == "" and shipped_model_path(model).is_file():
+        return shipped_model_path(model)
+    return path
 
 
 FALLBACKS = ("none", "fg")
@@ -44,7 +61,7 @@ class HierarchicalDNN(HierarchicalController):
             raise ValueError(f"fallback must be one of {FALLBACKS}, got {fallback!r}")
         super().__init__(period=period, **kwargs)
         self.fallback = fallback
-        self.model_path = Path(model) if model is not None else default_model_path()
+        self.model_path = resolve_model(model)
         if not self.model_path.is_file():
             raise ValueError(
                 f"model: no DNN model file at {self.model_path}; train one with "

@@ -305,8 +305,9 @@ def bench_command(args: argparse.Namespace) -> dict[str, Any]:
         "fast_gradient_us_max": float(np.max(fg)),
         "speedup_median": float(np.median(fg) / np.median(us)),
     }  # fmt: skip
-    rec["J_loc_ratio_dnn_vs_fg_median"] = float(np.median(ratios))
-    rec["J_loc_ratio_dnn_vs_fg_mean"] = float(np.mean(ratios))
+    # over the instances where the fast gradient returned a finite cost
+    rec["J_loc_ratio_dnn_vs_fg_median"] = float(np.nanmedian(ratios))
+    rec["J_loc_ratio_dnn_vs_fg_mean"] = float(np.nanmean(ratios))
     return rec
 
 

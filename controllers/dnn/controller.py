@@ -3,7 +3,7 @@
 The coordinator, the fixed-point iteration, the set-point optimiser and S4's NMPC are those
 of ``hier-fg``; only S1's agent is a ``DNNAgent``. The default model is the NN-2-25 shipped
 in ``cryo_gym/data/dnn/nn-2-25.npz`` (rebuilt by the commands in docs/dnn.md); ``model``
-names another file, or another shipped model by name (``model=nn-3-25``). The control
+names another file, or a shipped model by name (``model=nn-2-25``). The control
 period is an option (``period``, the paper: 2 s and 0.7 s).
 ``fallback="fg"`` answers the calls outside the training data's range by S1's
 fast-gradient NMPC (the ``hier-fg`` agent) instead of the network; the default,
@@ -24,7 +24,7 @@ from controllers.hierarchy.controller import HierarchicalController
 
 
 def shipped_model_path(name: str = "nn-2-25") -> Path:
-    """The shipped model file ``name`` (e.g. "nn-2-25", "nn-3-25") in cryo_gym/data/dnn."""
+    """The shipped model file ``name`` (e.g. "nn-2-25") in cryo_gym/data/dnn."""
     return Path(str(resources.files("cryo_gym") / "data" / "dnn" / f"{name}.npz"))
 
 
@@ -34,8 +34,8 @@ def default_model_path() -> Path:
 
 
 def resolve_model(model: str | None) -> Path:
-    """``model``: a file path, or the name of a shipped model ("nn-2-25", "nn-3-25"), or
-    None for the default NN-2-25."""
+    """``model``: a file path, or the name of a model file in cryo_gym/data/dnn (e.g.
+    "nn-2-25"), or None for the default NN-2-25."""
     if model is None:
         return default_model_path()
     path = Path(model)

@@ -253,7 +253,9 @@ def hierarchy_episode(
     from controllers.hierarchy import HierarchicalController
     from cryo_gym.scenarios.base import Scenario
 
-    cfg = make_config(**{k: v for k, v in config.items() if k in DEFAULT_CONFIG})
+    # A config written before the load designs (no ``load_signal``) is the "prbs" design.
+    legacy = {} if "load_signal" in config else dict(DATA_DESIGNS["prbs"])
+    cfg = make_config(**(legacy | {k: v for k, v in config.items() if k in DEFAULT_CONFIG}))
     rng = np.random.default_rng(seq)
     T = float(cfg["episode_length"])
     load = load_profile(rng, cfg, T)

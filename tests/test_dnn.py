@@ -17,7 +17,14 @@ import pytest
 from controllers.dnn.dataset import ShardedDataset
 from controllers.dnn.features import FeatureSpec
 from controllers.dnn.model import DNNModel
-from controllers.dnn.train import TrainConfig, parse_arch, standardisation, train
+from controllers.dnn.train import (
+    BLOCKS,
+    ChunkedMLP,
+    TrainConfig,
+    parse_arch,
+    standardisation,
+    train,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -95,6 +102,58 @@ def test_training_time_budget_stops_early_and_records_epochs_run() -> None:
     assert rec["history"][-1][0] == rec["epochs"]  # the last epoch is evaluated
     with pytest.raises(ValueError, match="time_budget_s"):
         TrainConfig(time_budget_s=0.0)
+
+
+@pytest.mark.parametrize("chunk", [1, 16, 10_000])
+def test_chunked_gradient_equals_autograd_full_batch(chunk: int) -> None:
+    torch = pytest.importorskip("torch")
+    Z, U = _toy(203)  # not a multiple of the chunk: a short last chunk, some empty blocks
+    X = torch.as_tensor((Z - Z.mean(0)) / Z.std(0))
+    Y = torch.as_tensor((U - U.mean(0)) / U.std(0))
+    net = ChunkedMLP([5, 7, 6, 2], torch.float64, seed=1, chunk=chunk, threads=2)
+    # Move the weights off their initialisation so that no gradient entry is trivially small.
+    for p in net.params:
+        p.add_(
+            0.3 * torch.randn(p.shape, dtype=p.dtype, generator=torch.Generator().manual_seed(2))
+        )
+    mse = net.gradient(X, Y)
+    net.close()
+    layers: list = []
+    for i, (W, b) in enumerate(zip(net.W, net.b)):
+        lin = torch.nn.Linear(W.shape[1], W.shape[0]).double()
+        lin.weight.data[:], lin.bias.data[:] = W, b
+        layers += [lin] + ([torch.nn.Sigmoid()] if i < len(net.W) - 1 else [])
+    ref = torch.nn.Sequential(*layers)
+    loss = torch.nn.functional.mse_loss(ref(X), Y)
+    loss.backward()
+    loss = float(loss.detach())
+    assert mse == pytest.approx(loss, rel=1e-12)
+    auto = [t for lin in ref if isinstance(lin, torch.nn.Linear) for t in (lin.weight, lin.bias)]
+    for ours, theirs in zip(net.params, auto):
+        scale = float(theirs.grad.abs().max())
+        assert scale > 1e-6
+        assert torch.allclose(ours.grad, theirs.grad, rtol=0, atol=1e-12 * scale)
+    assert net.mse(X, Y) == pytest.approx(loss, rel=1e-12)
+
+
+def test_training_is_the_same_for_any_thread_count() -> None:
+    pytest.importorskip("torch")
+    Z, U = _toy(400)
+    runs = []
+    for threads in (1, 2, BLOCKS):
+        cfg = TrainConfig(hidden=(8, 8), epochs=60, eval_every=10, seed=5, chunk=32,
+                          threads=threads)  # fmt: skip
+        m, rec = train(Z, U, cfg, np.full(2, -1e9), np.full(2, 1e9))
+        assert rec["threads"] == threads
+        runs.append((m, rec))
+    for m, rec in runs[1:]:
+        assert rec["val_mse"] == runs[0][1]["val_mse"]
+        for (W, b), (W0, b0) in zip(m.weights, runs[0][0].weights):
+            assert np.array_equal(W, W0) and np.array_equal(b, b0)
+    with pytest.raises(ValueError, match="threads must be in"):
+        TrainConfig(threads=BLOCKS + 1)
+    with pytest.raises(ValueError, match="chunk must be in"):
+        TrainConfig(chunk=0)
 
 
 def test_data_records_the_hierarchy_setting_and_its_cv155_range() -> None:

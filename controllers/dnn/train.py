@@ -10,12 +10,23 @@ seeded permutation (the paper: 450,000 and 450,000 from one pool, ``val_fraction
 
 ``val_mse`` is the mean over outputs and samples of the squared error in standardised
 units (1.0 = predicting the mean); ``val_rmse`` gives the error per output in plant units.
+
+Speed (``ChunkedMLP``): RPROP needs one exact full-batch gradient per epoch. It is computed
+by hand-written backpropagation (no autograd graph), in place in preallocated buffers,
+over chunks of ``chunk`` samples that fit the CPU cache, and summed: the same gradient as
+autograd's on the whole batch, up to float rounding (tested). The chunks form ``BLOCKS``
+fixed blocks summed in block order, and ``threads`` Python threads (one torch intra-op
+thread each; torch releases the GIL in its kernels) share the blocks, so the result is
+the same for any thread count (tested). Validation is a forward pass only, over the same
+chunks.
 """
 
 from __future__ import annotations
 
+import os
 import re
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -24,6 +35,7 @@ import numpy as np
 from controllers.dnn.model import DNNModel
 
 STRUCTURES = {"1x25": (25,), "2x25": (25, 25), "3x25": (25, 25, 25)}
+BLOCKS = 4  # fixed partial sums of the gradient: the same result for 1 to 4 threads
 
 
 def parse_arch(arch: str) -> tuple[int, ...]:
@@ -44,9 +56,12 @@ def parse_arch(arch: str) -> tuple[int, ...]:
 @dataclass
 class TrainConfig:
     """hidden: hidden layer sizes; epochs (RPROP, full batch); val_fraction in (0, 1);
-    seed; eval_every [epochs]; threads: torch intra-op threads (0: torch's default);
+    seed; eval_every [epochs]; threads: worker threads sharing each epoch's gradient, one
+    torch thread each, 1 to ``BLOCKS`` (0: the machine's cores, at most ``BLOCKS``);
     time_budget_s: stop after the first epoch that ends past this wall time [s] (None: run
-    all ``epochs``; the record's ``epochs`` is then the number of epochs run)."""
+    all ``epochs``; the record's ``epochs`` is then the number of epochs run); chunk:
+    samples per chunk of the gradient's accumulation (a cache-sized piece; it changes the
+    float rounding only)."""
 
     hidden: tuple[int, ...] = (25, 25)
     epochs: int = 10_000
@@ -55,6 +70,7 @@ class TrainConfig:
     eval_every: int = 20
     threads: int = 0
     time_budget_s: float | None = None
+    chunk: int = 8192
 
     def __post_init__(self) -> None:
         if int(self.epochs) < 1:
@@ -65,6 +81,15 @@ class TrainConfig:
             raise ValueError(f"eval_every must be >= 1, got {self.eval_every}")
         if self.time_budget_s is not None and not float(self.time_budget_s) > 0:
             raise ValueError(f"time_budget_s must be > 0 s, got {self.time_budget_s}")
+        if not 0 <= int(self.threads) <= BLOCKS:
+            raise ValueError(f"threads must be in [0, {BLOCKS}], got {self.threads}")
+        if not 1 <= int(self.chunk) <= 10**7:
+            raise ValueError(f"chunk must be in [1, 1e7] samples, got {self.chunk}")
+
+    @property
+    def n_threads(self) -> int:
+        """The worker threads used: ``threads``, or for 0 the cores (at most ``BLOCKS``)."""
+        return int(self.threads) or max(1, min(BLOCKS, os.cpu_count() or 1))
 
 
 def split(n: int, val_fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
@@ -84,6 +109,129 @@ def standardisation(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return mean, std
 
 
+class ChunkedMLP:
+    """The network's parameters and its exact full-batch MSE and gradient, without autograd.
+
+    sizes: [n_in, hidden..., n_out]; the parameters are initialised as ``torch.nn.Linear``
+    layers created in order after ``torch.manual_seed(seed)`` (the same initial weights as
+    ``torch.nn.Sequential`` of those layers), in ``dtype``. ``params`` is [W_0, b_0, W_1, ...]
+    (W_l (n_{l+1}, n_l)) for the optimiser; ``gradient`` writes their ``.grad``.
+    """
+
+    def __init__(self, sizes: list[int], dtype: Any, seed: int, chunk: int, threads: int) -> None:
+        import torch
+
+        torch.manual_seed(seed)
+        lins = [torch.nn.Linear(a, b) for a, b in zip(sizes[:-1], sizes[1:])]
+        self.W = [lin.weight.detach().to(dtype).contiguous() for lin in lins]
+        self.b = [lin.bias.detach().to(dtype).contiguous() for lin in lins]
+        self.params = [t for pair in zip(self.W, self.b) for t in pair]
+        for p in self.params:
+            p.grad = torch.zeros_like(p)
+        self.dtype, self.chunk, self.threads = dtype, int(chunk), int(threads)
+        self._sigmoid_backward = torch.ops.aten.sigmoid_backward.grad_input
+        # Per thread: activations and deltas of one chunk; per block: gradient partials.
+        self._bufs = [self._buffers() for _ in range(self.threads)]
+        self._parts = [
+            ([torch.zeros_like(W) for W in self.W], [torch.zeros_like(b) for b in self.b])
+            for _ in range(BLOCKS)
+        ]
+        self._pool = ThreadPoolExecutor(self.threads - 1) if self.threads > 1 else None
+
+    def _buffers(self) -> tuple[list[Any], list[Any], Any]:
+        import torch
+
+        c, dt = self.chunk, self.dtype
+        A = [torch.empty(c, W.shape[0], dtype=dt) for W in self.W]
+        D = [torch.empty(c, W.shape[0], dtype=dt) for W in self.W]
+        return A, D, torch.ones(c, dtype=dt)
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown()
+            self._pool = None
+
+    def _blocks(self, n: int) -> list[tuple[int, int]]:
+        """BLOCKS (lo, hi) sample ranges, each a whole number of chunks (some may be empty)."""
+        n_chunks = -(-n // self.chunk)
+        edges = np.linspace(0, n_chunks, BLOCKS + 1).round().astype(int) * self.chunk
+        return [(min(int(lo), n), min(int(hi), n)) for lo, hi in zip(edges[:-1], edges[1:])]
+
+    def _run(self, X: Any, Y: Any, lo: int, hi: int, bufs: Any, part: Any) -> float:
+        """Forward (and with ``part``, backward) over samples [lo, hi) in chunks; returns the
+        sum of squared errors; ``part`` (gW, gb) receives the unscaled gradient sum."""
+        import torch
+
+        A, D, ones = bufs
+        L = len(self.W)
+        if part is not None:
+            for g in part[0] + part[1]:
+                g.zero_()
+        sse = 0.0
+        with torch.no_grad():
+            for s in range(lo, hi, self.chunk):
+                e = min(s + self.chunk, hi)
+                m = e - s
+                x = X[s:e]
+                a = [t[:m] for t in A]
+                d = [t[:m] for t in D]
+                inp = x
+                for l in range(L):
+                    torch.mm(inp, self.W[l].t(), out=a[l])
+                    a[l].add_(self.b[l])
+                    if l < L - 1:
+                        a[l].sigmoid_()
+                    inp = a[l]
+                err = torch.sub(a[-1], Y[s:e], out=d[-1]).view(-1)
+                sse += float(torch.dot(err, err))
+                if part is None:
+                    continue
+                gW, gb = part
+                for l in range(L - 1, -1, -1):
+                    gW[l].addmm_(d[l].t(), a[l - 1] if l else x)
+                    gb[l].addmv_(d[l].t(), ones[:m])
+                    if l:
+                        torch.mm(d[l], self.W[l], out=d[l - 1])
+                        self._sigmoid_backward(d[l - 1], a[l - 1], grad_input=d[l - 1])
+        return sse
+
+    def _sweep(self, X: Any, Y: Any, backward: bool) -> float:
+        """The sum of squared errors over all blocks, the threads sharing the blocks."""
+        blocks = self._blocks(len(X))
+        parts = self._parts if backward else [None] * BLOCKS
+
+        def work(t: int) -> list[float]:
+            return [self._run(X, Y, *blocks[k], self._bufs[t], parts[k])
+                    for k in range(t, BLOCKS, self.threads)]  # fmt: skip
+
+        pool = self._pool
+        futures = {t: pool.submit(work, t) for t in range(1, self.threads)} if pool else {}
+        sse = {0: work(0)}
+        for t in range(1, self.threads):  # after close(): the same blocks, one thread
+            sse[t] = futures[t].result() if t in futures else work(t)
+        # The blocks' sums in block order, whatever thread computed them.
+        per_block = [sse[k % self.threads][k // self.threads] for k in range(BLOCKS)]
+        return float(sum(per_block))
+
+    def gradient(self, X: Any, Y: Any) -> float:
+        """The MSE over (X, Y) (mean over samples and outputs); sets every parameter's
+        ``.grad`` to the MSE's exact gradient."""
+        sse = self._sweep(X, Y, backward=True)
+        scale = 2.0 / (X.shape[0] * Y.shape[1])
+        for l, (W, b) in enumerate(zip(self.W, self.b)):
+            for p, k in ((W, 0), (b, 1)):
+                g = p.grad
+                g.copy_(self._parts[0][k][l])
+                for part in self._parts[1:]:
+                    g.add_(part[k][l])
+                g.mul_(scale)
+        return sse / (X.shape[0] * Y.shape[1])
+
+    def mse(self, X: Any, Y: Any) -> float:
+        """The MSE over (X, Y), forward only."""
+        return self._sweep(X, Y, backward=False) / (X.shape[0] * Y.shape[1])
+
+
 def train(
     Z: np.ndarray,
     U: np.ndarray,
@@ -96,7 +244,8 @@ def train(
     """Train on arguments Z (n, n_in) and targets U (n, n_out); returns (model, record).
 
     The record holds ``val_mse``, ``train_mse``, ``val_rmse`` (n_out,), ``train_time_s``,
-    ``n_train``, ``n_val``, ``epochs``, ``best_epoch`` and the config.
+    ``ms_per_epoch``, ``threads``, ``n_train``, ``n_val``, ``epochs``, ``best_epoch`` and
+    the config.
     """
     import torch
 
@@ -108,24 +257,43 @@ def train(
     i_tr, i_va = split(len(Z), config.val_fraction, config.seed)
     x_mean, x_std = standardisation(Z[i_tr])
     y_mean, y_std = standardisation(U[i_tr])
-    if config.threads:
-        torch.set_num_threads(int(config.threads))
-    torch.manual_seed(config.seed)
     # float64 for small sets (exact comparisons in tests), float32 for large ones (speed).
     dt = torch.float64 if len(Z) < 20_000 else torch.float32
-    Xt = torch.as_tensor((Z[i_tr] - x_mean) / x_std, dtype=dt)
-    Yt = torch.as_tensor((U[i_tr] - y_mean) / y_std, dtype=dt)
-    Xv = torch.as_tensor((Z[i_va] - x_mean) / x_std, dtype=dt)
-    Yv = torch.as_tensor((U[i_va] - y_mean) / y_std, dtype=dt)
+    Xt = torch.as_tensor((Z[i_tr] - x_mean) / x_std, dtype=dt).contiguous()
+    Yt = torch.as_tensor((U[i_tr] - y_mean) / y_std, dtype=dt).contiguous()
+    Xv = torch.as_tensor((Z[i_va] - x_mean) / x_std, dtype=dt).contiguous()
+    Yv = torch.as_tensor((U[i_va] - y_mean) / y_std, dtype=dt).contiguous()
     sizes = [Z.shape[1], *config.hidden, U.shape[1]]
-    layers: list[torch.nn.Module] = []
-    for a, b in zip(sizes[:-2], sizes[1:-1]):
-        layers += [torch.nn.Linear(a, b), torch.nn.Sigmoid()]
-    layers.append(torch.nn.Linear(sizes[-2], sizes[-1]))
-    net = torch.nn.Sequential(*layers).to(dt)
-    opt = torch.optim.Rprop(net.parameters())
-    loss_fn = torch.nn.MSELoss()
-    best = (np.inf, 0, [p.detach().clone() for p in net.parameters()])
+    threads_before = torch.get_num_threads()
+    torch.set_num_threads(1)  # one intra-op thread per worker thread
+    net = ChunkedMLP(sizes, dt, config.seed, config.chunk, config.n_threads)
+    try:
+        record = _fit(net, Xt, Yt, Xv, Yv, config, progress)
+    finally:
+        net.close()
+        torch.set_num_threads(threads_before)
+    record["n_train"], record["n_val"] = int(len(i_tr)), int(len(i_va))
+    weights = [(W.double().numpy(), b.double().numpy()) for W, b in zip(net.W, net.b)]
+    model = DNNModel(
+        weights, x_mean, x_std, y_mean, y_std,
+        z_lo=Z[i_tr].min(axis=0), z_hi=Z[i_tr].max(axis=0), u_lo=u_lo, u_hi=u_hi,
+        meta={**(meta or {}), "training": {k: v for k, v in record.items() if k != "history"}},
+    )  # fmt: skip
+    err = model.predict(Z[i_va]) - U[i_va]
+    record["val_rmse"] = np.sqrt(np.mean(err**2, axis=0)).tolist()
+    model.meta["training"]["val_rmse"] = record["val_rmse"]
+    return model, record
+
+
+def _fit(
+    net: ChunkedMLP, Xt: Any, Yt: Any, Xv: Any, Yv: Any, config: TrainConfig, progress: bool
+) -> dict[str, Any]:
+    """RPROP epochs on ``net``; its parameters end as the best validation weights; returns
+    the training record."""
+    import torch
+
+    opt = torch.optim.Rprop(net.params)
+    best = (np.inf, 0, [p.clone() for p in net.params])
     bar = None
     if progress:
         from tqdm import tqdm
@@ -137,49 +305,36 @@ def train(
     budget = float(config.time_budget_s) if config.time_budget_s else np.inf
     epoch = 0
     for epoch in range(1, config.epochs + 1):
-        opt.zero_grad(set_to_none=True)
-        loss = loss_fn(net(Xt), Yt)
-        loss.backward()
+        loss = net.gradient(Xt, Yt)
         opt.step()
         out_of_time = time.perf_counter() - t0 > budget
         if epoch % config.eval_every == 0 or epoch == config.epochs or out_of_time:
-            with torch.no_grad():
-                v = float(loss_fn(net(Xv), Yv))
-            history.append((epoch, float(loss.detach()), v))
+            v = net.mse(Xv, Yv)
+            history.append((epoch, loss, v))
             if v < best[0]:
-                best = (v, epoch, [p.detach().clone() for p in net.parameters()])
+                best = (v, epoch, [p.clone() for p in net.params])
             if bar is not None:
                 bar.update(epoch - bar.n)
-                bar.set_postfix(train=f"{history[-1][1]:.4f}", val=f"{v:.4f}")
+                bar.set_postfix(train=f"{loss:.4f}", val=f"{v:.4f}")
         if out_of_time:
             break
     train_time = time.perf_counter() - t0
     if bar is not None:
         bar.close()
     with torch.no_grad():
-        for p, q in zip(net.parameters(), best[2]):
+        for p, q in zip(net.params, best[2]):
             p.copy_(q)
-        train_mse = float(loss_fn(net(Xt), Yt))
-    params = [p.detach().double().numpy() for p in net.parameters()]
-    weights = [(params[i], params[i + 1]) for i in range(0, len(params), 2)]
     record = {
         "val_mse": best[0],
-        "train_mse": train_mse,
+        "train_mse": net.mse(Xt, Yt),
         "best_epoch": best[1],
         "epochs": int(epoch),
         "epochs_requested": int(config.epochs),
         "train_time_s": train_time,
-        "n_train": int(len(i_tr)),
-        "n_val": int(len(i_va)),
+        "ms_per_epoch": 1e3 * train_time / max(int(epoch), 1),
+        "threads": net.threads,
+        "dtype": str(net.dtype).removeprefix("torch."),
         "history": history,
         "config": {**asdict(config), "hidden": list(config.hidden)},
     }
-    model = DNNModel(
-        weights, x_mean, x_std, y_mean, y_std,
-        z_lo=Z[i_tr].min(axis=0), z_hi=Z[i_tr].max(axis=0), u_lo=u_lo, u_hi=u_hi,
-        meta={**(meta or {}), "training": {k: v for k, v in record.items() if k != "history"}},
-    )  # fmt: skip
-    err = model.predict(Z[i_va]) - U[i_va]
-    record["val_rmse"] = np.sqrt(np.mean(err**2, axis=0)).tolist()
-    model.meta["training"]["val_rmse"] = record["val_rmse"]
-    return model, record
+    return record

@@ -4,10 +4,12 @@
                         [--backend process|ray] [--address ADDR] [--episode-length S]
                         [--dt S] [--hierarchy-setting defaults|issue10] [--json]
   cryo-gym dnn train    --data DIR [--arch 1x25|2x25|3x25|all] [--epochs N] [--seed S]
-                        [--val-fraction F] [--threads K] [--time-budget S] [--out DIR]
-                        [--json]
+                        [--val-fraction F] [--threads K] [--time-budget S] [--chunk C]
+                        [--eval-every E] [--out DIR] [--json]
   cryo-gym dnn table2   [--models DIR] [--json]
   cryo-gym dnn bench    [--model PATH] [--data DIR] [--n N] [--json]
+  cryo-gym dnn compare  [--scenario NAME] [--model PATH] [--out DIR] [--figures DIR]
+                        [--episode-length S] [--seed S] [--jobs J] [--no-progress] [--json]
 
 ``generate`` writes a sharded data set of closed-loop S1 solves (``controllers.dnn.generate``)
 and resumes a killed run when called again with the same arguments.
@@ -15,6 +17,9 @@ and resumes a killed run when called again with the same arguments.
 ``train`` fits one network (or the three of Table 2 with ``--arch all``) on the successful
 samples of a data set written by ``dnn generate`` and saves ``nn-<L>-<H>.npz`` in ``--out``
 with the architecture, scaling, input/output names and the data set's manifest hash.
+``compare`` runs hier-fg at 2 s, hier-dnn at 2 s and at 0.7 s on one scenario and writes
+the J_c_cl table, the overlay figure and the S1 computation-time figure
+(``evaluation.dnn_compare``).
 ``table2`` prints the paper's Table 2 from the model files in ``--models``: markdown, or
 with ``--json`` one object with ``rows``, each with ``structure``, ``architecture``,
 ``val_mse``, ``train_time_s``, ``n_train``, ``n_val``, ``epochs``.
@@ -62,7 +67,14 @@ def add_parser(sub: Any) -> None:
     tr.add_argument("--epochs", type=int, default=10_000, help="RPROP epochs [1, 1e6]")
     tr.add_argument("--seed", type=int, default=0, help="split and initialisation seed >= 0")
     tr.add_argument("--val-fraction", type=float, default=0.5, help="validation share (0, 1)")
-    tr.add_argument("--threads", type=int, default=0, help="torch threads (0: default)")
+    tr.add_argument("--threads", type=int, default=0,
+                    help="worker threads sharing each epoch's gradient, one torch thread each, "
+                    "[0, 4] (0: the machine's cores, at most 4); any count gives the same "
+                    "model")  # fmt: skip
+    tr.add_argument("--chunk", type=int, default=8192,
+                    help="samples per chunk of the gradient's accumulation [1, 1e7]")  # fmt: skip
+    tr.add_argument("--eval-every", type=int, default=20,
+                    help="epochs between validation checks [1, 1e6]")  # fmt: skip
     tr.add_argument("--time-budget", type=float, default=None,
                     help="stop each network's training after this many s (> 0)")  # fmt: skip
     tr.add_argument("--out", default=str(DEFAULT_MODELS), help="folder for the model files")
@@ -78,6 +90,19 @@ def add_parser(sub: Any) -> None:
     bn.add_argument("--data", help="data set for the inputs (default: the model's own)")
     bn.add_argument("--n", type=int, default=200, help="instances [1, 100000]")
     bn.add_argument("--json", action="store_true", help="print one JSON object")
+
+    cp = dsub.add_parser("compare", help="hier-fg 2 s vs hier-dnn 2 s and 0.7 s: table, figures")
+    cp.add_argument("--scenario", default="paper-pulses", help="scenario name or file")
+    cp.add_argument("--model", help="model file (default: the shipped NN-2-25)")
+    cp.add_argument("--out", default="results/dnn-compare", help="folder for the table, JSON")
+    cp.add_argument("--figures", help="folder for the two PNGs (default: --out)")
+    cp.add_argument("--episode-length", type=float, default=None,
+                    help="simulate only the first S s (default: the whole scenario)")  # fmt: skip
+    cp.add_argument("--seed", type=int, default=0, help="episode seed >= 0")
+    cp.add_argument("--jobs", type=int, default=1,
+                    help="processes [1, 3] (1: sequential, undisturbed timings)")  # fmt: skip
+    cp.add_argument("--no-progress", action="store_true")
+    cp.add_argument("--json", action="store_true", help="print one JSON object")
 
 
 def model_filename(hidden: tuple[int, ...]) -> str:
@@ -101,8 +126,12 @@ def train_command(args: argparse.Namespace) -> dict[str, Any]:
         raise DNNOptionError(f"--seed must be >= 0, got {args.seed}")
     if not 0 < args.val_fraction < 1:
         raise DNNOptionError(f"--val-fraction must be in (0, 1), got {args.val_fraction}")
-    if args.threads < 0:
-        raise DNNOptionError(f"--threads must be >= 0, got {args.threads}")
+    if not 0 <= args.threads <= 4:
+        raise DNNOptionError(f"--threads must be in [0, 4], got {args.threads}")
+    if not 1 <= args.chunk <= 10**7:
+        raise DNNOptionError(f"--chunk must be in [1, 1e7], got {args.chunk}")
+    if not 1 <= args.eval_every <= 1_000_000:
+        raise DNNOptionError(f"--eval-every must be in [1, 1e6], got {args.eval_every}")
     if args.time_budget is not None and not args.time_budget > 0:
         raise DNNOptionError(f"--time-budget must be > 0 s, got {args.time_budget}")
     try:
@@ -135,7 +164,8 @@ def train_command(args: argparse.Namespace) -> dict[str, Any]:
     for hidden in archs:
         cfg = TrainConfig(hidden=hidden, epochs=args.epochs, val_fraction=args.val_fraction,
                           seed=args.seed, threads=args.threads,
-                          time_budget_s=args.time_budget)  # fmt: skip
+                          time_budget_s=args.time_budget, chunk=args.chunk,
+                          eval_every=args.eval_every)  # fmt: skip
         model, rec = train(
             data["z"][ok], data["u"][ok], cfg, np.asarray(spec["u_lo"]), np.asarray(spec["u_hi"]),
             meta=meta, progress=not args.no_progress,
@@ -161,6 +191,8 @@ def table_row(model: Any) -> dict[str, Any]:
         "n_val": t.get("n_val"),
         "epochs": t.get("epochs"),
         "data_hash": model.meta.get("data_hash"),
+        "ms_per_epoch": t.get("ms_per_epoch"),
+        "threads": t.get("threads"),
     }
 
 
@@ -182,13 +214,15 @@ def table2_command(args: argparse.Namespace) -> dict[str, Any]:
 def markdown_table2(rec: dict[str, Any]) -> str:
     lines = [
         "| Structure | NN architecture | validation MSE | training time | samples (train / val) "
-        "| epochs |",
-        "|---|---|---|---|---|---|",
+        "| epochs | ms per epoch | threads |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for r in rec["rows"]:
+        ms = r.get("ms_per_epoch") or 1e3 * r["train_time_s"] / max(r["epochs"], 1)
         lines.append(
             f"| {r['structure']} | {r['architecture']} | {r['val_mse']:.4f} | "
-            f"{r['train_time_s']:.0f} s | {r['n_train']:,} / {r['n_val']:,} | {r['epochs']} |"
+            f"{r['train_time_s']:.0f} s | {r['n_train']:,} / {r['n_val']:,} | {r['epochs']:,} | "
+            f"{ms:.1f} | {r.get('threads') or '-'} |"
         )
     return "\n".join(lines)
 
@@ -305,11 +339,38 @@ def bench_command(args: argparse.Namespace) -> dict[str, Any]:
     return rec
 
 
+def compare_command(args: argparse.Namespace) -> dict[str, Any]:
+    """The closed-loop comparison of the paper's section 5 (``evaluation.dnn_compare``)."""
+    from controllers.dnn.model import DNNModel
+    from cryo_gym.scenarios import ScenarioError, get_scenario
+    from evaluation.dnn_compare import compare
+
+    if not 1 <= args.jobs <= 3:
+        raise DNNOptionError(f"--jobs must be in [1, 3], got {args.jobs}")
+    if args.seed < 0:
+        raise DNNOptionError(f"--seed must be >= 0, got {args.seed}")
+    if args.episode_length is not None and not 0 < args.episode_length <= 1e5:
+        raise DNNOptionError(f"--episode-length must be in (0, 1e5] s, got {args.episode_length}")
+    try:
+        get_scenario(args.scenario)
+    except ScenarioError as err:
+        raise DNNOptionError(f"--scenario: {err}") from err
+    if args.model:
+        try:
+            DNNModel.load(args.model)
+        except (FileNotFoundError, ValueError) as err:
+            raise DNNOptionError(f"--model: {err}") from err
+    return compare(scenario=args.scenario, model=args.model, out=args.out,
+                   figures=args.figures, seed=args.seed, episode_length=args.episode_length,
+                   jobs=args.jobs, progress=not args.no_progress)  # fmt: skip
+
+
 COMMANDS = {
     "generate": generate_command,
     "train": train_command,
     "table2": table2_command,
     "bench": bench_command,
+    "compare": compare_command,
 }
 
 
@@ -319,7 +380,12 @@ def dnn_command(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def print_dnn(rec: dict[str, Any]) -> None:
-    if "rows" in rec:
+    if "runs" in rec and "table" in rec:  # dnn compare
+        print(rec["table"])
+        print(f"written to {rec['out']}/ (compare.md, compare.json); figures:")
+        for p in rec["figures"].values():
+            print(f"  {p}")
+    elif "rows" in rec:
         print(markdown_table2(rec))
         for p in rec.get("models", []):
             print(f"saved {p}")

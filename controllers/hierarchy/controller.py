@@ -284,6 +284,8 @@ class HierarchicalController(Controller):
             "failed_updates": int(self.failures),
             "local_solves": {n: mm([s.solves[n] for s in u]) for n in names},
             "local_solve_time_s": {n: mm(v) for n, v in per_solve.items() if v},
+            # per update, the summed wall time of each subsystem's local solves
+            "local_time_per_update_s": {n: mm([s.solve_time_s[n] for s in u]) for n in names},
             "J_c_improvement": mm(
                 [s.J_c_at_warm - s.J_c for s in u if np.isfinite(s.J_c_at_warm - s.J_c)]
                 or [0.0]

@@ -1,0 +1,63 @@
+"""``cryo-gym dnn compare``: the table, the JSON and the two figures of the DNN in the loop,
+on a short scenario with the shipped model (a few seconds)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cryo_gym.cli import main
+
+PNG = b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.fixture(scope="module")
+def compared(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict, Path]:
+    out = tmp_path_factory.mktemp("compare")
+    argv = ["dnn", "compare", "--scenario", "nominal", "--episode-length", "6", "--out",
+            str(out), "--figures", str(out / "img"), "--no-progress", "--json"]  # fmt: skip
+    assert main(argv) == 0
+    return json.loads((out / "compare.json").read_text()), out
+
+
+def test_compare_writes_the_three_runs_table_and_figures(compared: tuple[dict, Path]) -> None:
+    rec, out = compared
+    runs = rec["runs"]
+    assert [(r["controller"], r["period"]) for r in runs] == [
+        ("hier-fg", 2.0), ("hier-dnn", 2.0), ("hier-dnn", 0.7)
+    ]  # fmt: skip
+    for r in runs:
+        assert r["hierarchy"]["updates"] == int(np.ceil(6.0 / r["period"] - 1e-9))
+        per_update = r["hierarchy"]["local_time_per_update_s"]
+        assert set(per_update) == {"S1", "S2", "S3", "S4"}
+        assert r["s1_time_per_update_s"]["max"] == pytest.approx(per_update["S1"]["max"])
+    assert "dnn" not in runs[0] and runs[2]["dnn"]["calls"] > runs[1]["dnn"]["calls"] > 0
+    md = (out / "compare.md").read_text().strip().splitlines()
+    assert len(md) == 2 + 3 and md[2].startswith("| hier-fg 2 s") and "0.7 s" in md[4]
+    for name in ("dnn-nominal-overlay.png", "dnn-nominal-s1-time.png"):
+        assert (out / "img" / name).read_bytes()[:8] == PNG
+    assert set(rec["figures"]) == {"overlay", "s1_time"}
+
+
+def test_compare_reports_the_runs_it_made(compared: tuple[dict, Path]) -> None:
+    """The table's J_c_cl is the episode's: an independent run of hier-dnn at 0.7 s on the
+    same scenario and seed scores the same."""
+    from controllers import make_controller
+    from evaluation import run_episode
+
+    rec, _ = compared
+    ctrl = make_controller("hier-dnn", period=0.7)
+    res = run_episode(ctrl, "nominal", dt=0.7, seed=0, episode_length=6.0)
+    assert res.summary()["J_c_cl"] == pytest.approx(rec["runs"][2]["J_c_cl"], rel=1e-9)
+
+
+def test_compare_rejects_bad_options(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["dnn", "compare", "--jobs", "4"]) == 2
+    assert "--jobs must be in [1, 3]" in capsys.readouterr().err
+    assert main(["dnn", "compare", "--scenario", "no-such-scenario"]) == 2
+    assert "--scenario" in capsys.readouterr().err
+    assert main(["dnn", "compare", "--model", "/nonexistent/nn.npz"]) == 2
+    assert "--model" in capsys.readouterr().err

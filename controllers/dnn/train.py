@@ -126,6 +126,7 @@ class ChunkedMLP:
         self.W = [lin.weight.detach().to(dtype).contiguous() for lin in lins]
         self.b = [lin.bias.detach().to(dtype).contiguous() for lin in lins]
         self.params = [t for pair in zip(self.W, self.b) for t in pair]
+        self._WT = [W.t() for W in self.W]  # views: they follow the optimiser's in-place steps
         for p in self.params:
             p.grad = torch.zeros_like(p)
         self.dtype, self.chunk, self.threads = dtype, int(chunk), int(threads)
@@ -138,13 +139,22 @@ class ChunkedMLP:
         ]
         self._pool = ThreadPoolExecutor(self.threads - 1) if self.threads > 1 else None
 
-    def _buffers(self) -> tuple[list[Any], list[Any], Any]:
+    def _buffers(self) -> dict[int, Any]:
+        """Per chunk length m (the full chunk; others made when met): the activations a_l,
+        deltas d_l (m, n_{l+1}), the transposed deltas and a column of ones."""
+        return {self.chunk: self._views(self.chunk, None)}
+
+    def _views(self, m: int, full: Any) -> tuple[list[Any], list[Any], list[Any], Any]:
         import torch
 
-        c, dt = self.chunk, self.dtype
-        A = [torch.empty(c, W.shape[0], dtype=dt) for W in self.W]
-        D = [torch.empty(c, W.shape[0], dtype=dt) for W in self.W]
-        return A, D, torch.ones(c, dtype=dt)
+        if full is None:
+            A = [torch.empty(m, W.shape[0], dtype=self.dtype) for W in self.W]
+            D = [torch.empty(m, W.shape[0], dtype=self.dtype) for W in self.W]
+            ones = torch.ones(m, dtype=self.dtype)
+        else:
+            A, D = [t[:m] for t in full[0]], [t[:m] for t in full[1]]
+            ones = full[3][:m]
+        return A, D, [t.t() for t in D], ones
 
     def close(self) -> None:
         if self._pool is not None:
@@ -162,8 +172,8 @@ class ChunkedMLP:
         sum of squared errors; ``part`` (gW, gb) receives the unscaled gradient sum."""
         import torch
 
-        A, D, ones = bufs
         L = len(self.W)
+        WT = self._WT
         if part is not None:
             for g in part[0] + part[1]:
                 g.zero_()
@@ -172,12 +182,13 @@ class ChunkedMLP:
             for s in range(lo, hi, self.chunk):
                 e = min(s + self.chunk, hi)
                 m = e - s
+                if m not in bufs:
+                    bufs[m] = self._views(m, bufs[self.chunk])
+                a, d, dT, ones = bufs[m]
                 x = X[s:e]
-                a = [t[:m] for t in A]
-                d = [t[:m] for t in D]
                 inp = x
                 for l in range(L):
-                    torch.mm(inp, self.W[l].t(), out=a[l])
+                    torch.mm(inp, WT[l], out=a[l])
                     a[l].add_(self.b[l])
                     if l < L - 1:
                         a[l].sigmoid_()
@@ -188,8 +199,8 @@ class ChunkedMLP:
                     continue
                 gW, gb = part
                 for l in range(L - 1, -1, -1):
-                    gW[l].addmm_(d[l].t(), a[l - 1] if l else x)
-                    gb[l].addmv_(d[l].t(), ones[:m])
+                    gW[l].addmm_(dT[l], a[l - 1] if l else x)
+                    gb[l].addmv_(dT[l], ones)
                     if l:
                         torch.mm(d[l], self.W[l], out=d[l - 1])
                         self._sigmoid_backward(d[l - 1], a[l - 1], grad_input=d[l - 1])

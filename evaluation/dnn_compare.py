@@ -11,6 +11,8 @@ network, ``--model`` or the shipped NN-2-25), and writes to ``--out``:
   record per run, plus ``label``, ``period``, ``s1_time_per_update_s`` and, for hier-dnn,
   ``dnn``) and ``figures``;
 - ``compare.md``: the J_c_cl table (the paper's table of section 5);
+- ``series.json``: per run and update: ``t``, ``s1_time_s``, ``s1_solves`` (S1 answers),
+  ``update_time_s`` and, for hier-dnn, ``inference_time_s`` (the network alone);
 
 and to ``--figures`` (default: ``--out``):
 
@@ -237,6 +239,8 @@ def compare(
         "table": md,
     }
     (out / "compare.json").write_text(json.dumps(rec, indent=1) + "\n")
+    series = [{"label": r["label"], "period": r["period"], **r["series"]} for r in records]
+    (out / "series.json").write_text(json.dumps(series) + "\n")
     (out / "compare.md").write_text(md + "\n")
     rec["out"] = str(out)
     return rec

@@ -69,7 +69,7 @@ def add_parser(sub: Any) -> None:
     tr.add_argument("--val-fraction", type=float, default=0.5, help="validation share (0, 1)")
     tr.add_argument("--threads", type=int, default=0,
                     help="worker threads sharing each epoch's gradient, one torch thread each, "
-                    "[0, 4] (0: the machine's cores, at most 4); any count gives the same "
+                    "[0, 16] (0: the machine's cores, at most 16); any count gives the same "
                     "model")  # fmt: skip
     tr.add_argument("--chunk", type=int, default=8192,
                     help="samples per chunk of the gradient's accumulation [1, 1e7]")  # fmt: skip
@@ -126,8 +126,8 @@ def train_command(args: argparse.Namespace) -> dict[str, Any]:
         raise DNNOptionError(f"--seed must be >= 0, got {args.seed}")
     if not 0 < args.val_fraction < 1:
         raise DNNOptionError(f"--val-fraction must be in (0, 1), got {args.val_fraction}")
-    if not 0 <= args.threads <= 4:
-        raise DNNOptionError(f"--threads must be in [0, 4], got {args.threads}")
+    if not 0 <= args.threads <= 16:
+        raise DNNOptionError(f"--threads must be in [0, 16], got {args.threads}")
     if not 1 <= args.chunk <= 10**7:
         raise DNNOptionError(f"--chunk must be in [1, 1e7], got {args.chunk}")
     if not 1 <= args.eval_every <= 1_000_000:

@@ -16,8 +16,9 @@ by hand-written backpropagation (no autograd graph), in place in preallocated bu
 over chunks of ``chunk`` samples that fit the CPU cache, and summed: the same gradient as
 autograd's on the whole batch, up to float rounding (tested). The chunks form ``BLOCKS``
 fixed blocks summed in block order, and ``threads`` Python threads (one torch intra-op
-thread each; torch releases the GIL in its kernels) share the blocks, so the result is
-the same for any thread count (tested). Validation is a forward pass only, over the same
+thread each; torch releases the GIL in its kernels) take the next block as they finish
+one (a thread slowed by another process on its core does less), so the result is the
+same for any thread count and scheduling (tested). Validation is a forward pass only, over the same
 chunks.
 """
 
@@ -25,6 +26,7 @@ from __future__ import annotations
 
 import os
 import re
+import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass
@@ -35,7 +37,7 @@ import numpy as np
 from controllers.dnn.model import DNNModel
 
 STRUCTURES = {"1x25": (25,), "2x25": (25, 25), "3x25": (25, 25, 25)}
-BLOCKS = 4  # fixed partial sums of the gradient: the same result for 1 to 4 threads
+BLOCKS = 16  # fixed partial sums of the gradient: the same result for 1 to 16 threads
 
 
 def parse_arch(arch: str) -> tuple[int, ...]:
@@ -127,16 +129,23 @@ class ChunkedMLP:
         self.b = [lin.bias.detach().to(dtype).contiguous() for lin in lins]
         self.params = [t for pair in zip(self.W, self.b) for t in pair]
         self._WT = [W.t() for W in self.W]  # views: they follow the optimiser's in-place steps
-        for p in self.params:
-            p.grad = torch.zeros_like(p)
         self.dtype, self.chunk, self.threads = dtype, int(chunk), int(threads)
         self._sigmoid_backward = torch.ops.aten.sigmoid_backward.grad_input
         # Per thread: activations and deltas of one chunk; per block: gradient partials.
         self._bufs = [self._buffers() for _ in range(self.threads)]
-        self._parts = [
-            ([torch.zeros_like(W) for W in self.W], [torch.zeros_like(b) for b in self.b])
-            for _ in range(BLOCKS)
-        ]
+        # Per block: the gradient partial, one flat vector (views per parameter); the
+        # parameters' .grad are views of one flat vector too.
+        sizes = [p.numel() for p in self.params]
+        self._flat_grad = torch.zeros(sum(sizes), dtype=dtype)
+        self._partials = torch.zeros(BLOCKS, sum(sizes), dtype=dtype)
+        for p, g in zip(self.params, torch.split(self._flat_grad, sizes)):
+            p.grad = g.view(p.shape)
+        self._parts = []
+        for k in range(BLOCKS):
+            views = [
+                g.view(p.shape) for p, g in zip(self.params, torch.split(self._partials[k], sizes))
+            ]
+            self._parts.append((views[0::2], views[1::2]))
         self._pool = ThreadPoolExecutor(self.threads - 1) if self.threads > 1 else None
 
     def _buffers(self) -> dict[int, Any]:
@@ -207,35 +216,38 @@ class ChunkedMLP:
         return sse
 
     def _sweep(self, X: Any, Y: Any, backward: bool) -> float:
-        """The sum of squared errors over all blocks, the threads sharing the blocks."""
+        """The sum of squared errors over all blocks; the threads take the blocks in turn
+        (the next free one), each block's partial is summed in block order."""
         blocks = self._blocks(len(X))
-        parts = self._parts if backward else [None] * BLOCKS
+        sse = [0.0] * BLOCKS
+        todo = iter(range(BLOCKS))
+        lock = threading.Lock()
 
-        def work(t: int) -> list[float]:
-            return [self._run(X, Y, *blocks[k], self._bufs[t], parts[k])
-                    for k in range(t, BLOCKS, self.threads)]  # fmt: skip
+        def work(t: int) -> None:
+            while True:
+                with lock:
+                    k = next(todo, None)
+                if k is None:
+                    return
+                part = self._parts[k] if backward else None
+                sse[k] = self._run(X, Y, *blocks[k], self._bufs[t], part)
 
         pool = self._pool
-        futures = {t: pool.submit(work, t) for t in range(1, self.threads)} if pool else {}
-        sse = {0: work(0)}
-        for t in range(1, self.threads):  # after close(): the same blocks, one thread
-            sse[t] = futures[t].result() if t in futures else work(t)
-        # The blocks' sums in block order, whatever thread computed them.
-        per_block = [sse[k % self.threads][k // self.threads] for k in range(BLOCKS)]
-        return float(sum(per_block))
+        futures = [pool.submit(work, t) for t in range(1, self.threads)] if pool else []
+        work(0)
+        for f in futures:
+            f.result()
+        return float(sum(sse))
 
     def gradient(self, X: Any, Y: Any) -> float:
         """The MSE over (X, Y) (mean over samples and outputs); sets every parameter's
         ``.grad`` to the MSE's exact gradient."""
         sse = self._sweep(X, Y, backward=True)
-        scale = 2.0 / (X.shape[0] * Y.shape[1])
-        for l, (W, b) in enumerate(zip(self.W, self.b)):
-            for p, k in ((W, 0), (b, 1)):
-                g = p.grad
-                g.copy_(self._parts[0][k][l])
-                for part in self._parts[1:]:
-                    g.add_(part[k][l])
-                g.mul_(scale)
+        g = self._flat_grad
+        g.copy_(self._partials[0])
+        for k in range(1, BLOCKS):  # in block order: the same sum for any thread count
+            g.add_(self._partials[k])
+        g.mul_(2.0 / (X.shape[0] * Y.shape[1]))
         return sse / (X.shape[0] * Y.shape[1])
 
     def mse(self, X: Any, Y: Any) -> float:

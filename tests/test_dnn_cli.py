@@ -1,5 +1,5 @@
-"""``cryo-gym dnn compare``: the table, the JSON and the two figures of the DNN in the loop,
-on a short scenario with the shipped model (a few seconds)."""
+"""``cryo-gym dnn compare`` (the table, JSON and two figures of the DNN in the loop, on a
+short scenario with the shipped model) and ``dnn train`` / ``table2`` from the command line."""
 
 from __future__ import annotations
 
@@ -61,3 +61,42 @@ def test_compare_rejects_bad_options(capsys: pytest.CaptureFixture[str]) -> None
     assert "--scenario" in capsys.readouterr().err
     assert main(["dnn", "compare", "--model", "/nonexistent/nn.npz"]) == 2
     assert "--model" in capsys.readouterr().err
+
+
+TOY = """
+import numpy as np
+
+def episode(e, seq, config):
+    rng = np.random.default_rng(seq)
+    z = rng.normal(size=(150, 3))
+    u = np.stack([np.tanh(z[:, 0]) + 0.5 * z[:, 1], z[:, 1] * z[:, 2]], 1)
+    return {"z": z, "u": u, "success": np.ones(150, bool)}
+"""
+
+
+def test_train_and_table2_commands(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                   capsys: pytest.CaptureFixture[str]) -> None:  # fmt: skip
+    """dnn train with the speed options, and table2's JSON keys (the issue's contract)."""
+    pytest.importorskip("torch")
+    from controllers.dnn.dataset import ShardedDataset
+
+    (tmp_path / "toy_train_episodes.py").write_text(TOY)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    features = {"input_names": ["a", "b", "c"], "output_names": ["u0", "u1"],
+                "u_lo": [-5.0, -5.0], "u_hi": [5.0, 5.0]}  # fmt: skip
+    ShardedDataset(tmp_path / "data").generate(
+        "toy_train_episodes:episode", 2, 0, {"features": features}
+    )
+    argv = ["dnn", "train", "--data", str(tmp_path / "data"), "--arch", "1x6", "--epochs",
+            "40", "--threads", "2", "--chunk", "16", "--eval-every", "5", "--out",
+            str(tmp_path / "models"), "--json", "--no-progress"]  # fmt: skip
+    assert main(argv) == 0
+    rec = json.loads(capsys.readouterr().out)
+    assert rec["rows"][0]["threads"] == 2 and rec["rows"][0]["epochs"] == 40
+    assert main(["dnn", "table2", "--models", str(tmp_path / "models"), "--json"]) == 0
+    row = json.loads(capsys.readouterr().out)["rows"][0]
+    keys = {"structure", "architecture", "val_mse", "train_time_s", "n_train", "n_val", "epochs"}
+    assert keys <= set(row) and row["structure"] == "NN-1-6" and row["architecture"] == [6, 2]
+    assert row["n_train"] + row["n_val"] == 300 and row["val_mse"] < 1.0
+    assert main(argv[:-2] + ["--threads", "17", "--json"]) == 2
+    assert "--threads must be in [0, 16]" in capsys.readouterr().err

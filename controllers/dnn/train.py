@@ -267,7 +267,7 @@ def train(
     """Train on arguments Z (n, n_in) and targets U (n, n_out); returns (model, record).
 
     The record holds ``val_mse``, ``train_mse``, ``val_rmse`` (n_out,), ``train_time_s``,
-    ``ms_per_epoch``, ``threads``, ``n_train``, ``n_val``, ``epochs``, ``best_epoch`` and
+    ``ms_per_epoch``, ``cpu_time_s``, ``threads``, ``n_train``, ``n_val``, ``epochs``, ``best_epoch`` and
     the config.
     """
     import torch
@@ -323,7 +323,7 @@ def _fit(
 
         bar = tqdm(total=config.epochs, desc=f"NN-{len(config.hidden)}-{config.hidden[0]}",
                    unit="epoch")  # fmt: skip
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     history = []
     budget = float(config.time_budget_s) if config.time_budget_s else np.inf
     epoch = 0
@@ -342,6 +342,7 @@ def _fit(
         if out_of_time:
             break
     train_time = time.perf_counter() - t0
+    cpu_time = time.process_time() - c0
     if bar is not None:
         bar.close()
     with torch.no_grad():
@@ -355,6 +356,10 @@ def _fit(
         "epochs_requested": int(config.epochs),
         "train_time_s": train_time,
         "ms_per_epoch": 1e3 * train_time / max(int(epoch), 1),
+        # CPU time of all threads of the process: with other jobs on the cores, the wall
+        # time grows but this stays near the work done (an idle machine's wall time is
+        # about cpu_time_s / threads).
+        "cpu_time_s": cpu_time,
         "threads": net.threads,
         "dtype": str(net.dtype).removeprefix("torch."),
         "history": history,

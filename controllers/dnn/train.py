@@ -267,8 +267,8 @@ def train(
     """Train on arguments Z (n, n_in) and targets U (n, n_out); returns (model, record).
 
     The record holds ``val_mse``, ``train_mse``, ``val_rmse`` (n_out,), ``train_time_s``,
-    ``ms_per_epoch``, ``cpu_time_s``, ``threads``, ``n_train``, ``n_val``, ``epochs``, ``best_epoch`` and
-    the config.
+    ``ms_per_epoch``, ``cpu_time_s``, ``threads``, ``n_train``, ``n_val``, ``epochs``,
+    ``best_epoch`` and the config.
     """
     import torch
 

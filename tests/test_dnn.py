@@ -116,7 +116,8 @@ def test_chunked_gradient_equals_autograd_full_batch(chunk: int) -> None:
         p.add_(
             0.3 * torch.randn(p.shape, dtype=p.dtype, generator=torch.Generator().manual_seed(2))
         )
-    mse = net.gradient(X, Y)
+    Xa = net.augment(X)
+    mse = net.gradient(Xa, Y)
     net.close()
     layers: list = []
     for i, (W, b) in enumerate(zip(net.W, net.b)):
@@ -128,12 +129,15 @@ def test_chunked_gradient_equals_autograd_full_batch(chunk: int) -> None:
     loss.backward()
     loss = float(loss.detach())
     assert mse == pytest.approx(loss, rel=1e-12)
-    auto = [t for lin in ref if isinstance(lin, torch.nn.Linear) for t in (lin.weight, lin.bias)]
-    for ours, theirs in zip(net.params, auto):
-        scale = float(theirs.grad.abs().max())
-        assert scale > 1e-6
-        assert torch.allclose(ours.grad, theirs.grad, rtol=0, atol=1e-12 * scale)
-    assert net.mse(X, Y) == pytest.approx(loss, rel=1e-12)
+    lins = [lin for lin in ref if isinstance(lin, torch.nn.Linear)]
+    for P, lin in zip(net.params, lins):  # each parameter block is [W_l b_l]
+        for ours, theirs in ((P.grad[:, :-1], lin.weight.grad), (P.grad[:, -1], lin.bias.grad)):
+            scale = float(theirs.abs().max())
+            assert scale > 1e-6
+            assert torch.allclose(ours, theirs, rtol=0, atol=1e-12 * scale)
+    assert net.mse(Xa, Y) == pytest.approx(loss, rel=1e-12)
+    with pytest.raises(ValueError, match="augment"):
+        net.mse(X, Y)  # the data without their column of ones
 
 
 def test_training_is_the_same_for_any_thread_count() -> None:

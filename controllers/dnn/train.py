@@ -116,54 +116,81 @@ class ChunkedMLP:
 
     sizes: [n_in, hidden..., n_out]; the parameters are initialised as ``torch.nn.Linear``
     layers created in order after ``torch.manual_seed(seed)`` (the same initial weights as
-    ``torch.nn.Sequential`` of those layers), in ``dtype``. ``params`` is [W_0, b_0, W_1, ...]
-    (W_l (n_{l+1}, n_l)) for the optimiser; ``gradient`` writes their ``.grad``.
+    ``torch.nn.Sequential`` of those layers), in ``dtype``.
+
+    Layout: layer l is one matrix M_l = [W_l b_l] acting on its input with a column of ones
+    appended (the data: ``augment(X)``), so that a layer is one matrix product, with no
+    separate bias pass. A hidden layer's matrix has one more row, (0 ... 0 BIAS_UNIT), whose
+    unit's pre-activation is BIAS_UNIT and sigmoid exactly 1.0 (float32 and float64): the
+    next layer's column of ones, for free; its delta is exactly 0 (sigmoid' = 1 (1 - 1)).
+    ``params`` are the [W_l b_l] rows of each M_l (contiguous views, what the optimiser
+    steps in place); ``W`` and ``b`` view them; ``gradient`` writes the params' ``.grad``.
     """
+
+    BIAS_UNIT = 40.0  # sigmoid(40) rounds to 1.0 in float32 and float64; exp(-40) is normal
 
     def __init__(self, sizes: list[int], dtype: Any, seed: int, chunk: int, threads: int) -> None:
         import torch
 
         torch.manual_seed(seed)
         lins = [torch.nn.Linear(a, b) for a, b in zip(sizes[:-1], sizes[1:])]
-        self.W = [lin.weight.detach().to(dtype).contiguous() for lin in lins]
-        self.b = [lin.bias.detach().to(dtype).contiguous() for lin in lins]
-        self.params = [t for pair in zip(self.W, self.b) for t in pair]
-        self._WT = [W.t() for W in self.W]  # views: they follow the optimiser's in-place steps
+        L = len(lins)
+        self.M, self.params = [], []
+        for l, lin in enumerate(lins):
+            n_out, n_in = lin.weight.shape
+            M = torch.zeros(n_out + (l < L - 1), n_in + 1, dtype=dtype)
+            M[:n_out, :n_in] = lin.weight.detach()
+            M[:n_out, n_in] = lin.bias.detach()
+            if l < L - 1:
+                M[n_out, n_in] = self.BIAS_UNIT
+            self.M.append(M)
+            self.params.append(M[:n_out])  # contiguous rows [W_l b_l]
+        self.W = [P[:, :-1] for P in self.params]
+        self.b = [P[:, -1] for P in self.params]
+        self._MT = [M.t() for M in self.M]  # views: they follow the optimiser's in-place steps
+        self.n_in = sizes[0]
         self.dtype, self.chunk, self.threads = dtype, int(chunk), int(threads)
         self._sigmoid_backward = torch.ops.aten.sigmoid_backward.grad_input
-        # Per thread: activations and deltas of one chunk; per block: gradient partials.
+        # Per thread: activations and deltas of one chunk.
         self._bufs = [self._buffers() for _ in range(self.threads)]
-        # Per block: the gradient partial, one flat vector (views per parameter); the
-        # parameters' .grad are views of one flat vector too.
-        sizes = [p.numel() for p in self.params]
-        self._flat_grad = torch.zeros(sum(sizes), dtype=dtype)
-        self._partials = torch.zeros(BLOCKS, sum(sizes), dtype=dtype)
-        for p, g in zip(self.params, torch.split(self._flat_grad, sizes)):
-            p.grad = g.view(p.shape)
-        self._parts = []
-        for k in range(BLOCKS):
-            views = [
-                g.view(p.shape) for p, g in zip(self.params, torch.split(self._partials[k], sizes))
-            ]
-            self._parts.append((views[0::2], views[1::2]))
+        # Per block: the gradient partial of every M_l, one flat vector; summed in block
+        # order into _sum, whose [W_l b_l] rows become the params' .grad.
+        numel = [M.numel() for M in self.M]
+        self._partials = torch.zeros(BLOCKS, sum(numel), dtype=dtype)
+        self._sum = torch.zeros(sum(numel), dtype=dtype)
+        shape = [M.shape for M in self.M]
+        self._parts = [[g.view(sh) for g, sh in zip(torch.split(self._partials[k], numel), shape)]
+                       for k in range(BLOCKS)]  # fmt: skip
+        self._sum_views = [g.view(sh) for g, sh in zip(torch.split(self._sum, numel), shape)]
+        for P in self.params:
+            P.grad = torch.zeros_like(P)
         self._pool = ThreadPoolExecutor(self.threads - 1) if self.threads > 1 else None
 
+    def augment(self, X: Any) -> Any:
+        """X (n, n_in) with a column of ones appended, contiguous: the data ``gradient``
+        and ``mse`` take."""
+        import torch
+
+        if X.ndim != 2 or X.shape[1] != self.n_in:
+            raise ValueError(f"X must be (n, {self.n_in}), got {tuple(X.shape)}")
+        out = torch.ones(X.shape[0], self.n_in + 1, dtype=self.dtype)
+        out[:, : self.n_in] = X
+        return out
+
     def _buffers(self) -> dict[int, Any]:
-        """Per chunk length m (the full chunk; others made when met): the activations a_l,
-        deltas d_l (m, n_{l+1}), the transposed deltas and a column of ones."""
+        """Per chunk length m (the full chunk; others made when met): the activations a_l
+        and deltas d_l (m, rows of M_l), and the deltas transposed."""
         return {self.chunk: self._views(self.chunk, None)}
 
-    def _views(self, m: int, full: Any) -> tuple[list[Any], list[Any], list[Any], Any]:
+    def _views(self, m: int, full: Any) -> tuple[list[Any], list[Any], list[Any]]:
         import torch
 
         if full is None:
-            A = [torch.empty(m, W.shape[0], dtype=self.dtype) for W in self.W]
-            D = [torch.empty(m, W.shape[0], dtype=self.dtype) for W in self.W]
-            ones = torch.ones(m, dtype=self.dtype)
+            A = [torch.empty(m, M.shape[0], dtype=self.dtype) for M in self.M]
+            D = [torch.empty(m, M.shape[0], dtype=self.dtype) for M in self.M]
         else:
             A, D = [t[:m] for t in full[0]], [t[:m] for t in full[1]]
-            ones = full[3][:m]
-        return A, D, [t.t() for t in D], ones
+        return A, D, [t.t() for t in D]
 
     def close(self) -> None:
         if self._pool is not None:
@@ -176,15 +203,16 @@ class ChunkedMLP:
         edges = np.linspace(0, n_chunks, BLOCKS + 1).round().astype(int) * self.chunk
         return [(min(int(lo), n), min(int(hi), n)) for lo, hi in zip(edges[:-1], edges[1:])]
 
-    def _run(self, X: Any, Y: Any, lo: int, hi: int, bufs: Any, part: Any) -> float:
-        """Forward (and with ``part``, backward) over samples [lo, hi) in chunks; returns the
-        sum of squared errors; ``part`` (gW, gb) receives the unscaled gradient sum."""
+    def _run(self, Xa: Any, Y: Any, lo: int, hi: int, bufs: Any, part: Any) -> float:
+        """Forward (and with ``part``, backward) over samples [lo, hi) of the augmented
+        data in chunks; returns the sum of squared errors; ``part`` (one tensor per M_l)
+        receives the unscaled gradient sum."""
         import torch
 
-        L = len(self.W)
-        WT = self._WT
+        L = len(self.M)
+        MT = self._MT
         if part is not None:
-            for g in part[0] + part[1]:
+            for g in part:
                 g.zero_()
         sse = 0.0
         with torch.no_grad():
@@ -193,12 +221,11 @@ class ChunkedMLP:
                 m = e - s
                 if m not in bufs:
                     bufs[m] = self._views(m, bufs[self.chunk])
-                a, d, dT, ones = bufs[m]
-                x = X[s:e]
+                a, d, dT = bufs[m]
+                x = Xa[s:e]
                 inp = x
                 for l in range(L):
-                    torch.mm(inp, WT[l], out=a[l])
-                    a[l].add_(self.b[l])
+                    torch.mm(inp, MT[l], out=a[l])
                     if l < L - 1:
                         a[l].sigmoid_()
                     inp = a[l]
@@ -206,19 +233,19 @@ class ChunkedMLP:
                 sse += float(torch.dot(err, err))
                 if part is None:
                     continue
-                gW, gb = part
                 for l in range(L - 1, -1, -1):
-                    gW[l].addmm_(dT[l], a[l - 1] if l else x)
-                    gb[l].addmv_(dT[l], ones)
+                    part[l].addmm_(dT[l], a[l - 1] if l else x)
                     if l:
-                        torch.mm(d[l], self.W[l], out=d[l - 1])
+                        torch.mm(d[l], self.M[l], out=d[l - 1])
                         self._sigmoid_backward(d[l - 1], a[l - 1], grad_input=d[l - 1])
         return sse
 
-    def _sweep(self, X: Any, Y: Any, backward: bool) -> float:
+    def _sweep(self, Xa: Any, Y: Any, backward: bool) -> float:
         """The sum of squared errors over all blocks; the threads take the blocks in turn
         (the next free one), each block's partial is summed in block order."""
-        blocks = self._blocks(len(X))
+        if Xa.ndim != 2 or Xa.shape[1] != self.n_in + 1:
+            raise ValueError(f"X must be augment()ed, (n, {self.n_in + 1}), got {tuple(Xa.shape)}")
+        blocks = self._blocks(len(Xa))
         sse = [0.0] * BLOCKS
         todo = iter(range(BLOCKS))
         lock = threading.Lock()
@@ -230,7 +257,7 @@ class ChunkedMLP:
                 if k is None:
                     return
                 part = self._parts[k] if backward else None
-                sse[k] = self._run(X, Y, *blocks[k], self._bufs[t], part)
+                sse[k] = self._run(Xa, Y, *blocks[k], self._bufs[t], part)
 
         pool = self._pool
         futures = [pool.submit(work, t) for t in range(1, self.threads)] if pool else []
@@ -239,20 +266,24 @@ class ChunkedMLP:
             f.result()
         return float(sum(sse))
 
-    def gradient(self, X: Any, Y: Any) -> float:
-        """The MSE over (X, Y) (mean over samples and outputs); sets every parameter's
-        ``.grad`` to the MSE's exact gradient."""
-        sse = self._sweep(X, Y, backward=True)
-        g = self._flat_grad
+    def gradient(self, Xa: Any, Y: Any) -> float:
+        """The MSE over (Xa, Y) (Xa from ``augment``; the mean over samples and outputs);
+        sets every parameter's ``.grad`` to the MSE's exact gradient."""
+        import torch
+
+        sse = self._sweep(Xa, Y, backward=True)
+        g = self._sum
         g.copy_(self._partials[0])
         for k in range(1, BLOCKS):  # in block order: the same sum for any thread count
             g.add_(self._partials[k])
-        g.mul_(2.0 / (X.shape[0] * Y.shape[1]))
-        return sse / (X.shape[0] * Y.shape[1])
+        scale = 2.0 / (Xa.shape[0] * Y.shape[1])
+        for P, G in zip(self.params, self._sum_views):
+            torch.mul(G[: P.shape[0]], scale, out=P.grad)
+        return sse / (Xa.shape[0] * Y.shape[1])
 
-    def mse(self, X: Any, Y: Any) -> float:
-        """The MSE over (X, Y), forward only."""
-        return self._sweep(X, Y, backward=False) / (X.shape[0] * Y.shape[1])
+    def mse(self, Xa: Any, Y: Any) -> float:
+        """The MSE over (Xa, Y) (Xa from ``augment``), forward only."""
+        return self._sweep(Xa, Y, backward=False) / (Xa.shape[0] * Y.shape[1])
 
 
 def train(
@@ -282,14 +313,14 @@ def train(
     y_mean, y_std = standardisation(U[i_tr])
     # float64 for small sets (exact comparisons in tests), float32 for large ones (speed).
     dt = torch.float64 if len(Z) < 20_000 else torch.float32
-    Xt = torch.as_tensor((Z[i_tr] - x_mean) / x_std, dtype=dt).contiguous()
-    Yt = torch.as_tensor((U[i_tr] - y_mean) / y_std, dtype=dt).contiguous()
-    Xv = torch.as_tensor((Z[i_va] - x_mean) / x_std, dtype=dt).contiguous()
-    Yv = torch.as_tensor((U[i_va] - y_mean) / y_std, dtype=dt).contiguous()
     sizes = [Z.shape[1], *config.hidden, U.shape[1]]
     threads_before = torch.get_num_threads()
     torch.set_num_threads(1)  # one intra-op thread per worker thread
     net = ChunkedMLP(sizes, dt, config.seed, config.chunk, config.n_threads)
+    Xt = net.augment(torch.as_tensor((Z[i_tr] - x_mean) / x_std, dtype=dt))
+    Yt = torch.as_tensor((U[i_tr] - y_mean) / y_std, dtype=dt).contiguous()
+    Xv = net.augment(torch.as_tensor((Z[i_va] - x_mean) / x_std, dtype=dt))
+    Yv = torch.as_tensor((U[i_va] - y_mean) / y_std, dtype=dt).contiguous()
     try:
         record = _fit(net, Xt, Yt, Xv, Yv, config, progress)
     finally:

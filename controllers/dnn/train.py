@@ -164,7 +164,13 @@ class ChunkedMLP:
         self._sum_views = [g.view(sh) for g, sh in zip(torch.split(self._sum, numel), shape)]
         for P in self.params:
             P.grad = torch.zeros_like(P)
-        self._pool = ThreadPoolExecutor(self.threads - 1) if self.threads > 1 else None
+        # One intra-op thread in every worker thread too: a new thread otherwise starts with
+        # the OpenMP/MKL default (all cores), and its matrix products slow down many times.
+        self._pool = (
+            ThreadPoolExecutor(self.threads - 1, initializer=torch.set_num_threads, initargs=(1,))
+            if self.threads > 1
+            else None
+        )
 
     def augment(self, X: Any) -> Any:
         """X (n, n_in) with a column of ones appended, contiguous: the data ``gradient``

@@ -333,7 +333,7 @@ def train(
         net.close()
         torch.set_num_threads(threads_before)
     record["n_train"], record["n_val"] = int(len(i_tr)), int(len(i_va))
-    weights = [(W.double().numpy(), b.double().numpy()) for W, b in zip(net.W, net.b)]
+    weights = [(W.double().numpy().copy(), b.double().numpy().copy()) for W, b in zip(net.W, net.b)]
     model = DNNModel(
         weights, x_mean, x_std, y_mean, y_std,
         z_lo=Z[i_tr].min(axis=0), z_hi=Z[i_tr].max(axis=0), u_lo=u_lo, u_hi=u_hi,

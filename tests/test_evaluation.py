@@ -102,3 +102,25 @@ def test_an_hour_under_the_pi_baseline_stays_in_the_domain() -> None:
     # defect of the baseline's tuning (docs/evaluation.md).
     level = np.asarray(res.tags["LTB131"])
     assert 50.0 < level.min() and level.max() < 72.0
+
+
+def test_robustness_shifts_the_load_and_reports_every_copy(pi_run, tmp_path) -> None:
+    """The benchmark's copy at offset 0 is the scenario itself (the PI's J_c_cl of the
+    paper-pulses run), the shifted copies move the whole load profile and the PI's cost
+    with it, and bad specs are refused by name."""
+    from cryo_gym.scenarios import get_scenario
+    from evaluation import robustness as rob
+
+    base = get_scenario("paper-pulses")
+    up = rob.shifted(base, 1.0)
+    assert [w for _, w in up.load] == pytest.approx([w + 1.0 for _, w in base.load])
+    assert up.duration == base.duration and up.name != base.name
+    res = rob.robustness("paper-pulses", ("pi@2",), (0.0, 1.0), jobs=1)
+    j0, j1 = (r["J_c_cl"] for r in res["runs"])
+    assert j0 == pytest.approx(pi_run.summary()["J_c_cl"], rel=1e-12)
+    assert j1 != pytest.approx(j0, rel=1e-6)
+    assert res["summary"]["pi 2 s"]["n_terminated"] == 0
+    assert "| pi 2 s |" in rob.table(res)
+    for bad in ("pi", "pi@0", "pi@x", "@2"):
+        with pytest.raises(ValueError, match="name@period"):
+            rob.parse_run(bad)

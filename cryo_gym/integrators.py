@@ -67,14 +67,17 @@ def ros2_parts(
     """
     if n_sub < 1:
         raise ValueError(f"n_sub must be >= 1, got {n_sub}")
-    nx, npar = ode.size1_in(0), ode.size1_in(1)
-    h = ca.SX.sym("h")
-    x0 = ca.SX.sym("x", nx)
-    p = ca.SX.sym("p", npar)
+    h, x0, p = _step_symbols(ode)
     J = jacobian(x0, p) if jacobian is not None else ca.jacobian(ode(x0, p), x0)
     layout = w_qr_layout(J.sparsity())
     wqr = ca.Function(f"{name}_winv", [x0, p, h], [_w_qr(J, h, layout)], ["x", "p", "h"], ["W_qr"])
     return wqr, ros2_w(ode, n_sub, name, J.sparsity())
+
+
+def _step_symbols(ode: ca.Function) -> tuple[ca.SX, ca.SX, ca.SX]:
+    """Symbols (h, x, p) of a step of ``ode`` (x, p) -> xdot: the sub-step h [s], the
+    state and the held parameters."""
+    return ca.SX.sym("h"), ca.SX.sym("x", ode.size1_in(0)), ca.SX.sym("p", ode.size1_in(1))
 
 
 def ros2_fresh(
@@ -90,10 +93,7 @@ def ros2_fresh(
     of ``ode``. W_qr is returned for reuse by ``{name}_w`` (``ros2_parts``)."""
     if n_sub < 1:
         raise ValueError(f"n_sub must be >= 1, got {n_sub}")
-    nx, npar = ode.size1_in(0), ode.size1_in(1)
-    h = ca.SX.sym("h")
-    x0 = ca.SX.sym("x", nx)
-    p = ca.SX.sym("p", npar)
+    h, x0, p = _step_symbols(ode)
     if jacobian_and_rhs is not None:
         J, f0 = jacobian_and_rhs(x0, p)
     else:
@@ -151,10 +151,7 @@ def ros2_w(
     packed QR factors (``w_qr_layout`` of ``jacobian_sparsity``, default that of CasADi's
     Jacobian of ``ode``): each stage is a solve with the factors (Householder reflections,
     a triangular solve), no inverse of W is formed."""
-    nx, npar = ode.size1_in(0), ode.size1_in(1)
-    h = ca.SX.sym("h")
-    x0 = ca.SX.sym("x", nx)
-    p = ca.SX.sym("p", npar)
+    h, x0, p = _step_symbols(ode)
     if jacobian_sparsity is None:
         jacobian_sparsity = ca.jacobian(ode(x0, p), x0).sparsity()
     lay = w_qr_layout(jacobian_sparsity)

@@ -26,6 +26,8 @@ reverse wrappers (the local NMPC's cost gradient, ``controllers.nmpc.problem``).
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import casadi as ca
 
 __all__ = ["REWRITE_VERSION", "forward_calls_to_jacobians", "site_gradient", "site_jacobian"]
@@ -54,6 +56,38 @@ def _nonzeros(res: list[ca.SX]) -> ca.SX:
     slot of a reverse wrapper, has only its nonzeros there)."""
     nz = [r.nz[:] for r in res if r.nnz()]
     return ca.vertcat(*nz) if nz else ca.SX(0, 1)
+
+
+def _replay(f: ca.Function, call: Callable[[ca.Function, list[ca.SX]], ca.SX]) -> list[list[ca.SX]]:
+    """The output nonzeros of the SX Function ``f`` (per output), rebuilt instruction by
+    instruction on ``f``'s own input symbols, each call instruction answered by
+    ``call(fn, args)`` (args: the nonzeros of its inputs, input by input; returns the
+    nonzeros of its outputs, ``_nonzeros`` order). Calls are visited in graph order."""
+    nz_in = [ca.vertsplit(ca.vec(x)) for x in f.sx_in()]
+    sx = f.instructions_sx()
+    work: dict[int, ca.SX] = {}
+    outs: list[list[ca.SX]] = [[ca.SX(0)] * f.nnz_out(i) for i in range(f.n_out())]
+    for k in range(f.n_instructions()):
+        op = f.instruction_id(k)
+        i_in, i_out = f.instruction_input(k), f.instruction_output(k)
+        if op == ca.OP_INPUT:
+            work[i_out[0]] = nz_in[i_in[0]][i_in[1]]
+        elif op == ca.OP_OUTPUT:
+            outs[i_out[0]][i_out[1]] = work[i_in[0]]
+        elif op == ca.OP_CONST:
+            work[i_out[0]] = ca.SX(f.instruction_constant(k))
+        elif op == ca.OP_CALL:
+            res = call(sx[k].which_function(), [work[j] for j in i_in])
+            for m, j in enumerate(i_out):
+                if j >= 0:
+                    work[j] = res[m]
+        elif len(i_in) == 1:
+            work[i_out[0]] = ca.SX.unary(op, work[i_in[0]])
+        elif len(i_in) == 2:
+            work[i_out[0]] = ca.SX.binary(op, work[i_in[0]], work[i_in[1]])
+        else:
+            raise NotImplementedError(f"{f.name()}, instruction {k}: operation {op}")
+    return outs
 
 
 def _site_jacobian(fn: ca.Function, args: list[ca.SX], outs: list[ca.SX]) -> ca.SX:
@@ -92,42 +126,25 @@ def site_jacobian(f: ca.Function, wrt: list[int]) -> list[list[ca.SX]]:
     for i in range(f.n_out()):
         if f.sparsity_out(i).nnz() != f.sparsity_out(i).numel():
             raise ValueError(f"output {i} of {f.name()} is not dense")
-    sx = f.instructions_sx()
-    nz_in = [ca.vertsplit(ca.vec(x)) for x in ins]
-    work_t: dict[int, ca.SX] = {}  # traced graph: the outputs of a call are symbols
-    work_r: dict[int, ca.SX] = {}  # real graph: the calls kept
-    outs: list[list[ca.SX]] = [[ca.SX(0)] * f.nnz_out(i) for i in range(f.n_out())]
-    a_sites, y_sites, y_reals, kps = [], [], [], []
-    for k in range(f.n_instructions()):
-        op = f.instruction_id(k)
-        i_in, i_out = f.instruction_input(k), f.instruction_output(k)
-        if op == ca.OP_INPUT:
-            work_t[i_out[0]] = work_r[i_out[0]] = nz_in[i_in[0]][i_in[1]]
-        elif op == ca.OP_OUTPUT:
-            outs[i_out[0]][i_out[1]] = work_t[i_in[0]]
-        elif op == ca.OP_CONST:
-            work_t[i_out[0]] = work_r[i_out[0]] = ca.SX(f.instruction_constant(k))
-        elif op == ca.OP_CALL:
-            fn = sx[k].which_function()
-            args_r = _split_args(fn, [work_r[j] for j in i_in])
-            res = fn.call(args_r)
-            y_r = _nonzeros(res)
-            y_t = ca.SX.sym(f"y{len(y_sites)}", y_r.numel())
-            a_sites.append(ca.vertcat(*[work_t[j] for j in i_in]))
-            y_sites.append(y_t)
-            y_reals.append(y_r)
-            kps.append(_site_jacobian(fn, args_r, res))
-            for m, j in enumerate(i_out):
-                if j >= 0:
-                    work_t[j], work_r[j] = y_t[m], y_r[m]
-        elif len(i_in) == 1:
-            work_t[i_out[0]] = ca.SX.unary(op, work_t[i_in[0]])
-            work_r[i_out[0]] = ca.SX.unary(op, work_r[i_in[0]])
-        elif len(i_in) == 2:
-            work_t[i_out[0]] = ca.SX.binary(op, work_t[i_in[0]], work_t[i_in[1]])
-            work_r[i_out[0]] = ca.SX.binary(op, work_r[i_in[0]], work_r[i_in[1]])
-        else:
-            raise NotImplementedError(f"{f.name()}, instruction {k}: operation {op}")
+    a_sites: list[ca.SX] = []  # per call site: its arguments in the traced graph
+    y_sites: list[ca.SX] = []  # its outputs there, fresh symbols
+    y_reals: list[ca.SX] = []  # its outputs in the real graph (the calls kept)
+    kps: list[ca.SX] = []  # its Jacobian at its real arguments
+
+    def real(fn: ca.Function, args: list[ca.SX]) -> ca.SX:
+        args_r = _split_args(fn, args)
+        res = fn.call(args_r)
+        y_reals.append(_nonzeros(res))
+        kps.append(_site_jacobian(fn, args_r, res))
+        return y_reals[-1]
+
+    def traced(fn: ca.Function, args: list[ca.SX]) -> ca.SX:
+        a_sites.append(ca.vertcat(*args))
+        y_sites.append(ca.SX.sym(f"y{len(y_sites)}", y_reals[len(y_sites)].numel()))
+        return y_sites[-1]
+
+    _replay(f, real)  # the call sites' real arguments, outputs and Jacobians
+    outs = _replay(f, traced)  # the same graph with each call's outputs a symbol
     w = ca.vertcat(*[ins[i] for i in wrt])
     G = ca.vertcat(*[ca.vertcat(*o) for o in outs])
     if not y_sites:
@@ -192,48 +209,25 @@ def forward_calls_to_jacobians(f: ca.Function) -> ca.Function:
     rounding (the same products)."""
     if not f.is_a("SXFunction"):
         raise TypeError(f"forward_calls_to_jacobians needs an SX Function, got {f.class_name()}")
-    ins = f.sx_in()
-    sx = f.instructions_sx()
-    nz_in = [ca.vertsplit(ca.vec(x)) for x in ins]
-    work: dict[int, ca.SX] = {}
-    outs: list[list[ca.SX]] = [[ca.SX(0)] * f.nnz_out(i) for i in range(f.n_out())]
-    for k in range(f.n_instructions()):
-        op = f.instruction_id(k)
-        i_in, i_out = f.instruction_input(k), f.instruction_output(k)
-        if op == ca.OP_INPUT:
-            work[i_out[0]] = nz_in[i_in[0]][i_in[1]]
-        elif op == ca.OP_OUTPUT:
-            outs[i_out[0]][i_out[1]] = work[i_in[0]]
-        elif op == ca.OP_CONST:
-            work[i_out[0]] = ca.SX(f.instruction_constant(k))
-        elif op == ca.OP_CALL:
-            fn = sx[k].which_function()
-            args = [work[j] for j in i_in]
-            wrapped = _derivative_of(fn)
-            if wrapped is not None:
-                K, adjoint = wrapped
-                n = K.nnz_in(0)  # the wrapper's inputs: x, nominal y (no nonzeros), seed
-                x = ca.SX(K.sparsity_in(0), ca.vertcat(*args[:n]))
-                seed = ca.vertcat(*args[len(args) - fn.nnz_in(2) :])
-                y = K.call([x])[0]
-                J = K.jacobian().call([x, y])[0]
-                res = ca.vec(ca.mtimes(J.T if adjoint else J, seed))
-            else:
-                res = _nonzeros(fn.call(_split_args(fn, args)))
-            for m, j in enumerate(i_out):
-                if j >= 0:
-                    work[j] = res[m]
-        elif len(i_in) == 1:
-            work[i_out[0]] = ca.SX.unary(op, work[i_in[0]])
-        elif len(i_in) == 2:
-            work[i_out[0]] = ca.SX.binary(op, work[i_in[0]], work[i_in[1]])
-        else:
-            raise NotImplementedError(f"{f.name()}, instruction {k}: operation {op}")
+
+    def call(fn: ca.Function, args: list[ca.SX]) -> ca.SX:
+        wrapped = _derivative_of(fn)
+        if wrapped is None:
+            return _nonzeros(fn.call(_split_args(fn, args)))
+        K, adjoint = wrapped
+        n = K.nnz_in(0)  # the wrapper's inputs: x, nominal y (no nonzeros), seed
+        x = ca.SX(K.sparsity_in(0), ca.vertcat(*args[:n]))
+        seed = ca.vertcat(*args[len(args) - fn.nnz_in(2) :])
+        y = K.call([x])[0]
+        J = K.jacobian().call([x, y])[0]
+        return ca.vec(ca.mtimes(J.T if adjoint else J, seed))
+
+    outs = _replay(f, call)
     new_outs = [
         ca.SX(f.sparsity_out(i), ca.vertcat(*o)) if o else ca.SX(f.sparsity_out(i))
         for i, o in enumerate(outs)
     ]
-    return ca.Function(f.name(), ins, new_outs, f.name_in(), f.name_out())
+    return ca.Function(f.name(), f.sx_in(), new_outs, f.name_in(), f.name_out())
 
 
 def site_gradient(

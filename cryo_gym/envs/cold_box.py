@@ -217,7 +217,17 @@ def termination_codes(level: np.ndarray, xdot: np.ndarray, margin: np.ndarray) -
     ``TERMINATION_REASONS``, or -1 (still inside). level (m,) LTB131 [%], xdot (m, n_x),
     margin (m,) smallest property margin. The first that holds of: a non-finite xdot, a
     margin below -DOMAIN_TOLERANCE, LTB131 <= 0, LTB131 >= 100 % (the single env runs the
-    same checks on floats, ``CryoColdBoxEnv._termination``; tested equal)."""
+    same checks on floats, ``CryoColdBoxEnv._termination``; tested equal). When every
+    plant is inside (finite xdot, smallest margin >= -DOMAIN_TOLERANCE, 0 < LTB131 < 100;
+    a NaN fails these checks) the codes are all -1 without the row-wise selection."""
+    if (
+        level.size
+        and math.isfinite(xdot.sum())  # a finite sum: every entry finite
+        and margin.min() >= -DOMAIN_TOLERANCE
+        and level.min() > 0.0
+        and level.max() < 100.0
+    ):
+        return np.full(level.shape[0], -1)
     return np.select(
         [
             ~np.isfinite(xdot).all(axis=1),

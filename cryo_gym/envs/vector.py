@@ -28,6 +28,7 @@ as ``SyncVectorEnv``: the step after an episode ends resets that env, with rewar
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -168,16 +169,20 @@ class CryoColdBoxVectorEnv(VectorEnv):
         self.observation_names = list(first.observation_names)
         self.tag_names = list(first.tag_names)
         self.parallel, self.threads, self.info_level = parallel, threads, info_level
-        self._build()
-        # the plants' state, time and input, one row per env (the envs' own copies are
-        # updated after each step); the scenario profiles of the running episodes
-        self._X = np.zeros((n, self._nx))
-        self._U = np.zeros((n, self._nu))
-        self._T = np.zeros(n)
-        self._episode_length = np.zeros(n)
-        self._instances = InstanceBatch(n)
         # the bookkeeping in arrays across the envs ("minimal" infos), else env by env
         self._fast = info_level == "minimal" and n >= ARRAY_MIN_ENVS
+        self._w_age = np.zeros(n, dtype=int)  # sub-steps since each plant's W^-1
+        self._w_h = np.full(n, np.nan)  # the sub-step it was evaluated for
+        self._build()
+        # the plants' time, episode ends (less 1e-9 s, as the single env compares) and
+        # scenario profiles, the actions applied, the ended episodes; the state and input
+        # are the mapped functions' input buffers (``_build``)
+        self._T = np.zeros(n)
+        self._end_m = np.zeros(n)
+        self._instances = InstanceBatch(n)
+        self._A = np.zeros((n, len(ACTION_NAMES)))
+        self._done_mask = np.zeros(n, dtype=bool)
+        self._all = np.arange(n)
         self._i_measured = first._i_measured
         self._i_level = first._i_level
         self._obs = np.zeros((n, first.observation_space.shape[0]), dtype=np.float32)
@@ -185,30 +190,58 @@ class CryoColdBoxVectorEnv(VectorEnv):
         self._reset_done = False
 
     def _build(self) -> None:
-        """Mapped functions and buffers (rebuilt, never copied or pickled)."""
-        first = self.envs[0]
-        self._batch = BatchPlant(first.plant, self.num_envs, self.parallel, self.threads)
-        nx = len(first.plant.state_names)
-        self._nx, self._nu = nx, len(first.plant.input_names)
-        # W^-1 of each plant (column-major), kept in the mapped step's input buffer
-        self._W = BatchPlant.rows(self._batch.step.args[2], self.num_envs)
-        self._w_age = np.zeros(self.num_envs, dtype=int)
-        self._w_h = np.full(self.num_envs, np.nan)
+        """Mapped functions, buffers and the (n, size) views of them (rebuilt, never copied
+        or pickled). Each input is one array shared by the mapped functions that take it
+        (x and p = [u, NCR22_w] of both ROS2 steps, h, x/u/NCR22_w of y and the outputs),
+        so nothing is copied into them per call; the step with a fresh W^-1 writes W^-1
+        straight into the kept step's W input. ``_X``, ``_U`` hold every plant's state and
+        input between steps."""
+        first, n = self.envs[0], self.num_envs
+        self._batch = b = BatchPlant(first.plant, n, self.parallel, self.threads)
+        self._nx, self._nu = nx, nu = len(first.plant.state_names), len(first.plant.input_names)
+        shared = [
+            (b.fresh, 0, b.step.args[0]), (b.fresh, 1, b.step.args[1]),
+            (b.fresh, 2, b.step.args[3]), (b.y, 0, b.step.args[0]), (b.out, 0, b.step.args[0]),
+            (b.out, 1, b.y.args[1]), (b.out, 2, b.y.args[2]),
+        ]  # fmt: skip
+        for f, k, array in shared:
+            f.args[k] = array
+            f.buf.set_arg(k, memoryview(array))
+        b.fresh.res[0] = b.step.args[2]
+        b.fresh.buf.set_res(0, memoryview(b.step.args[2]))
+        self._X = b.step.args[0].reshape(n, nx)
+        self._P = b.step.args[1].reshape(n, -1)  # [u, NCR22_w] of the ROS2 steps
+        self._W = b.step.args[2].reshape(n, -1)  # W^-1 of each plant (packed)
+        self._H = b.step.args[3]
+        self._U = b.y.args[1].reshape(n, nu)
+        self._D = b.y.args[2]  # NCR22_w at each plant's time
+        self._Xf = b.fresh.res[1].reshape(n, nx)  # states after the sub-step (fresh W^-1)
+        self._Xs = b.step.res[0].reshape(n, nx)  # (kept W^-1)
+        self._Y = b.y.res[0].reshape(n, -1)
+        self._out_rows = [r.reshape(n, -1) for r in b.out.res]
+        self._sat_rows = b.sat.res[0].reshape(n, -1)
         self._w_every = first._w_every()
         sim = first.sim
         self._i_P, self._i_M, self._V_bath = sim._i_P, sim._i_M, sim._V_bath
 
+    _VIEWS = ("_batch", "_X", "_P", "_W", "_H", "_U", "_D", "_Xf", "_Xs", "_Y", "_out_rows",
+              "_sat_rows")  # fmt: skip
+
     def __getstate__(self) -> dict[str, Any]:
         state = self.__dict__.copy()
-        state.pop("_batch", None)
+        for key in self._VIEWS:
+            state.pop(key, None)
+        state["_kept"] = (self._X.copy(), self._U.copy(), self._W.copy())
         return state
 
     def __setstate__(self, state: dict[str, Any]) -> None:
-        W, age, wh = state["_W"], state["_w_age"], state["_w_h"]
+        X, U, W = state.pop("_kept")
         self.__dict__.update(state)
         self._build()
-        self._W[:] = W
-        self._w_age, self._w_h = age, wh
+        self._X[:], self._U[:], self._W[:] = X, U, W
+        if self._fast:
+            for j in range(self.num_envs):
+                self._bind(j)
 
     # -- gymnasium VectorEnv API ----------------------------------------------------------
     def reset(
@@ -256,38 +289,39 @@ class CryoColdBoxVectorEnv(VectorEnv):
         if not self._reset_done:
             raise RuntimeError("call reset() before step()")
         n = self.num_envs
-        if self.autoreset_mode == AutoresetMode.NEXT_STEP:
+        if self.autoreset_mode == AutoresetMode.NEXT_STEP and self._autoreset.any():
             stepping = ~self._autoreset  # the others are reset; their actions are ignored
+            idx = np.flatnonzero(stepping)
         else:
-            stepping = np.ones(n, dtype=bool)
-        idx = np.flatnonzero(stepping)
-        acts = self._check_actions(actions, idx)
-        for j in idx:
-            if self.envs[j]._done is not None:
-                raise RuntimeError(
-                    f"env {j}: the episode has ended ({self.envs[j]._done}): reset it, e.g. "
-                    "reset(options={'reset_mask': mask}) (autoreset_mode DISABLED)"
-                )
-        rewards = np.zeros(n)
-        terms = np.zeros(n, dtype=bool)
-        truncs = np.zeros(n, dtype=bool)
-        infos: dict[str, Any] = {}
-        for j in np.flatnonzero(~stepping):
-            self._obs[j], info = self.envs[j].reset()
-            self._pull(j)
-            infos = self._add_info(infos, info, j)
+            stepping, idx = None, self._all  # every env steps
+        every = stepping is None
+        acts = self._check_actions(actions, idx, every)
         if self._fast:
-            obs, rewards[idx], terms[idx], truncs[idx], step_info = self._step_fast(idx, acts)
-            self._obs[idx] = obs
-            ended = terms | truncs
-            if (
-                not infos
-                and len(idx) == n
-                and not (self.autoreset_mode == AutoresetMode.SAME_STEP and ended.any())
-            ):
-                infos = self._minimal_infos(step_info)
-                self._autoreset = ended
-                return self._obs.copy(), rewards, terms, truncs, infos
+            done = self._done_mask if every else self._done_mask[idx]
+            ended = idx[done] if done.any() else ()
+        else:
+            ended = [j for j in idx if self.envs[j]._done is not None]
+        for j in ended[:1]:
+            raise RuntimeError(
+                f"env {j}: the episode has ended ({self.envs[j]._done}): reset it, e.g. "
+                "reset(options={'reset_mask': mask}) (autoreset_mode DISABLED)"
+            )
+        infos: dict[str, Any] = {}
+        if not every:
+            for j in np.flatnonzero(~stepping):
+                self._obs[j], info = self.envs[j].reset()
+                self._pull(j)
+                infos = self._add_info(infos, info, j)
+        if self._fast:
+            obs, r, term, trunc, step_info = self._step_fast(idx, acts, every)
+            same_step_end = self.autoreset_mode == AutoresetMode.SAME_STEP and step_info["ended"]
+            if every and not same_step_end:  # Gymnasium's infos straight from the arrays
+                self._obs[:] = obs
+                self._autoreset = term | trunc
+                return obs, r, term, trunc, self._minimal_infos(step_info)
+        rewards, terms, truncs = np.zeros(n), np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
+        if self._fast:
+            self._obs[idx], rewards[idx], terms[idx], truncs[idx] = obs, r, term, trunc
             results = [
                 (obs[q], rewards[j], terms[j], truncs[j], self._minimal_info(step_info, q))
                 for q, j in enumerate(idx)
@@ -378,9 +412,9 @@ class CryoColdBoxVectorEnv(VectorEnv):
             )
         return m
 
-    def _check_actions(self, actions: Any, idx: np.ndarray) -> np.ndarray:
+    def _check_actions(self, actions: Any, idx: np.ndarray, every: bool) -> np.ndarray:
         """The (K, 3) actions as float64; a non-finite entry in a row of the envs ``idx``
-        (those stepping) raises ValueError naming the env and the entry."""
+        (those stepping; ``every``: all) raises ValueError naming the env and the entry."""
         n = self.num_envs
         try:
             a = np.asarray(actions, dtype=np.float64)
@@ -390,8 +424,9 @@ class CryoColdBoxVectorEnv(VectorEnv):
             ) from err
         if a.shape != (n, 3):
             raise ValueError(f"actions must have shape ({n}, 3) {ACTION_NAMES}, got {a.shape}")
-        bad = ~np.isfinite(a[idx]).all(axis=1)
-        if bad.any():
+        rows = a if every else a[idx]
+        if not np.isfinite(rows).all():
+            bad = ~np.isfinite(rows).all(axis=1)
             j = int(idx[np.flatnonzero(bad)[0]])
             try:
                 self.envs[j]._check_action(a[j])
@@ -405,142 +440,181 @@ class CryoColdBoxVectorEnv(VectorEnv):
         ``reset=False`` after a step it took itself)."""
         e = self.envs[j]
         self._X[j], self._U[j], self._T[j] = e._x, e._u, e.t
-        self._episode_length[j] = e.episode_length
+        self._end_m[j] = e.episode_length - 1e-9
         self._instances.set(j, e.instance)
         if reset:  # a new episode: W^-1 at its first sub-step
             self._w_age[j] = self._w_every
+            self._done_mask[j] = False
+        if self._fast:
+            self._bind(j)
+
+    def _bind(self, j: int) -> None:
+        """Env j's state, input and applied action as views of the batch's rows (the
+        array step updates them in place; the env's time and episode end are set after
+        each step), for its snapshot, reset and copies."""
+        e = self.envs[j]
+        e._x, e._u, e._applied = self._X[j], self._U[j], self._A[j]
 
     def _levels(self, x: np.ndarray) -> np.ndarray:
-        """LTB131 [%] of the states x (m, n_x), as ``PlantSimulator.level`` (the same
-        compiled saturation properties, mapped)."""
-        sat, n, m = self._batch.sat, self.num_envs, x.shape[0]
-        P = sat.args[0]
-        P[:m] = x[:, self._i_P]
+        """LTB131 [%] of the states x (n, n_x) (every row, valid where x is), as
+        ``PlantSimulator.level`` (the same compiled saturation properties, mapped)."""
+        sat = self._batch.sat
+        sat.args[0][:] = x[:, self._i_P]
         sat.trigger()
-        props = sat.res[0].reshape(n, -1)[:m]
+        props = self._sat_rows
         return liquid_level(x[:, self._i_M], props[:, _I_RHO_L], props[:, _I_RHO_V], self._V_bath)
 
-    def _step_fast(self, idx: np.ndarray, acts: np.ndarray) -> tuple:
-        """One control step of the envs ``idx`` with every env's bookkeeping in arrays
-        (the array functions of ``envs/cold_box.py`` that the single env runs on one row):
-        (obs, rewards, terminated, truncated) of those envs and the arrays of their infos."""
-        envs, b, n, nu = self.envs, self._batch, self.num_envs, self._nu
-        X, U, T = self._X, self._U, self._T
+    def _step_fast(self, idx: np.ndarray, acts: np.ndarray, every: bool) -> tuple:
+        """One control step of the envs ``idx`` (``every``: all, in order) with every env's
+        bookkeeping in arrays (the array functions of ``envs/cold_box.py`` that the single
+        env runs on one row): (obs, rewards, terminated, truncated) of those envs and the
+        arrays of their infos. Rounds of sub-steps; the envs of a round ("live") are all
+        (a slice: views, no gathers) or an index array."""
+        envs, n, nu = self.envs, self.num_envs, self._nu
+        X, U, P, H, D, T = self._X, self._U, self._P, self._H, self._D, self._T
         first = envs[0]
-        a = acts[idx]
+        sel: Any = slice(None) if every else idx
+        a = acts if every else acts[idx]
         clipped = clip_action(a)
         was_clipped = (clipped != a).any(axis=1)
-        U[idx] = plant_input(clipped)
-        t_end = T.copy()
-        t_end[idx] = T[idx] + first.dt
+        U[sel] = plant_input(clipped)
+        self._A[sel] = clipped
+        P[:, :nu] = U
+        if every:
+            t_end = T + first.dt
+            active = np.ones(n, dtype=bool)
+        else:
+            t_end = T.copy()
+            t_end[idx] = T[idx] + first.dt
+            active = np.zeros(n, dtype=bool)
+            active[idx] = True
+        t_end_m = t_end - 1e-9  # a step ends within 1e-9 s of t_end, as the single env's
         reason = np.full(n, -1)  # index into TERMINATION_REASONS, -1: none
-        pending = np.zeros(n, dtype=bool)
+        pending = np.zeros(n, dtype=bool)  # scored from the end-of-step outputs
         cost = np.zeros(n)
-        grid: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # (envs, t, J) per instant
-        active = np.zeros(n, dtype=bool)
-        active[idx] = True
+        grid: list[tuple[Any, np.ndarray, np.ndarray]] = []  # (envs or None: all, t, J)
         if not self.jacobian_across_steps:  # W^-1 at the new input (reset_jacobian)
-            self._w_age[idx] = self._w_every
-        Xin, Pin = b.rows(b.step.args[0], n), b.rows(b.step.args[1], n)
-        H = b.step.args[3]
+            self._w_age[sel] = self._w_every
+        values = self._instances.values_at(T)
+        D[:] = values[:, 0]
 
-        def add_grid_cost(js: np.ndarray, Y: np.ndarray) -> None:
-            J = grid_stage_costs(Y, self._instances.setpoints_at(T)[js])
-            cost[js] += grid_row_costs(J)
-            grid.append((js, T[js].copy(), J))
+        def add_grid_cost(on: np.ndarray, Y: np.ndarray) -> None:
+            k = np.count_nonzero(on)
+            if k == n:
+                J = grid_stage_costs(Y, values[:, 1:])
+                cost[:] += grid_row_costs(J)
+                grid.append((None, T.copy(), J))
+            else:
+                js = np.flatnonzero(on)
+                J = grid_stage_costs(Y[js], values[js, 1:])
+                cost[js] += grid_row_costs(J)
+                grid.append((js, T[js], J))
 
         while True:
-            h = substep_lengths(T, t_end, first.sim_dt)
-            active &= (reason < 0) & ~(t_end - 1e-9 <= T)
-            live = np.flatnonzero(active)
-            if live.size == 0:
+            active &= T < t_end_m
+            m = np.count_nonzero(active)
+            if m == 0:
                 break
-            load = self._instances.load_at(T)
-            Xin[live], Pin[live, :nu], Pin[live, nu], H[live] = (
-                X[live],
-                U[live],
-                load[live],
-                h[live],
-            )
-            xl = self._ros2_rows(live, Xin, Pin, H)[live]
-            hl = h[live]
-            bath = np.full(live.size, -1)
-            level = self._levels(xl)
-            for q in np.flatnonzero(~((0.0 <= level) & (level <= 100.0) | ~np.isfinite(level))):
-                j = live[q]  # left the bath's range: that env's own bisection, same W^-1
-                sim = envs[j].sim
-                sim.use_jacobian(self._W[j], self._w_h[j], self._w_age[j] - 1)
-                xl[q], hl[q], limit = sim.step_in_bath_range(Xin[j], U[j], Pin[j, nu], hl[q])
-                if limit is not None:
-                    bath[q] = TERMINATION_REASONS.index(limit)
-            T[live] += hl
-            finite = np.isfinite(xl).all(axis=1)
-            reason[live[~finite]] = TERMINATION_REASONS.index("integrator_failure")
-            X[live[finite]] = xl[finite]
-            limited = finite & (bath >= 0)
-            reason[live[limited]] = bath[limited]
-            on_grid = finite & (bath < 0) & on_cost_grid(T[live])
-            at_end = on_grid & (t_end[live] - 1e-9 <= T[live])
-            pending[live[at_end]] = True  # scored from the end-of-step outputs
-            need = live[on_grid & ~at_end]
-            if need.size:
-                Xy, Uy, Dy = (b.rows(b.y.args[k], n) for k in range(3))
-                Xy[need], Uy[need], Dy[need, 0] = X[need], U[need], self._instances.load_at(T)[need]
-                add_grid_cost(need, self._mapped_or_single(need, b.y, b.y1, (Xy, Uy, Dy))[need])
-        out = b.out
-        Xo, Uo, Do = (b.rows(out.args[k], n) for k in range(3))
-        load = self._instances.load_at(T)
-        Xo[idx], Uo[idx], Do[idx, 0] = X[idx], U[idx], load[idx]
-        out.trigger()
-        tags, y, _v, xdot, margins, _resid, _e = (b.rows(r, n) for r in out.res)
-        js = np.flatnonzero(pending)
-        if js.size:
-            add_grid_cost(js, y[js])
-        r = self._instances.setpoints_at(T)[idx]
-        margin = min_margins(margins[idx])
-        code = reason[idx]
-        code = np.where(
-            code < 0, termination_codes(tags[idx, self._i_level], xdot[idx], margin), code
-        )
+            live: Any = slice(None) if m == n else np.flatnonzero(active)
+            h = substep_lengths(T, t_end, first.sim_dt)
+            H[live], P[live, nu] = h[live], D[live]
+            xn = self._ros2_rows(live)  # (n, n_x), valid in the rows of live
+            level = self._levels(xn)[live]
+            irregular = not (level.min() >= 0.0 and level.max() <= 100.0)  # or NaN
+            if irregular:
+                out = ((level < 0.0) | (level > 100.0)) & np.isfinite(level)
+                bath = np.full(n, -1)
+                for j in (np.flatnonzero(out) if m == n else live[out]).tolist():
+                    sim = envs[j].sim  # left the bath's range: its own bisection, same W^-1
+                    sim.use_jacobian(self._W[j], self._w_h[j], self._w_age[j] - 1)
+                    xn[j], h[j], limit = sim.step_in_bath_range(X[j], U[j], P[j, nu], h[j])
+                    if limit is not None:
+                        bath[j] = TERMINATION_REASONS.index(limit)
+            T[live] += h[live]
+            xl = xn[live]
+            if not irregular and math.isfinite(xl.sum()):  # a finite sum: all finite
+                X[live] = xl
+            else:
+                rows = self._all[live]
+                finite = np.isfinite(xl).all(axis=1)
+                reason[rows[~finite]] = TERMINATION_REASONS.index("integrator_failure")
+                X[rows[finite]] = xl[finite]
+                if irregular:
+                    limited = rows[finite][bath[rows[finite]] >= 0]
+                    reason[limited] = bath[limited]
+                active &= reason < 0
+            values = self._instances.values_at(T)
+            D[:] = values[:, 0]
+            on_grid = active & on_cost_grid(T)
+            at_end = on_grid & (t_end_m <= T)
+            pending |= at_end
+            need = on_grid & ~at_end
+            if need.any():
+                add_grid_cost(need, self._y_rows(need))
+        self._batch.out.trigger()  # every plant's x, u and NCR22_w are in the buffers
+        tags, y, _v, xdot, margins, _resid, _e = self._out_rows
+        if pending.any():
+            add_grid_cost(pending, y)
+        r = values[sel, 1:].copy()
+        load = D[sel].copy()
+        margin = min_margins(margins[sel])
+        code = reason[sel]
+        checked = termination_codes(tags[sel, self._i_level], xdot[sel], margin)
+        code = np.where(code < 0, checked, code)
         terminated = code >= 0
-        truncated = ~terminated & (self._episode_length[idx] - 1e-9 <= T[idx])
-        rewards = -first.reward_scale * cost[idx]
-        meas = tags[idx][:, self._i_measured]
+        truncated = ~terminated & (self._end_m[sel] <= T[sel])
+        rewards = -first.reward_scale * cost[sel]
+        meas = tags[sel][:, self._i_measured] if not every else tags[:, self._i_measured]
         if first.observation_noise > 0:
-            for q, j in enumerate(idx):
+            for q, j in enumerate(idx.tolist()):
                 e = envs[j]
                 meas[q] = meas[q] + e.observation_noise * e._noise_std * (
                     e.np_random.standard_normal(meas.shape[1])
                 )
-        columns = [meas, r]
+        obs = np.empty((meas.shape[0], self._obs.shape[1]), dtype=np.float32)
+        k = meas.shape[1]
+        obs[:, :k], obs[:, k : k + r.shape[1]] = meas, r
         if first.observe_load:
-            columns.append(load[idx, None])
-        obs = np.concatenate(columns, axis=1).astype(np.float32)
-        rows = self._grid_rows(idx, grid)
-        for q, j in enumerate(idx):  # the envs' own state, for reset, snapshot and copies
-            e = envs[j]
-            e._x, e._u, e.t = X[j].copy(), U[j].copy(), float(T[j])
-            e._applied, e._action_clipped = clipped[q], bool(was_clipped[q])
-            if terminated[q]:
-                e._done = f"terminated: {TERMINATION_REASONS[code[q]]}"
-            elif truncated[q]:
-                e._done = "truncated"
+            obs[:, k + r.shape[1]] = load
+        times = T[sel].copy()
+        # the envs' own time and episode end (state, input and action are views), for
+        # reset, snapshot and copies
+        for j, t in zip(idx.tolist(), times.tolist()):
+            envs[j].t = t
+        ended = terminated | truncated
+        for q in np.flatnonzero(ended).tolist():
+            j = int(idx[q])
+            self._done_mask[j] = True
+            envs[j]._done = (
+                f"terminated: {TERMINATION_REASONS[code[q]]}" if terminated[q] else "truncated"
+            )
         info = {
-            "idx": idx, "time": T[idx].copy(), "cost_grid": rows,
+            "idx": idx, "time": times, "cost_grid": self._grid_rows(idx, grid, every),
             "action_clipped": was_clipped, "applied_action": clipped.astype(np.float32),
-            "setpoints": r, "load": load[idx].copy(), "property_margin": margin, "code": code,
+            "setpoints": r, "load": load, "property_margin": margin, "code": code,
+            "ended": bool(ended.any()),
         }  # fmt: skip
         return obs, rewards, terminated, truncated, info
 
-    def _grid_rows(self, idx: np.ndarray, grid: list[tuple]) -> list[list[list[float]]]:
-        """Each env's cost-grid rows [t, J_S1..J_S4] of the step (as the single env's)."""
+    def _grid_rows(self, idx: np.ndarray, grid: list[tuple], every: bool) -> list:
+        """Each env's cost-grid rows [t, J_S1..J_S4] of the step (as the single env's):
+        one (envs, instants, 5) array turned into lists at once when every instant scored
+        every env, else env by env."""
+        m = idx.size
+        if every and all(js is None for js, _, _ in grid):
+            rows = np.empty((m, len(grid), 5))
+            for g, (_, ts, J) in enumerate(grid):
+                rows[:, g, 0] = _rounded_times(ts)
+                rows[:, g, 1:] = J
+            return rows.tolist()
         where = np.full(self.num_envs, -1)
-        where[idx] = np.arange(idx.size)
-        rows: list[list[list[float]]] = [[] for _ in idx]
+        where[idx] = np.arange(m)
+        out: list[list[list[float]]] = [[] for _ in range(m)]
         for js, ts, J in grid:
-            for j, t, Jrow in zip(js.tolist(), ts.tolist(), J.tolist()):
-                rows[where[j]].append([round(t, 9), *Jrow])
-        return rows
+            js = self._all if js is None else js
+            for j, t, Jrow in zip(js.tolist(), _rounded_times(ts).tolist(), J.tolist()):
+                out[where[j]].append([t, *Jrow])
+        return out
 
     def _minimal_info(self, info: dict[str, Any], q: int) -> dict[str, Any]:
         """The single env's "minimal" step info of the q-th env stepped."""
@@ -577,12 +651,11 @@ class CryoColdBoxVectorEnv(VectorEnv):
         (the arrays ``_add_info`` would build from the single envs' infos)."""
         n = self.num_envs
         mask = np.ones(n, dtype=np.bool_)
-        grid = np.full(n, fill_value=None, dtype=object)
+        grid = np.fromiter(info["cost_grid"], dtype=object, count=n)  # each env's list
         reasons = np.full(n, fill_value=None, dtype=object)
-        for j, (rows, code) in enumerate(zip(info["cost_grid"], info["code"].tolist())):
-            grid[j] = rows
-            if code >= 0:
-                reasons[j] = TERMINATION_REASONS[code]
+        code = info["code"]
+        for j in np.flatnonzero(code >= 0).tolist():
+            reasons[j] = TERMINATION_REASONS[code[j]]
         r = info["setpoints"]
         setpoints: dict[str, Any] = {}
         for i, k in enumerate(SETPOINT_NAMES):
@@ -600,14 +673,12 @@ class CryoColdBoxVectorEnv(VectorEnv):
     def _step_batch(self, idx: np.ndarray, acts: np.ndarray) -> list[tuple]:
         """One control step of the envs ``idx``: rounds of sub-steps, each evaluated for
         all of them in mapped calls (or one by one when few take part)."""
-        envs, b, n = self.envs, self._batch, self.num_envs
+        envs, nu = self.envs, self._nu
+        X, P, H, U, D = self._X, self._P, self._H, self._U, self._D
         for j in idx:
             envs[j]._begin_step(acts[j])
         if not self.jacobian_across_steps:  # W^-1 at the new input (reset_jacobian)
             self._w_age[idx] = self._w_every
-        X = b.rows(b.step.args[0], n)
-        P = b.rows(b.step.args[1], n)
-        H = b.step.args[3]
         live = list(idx)
         while True:
             hs = [(j, envs[j]._next_substep()) for j in live]
@@ -618,89 +689,120 @@ class CryoColdBoxVectorEnv(VectorEnv):
                 if h is not None:
                     e = envs[j]
                     X[j] = e._x
-                    P[j, : self._nu] = e._u
-                    P[j, self._nu] = e._load(e.t)
+                    P[j, :nu] = e._u
+                    P[j, nu] = e._load(e.t)
                     H[j] = h
-            x_new = self._ros2_rows(live, X, P, H)
-            need_y = []
+            x_new = self._ros2_rows(np.array(live))
+            need_y = np.zeros(self.num_envs, dtype=bool)
             for j in live:
                 e = envs[j]
-                xj, h, bath = x_new[j], float(H[j]), None
+                xj, h, bath = x_new[j].copy(), float(H[j]), None
                 level = e.sim.level(xj)
                 if not (0.0 <= level <= 100.0 or not np.isfinite(level)):
                     e.sim.use_jacobian(self._W[j], self._w_h[j], self._w_age[j] - 1)
-                    xj, h, bath = e.sim.step_in_bath_range(X[j], e._u, P[j, self._nu], h)
-                if e._advance(xj.copy(), h, bath):
-                    need_y.append(j)
-            if need_y:
-                Y = self._outputs_y(need_y)
-                for j in need_y:
-                    envs[j]._add_grid_cost(Y[j])
-        out = b.out
-        Xo, Uo, Do = (b.rows(out.args[k], n) for k in range(3))
+                    xj, h, bath = e.sim.step_in_bath_range(X[j], e._u, P[j, nu], h)
+                need_y[j] = e._advance(xj, h, bath)
+            if need_y.any():
+                for j in np.flatnonzero(need_y):
+                    e = envs[j]
+                    X[j], U[j], D[j] = e._x, e._u, e._load(e.t)
+                Y = self._y_rows(need_y)
+                for j in np.flatnonzero(need_y):
+                    envs[j]._add_grid_cost(Y[j].copy())
         for j in idx:
             e = envs[j]
-            Xo[j], Uo[j], Do[j] = e._x, e._u, e._load(e.t)
-        out.trigger()
-        tags, y, _v, xdot, margins, resid, _e = (b.rows(r, n) for r in out.res)
+            X[j], U[j], D[j] = e._x, e._u, e._load(e.t)
+        self._batch.out.trigger()
+        tags, y, _v, xdot, margins, resid, _e = self._out_rows
         return [
             envs[j]._end_step(tags[j], y[j], xdot[j], margins[j], float(resid[j, 0])) for j in idx
         ]
 
-    def _ros2_rows(self, live: Any, X: np.ndarray, P: np.ndarray, H: np.ndarray) -> np.ndarray:
-        """States after one sub-step (rows, valid for the envs ``live``), with W^-1
-        re-evaluated for the envs whose reuse count is up or whose sub-step changed (as
-        ``PlantSimulator.step``: one call gives their W^-1 and step), the others stepped
-        with their W^-1; counts one use for every env stepping."""
-        b = self._batch
-        live = np.asarray(live, dtype=int)
+    def _ros2_rows(self, live: Any) -> np.ndarray:
+        """States after one sub-step (n, n_x) (a buffer, valid in the rows of the envs
+        ``live``: an index array or slice(None), all), with W^-1 re-evaluated for the envs
+        whose reuse count is up or whose sub-step changed (as ``PlantSimulator.step``: one
+        call gives their W^-1 and step), the others stepped with their W^-1; counts one use
+        for every env stepping. The inputs are in the buffers (``_X``, ``_P``, ``_H``)."""
+        H = self._H
         stale = (self._w_age[live] >= self._w_every) | (H[live] != self._w_h[live])
-        need, rest = live[stale], live[~stale]
-        if need.size:
-            W, x_fresh = self._mapped_or_single(need, b.fresh, b.fresh1, (X, P, H), n_out=2)
-            self._W[need] = W[need]
+        need: Any
+        rest: Any
+        if stale.all():
+            need, rest = live, None
+        elif not stale.any():
+            need, rest = None, live
+        else:
+            rows = self._all[live]
+            need, rest = rows[stale], rows[~stale]
+        if need is not None:
+            self._fresh_rows(need)
             self._w_age[need], self._w_h[need] = 0, H[need]
         self._w_age[live] += 1
-        if not rest.size:
-            return x_fresh
-        x_rest = self._mapped_or_single(rest, b.step, b.step1, (X, P, self._W, H))
-        if not need.size:
-            return x_rest
-        out = np.empty_like(x_rest)
-        out[need], out[rest] = x_fresh[need], x_rest[rest]
-        return out
+        if rest is None:
+            return self._Xf
+        self._mapped_or_single(rest, self._batch.step, self._batch.step1, self._Xs)
+        if need is not None:
+            self._Xs[need] = self._Xf[need]
+        return self._Xs
 
-    def _mapped_or_single(
-        self, js: Any, mapped: Buffered, single: Buffered, args: tuple, n_out: int = 1
-    ) -> Any:
-        """mapped(args) as (n, size) rows for the envs js: one mapped call when they are
-        at least half the batch (the other columns are computed and ignored), else the
-        single-plant function once per env. Returns the rows (valid for js) of the first
-        output, or a list of the first ``n_out`` outputs' rows when n_out > 1."""
-        n = self.num_envs
-        if 2 * len(js) >= n:
-            for k, a in enumerate(args):
-                if not np.may_share_memory(mapped.args[k], a):  # not a view of the buffer
-                    mapped.args[k][:] = a.reshape(-1)
-            mapped.trigger()
-            outs = [mapped.res[i].reshape(n, -1) for i in range(n_out)]
+    def _fresh_rows(self, need: Any) -> None:
+        """The step with a fresh W^-1 for the envs ``need`` (index array or slice(None)):
+        W^-1 into ``_W`` (the kept step's input), the states into ``_Xf``. One mapped call
+        when they are at least half the batch (the others' W^-1 kept across it), else the
+        single-plant call once per env."""
+        b, n = self._batch, self.num_envs
+        if isinstance(need, slice):
+            b.fresh.trigger()
+        elif 2 * need.size >= n:
+            others = np.ones(n, dtype=bool)
+            others[need] = False
+            kept = self._W[others]
+            b.fresh.trigger()
+            self._W[others] = kept
         else:
-            outs = [np.empty((n, mapped.res[i].size // n)) for i in range(n_out)]
-            for j in js:
-                for k, a in enumerate(args):
-                    single.args[k][:] = a[j]
-                single.trigger()
-                for i in range(n_out):
-                    outs[i][j] = single.res[i]
-        return outs[0] if n_out == 1 else outs
+            f = b.fresh1
+            for j in need.tolist():
+                f.args[0][:], f.args[1][:], f.args[2][:] = self._X[j], self._P[j], self._H[j]
+                f.trigger()
+                self._W[j], self._Xf[j] = f.res[0], f.res[1]
 
-    def _outputs_y(self, js: list) -> np.ndarray:
-        b, n, envs = self._batch, self.num_envs, self.envs
-        Xy, Uy, Dy = (b.rows(b.y.args[k], n) for k in range(3))
-        for j in js:
-            e = envs[j]
-            Xy[j], Uy[j], Dy[j] = e._x, e._u, e._load(e.t)
-        return self._mapped_or_single(js, b.y, b.y1, (Xy, Uy, Dy))
+    def _mapped_or_single(self, js: Any, mapped: Buffered, single: Buffered, rows: Any) -> Any:
+        """The first output of ``mapped`` (the kept-W^-1 step or y, whose inputs are in
+        the shared buffers) as the (n, size) ``rows`` of its buffer, valid for the envs js
+        (slice(None), an index array or a bool mask): one mapped call when they are at
+        least half the batch (the other columns are computed and ignored), else the
+        single-plant function once per env, written into the same rows."""
+        n = self.num_envs
+        if isinstance(js, slice):
+            mapped.trigger()
+            return rows
+        if js.dtype == bool:
+            js = np.flatnonzero(js)
+        if 2 * js.size >= n:
+            mapped.trigger()
+            return rows
+        args = [a.reshape(n, -1) for a in mapped.args]
+        for j in js.tolist():
+            for k, a in enumerate(args):
+                single.args[k][:] = a[j]
+            single.trigger()
+            rows[j] = single.res[0]
+        return rows
+
+    def _y_rows(self, need: np.ndarray) -> np.ndarray:
+        """The regulated outputs y (n, 4) at the buffers' x, u, NCR22_w, valid for the
+        envs of the bool mask ``need``."""
+        b = self._batch
+        return self._mapped_or_single(need, b.y, b.y1, self._Y)
+
+
+def _rounded_times(t: np.ndarray) -> np.ndarray:
+    """round(t, 9) of each time [s] (the single env's cost-grid time): t itself when every
+    t is a whole number of seconds (round leaves those unchanged), else Python's round."""
+    if (np.rint(t) == t).all():
+        return t
+    return np.array([round(v, 9) for v in t.tolist()])
 
 
 class CryoColdBoxNormalizedVectorEnv(CryoColdBoxVectorEnv):

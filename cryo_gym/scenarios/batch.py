@@ -2,17 +2,21 @@
 
 ``InstanceBatch`` holds one ``ScenarioInstance`` per env and answers ``load_at(t)`` and
 ``setpoints_at(t)`` for a vector t (one time per env) with the values
-``ScenarioInstance.load_at`` / ``setpoint_at`` give (the same ``disturbance.lookup``):
-each env keeps the interval [start, next start) of its current breakpoint, and only the
-envs whose t has left it are looked up again (an episode's time only grows, so that is
-about once per breakpoint).
+``ScenarioInstance.load_at`` / ``setpoint_at`` give (``disturbance.lookup``'s rule: the
+value of the last breakpoint at or before t, found by the same bisection): each env keeps
+the interval [start, next start) of its current breakpoint for each signal, and the
+intersection of those intervals; a call whose times all lie inside their env's
+intersection costs three numpy operations on (K,) arrays whatever the number of signals,
+and only the envs whose t has left it are looked up again (an episode's time only grows,
+so that is about once per breakpoint).
 """
 
 from __future__ import annotations
 
+import bisect
+
 import numpy as np
 
-from cryo_gym.disturbance import lookup
 from cryo_gym.scenarios.base import SETPOINT_NAMES, ScenarioInstance
 
 _SIGNALS = ("load", *SETPOINT_NAMES)
@@ -25,33 +29,48 @@ class InstanceBatch:
         self.n = n
         m = len(_SIGNALS)
         self._profiles: list[list[tuple]] = [[((0.0,), (0.0,))] * m for _ in range(n)]
-        self._lo = np.full((n, m), np.inf)  # current interval [lo, hi) of each signal
-        self._hi = np.full((n, m), -np.inf)
+        # each env's current interval [lo, hi) of each signal (floats), and of all signals
+        self._bounds: list[list[tuple[float, float]]] = [[(np.inf, -np.inf)] * m for _ in range(n)]
+        self._lo = np.full(n, np.inf)  # the intersection, one per env
+        self._hi = np.full(n, -np.inf)
         self._value = np.zeros((n, m))
 
     def set(self, j: int, instance: ScenarioInstance) -> None:
         """Env j's instance (after its reset)."""
         self._profiles[j] = [instance._load, *(instance._sp[k] for k in SETPOINT_NAMES)]
-        self._lo[j], self._hi[j] = np.inf, -np.inf  # looked up at the next call
+        self._bounds[j] = [(np.inf, -np.inf)] * len(_SIGNALS)  # looked up at the next call
+        self._lo[j], self._hi[j] = np.inf, -np.inf
 
     def values_at(self, t: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
         """(n, 4) columns load, LTB131, TTb108, TTb130 at t (n,) [s]; only the rows
-        ``rows`` (indices, default all) are brought up to date, the others are stale."""
-        tt = t[:, None]
-        stale = (tt < self._lo) | (tt >= self._hi)
+        ``rows`` (indices, default all) are brought up to date, the others are stale.
+        The array is the batch's own (overwritten by the next call): copy what you keep."""
+        stale = (t < self._lo) | (t >= self._hi)
         if rows is not None:
             keep = np.zeros(self.n, dtype=bool)
             keep[rows] = True
-            stale &= keep[:, None]
-        for j, i in zip(*np.nonzero(stale)):
-            starts, values = self._profiles[j][i]
-            tj = float(t[j])
-            v = lookup(starts, values, tj)
-            k = max(int(np.searchsorted(starts, tj, side="right")) - 1, 0)
-            self._value[j, i] = v
-            self._lo[j, i] = starts[k] if k > 0 else -np.inf
-            self._hi[j, i] = starts[k + 1] if k + 1 < len(starts) else np.inf
+            stale &= keep
+        if stale.any():
+            for j in np.flatnonzero(stale).tolist():
+                self._look_up(j, float(t[j]))
         return self._value
+
+    def _look_up(self, j: int, t: float) -> None:
+        """Env j's values at t [s]: the signals whose interval t has left, by bisection."""
+        bounds = list(self._bounds[j])
+        for i, (starts, values) in enumerate(self._profiles[j]):
+            lo, hi = bounds[i]
+            if lo <= t < hi:
+                continue
+            k = max(bisect.bisect_right(starts, t) - 1, 0)  # as disturbance.lookup
+            self._value[j, i] = values[k]
+            bounds[i] = (
+                starts[k] if k > 0 else -np.inf,
+                starts[k + 1] if k + 1 < len(starts) else np.inf,
+            )
+        self._bounds[j] = bounds
+        self._lo[j] = max(b[0] for b in bounds)
+        self._hi[j] = min(b[1] for b in bounds)
 
     def load_at(self, t: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
         """(n,) NCR22_w [W] at t (n,) [s] (valid in ``rows``)."""

@@ -220,6 +220,7 @@ class CryoColdBoxVectorEnv(VectorEnv):
         self._Y = b.y.res[0].reshape(n, -1)
         self._out_rows = [r.reshape(n, -1) for r in b.out.res]
         self._sat_rows = b.sat.res[0].reshape(n, -1)
+        self._values_version = -1  # the load is copied into the new buffers at the next step
         self._w_every = first._w_every()
         sim = first.sim
         self._i_P, self._i_M, self._V_bath = sim._i_P, sim._i_M, sim._V_bath
@@ -441,7 +442,7 @@ class CryoColdBoxVectorEnv(VectorEnv):
         e = self.envs[j]
         self._X[j], self._U[j], self._T[j] = e._x, e._u, e.t
         self._end_m[j] = e.episode_length - 1e-9
-        self._instances.set(j, e.instance)
+        self._instances.set(j, e.instance, e.t)
         if reset:  # a new episode: W^-1 at its first sub-step
             self._w_age[j] = self._w_every
             self._done_mask[j] = False
@@ -468,10 +469,16 @@ class CryoColdBoxVectorEnv(VectorEnv):
         """One control step of the envs ``idx`` (``every``: all, in order) with every env's
         bookkeeping in arrays (the array functions of ``envs/cold_box.py`` that the single
         env runs on one row): (obs, rewards, terminated, truncated) of those envs and the
-        arrays of their infos. Rounds of sub-steps; the envs of a round ("live") are all
-        (a slice: views, no gathers) or an index array."""
+        arrays of their infos.
+
+        Rounds of sub-steps; the envs of a round ("live") are all (a slice: views, no
+        gathers) or an index array. When every env steps from the same time (lockstep,
+        the usual case: envs reset together), the times, sub-steps and cost-grid checks
+        are Python floats through the scalar forms of the same functions (the same bits),
+        until a plant leaves its domain. The stage costs of the step's grid instants are
+        evaluated together at its end."""
         envs, n, nu = self.envs, self.num_envs, self._nu
-        X, U, P, H, D, T = self._X, self._U, self._P, self._H, self._D, self._T
+        X, U, P, H, T = self._X, self._U, self._P, self._H, self._T
         first = envs[0]
         sel: Any = slice(None) if every else idx
         a = acts if every else acts[idx]
@@ -480,83 +487,104 @@ class CryoColdBoxVectorEnv(VectorEnv):
         U[sel] = plant_input(clipped)
         self._A[sel] = clipped
         P[:, :nu] = U
-        if every:
-            t_end = T + first.dt
-            active = np.ones(n, dtype=bool)
+        lock = every and bool((T == T[0]).all())
+        t = te = te_m = 0.0  # lockstep: the common time, step end and end less 1e-9 s
+        t_end = t_end_m = active = None  # otherwise, per env
+        if lock:
+            t = float(T[0])
+            te = t + first.dt
+            te_m = te - 1e-9
         else:
             t_end = T.copy()
             t_end[idx] = T[idx] + first.dt
+            t_end_m = t_end - 1e-9  # a step ends within 1e-9 s of t_end, as the single env's
             active = np.zeros(n, dtype=bool)
             active[idx] = True
-        t_end_m = t_end - 1e-9  # a step ends within 1e-9 s of t_end, as the single env's
         reason = np.full(n, -1)  # index into TERMINATION_REASONS, -1: none
         pending = np.zeros(n, dtype=bool)  # scored from the end-of-step outputs
-        cost = np.zeros(n)
-        grid: list[tuple[Any, np.ndarray, np.ndarray]] = []  # (envs or None: all, t, J)
+        scored: list[tuple[Any, Any, np.ndarray, np.ndarray]] = []  # (envs, t, y, r)
         if not self.jacobian_across_steps:  # W^-1 at the new input (reset_jacobian)
             self._w_age[sel] = self._w_every
-        values = self._instances.values_at(T)
-        D[:] = values[:, 0]
+        values = self._values(t if lock else T)
 
-        def add_grid_cost(on: np.ndarray, Y: np.ndarray) -> None:
-            k = np.count_nonzero(on)
-            if k == n:
-                J = grid_stage_costs(Y, values[:, 1:])
-                cost[:] += grid_row_costs(J)
-                grid.append((None, T.copy(), J))
+        def score(on: Any, Y: np.ndarray) -> None:
+            """Keep the outputs y of the envs ``on`` (None: all) at this grid instant."""
+            if on is None:
+                scored.append((None, t if lock else T.copy(), Y.copy(), values[:, 1:].copy()))
             else:
                 js = np.flatnonzero(on)
-                J = grid_stage_costs(Y[js], values[js, 1:])
-                cost[js] += grid_row_costs(J)
-                grid.append((js, T[js], J))
+                scored.append((js, T[js], Y[js], values[js, 1:]))
 
         while True:
-            active &= T < t_end_m
-            m = np.count_nonzero(active)
-            if m == 0:
-                break
-            live: Any = slice(None) if m == n else np.flatnonzero(active)
-            h = substep_lengths(T, t_end, first.sim_dt)
-            H[live], P[live, nu] = h[live], D[live]
+            if lock:
+                if not t < te_m:
+                    break
+                live: Any = slice(None)
+                h = substep_lengths(t, te, first.sim_dt, math.floor, min)
+                H[:] = h
+            else:
+                active &= T < t_end_m
+                m = np.count_nonzero(active)
+                if m == 0:
+                    break
+                live = slice(None) if m == n else np.flatnonzero(active)
+                h = substep_lengths(T, t_end, first.sim_dt)
+                H[live] = h[live]
             xn = self._ros2_rows(live)  # (n, n_x), valid in the rows of live
             level = self._levels(xn)[live]
-            irregular = not (level.min() >= 0.0 and level.max() <= 100.0)  # or NaN
-            if irregular:
+            xl = xn[live]
+            regular = level.min() >= 0.0 and level.max() <= 100.0 and math.isfinite(xl.sum())
+            if regular:  # inside the bath's range (no NaN) and finite (a finite sum)
+                T[live] += h if lock else h[live]
+                X[live] = xl
+            else:
+                if lock:  # from here on per env
+                    lock, h = False, np.full(n, h)
+                    t_end = np.full(n, te)
+                    t_end_m = t_end - 1e-9
+                    active = np.ones(n, dtype=bool)
+                rows = self._all[live]
                 out = ((level < 0.0) | (level > 100.0)) & np.isfinite(level)
                 bath = np.full(n, -1)
-                for j in (np.flatnonzero(out) if m == n else live[out]).tolist():
+                for j in rows[out].tolist():
                     sim = envs[j].sim  # left the bath's range: its own bisection, same W^-1
                     sim.use_jacobian(self._W[j], self._w_h[j], self._w_age[j] - 1)
                     xn[j], h[j], limit = sim.step_in_bath_range(X[j], U[j], P[j, nu], h[j])
                     if limit is not None:
                         bath[j] = TERMINATION_REASONS.index(limit)
-            T[live] += h[live]
-            xl = xn[live]
-            if not irregular and math.isfinite(xl.sum()):  # a finite sum: all finite
-                X[live] = xl
-            else:
-                rows = self._all[live]
+                T[live] += h[live]
+                xl = xn[live]
                 finite = np.isfinite(xl).all(axis=1)
                 reason[rows[~finite]] = TERMINATION_REASONS.index("integrator_failure")
                 X[rows[finite]] = xl[finite]
-                if irregular:
-                    limited = rows[finite][bath[rows[finite]] >= 0]
-                    reason[limited] = bath[limited]
+                limited = rows[finite][bath[rows[finite]] >= 0]
+                reason[limited] = bath[limited]
                 active &= reason < 0
-            values = self._instances.values_at(T)
-            D[:] = values[:, 0]
-            on_grid = active & on_cost_grid(T)
-            at_end = on_grid & (t_end_m <= T)
-            pending |= at_end
-            need = on_grid & ~at_end
-            if need.any():
-                add_grid_cost(need, self._y_rows(need))
+            if lock:
+                t += h
+                values = self._values(t)
+                if on_cost_grid(t, round, abs):
+                    if te_m <= t:
+                        pending[:] = True
+                    else:
+                        score(None, self._y_rows(None))
+            else:
+                values = self._values(T)
+                on_grid = active & on_cost_grid(T)
+                at_end = on_grid & (t_end_m <= T)
+                pending |= at_end
+                need = on_grid & ~at_end
+                k = np.count_nonzero(need)
+                if k:
+                    score(None if k == n else need, self._y_rows(None if k == n else need))
         self._batch.out.trigger()  # every plant's x, u and NCR22_w are in the buffers
         tags, y, _v, xdot, margins, _resid, _e = self._out_rows
-        if pending.any():
-            add_grid_cost(pending, y)
+        k = np.count_nonzero(pending)
+        if k:
+            score(None if k == n else pending, y)
+        cost, grid = self._grid_costs(scored)
         r = values[sel, 1:].copy()
-        load = D[sel].copy()
+        load = self._D[sel].copy()
         margin = min_margins(margins[sel])
         code = reason[sel]
         checked = termination_codes(tags[sel, self._i_level], xdot[sel], margin)
@@ -564,7 +592,7 @@ class CryoColdBoxVectorEnv(VectorEnv):
         terminated = code >= 0
         truncated = ~terminated & (self._end_m[sel] <= T[sel])
         rewards = -first.reward_scale * cost[sel]
-        meas = tags[sel][:, self._i_measured] if not every else tags[:, self._i_measured]
+        meas = tags[:, self._i_measured] if every else tags[idx][:, self._i_measured]
         if first.observation_noise > 0:
             for q, j in enumerate(idx.tolist()):
                 e = envs[j]
@@ -579,8 +607,8 @@ class CryoColdBoxVectorEnv(VectorEnv):
         times = T[sel].copy()
         # the envs' own time and episode end (state, input and action are views), for
         # reset, snapshot and copies
-        for j, t in zip(idx.tolist(), times.tolist()):
-            envs[j].t = t
+        for j, tj in zip(idx.tolist(), times.tolist()):
+            envs[j].t = tj
         ended = terminated | truncated
         for q in np.flatnonzero(ended).tolist():
             j = int(idx[q])
@@ -595,6 +623,45 @@ class CryoColdBoxVectorEnv(VectorEnv):
             "ended": bool(ended.any()),
         }  # fmt: skip
         return obs, rewards, terminated, truncated, info
+
+    def _values(self, t: Any) -> np.ndarray:
+        """The scenario values (n, 4) at t (n,) or one time t [s] for every env; the load
+        column into the buffers (``_D`` for y and the outputs, ``_P`` for the ROS2 steps)
+        when it has changed."""
+        batch = self._instances
+        values = batch.values_at(t)
+        if batch.version != self._values_version:
+            self._D[:] = values[:, 0]
+            self._P[:, self._nu] = self._D
+            self._values_version = batch.version
+        return values
+
+    def _grid_costs(self, scored: list[tuple]) -> tuple[np.ndarray, list[tuple]]:
+        """The step's cost (n,) and its grid rows (envs or None: all, t, J (m, 4)) from the
+        outputs y and set-points r kept at its grid instants (envs, t, y, r): the stage
+        costs of all instants in one ``grid_stage_costs`` call, added instant by instant
+        in time order, as the single env adds its rows."""
+        n = self.num_envs
+        cost = np.zeros(n)
+        if not scored:
+            return cost, []
+        if len(scored) == 1:
+            Ys, Rs = scored[0][2], scored[0][3]
+        else:
+            Ys = np.concatenate([s[2] for s in scored])
+            Rs = np.concatenate([s[3] for s in scored])
+        J = grid_stage_costs(Ys, Rs)
+        row_costs = grid_row_costs(J)
+        grid, start = [], 0
+        for js, ts, Y, _r in scored:
+            stop = start + Y.shape[0]
+            if js is None:
+                cost += row_costs[start:stop]
+            else:
+                cost[js] += row_costs[start:stop]
+            grid.append((js, ts, J[start:stop]))
+            start = stop
+        return cost, grid
 
     def _grid_rows(self, idx: np.ndarray, grid: list[tuple], every: bool) -> list:
         """Each env's cost-grid rows [t, J_S1..J_S4] of the step (as the single env's):
@@ -612,8 +679,9 @@ class CryoColdBoxVectorEnv(VectorEnv):
         out: list[list[list[float]]] = [[] for _ in range(m)]
         for js, ts, J in grid:
             js = self._all if js is None else js
-            for j, t, Jrow in zip(js.tolist(), _rounded_times(ts).tolist(), J.tolist()):
-                out[where[j]].append([t, *Jrow])
+            times = np.broadcast_to(_rounded_times(ts), js.shape).tolist()
+            for j, tj, Jrow in zip(js.tolist(), times, J.tolist()):
+                out[where[j]].append([tj, *Jrow])
         return out
 
     def _minimal_info(self, info: dict[str, Any], q: int) -> dict[str, Any]:
@@ -790,16 +858,18 @@ class CryoColdBoxVectorEnv(VectorEnv):
             rows[j] = single.res[0]
         return rows
 
-    def _y_rows(self, need: np.ndarray) -> np.ndarray:
+    def _y_rows(self, need: np.ndarray | None) -> np.ndarray:
         """The regulated outputs y (n, 4) at the buffers' x, u, NCR22_w, valid for the
-        envs of the bool mask ``need``."""
+        envs of the bool mask ``need`` (None: all)."""
         b = self._batch
-        return self._mapped_or_single(need, b.y, b.y1, self._Y)
+        return self._mapped_or_single(slice(None) if need is None else need, b.y, b.y1, self._Y)
 
 
-def _rounded_times(t: np.ndarray) -> np.ndarray:
+def _rounded_times(t: np.ndarray | float) -> np.ndarray | float:
     """round(t, 9) of each time [s] (the single env's cost-grid time): t itself when every
     t is a whole number of seconds (round leaves those unchanged), else Python's round."""
+    if not isinstance(t, np.ndarray):
+        return round(t, 9)
     if (np.rint(t) == t).all():
         return t
     return np.array([round(v, 9) for v in t.tolist()])

@@ -6,9 +6,10 @@
 value of the last breakpoint at or before t, found by the same bisection): each env keeps
 the interval [start, next start) of its current breakpoint for each signal, and the
 intersection of those intervals; a call whose times all lie inside their env's
-intersection costs three numpy operations on (K,) arrays whatever the number of signals,
-and only the envs whose t has left it are looked up again (an episode's time only grows,
-so that is about once per breakpoint).
+intersection costs three numpy operations on (K,) arrays whatever the number of signals
+(none for one time common to all envs), and only the envs whose t has left it are looked up
+again (an episode's time only grows, so that is about once per breakpoint). ``version``
+counts the changes of the values, so that a caller can tell whether they are new.
 """
 
 from __future__ import annotations
@@ -34,17 +35,33 @@ class InstanceBatch:
         self._lo = np.full(n, np.inf)  # the intersection, one per env
         self._hi = np.full(n, -np.inf)
         self._value = np.zeros((n, m))
+        self._common: tuple[float, float] | None = None  # (max lo, min hi) over the envs
+        self.version = 0
 
-    def set(self, j: int, instance: ScenarioInstance) -> None:
-        """Env j's instance (after its reset)."""
+    def set(self, j: int, instance: ScenarioInstance, t: float | None = None) -> None:
+        """Env j's instance (after its reset), looked up at t [s] now if given (else at
+        the next call)."""
         self._profiles[j] = [instance._load, *(instance._sp[k] for k in SETPOINT_NAMES)]
-        self._bounds[j] = [(np.inf, -np.inf)] * len(_SIGNALS)  # looked up at the next call
+        self._bounds[j] = [(np.inf, -np.inf)] * len(_SIGNALS)
         self._lo[j], self._hi[j] = np.inf, -np.inf
+        self._common = None
+        self.version += 1
+        if t is not None:
+            self._look_up(j, float(t))
 
-    def values_at(self, t: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
-        """(n, 4) columns load, LTB131, TTb108, TTb130 at t (n,) [s]; only the rows
-        ``rows`` (indices, default all) are brought up to date, the others are stale.
-        The array is the batch's own (overwritten by the next call): copy what you keep."""
+    def values_at(self, t: np.ndarray | float, rows: np.ndarray | None = None) -> np.ndarray:
+        """(n, 4) columns load, LTB131, TTb108, TTb130 at t (n,) [s] (or one time t for
+        every env); only the rows ``rows`` (indices, default all) are brought up to date,
+        the others are stale. The array is the batch's own (overwritten by the next
+        call): copy what you keep."""
+        if not isinstance(t, np.ndarray):
+            if rows is None:
+                if self._common is None:
+                    self._common = (float(self._lo.max()), float(self._hi.min()))
+                lo, hi = self._common
+                if lo <= t < hi:
+                    return self._value
+            t = np.full(self.n, float(t))
         stale = (t < self._lo) | (t >= self._hi)
         if rows is not None:
             keep = np.zeros(self.n, dtype=bool)
@@ -69,6 +86,8 @@ class InstanceBatch:
                 starts[k + 1] if k + 1 < len(starts) else np.inf,
             )
         self._bounds[j] = bounds
+        self._common = None
+        self.version += 1
         self._lo[j] = max(b[0] for b in bounds)
         self._hi[j] = min(b[1] for b in bounds)
 

@@ -25,7 +25,8 @@ from cryo_gym.envs.cold_box import (
     substep_lengths,
     termination_codes,
 )
-from cryo_gym.envs.vector import ARRAY_MIN_ENVS, CryoColdBoxVectorEnv
+from cryo_gym.envs.vector import ARRAY_MIN_ENVS, CryoColdBoxVectorEnv, _rounded_times
+from cryo_gym.plant import DOMAIN_TOLERANCE
 from cryo_gym.scenarios import SETPOINT_NAMES, Scenario
 from cryo_gym.scenarios.batch import InstanceBatch
 
@@ -423,6 +424,21 @@ def test_step_bookkeeping_array_functions() -> None:
     assert [TERMINATION_REASONS[c] for c in codes[:4]] == [
         "integrator_failure", "property_domain", "bath_empty", "bath_overfull",
     ]  # fmt: skip
+    # every plant inside (the shortcut without the row-wise selection), and its edges: a
+    # margin of exactly -DOMAIN_TOLERANCE is inside, a level of 0 or 100 % is not, a NaN
+    # level is no reason (the single env's checks on floats agree)
+    levels = np.array([0.5, 99.9, 50.0, 0.0, 100.0, np.nan])
+    margins = np.array([0.0, -DOMAIN_TOLERANCE, 0.1, 0.1, 0.1, 0.1])
+    assert termination_codes(levels[:3], np.zeros((3, 3)), margins[:3]).tolist() == [-1] * 3
+    codes = termination_codes(levels, np.zeros((6, 3)), margins)
+    assert codes.tolist() == [-1, -1, -1, 2, 3, -1]
+    for q, code in enumerate(codes):
+        want = None if code < 0 else TERMINATION_REASONS[code]
+        assert env._termination(float(levels[q]), np.zeros(3), float(margins[q])) == want
+    # cost-grid times as the single env rounds them, whole seconds or not
+    for t in (np.array([1.0, 2.0, 3.0]), np.array([0.9999999999999999, 2.0000000000000004, 7.5])):
+        assert _rounded_times(t).tolist() == [round(v, 9) for v in t.tolist()]
+    assert _rounded_times(0.9999999999999999) == 1.0
     a = np.array([[120.0, -3.0, 0.5], [50.0, 10.0, 13.0]])
     np.testing.assert_array_equal(clip_action(a), [[100.0, 0.0, 0.5], [50.0, 10.0, 12.0]])
     np.testing.assert_array_equal(plant_input(clip_action(a))[:, 2], [0.5e5, 12e5])
@@ -500,3 +516,105 @@ def test_property_domain_and_integrator_failure_end_one_env_each_as_single_envs(
     _assert_same_info(r1[4]["final_info"], r2[4]["final_info"])
     v.close()
     s.close()
+
+
+def test_a_termination_in_a_step_of_every_env_gives_the_single_envs_infos() -> None:
+    """NEXT_STEP (default): env 1's bath empties in a step that every env takes (its infos
+    built from the arrays; the bisection happens while the envs are in lockstep), env 1 is
+    reset at the next step and then steps out of phase with the others: rewards,
+    observations and infos as K single envs."""
+    n, kw = 3, {"dt": 10.0, "scenario": ["nominal", DRAIN, "nominal"]}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # no input holds 800 W: "not steady" at reset
+        v = CryoColdBoxVectorEnv(n, **kw)
+        s = _singles(n, info_level="minimal", **kw)
+        v.reset(seed=0)
+        s.reset(seed=0)
+        a = np.tile(HOLD, (n, 1))
+        a[1] = [0.0, 55.0, 0.7]
+        ended = []
+        for k in range(14):
+            r1, r2 = v.step(a), s.step(a)
+            _assert_same_step(r1, r2, k)
+            _assert_same_info(r1[4], r2[4])
+            if r1[2].any():
+                ended.append((k, list(r1[4]["termination_reason"])))
+    assert ended and ended[0][1] == [None, "bath_empty", None], ended
+    assert v.envs[1].t != v.envs[0].t  # env 1 restarted: no longer in lockstep
+    v.close()
+    s.close()
+
+
+def test_cost_grid_times_off_whole_seconds_as_the_single_env() -> None:
+    """dt 0.1 s: ten sub-steps of 0.1 s add up to 0.9999999999999999 s, a grid instant
+    that the single env records as round(t, 9) = 1.0; in lockstep and, after env 1 is
+    reset alone, out of phase."""
+    n, kw = 3, {"dt": 0.1, "episode_length": 4.0, "scenario": "prbs"}
+    v = CryoColdBoxVectorEnv(n, **kw)
+    s = _singles(n, info_level="minimal", **kw)
+    v.reset(seed=2)
+    s.reset(seed=2)
+    rng = np.random.default_rng(5)
+    off_whole = 0
+    for k in range(34):
+        if k == 13:
+            mask = np.array([False, True, False])
+            v.reset(seed=[None, 7, None], options={"reset_mask": mask})
+            s.reset(seed=[None, 7, None], options={"reset_mask": mask})
+        a = _actions(rng, n)
+        r1, r2 = v.step(a), s.step(a)
+        _assert_same_step(r1, r2, k)
+        _assert_same_info(r1[4], r2[4])
+        off_whole += sum(e.t != round(e.t) and abs(e.t - round(e.t)) < 1e-9 for e in v.envs)
+    assert off_whole > 0  # grid instants that are not whole numbers of seconds
+    v.close()
+    s.close()
+
+
+def test_the_envs_own_state_follows_the_array_steps() -> None:
+    """The sub-envs' state, input, time and snapshot (kept as views of the batch's rows)
+    are those of single envs stepped alike, through an autoreset; a state read before a
+    step is a copy that the step leaves alone."""
+    n, kw = 2, {"scenario": "prbs", "dt": 2.0, "episode_length": 8.0}
+    v = CryoColdBoxVectorEnv(n, **kw)
+    s = _singles(n, info_level="minimal", **kw)
+    v.reset(seed=1)
+    s.reset(seed=1)
+    rng = np.random.default_rng(6)
+    for _ in range(6):  # 4 steps per episode: an autoreset at the fifth
+        before = v.envs[0].state
+        a = _actions(rng, n)
+        v.step(a)
+        s.step(a)
+        assert not np.array_equal(before, v.envs[0].state)
+        for e, f in zip(v.envs, s.envs):
+            assert e.t == f.t
+            np.testing.assert_array_equal(e.state, f.state)
+            se, sf = e.snapshot(), f.snapshot()
+            np.testing.assert_array_equal(se.u, sf.u)
+            assert se.tags == sf.tags and se.setpoints == sf.setpoints
+    v.close()
+    s.close()
+
+
+def test_batched_scenario_lookups_at_one_common_time() -> None:
+    """InstanceBatch.values_at with one time for every env (the batched env in lockstep)
+    and instances set with their first lookup done at once, against each instance's own
+    lookups; one env's new instance in the middle."""
+    prbs = [{"signal": "load", "low": 200.0, "high": 450.0, "min_hold": 1.0, "max_hold": 9.0}]
+    sc = Scenario("loads", duration=2000.0, load=400.0, prbs=prbs)
+    rng = np.random.default_rng(8)
+    inst = [sc.instantiate(rng) for _ in range(4)]
+    batch = InstanceBatch(4)
+    for j, i in enumerate(inst):
+        batch.set(j, i, 0.0)
+    t = 0.0
+    for step in range(300):
+        if step == 150:
+            inst[1] = sc.instantiate(rng)
+            batch.set(1, inst[1], t)
+        values = batch.values_at(t)
+        np.testing.assert_array_equal(values[:, 0], [i.load_at(t) for i in inst])
+        want = [[i.setpoint_at(t)[k] for k in SETPOINT_NAMES] for i in inst]
+        np.testing.assert_array_equal(values[:, 1:], want)
+        t += float(rng.choice([0.5, 1.0, 2.5]))

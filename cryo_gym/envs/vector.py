@@ -501,6 +501,7 @@ class CryoColdBoxVectorEnv(VectorEnv):
             active = np.zeros(n, dtype=bool)
             active[idx] = True
         reason = np.full(n, -1)  # index into TERMINATION_REASONS, -1: none
+        irregular_step = False  # a plant left the bath's range or its state is not finite
         pending = np.zeros(n, dtype=bool)  # scored from the end-of-step outputs
         scored: list[tuple[Any, Any, np.ndarray, np.ndarray]] = []  # (envs, t, y, r)
         if not self.jacobian_across_steps:  # W^-1 at the new input (reset_jacobian)
@@ -538,6 +539,7 @@ class CryoColdBoxVectorEnv(VectorEnv):
                 T[live] += h if lock else h[live]
                 X[live] = xl
             else:
+                irregular_step = True
                 if lock:  # from here on per env
                     lock, h = False, np.full(n, h)
                     t_end = np.full(n, te)
@@ -586,9 +588,9 @@ class CryoColdBoxVectorEnv(VectorEnv):
         r = values[sel, 1:].copy()
         load = self._D[sel].copy()
         margin = min_margins(margins[sel])
-        code = reason[sel]
-        checked = termination_codes(tags[sel, self._i_level], xdot[sel], margin)
-        code = np.where(code < 0, checked, code)
+        code = termination_codes(tags[sel, self._i_level], xdot[sel], margin)
+        if irregular_step:  # a reason found during the step comes first
+            code = np.where(reason[sel] < 0, code, reason[sel])
         terminated = code >= 0
         truncated = ~terminated & (self._end_m[sel] <= T[sel])
         rewards = -first.reward_scale * cost[sel]

@@ -506,6 +506,10 @@ class CryoColdBoxVectorEnv(VectorEnv):
         scored: list[tuple[Any, Any, np.ndarray, np.ndarray]] = []  # (envs, t, y, r)
         if not self.jacobian_across_steps:  # W^-1 at the new input (reset_jacobian)
             self._w_age[sel] = self._w_every
+        # lockstep with W^-1 at each new input: every plant's W^-1 age and sub-step are
+        # the same, kept as two numbers until the step ends or leaves the lockstep
+        common_w = lock and not self.jacobian_across_steps
+        w_age, w_h = self._w_every, math.nan
         values = self._values(t if lock else T)
 
         def score(on: Any, Y: np.ndarray) -> None:
@@ -531,7 +535,15 @@ class CryoColdBoxVectorEnv(VectorEnv):
                 live = slice(None) if m == n else np.flatnonzero(active)
                 h = substep_lengths(T, t_end, first.sim_dt)
                 H[live] = h[live]
-            xn = self._ros2_rows(live)  # (n, n_x), valid in the rows of live
+            if common_w:  # as _ros2_rows: a fresh W^-1 when its age is up or h changed
+                if w_age >= self._w_every or h != w_h:
+                    self._fresh_rows(live)
+                    w_age, w_h, xn = 0, h, self._Xf
+                else:
+                    xn = self._mapped_or_single(live, self._batch.step, None, self._Xs)
+                w_age += 1
+            else:
+                xn = self._ros2_rows(live)  # (n, n_x), valid in the rows of live
             level = self._levels(xn)[live]
             xl = xn[live]
             regular = level.min() >= 0.0 and level.max() <= 100.0 and math.isfinite(xl.sum())
@@ -540,6 +552,8 @@ class CryoColdBoxVectorEnv(VectorEnv):
                 X[live] = xl
             else:
                 irregular_step = True
+                if common_w:
+                    self._w_age[:], self._w_h[:], common_w = w_age, w_h, False
                 if lock:  # from here on per env
                     lock, h = False, np.full(n, h)
                     t_end = np.full(n, te)
@@ -579,6 +593,8 @@ class CryoColdBoxVectorEnv(VectorEnv):
                 k = np.count_nonzero(need)
                 if k:
                     score(None if k == n else need, self._y_rows(None if k == n else need))
+        if common_w:
+            self._w_age[:], self._w_h[:] = w_age, w_h
         self._batch.out.trigger()  # every plant's x, u and NCR22_w are in the buffers
         tags, y, _v, xdot, margins, _resid, _e = self._out_rows
         k = np.count_nonzero(pending)

@@ -115,6 +115,7 @@ def test_same_trajectories_with_a_period_off_the_cost_grid(dt: float) -> None:
     s.reset(seed=[5, 6, 7])
     s.envs[1].reset(seed=6, options={"setpoints": {"LTB131": 62.0}})
     rng = np.random.default_rng(1)
+    partial = 0
     for k in range(25):
         if k == 3:  # reset env 0 alone: from then on it is out of phase with the others
             mask = np.array([True, False, False])
@@ -123,8 +124,9 @@ def test_same_trajectories_with_a_period_off_the_cost_grid(dt: float) -> None:
         a = _actions(rng, n)
         r1, r2 = v.step(a), s.step(a)
         _assert_same_step(r1, r2, k)
-        for j in range(n):
-            assert r1[4]["cost_grid"][j] == r2[4]["cost_grid"][j]
+        _assert_same_info(r1[4], r2[4])  # also in steps where some envs are reset
+        partial += int(0 < r1[4]["_cost_grid"].sum() < n)
+    assert partial > 0  # steps in which some envs were reset (NEXT_STEP) and others stepped
     v.close()
     s.close()
 

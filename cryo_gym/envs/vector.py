@@ -323,6 +323,10 @@ class CryoColdBoxVectorEnv(VectorEnv):
         rewards, terms, truncs = np.zeros(n), np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
         if self._fast:
             self._obs[idx], rewards[idx], terms[idx], truncs[idx] = obs, r, term, trunc
+            if not same_step_end:  # some envs were reset (NEXT_STEP), the others stepped
+                self._autoreset = terms | truncs
+                infos = self._array_infos_into(infos, step_info)
+                return self._obs.copy(), rewards, terms, truncs, infos
             results = [
                 (obs[q], rewards[j], terms[j], truncs[j], self._minimal_info(step_info, q))
                 for q, j in enumerate(idx)
@@ -715,6 +719,55 @@ class CryoColdBoxVectorEnv(VectorEnv):
             "property_margin": float(info["property_margin"][q]),
             "termination_reason": None if code < 0 else TERMINATION_REASONS[code],
         }
+
+    def _array_infos_into(self, infos: dict[str, Any], info: dict[str, Any]) -> dict:
+        """The "minimal" step infos of the envs ``info["idx"]`` (the arrays of
+        ``_step_fast``) added into Gymnasium's dict of arrays and masks ``infos`` (which may
+        hold the infos of envs reset in the same call): the arrays, dtypes and masks that
+        ``_add_info`` gives one env at a time, without building each env's dict."""
+        idx = info["idx"]
+        if not idx.size:
+            return infos
+        reasons = [None if c < 0 else TERMINATION_REASONS[c] for c in info["code"].tolist()]
+        r = info["setpoints"]
+        setpoints = infos.get("setpoints", {})
+        for i, k in enumerate(SETPOINT_NAMES):
+            self._put(setpoints, k, r[:, i], idx, float)
+        items = [
+            ("time", info["time"], float), ("cost_grid", info["cost_grid"], object),
+            ("action_clipped", info["action_clipped"], bool),
+            ("applied_action", info["applied_action"], np.float32), ("setpoints", None, dict),
+            ("load", info["load"], float), ("property_margin", info["property_margin"], float),
+            ("termination_reason", reasons, object),
+        ]  # fmt: skip
+        for key, values, dtype in items:
+            if dtype is dict:
+                mask = infos.get("_setpoints", np.zeros(self.num_envs, dtype=np.bool_))
+                mask[idx] = True
+                infos["setpoints"], infos["_setpoints"] = setpoints, mask
+            else:
+                self._put(infos, key, values, idx, dtype)
+        return infos
+
+    def _put(
+        self, infos: dict[str, Any], key: str, values: Any, idx: np.ndarray, dtype: Any
+    ) -> None:
+        """``_add_info``'s array and mask of ``key`` with the envs ``idx``'s values (rows)."""
+        n = self.num_envs
+        if key in infos:
+            array = infos[key]
+        elif dtype is object:
+            array = np.full(n, fill_value=None, dtype=object)
+        else:
+            array = np.zeros((n, *np.shape(values)[1:]), dtype=dtype)
+        if dtype is object:
+            for j, v in zip(idx.tolist(), values):
+                array[j] = v
+        else:
+            array[idx] = values
+        mask = infos.get(f"_{key}", np.zeros(n, dtype=np.bool_))
+        mask[idx] = True
+        infos[key], infos[f"_{key}"] = array, mask
 
     def _one_env_infos(self, info: dict[str, Any]) -> dict[str, Any]:
         """``_minimal_infos`` of one env's "minimal" step info."""

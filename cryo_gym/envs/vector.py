@@ -445,12 +445,12 @@ class CryoColdBoxVectorEnv(VectorEnv):
         ``reset=False`` after a step it took itself)."""
         e = self.envs[j]
         self._X[j], self._U[j], self._T[j] = e._x, e._u, e.t
-        self._end_m[j] = e.episode_length - 1e-9
-        self._instances.set(j, e.instance, e.t)
         if reset:  # a new episode: W^-1 at its first sub-step
             self._w_age[j] = self._w_every
             self._done_mask[j] = False
-        if self._fast:
+        if self._fast:  # the array step's episode end, profiles and views
+            self._end_m[j] = e.episode_length - 1e-9
+            self._instances.set(j, e.instance, e.t)
             self._bind(j)
 
     def _bind(self, j: int) -> None:

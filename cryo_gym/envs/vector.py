@@ -906,7 +906,9 @@ class CryoColdBoxVectorEnv(VectorEnv):
                 f.trigger()
                 self._W[j], self._Xf[j] = f.res[0], f.res[1]
 
-    def _mapped_or_single(self, js: Any, mapped: Buffered, single: Buffered, rows: Any) -> Any:
+    def _mapped_or_single(
+        self, js: Any, mapped: Buffered, single: Buffered | None, rows: Any
+    ) -> Any:
         """The first output of ``mapped`` (the kept-W^-1 step or y, whose inputs are in
         the shared buffers) as the (n, size) ``rows`` of its buffer, valid for the envs js
         (slice(None), an index array or a bool mask): one mapped call when they are at

@@ -40,6 +40,7 @@ from gymnasium.wrappers.utils import rescale_box
 
 from cryo_gym.envs.cold_box import (
     ACTION_NAMES,
+    INFO_MINIMAL_KEYS,
     TERMINATION_REASONS,
     CryoColdBoxEnv,
     clip_action,
@@ -789,16 +790,17 @@ class CryoColdBoxVectorEnv(VectorEnv):
         """Gymnasium's dict of arrays and masks of the "minimal" step infos of all envs
         (the arrays ``_add_info`` would build from the single envs' infos)."""
         n = self.num_envs
-        mask = np.ones(n, dtype=np.bool_)
+        # every mask True: one array per key (the rows of one allocation)
+        masks = iter(np.ones((len(INFO_MINIMAL_KEYS) + len(SETPOINT_NAMES), n), dtype=np.bool_))
         grid = np.fromiter(info["cost_grid"], dtype=object, count=n)  # each env's list
         reasons = np.full(n, fill_value=None, dtype=object)
         code = info["code"]
         for j in np.flatnonzero(code >= 0).tolist():
             reasons[j] = TERMINATION_REASONS[code[j]]
-        r = info["setpoints"]
+        columns = info["setpoints"].T.copy()  # (3, n): each set-point's values
         setpoints: dict[str, Any] = {}
         for i, k in enumerate(SETPOINT_NAMES):
-            setpoints[k], setpoints[f"_{k}"] = r[:, i].copy(), mask.copy()
+            setpoints[k], setpoints[f"_{k}"] = columns[i], next(masks)
         out = {
             "time": info["time"], "cost_grid": grid, "action_clipped": info["action_clipped"],
             "applied_action": info["applied_action"], "setpoints": setpoints,
@@ -806,7 +808,7 @@ class CryoColdBoxVectorEnv(VectorEnv):
             "termination_reason": reasons,
         }  # fmt: skip
         for k in list(out):
-            out[f"_{k}"] = mask.copy()
+            out[f"_{k}"] = next(masks)
         return out
 
     def _step_batch(self, idx: np.ndarray, acts: np.ndarray) -> list[tuple]:

@@ -462,12 +462,12 @@ class CryoColdBoxVectorEnv(VectorEnv):
         e._x, e._u, e._applied = self._X[j], self._U[j], self._A[j]
 
     def _levels(self, x: np.ndarray) -> np.ndarray:
-        """LTB131 [%] of the states x (n, n_x) (every row, valid where x is), as
-        ``PlantSimulator.level`` (the same compiled saturation properties, mapped)."""
-        sat = self._batch.sat
-        sat.args[0][:] = x[:, self._i_P]
+        """LTB131 [%] of the states x (m, n_x), m <= n, as ``PlantSimulator.level`` (the
+        same compiled saturation properties, mapped: the first m slots)."""
+        sat, m = self._batch.sat, x.shape[0]
+        sat.args[0][:m] = x[:, self._i_P]
         sat.trigger()
-        props = self._sat_rows
+        props = self._sat_rows[:m]
         return liquid_level(x[:, self._i_M], props[:, _I_RHO_L], props[:, _I_RHO_V], self._V_bath)
 
     def _step_fast(self, idx: np.ndarray, acts: np.ndarray, every: bool) -> tuple:
@@ -549,8 +549,8 @@ class CryoColdBoxVectorEnv(VectorEnv):
                 w_age += 1
             else:
                 xn = self._ros2_rows(live)  # (n, n_x), valid in the rows of live
-            level = self._levels(xn)[live]
             xl = xn[live]
+            level = self._levels(xl)
             regular = level.min() >= 0.0 and level.max() <= 100.0 and math.isfinite(xl.sum())
             if regular:  # inside the bath's range (no NaN) and finite (a finite sum)
                 T[live] += h if lock else h[live]

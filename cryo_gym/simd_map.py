@@ -1,0 +1,415 @@
+"""Lane-parallel (SIMD) C for ``Function.map``: K evaluations of one SX Function, L lanes
+(plants) per vector instruction.
+
+``f.map(n, "serial")`` is a C loop calling f's scalar code n times. ``simd_map(f, n)``
+translates the SX instruction list of ``f`` (``Function.instruction_*``, as
+``site_jacobian._replay`` walks it) into C in which every work variable is a vector of L
+doubles (GCC vector extensions, ``LANES`` = 8: one AVX-512 register), so that each
+instruction is evaluated for L plants at once. The result is compiled once per machine
+into ``codegen.cache_dir()`` and loaded with ``casadi.external``, with exactly the
+signature of ``f.map(n)``: input / output i is dense (rows_i, n cols_i), column-major,
+plant j's block at columns [j cols_i, (j + 1) cols_i); the last block of L lanes is
+partial when n % L != 0 (its idle lanes repeat the last plant and are not written).
+
+Bitwise the numbers of the serial map (CasADi's own generated C, ``codegen.OPT_FLAGS``):
+per lane the same IEEE operations in the same order. + - * / (and sq, twice, inv as CasADi
+writes them: x*x, 2.*x, 1./x), negation, fabs, comparisons and logic (1.0 / 0.0),
+if_else_zero (x ? y : 0) and sign are exact in vector form; sqrt is the correctly rounded
+vector square root; every other function CasADi generates as a libm call (log, exp,
+expm1, pow, fmin, fmax, floor, ...) is called per lane, the same libm function.
+No -ffast-math and -ffp-contract=off (an FMA contraction would change bits); -march=native
+with contraction off. Calls (OP_CALL) of external Functions (the helium kernel,
+``cryo_he_<table>`` and its ``jac_`` entries from ``properties.kernel_c``) are made lane by
+lane with the scalar kernel, the library linked as ``codegen`` links it.
+
+If a Function holds an operation or a call this translator does not handle, or the C
+compiler is missing or fails, ``simd_map`` warns and returns the serial map of the
+fallback Function (the compiled scalar one).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import platform
+import subprocess
+import warnings
+from pathlib import Path
+
+import casadi as ca
+
+__all__ = ["LANES", "SIMD_FLAGS", "TRANSLATOR_VERSION", "simd_map", "translate"]
+
+LANES = 8
+"""Doubles per vector (8: one AVX-512 register; the compiler splits it on narrower units)."""
+TRANSLATOR_VERSION = 1
+"""Bumped when the generated C changes (part of the cache key)."""
+SIMD_FLAGS = [
+    "-O2", "-fPIC", "-shared", "-march=native", "-ffp-contract=off", "-fno-math-errno",
+]  # fmt: skip
+"""Compiler flags of the lane libraries: no fast-math, no FMA contraction (bitwise the
+scalar code's IEEE results); -fno-math-errno only drops errno writes (the vector sqrt)."""
+CHUNK = 1500
+"""Instructions per generated C function (keeps the compile time linear)."""
+
+# CasADi's generated C of the operations that are plain C arithmetic on doubles (a, b the
+# arguments): the same expressions on vectors give the same IEEE results lane by lane.
+_ARITH = {
+    ca.OP_ADD: "{a} + {b}",
+    ca.OP_SUB: "{a} - {b}",
+    ca.OP_MUL: "{a} * {b}",
+    ca.OP_DIV: "{a} / {b}",
+    ca.OP_NEG: "-{a}",
+    ca.OP_SQ: "{a} * {a}",
+    ca.OP_TWICE: "2. * {a}",
+    ca.OP_INV: "1. / {a}",
+    ca.OP_ASSIGN: "{a}",
+    ca.OP_LT: "B({a} < {b})",
+    ca.OP_LE: "B({a} <= {b})",
+    ca.OP_EQ: "B({a} == {b})",
+    ca.OP_NE: "B({a} != {b})",
+    ca.OP_NOT: "B({a} == 0.)",
+    ca.OP_AND: "B(({a} != 0.) & ({b} != 0.))",
+    ca.OP_OR: "B(({a} != 0.) | ({b} != 0.))",
+    ca.OP_IF_ELSE_ZERO: "IFZ({a}, {b})",
+    ca.OP_FABS: "FABS({a})",
+    ca.OP_SIGN: "SIGN({a})",
+    ca.OP_SQRT: "VSQRT({a})",
+}
+# operations CasADi generates as a call of a libm function (casadi_fmin etc. are fmin...)
+_LIBM1 = {
+    ca.OP_EXP: "exp", ca.OP_LOG: "log", ca.OP_EXPM1: "expm1", ca.OP_LOG1P: "log1p",
+    ca.OP_SIN: "sin", ca.OP_COS: "cos", ca.OP_TAN: "tan", ca.OP_ASIN: "asin",
+    ca.OP_ACOS: "acos", ca.OP_ATAN: "atan", ca.OP_SINH: "sinh", ca.OP_COSH: "cosh",
+    ca.OP_TANH: "tanh", ca.OP_ASINH: "asinh", ca.OP_ACOSH: "acosh", ca.OP_ATANH: "atanh",
+    ca.OP_FLOOR: "floor", ca.OP_CEIL: "ceil", ca.OP_ERF: "erf",
+}  # fmt: skip
+_LIBM2 = {
+    ca.OP_POW: "pow", ca.OP_CONSTPOW: "pow", ca.OP_FMIN: "fmin", ca.OP_FMAX: "fmax",
+    ca.OP_ATAN2: "atan2", ca.OP_FMOD: "fmod", ca.OP_COPYSIGN: "copysign",
+}  # fmt: skip
+
+
+def _prelude(lanes: int) -> str:
+    ones = ",".join(["c"] * lanes)
+    return f"""
+#include <math.h>
+#include <string.h>
+typedef long long int casadi_int;
+typedef double casadi_real;
+#define L {lanes}
+typedef double V __attribute__((vector_size({8 * lanes})));
+typedef long long M __attribute__((vector_size({8 * lanes})));
+typedef int (*cfun)(const casadi_real**, casadi_real**, casadi_int*, casadi_real*, int);
+#define S(c) ((V){{{ones}}})
+#define MS(c) ((M){{{ones}}})
+/* a comparison's lane mask (-1 / 0) as 1.0 / 0.0 */
+#define B(m) ((V)((M)(m) & MS(0x3ff0000000000000LL)))
+/* x ? y : 0 (x NaN counts as true, as in C) */
+#define IFZ(x, y) ((V)((M)((x) != 0.) & (M)(y)))
+#define FABS(x) ((V)((M)(x) & MS(0x7fffffffffffffffLL)))
+/* casadi_sign: x < 0 ? -1 : x > 0 ? 1 : x */
+#define SIGN(x) ({{ V _x = (x); M _n = (M)(_x < 0.), _p = (M)(_x > 0.); \\
+  (V)((_n & MS(0xbff0000000000000LL)) | (_p & MS(0x3ff0000000000000LL)) \\
+      | (~(_n | _p) & (M)_x)); }})
+#define VSQRT(x) ({{ V _x = (x), _r; int _l; \\
+  for (_l = 0; _l < L; ++_l) _r[_l] = __builtin_sqrt(_x[_l]); _r; }})
+#define F1(f, x) ({{ V _x = (x), _r; int _l; \\
+  for (_l = 0; _l < L; ++_l) _r[_l] = f(_x[_l]); _r; }})
+#define F2(f, x, y) ({{ V _x = (x), _y = (y), _r; int _l; \\
+  for (_l = 0; _l < L; ++_l) _r[_l] = f(_x[_l], _y[_l]); _r; }})
+
+/* lanes of p[0], p[stride], ... (nl plants; the idle lanes repeat the last one) */
+static inline V ld(const double* p, long stride, int nl) {{
+  V r; int l;
+  for (l = 0; l < L; ++l) r[l] = p[(l < nl ? l : nl - 1) * stride];
+  return r;
+}}
+static inline void st(double* p, long stride, V x, int nl) {{
+  int l;
+  for (l = 0; l < nl; ++l) p[l * stride] = x[l];
+}}
+
+/* one call of the scalar Function f per lane: inputs from the work vectors i_in (flat
+   over f's inputs, n_x nonzeros; -1 a zero), outputs to i_out (-1: not used); the idle
+   lanes get lane 0's outputs */
+static int lane_call(cfun f, int n_arg, const int* nz_in, int n_res, const int* nz_out,
+                     int n_x, const int* i_in, int n_y, const int* i_out, V* w, int nl) {{
+  double x[256], y[1024], wk[1024];
+  casadi_int iwk[256];
+  const double* a[16];
+  double* r[16];
+  int l, k, o;
+  for (k = 0, o = 0; k < n_arg; o += nz_in[k++]) a[k] = x + o;
+  for (k = 0, o = 0; k < n_res; o += nz_out[k++]) r[k] = y + o;
+  for (l = 0; l < nl; ++l) {{
+    for (k = 0; k < n_x; ++k) x[k] = i_in[k] >= 0 ? w[i_in[k]][l] : 0.;
+    if (f(a, r, iwk, wk, 0)) return 1;
+    for (k = 0; k < n_y; ++k)
+      if (i_out[k] >= 0) w[i_out[k]][l] = y[k];
+  }}
+  for (k = 0; k < n_y; ++k)
+    if (i_out[k] >= 0)
+      for (l = nl; l < L; ++l) w[i_out[k]][l] = w[i_out[k]][0];
+  return 0;
+}}
+"""
+
+
+def _c(x: float) -> str:
+    """A double as an exact C literal."""
+    if x != x:
+        return "NAN"
+    if x in (float("inf"), float("-inf")):
+        return "INFINITY" if x > 0 else "(-INFINITY)"
+    return float(x).hex()
+
+
+_MAX = {"x": 256, "y": 1024, "arg": 16, "iw": 256, "w": 1024}
+
+
+def translate(f: ca.Function, prefix: str, lanes: int = LANES) -> tuple[str, list[str]]:
+    """C source of the lane evaluation of the SX Function ``f``: exports
+    ``int {prefix}_eval(const double** arg, double** res, long long n, void* work)``
+    (arguments and results laid out as ``f.map(n)``'s, ``work`` at least
+    ``{prefix}_work_bytes()`` bytes, aligned to 64) and returns (source, names of the
+    external Functions it calls). Raises NotImplementedError for an operation or a call
+    it does not handle."""
+    if not f.is_a("SXFunction"):
+        raise NotImplementedError(f"{f.name()}: an SX Function is needed, got {f.class_name()}")
+    for i in range(f.n_in()):
+        if f.sparsity_in(i).nnz() != f.sparsity_in(i).numel():
+            raise NotImplementedError(f"{f.name()}: input {i} is not dense")
+    for i in range(f.n_out()):
+        if f.sparsity_out(i).nnz() != f.sparsity_out(i).numel():
+            raise NotImplementedError(f"{f.name()}: output {i} is not dense")
+    sx = None
+    nnz_in = [f.nnz_in(i) for i in range(f.n_in())]
+    nnz_out = [f.nnz_out(i) for i in range(f.n_out())]
+    callees: dict[str, ca.Function] = {}
+    statics: list[str] = []
+    body: list[str] = []
+    n_calls = 0
+    for k in range(f.n_instructions()):
+        op = f.instruction_id(k)
+        i_in, i_out = f.instruction_input(k), f.instruction_output(k)
+        if op == ca.OP_INPUT:
+            i, nz = i_in
+            body.append(
+                f"w[{i_out[0]}] = arg[{i}] ? ld(arg[{i}] + b * {nnz_in[i]} + {nz}, "
+                f"{nnz_in[i]}, nl) : S(0.);"
+            )
+        elif op == ca.OP_OUTPUT:
+            i, nz = i_out
+            body.append(f"if (res[{i}]) st(res[{i}] + b * {nnz_out[i]} + {nz}, {nnz_out[i]}, "
+                        f"w[{i_in[0]}], nl);")  # fmt: skip
+        elif op == ca.OP_CONST:
+            body.append(f"w[{i_out[0]}] = S({_c(f.instruction_constant(k))});")
+        elif op == ca.OP_CALL:
+            if sx is None:
+                sx = f.instructions_sx()
+            fn = sx[k].which_function()
+            if not fn.is_a("External"):
+                raise NotImplementedError(f"{f.name()}: call of {fn.name()} ({fn.class_name()})")
+            name = fn.name()
+            callees[name] = fn
+            n_x, n_y = len(i_in), len(i_out)
+            if (
+                n_x > _MAX["x"] or sum(fn.nnz_out(j) for j in range(fn.n_out())) > _MAX["y"]
+                or max(fn.n_in(), fn.n_out()) > _MAX["arg"]
+                or fn.sz_iw() > _MAX["iw"] or fn.sz_w() > _MAX["w"]
+            ):  # fmt: skip
+                raise NotImplementedError(f"{f.name()}: call of {name} is too large")
+            c = f"c{n_calls}"
+            n_calls += 1
+            statics.append(
+                f"static const int {c}_in[] = {{{', '.join(map(str, i_in))}}};\n"
+                f"static const int {c}_out[] = {{{', '.join(map(str, i_out))}}};\n"
+            )
+            body.append(
+                f"if (lane_call({name}, {fn.n_in()}, {name}_nz_in, {fn.n_out()}, "
+                f"{name}_nz_out, {n_x}, {c}_in, {n_y}, {c}_out, w, nl)) return 1;"
+            )
+        elif op in _ARITH:
+            a = f"w[{i_in[0]}]"
+            b_ = f"w[{i_in[1]}]" if len(i_in) > 1 else ""
+            body.append(f"w[{i_out[0]}] = {_ARITH[op].format(a=a, b=b_)};")
+        elif op in _LIBM1:
+            body.append(f"w[{i_out[0]}] = F1({_LIBM1[op]}, w[{i_in[0]}]);")
+        elif op in _LIBM2:
+            body.append(f"w[{i_out[0]}] = F2({_LIBM2[op]}, w[{i_in[0]}], w[{i_in[1]}]);")
+        else:
+            raise NotImplementedError(f"{f.name()}, instruction {k}: operation {op}")
+    out = [_prelude(lanes)]
+    for name, fn in sorted(callees.items()):
+        nz_i = ", ".join(str(fn.nnz_in(j)) for j in range(fn.n_in()))
+        nz_o = ", ".join(str(fn.nnz_out(j)) for j in range(fn.n_out()))
+        out.append(
+            f"int {name}(const casadi_real**, casadi_real**, casadi_int*, casadi_real*, int);\n"
+            f"static const int {name}_nz_in[] = {{{nz_i}}};\n"
+            f"static const int {name}_nz_out[] = {{{nz_o}}};\n"
+        )
+    out.extend(statics)
+    head = "const double** arg, double** res, long long b, int nl, V* w"
+    chunks = [body[i : i + CHUNK] for i in range(0, len(body), CHUNK)]
+    for j, chunk in enumerate(chunks):
+        lines = "\n  ".join(chunk)
+        out.append(
+            f"static __attribute__((noinline)) int part{j}({head}) {{\n"
+            f"  (void)arg; (void)res; (void)b;\n  {lines}\n  return 0;\n}}\n"
+        )
+    calls = "\n    ".join(f"if (part{j}(arg, res, b, nl, w)) return 1;" for j in range(len(chunks)))
+    sz_w = max(f.sz_w(), 1)
+    out.append(
+        f"long long {prefix}_work_bytes(void) {{ return {sz_w * 8 * lanes}; }}\n"
+        f"int {prefix}_eval(const double** arg, double** res, long long n, void* work) {{\n"
+        f"  V* w = (V*)work;\n  long long b;\n"
+        f"  for (b = 0; b < n; b += L) {{\n"
+        f"    int nl = n - b < L ? (int)(n - b) : L;\n"
+        f"    {calls}\n  }}\n  return 0;\n}}\n"
+    )
+    return "".join(out), sorted(callees)
+
+
+def _wrapper(f: ca.Function, n: int, name: str, prefix: str, lanes: int) -> str:
+    """C of the CasADi external ``name`` with f.map(n)'s signature over ``prefix``_eval."""
+
+    def sp(rows: int, cols: int) -> str:  # CasADi's compressed columns, dense
+        colind = ", ".join(str(rows * c) for c in range(cols + 1))
+        row = ", ".join(str(r) for _ in range(cols) for r in range(rows))
+        return f"{rows}, {cols}, {colind}" + (f", {row}" if rows * cols else "")
+
+    sps = []
+    for kind, n_io, size in (
+        ("in", f.n_in(), f.size_in),
+        ("out", f.n_out(), f.size_out),
+    ):
+        for i in range(n_io):
+            r, c = size(i)
+            sps.append(f"static const casadi_int sp_{kind}{i}[] = {{{sp(r, n * c)}}};")
+    names_in = ", ".join(f'"{s}"' for s in f.name_in())
+    names_out = ", ".join(f'"{s}"' for s in f.name_out())
+    cases_in = " ".join(f"case {i}: return sp_in{i};" for i in range(f.n_in()))
+    cases_out = " ".join(f"case {i}: return sp_out{i};" for i in range(f.n_out()))
+    # the work vectors (bytes) as doubles, plus 8 for the 64-byte alignment
+    return f"""
+typedef long long int casadi_int;
+typedef double casadi_real;
+long long {prefix}_work_bytes(void);
+int {prefix}_eval(const double** arg, double** res, long long n, void* work);
+{chr(10).join(sps)}
+static const char* names_in[] = {{{names_in}}};
+static const char* names_out[] = {{{names_out}}};
+casadi_int {name}_n_in(void) {{ return {f.n_in()}; }}
+casadi_int {name}_n_out(void) {{ return {f.n_out()}; }}
+const char* {name}_name_in(casadi_int i) {{ return i >= 0 && i < {f.n_in()} ? names_in[i] : 0; }}
+const char* {name}_name_out(casadi_int i) {{
+  return i >= 0 && i < {f.n_out()} ? names_out[i] : 0;
+}}
+const casadi_int* {name}_sparsity_in(casadi_int i) {{
+  switch (i) {{ {cases_in} default: return 0; }}
+}}
+const casadi_int* {name}_sparsity_out(casadi_int i) {{
+  switch (i) {{ {cases_out} default: return 0; }}
+}}
+int {name}_work(casadi_int* sz_arg, casadi_int* sz_res, casadi_int* sz_iw, casadi_int* sz_w) {{
+  if (sz_arg) *sz_arg = {f.n_in()};
+  if (sz_res) *sz_res = {f.n_out()};
+  if (sz_iw) *sz_iw = 0;
+  if (sz_w) *sz_w = {prefix}_work_bytes() / 8 + 8;
+  return 0;
+}}
+int {name}(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {{
+  unsigned long long p = (unsigned long long)w;
+  (void)iw; (void)mem;
+  p = (p + 63) & ~63ULL;
+  return {prefix}_eval(arg, res, {n}, (void*)p);
+}}
+"""
+
+
+def _machine() -> str:
+    """What the -march=native code depends on: the architecture and the CPU's flags."""
+    flags = ""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith(("flags", "Features")):
+                flags = line
+                break
+    except OSError:
+        pass
+    return f"{platform.machine()} {flags}"
+
+
+def _key(*parts: str) -> str:
+    return hashlib.sha256("\n".join(parts).encode()).hexdigest()[:20]
+
+
+def simd_map(
+    f: ca.Function,
+    n: int,
+    fallback: ca.Function | None = None,
+    lanes: int = LANES,
+    enabled: bool | None = None,
+) -> ca.Function:
+    """``f.map(n)`` (same inputs and outputs, bitwise the same numbers) evaluated L
+    ``lanes`` plants per vector instruction (module docstring), for the SX Function ``f``.
+    If that is not possible (``enabled`` False, ``codegen.jit_enabled()`` false by
+    default, an operation or call not handled, a compiler failure) the serial map of
+    ``fallback`` (default ``f``), with a RuntimeWarning unless ``enabled`` is False."""
+    from cryo_gym.codegen import _compiler, cache_dir, compile_library, jit_enabled
+    from cryo_gym.properties.kernel_c import libraries
+
+    if not isinstance(n, int) or isinstance(n, bool) or not 1 <= n <= 10_000_000:
+        raise ValueError(f"n must be an int in [1, 10000000], got {n!r}")
+    if not isinstance(lanes, int) or not 1 <= lanes <= 64:
+        raise ValueError(f"lanes must be an int in [1, 64], got {lanes!r}")
+    serial = (fallback or f).map(n, "serial")
+    if enabled is None:
+        enabled = jit_enabled()
+    if not enabled:
+        return serial
+    try:
+        digest = _key(
+            f.serialize(), str(TRANSLATOR_VERSION), str(lanes), " ".join(SIMD_FLAGS), _machine()
+        )
+        body_lib = cache_dir() / f"simd_{f.name()}_{digest}.so"
+        prefix = f"cryo_simd_{digest}"
+        links = [str(p) for p in libraries()]
+        if not body_lib.exists():
+            src, _callees = translate(f, prefix, lanes)
+
+            def write_body(folder: Path) -> Path:
+                c_file = folder / f"simd_{f.name()}.c"
+                c_file.write_text(src)
+                return c_file
+
+            compile_library(body_lib, write_body, SIMD_FLAGS, link=links)
+        name = f"simd_{f.name()}_{n}"
+        wrap_lib = cache_dir() / f"{name}_{digest}.so"
+        if not wrap_lib.exists():
+            wsrc = _wrapper(f, n, name, prefix, lanes)
+
+            def write_wrapper(folder: Path) -> Path:
+                c_file = folder / f"{name}.c"
+                c_file.write_text(wsrc)
+                return c_file
+
+            compile_library(
+                wrap_lib, write_wrapper, ["-O1", "-fPIC", "-shared"],
+                link=[str(body_lib), f"-Wl,-rpath,{body_lib.parent}"],
+            )  # fmt: skip
+        return ca.external(name, str(wrap_lib))
+    except NotImplementedError as err:
+        reason = f"not translated: {err}"
+    except (OSError, subprocess.CalledProcessError, RuntimeError) as err:
+        detail = getattr(err, "stderr", b"") or b""
+        reason = f"{err} {detail.decode(errors='replace')[:500]}".strip()
+    if _compiler() is None:
+        reason = "no C compiler"
+    warnings.warn(
+        f"simd_map of {f.name()} failed ({reason}); using the serial map",
+        RuntimeWarning,
+        stacklevel=2,
+    )
+    return serial
+

@@ -36,6 +36,7 @@ import warnings
 from pathlib import Path
 
 import casadi as ca
+import numpy as np
 
 __all__ = ["LANES", "SIMD_FLAGS", "TRANSLATOR_VERSION", "simd_map", "translate"]
 
@@ -167,13 +168,18 @@ def _c(x: float) -> str:
 _MAX = {"x": 256, "y": 1024, "arg": 16, "iw": 256, "w": 1024}
 
 
-def translate(f: ca.Function, prefix: str, lanes: int = LANES) -> tuple[str, list[str]]:
+def translate(
+    f: ca.Function, prefix: str, lanes: int = LANES, tables: dict | None = None
+) -> tuple[str, list[str]]:
     """C source of the lane evaluation of the SX Function ``f``: exports
     ``int {prefix}_eval(const double** arg, double** res, long long n, void* work)``
     (arguments and results laid out as ``f.map(n)``'s, ``work`` at least
     ``{prefix}_work_bytes()`` bytes, aligned to 64) and returns (source, names of the
-    external Functions it calls). Raises NotImplementedError for an operation or a call
-    it does not handle."""
+    external Functions it calls through their library). ``tables`` (name -> (CubicTable,
+    coefficients), the helium kernel's, ``kernel_tables()``): calls of
+    ``cryo_he_<name>`` / ``jac_cryo_he_<name>`` evaluate that table's cell polynomial in
+    this library, lane by lane (``_lane_kernels``); other calls go to the external.
+    Raises NotImplementedError for an operation or a call it does not handle."""
     if not f.is_a("SXFunction"):
         raise NotImplementedError(f"{f.name()}: an SX Function is needed, got {f.class_name()}")
     for i in range(f.n_in()):
@@ -186,6 +192,7 @@ def translate(f: ca.Function, prefix: str, lanes: int = LANES) -> tuple[str, lis
     nnz_in = [f.nnz_in(i) for i in range(f.n_in())]
     nnz_out = [f.nnz_out(i) for i in range(f.n_out())]
     callees: dict[str, ca.Function] = {}
+    used_k: set[tuple[str, int]] = set()
     statics: list[str] = []
     body: list[str] = []
     n_calls = 0
@@ -211,20 +218,25 @@ def translate(f: ca.Function, prefix: str, lanes: int = LANES) -> tuple[str, lis
             if not fn.is_a("External"):
                 raise NotImplementedError(f"{f.name()}: call of {fn.name()} ({fn.class_name()})")
             name = fn.name()
-            callees[name] = fn
             n_x, n_y = len(i_in), len(i_out)
-            if (
-                n_x > _MAX["x"] or sum(fn.nnz_out(j) for j in range(fn.n_out())) > _MAX["y"]
-                or max(fn.n_in(), fn.n_out()) > _MAX["arg"]
-                or fn.sz_iw() > _MAX["iw"] or fn.sz_w() > _MAX["w"]
-            ):  # fmt: skip
-                raise NotImplementedError(f"{f.name()}: call of {name} is too large")
+            lane_k = _lane_kernel_of(name, tables or {})
             c = f"c{n_calls}"
             n_calls += 1
             statics.append(
                 f"static const int {c}_in[] = {{{', '.join(map(str, i_in))}}};\n"
                 f"static const int {c}_out[] = {{{', '.join(map(str, i_out))}}};\n"
             )
+            if lane_k is not None:
+                used_k.add(lane_k)
+                body.append(f"kv_{lane_k[0]}_{lane_k[1]}(w, {c}_in, {c}_out);")
+                continue
+            callees[name] = fn
+            if (
+                n_x > _MAX["x"] or sum(fn.nnz_out(j) for j in range(fn.n_out())) > _MAX["y"]
+                or max(fn.n_in(), fn.n_out()) > _MAX["arg"]
+                or fn.sz_iw() > _MAX["iw"] or fn.sz_w() > _MAX["w"]
+            ):  # fmt: skip
+                raise NotImplementedError(f"{f.name()}: call of {name} is too large")
             body.append(
                 f"if (lane_call({name}, {fn.n_in()}, {name}_nz_in, {fn.n_out()}, "
                 f"{name}_nz_out, {n_x}, {c}_in, {n_y}, {c}_out, w, nl)) return 1;"
@@ -248,6 +260,7 @@ def translate(f: ca.Function, prefix: str, lanes: int = LANES) -> tuple[str, lis
             f"static const int {name}_nz_in[] = {{{nz_i}}};\n"
             f"static const int {name}_nz_out[] = {{{nz_o}}};\n"
         )
+    out.append(_lane_kernels(tables or {}, used_k))
     out.extend(statics)
     head = "const double** arg, double** res, long long b, int nl, V* w"
     chunks = [body[i : i + CHUNK] for i in range(0, len(body), CHUNK)]
@@ -268,6 +281,129 @@ def translate(f: ca.Function, prefix: str, lanes: int = LANES) -> tuple[str, lis
         f"    {calls}\n  }}\n  return 0;\n}}\n"
     )
     return "".join(out), sorted(callees)
+
+
+def kernel_tables() -> dict:
+    """The helium kernel's tables (name -> (CubicTable, coefficient array), the ones
+    ``properties.kernel_c.build`` compiles) when the "c" kernel is in use, else {}."""
+    from cryo_gym.properties import helium
+
+    if helium.kernel() != "c":
+        return {}
+    data = helium._data()
+    return {n: (helium._cubic(n), data[f"{n}/coeffs"]) for n in helium._table_names()}
+
+
+def _lane_kernel_of(name: str, tables: dict) -> tuple[str, int] | None:
+    """(table, derivative level) of a call of the kernel's ``cryo_he_<table>`` (values,
+    0) or ``jac_cryo_he_<table>`` (gradient, 1) when ``tables`` holds that table."""
+    for pre, level in (("jac_cryo_he_", 1), ("cryo_he_", 0)):
+        if name.startswith(pre) and name[len(pre) :] in tables:
+            return name[len(pre) :], level
+    return None
+
+
+_KV = r"""
+/* cryo_eval1 / cryo_eval2 (levels 0 and 1, m <= 8) with the sums over the m outputs in
+   one 8-wide vector: per output the same operations in the same order (0.0 + w c, ...). */
+typedef double K8 __attribute__((vector_size(64), aligned(8)));
+static inline __attribute__((always_inline)) void kv1(
+    const cryo_axis* a, const double* coef, const int m, const double* x, int level,
+    double* out) {
+  double t, w[4], dw[4], d2w[4];
+  const double *row, *wl;
+  int i, k, f;
+  K8 y = {0.};
+  if (x[0] != x[0]) { for (k = 0; k < m; ++k) out[k] = NAN; return; }
+  if (x[0] < a->ext_lo || x[0] > a->ext_hi) { for (k = 0; k < m; ++k) out[k] = 0.0; return; }
+  row = cryo_locate(a, x[0], &t);
+  f = (int)row[1];
+  cryo_weights(row, t, level, w, dw, d2w);
+  wl = level == 0 ? w : dw;
+  for (i = 0; i < 4; ++i) y = y + wl[i] * *(const K8*)(coef + (f + i) * m);
+  *(K8*)out = y;
+}
+
+static inline __attribute__((always_inline)) void kv2(
+    const cryo_axis* a0, const cryo_axis* a1, const double* coef, const int n1, const int m,
+    const double* x, int level, double* out) {
+  double t0, t1, u[4], du[4], d2u[4], v[4], dv[4], d2v[4];
+  const double *r0, *r1;
+  int i, j, k, f0, f1, n_out = level == 0 ? m : 2 * m;
+  K8 o0 = {0.}, o1 = {0.};
+  if (x[0] != x[0] || x[1] != x[1]) { for (k = 0; k < n_out; ++k) out[k] = NAN; return; }
+  if (x[0] < a0->ext_lo || x[0] > a0->ext_hi || x[1] < a1->ext_lo || x[1] > a1->ext_hi) {
+    for (k = 0; k < n_out; ++k) out[k] = 0.0;
+    return;
+  }
+  r0 = cryo_locate(a0, x[0], &t0);
+  r1 = cryo_locate(a1, x[1], &t1);
+  f0 = (int)r0[1];
+  f1 = (int)r1[1];
+  cryo_weights(r0, t0, level, u, du, d2u);
+  cryo_weights(r1, t1, level, v, dv, d2v);
+  for (i = 0; i < 4; ++i) {
+    const double* c = coef + ((f0 + i) * n1 + f1) * m;
+    K8 s0 = {0.}, s1 = {0.};
+    for (j = 0; j < 4; ++j) {
+      K8 cc = *(const K8*)(c + j * m);
+      s0 = s0 + v[j] * cc;
+      if (level > 0) s1 = s1 + dv[j] * cc;
+    }
+    if (level == 0) {
+      o0 = o0 + u[i] * s0;
+    } else {
+      o0 = o0 + du[i] * s0;
+      o1 = o1 + u[i] * s1;
+    }
+  }
+  *(K8*)out = o0;
+  if (level > 0) *(K8*)(out + m) = o1;
+}
+"""
+
+
+def _lane_kernels(tables: dict, used: set[tuple[str, int]]) -> str:
+    """C of the lane kernels ``kv_<table>_<level>(w, i_in, i_out)``: per lane, the
+    property kernel's own cell arithmetic (``kernel_c``'s ``cryo_eval1`` / ``cryo_eval2``,
+    the same C on the same tables, written as the kernel library writes them) on the
+    table's inputs (the first ``ndim`` call arguments; a gradient call's nominal outputs
+    are not read), the outputs (values, or the m x ndim gradient column-major) into the
+    work vectors ``i_out``. All L lanes are evaluated (the idle ones repeat a plant)."""
+    if not used:
+        return ""
+    from cryo_gym.properties.kernel_c import _COMMON, _axis_source, _hex
+
+    out = [_COMMON.replace("#include <math.h>", ""), _KV]
+    for name in sorted({t for t, _ in used}):
+        table, coeffs = tables[name]
+        sym = f"cryo_t_{name}"
+        # 8 zeros after the last row: the 8-wide loads of a row of m <= 8 stay inside
+        padded = np.r_[np.asarray(coeffs, dtype=float).ravel(), np.zeros(8)]
+        out.append(f"static const double {sym}_coef[] = {{\n  {_hex(padded)}\n}};\n")
+        for a, ax in enumerate(table.axes):
+            out.append(_axis_source(f"{sym}_a{a}", ax))
+    for name, level in sorted(used):
+        table, coeffs = tables[name]
+        sym = f"cryo_t_{name}"
+        m, nd = table.m, table.ndim
+        n_y = m * (nd if level else 1)
+        e = "kv" if m <= 8 else "cryo_eval"
+        if nd == 1:
+            ev = f"{e}1(&{sym}_a0, {sym}_coef, {m}, x, {level}, y);"
+        else:
+            n1 = coeffs.shape[1]
+            ev = f"{e}2(&{sym}_a0, &{sym}_a1, {sym}_coef, {n1}, {m}, x, {level}, y);"
+        loads = " ".join(f"x[{a}] = w[i_in[{a}]][l];" for a in range(nd))
+        out.append(
+            f"static __attribute__((noinline)) void kv_{name}_{level}("
+            f"V* w, const int* i_in, const int* i_out) {{\n"
+            f"  double x[{nd}], y[{3 * m + 8}];\n  int l, k;\n"
+            f"  for (l = 0; l < L; ++l) {{\n    {loads}\n    {ev}\n"
+            f"    for (k = 0; k < {n_y}; ++k)\n"
+            f"      if (i_out[k] >= 0) w[i_out[k]][l] = y[k];\n  }}\n}}\n"
+        )
+    return "".join(out)
 
 
 def _wrapper(f: ca.Function, n: int, name: str, prefix: str, lanes: int) -> str:
@@ -350,12 +486,15 @@ def simd_map(
     fallback: ca.Function | None = None,
     lanes: int = LANES,
     enabled: bool | None = None,
+    lane_kernels: bool = True,
 ) -> ca.Function:
     """``f.map(n)`` (same inputs and outputs, bitwise the same numbers) evaluated L
     ``lanes`` plants per vector instruction (module docstring), for the SX Function ``f``.
     If that is not possible (``enabled`` False, ``codegen.jit_enabled()`` false by
     default, an operation or call not handled, a compiler failure) the serial map of
-    ``fallback`` (default ``f``), with a RuntimeWarning unless ``enabled`` is False."""
+    ``fallback`` (default ``f``), with a RuntimeWarning unless ``enabled`` is False.
+    ``lane_kernels``: the helium kernel's calls evaluated in the lane library
+    (``_lane_kernels``, default) or by the kernel library, lane by lane."""
     from cryo_gym.codegen import _compiler, cache_dir, compile_library, jit_enabled
     from cryo_gym.properties.kernel_c import libraries
 
@@ -369,14 +508,16 @@ def simd_map(
     if not enabled:
         return serial
     try:
+        tables = kernel_tables() if lane_kernels else {}
         digest = _key(
-            f.serialize(), str(TRANSLATOR_VERSION), str(lanes), " ".join(SIMD_FLAGS), _machine()
-        )
+            f.serialize(), str(TRANSLATOR_VERSION), str(lanes), " ".join(SIMD_FLAGS),
+            _machine(), str(lane_kernels), _prelude(lanes), _KV, " ".join(sorted(Path(p).name for p in libraries())),
+        )  # fmt: skip
         body_lib = cache_dir() / f"simd_{f.name()}_{digest}.so"
         prefix = f"cryo_simd_{digest}"
         links = [str(p) for p in libraries()]
         if not body_lib.exists():
-            src, _callees = translate(f, prefix, lanes)
+            src, _callees = translate(f, prefix, lanes, tables)
 
             def write_body(folder: Path) -> Path:
                 c_file = folder / f"simd_{f.name()}.c"

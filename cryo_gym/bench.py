@@ -334,8 +334,8 @@ def bench_env(
     """Env steps per second, medians of ``runs`` runs interleaved (so that a busy machine
     slows all alike): the single env, ``gymnasium.make_vec`` sync with ``sync_envs`` envs
     and, for each K in ``n_envs``, the native batched env (``vectorization_mode=
-    "vector_entry_point"``, ``parallel`` "serial" or "thread"), each run at least ``steps``
-    env steps.
+    "vector_entry_point"``, ``parallel`` "serial", "thread" or "simd"), each run at least
+    ``steps`` env steps.
 
     The action is the one that holds the starting steady state (the cost of the plant, not
     of a controller, is measured); episodes that end are reset (the batched env by its own

@@ -150,6 +150,7 @@ class ColdBoxPlant:
             sig for s in self.subsystems.values() for sig in s.v_out_signals
         ]
         self._steps: dict[tuple[float, int, str], ca.Function] = {}
+        self._symbolic: dict[tuple[float, int, str], ca.Function] = {}  # SX, before compiling
         self._build()
 
     # -- construction -------------------------------------------------------------------
@@ -370,6 +371,7 @@ class ColdBoxPlant:
         key = (0.0, int(n_sub), "ros2_w")
         if key not in self._steps:
             step_w = ros2_w(self._ode_p(), n_sub, self._ros2_tag(n_sub), self._jacobian_sparsity())
+            self._symbolic[key] = step_w
             self._steps[key] = compiled(step_w, self.jit)
         return self._steps[key]
 
@@ -397,8 +399,19 @@ class ColdBoxPlant:
             f0, J = self.ode_and_jacobian(xs, p[:nu], p[nu:])
             both = ca.Function("coldbox_jac_rhs_p", [xs, p], [J, f0])
             fresh = ros2_fresh(self._ode_p(), n_sub, self._ros2_tag(n_sub), both)
+            self._symbolic[key] = fresh
             self._steps[key] = compiled(fresh, self.jit)
         return self._steps[key]
+
+    def symbolic_steps(self, n_sub: int = 1) -> tuple[ca.Function, ca.Function]:
+        """The SX Functions that ``ros2_fresh`` and ``ros2_step_w`` compile (the same
+        inputs and outputs), for translators of the instruction list (``simd_map``)."""
+        self.ros2_fresh(n_sub)
+        self.ros2_step_w(n_sub)
+        return (
+            self._symbolic[(0.0, int(n_sub), "ros2_fresh")],
+            self._symbolic[(0.0, int(n_sub), "ros2_w")],
+        )
 
     def _ode_p(self) -> ca.Function:
         nx, nu = len(self.state_names), len(self.input_names)

@@ -511,7 +511,8 @@ def simd_map(
         tables = kernel_tables() if lane_kernels else {}
         digest = _key(
             f.serialize(), str(TRANSLATOR_VERSION), str(lanes), " ".join(SIMD_FLAGS),
-            _machine(), str(lane_kernels), _prelude(lanes), _KV, " ".join(sorted(Path(p).name for p in libraries())),
+            _machine(), str(lane_kernels), _prelude(lanes), _KV,
+            " ".join(sorted(Path(p).name for p in libraries())),
         )  # fmt: skip
         body_lib = cache_dir() / f"simd_{f.name()}_{digest}.so"
         prefix = f"cryo_simd_{digest}"
@@ -553,4 +554,3 @@ def simd_map(
         stacklevel=2,
     )
     return serial
-

@@ -79,7 +79,7 @@ def test_make_vec_builds_the_native_env_with_its_spaces() -> None:
     v.close()
 
 
-@pytest.mark.parametrize("parallel", ["serial", "thread"])
+@pytest.mark.parametrize("parallel", ["serial", "thread", "simd"])
 def test_same_trajectories_as_single_envs_through_autoresets(parallel: str) -> None:
     """Bitwise: noisy observations, PRBS scenarios, random actions, 3 autoresets."""
     n, kw = 3, {"dt": 2.0, "episode_length": 40.0, "observation_noise": 1.0}

@@ -60,10 +60,11 @@ from cryo_gym.plant import ColdBoxPlant
 from cryo_gym.properties.helium import SATURATION_KEYS, _saturation
 from cryo_gym.scenarios import SETPOINT_NAMES
 from cryo_gym.scenarios.batch import InstanceBatch
+from cryo_gym.simd_map import simd_map
 from cryo_gym.simulator import Buffered, liquid_level
 from cryo_gym.validation import flag, integer
 
-PARALLEL_MODES = ("serial", "thread")
+PARALLEL_MODES = ("serial", "thread", "simd")
 MAX_NUM_ENVS = 100_000
 ARRAY_MIN_ENVS = 2
 """Smallest batch whose bookkeeping runs in arrays (one env: the env's own, cheaper)."""
@@ -74,11 +75,16 @@ _MAPS: dict[tuple, tuple[Any, ...]] = {}
 
 def _mapped(plant: ColdBoxPlant, n: int, parallel: str, threads: int) -> tuple[Any, ...]:
     """The plant's compiled (ROS2 step with a fresh W^-1, ROS2 step with a given W^-1, y,
-    outputs) functions mapped over n plants."""
+    outputs) functions mapped over n plants ("simd": ``simd_map``'s lane-parallel C of
+    the same SX Functions, bitwise the serial map's numbers; the serial map if it cannot
+    be built, with a warning)."""
     key = (id(plant), n, parallel, threads)
     if key not in _MAPS:
         fs = (plant.ros2_fresh(), plant.ros2_step_w(), plant.fast_y, plant.fast_outputs)
-        if parallel == "thread":
+        if parallel == "simd":
+            sx = (*plant.symbolic_steps(), plant.y_function, plant.output_function)
+            _MAPS[key] = tuple(simd_map(s, n, fallback=f) for s, f in zip(sx, fs))
+        elif parallel == "thread":
             _MAPS[key] = tuple(f.map(n, "thread", threads) for f in fs)
         else:
             _MAPS[key] = tuple(f.map(n, "serial") for f in fs)
@@ -99,7 +105,11 @@ class BatchPlant:
         self.fresh1, self.step1 = Buffered(plant.ros2_fresh()), Buffered(plant.ros2_step_w())
         self.y1 = Buffered(plant.fast_y)
         # the saturation properties of the bath (for LTB131 after a sub-step)
-        self.sat = Buffered(_saturation().props.fun.map(n, "serial"))
+        sat = _saturation().props.fun
+        if parallel == "simd" and sat.is_a("SXFunction"):
+            self.sat = Buffered(simd_map(sat, n))
+        else:
+            self.sat = Buffered(sat.map(n, "serial"))
 
     @staticmethod
     def rows(a: np.ndarray, n: int) -> np.ndarray:
@@ -110,13 +120,15 @@ class CryoColdBoxVectorEnv(VectorEnv):
     """K CryoColdBox-v0 plants stepped in one process by mapped compiled calls.
 
     Arguments: ``num_envs`` K in [1, 100000]; ``autoreset_mode`` (an ``AutoresetMode`` or
-    its value, default NEXT_STEP); ``parallel`` "serial" (default) or "thread" (CasADi's
-    thread map, ``threads`` workers); ``info_level`` of the sub-envs' infos ("minimal",
-    default, or "full"); ``jacobian_across_steps`` (opt-in, default False): keep W^-1
-    across control steps, re-evaluated every ``jacobian_every`` sub-steps whatever the
-    input does (the single env re-evaluates it at each new input), faster but no longer
-    the single env's trajectory (errors: docs/environment.md, Speed); every other keyword
-    is ``CryoColdBoxEnv``'s (same for every env), except that ``scenario`` may also be a
+    its value, default NEXT_STEP); ``parallel`` "serial" (default), "thread" (CasADi's
+    thread map, ``threads`` workers) or "simd" (``simd_map``: lane-parallel compiled
+    code, 8 plants per vector instruction, the same numbers bitwise); ``info_level`` of
+    the sub-envs' infos ("minimal", default, or "full"); ``jacobian_across_steps``
+    (opt-in, default False): keep W^-1 across control steps, re-evaluated every
+    ``jacobian_every`` sub-steps whatever the input does (the single env re-evaluates it
+    at each new input), faster but no longer the single env's trajectory (errors:
+    docs/environment.md, Speed); every other keyword is ``CryoColdBoxEnv``'s (same for
+    every env), except that ``scenario`` may also be a
     list of K scenarios, one per env. ``render_mode`` is not supported (ValueError).
     """
 

@@ -44,11 +44,10 @@ LANES = 8
 """Doubles per vector (8: one AVX-512 register; the compiler splits it on narrower units)."""
 TRANSLATOR_VERSION = 1
 """Bumped when the generated C changes (part of the cache key)."""
-SIMD_FLAGS = [
-    "-O2", "-fPIC", "-shared", "-march=native", "-ffp-contract=off", "-fno-math-errno",
-]  # fmt: skip
+SIMD_FLAGS = ["-O2", "-fPIC", "-shared", "-march=native", "-ffp-contract=off"]
 """Compiler flags of the lane libraries: no fast-math, no FMA contraction (bitwise the
-scalar code's IEEE results); -fno-math-errno only drops errno writes (the vector sqrt)."""
+scalar code's IEEE results). Not -fno-math-errno: with it GCC treats fmin / fmax as
+commutative and swaps their arguments, which changes the sign of fmin(0, -0)."""
 CHUNK = 1500
 """Instructions per generated C function (keeps the compile time linear)."""
 
@@ -76,6 +75,10 @@ _ARITH = {
     ca.OP_SIGN: "SIGN({a})",
     ca.OP_SQRT: "VSQRT({a})",
 }
+_UNARY = {
+    ca.OP_NEG, ca.OP_SQ, ca.OP_TWICE, ca.OP_INV, ca.OP_ASSIGN, ca.OP_NOT, ca.OP_FABS,
+    ca.OP_SIGN, ca.OP_SQRT,
+}  # fmt: skip
 # operations CasADi generates as a call of a libm function (casadi_fmin etc. are fmin...)
 _LIBM1 = {
     ca.OP_EXP: "exp", ca.OP_LOG: "log", ca.OP_EXPM1: "expm1", ca.OP_LOG1P: "log1p",
@@ -112,8 +115,13 @@ typedef int (*cfun)(const casadi_real**, casadi_real**, casadi_int*, casadi_real
 #define SIGN(x) ({{ V _x = (x); M _n = (M)(_x < 0.), _p = (M)(_x > 0.); \\
   (V)((_n & MS(0xbff0000000000000LL)) | (_p & MS(0x3ff0000000000000LL)) \\
       | (~(_n | _p) & (M)_x)); }})
+#if defined(__AVX512F__) && L == 8
+#include <immintrin.h>
+#define VSQRT(x) ((V)_mm512_sqrt_pd((__m512d)(x)))
+#else
 #define VSQRT(x) ({{ V _x = (x), _r; int _l; \\
-  for (_l = 0; _l < L; ++_l) _r[_l] = __builtin_sqrt(_x[_l]); _r; }})
+  for (_l = 0; _l < L; ++_l) _r[_l] = sqrt(_x[_l]); _r; }})
+#endif
 #define F1(f, x) ({{ V _x = (x), _r; int _l; \\
   for (_l = 0; _l < L; ++_l) _r[_l] = f(_x[_l]); _r; }})
 #define F2(f, x, y) ({{ V _x = (x), _y = (y), _r; int _l; \\

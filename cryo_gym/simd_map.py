@@ -42,8 +42,9 @@ __all__ = ["LANES", "SIMD_FLAGS", "TRANSLATOR_VERSION", "simd_map", "translate"]
 
 LANES = 8
 """Doubles per vector (8: one AVX-512 register; the compiler splits it on narrower units)."""
-TRANSLATOR_VERSION = 1
-"""Bumped when the generated C changes (part of the cache key)."""
+TRANSLATOR_VERSION = 2
+"""Bumped when the generated C changes (part of the cache key; 2: fused value and
+gradient calls at one point)."""
 SIMD_FLAGS = ["-O2", "-fPIC", "-shared", "-march=native", "-ffp-contract=off"]
 """Compiler flags of the lane libraries: no fast-math, no FMA contraction (bitwise the
 scalar code's IEEE results). Not -fno-math-errno: with it GCC treats fmin / fmax as
@@ -204,6 +205,12 @@ def translate(
     statics: list[str] = []
     body: list[str] = []
     n_calls = 0
+    sx = (
+        f.instructions_sx()
+        if any(f.instruction_id(k) == ca.OP_CALL for k in range(f.n_instructions()))
+        else None
+    )
+    pairs, extra_of, n_extra = _fused_pairs(f, sx, tables or {})
     for k in range(f.n_instructions()):
         op = f.instruction_id(k)
         i_in, i_out = f.instruction_input(k), f.instruction_output(k)
@@ -220,8 +227,6 @@ def translate(
         elif op == ca.OP_CONST:
             body.append(f"w[{i_out[0]}] = S({_c(f.instruction_constant(k))});")
         elif op == ca.OP_CALL:
-            if sx is None:
-                sx = f.instructions_sx()
             fn = sx[k].which_function()
             if not fn.is_a("External"):
                 raise NotImplementedError(f"{f.name()}: call of {fn.name()} ({fn.class_name()})")
@@ -234,6 +239,15 @@ def translate(
                 f"static const int {c}_in[] = {{{', '.join(map(str, i_in))}}};\n"
                 f"static const int {c}_out[] = {{{', '.join(map(str, i_out))}}};\n"
             )
+            if lane_k is not None and k in pairs:  # values and the later gradient at once
+                used_k.add((lane_k[0], 2))
+                e = f.sz_w() + extra_of[k]
+                body.append(f"kvf_{lane_k[0]}(w, {c}_in, {c}_out, {e});")
+                continue
+            if lane_k is not None and k in extra_of:  # the gradient of an earlier pair
+                e = f.sz_w() + extra_of[k]
+                body.extend(f"w[{o}] = w[{e + q}];" for q, o in enumerate(i_out) if o >= 0)
+                continue
             if lane_k is not None:
                 used_k.add(lane_k)
                 body.append(f"kv_{lane_k[0]}_{lane_k[1]}(w, {c}_in, {c}_out);")
@@ -279,7 +293,7 @@ def translate(
             f"  (void)arg; (void)res; (void)b;\n  {lines}\n  return 0;\n}}\n"
         )
     calls = "\n    ".join(f"if (part{j}(arg, res, b, nl, w)) return 1;" for j in range(len(chunks)))
-    sz_w = max(f.sz_w(), 1)
+    sz_w = max(f.sz_w() + n_extra, 1)
     out.append(
         f"long long {prefix}_work_bytes(void) {{ return {sz_w * 8 * lanes}; }}\n"
         f"int {prefix}_eval(const double** arg, double** res, long long n, void* work) {{\n"
@@ -289,6 +303,59 @@ def translate(
         f"    {calls}\n  }}\n  return 0;\n}}\n"
     )
     return "".join(out), sorted(callees)
+
+
+def _fused_pairs(
+    f: ca.Function, sx: list | None, tables: dict
+) -> tuple[dict[int, int], dict[int, int], int]:
+    """Value calls of a table followed by a gradient call of the same table at the same
+    point (the same work variables, not written in between: the call-site derivatives of
+    ``site_jacobian``): both are evaluated at the value call (one cell location, one set
+    of weights, the sums over the second axis shared), the gradient kept in extra work
+    vectors until its own call copies it out. Returns ({value call: gradient call},
+    {call: offset of its extra vectors after f's work}, number of extra vectors)."""
+    if sx is None or not tables:
+        return {}, {}, 0
+    version: dict[int, int] = {}
+    open_values: dict[tuple, int] = {}
+    pairs: dict[int, int] = {}
+    for k in range(f.n_instructions()):
+        op = f.instruction_id(k)
+        i_in, i_out = f.instruction_input(k), f.instruction_output(k)
+        if op == ca.OP_CALL:
+            lane_k = _lane_kernel_of(sx[k].which_function().name(), tables)
+            if lane_k is not None and tables[lane_k[0]][0].m <= 8:
+                nd = tables[lane_k[0]][0].ndim
+                key = (lane_k[0], tuple((j, version.get(j, 0)) for j in i_in[:nd]))
+                if lane_k[1] == 0:
+                    open_values[key] = k
+                elif key in open_values:
+                    pairs[open_values.pop(key)] = k
+            written = [j for j in i_out if j >= 0]
+        elif op == ca.OP_OUTPUT:
+            written = []
+        else:
+            written = [i_out[0]]
+        for j in written:
+            version[j] = version.get(j, 0) + 1
+    # extra vectors: a block per pair, live from its value call to its gradient call
+    extra_of: dict[int, int] = {}
+    free: dict[int, list[int]] = {}
+    live: list[tuple[int, int, int]] = []  # (gradient call, offset, size)
+    top = 0
+    for kv, kj in sorted(pairs.items()):
+        for item in [it for it in live if it[0] < kv]:
+            live.remove(item)
+            free.setdefault(item[2], []).append(item[1])
+        name = _lane_kernel_of(sx[kv].which_function().name(), tables)[0]
+        size = tables[name][0].m * tables[name][0].ndim
+        if free.get(size):
+            off = free[size].pop()
+        else:
+            off, top = top, top + size
+        live.append((kj, off, size))
+        extra_of[kv] = extra_of[kj] = off
+    return pairs, extra_of, top
 
 
 def kernel_tables() -> dict:
@@ -368,6 +435,70 @@ static inline __attribute__((always_inline)) void kv2(
   *(K8*)out = o0;
   if (level > 0) *(K8*)(out + m) = o1;
 }
+
+/* the values (level 0) and the gradient (level 1) at one point, as kv1 / kv2 compute
+   each: val[m], grad[m] (1-D) or grad[2m] (2-D) */
+static inline __attribute__((always_inline)) void kvf1(
+    const cryo_axis* a, const double* coef, const int m, const double* x, double* val,
+    double* grad) {
+  double t, w[4], dw[4], d2w[4];
+  const double* row;
+  int i, k, f;
+  K8 y = {0.}, dy = {0.};
+  if (x[0] != x[0]) { for (k = 0; k < m; ++k) val[k] = grad[k] = NAN; return; }
+  if (x[0] < a->ext_lo || x[0] > a->ext_hi) {
+    for (k = 0; k < m; ++k) val[k] = grad[k] = 0.0;
+    return;
+  }
+  row = cryo_locate(a, x[0], &t);
+  f = (int)row[1];
+  cryo_weights(row, t, 1, w, dw, d2w);
+  for (i = 0; i < 4; ++i) {
+    K8 c = *(const K8*)(coef + (f + i) * m);
+    y = y + w[i] * c;
+    dy = dy + dw[i] * c;
+  }
+  *(K8*)val = y;
+  *(K8*)grad = dy;
+}
+
+static inline __attribute__((always_inline)) void kvf2(
+    const cryo_axis* a0, const cryo_axis* a1, const double* coef, const int n1, const int m,
+    const double* x, double* val, double* grad) {
+  double t0, t1, u[4], du[4], d2u[4], v[4], dv[4], d2v[4];
+  const double *r0, *r1;
+  int i, j, k, f0, f1;
+  K8 y = {0.}, o0 = {0.}, o1 = {0.};
+  if (x[0] != x[0] || x[1] != x[1]) {
+    for (k = 0; k < m; ++k) val[k] = grad[k] = grad[m + k] = NAN;
+    return;
+  }
+  if (x[0] < a0->ext_lo || x[0] > a0->ext_hi || x[1] < a1->ext_lo || x[1] > a1->ext_hi) {
+    for (k = 0; k < m; ++k) val[k] = grad[k] = grad[m + k] = 0.0;
+    return;
+  }
+  r0 = cryo_locate(a0, x[0], &t0);
+  r1 = cryo_locate(a1, x[1], &t1);
+  f0 = (int)r0[1];
+  f1 = (int)r1[1];
+  cryo_weights(r0, t0, 1, u, du, d2u);
+  cryo_weights(r1, t1, 1, v, dv, d2v);
+  for (i = 0; i < 4; ++i) {
+    const double* c = coef + ((f0 + i) * n1 + f1) * m;
+    K8 s0 = {0.}, s1 = {0.};
+    for (j = 0; j < 4; ++j) {
+      K8 cc = *(const K8*)(c + j * m);
+      s0 = s0 + v[j] * cc;
+      s1 = s1 + dv[j] * cc;
+    }
+    y = y + u[i] * s0;
+    o0 = o0 + du[i] * s0;
+    o1 = o1 + u[i] * s1;
+  }
+  *(K8*)val = y;
+  *(K8*)grad = o0;
+  *(K8*)(grad + m) = o1;
+}
 """
 
 
@@ -395,6 +526,21 @@ def _lane_kernels(tables: dict, used: set[tuple[str, int]]) -> str:
         table, coeffs = tables[name]
         sym = f"cryo_t_{name}"
         m, nd = table.m, table.ndim
+        if level == 2:  # fused values and gradient (kvf1 / kvf2), m <= 8
+            n1 = coeffs.shape[1] if nd == 2 else 0
+            ev = (f"kvf1(&{sym}_a0, {sym}_coef, {m}, x, y, d);" if nd == 1 else
+                  f"kvf2(&{sym}_a0, &{sym}_a1, {sym}_coef, {n1}, {m}, x, y, d);")  # fmt: skip
+            loads = " ".join(f"x[{a}] = w[i_in[{a}]][l];" for a in range(nd))
+            out.append(
+                f"static __attribute__((noinline)) void kvf_{name}("
+                f"V* w, const int* i_in, const int* i_out, int e) {{\n"
+                f"  double x[{nd}], y[{m + 8}], d[{2 * m + 8}];\n  int l, k;\n"
+                f"  for (l = 0; l < L; ++l) {{\n    {loads}\n    {ev}\n"
+                f"    for (k = 0; k < {m}; ++k)\n"
+                f"      if (i_out[k] >= 0) w[i_out[k]][l] = y[k];\n"
+                f"    for (k = 0; k < {m * nd}; ++k) w[e + k][l] = d[k];\n  }}\n}}\n"
+            )
+            continue
         n_y = m * (nd if level else 1)
         e = "kv" if m <= 8 else "cryo_eval"
         if nd == 1:

@@ -42,9 +42,9 @@ __all__ = ["LANES", "SIMD_FLAGS", "TRANSLATOR_VERSION", "simd_map", "translate"]
 
 LANES = 8
 """Doubles per vector (8: one AVX-512 register; the compiler splits it on narrower units)."""
-TRANSLATOR_VERSION = 2
+TRANSLATOR_VERSION = 3
 """Bumped when the generated C changes (part of the cache key; 2: fused value and
-gradient calls at one point)."""
+gradient calls at one point; 3: the wrapper's sparsity built at load time)."""
 SIMD_FLAGS = ["-O2", "-fPIC", "-shared", "-march=native", "-ffp-contract=off"]
 """Compiler flags of the lane libraries: no fast-math, no FMA contraction (bitwise the
 scalar code's IEEE results). Not -fno-math-errno: with it GCC treats fmin / fmax as
@@ -560,52 +560,55 @@ def _lane_kernels(tables: dict, used: set[tuple[str, int]]) -> str:
     return "".join(out)
 
 
-def _wrapper(f: ca.Function, n: int, name: str, prefix: str, lanes: int) -> str:
-    """C of the CasADi external ``name`` with f.map(n)'s signature over ``prefix``_eval."""
-
-    def sp(rows: int, cols: int) -> str:  # CasADi's compressed columns, dense
-        colind = ", ".join(str(rows * c) for c in range(cols + 1))
-        row = ", ".join(str(r) for _ in range(cols) for r in range(rows))
-        return f"{rows}, {cols}, {colind}" + (f", {row}" if rows * cols else "")
-
-    sps = []
-    for kind, n_io, size in (
-        ("in", f.n_in(), f.size_in),
-        ("out", f.n_out(), f.size_out),
-    ):
-        for i in range(n_io):
-            r, c = size(i)
-            sps.append(f"static const casadi_int sp_{kind}{i}[] = {{{sp(r, n * c)}}};")
+def _wrapper(f: ca.Function, n: int, name: str, prefix: str) -> str:
+    """C of the CasADi external ``name`` with f.map(n)'s signature over ``prefix``_eval
+    (the dense sparsity patterns, (rows, n cols) each, are built when the library is
+    loaded, so that the source stays small for any n)."""
+    shapes = [f.size_in(i) for i in range(f.n_in())] + [f.size_out(i) for i in range(f.n_out())]
+    rows = ", ".join(str(r) for r, _ in shapes)
+    cols = ", ".join(str(n * c) for _, c in shapes)
     names_in = ", ".join(f'"{s}"' for s in f.name_in())
     names_out = ", ".join(f'"{s}"' for s in f.name_out())
-    cases_in = " ".join(f"case {i}: return sp_in{i};" for i in range(f.n_in()))
-    cases_out = " ".join(f"case {i}: return sp_out{i};" for i in range(f.n_out()))
-    # the work vectors (bytes) as doubles, plus 8 for the 64-byte alignment
+    n_in, n_out = f.n_in(), f.n_out()
     return f"""
+#include <stdlib.h>
 typedef long long int casadi_int;
 typedef double casadi_real;
 long long {prefix}_work_bytes(void);
 int {prefix}_eval(const double** arg, double** res, long long n, void* work);
-{chr(10).join(sps)}
 static const char* names_in[] = {{{names_in}}};
 static const char* names_out[] = {{{names_out}}};
-casadi_int {name}_n_in(void) {{ return {f.n_in()}; }}
-casadi_int {name}_n_out(void) {{ return {f.n_out()}; }}
-const char* {name}_name_in(casadi_int i) {{ return i >= 0 && i < {f.n_in()} ? names_in[i] : 0; }}
-const char* {name}_name_out(casadi_int i) {{
-  return i >= 0 && i < {f.n_out()} ? names_out[i] : 0;
+static const casadi_int sp_rows[] = {{{rows}}}, sp_cols[] = {{{cols}}};
+static casadi_int* sp[{n_in + n_out}];
+/* CasADi's compressed-column pattern of a dense rows x cols matrix */
+static casadi_int* dense(casadi_int r, casadi_int c) {{
+  casadi_int* p = (casadi_int*)malloc(sizeof(casadi_int) * (2 + c + 1 + r * c));
+  casadi_int j, k;
+  if (!p) return 0;
+  p[0] = r;
+  p[1] = c;
+  for (j = 0; j <= c; ++j) p[2 + j] = r * j;
+  for (j = 0; j < c; ++j)
+    for (k = 0; k < r; ++k) p[3 + c + r * j + k] = k;
+  return p;
 }}
-const casadi_int* {name}_sparsity_in(casadi_int i) {{
-  switch (i) {{ {cases_in} default: return 0; }}
+__attribute__((constructor)) static void init_sparsity(void) {{
+  int i;
+  for (i = 0; i < {n_in + n_out}; ++i) sp[i] = dense(sp_rows[i], sp_cols[i]);
 }}
+casadi_int {name}_n_in(void) {{ return {n_in}; }}
+casadi_int {name}_n_out(void) {{ return {n_out}; }}
+const char* {name}_name_in(casadi_int i) {{ return i >= 0 && i < {n_in} ? names_in[i] : 0; }}
+const char* {name}_name_out(casadi_int i) {{ return i >= 0 && i < {n_out} ? names_out[i] : 0; }}
+const casadi_int* {name}_sparsity_in(casadi_int i) {{ return i >= 0 && i < {n_in} ? sp[i] : 0; }}
 const casadi_int* {name}_sparsity_out(casadi_int i) {{
-  switch (i) {{ {cases_out} default: return 0; }}
+  return i >= 0 && i < {n_out} ? sp[{n_in} + i] : 0;
 }}
 int {name}_work(casadi_int* sz_arg, casadi_int* sz_res, casadi_int* sz_iw, casadi_int* sz_w) {{
-  if (sz_arg) *sz_arg = {f.n_in()};
-  if (sz_res) *sz_res = {f.n_out()};
+  if (sz_arg) *sz_arg = {n_in};
+  if (sz_res) *sz_res = {n_out};
   if (sz_iw) *sz_iw = 0;
-  if (sz_w) *sz_w = {prefix}_work_bytes() / 8 + 8;
+  if (sz_w) *sz_w = {prefix}_work_bytes() / 8 + 8; /* + 8: the 64-byte alignment */
   return 0;
 }}
 int {name}(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {{
@@ -683,7 +686,7 @@ def simd_map(
         name = f"simd_{f.name()}_{n}"
         wrap_lib = cache_dir() / f"{name}_{digest}.so"
         if not wrap_lib.exists():
-            wsrc = _wrapper(f, n, name, prefix, lanes)
+            wsrc = _wrapper(f, n, name, prefix)
 
             def write_wrapper(folder: Path) -> Path:
                 c_file = folder / f"{name}.c"

@@ -136,7 +136,7 @@ class CryoColdBoxVectorEnv(VectorEnv):
         self,
         num_envs: int = 1,
         autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
-        parallel: str = "serial",
+        parallel: str = "simd",
         threads: int = 2,
         info_level: str = "minimal",
         jacobian_across_steps: bool = False,

@@ -328,7 +328,7 @@ def bench_env(
     n_envs: int | list[int] | None = None,
     dt: float = 2.0,
     sync_envs: int = 4,
-    parallel: str = "serial",
+    parallel: str = "simd",
     jacobian_across_steps: int | None = None,
 ) -> dict[str, Any]:
     """Env steps per second, medians of ``runs`` runs interleaved (so that a busy machine

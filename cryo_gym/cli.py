@@ -124,10 +124,10 @@ def _parser() -> argparse.ArgumentParser:
     )
     be.add_argument("--sync-envs", type=int, default=4,
                     help="envs of the gymnasium make_vec sync comparison [1, 64]")  # fmt: skip
-    be.add_argument("--parallel", choices=["serial", "thread", "simd"], default="serial",
-                    help="map of the batched env's plant calls: CasADi's serial or thread "
-                    "map (2 workers), or simd (lane-parallel C, 8 plants per vector "
-                    "instruction, bitwise the same)")  # fmt: skip
+    be.add_argument("--parallel", choices=["serial", "thread", "simd"], default="simd",
+                    help="map of the batched env's plant calls: simd (default: lane-parallel "
+                    "C, 8 plants per vector instruction, bitwise the serial map), CasADi's "
+                    "serial map, or its thread map (2 workers)")  # fmt: skip
     be.add_argument("--jacobian-across-steps", type=int, default=None, metavar="N",
                     help="batched envs with the opt-in W^-1 every N sub-steps across "
                     "control steps [1, 1000] (not the single env's trajectory)")  # fmt: skip

@@ -115,7 +115,7 @@ def test_bench_env_json_keeps_its_keys_and_adds_the_batched_env(capsys) -> None:
     for k in ("steps_per_s", "vector_steps_per_s", "real_time_factor", "n_envs", "dt", "steps",
               "runs", "steps_per_s_runs"):  # fmt: skip
         assert k in rec
-    assert rec["n_envs"] == 2 and rec["parallel"] == "serial"
+    assert rec["n_envs"] == 2 and rec["parallel"] == "simd"  # the default map
     assert [b["n_envs"] for b in rec["batched"]] == [1, 3]
     keys = {"env_steps_per_s", "env_steps_per_s_per_env", "speedup_over_single"}
     assert all(keys <= set(b) for b in rec["batched"])

@@ -18,9 +18,17 @@ if_else_zero (x ? y : 0) and sign are exact in vector form; sqrt is the correctl
 vector square root; every other function CasADi generates as a libm call (log, exp,
 expm1, pow, fmin, fmax, floor, ...) is called per lane, the same libm function.
 No -ffast-math and -ffp-contract=off (an FMA contraction would change bits); -march=native
-with contraction off. Calls (OP_CALL) of external Functions (the helium kernel,
-``cryo_he_<table>`` and its ``jac_`` entries from ``properties.kernel_c``) are made lane by
-lane with the scalar kernel, the library linked as ``codegen`` links it.
+with contraction off; not -fno-math-errno (GCC then treats fmin / fmax as commutative and
+swaps their arguments). fmin / fmax of two zeros of opposite sign is the one case where
+the sign of the result is not pinned down: IEEE leaves it open and GCC may swap the
+arguments of the libm call in CasADi's code too.
+
+Calls (OP_CALL) of the helium kernel's values and gradients (``cryo_he_<table>``,
+``jac_cryo_he_<table>`` of ``properties.kernel_c``) are evaluated in the lane library, per
+lane, with the kernel's own cell arithmetic on the same tables (``_lane_kernels``; a value
+call and a later gradient call at the same point at once, ``_fused_pairs``); any other
+call of an external Function (e.g. the kernel's Hessian entry) calls it lane by lane, its
+library linked as ``codegen`` links it.
 
 If a Function holds an operation or a call this translator does not handle, or the C
 compiler is missing or fails, ``simd_map`` warns and returns the serial map of the

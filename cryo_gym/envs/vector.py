@@ -83,7 +83,8 @@ def _mapped(plant: ColdBoxPlant, n: int, parallel: str, threads: int) -> tuple[A
         fs = (plant.ros2_fresh(), plant.ros2_step_w(), plant.fast_y, plant.fast_outputs)
         if parallel == "simd":
             sx = (*plant.symbolic_steps(), plant.y_function, plant.output_function)
-            _MAPS[key] = tuple(simd_map(s, n, fallback=f) for s, f in zip(sx, fs))
+            on = plant.jit  # None: codegen.jit_enabled()
+            _MAPS[key] = tuple(simd_map(s, n, fallback=f, enabled=on) for s, f in zip(sx, fs))
         elif parallel == "thread":
             _MAPS[key] = tuple(f.map(n, "thread", threads) for f in fs)
         else:
@@ -107,7 +108,7 @@ class BatchPlant:
         # the saturation properties of the bath (for LTB131 after a sub-step)
         sat = _saturation().props.fun
         if parallel == "simd" and sat.is_a("SXFunction"):
-            self.sat = Buffered(simd_map(sat, n))
+            self.sat = Buffered(simd_map(sat, n, enabled=plant.jit))
         else:
             self.sat = Buffered(sat.map(n, "serial"))
 

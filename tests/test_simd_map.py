@@ -73,6 +73,16 @@ def test_plant_functions_bitwise_as_the_serial_map(
     _assert_bitwise(serial, g, _plant_args(plant_pi, name, sx, n, seed=n))
 
 
+def test_kernel_calls_through_the_kernel_library_bitwise(plant_pi: ColdBoxPlant) -> None:
+    """``lane_kernels=False``: every helium call made lane by lane through the kernel
+    library's own functions (the path of calls the lane kernels do not cover)."""
+    n = 10
+    g = sm.simd_map(plant_pi.y_function, n, fallback=plant_pi.fast_y, lane_kernels=False)
+    assert g.is_a("External")
+    args = _plant_args(plant_pi, "y", plant_pi.y_function, n, seed=5)
+    _assert_bitwise(plant_pi.fast_y.map(n, "serial"), g, args)
+
+
 def test_nan_in_one_plant_stays_in_that_plant(plant_pi: ColdBoxPlant) -> None:
     """A NaN state of plant 2 of 9 gives that plant's (serial-map) NaNs and leaves the
     other plants' numbers as they are."""

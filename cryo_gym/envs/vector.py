@@ -3,8 +3,9 @@
 ``gym.make_vec("CryoColdBox-v0", num_envs=K, vectorization_mode="vector_entry_point")``
 builds ``CryoColdBoxVectorEnv``: Gymnasium's ``VectorEnv`` API over K cold boxes whose
 plant functions (W^-1, the ROS2 step, the cost-grid outputs y and the end-of-step outputs)
-are evaluated for all K plants in one call of CasADi's ``Function.map`` over the same
-compiled functions the single env uses, so every plant follows exactly (bitwise) the
+are evaluated for all K plants in one call (``simd_map``'s lane-parallel C of the same SX
+functions by default, or CasADi's ``Function.map`` over the compiled functions the single
+env uses; the same numbers), so every plant follows exactly (bitwise) the
 trajectory of a single ``CryoColdBoxEnv`` with the same seed, scenario and actions.
 
 The vector env holds K ``CryoColdBoxEnv`` objects for what happens once an episode
@@ -121,9 +122,10 @@ class CryoColdBoxVectorEnv(VectorEnv):
     """K CryoColdBox-v0 plants stepped in one process by mapped compiled calls.
 
     Arguments: ``num_envs`` K in [1, 100000]; ``autoreset_mode`` (an ``AutoresetMode`` or
-    its value, default NEXT_STEP); ``parallel`` "serial" (default), "thread" (CasADi's
-    thread map, ``threads`` workers) or "simd" (``simd_map``: lane-parallel compiled
-    code, 8 plants per vector instruction, the same numbers bitwise); ``info_level`` of
+    its value, default NEXT_STEP); ``parallel`` "simd" (default; ``simd_map``:
+    lane-parallel compiled code, 8 plants per vector instruction, bitwise the serial map's
+    numbers), "serial" (CasADi's serial map) or "thread" (its thread map, ``threads``
+    workers); ``info_level`` of
     the sub-envs' infos ("minimal", default, or "full"); ``jacobian_across_steps``
     (opt-in, default False): keep W^-1 across control steps, re-evaluated every
     ``jacobian_every`` sub-steps whatever the input does (the single env re-evaluates it

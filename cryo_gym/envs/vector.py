@@ -3,8 +3,9 @@
 ``gym.make_vec("CryoColdBox-v0", num_envs=K, vectorization_mode="vector_entry_point")``
 builds ``CryoColdBoxVectorEnv``: Gymnasium's ``VectorEnv`` API over K cold boxes whose
 plant functions (W^-1, the ROS2 step, the cost-grid outputs y and the end-of-step outputs)
-are evaluated for all K plants in one call of CasADi's ``Function.map`` over the same
-compiled functions the single env uses, so every plant follows exactly (bitwise) the
+are evaluated for all K plants in one call (``simd_map``'s lane-parallel C of the same SX
+functions by default, or CasADi's ``Function.map`` over the compiled functions the single
+env uses; the same numbers), so every plant follows exactly (bitwise) the
 trajectory of a single ``CryoColdBoxEnv`` with the same seed, scenario and actions.
 
 The vector env holds K ``CryoColdBoxEnv`` objects for what happens once an episode
@@ -62,10 +63,11 @@ from cryo_gym.plant import ColdBoxPlant
 from cryo_gym.properties.helium import SATURATION_KEYS, _saturation
 from cryo_gym.scenarios import SETPOINT_NAMES
 from cryo_gym.scenarios.batch import InstanceBatch
+from cryo_gym.simd_map import simd_map
 from cryo_gym.simulator import Buffered, liquid_level
 from cryo_gym.validation import flag, integer
 
-PARALLEL_MODES = ("serial", "thread")
+PARALLEL_MODES = ("serial", "thread", "simd")
 MAX_NUM_ENVS = 100_000
 ARRAY_MIN_ENVS = 2
 """Smallest batch whose bookkeeping runs in arrays (one env: the env's own, cheaper)."""
@@ -76,11 +78,17 @@ _MAPS: dict[tuple, tuple[Any, ...]] = {}
 
 def _mapped(plant: ColdBoxPlant, n: int, parallel: str, threads: int) -> tuple[Any, ...]:
     """The plant's compiled (ROS2 step with a fresh W^-1, ROS2 step with a given W^-1, y,
-    outputs) functions mapped over n plants."""
+    outputs) functions mapped over n plants ("simd": ``simd_map``'s lane-parallel C of
+    the same SX Functions, bitwise the serial map's numbers; the serial map if it cannot
+    be built, with a warning)."""
     key = (id(plant), n, parallel, threads)
     if key not in _MAPS:
         fs = (plant.ros2_fresh(), plant.ros2_step_w(), plant.fast_y, plant.fast_outputs)
-        if parallel == "thread":
+        if parallel == "simd":
+            sx = (*plant.symbolic_steps(), plant.y_function, plant.output_function)
+            on = plant.jit  # None: codegen.jit_enabled()
+            _MAPS[key] = tuple(simd_map(s, n, fallback=f, enabled=on) for s, f in zip(sx, fs))
+        elif parallel == "thread":
             _MAPS[key] = tuple(f.map(n, "thread", threads) for f in fs)
         else:
             _MAPS[key] = tuple(f.map(n, "serial") for f in fs)
@@ -101,7 +109,11 @@ class BatchPlant:
         self.fresh1, self.step1 = Buffered(plant.ros2_fresh()), Buffered(plant.ros2_step_w())
         self.y1 = Buffered(plant.fast_y)
         # the saturation properties of the bath (for LTB131 after a sub-step)
-        self.sat = Buffered(_saturation().props.fun.map(n, "serial"))
+        sat = _saturation().props.fun
+        if parallel == "simd" and sat.is_a("SXFunction"):
+            self.sat = Buffered(simd_map(sat, n, enabled=plant.jit))
+        else:
+            self.sat = Buffered(sat.map(n, "serial"))
 
     @staticmethod
     def rows(a: np.ndarray, n: int) -> np.ndarray:
@@ -112,13 +124,16 @@ class CryoColdBoxVectorEnv(VectorEnv):
     """K CryoColdBox-v0 plants stepped in one process by mapped compiled calls.
 
     Arguments: ``num_envs`` K in [1, 100000]; ``autoreset_mode`` (an ``AutoresetMode`` or
-    its value, default NEXT_STEP); ``parallel`` "serial" (default) or "thread" (CasADi's
-    thread map, ``threads`` workers); ``info_level`` of the sub-envs' infos ("minimal",
-    default, or "full"); ``jacobian_across_steps`` (opt-in, default False): keep W^-1
-    across control steps, re-evaluated every ``jacobian_every`` sub-steps whatever the
-    input does (the single env re-evaluates it at each new input), faster but no longer
-    the single env's trajectory (errors: docs/environment.md, Speed); every other keyword
-    is ``CryoColdBoxEnv``'s (same for every env), except that ``scenario`` may also be a
+    its value, default NEXT_STEP); ``parallel`` "simd" (default; ``simd_map``:
+    lane-parallel compiled code, 8 plants per vector instruction, bitwise the serial map's
+    numbers), "serial" (CasADi's serial map) or "thread" (its thread map, ``threads``
+    workers); ``info_level`` of
+    the sub-envs' infos ("minimal", default, or "full"); ``jacobian_across_steps``
+    (opt-in, default False): keep W^-1 across control steps, re-evaluated every
+    ``jacobian_every`` sub-steps whatever the input does (the single env re-evaluates it
+    at each new input), faster but no longer the single env's trajectory (errors:
+    docs/environment.md, Speed); every other keyword is ``CryoColdBoxEnv``'s (same for
+    every env), except that ``scenario`` may also be a
     list of K scenarios, one per env. ``render_mode`` is not supported (ValueError).
     """
 
@@ -126,7 +141,7 @@ class CryoColdBoxVectorEnv(VectorEnv):
         self,
         num_envs: int = 1,
         autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
-        parallel: str = "serial",
+        parallel: str = "simd",
         threads: int = 2,
         info_level: str = "minimal",
         jacobian_across_steps: bool = False,

@@ -1,0 +1,795 @@
+"""Lane-parallel (SIMD) C for ``Function.map``: K evaluations of one SX Function, L lanes
+(plants) per vector instruction.
+
+``f.map(n, "serial")`` is a C loop calling f's scalar code n times. ``simd_map(f, n)``
+translates the SX instruction list of ``f`` (``Function.instruction_*``, as
+``site_jacobian._replay`` walks it) into C in which every work variable is a vector of L
+doubles (GCC vector extensions, ``LANES`` = 8: one AVX-512 register), so that each
+instruction is evaluated for L plants at once. The result is compiled once per machine
+into ``codegen.cache_dir()`` and loaded with ``casadi.external``, with exactly the
+signature of ``f.map(n)``: input / output i is dense (rows_i, n cols_i), column-major,
+plant j's block at columns [j cols_i, (j + 1) cols_i); the last block of L lanes is
+partial when n % L != 0 (its idle lanes repeat the last plant and are not written).
+
+Bitwise the numbers of the serial map (CasADi's own generated C, ``codegen.OPT_FLAGS``):
+per lane the same IEEE operations in the same order. + - * / (and sq, twice, inv as CasADi
+writes them: x*x, 2.*x, 1./x), negation, fabs, comparisons and logic (1.0 / 0.0),
+if_else_zero (x ? y : 0) and sign are exact in vector form; sqrt is the correctly rounded
+vector square root; every other function CasADi generates as a libm call (log, exp,
+expm1, pow, fmin, fmax, floor, ...) is called per lane, the same libm function.
+No -ffast-math and -ffp-contract=off (an FMA contraction would change bits); -march=native
+with contraction off; not -fno-math-errno (GCC then treats fmin / fmax as commutative and
+swaps their arguments). fmin / fmax of two zeros of opposite sign is the one case where
+the sign of the result is not pinned down: IEEE leaves it open and GCC may swap the
+arguments of the libm call in CasADi's code too.
+
+Calls (OP_CALL) of the helium kernel's values and gradients (``cryo_he_<table>``,
+``jac_cryo_he_<table>`` of ``properties.kernel_c``) are evaluated in the lane library, per
+lane, with the kernel's own cell arithmetic on the same tables (``_lane_kernels``; a value
+call and a later gradient call at the same point at once, ``_fused_pairs``); any other
+call of an external Function (e.g. the kernel's Hessian entry) calls it lane by lane, its
+library linked as ``codegen`` links it.
+
+If a Function holds an operation or a call this translator does not handle, or the C
+compiler is missing or fails, ``simd_map`` warns and returns the serial map of the
+fallback Function (the compiled scalar one).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import platform
+import subprocess
+import warnings
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+__all__ = ["LANES", "SIMD_FLAGS", "TRANSLATOR_VERSION", "simd_map", "translate"]
+
+LANES = 8
+"""Doubles per vector (8: one AVX-512 register; the compiler splits it on narrower units)."""
+TRANSLATOR_VERSION = 3
+"""Bumped when the generated C changes (part of the cache key; 2: fused value and
+gradient calls at one point; 3: the wrapper's sparsity built at load time)."""
+SIMD_FLAGS = ["-O2", "-fPIC", "-shared", "-march=native", "-ffp-contract=off"]
+"""Compiler flags of the lane libraries: no fast-math, no FMA contraction (bitwise the
+scalar code's IEEE results). Not -fno-math-errno: with it GCC treats fmin / fmax as
+commutative and swaps their arguments, which changes the sign of fmin(0, -0)."""
+CHUNK = 1500
+"""Instructions per generated C function (keeps the compile time linear)."""
+
+# CasADi's generated C of the operations that are plain C arithmetic on doubles (a, b the
+# arguments): the same expressions on vectors give the same IEEE results lane by lane.
+_ARITH = {
+    ca.OP_ADD: "{a} + {b}",
+    ca.OP_SUB: "{a} - {b}",
+    ca.OP_MUL: "{a} * {b}",
+    ca.OP_DIV: "{a} / {b}",
+    ca.OP_NEG: "-{a}",
+    ca.OP_SQ: "{a} * {a}",
+    ca.OP_TWICE: "2. * {a}",
+    ca.OP_INV: "1. / {a}",
+    ca.OP_ASSIGN: "{a}",
+    ca.OP_LT: "B({a} < {b})",
+    ca.OP_LE: "B({a} <= {b})",
+    ca.OP_EQ: "B({a} == {b})",
+    ca.OP_NE: "B({a} != {b})",
+    ca.OP_NOT: "B({a} == 0.)",
+    ca.OP_AND: "B(({a} != 0.) & ({b} != 0.))",
+    ca.OP_OR: "B(({a} != 0.) | ({b} != 0.))",
+    ca.OP_IF_ELSE_ZERO: "IFZ({a}, {b})",
+    ca.OP_FABS: "FABS({a})",
+    ca.OP_SIGN: "SIGN({a})",
+    ca.OP_SQRT: "VSQRT({a})",
+}
+_UNARY = {
+    ca.OP_NEG, ca.OP_SQ, ca.OP_TWICE, ca.OP_INV, ca.OP_ASSIGN, ca.OP_NOT, ca.OP_FABS,
+    ca.OP_SIGN, ca.OP_SQRT,
+}  # fmt: skip
+# operations CasADi generates as a call of a libm function (casadi_fmin etc. are fmin...)
+_LIBM1 = {
+    ca.OP_EXP: "exp", ca.OP_LOG: "log", ca.OP_EXPM1: "expm1", ca.OP_LOG1P: "log1p",
+    ca.OP_SIN: "sin", ca.OP_COS: "cos", ca.OP_TAN: "tan", ca.OP_ASIN: "asin",
+    ca.OP_ACOS: "acos", ca.OP_ATAN: "atan", ca.OP_SINH: "sinh", ca.OP_COSH: "cosh",
+    ca.OP_TANH: "tanh", ca.OP_ASINH: "asinh", ca.OP_ACOSH: "acosh", ca.OP_ATANH: "atanh",
+    ca.OP_FLOOR: "floor", ca.OP_CEIL: "ceil", ca.OP_ERF: "erf",
+}  # fmt: skip
+_LIBM2 = {
+    ca.OP_POW: "pow", ca.OP_CONSTPOW: "pow", ca.OP_FMIN: "fmin", ca.OP_FMAX: "fmax",
+    ca.OP_ATAN2: "atan2", ca.OP_FMOD: "fmod", ca.OP_COPYSIGN: "copysign",
+}  # fmt: skip
+
+
+def _prelude(lanes: int) -> str:
+    ones = ",".join(["c"] * lanes)
+    return f"""
+#include <math.h>
+#include <string.h>
+typedef long long int casadi_int;
+typedef double casadi_real;
+#define L {lanes}
+typedef double V __attribute__((vector_size({8 * lanes})));
+typedef long long M __attribute__((vector_size({8 * lanes})));
+typedef int (*cfun)(const casadi_real**, casadi_real**, casadi_int*, casadi_real*, int);
+#define S(c) ((V){{{ones}}})
+#define MS(c) ((M){{{ones}}})
+/* a comparison's lane mask (-1 / 0) as 1.0 / 0.0 */
+#define B(m) ((V)((M)(m) & MS(0x3ff0000000000000LL)))
+/* x ? y : 0 (x NaN counts as true, as in C) */
+#define IFZ(x, y) ((V)((M)((x) != 0.) & (M)(y)))
+#define FABS(x) ((V)((M)(x) & MS(0x7fffffffffffffffLL)))
+/* casadi_sign: x < 0 ? -1 : x > 0 ? 1 : x */
+#define SIGN(x) ({{ V _x = (x); M _n = (M)(_x < 0.), _p = (M)(_x > 0.); \\
+  (V)((_n & MS(0xbff0000000000000LL)) | (_p & MS(0x3ff0000000000000LL)) \\
+      | (~(_n | _p) & (M)_x)); }})
+#if defined(__AVX512F__) && L == 8
+#include <immintrin.h>
+#define VSQRT(x) ((V)_mm512_sqrt_pd((__m512d)(x)))
+#else
+#define VSQRT(x) ({{ V _x = (x), _r; int _l; \\
+  for (_l = 0; _l < L; ++_l) _r[_l] = sqrt(_x[_l]); _r; }})
+#endif
+#define F1(f, x) ({{ V _x = (x), _r; int _l; \\
+  for (_l = 0; _l < L; ++_l) _r[_l] = f(_x[_l]); _r; }})
+#define F2(f, x, y) ({{ V _x = (x), _y = (y), _r; int _l; \\
+  for (_l = 0; _l < L; ++_l) _r[_l] = f(_x[_l], _y[_l]); _r; }})
+
+/* lanes of p[0], p[stride], ... (nl plants; the idle lanes repeat the last one) */
+static inline V ld(const double* p, long stride, int nl) {{
+  V r; int l;
+  for (l = 0; l < L; ++l) r[l] = p[(l < nl ? l : nl - 1) * stride];
+  return r;
+}}
+static inline void st(double* p, long stride, V x, int nl) {{
+  int l;
+  for (l = 0; l < nl; ++l) p[l * stride] = x[l];
+}}
+
+/* one call of the scalar Function f per lane: inputs from the work vectors i_in (flat
+   over f's inputs, n_x nonzeros; -1 a zero), outputs to i_out (-1: not used); the idle
+   lanes get lane 0's outputs */
+static int lane_call(cfun f, int n_arg, const int* nz_in, int n_res, const int* nz_out,
+                     int n_x, const int* i_in, int n_y, const int* i_out, V* w, int nl) {{
+  double x[256], y[1024], wk[1024];
+  casadi_int iwk[256];
+  const double* a[16];
+  double* r[16];
+  int l, k, o;
+  for (k = 0, o = 0; k < n_arg; o += nz_in[k++]) a[k] = x + o;
+  for (k = 0, o = 0; k < n_res; o += nz_out[k++]) r[k] = y + o;
+  for (l = 0; l < nl; ++l) {{
+    for (k = 0; k < n_x; ++k) x[k] = i_in[k] >= 0 ? w[i_in[k]][l] : 0.;
+    if (f(a, r, iwk, wk, 0)) return 1;
+    for (k = 0; k < n_y; ++k)
+      if (i_out[k] >= 0) w[i_out[k]][l] = y[k];
+  }}
+  for (k = 0; k < n_y; ++k)
+    if (i_out[k] >= 0)
+      for (l = nl; l < L; ++l) w[i_out[k]][l] = w[i_out[k]][0];
+  return 0;
+}}
+"""
+
+
+def _c(x: float) -> str:
+    """A double as an exact C literal."""
+    if x != x:
+        return "NAN"
+    if x in (float("inf"), float("-inf")):
+        return "INFINITY" if x > 0 else "(-INFINITY)"
+    return float(x).hex()
+
+
+_MAX = {"x": 256, "y": 1024, "arg": 16, "iw": 256, "w": 1024}
+
+
+def translate(
+    f: ca.Function, prefix: str, lanes: int = LANES, tables: dict | None = None
+) -> tuple[str, list[str]]:
+    """C source of the lane evaluation of the SX Function ``f``: exports
+    ``int {prefix}_eval(const double** arg, double** res, long long n, void* work)``
+    (arguments and results laid out as ``f.map(n)``'s, ``work`` at least
+    ``{prefix}_work_bytes()`` bytes, aligned to 64) and returns (source, names of the
+    external Functions it calls through their library). ``tables`` (name -> (CubicTable,
+    coefficients), the helium kernel's, ``kernel_tables()``): calls of
+    ``cryo_he_<name>`` / ``jac_cryo_he_<name>`` evaluate that table's cell polynomial in
+    this library, lane by lane (``_lane_kernels``); other calls go to the external.
+    Raises NotImplementedError for an operation or a call it does not handle."""
+    if not f.is_a("SXFunction"):
+        raise NotImplementedError(f"{f.name()}: an SX Function is needed, got {f.class_name()}")
+    for i in range(f.n_in()):
+        if f.sparsity_in(i).nnz() != f.sparsity_in(i).numel():
+            raise NotImplementedError(f"{f.name()}: input {i} is not dense")
+    for i in range(f.n_out()):
+        if f.sparsity_out(i).nnz() != f.sparsity_out(i).numel():
+            raise NotImplementedError(f"{f.name()}: output {i} is not dense")
+    sx = None
+    nnz_in = [f.nnz_in(i) for i in range(f.n_in())]
+    nnz_out = [f.nnz_out(i) for i in range(f.n_out())]
+    callees: dict[str, ca.Function] = {}
+    used_k: set[tuple[str, int]] = set()
+    statics: list[str] = []
+    body: list[str] = []
+    n_calls = 0
+    sx = (
+        f.instructions_sx()
+        if any(f.instruction_id(k) == ca.OP_CALL for k in range(f.n_instructions()))
+        else None
+    )
+    pairs, extra_of, n_extra = _fused_pairs(f, sx, tables or {})
+    for k in range(f.n_instructions()):
+        op = f.instruction_id(k)
+        i_in, i_out = f.instruction_input(k), f.instruction_output(k)
+        if op == ca.OP_INPUT:
+            i, nz = i_in
+            body.append(
+                f"w[{i_out[0]}] = arg[{i}] ? ld(arg[{i}] + b * {nnz_in[i]} + {nz}, "
+                f"{nnz_in[i]}, nl) : S(0.);"
+            )
+        elif op == ca.OP_OUTPUT:
+            i, nz = i_out
+            body.append(f"if (res[{i}]) st(res[{i}] + b * {nnz_out[i]} + {nz}, {nnz_out[i]}, "
+                        f"w[{i_in[0]}], nl);")  # fmt: skip
+        elif op == ca.OP_CONST:
+            body.append(f"w[{i_out[0]}] = S({_c(f.instruction_constant(k))});")
+        elif op == ca.OP_CALL:
+            fn = sx[k].which_function()
+            if not fn.is_a("External"):
+                raise NotImplementedError(f"{f.name()}: call of {fn.name()} ({fn.class_name()})")
+            name = fn.name()
+            n_x, n_y = len(i_in), len(i_out)
+            lane_k = _lane_kernel_of(name, tables or {})
+            c = f"c{n_calls}"
+            n_calls += 1
+            statics.append(
+                f"static const int {c}_in[] = {{{', '.join(map(str, i_in))}}};\n"
+                f"static const int {c}_out[] = {{{', '.join(map(str, i_out))}}};\n"
+            )
+            if lane_k is not None and k in pairs:  # values and the later gradient at once
+                used_k.add((lane_k[0], 2))
+                e = f.sz_w() + extra_of[k]
+                body.append(f"kvf_{lane_k[0]}(w, {c}_in, {c}_out, {e});")
+                continue
+            if lane_k is not None and k in extra_of:  # the gradient of an earlier pair
+                e = f.sz_w() + extra_of[k]
+                body.extend(f"w[{o}] = w[{e + q}];" for q, o in enumerate(i_out) if o >= 0)
+                continue
+            if lane_k is not None:
+                used_k.add(lane_k)
+                body.append(f"kv_{lane_k[0]}_{lane_k[1]}(w, {c}_in, {c}_out);")
+                continue
+            callees[name] = fn
+            if (
+                n_x > _MAX["x"] or sum(fn.nnz_out(j) for j in range(fn.n_out())) > _MAX["y"]
+                or max(fn.n_in(), fn.n_out()) > _MAX["arg"]
+                or fn.sz_iw() > _MAX["iw"] or fn.sz_w() > _MAX["w"]
+            ):  # fmt: skip
+                raise NotImplementedError(f"{f.name()}: call of {name} is too large")
+            body.append(
+                f"if (lane_call({name}, {fn.n_in()}, {name}_nz_in, {fn.n_out()}, "
+                f"{name}_nz_out, {n_x}, {c}_in, {n_y}, {c}_out, w, nl)) return 1;"
+            )
+        elif op in _ARITH:
+            a = f"w[{i_in[0]}]"
+            b_ = f"w[{i_in[1]}]" if len(i_in) > 1 else ""
+            body.append(f"w[{i_out[0]}] = {_ARITH[op].format(a=a, b=b_)};")
+        elif op in _LIBM1:
+            body.append(f"w[{i_out[0]}] = F1({_LIBM1[op]}, w[{i_in[0]}]);")
+        elif op in _LIBM2:
+            body.append(f"w[{i_out[0]}] = F2({_LIBM2[op]}, w[{i_in[0]}], w[{i_in[1]}]);")
+        else:
+            raise NotImplementedError(f"{f.name()}, instruction {k}: operation {op}")
+    out = [_prelude(lanes)]
+    for name, fn in sorted(callees.items()):
+        nz_i = ", ".join(str(fn.nnz_in(j)) for j in range(fn.n_in()))
+        nz_o = ", ".join(str(fn.nnz_out(j)) for j in range(fn.n_out()))
+        out.append(
+            f"int {name}(const casadi_real**, casadi_real**, casadi_int*, casadi_real*, int);\n"
+            f"static const int {name}_nz_in[] = {{{nz_i}}};\n"
+            f"static const int {name}_nz_out[] = {{{nz_o}}};\n"
+        )
+    out.append(_lane_kernels(tables or {}, used_k))
+    out.extend(statics)
+    head = "const double** arg, double** res, long long b, int nl, V* w"
+    chunks = [body[i : i + CHUNK] for i in range(0, len(body), CHUNK)]
+    for j, chunk in enumerate(chunks):
+        lines = "\n  ".join(chunk)
+        out.append(
+            f"static __attribute__((noinline)) int part{j}({head}) {{\n"
+            f"  (void)arg; (void)res; (void)b;\n  {lines}\n  return 0;\n}}\n"
+        )
+    calls = "\n    ".join(f"if (part{j}(arg, res, b, nl, w)) return 1;" for j in range(len(chunks)))
+    sz_w = max(f.sz_w() + n_extra, 1)
+    out.append(
+        f"long long {prefix}_work_bytes(void) {{ return {sz_w * 8 * lanes}; }}\n"
+        f"int {prefix}_eval(const double** arg, double** res, long long n, void* work) {{\n"
+        f"  V* w = (V*)work;\n  long long b;\n"
+        f"  for (b = 0; b < n; b += L) {{\n"
+        f"    int nl = n - b < L ? (int)(n - b) : L;\n"
+        f"    {calls}\n  }}\n  return 0;\n}}\n"
+    )
+    return "".join(out), sorted(callees)
+
+
+def _fused_pairs(
+    f: ca.Function, sx: list | None, tables: dict
+) -> tuple[dict[int, int], dict[int, int], int]:
+    """Value calls of a table followed by a gradient call of the same table at the same
+    point (the same work variables, not written in between: the call-site derivatives of
+    ``site_jacobian``): both are evaluated at the value call (one cell location, one set
+    of weights, the sums over the second axis shared), the gradient kept in extra work
+    vectors until its own call copies it out. Returns ({value call: gradient call},
+    {call: offset of its extra vectors after f's work}, number of extra vectors)."""
+    if sx is None or not tables:
+        return {}, {}, 0
+    version: dict[int, int] = {}
+    open_values: dict[tuple, int] = {}
+    pairs: dict[int, int] = {}
+    for k in range(f.n_instructions()):
+        op = f.instruction_id(k)
+        i_in, i_out = f.instruction_input(k), f.instruction_output(k)
+        if op == ca.OP_CALL:
+            lane_k = _lane_kernel_of(sx[k].which_function().name(), tables)
+            if lane_k is not None and tables[lane_k[0]][0].m <= 8:
+                nd = tables[lane_k[0]][0].ndim
+                key = (lane_k[0], tuple((j, version.get(j, 0)) for j in i_in[:nd]))
+                if lane_k[1] == 0:
+                    open_values[key] = k
+                elif key in open_values:
+                    pairs[open_values.pop(key)] = k
+            written = [j for j in i_out if j >= 0]
+        elif op == ca.OP_OUTPUT:
+            written = []
+        else:
+            written = [i_out[0]]
+        for j in written:
+            version[j] = version.get(j, 0) + 1
+    # extra vectors: a block per pair, live from its value call to its gradient call
+    extra_of: dict[int, int] = {}
+    free: dict[int, list[int]] = {}
+    live: list[tuple[int, int, int]] = []  # (gradient call, offset, size)
+    top = 0
+    for kv, kj in sorted(pairs.items()):
+        for item in [it for it in live if it[0] < kv]:
+            live.remove(item)
+            free.setdefault(item[2], []).append(item[1])
+        name = _lane_kernel_of(sx[kv].which_function().name(), tables)[0]
+        size = tables[name][0].m * tables[name][0].ndim
+        if free.get(size):
+            off = free[size].pop()
+        else:
+            off, top = top, top + size
+        live.append((kj, off, size))
+        extra_of[kv] = extra_of[kj] = off
+    return pairs, extra_of, top
+
+
+def kernel_tables() -> dict:
+    """The helium kernel's tables (name -> (CubicTable, coefficient array), the ones
+    ``properties.kernel_c.build`` compiles) when the "c" kernel is in use, else {}."""
+    from cryo_gym.properties import helium
+
+    if helium.kernel() != "c":
+        return {}
+    data = helium._data()
+    return {n: (helium._cubic(n), data[f"{n}/coeffs"]) for n in helium._table_names()}
+
+
+def _lane_kernel_of(name: str, tables: dict) -> tuple[str, int] | None:
+    """(table, derivative level) of a call of the kernel's ``cryo_he_<table>`` (values,
+    0) or ``jac_cryo_he_<table>`` (gradient, 1) when ``tables`` holds that table."""
+    for pre, level in (("jac_cryo_he_", 1), ("cryo_he_", 0)):
+        if name.startswith(pre) and name[len(pre) :] in tables:
+            return name[len(pre) :], level
+    return None
+
+
+_KV = r"""
+/* cryo_eval1 / cryo_eval2 (levels 0 and 1, m <= 8) with the sums over the m outputs in
+   one 8-wide vector: per output the same operations in the same order (0.0 + w c, ...). */
+typedef double K8 __attribute__((vector_size(64), aligned(8)));
+static inline __attribute__((always_inline)) void kv1(
+    const cryo_axis* a, const double* coef, const int m, const double* x, int level,
+    double* out) {
+  double t, w[4], dw[4], d2w[4];
+  const double *row, *wl;
+  int i, k, f;
+  K8 y = {0.};
+  if (x[0] != x[0]) { for (k = 0; k < m; ++k) out[k] = NAN; return; }
+  if (x[0] < a->ext_lo || x[0] > a->ext_hi) { for (k = 0; k < m; ++k) out[k] = 0.0; return; }
+  row = cryo_locate(a, x[0], &t);
+  f = (int)row[1];
+  cryo_weights(row, t, level, w, dw, d2w);
+  wl = level == 0 ? w : dw;
+  for (i = 0; i < 4; ++i) y = y + wl[i] * *(const K8*)(coef + (f + i) * m);
+  *(K8*)out = y;
+}
+
+static inline __attribute__((always_inline)) void kv2(
+    const cryo_axis* a0, const cryo_axis* a1, const double* coef, const int n1, const int m,
+    const double* x, int level, double* out) {
+  double t0, t1, u[4], du[4], d2u[4], v[4], dv[4], d2v[4];
+  const double *r0, *r1;
+  int i, j, k, f0, f1, n_out = level == 0 ? m : 2 * m;
+  K8 o0 = {0.}, o1 = {0.};
+  if (x[0] != x[0] || x[1] != x[1]) { for (k = 0; k < n_out; ++k) out[k] = NAN; return; }
+  if (x[0] < a0->ext_lo || x[0] > a0->ext_hi || x[1] < a1->ext_lo || x[1] > a1->ext_hi) {
+    for (k = 0; k < n_out; ++k) out[k] = 0.0;
+    return;
+  }
+  r0 = cryo_locate(a0, x[0], &t0);
+  r1 = cryo_locate(a1, x[1], &t1);
+  f0 = (int)r0[1];
+  f1 = (int)r1[1];
+  cryo_weights(r0, t0, level, u, du, d2u);
+  cryo_weights(r1, t1, level, v, dv, d2v);
+  for (i = 0; i < 4; ++i) {
+    const double* c = coef + ((f0 + i) * n1 + f1) * m;
+    K8 s0 = {0.}, s1 = {0.};
+    for (j = 0; j < 4; ++j) {
+      K8 cc = *(const K8*)(c + j * m);
+      s0 = s0 + v[j] * cc;
+      if (level > 0) s1 = s1 + dv[j] * cc;
+    }
+    if (level == 0) {
+      o0 = o0 + u[i] * s0;
+    } else {
+      o0 = o0 + du[i] * s0;
+      o1 = o1 + u[i] * s1;
+    }
+  }
+  *(K8*)out = o0;
+  if (level > 0) *(K8*)(out + m) = o1;
+}
+
+/* the values (level 0) and the gradient (level 1) at one point, as kv1 / kv2 compute
+   each: val[m], grad[m] (1-D) or grad[2m] (2-D) */
+static inline __attribute__((always_inline)) void kvf1(
+    const cryo_axis* a, const double* coef, const int m, const double* x, double* val,
+    double* grad) {
+  double t, w[4], dw[4], d2w[4];
+  const double* row;
+  int i, k, f;
+  K8 y = {0.}, dy = {0.};
+  if (x[0] != x[0]) { for (k = 0; k < m; ++k) val[k] = grad[k] = NAN; return; }
+  if (x[0] < a->ext_lo || x[0] > a->ext_hi) {
+    for (k = 0; k < m; ++k) val[k] = grad[k] = 0.0;
+    return;
+  }
+  row = cryo_locate(a, x[0], &t);
+  f = (int)row[1];
+  cryo_weights(row, t, 1, w, dw, d2w);
+  for (i = 0; i < 4; ++i) {
+    K8 c = *(const K8*)(coef + (f + i) * m);
+    y = y + w[i] * c;
+    dy = dy + dw[i] * c;
+  }
+  *(K8*)val = y;
+  *(K8*)grad = dy;
+}
+
+static inline __attribute__((always_inline)) void kvf2(
+    const cryo_axis* a0, const cryo_axis* a1, const double* coef, const int n1, const int m,
+    const double* x, double* val, double* grad) {
+  double t0, t1, u[4], du[4], d2u[4], v[4], dv[4], d2v[4];
+  const double *r0, *r1;
+  int i, j, k, f0, f1;
+  K8 y = {0.}, o0 = {0.}, o1 = {0.};
+  if (x[0] != x[0] || x[1] != x[1]) {
+    for (k = 0; k < m; ++k) val[k] = grad[k] = grad[m + k] = NAN;
+    return;
+  }
+  if (x[0] < a0->ext_lo || x[0] > a0->ext_hi || x[1] < a1->ext_lo || x[1] > a1->ext_hi) {
+    for (k = 0; k < m; ++k) val[k] = grad[k] = grad[m + k] = 0.0;
+    return;
+  }
+  r0 = cryo_locate(a0, x[0], &t0);
+  r1 = cryo_locate(a1, x[1], &t1);
+  f0 = (int)r0[1];
+  f1 = (int)r1[1];
+  cryo_weights(r0, t0, 1, u, du, d2u);
+  cryo_weights(r1, t1, 1, v, dv, d2v);
+  for (i = 0; i < 4; ++i) {
+    const double* c = coef + ((f0 + i) * n1 + f1) * m;
+    K8 s0 = {0.}, s1 = {0.};
+    for (j = 0; j < 4; ++j) {
+      K8 cc = *(const K8*)(c + j * m);
+      s0 = s0 + v[j] * cc;
+      s1 = s1 + dv[j] * cc;
+    }
+    y = y + u[i] * s0;
+    o0 = o0 + du[i] * s0;
+    o1 = o1 + u[i] * s1;
+  }
+  *(K8*)val = y;
+  *(K8*)grad = o0;
+  *(K8*)(grad + m) = o1;
+}
+"""
+
+
+def _lane_kernels(tables: dict, used: set[tuple[str, int]]) -> str:
+    """C of the lane kernels ``kv_<table>_<level>(w, i_in, i_out)``: per lane, the
+    property kernel's own cell arithmetic (``kernel_c``'s ``cryo_eval1`` / ``cryo_eval2``,
+    the same C on the same tables, written as the kernel library writes them) on the
+    table's inputs (the first ``ndim`` call arguments; a gradient call's nominal outputs
+    are not read), the outputs (values, or the m x ndim gradient column-major) into the
+    work vectors ``i_out``. All L lanes are evaluated (the idle ones repeat a plant)."""
+    if not used:
+        return ""
+    from cryo_gym.properties.kernel_c import _COMMON, _axis_source, _hex
+
+    out = [_COMMON.replace("#include <math.h>", ""), _KV]
+    for name in sorted({t for t, _ in used}):
+        table, coeffs = tables[name]
+        sym = f"cryo_t_{name}"
+        # 8 zeros after the last row: the 8-wide loads of a row of m <= 8 stay inside
+        padded = np.r_[np.asarray(coeffs, dtype=float).ravel(), np.zeros(8)]
+        out.append(f"static const double {sym}_coef[] = {{\n  {_hex(padded)}\n}};\n")
+        for a, ax in enumerate(table.axes):
+            out.append(_axis_source(f"{sym}_a{a}", ax))
+    for name, level in sorted(used):
+        table, coeffs = tables[name]
+        sym = f"cryo_t_{name}"
+        m, nd = table.m, table.ndim
+        if level == 2:  # fused values and gradient (kvf1 / kvf2), m <= 8
+            n1 = coeffs.shape[1] if nd == 2 else 0
+            ev = (f"kvf1(&{sym}_a0, {sym}_coef, {m}, x, y, d);" if nd == 1 else
+                  f"kvf2(&{sym}_a0, &{sym}_a1, {sym}_coef, {n1}, {m}, x, y, d);")  # fmt: skip
+            loads = " ".join(f"x[{a}] = w[i_in[{a}]][l];" for a in range(nd))
+            out.append(
+                f"static __attribute__((noinline)) void kvf_{name}("
+                f"V* w, const int* i_in, const int* i_out, int e) {{\n"
+                f"  double x[{nd}], y[{m + 8}], d[{2 * m + 8}];\n  int l, k;\n"
+                f"  for (l = 0; l < L; ++l) {{\n    {loads}\n    {ev}\n"
+                f"    for (k = 0; k < {m}; ++k)\n"
+                f"      if (i_out[k] >= 0) w[i_out[k]][l] = y[k];\n"
+                f"    for (k = 0; k < {m * nd}; ++k) w[e + k][l] = d[k];\n  }}\n}}\n"
+            )
+            continue
+        n_y = m * (nd if level else 1)
+        e = "kv" if m <= 8 else "cryo_eval"
+        if nd == 1:
+            ev = f"{e}1(&{sym}_a0, {sym}_coef, {m}, x, {level}, y);"
+        else:
+            n1 = coeffs.shape[1]
+            ev = f"{e}2(&{sym}_a0, &{sym}_a1, {sym}_coef, {n1}, {m}, x, {level}, y);"
+        loads = " ".join(f"x[{a}] = w[i_in[{a}]][l];" for a in range(nd))
+        out.append(
+            f"static __attribute__((noinline)) void kv_{name}_{level}("
+            f"V* w, const int* i_in, const int* i_out) {{\n"
+            f"  double x[{nd}], y[{3 * m + 8}];\n  int l, k;\n"
+            f"  for (l = 0; l < L; ++l) {{\n    {loads}\n    {ev}\n"
+            f"    for (k = 0; k < {n_y}; ++k)\n"
+            f"      if (i_out[k] >= 0) w[i_out[k]][l] = y[k];\n  }}\n}}\n"
+        )
+    return "".join(out)
+
+
+def _wrapper(f: ca.Function, n: int, name: str, prefix: str) -> str:
+    """C of the CasADi external ``name`` with f.map(n)'s signature over ``prefix``_eval
+    (the dense sparsity patterns, (rows, n cols) each, are built when the library is
+    loaded, so that the source stays small for any n)."""
+    shapes = [f.size_in(i) for i in range(f.n_in())] + [f.size_out(i) for i in range(f.n_out())]
+    rows = ", ".join(str(r) for r, _ in shapes)
+    cols = ", ".join(str(n * c) for _, c in shapes)
+    names_in = ", ".join(f'"{s}"' for s in f.name_in())
+    names_out = ", ".join(f'"{s}"' for s in f.name_out())
+    n_in, n_out = f.n_in(), f.n_out()
+    return f"""
+#include <stdlib.h>
+typedef long long int casadi_int;
+typedef double casadi_real;
+long long {prefix}_work_bytes(void);
+int {prefix}_eval(const double** arg, double** res, long long n, void* work);
+static const char* names_in[] = {{{names_in}}};
+static const char* names_out[] = {{{names_out}}};
+static const casadi_int sp_rows[] = {{{rows}}}, sp_cols[] = {{{cols}}};
+static casadi_int* sp[{n_in + n_out}];
+/* CasADi's compressed-column pattern of a dense rows x cols matrix */
+static casadi_int* dense(casadi_int r, casadi_int c) {{
+  casadi_int* p = (casadi_int*)malloc(sizeof(casadi_int) * (2 + c + 1 + r * c));
+  casadi_int j, k;
+  if (!p) return 0;
+  p[0] = r;
+  p[1] = c;
+  for (j = 0; j <= c; ++j) p[2 + j] = r * j;
+  for (j = 0; j < c; ++j)
+    for (k = 0; k < r; ++k) p[3 + c + r * j + k] = k;
+  return p;
+}}
+__attribute__((constructor)) static void init_sparsity(void) {{
+  int i;
+  for (i = 0; i < {n_in + n_out}; ++i) sp[i] = dense(sp_rows[i], sp_cols[i]);
+}}
+casadi_int {name}_n_in(void) {{ return {n_in}; }}
+casadi_int {name}_n_out(void) {{ return {n_out}; }}
+const char* {name}_name_in(casadi_int i) {{ return i >= 0 && i < {n_in} ? names_in[i] : 0; }}
+const char* {name}_name_out(casadi_int i) {{ return i >= 0 && i < {n_out} ? names_out[i] : 0; }}
+const casadi_int* {name}_sparsity_in(casadi_int i) {{ return i >= 0 && i < {n_in} ? sp[i] : 0; }}
+const casadi_int* {name}_sparsity_out(casadi_int i) {{
+  return i >= 0 && i < {n_out} ? sp[{n_in} + i] : 0;
+}}
+int {name}_work(casadi_int* sz_arg, casadi_int* sz_res, casadi_int* sz_iw, casadi_int* sz_w) {{
+  if (sz_arg) *sz_arg = {n_in};
+  if (sz_res) *sz_res = {n_out};
+  if (sz_iw) *sz_iw = 0;
+  if (sz_w) *sz_w = {prefix}_work_bytes() / 8 + 8; /* + 8: the 64-byte alignment */
+  return 0;
+}}
+int {name}(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {{
+  unsigned long long p = (unsigned long long)w;
+  (void)iw; (void)mem;
+  p = (p + 63) & ~63ULL;
+  return {prefix}_eval(arg, res, {n}, (void*)p);
+}}
+"""
+
+
+def _machine() -> str:
+    """What the -march=native code depends on: the architecture and the CPU's flags."""
+    flags = ""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith(("flags", "Features")):
+                flags = line
+                break
+    except OSError:
+        pass
+    return f"{platform.machine()} {flags}"
+
+
+def _key(*parts: str) -> str:
+    return hashlib.sha256("\n".join(parts).encode()).hexdigest()[:20]
+
+
+def simd_map(
+    f: ca.Function,
+    n: int,
+    fallback: ca.Function | None = None,
+    lanes: int = LANES,
+    enabled: bool | None = None,
+    lane_kernels: bool = True,
+) -> ca.Function:
+    """``f.map(n)`` (same inputs and outputs, bitwise the same numbers) evaluated L
+    ``lanes`` plants per vector instruction (module docstring), for the SX Function ``f``.
+    If that is not possible (``enabled`` False, ``codegen.jit_enabled()`` false by
+    default, an operation or call not handled, a compiler failure) the serial map of
+    ``fallback`` (default ``f``), with a RuntimeWarning unless ``enabled`` is False.
+    ``lane_kernels``: the helium kernel's calls evaluated in the lane library
+    (``_lane_kernels``, default) or by the kernel library, lane by lane."""
+    from cryo_gym.codegen import _compiler, cache_dir, compile_library, jit_enabled
+    from cryo_gym.properties.kernel_c import libraries
+
+    if not isinstance(n, int) or isinstance(n, bool) or not 1 <= n <= 10_000_000:
+        raise ValueError(f"n must be an int in [1, 10000000], got {n!r}")
+    if not isinstance(lanes, int) or not 1 <= lanes <= 64:
+        raise ValueError(f"lanes must be an int in [1, 64], got {lanes!r}")
+    serial = (fallback or f).map(n, "serial")
+    if enabled is None:
+        enabled = jit_enabled()
+    if not enabled:
+        return serial
+    try:
+        tables = kernel_tables() if lane_kernels else {}
+        digest = _key(
+            f.serialize(), str(TRANSLATOR_VERSION), str(lanes), " ".join(SIMD_FLAGS),
+            _machine(), str(lane_kernels), _prelude(lanes), _KV,
+            " ".join(sorted(Path(p).name for p in libraries())),
+        )  # fmt: skip
+        body_lib = cache_dir() / f"simd_{f.name()}_{digest}.so"
+        prefix = f"cryo_simd_{digest}"
+        links = [str(p) for p in libraries()]
+        if not body_lib.exists():
+            src, _callees = translate(f, prefix, lanes, tables)
+
+            def write_body(folder: Path) -> Path:
+                c_file = folder / f"simd_{f.name()}.c"
+                c_file.write_text(src)
+                return c_file
+
+            compile_library(body_lib, write_body, SIMD_FLAGS, link=links)
+        name = f"simd_{f.name()}_{n}"
+        wrap_lib = cache_dir() / f"{name}_{digest}.so"
+        if not wrap_lib.exists():
+            wsrc = _wrapper(f, n, name, prefix)
+
+            def write_wrapper(folder: Path) -> Path:
+                c_file = folder / f"{name}.c"
+                c_file.write_text(wsrc)
+                return c_file
+
+            compile_library(
+                wrap_lib, write_wrapper, ["-O1", "-fPIC", "-shared"],
+                link=[str(body_lib), f"-Wl,-rpath,{body_lib.parent}"],
+            )  # fmt: skip
+        return ca.external(name, str(wrap_lib))
+    except NotImplementedError as err:
+        reason = f"not translated: {err}"
+    except (OSError, subprocess.CalledProcessError, RuntimeError) as err:
+        detail = getattr(err, "stderr", b"") or b""
+        reason = f"{err} {detail.decode(errors='replace')[:500]}".strip()
+    if _compiler() is None:
+        reason = "no C compiler"
+    warnings.warn(
+        f"simd_map of {f.name()} failed ({reason}); using the serial map",
+        RuntimeWarning,
+        stacklevel=2,
+    )
+    return serial
+
+
+def bench_functions(n: int = 64, runs: int = 7, calls: int = 20) -> dict[str, dict[str, float]]:
+    """us per plant call of the env's four plant functions (ROS2 step with a fresh W,
+    with a kept W, y, end-of-step outputs) mapped over n plants: the serial map of the
+    compiled function against ``simd_map``, timed alternately (medians of ``runs`` runs
+    of ``calls`` calls each), at the starting steady state of CryoColdBox-v0 with the
+    states perturbed by 1e-3 relative. Also checks that the outputs are bitwise equal
+    (``bitwise``)."""
+    import time
+    from statistics import median
+
+    from cryo_gym.envs.cold_box import CryoColdBoxEnv
+
+    env = CryoColdBoxEnv()
+    env.reset(seed=0)
+    plant, x0, u0 = env.plant, env._x, env._u
+    rng = np.random.default_rng(0)
+    X = x0[:, None] * (1.0 + 1e-3 * rng.standard_normal((x0.size, n)))
+    U, D, H = np.tile(u0[:, None], (1, n)), np.ones((1, n)), np.ones((1, n))
+    P = np.vstack([U, D])
+    fresh_sx, step_sx = plant.symbolic_steps()
+    W = np.asarray(plant.ros2_fresh().map(n, "serial")(X, P, H)[0])
+    cases = {
+        "fresh": (fresh_sx, plant.ros2_fresh(), [X, P, H]),
+        "step_w": (step_sx, plant.ros2_step_w(), [X, P, W, H]),
+        "y": (plant.y_function, plant.fast_y, [X, U, D]),
+        "outputs": (plant.output_function, plant.fast_outputs, [X, U, D]),
+    }
+    result: dict[str, dict[str, float]] = {}
+    for name, (sx, fast, args) in cases.items():
+        maps = {"serial": fast.map(n, "serial"), "simd": simd_map(sx, n, fallback=fast)}
+        triggers, outs = {}, {}
+        for kind, g in maps.items():
+            buf, trigger = g.buffer()
+            arrs = [np.asfortranarray(a, dtype=float).ravel(order="F") for a in args]
+            res = [np.zeros(g.nnz_out(i)) for i in range(g.n_out())]
+            for i, a in enumerate(arrs):
+                buf.set_arg(i, memoryview(a))
+            for i, r in enumerate(res):
+                buf.set_res(i, memoryview(r))
+            triggers[kind], outs[kind] = (trigger, arrs, buf), res
+            trigger()
+        times: dict[str, list[float]] = {"serial": [], "simd": []}
+        for _ in range(runs):
+            for kind in ("serial", "simd"):
+                trigger = triggers[kind][0]
+                t0 = time.perf_counter()
+                for _ in range(calls):
+                    trigger()
+                times[kind].append((time.perf_counter() - t0) / calls / n * 1e6)
+        same = all(
+            np.array_equal(a.view(np.int64), b.view(np.int64))
+            for a, b in zip(outs["serial"], outs["simd"], strict=True)
+        )
+        s, v = median(times["serial"]), median(times["simd"])
+        result[name] = {"serial_us": s, "simd_us": v, "speedup": s / v, "bitwise": same}
+    return result
+
+
+if __name__ == "__main__":
+    import argparse
+
+    ap = argparse.ArgumentParser(description="us per plant call: serial map vs simd_map")
+    ap.add_argument("--n", type=int, default=64, help="plants per mapped call [1, 100000]")
+    ap.add_argument("--runs", type=int, default=7, help="timed runs per map [1, 1000]")
+    a = ap.parse_args()
+    if not 1 <= a.n <= 100_000 or not 1 <= a.runs <= 1000:
+        raise SystemExit("--n must be in [1, 100000] and --runs in [1, 1000]")
+    print(f"us per plant call, maps over n = {a.n} plants (medians of {a.runs} runs)")
+    print(f"  {'function':9s} {'serial':>8s} {'simd':>8s} {'ratio':>6s}  bitwise")
+    for fname, r in bench_functions(a.n, a.runs).items():
+        print(f"  {fname:9s} {r['serial_us']:8.2f} {r['simd_us']:8.2f} "
+              f"{r['speedup']:5.2f}x  {r['bitwise']}")  # fmt: skip

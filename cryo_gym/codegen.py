@@ -6,12 +6,23 @@ with the system C compiler and loaded back with ``casadi.external``. Builds are 
 so a given model compiles once per machine. Set ``CRYO_GYM_JIT=0`` to skip compilation and
 use CasADi's virtual machine (slower, same numbers); a failed compilation falls back to it
 with a warning.
+
+Machine flags (``machine_flags``): on x86-64 every library is compiled for the CPU it runs on
+(``-march=native``, e.g. AVX2/AVX-512 vectors in the helium kernel) with
+``-ffp-contract=off``, so that no multiply-add is fused and every result stays bitwise that
+of the baseline x86-64 build (IEEE operations in the same order; checked against the
+baseline build in the tests); the cache key holds the compiler's expansion of
+``-march=native`` (``machine_signature``), so a cache copied to another CPU rebuilds
+rather than loading code for instructions it may lack. ``CRYO_GYM_NATIVE=0`` compiles for
+the baseline x86-64 (same numbers, slower).
 """
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import os
+import platform
 import shutil
 import subprocess
 import tempfile
@@ -22,6 +33,10 @@ from pathlib import Path
 import casadi as ca
 
 OPT_FLAGS = ["-O2", "-fPIC", "-shared"]
+NATIVE_ENV = "CRYO_GYM_NATIVE"
+"""Environment variable: 0 / false / no / off compiles for the baseline x86-64 only."""
+NATIVE_FLAGS = ("-march=native", "-ffp-contract=off")
+"""Machine flags (x86-64): the CPU's own instruction set, no fused multiply-add."""
 
 
 def cache_dir() -> Path:
@@ -42,6 +57,50 @@ def jit_enabled() -> bool:
 
 def _compiler() -> str | None:
     return os.environ.get("CC") or shutil.which("gcc") or shutil.which("cc")
+
+
+@functools.cache
+def _native_probe(compiler: str) -> str | None:
+    """The compiler's expansion of ``NATIVE_FLAGS`` (its cc1 / -cc1 line), None if it
+    rejects them."""
+    try:
+        out = subprocess.run(
+            [compiler, *NATIVE_FLAGS, "-E", "-v", "-x", "c", os.devnull],
+            check=True, capture_output=True, text=True, timeout=60,
+        )  # fmt: skip
+    except (OSError, subprocess.SubprocessError):
+        return None
+    lines = [ln.strip() for ln in out.stderr.splitlines() if "cc1" in ln or "-target-cpu" in ln]
+    return "\n".join(lines) or None
+
+
+def machine_flags(compiler: str | None = None) -> list[str]:
+    """``NATIVE_FLAGS`` on x86-64 when ``CRYO_GYM_NATIVE`` is not 0 and the compiler takes
+    them, else none (see the module docstring)."""
+    if os.environ.get(NATIVE_ENV, "1").strip().lower() in ("0", "false", "no", "off"):
+        return []
+    if platform.machine().lower() not in ("x86_64", "amd64"):
+        return []
+    cc = compiler or _compiler()
+    if cc is None or _native_probe(cc) is None:
+        return []
+    return list(NATIVE_FLAGS)
+
+
+def machine_signature(compiler: str | None = None) -> str:
+    """What ``machine_flags`` mean on this machine (the compiler's expansion of
+    ``-march=native``: the CPU's instruction set), "" without machine flags: part of every
+    cache key of code compiled with them."""
+    cc = compiler or _compiler()
+    if not machine_flags(cc) or cc is None:
+        return ""
+    return _native_probe(cc) or ""
+
+
+def build_key(flags: list[str], compiler: str | None = None) -> str:
+    """The part of a cache key that the compilation adds to the source: flags, machine
+    flags and their meaning here (``machine_signature``)."""
+    return " ".join([*flags, *machine_flags(compiler)]) + "\n" + machine_signature(compiler)
 
 
 def cached_transform(
@@ -73,7 +132,12 @@ def compiled(
         enabled = jit_enabled()
     if not enabled:
         return f
-    digest = hashlib.sha256(f.serialize().encode()).hexdigest()[:20]
+    # graphs that call the compiled helium property kernel link its library
+    from cryo_gym.properties.kernel_c import libraries
+
+    kernels = " ".join(sorted(p.name for p in libraries()))
+    key = f.serialize() + build_key(OPT_FLAGS) + kernels
+    digest = hashlib.sha256(key.encode()).hexdigest()[:20]
     name = f.name()
     lib = cache_dir() / f"{name}{'_jac' if with_jacobian else ''}_{digest}.so"
     if not lib.exists():
@@ -103,7 +167,9 @@ def compile_library(
 ) -> None:
     """Compile the C source that ``write_source(folder)`` writes (it returns the file) into
     the shared library ``lib``: in a temporary folder next to ``lib`` and renamed to it
-    atomically (same file system), so a half-written library is never named."""
+    atomically (same file system), so a half-written library is never named. ``flags`` are
+    used as given (callers that want ``machine_flags`` add them, and ``build_key`` to their
+    cache key)."""
     with tempfile.TemporaryDirectory(dir=lib.parent) as tmp:
         c_file = write_source(Path(tmp))
         tmp_lib = Path(tmp) / lib.name
@@ -129,4 +195,5 @@ def _build(f: ca.Function, lib: Path, extra: list[ca.Function] | None = None) ->
     # graphs that call the compiled helium property kernel link its library
     from cryo_gym.properties.kernel_c import libraries
 
-    compile_library(lib, write_source, OPT_FLAGS, link=[str(p) for p in libraries()])
+    flags = [*OPT_FLAGS, *machine_flags()]
+    compile_library(lib, write_source, flags, link=[str(p) for p in libraries()])

@@ -20,12 +20,13 @@ from pathlib import Path
 
 import casadi as ca
 
-from cryo_gym.codegen import cache_dir, compile_library, jit_enabled
+from cryo_gym.codegen import build_key, cache_dir, compile_library, jit_enabled, machine_flags
 
 FLAGS = ["-O1", "-fPIC", "-shared"]
 """Compiler flags of this library: -O1 compiles S1's cost and Jacobian about 3x faster than
 -O2 (``codegen.OPT_FLAGS``) with bitwise the same results and the same time per call
-(measured on the cost and gradient: 41.8 against 43.1 us at -O2, -O3 44.0)."""
+(measured on the cost and gradient: 41.8 against 43.1 us at -O2, -O3 44.0); with
+``codegen.machine_flags`` added."""
 
 
 def compiled_cost_with_gradient(
@@ -46,7 +47,10 @@ def compiled_cost_with_gradient(
         f"jac_{name}", [z, p, J_nom], [gz.T, gp.T], ["z", "p", "out_J"],
         ["jac_J_z", "jac_J_p"],
     )  # fmt: skip
-    key = " ".join(FLAGS) + cost.serialize() + jac.serialize()
+    from cryo_gym.properties.kernel_c import libraries
+
+    kernels = " ".join(sorted(q.name for q in libraries()))
+    key = build_key(FLAGS) + cost.serialize() + jac.serialize() + kernels
     digest = hashlib.sha256(key.encode()).hexdigest()[:20]
     lib = cache_dir() / f"{name}_revjac_{digest}.so"
     if not lib.exists():
@@ -58,10 +62,9 @@ def compiled_cost_with_gradient(
             cg.generate(str(folder) + os.sep)
             return folder / f"{name}.c"
 
-        from cryo_gym.properties.kernel_c import libraries
-
         try:
-            compile_library(lib, write_source, FLAGS, link=[str(q) for q in libraries()])
+            flags = [*FLAGS, *machine_flags()]
+            compile_library(lib, write_source, flags, link=[str(q) for q in libraries()])
         except (OSError, subprocess.CalledProcessError) as err:
             warnings.warn(f"compiling {name} failed ({err}); using the CasADi virtual machine",
                           RuntimeWarning, stacklevel=2)  # fmt: skip

@@ -34,7 +34,9 @@ __all__ = ["CKernel", "build", "libraries"]
 
 _LIBS: dict[str, Path] = {}
 KERNEL_FLAGS = ["-O3", "-fPIC", "-shared"]
-"""Compiler flags of the kernel library (no fast-math: IEEE results, as the B-spline's)."""
+"""Compiler flags of the kernel library (no fast-math: IEEE results, as the B-spline's),
+with ``codegen.machine_flags`` added (the CPU's vector instructions, no fused
+multiply-add: bitwise the same results, about 1.5x faster Jacobians on AVX2)."""
 
 _COMMON = r"""
 #include <math.h>
@@ -255,13 +257,13 @@ def _table_source(fname: str, table: CubicTable, coeffs: np.ndarray) -> str:
 def build(tables: dict[str, tuple[CubicTable, np.ndarray]], compiler: str) -> Path:
     """Compile the kernel of ``tables`` (name -> (table, coefficient array)) into the
     cache, once per content; returns the library path."""
-    from cryo_gym.codegen import cache_dir, compile_library
+    from cryo_gym.codegen import build_key, cache_dir, compile_library, machine_flags
 
     parts = [_COMMON]
     for name, (table, coeffs) in sorted(tables.items()):
         parts.append(_table_source(f"cryo_he_{name}", table, coeffs))
     src = "".join(parts)
-    digest = hashlib.sha256((" ".join(KERNEL_FLAGS) + src).encode()).hexdigest()[:16]
+    digest = hashlib.sha256((build_key(KERNEL_FLAGS, compiler) + src).encode()).hexdigest()[:16]
     lib = cache_dir() / f"cryo_he_kernel_{digest}.so"
     if not lib.exists():
 
@@ -270,7 +272,8 @@ def build(tables: dict[str, tuple[CubicTable, np.ndarray]], compiler: str) -> Pa
             c_file.write_text(src)
             return c_file
 
-        compile_library(lib, write_source, KERNEL_FLAGS, compiler)
+        flags = [*KERNEL_FLAGS, *machine_flags(compiler)]
+        compile_library(lib, write_source, flags, compiler)
     _LIBS[digest] = lib
     return lib
 

@@ -123,11 +123,16 @@ def cached_transform(
 
 
 def compiled(
-    f: ca.Function, enabled: bool | None = None, with_jacobian: bool = False
+    f: ca.Function,
+    enabled: bool | None = None,
+    with_jacobian: bool = False,
+    flags: list[str] | None = None,
 ) -> ca.Function:
     """A compiled copy of ``f`` (same inputs and outputs), or ``f`` itself if compilation is
     disabled or fails. ``with_jacobian`` puts ``f.jacobian()`` in the same library, so that
-    CasADi can differentiate the compiled function (e.g. for ``nlpsol``)."""
+    CasADi can differentiate the compiled function (e.g. for ``nlpsol``). ``flags``: the
+    compiler flags (default ``OPT_FLAGS``; ``machine_flags`` are added)."""
+    flags = list(OPT_FLAGS if flags is None else flags)
     if enabled is None:
         enabled = jit_enabled()
     if not enabled:
@@ -136,13 +141,13 @@ def compiled(
     from cryo_gym.properties.kernel_c import libraries
 
     kernels = " ".join(sorted(p.name for p in libraries()))
-    key = f.serialize() + build_key(OPT_FLAGS) + kernels
+    key = f.serialize() + build_key(flags) + kernels
     digest = hashlib.sha256(key.encode()).hexdigest()[:20]
     name = f.name()
     lib = cache_dir() / f"{name}{'_jac' if with_jacobian else ''}_{digest}.so"
     if not lib.exists():
         try:
-            _build(f, lib, extra=[f.jacobian()] if with_jacobian else None)
+            _build(f, lib, flags, extra=[f.jacobian()] if with_jacobian else None)
         except (OSError, subprocess.CalledProcessError) as err:
             warnings.warn(
                 f"compiling {name} failed ({err}); using the CasADi virtual machine",
@@ -182,7 +187,9 @@ def compile_library(
         os.replace(tmp_lib, lib)
 
 
-def _build(f: ca.Function, lib: Path, extra: list[ca.Function] | None = None) -> None:
+def _build(
+    f: ca.Function, lib: Path, flags: list[str], extra: list[ca.Function] | None = None
+) -> None:
     def write_source(folder: Path) -> Path:
         src = f"{f.name()}.c"
         cg = ca.CodeGenerator(src, {"with_header": False})
@@ -195,5 +202,5 @@ def _build(f: ca.Function, lib: Path, extra: list[ca.Function] | None = None) ->
     # graphs that call the compiled helium property kernel link its library
     from cryo_gym.properties.kernel_c import libraries
 
-    flags = [*OPT_FLAGS, *machine_flags()]
+    flags = [*flags, *machine_flags()]
     compile_library(lib, write_source, flags, link=[str(p) for p in libraries()])

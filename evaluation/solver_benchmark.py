@@ -18,11 +18,24 @@ fast gradient as ``LocalNMPC`` runs it (compiled iteration, projected-gradient s
 the paper's truncated setting (always 50 iterations) compiled and, as before issue 9, as a
 Python loop over the compiled cost and gradient with unscaled decisions, IPOPT(5) and
 converged IPOPT each on C code and in CasADi's virtual machine.
+
+Timing: every timed solve runs with Python's cyclic garbage collector disabled (as
+``timeit`` does; both solvers alike), re-enabled after each solve, so that a collection
+triggered by earlier allocations runs between solves, not inside one (``gc.callbacks``
+showed collections of 0.1-0.3 ms inside timed fast-gradient solves and up to 1.4 ms inside
+IPOPT ones); a full collection runs
+once before the timed loop. Before it, every row solves the first instance once, untimed
+(``warm_up``): the first call of a compiled library binds its symbols and faults its code
+pages in (the first solve of the S1 fast gradient took 2.1 against 1.8 ms for the next
+slowest, the single-pass t_max of earlier runs).
 """
 
 from __future__ import annotations
 
+import gc
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from statistics import median
 from typing import Any
@@ -80,6 +93,20 @@ LABELS = {
 }
 N_SLOWEST, REPEATS = 10, 3  # t_max_best_of_3_s: the 10 slowest instances, best of 3
 RUNS = [("paper-pulses", 0), ("load-step-up", 0), ("load-step-down", 0), ("prbs", 0), ("prbs", 1)]
+
+
+@contextmanager
+def gc_paused() -> Iterator[None]:
+    """Python's cyclic garbage collector disabled inside (as ``timeit`` does), re-enabled
+    after (if it was enabled), so that a pending collection runs after a timed call, not in
+    it."""
+    was = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was:
+            gc.enable()
 
 
 @dataclass
@@ -146,6 +173,10 @@ def run_solver_benchmark(
             nmpc._ipopt_solver(s)  # built (and compiled) before any timing
     results: dict[str, list] = {s: [] for s in ROWS}
     cpu: dict[str, list[float]] = {s: [] for s in ROWS}  # thread CPU time of each solve
+    for row, (solver, pg_tol, _c, n_max) in ROWS.items():  # warm-up: first calls, untimed
+        m = python_loop if row == "fast_gradient_python" else nmpc
+        m.solve(data[0].data, data[0].warm, solver, n_max, pg_tol)
+    gc.collect()
     it = range(len(data))
     if progress:
         from tqdm import tqdm
@@ -157,9 +188,11 @@ def run_solver_benchmark(
             if converged and i >= n_converged:
                 continue
             m = python_loop if row == "fast_gradient_python" else nmpc
-            c0 = time.thread_time()
-            results[row].append(m.solve(inst.data, inst.warm, solver, n_max, pg_tol))
-            cpu[row].append(time.thread_time() - c0)
+            with gc_paused():
+                c0 = time.thread_time()
+                res = m.solve(inst.data, inst.warm, solver, n_max, pg_tol)
+                cpu[row].append(time.thread_time() - c0)
+            results[row].append(res)
     # the slowest instances solved again: their best of REPEATS times (a load spike on a
     # shared machine inflates one measurement, not the instance's own cost)
     t_slow: dict[str, float] = {}
@@ -169,7 +202,8 @@ def run_solver_benchmark(
         best = times.copy()
         for i in np.argsort(times)[-N_SLOWEST:]:
             for _ in range(REPEATS - 1):
-                t = m.solve(data[i].data, data[i].warm, solver, n_max, pg_tol).time_s
+                with gc_paused():
+                    t = m.solve(data[i].data, data[i].warm, solver, n_max, pg_tol).time_s
                 best[i] = min(best[i], t)
         t_slow[row] = float(np.max(best))
     J = {s: np.array([r.J for r in results[s]]) for s in ROWS}
@@ -184,6 +218,7 @@ def run_solver_benchmark(
             "t_median_s": float(median(times)),
             "t_p99_s": float(np.percentile(times, 99)),
             "t_max_best_of_3_s": t_slow[s],
+            "t_max_instance": int(np.argmax(times)),
             "t_cpu_max_s": float(max(cpu[s])),
             "t_cpu_median_s": float(median(cpu[s])),
             "failures": int(sum(not r.success for r in results[s])),
@@ -231,6 +266,8 @@ def run_solver_benchmark(
         "N": N,
         "step_s": step,
         "scenarios": sorted({d.scenario for d in data}),
+        "gc_paused": True,
+        "warm_up": True,
     }
 
 
@@ -289,11 +326,12 @@ def cost_grad_timing(
         p = pb.parameters(inst.data, z)
         for key, buf in bufs.items():
             buf(z, p)
-            t0, c0 = time.perf_counter(), time.thread_time()
-            for _ in range(calls):
-                buf.trigger()
-            times[key].append((time.thread_time() - c0) / calls)
-            times[f"{key}_wall"].append((time.perf_counter() - t0) / calls)
+            with gc_paused():
+                t0, c0 = time.perf_counter(), time.thread_time()
+                for _ in range(calls):
+                    buf.trigger()
+                times[key].append((time.thread_time() - c0) / calls)
+                times[f"{key}_wall"].append((time.perf_counter() - t0) / calls)
     return {k: 1e6 * float(median(v)) for k, v in times.items()}
 
 

@@ -23,10 +23,11 @@ import casadi as ca
 from cryo_gym.codegen import build_key, cache_dir, compile_library, jit_enabled, machine_flags
 
 FLAGS = ["-O1", "-fPIC", "-shared"]
-"""Compiler flags of this library: -O1 compiles S1's cost and Jacobian about 3x faster than
--O2 (``codegen.OPT_FLAGS``) with bitwise the same results and the same time per call
-(measured on the cost and gradient: 41.8 against 43.1 us at -O2, -O3 44.0); with
-``codegen.machine_flags`` added."""
+"""Compiler flags of the local problem's libraries (this one, the cost and gradient and the
+compiled fast gradient): -O1 compiles S1's cost and Jacobian about 2-3x faster than -O2
+(``codegen.OPT_FLAGS``) with bitwise the same results and the same or a shorter time per
+call (S1 cost and gradient, baseline x86-64: 41.8 against 43.1 us at -O2, -O3 44.0; with
+``codegen.machine_flags``, which are added: 33.1 against 34.0 us at -O2)."""
 
 
 def compiled_cost_with_gradient(

@@ -28,6 +28,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from controllers.nmpc.compile import FLAGS
 from cryo_gym.codegen import compiled
 from cryo_gym.simulator import Buffered
 
@@ -192,8 +193,9 @@ class CompiledFastGradient:
         # once); further chunks (N_max > chunk) continue from a state, built when needed
         X = acc(init(u0, p, step0, sc), rep(p), col, rep(st), rep(sc))
         self.first_function = compiled(
-            ca.Function(f"{tag}_fg{chunk}", [u0, p, step0, sc, col, st], [X[:, -1]]), jit
-        )
+            ca.Function(f"{tag}_fg{chunk}", [u0, p, step0, sc, col, st], [X[:, -1]]), jit,
+            flags=FLAGS,
+        )  # fmt: skip
         X = acc(s, rep(p), col, rep(st), rep(sc))
         self._next = ca.Function(f"{tag}_fg{chunk}_next", [s, p, col, st, sc], [X[:, -1]])
         self._jit = jit
@@ -230,7 +232,7 @@ class CompiledFastGradient:
                     return FastGradientResult(sc * s[:n], float("nan"), 0, "nan")
             else:
                 if self._chunk is None:
-                    self._chunk = Buffered(compiled(self._next, self._jit))
+                    self._chunk = Buffered(compiled(self._next, self._jit, flags=FLAGS))
                 s = self._chunk(s, p, col.ravel(), st, sc)[0]
             if s[-2] > 0:
                 break

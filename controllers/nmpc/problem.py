@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from controllers.nmpc.compile import compiled_cost_with_gradient
+from controllers.nmpc.compile import FLAGS, compiled_cost_with_gradient
 from controllers.nmpc.fast_gradient import CompiledFastGradient
 from controllers.nmpc.prediction import HorizonPrediction, Prediction
 from cryo_gym import costs
@@ -215,7 +215,7 @@ class LocalProblem:
         """(z, p) -> (J_loc, dJ/dz), compiled to C (on first use; the fast gradient has its
         own copy inside ``fast_gradient``)."""
         if self._cg is None:
-            self._cg = compiled(self.cost_grad_symbolic, self._jit)
+            self._cg = compiled(self.cost_grad_symbolic, self._jit, flags=FLAGS)
         return self._cg
 
     @property

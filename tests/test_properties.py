@@ -479,3 +479,60 @@ def test_c_kernel_propagates_nan_and_rejects_a_bad_kernel_name(monkeypatch) -> N
         helium.kernel()
     with pytest.raises(ValueError, match="how must be one of"):
         helium.hp("fast")
+
+
+def test_machine_flags_give_the_bits_of_the_baseline_build(monkeypatch) -> None:
+    """The kernel and a graph calling it, compiled for this CPU (``codegen.machine_flags``:
+    vector instructions, no fused multiply-add) and for the baseline x86-64: bitwise the
+    same values, Jacobians and Hessians (inside the grids, in the linear continuation and
+    beyond), so golden data and chaotic trajectories do not depend on the build."""
+    from cryo_gym import codegen
+    from cryo_gym.properties import helium, kernel_c
+
+    native = helium._c_library()
+    if native is None or not codegen.machine_flags():
+        pytest.skip("no C compiler or no machine flags on this platform")
+    monkeypatch.setattr(kernel_c, "_LIBS", dict(kernel_c._LIBS))  # the session links native
+    tables = {n: (helium._cubic(n), helium._data()[f"{n}/coeffs"]) for n in helium._table_names()}
+    monkeypatch.setenv(codegen.NATIVE_ENV, "0")
+    assert codegen.machine_flags() == []
+    base = kernel_c.build(tables, codegen._compiler())
+    assert base != native
+    kernel_c._LIBS.pop(next(k for k, v in kernel_c._LIBS.items() if v == base))  # link native
+    rng = np.random.default_rng(11)
+    d = helium._data()
+    for name in tables:
+        nd = d[f"{name}/coeffs"].ndim - 1
+        cols = []
+        for a in range(nd):
+            g = d[f"{name}/grid{a}"]
+            lo, hi = float(g[0]), float(g[-1])
+            cols.append(rng.uniform(lo - 1.2 * (hi - lo), hi + 1.2 * (hi - lo), 200))
+            cols[-1][:120] = rng.uniform(lo, hi, 120)
+        X = np.array(cols)
+        outs = []
+        for lib in (native, base):
+            ev = [ca.external(f"{p}cryo_he_{name}", str(lib)) for p in ("", "jac_", "jac_jac_")]
+            rows = []
+            for x in X.T:
+                y = ev[0](x)
+                J = ev[1](x, y)
+                H = ev[2](x, y, J)[0]
+                rows.append(np.concatenate([np.asarray(v).ravel() for v in (y, J, H)]))
+            outs.append(np.array(rows))
+        assert np.array_equal(outs[0].view(np.int64), outs[1].view(np.int64)), name
+    # a graph with the kernel's calls and libm's (log, exp, pow), both builds on one kernel
+    P, h = ca.SX.sym("P"), ca.SX.sym("h")
+    props = helium.hp("c").props(P, h)
+    y = ca.vertcat(*props.values())
+    f = ca.Function("machine_flags_probe", [P, h], [y, ca.jacobian(y, ca.vertcat(P, h))])
+    P_s, h_s = rng.uniform(3e5, 1.8e6, 50), rng.uniform(1.5e4, 9e4, 50)
+    base_f = codegen.compiled(f, True, flags=["-O1", "-fPIC", "-shared"])
+    monkeypatch.setenv(codegen.NATIVE_ENV, "1")
+    native_f = codegen.compiled(f, True, flags=["-O1", "-fPIC", "-shared"])
+    assert codegen.machine_flags() and base_f is not f and native_f is not f
+    a = [np.asarray(v) for v in native_f.map(50)(P_s, h_s)]
+    b = [np.asarray(v) for v in base_f.map(50)(P_s, h_s)]
+    assert all(
+        np.array_equal(u.view(np.int64), w.view(np.int64)) for u, w in zip(a, b, strict=True)
+    )

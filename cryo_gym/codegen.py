@@ -61,8 +61,9 @@ def _compiler() -> str | None:
 
 @functools.cache
 def _native_probe(compiler: str) -> str | None:
-    """The compiler's expansion of ``NATIVE_FLAGS`` (its cc1 / -cc1 line), None if it
-    rejects them."""
+    """The instruction set that ``NATIVE_FLAGS`` select here: the -m options (gcc) or
+    target cpu and features (clang) of the compiler's cc1 / -cc1 line; None if it rejects
+    the flags."""
     try:
         out = subprocess.run(
             [compiler, *NATIVE_FLAGS, "-E", "-v", "-x", "c", os.devnull],
@@ -70,8 +71,10 @@ def _native_probe(compiler: str) -> str | None:
         )  # fmt: skip
     except (OSError, subprocess.SubprocessError):
         return None
-    lines = [ln.strip() for ln in out.stderr.splitlines() if "cc1" in ln or "-target-cpu" in ln]
-    return "\n".join(lines) or None
+    toks = " ".join(ln for ln in out.stderr.splitlines() if "cc1" in ln).split()
+    target = ("-target-cpu", "-target-feature", "-tune-cpu")
+    keep = [t for i, t in enumerate(toks) if t.startswith("-m") or (i and toks[i - 1] in target)]
+    return " ".join(keep) or None
 
 
 def machine_flags(compiler: str | None = None) -> list[str]:

@@ -19,6 +19,7 @@ output evaluation.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
 from typing import Any
@@ -150,6 +151,7 @@ class ColdBoxPlant:
             sig for s in self.subsystems.values() for sig in s.v_out_signals
         ]
         self._steps: dict[tuple[float, int, str], ca.Function] = {}
+        self._step_outputs: dict[tuple[tuple[str, ...], bool], ca.Function] = {}
         self._symbolic: dict[tuple[float, int, str], ca.Function] = {}  # SX, before compiling
         self._build()
 
@@ -308,6 +310,45 @@ class ColdBoxPlant:
     def fast_outputs(self) -> ca.Function:
         """``output_function``, compiled when JIT is available."""
         return compiled(self.output_function, self.jit)
+
+    STEP_OUTPUT_NAMES = ("tags", "y", "xdot", "margins")
+    """Outputs of ``step_output_function`` (those of ``output_function`` a step reads)."""
+
+    def step_output_function(self, tags: Sequence[str]) -> ca.Function:
+        """``output_function`` reduced to what the end of a control step reads: (x, u, d)
+        -> (tags: the named ``tags`` in the given order, SI; y; xdot; margins), the same SX
+        graph with the other outputs (coupling signals v, coupling residual, energy terms,
+        the other tags) left out, and with them every operation and property call that
+        only they need (CasADi keeps what the outputs depend on). Each value is bitwise
+        the full function's (the same instructions on the same numbers; tested)."""
+        key = self._step_output_key(tags)
+        if (key, False) not in self._step_outputs:
+            f = self.output_function
+            xs = f.sx_in()
+            full = dict(zip(f.name_out(), f.call(xs)))
+            rows = [self.tag_names.index(k) for k in key]
+            outs = [full["tags"][rows], full["y"], full["xdot"], full["margins"]]
+            self._step_outputs[(key, False)] = ca.Function(
+                "coldbox_step_outputs", xs, outs, f.name_in(), list(self.STEP_OUTPUT_NAMES)
+            )
+        return self._step_outputs[(key, False)]
+
+    def fast_step_outputs(self, tags: Sequence[str]) -> ca.Function:
+        """``step_output_function(tags)``, compiled when JIT is available."""
+        key = self._step_output_key(tags)
+        if (key, True) not in self._step_outputs:
+            self._step_outputs[(key, True)] = compiled(self.step_output_function(key), self.jit)
+        return self._step_outputs[(key, True)]
+
+    def _step_output_key(self, tags: Sequence[str]) -> tuple[str, ...]:
+        key = tuple(tags)
+        unknown = [k for k in key if k not in self.tag_names]
+        if not key or unknown:
+            raise ValueError(
+                "tags must be a non-empty list of plant tag names (tag_names), got "
+                f"{unknown or key!r}"
+            )
+        return key
 
     @cached_property
     def fast_y(self) -> ca.Function:

@@ -611,3 +611,55 @@ def test_site_gradient_through_a_forward_derivative_equals_casadis() -> None:
     assert g.name_out() == ["J", "grad_i0", "grad_i1"]
     with pytest.raises(ValueError, match="wrt"):
         site_gradient(f, (2,))
+
+
+def _bits(a: object) -> np.ndarray:
+    return np.asarray(a, dtype=float).ravel().view(np.int64)
+
+
+def test_step_outputs_are_bitwise_those_of_the_full_output_function(
+    plant_pi, plant_pi_vm, ref_ss_pi
+) -> None:
+    """``step_output_function`` (what the end of a step reads) gives bitwise the full output
+    function's named tags (in the order asked), y, xdot and margins, compiled, in the
+    virtual machine and in ``simd_map``'s lanes, at states away from the steady state, far
+    outside the tables and with a NaN query, and it leaves out the work that only the other
+    outputs (v, coupling residual, energy, the other tags) need."""
+    from cryo_gym.simd_map import simd_map
+
+    tags = ["TTb108", "LTB131", "M_out", "PTb207"]
+    rng = np.random.default_rng(11)
+    x0, u0 = ref_ss_pi.x, ref_ss_pi.u
+    i_P = plant_pi.state_names.index("P_bath")  # a negative bath pressure: log(P) is NaN
+    xs = [x0 * (1.0 + 0.01 * rng.standard_normal(x0.size)) for _ in range(5)]
+    xs += [x0 * 1.5, np.where(np.arange(x0.size) == i_P, -1.0, x0)]  # outside; NaN
+    us = [u0 + np.array([5.0, 10.0, 0.2e5]) * rng.standard_normal(3) for _ in xs]
+    ds = [[390.0 + 20.0 * k] for k in range(len(xs))]
+    rows = [plant_pi.tag_names.index(k) for k in tags]
+    nan_seen = False
+    for plant in (plant_pi, plant_pi_vm):
+        full, step = plant.fast_outputs, plant.fast_step_outputs(tags)
+        assert step.name_out() == ["tags", "y", "xdot", "margins"]
+        for x, u, d in zip(xs, us, ds):
+            f = full(x, u, d)
+            s = step(x, u, d)
+            np.testing.assert_array_equal(_bits(s[0]), _bits(f[0])[rows])
+            for a, b in ((1, 1), (2, 3), (3, 4)):
+                np.testing.assert_array_equal(_bits(s[a]), _bits(f[b]))
+            nan_seen |= bool(np.isnan(np.asarray(s[3])).any())
+    assert nan_seen  # the out-of-domain state reaches the margins as NaN
+    n = len(xs)
+    X, U, D = (np.column_stack(v) for v in (xs, us, ds))
+    lanes = simd_map(plant_pi.step_output_function(tags), n)(X, U, D)
+    serial = plant_pi.fast_outputs.map(n, "serial")(X, U, D)
+    np.testing.assert_array_equal(
+        _bits(np.asarray(lanes[0]).T), _bits(np.asarray(serial[0]).T[:, rows])
+    )
+    for a, b in ((1, 1), (2, 3), (3, 4)):
+        np.testing.assert_array_equal(_bits(lanes[a]), _bits(serial[b]))
+    f, g = plant_pi.output_function, plant_pi.step_output_function(tags)
+    assert g.n_instructions() < f.n_instructions()
+    with pytest.raises(ValueError, match="tags must be"):
+        plant_pi.step_output_function(["LTB999"])
+    with pytest.raises(ValueError, match="tags must be"):
+        plant_pi.step_output_function([])

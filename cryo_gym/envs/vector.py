@@ -42,6 +42,7 @@ from gymnasium.wrappers.utils import rescale_box
 from cryo_gym.envs.cold_box import (
     ACTION_NAMES,
     INFO_MINIMAL_KEYS,
+    MEASURED_TAGS,
     TERMINATION_REASONS,
     CryoColdBoxEnv,
     clip_action,
@@ -73,19 +74,31 @@ ARRAY_MIN_ENVS = 2
 """Smallest batch whose bookkeeping runs in arrays (one env: the env's own, cheaper)."""
 _I_RHO_L, _I_RHO_V = SATURATION_KEYS.index("rho_L"), SATURATION_KEYS.index("rho_V")
 
+STEP_TAGS = (*MEASURED_TAGS, *(() if "LTB131" in MEASURED_TAGS else ("LTB131",)))
+"""The tags the array step ("minimal" infos) reads at the end of a control step: the
+measured ones (the observation), LTB131 (termination) among them."""
+
 _MAPS: dict[tuple, tuple[Any, ...]] = {}
 
 
-def _mapped(plant: ColdBoxPlant, n: int, parallel: str, threads: int) -> tuple[Any, ...]:
+def _mapped(
+    plant: ColdBoxPlant, n: int, parallel: str, threads: int, step_tags: Sequence[str] | None
+) -> tuple[Any, ...]:
     """The plant's compiled (ROS2 step with a fresh W^-1, ROS2 step with a given W^-1, y,
-    outputs) functions mapped over n plants ("simd": ``simd_map``'s lane-parallel C of
-    the same SX Functions, bitwise the serial map's numbers; the serial map if it cannot
-    be built, with a warning)."""
-    key = (id(plant), n, parallel, threads)
+    end-of-step outputs) functions mapped over n plants ("simd": ``simd_map``'s
+    lane-parallel C of the same SX Functions, bitwise the serial map's numbers; the serial
+    map if it cannot be built, with a warning). The end-of-step outputs are
+    ``output_function``'s (``step_tags`` None) or ``step_output_function(step_tags)``'s."""
+    key = (id(plant), n, parallel, threads, None if step_tags is None else tuple(step_tags))
     if key not in _MAPS:
-        fs = (plant.ros2_fresh(), plant.ros2_step_w(), plant.fast_y, plant.fast_outputs)
+        if step_tags is None:
+            out_sx, out_fast = plant.output_function, plant.fast_outputs
+        else:
+            out_sx = plant.step_output_function(step_tags)
+            out_fast = plant.fast_step_outputs(step_tags)
+        fs = (plant.ros2_fresh(), plant.ros2_step_w(), plant.fast_y, out_fast)
         if parallel == "simd":
-            sx = (*plant.symbolic_steps(), plant.y_function, plant.output_function)
+            sx = (*plant.symbolic_steps(), plant.y_function, out_sx)
             on = plant.jit  # None: codegen.jit_enabled()
             _MAPS[key] = tuple(simd_map(s, n, fallback=f, enabled=on) for s, f in zip(sx, fs))
         elif parallel == "thread":
@@ -99,10 +112,20 @@ class BatchPlant:
     """Preallocated column-major buffers of the mapped plant functions for n plants.
 
     Inputs and outputs are exposed as (n, size) numpy views: row j is plant j's vector.
+    ``out`` is the end-of-step outputs: all of ``ColdBoxPlant.output_function``'s
+    (``step_tags`` None) or only what a step reads, ``step_output_function(step_tags)``
+    (the tags named, y, xdot, margins; bitwise the same values).
     """
 
-    def __init__(self, plant: ColdBoxPlant, n: int, parallel: str, threads: int) -> None:
-        fresh, step_w, y, out = _mapped(plant, n, parallel, threads)
+    def __init__(
+        self,
+        plant: ColdBoxPlant,
+        n: int,
+        parallel: str,
+        threads: int,
+        step_tags: Sequence[str] | None = None,
+    ) -> None:
+        fresh, step_w, y, out = _mapped(plant, n, parallel, threads, step_tags)
         self.n = n
         self.fresh, self.step, self.y, self.out = (Buffered(f) for f in (fresh, step_w, y, out))
         # single-plant calls of the same compiled functions, for subsets of the batch
@@ -199,8 +222,9 @@ class CryoColdBoxVectorEnv(VectorEnv):
         self._A = np.zeros((n, len(ACTION_NAMES)))
         self._done_mask = np.zeros(n, dtype=bool)
         self._all = np.arange(n)
-        self._i_measured = first._i_measured
-        self._i_level = first._i_level
+        # the array step reads the end-of-step tags STEP_TAGS only (``_build``)
+        self._i_measured = np.array([STEP_TAGS.index(k) for k in MEASURED_TAGS])
+        self._i_level = STEP_TAGS.index("LTB131")
         self._obs = np.zeros((n, first.observation_space.shape[0]), dtype=np.float32)
         self._autoreset = np.zeros(n, dtype=bool)
         self._reset_done = False
@@ -213,7 +237,10 @@ class CryoColdBoxVectorEnv(VectorEnv):
         straight into the kept step's W input. ``_X``, ``_U`` hold every plant's state and
         input between steps."""
         first, n = self.envs[0], self.num_envs
-        self._batch = b = BatchPlant(first.plant, n, self.parallel, self.threads)
+        # the array step ("minimal" infos) computes only the end-of-step outputs it reads;
+        # the env-by-env step all of them
+        step_tags = STEP_TAGS if self._fast else None
+        self._batch = b = BatchPlant(first.plant, n, self.parallel, self.threads, step_tags)
         self._nx, self._nu = nx, nu = len(first.plant.state_names), len(first.plant.input_names)
         shared = [
             (b.fresh, 0, b.step.args[0]), (b.fresh, 1, b.step.args[1]),
@@ -616,7 +643,7 @@ class CryoColdBoxVectorEnv(VectorEnv):
         if common_w:
             self._w_age[:], self._w_h[:] = w_age, w_h
         self._batch.out.trigger()  # every plant's x, u and NCR22_w are in the buffers
-        tags, y, _v, xdot, margins, _resid, _e = self._out_rows
+        tags, y, xdot, margins = self._out_rows  # STEP_TAGS, y, xdot, margins
         k = np.count_nonzero(pending)
         if k:
             score(None if k == n else pending, y)

@@ -152,6 +152,7 @@ class ColdBoxPlant:
         ]
         self._steps: dict[tuple[float, int, str], ca.Function] = {}
         self._step_outputs: dict[tuple[tuple[str, ...], bool], ca.Function] = {}
+        self._steps_with_y: dict[tuple[int, bool], tuple[ca.Function, ...]] = {}
         self._symbolic: dict[tuple[float, int, str], ca.Function] = {}  # SX, before compiling
         self._build()
 
@@ -453,6 +454,39 @@ class ColdBoxPlant:
             self._symbolic[(0.0, int(n_sub), "ros2_fresh")],
             self._symbolic[(0.0, int(n_sub), "ros2_w")],
         )
+
+    def symbolic_steps_with_y(self, n_sub: int = 1) -> tuple[ca.Function, ca.Function]:
+        """``symbolic_steps`` with one more output, y0: the regulated outputs
+        (``y_function``) at the start state x0, with u = p[:n_u] and NCR22_w = p[n_u:], i.e.
+        (x0, p, h) -> (W_qr, xf, y0) and (x0, p, W_qr, h) -> (xf, y0). Their common
+        subexpressions are merged (``ca.cse``): y's property calls are those of the step's
+        first right-hand side at x0, so y0 costs a few instructions more. W_qr, xf and y0 are
+        bitwise those of the separate functions (the same operations; tested)."""
+        key = (int(n_sub), False)
+        if key not in self._steps_with_y:
+            nu = len(self.input_names)
+            pair = []
+            for f in self.symbolic_steps(n_sub):
+                xs = f.sx_in()
+                y0 = self.y_function(xs[0], xs[1][:nu], xs[1][nu:])
+                pair.append(
+                    ca.Function(
+                        f"{f.name()}_y", xs, ca.cse([*f.call(xs), y0]), f.name_in(),
+                        [*f.name_out(), "y0"],
+                    )
+                )  # fmt: skip
+            self._steps_with_y[key] = tuple(pair)
+        pair_sx = self._steps_with_y[key]
+        return pair_sx[0], pair_sx[1]
+
+    def fast_steps_with_y(self, n_sub: int = 1) -> tuple[ca.Function, ca.Function]:
+        """``symbolic_steps_with_y``, compiled when JIT is available."""
+        key = (int(n_sub), True)
+        if key not in self._steps_with_y:
+            sx = self.symbolic_steps_with_y(n_sub)
+            self._steps_with_y[key] = tuple(compiled(f, self.jit) for f in sx)
+        fresh, step = self._steps_with_y[key]
+        return fresh, step
 
     def _ode_p(self) -> ca.Function:
         nx, nu = len(self.state_names), len(self.input_names)

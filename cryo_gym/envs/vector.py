@@ -82,23 +82,28 @@ _MAPS: dict[tuple, tuple[Any, ...]] = {}
 
 
 def _mapped(
-    plant: ColdBoxPlant, n: int, parallel: str, threads: int, step_tags: Sequence[str] | None
+    plant: ColdBoxPlant, n: int, parallel: str, threads: int, minimal: bool
 ) -> tuple[Any, ...]:
     """The plant's compiled (ROS2 step with a fresh W^-1, ROS2 step with a given W^-1, y,
     end-of-step outputs) functions mapped over n plants ("simd": ``simd_map``'s
     lane-parallel C of the same SX Functions, bitwise the serial map's numbers; the serial
-    map if it cannot be built, with a warning). The end-of-step outputs are
-    ``output_function``'s (``step_tags`` None) or ``step_output_function(step_tags)``'s."""
-    key = (id(plant), n, parallel, threads, None if step_tags is None else tuple(step_tags))
+    map if it cannot be built, with a warning). ``minimal`` (the array step): the ROS2
+    steps that also give y at their start state (``ColdBoxPlant.symbolic_steps_with_y``)
+    and only the end-of-step outputs it reads (``step_output_function(STEP_TAGS)``);
+    otherwise ``symbolic_steps`` and ``output_function``. The same numbers either way."""
+    key = (id(plant), n, parallel, threads, minimal)
     if key not in _MAPS:
-        if step_tags is None:
-            out_sx, out_fast = plant.output_function, plant.fast_outputs
+        if minimal:
+            steps_sx, steps_fast = plant.symbolic_steps_with_y(), plant.fast_steps_with_y()
+            out_sx = plant.step_output_function(STEP_TAGS)
+            out_fast = plant.fast_step_outputs(STEP_TAGS)
         else:
-            out_sx = plant.step_output_function(step_tags)
-            out_fast = plant.fast_step_outputs(step_tags)
-        fs = (plant.ros2_fresh(), plant.ros2_step_w(), plant.fast_y, out_fast)
+            steps_sx = plant.symbolic_steps()
+            steps_fast = (plant.ros2_fresh(), plant.ros2_step_w())
+            out_sx, out_fast = plant.output_function, plant.fast_outputs
+        fs = (*steps_fast, plant.fast_y, out_fast)
         if parallel == "simd":
-            sx = (*plant.symbolic_steps(), plant.y_function, out_sx)
+            sx = (*steps_sx, plant.y_function, out_sx)
             on = plant.jit  # None: codegen.jit_enabled()
             _MAPS[key] = tuple(simd_map(s, n, fallback=f, enabled=on) for s, f in zip(sx, fs))
         elif parallel == "thread":
@@ -112,20 +117,17 @@ class BatchPlant:
     """Preallocated column-major buffers of the mapped plant functions for n plants.
 
     Inputs and outputs are exposed as (n, size) numpy views: row j is plant j's vector.
-    ``out`` is the end-of-step outputs: all of ``ColdBoxPlant.output_function``'s
-    (``step_tags`` None) or only what a step reads, ``step_output_function(step_tags)``
-    (the tags named, y, xdot, margins; bitwise the same values).
+    ``fresh`` (x0, p, h) -> (W_qr, xf) and ``step`` (x0, p, W_qr, h) -> xf are the ROS2
+    steps, ``y`` the regulated outputs, ``out`` the end-of-step outputs: all of
+    ``ColdBoxPlant.output_function``'s. ``minimal`` (the array step of "minimal" infos):
+    the steps give y at x0 as a last output (``symbolic_steps_with_y``) and ``out`` is
+    ``step_output_function(STEP_TAGS)`` (those tags, y, xdot, margins); the same values.
     """
 
     def __init__(
-        self,
-        plant: ColdBoxPlant,
-        n: int,
-        parallel: str,
-        threads: int,
-        step_tags: Sequence[str] | None = None,
+        self, plant: ColdBoxPlant, n: int, parallel: str, threads: int, minimal: bool = False
     ) -> None:
-        fresh, step_w, y, out = _mapped(plant, n, parallel, threads, step_tags)
+        fresh, step_w, y, out = _mapped(plant, n, parallel, threads, minimal)
         self.n = n
         self.fresh, self.step, self.y, self.out = (Buffered(f) for f in (fresh, step_w, y, out))
         # single-plant calls of the same compiled functions, for subsets of the batch
@@ -237,10 +239,9 @@ class CryoColdBoxVectorEnv(VectorEnv):
         straight into the kept step's W input. ``_X``, ``_U`` hold every plant's state and
         input between steps."""
         first, n = self.envs[0], self.num_envs
-        # the array step ("minimal" infos) computes only the end-of-step outputs it reads;
-        # the env-by-env step all of them
-        step_tags = STEP_TAGS if self._fast else None
-        self._batch = b = BatchPlant(first.plant, n, self.parallel, self.threads, step_tags)
+        # the array step ("minimal" infos) computes only the end-of-step outputs it reads,
+        # and y at a sub-step's start with the step; the env-by-env step all outputs
+        self._batch = b = BatchPlant(first.plant, n, self.parallel, self.threads, self._fast)
         self._nx, self._nu = nx, nu = len(first.plant.state_names), len(first.plant.input_names)
         shared = [
             (b.fresh, 0, b.step.args[0]), (b.fresh, 1, b.step.args[1]),
@@ -260,6 +261,8 @@ class CryoColdBoxVectorEnv(VectorEnv):
         self._D = b.y.args[2]  # NCR22_w at each plant's time
         self._Xf = b.fresh.res[1].reshape(n, nx)  # states after the sub-step (fresh W^-1)
         self._Xs = b.step.res[0].reshape(n, nx)  # (kept W^-1)
+        if self._fast:  # y at the sub-step's start state (x0, u, NCR22_w) of each step
+            self._Yf, self._Ys = b.fresh.res[2].reshape(n, -1), b.step.res[1].reshape(n, -1)
         self._Y = b.y.res[0].reshape(n, -1)
         self._out_rows = [r.reshape(n, -1) for r in b.out.res]
         self._sat_rows = b.sat.res[0].reshape(n, -1)
@@ -268,8 +271,8 @@ class CryoColdBoxVectorEnv(VectorEnv):
         sim = first.sim
         self._i_P, self._i_M, self._V_bath = sim._i_P, sim._i_M, sim._V_bath
 
-    _VIEWS = ("_batch", "_X", "_P", "_W", "_H", "_U", "_D", "_Xf", "_Xs", "_Y", "_out_rows",
-              "_sat_rows")  # fmt: skip
+    _VIEWS = ("_batch", "_X", "_P", "_W", "_H", "_U", "_D", "_Xf", "_Xs", "_Yf", "_Ys", "_Y",
+              "_out_rows", "_sat_rows")  # fmt: skip
 
     def __getstate__(self) -> dict[str, Any]:
         state = self.__dict__.copy()
@@ -557,6 +560,9 @@ class CryoColdBoxVectorEnv(VectorEnv):
         # the same, kept as two numbers until the step ends or leaves the lockstep
         common_w = lock and not self.jacobian_across_steps
         w_age, w_h = self._w_every, math.nan
+        # with common_w, y at a grid instant inside the step comes with the next sub-step
+        # (the ROS2 steps give y at their start state): its time and set-points till then
+        y_due: tuple[float, np.ndarray] | None = None
         values = self._values(t if lock else T)
 
         def score(on: Any, Y: np.ndarray) -> None:
@@ -585,10 +591,14 @@ class CryoColdBoxVectorEnv(VectorEnv):
             if common_w:  # as _ros2_rows: a fresh W^-1 when its age is up or h changed
                 if w_age >= self._w_every or h != w_h:
                     self._fresh_rows(live)
-                    w_age, w_h, xn = 0, h, self._Xf
+                    w_age, w_h, xn, y0 = 0, h, self._Xf, self._Yf
                 else:
                     xn = self._mapped_or_single(live, self._batch.step, None, self._Xs)
+                    y0 = self._Ys
                 w_age += 1
+                if y_due is not None:  # y at the grid instant this sub-step started from
+                    scored.append((None, y_due[0], y0.copy(), y_due[1]))
+                    y_due = None
             else:
                 xn = self._ros2_rows(live)  # (n, n_x), valid in the rows of live
             xl = xn[live]
@@ -629,6 +639,8 @@ class CryoColdBoxVectorEnv(VectorEnv):
                 if on_cost_grid(t, round, abs):
                     if te_m <= t:
                         pending[:] = True
+                    elif common_w:  # the next sub-step (t < te_m) gives y at this state
+                        y_due = (t, values[:, 1:].copy())
                     else:
                         score(None, self._y_rows(None))
             else:

@@ -1,0 +1,144 @@
+"""us per plant call of what the batched env's array step computes at the end of a control
+step and at the grid instants inside it, the full functions side by side with the reduced
+ones the array step ("minimal" infos) calls:
+
+- ``outputs``: ``ColdBoxPlant.output_function`` (tags, y, v, xdot, margins, coupling
+  residual, energy) against ``step_output_function(STEP_TAGS)`` (the tags the step reads,
+  y, xdot, margins);
+- ``fresh``/``step``: the ROS2 steps (fresh W^-1, kept W^-1) against the same steps that
+  also give y at their start state (``symbolic_steps_with_y``), with ``y`` (the cost-grid
+  call they replace) beside them;
+- ``sat``: the bath's saturation lookup (``BatchPlant.sat``, LTB131 after each sub-step).
+
+    python scripts/bench_step_outputs.py [--n 64] [--runs 9] [--map simd|serial]
+
+Maps over n plants at the starting steady state of CryoColdBox-v0, the states perturbed by
+1e-3 relative; every pair timed alternately (medians of ``--runs`` runs of 20 calls), the
+outputs the reduced function shares with the full one compared bitwise. Prints the machine's
+load average before and after (other jobs on the cores inflate the figures).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+from statistics import median
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from cryo_gym.envs.cold_box import CryoColdBoxEnv
+from cryo_gym.envs.vector import STEP_TAGS
+from cryo_gym.properties.helium import _saturation
+from cryo_gym.simd_map import simd_map
+
+
+def _timer(g: ca.Function, args: list[np.ndarray]) -> tuple[Any, list[np.ndarray]]:
+    """A function timing 20 calls of ``g`` on preallocated buffers (us per plant call)."""
+    buf, trigger = g.buffer()
+    arrs = [np.asfortranarray(a, dtype=float).ravel(order="F") for a in args]
+    res = [np.zeros(g.nnz_out(i)) for i in range(g.n_out())]
+    for i, a in enumerate(arrs):
+        buf.set_arg(i, memoryview(a))
+    for i, r in enumerate(res):
+        buf.set_res(i, memoryview(r))
+    trigger()
+    n = g.size2_in(0)
+
+    def run() -> float:
+        _keep = (buf, arrs, res)  # the buffers live as long as the timer
+        t0 = time.perf_counter()
+        for _ in range(20):
+            trigger()
+        return (time.perf_counter() - t0) / 20 / n * 1e6
+
+    return run, res
+
+
+def _bits(a: np.ndarray) -> np.ndarray:
+    return np.asarray(a, dtype=float).view(np.int64)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--n", type=int, default=64, help="plants per mapped call [1, 100000]")
+    ap.add_argument("--runs", type=int, default=9, help="timed runs [1, 1000]")
+    ap.add_argument("--map", choices=("simd", "serial"), default="simd")
+    a = ap.parse_args()
+    if not 1 <= a.n <= 100_000 or not 1 <= a.runs <= 1000:
+        raise SystemExit("--n must be in [1, 100000] and --runs in [1, 1000]")
+    load0 = os.getloadavg()
+    env = CryoColdBoxEnv()
+    env.reset(seed=0)
+    plant, x0, u0, n = env.plant, env._x, env._u, a.n
+    rng = np.random.default_rng(0)
+    X = x0[:, None] * (1.0 + 1e-3 * rng.standard_normal((x0.size, n)))
+    U, D, H = np.tile(u0[:, None], (1, n)), np.full((1, n), 400.0), np.ones((1, n))
+    P = np.vstack([U, D])
+
+    def mapped(sx: ca.Function, fast: ca.Function) -> ca.Function:
+        return simd_map(sx, n, fallback=fast) if a.map == "simd" else fast.map(n, "serial")
+
+    (fresh_sx, step_sx), (fresh_y_sx, step_y_sx) = (
+        plant.symbolic_steps(),
+        plant.symbolic_steps_with_y(),
+    )
+    fresh_y_fast, step_y_fast = plant.fast_steps_with_y()
+    W = np.asarray(plant.ros2_fresh().map(n, "serial")(X, P, H)[0])
+    sat = _saturation().props.fun
+    cases = {
+        "outputs": (plant.output_function, plant.fast_outputs, [X, U, D]),
+        "step_outputs": (
+            plant.step_output_function(STEP_TAGS),
+            plant.fast_step_outputs(STEP_TAGS),
+            [X, U, D],
+        ),
+        "fresh": (fresh_sx, plant.ros2_fresh(), [X, P, H]),
+        "fresh_with_y": (fresh_y_sx, fresh_y_fast, [X, P, H]),
+        "step": (step_sx, plant.ros2_step_w(), [X, P, W, H]),
+        "step_with_y": (step_y_sx, step_y_fast, [X, P, W, H]),
+        "y": (plant.y_function, plant.fast_y, [X, U, D]),
+        "sat": (sat, sat, [X[[env.sim._i_P], :]]),
+    }
+    timers, outs = {}, {}
+    for name, (sx, fast, args) in cases.items():
+        timers[name], outs[name] = _timer(mapped(sx, fast), args)
+    times: dict[str, list[float]] = {k: [] for k in cases}
+    for _ in range(a.runs):
+        for k, run in timers.items():
+            times[k].append(run())
+    rows = [plant.tag_names.index(k) for k in STEP_TAGS]
+    full, red = outs["outputs"], outs["step_outputs"]
+    nt = len(plant.tag_names)
+    same_out = np.array_equal(
+        _bits(red[0]).reshape(n, -1), _bits(full[0]).reshape(n, nt)[:, rows]
+    ) and all(np.array_equal(_bits(red[i]), _bits(full[j])) for i, j in ((1, 1), (2, 3), (3, 4)))
+    y = outs["y"][0]
+    same_steps = all(
+        np.array_equal(_bits(a_), _bits(b_))
+        for a_, b_ in (
+            (outs["fresh_with_y"][0], outs["fresh"][0]),
+            (outs["fresh_with_y"][1], outs["fresh"][1]),
+            (outs["fresh_with_y"][2], y),
+            (outs["step_with_y"][0], outs["step"][0]),
+            (outs["step_with_y"][1], y),
+        )
+    )
+    med = {k: median(v) for k, v in times.items()}
+    print(f"us per plant call, {a.map} map over n = {n} plants (medians of {a.runs} runs)")
+    print(f"  outputs (full)          {med['outputs']:7.2f}")
+    print(f"  step_outputs            {med['step_outputs']:7.2f}   bitwise {same_out}")
+    print(f"  fresh                   {med['fresh']:7.2f}")
+    print(f"  fresh_with_y            {med['fresh_with_y']:7.2f}   bitwise {same_steps}")
+    print(f"  step (kept W^-1)        {med['step']:7.2f}")
+    print(f"  step_with_y             {med['step_with_y']:7.2f}")
+    print(f"  y                       {med['y']:7.2f}")
+    print(f"  sat                     {med['sat']:7.2f}")
+    load1 = os.getloadavg()
+    print(f"  load average before {load0[0]:.2f}, after {load1[0]:.2f}")
+
+
+if __name__ == "__main__":
+    main()

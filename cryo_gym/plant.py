@@ -31,6 +31,7 @@ from cryo_gym.codegen import cached_transform, compiled
 from cryo_gym.components.stream import DomainChecks
 from cryo_gym.integrators import cvodes_step, ros2_fresh, ros2_parts, ros2_w
 from cryo_gym.parameters import BAR, DEFAULT_PARAMS, PlantParams
+from cryo_gym.properties import saturation
 from cryo_gym.site_jacobian import forward_calls_to_jacobians, site_jacobian
 from cryo_gym.subsystems import (
     S1JouleThomson,
@@ -152,7 +153,7 @@ class ColdBoxPlant:
         ]
         self._steps: dict[tuple[float, int, str], ca.Function] = {}
         self._step_outputs: dict[tuple[tuple[str, ...], bool], ca.Function] = {}
-        self._steps_with_y: dict[tuple[int, bool], tuple[ca.Function, ...]] = {}
+        self._batch_steps: dict[tuple[int, bool], tuple[ca.Function, ...]] = {}
         self._symbolic: dict[tuple[float, int, str], ca.Function] = {}  # SX, before compiling
         self._build()
 
@@ -455,37 +456,48 @@ class ColdBoxPlant:
             self._symbolic[(0.0, int(n_sub), "ros2_w")],
         )
 
-    def symbolic_steps_with_y(self, n_sub: int = 1) -> tuple[ca.Function, ca.Function]:
-        """``symbolic_steps`` with one more output, y0: the regulated outputs
-        (``y_function``) at the start state x0, with u = p[:n_u] and NCR22_w = p[n_u:], i.e.
-        (x0, p, h) -> (W_qr, xf, y0) and (x0, p, W_qr, h) -> (xf, y0). Their common
-        subexpressions are merged (``ca.cse``): y's property calls are those of the step's
-        first right-hand side at x0, so y0 costs a few instructions more. W_qr, xf and y0 are
-        bitwise those of the separate functions (the same operations; tested)."""
+    def symbolic_batch_steps(self, n_sub: int = 1) -> tuple[ca.Function, ca.Function]:
+        """``symbolic_steps`` with two more outputs, for the batched env's array step: y0,
+        the regulated outputs (``y_function``) at the start state x0 with u = p[:n_u] and
+        NCR22_w = p[n_u:], and LTB131_f [%], the bath level at the end state xf (the
+        arithmetic of ``PlantSimulator.level``: ``simulator.liquid_level`` of the
+        saturation densities at its P_bath), i.e. (x0, p, h) -> (W_qr, xf, y0, LTB131_f)
+        and (x0, p, W_qr, h) -> (xf, y0, LTB131_f). Their common subexpressions are merged
+        (``ca.cse``): y's property calls are those of the step's first right-hand side at
+        x0, so y0 costs no instruction more. W_qr, xf, y0 and LTB131_f are bitwise those of
+        the separate functions and of the level's own lookup (the same operations;
+        tested)."""
+        from cryo_gym.simulator import liquid_level  # (the simulator imports this module)
+
         key = (int(n_sub), False)
-        if key not in self._steps_with_y:
+        if key not in self._batch_steps:
             nu = len(self.input_names)
+            i_P, i_M = self.state_names.index("P_bath"), self.state_names.index("M_bath")
             pair = []
             for f in self.symbolic_steps(n_sub):
                 xs = f.sx_in()
+                outs = f.call(xs)
+                xf = outs[-1]
                 y0 = self.y_function(xs[0], xs[1][:nu], xs[1][nu:])
+                sat = saturation(xf[i_P])
+                level = liquid_level(xf[i_M], sat["rho_L"], sat["rho_V"], self.params.V_bath)
                 pair.append(
                     ca.Function(
-                        f"{f.name()}_y", xs, ca.cse([*f.call(xs), y0]), f.name_in(),
-                        [*f.name_out(), "y0"],
+                        f"{f.name()}_batch", xs, ca.cse([*outs, y0, level]), f.name_in(),
+                        [*f.name_out(), "y0", "LTB131_f"],
                     )
                 )  # fmt: skip
-            self._steps_with_y[key] = tuple(pair)
-        pair_sx = self._steps_with_y[key]
-        return pair_sx[0], pair_sx[1]
+            self._batch_steps[key] = tuple(pair)
+        fresh, step = self._batch_steps[key]
+        return fresh, step
 
-    def fast_steps_with_y(self, n_sub: int = 1) -> tuple[ca.Function, ca.Function]:
-        """``symbolic_steps_with_y``, compiled when JIT is available."""
+    def fast_batch_steps(self, n_sub: int = 1) -> tuple[ca.Function, ca.Function]:
+        """``symbolic_batch_steps``, compiled when JIT is available."""
         key = (int(n_sub), True)
-        if key not in self._steps_with_y:
-            sx = self.symbolic_steps_with_y(n_sub)
-            self._steps_with_y[key] = tuple(compiled(f, self.jit) for f in sx)
-        fresh, step = self._steps_with_y[key]
+        if key not in self._batch_steps:
+            sx = self.symbolic_batch_steps(n_sub)
+            self._batch_steps[key] = tuple(compiled(f, self.jit) for f in sx)
+        fresh, step = self._batch_steps[key]
         return fresh, step
 
     def _ode_p(self) -> ca.Function:

@@ -6,9 +6,10 @@ ones the array step ("minimal" infos) calls:
   residual, energy) against ``step_output_function(STEP_TAGS)`` (the tags the step reads,
   y, xdot, margins);
 - ``fresh``/``step``: the ROS2 steps (fresh W^-1, kept W^-1) against the same steps that
-  also give y at their start state (``symbolic_steps_with_y``), with ``y`` (the cost-grid
-  call they replace) beside them;
-- ``sat``: the bath's saturation lookup (``BatchPlant.sat``, LTB131 after each sub-step).
+  also give y at their start state and LTB131 at their end state
+  (``symbolic_batch_steps``), with ``y`` (the cost-grid call they replace) and ``sat``
+  (the bath's saturation lookup for LTB131 after each sub-step, ``BatchPlant.sat``, the
+  other call they replace) beside them.
 
     python scripts/bench_step_outputs.py [--n 64] [--runs 9] [--map simd|serial]
 
@@ -83,9 +84,9 @@ def main() -> None:
 
     (fresh_sx, step_sx), (fresh_y_sx, step_y_sx) = (
         plant.symbolic_steps(),
-        plant.symbolic_steps_with_y(),
+        plant.symbolic_batch_steps(),
     )
-    fresh_y_fast, step_y_fast = plant.fast_steps_with_y()
+    fresh_y_fast, step_y_fast = plant.fast_batch_steps()
     W = np.asarray(plant.ros2_fresh().map(n, "serial")(X, P, H)[0])
     sat = _saturation().props.fun
     cases = {
@@ -96,9 +97,9 @@ def main() -> None:
             [X, U, D],
         ),
         "fresh": (fresh_sx, plant.ros2_fresh(), [X, P, H]),
-        "fresh_with_y": (fresh_y_sx, fresh_y_fast, [X, P, H]),
+        "fresh_batch": (fresh_y_sx, fresh_y_fast, [X, P, H]),
         "step": (step_sx, plant.ros2_step_w(), [X, P, W, H]),
-        "step_with_y": (step_y_sx, step_y_fast, [X, P, W, H]),
+        "step_batch": (step_y_sx, step_y_fast, [X, P, W, H]),
         "y": (plant.y_function, plant.fast_y, [X, U, D]),
         "sat": (sat, sat, [X[[env.sim._i_P], :]]),
     }
@@ -116,14 +117,21 @@ def main() -> None:
         _bits(red[0]).reshape(n, -1), _bits(full[0]).reshape(n, nt)[:, rows]
     ) and all(np.array_equal(_bits(red[i]), _bits(full[j])) for i, j in ((1, 1), (2, 3), (3, 4)))
     y = outs["y"][0]
+    sim = env.sim
+    levels = [  # the simulator's own level lookup at each end state
+        np.array([sim.level(c) for c in np.asarray(outs[k][i]).reshape(n, -1)])
+        for k, i in (("fresh", 1), ("step", 0))
+    ]
     same_steps = all(
         np.array_equal(_bits(a_), _bits(b_))
         for a_, b_ in (
-            (outs["fresh_with_y"][0], outs["fresh"][0]),
-            (outs["fresh_with_y"][1], outs["fresh"][1]),
-            (outs["fresh_with_y"][2], y),
-            (outs["step_with_y"][0], outs["step"][0]),
-            (outs["step_with_y"][1], y),
+            (outs["fresh_batch"][0], outs["fresh"][0]),
+            (outs["fresh_batch"][1], outs["fresh"][1]),
+            (outs["fresh_batch"][2], y),
+            (outs["step_batch"][0], outs["step"][0]),
+            (outs["step_batch"][1], y),
+            (outs["fresh_batch"][3], levels[0]),
+            (outs["step_batch"][2], levels[1]),
         )
     )
     med = {k: median(v) for k, v in times.items()}
@@ -131,9 +139,9 @@ def main() -> None:
     print(f"  outputs (full)          {med['outputs']:7.2f}")
     print(f"  step_outputs            {med['step_outputs']:7.2f}   bitwise {same_out}")
     print(f"  fresh                   {med['fresh']:7.2f}")
-    print(f"  fresh_with_y            {med['fresh_with_y']:7.2f}   bitwise {same_steps}")
+    print(f"  fresh + y0, LTB131_f    {med['fresh_batch']:7.2f}   bitwise {same_steps}")
     print(f"  step (kept W^-1)        {med['step']:7.2f}")
-    print(f"  step_with_y             {med['step_with_y']:7.2f}")
+    print(f"  step + y0, LTB131_f     {med['step_batch']:7.2f}")
     print(f"  y                       {med['y']:7.2f}")
     print(f"  sat                     {med['sat']:7.2f}")
     load1 = os.getloadavg()

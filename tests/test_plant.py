@@ -665,13 +665,18 @@ def test_step_outputs_are_bitwise_those_of_the_full_output_function(
         plant_pi.step_output_function([])
 
 
-def test_steps_with_y_are_bitwise_the_separate_step_and_y(plant_pi, plant_pi_vm, ref_ss_pi) -> None:
-    """The ROS2 steps that also give y at their start state (``symbolic_steps_with_y``, the
-    batched env's array step) give bitwise the W_qr and xf of the separate steps and the y
-    of ``y_function`` at x0, compiled, in the virtual machine and in ``simd_map``'s lanes;
-    y adds a few instructions to the step, not its own ~3,000 (its property calls and
+def test_batch_steps_are_bitwise_the_separate_steps_y_and_level(
+    plant_pi, plant_pi_vm, ref_ss_pi
+) -> None:
+    """The ROS2 steps that also give y at their start state and LTB131 at their end state
+    (``symbolic_batch_steps``, the batched env's array step) give bitwise the W_qr and xf
+    of the separate steps, the y of ``y_function`` at x0 and the level of the simulator's
+    own lookup at xf (``PlantSimulator.level``: the saturation call and
+    ``liquid_level``), compiled, in the virtual machine and in ``simd_map``'s lanes; y
+    adds no instruction to the step, not its own ~3,000 (its property calls and
     arithmetic are those of the step's first right-hand side)."""
     from cryo_gym.simd_map import simd_map
+    from cryo_gym.simulator import PlantSimulator
 
     rng = np.random.default_rng(12)
     x0, u0 = ref_ss_pi.x, ref_ss_pi.u
@@ -680,19 +685,23 @@ def test_steps_with_y_are_bitwise_the_separate_step_and_y(plant_pi, plant_pi_vm,
     U = np.column_stack([u0 + np.array([5.0, 10.0, 0.2e5]) * rng.standard_normal(3)] * n)
     P = np.vstack([U, 380.0 + 10.0 * np.arange(n)])
     H = np.array([[1.0, 0.5, 1.0, 0.25]])
+    sim = PlantSimulator(plant_pi)
     for plant in (plant_pi, plant_pi_vm):
-        fresh_y, step_y = plant.fast_steps_with_y()
+        fresh_b, step_b = plant.fast_batch_steps()
         W, xf = plant.ros2_fresh().map(n)(X, P, H)
         xs = plant.ros2_step_w().map(n)(X, P, W, H)
         y = plant.fast_y.map(n)(X, P[:nu], P[nu:])
-        maps = [(fresh_y.map(n), step_y.map(n))]
+        lf = [sim.level(c) for c in np.asarray(xf).T]
+        ls = [sim.level(c) for c in np.asarray(xs).T]
+        maps = [(fresh_b.map(n), step_b.map(n))]
         if plant is plant_pi:
-            maps.append(tuple(simd_map(f, n) for f in plant.symbolic_steps_with_y()))
+            maps.append(tuple(simd_map(f, n) for f in plant.symbolic_batch_steps()))
         for fm, sm in maps:
-            W1, xf1, y1 = fm(X, P, H)
-            xs1, y2 = sm(X, P, W, H)
-            for a, b in ((W1, W), (xf1, xf), (y1, y), (xs1, xs), (y2, y)):
+            W1, xf1, y1, lf1 = fm(X, P, H)
+            xs1, y2, ls1 = sm(X, P, W, H)
+            pairs = ((W1, W), (xf1, xf), (y1, y), (xs1, xs), (y2, y), (lf1, lf), (ls1, ls))
+            for a, b in pairs:
                 np.testing.assert_array_equal(_bits(a), _bits(b))
     n_y = plant_pi.y_function.n_instructions()  # about 3,000 on its own
-    for f, g in zip(plant_pi.symbolic_steps_with_y(), plant_pi.symbolic_steps()):
+    for f, g in zip(plant_pi.symbolic_batch_steps(), plant_pi.symbolic_steps()):
         assert f.n_instructions() < g.n_instructions() + n_y // 100

@@ -446,8 +446,8 @@ def test_step_bookkeeping_array_functions() -> None:
     np.testing.assert_array_equal(plant_input(clip_action(a))[:, 2], [0.5e5, 12e5])
 
 
-CALLS_2 = {"fresh": 1, "step": 1, "y": 0, "out": 1}
-CALLS_2_5 = {"fresh": 2, "step": 1, "y": 0, "out": 1}
+CALLS_2 = {"fresh": 1, "step": 1, "y": 0, "out": 1, "sat": 0}
+CALLS_2_5 = {"fresh": 2, "step": 1, "y": 0, "out": 1, "sat": 0}
 
 
 @pytest.mark.parametrize(("dt", "calls"), [(2.0, CALLS_2), (2.5, CALLS_2_5)])
@@ -456,7 +456,8 @@ def test_compiled_calls_per_batch_step(dt: float, calls: dict) -> None:
     sub-step for all envs, a step with a fresh W^-1 ("fresh") once per control step and
     again when the sub-step changes (dt 2.5 s: 1, 1, 0.5 s), the others with the kept W^-1
     ("step"); y at the grid instants inside the step comes with the next sub-step's call
-    (no call of y), y at the step's end with the end-of-step outputs ("out")."""
+    (no call of y), y at the step's end with the end-of-step outputs ("out"), and the bath
+    level after each sub-step with that sub-step's call (no saturation call, "sat")."""
     from cryo_gym.bench import _batched_time_split
 
     v = CryoColdBoxVectorEnv(4, scenario="nominal", dt=dt)

@@ -88,13 +88,14 @@ def _mapped(
     end-of-step outputs) functions mapped over n plants ("simd": ``simd_map``'s
     lane-parallel C of the same SX Functions, bitwise the serial map's numbers; the serial
     map if it cannot be built, with a warning). ``minimal`` (the array step): the ROS2
-    steps that also give y at their start state (``ColdBoxPlant.symbolic_steps_with_y``)
-    and only the end-of-step outputs it reads (``step_output_function(STEP_TAGS)``);
+    steps that also give y at their start state and LTB131 at their end state
+    (``ColdBoxPlant.symbolic_batch_steps``) and only the end-of-step outputs it reads
+    (``step_output_function(STEP_TAGS)``);
     otherwise ``symbolic_steps`` and ``output_function``. The same numbers either way."""
     key = (id(plant), n, parallel, threads, minimal)
     if key not in _MAPS:
         if minimal:
-            steps_sx, steps_fast = plant.symbolic_steps_with_y(), plant.fast_steps_with_y()
+            steps_sx, steps_fast = plant.symbolic_batch_steps(), plant.fast_batch_steps()
             out_sx = plant.step_output_function(STEP_TAGS)
             out_fast = plant.fast_step_outputs(STEP_TAGS)
         else:
@@ -120,7 +121,7 @@ class BatchPlant:
     ``fresh`` (x0, p, h) -> (W_qr, xf) and ``step`` (x0, p, W_qr, h) -> xf are the ROS2
     steps, ``y`` the regulated outputs, ``out`` the end-of-step outputs: all of
     ``ColdBoxPlant.output_function``'s. ``minimal`` (the array step of "minimal" infos):
-    the steps give y at x0 as a last output (``symbolic_steps_with_y``) and ``out`` is
+    the steps also give y at x0 and LTB131 at xf (``symbolic_batch_steps``) and ``out`` is
     ``step_output_function(STEP_TAGS)`` (those tags, y, xdot, margins); the same values.
     """
 
@@ -261,8 +262,9 @@ class CryoColdBoxVectorEnv(VectorEnv):
         self._D = b.y.args[2]  # NCR22_w at each plant's time
         self._Xf = b.fresh.res[1].reshape(n, nx)  # states after the sub-step (fresh W^-1)
         self._Xs = b.step.res[0].reshape(n, nx)  # (kept W^-1)
-        if self._fast:  # y at the sub-step's start state (x0, u, NCR22_w) of each step
+        if self._fast:  # y at each step's start state (x0, u, NCR22_w), LTB131 at its end
             self._Yf, self._Ys = b.fresh.res[2].reshape(n, -1), b.step.res[1].reshape(n, -1)
+            self._Lf, self._Ls = b.fresh.res[3], b.step.res[2]
         self._Y = b.y.res[0].reshape(n, -1)
         self._out_rows = [r.reshape(n, -1) for r in b.out.res]
         self._sat_rows = b.sat.res[0].reshape(n, -1)
@@ -271,8 +273,8 @@ class CryoColdBoxVectorEnv(VectorEnv):
         sim = first.sim
         self._i_P, self._i_M, self._V_bath = sim._i_P, sim._i_M, sim._V_bath
 
-    _VIEWS = ("_batch", "_X", "_P", "_W", "_H", "_U", "_D", "_Xf", "_Xs", "_Yf", "_Ys", "_Y",
-              "_out_rows", "_sat_rows")  # fmt: skip
+    _VIEWS = ("_batch", "_X", "_P", "_W", "_H", "_U", "_D", "_Xf", "_Xs", "_Yf", "_Ys", "_Lf",
+              "_Ls", "_Y", "_out_rows", "_sat_rows")  # fmt: skip
 
     def __getstate__(self) -> dict[str, Any]:
         state = self.__dict__.copy()
@@ -561,7 +563,8 @@ class CryoColdBoxVectorEnv(VectorEnv):
         common_w = lock and not self.jacobian_across_steps
         w_age, w_h = self._w_every, math.nan
         # with common_w, y at a grid instant inside the step comes with the next sub-step
-        # (the ROS2 steps give y at their start state): its time and set-points till then
+        # (the ROS2 steps give y at their start state): its time and set-points till then;
+        # the level after each sub-step comes with the step (LTB131 at its end state)
         y_due: tuple[float, np.ndarray] | None = None
         values = self._values(t if lock else T)
 
@@ -591,18 +594,19 @@ class CryoColdBoxVectorEnv(VectorEnv):
             if common_w:  # as _ros2_rows: a fresh W^-1 when its age is up or h changed
                 if w_age >= self._w_every or h != w_h:
                     self._fresh_rows(live)
-                    w_age, w_h, xn, y0 = 0, h, self._Xf, self._Yf
+                    w_age, w_h, xn, y0, level = 0, h, self._Xf, self._Yf, self._Lf
                 else:
                     xn = self._mapped_or_single(live, self._batch.step, None, self._Xs)
-                    y0 = self._Ys
+                    y0, level = self._Ys, self._Ls
                 w_age += 1
                 if y_due is not None:  # y at the grid instant this sub-step started from
                     scored.append((None, y_due[0], y0.copy(), y_due[1]))
                     y_due = None
+                xl, level = xn, level.copy()  # live: every env
             else:
                 xn = self._ros2_rows(live)  # (n, n_x), valid in the rows of live
-            xl = xn[live]
-            level = self._levels(xl)
+                xl = xn[live]
+                level = self._levels(xl)
             regular = level.min() >= 0.0 and level.max() <= 100.0 and math.isfinite(xl.sum())
             if regular:  # inside the bath's range (no NaN) and finite (a finite sum)
                 T[live] += h if lock else h[live]

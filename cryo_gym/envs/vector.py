@@ -90,8 +90,8 @@ def _mapped(
     map if it cannot be built, with a warning). ``minimal`` (the array step): the ROS2
     steps that also give y at their start state and LTB131 at their end state
     (``ColdBoxPlant.symbolic_batch_steps``) and only the end-of-step outputs it reads
-    (``step_output_function(STEP_TAGS)``);
-    otherwise ``symbolic_steps`` and ``output_function``. The same numbers either way."""
+    (``step_output_function(STEP_TAGS)``); otherwise ``symbolic_steps`` and
+    ``output_function``. The same numbers either way."""
     key = (id(plant), n, parallel, threads, minimal)
     if key not in _MAPS:
         if minimal:
@@ -241,7 +241,8 @@ class CryoColdBoxVectorEnv(VectorEnv):
         input between steps."""
         first, n = self.envs[0], self.num_envs
         # the array step ("minimal" infos) computes only the end-of-step outputs it reads,
-        # and y at a sub-step's start with the step; the env-by-env step all outputs
+        # and y at a sub-step's start and LTB131 at its end with the step; the env-by-env
+        # step all outputs, y and the level in their own calls
         self._batch = b = BatchPlant(first.plant, n, self.parallel, self.threads, self._fast)
         self._nx, self._nu = nx, nu = len(first.plant.state_names), len(first.plant.input_names)
         shared = [

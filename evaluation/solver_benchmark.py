@@ -27,7 +27,15 @@ IPOPT ones); a full collection runs
 once before the timed loop. Before it, every row solves the first instance once, untimed
 (``warm_up``): the first call of a compiled library binds its symbols and faults its code
 pages in (the first solve of the S1 fast gradient took 2.1 against 1.8 ms for the next
-slowest, the single-pass t_max of earlier runs).
+slowest, the single-pass t_max of earlier runs). The converged rows run in a second pass
+after the others (``converged_pass``): one of their solves evicts the caches of the next
+call, which made the fast gradient's first ``n_converged`` solves its slowest.
+
+Per timed solve, ``solve_events.EventProbe`` reads (outside the timed interval) the thread's
+run delay, context switches, page faults and its CPU's steal and interrupt ticks; each row
+reports ``t_max_undisturbed_s``, the maximum over the solves in which no other task or the
+hypervisor took the core, beside the plain single-pass ``t_max_s`` (``timeit``'s view: the
+undisturbed time is the machine's speed, the rest is other processes' interference).
 """
 
 from __future__ import annotations
@@ -53,6 +61,7 @@ from cryo_gym.parameters import PlantParams
 from cryo_gym.plant import ColdBoxPlant
 from cryo_gym.signals import action_to_plant, subsystem_inputs
 from cryo_gym.simulator import Buffered
+from evaluation.solve_events import EventProbe, SolveEvents
 
 EPS = 1e-3
 PAPER_N_MAX = 50
@@ -173,26 +182,35 @@ def run_solver_benchmark(
             nmpc._ipopt_solver(s)  # built (and compiled) before any timing
     results: dict[str, list] = {s: [] for s in ROWS}
     cpu: dict[str, list[float]] = {s: [] for s in ROWS}  # thread CPU time of each solve
+    events: dict[str, list[SolveEvents]] = {s: [] for s in ROWS}  # read outside the timing
+    probe = EventProbe()
     for row, (solver, pg_tol, _c, n_max) in ROWS.items():  # warm-up: first calls, untimed
         m = python_loop if row == "fast_gradient_python" else nmpc
         m.solve(data[0].data, data[0].warm, solver, n_max, pg_tol)
     gc.collect()
-    it = range(len(data))
+    it: Any = range(len(data))
     if progress:
         from tqdm import tqdm
 
         it = tqdm(it, desc=f"solver benchmark {name}", unit="instance")
-    for i in it:
-        inst = data[i]
-        for row, (solver, pg_tol, converged, n_max) in ROWS.items():
-            if converged and i >= n_converged:
-                continue
-            m = python_loop if row == "fast_gradient_python" else nmpc
-            with gc_paused():
-                c0 = time.thread_time()
-                res = m.solve(inst.data, inst.warm, solver, n_max, pg_tol)
-                cpu[row].append(time.thread_time() - c0)
-            results[row].append(res)
+    # pass 1: every instance by the rows in turn; pass 2: the converged rows on the first
+    # n_converged (a 0.1-0.25 s converged solve evicts the caches: the fast gradient solved
+    # right after one took 0.3-0.5 ms longer, 1.8-2.3 against 1.5-1.6 ms, so in one pass
+    # its first n_converged solves were its slowest)
+    for converged_pass, instances in ((False, it), (True, range(min(n_converged, len(data))))):
+        for i in instances:
+            inst = data[i]
+            for row, (solver, pg_tol, converged, n_max) in ROWS.items():
+                if converged != converged_pass:
+                    continue
+                m = python_loop if row == "fast_gradient_python" else nmpc
+                with gc_paused():
+                    e0 = probe.read()
+                    c0 = time.thread_time()
+                    res = m.solve(inst.data, inst.warm, solver, n_max, pg_tol)
+                    cpu[row].append(time.thread_time() - c0)
+                    events[row].append(probe.delta(e0, probe.read()))
+                results[row].append(res)
     # the slowest instances solved again: their best of REPEATS times (a load spike on a
     # shared machine inflates one measurement, not the instance's own cost)
     t_slow: dict[str, float] = {}
@@ -213,6 +231,8 @@ def run_solver_benchmark(
     for s in ROWS:
         times = [r.time_s for r in results[s]]
         n = len(times)
+        quiet = [t for t, e in zip(times, events[s]) if not e.disturbed]
+        k = int(np.argmax(times))
         solvers[s] = {
             "t_max_s": float(max(times)),
             "t_median_s": float(median(times)),
@@ -221,6 +241,17 @@ def run_solver_benchmark(
             "t_max_instance": int(np.argmax(times)),
             "t_cpu_max_s": float(max(cpu[s])),
             "t_cpu_median_s": float(median(cpu[s])),
+            "t_max_events": events[s][k].as_dict(),
+            "t_max_undisturbed_s": float(max(quiet)) if quiet else None,
+            "t_max_undisturbed_instance": (
+                int(np.argmax(np.where([e.disturbed for e in events[s]], -1.0, times)))
+                if quiet
+                else None
+            ),
+            "n_disturbed": int(n - len(quiet)),
+            "disturbed_t_max_top10": int(
+                sum(events[s][j].disturbed for j in np.argsort(times)[-N_SLOWEST:])
+            ),
             "failures": int(sum(not r.success for r in results[s])),
             "n": n,
             "mean_J": float(np.mean(J[s])),
@@ -252,6 +283,11 @@ def run_solver_benchmark(
         "t_max_ratio_ipopt_vm_over_fg": solvers["ipopt_vm"]["t_max_s"] / t_fg["t_max_s"],
         "t_max_best_of_3_ratio_ipopt_over_fg": t_ip["t_max_best_of_3_s"]
         / t_fg["t_max_best_of_3_s"],
+        "t_max_undisturbed_ratio_ipopt_over_fg": (
+            t_ip["t_max_undisturbed_s"] / t_fg["t_max_undisturbed_s"]
+            if t_ip["t_max_undisturbed_s"] and t_fg["t_max_undisturbed_s"]
+            else None
+        ),
         "t_cpu_max_ratio_ipopt_over_fg": t_ip["t_cpu_max_s"] / t_fg["t_cpu_max_s"],
         "t_cpu_median_ratio_ipopt_over_fg": t_ip["t_cpu_median_s"] / t_fg["t_cpu_median_s"],
         "cost_grad_us_per_call": cg["merged"],
@@ -340,6 +376,7 @@ def markdown_table(rec: dict[str, Any]) -> str:
     definition and the eps variant beside it)."""
     s = rec["solvers"]
     pct = lambda v: "-" if v is None else f"{v:.2f} %"  # noqa: E731
+    ms = lambda v: "-" if v is None else f"{v * 1e3:.2f} ms"  # noqa: E731
     rows = [
         f"Solver comparison, {rec['subsystem']}, {rec['n_data']} instances "
         f"({rec['n_converged']} with converged IPOPT), N = {rec['N']}, step {rec['step_s']:g} s",
@@ -377,6 +414,14 @@ def markdown_table(rec: dict[str, Any]) -> str:
         f"{rec['t_median_ratio_ipopt_over_fg']:.2f}x; on CPU time (the solving thread's, blind "
         f"to other jobs): t_max {rec['t_cpu_max_ratio_ipopt_over_fg']:.2f}x, t_median "
         f"{rec['t_cpu_median_ratio_ipopt_over_fg']:.2f}x",
+        "t_max over the undisturbed solves (no run delay, involuntary switch, steal or "
+        "interrupt tick on their CPU; `evaluation/solve_events.py`): "
+        + "; ".join(
+            f"{row} {ms(s[row]['t_max_undisturbed_s'])} ({s[row]['n_disturbed']} of "
+            f"{s[row]['n']} disturbed, {s[row]['disturbed_t_max_top10']} of the 10 slowest)"
+            for row in ("fast_gradient", "fast_gradient_truncated", "ipopt")
+        )
+        + f"; slowest FG solve: {s['fast_gradient']['t_max_events']}",
         f"{rec['subsystem']} cost+gradient: {rec['cost_grad_us_per_call']:.1f} us per call "
         f"(compiled, CPU time; wall {rec['cost_grad_wall_us_per_call']:.1f} us; "
         f"{rec['cost_grad_casadi_ad_us_per_call']:.1f} us with CasADi's own reverse mode, "

@@ -1,0 +1,100 @@
+"""What else happened during a timed call: the counters that tell a slow solve from a disturbed one.
+
+A single-pass wall time on a shared machine (here a VM with 2 cores and other jobs) holds the
+call's own work and whatever took its core meanwhile. ``EventProbe.read()`` before and after
+the call (outside its timed interval) gives, as ``SolveEvents``:
+
+- ``run_delay_s``: time the thread was runnable but waiting for a core
+  (``/proc/thread-self/schedstat``, field 2; the kernel's scheduler statistics);
+- ``involuntary_switches`` / ``voluntary_switches``: context switches of the thread
+  (``getrusage(RUSAGE_THREAD)``: preempted by another task / blocked on its own);
+- ``minor_faults`` / ``major_faults``: page faults of the thread (the call's own cost:
+  first touches, lazy symbol binding; not counted as a disturbance);
+- ``steal_ticks``, ``irq_ticks``: hypervisor steal and hard+soft interrupt time of the CPU
+  the thread ran on (``/proc/stat``, ticks of 1/USER_HZ s; both CPUs' sum if it moved):
+  the hypervisor's other guests and the kernel take the core without the guest scheduler
+  seeing a switch, so neither shows in the run delay or the switches.
+
+A call is **disturbed** (``SolveEvents.disturbed``) when another task or the hypervisor had
+the core during it: run delay > 0, an involuntary switch, or a steal / interrupt tick.
+``timeit``'s convention is the reason for the split: the machine's speed is what an
+undisturbed call takes; larger values measure other processes. Linux only; elsewhere (no
+``/proc``) the probe reads zeros and no call counts as disturbed.
+"""
+
+from __future__ import annotations
+
+import resource
+from dataclasses import asdict, dataclass
+from typing import Any
+
+_STAT_STEAL, _STAT_IRQ, _STAT_SOFTIRQ = 7, 5, 6  # 0-based fields after "cpuN" in /proc/stat
+
+
+@dataclass
+class SolveEvents:
+    """Counter deltas over one call (see the module docstring); units in the names."""
+
+    run_delay_s: float = 0.0
+    involuntary_switches: int = 0
+    voluntary_switches: int = 0
+    minor_faults: int = 0
+    major_faults: int = 0
+    steal_ticks: int = 0
+    irq_ticks: int = 0
+
+    @property
+    def disturbed(self) -> bool:
+        """Another task or the hypervisor had the thread's core during the call."""
+        return (
+            self.run_delay_s > 0
+            or self.involuntary_switches > 0
+            or self.steal_ticks > 0
+            or self.irq_ticks > 0
+        )
+
+    def as_dict(self) -> dict[str, Any]:
+        return {**asdict(self), "disturbed": self.disturbed}
+
+
+def _read(path: str) -> str | None:
+    try:
+        with open(path) as f:
+            return f.read()
+    except OSError:
+        return None
+
+
+class EventProbe:
+    """Reads the counters of the calling thread; ``delta(a, b)`` makes ``SolveEvents``."""
+
+    def read(self) -> tuple:
+        """(run delay ns, rusage, CPU index, {cpu: (steal, irq)}) now."""
+        sched = _read("/proc/thread-self/schedstat")
+        delay = int(sched.split()[1]) if sched else 0
+        ru = resource.getrusage(resource.RUSAGE_THREAD)
+        stat = _read("/proc/thread-self/stat")
+        # field 39 (processor) counted after the command name's closing parenthesis
+        cpu = int(stat[stat.rindex(")") + 2 :].split()[36]) if stat else -1
+        cpus: dict[int, tuple[int, int]] = {}
+        for line in (_read("/proc/stat") or "").splitlines():
+            if line.startswith("cpu") and line[3:4].isdigit():
+                f = line.split()
+                v = [int(x) for x in f[1:]]
+                cpus[int(f[0][3:])] = (v[_STAT_STEAL], v[_STAT_IRQ] + v[_STAT_SOFTIRQ])
+        return delay, ru, cpu, cpus
+
+    @staticmethod
+    def delta(a: tuple, b: tuple) -> SolveEvents:
+        """The events between two ``read()``s of the same thread."""
+        (d0, r0, c0, s0), (d1, r1, c1, s1) = a, b
+        which = [c0] if c0 == c1 and c0 in s0 and c0 in s1 else [c for c in s0 if c in s1]
+        return SolveEvents(
+            run_delay_s=1e-9 * (d1 - d0),
+            involuntary_switches=r1.ru_nivcsw - r0.ru_nivcsw,
+            voluntary_switches=r1.ru_nvcsw - r0.ru_nvcsw,
+            minor_faults=r1.ru_minflt - r0.ru_minflt,
+            major_faults=r1.ru_majflt - r0.ru_majflt,
+            steal_ticks=sum(s1[c][0] - s0[c][0] for c in which),
+            irq_ticks=sum(s1[c][1] - s0[c][1] for c in which),
+        )

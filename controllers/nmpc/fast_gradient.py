@@ -201,6 +201,23 @@ class CompiledFastGradient:
         self._jit = jit
         self._first = Buffered(self.first_function)
         self._chunk: Buffered | None = None
+        self._cols: dict[tuple[int, int], np.ndarray] = {}
+
+    @property
+    def parameter_buffer(self) -> np.ndarray:
+        """The compiled function's parameter input array: ``solve(u0, p)`` with ``p`` this
+        very array copies nothing (``problem.SolveBuffers`` writes the parameters here)."""
+        return self._first.args[1]
+
+    def _columns(self, i0: int, n_rstr: int) -> np.ndarray:
+        """Per-iteration columns (index i, restart flag) of the chunk from iteration i0."""
+        key = (i0, n_rstr)
+        if key not in self._cols:
+            idx = np.arange(i0 + 1, i0 + self.chunk + 1)
+            col = np.zeros((self.chunk, 2))
+            col[:, 0], col[:, 1] = idx, idx % n_rstr == 0
+            self._cols[key] = col.ravel()
+        return self._cols[key]
 
     def solve(
         self,
@@ -222,18 +239,16 @@ class CompiledFastGradient:
         if sc.shape != (n,) or not np.all(sc > 0):
             raise ValueError(f"scale must be ({n},) and > 0")
         st = np.array([N_max, c, tol, pg_tol, pg_abs], dtype=float)
-        col = np.zeros((self.chunk, 2))
         for i0 in range(0, N_max, self.chunk):
-            idx = np.arange(i0 + 1, i0 + self.chunk + 1)
-            col[:, 0], col[:, 1] = idx, idx % n_rstr == 0
+            col = self._columns(i0, n_rstr)
             if i0 == 0:
-                s = self._first(u0, p, step0, sc, col.ravel(), st)[0]
+                s = self._first(u0, p, step0, sc, col, st)[0]
                 if not np.isfinite(s[4 * n]):  # J at the warm start not finite
                     return FastGradientResult(sc * s[:n], float("nan"), 0, "nan")
             else:
                 if self._chunk is None:
                     self._chunk = Buffered(compiled(self._next, self._jit, flags=FLAGS))
-                s = self._chunk(s, p, col.ravel(), st, sc)[0]
+                s = self._chunk(s, p, col, st, sc)[0]
             if s[-2] > 0:
                 break
         rejected, iterations = int(s[4 * n + 3]), int(s[4 * n + 4])

@@ -194,8 +194,10 @@ class LocalNMPC:
         z0 = np.clip(pb.to_scaled(warm if warm is not None else 0.5 * (pb.lo + pb.hi)), 0, 1)
         if solver != "fast_gradient":
             self._ipopt_solver(solver)  # built once, outside the timing
+        fg_c = solver == "fast_gradient" and self.compiled_iteration
+        buffers = pb.solve_buffers(fg_c)  # p written in place (the compiled FG's own input)
         t0 = time.perf_counter()
-        p = pb.parameters(data, z0)
+        p = buffers.fill(data, z0)
         if solver == "fast_gradient":
             res = self._fast_gradient(z0, p, self.N_max if N_max is None else N_max,
                                       self.pg_tol if pg_tol is None else pg_tol)  # fmt: skip
@@ -215,7 +217,7 @@ class LocalNMPC:
         if not finite:
             z, status = z0, "nan"
         u = pb.to_inputs(z)
-        pred = pb.predict(p, u)
+        pred = buffers.predict(u)
         if not finite:
             J = float(np.sum(np.asarray(WEIGHTS[pb.name]) * (pred.y - data.r) ** 2))
         elapsed = time.perf_counter() - t0

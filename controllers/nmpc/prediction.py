@@ -30,7 +30,8 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from cryo_gym.codegen import compiled
+from controllers.nmpc.compile import FLAGS
+from cryo_gym.codegen import cached_transform, compiled
 from cryo_gym.integrators import GAMMA
 from cryo_gym.simulator import Buffered
 from cryo_gym.subsystems.base import Subsystem
@@ -47,6 +48,17 @@ class Prediction:
     y: np.ndarray
     v_out: np.ndarray
     margin: np.ndarray
+
+
+def merged(f: ca.Function) -> ca.Function:
+    """``f`` (an SX function) with its common subexpressions merged (``ca.cse``; cached per
+    machine): the same operations, each evaluated once, so the same numbers bitwise."""
+    return cached_transform(
+        f,
+        lambda g: ca.Function(g.name(), g.sx_in(), ca.cse(g.call(g.sx_in())), g.name_in(),
+                              g.name_out()),
+        "cse",
+    )  # fmt: skip
 
 
 class HorizonPrediction:
@@ -104,7 +116,10 @@ class HorizonPrediction:
             ["x0", "U", "V", "D", "W_inv"],
             ["X", "Y", "V_out", "margin"],
         )
-        self.function = compiled(self.symbolic, jit)
+        # compiled with common subexpressions merged (``merged``; bitwise the same numbers:
+        # the same operations, each once) at the local problem's -O1 (``compile.FLAGS``):
+        # S1's prediction 25 -> 22 us per call, W^-1 15 -> 8 us (S4 3.7 -> 2.2 us)
+        self.function = compiled(merged(self.symbolic), jit, flags=FLAGS)
         xw, uw = ca.SX.sym("x", self.nx), ca.SX.sym("u", self.nu)
         vw, dw = ca.SX.sym("v", self.nv), ca.SX.sym("d", self.nd)
         jac = ca.jacobian(f(xw, uw, vw, dw)[0], xw)
@@ -114,8 +129,9 @@ class HorizonPrediction:
             for hv in self.h_values
         ]  # fmt: skip
         self.winv_function = compiled(
-            ca.Function(f"{tag}_winv", [xw, uw, vw, dw], [ca.vertcat(*W_inv)]), jit
-        )
+            merged(ca.Function(f"{tag}_winv", [xw, uw, vw, dw], [ca.vertcat(*W_inv)])), jit,
+            flags=FLAGS,
+        )  # fmt: skip
         self._fn = Buffered(self.function)
         self._winv = Buffered(self.winv_function)
 

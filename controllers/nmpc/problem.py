@@ -114,6 +114,7 @@ class LocalProblem:
         self._cg: ca.Function | None = None
         self._cg_buf: Buffered | None = None
         self._fg: CompiledFastGradient | None = None
+        self._sb: dict[bool, SolveBuffers] = {}
         tag = self.prediction.function.name().replace("pred_", f"nmpc_{plant.cv156_mode}_")
         if horizon == "mapaccum":
             self._build_mapaccum(tag)
@@ -272,6 +273,15 @@ class LocalProblem:
         W = pr.w_inv(x, self.to_inputs(z_first)[0], V[0], D[0])
         return np.concatenate([x, np.asarray(data.r, float).ravel(), V.ravel(), D.ravel(), W])
 
+    def solve_buffers(self, fast_gradient: bool = True) -> SolveBuffers:
+        """The buffers of ``LocalNMPC.solve`` (built on first use, see ``SolveBuffers``);
+        ``fast_gradient``: the parameter vector is the compiled fast gradient's own input
+        array (False: an array of its own, nothing compiled for the fast gradient)."""
+        if fast_gradient not in self._sb:
+            p = self.fast_gradient.parameter_buffer if fast_gradient else None
+            self._sb[fast_gradient] = SolveBuffers(self, p)
+        return self._sb[fast_gradient]
+
     def predict(self, p: np.ndarray, u: np.ndarray) -> Prediction:
         """The prediction behind J_loc for the parameters ``p`` (from ``parameters``) and the
         input profile u (N, n_u), plant units: y, v_out and states, rows = ends of moves."""
@@ -290,3 +300,66 @@ class LocalProblem:
             self._cg_buf = Buffered(self.cost_grad_fn)
         J, g = self._cg_buf(z, self._p)
         return float(J[0]), g.copy()
+
+
+class SolveBuffers:
+    """The parameter vector of one solve written in place, shared by the compiled functions
+    that read it: its W^-1 part is the output of the prediction's ``winv_function``
+    (which reads x, v_in_0, d_0 from it), the compiled fast gradient's parameter input is
+    this array, and the prediction of the result reads x, V, D and W^-1 from it (only u is
+    copied in). Same functions and the same numbers as ``LocalProblem.parameters`` and
+    ``predict``, without their per-call arrays and copies (about 15 us of the ~150 us
+    around an S1 fast-gradient solve). Valid until the next ``fill``."""
+
+    def __init__(self, pb: LocalProblem, p: np.ndarray | None = None) -> None:
+        self.pb = pb
+        pr = pb.prediction
+        nx, ny, nv, nd, N = pb.nx, pb.ny, pb.nv, pb.nd, pb.N
+        self.p: np.ndarray = np.zeros(pb.params.numel()) if p is None else p
+        if self.p.shape != (pb.params.numel(),):
+            raise ValueError(f"p must have {pb.params.numel()} entries, got {self.p.shape}")
+        i = nx + ny
+        self._x, self._r = self.p[:nx], self.p[nx:i]
+        self._V, self._D = self.p[i : i + nv * N], self.p[i + nv * N : i + (nv + nd) * N]
+        self._W = self.p[i + (nv + nd) * N :]
+        # W^-1 (x, u_0, v_in_0, d_0): written straight into p
+        self._winv = Buffered(pr.winv_function)
+        for k, a in ((0, self._x), (2, self._V[:nv]), (3, self._D[:nd])):
+            self._winv.args[k] = a
+            self._winv.buf.set_arg(k, memoryview(a))
+        self._winv.res[0] = self._W
+        self._winv.buf.set_res(0, memoryview(self._W))
+        # the prediction of a solution: x, V, D, W^-1 read from p, U written
+        self._pred = Buffered(pr.function)
+        for k, a in ((0, self._x), (2, self._V), (3, self._D), (4, self._W)):
+            self._pred.args[k] = a
+            self._pred.buf.set_arg(k, memoryview(a))
+        self._U = self._pred.args[1]
+        self._u0 = self._winv.args[1]
+
+    def fill(self, data: ProblemData, z_first: np.ndarray) -> np.ndarray:
+        """``LocalProblem.parameters(data, z_first)`` written into ``p``; returns ``p``."""
+        pb, pr = self.pb, self.pb.prediction
+        V = pr.profile(data.v_in, pb.nv, "v_in")
+        D = pr.profile(data.d if pb.nd else None, pb.nd, "d")
+        self._x[:] = np.asarray(data.x, float).ravel()
+        self._r[:] = np.asarray(data.r, float).ravel()
+        self._V[:] = V.ravel()
+        self._D[:] = D.ravel()
+        self._u0[:] = pb.lo + z_first[: pb.nu] * (pb.hi - pb.lo)  # to_inputs(z_first)[0]
+        self._winv.trigger()
+        return self.p
+
+    def predict(self, u: np.ndarray) -> Prediction:
+        """``LocalProblem.predict(p, u)`` for the ``p`` of the last ``fill``."""
+        pb = self.pb
+        self._U[:] = u.ravel()
+        self._pred.trigger()
+        X, Y, Vo, M = self._pred.res
+        N = pb.N
+        return Prediction(
+            x=X.reshape(N + 1, pb.nx).copy(),
+            y=Y.reshape(N, pb.ny).copy(),
+            v_out=Vo.reshape(N, pb.prediction.nvo).copy(),
+            margin=M.copy(),
+        )

@@ -267,3 +267,60 @@ def test_converged_breakdown_names_the_instances_that_carry_the_papers_mean() ->
         100 * (10 / 9 + 1) / 2
     )
     assert EPS == 1e-3
+
+
+@pytest.mark.parametrize("name", ["S1", "S4"])
+def test_solve_buffers_give_the_parameters_and_prediction_bitwise(setting, name) -> None:
+    """The in-place parameter vector of ``LocalNMPC.solve`` (W^-1 written into the compiled
+    fast gradient's input) and the prediction read from it are ``parameters`` / ``predict``
+    to the last bit, also after another instance overwrote the buffers."""
+    plant, x, u, out = setting
+    m = LocalNMPC(plant, name)
+    pb = m.problem
+    r = np.array([out.tags[o] for o in pb.sub.output_names]) + 0.3
+    other = _data(plant, x, out, name, r - 0.6)
+    data = _data(plant, x, out, name, r)
+    data.x = data.x * (1 + 1e-3 * np.arange(pb.nx) / pb.nx)  # off the steady state
+    b = pb.solve_buffers(True)
+    assert b.p is pb.fast_gradient.parameter_buffer
+    z = np.linspace(0.3, 0.7, pb.n_dec)
+    b.fill(other, 1 - z)
+    p = b.fill(data, z).copy()
+    np.testing.assert_array_equal(p, pb.parameters(data, z))
+    uz = pb.to_inputs(z)
+    got, ref = b.predict(uz), pb.predict(p, uz)
+    for f in ("x", "y", "v_out", "margin"):
+        np.testing.assert_array_equal(getattr(got, f), getattr(ref, f))
+    # and a solve through them is the solve of the same instance from fresh arrays
+    sol = m.solve(data, uz)
+    z0 = np.clip(pb.to_scaled(uz), 0, 1)
+    res = pb.fast_gradient.solve(z0, pb.parameters(data, z0), N_max=m.N_max, pg_tol=m.pg_tol,
+                                 scale=m.scale)  # fmt: skip
+    np.testing.assert_array_equal(sol.z, res.u)
+    assert sol.J == res.J and sol.iterations == res.iterations
+
+
+def test_solve_events_tell_interference_from_own_work() -> None:
+    """A call counts as disturbed when the core was taken (run delay, an involuntary switch,
+    steal or interrupt ticks of its CPU), not for its own page faults or voluntary waits;
+    ticks are those of the thread's CPU, or of every CPU if it moved."""
+    from types import SimpleNamespace
+
+    from evaluation.solve_events import EventProbe
+
+    def ru(nivcsw=0, nvcsw=0, minflt=0, majflt=0):
+        return SimpleNamespace(ru_nivcsw=nivcsw, ru_nvcsw=nvcsw, ru_minflt=minflt,
+                               ru_majflt=majflt)  # fmt: skip
+
+    cpus = {0: (100, 50), 1: (200, 70)}
+    a = (1_000, ru(), 0, cpus)
+    own = EventProbe.delta(a, (1_000, ru(nvcsw=1, minflt=12), 0, cpus))
+    assert not own.disturbed and own.minor_faults == 12 and own.voluntary_switches == 1
+    delayed = EventProbe.delta(a, (251_000, ru(nivcsw=1), 0, cpus))
+    assert delayed.disturbed and delayed.run_delay_s == pytest.approx(250e-6)
+    other_cpu_steal = EventProbe.delta(a, (1_000, ru(), 0, {0: (100, 50), 1: (203, 70)}))
+    assert not other_cpu_steal.disturbed  # the other core's steal, not this thread's
+    moved = EventProbe.delta(a, (1_000, ru(), 1, {0: (100, 50), 1: (203, 71)}))
+    assert moved.disturbed and (moved.steal_ticks, moved.irq_ticks) == (3, 1)
+    live = EventProbe().read()  # on Linux: this thread's counters from /proc
+    assert live[1].ru_minflt > 0 and (not live[3] or live[2] in live[3])

@@ -309,7 +309,8 @@ class SolveBuffers:
     this array, and the prediction of the result reads x, V, D and W^-1 from it (only u is
     copied in). Same functions and the same numbers as ``LocalProblem.parameters`` and
     ``predict``, without their per-call arrays and copies (about 15 us of the ~150 us
-    around an S1 fast-gradient solve). Valid until the next ``fill``."""
+    around an S1 fast-gradient solve). Valid until the next ``fill`` or the next
+    ``fast_gradient.solve`` with another parameter vector (which writes the same array)."""
 
     def __init__(self, pb: LocalProblem, p: np.ndarray | None = None) -> None:
         self.pb = pb

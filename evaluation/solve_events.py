@@ -18,15 +18,21 @@ the call (outside its timed interval) gives, as ``SolveEvents``:
 A call is **disturbed** (``SolveEvents.disturbed``) when another task or the hypervisor had
 the core during it: run delay > 0, an involuntary switch, or a steal / interrupt tick.
 ``timeit``'s convention is the reason for the split: the machine's speed is what an
-undisturbed call takes; larger values measure other processes. Linux only; elsewhere (no
-``/proc``) the probe reads zeros and no call counts as disturbed.
+undisturbed call takes; larger values measure other processes. Linux; elsewhere the counters
+that do not exist read zero (no ``/proc``: no run delay or ticks; macOS: the process's
+switches and faults, not the thread's; Windows: none), so fewer calls count as disturbed.
 """
 
 from __future__ import annotations
 
-import resource
 from dataclasses import asdict, dataclass
+from types import SimpleNamespace
 from typing import Any
+
+try:
+    import resource
+except ImportError:  # not on this platform (Windows): no switch or fault counts
+    resource = None  # type: ignore[assignment]
 
 _STAT_STEAL, _STAT_IRQ, _STAT_SOFTIRQ = 7, 5, 6  # 0-based fields after "cpuN" in /proc/stat
 
@@ -57,6 +63,9 @@ class SolveEvents:
         return {**asdict(self), "disturbed": self.disturbed}
 
 
+_ZERO_USAGE = SimpleNamespace(ru_nivcsw=0, ru_nvcsw=0, ru_minflt=0, ru_majflt=0)
+
+
 def _read(path: str) -> str | None:
     try:
         with open(path) as f:
@@ -72,7 +81,9 @@ class EventProbe:
         """(run delay ns, rusage, CPU index, {cpu: (steal, irq)}) now."""
         sched = _read("/proc/thread-self/schedstat")
         delay = int(sched.split()[1]) if sched else 0
-        ru = resource.getrusage(resource.RUSAGE_THREAD)
+        ru = _ZERO_USAGE
+        if resource is not None:
+            ru = resource.getrusage(getattr(resource, "RUSAGE_THREAD", resource.RUSAGE_SELF))
         stat = _read("/proc/thread-self/stat")
         # field 39 (processor) counted after the command name's closing parenthesis
         cpu = int(stat[stat.rindex(")") + 2 :].split()[36]) if stat else -1

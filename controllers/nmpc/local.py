@@ -47,7 +47,13 @@ N_MAX = {"S1": 40, "S4": 50}
 issue 9's last pass. On the 500 solver-benchmark instances the 36 that reach 50 iterations
 gain at most 0.2 % of J (median 5e-7) from iterations 41-50, and the paper's J_bar against
 IPOPT(5) moves from 92.0510 to 92.0528 % (eps variant 92.6186 to 92.6194 %), while the
-worst-case solve is 20 % shorter. S4 keeps 50 (its worst case is within 1 ms already)."""
+worst-case solve is 20 % shorter. S4 keeps 50 (its worst case is within 1 ms already).
+Kept at 40 after measuring 30 and 35 (spikes pass, same 500 instances): J_bar 92.0846 /
+92.0557 / 92.0528 % (paper's; eps 92.6248 / 92.6201 / 92.6194 %) at N_max 30 / 35 / 40,
+but per instance 35 leaves 7 instances more than 1 % above their N_max-40 cost (up to
+2.6x on instances already at J ~ 1e-7 to 1e-4; at most 0.39 % of J_IPOPT(5)), 30 leaves 11
+(up to 4.7 % of J_IPOPT(5)): not negligible by the criterion that took 50 to 40 (at most
+0.2 % of an instance's J), and not needed: the undisturbed worst case at 40 is below 2 ms."""
 PG_TOL = {"S1": 1e-3, "S4": 1e-5}
 """Default projected-gradient stopping tolerance (relative to the warm start's projected
 gradient), chosen on 150 solver-benchmark instances: the largest value that left every
@@ -194,8 +200,10 @@ class LocalNMPC:
         z0 = np.clip(pb.to_scaled(warm if warm is not None else 0.5 * (pb.lo + pb.hi)), 0, 1)
         if solver != "fast_gradient":
             self._ipopt_solver(solver)  # built once, outside the timing
+        fg_c = solver == "fast_gradient" and self.compiled_iteration
+        buffers = pb.solve_buffers(fg_c)  # p written in place (the compiled FG's own input)
         t0 = time.perf_counter()
-        p = pb.parameters(data, z0)
+        p = buffers.fill(data, z0)
         if solver == "fast_gradient":
             res = self._fast_gradient(z0, p, self.N_max if N_max is None else N_max,
                                       self.pg_tol if pg_tol is None else pg_tol)  # fmt: skip
@@ -215,7 +223,7 @@ class LocalNMPC:
         if not finite:
             z, status = z0, "nan"
         u = pb.to_inputs(z)
-        pred = pb.predict(p, u)
+        pred = buffers.predict(u)
         if not finite:
             J = float(np.sum(np.asarray(WEIGHTS[pb.name]) * (pred.y - data.r) ** 2))
         elapsed = time.perf_counter() - t0

@@ -50,9 +50,10 @@ __all__ = ["LANES", "SIMD_FLAGS", "TRANSLATOR_VERSION", "simd_map", "translate"]
 
 LANES = 8
 """Doubles per vector (8: one AVX-512 register; the compiler splits it on narrower units)."""
-TRANSLATOR_VERSION = 3
+TRANSLATOR_VERSION = 4
 """Bumped when the generated C changes (part of the cache key; 2: fused value and
-gradient calls at one point; 3: the wrapper's sparsity built at load time)."""
+gradient calls at one point; 3: the wrapper's sparsity built at load time; 4: fmin /
+fmax in vector form)."""
 SIMD_FLAGS = ["-O2", "-fPIC", "-shared", "-march=native", "-ffp-contract=off"]
 """Compiler flags of the lane libraries: no fast-math, no FMA contraction (bitwise the
 scalar code's IEEE results). Not -fno-math-errno: with it GCC treats fmin / fmax as
@@ -97,7 +98,7 @@ _LIBM1 = {
     ca.OP_FLOOR: "floor", ca.OP_CEIL: "ceil", ca.OP_ERF: "erf",
 }  # fmt: skip
 _LIBM2 = {
-    ca.OP_POW: "pow", ca.OP_CONSTPOW: "pow", ca.OP_FMIN: "fmin", ca.OP_FMAX: "fmax",
+    ca.OP_POW: "pow", ca.OP_CONSTPOW: "pow", ca.OP_FMIN: "FMIN", ca.OP_FMAX: "FMAX",
     ca.OP_ATAN2: "atan2", ca.OP_FMOD: "fmod", ca.OP_COPYSIGN: "copysign",
 }  # fmt: skip
 
@@ -130,6 +131,24 @@ typedef int (*cfun)(const casadi_real**, casadi_real**, casadi_int*, casadi_real
 #else
 #define VSQRT(x) ({{ V _x = (x), _r; int _l; \\
   for (_l = 0; _l < L; ++_l) _r[_l] = sqrt(_x[_l]); _r; }})
+#endif
+/* fmin / fmax as glibc's x86_64 ones (s_fmin.S: ucomisd, minsd / maxsd; one NaN
+   argument: the other if the NaN is quiet, else x + y; both NaN: x + y) on whole vectors:
+   x < y ? x : y (x > y ? x : y) for ordered pairs, the NaN cases blended in. Elsewhere
+   the libm call per lane. */
+#if defined(__x86_64__) && defined(__GLIBC__)
+#define FMM(op, x, y) ({{ V _x = (x), _y = (y); \
+  M _c = (M)(_x op _y), _xn = (M)(_x != _x), _yn = (M)(_y != _y); \
+  M _qx = ((M)_x & MS(0x0008000000000000LL)) != 0, _qy = ((M)_y & MS(0x0008000000000000LL)) != 0; \
+  M _k = _yn & ~_xn & _qy, _s = (_xn & _yn) | (_xn & ~_qx) | (_yn & ~_qy); \
+  M _r = (_c & (M)_x) | (~_c & (M)_y); \
+  _r = (_k & (M)_x) | (~_k & _r); \
+  (V)((_s & (M)(_x + _y)) | (~_s & _r)); }})
+#define FMIN_(x, y) FMM(<, x, y)
+#define FMAX_(x, y) FMM(>, x, y)
+#else
+#define FMIN_(x, y) F2(fmin, x, y)
+#define FMAX_(x, y) F2(fmax, x, y)
 #endif
 #define F1(f, x) ({{ V _x = (x), _r; int _l; \\
   for (_l = 0; _l < L; ++_l) _r[_l] = f(_x[_l]); _r; }})
@@ -277,6 +296,8 @@ def translate(
             body.append(f"w[{i_out[0]}] = {_ARITH[op].format(a=a, b=b_)};")
         elif op in _LIBM1:
             body.append(f"w[{i_out[0]}] = F1({_LIBM1[op]}, w[{i_in[0]}]);")
+        elif op in (ca.OP_FMIN, ca.OP_FMAX):
+            body.append(f"w[{i_out[0]}] = {_LIBM2[op]}_(w[{i_in[0]}], w[{i_in[1]}]);")
         elif op in _LIBM2:
             body.append(f"w[{i_out[0]}] = F2({_LIBM2[op]}, w[{i_in[0]}], w[{i_in[1]}]);")
         else:

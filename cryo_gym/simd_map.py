@@ -50,10 +50,10 @@ __all__ = ["LANES", "SIMD_FLAGS", "TRANSLATOR_VERSION", "simd_map", "translate"]
 
 LANES = 8
 """Doubles per vector (8: one AVX-512 register; the compiler splits it on narrower units)."""
-TRANSLATOR_VERSION = 4
+TRANSLATOR_VERSION = 5
 """Bumped when the generated C changes (part of the cache key; 2: fused value and
 gradient calls at one point; 3: the wrapper's sparsity built at load time; 4: fmin /
-fmax in vector form)."""
+fmax in vector form; 5: the lane kernels over all lanes of a call, KP interleaved)."""
 SIMD_FLAGS = ["-O2", "-fPIC", "-shared", "-march=native", "-ffp-contract=off"]
 """Compiler flags of the lane libraries: no fast-math, no FMA contraction (bitwise the
 scalar code's IEEE results). Not -fno-math-errno: with it GCC treats fmin / fmax as
@@ -269,7 +269,7 @@ def translate(
             if lane_k is not None and k in pairs:  # values and the later gradient at once
                 used_k.add((lane_k[0], 2))
                 e = f.sz_w() + extra_of[k]
-                body.append(f"kvf_{lane_k[0]}(w, {c}_in, {c}_out, {e});")
+                body.append(f"kv_{lane_k[0]}_2(w, {c}_in, {c}_out, {e});")
                 continue
             if lane_k is not None and k in extra_of:  # the gradient of an earlier pair
                 e = f.sz_w() + extra_of[k]
@@ -277,7 +277,7 @@ def translate(
                 continue
             if lane_k is not None:
                 used_k.add(lane_k)
-                body.append(f"kv_{lane_k[0]}_{lane_k[1]}(w, {c}_in, {c}_out);")
+                body.append(f"kv_{lane_k[0]}_{lane_k[1]}(w, {c}_in, {c}_out, 0);")
                 continue
             callees[name] = fn
             if (
@@ -408,125 +408,144 @@ def _lane_kernel_of(name: str, tables: dict) -> tuple[str, int] | None:
 
 
 _KV = r"""
-/* cryo_eval1 / cryo_eval2 (levels 0 and 1, m <= 8) with the sums over the m outputs in
-   one 8-wide vector: per output the same operations in the same order (0.0 + w c, ...). */
+/* kernel_c's cryo_eval1 / cryo_eval2 (m <= 8) for the L lanes of one call: first each
+   lane's cell and basis weights (cryo_locate, cryo_weights; status 1 for a NaN input, 2
+   outside the linear continuation), then the sums over the cell's coefficients with the
+   m outputs in one 8-wide vector, KP lanes interleaved so that their dependent add chains
+   overlap. Per lane and output the same operations in the same order as cryo_eval
+   (0.0 + w c, ...); level 0 values, 1 gradient, 2 both (a fused pair). */
 typedef double K8 __attribute__((vector_size(64), aligned(8)));
-static inline __attribute__((always_inline)) void kv1(
-    const cryo_axis* a, const double* coef, const int m, const double* x, int level,
-    double* out) {
-  double t, w[4], dw[4], d2w[4];
-  const double *row, *wl;
-  int i, k, f;
-  K8 y = {0.};
-  if (x[0] != x[0]) { for (k = 0; k < m; ++k) out[k] = NAN; return; }
-  if (x[0] < a->ext_lo || x[0] > a->ext_hi) { for (k = 0; k < m; ++k) out[k] = 0.0; return; }
-  row = cryo_locate(a, x[0], &t);
-  f = (int)row[1];
-  cryo_weights(row, t, level, w, dw, d2w);
-  wl = level == 0 ? w : dw;
-  for (i = 0; i < 4; ++i) y = y + wl[i] * *(const K8*)(coef + (f + i) * m);
-  *(K8*)out = y;
+#ifndef KP
+#define KP 2
+#endif
+#define KRES (3 * 8 + 8)
+/* column k of res[L][KRES] as a vector (one gather: not L scalar stores and a vector
+   load, which would stall on the store forwarding) */
+#if defined(__AVX512F__) && L == 8
+#define KCOL(res, k) ((V)_mm512_i64gather_pd( \
+  _mm512_set_epi64(7 * KRES, 6 * KRES, 5 * KRES, 4 * KRES, 3 * KRES, 2 * KRES, KRES, 0), \
+  &(res)[0][k], 8))
+#else
+#define KCOL(res, k) ({ V _o; int _l; for (_l = 0; _l < L; ++_l) _o[_l] = (res)[_l][k]; _o; })
+#endif
+
+/* outputs of all lanes into the work vectors: status 1 NaN, 2 zeros; n_v values (level
+   0), gradient entries (1) or values (2) to i_out; level 2 also n_g gradient entries to
+   w[e], w[e + 1], ... */
+static inline __attribute__((always_inline)) void kput(
+    double res[L][KRES], const int* st, int n_v, int n_g, V* w, const int* i_out, int e) {
+  int l, k;
+  for (l = 0; l < L; ++l)
+    if (st[l])
+      for (k = 0; k < n_v + n_g; ++k) res[l][k] = st[l] == 1 ? NAN : 0.0;
+  for (k = 0; k < n_v; ++k)
+    if (i_out[k] >= 0) w[i_out[k]] = KCOL(res, k);
+  for (k = 0; k < n_g; ++k) w[e + k] = KCOL(res, n_v + k);
 }
 
-static inline __attribute__((always_inline)) void kv2(
+static inline __attribute__((always_inline)) void kg1(
+    const cryo_axis* a, const double* coef, const int m, const int level, V* w,
+    const int* i_in, const int* i_out, const int e) {
+  double u[L][4], du[L][4], res[L][KRES];
+  int off[L], st[L], l, p, i;
+  for (l = 0; l < L; ++l) {
+    double x = w[i_in[0]][l], t, d2[4];
+    const double* row;
+    st[l] = x != x ? 1 : (x < a->ext_lo || x > a->ext_hi) ? 2 : 0;
+    if (st[l]) {
+      for (i = 0; i < 4; ++i) u[l][i] = du[l][i] = 0.0;
+      off[l] = 0;
+      continue;
+    }
+    row = cryo_locate(a, x, &t);
+    off[l] = (int)row[1] * m;
+    cryo_weights(row, t, level > 0, u[l], du[l], d2);
+  }
+  for (l = 0; l < L; l += KP) {
+    K8 y[KP], dy[KP];
+#pragma GCC unroll 8
+    for (p = 0; p < KP; ++p) y[p] = dy[p] = (K8){0.};
+#pragma GCC unroll 4
+    for (i = 0; i < 4; ++i)
+#pragma GCC unroll 8
+      for (p = 0; p < KP; ++p) {
+        K8 c = *(const K8*)(coef + off[l + p] + i * m);
+        if (level != 1) y[p] = y[p] + u[l + p][i] * c;
+        if (level > 0) dy[p] = dy[p] + du[l + p][i] * c;
+      }
+#pragma GCC unroll 8
+    for (p = 0; p < KP; ++p) {
+      if (level == 1) *(K8*)res[l + p] = dy[p];
+      else *(K8*)res[l + p] = y[p];
+      if (level == 2) *(K8*)(res[l + p] + m) = dy[p];
+    }
+  }
+  kput(res, st, m, level == 2 ? m : 0, w, i_out, e);
+}
+
+static inline __attribute__((always_inline)) void kg2(
     const cryo_axis* a0, const cryo_axis* a1, const double* coef, const int n1, const int m,
-    const double* x, int level, double* out) {
-  double t0, t1, u[4], du[4], d2u[4], v[4], dv[4], d2v[4];
-  const double *r0, *r1;
-  int i, j, k, f0, f1, n_out = level == 0 ? m : 2 * m;
-  K8 o0 = {0.}, o1 = {0.};
-  if (x[0] != x[0] || x[1] != x[1]) { for (k = 0; k < n_out; ++k) out[k] = NAN; return; }
-  if (x[0] < a0->ext_lo || x[0] > a0->ext_hi || x[1] < a1->ext_lo || x[1] > a1->ext_hi) {
-    for (k = 0; k < n_out; ++k) out[k] = 0.0;
-    return;
-  }
-  r0 = cryo_locate(a0, x[0], &t0);
-  r1 = cryo_locate(a1, x[1], &t1);
-  f0 = (int)r0[1];
-  f1 = (int)r1[1];
-  cryo_weights(r0, t0, level, u, du, d2u);
-  cryo_weights(r1, t1, level, v, dv, d2v);
-  for (i = 0; i < 4; ++i) {
-    const double* c = coef + ((f0 + i) * n1 + f1) * m;
-    K8 s0 = {0.}, s1 = {0.};
-    for (j = 0; j < 4; ++j) {
-      K8 cc = *(const K8*)(c + j * m);
-      s0 = s0 + v[j] * cc;
-      if (level > 0) s1 = s1 + dv[j] * cc;
+    const int level, V* w, const int* i_in, const int* i_out, const int e) {
+  double u[L][4], du[L][4], v[L][4], dv[L][4], res[L][KRES];
+  int off[L], st[L], l, p, i, j;
+  for (l = 0; l < L; ++l) {
+    double x0 = w[i_in[0]][l], x1 = w[i_in[1]][l], t0, t1, d2[4];
+    const double *r0, *r1;
+    st[l] = x0 != x0 || x1 != x1 ? 1
+      : (x0 < a0->ext_lo || x0 > a0->ext_hi || x1 < a1->ext_lo || x1 > a1->ext_hi) ? 2 : 0;
+    if (st[l]) {
+      for (i = 0; i < 4; ++i) u[l][i] = du[l][i] = v[l][i] = dv[l][i] = 0.0;
+      off[l] = 0;
+      continue;
     }
-    if (level == 0) {
-      o0 = o0 + u[i] * s0;
-    } else {
-      o0 = o0 + du[i] * s0;
-      o1 = o1 + u[i] * s1;
+    r0 = cryo_locate(a0, x0, &t0);
+    r1 = cryo_locate(a1, x1, &t1);
+    off[l] = ((int)r0[1] * n1 + (int)r1[1]) * m;
+    cryo_weights(r0, t0, level > 0, u[l], du[l], d2);
+    cryo_weights(r1, t1, level > 0, v[l], dv[l], d2);
+  }
+  for (l = 0; l < L; l += KP) {
+    K8 y[KP], o0[KP], o1[KP];
+#pragma GCC unroll 8
+    for (p = 0; p < KP; ++p) y[p] = o0[p] = o1[p] = (K8){0.};
+#pragma GCC unroll 4
+    for (i = 0; i < 4; ++i) {
+      K8 s0[KP], s1[KP];
+#pragma GCC unroll 8
+      for (p = 0; p < KP; ++p) s0[p] = s1[p] = (K8){0.};
+#pragma GCC unroll 4
+      for (j = 0; j < 4; ++j)
+#pragma GCC unroll 8
+        for (p = 0; p < KP; ++p) {
+          K8 cc = *(const K8*)(coef + off[l + p] + (i * n1 + j) * m);
+          s0[p] = s0[p] + v[l + p][j] * cc;
+          if (level > 0) s1[p] = s1[p] + dv[l + p][j] * cc;
+        }
+#pragma GCC unroll 8
+      for (p = 0; p < KP; ++p) {
+        if (level != 1) y[p] = y[p] + u[l + p][i] * s0[p];
+        if (level > 0) {
+          o0[p] = o0[p] + du[l + p][i] * s0[p];
+          o1[p] = o1[p] + u[l + p][i] * s1[p];
+        }
+      }
+    }
+#pragma GCC unroll 8
+    for (p = 0; p < KP; ++p) {
+      double* r = res[l + p];
+      if (level == 1) {
+        *(K8*)r = o0[p];
+        *(K8*)(r + m) = o1[p];
+      } else {
+        *(K8*)r = y[p];
+      }
+      if (level == 2) {
+        *(K8*)(r + m) = o0[p];
+        *(K8*)(r + 2 * m) = o1[p];
+      }
     }
   }
-  *(K8*)out = o0;
-  if (level > 0) *(K8*)(out + m) = o1;
-}
-
-/* the values (level 0) and the gradient (level 1) at one point, as kv1 / kv2 compute
-   each: val[m], grad[m] (1-D) or grad[2m] (2-D) */
-static inline __attribute__((always_inline)) void kvf1(
-    const cryo_axis* a, const double* coef, const int m, const double* x, double* val,
-    double* grad) {
-  double t, w[4], dw[4], d2w[4];
-  const double* row;
-  int i, k, f;
-  K8 y = {0.}, dy = {0.};
-  if (x[0] != x[0]) { for (k = 0; k < m; ++k) val[k] = grad[k] = NAN; return; }
-  if (x[0] < a->ext_lo || x[0] > a->ext_hi) {
-    for (k = 0; k < m; ++k) val[k] = grad[k] = 0.0;
-    return;
-  }
-  row = cryo_locate(a, x[0], &t);
-  f = (int)row[1];
-  cryo_weights(row, t, 1, w, dw, d2w);
-  for (i = 0; i < 4; ++i) {
-    K8 c = *(const K8*)(coef + (f + i) * m);
-    y = y + w[i] * c;
-    dy = dy + dw[i] * c;
-  }
-  *(K8*)val = y;
-  *(K8*)grad = dy;
-}
-
-static inline __attribute__((always_inline)) void kvf2(
-    const cryo_axis* a0, const cryo_axis* a1, const double* coef, const int n1, const int m,
-    const double* x, double* val, double* grad) {
-  double t0, t1, u[4], du[4], d2u[4], v[4], dv[4], d2v[4];
-  const double *r0, *r1;
-  int i, j, k, f0, f1;
-  K8 y = {0.}, o0 = {0.}, o1 = {0.};
-  if (x[0] != x[0] || x[1] != x[1]) {
-    for (k = 0; k < m; ++k) val[k] = grad[k] = grad[m + k] = NAN;
-    return;
-  }
-  if (x[0] < a0->ext_lo || x[0] > a0->ext_hi || x[1] < a1->ext_lo || x[1] > a1->ext_hi) {
-    for (k = 0; k < m; ++k) val[k] = grad[k] = grad[m + k] = 0.0;
-    return;
-  }
-  r0 = cryo_locate(a0, x[0], &t0);
-  r1 = cryo_locate(a1, x[1], &t1);
-  f0 = (int)r0[1];
-  f1 = (int)r1[1];
-  cryo_weights(r0, t0, 1, u, du, d2u);
-  cryo_weights(r1, t1, 1, v, dv, d2v);
-  for (i = 0; i < 4; ++i) {
-    const double* c = coef + ((f0 + i) * n1 + f1) * m;
-    K8 s0 = {0.}, s1 = {0.};
-    for (j = 0; j < 4; ++j) {
-      K8 cc = *(const K8*)(c + j * m);
-      s0 = s0 + v[j] * cc;
-      s1 = s1 + dv[j] * cc;
-    }
-    y = y + u[i] * s0;
-    o0 = o0 + du[i] * s0;
-    o1 = o1 + u[i] * s1;
-  }
-  *(K8*)val = y;
-  *(K8*)grad = o0;
-  *(K8*)(grad + m) = o1;
+  kput(res, st, level == 1 ? 2 * m : m, level == 2 ? 2 * m : 0, w, i_out, e);
 }
 """
 
@@ -555,33 +574,25 @@ def _lane_kernels(tables: dict, used: set[tuple[str, int]]) -> str:
         table, coeffs = tables[name]
         sym = f"cryo_t_{name}"
         m, nd = table.m, table.ndim
-        if level == 2:  # fused values and gradient (kvf1 / kvf2), m <= 8
-            n1 = coeffs.shape[1] if nd == 2 else 0
-            ev = (f"kvf1(&{sym}_a0, {sym}_coef, {m}, x, y, d);" if nd == 1 else
-                  f"kvf2(&{sym}_a0, &{sym}_a1, {sym}_coef, {n1}, {m}, x, y, d);")  # fmt: skip
-            loads = " ".join(f"x[{a}] = w[i_in[{a}]][l];" for a in range(nd))
-            out.append(
-                f"static __attribute__((noinline)) void kvf_{name}("
-                f"V* w, const int* i_in, const int* i_out, int e) {{\n"
-                f"  double x[{nd}], y[{m + 8}], d[{2 * m + 8}];\n  int l, k;\n"
-                f"  for (l = 0; l < L; ++l) {{\n    {loads}\n    {ev}\n"
-                f"    for (k = 0; k < {m}; ++k)\n"
-                f"      if (i_out[k] >= 0) w[i_out[k]][l] = y[k];\n"
-                f"    for (k = 0; k < {m * nd}; ++k) w[e + k][l] = d[k];\n  }}\n}}\n"
-            )
+        head = (
+            f"static __attribute__((noinline)) void kv_{name}_{level}("
+            f"V* w, const int* i_in, const int* i_out, int e) {{\n"
+        )
+        if m <= 8:  # all lanes at once (kg1 / kg2); level 2: a fused pair
+            ev = (f"kg1(&{sym}_a0, {sym}_coef, {m}, {level}, w, i_in, i_out, e);" if nd == 1
+                  else f"kg2(&{sym}_a0, &{sym}_a1, {sym}_coef, {coeffs.shape[1]}, {m}, "
+                  f"{level}, w, i_in, i_out, e);")  # fmt: skip
+            out.append(f"{head}  {ev}\n}}\n")
             continue
         n_y = m * (nd if level else 1)
-        e = "kv" if m <= 8 else "cryo_eval"
         if nd == 1:
-            ev = f"{e}1(&{sym}_a0, {sym}_coef, {m}, x, {level}, y);"
+            ev = f"cryo_eval1(&{sym}_a0, {sym}_coef, {m}, x, {level}, y);"
         else:
             n1 = coeffs.shape[1]
-            ev = f"{e}2(&{sym}_a0, &{sym}_a1, {sym}_coef, {n1}, {m}, x, {level}, y);"
+            ev = f"cryo_eval2(&{sym}_a0, &{sym}_a1, {sym}_coef, {n1}, {m}, x, {level}, y);"
         loads = " ".join(f"x[{a}] = w[i_in[{a}]][l];" for a in range(nd))
         out.append(
-            f"static __attribute__((noinline)) void kv_{name}_{level}("
-            f"V* w, const int* i_in, const int* i_out) {{\n"
-            f"  double x[{nd}], y[{3 * m + 8}];\n  int l, k;\n"
+            f"{head}  double x[{nd}], y[{3 * m + 8}];\n  int l, k;\n  (void)e;\n"
             f"  for (l = 0; l < L; ++l) {{\n    {loads}\n    {ev}\n"
             f"    for (k = 0; k < {n_y}; ++k)\n"
             f"      if (i_out[k] >= 0) w[i_out[k]][l] = y[k];\n  }}\n}}\n"

@@ -15,18 +15,23 @@ Bitwise the numbers of the serial map (CasADi's own generated C, ``codegen.OPT_F
 per lane the same IEEE operations in the same order. + - * / (and sq, twice, inv as CasADi
 writes them: x*x, 2.*x, 1./x), negation, fabs, comparisons and logic (1.0 / 0.0),
 if_else_zero (x ? y : 0) and sign are exact in vector form; sqrt is the correctly rounded
-vector square root; every other function CasADi generates as a libm call (log, exp,
-expm1, pow, fmin, fmax, floor, ...) is called per lane, the same libm function.
-No -ffast-math and -ffp-contract=off (an FMA contraction would change bits); -march=native
-with contraction off; not -fno-math-errno (GCC then treats fmin / fmax as commutative and
-swaps their arguments). fmin / fmax of two zeros of opposite sign is the one case where
-the sign of the result is not pinned down: IEEE leaves it open and GCC may swap the
-arguments of the libm call in CasADi's code too.
+vector square root; fmin / fmax are glibc x86_64's (``minsd`` / ``maxsd`` for ordered
+pairs, the other argument for one quiet NaN, x + y otherwise) in vector form there, the
+libm call per lane elsewhere; every other function CasADi generates as a libm call (log,
+exp, expm1, pow, floor, ...) is called per lane, the same libm function (vector libm
+versions such as libmvec's are not bitwise the scalar ones).
+No -ffast-math and -ffp-contract=off (an FMA contraction would change bits); -O3
+-march=native with contraction off; not -fno-math-errno (GCC then treats fmin / fmax as
+commutative and swaps their arguments). fmin / fmax of two zeros of opposite sign is the
+one case where the sign of the result is not pinned down: IEEE leaves it open and GCC
+may swap the arguments of the libm call in CasADi's code too.
 
 Calls (OP_CALL) of the helium kernel's values and gradients (``cryo_he_<table>``,
 ``jac_cryo_he_<table>`` of ``properties.kernel_c``) are evaluated in the lane library, per
-lane, with the kernel's own cell arithmetic on the same tables (``_lane_kernels``; a value
-call and a later gradient call at the same point at once, ``_fused_pairs``); any other
+lane, with the kernel's own cell arithmetic on the same tables (``_lane_kernels``: every
+lane's cell and weights first, then the sums over the cell's coefficients with two lanes
+interleaved, the outputs gathered into the work vectors; a value call and a later
+gradient call at the same point at once, ``_fused_pairs``); any other
 call of an external Function (e.g. the kernel's Hessian entry) calls it lane by lane, its
 library linked as ``codegen`` links it.
 
@@ -557,12 +562,15 @@ static inline __attribute__((always_inline)) void kg2(
 
 
 def _lane_kernels(tables: dict, used: set[tuple[str, int]]) -> str:
-    """C of the lane kernels ``kv_<table>_<level>(w, i_in, i_out)``: per lane, the
-    property kernel's own cell arithmetic (``kernel_c``'s ``cryo_eval1`` / ``cryo_eval2``,
-    the same C on the same tables, written as the kernel library writes them) on the
-    table's inputs (the first ``ndim`` call arguments; a gradient call's nominal outputs
-    are not read), the outputs (values, or the m x ndim gradient column-major) into the
-    work vectors ``i_out``. All L lanes are evaluated (the idle ones repeat a plant)."""
+    """C of the lane kernels ``kv_<table>_<level>(w, i_in, i_out, e)``: per lane, the
+    property kernel's own cell arithmetic (``kernel_c``'s ``cryo_locate`` /
+    ``cryo_weights`` and the sums of ``cryo_eval1`` / ``cryo_eval2``, the same operations
+    in the same order on the same tables; ``_KV``'s ``kg1`` / ``kg2`` for m <= 8, the
+    kernel's own functions lane by lane above) on the table's inputs (the first ``ndim``
+    call arguments; a gradient call's nominal outputs are not read), the outputs (values,
+    or the m x ndim gradient column-major; level 2: values to ``i_out``, the gradient to
+    the extra work vectors from ``e``) into the work vectors. All L lanes are evaluated
+    (the idle ones repeat a plant)."""
     if not used:
         return ""
     from cryo_gym.properties.kernel_c import _COMMON, _axis_source, _hex

@@ -132,6 +132,25 @@ def test_every_translated_operation_at_edge_values() -> None:
     assert (ref[open_sign] == 0.0).all()
 
 
+def test_fmin_fmax_nan_payloads_bitwise() -> None:
+    """fmin / fmax (vector form on x86_64 glibc, the libm call per lane elsewhere) with
+    signaling and quiet NaNs of either sign and with payloads, against each other and
+    against numbers: bitwise the compiled scalar code's libm results (the other argument
+    for one quiet NaN, a quieted NaN otherwise)."""
+    a, b = ca.SX.sym("a"), ca.SX.sym("b")
+    f = ca.Function("simd_nan_minmax", [a, b], [ca.vertcat(ca.fmin(a, b), ca.fmax(a, b))])
+    nans = np.array(
+        [0x7FF0000000000001, 0xFFF0000000000123, 0x7FF8000000000456, 0xFFF8000000000000],
+        dtype=np.uint64,
+    ).view(np.float64)
+    vals = [*nans, 1.0, -2.0, np.inf, 0.0]
+    pairs = np.array([(x, y) for x in vals for y in vals]).T.copy()
+    n = pairs.shape[1]
+    args = [pairs[:1], pairs[1:]]
+    assert (_bits(args[0][0, :4]) == _bits(np.repeat(nans[:1], 4))).all()  # bits kept
+    _assert_bitwise(compiled(f).map(n, "serial"), sm.simd_map(f, n), args)
+
+
 def test_kernel_branches_bitwise() -> None:
     """The lane kernels against the kernel library: values and gradients of every table
     inside, on the linear continuation, beyond it (zero) and at NaN."""

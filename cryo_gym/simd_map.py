@@ -55,10 +55,11 @@ __all__ = ["LANES", "SIMD_FLAGS", "TRANSLATOR_VERSION", "simd_map", "translate"]
 
 LANES = 8
 """Doubles per vector (8: one AVX-512 register; the compiler splits it on narrower units)."""
-TRANSLATOR_VERSION = 5
+TRANSLATOR_VERSION = 6
 """Bumped when the generated C changes (part of the cache key; 2: fused value and
 gradient calls at one point; 3: the wrapper's sparsity built at load time; 4: fmin /
-fmax in vector form; 5: the lane kernels over all lanes of a call, KP interleaved)."""
+fmax in vector form; 5: the lane kernels over all lanes of a call, KP interleaved; 6: libm results
+read back by a gather)."""
 SIMD_FLAGS = ["-O3", "-fPIC", "-shared", "-march=native", "-ffp-contract=off"]
 """Compiler flags of the lane libraries: no fast-math, no FMA contraction (bitwise the
 scalar code's IEEE results; -O3 only adds loop and inlining transformations, 3-4 %
@@ -161,10 +162,17 @@ typedef int (*cfun)(const casadi_real**, casadi_real**, casadi_int*, casadi_real
 #define FMIN_(x, y) F2(fmin, x, y)
 #define FMAX_(x, y) F2(fmax, x, y)
 #endif
-#define F1(f, x) ({{ V _x = (x), _r; int _l; \\
-  for (_l = 0; _l < L; ++_l) _r[_l] = f(_x[_l]); _r; }})
-#define F2(f, x, y) ({{ V _x = (x), _y = (y), _r; int _l; \\
-  for (_l = 0; _l < L; ++_l) _r[_l] = f(_x[_l], _y[_l]); _r; }})
+/* a libm function per lane; the L results read back by one gather (a vector load of
+   them would wait for the L scalar stores: no store forwarding) */
+#if defined(__AVX512F__) && L == 8
+#define VRD(r) ((V)_mm512_i64gather_pd(_mm512_set_epi64(7, 6, 5, 4, 3, 2, 1, 0), (r), 8))
+#else
+#define VRD(r) ({{ V _v; memcpy(&_v, (r), sizeof(V)); _v; }})
+#endif
+#define F1(f, x) ({{ V _x = (x); double _r[L]; int _l; \\
+  for (_l = 0; _l < L; ++_l) _r[_l] = f(_x[_l]); VRD(_r); }})
+#define F2(f, x, y) ({{ V _x = (x), _y = (y); double _r[L]; int _l; \\
+  for (_l = 0; _l < L; ++_l) _r[_l] = f(_x[_l], _y[_l]); VRD(_r); }})
 
 /* lanes of p[0], p[stride], ... (nl plants; the idle lanes repeat the last one) */
 static inline V ld(const double* p, long stride, int nl) {{

@@ -55,11 +55,11 @@ __all__ = ["LANES", "SIMD_FLAGS", "TRANSLATOR_VERSION", "simd_map", "translate"]
 
 LANES = 8
 """Doubles per vector (8: one AVX-512 register; the compiler splits it on narrower units)."""
-TRANSLATOR_VERSION = 6
+TRANSLATOR_VERSION = 7
 """Bumped when the generated C changes (part of the cache key; 2: fused value and
 gradient calls at one point; 3: the wrapper's sparsity built at load time; 4: fmin /
 fmax in vector form; 5: the lane kernels over all lanes of a call, KP interleaved; 6: libm results
-read back by a gather)."""
+read back by a gather; 7: inputs loaded by a gather)."""
 SIMD_FLAGS = ["-O3", "-fPIC", "-shared", "-march=native", "-ffp-contract=off"]
 """Compiler flags of the lane libraries: no fast-math, no FMA contraction (bitwise the
 scalar code's IEEE results; -O3 only adds loop and inlining transformations, 3-4 %
@@ -176,9 +176,15 @@ typedef int (*cfun)(const casadi_real**, casadi_real**, casadi_int*, casadi_real
 
 /* lanes of p[0], p[stride], ... (nl plants; the idle lanes repeat the last one) */
 static inline V ld(const double* p, long stride, int nl) {{
+#if defined(__AVX512F__) && defined(__AVX512DQ__) && L == 8  /* one gather */
+  __m512i l = _mm512_set_epi64(7, 6, 5, 4, 3, 2, 1, 0);
+  l = _mm512_min_epi64(l, _mm512_set1_epi64(nl - 1));
+  return (V)_mm512_i64gather_pd(_mm512_mullo_epi64(l, _mm512_set1_epi64(stride)), p, 8);
+#else
   V r; int l;
   for (l = 0; l < L; ++l) r[l] = p[(l < nl ? l : nl - 1) * stride];
   return r;
+#endif
 }}
 static inline void st(double* p, long stride, V x, int nl) {{
   int l;

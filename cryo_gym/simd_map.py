@@ -24,7 +24,10 @@ No -ffast-math and -ffp-contract=off (an FMA contraction would change bits); -O3
 -march=native with contraction off; not -fno-math-errno (GCC then treats fmin / fmax as
 commutative and swaps their arguments). fmin / fmax of two zeros of opposite sign is the
 one case where the sign of the result is not pinned down: IEEE leaves it open and GCC
-may swap the arguments of the libm call in CasADi's code too.
+may swap the arguments of the libm call in CasADi's code too. The other is the sign bit
+of the NaN that two NaN operands of a commutative operation give (x86 returns the first
+operand's NaN; GCC may swap the operands, in CasADi's code as here): a plant whose step
+went NaN may get NaNs of the other sign; every number that is not a NaN is bitwise equal.
 
 Calls (OP_CALL) of the helium kernel's values and gradients (``cryo_he_<table>``,
 ``jac_cryo_he_<table>`` of ``properties.kernel_c``) are evaluated in the lane library, per

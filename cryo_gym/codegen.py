@@ -32,7 +32,10 @@ from pathlib import Path
 
 import casadi as ca
 
-OPT_FLAGS = ["-O2", "-fPIC", "-shared"]
+OPT_FLAGS = ["-O2", "-fPIC", "-shared", "-ffp-contract=off"]
+"""Flags of every generated library (-ffp-contract=off: no fused multiply-add on any
+architecture, so the compiled, lane-parallel and virtual-machine numbers agree bitwise;
+baseline x86-64 has no FMA instruction, aarch64 would fuse by default)."""
 NATIVE_ENV = "CRYO_GYM_NATIVE"
 """Environment variable: 0 / false / no / off compiles for the baseline x86-64 only."""
 NATIVE_FLAGS = ("-march=native", "-ffp-contract=off")
@@ -101,9 +104,10 @@ def machine_signature(compiler: str | None = None) -> str:
 
 
 def build_key(flags: list[str], compiler: str | None = None) -> str:
-    """The part of a cache key that the compilation adds to the source: flags, machine
-    flags and their meaning here (``machine_signature``)."""
-    return " ".join([*flags, *machine_flags(compiler)]) + "\n" + machine_signature(compiler)
+    """The part of a cache key that the compilation adds to the source: the architecture,
+    flags, machine flags and their meaning here (``machine_signature``)."""
+    head = f"{platform.machine()} " + " ".join([*flags, *machine_flags(compiler)])
+    return head + "\n" + machine_signature(compiler)
 
 
 def cached_transform(
@@ -178,11 +182,14 @@ def compile_library(
     atomically (same file system), so a half-written library is never named. ``flags`` are
     used as given (callers that want ``machine_flags`` add them, and ``build_key`` to their
     cache key)."""
+    cc = compiler or _compiler()
+    if cc is None:
+        raise OSError("no C compiler found (set CC, or install gcc or cc)")
     with tempfile.TemporaryDirectory(dir=lib.parent) as tmp:
         c_file = write_source(Path(tmp))
         tmp_lib = Path(tmp) / lib.name
         subprocess.run(
-            [compiler or _compiler(), *flags, str(c_file), *(link or []), "-o", str(tmp_lib),
+            [cc, *flags, str(c_file), *(link or []), "-o", str(tmp_lib),
              "-lm"],
             check=True,
             capture_output=True,

@@ -20,14 +20,17 @@ pairs, the other argument for one quiet NaN, x + y otherwise) in vector form the
 libm call per lane elsewhere; every other function CasADi generates as a libm call (log,
 exp, expm1, pow, floor, ...) is called per lane, the same libm function (vector libm
 versions such as libmvec's are not bitwise the scalar ones).
-No -ffast-math and -ffp-contract=off (an FMA contraction would change bits); -O3
--march=native with contraction off; not -fno-math-errno (GCC then treats fmin / fmax as
-commutative and swaps their arguments). fmin / fmax of two zeros of opposite sign is the
-one case where the sign of the result is not pinned down: IEEE leaves it open and GCC
-may swap the arguments of the libm call in CasADi's code too. The other is the sign bit
-of the NaN that two NaN operands of a commutative operation give (x86 returns the first
-operand's NaN; GCC may swap the operands, in CasADi's code as here): a plant whose step
-went NaN may get NaNs of the other sign; every number that is not a NaN is bitwise equal.
+No -ffast-math and -ffp-contract=off (an FMA contraction would change bits); -O3 plus
+``codegen.machine_flags()`` (-march=native on x86-64 unless ``CRYO_GYM_NATIVE=0``, which
+builds the same C for the baseline instruction set: same numbers, slower), part of the
+cache key as for every library (``codegen.build_key``); not -fno-math-errno (GCC then
+treats fmin / fmax as commutative and swaps their arguments). fmin / fmax of two zeros of
+opposite sign is the one case where the sign of the result is not pinned down: IEEE leaves
+it open and GCC may swap the arguments of the libm call in CasADi's code too. The other is
+the sign bit of the NaN that two NaN operands of a commutative operation give (x86 returns
+the first operand's NaN; GCC may swap the operands, in CasADi's code as here): a plant
+whose step went NaN may get NaNs of the other sign; every number that is not a NaN is
+bitwise equal.
 
 Calls (OP_CALL) of the helium kernel's values and gradients (``cryo_he_<table>``,
 ``jac_cryo_he_<table>`` of ``properties.kernel_c``) are evaluated in the lane library, per
@@ -46,7 +49,6 @@ fallback Function (the compiled scalar one).
 from __future__ import annotations
 
 import hashlib
-import platform
 import subprocess
 import warnings
 from pathlib import Path
@@ -63,11 +65,18 @@ TRANSLATOR_VERSION = 7
 gradient calls at one point; 3: the wrapper's sparsity built at load time; 4: fmin /
 fmax in vector form; 5: the lane kernels over all lanes of a call, KP interleaved; 6: libm results
 read back by a gather; 7: inputs loaded by a gather)."""
-SIMD_FLAGS = ["-O3", "-fPIC", "-shared", "-march=native", "-ffp-contract=off"]
-"""Compiler flags of the lane libraries: no fast-math, no FMA contraction (bitwise the
-scalar code's IEEE results; -O3 only adds loop and inlining transformations, 3-4 %
-faster than -O2 here, -O1 4x slower). Not -fno-math-errno: with it GCC treats fmin / fmax as
-commutative and swaps their arguments, which changes the sign of fmin(0, -0)."""
+SIMD_FLAGS = ["-O3", "-fPIC", "-shared", "-ffp-contract=off"]
+"""Compiler flags of the lane libraries (``codegen.machine_flags()`` are added): no
+fast-math, no FMA contraction (bitwise the scalar code's IEEE results; -O3 only adds loop and
+inlining transformations, 3-4 % faster than -O2 here, -O1 4x slower). Not -fno-math-errno:
+with it GCC treats fmin / fmax as commutative and swaps their arguments, which changes the
+sign of fmin(0, -0)."""
+_LANE_CHOICES = (2, 4, 8, 16, 32, 64)
+"""Lane counts the generated C handles (GCC vectors are powers of two; the kernels
+interleave two lanes)."""
+_SOURCE_DIGEST = hashlib.sha256(Path(__file__).read_bytes()).hexdigest()
+"""This module's own source, part of every cache key: a change of the generated C rebuilds
+the libraries even where ``TRANSLATOR_VERSION`` was not bumped."""
 CHUNK = 1500
 """Instructions per generated C function (keeps the compile time linear)."""
 
@@ -691,19 +700,6 @@ int {name}(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_re
 """
 
 
-def _machine() -> str:
-    """What the -march=native code depends on: the architecture and the CPU's flags."""
-    flags = ""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith(("flags", "Features")):
-                flags = line
-                break
-    except OSError:
-        pass
-    return f"{platform.machine()} {flags}"
-
-
 def _key(*parts: str) -> str:
     return hashlib.sha256("\n".join(parts).encode()).hexdigest()[:20]
 
@@ -723,13 +719,20 @@ def simd_map(
     ``fallback`` (default ``f``), with a RuntimeWarning unless ``enabled`` is False.
     ``lane_kernels``: the helium kernel's calls evaluated in the lane library
     (``_lane_kernels``, default) or by the kernel library, lane by lane."""
-    from cryo_gym.codegen import _compiler, cache_dir, compile_library, jit_enabled
+    from cryo_gym.codegen import (
+        _compiler,
+        build_key,
+        cache_dir,
+        compile_library,
+        jit_enabled,
+        machine_flags,
+    )
     from cryo_gym.properties.kernel_c import libraries
 
     if not isinstance(n, int) or isinstance(n, bool) or not 1 <= n <= 10_000_000:
         raise ValueError(f"n must be an int in [1, 10000000], got {n!r}")
-    if not isinstance(lanes, int) or not 1 <= lanes <= 64:
-        raise ValueError(f"lanes must be an int in [1, 64], got {lanes!r}")
+    if not isinstance(lanes, int) or lanes not in _LANE_CHOICES:
+        raise ValueError(f"lanes must be one of {_LANE_CHOICES}, got {lanes!r}")
     serial = (fallback or f).map(n, "serial")
     if enabled is None:
         enabled = jit_enabled()
@@ -737,9 +740,10 @@ def simd_map(
         return serial
     try:
         tables = kernel_tables() if lane_kernels else {}
+        flags = SIMD_FLAGS + [g for g in machine_flags() if g not in SIMD_FLAGS]
         digest = _key(
-            f.serialize(), str(TRANSLATOR_VERSION), str(lanes), " ".join(SIMD_FLAGS),
-            _machine(), str(lane_kernels), _prelude(lanes), _KV,
+            f.serialize(), str(TRANSLATOR_VERSION), _SOURCE_DIGEST, str(lanes), build_key(flags),
+            str(lane_kernels), _prelude(lanes), _KV,
             " ".join(sorted(Path(p).name for p in libraries())),
         )  # fmt: skip
         body_lib = cache_dir() / f"simd_{f.name()}_{digest}.so"
@@ -753,7 +757,7 @@ def simd_map(
                 c_file.write_text(src)
                 return c_file
 
-            compile_library(body_lib, write_body, SIMD_FLAGS, link=links)
+            compile_library(body_lib, write_body, flags, link=links)
         name = f"simd_{f.name()}_{n}"
         wrap_lib = cache_dir() / f"{name}_{digest}.so"
         if not wrap_lib.exists():

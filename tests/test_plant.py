@@ -650,7 +650,9 @@ def test_step_outputs_are_bitwise_those_of_the_full_output_function(
     assert nan_seen  # the out-of-domain state reaches the margins as NaN
     n = len(xs)
     X, U, D = (np.column_stack(v) for v in (xs, us, ds))
-    lanes = simd_map(plant_pi.step_output_function(tags), n)(X, U, D)
+    lane_fn = simd_map(plant_pi.step_output_function(tags), n)
+    assert lane_fn.is_a("External")  # the lane library, not the serial fallback
+    lanes = lane_fn(X, U, D)
     serial = plant_pi.fast_outputs.map(n, "serial")(X, U, D)
     np.testing.assert_array_equal(
         _bits(np.asarray(lanes[0]).T), _bits(np.asarray(serial[0]).T[:, rows])
@@ -695,7 +697,9 @@ def test_batch_steps_are_bitwise_the_separate_steps_y_and_level(
         ls = [sim.level(c) for c in np.asarray(xs).T]
         maps = [(fresh_b.map(n), step_b.map(n))]
         if plant is plant_pi:
-            maps.append(tuple(simd_map(f, n) for f in plant.symbolic_batch_steps()))
+            lane_fns = tuple(simd_map(f, n) for f in plant.symbolic_batch_steps())
+            assert all(g.is_a("External") for g in lane_fns)  # not the serial fallback
+            maps.append(lane_fns)
         for fm, sm in maps:
             W1, xf1, y1, lf1 = fm(X, P, H)
             xs1, y2, ls1 = sm(X, P, W, H)

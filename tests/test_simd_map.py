@@ -216,5 +216,21 @@ def test_bad_arguments_are_named() -> None:
     f = ca.Function("simd_bad", [a], [a])
     with pytest.raises(ValueError, match="n must be"):
         sm.simd_map(f, 0)
-    with pytest.raises(ValueError, match="lanes"):
-        sm.simd_map(f, 2, lanes=0)
+    for lanes in (0, 1, 3, 12, 128):  # the C handles powers of two from 2 to 64
+        with pytest.raises(ValueError, match="lanes"):
+            sm.simd_map(f, 2, lanes=lanes)
+
+
+def test_no_compiler_falls_back_to_the_serial_map(monkeypatch, tmp_path) -> None:
+    """No C compiler on the machine (CC unset, gcc and cc not found) with ``enabled=True``:
+    the serial map with a RuntimeWarning that says so, not an exception."""
+    import cryo_gym.codegen as cg
+
+    a = ca.SX.sym("a")
+    f = ca.Function("simd_nocc", [a], [2.0 * a])
+    monkeypatch.setenv("CRYO_GYM_CACHE", str(tmp_path))
+    monkeypatch.setattr(cg, "_compiler", lambda: None)
+    with pytest.warns(RuntimeWarning, match="no C compiler"):
+        g = sm.simd_map(f, 3, enabled=True)
+    assert not g.is_a("External")
+    np.testing.assert_array_equal(np.asarray(g(np.array([[1.0, 2.0, 3.0]]))), [[2.0, 4.0, 6.0]])

@@ -87,6 +87,8 @@ def test_same_trajectories_as_single_envs_through_autoresets(parallel: str) -> N
     v = CryoColdBoxVectorEnv(n, scenario="prbs", parallel=parallel, **kw)
     s = _singles(n, info_level="minimal", **kw)
     o1, i1 = v.reset(seed=11)
+    if parallel == "simd":  # the lane libraries, not the serial fallback
+        assert v._batch.fresh.f.is_a("External") and v._batch.step.f.is_a("External")
     o2, i2 = s.reset(seed=11)
     np.testing.assert_array_equal(o1, o2)
     np.testing.assert_array_equal(i1["initial_action"], i2["initial_action"])

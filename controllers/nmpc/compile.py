@@ -22,7 +22,7 @@ import casadi as ca
 
 from cryo_gym.codegen import build_key, cache_dir, compile_library, jit_enabled, machine_flags
 
-FLAGS = ["-O1", "-fPIC", "-shared"]
+FLAGS = ["-O1", "-fPIC", "-shared", "-ffp-contract=off"]
 """Compiler flags of the local problem's libraries (this one, the cost and gradient and the
 compiled fast gradient): -O1 compiles S1's cost and Jacobian about 2-3x faster than -O2
 (``codegen.OPT_FLAGS``) with bitwise the same results and the same or a shorter time per

@@ -33,7 +33,7 @@ from cryo_gym.properties.kernel import CubicTable, TableAxis
 __all__ = ["CKernel", "build", "libraries"]
 
 _LIBS: dict[str, Path] = {}
-KERNEL_FLAGS = ["-O3", "-fPIC", "-shared"]
+KERNEL_FLAGS = ["-O3", "-fPIC", "-shared", "-ffp-contract=off"]
 """Compiler flags of the kernel library (no fast-math: IEEE results, as the B-spline's),
 with ``codegen.machine_flags`` added (the CPU's vector instructions, no fused
 multiply-add: bitwise the same results, about 1.5x faster Jacobians on AVX2)."""

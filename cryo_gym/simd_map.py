@@ -799,6 +799,7 @@ def bench_functions(n: int = 64, runs: int = 7, calls: int = 20) -> dict[str, di
     from statistics import median
 
     from cryo_gym.envs.cold_box import CryoColdBoxEnv
+    from cryo_gym.simulator import Buffered
 
     env = CryoColdBoxEnv()
     env.reset(seed=0)
@@ -818,21 +819,15 @@ def bench_functions(n: int = 64, runs: int = 7, calls: int = 20) -> dict[str, di
     result: dict[str, dict[str, float]] = {}
     for name, (sx, fast, args) in cases.items():
         maps = {"serial": fast.map(n, "serial"), "simd": simd_map(sx, n, fallback=fast)}
-        triggers, outs = {}, {}
-        for kind, g in maps.items():
-            buf, trigger = g.buffer()
-            arrs = [np.asfortranarray(a, dtype=float).ravel(order="F") for a in args]
-            res = [np.zeros(g.nnz_out(i)) for i in range(g.n_out())]
-            for i, a in enumerate(arrs):
-                buf.set_arg(i, memoryview(a))
-            for i, r in enumerate(res):
-                buf.set_res(i, memoryview(r))
-            triggers[kind], outs[kind] = (trigger, arrs, buf), res
-            trigger()
+        flat = [np.asarray(a, dtype=float).ravel(order="F") for a in args]
+        bufs = {kind: Buffered(g) for kind, g in maps.items()}
+        for b in bufs.values():
+            b(*flat)
+        outs = {kind: b.res for kind, b in bufs.items()}
         times: dict[str, list[float]] = {"serial": [], "simd": []}
         for _ in range(runs):
             for kind in ("serial", "simd"):
-                trigger = triggers[kind][0]
+                trigger = bufs[kind].trigger
                 t0 = time.perf_counter()
                 for _ in range(calls):
                     trigger()

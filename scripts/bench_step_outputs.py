@@ -34,28 +34,23 @@ from cryo_gym.envs.cold_box import CryoColdBoxEnv
 from cryo_gym.envs.vector import STEP_TAGS
 from cryo_gym.properties.helium import _saturation
 from cryo_gym.simd_map import simd_map
+from cryo_gym.simulator import Buffered
 
 
 def _timer(g: ca.Function, args: list[np.ndarray]) -> tuple[Any, list[np.ndarray]]:
     """A function timing 20 calls of ``g`` on preallocated buffers (us per plant call)."""
-    buf, trigger = g.buffer()
-    arrs = [np.asfortranarray(a, dtype=float).ravel(order="F") for a in args]
-    res = [np.zeros(g.nnz_out(i)) for i in range(g.n_out())]
-    for i, a in enumerate(arrs):
-        buf.set_arg(i, memoryview(a))
-    for i, r in enumerate(res):
-        buf.set_res(i, memoryview(r))
-    trigger()
+    buffered = Buffered(g)
+    buffered(*[np.asarray(a, dtype=float).ravel(order="F") for a in args])
     n = g.size2_in(0)
 
     def run() -> float:
-        _keep = (buf, arrs, res)  # the buffers live as long as the timer
+        trigger = buffered.trigger  # the closure keeps the buffers alive
         t0 = time.perf_counter()
         for _ in range(20):
             trigger()
         return (time.perf_counter() - t0) / 20 / n * 1e6
 
-    return run, res
+    return run, buffered.res
 
 
 def _bits(a: np.ndarray) -> np.ndarray:

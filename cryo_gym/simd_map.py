@@ -429,10 +429,7 @@ def kernel_tables() -> dict:
     ``properties.kernel_c.build`` compiles) when the "c" kernel is in use, else {}."""
     from cryo_gym.properties import helium
 
-    if helium.kernel() != "c":
-        return {}
-    data = helium._data()
-    return {n: (helium._cubic(n), data[f"{n}/coeffs"]) for n in helium._table_names()}
+    return helium.kernel_tables() if helium.kernel() == "c" else {}
 
 
 def _lane_kernel_of(name: str, tables: dict) -> tuple[str, int] | None:

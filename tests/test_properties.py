@@ -493,7 +493,7 @@ def test_machine_flags_give_the_bits_of_the_baseline_build(monkeypatch) -> None:
     if native is None or not codegen.machine_flags():
         pytest.skip("no C compiler or no machine flags on this platform")
     monkeypatch.setattr(kernel_c, "_LIBS", dict(kernel_c._LIBS))  # the session links native
-    tables = {n: (helium._cubic(n), helium._data()[f"{n}/coeffs"]) for n in helium._table_names()}
+    tables = helium.kernel_tables()
     monkeypatch.setenv(codegen.NATIVE_ENV, "0")
     assert codegen.machine_flags() == []
     base = kernel_c.build(tables, codegen._compiler())

@@ -152,6 +152,12 @@ def _cubic(name: str) -> CubicTable:
     )
 
 
+def kernel_tables() -> dict[str, tuple[CubicTable, np.ndarray]]:
+    """Every table of the C kernel: name -> (``CubicTable``, coefficient array), what
+    ``kernel_c.build`` compiles (and what the lane kernels of ``simd_map`` evaluate)."""
+    return {n: (_cubic(n), _data()[f"{n}/coeffs"]) for n in _table_names()}
+
+
 @functools.cache
 def _c_library() -> Path | None:
     """The compiled kernel library of all tables (built once per machine), or None
@@ -161,9 +167,8 @@ def _c_library() -> Path | None:
     cc = _compiler()
     if cc is None:
         return None
-    tables = {n: (_cubic(n), _data()[f"{n}/coeffs"]) for n in _table_names()}
     try:
-        return kernel_c.build(tables, cc)
+        return kernel_c.build(kernel_tables(), cc)
     except (OSError, subprocess.CalledProcessError) as err:
         warnings.warn(
             f"building the helium property kernel failed ({err}); using CasADi B-splines",

@@ -32,6 +32,12 @@ def profile_arrays(
     return tuple(float(s) for s, _ in profile), tuple(float(v) for _, v in profile)
 
 
+def breakpoint_index(starts: Sequence[float], t: float) -> int:
+    """Index of the last breakpoint at or before ``t`` [s] in ``starts`` (sorted), by
+    bisection; 0 before the first one."""
+    return max(bisect.bisect_right(starts, t) - 1, 0)
+
+
 def lookup(
     starts: Sequence[float], values: Sequence[float], t: float | np.ndarray
 ) -> float | np.ndarray:
@@ -39,7 +45,7 @@ def lookup(
     breakpoint at or before t; before the first breakpoint, the first value. A scalar t
     is looked up by bisection (about 0.3 us), an array at once."""
     if not isinstance(t, (np.ndarray, list, tuple)) or np.ndim(t) == 0:
-        return values[max(bisect.bisect_right(starts, float(t)) - 1, 0)]
+        return values[breakpoint_index(starts, float(t))]
     idx = np.searchsorted(np.asarray(starts), np.asarray(t, dtype=float), side="right") - 1
     return np.asarray(values)[np.clip(idx, 0, None)]
 

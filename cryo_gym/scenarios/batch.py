@@ -14,10 +14,9 @@ counts the changes of the values, so that a caller can tell whether they are new
 
 from __future__ import annotations
 
-import bisect
-
 import numpy as np
 
+from cryo_gym.disturbance import breakpoint_index
 from cryo_gym.scenarios.base import SETPOINT_NAMES, ScenarioInstance
 
 _SIGNALS = ("load", *SETPOINT_NAMES)
@@ -79,7 +78,7 @@ class InstanceBatch:
             lo, hi = bounds[i]
             if lo <= t < hi:
                 continue
-            k = max(bisect.bisect_right(starts, t) - 1, 0)  # as disturbance.lookup
+            k = breakpoint_index(starts, t)  # as disturbance.lookup
             self._value[j, i] = values[k]
             bounds[i] = (
                 starts[k] if k > 0 else -np.inf,

@@ -30,12 +30,18 @@ from collections.abc import Callable
 
 import casadi as ca
 
-__all__ = ["REWRITE_VERSION", "forward_calls_to_jacobians", "site_gradient", "site_jacobian"]
+__all__ = [
+    "REWRITE_VERSION",
+    "forward_calls_to_jacobians",
+    "merge_value_jacobian_calls",
+    "site_gradient",
+    "site_jacobian",
+]
 
-REWRITE_VERSION = 2
+REWRITE_VERSION = 3
 """Bumped when a rewrite here changes (part of the cache keys of functions built with it;
 2: the nonzeros of call outputs with structural zeros, e.g. a reverse wrapper's of a
-forward wrapper, ``adj1_fwd1_wrap_``)."""
+forward wrapper, ``adj1_fwd1_wrap_``; 3: ``merge_value_jacobian_calls``)."""
 
 
 def _split_args(fn: ca.Function, flat: list[ca.SX]) -> list[ca.SX]:
@@ -230,12 +236,73 @@ def forward_calls_to_jacobians(f: ca.Function) -> ca.Function:
     return ca.Function(f.name(), f.sx_in(), new_outs, f.name_in(), f.name_out())
 
 
+def _call_points(f: ca.Function) -> list[tuple[ca.Function, tuple]]:
+    """Per call instruction of ``f``, in graph order: (the called Function, the identities
+    of the nonzeros of its first input), an identity being the instruction that wrote the
+    value (its index and output slot) or the input nonzero it reads. Two calls with the
+    same identities read the same point (work slots are reused; instructions are not)."""
+    sx = f.instructions_sx()
+    wrote: dict[int, tuple] = {}
+    points = []
+    for k in range(f.n_instructions()):
+        op = f.instruction_id(k)
+        i_in, i_out = f.instruction_input(k), f.instruction_output(k)
+        if op == ca.OP_INPUT:
+            wrote[i_out[0]] = ("in", i_in[0], i_in[1])
+            continue
+        if op == ca.OP_CALL:
+            fn = sx[k].which_function()
+            points.append((fn, tuple(wrote[j] for j in i_in[: fn.nnz_in(0)])))
+        if op != ca.OP_OUTPUT:
+            for m, j in enumerate(i_out):
+                if j >= 0:
+                    wrote[j] = (k, m)
+    return points
+
+
+def merge_value_jacobian_calls(
+    f: ca.Function, combined: Callable[[str], ca.Function | None]
+) -> ca.Function:
+    """``f`` (SX) with each pair of calls K(x) and ``jac_K``(x, K(x)) at the same x made one
+    call of ``combined(K's name)``: x -> (K(x), J_K(x)) (the helium kernel's
+    ``kernel_c.value_and_jacobian``, which reads the cell once for both), common
+    subexpressions merged. A value call without a Jacobian call at its point stays as it is
+    (its Jacobian would cost time), as does every K for which ``combined`` gives None. The
+    same numbers as ``f`` bitwise when ``combined``'s outputs are bitwise K's and J_K's."""
+    if not f.is_a("SXFunction"):
+        raise TypeError(f"merge_value_jacobian_calls needs an SX Function, got {f.class_name()}")
+    points = _call_points(f)
+    paired = {(fn.name()[4:], x) for fn, x in points if fn.name().startswith("jac_")}
+    order = iter(points)
+
+    def call(fn: ca.Function, args: list[ca.SX]) -> ca.SX:
+        _, x_id = next(order)
+        name = fn.name()
+        jac = name.startswith("jac_")
+        vj = combined(name[4:] if jac else name)
+        if vj is None or not (jac or (name, x_id) in paired):
+            return _nonzeros(fn.call(_split_args(fn, args)))
+        x = ca.SX(vj.sparsity_in(0), ca.vertcat(*args[: vj.nnz_in(0)]))
+        y, J = vj.call([x])
+        return _nonzeros([J] if jac else [y])
+
+    outs = _replay(f, call)
+    new_outs = [
+        ca.SX(f.sparsity_out(i), ca.vertcat(*o)) if o else ca.SX(f.sparsity_out(i))
+        for i, o in enumerate(outs)
+    ]
+    g = ca.Function(f.name(), f.sx_in(), new_outs, f.name_in(), f.name_out())
+    return ca.Function(f.name(), f.sx_in(), ca.cse(g.call(f.sx_in())), f.name_in(),
+                       f.name_out())  # fmt: skip
+
+
 def site_gradient(
     f: ca.Function,
     wrt: tuple[int, ...] = (0,),
     name: str | None = None,
     names_in: tuple[str, ...] | None = None,
     names_out: tuple[str, ...] | None = None,
+    value_and_jacobian: Callable[[str], ca.Function | None] | None = None,
 ) -> ca.Function:
     """(inputs of ``f``) -> (J, dJ/d in_k for k in ``wrt``, dense columns) for the scalar SX
     Function ``f`` -> J: CasADi's reverse mode (``ca.gradient``), its derivative wrappers
@@ -243,8 +310,11 @@ def site_gradient(
     common subexpressions merged (``ca.cse``). CasADi's reverse sweep calls the kernel
     again for each wrapper's nominal outputs; after the rewrite and the merge those are the
     forward sweep's own value calls, so each property call of the cost costs one value and
-    one Jacobian call. Equal to ``ca.gradient`` to rounding (tested). ``names_in`` /
-    ``names_out`` default to ``f``'s input names and ("J", "grad_<input name>", ...)."""
+    one Jacobian call. With ``value_and_jacobian`` (name of a called Function -> its
+    combined value-and-Jacobian Function or None, e.g. ``kernel_c.value_and_jacobian``)
+    each such pair is then one call (``merge_value_jacobian_calls``). Equal to
+    ``ca.gradient`` to rounding (tested). ``names_in`` / ``names_out`` default to ``f``'s
+    input names and ("J", "grad_<input name>", ...)."""
     if not f.is_a("SXFunction") or f.n_out() != 1 or f.nnz_out(0) != 1:
         raise ValueError(f"site_gradient needs an SX Function with one scalar output, got {f}")
     if not wrt or any(not 0 <= k < f.n_in() for k in wrt):
@@ -255,4 +325,5 @@ def site_gradient(
     names_in = list(names_in or f.name_in())
     names_out = list(names_out or ["J", *(f"grad_{names_in[k]}" for k in wrt)])
     g = forward_calls_to_jacobians(ca.Function("g", xs, [J, *grads]))
-    return ca.Function(name or f"{f.name()}_grad", xs, ca.cse(g.call(xs)), names_in, names_out)
+    g = ca.Function(name or f"{f.name()}_grad", xs, ca.cse(g.call(xs)), names_in, names_out)
+    return g if value_and_jacobian is None else merge_value_jacobian_calls(g, value_and_jacobian)

@@ -228,9 +228,21 @@ def test_site_gradient_equals_casadis_and_evaluates_no_value_twice(setting, name
     cost_only = _kernel_calls(ca.Function("J", [pb.z, pb.params], [pb.J_expr]))
     with_grad = _kernel_calls(pb.cost_grad_symbolic)
     values = [k for k in cost_only if not k.startswith(("jac_", "fwd", "adj"))]
-    assert values and all(with_grad[k] == cost_only[k] for k in values)
-    assert not any(k.startswith("adj") for k in with_grad)  # no reverse wrappers
+    # each point once: a value call (parameters only) or a combined value-and-Jacobian call
+    assert values and all(
+        with_grad.get(k, 0) + with_grad.get(f"{k}_vj", 0) == cost_only[k] for k in values
+    )
+    assert sum(with_grad.get(f"{k}_vj", 0) for k in values) > 0
+    assert not any(k.startswith(("adj", "jac_cryo_he")) for k in with_grad)
     assert _kernel_calls(pb.cost_grad_casadi_ad).get("adj1_wrap_" + values[0], 0) > 0
+    from cryo_gym.site_jacobian import site_gradient
+
+    separate = site_gradient(pb._J_fn, (0,))  # the same gradient, value and Jacobian apart
+    for z in (np.linspace(0.2, 0.8, pb.n_dec), np.linspace(0.9, 0.1, pb.n_dec)):
+        p = pb.parameters(data, z)
+        for a, b in zip(pb.cost_grad_symbolic(z, p), separate(z, p), strict=True):
+            a, b = np.asarray(a, float).ravel(), np.asarray(b, float).ravel()
+            assert a.view(np.int64).tolist() == b.view(np.int64).tolist()
 
 
 def test_ipopts_compiled_cost_has_the_site_gradient(setting) -> None:

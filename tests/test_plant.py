@@ -613,6 +613,39 @@ def test_site_gradient_through_a_forward_derivative_equals_casadis() -> None:
         site_gradient(f, (2,))
 
 
+def test_merged_value_and_jacobian_calls_give_the_same_bits_with_one_call_per_point() -> None:
+    """``site_gradient(..., value_and_jacobian=kernel_c.value_and_jacobian)``: every kernel
+    point whose Jacobian the gradient needs is one combined call (no separate value or
+    Jacobian call left there), a point of the parameters alone keeps its value call, and
+    the cost and gradient are bitwise those of the separate calls."""
+    import casadi as ca
+
+    from cryo_gym.properties import helium, kernel_c
+    from cryo_gym.site_jacobian import merge_value_jacobian_calls, site_gradient
+
+    if helium.kernel() != "c":
+        pytest.skip("the combined entry is the compiled kernel's")
+    HP = helium.hp()
+    x, q = ca.SX.sym("x", 2), ca.SX.sym("q", 2)  # (P [Pa], h [J/kg]): decisions, parameters
+    yx = ca.vertcat(*HP.props(x[0], x[1]).values())
+    yq = ca.vertcat(*HP.props(q[0], q[1]).values())
+    f = ca.Function("f", [x, q], [ca.sumsqr(yx * 1e-3) + ca.dot(yq, yx) * 1e-6])
+    plain = site_gradient(f, (0,))
+    merged = site_gradient(f, (0,), value_and_jacobian=kernel_c.value_and_jacobian)
+    before, after = _call_counts(plain), _call_counts(merged)
+    assert before == {"cryo_he_hp_edges": 2, "cryo_he_hp_props": 2, "jac_cryo_he_hp_edges": 1,
+                      "jac_cryo_he_hp_props": 1}, before  # fmt: skip
+    assert after == {"cryo_he_hp_edges": 1, "cryo_he_hp_props": 1, "cryo_he_hp_edges_vj": 1,
+                     "cryo_he_hp_props_vj": 1}, after  # fmt: skip
+    for point, par in (([15.5e5, 3.0e4], [15.0e5, 5.0e4]), ([4.0e5, 1.2e4], [9.0e5, 2.0e4])):
+        for a, b in zip(merged(point, par), plain(point, par), strict=True):
+            assert _bits(a).tolist() == _bits(b).tolist()
+    assert merge_value_jacobian_calls(plain, lambda name: None).n_instructions() > 0
+    a = ca.MX.sym("a")
+    with pytest.raises(TypeError, match="SX Function"):
+        merge_value_jacobian_calls(ca.Function("m", [a], [2 * a]), kernel_c.value_and_jacobian)
+
+
 def _bits(a: object) -> np.ndarray:
     return np.asarray(a, dtype=float).ravel().view(np.int64)
 

@@ -467,6 +467,50 @@ def test_kernel_derivatives_against_heos(how: str) -> None:
         assert np.max(np.abs(drho / np.array(_AS_ref) - 1.0)) <= 1e-2
 
 
+@pytest.mark.parametrize(
+    "name", ["hp_props", "lp_props", "hp_hPT", "lp_hPT", "lp_hPs", "hp_edges", "lp_edges", "sat"]
+)
+def test_kernel_value_and_jacobian_entry_gives_the_bits_of_the_two_calls(name: str) -> None:
+    """``cryo_he_<table>_vj`` (one pass for the values and the Jacobian, what the NMPC's
+    gradient calls) returns bitwise ``cryo_he_<table>`` and ``jac_cryo_he_<table>``, inside
+    the grid, in the linear continuation, beyond it and at NaN; also when compiled code asks
+    it for one of its two outputs only."""
+    from cryo_gym import codegen
+    from cryo_gym.properties import helium, kernel_c
+
+    lib = helium._c_library()
+    if lib is None:
+        pytest.skip("no C compiler")
+    d = helium._data()
+    nd = d[f"{name}/coeffs"].ndim - 1
+    rng = np.random.default_rng(5)
+    cols = []
+    for a in range(nd):
+        g = d[f"{name}/grid{a}"]
+        lo, hi = float(g[0]), float(g[-1])
+        cols.append(rng.uniform(lo - 1.3 * (hi - lo), hi + 1.3 * (hi - lo), 300))
+        cols[-1][:150] = rng.uniform(lo, hi, 150)
+        cols[-1][-1 - a] = np.nan
+    X = np.array(cols)
+    K = ca.external(f"cryo_he_{name}", str(lib))
+    helium._table(name, "c")  # the table's CKernel, which registers its combined entry
+    vj = kernel_c.value_and_jacobian(f"cryo_he_{name}")
+    assert vj is not None and vj.name() == f"cryo_he_{name}_vj"
+    x1, x2 = ca.SX.sym("x1", nd), ca.SX.sym("x2", nd)
+    # one call site reads the values only, the other the Jacobian only
+    one_each = ca.Function(f"vj_one_each_{name}", [x1, x2], [vj(x1)[0], vj(x2)[1]])
+    compiled = codegen.compiled(one_each, True)
+    assert compiled is not one_each
+    for p in X.T:
+        y = np.asarray(K(p)).ravel()
+        J = np.asarray(K.jacobian()(p, y)).ravel()
+        got = [*vj(p), *compiled(p, p)]
+        for a, want in zip(got, (y, J, y, J), strict=True):
+            a = np.asarray(a).ravel()
+            assert a.view(np.int64).tolist() == want.view(np.int64).tolist(), (name, p)
+    assert kernel_c.value_and_jacobian("cryo_he_no_such_table") is None
+
+
 def test_c_kernel_propagates_nan_and_rejects_a_bad_kernel_name(monkeypatch) -> None:
     from cryo_gym.properties import helium
 
@@ -513,12 +557,13 @@ def test_machine_flags_give_the_bits_of_the_baseline_build(monkeypatch) -> None:
         outs = []
         for lib in (native, base):
             ev = [ca.external(f"{p}cryo_he_{name}", str(lib)) for p in ("", "jac_", "jac_jac_")]
+            vj = ca.external(f"cryo_he_{name}_vj", str(lib))
             rows = []
             for x in X.T:
                 y = ev[0](x)
                 J = ev[1](x, y)
                 H = ev[2](x, y, J)[0]
-                rows.append(np.concatenate([np.asarray(v).ravel() for v in (y, J, H)]))
+                rows.append(np.concatenate([np.asarray(v).ravel() for v in (y, J, H, *vj(x))]))
             outs.append(np.array(rows))
         assert np.array_equal(outs[0].view(np.int64), outs[1].view(np.int64)), name
     # a graph with the kernel's calls and libm's (log, exp, pow), both builds on one kernel

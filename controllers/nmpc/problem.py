@@ -29,6 +29,7 @@ from controllers.nmpc.prediction import HorizonPrediction, Prediction
 from cryo_gym import costs
 from cryo_gym.codegen import cached_transform, compiled, compiled_with_jacobian
 from cryo_gym.plant import ColdBoxPlant
+from cryo_gym.properties.kernel_c import value_and_jacobian
 from cryo_gym.signals import NMPC_INPUT_RANGES
 from cryo_gym.simulator import Buffered
 from cryo_gym.site_jacobian import REWRITE_VERSION, site_gradient
@@ -151,10 +152,14 @@ class LocalProblem:
         # the gradient by CasADi's reverse mode with its kernel derivative wrappers made
         # Jacobian calls and merged (``site_jacobian.site_gradient``): CasADi's reverse mode
         # alone evaluates every kernel value again in the reverse sweep (S1 43 against 62 us
-        # per cost and gradient, solver-benchmark); cached per machine like the merge
+        # per cost and gradient, solver-benchmark); then each point's value and Jacobian
+        # calls made one (``kernel_c.value_and_jacobian``; S1 33 -> 26 us, bitwise the
+        # same); cached per machine like the merge
         self.cost_grad_symbolic = cached_transform(
             J_fn,
-            lambda f: site_gradient(f, (0,), f"{tag}_cg", ("z", "p"), ("J", "grad")),
+            lambda f: site_gradient(
+                f, (0,), f"{tag}_cg", ("z", "p"), ("J", "grad"), value_and_jacobian
+            ),
             f"sitegrad{REWRITE_VERSION}",
         )
         self._J_fn, self._tag = J_fn, tag
@@ -248,7 +253,7 @@ class LocalProblem:
         grad = cached_transform(
             self._J_fn,
             lambda g: site_gradient(g, (0, 1), f"{self._tag}_cgp", ("z", "p"),
-                                    ("J", "grad", "grad_p")),
+                                    ("J", "grad", "grad_p"), value_and_jacobian),
             f"sitegradp{REWRITE_VERSION}",
         )  # fmt: skip
         return compiled_cost_with_gradient(f, grad, self._jit)

@@ -13,7 +13,9 @@ Each table is three C functions in CasADi's external calling convention: the val
 (``cryo_he_<table>``), their Jacobian (``jac_cryo_he_<table>``, m x n) and its Jacobian
 (``jac_jac_cryo_he_<table>``, the Hessian, m n x n), which ``casadi.external`` picks up by
 name, so CasADi's AD (forward, reverse, Jacobians) uses the analytic derivatives of the cell
-polynomial; derivatives of third order are not provided (CasADi raises if asked). The
+polynomial; derivatives of third order are not provided (CasADi raises if asked). A
+fourth entry, ``cryo_he_<table>_vj`` (``value_and_jacobian``), returns the values and the
+Jacobian in one pass, bitwise the two calls' (the local NMPC's gradient calls it). The
 property Functions built on this kernel are SX (``helium._function``), so that a caller's
 SX graph holds the external calls themselves and ``ca.cse`` merges the calls of one point
 (the edge spline of one pressure, shared by every property call at it). Code generated
@@ -30,7 +32,7 @@ import numpy as np
 
 from cryo_gym.properties.kernel import CubicTable, TableAxis
 
-__all__ = ["CKernel", "build", "libraries"]
+__all__ = ["CKernel", "build", "libraries", "value_and_jacobian"]
 
 _LIBS: dict[str, Path] = {}
 KERNEL_FLAGS = ["-O3", "-fPIC", "-shared", "-ffp-contract=off"]
@@ -148,6 +150,83 @@ static inline __attribute__((always_inline)) void cryo_eval2(
     }
   }
 }
+
+/* the values (val, m) and the gradient (jac, as level 1 of cryo_eval1/2) in one pass: the
+   cell, its weights and every coefficient read once; each number is the same sum in the
+   same order as in the separate calls, so the same bits. val or jac may be NULL. */
+static inline __attribute__((always_inline)) void cryo_vj1(
+    const cryo_axis* a, const double* coef, const int m, const double* x, double* val,
+    double* jac) {
+  double t, w[4], dw[4], d2w[4];
+  const double* row;
+  int i, k, f;
+  if (!val) { cryo_eval1(a, coef, m, x, 1, jac); return; }
+  if (!jac) { cryo_eval1(a, coef, m, x, 0, val); return; }
+  if (x[0] != x[0]) { for (k = 0; k < m; ++k) val[k] = jac[k] = NAN; return; }
+  if (x[0] < a->ext_lo || x[0] > a->ext_hi) {
+    for (k = 0; k < m; ++k) val[k] = jac[k] = 0.0;
+    return;
+  }
+  row = cryo_locate(a, x[0], &t);
+  f = (int)row[1];
+  cryo_weights(row, t, 1, w, dw, d2w);
+  for (k = 0; k < m; ++k) {
+    double y = 0.0, dy = 0.0;
+    for (i = 0; i < 4; ++i) {
+      double c = coef[(f + i) * m + k];
+      y += w[i] * c;
+      dy += dw[i] * c;
+    }
+    val[k] = y;
+    jac[k] = dy;
+  }
+}
+
+static inline __attribute__((always_inline)) void cryo_vj2(
+    const cryo_axis* a0, const cryo_axis* a1, const double* coef, const int n1, const int m,
+    const double* x, double* val, double* jac) {
+  double t0, t1, u[4], du[4], d2u[4], v[4], dv[4], d2v[4], y[16], d0[16], d1[16];
+  const double *r0, *r1;
+  int i, j, k, f0, f1;
+  if (!val) { cryo_eval2(a0, a1, coef, n1, m, x, 1, jac); return; }
+  if (!jac) { cryo_eval2(a0, a1, coef, n1, m, x, 0, val); return; }
+  if (x[0] != x[0] || x[1] != x[1]) {
+    for (k = 0; k < m; ++k) val[k] = jac[k] = jac[m + k] = NAN;
+    return;
+  }
+  if (x[0] < a0->ext_lo || x[0] > a0->ext_hi || x[1] < a1->ext_lo || x[1] > a1->ext_hi) {
+    for (k = 0; k < m; ++k) val[k] = jac[k] = jac[m + k] = 0.0;
+    return;
+  }
+  r0 = cryo_locate(a0, x[0], &t0);
+  r1 = cryo_locate(a1, x[1], &t1);
+  f0 = (int)r0[1];
+  f1 = (int)r1[1];
+  cryo_weights(r0, t0, 1, u, du, d2u);
+  cryo_weights(r1, t1, 1, v, dv, d2v);
+  for (k = 0; k < m; ++k) y[k] = d0[k] = d1[k] = 0.0;
+  for (i = 0; i < 4; ++i) {
+    double s0[16], s1[16];
+    const double* c = coef + ((f0 + i) * n1 + f1) * m;
+    for (k = 0; k < m; ++k) s0[k] = s1[k] = 0.0;
+    for (j = 0; j < 4; ++j)
+      for (k = 0; k < m; ++k) {
+        double cc = c[j * m + k];
+        s0[k] += v[j] * cc;
+        s1[k] += dv[j] * cc;
+      }
+    for (k = 0; k < m; ++k) {
+      y[k] += u[i] * s0[k];
+      d0[k] += du[i] * s0[k];
+      d1[k] += u[i] * s1[k];
+    }
+  }
+  for (k = 0; k < m; ++k) {
+    val[k] = y[k];
+    jac[k] = d0[k];
+    jac[m + k] = d1[k];
+  }
+}
 """
 
 
@@ -215,6 +294,10 @@ def _table_source(fname: str, table: CubicTable, coeffs: np.ndarray) -> str:
     else:
         n1 = coeffs.shape[1]
         ev = f"cryo_eval2(&{sym}_a0, &{sym}_a1, {sym}_coef, {n1}, {m}, arg[0], {{level}}, {{dst}});"
+    if nd == 1:
+        vj = f"cryo_vj1(&{sym}_a0, {sym}_coef, {m}, arg[0], res[0], res[1]);"
+    else:
+        vj = f"cryo_vj2(&{sym}_a0, &{sym}_a1, {sym}_coef, {n1}, {m}, arg[0], res[0], res[1]);"
     # the Hessian block (m nd x nd, column-major): row k + m a, column b: d2 y_k / dx_a dx_b
     if nd == 1:
         hess = f"  {ev.format(level=2, dst='res[0]')}\n"
@@ -250,6 +333,13 @@ def _table_source(fname: str, table: CubicTable, coeffs: np.ndarray) -> str:
         f"  return i == 0 ? {sym}_H : {sym}_Z;\n}}\n"
         f"int jac_jac_{fname}({head}) {{\n{unused}"
         f"  if (!res[0]) return 0;\n{{\n{hess}}}\n  return 0;\n}}\n"
+        f"int {fname}_vj_n_in(void) {{ return 1; }}\n"
+        f"int {fname}_vj_n_out(void) {{ return 2; }}\n"
+        f"const casadi_int* {fname}_vj_sparsity_in(casadi_int i) {{ (void)i; return {sym}_x; }}\n"
+        f"const casadi_int* {fname}_vj_sparsity_out(casadi_int i) {{\n"
+        f"  return i == 0 ? {sym}_y : {sym}_J;\n}}\n"
+        f"int {fname}_vj({head}) {{\n{unused}"
+        f"  if (res[0] || res[1]) {vj}\n  return 0;\n}}\n"
     )
     return "".join(out)
 
@@ -283,6 +373,17 @@ def libraries() -> list[Path]:
     return list(_LIBS.values())
 
 
+_VJ: dict[str, ca.Function] = {}  # "cryo_he_<table>" -> its "_vj" entry (CKernel builds)
+
+
+def value_and_jacobian(name: str) -> ca.Function | None:
+    """The kernel's combined entry ``cryo_he_<table>_vj``: x -> (y (m,), J (m x n)), the
+    values and the Jacobian of the external ``name`` (``cryo_he_<table>``, a table of a
+    ``CKernel`` built in this process) in one pass, bitwise those of ``cryo_he_<table>``
+    and ``jac_cryo_he_<table>``; None for any other name."""
+    return _VJ.get(name)
+
+
 class CKernel:
     """A table evaluated by the compiled kernel: call with an MX vector (x_0[, x_1])."""
 
@@ -290,6 +391,8 @@ class CKernel:
         self.name = name
         self.m, self.ndim = table.m, table.ndim
         self.external = ca.external(f"cryo_he_{name}", str(lib))
+        self.value_and_jacobian = ca.external(f"cryo_he_{name}_vj", str(lib))
+        _VJ[self.external.name()] = self.value_and_jacobian
 
     def __call__(self, x: ca.MX) -> ca.MX:
         """The m values at x (MX): one call of the external."""

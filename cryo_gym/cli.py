@@ -155,6 +155,9 @@ def _parser() -> argparse.ArgumentParser:
         default=None,
         help="fast gradient's decision scaling (default per subsystem)",
     )
+    sb.add_argument("--clock-probe-s", type=float, default=5.0,
+                    help="seconds spinning on the clock after the timed passes to measure the "
+                         "machine's own stalls, key clock_gaps [0, 600]; 0: none")  # fmt: skip
     sb.add_argument("--json", action="store_true", help="print one JSON object")
     sb.add_argument("--no-progress", action="store_true")
 
@@ -477,10 +480,11 @@ def solver_benchmark_command(args: argparse.Namespace) -> dict[str, Any]:
     _in_range("--n-converged", args.n_converged, 0, args.n_data, "")
     _in_range("--pg-tol", args.pg_tol, 0.0, 1.0, "")
     _in_range("--n-max", args.n_max, 1, 1000, "")
+    _in_range("--clock-probe-s", args.clock_probe_s, 0.0, 600.0, "")
     return run_solver_benchmark(
         args.subsystem, args.n_data, args.n_converged, seed=args.seed,
         progress=not args.no_progress, pg_tol=args.pg_tol, scaling=args.scaling,
-        n_max=args.n_max,
+        n_max=args.n_max, clock_probe_s=args.clock_probe_s,
     )  # fmt: skip
 
 

@@ -15,6 +15,12 @@ the call (outside its timed interval) gives, as ``SolveEvents``:
   the hypervisor's other guests and the kernel take the core without the guest scheduler
   seeing a switch, so neither shows in the run delay or the switches.
 
+``clock_gaps(duration_s)`` measures what none of these counters see: the thread spins on
+the clock and records every gap between two consecutive readings. On an idle core a gap is
+the ~0.1 us of the loop itself; a longer one is time the thread lost without being switched
+out (the hypervisor running something else on the physical core, an interrupt or SMI, a
+stall of the machine): the floor under any single-pass maximum on that machine.
+
 A call is **disturbed** (``SolveEvents.disturbed``) when another task or the hypervisor had
 the core during it: run delay > 0, an involuntary switch, or a steal / interrupt tick.
 ``timeit``'s convention is the reason for the split: the machine's speed is what an
@@ -25,6 +31,8 @@ switches and faults, not the thread's; Windows: none), so fewer calls count as d
 
 from __future__ import annotations
 
+import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from types import SimpleNamespace
 from typing import Any
@@ -109,3 +117,35 @@ class EventProbe:
             steal_ticks=sum(s1[c][0] - s0[c][0] for c in which),
             irq_ticks=sum(s1[c][1] - s0[c][1] for c in which),
         )
+
+
+GAP_THRESHOLDS_S = (0.5e-3, 1e-3, 2e-3)
+"""The gap lengths ``clock_gaps`` counts (s): 0.5, 1 and 2 ms."""
+
+
+def clock_gaps(
+    duration_s: float, clock: Callable[[], int] = time.perf_counter_ns
+) -> dict[str, Any]:
+    """Spin for ``duration_s`` (s, >= 0) reading ``clock`` (ns) and report the gaps between
+    consecutive readings: ``duration_s``, ``max_gap_s`` and ``n_gaps_over_0p5ms``,
+    ``n_gaps_over_1ms``, ``n_gaps_over_2ms`` (see the module docstring). Call it with the
+    garbage collector paused (as the timed solves are)."""
+    if not duration_s >= 0:
+        raise ValueError(f"duration_s must be >= 0, got {duration_s!r}")
+    limits = [int(t * 1e9) for t in GAP_THRESHOLDS_S]
+    counts = [0] * len(limits)
+    t0 = prev = clock()
+    end = t0 + int(duration_s * 1e9)
+    max_gap = 0
+    while prev < end:
+        t = clock()
+        gap = t - prev
+        prev = t
+        if gap > limits[0]:
+            for k, lim in enumerate(limits):
+                counts[k] += gap > lim
+        if gap > max_gap:
+            max_gap = gap
+    keys = ("n_gaps_over_0p5ms", "n_gaps_over_1ms", "n_gaps_over_2ms")
+    return {"duration_s": 1e-9 * (prev - t0), "max_gap_s": 1e-9 * max_gap,
+            **dict(zip(keys, counts, strict=True))}  # fmt: skip

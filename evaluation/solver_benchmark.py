@@ -61,7 +61,7 @@ from cryo_gym.parameters import PlantParams
 from cryo_gym.plant import ColdBoxPlant
 from cryo_gym.signals import action_to_plant, subsystem_inputs
 from cryo_gym.simulator import Buffered
-from evaluation.solve_events import EventProbe, SolveEvents
+from evaluation.solve_events import EventProbe, SolveEvents, clock_gaps
 
 EPS = 1e-3
 PAPER_N_MAX = 50
@@ -167,10 +167,15 @@ def _instance(env: Any, name: str, obs: np.ndarray, info: dict, a: np.ndarray, N
 def run_solver_benchmark(
     name: str = "S1", n_data: int = 500, n_converged: int = 30, N: int = 6, step: float = 10.0,
     seed: int = 0, progress: bool = False, pg_tol: float | None = None,
-    scaling: str | None = None, n_max: int | None = None,
+    scaling: str | None = None, n_max: int | None = None, clock_probe_s: float = 5.0,
 ) -> dict[str, Any]:  # fmt: skip
     """The benchmark record (JSON keys in docs/nmpc.md); ``pg_tol``, ``scaling`` and
-    ``n_max`` those of the first row's fast gradient (None: ``LocalNMPC``'s defaults)."""
+    ``n_max`` those of the first row's fast gradient (None: ``LocalNMPC``'s defaults);
+    ``clock_probe_s`` (s, >= 0; 0: none) the time spent spinning on the clock
+    (``solve_events.clock_gaps``), spread over the first pass: after each instance's solves
+    ``clock_probe_s / n_data`` (key ``clock_gaps``; per row ``clock_gap_after_t_max_s``)."""
+    if not clock_probe_s >= 0:
+        raise ValueError(f"clock_probe_s must be >= 0, got {clock_probe_s!r}")
     plant = _plant(PlantParams())
     nmpc = LocalNMPC(plant, name, N=N, step=step, pg_tol=pg_tol, scaling=scaling, N_max=n_max)
     # the fast gradient as it was before (issue 9): Python loop, unscaled decisions
@@ -184,6 +189,7 @@ def run_solver_benchmark(
     cpu: dict[str, list[float]] = {s: [] for s in ROWS}  # thread CPU time of each solve
     events: dict[str, list[SolveEvents]] = {s: [] for s in ROWS}  # read outside the timing
     probe = EventProbe()
+    probes: list[dict[str, Any]] = []  # clock_gaps after each instance of the first pass
     for row, (solver, pg_tol, _c, n_max) in ROWS.items():  # warm-up: first calls, untimed
         m = python_loop if row == "fast_gradient_python" else nmpc
         m.solve(data[0].data, data[0].warm, solver, n_max, pg_tol)
@@ -211,6 +217,10 @@ def run_solver_benchmark(
                     cpu[row].append(time.thread_time() - c0)
                     events[row].append(probe.delta(e0, probe.read()))
                 results[row].append(res)
+            if not converged_pass and clock_probe_s > 0:
+                # the machine's own stalls, between the instances' solves, same thread
+                with gc_paused():
+                    probes.append(clock_gaps(clock_probe_s / len(data)))
     # the slowest instances solved again: their best of REPEATS times (a load spike on a
     # shared machine inflates one measurement, not the instance's own cost)
     t_slow: dict[str, float] = {}
@@ -247,6 +257,10 @@ def run_solver_benchmark(
                 int(np.argmax(np.where([e.disturbed for e in events[s]], -1.0, times)))
                 if quiet
                 else None
+            ),
+            # the probe after the slowest solve's instance (first-pass rows only)
+            "clock_gap_after_t_max_s": (
+                probes[k]["max_gap_s"] if probes and not ROWS[s][2] else None
             ),
             "n_disturbed": int(n - len(quiet)),
             "disturbed_t_max_top10": int(
@@ -304,7 +318,32 @@ def run_solver_benchmark(
         "scenarios": sorted({d.scenario for d in data}),
         "gc_paused": True,
         "warm_up": True,
+        "clock_gaps": {
+            "n_probes": len(probes),
+            "duration_s": float(sum(g["duration_s"] for g in probes)),
+            "max_gap_s": max((g["max_gap_s"] for g in probes), default=0.0),
+            **{
+                k: int(sum(g[k] for g in probes))
+                for k in ("n_gaps_over_0p5ms", "n_gaps_over_1ms", "n_gaps_over_2ms")
+            },
+        },  # fmt: skip
     }
+
+
+def _gaps_line(rec: dict[str, Any]) -> str:
+    """The printed line of the record's ``clock_gaps``."""
+    g = rec["clock_gaps"]
+    if not g["n_probes"]:
+        return "clock-gap probe: not run (--clock-probe-s 0)"
+    after = rec["solvers"]["fast_gradient"]["clock_gap_after_t_max_s"]
+    return (
+        f"clock-gap probe (the thread spinning on the clock after each instance's solves, "
+        f"{g['duration_s']:.1f} s in all): longest gap {g['max_gap_s'] * 1e3:.2f} ms; gaps "
+        f"over 0.5 / 1 / 2 ms: {g['n_gaps_over_0p5ms']} / {g['n_gaps_over_1ms']} / "
+        f"{g['n_gaps_over_2ms']}; right after the slowest FG solve's instance "
+        f"{after * 1e3:.2f} ms (time the machine took from a running thread, unseen by the "
+        "counters above)"
+    )
 
 
 def j_bar(J: np.ndarray, J_ref: np.ndarray, eps: float = 0.0) -> float | None:
@@ -422,6 +461,7 @@ def markdown_table(rec: dict[str, Any]) -> str:
             for row in ("fast_gradient", "fast_gradient_truncated", "ipopt")
         )
         + f"; slowest FG solve: {s['fast_gradient']['t_max_events']}",
+        _gaps_line(rec),
         f"{rec['subsystem']} cost+gradient: {rec['cost_grad_us_per_call']:.1f} us per call "
         f"(compiled, CPU time; wall {rec['cost_grad_wall_us_per_call']:.1f} us; "
         f"{rec['cost_grad_casadi_ad_us_per_call']:.1f} us with CasADi's own reverse mode, "

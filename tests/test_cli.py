@@ -71,6 +71,7 @@ def test_steady_state_table_output(capsys) -> None:
         (["run", "--seed", "-1"], "--seed must be in [0, 9223372036854775807], got -1"),
         (["solver-benchmark", "--seed", "-1"], "--seed must be in [0, "),
         (["solver-benchmark", "--pg-tol", "2"], "--pg-tol must be in [0, 1], got 2"),
+        (["solver-benchmark", "--clock-probe-s", "-1"], "--clock-probe-s must be in [0, 600]"),
         (["run", "--plot", "figure.pdf"], "--plot must name a .png file"),
     ],
 )

@@ -312,6 +312,29 @@ def test_solve_buffers_give_the_parameters_and_prediction_bitwise(setting, name)
     assert sol.J == res.J and sol.iterations == res.iterations
 
 
+def test_clock_gaps_counts_the_gaps_between_readings() -> None:
+    """``clock_gaps`` reports the longest gap between two clock readings and counts the
+    gaps over 0.5, 1 and 2 ms (a scripted clock: gaps of 0.1 us, 0.7, 1.5 and 3 ms), stops
+    after its duration and rejects a negative one; the real clock gives a finite spin."""
+    from evaluation.solve_events import clock_gaps
+
+    steps = iter([100, 700_000, 100, 1_500_000, 3_000_000, 100, 100, 10_000_000])
+    t = [0]
+
+    def clock() -> int:
+        t[0] += next(steps, 100)
+        return t[0]
+
+    g = clock_gaps(0.006, clock)  # 6 ms: the 10 ms gap ends it
+    assert g["max_gap_s"] == pytest.approx(10e-3)
+    assert (g["n_gaps_over_0p5ms"], g["n_gaps_over_1ms"], g["n_gaps_over_2ms"]) == (4, 3, 2)
+    assert g["duration_s"] == pytest.approx(15.2003e-3)
+    with pytest.raises(ValueError, match="duration_s"):
+        clock_gaps(-1.0)
+    real = clock_gaps(0.01)
+    assert 0.01 <= real["duration_s"] < 1.0 and real["max_gap_s"] < real["duration_s"]
+
+
 def test_solve_events_tell_interference_from_own_work() -> None:
     """A call counts as disturbed when the core was taken (run delay, an involuntary switch,
     steal or interrupt ticks of its CPU), not for its own page faults or voluntary waits;

@@ -171,9 +171,9 @@ def run_solver_benchmark(
 ) -> dict[str, Any]:  # fmt: skip
     """The benchmark record (JSON keys in docs/nmpc.md); ``pg_tol``, ``scaling`` and
     ``n_max`` those of the first row's fast gradient (None: ``LocalNMPC``'s defaults);
-    ``clock_probe_s`` (s, >= 0; 0: none) the time spent spinning on the clock
-    (``solve_events.clock_gaps``), spread over the first pass: after each instance's solves
-    ``clock_probe_s / n_data`` (key ``clock_gaps``; per row ``clock_gap_after_t_max_s``)."""
+    ``clock_probe_s`` (s, >= 0; 0: none) the spin on the clock right after the timed passes
+    (``solve_events.clock_gaps``, key ``clock_gaps``; after them, so that the timed solves
+    run as without it)."""
     if not clock_probe_s >= 0:
         raise ValueError(f"clock_probe_s must be >= 0, got {clock_probe_s!r}")
     plant = _plant(PlantParams())
@@ -189,7 +189,6 @@ def run_solver_benchmark(
     cpu: dict[str, list[float]] = {s: [] for s in ROWS}  # thread CPU time of each solve
     events: dict[str, list[SolveEvents]] = {s: [] for s in ROWS}  # read outside the timing
     probe = EventProbe()
-    probes: list[dict[str, Any]] = []  # clock_gaps after each instance of the first pass
     for row, (solver, pg_tol, _c, n_max) in ROWS.items():  # warm-up: first calls, untimed
         m = python_loop if row == "fast_gradient_python" else nmpc
         m.solve(data[0].data, data[0].warm, solver, n_max, pg_tol)
@@ -217,10 +216,9 @@ def run_solver_benchmark(
                     cpu[row].append(time.thread_time() - c0)
                     events[row].append(probe.delta(e0, probe.read()))
                 results[row].append(res)
-            if not converged_pass and clock_probe_s > 0:
-                # the machine's own stalls, between the instances' solves, same thread
-                with gc_paused():
-                    probes.append(clock_gaps(clock_probe_s / len(data)))
+    # the machine's own stalls, right after the timed passes, on the same thread
+    with gc_paused():
+        gaps = clock_gaps(clock_probe_s)
     # the slowest instances solved again: their best of REPEATS times (a load spike on a
     # shared machine inflates one measurement, not the instance's own cost)
     t_slow: dict[str, float] = {}
@@ -257,10 +255,6 @@ def run_solver_benchmark(
                 int(np.argmax(np.where([e.disturbed for e in events[s]], -1.0, times)))
                 if quiet
                 else None
-            ),
-            # the probe after the slowest solve's instance (first-pass rows only)
-            "clock_gap_after_t_max_s": (
-                probes[k]["max_gap_s"] if probes and not ROWS[s][2] else None
             ),
             "n_disturbed": int(n - len(quiet)),
             "disturbed_t_max_top10": int(
@@ -309,6 +303,7 @@ def run_solver_benchmark(
         "cost_grad_unmerged_us_per_call": cg["unmerged"],
         "cost_grad_mapaccum_us_per_call": cg["mapaccum"],
         "cost_grad_casadi_ad_us_per_call": cg["casadi_ad"],
+        "cost_grad_separate_calls_us_per_call": cg.get("separate_calls"),
         "pg_tol": nmpc.pg_tol,
         "n_max": nmpc.N_max,
         "pg_abs": nmpc.pg_abs,
@@ -318,30 +313,20 @@ def run_solver_benchmark(
         "scenarios": sorted({d.scenario for d in data}),
         "gc_paused": True,
         "warm_up": True,
-        "clock_gaps": {
-            "n_probes": len(probes),
-            "duration_s": float(sum(g["duration_s"] for g in probes)),
-            "max_gap_s": max((g["max_gap_s"] for g in probes), default=0.0),
-            **{
-                k: int(sum(g[k] for g in probes))
-                for k in ("n_gaps_over_0p5ms", "n_gaps_over_1ms", "n_gaps_over_2ms")
-            },
-        },  # fmt: skip
+        "clock_gaps": gaps,
     }
 
 
 def _gaps_line(rec: dict[str, Any]) -> str:
     """The printed line of the record's ``clock_gaps``."""
     g = rec["clock_gaps"]
-    if not g["n_probes"]:
+    if g["duration_s"] <= 0:
         return "clock-gap probe: not run (--clock-probe-s 0)"
-    after = rec["solvers"]["fast_gradient"]["clock_gap_after_t_max_s"]
     return (
-        f"clock-gap probe (the thread spinning on the clock after each instance's solves, "
-        f"{g['duration_s']:.1f} s in all): longest gap {g['max_gap_s'] * 1e3:.2f} ms; gaps "
-        f"over 0.5 / 1 / 2 ms: {g['n_gaps_over_0p5ms']} / {g['n_gaps_over_1ms']} / "
-        f"{g['n_gaps_over_2ms']}; right after the slowest FG solve's instance "
-        f"{after * 1e3:.2f} ms (time the machine took from a running thread, unseen by the "
+        f"clock-gap probe (the thread spinning on the clock for {g['duration_s']:.1f} s right "
+        f"after the timed passes): longest gap {g['max_gap_s'] * 1e3:.2f} ms; gaps over 0.5 / "
+        f"1 / 2 ms: {g['n_gaps_over_0p5ms']} / {g['n_gaps_over_1ms']} / "
+        f"{g['n_gaps_over_2ms']} (time the machine took from a running thread, unseen by the "
         "counters above)"
     )
 
@@ -386,7 +371,9 @@ def cost_grad_timing(
     use), "casadi_ad" (the same merged cost, gradient by CasADi's own reverse mode, which
     evaluates the property kernel again in the reverse sweep), "unmerged" (the graph before
     the merge, CasADi's reverse mode) and "mapaccum" (the horizon as ``Function.mapaccum``
-    over one move, ``LocalProblem(horizon="mapaccum")``)."""
+    over one move, ``LocalProblem(horizon="mapaccum")``) and "separate_calls" (the solvers'
+    gradient with a value and a Jacobian call of the kernel at each point instead of one
+    combined call, ``LocalProblem.cost_grad_separate_calls``; absent for mapaccum)."""
     pb = nmpc.problem
     unmerged = compiled(ca.Function(f"{pb.cost_grad_symbolic.name()}_unmerged",
                                     [pb.z, pb.params],
@@ -395,6 +382,9 @@ def cost_grad_timing(
     bufs = {"merged": Buffered(pb.cost_grad_fn), "unmerged": Buffered(unmerged),
             "mapaccum": Buffered(acc.cost_grad_fn),
             "casadi_ad": Buffered(compiled(pb.cost_grad_casadi_ad))}  # fmt: skip
+    separate = pb.cost_grad_separate_calls()
+    if separate is not None:
+        bufs["separate_calls"] = Buffered(separate)
     times: dict[str, list[float]] = {k: [] for k in [*bufs, *(f"{b}_wall" for b in bufs)]}
     for inst in data:
         z = np.clip(pb.to_scaled(inst.warm), 0.0, 1.0)
@@ -465,7 +455,13 @@ def markdown_table(rec: dict[str, Any]) -> str:
         f"{rec['subsystem']} cost+gradient: {rec['cost_grad_us_per_call']:.1f} us per call "
         f"(compiled, CPU time; wall {rec['cost_grad_wall_us_per_call']:.1f} us; "
         f"{rec['cost_grad_casadi_ad_us_per_call']:.1f} us with CasADi's own reverse mode, "
-        f"{rec['cost_grad_unmerged_us_per_call']:.1f} us without the merge of "
+        + (
+            f"{rec['cost_grad_separate_calls_us_per_call']:.1f} us with a value and a Jacobian "
+            "call of the kernel at each point, "
+            if rec.get("cost_grad_separate_calls_us_per_call") is not None
+            else ""
+        )
+        + f"{rec['cost_grad_unmerged_us_per_call']:.1f} us without the merge of "
         f"common subexpressions, {rec['cost_grad_mapaccum_us_per_call']:.1f} us with the "
         "horizon as mapaccum over one move)",
     ]

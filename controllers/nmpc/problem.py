@@ -235,6 +235,21 @@ class LocalProblem:
             )
         return self._fg
 
+    def cost_grad_separate_calls(self) -> ca.Function | None:
+        """``cost_grad_symbolic`` with a value call and a Jacobian call of the property
+        kernel at each point instead of one combined call (the gradient before
+        ``kernel_c.value_and_jacobian``; bitwise the same numbers), compiled like
+        ``cost_grad_fn``, for the benchmark's comparison; None for the mapaccum horizon."""
+        if self._J_fn is None:
+            return None
+        tag = self._tag
+        sep = cached_transform(
+            self._J_fn,
+            lambda f: site_gradient(f, (0,), f"{tag}_cgsep", ("z", "p"), ("J", "grad")),
+            f"sitegradsep{REWRITE_VERSION}",
+        )
+        return compiled(sep, self._jit, flags=FLAGS)
+
     def cost_function(self) -> ca.Function:
         """(z, params) -> J_loc, uncompiled (for solvers that differentiate it themselves)."""
         return ca.Function(

@@ -397,6 +397,24 @@ def _kernel_functions(name: str, how: str) -> ca.Function:
     return ca.Function(f"k_{name}_{how}", [x], [y, J, H])
 
 
+def _table_points(
+    name: str, rng: np.random.Generator, n: int, n_inside: int, reach: float
+) -> np.ndarray:
+    """(n_dim, n) points of raw table ``name``: per axis uniform over the grid widened by
+    ``reach`` spans on each side (the linear continuation, one span, and beyond it), the
+    first ``n_inside`` inside the grid."""
+    from cryo_gym.properties import helium
+
+    d = helium._data()
+    cols = []
+    for a in range(d[f"{name}/coeffs"].ndim - 1):
+        g = d[f"{name}/grid{a}"]
+        lo, hi = float(g[0]), float(g[-1])
+        cols.append(rng.uniform(lo - reach * (hi - lo), hi + reach * (hi - lo), n))
+        cols[-1][:n_inside] = rng.uniform(lo, hi, n_inside)
+    return np.array(cols)
+
+
 @pytest.mark.parametrize("how", ["c", "cell"])
 @pytest.mark.parametrize(
     "name", ["hp_props", "lp_props", "hp_hPT", "lp_hPT", "lp_hPs", "hp_edges", "lp_edges", "sat"]
@@ -411,14 +429,7 @@ def test_kernels_reproduce_the_bspline_tables(name: str, how: str) -> None:
         pytest.skip("no C compiler")
     d = helium._data()
     nd = d[f"{name}/coeffs"].ndim - 1
-    rng = np.random.default_rng(7)
-    cols = []
-    for a in range(nd):
-        g = d[f"{name}/grid{a}"]
-        lo, hi = float(g[0]), float(g[-1])
-        cols.append(rng.uniform(lo - 1.3 * (hi - lo), hi + 1.3 * (hi - lo), 600))
-        cols[-1][:300] = rng.uniform(lo, hi, 300)  # half of them inside the grid
-    X = np.array(cols)
+    X = _table_points(name, np.random.default_rng(7), 600, 300, 1.3)  # half inside the grid
     if nd == 2:
         X[:, :300] = X[:, :300][:, np.argsort(X[0, :300])]
     n = X.shape[1]
@@ -481,17 +492,10 @@ def test_kernel_value_and_jacobian_entry_gives_the_bits_of_the_two_calls(name: s
     lib = helium._c_library()
     if lib is None:
         pytest.skip("no C compiler")
-    d = helium._data()
-    nd = d[f"{name}/coeffs"].ndim - 1
-    rng = np.random.default_rng(5)
-    cols = []
+    nd = helium._data()[f"{name}/coeffs"].ndim - 1
+    X = _table_points(name, np.random.default_rng(5), 300, 150, 1.3)
     for a in range(nd):
-        g = d[f"{name}/grid{a}"]
-        lo, hi = float(g[0]), float(g[-1])
-        cols.append(rng.uniform(lo - 1.3 * (hi - lo), hi + 1.3 * (hi - lo), 300))
-        cols[-1][:150] = rng.uniform(lo, hi, 150)
-        cols[-1][-1 - a] = np.nan
-    X = np.array(cols)
+        X[a, -1 - a] = np.nan
     K = ca.external(f"cryo_he_{name}", str(lib))
     helium._table(name, "c")  # the table's CKernel, which registers its combined entry
     vj = kernel_c.value_and_jacobian(f"cryo_he_{name}")
@@ -544,16 +548,8 @@ def test_machine_flags_give_the_bits_of_the_baseline_build(monkeypatch) -> None:
     assert base != native
     kernel_c._LIBS.pop(next(k for k, v in kernel_c._LIBS.items() if v == base))  # link native
     rng = np.random.default_rng(11)
-    d = helium._data()
     for name in tables:
-        nd = d[f"{name}/coeffs"].ndim - 1
-        cols = []
-        for a in range(nd):
-            g = d[f"{name}/grid{a}"]
-            lo, hi = float(g[0]), float(g[-1])
-            cols.append(rng.uniform(lo - 1.2 * (hi - lo), hi + 1.2 * (hi - lo), 200))
-            cols[-1][:120] = rng.uniform(lo, hi, 120)
-        X = np.array(cols)
+        X = _table_points(name, rng, 200, 120, 1.2)
         outs = []
         for lib in (native, base):
             ev = [ca.external(f"{p}cryo_he_{name}", str(lib)) for p in ("", "jac_", "jac_jac_")]

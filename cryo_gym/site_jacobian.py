@@ -228,11 +228,18 @@ def forward_calls_to_jacobians(f: ca.Function) -> ca.Function:
         J = K.jacobian().call([x, y])[0]
         return ca.vec(ca.mtimes(J.T if adjoint else J, seed))
 
-    outs = _replay(f, call)
+    return _rebuilt(f, _replay(f, call))
+
+
+def _rebuilt(f: ca.Function, outs: list[list[ca.SX]], merge: bool = False) -> ca.Function:
+    """``f``'s signature (inputs, names, output sparsities) around the output nonzeros
+    ``outs`` of a ``_replay``; ``merge``: common subexpressions merged (``ca.cse``)."""
     new_outs = [
         ca.SX(f.sparsity_out(i), ca.vertcat(*o)) if o else ca.SX(f.sparsity_out(i))
         for i, o in enumerate(outs)
     ]
+    if merge:
+        new_outs = ca.cse(new_outs)
     return ca.Function(f.name(), f.sx_in(), new_outs, f.name_in(), f.name_out())
 
 
@@ -268,7 +275,10 @@ def merge_value_jacobian_calls(
     ``kernel_c.value_and_jacobian``, which reads the cell once for both), common
     subexpressions merged. A value call without a Jacobian call at its point stays as it is
     (its Jacobian would cost time), as does every K for which ``combined`` gives None. The
-    same numbers as ``f`` bitwise when ``combined``'s outputs are bitwise K's and J_K's."""
+    same numbers as ``f`` bitwise when ``combined``'s outputs are bitwise K's and J_K's.
+    ``combined(name)`` must take K's input and give K's output and J_K's (ValueError
+    otherwise). The result has no derivatives of its own through the combined calls (the
+    kernel gives none for them): differentiate ``f``, not the merged function."""
     if not f.is_a("SXFunction"):
         raise TypeError(f"merge_value_jacobian_calls needs an SX Function, got {f.class_name()}")
     points = _call_points(f)
@@ -276,24 +286,26 @@ def merge_value_jacobian_calls(
     order = iter(points)
 
     def call(fn: ca.Function, args: list[ca.SX]) -> ca.SX:
-        _, x_id = next(order)
+        seen, x_id = next(order)
+        if seen.name() != fn.name():  # the replay visits the calls in _call_points' order
+            raise RuntimeError(f"{f.name()}: call order changed ({seen.name()}, {fn.name()})")
         name = fn.name()
         jac = name.startswith("jac_")
         vj = combined(name[4:] if jac else name)
         if vj is None or not (jac or (name, x_id) in paired):
             return _nonzeros(fn.call(_split_args(fn, args)))
-        x = ca.SX(vj.sparsity_in(0), ca.vertcat(*args[: vj.nnz_in(0)]))
+        K_in = fn.sparsity_in(0)
+        K_out = fn.sparsity_in(1) if jac else fn.sparsity_out(0)
+        if not (vj.n_in() == 1 and vj.n_out() == 2 and vj.sparsity_in(0) == K_in
+                and vj.sparsity_out(0) == K_out
+                and (not jac or vj.sparsity_out(1) == fn.sparsity_out(0))):  # fmt: skip
+            raise ValueError(f"combined({name[4:] if jac else name!r}) = {vj.name()} does not "
+                             "map its input to its value and Jacobian")  # fmt: skip
+        x = ca.SX(K_in, ca.vertcat(*args[: K_in.nnz()]))
         y, J = vj.call([x])
         return _nonzeros([J] if jac else [y])
 
-    outs = _replay(f, call)
-    new_outs = [
-        ca.SX(f.sparsity_out(i), ca.vertcat(*o)) if o else ca.SX(f.sparsity_out(i))
-        for i, o in enumerate(outs)
-    ]
-    g = ca.Function(f.name(), f.sx_in(), new_outs, f.name_in(), f.name_out())
-    return ca.Function(f.name(), f.sx_in(), ca.cse(g.call(f.sx_in())), f.name_in(),
-                       f.name_out())  # fmt: skip
+    return _rebuilt(f, _replay(f, call), merge=True)
 
 
 def site_gradient(
@@ -312,9 +324,10 @@ def site_gradient(
     forward sweep's own value calls, so each property call of the cost costs one value and
     one Jacobian call. With ``value_and_jacobian`` (name of a called Function -> its
     combined value-and-Jacobian Function or None, e.g. ``kernel_c.value_and_jacobian``)
-    each such pair is then one call (``merge_value_jacobian_calls``). Equal to
-    ``ca.gradient`` to rounding (tested). ``names_in`` / ``names_out`` default to ``f``'s
-    input names and ("J", "grad_<input name>", ...)."""
+    each such pair is then one call (``merge_value_jacobian_calls``; the result then has no
+    CasADi derivatives through those calls). Equal to ``ca.gradient`` to rounding (tested).
+    ``names_in`` / ``names_out`` default to ``f``'s input names and ("J", "grad_<input
+    name>", ...)."""
     if not f.is_a("SXFunction") or f.n_out() != 1 or f.nnz_out(0) != 1:
         raise ValueError(f"site_gradient needs an SX Function with one scalar output, got {f}")
     if not wrt or any(not 0 <= k < f.n_in() for k in wrt):

@@ -373,15 +373,18 @@ def libraries() -> list[Path]:
     return list(_LIBS.values())
 
 
-_VJ: dict[str, ca.Function] = {}  # "cryo_he_<table>" -> its "_vj" entry (CKernel builds)
+_VJ: dict[str, tuple[Path, ca.Function]] = {}  # "cryo_he_<table>" -> (library, "_vj" entry)
 
 
 def value_and_jacobian(name: str) -> ca.Function | None:
     """The kernel's combined entry ``cryo_he_<table>_vj``: x -> (y (m,), J (m x n)), the
     values and the Jacobian of the external ``name`` (``cryo_he_<table>``, a table of a
     ``CKernel`` built in this process) in one pass, bitwise those of ``cryo_he_<table>``
-    and ``jac_cryo_he_<table>``; None for any other name."""
-    return _VJ.get(name)
+    and ``jac_cryo_he_<table>``; None for any other name. The entry is that of the one
+    kernel library whose ``CKernel`` tables this process built (``CKernel`` refuses a
+    second library for the same table)."""
+    entry = _VJ.get(name)
+    return None if entry is None else entry[1]
 
 
 class CKernel:
@@ -392,7 +395,12 @@ class CKernel:
         self.m, self.ndim = table.m, table.ndim
         self.external = ca.external(f"cryo_he_{name}", str(lib))
         self.value_and_jacobian = ca.external(f"cryo_he_{name}_vj", str(lib))
-        _VJ[self.external.name()] = self.value_and_jacobian
+        known = _VJ.setdefault(self.external.name(), (Path(lib), self.value_and_jacobian))
+        if known[0] != Path(lib):
+            raise RuntimeError(
+                f"table {name!r}: a CKernel of {known[0]} exists in this process, not of {lib} "
+                "(value_and_jacobian would mix the two libraries)"
+            )
 
     def __call__(self, x: ca.MX) -> ca.MX:
         """The m values at x (MX): one call of the external."""

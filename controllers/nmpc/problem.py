@@ -155,17 +155,24 @@ class LocalProblem:
         # per cost and gradient, solver-benchmark); then each point's value and Jacobian
         # calls made one (``kernel_c.value_and_jacobian``; S1 33 -> 26 us, bitwise the
         # same); cached per machine like the merge
-        self.cost_grad_symbolic = cached_transform(
-            J_fn,
-            lambda f: site_gradient(
-                f, (0,), f"{tag}_cg", ("z", "p"), ("J", "grad"), value_and_jacobian
-            ),
-            f"sitegrad{REWRITE_VERSION}",
-        )
         self._J_fn, self._tag = J_fn, tag
+        self.cost_grad_symbolic = self._site_gradient((0,), "cg", True)
         self.cost_grad_casadi_ad = ca.Function(
             f"{tag}_cgad", [z, self.params], [J, ca.gradient(J, z)], ["z", "p"], ["J", "grad"]
         )  # CasADi's own reverse mode, for the benchmark's comparison
+
+    def _site_gradient(self, wrt: tuple[int, ...], suffix: str, combined: bool) -> ca.Function:
+        """``site_gradient`` of the merged cost with respect to z (``wrt`` (0,)) or z and p
+        ((0, 1)), named ``<tag>_<suffix>``; ``combined``: each point's kernel value and
+        Jacobian in one call (``kernel_c.value_and_jacobian``). Cached per machine."""
+        names = ("J", "grad", "grad_p")[: len(wrt) + 1]
+        fn, vj = f"{self._tag}_{suffix}", value_and_jacobian if combined else None
+        cache = {"cg": "sitegrad", "cgp": "sitegradp", "cgsep": "sitegradsep"}[suffix]
+        return cached_transform(
+            self._J_fn,
+            lambda f: site_gradient(f, wrt, fn, ("z", "p"), names, vj),
+            f"{cache}{REWRITE_VERSION}",
+        )
 
     def _build_mapaccum(self, tag: str) -> None:
         """The horizon as ``Function.mapaccum`` over one move (ROS2 sub-steps and the move's
@@ -242,13 +249,7 @@ class LocalProblem:
         ``cost_grad_fn``, for the benchmark's comparison; None for the mapaccum horizon."""
         if self._J_fn is None:
             return None
-        tag = self._tag
-        sep = cached_transform(
-            self._J_fn,
-            lambda f: site_gradient(f, (0,), f"{tag}_cgsep", ("z", "p"), ("J", "grad")),
-            f"sitegradsep{REWRITE_VERSION}",
-        )
-        return compiled(sep, self._jit, flags=FLAGS)
+        return compiled(self._site_gradient((0,), "cgsep", False), self._jit, flags=FLAGS)
 
     def cost_function(self) -> ca.Function:
         """(z, params) -> J_loc, uncompiled (for solvers that differentiate it themselves)."""
@@ -265,13 +266,7 @@ class LocalProblem:
         f = self.cost_function()
         if self._J_fn is None:
             return compiled_with_jacobian(f, self._jit)
-        grad = cached_transform(
-            self._J_fn,
-            lambda g: site_gradient(g, (0, 1), f"{self._tag}_cgp", ("z", "p"),
-                                    ("J", "grad", "grad_p"), value_and_jacobian),
-            f"sitegradp{REWRITE_VERSION}",
-        )  # fmt: skip
-        return compiled_cost_with_gradient(f, grad, self._jit)
+        return compiled_cost_with_gradient(f, self._site_gradient((0, 1), "cgp", True), self._jit)
 
     # -- scaling --------------------------------------------------------------------------
     def to_inputs(self, z: np.ndarray) -> np.ndarray:

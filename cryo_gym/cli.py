@@ -156,7 +156,7 @@ def _parser() -> argparse.ArgumentParser:
         help="fast gradient's decision scaling (default per subsystem)",
     )
     sb.add_argument("--clock-probe-s", type=float, default=5.0,
-                    help="seconds spinning on the clock after the timed passes to measure the "
+                    help="seconds spinning on the clock after the timed solves to measure the "
                          "machine's own stalls, key clock_gaps [0, 600]; 0: none")  # fmt: skip
     sb.add_argument("--json", action="store_true", help="print one JSON object")
     sb.add_argument("--no-progress", action="store_true")

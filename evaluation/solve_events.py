@@ -31,6 +31,7 @@ switches and faults, not the thread's; Windows: none), so fewer calls count as d
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
@@ -130,8 +131,8 @@ def clock_gaps(
     consecutive readings: ``duration_s``, ``max_gap_s`` and ``n_gaps_over_0p5ms``,
     ``n_gaps_over_1ms``, ``n_gaps_over_2ms`` (see the module docstring). Call it with the
     garbage collector paused (as the timed solves are)."""
-    if not duration_s >= 0:
-        raise ValueError(f"duration_s must be >= 0, got {duration_s!r}")
+    if not (math.isfinite(duration_s) and duration_s >= 0):
+        raise ValueError(f"duration_s must be finite and >= 0, got {duration_s!r}")
     limits = [int(t * 1e9) for t in GAP_THRESHOLDS_S]
     counts = [0] * len(limits)
     t0 = prev = clock()

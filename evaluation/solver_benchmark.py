@@ -41,6 +41,7 @@ undisturbed time is the machine's speed, the rest is other processes' interferen
 from __future__ import annotations
 
 import gc
+import math
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -171,11 +172,11 @@ def run_solver_benchmark(
 ) -> dict[str, Any]:  # fmt: skip
     """The benchmark record (JSON keys in docs/nmpc.md); ``pg_tol``, ``scaling`` and
     ``n_max`` those of the first row's fast gradient (None: ``LocalNMPC``'s defaults);
-    ``clock_probe_s`` (s, >= 0; 0: none) the spin on the clock right after the timed passes
-    (``solve_events.clock_gaps``, key ``clock_gaps``; after them, so that the timed solves
-    run as without it)."""
-    if not clock_probe_s >= 0:
-        raise ValueError(f"clock_probe_s must be >= 0, got {clock_probe_s!r}")
+    ``clock_probe_s`` (s, finite, >= 0; 0: none) the spin on the clock after everything
+    timed (``solve_events.clock_gaps``, key ``clock_gaps``; last, so that every timing runs
+    as without it)."""
+    if not (math.isfinite(clock_probe_s) and clock_probe_s >= 0):
+        raise ValueError(f"clock_probe_s must be finite and >= 0, got {clock_probe_s!r}")
     plant = _plant(PlantParams())
     nmpc = LocalNMPC(plant, name, N=N, step=step, pg_tol=pg_tol, scaling=scaling, N_max=n_max)
     # the fast gradient as it was before (issue 9): Python loop, unscaled decisions
@@ -216,9 +217,6 @@ def run_solver_benchmark(
                     cpu[row].append(time.thread_time() - c0)
                     events[row].append(probe.delta(e0, probe.read()))
                 results[row].append(res)
-    # the machine's own stalls, right after the timed passes, on the same thread
-    with gc_paused():
-        gaps = clock_gaps(clock_probe_s)
     # the slowest instances solved again: their best of REPEATS times (a load spike on a
     # shared machine inflates one measurement, not the instance's own cost)
     t_slow: dict[str, float] = {}
@@ -268,6 +266,9 @@ def run_solver_benchmark(
             "J_bar_eps_percent": j_bar(J[s], ip[:n], EPS),
         }
     cg = cost_grad_timing(plant, nmpc, data[: min(len(data), 20)])
+    # the machine's own stalls, on the same thread, after everything that is timed
+    with gc_paused():
+        gaps = clock_gaps(clock_probe_s)
     t_fg, t_ip = solvers["fast_gradient"], solvers["ipopt"]
     return {
         "subsystem": name,
@@ -323,8 +324,8 @@ def _gaps_line(rec: dict[str, Any]) -> str:
     if g["duration_s"] <= 0:
         return "clock-gap probe: not run (--clock-probe-s 0)"
     return (
-        f"clock-gap probe (the thread spinning on the clock for {g['duration_s']:.1f} s right "
-        f"after the timed passes): longest gap {g['max_gap_s'] * 1e3:.2f} ms; gaps over 0.5 / "
+        f"clock-gap probe (the thread spinning on the clock for {g['duration_s']:.1f} s after "
+        f"the timed solves and calls): longest gap {g['max_gap_s'] * 1e3:.2f} ms; gaps over 0.5 / "
         f"1 / 2 ms: {g['n_gaps_over_0p5ms']} / {g['n_gaps_over_1ms']} / "
         f"{g['n_gaps_over_2ms']} (time the machine took from a running thread, unseen by the "
         "counters above)"

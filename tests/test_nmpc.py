@@ -235,9 +235,8 @@ def test_site_gradient_equals_casadis_and_evaluates_no_value_twice(setting, name
     assert sum(with_grad.get(f"{k}_vj", 0) for k in values) > 0
     assert not any(k.startswith(("adj", "jac_cryo_he")) for k in with_grad)
     assert _kernel_calls(pb.cost_grad_casadi_ad).get("adj1_wrap_" + values[0], 0) > 0
-    from cryo_gym.site_jacobian import site_gradient
-
-    separate = site_gradient(pb._J_fn, (0,))  # the same gradient, value and Jacobian apart
+    separate = pb.cost_grad_separate_calls()  # the same gradient, value and Jacobian apart
+    assert _kernel_calls(separate).get(f"jac_{values[0]}", 0) > 0
     for z in (np.linspace(0.2, 0.8, pb.n_dec), np.linspace(0.9, 0.1, pb.n_dec)):
         p = pb.parameters(data, z)
         for a, b in zip(pb.cost_grad_symbolic(z, p), separate(z, p), strict=True):
@@ -329,10 +328,22 @@ def test_clock_gaps_counts_the_gaps_between_readings() -> None:
     assert g["max_gap_s"] == pytest.approx(10e-3)
     assert (g["n_gaps_over_0p5ms"], g["n_gaps_over_1ms"], g["n_gaps_over_2ms"]) == (4, 3, 2)
     assert g["duration_s"] == pytest.approx(15.2003e-3)
-    with pytest.raises(ValueError, match="duration_s"):
-        clock_gaps(-1.0)
+    for bad in (-1.0, float("inf"), float("nan")):
+        with pytest.raises(ValueError, match="duration_s"):
+            clock_gaps(bad)
     real = clock_gaps(0.01)
-    assert 0.01 <= real["duration_s"] < 1.0 and real["max_gap_s"] < real["duration_s"]
+    assert 0.01 <= real["duration_s"] < 1.0 and real["max_gap_s"] <= real["duration_s"]
+
+
+def test_solver_benchmark_prints_the_clock_gaps() -> None:
+    """The printed line of the record's ``clock_gaps``, run or not."""
+    from evaluation.solver_benchmark import _gaps_line
+
+    gaps = {"duration_s": 5.0, "max_gap_s": 2.38e-3, "n_gaps_over_0p5ms": 50,
+            "n_gaps_over_1ms": 9, "n_gaps_over_2ms": 1}  # fmt: skip
+    line = _gaps_line({"clock_gaps": gaps})
+    assert "5.0 s" in line and "longest gap 2.38 ms" in line and "50 / 9 / 1" in line
+    assert "not run" in _gaps_line({"clock_gaps": {**gaps, "duration_s": 0.0}})
 
 
 def test_solve_events_tell_interference_from_own_work() -> None:
@@ -359,3 +370,21 @@ def test_solve_events_tell_interference_from_own_work() -> None:
     assert moved.disturbed and (moved.steal_ticks, moved.irq_ticks) == (3, 1)
     live = EventProbe().read()  # on Linux: this thread's counters from /proc
     assert live[1].ru_minflt > 0 and (not live[3] or live[2] in live[3])
+
+
+@pytest.mark.slow
+def test_solver_benchmark_record_holds_the_new_keys() -> None:
+    """A small S4 ``solver-benchmark``: the clock-gap probe ran for its duration after the
+    timed solves, the separate-calls cost and gradient was timed beside the combined one,
+    and the printed table says both."""
+    from evaluation.solver_benchmark import markdown_table, run_solver_benchmark
+
+    rec = run_solver_benchmark("S4", n_data=3, n_converged=1, clock_probe_s=0.05)
+    g = rec["clock_gaps"]
+    assert g["duration_s"] >= 0.05 and 0 < g["max_gap_s"] <= g["duration_s"]
+    assert g["n_gaps_over_0p5ms"] >= g["n_gaps_over_1ms"] >= g["n_gaps_over_2ms"] >= 0
+    assert rec["cost_grad_separate_calls_us_per_call"] > 0
+    text = markdown_table(rec)
+    assert "clock-gap probe" in text and "with a value and a Jacobian call" in text
+    with pytest.raises(ValueError, match="clock_probe_s"):
+        run_solver_benchmark("S4", n_data=3, clock_probe_s=-1.0)

@@ -640,7 +640,14 @@ def test_merged_value_and_jacobian_calls_give_the_same_bits_with_one_call_per_po
     for point, par in (([15.5e5, 3.0e4], [15.0e5, 5.0e4]), ([4.0e5, 1.2e4], [9.0e5, 2.0e4])):
         for a, b in zip(merged(point, par), plain(point, par), strict=True):
             assert _bits(a).tolist() == _bits(b).tolist()
-    assert merge_value_jacobian_calls(plain, lambda name: None).n_instructions() > 0
+    untouched = merge_value_jacobian_calls(plain, lambda name: None)  # nothing to combine
+    assert _call_counts(untouched) == before
+    point, par = [15.5e5, 3.0e4], [15.0e5, 5.0e4]
+    for a, b in zip(untouched(point, par), plain(point, par), strict=True):
+        assert _bits(a).tolist() == _bits(b).tolist()
+    with pytest.raises(ValueError, match="value and Jacobian"):  # a wrong combined entry
+        merge_value_jacobian_calls(plain, lambda name: kernel_c.value_and_jacobian(
+            "cryo_he_hp_edges" if name == "cryo_he_hp_props" else name))  # fmt: skip
     a = ca.MX.sym("a")
     with pytest.raises(TypeError, match="SX Function"):
         merge_value_jacobian_calls(ca.Function("m", [a], [2 * a]), kernel_c.value_and_jacobian)

@@ -500,8 +500,9 @@ def test_kernel_value_and_jacobian_entry_gives_the_bits_of_the_two_calls(name: s
     helium._table(name, "c")  # the table's CKernel, which registers its combined entry
     vj = kernel_c.value_and_jacobian(f"cryo_he_{name}")
     assert vj is not None and vj.name() == f"cryo_he_{name}_vj"
-    x1, x2 = ca.SX.sym("x1", nd), ca.SX.sym("x2", nd)
-    # one call site reads the values only, the other the Jacobian only
+    x1, x2 = ca.MX.sym("x1", nd), ca.MX.sym("x2", nd)
+    # one call site reads the values only, the other the Jacobian only (MX: the generated
+    # code passes NULL for the output nobody reads)
     one_each = ca.Function(f"vj_one_each_{name}", [x1, x2], [vj(x1)[0], vj(x2)[1]])
     compiled = codegen.compiled(one_each, True)
     assert compiled is not one_each

@@ -110,6 +110,32 @@ def build_key(flags: list[str], compiler: str | None = None) -> str:
     return head + "\n" + machine_signature(compiler)
 
 
+def linked_kernels() -> list[Path]:
+    """The helium kernel libraries built in this process: code generated from graphs that
+    call the kernel links them (``build_library``), and their names are part of its cache
+    key (``library_key``)."""
+    from cryo_gym.properties.kernel_c import libraries
+
+    return libraries()
+
+
+def library_key(flags: list[str]) -> str:
+    """The part of a cache key that compiling with ``flags`` and linking the kernel
+    libraries adds to the source: ``build_key(flags)`` and the ``linked_kernels`` names."""
+    return build_key(flags) + " ".join(sorted(p.name for p in linked_kernels()))
+
+
+def text_source(filename: str, text: str) -> Callable[[Path], Path]:
+    """A ``write_source`` for ``compile_library``: ``text`` written to ``filename``."""
+
+    def write(folder: Path) -> Path:
+        c_file = folder / filename
+        c_file.write_text(text)
+        return c_file
+
+    return write
+
+
 def cached_transform(
     f: ca.Function, transform: Callable[[ca.Function], ca.Function], tag: str
 ) -> ca.Function:
@@ -144,17 +170,13 @@ def compiled(
         enabled = jit_enabled()
     if not enabled:
         return f
-    # graphs that call the compiled helium property kernel link its library
-    from cryo_gym.properties.kernel_c import libraries
-
-    kernels = " ".join(sorted(p.name for p in libraries()))
-    key = f.serialize() + build_key(flags) + kernels
+    key = f.serialize() + library_key(flags)
     digest = hashlib.sha256(key.encode()).hexdigest()[:20]
     name = f.name()
     lib = cache_dir() / f"{name}{'_jac' if with_jacobian else ''}_{digest}.so"
     if not lib.exists():
         try:
-            _build(f, lib, flags, extra=[f.jacobian()] if with_jacobian else None)
+            build_library(f, lib, flags, extra=[f.jacobian()] if with_jacobian else None)
         except (OSError, subprocess.CalledProcessError) as err:
             warnings.warn(
                 f"compiling {name} failed ({err}); using the CasADi virtual machine",
@@ -197,9 +219,13 @@ def compile_library(
         os.replace(tmp_lib, lib)
 
 
-def _build(
+def build_library(
     f: ca.Function, lib: Path, flags: list[str], extra: list[ca.Function] | None = None
 ) -> None:
+    """The C code of ``f`` and the Functions ``extra`` (one file, ``<f's name>.c``)
+    compiled into ``lib`` with ``flags`` and ``machine_flags``, linking the kernel
+    libraries (``linked_kernels``); raises as ``compile_library``."""
+
     def write_source(folder: Path) -> Path:
         src = f"{f.name()}.c"
         cg = ca.CodeGenerator(src, {"with_header": False})
@@ -209,8 +235,5 @@ def _build(
         cg.generate(str(folder) + os.sep)
         return folder / src
 
-    # graphs that call the compiled helium property kernel link its library
-    from cryo_gym.properties.kernel_c import libraries
-
     flags = [*flags, *machine_flags()]
-    compile_library(lib, write_source, flags, link=[str(p) for p in libraries()])
+    compile_library(lib, write_source, flags, link=[str(p) for p in linked_kernels()])

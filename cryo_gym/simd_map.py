@@ -718,13 +718,14 @@ def simd_map(
     (``_lane_kernels``, default) or by the kernel library, lane by lane."""
     from cryo_gym.codegen import (
         _compiler,
-        build_key,
         cache_dir,
         compile_library,
         jit_enabled,
+        library_key,
+        linked_kernels,
         machine_flags,
+        text_source,
     )
-    from cryo_gym.properties.kernel_c import libraries
 
     if not isinstance(n, int) or isinstance(n, bool) or not 1 <= n <= 10_000_000:
         raise ValueError(f"n must be an int in [1, 10000000], got {n!r}")
@@ -739,35 +740,21 @@ def simd_map(
         tables = kernel_tables() if lane_kernels else {}
         flags = SIMD_FLAGS + [g for g in machine_flags() if g not in SIMD_FLAGS]
         digest = _key(
-            f.serialize(), str(TRANSLATOR_VERSION), _SOURCE_DIGEST, str(lanes), build_key(flags),
-            str(lane_kernels), _prelude(lanes), _KV,
-            " ".join(sorted(Path(p).name for p in libraries())),
+            f.serialize(), str(TRANSLATOR_VERSION), _SOURCE_DIGEST, str(lanes),
+            library_key(flags), str(lane_kernels), _prelude(lanes), _KV,
         )  # fmt: skip
         body_lib = cache_dir() / f"simd_{f.name()}_{digest}.so"
         prefix = f"cryo_simd_{digest}"
-        links = [str(p) for p in libraries()]
         if not body_lib.exists():
             src, _callees = translate(f, prefix, lanes, tables)
-
-            def write_body(folder: Path) -> Path:
-                c_file = folder / f"simd_{f.name()}.c"
-                c_file.write_text(src)
-                return c_file
-
-            compile_library(body_lib, write_body, flags, link=links)
+            links = [str(p) for p in linked_kernels()]
+            compile_library(body_lib, text_source(f"simd_{f.name()}.c", src), flags, link=links)
         name = f"simd_{f.name()}_{n}"
         wrap_lib = cache_dir() / f"{name}_{digest}.so"
         if not wrap_lib.exists():
-            wsrc = _wrapper(f, n, name, prefix)
-
-            def write_wrapper(folder: Path) -> Path:
-                c_file = folder / f"{name}.c"
-                c_file.write_text(wsrc)
-                return c_file
-
             compile_library(
-                wrap_lib, write_wrapper, ["-O1", "-fPIC", "-shared"],
-                link=[str(body_lib), f"-Wl,-rpath,{body_lib.parent}"],
+                wrap_lib, text_source(f"{name}.c", _wrapper(f, n, name, prefix)),
+                ["-O1", "-fPIC", "-shared"], link=[str(body_lib), f"-Wl,-rpath,{body_lib.parent}"],
             )  # fmt: skip
         return ca.external(name, str(wrap_lib))
     except NotImplementedError as err:

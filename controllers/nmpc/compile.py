@@ -13,14 +13,12 @@ of both functions.
 from __future__ import annotations
 
 import hashlib
-import os
 import subprocess
 import warnings
-from pathlib import Path
 
 import casadi as ca
 
-from cryo_gym.codegen import build_key, cache_dir, compile_library, jit_enabled, machine_flags
+from cryo_gym.codegen import build_library, cache_dir, jit_enabled, library_key
 
 FLAGS = ["-O1", "-fPIC", "-shared", "-ffp-contract=off"]
 """Compiler flags of the local problem's libraries (this one, the cost and gradient and the
@@ -48,24 +46,12 @@ def compiled_cost_with_gradient(
         f"jac_{name}", [z, p, J_nom], [gz.T, gp.T], ["z", "p", "out_J"],
         ["jac_J_z", "jac_J_p"],
     )  # fmt: skip
-    from cryo_gym.properties.kernel_c import libraries
-
-    kernels = " ".join(sorted(q.name for q in libraries()))
-    key = build_key(FLAGS) + cost.serialize() + jac.serialize() + kernels
+    key = cost.serialize() + jac.serialize() + library_key(FLAGS)
     digest = hashlib.sha256(key.encode()).hexdigest()[:20]
     lib = cache_dir() / f"{name}_revjac_{digest}.so"
     if not lib.exists():
-
-        def write_source(folder: Path) -> Path:
-            cg = ca.CodeGenerator(f"{name}.c", {"with_header": False})
-            cg.add(cost)
-            cg.add(jac)
-            cg.generate(str(folder) + os.sep)
-            return folder / f"{name}.c"
-
         try:
-            flags = [*FLAGS, *machine_flags()]
-            compile_library(lib, write_source, flags, link=[str(q) for q in libraries()])
+            build_library(cost, lib, FLAGS, extra=[jac])
         except (OSError, subprocess.CalledProcessError) as err:
             warnings.warn(f"compiling {name} failed ({err}); using the CasADi virtual machine",
                           RuntimeWarning, stacklevel=2)  # fmt: skip

@@ -347,7 +347,7 @@ def _table_source(fname: str, table: CubicTable, coeffs: np.ndarray) -> str:
 def build(tables: dict[str, tuple[CubicTable, np.ndarray]], compiler: str) -> Path:
     """Compile the kernel of ``tables`` (name -> (table, coefficient array)) into the
     cache, once per content; returns the library path."""
-    from cryo_gym.codegen import build_key, cache_dir, compile_library, machine_flags
+    from cryo_gym.codegen import build_key, cache_dir, compile_library, machine_flags, text_source
 
     parts = [_COMMON]
     for name, (table, coeffs) in sorted(tables.items()):
@@ -356,14 +356,8 @@ def build(tables: dict[str, tuple[CubicTable, np.ndarray]], compiler: str) -> Pa
     digest = hashlib.sha256((build_key(KERNEL_FLAGS, compiler) + src).encode()).hexdigest()[:16]
     lib = cache_dir() / f"cryo_he_kernel_{digest}.so"
     if not lib.exists():
-
-        def write_source(folder: Path) -> Path:
-            c_file = folder / "cryo_he_kernel.c"
-            c_file.write_text(src)
-            return c_file
-
         flags = [*KERNEL_FLAGS, *machine_flags(compiler)]
-        compile_library(lib, write_source, flags, compiler)
+        compile_library(lib, text_source("cryo_he_kernel.c", src), flags, compiler)
     _LIBS[digest] = lib
     return lib
 

@@ -43,15 +43,26 @@ class Buffered:
         self.args = [np.zeros(f.nnz_in(i)) for i in range(f.n_in())]
         self.res = [np.zeros(f.nnz_out(i)) for i in range(f.n_out())]
         for i, a in enumerate(self.args):
-            self.buf.set_arg(i, memoryview(a))
+            self.bind_arg(i, a)
         for i, r in enumerate(self.res):
-            self.buf.set_res(i, memoryview(r))
+            self.bind_res(i, r)
 
     def __call__(self, *args: Any) -> list[np.ndarray]:
         for a, v in zip(self.args, args):
             a[:] = v
         self.trigger()
         return self.res
+
+    def bind_arg(self, i: int, array: np.ndarray) -> None:
+        """Input ``i`` read from ``array`` (contiguous float64, its size) from now on, e.g.
+        another function's buffer, so that nothing is copied between the two."""
+        self.args[i] = array
+        self.buf.set_arg(i, memoryview(array))
+
+    def bind_res(self, i: int, array: np.ndarray) -> None:
+        """Output ``i`` written into ``array`` from now on (see ``bind_arg``)."""
+        self.res[i] = array
+        self.buf.set_res(i, memoryview(array))
 
 
 class PlantSimulator:
@@ -84,11 +95,9 @@ class PlantSimulator:
         # step) and the state into the step's output
         self.fused = bool(fused)
         self._fresh = Buffered(plant.ros2_fresh() if fused else plant.ros2_functions()[0])
-        self._fresh.res[0] = self._step.args[2]
-        self._fresh.buf.set_res(0, memoryview(self._step.args[2]))
+        self._fresh.bind_res(0, self._step.args[2])
         if fused:
-            self._fresh.res[1] = self._step.res[0]
-            self._fresh.buf.set_res(1, memoryview(self._step.res[0]))
+            self._fresh.bind_res(1, self._step.res[0])
         self._out = Buffered(plant.fast_outputs)
         self._y = Buffered(plant.fast_y)
         self._signal_names = [str(s) for s in plant.signals]

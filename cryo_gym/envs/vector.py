@@ -251,10 +251,8 @@ class CryoColdBoxVectorEnv(VectorEnv):
             (b.out, 1, b.y.args[1]), (b.out, 2, b.y.args[2]),
         ]  # fmt: skip
         for f, k, array in shared:
-            f.args[k] = array
-            f.buf.set_arg(k, memoryview(array))
-        b.fresh.res[0] = b.step.args[2]
-        b.fresh.buf.set_res(0, memoryview(b.step.args[2]))
+            f.bind_arg(k, array)
+        b.fresh.bind_res(0, b.step.args[2])
         self._X = b.step.args[0].reshape(n, nx)
         self._P = b.step.args[1].reshape(n, -1)  # [u, NCR22_w] of the ROS2 steps
         self._W = b.step.args[2].reshape(n, -1)  # W^-1 of each plant (packed)

@@ -173,7 +173,10 @@ class HorizonPrediction:
         if w_inv is None:
             w_inv = self.w_inv(x0, U[0], V[0], D[0])
         # column-major (n, N) buffers: move after move, i.e. the (N, n) profile row-major
-        X, Y, Vo, M = self._fn(x0, U.ravel(), V.ravel(), D.ravel(), w_inv)
+        return self.result(*self._fn(x0, U.ravel(), V.ravel(), D.ravel(), w_inv))
+
+    def result(self, X: np.ndarray, Y: np.ndarray, Vo: np.ndarray, M: np.ndarray) -> Prediction:
+        """The ``Prediction`` (copies) of ``function``'s output buffers X, Y, V_out, margin."""
         n = self.N
         return Prediction(
             x=X.reshape(n + 1, self.nx).copy(),

@@ -25,7 +25,7 @@ import numpy as np
 
 from controllers.nmpc.compile import FLAGS, compiled_cost_with_gradient
 from controllers.nmpc.fast_gradient import CompiledFastGradient
-from controllers.nmpc.prediction import HorizonPrediction, Prediction
+from controllers.nmpc.prediction import HorizonPrediction, Prediction, merged
 from cryo_gym import costs
 from cryo_gym.codegen import cached_transform, compiled, compiled_with_jacobian
 from cryo_gym.plant import ColdBoxPlant
@@ -142,11 +142,7 @@ class LocalProblem:
         # of move i (y_i) and at the start of move i+1 (k1) share the state and become one
         # call; S1 253 instead of 288 forward calls, 3 % (S1) to 17 % (S4) less time per
         # cost-and-gradient (solver-benchmark)
-        J_fn = cached_transform(
-            ca.Function(f"{tag}_J", [z, self.params], [J]),
-            lambda f: ca.Function(f.name(), [z, self.params], [ca.cse(f(z, self.params))]),
-            "cse",
-        )
+        J_fn = merged(ca.Function(f"{tag}_J", [z, self.params], [J]))
         self.J_unmerged = J  # the same cost before the merge (benchmarks compare the two)
         self.J_expr = J = J_fn(z, self.params)
         # the gradient by CasADi's reverse mode with its kernel derivative wrappers made
@@ -191,9 +187,7 @@ class LocalProblem:
             xe = xe + h * (1.5 * k1 + 0.5 * k2)
         Ji = ca.sum1(ca.DM(WEIGHTS[self.name]) * (f(xe, u, v, d)[1] - r) ** 2)
         move = ca.Function(f"{tag}_move", [x, a, ca.vec(W), h, r], [xe, Ji])
-        move = cached_transform(
-            move, lambda g: ca.Function(g.name(), g.sx_in(), ca.cse(g.call(g.sx_in()))), "cse"
-        )
+        move = merged(move)
         z, p = ca.MX.sym("z", self.n_dec), ca.MX.sym("p", nx + ny + (nv + nd) * N +
                                                    nx * nx * len(pr.h_values))  # fmt: skip
         i = nx + ny
@@ -300,11 +294,16 @@ class LocalProblem:
     def predict(self, p: np.ndarray, u: np.ndarray) -> Prediction:
         """The prediction behind J_loc for the parameters ``p`` (from ``parameters``) and the
         input profile u (N, n_u), plant units: y, v_out and states, rows = ends of moves."""
-        nx, ny, nv, nd, N = self.nx, self.ny, self.nv, self.nd, self.N
-        i = nx + ny
-        V = p[i : i + nv * N].reshape(N, nv)
-        D = p[i + nv * N : i + (nv + nd) * N].reshape(N, nd)
-        return self.prediction.predict(p[:nx], u, V, D, p[i + (nv + nd) * N :])
+        x, _r, V, D, W = self.split(p)
+        return self.prediction.predict(x, u, V.reshape(self.N, self.nv),
+                                       D.reshape(self.N, self.nd), W)  # fmt: skip
+
+    def split(self, p: np.ndarray) -> tuple[np.ndarray, ...]:
+        """Views (x, r, vec(V), vec(D), vec(W^-1)) of the parameter vector ``p`` (the layout
+        of ``parameters``)."""
+        i = self.nx + self.ny
+        j, k = i + self.nv * self.N, i + (self.nv + self.nd) * self.N
+        return p[: self.nx], p[self.nx : i], p[i:j], p[j:k], p[k:]
 
     def set_parameters(self, p: np.ndarray) -> None:
         self._p[:] = p
@@ -330,26 +329,19 @@ class SolveBuffers:
     def __init__(self, pb: LocalProblem, p: np.ndarray | None = None) -> None:
         self.pb = pb
         pr = pb.prediction
-        nx, ny, nv, nd, N = pb.nx, pb.ny, pb.nv, pb.nd, pb.N
         self.p: np.ndarray = np.zeros(pb.params.numel()) if p is None else p
         if self.p.shape != (pb.params.numel(),):
             raise ValueError(f"p must have {pb.params.numel()} entries, got {self.p.shape}")
-        i = nx + ny
-        self._x, self._r = self.p[:nx], self.p[nx:i]
-        self._V, self._D = self.p[i : i + nv * N], self.p[i + nv * N : i + (nv + nd) * N]
-        self._W = self.p[i + (nv + nd) * N :]
+        self._x, self._r, self._V, self._D, self._W = pb.split(self.p)
         # W^-1 (x, u_0, v_in_0, d_0): written straight into p
         self._winv = Buffered(pr.winv_function)
-        for k, a in ((0, self._x), (2, self._V[:nv]), (3, self._D[:nd])):
-            self._winv.args[k] = a
-            self._winv.buf.set_arg(k, memoryview(a))
-        self._winv.res[0] = self._W
-        self._winv.buf.set_res(0, memoryview(self._W))
+        for k, a in ((0, self._x), (2, self._V[: pb.nv]), (3, self._D[: pb.nd])):
+            self._winv.bind_arg(k, a)
+        self._winv.bind_res(0, self._W)
         # the prediction of a solution: x, V, D, W^-1 read from p, U written
         self._pred = Buffered(pr.function)
         for k, a in ((0, self._x), (2, self._V), (3, self._D), (4, self._W)):
-            self._pred.args[k] = a
-            self._pred.buf.set_arg(k, memoryview(a))
+            self._pred.bind_arg(k, a)
         self._U = self._pred.args[1]
         self._u0 = self._winv.args[1]
 
@@ -368,14 +360,6 @@ class SolveBuffers:
 
     def predict(self, u: np.ndarray) -> Prediction:
         """``LocalProblem.predict(p, u)`` for the ``p`` of the last ``fill``."""
-        pb = self.pb
         self._U[:] = u.ravel()
         self._pred.trigger()
-        X, Y, Vo, M = self._pred.res
-        N = pb.N
-        return Prediction(
-            x=X.reshape(N + 1, pb.nx).copy(),
-            y=Y.reshape(N, pb.ny).copy(),
-            v_out=Vo.reshape(N, pb.prediction.nvo).copy(),
-            margin=M.copy(),
-        )
+        return self.pb.prediction.result(*self._pred.res)

@@ -244,7 +244,7 @@ def run_solver_benchmark(
             "t_median_s": float(median(times)),
             "t_p99_s": float(np.percentile(times, 99)),
             "t_max_best_of_3_s": t_slow[s],
-            "t_max_instance": int(np.argmax(times)),
+            "t_max_instance": k,
             "t_cpu_max_s": float(max(cpu[s])),
             "t_cpu_median_s": float(median(cpu[s])),
             "t_max_events": events[s][k].as_dict(),

@@ -52,6 +52,7 @@ import hashlib
 import subprocess
 import warnings
 from pathlib import Path
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -772,6 +773,24 @@ def simd_map(
     return serial
 
 
+def bench_inputs(n: int, load: float) -> tuple[Any, dict[str, np.ndarray]]:
+    """(env, inputs) for timing the plant functions over n plants: a reset CryoColdBox-v0
+    (seed 0) and its starting steady state with the states perturbed by 1e-3 relative
+    (seed 0), NCR22_w = ``load`` [W] and sub-steps of 1 s, as column-major (size, n)
+    arrays "X", "U", "D", "H", "P" ([U; D]) and "W" (the fresh ROS2 step's W at them)."""
+    from cryo_gym.envs.cold_box import CryoColdBoxEnv
+
+    env = CryoColdBoxEnv()
+    env.reset(seed=0)
+    plant, x0, u0 = env.plant, env._x, env._u
+    rng = np.random.default_rng(0)
+    X = x0[:, None] * (1.0 + 1e-3 * rng.standard_normal((x0.size, n)))
+    U, D, H = np.tile(u0[:, None], (1, n)), np.full((1, n), float(load)), np.ones((1, n))
+    P = np.vstack([U, D])
+    W = np.asarray(plant.ros2_fresh().map(n, "serial")(X, P, H)[0])
+    return env, {"X": X, "U": U, "D": D, "H": H, "P": P, "W": W}
+
+
 def bench_functions(n: int = 64, runs: int = 7, calls: int = 20) -> dict[str, dict[str, float]]:
     """us per plant call of the env's four plant functions (ROS2 step with a fresh W,
     with a kept W, y, end-of-step outputs) mapped over n plants: the serial map of the
@@ -782,18 +801,12 @@ def bench_functions(n: int = 64, runs: int = 7, calls: int = 20) -> dict[str, di
     import time
     from statistics import median
 
-    from cryo_gym.envs.cold_box import CryoColdBoxEnv
     from cryo_gym.simulator import Buffered
 
-    env = CryoColdBoxEnv()
-    env.reset(seed=0)
-    plant, x0, u0 = env.plant, env._x, env._u
-    rng = np.random.default_rng(0)
-    X = x0[:, None] * (1.0 + 1e-3 * rng.standard_normal((x0.size, n)))
-    U, D, H = np.tile(u0[:, None], (1, n)), np.ones((1, n)), np.ones((1, n))
-    P = np.vstack([U, D])
+    env, a = bench_inputs(n, 1.0)
+    plant = env.plant
+    X, U, D, H, P, W = (a[k] for k in ("X", "U", "D", "H", "P", "W"))
     fresh_sx, step_sx = plant.symbolic_steps()
-    W = np.asarray(plant.ros2_fresh().map(n, "serial")(X, P, H)[0])
     cases = {
         "fresh": (fresh_sx, plant.ros2_fresh(), [X, P, H]),
         "step_w": (step_sx, plant.ros2_step_w(), [X, P, W, H]),

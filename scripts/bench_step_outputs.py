@@ -30,10 +30,9 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from cryo_gym.envs.cold_box import CryoColdBoxEnv
 from cryo_gym.envs.vector import STEP_TAGS
 from cryo_gym.properties.helium import _saturation
-from cryo_gym.simd_map import simd_map
+from cryo_gym.simd_map import bench_inputs, simd_map
 from cryo_gym.simulator import Buffered
 
 
@@ -66,13 +65,10 @@ def main() -> None:
     if not 1 <= a.n <= 100_000 or not 1 <= a.runs <= 1000:
         raise SystemExit("--n must be in [1, 100000] and --runs in [1, 1000]")
     load0 = os.getloadavg()
-    env = CryoColdBoxEnv()
-    env.reset(seed=0)
-    plant, x0, u0, n = env.plant, env._x, env._u, a.n
-    rng = np.random.default_rng(0)
-    X = x0[:, None] * (1.0 + 1e-3 * rng.standard_normal((x0.size, n)))
-    U, D, H = np.tile(u0[:, None], (1, n)), np.full((1, n), 400.0), np.ones((1, n))
-    P = np.vstack([U, D])
+    n = a.n
+    env, inputs = bench_inputs(n, 400.0)
+    plant = env.plant
+    X, U, D, H, P, W = (inputs[k] for k in ("X", "U", "D", "H", "P", "W"))
 
     def mapped(sx: ca.Function, fast: ca.Function) -> ca.Function:
         return simd_map(sx, n, fallback=fast) if a.map == "simd" else fast.map(n, "serial")
@@ -82,7 +78,6 @@ def main() -> None:
         plant.symbolic_batch_steps(),
     )
     fresh_y_fast, step_y_fast = plant.fast_batch_steps()
-    W = np.asarray(plant.ros2_fresh().map(n, "serial")(X, P, H)[0])
     sat = _saturation().props.fun
     cases = {
         "outputs": (plant.output_function, plant.fast_outputs, [X, U, D]),

@@ -112,30 +112,49 @@ EXCHANGERS = ("NEF1", "NEF2", "NEF34")
 def kernel_cost(points: int = 1000, runs: int = 7) -> dict[str, dict[str, float]]:
     """Cost [ns] of one HP props call ``hp().props(P, h)`` in generated C, per table kernel
     ("c", "cell", "bspline"; see ``cryo_gym.properties.helium.kernel``): the six values
-    alone (``value_ns``) and with their 6x2 Jacobian in (P, h) (``jacobian_ns``). Medians
-    over ``runs`` interleaved runs of a compiled map over ``points`` random states at
-    14.5-16 bar and 4.5-25 K (the HP stream's cold end in the plant)."""
-    from cryo_gym.properties import helium
+    alone (``value_ns``) and with their 6x2 Jacobian in (P, h) (``jacobian_ns``, CasADi's
+    SX Jacobian). For "c" also the Jacobian as the NMPC's gradient evaluates it: a value
+    and a Jacobian call of the kernel at each point (``jacobian_sites_ns``,
+    ``site_jacobian.forward_calls_to_jacobians``) and one combined call there
+    (``jacobian_combined_ns``, ``merge_value_jacobian_calls``). Medians over ``runs``
+    interleaved runs of a compiled map over ``points`` random states at 14.5-16 bar and
+    4.5-25 K (the HP stream's cold end in the plant)."""
+    from cryo_gym.properties import helium, kernel_c
     from cryo_gym.simulator import Buffered
+    from cryo_gym.site_jacobian import forward_calls_to_jacobians, merge_value_jacobian_calls
 
     rng = np.random.default_rng(0)
     P = np.exp(rng.uniform(np.log(14.5e5), np.log(16e5), points))
     hows = [h for h in helium.KERNELS if h != "c" or helium._c_library() is not None]
     h = np.asarray(helium.hp("bspline").h_PT(P, rng.uniform(4.5, 25.0, points)))
     Ps, hs = ca.SX.sym("P"), ca.SX.sym("h")
-    bufs = {}
+    fns = {}
     for how in hows:
         y = helium.hp(how).functions["props"](Ps, hs)
-        for what, out in (("value_ns", y), ("jacobian_ns", ca.jacobian(y, ca.vertcat(Ps, hs)))):
-            f = ca.Function(f"bench_kernel_{how}_{what[:3]}", [Ps, hs], [out]).map(points)
-            b = Buffered(compiled(f))
-            b(P, h)
-            bufs[(how, what)] = b
+        J = ca.jacobian(y, ca.vertcat(Ps, hs))
+        fns[(how, "value_ns")] = ca.Function(f"bench_kernel_{how}_val", [Ps, hs], [y])
+        fns[(how, "jacobian_ns")] = ca.Function(f"bench_kernel_{how}_jac", [Ps, hs], [J])
+        if how == "c":
+            g = forward_calls_to_jacobians(ca.Function("bench_kernel_c_sit", [Ps, hs], [y, J]))
+            g = ca.Function(g.name(), g.sx_in(), ca.cse(g.call(g.sx_in())))
+            fns[(how, "jacobian_sites_ns")] = g
+            fns[(how, "jacobian_combined_ns")] = ca.Function(
+                "bench_kernel_c_com", g.sx_in(),
+                merge_value_jacobian_calls(g, kernel_c.value_and_jacobian).call(g.sx_in()),
+            )  # fmt: skip
+    bufs = {}
+    for k, f in fns.items():
+        b = Buffered(compiled(f.map(points)))
+        b(P, h)
+        bufs[k] = b
     times: dict[tuple[str, str], list[float]] = {k: [] for k in bufs}
     for _ in range(runs):
         for k, b in bufs.items():
             times[k].append(_per_call(b.trigger, 10, repeats=1) / points * 1e9)
-    return {how: {w: median(times[(how, w)]) for w in ("value_ns", "jacobian_ns")} for how in hows}
+    out: dict[str, dict[str, float]] = {how: {} for how in hows}
+    for (how, what), t in times.items():
+        out[how][what] = median(t)
+    return out
 
 
 def property_calls(f: ca.Function) -> dict[str, int]:
@@ -305,6 +324,13 @@ def print_bench(rec: dict[str, Any]) -> None:
                 else ""
             )
             print(f"    {how:8s} {c['value_ns']:34.0f} {c['jacobian_ns']:10.0f}{ratio}")
+        c = kc.get("c", {})
+        if "jacobian_combined_ns" in c:
+            print(
+                f"    c, value and Jacobian as the NMPC's gradient calls them: two calls per "
+                f"point {c['jacobian_sites_ns']:.0f}, one combined call "
+                f"{c['jacobian_combined_ns']:.0f}"
+            )
         print(
             f"  property calls: {rec['property_calls_per_rhs']} per right-hand side, "
             f"{rec['property_calls_per_jacobian']} per Jacobian (previous build: "

@@ -100,6 +100,11 @@ def test_bench_plant_json(capsys) -> None:
     assert rec["finite"] is True
     for k in ("real_time_factor", "step_ms", "rhs_us", "jacobian_and_inverse_us", "other_us"):
         assert isinstance(rec[k], float)
+    kc = rec["kernel_cost"]
+    assert set(kc["bspline"]) == {"value_ns", "jacobian_ns"}
+    if rec["property_kernel"] == "c":  # the NMPC gradient's two forms beside CasADi's
+        assert set(kc["c"]) == {"value_ns", "jacobian_ns", "jacobian_sites_ns",
+                                "jacobian_combined_ns"}  # fmt: skip
 
 
 def test_the_docstring_lists_every_subcommand() -> None:

@@ -3,6 +3,10 @@
     python -m evaluation.robustness [--scenario paper-pulses] [--runs hier-fg@2 ...]
                                      [--load-offsets -1,-0.5,0,0.5,1] [--model PATH]
                                      [--jobs J] [--out DIR] [--json]
+    python -m evaluation.robustness --suite [--runs hier-fg@2 ...] [--scenarios a,b,...]
+                                     [--seeds 0,1,2] [--load-offsets -1,0,1]
+                                     [--baselines pi@2,pi-classic@2] [--episode-length S]
+                                     [--model PATH] [--jobs J] [--out DIR] [--json]
 
 The hierarchy's set-point optimiser (Py-BOBYQA with a fixed budget) and the truncated local
 solves make J_c_cl on one deterministic scenario sensitive to rounding-level changes of the
@@ -12,11 +16,30 @@ whole load profile is shifted by each of ``--load-offsets`` [W] (a shift of 1 W 
 of the baseline), and reports per controller the J_c_cl of every copy and their median,
 minimum and maximum. ``--model`` is passed to ``hier-dnn`` runs.
 
-Writes ``robustness.md`` and ``robustness.json`` to ``--out``: ``scenario``,
+Writes ``robustness.md``, ``robustness.json`` and ``robustness.png`` (J_c_cl against the
+shift) to ``--out``: ``scenario``,
 ``load_offsets_W``, ``runs`` (one record per episode: ``label``, ``controller``,
 ``period``, ``offset_W``, ``J_c_cl``, ``terminated``, ``termination_reason``,
 ``update_max_s``) and ``summary`` (per label: ``median``, ``min``, ``max``,
 ``n_terminated``).
+
+``--suite`` runs every controller of ``--runs`` and the two PI pairings (``--baselines``) on
+every built-in scenario (or ``--scenarios``), for each seed of ``--seeds`` where the
+scenario draws from the seed (PRBS; the others once, seed 0) and each load shift of
+``--load-offsets`` (default -1, 0, +1 W; a PRBS of the load is shifted with it). A run
+spec may carry controller options: ``hier-fg@2:tail=0,budget=8``. It reports per run and
+scenario the median, minimum and maximum J_c_cl over the episodes, their spread max / min,
+the ratio of the median to the better baseline's median (``better_baseline``: the lower
+median), the terminations, and those where every baseline completed the same episode.
+Writes ``robustness.json``, ``robustness.md`` and ``robustness.png`` (median with min-max
+bars per scenario, log scale; ``--figure PATH`` writes it there instead) to ``--out``.
+The suite's JSON record: ``suite`` (True), ``scenarios``, ``seeds``, ``load_offsets_W``,
+``baselines`` (labels), ``labels`` (the runs' labels), ``runs`` (one record per episode:
+``label``, ``controller``, ``period``, ``options``, ``scenario``, ``seed``, ``offset_W``,
+``J_c_cl``, ``terminated``, ``termination_reason``, ``update_max_s``, ``simulated_s``) and
+``summary`` (label -> scenario -> ``median``, ``min``, ``max``, ``spread``, ``n``,
+``n_terminated``, ``n_terminated_where_baselines_complete``, ``update_max_s``,
+``ratio_to_better_baseline``, ``better_baseline``).
 """
 
 from __future__ import annotations
@@ -33,6 +56,10 @@ import numpy as np
 
 DEFAULT_RUNS = ("hier-fg@2", "hier-dnn@2", "hier-dnn@0.7")
 DEFAULT_OFFSETS = (-1.0, -0.5, 0.0, 0.5, 1.0)
+SUITE_RUNS = ("hier-fg@2",)
+SUITE_OFFSETS = (-1.0, 0.0, 1.0)
+SUITE_SEEDS = (0, 1, 2)
+SUITE_BASELINES = ("pi@2", "pi-classic@2")
 
 
 def parse_run(spec: str) -> tuple[str, float]:
@@ -47,28 +74,68 @@ def parse_run(spec: str) -> tuple[str, float]:
     return name, value
 
 
+def parse_spec(spec: str) -> tuple[str, float, dict[str, Any]]:
+    """``"name@period[:key=value,...]"`` -> (name, period [s], options); option values are
+    read as int, then float, else kept as strings (as ``cryo-gym run --option``)."""
+    head, _, opts = spec.partition(":")
+    name, period = parse_run(head)
+    options: dict[str, Any] = {}
+    for item in filter(None, opts.split(",")):
+        key, eq, value = item.partition("=")
+        if not key or not eq:
+            raise ValueError(f"--runs: options must be key=value, got {item!r} in {spec!r}")
+        options[key] = _value(value)
+    return name, period, options
+
+
+def _value(text: str) -> Any:
+    for kind in (int, float):
+        try:
+            return kind(text)
+        except ValueError:
+            pass
+    return text
+
+
 def shifted(scenario: Any, offset: float) -> Any:
-    """A copy of ``scenario`` (a Scenario) with its load profile shifted by offset [W]."""
+    """A copy of ``scenario`` (a Scenario) with its load profile shifted by offset [W]
+    (a PRBS of the load is shifted with it: its low and high levels)."""
     load = scenario.load
     if isinstance(load, (int, float)):
         new = float(load) + offset
     else:
         new = [(float(t), float(w) + offset) for t, w in load]
-    return dataclasses.replace(scenario, name=f"{scenario.name}{offset:+g}W", load=new)
+    prbs = tuple(
+        dataclasses.replace(p, low=p.low + offset, high=p.high + offset)
+        if p.signal == "load" else p
+        for p in scenario.prbs
+    )  # fmt: skip
+    return dataclasses.replace(scenario, name=f"{scenario.name}{offset:+g}W", load=new,
+                               prbs=prbs)  # fmt: skip
+
+
+def _label(spec: str) -> str:
+    """A run's label: "name period s", then its options if the spec has any."""
+    name, period, options = parse_spec(spec)
+    opts = ",".join(f"{k}={v}" for k, v in options.items())
+    return f"{name} {period:g} s" + (f" {opts}" if opts else "")
 
 
 def _run(job: tuple[str, float, str, float, str | None]) -> dict[str, Any]:
-    name, period, scenario_name, offset, model = job
+    spec, _period, scenario_name, offset, model = job
     from controllers import make_controller
     from cryo_gym.scenarios import get_scenario
     from evaluation import run_episode
 
-    kw: dict[str, Any] = {"model": model} if name == "hier-dnn" and model else {}
+    name, period, options = parse_spec(spec)
+    kw: dict[str, Any] = dict(options)
+    if name == "hier-dnn" and model:
+        kw.setdefault("model", model)
     ctrl = make_controller(name, period=period, **kw)
     res = run_episode(ctrl, shifted(get_scenario(scenario_name), offset), dt=period, seed=0)
     rec = res.summary()
     return {
-        "label": f"{name} {period:g} s",
+        "label": _label(spec),
         "controller": name,
         "period": period,
         "offset_W": offset,
@@ -94,8 +161,8 @@ def robustness(
         raise ValueError("--load-offsets: at least one offset is needed")
     if jobs < 1:
         raise ValueError(f"--jobs must be >= 1, got {jobs}")
-    specs = [parse_run(s) for s in runs]
-    todo = [(n, p, scenario, float(o), model) for n, p in specs for o in offsets]
+    specs = [(s, parse_spec(s)[1]) for s in runs]
+    todo = [(spec, p, scenario, float(o), model) for spec, p in specs for o in offsets]
     records: list[dict[str, Any]] = []
     with ProcessPoolExecutor(max_workers=jobs) as pool:
         for i, rec in enumerate(pool.map(_run, todo), 1):
@@ -103,8 +170,8 @@ def robustness(
             print(f"[{i}/{len(todo)}] {rec['label']} {rec['offset_W']:+g} W: "
                   f"J_c_cl {rec['J_c_cl']:,.0f}", file=sys.stderr, flush=True)  # fmt: skip
     summary: dict[str, dict[str, float]] = {}
-    for n, p in specs:
-        lab = f"{n} {p:g} s"
+    for spec, _p in specs:
+        lab = _label(spec)
         js = np.array([r["J_c_cl"] for r in records if r["label"] == lab])
         summary[lab] = {
             "median": float(np.median(js)),
@@ -132,31 +199,261 @@ def table(result: dict[str, Any]) -> str:
     return "\n".join(rows)
 
 
+def _suite_episode(job: tuple) -> dict[str, Any]:
+    spec, scenario_name, seed, offset, model, episode_length = job
+    from controllers import make_controller
+    from cryo_gym.scenarios import get_scenario
+    from evaluation import run_episode
+
+    name, period, options = parse_spec(spec)
+    kw: dict[str, Any] = dict(options)
+    if name == "hier-dnn" and model:
+        kw.setdefault("model", model)
+    ctrl = make_controller(name, period=period, **kw)
+    extra = {} if episode_length is None else {"episode_length": float(episode_length)}
+    scen = shifted(get_scenario(scenario_name), offset)
+    res = run_episode(ctrl, scen, dt=period, seed=seed, **extra)
+    rec = res.summary()
+    return {
+        "label": spec, "controller": name, "period": period, "options": options,
+        "scenario": scenario_name, "seed": seed, "offset_W": offset,
+        "J_c_cl": float(rec["J_c_cl"]), "terminated": bool(rec["terminated"]),
+        "termination_reason": rec["termination_reason"],
+        "update_max_s": float(rec["compute_time_s"]["max"]),
+        "simulated_s": float(rec["simulated_s"]),
+    }  # fmt: skip
+
+
+def suite(
+    runs: tuple[str, ...] = SUITE_RUNS,
+    scenarios: tuple[str, ...] | None = None,
+    seeds: tuple[int, ...] = SUITE_SEEDS,
+    offsets: tuple[float, ...] = SUITE_OFFSETS,
+    baselines: tuple[str, ...] = SUITE_BASELINES,
+    model: str | None = None,
+    jobs: int = 1,
+    episode_length: float | None = None,
+) -> dict[str, Any]:
+    """Every run and baseline on every scenario, seed (random scenarios) and load shift;
+    returns the suite's JSON record (module docstring)."""
+    from cryo_gym.scenarios import get_scenario, list_scenarios
+
+    names = tuple(scenarios) if scenarios else tuple(list_scenarios())
+    scen = {n: get_scenario(n) for n in names}  # a bad name fails here, before any episode
+    if not offsets or not seeds:
+        raise ValueError("--load-offsets and --seeds: at least one value each")
+    if jobs < 1:
+        raise ValueError(f"--jobs must be >= 1, got {jobs}")
+    if episode_length is not None and not episode_length > 0:
+        raise ValueError(f"--episode-length must be > 0 s, got {episode_length}")
+    labels = list(dict.fromkeys([*runs, *baselines]))
+    for spec in labels:
+        parse_spec(spec)  # a bad spec fails here
+    todo = [
+        (spec, n, seed, float(o), model, episode_length)
+        for n in names for seed in (seeds if scen[n].random else (0,))
+        for o in offsets for spec in labels
+    ]  # fmt: skip
+    records: list[dict[str, Any]] = []
+    with ProcessPoolExecutor(max_workers=jobs) as pool:
+        for i, rec in enumerate(pool.map(_suite_episode, todo), 1):
+            records.append(rec)
+            print(f"[{i}/{len(todo)}] {rec['label']} {rec['scenario']} seed {rec['seed']} "
+                  f"{rec['offset_W']:+g} W: J_c_cl {rec['J_c_cl']:,.1f}"
+                  + (f" (terminated: {rec['termination_reason']})" if rec["terminated"] else ""),
+                  file=sys.stderr, flush=True)  # fmt: skip
+    return {
+        "suite": True, "scenarios": list(names), "seeds": [int(x) for x in seeds],
+        "load_offsets_W": [float(o) for o in offsets], "baselines": list(baselines),
+        "labels": labels, "runs": records,
+        "summary": _suite_summary(records, labels, names, tuple(baselines)),
+    }  # fmt: skip
+
+
+def _suite_summary(records: list[dict[str, Any]], labels: list[str], names: tuple[str, ...],
+                   baselines: tuple[str, ...]) -> dict[str, Any]:  # fmt: skip
+    """label -> scenario -> median, min, max, spread, n, terminations, update max, ratio."""
+    out: dict[str, Any] = {}
+    for lab in labels:
+        out[lab] = {}
+        for n in names:
+            rs = [r for r in records if r["label"] == lab and r["scenario"] == n]
+            js = np.array([r["J_c_cl"] for r in rs])
+            where = 0
+            for r in rs:
+                same = [b for b in records if b["label"] in baselines and b["scenario"] == n
+                        and b["seed"] == r["seed"] and b["offset_W"] == r["offset_W"]]  # fmt: skip
+                if r["terminated"] and same and not any(b["terminated"] for b in same):
+                    where += 1
+            out[lab][n] = {
+                "median": float(np.median(js)), "min": float(js.min()), "max": float(js.max()),
+                "spread": float(js.max() / js.min()) if js.min() > 0 else float("inf"),
+                "n": len(rs), "n_terminated": int(sum(r["terminated"] for r in rs)),
+                "n_terminated_where_baselines_complete": where,
+                "update_max_s": float(max(r["update_max_s"] for r in rs)),
+            }  # fmt: skip
+    for lab in labels:
+        for n in names:
+            base = {b: out[b][n]["median"] for b in baselines if b in out}
+            cell = out[lab][n]
+            if base:
+                best = min(base, key=base.get)
+                ref = base[best]
+                cell["better_baseline"] = best
+                cell["ratio_to_better_baseline"] = (
+                    float(cell["median"] / ref) if ref > 0 else
+                    (1.0 if cell["median"] == 0 else float("inf"))
+                )  # fmt: skip
+            else:
+                cell["better_baseline"], cell["ratio_to_better_baseline"] = None, None
+    return out
+
+
+def suite_table(result: dict[str, Any]) -> str:
+    """Markdown: one row per scenario and run: median, min - max, spread, the ratio to the
+    better baseline, terminations (and those where the baselines complete), update max."""
+    rows = ["| scenario | run | median J_c_cl | min - max | spread | / better baseline | "
+            "terminated (where the baselines complete) | update max (ms) |",
+            "|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    for n in result["scenarios"]:
+        for lab in result["labels"]:
+            c = result["summary"][lab][n]
+            ratio = c["ratio_to_better_baseline"]
+            rat = "-" if ratio is None or lab in result["baselines"] else f"{ratio:.2f}"
+            if ratio is not None and lab not in result["baselines"]:
+                rat += f" ({c['better_baseline']})"
+            rows.append(
+                f"| {n} | {lab} | {c['median']:,.0f} | {c['min']:,.0f} - {c['max']:,.0f} | "
+                f"{c['spread']:.2f} | {rat} | {c['n_terminated']}/{c['n']} "
+                f"({c['n_terminated_where_baselines_complete']}) | "
+                f"{1e3 * c['update_max_s']:.0f} |"
+            )
+    return "\n".join(rows)
+
+
+def suite_figure(result: dict[str, Any], path: Path) -> Path:
+    """Median J_c_cl per scenario and run, min-max as error bars, log scale (PNG)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names, labels = result["scenarios"], result["labels"]
+    fig, ax = plt.subplots(figsize=(max(7.0, 1.3 * len(names) * max(1, len(labels) / 3)), 4.5))
+    width = 0.8 / max(len(labels), 1)
+    x = np.arange(len(names))
+    floor = 1e-2  # a zero cost drawn at the axis floor (log scale)
+    for k, lab in enumerate(labels):
+        cells = [result["summary"][lab][n] for n in names]
+        med = np.array([max(c["median"], floor) for c in cells])
+        lo = med - np.array([max(c["min"], floor) for c in cells])
+        hi = np.array([max(c["max"], floor) for c in cells]) - med
+        ax.bar(x + (k - (len(labels) - 1) / 2) * width, med, width, yerr=[lo, hi], capsize=2,
+               label=lab)  # fmt: skip
+    ax.set_yscale("log")
+    ax.set_xticks(x)
+    ax.set_xticklabels(names, rotation=20, ha="right")
+    ax.set_ylabel("J_c_cl (median, min-max)")
+    ax.set_title("J_c_cl over seeds and load shifts "
+                 f"({', '.join(f'{o:+g}' for o in result['load_offsets_W'])} W)")  # fmt: skip
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    try:
+        fig.savefig(path, dpi=90)
+    finally:
+        plt.close(fig)
+    return path
+
+
+def figure(result: dict[str, Any], path: Path) -> Path:
+    """The single-scenario benchmark's figure: J_c_cl against the load shift per run."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.5, 4.0))
+    for lab in result["summary"]:
+        rs = sorted((r for r in result["runs"] if r["label"] == lab), key=lambda r: r["offset_W"])
+        ax.plot([r["offset_W"] for r in rs], [max(r["J_c_cl"], 1e-2) for r in rs], "o-",
+                label=lab)  # fmt: skip
+    ax.set_yscale("log")
+    ax.set_xlabel("load shift (W)")
+    ax.set_ylabel("J_c_cl")
+    ax.set_title(f"J_c_cl on {result['scenario']} under load shifts")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    try:
+        fig.savefig(path, dpi=90)
+    finally:
+        plt.close(fig)
+    return path
+
+
+def _floats(text: str, what: str) -> tuple[float, ...]:
+    try:
+        return tuple(float(x) for x in text.split(",") if x.strip())
+    except ValueError as err:
+        raise ValueError(f"{what}: comma-separated numbers expected, got {text!r}") from err
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m evaluation.robustness", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
     ap.add_argument("--scenario", default="paper-pulses")
-    ap.add_argument("--runs", nargs="+", default=list(DEFAULT_RUNS), help="name@period [s]")
-    ap.add_argument("--load-offsets", default=",".join(f"{o:g}" for o in DEFAULT_OFFSETS),
-                    help="comma-separated load shifts [W]")  # fmt: skip
+    ap.add_argument("--runs", nargs="+", default=None,
+                    help="name@period [s] (suite: name@period[:key=value,...])")  # fmt: skip
+    ap.add_argument("--load-offsets", default=None,
+                    help="comma-separated load shifts [W] (default -1,-0.5,0,0.5,1; suite "
+                         "-1,0,1)")  # fmt: skip
     ap.add_argument("--model", default=None, help="model file for hier-dnn runs")
     ap.add_argument("--jobs", type=int, default=1)
     ap.add_argument("--out", default="results/robustness")
     ap.add_argument("--json", action="store_true", help="print the JSON record")
+    ap.add_argument("--figure", default=None,
+                    help="write the figure here (default: robustness.png in --out)")  # fmt: skip
+    ap.add_argument("--suite", action="store_true",
+                    help="every built-in scenario (or --scenarios), seeds and load shifts, "
+                         "against the PI baselines")  # fmt: skip
+    ap.add_argument(
+        "--scenarios",
+        default=None,
+        help="suite: comma-separated scenario names (default: every built-in)",
+    )
+    ap.add_argument("--seeds", default="0,1,2", help="suite: seeds of the random scenarios")
+    ap.add_argument("--baselines", default=",".join(SUITE_BASELINES),
+                    help="suite: comma-separated baseline runs (name@period)")  # fmt: skip
+    ap.add_argument(
+        "--episode-length",
+        type=float,
+        default=None,
+        help="suite: simulate only the first S seconds of each scenario",
+    )
     a = ap.parse_args(argv)
+    suite_mode = a.suite or a.scenarios is not None
+    default = SUITE_OFFSETS if suite_mode else DEFAULT_OFFSETS
     try:
-        offsets = tuple(float(x) for x in a.load_offsets.split(",") if x.strip())
-    except ValueError:
-        ap.error(f"--load-offsets: comma-separated numbers expected, got {a.load_offsets!r}")
-    try:
-        result = robustness(a.scenario, tuple(a.runs), offsets, a.model, a.jobs)
+        offsets = _floats(a.load_offsets, "--load-offsets") if a.load_offsets else default
+        if suite_mode:
+            seeds = tuple(int(x) for x in _floats(a.seeds, "--seeds"))
+            names = tuple(x.strip() for x in a.scenarios.split(",")) if a.scenarios else None
+            base = tuple(x.strip() for x in a.baselines.split(",") if x.strip())
+            result = suite(tuple(a.runs or SUITE_RUNS), names, seeds, offsets, base, a.model,
+                           a.jobs, a.episode_length)  # fmt: skip
+        else:
+            result = robustness(a.scenario, tuple(a.runs or DEFAULT_RUNS), offsets, a.model,
+                                a.jobs)  # fmt: skip
     except ValueError as err:
         ap.error(str(err))
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
+    text = suite_table(result) if suite_mode else table(result)
     (out / "robustness.json").write_text(json.dumps(result, indent=1))
-    (out / "robustness.md").write_text(table(result) + "\n")
-    print(json.dumps(result) if a.json else table(result))
+    (out / "robustness.md").write_text(text + "\n")
+    fig_path = Path(a.figure) if a.figure else out / "robustness.png"
+    fig_path.parent.mkdir(parents=True, exist_ok=True)
+    (suite_figure if suite_mode else figure)(result, fig_path)
+    print(json.dumps(result) if a.json else text)
     return 0
 
 

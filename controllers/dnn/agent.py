@@ -111,6 +111,7 @@ class DNNAgent:
             J_loc=stage_cost(self.name, pred.y, query.r),
             status=("extrapolated" if extrapolated else "ok") if ok else "nan", success=ok,
             iterations=1, time_s=time.perf_counter() - t0, margin=float(np.min(pred.margin)),
+            x_end=pred.x[-1],
         )  # fmt: skip
 
     def statistics(self) -> dict[str, Any]:

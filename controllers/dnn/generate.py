@@ -36,13 +36,16 @@ from cryo_gym.signals import REFERENCE_DP156, plant_to_action
 
 # The hierarchy settings data can be recorded with (config key ``hierarchy_setting``):
 # "defaults", the hierarchy's current defaults (docs/hierarchy.md: S1's CV155 bound
-# ``HIER_CV155_MIN`` = 25 %, S4's input term R4 = 1e4, seidel sweep); "issue10", the first
-# setting, which recorded the first shipped data set (CV155 >= 45 %, R4 = 0, Jacobi sweep).
+# ``HIER_CV155_MIN`` = 25 %, S4's input term R4 = 1e4, seidel sweep, the tails and S3's
+# constraint in the local problems); "issue10", the first setting, which recorded the first
+# shipped data set (CV155 >= 45 %, R4 = 0, Jacobi sweep, budget 4 with one component per
+# update, the local NMPCs' own iteration budgets, no tail, no M_out in the local problems).
 # The config's ``hierarchy`` overrides single keys on top of the setting.
 HIERARCHY_SETTINGS: dict[str, dict[str, Any]] = {
     "defaults": {},
-    "issue10": {"cv155_min": 45.0, "R4": 0.0, "sweep": "jacobi"},
-}
+    "issue10": {"cv155_min": 45.0, "R4": 0.0, "sweep": "jacobi", "budget": 4, "cyclic": 1,
+                "fg_iters": 0, "m_out_local": 0, "tail": 0, "desired": 0},
+}  # fmt: skip
 
 # The load designs (config key ``load_signal``), each a piecewise-constant profile with
 # levels held for a time drawn in ``load_hold``:

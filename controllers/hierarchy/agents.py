@@ -40,7 +40,11 @@ class AgentQuery:
     """x: (n_x,) subsystem state; r: (n_y,) set-point sent by the coordinator (None for an
     uncontrolled subsystem); r_desired: (n_y,) the desired set-point r^d; v_in: (N, n_vin)
     presumed incoming profile; d: (N, n_d) disturbance profile; warm: (N, n_u) warm start of
-    the inputs (None: the agent's own), all plant units."""
+    the inputs (None: the agent's own); m_other: (N,) the presumed return flow of the other
+    branch into M_out (for agents whose local problem holds S3's constraint; None: not
+    sent); presumed: the last-move inputs of the other controlled subsystems and the load
+    (names of ``tail.PRESUMED``; for agents whose local problem has a tail; None: not
+    sent), all plant units."""
 
     x: np.ndarray
     r: np.ndarray | None
@@ -48,6 +52,8 @@ class AgentQuery:
     v_in: np.ndarray
     d: np.ndarray
     warm: np.ndarray | None = None
+    m_other: np.ndarray | None = None
+    presumed: dict[str, float] | None = None
 
 
 @dataclass
@@ -58,7 +64,8 @@ class AgentAnswer:
     "ok", "max_iter", "nan", "ipopt:..."); success (the profiles are finite and usable, even
     when the solver failed and returned its warm start: the status then says so),
     iterations, time_s (wall time of the answer); margin: min property margin of the
-    prediction (< 0: it left the tables)."""
+    prediction (< 0: it left the tables); x_end: (n_x,) the predicted state at the end of
+    the horizon (None if unknown)."""
 
     u: np.ndarray
     y: np.ndarray
@@ -70,6 +77,7 @@ class AgentAnswer:
     iterations: int
     time_s: float
     margin: float
+    x_end: np.ndarray | None = None
 
 
 class LocalAgent(Protocol):
@@ -114,9 +122,11 @@ class NMPCAgent:
         self.prediction = nmpc.problem.prediction
         if solver != "fast_gradient":
             nmpc._ipopt_solver(solver)  # build once, outside any timing
+        elif N_max is not None and nmpc.compiled_iteration:
+            nmpc.problem.fast_gradient.prepare(N_max)  # the same: a budget beyond one chunk
 
     def answer(self, query: AgentQuery) -> AgentAnswer:
-        data = ProblemData(query.x, query.r, query.v_in, query.d)
+        data = ProblemData(query.x, query.r, query.v_in, query.d, query.m_other, query.presumed)
         sol = self.nmpc.solve(data, query.warm, self.solver, self.N_max)
         pred = sol.prediction
         J_s = stage_cost(self.name, pred.y, query.r_desired)
@@ -128,6 +138,7 @@ class NMPCAgent:
             u=sol.u, y=pred.y, v_out=pred.v_out, J_s=J_s, J_loc=J_loc, status=sol.status,
             success=usable,
             iterations=sol.iterations, time_s=sol.time_s, margin=float(np.min(pred.margin)),
+            x_end=pred.x[-1],
         )  # fmt: skip
 
 
@@ -159,4 +170,5 @@ class OpenLoopAgent:
             u=np.zeros((self.N, 0)), y=pred.y, v_out=pred.v_out, J_s=J, J_loc=J,
             status="ok" if ok else "nan", success=ok, iterations=1,
             time_s=time.perf_counter() - t0, margin=float(np.min(pred.margin)),
+            x_end=pred.x[-1],
         )  # fmt: skip

@@ -9,21 +9,34 @@ agents. At each control period:
 2. build the incoming guess: the previous update's fixed-point profile shifted by one
    control period and anchored at the plant's current coupling (``guess="shifted"``), or
    the current coupling held over the horizon (``guess="held"``, also the first update);
-3. ``Coordinator.update``: Py-BOBYQA on r within its budget, each J_c(r) at the fixed point;
-4. apply the first move of the best evaluation's S1 and S4 input profiles.
+3. correct the plant's quasi-steady map at the inputs applied now (``anchor``:
+   ``controllers.nmpc.steady_map.MapAnchor``);
+4. ``Coordinator.update``: J_c at the warm r and at r^d, then Py-BOBYQA on r within its
+   budget, each J_c(r) at the fixed point, the tail included;
+5. apply the first move of the best evaluation's S1 and S4 input profiles.
+
+Every local problem holds S3's constraint and a tail cost from the plant's quasi-steady map
+(``controllers.nmpc.tail``; docs/hierarchy.md, "Beyond the horizon").
 
 Options (``--option KEY=VALUE``): solver, N, step, budget, cyclic, fp_max, fp_tol,
-relaxation, anderson (0/1), anderson_memory, fg_iters (FG iterations per local solve),
-guess, steps (move lengths, e.g. "5,10,20,40,80,160": moves growing along the horizon),
-bound_LTB131, bound_TTb108, bound_TTb130 (half-widths around r^d), rhobeg, cv155_min
-(S1's lower CV155 bound, % ; default 25, the plain local NMPC's is 45), R4 (S4's weight on
-((DeltaP156 - 0.7212 bar) / 12 bar)^2 per move; default 1e4, the paper's R = 0 is R4=0),
-sweep ("seidel", default, or "jacobi": the order of the answers in a fixed-point iteration).
+relaxation, anderson (0/1), anderson_memory, fg_iters (FG iterations per local solve; 0:
+each NMPC's own), guess, steps (move lengths, e.g. "5,10,20,40,80,160": moves growing along
+the horizon), bound_LTB131, bound_TTb108, bound_TTb130 (half-widths around r^d), rhobeg,
+cv155_min (S1's lower CV155 bound, % ; default 25, the plain local NMPC's is 45), R4 (S4's
+weight on ((DeltaP156 - 0.7212 bar) / 12 bar)^2 per move; default 1e4, the paper's R = 0
+is R4=0), sweep ("seidel", default, or "jacobi": the order of the answers in a fixed-point
+iteration), m_out_local (0, 1: S3's constraint in S1's local problem, 2: in S1's and S4's,
+the default), tail (0/1), tail_tau (the tail's relaxation time constant, s; 0, the
+default: the quasi-steady values from the end of each move on), tail_length (s; default the
+plant's slowest time constant), tail_terms ("all", default: every local tail holds all
+four terms; "own": each its own outputs, S1 with M_out), tail_moves ("every", default, or
+"last"), anchor (0/1), desired (0/1: J_c(r^d) at every update).
 ``statistics()`` summarises the real-time accounting of the episode (docs/hierarchy.md).
 """
 
 from __future__ import annotations
 
+import dataclasses
 from statistics import median
 from typing import Any
 
@@ -41,6 +54,13 @@ from controllers.hierarchy.coordinator import (
 )
 from controllers.hierarchy.fixed_point import FixedPointSettings
 from controllers.nmpc.local import SOLVERS, LocalNMPC
+from controllers.nmpc.steady_map import (
+    MapAnchor,
+    QuasiSteadyMap,
+    map_key,
+    slow_time_constant,
+)
+from controllers.nmpc.tail import TERMS, Tail, TailSettings
 from controllers.nmpc_decentralized import local_nmpc
 from cryo_gym.signals import (
     NMPC_INPUT_RANGES,
@@ -51,8 +71,11 @@ from cryo_gym.signals import (
 )
 
 GUESSES = ("shifted", "held")
+TAIL_TERMS = ("own", "all")  # each local tail: its own outputs (S1 with M_out), or all four
 _OPEN_LOOP: dict[tuple, OpenLoopAgent] = {}
 _RANGED: dict[tuple, LocalNMPC] = {}
+_TAILS: dict[tuple, Tail] = {}
+_ANCHORS: dict[tuple, MapAnchor] = {}
 CV155_MIN_DEFAULT = NMPC_INPUT_RANGES["CV155"][0]  # 45 %: the local problems' default bound
 # The hierarchy's defaults for its local problems (docs/hierarchy.md, "What made it work"):
 # S1's CV155 down to 25 % (the second-pass plant holds steady states from 20 %,
@@ -69,19 +92,32 @@ def _open_loop_agent(plant: Any, name: str, N: int, step: float, steps: Any) -> 
 
 
 def _nmpc(
-    plant: Any, name: str, N: int, step: float, steps: Any, cv155_min: float, R4: float
+    plant: Any,
+    name: str,
+    N: int,
+    step: float,
+    steps: Any,
+    cv155_min: float,
+    R4: float,
+    m_out: bool = False,
+    tail: Any = None,
 ) -> LocalNMPC:
     """The local NMPC of ``name``: the shared one (``local_nmpc``) at the default problem
     (CV155 >= 45 %, R = 0), else one built once per process with S1's CV155 in
-    [cv155_min, 100] % and S4's input weight R4 on ((DeltaP156 - 0.7212 bar) / 12 bar)^2,
-    centred on the reference operating point's DeltaP156."""
+    [cv155_min, 100] %, S4's input weight R4 on ((DeltaP156 - 0.7212 bar) / 12 bar)^2,
+    centred on the reference operating point's DeltaP156, and with ``m_out`` S3's
+    constraint in the local problem (``LocalProblem(m_out=True)``), with ``tail`` the tail
+    cost from the quasi-steady map (``LocalProblem(tail=...)``)."""
     s1 = name == "S1" and cv155_min != CV155_MIN_DEFAULT
     s4 = name == "S4" and R4 > 0
-    if not (s1 or s4):
+    if not (s1 or s4 or m_out or tail is not None):
         return local_nmpc(plant, name, N, step, steps)
-    key = (id(plant), name, N, step, steps, cv155_min if s1 else None, R4 if s4 else None)
+    key = (id(plant), name, N, step, steps, cv155_min if s1 else None, R4 if s4 else None,
+           bool(m_out) and (name == "S1" or m_out == 2),
+           None if tail is None else (tail.key, tail.settings))  # fmt: skip
     if key not in _RANGED:
-        kw: dict[str, Any] = {}
+        kw: dict[str, Any] = {"m_out": bool(m_out) and (name == "S1" or m_out == 2),
+                              "tail": tail}  # fmt: skip
         if s1:
             kw["input_ranges"] = {"CV155": (cv155_min, NMPC_INPUT_RANGES["CV155"][1])}
         if s4:
@@ -134,14 +170,14 @@ class HierarchicalController(Controller):
         solver: str = "fast_gradient",
         N: int = 6,
         step: float = 10.0,
-        budget: int = 4,
-        cyclic: int = 1,
+        budget: int = 8,
+        cyclic: int = 0,
         fp_max: int = 2,
         fp_tol: float = 0.05,
         relaxation: float = 1.0,
         anderson: int | bool = False,
         anderson_memory: int = 3,
-        fg_iters: int | None = None,
+        fg_iters: int | None = 100,
         guess: str = "shifted",
         steps: Any = None,
         bound_LTB131: float = DEFAULT_BOUNDS["LTB131"],
@@ -151,6 +187,14 @@ class HierarchicalController(Controller):
         cv155_min: float = HIER_CV155_MIN,
         R4: float = HIER_R4,
         sweep: str = "seidel",
+        m_out_local: int | bool = 2,
+        tail: int | bool = True,
+        tail_tau: float | None = 0.0,
+        tail_length: float | None = None,
+        tail_terms: str = "all",
+        tail_moves: str = "every",
+        anchor: int | bool = True,
+        desired: int | bool = True,
         recorder: Recorder | None = None,
     ) -> None:
         if solver not in SOLVERS:
@@ -161,8 +205,9 @@ class HierarchicalController(Controller):
             raise ValueError(f"N (moves per horizon) must be an integer >= 1, got {N!r}")
         if not (isinstance(step, (int, float)) and step > 0):
             raise ValueError(f"step (prediction move) must be > 0 s, got {step!r}")
-        if fg_iters is not None and not (isinstance(fg_iters, int) and fg_iters >= 1):
-            raise ValueError(f"fg_iters must be an integer >= 1, got {fg_iters!r}")
+        if fg_iters is not None and not (isinstance(fg_iters, int) and fg_iters >= 0):
+            raise ValueError(f"fg_iters must be an integer >= 0, got {fg_iters!r}")
+        fg_iters = fg_iters or None  # 0: each local NMPC's own budget (``local.N_MAX``)
         if guess not in GUESSES:
             raise ValueError(f"guess must be one of {GUESSES}, got {guess!r}")
         if not (isinstance(cv155_min, (int, float)) and 0.0 <= cv155_min < 100.0):
@@ -172,6 +217,25 @@ class HierarchicalController(Controller):
             raise ValueError(f"R4 (S4's weight on DeltaP156) must be >= 0, got {R4!r}")
         if anderson not in (0, 1, True, False):
             raise ValueError(f"anderson must be 0 or 1, got {anderson!r}")
+        if m_out_local not in (0, 1, 2, True, False):
+            raise ValueError(f"m_out_local must be 0, 1 or 2, got {m_out_local!r}")
+        self.m_out_local = int(m_out_local)
+        for k, v in (("tail", tail), ("desired", desired)):
+            if v not in (0, 1, True, False):
+                raise ValueError(f"{k} must be 0 or 1, got {v!r}")
+        for k, v in (("tail_tau", tail_tau), ("tail_length", tail_length)):
+            if v is not None and not (isinstance(v, (int, float)) and np.isfinite(v) and v >= 0):
+                raise ValueError(f"{k} must be a time >= 0 s, got {v!r}")
+        self.use_tail, self.tail_tau, self.tail_length = bool(tail), tail_tau, tail_length
+        if tail_terms not in TAIL_TERMS:
+            raise ValueError(f"tail_terms must be one of {TAIL_TERMS}, got {tail_terms!r}")
+        self.tail_terms = tail_terms
+        self.tail_moves = tail_moves
+        if anchor not in (0, 1, True, False):
+            raise ValueError(f"anchor must be 0 or 1, got {anchor!r}")
+        self.use_anchor = bool(anchor)
+        TailSettings(tau=0.0, length=0.0, moves=tail_moves)  # checks the option
+        self.desired = bool(desired)
         self.period = float(period)
         self.solver, self.N, self.step = solver, N, float(step)
         self.fg_iters, self.guess = fg_iters, guess
@@ -184,6 +248,7 @@ class HierarchicalController(Controller):
             fp=FixedPointSettings(n_max=fp_max, tol=fp_tol, relaxation=relaxation,
                                   anderson=bool(anderson), memory=anderson_memory),
             budget=budget, cyclic=cyclic, rhobeg=rhobeg, sweep=sweep,
+            desired_each_update=bool(desired),
             bounds={"LTB131": bound_LTB131, "TTb108": bound_TTb108, "TTb130": bound_TTb130},
         )  # fmt: skip
         self.recorder = recorder
@@ -194,9 +259,35 @@ class HierarchicalController(Controller):
         open-loop prediction. Subclasses replace agents here (e.g. a DNN for S1)."""
         sub = plant.subsystems[name]
         if sub.input_names:
-            nmpc = _nmpc(plant, name, self.N, self.step, self.steps, self.cv155_min, self.R4)
+            nmpc = _nmpc(plant, name, self.N, self.step, self.steps, self.cv155_min, self.R4,
+                         self.m_out_local, self.tail_model(plant, name))  # fmt: skip
             return NMPCAgent(nmpc, self.solver, self.fg_iters)
         return _open_loop_agent(plant, name, self.N, self.step, self.steps)
+
+    def tail_model(self, plant: Any, name: str | None = None) -> Tail | None:
+        """The tail (``controllers.nmpc.tail``) of this controller on ``plant``: the plant's
+        quasi-steady map, tau and length defaulting to its slowest time constant; for
+        subsystem ``name``'s local problem its terms (S4's with M_out when ``m_out_local``
+        is 2); None without the ``tail`` option."""
+        if not self.use_tail:
+            return None
+        terms = None
+        if name is not None and self.tail_terms == "all":
+            terms = TERMS
+        elif name == "S4" and self.m_out_local == 2:
+            terms = ("TTb130", "M_out")
+        key = (id(plant), self.tail_tau, self.tail_length, terms, self.tail_moves)
+        if key not in _TAILS:
+            qmap = QuasiSteadyMap.for_plant(plant)
+            slow = slow_time_constant(plant)
+            settings = TailSettings(
+                tau=slow if self.tail_tau is None else float(self.tail_tau),
+                length=slow if self.tail_length is None else float(self.tail_length),
+                moves=self.tail_moves,
+            )
+            _TAILS[key] = Tail(qmap.function(), settings, plant.params.V_bath,
+                               map_key(plant, qmap.grid)[:8], terms)  # fmt: skip
+        return _TAILS[key]
 
     def reset(self, obs: np.ndarray, info: dict[str, Any], env: Any = None) -> None:
         if env is None or not hasattr(env, "snapshot"):
@@ -204,7 +295,15 @@ class HierarchicalController(Controller):
         self.env = env
         plant = env.plant
         agents = {name: self.make_agent(plant, name) for name in plant.subsystems}
-        self.coordinator = Coordinator(agents, self.settings, self.recorder)
+        settings = dataclasses.replace(self.settings, tail=self.tail_model(plant))
+        self.coordinator = Coordinator(agents, settings, self.recorder)
+        self.anchor = None
+        if settings.tail is not None and self.use_anchor:
+            key = ("anchor", id(plant))
+            if key not in _ANCHORS:
+                _ANCHORS[key] = MapAnchor(plant, QuasiSteadyMap.for_plant(plant))
+            self.anchor = _ANCHORS[key]
+            self.anchor.reset()
         self.row_times = next(iter(agents.values())).prediction.row_times
         snap = env.snapshot()
         self.r = np.array([snap.setpoints[k] for k in SETPOINT_ORDER])
@@ -235,6 +334,8 @@ class HierarchicalController(Controller):
                                      for i in self.coordinator.agents[n].sub.input_names]],
                              (self.N, 1)) for n in self.warm},
         )  # fmt: skip
+        if self.anchor is not None:  # the map corrected at the inputs applied now
+            ctx.tail_bias = self.anchor.bias(snap.u, snap.load + snap.u[1], snap.x)
         best, stats = self.coordinator.update(ctx, self.r)
         self.updates.append(stats)
         if not best.success:
@@ -299,5 +400,12 @@ class HierarchicalController(Controller):
                 "anderson": self.settings.fp.anderson, "fg_iters": self.fg_iters,
                 "guess": self.guess, "bounds": dict(self.settings.bounds),
                 "cv155_min": self.cv155_min, "R4": self.R4, "sweep": self.settings.sweep,
+                "m_out_local": self.m_out_local, "tail": self.use_tail,
+                "tail_tau": self.coordinator.settings.tail.settings.tau
+                if self.coordinator.settings.tail else None,
+                "tail_length": self.coordinator.settings.tail.settings.length
+                if self.coordinator.settings.tail else None,
+                "desired": self.desired, "tail_terms": self.tail_terms,
+                "tail_moves": self.tail_moves, "anchor": self.use_anchor,
             },
         }  # fmt: skip

@@ -30,6 +30,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
+import casadi as ca
 import numpy as np
 import pybobyqa
 
@@ -54,7 +55,10 @@ class CoordinatorSettings:
     r (0: no optimisation, r = r^d, one evaluation); cyclic: components of r optimised per
     update (0: all); bounds: half-widths of the box around r^d (SETPOINT_ORDER names; 0
     pins a component at r^d); rhobeg: initial trust radius as a fraction of each box width;
-    sweep: "jacobi" or "seidel" (``SWEEPS``)."""
+    sweep: "jacobi" or "seidel" (``SWEEPS``); tail: a ``controllers.nmpc.tail.Tail`` (None:
+    none), whose central tail cost (all four terms, against r^d) J_c adds at the end of the
+    horizon; desired_each_update: J_c(r^d) is evaluated at every update besides the warm
+    r (within the budget), and the optimiser starts from the better of the two."""
 
     fp: FixedPointSettings = field(default_factory=FixedPointSettings)
     budget: int = 4
@@ -62,6 +66,8 @@ class CoordinatorSettings:
     bounds: Mapping[str, float] = field(default_factory=lambda: dict(DEFAULT_BOUNDS))
     rhobeg: float = 0.25
     sweep: str = "jacobi"
+    tail: Any = None
+    desired_each_update: bool = False
 
     def __post_init__(self) -> None:
         if self.sweep not in SWEEPS:
@@ -87,7 +93,8 @@ class Context:
     """What one update is about: subsystem states, disturbances, the desired set-points,
     the incoming guess (N, n_vin), the agents' warm starts and ``hold``: the inputs applied
     now, held over the horizon, the warm start of a second attempt when an agent's answer
-    is not usable (its prediction left the property tables)."""
+    is not usable (its prediction left the property tables); ``tail_bias``: the quasi-steady
+    map's corrections at the operating point (``steady_map.MapAnchor``; None: none)."""
 
     x: dict[str, np.ndarray]
     d: dict[str, float]
@@ -95,6 +102,7 @@ class Context:
     v_guess: np.ndarray
     warm: dict[str, np.ndarray | None]
     hold: dict[str, np.ndarray] = field(default_factory=dict)
+    tail_bias: np.ndarray | None = None
 
 
 @dataclass
@@ -114,6 +122,7 @@ class Evaluation:
     solve_times: dict[str, list[float]]
     critical_path_s: float
     success: bool
+    J_tail: float = 0.0
 
 
 @dataclass
@@ -163,15 +172,28 @@ class Coordinator:
         if len(Ns) != 1:
             raise ValueError(f"all agents need the same horizon N, got {sorted(Ns)}")
         self.N = Ns.pop()
+        self.steps = np.asarray(next(iter(self.agents.values())).prediction.steps, float)
+        self.step_last, self.row_s = float(self.steps[-1]), float(np.mean(self.steps))
         self._cycle = 0
+        self._latest: dict[str, AgentAnswer] = {}  # each agent's latest usable answer
+        self._tail_fn: ca.Function | None = None
         self.r_index = {
             n: [SETPOINT_ORDER.index(o) for o in a.sub.output_names]
             for n, a in self.agents.items()
             if a.controlled
         }
+        # columns of the stacked incoming profile holding the other branches' returns into
+        # the mixer (M_C[s->2], s not the agent): M_out = their sum + the agent's own return
+        sig = self.routing.v_in_signals
+        self.m_other_cols = {
+            n: [j for j, s in enumerate(sig) if s.name == "M_C" and s.dst == "S2" and s.src != n]
+            for n in self.r_index
+        }
 
     # -- one evaluation of J_c ---------------------------------------------------------------
-    def _query(self, name: str, ctx: Context, r: np.ndarray, v_in: np.ndarray, warm) -> AgentQuery:
+    def _query(
+        self, name: str, ctx: Context, r: np.ndarray, v_in: np.ndarray, warm, v_full: np.ndarray
+    ) -> AgentQuery:
         a = self.agents[name]
         idx = self.r_index.get(name)
         d = np.tile([ctx.d[k] for k in a.sub.disturbance_names], (self.N, 1))
@@ -181,8 +203,94 @@ class Coordinator:
             r_desired=None if idx is None else ctx.r_desired[idx],
             v_in=v_in,
             d=d.reshape(self.N, len(a.sub.disturbance_names)),
-            warm=warm,
+            warm=warm.get(name),
+            m_other=None if idx is None else v_full[:, self.m_other_cols[name]].sum(axis=1),
+            presumed=None if idx is None else self._presumed(name, ctx, warm, r),
         )
+
+    def _presumed(self, name: str, ctx: Context, warm: dict, r: np.ndarray) -> dict[str, float]:
+        """What the agent ``name``'s tail presumes (``tail.Tail.presumed``): the other
+        controlled agents' inputs at the last move of their current plans (the warm starts,
+        updated as they answer), the disturbances now, the other agents' outputs at the end
+        of their latest answers (``end:<output>``, the level's rate ``end:rate`` and the
+        bath's end state ``end:P_bath``, ``end:M_bath``) and the set-points r
+        (``ref:<output>``)."""
+        out = {k: float(v) for k, v in ctx.d.items()}
+        out |= {f"ref:{k}": float(v) for k, v in zip(SETPOINT_ORDER, r)}
+        if ctx.tail_bias is not None:
+            from controllers.nmpc.tail import BIAS
+
+            out |= dict(zip(BIAS, (float(b) for b in ctx.tail_bias)))
+        for n, a in self.agents.items():
+            if n == name:
+                continue
+            if a.controlled and warm.get(n) is not None:
+                out |= dict(zip(a.sub.input_names, np.asarray(warm[n])[-1].tolist()))
+            ans = self._latest.get(n)
+            if ans is None:
+                continue
+            out |= {f"end:{k}": float(v) for k, v in zip(a.sub.output_names, ans.y[-1])}
+            if "LTB131" in a.sub.output_names and self.N >= 2:
+                i = a.sub.output_names.index("LTB131")
+                out["end:rate"] = float(ans.y[-1, i] - ans.y[-2, i]) / self.step_last
+            if ans.x_end is not None:
+                st = a.sub.state_names
+                out |= {f"end:{k}": float(ans.x_end[st.index(k)]) for k in ("P_bath", "M_bath")
+                        if k in st}  # fmt: skip
+        return out
+
+    def central_tail(self, answers: Mapping[str, AgentAnswer], ctx: Context) -> float:
+        """The tail cost of J_c (``tail.tail_cost``, all four terms against r^d) of every
+        move of the answers, as in the local problems (``tail.move_weights``): the outputs
+        at the end of the move, the level's rate over it, its inputs, the load and the
+        bath's state (the end of the horizon's: the answers hold no other), the map
+        corrected by ``ctx.tail_bias``."""
+        bath = None
+        for n, a in self.agents.items():
+            if "P_bath" in a.sub.state_names and answers[n].x_end is not None:
+                st = a.sub.state_names
+                bath = [float(answers[n].x_end[st.index(k)]) for k in ("P_bath", "M_bath")]
+        if bath is None or self.N < 2:
+            return 0.0
+        ends = {k: np.zeros(self.N) for k in ("LTB131", "rate", "TTb108", "TTb130", "M_out")}
+        val = {k: np.full(self.N, float(v)) for k, v in ctx.d.items()}
+        for n, a in self.agents.items():
+            ans = answers[n]
+            for k, name in enumerate(a.sub.output_names):
+                ends[name] = ans.y[:, k]
+                if name == "LTB131":
+                    L = ans.y[:, k]
+                    rate = np.diff(L) / self.steps[1:]
+                    ends["rate"] = np.concatenate([rate[:1], rate])  # move 0: move 1's
+            if a.controlled:
+                val |= {name: ans.u[:, k] for k, name in enumerate(a.sub.input_names)}
+        bias = np.zeros(4) if ctx.tail_bias is None else np.asarray(ctx.tail_bias, float)
+        args = [val["CV155"], val["DeltaP156"], val["NCR22_w"] + val["NCR22_a"],
+                np.vstack([ends[k] for k in ("LTB131", "rate", "TTb108", "TTb130", "M_out")]),
+                np.array(bath), bias, ctx.r_desired]  # fmt: skip
+        return float(self._tail_function()(*args))
+
+    def _tail_function(self) -> ca.Function:
+        """The central tail as one CasADi Function of the moves' inputs, end values, the
+        bath, the map's correction and r^d (built once)."""
+        if self._tail_fn is None:
+            from controllers.nmpc.tail import TERMS, move_weights, tail_cost
+
+            t, N = self.settings.tail, self.N
+            cv, dp, q = (ca.SX.sym(k, N) for k in ("cv", "dp", "q"))
+            E, bath = ca.SX.sym("end", 5, N), ca.SX.sym("bath", 2)
+            bias, r = ca.SX.sym("bias", 4), ca.SX.sym("r", len(SETPOINT_ORDER))
+            ref = dict(zip(SETPOINT_ORDER, ca.vertsplit(r)))
+            total = 0.0
+            for i, w in enumerate(move_weights(self.steps, t.settings.moves)):
+                if w == 0.0:
+                    continue
+                end = dict(zip(("LTB131", "rate", "TTb108", "TTb130", "M_out"),
+                               ca.vertsplit(E[:, i])))  # fmt: skip
+                steady = t.steady(cv[i], dp[i], q[i], bath[0], bath[1], ca.vertsplit(bias))
+                total = total + w * tail_cost(end, steady, ref, t.settings, self.row_s, TERMS)
+            self._tail_fn = ca.Function("central_tail", [cv, dp, q, E, bath, bias, r], [total])
+        return self._tail_fn
 
     def evaluate(self, r: np.ndarray, ctx: Context) -> Evaluation:
         """J_c(r) at the fixed point from the context's guess and warm starts."""
@@ -205,8 +313,8 @@ class Coordinator:
             slowest, chain = 0.0, 0.0
             for n in order:
                 a = self.agents[n]
-                part = self.routing.split(work if seidel else v)[n]
-                q = self._query(n, ctx, r, part, warm.get(n))
+                full = work if seidel else v
+                q = self._query(n, ctx, r, self.routing.split(full)[n], warm, full)
                 ans = a.answer(q)
                 spent = ans.time_s
                 if not ans.success and n in ctx.hold:  # second attempt from the held input
@@ -215,6 +323,8 @@ class Coordinator:
                     ans = a.answer(q)
                     spent += ans.time_s
                 answers[n] = ans
+                if ans.success:
+                    self._latest[n] = ans
                 times[n].append(ans.time_s)
                 if seidel and not a.controlled:
                     chain += spent  # the open-loop agents answer one after the other
@@ -242,10 +352,12 @@ class Coordinator:
             last["answers"], last["v"] = last["ok"]
         answers = last["answers"]
         J_c = float(sum(ans.J_s for ans in answers.values())) if success else float("inf")
+        J_tail = self.central_tail(answers, ctx) if success and self.settings.tail else 0.0
+        J_c += J_tail
         return Evaluation(
             r=r, J_c=J_c, answers=answers, v_in=last["v"], iterations=max(res.iterations, 1),
             eps=res.eps, converged=res.converged, status=res.status, solve_times=times,
-            critical_path_s=critical[0], success=success,
+            critical_path_s=critical[0], success=success, J_tail=J_tail,
         )  # fmt: skip
 
     # -- one update -----------------------------------------------------------------------
@@ -278,6 +390,9 @@ class Coordinator:
             free = [free[(start + j) % len(free)] for j in range(k)]
             self._cycle += k
         J(r0)
+        if s.budget > 1 and s.desired_each_update:
+            J(ctx.r_desired)  # r^d is always a candidate: the search may return to it
+            r0 = min(evals, key=lambda e: e.J_c if e.success else float("inf")).r.copy()
         if s.budget > 1 and free:
 
             def J_free(z: np.ndarray) -> float:

@@ -203,6 +203,12 @@ class CompiledFastGradient:
         self._chunk: Buffered | None = None
         self._cols: dict[tuple[int, int], np.ndarray] = {}
 
+    def prepare(self, N_max: int) -> None:
+        """Build (and compile) the continuation chunk now if ``N_max`` needs one, so that
+        no solve compiles it (and no timed update pays for it)."""
+        if N_max > self.chunk and self._chunk is None:
+            self._chunk = Buffered(compiled(self._next, self._jit, flags=FLAGS))
+
     @property
     def parameter_buffer(self) -> np.ndarray:
         """The compiled function's parameter input array: ``solve(u0, p)`` with ``p`` this
@@ -246,8 +252,7 @@ class CompiledFastGradient:
                 if not np.isfinite(s[4 * n]):  # J at the warm start not finite
                     return FastGradientResult(sc * s[:n], float("nan"), 0, "nan")
             else:
-                if self._chunk is None:
-                    self._chunk = Buffered(compiled(self._next, self._jit, flags=FLAGS))
+                self.prepare(N_max)
                 s = self._chunk(s, p, col, st, sc)[0]
             if s[-2] > 0:
                 break

@@ -108,11 +108,14 @@ class LocalNMPC:
         input_ranges: dict[str, tuple[float, float]] | None = None,
         input_weights: tuple[float, ...] | None = None,
         input_reference: tuple[float, ...] | None = None,
+        m_out: bool = False,
+        tail: object = None,
     ) -> None:
         self.problem = LocalProblem(plant, name, N, step, n_sub, steps=steps, horizon=horizon,
                                     input_ranges=input_ranges,
                                     input_weights=input_weights,
-                                    input_reference=input_reference)  # fmt: skip
+                                    input_reference=input_reference, m_out=m_out,
+                                    tail=tail)  # fmt: skip
         self.N_max = N_MAX[name] if N_max is None else int(N_max)
         self.n_rstr, self.c = n_rstr, c
         self.pg_tol = PG_TOL[name] if pg_tol is None else float(pg_tol)

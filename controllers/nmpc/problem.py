@@ -19,6 +19,7 @@ Decision variables are scaled to [0, 1] by the actuator ranges (``cryo_gym.signa
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -26,27 +27,61 @@ import numpy as np
 from controllers.nmpc.compile import FLAGS, compiled_cost_with_gradient
 from controllers.nmpc.fast_gradient import CompiledFastGradient
 from controllers.nmpc.prediction import HorizonPrediction, Prediction, merged
+from controllers.nmpc.tail import BIAS, move_weights, tail_cost
 from cryo_gym import costs
 from cryo_gym.codegen import cached_transform, compiled, compiled_with_jacobian
+from cryo_gym.disturbance import BASELINE_LOAD
 from cryo_gym.plant import ColdBoxPlant
 from cryo_gym.properties.kernel_c import value_and_jacobian
-from cryo_gym.signals import NMPC_INPUT_RANGES
+from cryo_gym.signals import NMPC_INPUT_RANGES, REFERENCE_DP156
 from cryo_gym.simulator import Buffered
 from cryo_gym.site_jacobian import REWRITE_VERSION, site_gradient
 
 INPUT_RANGES = NMPC_INPUT_RANGES  # kept for callers of the old name
+# presumed values of a tail's other inputs when none are given: the reference point's
+_PRESUMED_DEFAULT = {"CV155": 55.0, "NCR22_a": 0.0, "DeltaP156": REFERENCE_DP156,
+                     "NCR22_w": BASELINE_LOAD, "end:rate": 0.0, "end:M_out": 0.07,
+                     "end:P_bath": 1.126e5, "end:M_bath": 5.1}  # fmt: skip
+
+
+def _presumed_default(name: str) -> float:
+    """A presumed value none was given for: the reference operating point's (inputs,
+    bath state, a zero level rate; outputs and set-points at the reference set-points)."""
+    if name in _PRESUMED_DEFAULT:
+        return _PRESUMED_DEFAULT[name]
+    if name.startswith("bias:"):
+        return 0.0
+    key = name.split(":", 1)[-1]
+    return {"LTB131": 60.5, "TTb108": 5.21, "TTb130": 9.93, "M_out": 0.07}[key]
+
+
 WEIGHTS = {"S1": [costs.Q1[0], costs.Q1[1]], "S4": [costs.Q4]}
 
 
 @dataclass
 class ProblemData:
     """One instance (x_s, r_s, v_in, d) of a local problem: x (n_x,), r (n_y,),
-    v_in (N, n_v) presumed incoming profile (rows: moves), d (n_d,) held or (N, n_d)."""
+    v_in (N, n_v) presumed incoming profile (rows: moves), d (n_d,) held or (N, n_d);
+    m_other (N,): the presumed flow [kg/s] that joins this subsystem's return into M_out
+    (the other controlled branch's, per move; read only by a problem with ``m_out=True`` or a
+    tail, None: zeros); presumed: the values of ``tail.PRESUMED`` the subsystem does not
+    decide (read only by a problem with a tail; plant units)."""
 
     x: np.ndarray
     r: np.ndarray
     v_in: np.ndarray
     d: np.ndarray
+    m_other: np.ndarray | None = None
+    presumed: dict[str, float] | None = None
+
+
+def m_out_columns(sub: Any) -> list[int]:
+    """Columns of ``sub``'s outgoing profile that are part of M_out: the return flows it
+    sends to the mixer (``M_C`` to S2). NEF2's cold side carries the mixer's outflow, the
+    sum of the returns (S2: M_C[2->3] = M_C[1->2] + M_C[4->2]), and NEF34's cold outlet
+    carries it on (S3: M_out = M_C[2->3]); the exchanger cells store no helium (the
+    default plant), so M_out is that sum at every instant."""
+    return [i for i, s in enumerate(sub.v_out_signals) if s.name == "M_C" and s.dst == "S2"]
 
 
 class LocalProblem:
@@ -65,6 +100,14 @@ class LocalProblem:
     the paper's input term sum_i ||u_i||^2_R to J_loc, u scaled to [0, 1] by its range;
     ``input_reference`` (plant units) centres it: ||u_i - u_ref||^2_R (default: the range's
     lower end, the paper's ||u||^2 for DeltaP156 in [0, 12] bar).
+    ``m_out`` (default False) adds S3's constraint to the local problem, weighted as J_S3:
+    sum_i Q3 max(M_own,i + M_other,i - 0.07 kg/s, 0)^2, M_own the subsystem's own return
+    flow into the mixer (``m_out_columns`` of its predicted outgoing profile) and M_other
+    the presumed flow of the other branch (``ProblemData.m_other``, a parameter).
+    ``tail`` (a ``tail.Tail``, default None) adds the tail cost after the horizon from the
+    plant's quasi-steady map at the last move's inputs (``tail.py``; S1: level, TTb108 and
+    M_out, S4: TTb130 and M_out), the inputs it does not decide presumed
+    (``ProblemData.presumed``).
     """
 
     def __init__(
@@ -80,6 +123,8 @@ class LocalProblem:
         input_ranges: dict[str, tuple[float, float]] | None = None,
         input_weights: tuple[float, ...] | None = None,
         input_reference: tuple[float, ...] | None = None,
+        m_out: bool = False,
+        tail: Any = None,
     ) -> None:
         if horizon not in ("unrolled", "mapaccum"):
             raise ValueError(f"horizon must be 'unrolled' or 'mapaccum', got {horizon!r}")
@@ -111,12 +156,26 @@ class LocalProblem:
         self.N, self.step = self.prediction.N, self.prediction.step
         self.n_dec = self.N * self.nu
         self.horizon = horizon
+        self.m_out = bool(m_out)
+        self.m_out_cols = m_out_columns(self.sub)
+        if self.m_out and (horizon != "unrolled" or not self.m_out_cols):
+            raise ValueError(f"m_out needs the unrolled horizon and a return flow of "
+                             f"{name} into the mixer")  # fmt: skip
+        self.tail = tail
+        if tail is not None and (horizon != "unrolled" or self.N < 2):
+            raise ValueError("a tail needs the unrolled horizon and N >= 2 moves")
+        self.presumed_names = [] if tail is None else tail.presumed(self.sub, name)
+        self.n_flow = self.N if (self.m_out or tail is not None) else 0
+        self.n_extra = self.n_flow + len(self.presumed_names)
         self._jit = jit
         self._cg: ca.Function | None = None
         self._cg_buf: Buffered | None = None
         self._fg: CompiledFastGradient | None = None
         self._sb: dict[bool, SolveBuffers] = {}
         tag = self.prediction.function.name().replace("pred_", f"nmpc_{plant.cv156_mode}_")
+        tag += "_mo" if self.m_out else ""
+        if tail is not None:
+            tag += f"_tail{tail.key}_" + "".join(t[0] for t in tail.terms_of(name))
         if horizon == "mapaccum":
             self._build_mapaccum(tag)
         else:
@@ -133,10 +192,16 @@ class LocalProblem:
         Wi = ca.SX.sym("W_inv", self.nx * self.nx * len(self.prediction.h_values))
         Q = ca.DM(WEIGHTS[self.name])
         U = ca.DM(self.lo) + ca.diag(ca.DM(self.hi - self.lo)) @ ca.reshape(z, self.nu, self.N)
-        Y = self.prediction.symbolic(x0, U, V, D, Wi)[1]
+        Xs, Y, Vo, _ = self.prediction.symbolic(x0, U, V, D, Wi)
         E = Y - ca.repmat(r, 1, self.N)
         J = ca.sum2(ca.sum1(ca.repmat(Q, 1, self.N) * E**2)) + self._input_term(z)
-        args = [z, x0, r, ca.vec(V), ca.vec(D), Wi]
+        extra = ca.SX.sym("extra", self.n_extra)
+        m_out = ca.sum1(Vo[self.m_out_cols, :]) + extra[: self.n_flow].T if self.n_flow else None
+        if self.m_out:  # S3's constraint seen from this branch (see the class docstring)
+            J = J + ca.sum2(costs.J_S3(m_out))
+        if self.tail is not None:
+            J = J + self._tail_term(Xs, U, Y, D, r, m_out, extra[self.n_flow :])
+        args = [z, x0, r, ca.vec(V), ca.vec(D), Wi, extra]
         self.z, self.params = z, ca.vertcat(*args[1:])
         # common subexpressions merged (cached per machine): the property calls at the end
         # of move i (y_i) and at the start of move i+1 (k1) share the state and become one
@@ -209,6 +274,45 @@ class LocalProblem:
         self.cost_grad_casadi_ad = self.cost_grad_symbolic
         self._J_fn = None  # no instruction rewrite through a mapaccum (an MX graph)
 
+    def _tail_term(self, Xs: ca.SX, U: ca.SX, Y: ca.SX, D: ca.SX, r: ca.SX, m_out: ca.SX,
+                   presumed: ca.SX) -> ca.SX:  # fmt: skip
+        """The tail cost (``tail.tail_cost``) of every move, as if its inputs were held from
+        its end on, weighted by the move's share of the horizon (``tail.move_weights``): no
+        move escapes its long-run consequences (a tail of the last move alone is gamed by
+        moves before it, whose harm a local prediction cannot see). What the subsystem does
+        not own (the other subsystem's inputs, and for a term of another subsystem's output
+        its end value, the level's rate, the bath state and the set-point) is presumed
+        (``presumed_names``)."""
+        names, steps = self.sub.state_names, self.prediction.steps
+        pres = dict(zip(self.presumed_names, ca.vertsplit(presumed)))
+        terms = self.tail.terms_of(self.name)
+        row_s = float(np.mean(steps))
+        total: ca.SX = 0.0
+        for i, w in enumerate(move_weights(steps, self.tail.settings.moves)):
+            if w == 0.0:
+                continue
+            val = dict(pres)
+            val |= dict(zip(self.input_names, ca.vertsplit(U[:, i])))
+            val |= dict(zip(self.sub.disturbance_names, ca.vertsplit(D[:, i])))
+            for n in ("P_bath", "M_bath"):
+                if n in names:
+                    val[f"end:{n}"] = Xs[names.index(n), i + 1]
+            for k, n in enumerate(self.sub.output_names):
+                val[f"end:{n}"], val[f"ref:{n}"] = Y[k, i], r[k]
+            if "LTB131" in self.sub.output_names:
+                k = self.sub.output_names.index("LTB131")
+                j = max(i, 1)  # the first move's rate: that of the second
+                val["end:rate"] = (Y[k, j] - Y[k, j - 1]) / float(steps[j])
+            val["end:M_out"] = m_out[i]
+            q = val["NCR22_w"] + val["NCR22_a"]
+            bath = (val.get("end:P_bath", 1.0), val.get("end:M_bath", 1.0))
+            bias = [val[b] for b in BIAS]
+            steady = self.tail.steady(val["CV155"], val["DeltaP156"], q, *bath, bias)
+            end = {k[4:]: v for k, v in val.items() if k.startswith("end:")}
+            ref = {k[4:]: v for k, v in val.items() if k.startswith("ref:")}
+            total = total + w * tail_cost(end, steady, ref, self.tail.settings, row_s, terms)
+        return total
+
     def _input_term(self, z: ca.SX | ca.MX) -> ca.SX | ca.MX | float:
         """The paper's input term sum_i ||u_i - u_ref||^2_R on the scaled decisions z
         (0 when R = 0, the default)."""
@@ -280,7 +384,25 @@ class LocalProblem:
         D = pr.profile(data.d if self.nd else None, self.nd, "d")
         x = np.asarray(data.x, float).ravel()
         W = pr.w_inv(x, self.to_inputs(z_first)[0], V[0], D[0])
-        return np.concatenate([x, np.asarray(data.r, float).ravel(), V.ravel(), D.ravel(), W])
+        return np.concatenate([x, np.asarray(data.r, float).ravel(), V.ravel(), D.ravel(), W,
+                               self.extra(data)])  # fmt: skip
+
+    def extra(self, data: ProblemData) -> np.ndarray:
+        """The parameters of the optional terms: with ``m_out`` or a tail the (N,) flow
+        M_other [kg/s] (zeros when the data have none), with a tail the presumed values
+        (``presumed_names``; missing ones: the reference operating point's inputs)."""
+        if not self.n_extra:
+            return np.zeros(0)
+        m = np.zeros(self.n_flow)
+        if data.m_other is not None:
+            m = np.asarray(data.m_other, float).ravel()
+            if m.shape != (self.N,):
+                raise ValueError(f"m_other must have {self.N} entries (one per move), got "
+                                 f"{m.shape}")  # fmt: skip
+        given = data.presumed or {}
+        pres = [float(given[n]) if n in given else _presumed_default(n) for n in
+                self.presumed_names]  # fmt: skip
+        return np.concatenate([m, pres])
 
     def solve_buffers(self, fast_gradient: bool = True) -> SolveBuffers:
         """The buffers of ``LocalNMPC.solve`` (built on first use, see ``SolveBuffers``);
@@ -294,16 +416,17 @@ class LocalProblem:
     def predict(self, p: np.ndarray, u: np.ndarray) -> Prediction:
         """The prediction behind J_loc for the parameters ``p`` (from ``parameters``) and the
         input profile u (N, n_u), plant units: y, v_out and states, rows = ends of moves."""
-        x, _r, V, D, W = self.split(p)
+        x, _r, V, D, W, _e = self.split(p)
         return self.prediction.predict(x, u, V.reshape(self.N, self.nv),
                                        D.reshape(self.N, self.nd), W)  # fmt: skip
 
     def split(self, p: np.ndarray) -> tuple[np.ndarray, ...]:
-        """Views (x, r, vec(V), vec(D), vec(W^-1)) of the parameter vector ``p`` (the layout
-        of ``parameters``)."""
+        """Views (x, r, vec(V), vec(D), vec(W^-1), extra) of the parameter vector ``p`` (the
+        layout of ``parameters``)."""
         i = self.nx + self.ny
         j, k = i + self.nv * self.N, i + (self.nv + self.nd) * self.N
-        return p[: self.nx], p[self.nx : i], p[i:j], p[j:k], p[k:]
+        e = len(p) - self.n_extra
+        return p[: self.nx], p[self.nx : i], p[i:j], p[j:k], p[k:e], p[e:]
 
     def set_parameters(self, p: np.ndarray) -> None:
         self._p[:] = p
@@ -332,7 +455,7 @@ class SolveBuffers:
         self.p: np.ndarray = np.zeros(pb.params.numel()) if p is None else p
         if self.p.shape != (pb.params.numel(),):
             raise ValueError(f"p must have {pb.params.numel()} entries, got {self.p.shape}")
-        self._x, self._r, self._V, self._D, self._W = pb.split(self.p)
+        self._x, self._r, self._V, self._D, self._W, self._e = pb.split(self.p)
         # W^-1 (x, u_0, v_in_0, d_0): written straight into p
         self._winv = Buffered(pr.winv_function)
         for k, a in ((0, self._x), (2, self._V[: pb.nv]), (3, self._D[: pb.nd])):
@@ -354,6 +477,7 @@ class SolveBuffers:
         self._r[:] = np.asarray(data.r, float).ravel()
         self._V[:] = V.ravel()
         self._D[:] = D.ravel()
+        self._e[:] = pb.extra(data)
         self._u0[:] = pb.lo + z_first[: pb.nu] * (pb.hi - pb.lo)  # to_inputs(z_first)[0]
         self._winv.trigger()
         return self.p

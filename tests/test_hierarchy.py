@@ -229,7 +229,9 @@ def test_optimiser_improves_J_c_over_the_desired_setpoints(plant, steady, agents
     [("budget", -1), ("fp_tol", 0.0), ("fp_tol", -1e-3), ("relaxation", 0.0),
      ("relaxation", 1.5), ("solver", "newton"), ("fp_max", 0), ("cyclic", 4),
      ("cv155_min", -1.0), ("cv155_min", 100.0), ("R4", -1.0),
-     ("sweep", "random")],
+     ("sweep", "random"), ("fg_iters", -1), ("m_out_local", 3), ("tail", 2),
+     ("tail_tau", -1.0), ("tail_length", -5.0), ("tail_terms", "none"),
+     ("tail_moves", "first"), ("anchor", 2), ("desired", 2)],
 )  # fmt: skip
 def test_bad_options_name_the_option(option, value) -> None:
     with pytest.raises(ValueError, match=option):
@@ -265,8 +267,8 @@ def test_cv155_min_lets_S1_close_the_JT_valve_below_45_percent(plant, steady) ->
     x, load = _perturbed(plant, steady)
     u = steady[1]
     first = {}
-    for cv_min in (45.0, 25.0):
-        ctrl = make_controller("hier-fg", cv155_min=cv_min)
+    for cv_min in (45.0, 25.0):  # the bound's effect alone: no tail, no M_out term
+        ctrl = make_controller("hier-fg", cv155_min=cv_min, tail=0, m_out_local=0)
         agent = ctrl.make_agent(plant, "S1")
         assert agent.nmpc.problem.lo[agent.sub.input_names.index("CV155")] == cv_min
         coord = Coordinator(
@@ -284,8 +286,8 @@ def test_cv155_min_lets_S1_close_the_JT_valve_below_45_percent(plant, steady) ->
 def test_R4_penalises_DeltaP156_in_S4s_local_problem(plant, steady) -> None:
     x, u, _ = steady
     dp = {}
-    for R4 in (0.0, 1e5):
-        ctrl = make_controller("hier-fg", R4=R4)
+    for R4 in (0.0, 1e5):  # the input term's effect alone: no tail, no M_out term
+        ctrl = make_controller("hier-fg", R4=R4, tail=0, m_out_local=0)
         agents = {n: ctrl.make_agent(plant, n) for n in plant.subsystems}
         assert list(agents["S4"].nmpc.problem.R) == [R4]
         coord = Coordinator(agents, CoordinatorSettings(budget=0))

@@ -1,0 +1,237 @@
+"""The hierarchy that holds everywhere: S3's constraint in the local problems, the plant's
+quasi-steady map and the tail cost, r^d at every update, the new scenarios, determinism,
+and the robustness suite's record."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import cryo_gym
+from controllers import make_controller
+from controllers.hierarchy import (
+    Context,
+    Coordinator,
+    CoordinatorSettings,
+    NMPCAgent,
+    OpenLoopAgent,
+)
+from controllers.nmpc.problem import LocalProblem, ProblemData, m_out_columns
+from controllers.nmpc.steady_map import MapGrid, QuasiSteadyMap, level_rate
+from controllers.nmpc.tail import TailSettings, tail_cost
+from controllers.nmpc_decentralized import local_nmpc
+from cryo_gym import costs
+from cryo_gym.envs.cold_box import _initial_steady_state, _plant
+from cryo_gym.parameters import BAR, PlantParams
+from cryo_gym.scenarios import builtin, get_scenario
+from cryo_gym.steady_state import solve_steady_state
+from evaluation import run_episode
+
+LOAD = 407.39
+DOCS = Path(__file__).resolve().parents[1] / "docs"
+NEW = ("setpoint-programme", "capacity-ramp", "capacity-pulses")
+
+
+@pytest.fixture(scope="module")
+def plant():
+    return _plant(PlantParams())
+
+
+@pytest.fixture(scope="module")
+def steady(plant):
+    x, u, _ = _initial_steady_state(plant, LOAD, 60.5)
+    return x, u, plant.outputs(x, u, [LOAD])
+
+
+def _s1_data(plant, steady, m_other):
+    x, u, out = steady
+    sub = plant.subsystems["S1"]
+    v = np.tile([out.v[str(s)] for s in sub.v_in_signals], (6, 1))
+    return ProblemData(plant.subsystem_states(x)["S1"], np.array([60.5, 5.2]), v,
+                       np.array([LOAD]), np.full(6, m_other))  # fmt: skip
+
+
+# -- scenarios ------------------------------------------------------------------------------
+def test_new_scenarios_are_registered_documented_and_seed_deterministic() -> None:
+    names = cryo_gym.scenarios.list()
+    env_doc = (DOCS / "environment.md").read_text()
+    for n in NEW:
+        assert n in names and f"``{n}``" in builtin.__doc__ and f"`{n}`" in env_doc
+    ramp = get_scenario("capacity-ramp").instantiate()
+    assert ramp.load_at(0.0) == 380.0 and ramp.load_at(1000.0) == pytest.approx(450.0)
+    assert ramp.load_at(650.0) == pytest.approx(415.0)  # 0.1 W/s from 300 s
+    assert ramp.load_at(2399.0) == pytest.approx(380.0)
+    prog = get_scenario("setpoint-programme").instantiate()
+    assert {w for _, w in prog.load} == {380.0}
+    moves = sorted((t, k) for k in ("LTB131", "TTb108") for t, _ in prog.setpoints[k][1:])
+    assert [k for _, k in moves] == ["LTB131", "TTb108"] * 3  # in turn, never together
+    assert np.all(np.diff([t for t, _ in moves]) >= 300.0)
+    pulses = get_scenario("capacity-pulses")
+    assert pulses.random
+    a, b, c = (pulses.instantiate(np.random.default_rng(s)).load for s in (1, 1, 2))
+    assert a == b and a != c
+    assert {w for _, w in a} == {350.0, 425.0}
+
+
+# -- S3's constraint in S1's local problem -----------------------------------------------------
+def test_S1_m_out_term_is_zero_under_the_cap_and_grows_over_it(plant, steady) -> None:
+    plain = local_nmpc(plant, "S1", 6, 10.0).problem
+    pb = LocalProblem(plant, "S1", m_out=True)
+    sub = plant.subsystems["S1"]
+    assert [str(sub.v_out_signals[i]) for i in m_out_columns(sub)] == ["M_C[1->2]"]
+    u = np.tile([0.0, 55.0], (6, 1))
+    z = pb.to_scaled(u)
+    costs_of = {}
+    for m_other in (0.02, 0.04, 0.05):
+        data = _s1_data(plant, steady, m_other)
+        p = pb.parameters(data, z)
+        J = float(pb.cost_grad_symbolic(z, p)[0])
+        J0 = float(plain.cost_grad_symbolic(z, plain.parameters(data, z))[0])
+        own = pb.predict(p, u).v_out[:, m_out_columns(sub)].sum(axis=1)
+        expected = float(np.sum(costs.J_S3(own + m_other)))
+        assert J - J0 == pytest.approx(expected, rel=1e-6, abs=1e-6)
+        costs_of[m_other] = J - J0
+    assert costs_of[0.02] == pytest.approx(0.0, abs=1e-9)  # 39 + 20 g/s: under the cap
+    assert 0.0 < costs_of[0.04] < costs_of[0.05]
+
+
+# -- the tail --------------------------------------------------------------------------------
+def test_tail_cost_is_zero_at_rest_and_grows_with_drift_and_violation() -> None:
+    step = TailSettings(tau=0.0, length=300.0)
+    r = {"LTB131": 60.5, "TTb108": 5.2, "TTb130": 9.9}
+    end = {"LTB131": 60.5, "rate": 0.0, "TTb108": 5.2, "TTb130": 9.9, "M_out": 0.069}
+    rest = {"rate": 0.0, "TTb108": 5.2, "TTb130": 9.9, "M_out": 0.069}
+    terms = ("LTB131", "TTb108", "TTb130", "M_out")
+    assert tail_cost(end, rest, r, step, 10.0, terms) == pytest.approx(0.0, abs=1e-12)
+    # a level drifting at -0.01 %/s: Q1 int_0^300 (0.01 t)^2 dt / 10 s per row
+    drift = {**rest, "rate": -0.01}
+    assert tail_cost(end, drift, r, step, 10.0, terms) == pytest.approx(
+        1e3 * 1e-4 * 300**3 / 3 / 10
+    )
+    # M_out 2 g/s over its cap in the long run: J_S3 over 30 rows; under it nothing
+    over = {**rest, "M_out": 0.072}
+    assert tail_cost(end, over, r, step, 10.0, terms) == pytest.approx(1e10 * 0.002**2 * 30)
+    assert tail_cost(end, over, r, step, 10.0, ("LTB131", "TTb108")) == 0.0
+    # relaxing with a time constant weighs a steady offset less than a step does
+    warm = {**rest, "TTb108": 5.5}
+    slow = TailSettings(tau=100.0, length=300.0)
+    J_step = tail_cost(end, warm, r, step, 10.0, terms)
+    J_slow = tail_cost(end, warm, r, slow, 10.0, terms)
+    assert J_step == pytest.approx(1e3 * 0.09 * 30) and 0.0 < J_slow < J_step
+    with pytest.raises(ValueError, match="unknown"):
+        tail_cost(end, rest, r, step, 10.0, ("level",))
+
+
+def test_quasi_steady_map_holds_the_level_where_the_steady_state_does(plant) -> None:
+    grid = MapGrid(cv155=(50.0, 52.5, 55.0, 57.5, 60.0), dp156=(0.25, 0.5, 0.75, 1.0),
+                   q=(370.0, 390.0, 410.0, 430.0))  # fmt: skip
+    m = QuasiSteadyMap.build(plant, grid)
+    assert m.valid.all()
+    ss = solve_steady_state(plant, {"CV155": 55.0, "NCR22_a": 0.0, "DeltaP156": 0.75 * BAR},
+                            level=60.5)  # fmt: skip
+    q_held = float(ss.d[0])
+    v = m(55.0, 0.75, q_held)
+    assert abs(v["M_dot_bath"]) < 2e-5  # kg/s: the held heat holds the level
+    assert v["TTb108"] == pytest.approx(ss.outputs.tags["TTb108"], abs=0.02)
+    assert v["M_out"] == pytest.approx(ss.outputs.tags["M_out"], abs=2e-4)
+    assert (
+        m(55.0, 0.75, q_held + 15.0)["M_dot_bath"]
+        < 0.0
+        < m(55.0, 0.75, q_held - 15.0)["M_dot_bath"]
+    )
+    # past the peak the long-run answer to opening the JT valve is to lose liquid
+    assert m(60.0, 0.75, 390.0)["M_dot_bath"] < m(55.0, 0.75, 390.0)["M_dot_bath"]
+    # the level rate of the bath model: a mass gain raises the level
+    P, M = ss.outputs.tags["P_bath"], ss.outputs.tags["M_bath"]
+    assert float(level_rate(plant.params.V_bath, P, M, 1e-3)) > 0.0
+
+
+# -- the coordinator ---------------------------------------------------------------------------
+def test_the_desired_setpoints_are_a_candidate_at_every_update(plant, steady) -> None:
+    x, u, out = steady
+    agents = {}
+    for name, sub in plant.subsystems.items():
+        agents[name] = (NMPCAgent(local_nmpc(plant, name, 6, 10.0)) if sub.input_names
+                        else OpenLoopAgent(sub, 6, 10.0))  # fmt: skip
+    r_d = np.array([60.5, 5.2, 9.9])
+    seen = {}
+    for desired in (False, True):
+        coord = Coordinator(agents, CoordinatorSettings(budget=3, desired_each_update=desired))
+        warm = {n: np.tile([u[plant.input_names.index(i)] for i in a.sub.input_names], (6, 1))
+                for n, a in agents.items() if a.controlled}  # fmt: skip
+        ctx = Context(plant.subsystem_states(x), {"NCR22_w": LOAD}, r_d,
+                      coord.routing.stack_from_values(out.v, 6), warm)  # fmt: skip
+        evaluated: list[np.ndarray] = []
+        plain = coord.evaluate
+
+        def recording(r, c, plain=plain, evaluated=evaluated):
+            evaluated.append(np.array(r))
+            return plain(r, c)
+
+        coord.evaluate = recording
+        coord.update(ctx, r_d + np.array([4.0, 0.2, -1.0]))  # warm r far from r^d
+        seen[desired] = any(np.allclose(r, r_d) for r in evaluated)
+    assert seen == {False: False, True: True}
+
+
+def test_hierarchy_is_deterministic_over_two_identical_runs() -> None:
+    runs = [
+        run_episode(
+            make_controller("hier-fg"), "capacity-pulses", dt=2.0, seed=1, episode_length=20.0
+        )  # fmt: skip
+        for _ in range(2)
+    ]
+    assert np.array_equal(runs[0].actions, runs[1].actions)
+    assert runs[0].summary()["J_c_cl"] == runs[1].summary()["J_c_cl"]
+
+
+# -- the robustness suite ----------------------------------------------------------------------
+SUITE_KEYS = {"suite", "scenarios", "seeds", "load_offsets_W", "baselines", "labels", "runs",
+              "summary"}  # fmt: skip
+RUN_KEYS = {"label", "controller", "period", "options", "scenario", "seed", "offset_W",
+            "J_c_cl", "terminated", "termination_reason", "update_max_s",
+            "simulated_s"}  # fmt: skip
+CELL_KEYS = {"median", "min", "max", "spread", "n", "n_terminated",
+             "n_terminated_where_baselines_complete", "update_max_s",
+             "ratio_to_better_baseline", "better_baseline"}  # fmt: skip
+
+
+def test_robustness_suite_record_keys(tmp_path) -> None:
+    from evaluation import robustness as rob
+
+    shifted = rob.shifted(get_scenario("capacity-pulses"), 1.0)
+    assert (shifted.prbs[0].low, shifted.prbs[0].high) == (351.0, 426.0)
+    argv = ["--suite", "--runs", "pi@2:pairing=classic", "--scenarios",
+            "nominal,capacity-pulses", "--seeds", "0,1", "--load-offsets", "-1,0",
+            "--episode-length", "4", "--out", str(tmp_path)]  # fmt: skip
+    assert rob.main(argv) == 0
+    rec = json.loads((tmp_path / "robustness.json").read_text())
+    assert set(rec) == SUITE_KEYS
+    assert rec["labels"] == ["pi@2:pairing=classic", "pi@2", "pi-classic@2"]
+    assert all(set(r) == RUN_KEYS for r in rec["runs"])
+    assert len(rec["runs"]) == 3 * (2 + 2 * 2)  # nominal once per shift, PRBS per seed too
+    for lab in rec["labels"]:
+        for n in rec["scenarios"]:
+            assert set(rec["summary"][lab][n]) == CELL_KEYS
+    summ = rec["summary"]
+    cell = summ["pi@2:pairing=classic"]["capacity-pulses"]
+    assert cell["n"] == 4 and cell["n_terminated"] == 0
+    assert cell["median"] == summ["pi-classic@2"]["capacity-pulses"]["median"]  # the same PI
+    best = min(summ[b]["capacity-pulses"]["median"] for b in ("pi@2", "pi-classic@2"))
+    assert cell["ratio_to_better_baseline"] == pytest.approx(cell["median"] / best)
+    assert (tmp_path / "robustness.md").exists() and (tmp_path / "robustness.png").exists()
+    with pytest.raises(SystemExit):
+        rob.main(["--suite", "--scenarios", "nope", "--out", str(tmp_path)])
+
+
+@pytest.mark.slow
+def test_robustness_suite_runs_the_hierarchy_on_one_scenario() -> None:
+    from evaluation import robustness as rob
+
+    rec = rob.suite(("hier-fg@2",), ("load-step-down",), (0,), (0.0,))
+    cell = rec["summary"]["hier-fg@2"]["load-step-down"]
+    assert cell["n"] == 1 and cell["n_terminated"] == 0
+    assert cell["ratio_to_better_baseline"] < 0.7 and cell["update_max_s"] < 2.0

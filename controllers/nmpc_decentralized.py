@@ -61,8 +61,8 @@ class DecentralizedNMPC(Controller):
         self.s1 = local_nmpc(plant, "S1", self.N, self.step)
         self.s4 = local_nmpc(plant, "S4", self.N, self.step)
         if self.solver != "fast_gradient":  # build IPOPT now, not in the first update
-            self.s1._ipopt_solver(self.solver)
-            self.s4._ipopt_solver(self.solver)
+            self.s1.ipopt_solver(self.solver)
+            self.s4.ipopt_solver(self.solver)
         snap = env.snapshot()
         self.warm = {
             n: np.tile([snap.u[plant.input_names.index(i)] for i in s.problem.input_names],

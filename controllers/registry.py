@@ -52,10 +52,10 @@ def register_controller(name: str, factory: Callable[..., Controller]) -> None:
 
 
 def make_controller(name: str, **kwargs: Any) -> Controller:
-    """A controller by name, or ``rl:DIR`` (a saved RL policy, controllers.rl_policy);
+    """A controller by name, or ``rl:DIR`` (a saved RL policy, controllers.rl.policy);
     ValueError lists the known names."""
     if name.startswith("rl:"):
-        from controllers.rl_policy import RLPolicy
+        from controllers.rl.policy import RLPolicy
 
         return RLPolicy(name[3:], **kwargs)
     if name not in CONTROLLERS:

@@ -19,6 +19,7 @@ output evaluation.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
@@ -27,12 +28,12 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from cryo_gym.codegen import cached_transform, compiled
 from cryo_gym.components.stream import DomainChecks
-from cryo_gym.integrators import cvodes_step, ros2_fresh, ros2_parts, ros2_w
+from cryo_gym.numerics.codegen import cached_transform, compiled
+from cryo_gym.numerics.integrators import cvodes_step, ros2_fresh, ros2_parts, ros2_w
+from cryo_gym.numerics.site_jacobian import forward_calls_to_jacobians, site_jacobian
 from cryo_gym.parameters import BAR, DEFAULT_PARAMS, PlantParams
 from cryo_gym.properties import saturation
-from cryo_gym.site_jacobian import forward_calls_to_jacobians, site_jacobian
 from cryo_gym.subsystems import (
     S1JouleThomson,
     S2Nef2Mixer,
@@ -367,7 +368,7 @@ class ColdBoxPlant:
             tags=dict(zip(self.tag_names, tags.tolist())),
             v=dict(zip((str(s) for s in self.signals), v.tolist())),
             xdot=xdot,
-            margin=_min_margin(margins),
+            margin=min_margin(margins),
             coupling_residual=float(resid[0]),
             energy=dict(zip(self.energy_names, energy.tolist())),
         )
@@ -559,6 +560,13 @@ def _strongly_connected(
     return result
 
 
-def _min_margin(margins: np.ndarray) -> float:
+@functools.cache
+def shared_plant(params: PlantParams = DEFAULT_PARAMS) -> ColdBoxPlant:
+    """The process's one ``ColdBoxPlant(params, cv156_mode="pi")``: built on first use and
+    shared by every env, controller and benchmark of the process that uses ``params``."""
+    return ColdBoxPlant(params, cv156_mode="pi")
+
+
+def min_margin(margins: np.ndarray) -> float:
     """Smallest margin, a NaN counting as -inf (it comes from an out-of-domain query)."""
     return float(np.min(np.where(np.isnan(margins), -np.inf, margins)))

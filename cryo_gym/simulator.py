@@ -16,7 +16,8 @@ from typing import Any
 
 import numpy as np
 
-from cryo_gym.plant import ColdBoxPlant, PlantOutputs, _min_margin
+from cryo_gym.numerics.buffers import Buffered
+from cryo_gym.plant import ColdBoxPlant, PlantOutputs, min_margin
 from cryo_gym.properties import saturation
 
 BATH_EMPTY = "bath_empty"
@@ -32,37 +33,6 @@ def liquid_level(M: Any, rho_L: Any, rho_V: Any, V_bath: float) -> Any:
     arrays)."""
     v_L, v_V = 1.0 / rho_L, 1.0 / rho_V
     return (1.0 - (V_bath / M - v_L) / (v_V - v_L)) * 100.0
-
-
-class Buffered:
-    """A CasADi Function with preallocated, column-major numpy in/out arrays."""
-
-    def __init__(self, f: Any) -> None:
-        self.f = f
-        self.buf, self.trigger = f.buffer()
-        self.args = [np.zeros(f.nnz_in(i)) for i in range(f.n_in())]
-        self.res = [np.zeros(f.nnz_out(i)) for i in range(f.n_out())]
-        for i, a in enumerate(self.args):
-            self.bind_arg(i, a)
-        for i, r in enumerate(self.res):
-            self.bind_res(i, r)
-
-    def __call__(self, *args: Any) -> list[np.ndarray]:
-        for a, v in zip(self.args, args):
-            a[:] = v
-        self.trigger()
-        return self.res
-
-    def bind_arg(self, i: int, array: np.ndarray) -> None:
-        """Input ``i`` read from ``array`` (contiguous float64, its size) from now on, e.g.
-        another function's buffer, so that nothing is copied between the two."""
-        self.args[i] = array
-        self.buf.set_arg(i, memoryview(array))
-
-    def bind_res(self, i: int, array: np.ndarray) -> None:
-        """Output ``i`` written into ``array`` from now on (see ``bind_arg``)."""
-        self.res[i] = array
-        self.buf.set_res(i, memoryview(array))
 
 
 class PlantSimulator:
@@ -187,7 +157,7 @@ class PlantSimulator:
             tags=dict(zip(p.tag_names, tags.tolist())),
             v=dict(zip(self._signal_names, v.tolist())),
             xdot=xdot.copy(),
-            margin=_min_margin(margins),
+            margin=min_margin(margins),
             coupling_residual=float(resid[0]),
             energy=dict(zip(p.energy_names, energy.tolist())),
         )

@@ -18,7 +18,7 @@ previous solution.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 import casadi as ca
 import numpy as np
@@ -28,6 +28,7 @@ from cryo_gym.parameters import BAR
 from cryo_gym.plant import ColdBoxPlant, PlantOutputs, in_domain
 from cryo_gym.properties import hp, lp
 from cryo_gym.properties.helium import KERNEL_ENV
+from cryo_gym.signals import INPUTS, REFERENCE_ACTION, action_to_plant
 
 SOLVE_FOR = ("load", "heater", "cv155")
 
@@ -287,3 +288,91 @@ def _finish(
         homotopy_stages=stages,
         info={"unknowns": names, "warnings": warnings},
     )
+
+
+STEADY_STATE_TAGS = [
+    "Feb150", "M_out", "TTb104", "TTb106", "TTb108", "TTb113", "TTb114", "TTb128", "TTb130",
+    "TTb230", "TTb231", "LTB131", "PTb207", "PTb218",
+]  # fmt: skip
+STEADY_STATE_KEYS = STEADY_STATE_TAGS + [
+    "m_jt", "m_turbine", "m_total", "W_T", "Q_bath",
+    "CV155", "CV156", "DeltaP156", "NCR22_a", "NCR22_w",
+    "P_hp_in", "T_hp_in", "h_hp_in", "P_lp_out", "T_lp_out", "h_lp_out",
+]  # fmt: skip
+
+
+def steady_state_record(ss: SteadyState) -> dict[str, Any]:
+    """Flat SI dictionary of a SteadyState: the ``STEADY_STATE_KEYS`` (``cryo-gym
+    steady-state --json``) and ``x_jt``, ``level_geometric``, ``P_bath``, ``T_bath``,
+    ``energy_balance_error``, ``solve_for``, ``residual``, ``coupling_residual``,
+    ``property_margin``."""
+    t = dict(ss.outputs.tags)
+    t["m_total"] = t["Feb150"]
+    t["DeltaP156"] = t["DeltaP156_measured"]
+    t["NCR22_w"] = float(ss.d[0])
+    t["NCR22_a"] = t["Q_bath"] - t["NCR22_w"]
+    t["CV155"] = float(ss.u[0])
+    rec = {k: float(t[k]) for k in STEADY_STATE_KEYS}
+    rec |= {
+        "x_jt": t["x_jt"],
+        "level_geometric": t["level_geometric"],
+        "P_bath": t["P_bath"],
+        "T_bath": t["T_bath"],
+        "energy_balance_error": t["W_T"]
+        - t["Q_bath"]
+        - t["m_total"] * (t["h_hp_in"] - t["h_lp_out"]),
+        "solve_for": ss.solve_for,
+        "residual": ss.residual,
+        "coupling_residual": ss.outputs.coupling_residual,
+        "property_margin": ss.outputs.margin,
+    }
+    return rec
+
+
+class InitialState(NamedTuple):
+    """The starting steady state of an episode: x (n_x,) the state, u (3,) the input that
+    holds it [%, W, Pa], note how it was found."""
+
+    x: np.ndarray
+    u: np.ndarray
+    note: str
+
+
+_INITIAL_CACHE: dict[tuple, InitialState] = {}
+
+
+def initial_steady_state(plant: ColdBoxPlant, load: float, level: float) -> InitialState:
+    """The steady state an episode starts from at heat load ``load`` [W] and bath level
+    ``level`` [%]: CV155 and DeltaP156 at the reference action (``signals.REFERENCE_ACTION``)
+    with the heater holding the level; if the heater would leave its range, the heater at
+    its nearest bound and CV155 holding the level; if no input holds the load, the steady
+    state of the largest load held (``note`` starts with "not steady"). Cached per (plant,
+    load, level); the arrays are copies of the cached ones."""
+    key = (id(plant), round(load, 9), round(level, 9))
+    if key not in _INITIAL_CACHE:
+        _INITIAL_CACHE[key] = _solve_initial(plant, load, level)
+    x, u, note = _INITIAL_CACHE[key]
+    return InitialState(x.copy(), u.copy(), note)
+
+
+def _solve_initial(plant: ColdBoxPlant, load: float, level: float) -> InitialState:
+    cv155, _heater, dp156 = action_to_plant(REFERENCE_ACTION)
+    heater_lo, heater_hi = INPUTS["NCR22_a"].lo, INPUTS["NCR22_a"].hi
+    cv_lo, cv_hi = INPUTS["CV155"].lo, INPUTS["CV155"].hi
+    inputs = {"CV155": cv155, "DeltaP156": dp156}
+    try:
+        ss = solve_steady_state(plant, inputs, load=load, level=level, solve_for="heater")
+        heater = float(ss.u[1])
+        note = "steady (heater holds the level)"
+        if not heater_lo <= heater <= heater_hi:
+            bound = min(max(heater, heater_lo), heater_hi)
+            ss = solve_steady_state(
+                plant, {**inputs, "NCR22_a": bound}, load=load, level=level, solve_for="cv155"
+            )
+            note = f"steady (CV155 holds the level, heater at {bound:g} W)"
+            if not cv_lo <= ss.u[0] <= cv_hi:
+                raise SteadyStateError("CV155 out of range")
+    except SteadyStateError:
+        ss = solve_steady_state(plant, inputs, level=level, solve_for="load")
+        note = f"not steady: no input holds {load:.1f} W; started where {ss.d[0]:.1f} W is held"
+    return InitialState(ss.x.copy(), ss.u.copy(), note)

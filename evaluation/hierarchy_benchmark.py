@@ -72,14 +72,15 @@ def level_response(
 ) -> str:
     """LTB131 after a DeltaP156 step from the reference steady state (other inputs held):
     why a 60 s horizon cannot use DeltaP156 for the level (docs/hierarchy.md)."""
-    from cryo_gym.envs.cold_box import _initial_steady_state, _plant
     from cryo_gym.parameters import PlantParams
+    from cryo_gym.plant import shared_plant
     from cryo_gym.signals import INPUTS
     from cryo_gym.simulator import PlantSimulator
+    from cryo_gym.steady_state import initial_steady_state
 
-    plant = _plant(PlantParams())
+    plant = shared_plant(PlantParams())
     load = 407.39
-    x0, u0, _ = _initial_steady_state(plant, load, 60.5)
+    x0, u0, _ = initial_steady_state(plant, load, 60.5)
     sim = PlantSimulator(plant, 1.0)
     i_dp = plant.input_names.index("DeltaP156")
     head = "| DeltaP156 step | " + " | ".join(f"{t} s" for t in times) + " |"
@@ -177,7 +178,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.sensitivity:
         print(level_response())
         return 0
-    from cryo_gym.cli import _parse_value
+    from evaluation.cli import _parse_value
 
     opts = {}
     for item in args.option:

@@ -248,7 +248,8 @@ def _spread(row: dict[str, Any]) -> float:
     return 0.0 if std < 1e-9 * abs(mean) else std
 
 
-def _oracles(o: dict[str, Any]) -> str:
+def oracles_label(o: dict[str, Any]) -> str:
+    """The oracles column of the table: "key: value, ..." or "none declared"."""
     return ", ".join(f"{k}: {v}" for k, v in sorted(o.items())) if o else "none declared"
 
 
@@ -284,7 +285,7 @@ def markdown_table(record: dict[str, Any]) -> str:
             + f" | {e['LTB131']:.2f} % / {e['TTb108']:.2f} K / {e['TTb130']:.2f} K | "
             f"{r['violation_time_s']:.0f} s | {term} | "
             f"{r['compute_time_s_median'] * 1e3:.2f} / {r['compute_time_s_max'] * 1e3:.2f} ms | "
-            f"{_fmt(r['real_time_margin'], 3)}x | {_oracles(r['oracles'])} |"
+            f"{_fmt(r['real_time_margin'], 3)}x | {oracles_label(r['oracles'])} |"
         )
     lines.append("")
     lines.append(

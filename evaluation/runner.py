@@ -79,6 +79,12 @@ class EpisodeResult:
         } | ({"hierarchy": self.extra["hierarchy"]} if self.extra.get("hierarchy") else {})
 
 
+def score(controller: Controller, scenario: Any, seed: int | None = 0) -> dict[str, Any]:
+    """The summary of one episode of ``controller`` on ``scenario`` at its period (the
+    ``Scorer`` that RL training evaluates its policies with)."""
+    return run_episode(controller, scenario, seed=seed).summary()
+
+
 def run_episode(
     controller: Controller,
     scenario: Any = "paper-pulses",

@@ -34,9 +34,8 @@ TRAJECTORY_TAGS = ("LTB131", "TTb108", "TTb130", "M_out", "PTb207", "PTb218", "T
 
 def reference_operating_point() -> dict[str, Any]:
     """The reference operating point as the CLI's flat SI record (floats only)."""
-    from cryo_gym.cli import steady_state_record
     from cryo_gym.plant import ColdBoxPlant
-    from cryo_gym.steady_state import solve_steady_state
+    from cryo_gym.steady_state import solve_steady_state, steady_state_record
 
     ss = solve_steady_state(
         ColdBoxPlant(cv156_mode="direct"), {"CV155": 55.0, "CV156": 50.0}, level=60.5
@@ -48,12 +47,13 @@ def reference_operating_point() -> dict[str, Any]:
 def reference_trajectory() -> dict[str, Any]:
     """300 s of the plant with the inputs held, under the paper-pulses load."""
     from cryo_gym.disturbance import paper_pulses_load
-    from cryo_gym.envs.cold_box import _initial_steady_state, _plant
     from cryo_gym.parameters import PlantParams
+    from cryo_gym.plant import shared_plant
     from cryo_gym.simulator import PlantSimulator
+    from cryo_gym.steady_state import initial_steady_state
 
-    plant = _plant(PlantParams())
-    x, u, _ = _initial_steady_state(plant, 407.39, 60.5)
+    plant = shared_plant(PlantParams())
+    x, u, _ = initial_steady_state(plant, 407.39, 60.5)
     sim = PlantSimulator(plant, 1.0)
     rows = {k: [] for k in ("t", *TRAJECTORY_TAGS)}
     for k in range(301):

@@ -6,8 +6,9 @@ import json
 
 import pytest
 
-from cryo_gym import cli
-from cryo_gym.cli import STEADY_STATE_KEYS, main
+from cryo_gym.steady_state import STEADY_STATE_KEYS
+from evaluation.cli import commands as cli
+from evaluation.cli import main
 
 
 def _json(capsys: pytest.CaptureFixture[str], argv: list[str]) -> dict:
@@ -108,7 +109,7 @@ def test_bench_plant_json(capsys) -> None:
 
 
 def test_the_docstring_lists_every_subcommand() -> None:
-    names = set(cli._COMMANDS)
+    names = set(cli.COMMANDS)
     assert {"run", "solver-benchmark", "bench-env", "steady-state", "bench-plant"} <= names
     listed = {line.split()[0] for line in cli.__doc__.split("Subcommands:")[1].split("\n\n")[0]
               .strip().splitlines()}  # fmt: skip

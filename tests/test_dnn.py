@@ -229,13 +229,13 @@ def test_load_profiles_stay_in_their_design(signal: str) -> None:
 
 
 def test_initial_state_is_a_steady_state_at_low_and_high_load(plant_pi) -> None:
-    from controllers.dnn.generate import _initial_state, make_config
+    from controllers.dnn.generate import initial_state, make_config
     from cryo_gym.signals import action_to_plant
 
     cfg = make_config()
     rng = np.random.default_rng(1)
     for load in (175.0, 410.0):  # paper-pulses' low pulse and its baseline
-        init = _initial_state(rng, load, 60.0, cfg)
+        init = initial_state(rng, load, 60.0, cfg)
         u = action_to_plant(init["action"])
         xdot = np.asarray(plant_pi.ode(init["x"], u, [load])).ravel()
         scale = np.maximum(np.abs(init["x"]), 1.0)
@@ -481,10 +481,10 @@ def test_dnn_agent_answers_inside_bounds_and_counts_extrapolation(
 def test_dnn_agent_fallback_answers_out_of_range_calls(tiny_pipeline: dict, plant_pi) -> None:
     from controllers.dnn.agent import DNNAgent
     from controllers.hierarchy.agents import AgentQuery, NMPCAgent
-    from controllers.hierarchy.controller import _nmpc
+    from controllers.hierarchy.controller import hierarchy_nmpc
 
     sub = plant_pi.subsystems["S1"]
-    fg = NMPCAgent(_nmpc(plant_pi, "S1", 6, 10.0, None, 25.0, 0.0), "fast_gradient")
+    fg = NMPCAgent(hierarchy_nmpc(plant_pi, "S1", 6, 10.0, None, 25.0, 0.0), "fast_gradient")
     agent = DNNAgent(sub, tiny_pipeline["model"], 6, 10.0, fallback=fg)
     r, x, v, dd = agent.spec.split(tiny_pipeline["data"]["z"][0])
     inside = agent.answer(AgentQuery(x, r, r, v, dd))
@@ -495,7 +495,7 @@ def test_dnn_agent_fallback_answers_out_of_range_calls(tiny_pipeline: dict, plan
     st = agent.statistics()
     assert (st["calls"], st["out_of_range"], st["fallbacks"]) == (2, 1, 1)
     assert st["fallback_s_max"] > 0 and st["out_of_range_inputs"] == {"r:LTB131": 1}
-    s4 = NMPCAgent(_nmpc(plant_pi, "S4", 6, 10.0, None, 25.0, 0.0), "fast_gradient")
+    s4 = NMPCAgent(hierarchy_nmpc(plant_pi, "S4", 6, 10.0, None, 25.0, 0.0), "fast_gradient")
     with pytest.raises(ValueError, match="fallback: an agent of S4"):
         DNNAgent(sub, tiny_pipeline["model"], 6, 10.0, fallback=s4)
 

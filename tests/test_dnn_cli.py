@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cryo_gym.cli import main
+from evaluation.cli import main
 
 PNG = b"\x89PNG\r\n\x1a\n"
 

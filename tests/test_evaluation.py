@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from controllers import DecentralizedPI, make_controller
-from cryo_gym.cli import main
 from cryo_gym.plant import in_domain
 from evaluation import plot_episode, run_episode
+from evaluation.cli import main
 
 RUN_KEYS = {
     "J_c_cl", "J_s", "max_abs_error", "M_out_max", "violation_time_s", "terminated",

@@ -22,23 +22,23 @@ from controllers.hierarchy import (
 )
 from controllers.hierarchy.controller import parse_steps, shift_rows
 from controllers.nmpc_decentralized import local_nmpc
-from cryo_gym.cli import main
-from cryo_gym.envs.cold_box import _initial_steady_state, _plant
 from cryo_gym.parameters import PlantParams
-from cryo_gym.plant import SIGNAL_SCALE
+from cryo_gym.plant import SIGNAL_SCALE, shared_plant
 from cryo_gym.signals import SETPOINT_ORDER
+from cryo_gym.steady_state import initial_steady_state
+from evaluation.cli import main
 
 LOAD = 407.39
 
 
 @pytest.fixture(scope="module")
 def plant():
-    return _plant(PlantParams())
+    return shared_plant(PlantParams())
 
 
 @pytest.fixture(scope="module")
 def steady(plant):
-    x, u, _ = _initial_steady_state(plant, LOAD, 60.5)
+    x, u, _ = initial_steady_state(plant, LOAD, 60.5)
     return x, u, plant.outputs(x, u, [LOAD])
 
 

@@ -8,12 +8,12 @@ import pytest
 
 from controllers import DecentralizedPI, register_controller
 from controllers.registry import CONTROLLERS
-from cryo_gym.cli import main
 from evaluation import run_episode
+from evaluation.cli import main
 from evaluation.leaderboard import (
-    _oracles,
     default_controllers,
     markdown_table,
+    oracles_label,
     run_leaderboard,
 )
 
@@ -55,7 +55,7 @@ def test_rows_keys_and_files(board) -> None:
     table = (out / "leaderboard.md").read_text()
     assert "| `pi` | prbs |" in table and "load: true" in table
     pi_oracles = getattr(DecentralizedPI(), "oracles", {})  # none before issue 10's merge
-    assert (_oracles(pi_oracles) + " |") in table.splitlines()[2]
+    assert (oracles_label(pi_oracles) + " |") in table.splitlines()[2]
     assert (out / "leaderboard.png").stat().st_size > 5000
 
 

@@ -9,14 +9,15 @@ import pytest
 from controllers.nmpc.fast_gradient import fast_gradient
 from controllers.nmpc.local import LocalNMPC
 from controllers.nmpc.problem import ProblemData
-from cryo_gym.envs.cold_box import _initial_steady_state, _plant
 from cryo_gym.parameters import PlantParams
+from cryo_gym.plant import shared_plant
+from cryo_gym.steady_state import initial_steady_state
 
 
 @pytest.fixture(scope="module")
 def setting():
-    plant = _plant(PlantParams())
-    x, u, _ = _initial_steady_state(plant, 407.39, 60.5)
+    plant = shared_plant(PlantParams())
+    x, u, _ = initial_steady_state(plant, 407.39, 60.5)
     out = plant.outputs(x, u, [407.39])
     return plant, x, u, out
 
@@ -128,8 +129,8 @@ def test_decentralized_nmpc_in_closed_loop(capsys) -> None:
     import json
 
     from controllers import make_controller
-    from cryo_gym.cli import main
     from evaluation import run_episode
+    from evaluation.cli import main
 
     res = run_episode(make_controller("nmpc-fg"), "load-step-down", dt=2.0, episode_length=240.0)
     s = res.summary()
@@ -161,7 +162,7 @@ def test_fast_gradient_quality_kept_on_a_fixed_instance_set(setting, name, n_dat
     against the one before (Python loop, unscaled, always N_max): on a fixed set of
     solver-benchmark instances its J_bar (eps 1e-3) is at most 0.5 % worse, and no instance
     more than 2 % worse."""
-    from evaluation.solver_benchmark import EPS, build_dataset, j_bar
+    from evaluation.bench.solver import EPS, build_dataset, j_bar
 
     plant = setting[0]
     new = LocalNMPC(plant, name)
@@ -266,7 +267,7 @@ def test_ipopts_compiled_cost_has_the_site_gradient(setting) -> None:
 
 
 def test_converged_breakdown_names_the_instances_that_carry_the_papers_mean() -> None:
-    from evaluation.solver_benchmark import EPS, converged_breakdown, j_bar
+    from evaluation.bench.solver import EPS, converged_breakdown, j_bar
 
     J = np.array([10.0, 5.0, 2e-5, 1e-4])
     J_conv = np.array([9.0, 5.0, 1e-11, 2e-4])  # two optima below EPS = 1e-3
@@ -315,7 +316,7 @@ def test_clock_gaps_counts_the_gaps_between_readings() -> None:
     """``clock_gaps`` reports the longest gap between two clock readings and counts the
     gaps over 0.5, 1 and 2 ms (a scripted clock: gaps of 0.1 us, 0.7, 1.5 and 3 ms), stops
     after its duration and rejects a negative one; the real clock gives a finite spin."""
-    from evaluation.solve_events import clock_gaps
+    from evaluation.bench.solve_events import clock_gaps
 
     steps = iter([100, 700_000, 100, 1_500_000, 3_000_000, 100, 100, 10_000_000])
     t = [0]
@@ -337,13 +338,13 @@ def test_clock_gaps_counts_the_gaps_between_readings() -> None:
 
 def test_solver_benchmark_prints_the_clock_gaps() -> None:
     """The printed line of the record's ``clock_gaps``, run or not."""
-    from evaluation.solver_benchmark import _gaps_line
+    from evaluation.bench.solver import gaps_line
 
     gaps = {"duration_s": 5.0, "max_gap_s": 2.38e-3, "n_gaps_over_0p5ms": 50,
             "n_gaps_over_1ms": 9, "n_gaps_over_2ms": 1}  # fmt: skip
-    line = _gaps_line({"clock_gaps": gaps})
+    line = gaps_line({"clock_gaps": gaps})
     assert "5.0 s" in line and "longest gap 2.38 ms" in line and "50 / 9 / 1" in line
-    assert "not run" in _gaps_line({"clock_gaps": {**gaps, "duration_s": 0.0}})
+    assert "not run" in gaps_line({"clock_gaps": {**gaps, "duration_s": 0.0}})
 
 
 def test_solve_events_tell_interference_from_own_work() -> None:
@@ -352,7 +353,7 @@ def test_solve_events_tell_interference_from_own_work() -> None:
     ticks are those of the thread's CPU, or of every CPU if it moved."""
     from types import SimpleNamespace
 
-    from evaluation.solve_events import EventProbe
+    from evaluation.bench.solve_events import EventProbe
 
     def ru(nivcsw=0, nvcsw=0, minflt=0, majflt=0):
         return SimpleNamespace(ru_nivcsw=nivcsw, ru_nvcsw=nvcsw, ru_minflt=minflt,
@@ -377,7 +378,7 @@ def test_solver_benchmark_record_holds_the_new_keys() -> None:
     """A small S4 ``solver-benchmark``: the clock-gap probe ran for its duration after the
     timed solves, the separate-calls cost and gradient was timed beside the combined one,
     and the printed table says both."""
-    from evaluation.solver_benchmark import markdown_table, run_solver_benchmark
+    from evaluation.bench.solver import markdown_table, run_solver_benchmark
 
     rec = run_solver_benchmark("S4", n_data=3, n_converged=1, clock_probe_s=0.05)
     g = rec["clock_gaps"]

@@ -176,7 +176,7 @@ def test_ros2_stages_are_solves_with_w(plant_pi, ref_ss_pi) -> None:
     step again with ``ros2_step_w``, away from the steady state (f(x0) != 0)."""
     import casadi as ca
 
-    from cryo_gym.integrators import GAMMA
+    from cryo_gym.numerics.integrators import GAMMA
 
     nx, nu = len(plant_pi.state_names), len(plant_pi.input_names)
     xs, ps = ca.SX.sym("x", nx), ca.SX.sym("p", nu + 1)
@@ -473,7 +473,7 @@ def test_property_kernels_give_the_same_trajectory(plant_pi_vm, ref_ss_pi, monke
 
 
 def _call_counts(f) -> dict[str, int]:
-    from cryo_gym.bench import property_calls
+    from evaluation.bench.plant import property_calls
 
     return property_calls(f)
 
@@ -484,8 +484,8 @@ def test_site_jacobian_equals_casadi_ad_with_fewer_kernel_calls() -> None:
     rounding, with each kernel call differentiated once (no per-direction forward calls)."""
     import casadi as ca
 
+    from cryo_gym.numerics.site_jacobian import site_jacobian
     from cryo_gym.properties import helium
-    from cryo_gym.site_jacobian import site_jacobian
 
     if helium.kernel() != "c":
         pytest.skip("the call-site structure is the compiled kernel's")
@@ -558,8 +558,8 @@ def test_derivative_wrappers_become_shared_jacobian_calls() -> None:
     same point; the values stay those of CasADi's wrappers to rounding."""
     import casadi as ca
 
+    from cryo_gym.numerics.site_jacobian import forward_calls_to_jacobians
     from cryo_gym.properties import helium
-    from cryo_gym.site_jacobian import forward_calls_to_jacobians
 
     if helium.kernel() != "c":
         pytest.skip("the wrappers are the compiled kernel's")
@@ -587,8 +587,8 @@ def test_site_gradient_through_a_forward_derivative_equals_casadis() -> None:
     wrappers left and no more value calls than the cost's own."""
     import casadi as ca
 
+    from cryo_gym.numerics.site_jacobian import site_gradient
     from cryo_gym.properties import helium
-    from cryo_gym.site_jacobian import site_gradient
 
     if helium.kernel() != "c":
         pytest.skip("the wrappers are the compiled kernel's")
@@ -620,8 +620,8 @@ def test_merged_value_and_jacobian_calls_give_the_same_bits_with_one_call_per_po
     the cost and gradient are bitwise those of the separate calls."""
     import casadi as ca
 
+    from cryo_gym.numerics.site_jacobian import merge_value_jacobian_calls, site_gradient
     from cryo_gym.properties import helium, kernel_c
-    from cryo_gym.site_jacobian import merge_value_jacobian_calls, site_gradient
 
     if helium.kernel() != "c":
         pytest.skip("the combined entry is the compiled kernel's")
@@ -665,7 +665,7 @@ def test_step_outputs_are_bitwise_those_of_the_full_output_function(
     virtual machine and in ``simd_map``'s lanes, at states away from the steady state, far
     outside the tables and with a NaN query, and it leaves out the work that only the other
     outputs (v, coupling residual, energy, the other tags) need."""
-    from cryo_gym.simd_map import simd_map
+    from cryo_gym.numerics.simd_map import simd_map
 
     tags = ["TTb108", "LTB131", "M_out", "PTb207"]
     rng = np.random.default_rng(11)
@@ -717,7 +717,7 @@ def test_batch_steps_are_bitwise_the_separate_steps_y_and_level(
     ``liquid_level``), compiled, in the virtual machine and in ``simd_map``'s lanes; y
     adds no instruction to the step, not its own ~3,000 (its property calls and
     arithmetic are those of the step's first right-hand side)."""
-    from cryo_gym.simd_map import simd_map
+    from cryo_gym.numerics.simd_map import simd_map
     from cryo_gym.simulator import PlantSimulator
 
     rng = np.random.default_rng(12)

@@ -486,7 +486,7 @@ def test_kernel_value_and_jacobian_entry_gives_the_bits_of_the_two_calls(name: s
     gradient calls) returns bitwise ``cryo_he_<table>`` and ``jac_cryo_he_<table>``, inside
     the grid, in the linear continuation, beyond it and at NaN; also when compiled code asks
     it for one of its two outputs only."""
-    from cryo_gym import codegen
+    from cryo_gym.numerics import codegen
     from cryo_gym.properties import helium, kernel_c
 
     lib = helium._c_library()
@@ -535,7 +535,7 @@ def test_machine_flags_give_the_bits_of_the_baseline_build(monkeypatch) -> None:
     vector instructions, no fused multiply-add) and for the baseline x86-64: bitwise the
     same values, Jacobians and Hessians (inside the grids, in the linear continuation and
     beyond), so golden data and chaotic trajectories do not depend on the build."""
-    from cryo_gym import codegen
+    from cryo_gym.numerics import codegen
     from cryo_gym.properties import helium, kernel_c
 
     native = helium._c_library()
@@ -545,7 +545,7 @@ def test_machine_flags_give_the_bits_of_the_baseline_build(monkeypatch) -> None:
     tables = helium.kernel_tables()
     monkeypatch.setenv(codegen.NATIVE_ENV, "0")
     assert codegen.machine_flags() == []
-    base = kernel_c.build(tables, codegen._compiler())
+    base = kernel_c.build(tables, codegen.find_compiler())
     assert base != native
     kernel_c._LIBS.pop(next(k for k, v in kernel_c._LIBS.items() if v == base))  # link native
     rng = np.random.default_rng(11)

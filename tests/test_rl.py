@@ -14,13 +14,13 @@ import pytest
 pytest.importorskip("stable_baselines3")
 
 from controllers import make_controller  # noqa: E402
-from controllers.rl_policy import PolicyLoadError  # noqa: E402
-from cryo_gym.cli import main  # noqa: E402
+from controllers.rl.hyperparams import HyperparameterError, load_hyperparameters  # noqa: E402
+from controllers.rl.policy import PolicyLoadError  # noqa: E402
+from controllers.rl.train import train  # noqa: E402
+from controllers.rl.wrappers import ScenarioCycle, TerminationPenalty  # noqa: E402
 from cryo_gym.envs import CryoColdBoxEnv  # noqa: E402
-from cryo_gym.rl.hyperparams import HyperparameterError, load_hyperparameters  # noqa: E402
-from cryo_gym.rl.train import train  # noqa: E402
-from cryo_gym.rl.wrappers import ScenarioCycle, TerminationPenalty  # noqa: E402
 from evaluation import run_episode  # noqa: E402
+from evaluation.cli import main  # noqa: E402
 
 TINY_PPO = """
 CryoColdBox-v0:

@@ -10,8 +10,8 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from cryo_gym import simd_map as sm
-from cryo_gym.codegen import compiled, jit_enabled
+from cryo_gym.numerics import simd_map as sm
+from cryo_gym.numerics.codegen import compiled, jit_enabled
 from cryo_gym.plant import ColdBoxPlant
 from cryo_gym.properties import helium, kernel_c
 
@@ -157,7 +157,7 @@ def test_kernel_branches_bitwise() -> None:
     lib = helium._c_library()
     if lib is None or helium.kernel() != "c":
         pytest.skip("the C property kernel is not in use")
-    tables = sm.kernel_tables()
+    tables = helium.kernel_tables()
     x = ca.SX.sym("x", 2)
     outs = []
     for name, (table, _coeffs) in sorted(tables.items()):
@@ -224,12 +224,13 @@ def test_bad_arguments_are_named() -> None:
 def test_no_compiler_falls_back_to_the_serial_map(monkeypatch, tmp_path) -> None:
     """No C compiler on the machine (CC unset, gcc and cc not found) with ``enabled=True``:
     the serial map with a RuntimeWarning that says so, not an exception."""
-    import cryo_gym.codegen as cg
+    import cryo_gym.numerics.codegen as cg
 
     a = ca.SX.sym("a")
     f = ca.Function("simd_nocc", [a], [2.0 * a])
     monkeypatch.setenv("CRYO_GYM_CACHE", str(tmp_path))
-    monkeypatch.setattr(cg, "_compiler", lambda: None)
+    monkeypatch.setattr(cg, "find_compiler", lambda: None)
+    monkeypatch.setattr(sm, "find_compiler", lambda: None)
     with pytest.warns(RuntimeWarning, match="no C compiler"):
         g = sm.simd_map(f, 3, enabled=True)
     assert not g.is_a("External")

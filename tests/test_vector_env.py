@@ -460,11 +460,11 @@ def test_compiled_calls_per_batch_step(dt: float, calls: dict) -> None:
     ("step"); y at the grid instants inside the step comes with the next sub-step's call
     (no call of y), y at the step's end with the end-of-step outputs ("out"), and the bath
     level after each sub-step with that sub-step's call (no saturation call, "sat")."""
-    from cryo_gym.bench import _batched_time_split
+    from evaluation.bench.plant import batched_time_split
 
     v = CryoColdBoxVectorEnv(4, scenario="nominal", dt=dt)
     v.reset(seed=0)
-    split = _batched_time_split(v, 4, 4, HOLD)
+    split = batched_time_split(v, 4, 4, HOLD)
     assert {k: split["plant_calls_per_batch_step"].get(k, 0) for k in calls} == calls
     v.close()
 
@@ -472,12 +472,12 @@ def test_compiled_calls_per_batch_step(dt: float, calls: dict) -> None:
 def test_jacobian_across_steps_is_opt_in_and_within_the_accuracy_table() -> None:
     """W^-1 kept over 4 sub-steps (2 control steps of 2 s): half the W^-1 evaluations,
     a different trajectory, within the ROS2 errors of W^-1 reuse (docs/plant.md table)."""
-    from cryo_gym.bench import _batched_time_split
+    from evaluation.bench.plant import batched_time_split
 
     kw = {"scenario": "paper-pulses", "dt": 2.0, "episode_length": 400.0}
     ref = CryoColdBoxVectorEnv(3, **kw)
     fast = CryoColdBoxVectorEnv(3, jacobian_across_steps=True, jacobian_every=4, **kw)
-    split = _batched_time_split(fast, 3, 4, HOLD)
+    split = batched_time_split(fast, 3, 4, HOLD)
     assert split["plant_calls_per_batch_step"]["fresh"] == 0.5
     (o1, _), (o2, _) = ref.reset(seed=0), fast.reset(seed=0)
     np.testing.assert_array_equal(o1, o2)

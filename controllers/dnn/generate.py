@@ -11,7 +11,7 @@ An episode (``hierarchy_episode``, the ``source`` of ``ShardedDataset.generate``
    load and a level near the LTB131 set-point, by default at a drawn heater power with
    CV155 solving for the level (a steady state at any load of the range); or, as the
    first data sets (``initial_state="cv155"``), at a drawn CV155 with the heater solving
-   for the level (``_initial_state``);
+   for the level (``initial_state``);
 3. runs the hierarchical controller (S1 and S4 by the fast gradient, the paper's choice
    for the data; in the setting ``hierarchy_setting``, by default the hierarchy's current
    defaults) on the plant, and records every S1 local solve made during the
@@ -25,13 +25,13 @@ on (seed, episode, config), not on the workers.
 
 from __future__ import annotations
 
-from functools import cache
 from typing import Any
 
 import numpy as np
 
 from controllers.dnn.agent import input_bounds
 from controllers.dnn.features import FeatureSpec
+from cryo_gym.plant import shared_plant
 from cryo_gym.signals import REFERENCE_DP156, plant_to_action
 
 # The hierarchy settings data can be recorded with (config key ``hierarchy_setting``):
@@ -135,13 +135,6 @@ def make_config(**overrides: Any) -> dict[str, Any]:
     return cfg
 
 
-@cache
-def _plant() -> Any:
-    from cryo_gym.plant import ColdBoxPlant
-
-    return ColdBoxPlant(cv156_mode="pi")
-
-
 def hierarchy_kwargs(config: dict[str, Any]) -> dict[str, Any]:
     """The ``HierarchicalController`` keywords the data are recorded with: the config's
     ``hierarchy_setting`` (``HIERARCHY_SETTINGS``) with its ``hierarchy`` on top."""
@@ -156,7 +149,7 @@ def feature_config(config: dict[str, Any]) -> dict[str, Any]:
     CV155 from the hierarchy's ``cv155_min`` (e.g. 25-100 % with the defaults)."""
     from controllers.hierarchy.controller import HIER_CV155_MIN
 
-    sub = _plant().subsystems[config["subsystem"]]
+    sub = shared_plant().subsystems[config["subsystem"]]
     spec = FeatureSpec.for_subsystem(sub, config["N"])
     lo, hi = input_bounds(sub, config["N"])
     if config["subsystem"] == "S1":
@@ -201,7 +194,7 @@ def load_profile(rng: np.random.Generator, cfg: dict[str, Any], T: float) -> lis
     return out
 
 
-def _initial_state(rng: np.random.Generator, load: float, level: float, cfg: dict) -> dict:
+def initial_state(rng: np.random.Generator, load: float, level: float, cfg: dict) -> dict:
     """A steady state at ``load`` [W] near ``level`` [%] (``cfg["initial_state"]``):
 
     "heater": NCR22_a drawn in ``initial_heater_range``, CV155 solving for the level; where
@@ -214,7 +207,7 @@ def _initial_state(rng: np.random.Generator, load: float, level: float, cfg: dic
     """
     from cryo_gym.steady_state import SteadyStateError, solve_steady_state
 
-    plant = _plant()
+    plant = shared_plant()
     h_lo, h_hi = (float(v) for v in cfg["initial_heater_range"])
     for _ in range(200):
         if cfg["initial_state"] == "heater":
@@ -261,9 +254,9 @@ def hierarchy_episode(
     load = load_profile(rng, cfg, T)
     ltb = _prbs(rng, "LTB131", *cfg["LTB131_range"], cfg["setpoint_hold"], T)
     ttb = _prbs(rng, "TTb108", *cfg["TTb108_range"], cfg["setpoint_hold"], T)
-    init = _initial_state(rng, load[0][1], ltb[0][1], cfg)
+    init = initial_state(rng, load[0][1], ltb[0][1], cfg)
     scenario = Scenario(f"dnn-data-{episode}", T, load, {"LTB131": ltb, "TTb108": ttb})
-    spec = FeatureSpec.for_subsystem(_plant().subsystems[cfg["subsystem"]], cfg["N"])
+    spec = FeatureSpec.for_subsystem(shared_plant().subsystems[cfg["subsystem"]], cfg["N"])
     rows: dict[str, list] = {k: [] for k in ("z", "u", "J_loc", "status", "success", "t")}
     clock = [0.0]
 

@@ -113,7 +113,7 @@ class NMPCAgent:
         self.name, self.sub, self.N = nmpc.name, nmpc.problem.sub, nmpc.problem.N
         self.prediction = nmpc.problem.prediction
         if solver != "fast_gradient":
-            nmpc._ipopt_solver(solver)  # build once, outside any timing
+            nmpc.ipopt_solver(solver)  # build once, outside any timing
 
     def answer(self, query: AgentQuery) -> AgentAnswer:
         data = ProblemData(query.x, query.r, query.v_in, query.d)

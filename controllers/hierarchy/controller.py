@@ -68,7 +68,7 @@ def _open_loop_agent(plant: Any, name: str, N: int, step: float, steps: Any) -> 
     return _OPEN_LOOP[key]
 
 
-def _nmpc(
+def hierarchy_nmpc(
     plant: Any, name: str, N: int, step: float, steps: Any, cv155_min: float, R4: float
 ) -> LocalNMPC:
     """The local NMPC of ``name``: the shared one (``local_nmpc``) at the default problem
@@ -194,7 +194,9 @@ class HierarchicalController(Controller):
         open-loop prediction. Subclasses replace agents here (e.g. a DNN for S1)."""
         sub = plant.subsystems[name]
         if sub.input_names:
-            nmpc = _nmpc(plant, name, self.N, self.step, self.steps, self.cv155_min, self.R4)
+            nmpc = hierarchy_nmpc(
+                plant, name, self.N, self.step, self.steps, self.cv155_min, self.R4
+            )
             return NMPCAgent(nmpc, self.solver, self.fg_iters)
         return _open_loop_agent(plant, name, self.N, self.step, self.steps)
 

@@ -18,7 +18,7 @@ import warnings
 
 import casadi as ca
 
-from cryo_gym.codegen import build_library, cache_dir, jit_enabled, library_key
+from cryo_gym.numerics.codegen import build_library, cache_dir, jit_enabled, library_key
 
 FLAGS = ["-O1", "-fPIC", "-shared", "-ffp-contract=off"]
 """Compiler flags of the local problem's libraries (this one, the cost and gradient and the

@@ -29,8 +29,8 @@ import casadi as ca
 import numpy as np
 
 from controllers.nmpc.compile import FLAGS
-from cryo_gym.codegen import compiled
-from cryo_gym.simulator import Buffered
+from cryo_gym.numerics.buffers import Buffered
+from cryo_gym.numerics.codegen import compiled
 
 
 @dataclass

@@ -135,7 +135,9 @@ class LocalNMPC:
     def name(self) -> str:
         return self.problem.name
 
-    def _ipopt_solver(self, which: str) -> ca.Function:
+    def ipopt_solver(self, which: str) -> ca.Function:
+        """The IPOPT solver ``which`` ("ipopt", "ipopt_vm", "ipopt_converged", ...) of this
+        problem, built (and compiled) on first use, so callers can build it before timing."""
         if which not in self._ipopt:
             opts = IPOPT_TRUNCATED if which in ("ipopt", "ipopt_vm") else IPOPT_CONVERGED
             pb = self.problem
@@ -199,7 +201,7 @@ class LocalNMPC:
         pb = self.problem
         z0 = np.clip(pb.to_scaled(warm if warm is not None else 0.5 * (pb.lo + pb.hi)), 0, 1)
         if solver != "fast_gradient":
-            self._ipopt_solver(solver)  # built once, outside the timing
+            self.ipopt_solver(solver)  # built once, outside the timing
         fg_c = solver == "fast_gradient" and self.compiled_iteration
         buffers = pb.solve_buffers(fg_c)  # p written in place (the compiled FG's own input)
         t0 = time.perf_counter()
@@ -209,7 +211,7 @@ class LocalNMPC:
                                       self.pg_tol if pg_tol is None else pg_tol)  # fmt: skip
             z, J, iters, status = res.u, res.J, res.iterations, res.status
         else:
-            S = self._ipopt_solver(solver)
+            S = self.ipopt_solver(solver)
             out = S(x0=z0, p=p, lbx=0.0, ubx=1.0)
             st = S.stats()
             z = np.clip(np.asarray(out["x"]).ravel(), 0.0, 1.0)

@@ -26,14 +26,15 @@ the stacked vec(W^-1), one per distinct move length. Both compiled to C when pos
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import partial
 
 import casadi as ca
 import numpy as np
 
 from controllers.nmpc.compile import FLAGS
-from cryo_gym.codegen import cached_transform, compiled
-from cryo_gym.integrators import GAMMA
-from cryo_gym.simulator import Buffered
+from cryo_gym.numerics.buffers import Buffered
+from cryo_gym.numerics.codegen import cached_transform, compiled
+from cryo_gym.numerics.integrators import GAMMA, ros2_stage
 from cryo_gym.subsystems.base import Subsystem
 
 
@@ -59,6 +60,11 @@ def merged(f: ca.Function) -> ca.Function:
                               g.name_out()),
         "cse",
     )  # fmt: skip
+
+
+def horizon_rhs(f: ca.Function, x: ca.SX, u: ca.SX, v: ca.SX, d: ca.SX) -> ca.SX:
+    """xdot of the subsystem Function ``f`` (x, u, v_in, d) -> (xdot, ...) at x."""
+    return f(x, u, v, d)[0]
 
 
 class HorizonPrediction:
@@ -97,10 +103,10 @@ class HorizonPrediction:
             k = self.h_values.index(steps[i])
             W = ca.reshape(Wi[k * nW : (k + 1) * nW], self.nx, self.nx)
             h = steps[i] / self.n_sub
+            rhs = partial(horizon_rhs, f, u=u, v=v, d=d)
+            solve = partial(ca.mtimes, W)
             for _ in range(self.n_sub):
-                k1 = ca.mtimes(W, f(x, u, v, d)[0])
-                k2 = ca.mtimes(W, f(x + h * k1, u, v, d)[0] - 2.0 * k1)
-                x = x + h * (1.5 * k1 + 0.5 * k2)
+                x = ros2_stage(rhs, x, h, solve)
             out = f(x, u, v, d)
             xs.append(x)
             ys.append(out[1])

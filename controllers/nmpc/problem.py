@@ -19,20 +19,22 @@ Decision variables are scaled to [0, 1] by the actuator ranges (``cryo_gym.signa
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import partial
 
 import casadi as ca
 import numpy as np
 
 from controllers.nmpc.compile import FLAGS, compiled_cost_with_gradient
 from controllers.nmpc.fast_gradient import CompiledFastGradient
-from controllers.nmpc.prediction import HorizonPrediction, Prediction, merged
+from controllers.nmpc.prediction import HorizonPrediction, Prediction, horizon_rhs, merged
 from cryo_gym import costs
-from cryo_gym.codegen import cached_transform, compiled, compiled_with_jacobian
+from cryo_gym.numerics.buffers import Buffered
+from cryo_gym.numerics.codegen import cached_transform, compiled, compiled_with_jacobian
+from cryo_gym.numerics.integrators import ros2_stage
+from cryo_gym.numerics.site_jacobian import REWRITE_VERSION, site_gradient
 from cryo_gym.plant import ColdBoxPlant
 from cryo_gym.properties.kernel_c import value_and_jacobian
 from cryo_gym.signals import NMPC_INPUT_RANGES
-from cryo_gym.simulator import Buffered
-from cryo_gym.site_jacobian import REWRITE_VERSION, site_gradient
 
 INPUT_RANGES = NMPC_INPUT_RANGES  # kept for callers of the old name
 WEIGHTS = {"S1": [costs.Q1[0], costs.Q1[1]], "S4": [costs.Q4]}
@@ -181,10 +183,9 @@ class LocalProblem:
         W, h, r = ca.SX.sym("W", nx, nx), ca.SX.sym("h"), ca.SX.sym("r", ny)
         u, v, d = a[:nu], a[nu : nu + nv], a[nu + nv :]
         xe = x
+        rhs, solve = partial(horizon_rhs, f, u=u, v=v, d=d), partial(ca.mtimes, W)
         for _ in range(self.n_sub):
-            k1 = ca.mtimes(W, f(xe, u, v, d)[0])
-            k2 = ca.mtimes(W, f(xe + h * k1, u, v, d)[0] - 2.0 * k1)
-            xe = xe + h * (1.5 * k1 + 0.5 * k2)
+            xe = ros2_stage(rhs, xe, h, solve)
         Ji = ca.sum1(ca.DM(WEIGHTS[self.name]) * (f(xe, u, v, d)[1] - r) ** 2)
         move = ca.Function(f"{tag}_move", [x, a, ca.vec(W), h, r], [xe, Ji])
         move = merged(move)

@@ -102,7 +102,6 @@ from __future__ import annotations
 import math
 import warnings
 from collections.abc import Mapping
-from functools import cache
 from typing import Any
 
 import gymnasium as gym
@@ -111,13 +110,14 @@ import numpy as np
 from cryo_gym import costs
 from cryo_gym.envs.render import HISTORY_KEYS
 from cryo_gym.envs.snapshot import PlantSnapshot
+from cryo_gym.numerics.buffers import Buffered
 from cryo_gym.parameters import BAR, PlantParams
-from cryo_gym.plant import DOMAIN_TOLERANCE, ColdBoxPlant
+from cryo_gym.plant import DOMAIN_TOLERANCE, shared_plant
 from cryo_gym.scenarios import SETPOINT_NAMES, SETPOINT_RANGES, Scenario, get_scenario
 from cryo_gym.scenarios.base import LOAD_RANGE
 from cryo_gym.signals import ACTION_ORDER, INPUTS, REFERENCE_DP156
-from cryo_gym.simulator import Buffered, PlantSimulator
-from cryo_gym.steady_state import SteadyStateError, solve_steady_state
+from cryo_gym.simulator import PlantSimulator
+from cryo_gym.steady_state import initial_steady_state
 from cryo_gym.validation import flag, integer, real
 
 # The action's names, units and ranges, from the one table of inputs (cryo_gym.signals).
@@ -240,39 +240,6 @@ def termination_codes(level: np.ndarray, xdot: np.ndarray, margin: np.ndarray) -
     )
 
 
-@cache
-def _plant(params: PlantParams) -> ColdBoxPlant:
-    return ColdBoxPlant(params, cv156_mode="pi")
-
-
-_STEADY_CACHE: dict[tuple, tuple[np.ndarray, np.ndarray, str]] = {}
-
-
-def _initial_steady_state(plant: ColdBoxPlant, load: float, level: float) -> tuple:
-    """(x, u [plant units], note) of the starting steady state; cached per (load, level)."""
-    key = (id(plant), round(load, 9), round(level, 9))
-    if key in _STEADY_CACHE:
-        return _STEADY_CACHE[key]
-    inputs = {"CV155": 55.0, "DeltaP156": REFERENCE_DP156}
-    try:
-        ss = solve_steady_state(plant, inputs, load=load, level=level, solve_for="heater")
-        heater = float(ss.u[1])
-        note = "steady (heater holds the level)"
-        if not 0.0 <= heater <= 55.0:
-            bound = min(max(heater, 0.0), 55.0)
-            ss = solve_steady_state(
-                plant, {**inputs, "NCR22_a": bound}, load=load, level=level, solve_for="cv155"
-            )
-            note = f"steady (CV155 holds the level, heater at {bound:g} W)"
-            if not 0.0 <= ss.u[0] <= 100.0:
-                raise SteadyStateError("CV155 out of range")
-    except SteadyStateError:
-        ss = solve_steady_state(plant, inputs, level=level, solve_for="load")
-        note = f"not steady: no input holds {load:.1f} W; started where {ss.d[0]:.1f} W is held"
-    _STEADY_CACHE[key] = (ss.x.copy(), ss.u.copy(), note)
-    return _STEADY_CACHE[key]
-
-
 class CryoColdBoxEnv(gym.Env):
     """The cold box; see the module docstring for the full manual."""
 
@@ -358,7 +325,7 @@ class CryoColdBoxEnv(gym.Env):
 
     def _build_simulator(self) -> None:
         """The plant and its simulator (CasADi buffers: rebuilt, never copied or pickled)."""
-        self.plant = _plant(self.params)
+        self.plant = shared_plant(self.params)
         self.sim = PlantSimulator(self.plant, self.sim_dt, jacobian_every=self._w_every())
         self._out = Buffered(self.plant.fast_outputs)
         self._y = Buffered(self.plant.fast_y)
@@ -425,7 +392,7 @@ class CryoColdBoxEnv(gym.Env):
         load0 = self.instance.load_at(0.0)
         r0 = self._setpoints(0.0)
         if initial is None:
-            x, u, note = _initial_steady_state(self.plant, load0, r0["LTB131"])
+            x, u, note = initial_steady_state(self.plant, load0, r0["LTB131"])
             self.initial_action = np.array([u[0], u[1], u[2] / BAR])
             if note.startswith("not steady"):
                 warnings.warn(f"CryoColdBox reset: {note}", UserWarning, stacklevel=2)

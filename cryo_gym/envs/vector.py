@@ -60,12 +60,13 @@ from cryo_gym.envs.wrappers import (
     OBSERVATION_SCALE,
     _scale,
 )
+from cryo_gym.numerics.buffers import Buffered
+from cryo_gym.numerics.simd_map import simd_map
 from cryo_gym.plant import ColdBoxPlant
 from cryo_gym.properties.helium import SATURATION_KEYS, _saturation
 from cryo_gym.scenarios import SETPOINT_NAMES
 from cryo_gym.scenarios.batch import InstanceBatch
-from cryo_gym.simd_map import simd_map
-from cryo_gym.simulator import Buffered, liquid_level
+from cryo_gym.simulator import liquid_level
 from cryo_gym.validation import flag, integer
 
 PARALLEL_MODES = ("serial", "thread", "simd")

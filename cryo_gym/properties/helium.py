@@ -47,8 +47,11 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from cryo_gym.numerics.codegen import find_compiler
+from cryo_gym.numerics.simd_map import register_lane_calls
 from cryo_gym.properties import kernel_c
 from cryo_gym.properties.kernel import CubicTable
+from cryo_gym.properties.kernel_lanes import HeliumLaneCalls
 
 __all__ = [
     "MOLAR_MASS",
@@ -154,7 +157,8 @@ def _cubic(name: str) -> CubicTable:
 
 def kernel_tables() -> dict[str, tuple[CubicTable, np.ndarray]]:
     """Every table of the C kernel: name -> (``CubicTable``, coefficient array), what
-    ``kernel_c.build`` compiles (and what the lane kernels of ``simd_map`` evaluate)."""
+    ``kernel_c.build`` compiles (and what ``kernel_lanes.HeliumLaneCalls`` evaluates in
+    ``simd_map``'s lane libraries)."""
     return {n: (_cubic(n), _data()[f"{n}/coeffs"]) for n in _table_names()}
 
 
@@ -162,13 +166,14 @@ def kernel_tables() -> dict[str, tuple[CubicTable, np.ndarray]]:
 def _c_library() -> Path | None:
     """The compiled kernel library of all tables (built once per machine), or None
     without a C compiler or if the build fails (with a warning)."""
-    from cryo_gym.codegen import _compiler
-
-    cc = _compiler()
+    cc = find_compiler()
     if cc is None:
         return None
     try:
-        return kernel_c.build(kernel_tables(), cc)
+        lib = kernel_c.build(kernel_tables(), cc)
+        # the lane libraries of the batched env evaluate the kernel's calls themselves
+        register_lane_calls(HeliumLaneCalls(kernel_tables))
+        return lib
     except (OSError, subprocess.CalledProcessError) as err:
         warnings.warn(
             f"building the helium property kernel failed ({err}); using CasADi B-splines",

@@ -6,8 +6,8 @@ because every coefficient is read through a bounds-checked parametric gather. He
 arithmetic is straight-line C over constant arrays: one function per table returns the m
 values, their gradient and their Hessian in the table's coordinates, each only when asked
 for (``res[i] != NULL``). The C source is generated from the tables (coefficients written as
-exact hexadecimal floats), compiled once per machine into ``codegen.cache_dir()`` and loaded
-with ``casadi.external``.
+exact hexadecimal floats), compiled once per machine into ``numerics.codegen.cache_dir()``
+and loaded with ``casadi.external``.
 
 Each table is three C functions in CasADi's external calling convention: the values
 (``cryo_he_<table>``), their Jacobian (``jac_cryo_he_<table>``, m x n) and its Jacobian
@@ -18,8 +18,9 @@ fourth entry, ``cryo_he_<table>_vj`` (``value_and_jacobian``), returns the value
 Jacobian in one pass, bitwise the two calls' (the local NMPC's gradient calls it). The
 property Functions built on this kernel are SX (``helium._function``), so that a caller's
 SX graph holds the external calls themselves and ``ca.cse`` merges the calls of one point
-(the edge spline of one pressure, shared by every property call at it). Code generated
-from graphs that call the kernel links its library (``codegen`` does that).
+(the edge spline of one pressure, shared by every property call at it). ``build``
+registers the library with ``numerics.codegen`` (``register_linked_library``), so code
+generated from graphs that call the kernel links it.
 """
 
 from __future__ import annotations
@@ -30,9 +31,25 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
+from cryo_gym.numerics.codegen import (
+    build_key,
+    cache_dir,
+    compile_library,
+    machine_flags,
+    register_linked_library,
+    text_source,
+)
 from cryo_gym.properties.kernel import CubicTable, TableAxis
 
-__all__ = ["CKernel", "build", "libraries", "value_and_jacobian"]
+__all__ = [
+    "COMMON_SOURCE",
+    "CKernel",
+    "axis_source",
+    "build",
+    "hex_floats",
+    "libraries",
+    "value_and_jacobian",
+]
 
 _LIBS: dict[str, Path] = {}
 KERNEL_FLAGS = ["-O3", "-fPIC", "-shared", "-ffp-contract=off"]
@@ -40,7 +57,7 @@ KERNEL_FLAGS = ["-O3", "-fPIC", "-shared", "-ffp-contract=off"]
 with ``codegen.machine_flags`` added (the CPU's vector instructions, no fused
 multiply-add: bitwise the same results, about 1.5x faster Jacobians on AVX2)."""
 
-_COMMON = r"""
+COMMON_SOURCE = r"""
 #include <math.h>
 typedef long long int casadi_int;
 typedef double casadi_real;
@@ -230,7 +247,7 @@ static inline __attribute__((always_inline)) void cryo_vj2(
 """
 
 
-def _hex(a: np.ndarray) -> str:
+def hex_floats(a: np.ndarray) -> str:
     vals = [float(v).hex() for v in np.asarray(a, dtype=float).ravel()]
     lines = [", ".join(vals[i : i + 8]) for i in range(0, len(vals), 8)]
     return ",\n  ".join(lines)
@@ -244,7 +261,7 @@ def _sparsity(n: int, m: int) -> np.ndarray:
     return np.r_[n, m, np.arange(m + 1) * n, np.tile(np.arange(n), m)]
 
 
-def _axis_source(sym: str, ax: TableAxis) -> str:
+def axis_source(sym: str, ax: TableAxis) -> str:
     n_cells = ax.n - 1
     top = ax.hi - ax.lo
     extra = ""
@@ -259,12 +276,12 @@ def _axis_source(sym: str, ax: TableAxis) -> str:
         starts = np.arange(n_b + 1) / scale
         cells = np.clip(np.searchsorted(nodes_rel, starts, side="right") - 1, 0, n_cells - 1)
         extra = (
-            f"static const double {sym}_nodes[] = {{\n  {_hex(nodes_rel)}\n}};\n"
+            f"static const double {sym}_nodes[] = {{\n  {hex_floats(nodes_rel)}\n}};\n"
             f"static const int {sym}_bucket[] = {{{_ints(cells)}}};\n"
         )
         nodes, bucket = f"{sym}_nodes", f"{sym}_bucket"
     return (
-        f"static const double {sym}_rows[] = {{\n  {_hex(ax.rows)}\n}};\n{extra}"
+        f"static const double {sym}_rows[] = {{\n  {hex_floats(ax.rows)}\n}};\n{extra}"
         f"static const cryo_axis {sym} = {{{float(ax.lo).hex()}, {float(ax.hi).hex()}, "
         f"{float(scale).hex()}, {float(ax.ext_lo).hex()}, {float(ax.ext_hi).hex()}, "
         f"{float(top).hex()}, {int(ax.beta == 0.0)}, {n_cells}, {sym}_rows, {nodes}, "
@@ -274,9 +291,9 @@ def _axis_source(sym: str, ax: TableAxis) -> str:
 
 def _table_source(fname: str, table: CubicTable, coeffs: np.ndarray) -> str:
     sym = f"cryo_t_{table.name}"
-    out = [f"static const double {sym}_coef[] = {{\n  {_hex(coeffs)}\n}};\n"]
+    out = [f"static const double {sym}_coef[] = {{\n  {hex_floats(coeffs)}\n}};\n"]
     for a, ax in enumerate(table.axes):
-        out.append(_axis_source(f"{sym}_a{a}", ax))
+        out.append(axis_source(f"{sym}_a{a}", ax))
     m, nd = table.m, table.ndim
     if nd == 2 and m > 16:
         raise ValueError(f"table {table.name}: the C kernel handles at most 16 outputs, got {m}")
@@ -347,9 +364,7 @@ def _table_source(fname: str, table: CubicTable, coeffs: np.ndarray) -> str:
 def build(tables: dict[str, tuple[CubicTable, np.ndarray]], compiler: str) -> Path:
     """Compile the kernel of ``tables`` (name -> (table, coefficient array)) into the
     cache, once per content; returns the library path."""
-    from cryo_gym.codegen import build_key, cache_dir, compile_library, machine_flags, text_source
-
-    parts = [_COMMON]
+    parts = [COMMON_SOURCE]
     for name, (table, coeffs) in sorted(tables.items()):
         parts.append(_table_source(f"cryo_he_{name}", table, coeffs))
     src = "".join(parts)
@@ -359,6 +374,7 @@ def build(tables: dict[str, tuple[CubicTable, np.ndarray]], compiler: str) -> Pa
         flags = [*KERNEL_FLAGS, *machine_flags(compiler)]
         compile_library(lib, text_source("cryo_he_kernel.c", src), flags, compiler)
     _LIBS[digest] = lib
+    register_linked_library(lib)  # code generated from graphs that call the kernel links it
     return lib
 
 

@@ -165,7 +165,7 @@ class Subsystem:
     # -- simulation alone -----------------------------------------------------------------
     def step_function(self, dt: float, n_sub: int = 1) -> ca.Function:
         """One step of dt seconds (n_sub ROS2 sub-steps) with u, v_in, d held constant."""
-        from cryo_gym.integrators import ros2_step
+        from cryo_gym.numerics.integrators import ros2_step
 
         key = (float(dt), int(n_sub))
         if key not in self._integrators:

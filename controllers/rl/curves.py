@@ -15,11 +15,11 @@ def plot_learning_curves(folder: str | Path, path: str | Path | None = None) -> 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from cryo_gym.rl.train import _monitor_rows
+    from controllers.rl.train import monitor_rows
 
     folder = Path(folder)
     record = json.loads((folder / "config.json").read_text())
-    episodes = _monitor_rows(folder / "monitor")
+    episodes = monitor_rows(folder / "monitor")
     episodes.sort(key=lambda e: float(e["t"]))
     steps = 0
     fig, ax = plt.subplots(2, 1, figsize=(9, 8), sharex=True)

@@ -100,7 +100,7 @@ class RLPolicy(Controller):
 
     def wrap_env(self, env: gym.Env) -> gym.Env:
         """``env`` (a CryoColdBox-v0) with the training wrappers and frozen statistics."""
-        from cryo_gym.rl.wrappers import evaluation_wrappers
+        from controllers.rl.wrappers import evaluation_wrappers
 
         base = env.unwrapped
         if abs(base.dt - self.trained_dt) > 1e-9:

@@ -1,12 +1,14 @@
-"""``cryo-gym rl train``: the parser and the command (dispatched from ``cryo_gym.cli``)."""
+"""``cryo-gym rl train``: the parser and the command (dispatched from
+``evaluation.cli.commands``)."""
 
 from __future__ import annotations
 
 import argparse
 from typing import Any
 
-from cryo_gym.rl.hyperparams import ALGOS
-from cryo_gym.rl.train import DEFAULT_SCENARIOS
+from controllers.rl.hyperparams import ALGOS
+from controllers.rl.train import DEFAULT_SCENARIOS
+from evaluation.cli.options import OptionError
 
 
 def add_rl_parser(sub: Any) -> None:
@@ -67,8 +69,8 @@ def add_rl_parser(sub: Any) -> None:
 
 def rl_command(args: argparse.Namespace) -> dict[str, Any]:
     """Run ``cryo-gym rl train``; returns the record saved as config.json."""
-    from cryo_gym.cli import OptionError
-    from cryo_gym.rl.train import train
+    from controllers.rl.train import train
+    from evaluation.runner import score
 
     try:
         return train(
@@ -85,12 +87,14 @@ def rl_command(args: argparse.Namespace) -> dict[str, Any]:
             eval_freq=args.eval_freq,
             threads=args.threads,
             max_wall_time=args.max_wall_time,
+            scorer=score,
         )
     except ValueError as err:
         raise OptionError(str(err)) from err
 
 
 def print_rl(rec: dict[str, Any]) -> None:
+    """The training record as text."""
     ev = rec["final_eval"]
     print(
         f"{rec['algo']}: {rec['timesteps_done']} steps in {rec['wall_time_s']:.0f} s "

@@ -24,8 +24,8 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from cryo_gym.codegen import compiled, jit_enabled
 from cryo_gym.disturbance import paper_pulses_load
+from cryo_gym.numerics.codegen import compiled, jit_enabled
 
 
 def _per_call(f: Any, n: int, repeats: int = 5) -> float:
@@ -119,9 +119,12 @@ def kernel_cost(points: int = 1000, runs: int = 7) -> dict[str, dict[str, float]
     (``jacobian_combined_ns``, ``merge_value_jacobian_calls``). Medians over ``runs``
     interleaved runs of a compiled map over ``points`` random states at 14.5-16 bar and
     4.5-25 K (the HP stream's cold end in the plant)."""
+    from cryo_gym.numerics.buffers import Buffered
+    from cryo_gym.numerics.site_jacobian import (
+        forward_calls_to_jacobians,
+        merge_value_jacobian_calls,
+    )
     from cryo_gym.properties import helium, kernel_c
-    from cryo_gym.simulator import Buffered
-    from cryo_gym.site_jacobian import forward_calls_to_jacobians, merge_value_jacobian_calls
 
     rng = np.random.default_rng(0)
     P = np.exp(rng.uniform(np.log(14.5e5), np.log(16e5), points))
@@ -173,9 +176,10 @@ def bench_plant(
 ) -> dict[str, Any]:
     """Benchmark record; keys documented in docs/plant.md. ``cells``: also measure these
     exchanger cell counts side by side (key ``cells``, see ``bench_cells``)."""
+    from cryo_gym.numerics.buffers import Buffered
     from cryo_gym.plant import ColdBoxPlant
     from cryo_gym.properties.helium import kernel
-    from cryo_gym.simulator import JACOBIAN_EVERY, Buffered, PlantSimulator
+    from cryo_gym.simulator import JACOBIAN_EVERY, PlantSimulator
     from cryo_gym.steady_state import solve_steady_state
 
     t0 = time.perf_counter()
@@ -368,7 +372,7 @@ def bench_env(
     autoreset, inside the timing). ``jacobian_across_steps`` k: the batched envs with that
     opt-in (W^-1 every k sub-steps across control steps; not the single env's trajectory).
     Each batched run is followed by a run with the batched
-    env's compiled calls timed (``_batched_time_split``): the medians of the us per env
+    env's compiled calls timed (``batched_time_split``): the medians of the us per env
     step in the plant's compiled calls and in the rest (the bookkeeping), and the calls per
     batch step.
     """
@@ -427,7 +431,7 @@ def bench_env(
         vec.append(run_vector(venv, sync_envs, max(1, steps // sync_envs)))
         for K, benv in batched.items():
             bat[K].append(run_vector(benv, K, max(2, -(-steps // K))))
-            splits[K].append(_batched_time_split(benv, K, max(2, -(-steps // K)), a))
+            splits[K].append(batched_time_split(benv, K, max(2, -(-steps // K)), a))
     split = {
         K: {
             "plant_us_per_env_step": median(r["plant_us_per_env_step"] for r in rs),
@@ -466,7 +470,7 @@ def bench_env(
     }
 
 
-def _batched_time_split(v: Any, k: int, batch_steps: int, a: np.ndarray) -> dict[str, Any]:
+def batched_time_split(v: Any, k: int, batch_steps: int, a: np.ndarray) -> dict[str, Any]:
     """A run of the batched env with its compiled calls (the mapped and single-plant
     ROS2 steps with a fresh W^-1 ("fresh") and with a kept one ("step"), y, outputs and
     saturation properties) timed: us per env step in them ("plant") and in everything

@@ -25,13 +25,13 @@ import platform
 import subprocess
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from cryo_gym.rl.hyperparams import Hyperparameters, check_algo, load_hyperparameters
+from controllers.rl.hyperparams import Hyperparameters, check_algo, load_hyperparameters
 
 DEFAULT_SCENARIOS = ("prbs", "load-step-up", "load-step-down")
 MONITOR_KEYS = ("J_c_cl", "survived_s", "terminated_early", "scenario")
@@ -91,13 +91,13 @@ def make_training_env(
     from stable_baselines3.common.monitor import Monitor
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    from cryo_gym.envs import CryoColdBoxEnv
-    from cryo_gym.rl.wrappers import (
+    from controllers.rl.wrappers import (
         EpisodeScore,
         ScenarioCycle,
         TerminationPenalty,
         rescale_actions,
     )
+    from cryo_gym.envs import CryoColdBoxEnv
 
     def factory(i: int) -> Any:
         def make() -> Any:
@@ -210,6 +210,12 @@ def _make_callback(
     return Callback()
 
 
+Scorer = Callable[[Any, str], Mapping[str, Any]]
+"""(controller, scenario name) -> the summary of one seed-0 episode with at least the keys
+J_c_cl, terminated, termination_reason, simulated_s and violation_time_s
+(``evaluation.runner.EpisodeResult.summary``): how training scores its policies."""
+
+
 def train(
     algo: str,
     timesteps: int | None = None,
@@ -224,11 +230,14 @@ def train(
     eval_freq: int | None = None,
     threads: int = 1,
     max_wall_time: float | None = None,
+    scorer: Scorer | None = None,
 ) -> dict[str, Any]:
     """Train ``algo`` and save it to ``out`` (module docstring); returns the config record.
 
     timesteps / n_envs override the hyperparameter file's n_timesteps / n_envs; eval_freq
-    (env steps, default timesteps / 10; 0: only at the end) evaluates on eval_scenario;
+    (env steps, default timesteps / 10; 0: only at the end) scores the policy on
+    eval_scenario with ``scorer`` (the command line passes ``evaluation.runner.score``;
+    None: no evaluation episodes, ``final_eval`` and ``eval_pi_J_c_cl`` are None);
     threads: torch CPU threads; max_wall_time [s]: stop (and save) after this much wall
     time even if fewer than timesteps steps are done (recorded in config.json).
     """
@@ -237,9 +246,8 @@ def train(
     from stable_baselines3.common.vec_env import VecNormalize
 
     from controllers.pi import DecentralizedPI
-    from controllers.rl_policy import CONFIG_FILE, MODEL_FILE, NORMALIZATION_FILE, RLPolicy
+    from controllers.rl.policy import CONFIG_FILE, MODEL_FILE, NORMALIZATION_FILE, RLPolicy
     from cryo_gym.scenarios import get_scenario
-    from evaluation.runner import run_episode
 
     check_algo(algo)
     hp = load_hyperparameters(algo, hyperparams)
@@ -310,16 +318,20 @@ def train(
         "command": sys.argv,
     }
 
-    pi = run_episode(DecentralizedPI(period=env_kwargs["dt"]), eval_name, seed=0).summary()
-    record["eval_pi_J_c_cl"] = pi["J_c_cl"]
+    record["eval_pi_J_c_cl"] = None
+    if scorer is not None:
+        pi = scorer(DecentralizedPI(period=env_kwargs["dt"]), eval_name)
+        record["eval_pi_J_c_cl"] = pi["J_c_cl"]
     eval_rows: list[dict[str, Any]] = []
     t_start = time.perf_counter()
     eval_time = [0.0]
 
     def evaluate(step: int) -> None:
+        if scorer is None:
+            return
         t0 = time.perf_counter()
         policy = RLPolicy.from_parts(f"{algo}@{step}", model, vec_normalize, record)
-        s = run_episode(policy, eval_name, seed=0).summary()
+        s = scorer(policy, eval_name)
         eval_time[0] += time.perf_counter() - t0
         eval_rows.append(
             {
@@ -338,18 +350,19 @@ def train(
         evaluate(0)  # the untrained policy (with init_action steady: about the held start)
     model.learn(total_timesteps=hp.n_timesteps, callback=callback, tb_log_name=algo)
     wall = time.perf_counter() - t_start
-    if not eval_rows or eval_rows[-1]["timesteps"] != model.num_timesteps:
+    if scorer is not None and (not eval_rows or eval_rows[-1]["timesteps"] != model.num_timesteps):
         evaluate(model.num_timesteps)
 
     model.save(out / MODEL_FILE)
     if vec_normalize is not None:
         vec_normalize.save(str(out / NORMALIZATION_FILE))
     venv.close()
-    with (out / "eval.csv").open("w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=list(eval_rows[0]))
-        writer.writeheader()
-        writer.writerows(eval_rows)
-    episodes = _monitor_rows(out / "monitor")
+    if eval_rows:
+        with (out / "eval.csv").open("w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=list(eval_rows[0]))
+            writer.writeheader()
+            writer.writerows(eval_rows)
+    episodes = monitor_rows(out / "monitor")
     record |= {
         "timesteps_done": int(model.num_timesteps),
         "max_wall_time_s": max_wall_time,
@@ -359,19 +372,19 @@ def train(
         "steps_per_s": model.num_timesteps / max(wall - eval_time[0], 1e-9),
         "n_episodes": len(episodes),
         "n_episodes_terminated": int(sum(bool(e["terminated_early"]) for e in episodes)),
-        "final_eval": eval_rows[-1],
+        "final_eval": eval_rows[-1] if eval_rows else None,
         "best_eval_J_c_cl": min(r["J_c_cl"] for r in eval_rows if not r["terminated"])
         if any(not r["terminated"] for r in eval_rows)
         else None,
     }
     (out / CONFIG_FILE).write_text(json.dumps(record, indent=2, default=str))
-    from cryo_gym.rl.curves import plot_learning_curves
+    from controllers.rl.curves import plot_learning_curves
 
     record["learning_curves"] = str(plot_learning_curves(out))
     return record
 
 
-def _monitor_rows(folder: Path) -> list[dict[str, Any]]:
+def monitor_rows(folder: Path) -> list[dict[str, Any]]:
     """Training episodes from the Monitor CSVs (columns r, l, t and MONITOR_KEYS)."""
     rows = []
     for path in sorted(folder.glob("*.monitor.csv")):
@@ -383,4 +396,4 @@ def _monitor_rows(folder: Path) -> list[dict[str, Any]]:
     return rows
 
 
-__all__ = ["DEFAULT_SCENARIOS", "make_training_env", "train"]
+__all__ = ["DEFAULT_SCENARIOS", "Scorer", "make_training_env", "monitor_rows", "train"]

@@ -1,10 +1,12 @@
-"""``cryo-gym leaderboard``: the parser and the command (dispatched from ``cryo_gym.cli``)."""
+"""``cryo-gym leaderboard``: the parser and the command (dispatched from
+``evaluation.cli.commands``)."""
 
 from __future__ import annotations
 
 import argparse
 from typing import Any
 
+from evaluation.cli.options import OptionError
 from evaluation.leaderboard import (
     DEFAULT_SCENARIOS,
     DEFAULT_SEEDS,
@@ -61,7 +63,6 @@ def add_leaderboard_parser(sub: Any) -> None:
 
 def leaderboard_command(args: argparse.Namespace) -> dict[str, Any]:
     """Run ``cryo-gym leaderboard``; returns the JSON record."""
-    from cryo_gym.cli import OptionError
     from evaluation.leaderboard import default_controllers, run_leaderboard
 
     controllers = list(args.controllers or default_controllers())

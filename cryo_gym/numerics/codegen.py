@@ -55,10 +55,11 @@ def jit_enabled() -> bool:
     exists."""
     if os.environ.get("CRYO_GYM_JIT", "1").strip().lower() in ("0", "false", "no", "off"):
         return False
-    return _compiler() is not None
+    return find_compiler() is not None
 
 
-def _compiler() -> str | None:
+def find_compiler() -> str | None:
+    """The C compiler: ``$CC``, else gcc or cc on the PATH, else None."""
     return os.environ.get("CC") or shutil.which("gcc") or shutil.which("cc")
 
 
@@ -87,7 +88,7 @@ def machine_flags(compiler: str | None = None) -> list[str]:
         return []
     if platform.machine().lower() not in ("x86_64", "amd64"):
         return []
-    cc = compiler or _compiler()
+    cc = compiler or find_compiler()
     if cc is None or _native_probe(cc) is None:
         return []
     return list(NATIVE_FLAGS)
@@ -97,7 +98,7 @@ def machine_signature(compiler: str | None = None) -> str:
     """What ``machine_flags`` mean on this machine (the compiler's expansion of
     ``-march=native``: the CPU's instruction set), "" without machine flags: part of every
     cache key of code compiled with them."""
-    cc = compiler or _compiler()
+    cc = compiler or find_compiler()
     if not machine_flags(cc) or cc is None:
         return ""
     return _native_probe(cc) or ""
@@ -110,13 +111,22 @@ def build_key(flags: list[str], compiler: str | None = None) -> str:
     return head + "\n" + machine_signature(compiler)
 
 
-def linked_kernels() -> list[Path]:
-    """The helium kernel libraries built in this process: code generated from graphs that
-    call the kernel links them (``build_library``), and their names are part of its cache
-    key (``library_key``)."""
-    from cryo_gym.properties.kernel_c import libraries
+_LINKED: dict[str, Path] = {}
 
-    return libraries()
+
+def register_linked_library(lib: Path) -> None:
+    """Link the shared library ``lib`` into every library compiled from now on in this
+    process (``build_library``, ``simd_map``): the one that defines external Functions
+    which generated code may call (the helium property kernel registers itself when it
+    is built)."""
+    _LINKED[Path(lib).name] = Path(lib)
+
+
+def linked_kernels() -> list[Path]:
+    """The libraries registered with ``register_linked_library`` in this process: code
+    generated from graphs that call them links them (``build_library``), and their names
+    are part of its cache key (``library_key``)."""
+    return list(_LINKED.values())
 
 
 def library_key(flags: list[str]) -> str:
@@ -204,7 +214,7 @@ def compile_library(
     atomically (same file system), so a half-written library is never named. ``flags`` are
     used as given (callers that want ``machine_flags`` add them, and ``build_key`` to their
     cache key)."""
-    cc = compiler or _compiler()
+    cc = compiler or find_compiler()
     if cc is None:
         raise OSError("no C compiler found (set CC, or install gcc or cc)")
     with tempfile.TemporaryDirectory(dir=lib.parent) as tmp:

@@ -56,13 +56,12 @@ import numpy as np
 from controllers import DecentralizedPI
 from controllers.nmpc.local import SOLVERS, LocalNMPC
 from controllers.nmpc.problem import LocalProblem, ProblemData
-from cryo_gym.codegen import compiled
-from cryo_gym.envs.cold_box import _plant
+from cryo_gym.numerics.buffers import Buffered
+from cryo_gym.numerics.codegen import compiled
 from cryo_gym.parameters import PlantParams
-from cryo_gym.plant import ColdBoxPlant
+from cryo_gym.plant import ColdBoxPlant, shared_plant
 from cryo_gym.signals import action_to_plant, subsystem_inputs
-from cryo_gym.simulator import Buffered
-from evaluation.solve_events import EventProbe, SolveEvents, clock_gaps
+from evaluation.bench.solve_events import EventProbe, SolveEvents, clock_gaps
 
 EPS = 1e-3
 PAPER_N_MAX = 50
@@ -177,7 +176,7 @@ def run_solver_benchmark(
     as without it)."""
     if not (math.isfinite(clock_probe_s) and clock_probe_s >= 0):
         raise ValueError(f"clock_probe_s must be finite and >= 0, got {clock_probe_s!r}")
-    plant = _plant(PlantParams())
+    plant = shared_plant(PlantParams())
     nmpc = LocalNMPC(plant, name, N=N, step=step, pg_tol=pg_tol, scaling=scaling, N_max=n_max)
     # the fast gradient as it was before (issue 9): Python loop, unscaled decisions
     python_loop = LocalNMPC(plant, name, N=N, step=step, compiled_iteration=False,
@@ -185,7 +184,7 @@ def run_solver_benchmark(
     data = build_dataset(name, n_data, N, seed)
     for s in SOLVERS:
         if s != "fast_gradient":
-            nmpc._ipopt_solver(s)  # built (and compiled) before any timing
+            nmpc.ipopt_solver(s)  # built (and compiled) before any timing
     results: dict[str, list] = {s: [] for s in ROWS}
     cpu: dict[str, list[float]] = {s: [] for s in ROWS}  # thread CPU time of each solve
     events: dict[str, list[SolveEvents]] = {s: [] for s in ROWS}  # read outside the timing
@@ -318,7 +317,7 @@ def run_solver_benchmark(
     }
 
 
-def _gaps_line(rec: dict[str, Any]) -> str:
+def gaps_line(rec: dict[str, Any]) -> str:
     """The printed line of the record's ``clock_gaps``."""
     g = rec["clock_gaps"]
     if g["duration_s"] <= 0:
@@ -452,7 +451,7 @@ def markdown_table(rec: dict[str, Any]) -> str:
             for row in ("fast_gradient", "fast_gradient_truncated", "ipopt")
         )
         + f"; slowest FG solve: {s['fast_gradient']['t_max_events']}",
-        _gaps_line(rec),
+        gaps_line(rec),
         f"{rec['subsystem']} cost+gradient: {rec['cost_grad_us_per_call']:.1f} us per call "
         f"(compiled, CPU time; wall {rec['cost_grad_wall_us_per_call']:.1f} us; "
         f"{rec['cost_grad_casadi_ad_us_per_call']:.1f} us with CasADi's own reverse mode, "

@@ -21,7 +21,7 @@ samples of a data set written by ``dnn generate`` and saves ``nn-<L>-<H>.npz`` i
 with the architecture, scaling, input/output names and the data set's manifest hash.
 ``compare`` runs hier-fg at 2 s, hier-dnn at 2 s and at 0.7 s on one scenario and writes
 the J_c_cl table, the overlay figure and the S1 computation-time figure
-(``evaluation.dnn_compare``).
+(``evaluation.bench.dnn_compare``).
 ``table2`` prints the paper's Table 2 from the model files in ``--models``: markdown, or
 with ``--json`` one object with ``rows``, each with ``structure``, ``architecture``,
 ``val_mse``, ``train_time_s``, ``n_train``, ``n_val``, ``epochs``.
@@ -34,13 +34,10 @@ from pathlib import Path
 from typing import Any
 
 from controllers.dnn.train import STRUCTURES, parse_arch
+from evaluation.cli.options import OptionError
 
 DEFAULT_MODELS = Path("out/dnn/models")
 DEFAULT_DATA = Path("out/dnn/data")
-
-
-class DNNOptionError(ValueError):
-    """A ``cryo-gym dnn`` option out of its range (exit status 2)."""
 
 
 def add_parser(sub: Any) -> None:
@@ -126,31 +123,31 @@ def train_command(args: argparse.Namespace) -> dict[str, Any]:
     from controllers.dnn.train import TrainConfig, train
 
     if not 1 <= args.epochs <= 1_000_000:
-        raise DNNOptionError(f"--epochs must be in [1, 1e6], got {args.epochs}")
+        raise OptionError(f"--epochs must be in [1, 1e6], got {args.epochs}")
     if args.seed < 0:
-        raise DNNOptionError(f"--seed must be >= 0, got {args.seed}")
+        raise OptionError(f"--seed must be >= 0, got {args.seed}")
     if not 0 < args.val_fraction < 1:
-        raise DNNOptionError(f"--val-fraction must be in (0, 1), got {args.val_fraction}")
+        raise OptionError(f"--val-fraction must be in (0, 1), got {args.val_fraction}")
     if not 0 <= args.threads <= 16:
-        raise DNNOptionError(f"--threads must be in [0, 16], got {args.threads}")
+        raise OptionError(f"--threads must be in [0, 16], got {args.threads}")
     if not 1 <= args.chunk <= 10**7:
-        raise DNNOptionError(f"--chunk must be in [1, 1e7], got {args.chunk}")
+        raise OptionError(f"--chunk must be in [1, 1e7], got {args.chunk}")
     if not 1 <= args.eval_every <= 1_000_000:
-        raise DNNOptionError(f"--eval-every must be in [1, 1e6], got {args.eval_every}")
+        raise OptionError(f"--eval-every must be in [1, 1e6], got {args.eval_every}")
     if args.time_budget is not None and not args.time_budget > 0:
-        raise DNNOptionError(f"--time-budget must be > 0 s, got {args.time_budget}")
+        raise OptionError(f"--time-budget must be > 0 s, got {args.time_budget}")
     try:
         archs = list(STRUCTURES.values()) if args.arch == "all" else [parse_arch(args.arch)]
     except ValueError as err:
-        raise DNNOptionError(str(err)) from err
+        raise OptionError(str(err)) from err
     ds = ShardedDataset(args.data)
     try:
         manifest = ds.manifest()
         data = ds.load()
     except (FileNotFoundError, ValueError) as err:
-        raise DNNOptionError(f"--data: {err}") from err
+        raise OptionError(f"--data: {err}") from err
     if not manifest.get("complete"):
-        raise DNNOptionError(
+        raise OptionError(
             f"--data: {args.data} is incomplete ({len(manifest['shards'])} of "
             f"{manifest['n_episodes']} episodes): run dnn generate again to finish it"
         )
@@ -206,13 +203,13 @@ def table2_command(args: argparse.Namespace) -> dict[str, Any]:
 
     files = sorted(Path(args.models).glob("nn-*.npz"))
     if not files:
-        raise DNNOptionError(f"--models: no nn-*.npz model files in {args.models}")
+        raise OptionError(f"--models: no nn-*.npz model files in {args.models}")
     rows = []
     for f in files:
         try:
             rows.append({**table_row(DNNModel.load(f)), "file": str(f)})
         except ValueError as err:
-            raise DNNOptionError(f"--models: {err}") from err
+            raise OptionError(f"--models: {err}") from err
     return {"rows": rows}
 
 
@@ -242,13 +239,13 @@ def generate_command(args: argparse.Namespace) -> dict[str, Any]:
     for opt, v, lo, hi in (("--episodes", args.episodes, 1, 100_000),
                            ("--workers", args.workers, 1, 256)):  # fmt: skip
         if not lo <= v <= hi:
-            raise DNNOptionError(f"{opt} must be in [{lo}, {hi}], got {v}")
+            raise OptionError(f"{opt} must be in [{lo}, {hi}], got {v}")
     if args.seed < 0:
-        raise DNNOptionError(f"--seed must be >= 0, got {args.seed}")
+        raise OptionError(f"--seed must be >= 0, got {args.seed}")
     if not 0 < args.episode_length <= 1e5:
-        raise DNNOptionError(f"--episode-length must be in (0, 1e5] s, got {args.episode_length}")
+        raise OptionError(f"--episode-length must be in (0, 1e5] s, got {args.episode_length}")
     if not 0 < args.dt <= 60:
-        raise DNNOptionError(f"--dt must be in (0, 60] s, got {args.dt}")
+        raise OptionError(f"--dt must be in (0, 60] s, got {args.dt}")
     cfg = make_config(**DATA_DESIGNS[args.data_design], episode_length=args.episode_length,
                       dt=args.dt, hierarchy_setting=args.hierarchy_setting)  # fmt: skip
     cfg["features"] = feature_config(cfg)
@@ -260,7 +257,7 @@ def generate_command(args: argparse.Namespace) -> dict[str, Any]:
                         cfg, workers=args.workers, backend=args.backend, address=args.address,
                         progress=not args.no_progress)  # fmt: skip
     except ValueError as err:
-        raise DNNOptionError(f"--out: {err}") from err
+        raise OptionError(f"--out: {err}") from err
     wall = time.perf_counter() - t0
     made = len(m["shards"]) - before
     # Samples made in this call per second and worker (the mean shard size times made).
@@ -285,35 +282,35 @@ def bench_command(args: argparse.Namespace) -> dict[str, Any]:
     from controllers.dnn.features import FeatureSpec
     from controllers.dnn.model import DNNModel
     from controllers.hierarchy.agents import stage_cost
-    from controllers.hierarchy.controller import _nmpc as _hier_nmpc
+    from controllers.hierarchy.controller import hierarchy_nmpc
     from controllers.nmpc.problem import ProblemData
     from cryo_gym.plant import ColdBoxPlant
 
     if not 1 <= args.n <= 100_000:
-        raise DNNOptionError(f"--n must be in [1, 100000], got {args.n}")
+        raise OptionError(f"--n must be in [1, 100000], got {args.n}")
     path = resolve_model(args.model)
     try:
         model = DNNModel.load(path)
     except (FileNotFoundError, ValueError) as err:
-        raise DNNOptionError(f"--model: {err}") from err
+        raise OptionError(f"--model: {err}") from err
     data_dir = args.data or model.meta.get("data_dir")
     if not data_dir:
-        raise DNNOptionError("--data: the model names no data set; give --data DIR")
+        raise OptionError("--data: the model names no data set; give --data DIR")
     try:
         data = ShardedDataset(data_dir).load()
     except (FileNotFoundError, ValueError) as err:
-        raise DNNOptionError(f"--data: {err}") from err
+        raise OptionError(f"--data: {err}") from err
     plant = ColdBoxPlant(cv156_mode="pi")
     N = int(model.meta.get("N") or 6)
     spec = FeatureSpec.for_subsystem(plant.subsystems["S1"], N)
     if model.meta.get("input_names") != spec.input_feature_names:
-        raise DNNOptionError(f"--model: {path} does not fit S1 of this plant (retrain it)")
+        raise OptionError(f"--model: {path} does not fit S1 of this plant (retrain it)")
     # The fast gradient on S1's local problem of the model's data: CV155 from the model's
     # lower output bound (25 % for data of the hierarchy's defaults, 45 % for issue10 data).
     cv = [i for i, n in enumerate(spec.output_feature_names) if n.endswith(":CV155")]
     cv155_min = float(np.min(model.u_lo[cv]))
     step = float(model.meta.get("step") or 10.0)
-    nmpc = _hier_nmpc(plant, "S1", N, step, None, cv155_min, 0.0)
+    nmpc = hierarchy_nmpc(plant, "S1", N, step, None, cv155_min, 0.0)
     pred = nmpc.problem.prediction
     rng = np.random.default_rng(0)
     ok = np.flatnonzero(data["success"])
@@ -346,26 +343,26 @@ def bench_command(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def compare_command(args: argparse.Namespace) -> dict[str, Any]:
-    """The closed-loop comparison of the paper's section 5 (``evaluation.dnn_compare``)."""
+    """The closed-loop comparison of the paper's section 5 (``evaluation.bench.dnn_compare``)."""
     from controllers.dnn.model import DNNModel
     from cryo_gym.scenarios import ScenarioError, get_scenario
-    from evaluation.dnn_compare import compare
+    from evaluation.bench.dnn_compare import compare
 
     if not 1 <= args.jobs <= 3:
-        raise DNNOptionError(f"--jobs must be in [1, 3], got {args.jobs}")
+        raise OptionError(f"--jobs must be in [1, 3], got {args.jobs}")
     if args.seed < 0:
-        raise DNNOptionError(f"--seed must be >= 0, got {args.seed}")
+        raise OptionError(f"--seed must be >= 0, got {args.seed}")
     if args.episode_length is not None and not 0 < args.episode_length <= 1e5:
-        raise DNNOptionError(f"--episode-length must be in (0, 1e5] s, got {args.episode_length}")
+        raise OptionError(f"--episode-length must be in (0, 1e5] s, got {args.episode_length}")
     try:
         get_scenario(args.scenario)
     except ScenarioError as err:
-        raise DNNOptionError(f"--scenario: {err}") from err
+        raise OptionError(f"--scenario: {err}") from err
     if args.model:
         try:
             DNNModel.load(args.model)
         except (FileNotFoundError, ValueError) as err:
-            raise DNNOptionError(f"--model: {err}") from err
+            raise OptionError(f"--model: {err}") from err
     return compare(scenario=args.scenario, model=args.model, out=args.out,
                    figures=args.figures, seed=args.seed, episode_length=args.episode_length,
                    jobs=args.jobs, progress=not args.no_progress)  # fmt: skip

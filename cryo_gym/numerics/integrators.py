@@ -22,7 +22,8 @@ kept as the accuracy reference, and the tests compare the two.
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from collections.abc import Callable
+from typing import Any, NamedTuple
 
 import casadi as ca
 
@@ -106,6 +107,16 @@ def ros2_fresh(
     return ca.Function(f"{name}_fresh", [x0, p, h], [W_qr, xf], ["x0", "p", "h"], ["W_qr", "xf"])
 
 
+def ros2_stage(rhs: Callable[[Any], Any], x: Any, h: Any, solve: Callable[[Any], Any]) -> Any:
+    """One ROS2 sub-step of h [s] from x, the scheme of the module docstring written once
+    for every user (the plant's steps, the NMPC's horizon prediction and its move):
+    ``rhs(x)`` the right-hand side f, ``solve(b)`` W^-1 b for the caller's W (its QR
+    factors, or an explicit W^-1 product). Works on CasADi expressions."""
+    k1 = solve(rhs(x))
+    k2 = solve(rhs(x + h * k1) - 2.0 * k1)
+    return x + h * (1.5 * k1 + 0.5 * k2)
+
+
 class WQrLayout(NamedTuple):
     """Where the sparse QR factors of W (``ca.qr_sparse``: Householder vectors V, R,
     beta, row and column permutations) sit in the packed vector W_qr = [V; R; beta]
@@ -166,9 +177,7 @@ def ros2_w(
 
     xk = x0
     for _ in range(n_sub):
-        k1 = solve(ode(xk, p))
-        k2 = solve(ode(xk + h * k1, p) - 2.0 * k1)
-        xk = xk + h * (1.5 * k1 + 0.5 * k2)
+        xk = ros2_stage(lambda xi: ode(xi, p), xk, h, solve)
     return ca.Function(f"{name}_w", [x0, p, Wq, h], [xk], ["x0", "p", "W_qr", "h"], ["xf"])
 
 

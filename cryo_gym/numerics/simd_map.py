@@ -32,14 +32,14 @@ the first operand's NaN; GCC may swap the operands, in CasADi's code as here): a
 whose step went NaN may get NaNs of the other sign; every number that is not a NaN is
 bitwise equal.
 
-Calls (OP_CALL) of the helium kernel's values and gradients (``cryo_he_<table>``,
-``jac_cryo_he_<table>`` of ``properties.kernel_c``) are evaluated in the lane library, per
-lane, with the kernel's own cell arithmetic on the same tables (``_lane_kernels``: every
-lane's cell and weights first, then the sums over the cell's coefficients with two lanes
-interleaved, the outputs gathered into the work vectors; a value call and a later
-gradient call at the same point at once, ``_fused_pairs``); any other
-call of an external Function (e.g. the kernel's Hessian entry) calls it lane by lane, its
-library linked as ``codegen`` links it.
+Calls (OP_CALL) that a registered ``LaneCalls`` handles (``register_lane_calls``; the
+helium kernel registers its values and gradients ``cryo_he_<table>``,
+``jac_cryo_he_<table>`` through ``properties.kernel_lanes`` when it is built) are evaluated
+in the lane library with the provider's lane C (the kernel's own cell arithmetic for all
+lanes of a call, the outputs gathered into the work vectors; a value call and a later
+gradient call at the same point at once, ``_fused_pairs``); any other call of an external
+Function (e.g. the kernel's Hessian entry) calls it lane by lane, its library linked as
+``codegen`` links it. This module knows nothing of helium.
 
 If a Function holds an operation or a call this translator does not handle, or the C
 compiler is missing or fails, ``simd_map`` warns and returns the serial map of the
@@ -52,12 +52,31 @@ import hashlib
 import subprocess
 import warnings
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import casadi as ca
-import numpy as np
 
-__all__ = ["LANES", "SIMD_FLAGS", "TRANSLATOR_VERSION", "simd_map", "translate"]
+from cryo_gym.numerics.codegen import (
+    cache_dir,
+    compile_library,
+    find_compiler,
+    jit_enabled,
+    library_key,
+    linked_kernels,
+    machine_flags,
+    text_source,
+)
+
+__all__ = [
+    "LANES",
+    "SIMD_FLAGS",
+    "TRANSLATOR_VERSION",
+    "LaneCalls",
+    "lane_calls",
+    "register_lane_calls",
+    "simd_map",
+    "translate",
+]
 
 LANES = 8
 """Doubles per vector (8: one AVX-512 register; the compiler splits it on narrower units)."""
@@ -243,16 +262,15 @@ _MAX = {"x": 256, "y": 1024, "arg": 16, "iw": 256, "w": 1024}
 
 
 def translate(
-    f: ca.Function, prefix: str, lanes: int = LANES, tables: dict | None = None
+    f: ca.Function, prefix: str, lanes: int = LANES, calls: LaneCalls | None = None
 ) -> tuple[str, list[str]]:
     """C source of the lane evaluation of the SX Function ``f``: exports
     ``int {prefix}_eval(const double** arg, double** res, long long n, void* work)``
     (arguments and results laid out as ``f.map(n)``'s, ``work`` at least
     ``{prefix}_work_bytes()`` bytes, aligned to 64) and returns (source, names of the
-    external Functions it calls through their library). ``tables`` (name -> (CubicTable,
-    coefficients), the helium kernel's, ``kernel_tables()``): calls of
-    ``cryo_he_<name>`` / ``jac_cryo_he_<name>`` evaluate that table's cell polynomial in
-    this library, lane by lane (``_lane_kernels``); other calls go to the external.
+    external Functions it calls through their library). ``calls`` (a ``LaneCalls``, e.g.
+    the helium kernel's): the calls it handles are evaluated in this library, lane by lane
+    in vector form (its ``source``); other calls go to the external.
     Raises NotImplementedError for an operation or a call it does not handle."""
     if not f.is_a("SXFunction"):
         raise NotImplementedError(f"{f.name()}: an SX Function is needed, got {f.class_name()}")
@@ -275,7 +293,7 @@ def translate(
         if any(f.instruction_id(k) == ca.OP_CALL for k in range(f.n_instructions()))
         else None
     )
-    pairs, extra_of, n_extra = _fused_pairs(f, sx, tables or {})
+    pairs, extra_of, n_extra = _fused_pairs(f, sx, calls)
     for k in range(f.n_instructions()):
         op = f.instruction_id(k)
         i_in, i_out = f.instruction_input(k), f.instruction_output(k)
@@ -297,7 +315,7 @@ def translate(
                 raise NotImplementedError(f"{f.name()}: call of {fn.name()} ({fn.class_name()})")
             name = fn.name()
             n_x, n_y = len(i_in), len(i_out)
-            lane_k = _lane_kernel_of(name, tables or {})
+            lane_k = calls.which(name) if calls is not None else None
             c = f"c{n_calls}"
             n_calls += 1
             statics.append(
@@ -349,7 +367,7 @@ def translate(
             f"static const int {name}_nz_in[] = {{{nz_i}}};\n"
             f"static const int {name}_nz_out[] = {{{nz_o}}};\n"
         )
-    out.append(_lane_kernels(tables or {}, used_k))
+    out.append(calls.source(used_k) if calls is not None and used_k else "")
     out.extend(statics)
     head = "const double** arg, double** res, long long b, int nl, V* w"
     chunks = [body[i : i + CHUNK] for i in range(0, len(body), CHUNK)]
@@ -373,7 +391,7 @@ def translate(
 
 
 def _fused_pairs(
-    f: ca.Function, sx: list | None, tables: dict
+    f: ca.Function, sx: list | None, calls: LaneCalls | None
 ) -> tuple[dict[int, int], dict[int, int], int]:
     """Value calls of a table followed by a gradient call of the same table at the same
     point (the same work variables, not written in between: the call-site derivatives of
@@ -381,7 +399,7 @@ def _fused_pairs(
     of weights, the sums over the second axis shared), the gradient kept in extra work
     vectors until its own call copies it out. Returns ({value call: gradient call},
     {call: offset of its extra vectors after f's work}, number of extra vectors)."""
-    if sx is None or not tables:
+    if sx is None or calls is None:
         return {}, {}, 0
     version: dict[int, int] = {}
     open_values: dict[tuple, int] = {}
@@ -390,9 +408,9 @@ def _fused_pairs(
         op = f.instruction_id(k)
         i_in, i_out = f.instruction_input(k), f.instruction_output(k)
         if op == ca.OP_CALL:
-            lane_k = _lane_kernel_of(sx[k].which_function().name(), tables)
-            if lane_k is not None and tables[lane_k[0]][0].m <= 8:
-                nd = tables[lane_k[0]][0].ndim
+            lane_k = calls.which(sx[k].which_function().name())
+            if lane_k is not None and calls.shape(lane_k[0])[0] <= 8:
+                nd = calls.shape(lane_k[0])[1]
                 key = (lane_k[0], tuple((j, version.get(j, 0)) for j in i_in[:nd]))
                 if lane_k[1] == 0:
                     open_values[key] = k
@@ -414,8 +432,8 @@ def _fused_pairs(
         for item in [it for it in live if it[0] < kv]:
             live.remove(item)
             free.setdefault(item[2], []).append(item[1])
-        name = _lane_kernel_of(sx[kv].which_function().name(), tables)[0]
-        size = tables[name][0].m * tables[name][0].ndim
+        m, nd = calls.shape(calls.which(sx[kv].which_function().name())[0])
+        size = m * nd
         if free.get(size):
             off = free[size].pop()
         else:
@@ -425,217 +443,38 @@ def _fused_pairs(
     return pairs, extra_of, top
 
 
-def kernel_tables() -> dict:
-    """The helium kernel's tables (name -> (CubicTable, coefficient array), the ones
-    ``properties.kernel_c.build`` compiles) when the "c" kernel is in use, else {}."""
-    from cryo_gym.properties import helium
+class LaneCalls(Protocol):
+    """Calls of external Functions that a lane library evaluates itself, lane by lane in
+    vector form (registered by their owner with ``register_lane_calls``; the helium
+    kernel's ``properties.kernel_lanes``). ``which(name)``: (table, level) of a call of
+    the external ``name`` handled here (level 0: values, 1: gradient), or None;
+    ``shape(table)``: (m outputs, n inputs); ``source(used)``: the C of the lane
+    functions ``kv_<table>_<level>(V* w, const int* i_in, const int* i_out, int e)`` of the
+    (table, level) pairs used (level 2: a fused value and gradient pair), "" for none;
+    ``key``: the part of the cache key their C adds."""
 
-    return helium.kernel_tables() if helium.kernel() == "c" else {}
+    key: str
 
+    def which(self, name: str) -> tuple[str, int] | None: ...
 
-def _lane_kernel_of(name: str, tables: dict) -> tuple[str, int] | None:
-    """(table, derivative level) of a call of the kernel's ``cryo_he_<table>`` (values,
-    0) or ``jac_cryo_he_<table>`` (gradient, 1) when ``tables`` holds that table."""
-    for pre, level in (("jac_cryo_he_", 1), ("cryo_he_", 0)):
-        if name.startswith(pre) and name[len(pre) :] in tables:
-            return name[len(pre) :], level
-    return None
+    def shape(self, table: str) -> tuple[int, int]: ...
 
-
-_KV = r"""
-/* kernel_c's cryo_eval1 / cryo_eval2 (m <= 8) for the L lanes of one call: first each
-   lane's cell and basis weights (cryo_locate, cryo_weights; status 1 for a NaN input, 2
-   outside the linear continuation), then the sums over the cell's coefficients with the
-   m outputs in one 8-wide vector, KP lanes interleaved so that their dependent add chains
-   overlap. Per lane and output the same operations in the same order as cryo_eval
-   (0.0 + w c, ...); level 0 values, 1 gradient, 2 both (a fused pair). */
-typedef double K8 __attribute__((vector_size(64), aligned(8)));
-#ifndef KP
-#define KP 2
-#endif
-#define KRES (3 * 8 + 8)
-/* column k of res[L][KRES] as a vector (one gather: not L scalar stores and a vector
-   load, which would stall on the store forwarding) */
-#if defined(__AVX512F__) && L == 8
-#define KCOL(res, k) ((V)_mm512_i64gather_pd( \
-  _mm512_set_epi64(7 * KRES, 6 * KRES, 5 * KRES, 4 * KRES, 3 * KRES, 2 * KRES, KRES, 0), \
-  &(res)[0][k], 8))
-#else
-#define KCOL(res, k) ({ V _o; int _l; for (_l = 0; _l < L; ++_l) _o[_l] = (res)[_l][k]; _o; })
-#endif
-
-/* outputs of all lanes into the work vectors: status 1 NaN, 2 zeros; n_v values (level
-   0), gradient entries (1) or values (2) to i_out; level 2 also n_g gradient entries to
-   w[e], w[e + 1], ... */
-static inline __attribute__((always_inline)) void kput(
-    double res[L][KRES], const int* st, int n_v, int n_g, V* w, const int* i_out, int e) {
-  int l, k;
-  for (l = 0; l < L; ++l)
-    if (st[l])
-      for (k = 0; k < n_v + n_g; ++k) res[l][k] = st[l] == 1 ? NAN : 0.0;
-  for (k = 0; k < n_v; ++k)
-    if (i_out[k] >= 0) w[i_out[k]] = KCOL(res, k);
-  for (k = 0; k < n_g; ++k) w[e + k] = KCOL(res, n_v + k);
-}
-
-static inline __attribute__((always_inline)) void kg1(
-    const cryo_axis* a, const double* coef, const int m, const int level, V* w,
-    const int* i_in, const int* i_out, const int e) {
-  double u[L][4], du[L][4], res[L][KRES];
-  int off[L], st[L], l, p, i;
-  for (l = 0; l < L; ++l) {
-    double x = w[i_in[0]][l], t, d2[4];
-    const double* row;
-    st[l] = x != x ? 1 : (x < a->ext_lo || x > a->ext_hi) ? 2 : 0;
-    if (st[l]) {
-      for (i = 0; i < 4; ++i) u[l][i] = du[l][i] = 0.0;
-      off[l] = 0;
-      continue;
-    }
-    row = cryo_locate(a, x, &t);
-    off[l] = (int)row[1] * m;
-    cryo_weights(row, t, level > 0, u[l], du[l], d2);
-  }
-  for (l = 0; l < L; l += KP) {
-    K8 y[KP], dy[KP];
-#pragma GCC unroll 8
-    for (p = 0; p < KP; ++p) y[p] = dy[p] = (K8){0.};
-#pragma GCC unroll 4
-    for (i = 0; i < 4; ++i)
-#pragma GCC unroll 8
-      for (p = 0; p < KP; ++p) {
-        K8 c = *(const K8*)(coef + off[l + p] + i * m);
-        if (level != 1) y[p] = y[p] + u[l + p][i] * c;
-        if (level > 0) dy[p] = dy[p] + du[l + p][i] * c;
-      }
-#pragma GCC unroll 8
-    for (p = 0; p < KP; ++p) {
-      if (level == 1) *(K8*)res[l + p] = dy[p];
-      else *(K8*)res[l + p] = y[p];
-      if (level == 2) *(K8*)(res[l + p] + m) = dy[p];
-    }
-  }
-  kput(res, st, m, level == 2 ? m : 0, w, i_out, e);
-}
-
-static inline __attribute__((always_inline)) void kg2(
-    const cryo_axis* a0, const cryo_axis* a1, const double* coef, const int n1, const int m,
-    const int level, V* w, const int* i_in, const int* i_out, const int e) {
-  double u[L][4], du[L][4], v[L][4], dv[L][4], res[L][KRES];
-  int off[L], st[L], l, p, i, j;
-  for (l = 0; l < L; ++l) {
-    double x0 = w[i_in[0]][l], x1 = w[i_in[1]][l], t0, t1, d2[4];
-    const double *r0, *r1;
-    st[l] = x0 != x0 || x1 != x1 ? 1
-      : (x0 < a0->ext_lo || x0 > a0->ext_hi || x1 < a1->ext_lo || x1 > a1->ext_hi) ? 2 : 0;
-    if (st[l]) {
-      for (i = 0; i < 4; ++i) u[l][i] = du[l][i] = v[l][i] = dv[l][i] = 0.0;
-      off[l] = 0;
-      continue;
-    }
-    r0 = cryo_locate(a0, x0, &t0);
-    r1 = cryo_locate(a1, x1, &t1);
-    off[l] = ((int)r0[1] * n1 + (int)r1[1]) * m;
-    cryo_weights(r0, t0, level > 0, u[l], du[l], d2);
-    cryo_weights(r1, t1, level > 0, v[l], dv[l], d2);
-  }
-  for (l = 0; l < L; l += KP) {
-    K8 y[KP], o0[KP], o1[KP];
-#pragma GCC unroll 8
-    for (p = 0; p < KP; ++p) y[p] = o0[p] = o1[p] = (K8){0.};
-#pragma GCC unroll 4
-    for (i = 0; i < 4; ++i) {
-      K8 s0[KP], s1[KP];
-#pragma GCC unroll 8
-      for (p = 0; p < KP; ++p) s0[p] = s1[p] = (K8){0.};
-#pragma GCC unroll 4
-      for (j = 0; j < 4; ++j)
-#pragma GCC unroll 8
-        for (p = 0; p < KP; ++p) {
-          K8 cc = *(const K8*)(coef + off[l + p] + (i * n1 + j) * m);
-          s0[p] = s0[p] + v[l + p][j] * cc;
-          if (level > 0) s1[p] = s1[p] + dv[l + p][j] * cc;
-        }
-#pragma GCC unroll 8
-      for (p = 0; p < KP; ++p) {
-        if (level != 1) y[p] = y[p] + u[l + p][i] * s0[p];
-        if (level > 0) {
-          o0[p] = o0[p] + du[l + p][i] * s0[p];
-          o1[p] = o1[p] + u[l + p][i] * s1[p];
-        }
-      }
-    }
-#pragma GCC unroll 8
-    for (p = 0; p < KP; ++p) {
-      double* r = res[l + p];
-      if (level == 1) {
-        *(K8*)r = o0[p];
-        *(K8*)(r + m) = o1[p];
-      } else {
-        *(K8*)r = y[p];
-      }
-      if (level == 2) {
-        *(K8*)(r + m) = o0[p];
-        *(K8*)(r + 2 * m) = o1[p];
-      }
-    }
-  }
-  kput(res, st, level == 1 ? 2 * m : m, level == 2 ? 2 * m : 0, w, i_out, e);
-}
-"""
+    def source(self, used: set[tuple[str, int]]) -> str: ...
 
 
-def _lane_kernels(tables: dict, used: set[tuple[str, int]]) -> str:
-    """C of the lane kernels ``kv_<table>_<level>(w, i_in, i_out, e)``: per lane, the
-    property kernel's own cell arithmetic (``kernel_c``'s ``cryo_locate`` /
-    ``cryo_weights`` and the sums of ``cryo_eval1`` / ``cryo_eval2``, the same operations
-    in the same order on the same tables; ``_KV``'s ``kg1`` / ``kg2`` for m <= 8, the
-    kernel's own functions lane by lane above) on the table's inputs (the first ``ndim``
-    call arguments; a gradient call's nominal outputs are not read), the outputs (values,
-    or the m x ndim gradient column-major; level 2: values to ``i_out``, the gradient to
-    the extra work vectors from ``e``) into the work vectors. All L lanes are evaluated
-    (the idle ones repeat a plant)."""
-    if not used:
-        return ""
-    from cryo_gym.properties.kernel_c import _COMMON, _axis_source, _hex
+_LANE_CALLS: list[Any] = []
 
-    out = [_COMMON.replace("#include <math.h>", ""), _KV]
-    for name in sorted({t for t, _ in used}):
-        table, coeffs = tables[name]
-        sym = f"cryo_t_{name}"
-        # 8 zeros after the last row: the 8-wide loads of a row of m <= 8 stay inside
-        padded = np.r_[np.asarray(coeffs, dtype=float).ravel(), np.zeros(8)]
-        out.append(f"static const double {sym}_coef[] = {{\n  {_hex(padded)}\n}};\n")
-        for a, ax in enumerate(table.axes):
-            out.append(_axis_source(f"{sym}_a{a}", ax))
-    for name, level in sorted(used):
-        table, coeffs = tables[name]
-        sym = f"cryo_t_{name}"
-        m, nd = table.m, table.ndim
-        head = (
-            f"static __attribute__((noinline)) void kv_{name}_{level}("
-            f"V* w, const int* i_in, const int* i_out, int e) {{\n"
-        )
-        if m <= 8:  # all lanes at once (kg1 / kg2); level 2: a fused pair
-            ev = (f"kg1(&{sym}_a0, {sym}_coef, {m}, {level}, w, i_in, i_out, e);" if nd == 1
-                  else f"kg2(&{sym}_a0, &{sym}_a1, {sym}_coef, {coeffs.shape[1]}, {m}, "
-                  f"{level}, w, i_in, i_out, e);")  # fmt: skip
-            out.append(f"{head}  {ev}\n}}\n")
-            continue
-        n_y = m * (nd if level else 1)
-        if nd == 1:
-            ev = f"cryo_eval1(&{sym}_a0, {sym}_coef, {m}, x, {level}, y);"
-        else:
-            n1 = coeffs.shape[1]
-            ev = f"cryo_eval2(&{sym}_a0, &{sym}_a1, {sym}_coef, {n1}, {m}, x, {level}, y);"
-        loads = " ".join(f"x[{a}] = w[i_in[{a}]][l];" for a in range(nd))
-        out.append(
-            f"{head}  double x[{nd}], y[{3 * m + 8}];\n  int l, k;\n  (void)e;\n"
-            f"  for (l = 0; l < L; ++l) {{\n    {loads}\n    {ev}\n"
-            f"    for (k = 0; k < {n_y}; ++k)\n"
-            f"      if (i_out[k] >= 0) w[i_out[k]][l] = y[k];\n  }}\n}}\n"
-        )
-    return "".join(out)
+
+def register_lane_calls(provider: LaneCalls) -> None:
+    """Let the lane libraries evaluate ``provider``'s calls themselves (once per provider;
+    the helium kernel registers itself when it is built)."""
+    if provider not in _LANE_CALLS:
+        _LANE_CALLS.append(provider)
+
+
+def lane_calls() -> LaneCalls | None:
+    """The registered ``LaneCalls`` (the last one registered), or None."""
+    return _LANE_CALLS[-1] if _LANE_CALLS else None
 
 
 def _wrapper(f: ca.Function, n: int, name: str, prefix: str) -> str:
@@ -715,19 +554,8 @@ def simd_map(
     If that is not possible (``enabled`` False, ``codegen.jit_enabled()`` false by
     default, an operation or call not handled, a compiler failure) the serial map of
     ``fallback`` (default ``f``), with a RuntimeWarning unless ``enabled`` is False.
-    ``lane_kernels``: the helium kernel's calls evaluated in the lane library
-    (``_lane_kernels``, default) or by the kernel library, lane by lane."""
-    from cryo_gym.codegen import (
-        _compiler,
-        cache_dir,
-        compile_library,
-        jit_enabled,
-        library_key,
-        linked_kernels,
-        machine_flags,
-        text_source,
-    )
-
+    ``lane_kernels``: the calls of a registered ``LaneCalls`` (the helium kernel's)
+    evaluated in the lane library (default) or by their own library, lane by lane."""
     if not isinstance(n, int) or isinstance(n, bool) or not 1 <= n <= 10_000_000:
         raise ValueError(f"n must be an int in [1, 10000000], got {n!r}")
     if not isinstance(lanes, int) or lanes not in _LANE_CHOICES:
@@ -738,16 +566,16 @@ def simd_map(
     if not enabled:
         return serial
     try:
-        tables = kernel_tables() if lane_kernels else {}
+        calls = lane_calls() if lane_kernels else None
         flags = SIMD_FLAGS + [g for g in machine_flags() if g not in SIMD_FLAGS]
         digest = _key(
             f.serialize(), str(TRANSLATOR_VERSION), _SOURCE_DIGEST, str(lanes),
-            library_key(flags), str(lane_kernels), _prelude(lanes), _KV,
+            library_key(flags), str(lane_kernels), _prelude(lanes), calls.key if calls else "",
         )  # fmt: skip
         body_lib = cache_dir() / f"simd_{f.name()}_{digest}.so"
         prefix = f"cryo_simd_{digest}"
         if not body_lib.exists():
-            src, _callees = translate(f, prefix, lanes, tables)
+            src, _callees = translate(f, prefix, lanes, calls)
             links = [str(p) for p in linked_kernels()]
             compile_library(body_lib, text_source(f"simd_{f.name()}.c", src), flags, link=links)
         name = f"simd_{f.name()}_{n}"
@@ -763,7 +591,7 @@ def simd_map(
     except (OSError, subprocess.CalledProcessError, RuntimeError) as err:
         detail = getattr(err, "stderr", b"") or b""
         reason = f"{err} {detail.decode(errors='replace')[:500]}".strip()
-    if _compiler() is None:
+    if find_compiler() is None:
         reason = "no C compiler"
     warnings.warn(
         f"simd_map of {f.name()} failed ({reason}); using the serial map",
@@ -771,84 +599,3 @@ def simd_map(
         stacklevel=2,
     )
     return serial
-
-
-def bench_inputs(n: int, load: float) -> tuple[Any, dict[str, np.ndarray]]:
-    """(env, inputs) for timing the plant functions over n plants: a reset CryoColdBox-v0
-    (seed 0) and its starting steady state with the states perturbed by 1e-3 relative
-    (seed 0), NCR22_w = ``load`` [W] and sub-steps of 1 s, as column-major (size, n)
-    arrays "X", "U", "D", "H", "P" ([U; D]) and "W" (the fresh ROS2 step's W at them)."""
-    from cryo_gym.envs.cold_box import CryoColdBoxEnv
-
-    env = CryoColdBoxEnv()
-    env.reset(seed=0)
-    plant, x0, u0 = env.plant, env._x, env._u
-    rng = np.random.default_rng(0)
-    X = x0[:, None] * (1.0 + 1e-3 * rng.standard_normal((x0.size, n)))
-    U, D, H = np.tile(u0[:, None], (1, n)), np.full((1, n), float(load)), np.ones((1, n))
-    P = np.vstack([U, D])
-    W = np.asarray(plant.ros2_fresh().map(n, "serial")(X, P, H)[0])
-    return env, {"X": X, "U": U, "D": D, "H": H, "P": P, "W": W}
-
-
-def bench_functions(n: int = 64, runs: int = 7, calls: int = 20) -> dict[str, dict[str, float]]:
-    """us per plant call of the env's four plant functions (ROS2 step with a fresh W,
-    with a kept W, y, end-of-step outputs) mapped over n plants: the serial map of the
-    compiled function against ``simd_map``, timed alternately (medians of ``runs`` runs
-    of ``calls`` calls each), at the starting steady state of CryoColdBox-v0 with the
-    states perturbed by 1e-3 relative. Also checks that the outputs are bitwise equal
-    (``bitwise``)."""
-    import time
-    from statistics import median
-
-    from cryo_gym.simulator import Buffered
-
-    env, a = bench_inputs(n, 1.0)
-    plant = env.plant
-    X, U, D, H, P, W = (a[k] for k in ("X", "U", "D", "H", "P", "W"))
-    fresh_sx, step_sx = plant.symbolic_steps()
-    cases = {
-        "fresh": (fresh_sx, plant.ros2_fresh(), [X, P, H]),
-        "step_w": (step_sx, plant.ros2_step_w(), [X, P, W, H]),
-        "y": (plant.y_function, plant.fast_y, [X, U, D]),
-        "outputs": (plant.output_function, plant.fast_outputs, [X, U, D]),
-    }
-    result: dict[str, dict[str, float]] = {}
-    for name, (sx, fast, args) in cases.items():
-        maps = {"serial": fast.map(n, "serial"), "simd": simd_map(sx, n, fallback=fast)}
-        flat = [np.asarray(a, dtype=float).ravel(order="F") for a in args]
-        bufs = {kind: Buffered(g) for kind, g in maps.items()}
-        for b in bufs.values():
-            b(*flat)
-        outs = {kind: b.res for kind, b in bufs.items()}
-        times: dict[str, list[float]] = {"serial": [], "simd": []}
-        for _ in range(runs):
-            for kind in ("serial", "simd"):
-                trigger = bufs[kind].trigger
-                t0 = time.perf_counter()
-                for _ in range(calls):
-                    trigger()
-                times[kind].append((time.perf_counter() - t0) / calls / n * 1e6)
-        same = all(
-            np.array_equal(a.view(np.int64), b.view(np.int64))
-            for a, b in zip(outs["serial"], outs["simd"], strict=True)
-        )
-        s, v = median(times["serial"]), median(times["simd"])
-        result[name] = {"serial_us": s, "simd_us": v, "speedup": s / v, "bitwise": same}
-    return result
-
-
-if __name__ == "__main__":
-    import argparse
-
-    ap = argparse.ArgumentParser(description="us per plant call: serial map vs simd_map")
-    ap.add_argument("--n", type=int, default=64, help="plants per mapped call [1, 100000]")
-    ap.add_argument("--runs", type=int, default=7, help="timed runs per map [1, 1000]")
-    a = ap.parse_args()
-    if not 1 <= a.n <= 100_000 or not 1 <= a.runs <= 1000:
-        raise SystemExit("--n must be in [1, 100000] and --runs in [1, 1000]")
-    print(f"us per plant call, maps over n = {a.n} plants (medians of {a.runs} runs)")
-    print(f"  {'function':9s} {'serial':>8s} {'simd':>8s} {'ratio':>6s}  bitwise")
-    for fname, r in bench_functions(a.n, a.runs).items():
-        print(f"  {fname:9s} {r['serial_us']:8.2f} {r['simd_us']:8.2f} "
-              f"{r['speedup']:5.2f}x  {r['bitwise']}")  # fmt: skip

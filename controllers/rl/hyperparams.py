@@ -61,7 +61,7 @@ class Hyperparameters:
 def default_file(algo: str) -> Path:
     """The hyperparameter file shipped with cryo-gym for ``algo``."""
     check_algo(algo)
-    return Path(str(resources.files("cryo_gym.rl") / "configs" / f"{algo}.yml"))
+    return Path(str(resources.files("controllers.rl") / "configs" / f"{algo}.yml"))
 
 
 def check_algo(algo: str) -> str:

@@ -1,0 +1,77 @@
+"""The ``cryo-gym`` command line: one parser, each subcommand in its own module.
+
+Subcommands:
+  run               a controller on a scenario, scored with J_c_cl (``run``)
+  steady-state      a steady state that holds the bath level (``steady_state``)
+  bench-env         environment steps per second (``bench``)
+  bench-plant       real-time factor of the coupled plant (``bench``)
+  solver-benchmark  truncated fast gradient against IPOPT on a local NMPC, paper Table 3
+  rl train          train PPO / SAC / TD3 with Stable-Baselines3 (``rl``)
+  leaderboard       every controller on every scenario and seed (``leaderboard``)
+  dnn               DNN imitation of S1's NMPC: generate, train, table2, bench, compare (``dnn``)
+
+Every value in JSON output is SI (Pa, K, kg/s, W, J/kg; openings and level in %).
+Exit status: 0 done; 2 a bad option value (the message names the option and its valid
+range), a request that has no answer in range (``steady-state``: no steady state holds the
+level with the unknown inside its range), or an output file that cannot be written
+(checked before running); 1 a solver failure.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Callable, Sequence
+from typing import Any
+
+from evaluation.cli import bench, dnn, leaderboard, rl, run, steady_state
+from evaluation.cli.options import OptionError
+
+Command = tuple[Callable[[argparse.Namespace], dict[str, Any]], Callable[[dict[str, Any]], None]]
+
+COMMANDS: dict[str, Command] = {  # subcommand -> (run it and return the record, print it)
+    "steady-state": (steady_state.command, steady_state.print_record),
+    "run": (run.command, run.print_record),
+    "solver-benchmark": (bench.solver_benchmark_command, bench.print_solver_benchmark),
+    "bench-env": (bench.bench_env_command, bench.print_bench_env_record),
+    "bench-plant": (bench.bench_plant_command, bench.print_bench_plant_record),
+    "rl": (rl.rl_command, rl.print_rl),
+    "leaderboard": (leaderboard.leaderboard_command, leaderboard.print_leaderboard),
+    "dnn": (dnn.dnn_command, dnn.print_dnn),
+}
+
+
+def parser() -> argparse.ArgumentParser:
+    """The ``cryo-gym`` argument parser with every subcommand."""
+    ap = argparse.ArgumentParser(prog="cryo-gym", description=__doc__.split("\n")[0])
+    sub = ap.add_subparsers(dest="command", required=True)
+    steady_state.add_parser(sub)
+    run.add_parser(sub)
+    bench.add_parsers(sub)
+    rl.add_rl_parser(sub)
+    leaderboard.add_leaderboard_parser(sub)
+    dnn.add_parser(sub)
+    return ap
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``cryo-gym`` console script; returns the exit status."""
+    args = parser().parse_args(argv)
+    command, printer = COMMANDS[args.command]
+    try:
+        rec = command(args)
+        if args.json:
+            print(json.dumps(rec))
+        else:
+            printer(rec)
+    except OptionError as err:
+        print(f"cryo-gym {args.command}: error: {err}", file=sys.stderr)
+        return 2
+    except RuntimeError as err:
+        print(f"cryo-gym {args.command}: failed: {err}", file=sys.stderr)
+        return 1
+    return 0
+
+
+__all__ = ["COMMANDS", "main", "parser"]

@@ -1,0 +1,73 @@
+"""What every ``cryo-gym`` subcommand shares: its error for a bad option, range checks, the
+``--option KEY=VALUE`` value parser and the output-path check made before any work."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+
+class OptionError(ValueError):
+    """A command-line option out of its range, or a request with no answer in range: the
+    command prints the message and exits with status 2."""
+
+
+def in_range(option: str, value: float | None, lo: float, hi: float, unit: str) -> None:
+    """OptionError naming ``option`` unless ``value`` (None: not given) is in [lo, hi]."""
+    if value is not None and not lo <= value <= hi:
+        span = f"[{lo}, {hi}]" if isinstance(hi, int) else f"[{lo:g}, {hi:g}]"
+        unit = f" {unit}" if unit else ""
+        raise OptionError(f"{option} must be in {span}{unit}, got {value:g}")
+
+
+def parse_option_value(text: str) -> Any:
+    """The value of ``--option KEY=VALUE``: an int, else a float, else the string."""
+    for cast in (int, float):
+        try:
+            return cast(text)
+        except ValueError:
+            pass
+    return text
+
+
+def parse_options(items: list[str], flag: str = "--option") -> dict[str, Any]:
+    """``KEY=VALUE`` strings as a dict of parsed values; OptionError for a malformed one."""
+    options = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise OptionError(f"{flag} must be KEY=VALUE, got {item!r}")
+        options[key] = parse_option_value(value)
+    return options
+
+
+def check_png_path(option: str, name: str) -> None:
+    """Before the work runs: ``name`` is a writable .png file whose directory exists (or is
+    a single missing directory inside an existing one, created now, as ``out/`` in
+    ``--plot out/pi.png``); nothing else is created. OptionError naming ``option``."""
+    path = Path(name)
+    if path.suffix.lower() != ".png":
+        raise OptionError(f"{option} must name a .png file, got {name!r}")
+    if path.is_dir():
+        raise OptionError(f"{option}: {name!r} is a directory; name a .png file")
+    parent = path.parent
+    if not parent.exists():
+        if not parent.parent.is_dir():
+            raise OptionError(f"{option}: directory {str(parent.parent)!r} does not exist")
+        try:
+            parent.mkdir()
+        except OSError as err:
+            raise OptionError(f"{option}: cannot create directory {str(parent)!r}: {err}") from err
+    elif not parent.is_dir():
+        raise OptionError(f"{option}: {str(parent)!r} is not a directory")
+    existed = path.exists()
+    try:
+        with open(path, "ab"):
+            pass
+    except OSError as err:
+        raise OptionError(f"{option}: cannot write {name!r}: {err.strerror}") from err
+    if not existed:
+        path.unlink()
+
+
+__all__ = ["OptionError", "check_png_path", "in_range", "parse_option_value", "parse_options"]

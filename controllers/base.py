@@ -13,7 +13,13 @@ that one runner (``evaluation.runner``) scores them all:
   ``{"state": "true", "load": "measured", "coupling": "true"}`` (full-state feedback
   through ``env.snapshot()``, the current load, the coupled plant's coupling values);
   ``{}`` for output feedback. The runner records it in the run's JSON (``oracles``), so
-  that a controller with an estimator can later be compared fairly.
+  that a controller with an estimator can later be compared fairly;
+- ``env_kwargs``: ``gym.make`` keywords the controller needs from its env (e.g. an RL
+  policy trained with ``observe_load=True``); the runner builds the env with them;
+- ``wrap_env(env) -> env``: the wrappers the controller's policy expects (an RL policy's
+  action rescaling and observation normalisation); the identity by default;
+- ``statistics() -> dict``: the episode's accounting of the controller (the hierarchy's
+  real-time accounting, ``run --json`` key ``hierarchy``); {} by default.
 """
 
 from __future__ import annotations
@@ -30,6 +36,7 @@ class Controller(ABC):
     name: str = "controller"
     period: float = 2.0
     oracles: dict[str, str] = {}
+    env_kwargs: dict[str, Any] = {}
 
     @abstractmethod
     def reset(self, obs: np.ndarray, info: dict[str, Any], env: Any = None) -> None:
@@ -38,3 +45,12 @@ class Controller(ABC):
     @abstractmethod
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
         """Action [CV155 %, NCR22_a W, DeltaP156 bar] for the next control period."""
+
+    def wrap_env(self, env: Any) -> Any:
+        """The env the controller's ``act`` talks to, built on the plant env ``env``
+        (default: ``env`` itself)."""
+        return env
+
+    def statistics(self) -> dict[str, Any]:
+        """The episode's accounting of the controller (default: none)."""
+        return {}

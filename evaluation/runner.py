@@ -98,17 +98,15 @@ def run_episode(
 
     ``env``: a CryoColdBox-v0, possibly wrapped (then ``scenario``, ``dt`` and
     ``env_kwargs`` are its own). Without it the runner makes one, with the controller's
-    ``env_kwargs`` attribute (if any) under ``env_kwargs``, and passes it through the
-    controller's ``wrap_env(env)`` (if any; e.g. the RL policies' training wrappers). The
-    recorded tags, actions and costs always come from the plant env's ``info``.
+    ``env_kwargs`` under ``env_kwargs``, and passes it through the controller's
+    ``wrap_env(env)`` (e.g. the RL policies' training wrappers). The recorded tags, actions
+    and costs always come from the plant env's ``info``.
     """
     if env is None:
         dt = float(controller.period if dt is None else dt)
-        kwargs = {**getattr(controller, "env_kwargs", {}), **env_kwargs}
+        kwargs = {**controller.env_kwargs, **env_kwargs}
         env = gym.make("CryoColdBox-v0", scenario=scenario, dt=dt, **kwargs).unwrapped
-        wrap = getattr(controller, "wrap_env", None)
-        if wrap is not None:
-            env = wrap(env)
+        env = controller.wrap_env(env)
     base = env.unwrapped
     if dt is not None and abs(float(dt) - base.dt) > 1e-9:
         raise ValueError(f"dt = {dt:g} s differs from the given env's dt = {base.dt:g} s")
@@ -167,8 +165,8 @@ def run_episode(
         wall_time=wall,
         extra={
             "property_margin": np.array(margins),
-            "oracles": dict(getattr(controller, "oracles", {})),
+            "oracles": dict(controller.oracles),
             # a coordinator's real-time accounting (HierarchicalController.statistics)
-            "hierarchy": controller.statistics() if hasattr(controller, "statistics") else {},
+            "hierarchy": controller.statistics(),
         },
     )

@@ -21,6 +21,7 @@ from controllers.rl.wrappers import ScenarioCycle, TerminationPenalty  # noqa: E
 from cryo_gym.envs import CryoColdBoxEnv  # noqa: E402
 from evaluation import run_episode  # noqa: E402
 from evaluation.cli import main  # noqa: E402
+from evaluation.runner import score  # noqa: E402
 
 TINY_PPO = """
 CryoColdBox-v0:
@@ -55,6 +56,7 @@ def ppo_run(tmp_path_factory):
         progress=False,
         eval_freq=0,
         eval_scenario="load-step-down",
+        scorer=score,
     )
     return folder / "run", rec
 

@@ -35,8 +35,10 @@ def plot_learning_curves(folder: str | Path, path: str | Path | None = None) -> 
     ax[0].legend(unique.values(), unique.keys(), fontsize=7)
     ax[0].set_ylabel("J_c_cl of training episodes")
     ax[0].set_yscale("log")
-    with (folder / "eval.csv").open() as f:
-        rows = list(csv.DictReader(f))
+    rows = []
+    if (folder / "eval.csv").exists():  # no evaluations without a scorer
+        with (folder / "eval.csv").open() as f:
+            rows = list(csv.DictReader(f))
     x = [int(r["timesteps"]) for r in rows]
     y = [float(r["J_c_cl"]) for r in rows]
     term = [r["terminated"] == "True" for r in rows]
@@ -54,7 +56,8 @@ def plot_learning_curves(folder: str | Path, path: str | Path | None = None) -> 
         marker="x",
         label="policy, left the domain",
     )
-    ax[1].axhline(record["eval_pi_J_c_cl"], color="C2", ls="--", label="pi")
+    if record.get("eval_pi_J_c_cl") is not None:
+        ax[1].axhline(record["eval_pi_J_c_cl"], color="C2", ls="--", label="pi")
     ax[1].set_yscale("log")
     ax[1].set_ylabel(f"J_c_cl on {record['eval_scenario']}")
     ax[1].set_xlabel("env steps")

@@ -19,21 +19,9 @@ from typing import Any
 import numpy as np
 
 from controllers.base import Controller
-from controllers.nmpc.local import LocalNMPC
-from controllers.nmpc.problem import ProblemData
-from cryo_gym.signals import SETPOINT_ORDER, plant_from_subsystems, plant_to_action
-
-_CACHE: dict[tuple, LocalNMPC] = {}
-
-
-def local_nmpc(
-    plant: Any, name: str, N: int, step: float, steps: tuple[float, ...] | None = None
-) -> LocalNMPC:
-    """A LocalNMPC per (plant, subsystem, N, step or steps), built once per process."""
-    key = (id(plant), name, N, step, steps)
-    if key not in _CACHE:
-        _CACHE[key] = LocalNMPC(plant, name, N=N, step=step, steps=steps)
-    return _CACHE[key]
+from controllers.hierarchy.agents import AgentQuery
+from controllers.nmpc.local import local_nmpc
+from cryo_gym.signals import plant_from_subsystems, plant_to_action
 
 
 class DecentralizedNMPC(Controller):
@@ -73,16 +61,12 @@ class DecentralizedNMPC(Controller):
 
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
         snap = self.env.snapshot()
-        r = np.array([snap.setpoints[k] for k in SETPOINT_ORDER])
         parts: dict[str, float] = {}
         for name, nmpc in (("S1", self.s1), ("S4", self.s4)):
             sub = nmpc.problem.sub
-            v_in = np.tile([snap.coupling[str(s)] for s in sub.v_in_signals], (self.N, 1))
-            r_s = np.array([r[SETPOINT_ORDER.index(o)] for o in sub.output_names])
-            d = np.array([snap.load if n == "NCR22_w" else 0.0 for n in sub.disturbance_names])
+            query = AgentQuery.from_snapshot(snap, sub, self.N)
             t0 = time.perf_counter()
-            sol = nmpc.solve(ProblemData(snap.x_sub[name], r_s, v_in, d), self.warm[name],
-                             self.solver)  # fmt: skip
+            sol = nmpc.solve(query.problem_data(), self.warm[name], self.solver)
             self.stats[f"time_{name}"].append(time.perf_counter() - t0)
             self.stats[f"status_{name}"].append(sol.status)
             self.warm[name] = np.vstack([sol.u[1:], sol.u[-1:]])

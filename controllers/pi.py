@@ -28,7 +28,7 @@ import numpy as np
 
 from controllers.base import Controller
 from cryo_gym.envs.cold_box import MEASURED_TAGS
-from cryo_gym.signals import REFERENCE_ACTION, SETPOINT_ORDER
+from cryo_gym.signals import HEATER_RANGE, REFERENCE_ACTION, SETPOINT_ORDER
 
 # Observation indices by name, from the env's documented observation order.
 OBS = {n: i for i, n in enumerate([*MEASURED_TAGS, *(f"{k}_sp" for k in SETPOINT_ORDER)])}
@@ -77,7 +77,7 @@ class DecentralizedPI(Controller):
         self.heater_mid = 27.5  # W, the heater's target in mid-range pairing
         # Gains: W/%, %/K, bar/W (mid-range) or bar/K (classic); integral times in s. Chosen
         # by a grid search of J_c_cl on paper-pulses at dt = 2 s (docs/controllers.md).
-        self.level = PILoop(Kp=40.0, Ti=120.0, lo=0.0, hi=55.0, sign=+1.0)
+        self.level = PILoop(Kp=40.0, Ti=120.0, lo=HEATER_RANGE[0], hi=HEATER_RANGE[1], sign=+1.0)
         self.jt = PILoop(Kp=1.0, Ti=100.0, lo=0.0, hi=100.0, sign=-1.0)
         if pairing == "mid-range":
             self.brayton = PILoop(Kp=0.3, Ti=30.0, lo=0.0, hi=12.0, sign=+1.0)

@@ -8,6 +8,11 @@
 
     J_c_cl = (1 / N_sim) sum_{i=1}^{N_sim} sum_s J_s(i)
 
+Every user of a stage cost takes it from here: the env's cost grid (``J_S1``, ``J_S3``,
+``J_S4``, ``stage_costs``), the local NMPCs' costs (``tracking_cost`` with
+``TRACKING_WEIGHTS``, on CasADi expressions) and the coordinator's terms over a horizon
+(``horizon_cost``).
+
 cryo-gym evaluates J_c_cl on a fixed grid of simulated time (every ``COST_GRID_DT`` = 1 s
 from t = 1 s to the end of the episode) whatever the control period, so that controllers
 with different periods are compared at the same instants. Functions take floats or CasADi
@@ -55,6 +60,32 @@ def J_S3(M_out: Any) -> Any:
 def J_S4(TTb130: Any, r_TTb130: Any) -> Any:
     """Stage cost of S4 [-]: turbine outlet temperature in K."""
     return Q4 * _sq(TTb130 - r_TTb130)
+
+
+TRACKING_WEIGHTS: dict[str, tuple[float, ...]] = {"S1": Q1, "S4": (Q4,)}
+"""Weights Q of each controlled subsystem's regulated outputs (S1: LTB131 %, TTb108 K; S4:
+TTb130 K), in its ``output_names`` order."""
+
+
+def tracking_cost(E: Any, Q: Any) -> Any:
+    """sum_i,j Q_i E_ij^2 of tracking errors E: a CasADi matrix (n_y, N), one column per
+    move, or a numpy array (N, n_y), one row per move; Q (n_y,) (``TRACKING_WEIGHTS``)."""
+    if isinstance(E, (ca.SX, ca.MX, ca.DM)):
+        return ca.sum2(ca.sum1(ca.repmat(ca.DM(Q), 1, E.size2()) * E**2))
+    return np.sum(np.asarray(Q) * E**2)
+
+
+def horizon_cost(name: str, y: np.ndarray, r: np.ndarray | None) -> float:
+    """J_s of subsystem ``name`` summed over the horizon rows of y (N, n_y) against the
+    set-points r (n_y,) (paper eq. for J_1, J_3, J_4, R = 0); S2 has no cost."""
+    y = np.atleast_2d(y)
+    if name == "S1":
+        return float(np.sum(J_S1(y[:, 0], y[:, 1], r[0], r[1])))
+    if name == "S4":
+        return float(np.sum(J_S4(y[:, 0], r[0])))
+    if name == "S3":
+        return float(np.sum(J_S3(y[:, 0])))
+    return 0.0
 
 
 def stage_costs(y: Mapping[str, float], r: Mapping[str, float]) -> dict[str, float]:

@@ -28,6 +28,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from cryo_gym.components.bath import liquid_level
 from cryo_gym.components.stream import DomainChecks
 from cryo_gym.numerics.codegen import cached_transform, compiled
 from cryo_gym.numerics.integrators import cvodes_step, ros2_fresh, ros2_parts, ros2_w
@@ -461,15 +462,13 @@ class ColdBoxPlant:
         """``symbolic_steps`` with two more outputs, for the batched env's array step: y0,
         the regulated outputs (``y_function``) at the start state x0 with u = p[:n_u] and
         NCR22_w = p[n_u:], and LTB131_f [%], the bath level at the end state xf (the
-        arithmetic of ``PlantSimulator.level``: ``simulator.liquid_level`` of the
+        arithmetic of ``PlantSimulator.level``: ``components.bath.liquid_level`` of the
         saturation densities at its P_bath), i.e. (x0, p, h) -> (W_qr, xf, y0, LTB131_f)
         and (x0, p, W_qr, h) -> (xf, y0, LTB131_f). Their common subexpressions are merged
         (``ca.cse``): y's property calls are those of the step's first right-hand side at
         x0, so y0 costs no instruction more. W_qr, xf, y0 and LTB131_f are bitwise those of
         the separate functions and of the level's own lookup (the same operations;
         tested)."""
-        from cryo_gym.simulator import liquid_level  # (the simulator imports this module)
-
         key = (int(n_sub), False)
         if key not in self._batch_steps:
             nu = len(self.input_names)

@@ -1,13 +1,16 @@
-"""Names, orders, units and ranges of the cold box's inputs, outputs and set-points.
+"""Names, orders, units, ranges and reference values of the cold box's signals: the one table.
 
-One place for what controllers used to repeat: the env's action order and units, the plant's
-input order and units, each controlled subsystem's own input order (S1: NCR22_a, CV155), the
-regulated outputs and the set-points. Conversions between the three input orders go through
-``action_to_plant``, ``plant_to_action`` and ``subsystem_inputs``/``plant_from_subsystems``,
-so no controller re-orders inputs by hand.
+Everything else (the env, the scenarios, the controllers, the command line) reads the
+inputs' order, units and actuator ranges, the regulated outputs, the set-points' names,
+units and operating ranges, the load range and the reference operating point from here;
+nothing else spells a range or a reference value. Conversions between the three input
+orders (the env's action, the plant's input, each controlled subsystem's own, e.g. S1:
+NCR22_a, CV155) go through ``action_to_plant``, ``plant_to_action`` and
+``subsystem_inputs``/``plant_from_subsystems``, so no controller re-orders inputs by hand.
 
 Units: the env's action is (CV155 %, NCR22_a W, DeltaP156 bar); the plant (and the local
-NMPCs) work in SI: DeltaP156 in Pa.
+NMPCs) work in SI: DeltaP156 in Pa. ``unit_word`` spells a unit for error messages (the
+percent sign is avoided there: Gymnasium's logger %-formats vector-env tracebacks).
 """
 
 from __future__ import annotations
@@ -38,21 +41,47 @@ INPUTS: dict[str, InputSpec] = {
     "DeltaP156": InputSpec("DeltaP156", "Pa", "bar", BAR, 0.0, 12.0 * BAR),
 }
 ACTION_ORDER = ("CV155", "NCR22_a", "DeltaP156")  # env action and plant input order
+HEATER_RANGE = (INPUTS["NCR22_a"].lo, INPUTS["NCR22_a"].hi)  # W, NCR22_a (paper: [0, 55])
+CV155_RANGE = (INPUTS["CV155"].lo, INPUTS["CV155"].hi)  # %, the JT valve's opening
 OUTPUTS = {"LTB131": "%", "TTb108": "K", "M_out": "kg/s", "TTb130": "K"}
 SETPOINT_ORDER = ("LTB131", "TTb108", "TTb130")  # r = (r_1, r_4) of the coordinator
+SETPOINT_NAMES = SETPOINT_ORDER
 SETPOINT_UNITS = {"LTB131": "%", "TTb108": "K", "TTb130": "K"}
+SETPOINT_RANGES: dict[str, tuple[float, float]] = {
+    "LTB131": (5.0, 95.0), "TTb108": (4.4, 8.0), "TTb130": (6.0, 14.0),
+}  # fmt: skip
+"""Operating ranges of the set-points (scenario definitions and set-point overrides are
+checked against them; the env's observation bounds contain them)."""
 LOAD_NAME, LOAD_UNIT = "NCR22_w", "W"
+LOAD_RANGE = (0.0, 800.0)  # W, the heat load NCR22_w a scenario may ask for
 
 # Ranges the local NMPCs optimise over (plant units). All are the paper's actuator ranges
 # except CV155 >= 45 %: below it the JT stream leaves NEF1 colder than the bath and the
 # return gas turns wet beyond the LP tables (docs/plant.md, docs/nmpc.md).
 NMPC_INPUT_RANGES: dict[str, tuple[float, float]] = {
-    "NCR22_a": (0.0, 55.0),
+    "NCR22_a": HEATER_RANGE,
     "CV155": (45.0, 100.0),
     "DeltaP156": (0.0, 12.0 * BAR),
 }
+
+# -- the reference operating point (plant-model.md, section 5) ------------------------------
+REFERENCE_LEVEL = 60.5  # %, LTB131 held (the paper's usual set-point)
+REFERENCE_CV155 = 55.0  # %, the JT valve
+REFERENCE_CV156 = 50.0  # %, the CV156 opening (cv156_mode "direct")
 REFERENCE_DP156 = 0.7212 * BAR  # Pa, DeltaP156 of the reference operating point
-REFERENCE_ACTION = np.array([55.0, 0.0, REFERENCE_DP156 / BAR])  # env units
+NOMINAL_DP156 = 0.72 * BAR
+"""Pa, the reference drop rounded to 0.72 bar (plant-model.md's "about 0.72 bar"): where
+the steady-state solver starts, and the point of the NMPC's Jacobi scaling and the plant
+benchmark."""
+REFERENCE_ACTION = np.array([REFERENCE_CV155, 0.0, REFERENCE_DP156 / BAR])  # env units
+NOMINAL_INPUTS = {"CV155": REFERENCE_CV155, "DeltaP156": NOMINAL_DP156}
+"""Inputs of the nominal steady state of the plant with the CV156 PI loop (level held)."""
+UNIT_WORDS = {"%": "percent"}
+
+
+def unit_word(unit: str) -> str:
+    """``unit`` as error messages spell it ("percent" for %)."""
+    return UNIT_WORDS.get(unit, unit)
 
 
 def action_to_plant(action: np.ndarray) -> np.ndarray:

@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from cryo_gym.components.bath import liquid_level
 from cryo_gym.numerics.buffers import Buffered
 from cryo_gym.plant import ColdBoxPlant, PlantOutputs, min_margin
 from cryo_gym.properties import saturation
@@ -25,14 +26,6 @@ BATH_OVERFULL = "bath_overfull"
 BATH_LIMIT_BISECTIONS = 30
 JACOBIAN_EVERY = 1
 """Default W^-1 reuse: every step (docs/plant.md, "Integration", says why)."""
-
-
-def liquid_level(M: Any, rho_L: Any, rho_V: Any, V_bath: float) -> Any:
-    """LTB131 [%] of a bath of volume V_bath [m3] holding M [kg] of helium with saturated
-    densities rho_L, rho_V [kg/m3]: the liquid share of the mass, (1 - X) 100 (floats or
-    arrays)."""
-    v_L, v_V = 1.0 / rho_L, 1.0 / rho_V
-    return (1.0 - (V_bath / M - v_L) / (v_V - v_L)) * 100.0
 
 
 class PlantSimulator:

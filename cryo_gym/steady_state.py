@@ -28,7 +28,16 @@ from cryo_gym.parameters import BAR
 from cryo_gym.plant import ColdBoxPlant, PlantOutputs, in_domain
 from cryo_gym.properties import hp, lp
 from cryo_gym.properties.helium import KERNEL_ENV
-from cryo_gym.signals import INPUTS, REFERENCE_ACTION, action_to_plant
+from cryo_gym.signals import (
+    CV155_RANGE,
+    HEATER_RANGE,
+    NOMINAL_INPUTS,
+    REFERENCE_ACTION,
+    REFERENCE_CV155,
+    REFERENCE_CV156,
+    REFERENCE_LEVEL,
+    action_to_plant,
+)
 
 SOLVE_FOR = ("load", "heater", "cv155")
 
@@ -40,7 +49,7 @@ _REF_T = {
     "NEF1_hot": (9.47, 5.23), "NEF1_cold": (4.34, 7.80),
 }  # fmt: skip
 _REF_P = {"hot": 15.95 * BAR, "cold": 1.09 * BAR, "buffer": 15.24 * BAR, "bath": 1.126 * BAR}
-_REF_INPUTS = {"CV155": 55.0, "NCR22_a": 0.0, "DeltaP156": 0.72 * BAR, "CV156": 50.0}
+_REF_INPUTS = {**NOMINAL_INPUTS, "NCR22_a": 0.0, "CV156": REFERENCE_CV156}
 _REF_LOAD = 414.0
 
 
@@ -69,7 +78,7 @@ class SteadyState:
     info: dict[str, Any] = field(default_factory=dict)
 
 
-def initial_guess(plant: ColdBoxPlant, level: float = 60.5) -> np.ndarray:
+def initial_guess(plant: ColdBoxPlant, level: float = REFERENCE_LEVEL) -> np.ndarray:
     """A state near the reference operating point (a Newton start, not a steady state)."""
     HP, LP = hp(), lp()
     values: dict[str, float] = {}
@@ -104,7 +113,7 @@ def solve_steady_state(
     plant: ColdBoxPlant,
     inputs: dict[str, float],
     load: float | None = None,
-    level: float = 60.5,
+    level: float = REFERENCE_LEVEL,
     solve_for: str = "load",
     x0: np.ndarray | None = None,
     n_homotopy: int = 8,
@@ -131,9 +140,11 @@ def solve_steady_state(
     free_idx = [i for i, n in enumerate(plant.state_names) if n != "M_bath"]
     sc = _scales(plant)[free_idx]
     unknown_scale = {"load": 100.0, "heater": 10.0, "cv155": 10.0}[solve_for]
-    unknown0 = {"load": _REF_LOAD if load is None else load, "heater": 10.0, "cv155": 55.0}[
-        solve_for
-    ]
+    unknown0 = {
+        "load": _REF_LOAD if load is None else load,
+        "heater": 10.0,
+        "cv155": REFERENCE_CV155,
+    }[solve_for]
     w = np.concatenate([guess[free_idx] / sc, [unknown0 / unknown_scale]])
 
     attempts: list[str] = []
@@ -272,11 +283,12 @@ def _finish(
     heater = float(u[plant.input_names.index("NCR22_a")])
     if load < 0:
         warnings.append(f"the level needs a negative heat load ({load:.1f} W): not physical")
-    if not 0.0 <= heater <= 55.0:
-        warnings.append(f"the heater NCR22_a = {heater:.2f} W is outside [0, 55] W")
+    (h_lo, h_hi), (c_lo, c_hi) = HEATER_RANGE, CV155_RANGE
+    if not h_lo <= heater <= h_hi:
+        warnings.append(f"the heater NCR22_a = {heater:.2f} W is outside [{h_lo:g}, {h_hi:g}] W")
     cv155 = float(u[plant.input_names.index("CV155")])
-    if not 0.0 <= cv155 <= 100.0:
-        warnings.append(f"CV155 = {cv155:.2f} % is outside [0, 100] %")
+    if not c_lo <= cv155 <= c_hi:
+        warnings.append(f"CV155 = {cv155:.2f} % is outside [{c_lo:g}, {c_hi:g}] %")
     return SteadyState(
         x=x,
         u=u,
@@ -357,8 +369,7 @@ def initial_steady_state(plant: ColdBoxPlant, load: float, level: float) -> Init
 
 def _solve_initial(plant: ColdBoxPlant, load: float, level: float) -> InitialState:
     cv155, _heater, dp156 = action_to_plant(REFERENCE_ACTION)
-    heater_lo, heater_hi = INPUTS["NCR22_a"].lo, INPUTS["NCR22_a"].hi
-    cv_lo, cv_hi = INPUTS["CV155"].lo, INPUTS["CV155"].hi
+    (heater_lo, heater_hi), (cv_lo, cv_hi) = HEATER_RANGE, CV155_RANGE
     inputs = {"CV155": cv155, "DeltaP156": dp156}
     try:
         ss = solve_steady_state(plant, inputs, load=load, level=level, solve_for="heater")

@@ -178,14 +178,14 @@ def main(argv: list[str] | None = None) -> int:
     if args.sensitivity:
         print(level_response())
         return 0
-    from evaluation.cli import _parse_value
+    from evaluation.cli.options import parse_option_value
 
     opts = {}
     for item in args.option:
         k, sep, v = item.partition("=")
         if not sep:
             ap.error(f"--option must be KEY=VALUE, got {item!r}")
-        opts[k] = _parse_value(v)
+        opts[k] = parse_option_value(v)
     if args.ablation:
         jobs = [("hier-fg", "paper-pulses", opts | o, f"hier-fg {lab}") for lab, o in ABLATION]
     else:

@@ -21,6 +21,7 @@ import numpy as np
 from cryo_gym.disturbance import paper_pulses_load
 from cryo_gym.parameters import BAR
 from cryo_gym.plant import ColdBoxPlant
+from cryo_gym.signals import HEATER_RANGE, NOMINAL_INPUTS, REFERENCE_LEVEL
 from cryo_gym.simulator import PlantSimulator
 from cryo_gym.steady_state import solve_steady_state
 
@@ -35,12 +36,12 @@ def main() -> None:
     every = [int(v) for v in args.every.split(",")]
 
     plant = ColdBoxPlant(cv156_mode="pi")
-    ss = solve_steady_state(plant, {"CV155": 55.0, "DeltaP156": 0.72e5}, level=60.5)
+    ss = solve_steady_state(plant, NOMINAL_INPUTS, level=REFERENCE_LEVEL)
     rng = np.random.default_rng(0)
     n = args.seconds
     blocks = int(np.ceil(n / 20))
     u_blocks = np.column_stack(
-        [rng.uniform(35.0, 75.0, blocks), rng.uniform(0.0, 55.0, blocks),
+        [rng.uniform(35.0, 75.0, blocks), rng.uniform(*HEATER_RANGE, blocks),
          rng.uniform(0.2, 4.0, blocks) * BAR]
     )  # fmt: skip
     u_steps = np.repeat(u_blocks, 20, axis=0)[:n]

@@ -35,10 +35,13 @@ TRAJECTORY_TAGS = ("LTB131", "TTb108", "TTb130", "M_out", "PTb207", "PTb218", "T
 def reference_operating_point() -> dict[str, Any]:
     """The reference operating point as the CLI's flat SI record (floats only)."""
     from cryo_gym.plant import ColdBoxPlant
+    from cryo_gym.signals import REFERENCE_CV155, REFERENCE_CV156, REFERENCE_LEVEL
     from cryo_gym.steady_state import solve_steady_state, steady_state_record
 
     ss = solve_steady_state(
-        ColdBoxPlant(cv156_mode="direct"), {"CV155": 55.0, "CV156": 50.0}, level=60.5
+        ColdBoxPlant(cv156_mode="direct"),
+        {"CV155": REFERENCE_CV155, "CV156": REFERENCE_CV156},
+        level=REFERENCE_LEVEL,
     )
     rec = steady_state_record(ss)
     return {k: v for k, v in rec.items() if isinstance(v, float) and k != "residual"}

@@ -21,7 +21,7 @@ from controllers.hierarchy import (
     stage_cost,
 )
 from controllers.hierarchy.controller import parse_steps, shift_rows
-from controllers.nmpc_decentralized import local_nmpc
+from controllers.nmpc.local import local_nmpc
 from cryo_gym.parameters import PlantParams
 from cryo_gym.plant import SIGNAL_SCALE, shared_plant
 from cryo_gym.signals import SETPOINT_ORDER

@@ -32,7 +32,7 @@ import numpy as np
 from controllers.dnn.agent import input_bounds
 from controllers.dnn.features import FeatureSpec
 from cryo_gym.plant import shared_plant
-from cryo_gym.signals import REFERENCE_DP156, plant_to_action
+from cryo_gym.signals import CV155_RANGE, HEATER_RANGE, REFERENCE_DP156, plant_to_action
 
 # The hierarchy settings data can be recorded with (config key ``hierarchy_setting``):
 # "defaults", the hierarchy's current defaults (docs/hierarchy.md: S1's CV155 bound
@@ -74,7 +74,7 @@ DEFAULT_CONFIG: dict[str, Any] = {
     "TTb108_range": [5.0, 5.6],
     "setpoint_hold": [100.0, 400.0],
     "initial_state": "heater",
-    "initial_heater_range": [0.0, 55.0],
+    "initial_heater_range": list(HEATER_RANGE),
     "cv155_range": [50.0, 65.0],
     "level_offset": 3.0,
     "hierarchy_setting": "defaults",
@@ -125,7 +125,7 @@ def make_config(**overrides: Any) -> dict[str, Any]:
         raise ValueError(f"load_baseline_range {cfg['load_baseline_range']} must lie inside "
                          f"load_range {cfg['load_range']}")  # fmt: skip
     h_lo, h_hi = cfg["initial_heater_range"]
-    if not (0.0 <= h_lo and h_hi <= 55.0):
+    if not (HEATER_RANGE[0] <= h_lo and h_hi <= HEATER_RANGE[1]):
         raise ValueError(f"initial_heater_range must lie in [0, 55] W (NCR22_a), got "
                          f"{cfg['initial_heater_range']}")  # fmt: skip
     if cfg["load_hold"][0] <= 0 or cfg["setpoint_hold"][0] <= 0:
@@ -229,7 +229,8 @@ def initial_state(rng: np.random.Generator, load: float, level: float, cfg: dict
             continue
         cv = float(ss.u[plant.input_names.index("CV155")])
         heater = float(ss.u[plant.input_names.index("NCR22_a")])
-        if 0.0 <= heater <= 55.0 and 0.0 <= cv <= 100.0 and np.all(np.isfinite(ss.x)):
+        heater_ok = HEATER_RANGE[0] <= heater <= HEATER_RANGE[1]
+        if heater_ok and CV155_RANGE[0] <= cv <= CV155_RANGE[1] and np.all(np.isfinite(ss.x)):
             action = plant_to_action(ss.u)
             return {"x": ss.x.copy(), "action": action, "CV155": cv, "level": lev,
                     "NCR22_a": heater}  # fmt: skip

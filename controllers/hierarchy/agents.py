@@ -32,6 +32,7 @@ from controllers.nmpc.local import SOLVERS, LocalNMPC
 from controllers.nmpc.prediction import HorizonPrediction
 from controllers.nmpc.problem import ProblemData
 from cryo_gym import costs
+from cryo_gym.envs.snapshot import PlantSnapshot
 from cryo_gym.subsystems.base import Subsystem
 
 
@@ -48,6 +49,22 @@ class AgentQuery:
     v_in: np.ndarray
     d: np.ndarray
     warm: np.ndarray | None = None
+
+    @classmethod
+    def from_snapshot(
+        cls, snap: PlantSnapshot, sub: Subsystem, N: int, warm: np.ndarray | None = None
+    ) -> AgentQuery:
+        """The question to ``sub``'s agent at the plant now (``env.snapshot()``): its state,
+        its desired set-points as both r and r^d (None for an uncontrolled subsystem), the
+        coupling values now held over the N moves, the load held."""
+        r = np.array([snap.setpoints[o] for o in sub.output_names]) if sub.input_names else None
+        v_in = np.tile([snap.coupling[str(s)] for s in sub.v_in_signals], (N, 1))
+        d = np.tile([snap.load if n == "NCR22_w" else 0.0 for n in sub.disturbance_names], (N, 1))
+        return cls(snap.x_sub[sub.name].copy(), r, None if r is None else r.copy(), v_in, d, warm)
+
+    def problem_data(self) -> ProblemData:
+        """The local NMPC's instance (x, r, v_in, d) of this query."""
+        return ProblemData(self.x, self.r, self.v_in, self.d)
 
 
 @dataclass
@@ -86,17 +103,7 @@ class LocalAgent(Protocol):
         ...
 
 
-def stage_cost(name: str, y: np.ndarray, r: np.ndarray | None) -> float:
-    """J_s summed over the horizon rows of y (N, n_y), paper eq. for J_1, J_3, J_4 (R = 0),
-    with the weights of ``cryo_gym.costs``; S2 has no cost."""
-    y = np.atleast_2d(y)
-    if name == "S1":
-        return float(np.sum(costs.J_S1(y[:, 0], y[:, 1], r[0], r[1])))
-    if name == "S4":
-        return float(np.sum(costs.J_S4(y[:, 0], r[0])))
-    if name == "S3":
-        return float(np.sum(costs.Q3 * np.maximum(y[:, 0] - costs.M_OUT_MAX, 0.0) ** 2))
-    return 0.0
+stage_cost = costs.horizon_cost  # J_s of a subsystem summed over a horizon (cryo_gym.costs)
 
 
 class NMPCAgent:
@@ -116,7 +123,7 @@ class NMPCAgent:
             nmpc.ipopt_solver(solver)  # build once, outside any timing
 
     def answer(self, query: AgentQuery) -> AgentAnswer:
-        data = ProblemData(query.x, query.r, query.v_in, query.d)
+        data = query.problem_data()
         sol = self.nmpc.solve(data, query.warm, self.solver, self.N_max)
         pred = sol.prediction
         J_s = stage_cost(self.name, pred.y, query.r_desired)

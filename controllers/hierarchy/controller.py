@@ -40,8 +40,7 @@ from controllers.hierarchy.coordinator import (
     UpdateStats,
 )
 from controllers.hierarchy.fixed_point import FixedPointSettings
-from controllers.nmpc.local import SOLVERS, LocalNMPC
-from controllers.nmpc_decentralized import local_nmpc
+from controllers.nmpc.local import SOLVERS, LocalNMPC, local_nmpc
 from cryo_gym.signals import (
     NMPC_INPUT_RANGES,
     REFERENCE_DP156,

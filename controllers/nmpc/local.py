@@ -35,8 +35,9 @@ import numpy as np
 from controllers.nmpc.fast_gradient import FastGradientResult, fast_gradient
 from controllers.nmpc.prediction import Prediction
 from controllers.nmpc.problem import WEIGHTS, LocalProblem, ProblemData
+from cryo_gym import costs
 from cryo_gym.plant import ColdBoxPlant
-from cryo_gym.signals import subsystem_inputs
+from cryo_gym.signals import NOMINAL_INPUTS, REFERENCE_LEVEL, subsystem_inputs
 from cryo_gym.steady_state import SteadyStateError, solve_steady_state
 
 SOLVERS = ("fast_gradient", "ipopt", "ipopt_converged", "ipopt_vm", "ipopt_converged_vm")
@@ -227,7 +228,7 @@ class LocalNMPC:
         u = pb.to_inputs(z)
         pred = buffers.predict(u)
         if not finite:
-            J = float(np.sum(np.asarray(WEIGHTS[pb.name]) * (pred.y - data.r) ** 2))
+            J = float(costs.tracking_cost(pred.y - data.r, WEIGHTS[pb.name]))
         elapsed = time.perf_counter() - t0
         success = finite and status in ("ok", "max_iter")
         if not success:
@@ -236,6 +237,19 @@ class LocalNMPC:
 
 
 _REFERENCE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # plant -> point
+
+
+_SHARED: dict[tuple, LocalNMPC] = {}
+
+
+def local_nmpc(
+    plant: ColdBoxPlant, name: str, N: int, step: float, steps: tuple[float, ...] | None = None
+) -> LocalNMPC:
+    """A LocalNMPC per (plant, subsystem, N, step or steps), built once per process."""
+    key = (id(plant), name, N, step, steps)
+    if key not in _SHARED:
+        _SHARED[key] = LocalNMPC(plant, name, N=N, step=step, steps=steps)
+    return _SHARED[key]
 
 
 def jacobi_scale(plant: ColdBoxPlant, pb: LocalProblem, h: float = 1e-4) -> np.ndarray:
@@ -250,7 +264,7 @@ def jacobi_scale(plant: ColdBoxPlant, pb: LocalProblem, h: float = 1e-4) -> np.n
     n = pb.n_dec
     try:
         if plant not in _REFERENCE:
-            ss = solve_steady_state(plant, {"CV155": 55.0, "DeltaP156": 0.72e5}, level=60.5)
+            ss = solve_steady_state(plant, NOMINAL_INPUTS, level=REFERENCE_LEVEL)
             _REFERENCE[plant] = (ss.x, ss.u, ss.d, plant.outputs(ss.x, ss.u, ss.d))
     except (SteadyStateError, ValueError, KeyError):  # e.g. a plant without DeltaP156
         return np.ones(n)

@@ -37,7 +37,7 @@ from cryo_gym.properties.kernel_c import value_and_jacobian
 from cryo_gym.signals import NMPC_INPUT_RANGES
 
 INPUT_RANGES = NMPC_INPUT_RANGES  # kept for callers of the old name
-WEIGHTS = {"S1": [costs.Q1[0], costs.Q1[1]], "S4": [costs.Q4]}
+WEIGHTS = costs.TRACKING_WEIGHTS
 
 
 @dataclass
@@ -133,11 +133,10 @@ class LocalProblem:
         V = ca.SX.sym("V", self.nv, self.N)
         D = ca.SX.sym("D", self.nd, self.N)
         Wi = ca.SX.sym("W_inv", self.nx * self.nx * len(self.prediction.h_values))
-        Q = ca.DM(WEIGHTS[self.name])
         U = ca.DM(self.lo) + ca.diag(ca.DM(self.hi - self.lo)) @ ca.reshape(z, self.nu, self.N)
         Y = self.prediction.symbolic(x0, U, V, D, Wi)[1]
         E = Y - ca.repmat(r, 1, self.N)
-        J = ca.sum2(ca.sum1(ca.repmat(Q, 1, self.N) * E**2)) + self._input_term(z)
+        J = costs.tracking_cost(E, WEIGHTS[self.name]) + self._input_term(z)
         args = [z, x0, r, ca.vec(V), ca.vec(D), Wi]
         self.z, self.params = z, ca.vertcat(*args[1:])
         # common subexpressions merged (cached per machine): the property calls at the end
@@ -186,7 +185,7 @@ class LocalProblem:
         rhs, solve = partial(horizon_rhs, f, u=u, v=v, d=d), partial(ca.mtimes, W)
         for _ in range(self.n_sub):
             xe = ros2_stage(rhs, xe, h, solve)
-        Ji = ca.sum1(ca.DM(WEIGHTS[self.name]) * (f(xe, u, v, d)[1] - r) ** 2)
+        Ji = costs.tracking_cost(f(xe, u, v, d)[1] - r, WEIGHTS[self.name])
         move = ca.Function(f"{tag}_move", [x, a, ca.vec(W), h, r], [xe, Ji])
         move = merged(move)
         z, p = ca.MX.sym("z", self.n_dec), ca.MX.sym("p", nx + ny + (nv + nd) * N +

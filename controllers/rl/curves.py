@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import json
 from pathlib import Path
+from typing import Any
 
 
 def plot_learning_curves(folder: str | Path, path: str | Path | None = None) -> Path:
@@ -14,8 +15,6 @@ def plot_learning_curves(folder: str | Path, path: str | Path | None = None) -> 
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    from controllers.rl.train import monitor_rows
 
     folder = Path(folder)
     record = json.loads((folder / "config.json").read_text())
@@ -77,3 +76,15 @@ def plot_learning_curves(folder: str | Path, path: str | Path | None = None) -> 
 
 
 __all__ = ["plot_learning_curves"]
+
+
+def monitor_rows(folder: Path) -> list[dict[str, Any]]:
+    """Training episodes from the Monitor CSVs (columns r, l, t and MONITOR_KEYS)."""
+    rows = []
+    for path in sorted(folder.glob("*.monitor.csv")):
+        with path.open() as f:
+            f.readline()  # the Monitor's JSON header line
+            for row in csv.DictReader(f):
+                row["terminated_early"] = row["terminated_early"] == "True"
+                rows.append(row)
+    return rows

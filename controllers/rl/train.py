@@ -31,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from controllers.rl.curves import monitor_rows, plot_learning_curves
 from controllers.rl.hyperparams import Hyperparameters, check_algo, load_hyperparameters
 
 DEFAULT_SCENARIOS = ("prbs", "load-step-up", "load-step-down")
@@ -378,22 +379,8 @@ def train(
         else None,
     }
     (out / CONFIG_FILE).write_text(json.dumps(record, indent=2, default=str))
-    from controllers.rl.curves import plot_learning_curves
-
     record["learning_curves"] = str(plot_learning_curves(out))
     return record
 
 
-def monitor_rows(folder: Path) -> list[dict[str, Any]]:
-    """Training episodes from the Monitor CSVs (columns r, l, t and MONITOR_KEYS)."""
-    rows = []
-    for path in sorted(folder.glob("*.monitor.csv")):
-        with path.open() as f:
-            f.readline()  # the Monitor's JSON header line
-            for row in csv.DictReader(f):
-                row["terminated_early"] = row["terminated_early"] == "True"
-                rows.append(row)
-    return rows
-
-
-__all__ = ["DEFAULT_SCENARIOS", "Scorer", "make_training_env", "monitor_rows", "train"]
+__all__ = ["DEFAULT_SCENARIOS", "Scorer", "make_training_env", "train"]

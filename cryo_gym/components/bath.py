@@ -66,6 +66,15 @@ def vapour_fraction(V: float, P: Any, M: Any) -> Any:
     return _energy_function(V)(P, M)[3]
 
 
+def liquid_level(M: Any, rho_L: Any, rho_V: Any, V_bath: float) -> Any:
+    """LTB131 [%] of a bath of volume V_bath [m3] holding M [kg] of helium with saturated
+    densities rho_L, rho_V [kg/m3]: the liquid share of the mass, (1 - X) 100 (floats,
+    arrays or CasADi expressions; the simulator's level check and the batched env's steps
+    use this arithmetic)."""
+    v_L, v_V = 1.0 / rho_L, 1.0 / rho_V
+    return (1.0 - (V_bath / M - v_L) / (v_V - v_L)) * 100.0
+
+
 def mass_from_level(V: float, P: Any, LTB131: Any) -> Any:
     """Bath helium mass [kg] at pressure P [Pa] and level LTB131 [%] (liquid mass share)."""
     sat = saturation(P)

@@ -115,7 +115,7 @@ from cryo_gym.parameters import BAR, PlantParams
 from cryo_gym.plant import DOMAIN_TOLERANCE, shared_plant
 from cryo_gym.scenarios import SETPOINT_NAMES, SETPOINT_RANGES, Scenario, get_scenario
 from cryo_gym.scenarios.base import LOAD_RANGE
-from cryo_gym.signals import ACTION_ORDER, INPUTS, REFERENCE_DP156
+from cryo_gym.signals import ACTION_ORDER, INPUTS, REFERENCE_ACTION
 from cryo_gym.simulator import PlantSimulator
 from cryo_gym.steady_state import initial_steady_state
 from cryo_gym.validation import flag, integer, real
@@ -662,7 +662,7 @@ class CryoColdBoxEnv(gym.Env):
         if given is None:
             return None
         n = len(self.plant.state_names)
-        a = np.array([55.0, 0.0, REFERENCE_DP156 / BAR])
+        a = REFERENCE_ACTION.copy()
         if isinstance(given, Mapping):
             unknown = set(given) - {"x", "action"}
             if unknown or "x" not in given:

@@ -39,6 +39,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 from gymnasium.wrappers.utils import rescale_box
 
+from cryo_gym.components.bath import liquid_level
 from cryo_gym.envs.cold_box import (
     ACTION_NAMES,
     INFO_MINIMAL_KEYS,
@@ -66,7 +67,6 @@ from cryo_gym.plant import ColdBoxPlant
 from cryo_gym.properties.helium import SATURATION_KEYS, _saturation
 from cryo_gym.scenarios import SETPOINT_NAMES
 from cryo_gym.scenarios.batch import InstanceBatch
-from cryo_gym.simulator import liquid_level
 from cryo_gym.validation import flag, integer
 
 PARALLEL_MODES = ("serial", "thread", "simd")

@@ -47,9 +47,9 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+import cryo_gym.properties.kernel_c as kernel_c
 from cryo_gym.numerics.codegen import find_compiler
 from cryo_gym.numerics.simd_map import register_lane_calls
-from cryo_gym.properties import kernel_c
 from cryo_gym.properties.kernel import CubicTable
 from cryo_gym.properties.kernel_lanes import HeliumLaneCalls
 

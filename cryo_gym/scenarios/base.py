@@ -23,15 +23,21 @@ import numpy as np
 
 from cryo_gym.disturbance import lookup, profile_arrays
 from cryo_gym.parameters import PlantParams
+from cryo_gym.signals import (
+    LOAD_RANGE,
+    REFERENCE_CV155,
+    REFERENCE_CV156,
+    REFERENCE_LEVEL,
+    SETPOINT_NAMES,
+    SETPOINT_RANGES,
+    SETPOINT_UNITS,
+    unit_word,
+)
 from cryo_gym.validation import is_real
 
-SETPOINT_NAMES = ("LTB131", "TTb108", "TTb130")
-SETPOINT_UNITS = {"LTB131": "percent", "TTb108": "K", "TTb130": "K"}
-# Operating ranges used to validate definitions and set-point overrides (and the PRBS recipe
-# below); the env's observation bounds contain them, so a set-point is never clipped.
-SETPOINT_RANGES = {"LTB131": (5.0, 95.0), "TTb108": (4.4, 8.0), "TTb130": (6.0, 14.0)}
-LOAD_RANGE = (0.0, 800.0)  # W
-DEFAULT_LTB131 = 60.5  # %, the paper's usual set-point
+# message units of the set-points ("percent" for %: see cryo_gym.signals.unit_word)
+_UNIT_WORDS = {k: unit_word(u) for k, u in SETPOINT_UNITS.items()}
+DEFAULT_LTB131 = REFERENCE_LEVEL  # %, the paper's usual set-point
 MIN_HOLD = 1.0  # s, shortest PRBS hold: the 1 s cost grid (costs.COST_GRID_DT)
 MAX_BREAKPOINTS = 100_000  # cap on duration / min_hold of a PRBS
 PRBS_FIELDS = ("signal", "low", "high", "min_hold", "max_hold")
@@ -50,7 +56,8 @@ def reference_setpoints(params: PlantParams | None = None) -> dict[str, float]:
     from cryo_gym.steady_state import solve_steady_state
 
     plant = ColdBoxPlant(params or PlantParams(), cv156_mode="direct")
-    ss = solve_steady_state(plant, {"CV155": 55.0, "CV156": 50.0}, level=DEFAULT_LTB131)
+    inputs = {"CV155": REFERENCE_CV155, "CV156": REFERENCE_CV156}
+    ss = solve_steady_state(plant, inputs, level=DEFAULT_LTB131)
     t = ss.outputs.tags
     return {"LTB131": DEFAULT_LTB131, "TTb108": t["TTb108"], "TTb130": t["TTb130"]}
 
@@ -101,10 +108,10 @@ def check_setpoint(name: str, value: Any, duration: float) -> Profile | str:
         raise ScenarioError(
             f"setpoints.{name}: expected 'reference', a number in "
             f"[{SETPOINT_RANGES[name][0]:g}, {SETPOINT_RANGES[name][1]:g}] "
-            f"{SETPOINT_UNITS[name]} or a list of [t_start s, value] pairs, got {value!r}"
+            f"{_UNIT_WORDS[name]} or a list of [t_start s, value] pairs, got {value!r}"
         )
     return _check_profile(
-        f"setpoints.{name}", value, *SETPOINT_RANGES[name], duration, SETPOINT_UNITS[name]
+        f"setpoints.{name}", value, *SETPOINT_RANGES[name], duration, _UNIT_WORDS[name]
     )
 
 
@@ -151,7 +158,7 @@ def _check_prbs(i: int, p: Any, duration: float) -> PRBS:
         if not (is_real(v) and math.isfinite(v)):
             raise ScenarioError(f"{where}.{k}: expected a finite real number, got {v!r}")
     lo, hi = LOAD_RANGE if sig == "load" else SETPOINT_RANGES[sig]
-    unit = "W" if sig == "load" else SETPOINT_UNITS[sig]
+    unit = "W" if sig == "load" else _UNIT_WORDS[sig]
     if not lo <= vals["low"] < vals["high"] <= hi:
         raise ScenarioError(
             f"{where}: need {lo:g} <= low < high <= {hi:g} {unit}, "

@@ -60,6 +60,7 @@ def bench_cells(
 
     from cryo_gym.parameters import PlantParams
     from cryo_gym.plant import ColdBoxPlant
+    from cryo_gym.signals import NOMINAL_INPUTS, REFERENCE_LEVEL
     from cryo_gym.simulator import PlantSimulator
     from cryo_gym.steady_state import solve_steady_state
 
@@ -74,7 +75,7 @@ def bench_cells(
         t0 = time.perf_counter()
         plant = ColdBoxPlant(params, cv156_mode="pi")
         t_build = time.perf_counter() - t0
-        ss = solve_steady_state(plant, {"CV155": 55.0, "DeltaP156": 0.72e5}, level=60.5)
+        ss = solve_steady_state(plant, NOMINAL_INPUTS, level=REFERENCE_LEVEL)
         t0 = time.perf_counter()
         sim = PlantSimulator(plant, dt)
         sim.step(ss.x, ss.u, ss.d)
@@ -179,13 +180,14 @@ def bench_plant(
     from cryo_gym.numerics.buffers import Buffered
     from cryo_gym.plant import ColdBoxPlant
     from cryo_gym.properties.helium import kernel
+    from cryo_gym.signals import NOMINAL_INPUTS, REFERENCE_LEVEL
     from cryo_gym.simulator import JACOBIAN_EVERY, PlantSimulator
     from cryo_gym.steady_state import solve_steady_state
 
     t0 = time.perf_counter()
     plant = ColdBoxPlant(cv156_mode="pi")
     t_build = time.perf_counter() - t0
-    ss = solve_steady_state(plant, {"CV155": 55.0, "DeltaP156": 0.72e5}, level=60.5)
+    ss = solve_steady_state(plant, NOMINAL_INPUTS, level=REFERENCE_LEVEL)
     t0 = time.perf_counter()
     sims: dict[Any, Any] = {
         1: PlantSimulator(plant, dt),

@@ -54,6 +54,7 @@ import gymnasium as gym
 import numpy as np
 
 from controllers import DecentralizedPI
+from controllers.hierarchy.agents import AgentQuery
 from controllers.nmpc.local import SOLVERS, LocalNMPC
 from controllers.nmpc.problem import LocalProblem, ProblemData
 from cryo_gym.numerics.buffers import Buffered
@@ -154,12 +155,8 @@ def build_dataset(name: str, n_data: int, N: int, seed: int = 0) -> list[Instanc
 
 
 def _instance(env: Any, name: str, obs: np.ndarray, info: dict, a: np.ndarray, N: int) -> Instance:
-    snap = env.snapshot()
     sub = env.plant.subsystems[name]
-    v = np.tile([snap.coupling[str(s)] for s in sub.v_in_signals], (N, 1))
-    r = np.array([snap.setpoints[o] for o in sub.output_names])
-    d = np.array([snap.load if n == "NCR22_w" else 0.0 for n in sub.disturbance_names])
-    data = ProblemData(snap.x_sub[name], r, v, d)
+    data = AgentQuery.from_snapshot(env.snapshot(), sub, N).problem_data()
     warm = subsystem_inputs(action_to_plant(a), sub.input_names)  # the PI's action now
     return Instance(data, warm, env.scenario.name, env.t)
 

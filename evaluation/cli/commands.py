@@ -25,7 +25,12 @@ import sys
 from collections.abc import Callable, Sequence
 from typing import Any
 
-from evaluation.cli import bench, dnn, leaderboard, rl, run, steady_state
+import evaluation.cli.bench as bench
+import evaluation.cli.dnn as dnn
+import evaluation.cli.leaderboard as leaderboard
+import evaluation.cli.rl as rl
+import evaluation.cli.run as run
+import evaluation.cli.steady_state as steady_state
 from evaluation.cli.options import OptionError
 
 Command = tuple[Callable[[argparse.Namespace], dict[str, Any]], Callable[[dict[str, Any]], None]]

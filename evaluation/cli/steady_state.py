@@ -7,6 +7,7 @@ import argparse
 from typing import Any
 
 from cryo_gym.parameters import BAR
+from cryo_gym.signals import HEATER_RANGE, REFERENCE_CV155, REFERENCE_LEVEL
 from evaluation.cli.options import OptionError, in_range
 
 
@@ -23,13 +24,21 @@ def add_parser(sub: Any) -> None:
         "(or with --hold-level) the unknown is the heat load NCR22_w; with --load W given, "
         "the unknown is the heater NCR22_a (or CV155 with --solve-for cv155).",
     )
-    ss.add_argument("--cv155", type=float, default=55.0, help="JT valve opening, %% [0, 100]")
+    ss.add_argument(
+        "--cv155", type=float, default=REFERENCE_CV155, help="JT valve opening, %% [0, 100]"
+    )
     g = ss.add_mutually_exclusive_group()
     g.add_argument("--cv156", type=float, help="CV156 opening, %% [0, 100] (default 50)")
     g.add_argument("--dp156", type=float, help="DeltaP156 through the PI loop, bar [0, 12]")
-    ss.add_argument("--level", type=float, default=60.5, help="bath level LTB131, %% [1, 99]")
+    ss.add_argument(
+        "--level", type=float, default=REFERENCE_LEVEL, help="bath level LTB131, %% [1, 99]"
+    )
     ss.add_argument("--load", type=float, help="heat load NCR22_w, W [0, 1000]")
-    ss.add_argument("--heater", type=float, help="heater NCR22_a, W [0, 55] (default 0)")
+    ss.add_argument(
+        "--heater",
+        type=float,
+        help=f"heater NCR22_a, W [{HEATER_RANGE[0]:g}, {HEATER_RANGE[1]:g}] (default 0)",
+    )
     ss.add_argument(
         "--hold-level",
         action="store_true",
@@ -53,7 +62,7 @@ def command(args: argparse.Namespace) -> dict[str, Any]:
     in_range("--dp156", args.dp156, 0.0, 12.0, "bar")
     in_range("--level", args.level, 1.0, 99.0, "%")
     in_range("--load", args.load, 0.0, 1000.0, "W")
-    in_range("--heater", args.heater, 0.0, 55.0, "W")
+    in_range("--heater", args.heater, *HEATER_RANGE, "W")
     solve_for = args.solve_for or ("heater" if args.load is not None else "load")
     if args.hold_level:
         if args.solve_for not in (None, "load"):
@@ -83,10 +92,11 @@ def command(args: argparse.Namespace) -> dict[str, Any]:
 def _check_unknownin_range(rec: dict[str, Any], solve_for: str, args: argparse.Namespace) -> None:
     """NoSteadyStateError if the solved unknown lies outside its physical range."""
     level = f"LTB131 at {args.level:g} %"
-    if solve_for == "heater" and not 0.0 <= rec["NCR22_a"] <= 55.0:
+    if solve_for == "heater" and not HEATER_RANGE[0] <= rec["NCR22_a"] <= HEATER_RANGE[1]:
         raise NoSteadyStateError(
-            f"no steady state holds {level} with the heater in [0, 55] W at --load "
-            f"{args.load:g} W: the heater would have to be {rec['NCR22_a']:.1f} W. "
+            f"no steady state holds {level} with the heater in [{HEATER_RANGE[0]:g}, "
+            f"{HEATER_RANGE[1]:g}] W at --load {args.load:g} W: the heater would have to be "
+            f"{rec['NCR22_a']:.1f} W. "
             "--solve-for cv155 lets CV155 hold the level instead; without --load the load "
             "that is held is solved for"
         )

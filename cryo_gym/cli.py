@@ -357,7 +357,8 @@ def run_command(args: argparse.Namespace) -> dict[str, Any]:
         raise OptionError(str(err)) from err
     rec = result.summary()
     if args.plot:
-        rec["plot"] = str(plot_episode(result, args.plot))
+        plot_episode(result, args.plot)
+        rec["plot"] = str(Path(args.plot))
     return rec
 
 

@@ -38,9 +38,12 @@ import sys
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 RUNS: tuple[tuple[str, float], ...] = (("hier-fg", 2.0), ("hier-dnn", 2.0), ("hier-dnn", 0.7))
 OUTPUTS = (("LTB131", "%"), ("TTb108", "K"), ("TTb130", "K"))
@@ -126,44 +129,46 @@ def table(records: list[dict[str, Any]]) -> str:
     return "\n".join(rows)
 
 
-def _pyplot() -> Any:
-    import matplotlib
+def overlay_figure(
+    records: list[dict[str, Any]], path: str | Path | None = None, title: str = ""
+) -> Figure:
+    """Outputs (left, with the desired set-points) and inputs (right, held over each
+    control step) of every run, one unit per axis. Returns the ``matplotlib.figure.Figure``
+    (no pyplot state); with ``path`` it is also written there (PNG, 90 dpi)."""
+    from cryo_gym.envs.render import HELD, input_steps, new_figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
-def overlay_figure(records: list[dict[str, Any]], path: Path, title: str) -> Path:
-    """Outputs (left, with the desired set-points) and inputs (right) of every run."""
-    plt = _pyplot()
-    fig, axes = plt.subplots(3, 2, figsize=(12, 8), sharex=True)
+    fig = new_figure((12, 8))
+    axes = fig.subplots(3, 2, sharex=True)
     for r in records:
         tr = r["traces"]
         for ax, (k, unit) in zip(axes[:, 0], OUTPUTS):
             ax.plot(tr["t"], tr[k], lw=1, label=r["label"])
             ax.set_ylabel(f"{k} [{unit}]")
         for ax, (k, unit, _) in zip(axes[:, 1], INPUTS):
-            ax.step(tr["t"], tr[k], where="pre", lw=1, label=r["label"])
+            ax.plot(*input_steps(tr["t"], tr[k]), lw=1, label=r["label"], **HELD)
             ax.set_ylabel(f"{k} [{unit}]")
     tr = records[0]["traces"]
     for ax, (k, _) in zip(axes[:, 0], OUTPUTS):
-        ax.plot(tr["t"], tr[f"r_{k}"], "k--", lw=0.8, label="desired set-point r^d")
+        ax.plot(tr["t"], tr[f"r_{k}"], "k--", lw=0.8, label="desired set-point r^d", **HELD)
     axes[0, 0].legend(fontsize=7)
     for ax in axes[-1]:
         ax.set_xlabel("t [s]")
     fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    return path
+    if path is not None:
+        fig.savefig(path, dpi=90)
+    return fig
 
 
-def timing_figure(records: list[dict[str, Any]], path: Path, title: str) -> Path:
-    """Per update: S1's local-solve time (top) and the whole update's time (bottom)."""
-    plt = _pyplot()
-    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(10, 7), sharex=True)
+def timing_figure(
+    records: list[dict[str, Any]], path: str | Path | None = None, title: str = ""
+) -> Figure:
+    """Per update: S1's local-solve time (top) and the whole update's time (bottom), both
+    in ms. Returns the ``matplotlib.figure.Figure`` (no pyplot state); with ``path`` it is
+    also written there (PNG, 90 dpi)."""
+    from cryo_gym.envs.render import new_figure
+
+    fig = new_figure((10, 7))
+    ax1, ax2 = fig.subplots(2, 1, sharex=True)
     for r in records:
         s = r["series"]
         ax1.plot(s["t"], np.array(s["s1_time_s"]) * 1e3, ".", ms=2, label=r["label"])
@@ -179,10 +184,9 @@ def timing_figure(records: list[dict[str, Any]], path: Path, title: str) -> Path
     ax2.set_xlabel("t [s]")
     ax1.legend(fontsize=7, markerscale=4)
     fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    return path
+    if path is not None:
+        fig.savefig(path, dpi=90)
+    return fig
 
 
 def compare(
@@ -223,9 +227,11 @@ def compare(
     title = f"{scenario}{length}, seed {seed}: hierarchy with S1 by NMPC or by DNN"
     stem = re.sub(r"[^A-Za-z0-9_.-]", "_", Path(scenario).stem)
     figs = {
-        "overlay": str(overlay_figure(records, fig_dir / f"dnn-{stem}-overlay.png", title)),
-        "s1_time": str(timing_figure(records, fig_dir / f"dnn-{stem}-s1-time.png", title)),
+        "overlay": str(fig_dir / f"dnn-{stem}-overlay.png"),
+        "s1_time": str(fig_dir / f"dnn-{stem}-s1-time.png"),
     }
+    overlay_figure(records, figs["overlay"], title)
+    timing_figure(records, figs["s1_time"], title)
     md = table(records)
     rec = {
         "scenario": scenario,

@@ -25,9 +25,12 @@ import json
 import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 CONTROLLERS = ("pi", "nmpc-fg", "nmpc-ipopt", "hier-fg", "hier-ipopt")
 SCENARIOS = ("paper-pulses", "load-step-up", "load-step-down", "prbs")
@@ -120,19 +123,22 @@ def table(records: list[dict[str, Any]]) -> str:
     return "\n".join(rows)
 
 
-def overlay(records: list[dict[str, Any]], path: Path, scenario: str = "paper-pulses") -> None:
-    """Trajectories of every controller on ``scenario``, one panel per output and input."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+def overlay(
+    records: list[dict[str, Any]], path: str | Path | None = None, scenario: str = "paper-pulses"
+) -> Figure | None:
+    """Trajectories of every controller on ``scenario``, one panel and one unit per output
+    and input (inputs held over each control step, the desired set-points held between
+    their breakpoints). Returns the ``matplotlib.figure.Figure`` (None when no record is
+    on ``scenario``); with ``path`` it is also written there (PNG, 90 dpi)."""
+    from cryo_gym.envs.render import HELD, input_steps, new_figure
 
     recs = [r for r in records if r["scenario"] == scenario]
     if not recs:
-        return
+        return None
     panels = [("LTB131", "%"), ("TTb108", "K"), ("TTb130", "K"), ("M_out", "g/s")]
     inputs = [("CV155", "%"), ("NCR22_a", "W"), ("DeltaP156", "bar")]
-    fig, axes = plt.subplots(len(panels) + len(inputs), 1, figsize=(9, 14), sharex=True)
+    fig = new_figure((9, 14))
+    axes = fig.subplots(len(panels) + len(inputs), 1, sharex=True)
     for r in recs:
         tr = r["traces"]
         t = np.array(tr["t"])
@@ -142,18 +148,18 @@ def overlay(records: list[dict[str, Any]], path: Path, scenario: str = "paper-pu
             ax.set_ylabel(f"{k} [{unit}]")
         a = np.array(tr["actions"])
         for i, (ax, (k, unit)) in enumerate(zip(axes[len(panels) :], inputs)):
-            ax.plot(t, a[:, i], lw=1, label=r["label"])
+            ax.plot(*input_steps(t, a[:, i]), lw=1, label=r["label"], **HELD)
             ax.set_ylabel(f"{k} [{unit}]")
     tr = recs[0]["traces"]
     for ax, k in zip(axes, ("LTB131", "TTb108", "TTb130")):
-        ax.plot(tr["t"], tr[f"r_{k}"], "k--", lw=0.8, label="r^d")
+        ax.plot(tr["t"], tr[f"r_{k}"], "k--", lw=0.8, label="r^d", **HELD)
     axes[3].axhline(70.0, color="k", ls="--", lw=0.8)
     axes[0].legend(fontsize=7, ncol=3)
     axes[-1].set_xlabel("t [s]")
     fig.suptitle(f"{scenario}, dt = 2 s, seed 0")
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
+    if path is not None:
+        fig.savefig(path, dpi=90)
+    return fig
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -22,9 +22,12 @@ from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 from statistics import median
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 DEFAULT_SCENARIOS = ("paper-pulses", "load-step-up", "load-step-down", "prbs")
 DEFAULT_SEEDS = (0, 1, 2)
@@ -297,19 +300,19 @@ def markdown_table(record: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def plot_leaderboard(record: dict[str, Any], path: Path) -> Path:
+def plot_leaderboard(record: dict[str, Any], path: str | Path | None = None) -> Figure:
     """Grouped bars of J_c_cl (log scale, std as error bars) per scenario and controller;
-    hatched where the plant left its domain."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    hatched where the plant left its domain. Returns the ``matplotlib.figure.Figure`` (no
+    pyplot state); with ``path`` it is also written there (PNG, 90 dpi)."""
+    from matplotlib.figure import Figure
 
     controllers, scenarios = record["controllers"], record["scenarios"]
     width = 0.8 / max(len(controllers), 1)
-    fig, ax = plt.subplots(
-        figsize=(max(6, 1.6 * len(scenarios) * max(1, len(controllers) / 3)), 4.5)
+    fig = Figure(
+        figsize=(max(6, 1.6 * len(scenarios) * max(1, len(controllers) / 3)), 4.5),
+        layout="constrained",
     )
+    ax = fig.subplots()
     for i, c in enumerate(controllers):
         rows = [r for r in record["rows"] if r["controller"] == c]
         x = np.arange(len(rows)) + (i - (len(controllers) - 1) / 2) * width
@@ -321,8 +324,9 @@ def plot_leaderboard(record: dict[str, Any], path: Path) -> Path:
                 b.set_hatch("//")
     ax.set_xticks(np.arange(len(scenarios)))
     ax.set_xticklabels(scenarios)
+    ax.set_xlabel("scenario")
     ax.set_yscale("log")
-    ax.set_ylabel("J_c_cl (lower is better)")
+    ax.set_ylabel("J_c_cl [-] (lower is better)")
     ax.set_title(
         f"cryo-gym leaderboard, seeds {record['seeds']}, dt = {record['dt']:g} s "
         "(hatched: left the domain)",
@@ -330,10 +334,9 @@ def plot_leaderboard(record: dict[str, Any], path: Path) -> Path:
     )
     ax.grid(alpha=0.3, axis="y")
     ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    return path
+    if path is not None:
+        fig.savefig(path, dpi=90)
+    return fig
 
 
 def write_outputs(record: dict[str, Any], out: Path) -> dict[str, str]:
@@ -355,6 +358,7 @@ __all__ = [
     "aggregate",
     "default_controllers",
     "markdown_table",
+    "plot_leaderboard",
     "run_leaderboard",
     "write_outputs",
 ]

@@ -1,11 +1,16 @@
-"""Plot an episode to PNG with the env's 5-panel figure (``cryo_gym.envs.render``)."""
+"""The figure of an episode: the env's episode figure (``cryo_gym.envs.render.figure``)
+drawn from an ``EpisodeResult``."""
 
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from cryo_gym.envs.render import figure
 from evaluation.runner import EpisodeResult
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 
 def episode_history(result: EpisodeResult) -> dict[str, list[float]]:
@@ -20,26 +25,27 @@ def episode_history(result: EpisodeResult) -> dict[str, list[float]]:
     return h
 
 
-def plot_episode(result: EpisodeResult, path: str | Path, title: str | None = None) -> Path:
-    """Write the figure of ``result`` to ``path`` (PNG; its directory must exist); returns
-    the path."""
-    import matplotlib
+def plot_episode(
+    result: EpisodeResult, path: str | Path | None = None, title: str | None = None
+) -> Figure:
+    """The figure of ``result`` (outputs against set-points, inputs held over each control
+    step, the load, M_out against its cap), titled with the controller, scenario, dt and
+    J_c_cl unless ``title`` is given.
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    Returns the ``matplotlib.figure.Figure`` (not registered with pyplot: nothing to close,
+    and the notebook's backend is left alone). With ``path`` it is also written there
+    (PNG at 90 dpi; the directory must exist: FileNotFoundError otherwise); later
+    ``fig.savefig(other_path)`` writes it again in any format.
+    """
     s = result.summary()
     title = title or (
         f"{result.controller} on {result.scenario}, dt = {result.dt:g} s: "
-        f"J_c_cl = {s['J_c_cl']:.4g}"
+        f"J_c_cl = {s['J_c_cl']:,.0f}"
     )
     fig = figure(episode_history(result), title=title)
-    path = Path(path)
-    try:
-        fig.savefig(path, dpi=90)
-    finally:
-        plt.close(fig)
-    return path
+    if path is not None:
+        fig.savefig(Path(path), dpi=90)
+    return fig
 
 
 __all__ = ["episode_history", "plot_episode"]

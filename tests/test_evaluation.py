@@ -50,8 +50,9 @@ def test_summary_keys_and_plot(pi_run, tmp_path) -> None:
     assert RUN_KEYS <= set(s)
     assert set(s["J_s"]) == {"S1", "S2", "S3", "S4"}
     assert set(s["compute_time_s"]) == {"max", "median"}
-    png = plot_episode(pi_run, tmp_path / "pi.png")
-    assert png.stat().st_size > 10_000
+    fig = plot_episode(pi_run, tmp_path / "pi.png")
+    assert fig.get_suptitle().endswith(f"J_c_cl = {s['J_c_cl']:,.0f}")
+    assert (tmp_path / "pi.png").stat().st_size > 10_000
     with pytest.raises(FileNotFoundError):  # plot_episode creates no directory
         plot_episode(pi_run, tmp_path / "missing" / "pi.png")
 

@@ -584,9 +584,9 @@ class CryoColdBoxEnv(gym.Env):
 
     def close(self) -> None:
         if self._fig is not None:
-            import matplotlib.pyplot as plt
+            from cryo_gym.envs.render import close_figure
 
-            plt.close(self._fig)
+            close_figure(self._fig)
             self._fig = None
 
     # -- helpers ------------------------------------------------------------------------

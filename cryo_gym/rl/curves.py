@@ -5,15 +5,19 @@ from __future__ import annotations
 import csv
 import json
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 
-def plot_learning_curves(folder: str | Path, path: str | Path | None = None) -> Path:
+def plot_learning_curves(folder: str | Path, path: str | Path | None = None) -> Figure:
     """Training episodes' J_c_cl per scenario (x: the plant left its domain) and the
-    evaluation J_c_cl against the PI baseline, over env steps; log scale. Returns the PNG."""
-    import matplotlib
+    evaluation J_c_cl against the PI baseline, over env steps; log scale.
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    Writes the figure to ``path`` (default ``learning_curves.png`` in ``folder``; PNG,
+    90 dpi) and returns the ``matplotlib.figure.Figure`` (no pyplot state)."""
+    from matplotlib.figure import Figure
 
     from cryo_gym.rl.train import _monitor_rows
 
@@ -22,7 +26,8 @@ def plot_learning_curves(folder: str | Path, path: str | Path | None = None) -> 
     episodes = _monitor_rows(folder / "monitor")
     episodes.sort(key=lambda e: float(e["t"]))
     steps = 0
-    fig, ax = plt.subplots(2, 1, figsize=(9, 8), sharex=True)
+    fig = Figure(figsize=(9, 8), layout="constrained")
+    ax = fig.subplots(2, 1, sharex=True)
     colours = {name: f"C{i}" for i, name in enumerate(record["scenarios"])}
     for e in episodes:
         steps += int(e["l"])
@@ -33,7 +38,7 @@ def plot_learning_curves(folder: str | Path, path: str | Path | None = None) -> 
     handles, labels = ax[0].get_legend_handles_labels()
     unique = dict(zip(labels, handles))
     ax[0].legend(unique.values(), unique.keys(), fontsize=7)
-    ax[0].set_ylabel("J_c_cl of training episodes")
+    ax[0].set_ylabel("J_c_cl of training episodes [-]")
     ax[0].set_yscale("log")
     with (folder / "eval.csv").open() as f:
         rows = list(csv.DictReader(f))
@@ -56,8 +61,8 @@ def plot_learning_curves(folder: str | Path, path: str | Path | None = None) -> 
     )
     ax[1].axhline(record["eval_pi_J_c_cl"], color="C2", ls="--", label="pi")
     ax[1].set_yscale("log")
-    ax[1].set_ylabel(f"J_c_cl on {record['eval_scenario']}")
-    ax[1].set_xlabel("env steps")
+    ax[1].set_ylabel(f"J_c_cl on {record['eval_scenario']} [-]")
+    ax[1].set_xlabel("env steps [-]")
     ax[1].legend(fontsize=7)
     wall = record.get("wall_time_s", float("nan"))
     fig.suptitle(
@@ -66,11 +71,9 @@ def plot_learning_curves(folder: str | Path, path: str | Path | None = None) -> 
     )
     for a in ax:
         a.grid(alpha=0.3)
-    fig.tight_layout()
     out = Path(path) if path is not None else folder / "learning_curves.png"
     fig.savefig(out, dpi=90)
-    plt.close(fig)
-    return out
+    return fig
 
 
 __all__ = ["plot_learning_curves"]

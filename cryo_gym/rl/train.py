@@ -367,7 +367,9 @@ def train(
     (out / CONFIG_FILE).write_text(json.dumps(record, indent=2, default=str))
     from cryo_gym.rl.curves import plot_learning_curves
 
-    record["learning_curves"] = str(plot_learning_curves(out))
+    curves = out / "learning_curves.png"
+    plot_learning_curves(out, curves)
+    record["learning_curves"] = str(curves)
     return record
 
 

@@ -199,3 +199,29 @@ def test_headless_drawing_keeps_the_backend(tmp_path: Path, backend: str | None)
     assert png.stat().st_size > 10_000
     if backend is not None:
         assert out.stdout.strip() == backend
+
+
+@pytest.fixture(scope="module")
+def flowsheet():
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[1] / "scripts" / "draw_flowsheet.py"
+    spec = importlib.util.spec_from_file_location("draw_flowsheet", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_flowsheet_places_every_observation_and_action_tag(flowsheet, monkeypatch) -> None:
+    from cryo_gym.envs.cold_box import MEASURED_TAGS
+    from cryo_gym.signals import ACTION_ORDER, SETPOINT_ORDER
+
+    assert set(flowsheet.env_tags()) == {*MEASURED_TAGS, *ACTION_ORDER, "NCR22_w"}
+    for tag in (*MEASURED_TAGS, *ACTION_ORDER, *SETPOINT_ORDER, "NCR22_w"):
+        assert tag in flowsheet.TAG_POS, tag
+    assert flowsheet.missing_positions() == []
+    assert len(flowsheet.coupling_signals()) == 18  # the paper's Table 1
+    assert isinstance(flowsheet.draw(), Figure)
+    monkeypatch.setattr(flowsheet, "env_tags", lambda: {"LTB131": "measured", "TTb999": "measured"})
+    with pytest.raises(ValueError, match="TTb999"):
+        flowsheet.draw()

@@ -106,7 +106,7 @@ def figure(
     _at_least(axes[3, 1], span)
     for ax in axes[-1]:
         ax.set_xlabel("time [s]")
-    for ax in axes[:, 0]:  # the inputs' and the load's axes name their one line
+    for ax in axes[:, 0]:  # the right column's axes each name their one line
         ax.legend(loc="best", fontsize=7)
     for ax in axes.flat:
         ax.grid(alpha=0.3)

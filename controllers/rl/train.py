@@ -379,7 +379,9 @@ def train(
         else None,
     }
     (out / CONFIG_FILE).write_text(json.dumps(record, indent=2, default=str))
-    record["learning_curves"] = str(plot_learning_curves(out))
+    curves = out / "learning_curves.png"
+    plot_learning_curves(out, curves)
+    record["learning_curves"] = str(curves)
     return record
 
 

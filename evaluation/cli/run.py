@@ -73,7 +73,8 @@ def command(args: argparse.Namespace) -> dict[str, Any]:
         raise OptionError(str(err)) from err
     rec = result.summary()
     if args.plot:
-        rec["plot"] = str(plot_episode(result, args.plot))
+        plot_episode(result, args.plot)
+        rec["plot"] = str(args.plot)
     return rec
 
 

@@ -1,13 +1,14 @@
 """The coupled cold-box plant: S1..S4 with their coupling closed, built once.
 
-The four subsystems' equations are instantiated on shared symbols; every coupling signal
-v_{s->s'} is first a free symbol z. The signals are grouped into the strongly connected
-components of their dependency graph and closed in topological order: a signal that does
-not depend on itself (temperatures read off exchanger states, for instance) is substituted;
-a loop (the pressures and flows of the HP and LP lines, which have no volume of their own,
-and what depends on them) is solved by ``newton_iterations`` Newton steps on
-z = v_out(x, u, d, z) from the nominal values in ``NEWTON_START``, written into the
-expression graph. So the coupled plant is an explicit ODE
+The build has four named pieces: the assembly (``ColdBoxPlant._assemble``: the four
+subsystems' equations on shared symbols, every coupling signal v_{s->s'} a free symbol
+z), the coupling closure (``cryo_gym.coupling.close_coupling``: substitution in
+topological order, ``newton_iterations`` Newton steps on each algebraic loop), the closed
+dynamics (``_closed_dynamics``: xdot and its Jacobian by the implicit function theorem,
+repeated property calls merged and cached) and the output functions (``_output_functions``).
+The compiled builders (``fast_outputs``, ``ros2_fresh``, ``ros2_step_w``,
+``fast_batch_steps``, ...) compile those on first use. So the coupled plant is an explicit
+ODE
 
     dx/dt = F(x, u, d),   x = (x_S1, x_S2, x_S3, x_S4),   u = (CV155 %, NCR22_a W,
     DeltaP156 Pa) or (CV155 %, NCR22_a W, CV156 %) in ``cv156_mode="direct"``, d = NCR22_w W
@@ -30,10 +31,11 @@ import numpy as np
 
 from cryo_gym.components.bath import liquid_level
 from cryo_gym.components.stream import DomainChecks
+from cryo_gym.coupling import close_coupling
 from cryo_gym.numerics.codegen import cached_transform, compiled
 from cryo_gym.numerics.integrators import cvodes_step, ros2_fresh, ros2_parts, ros2_w
 from cryo_gym.numerics.site_jacobian import forward_calls_to_jacobians, site_jacobian
-from cryo_gym.parameters import BAR, DEFAULT_PARAMS, PlantParams
+from cryo_gym.parameters import DEFAULT_PARAMS, PlantParams
 from cryo_gym.properties import saturation
 from cryo_gym.subsystems import (
     S1JouleThomson,
@@ -43,18 +45,6 @@ from cryo_gym.subsystems import (
     Signal,
     Subsystem,
 )
-
-# Starting point of the Newton iterations on the algebraic loop (not a result: any point
-# near normal operation converges; the residual is reported).
-NEWTON_START: dict[str, float] = {
-    "M_H[1->2]": 0.040, "M_C[1->2]": 0.040, "T_C[1->2]": 8.0,
-    "T_H[2->1]": 9.5, "P_H[2->1]": 15.93 * BAR, "P_C[2->1]": 1.10 * BAR,
-    "M_H[2->3]": 0.040, "M_C[2->3]": 0.070, "T_C[2->3]": 16.5, "P_C[2->4]": 1.10 * BAR,
-    "T_H[3->2]": 20.6, "P_H[3->2]": 15.96 * BAR, "P_C[3->2]": 1.075 * BAR,
-    "T_H[3->4]": 20.6, "P_H[3->4]": 15.96 * BAR,
-    "M_C[4->2]": 0.030, "T_C[4->2]": 10.0, "M_H[4->3]": 0.030,
-}  # fmt: skip
-SIGNAL_SCALE = {"P": BAR, "M": 0.01, "T": 1.0}
 
 # Property margins down to -DOMAIN_TOLERANCE count as inside the tables (a seam tolerance:
 # the splines continue linearly past their edges). The slightly wet LP returns the plant
@@ -159,16 +149,37 @@ class ColdBoxPlant:
         self._symbolic: dict[tuple[float, int, str], ca.Function] = {}  # SX, before compiling
         self._build()
 
-    # -- construction -------------------------------------------------------------------
+    # -- construction: assembly, coupling closure, closed dynamics, output functions -------
     def _build(self) -> None:
         x = ca.SX.sym("x", len(self.state_names))
         u = ca.SX.sym("u", len(self.input_names))
         d = ca.SX.sym("d", len(self.disturbance_names))
+        checks = DomainChecks()
+        eqs, out, z = self._assemble(x, u, d, checks)
+        closure = close_coupling(self.signals, out, z, x, u, d, self.newton_iterations)
+        self.loop_blocks = closure.loop_blocks
+        zsyms = [z[s] for s in self.signals]
+        zexprs = [closure.values[s] for s in self.signals]
+
+        def close(e: Any) -> Any:
+            return ca.substitute(e, ca.vertcat(*zsyms), ca.vertcat(*zexprs))
+
+        xdot, J = self._closed_dynamics(x, u, d, eqs, out, zsyms, close)
+        residual = (
+            ca.mmax(ca.vertcat(*closure.loop_residuals)) if closure.loop_residuals else ca.SX(0.0)
+        )
+        self._output_functions(x, u, d, eqs, checks, xdot, J, zexprs, residual, close)
+
+    def _assemble(
+        self, x: ca.SX, u: ca.SX, d: ca.SX, checks: DomainChecks
+    ) -> tuple[dict[str, Any], dict[Signal, Any], dict[Signal, ca.SX]]:
+        """The four subsystems' equations on the shared symbols x, u, d, each coupling
+        signal a free symbol z: (equations by subsystem, each signal's sender expression,
+        the symbols z)."""
         xd = dict(zip(self.state_names, ca.vertsplit(x)))
         ud = dict(zip(self.input_names, ca.vertsplit(u)))
         dd = dict(zip(self.disturbance_names, ca.vertsplit(d)))
         z = {sig: ca.SX.sym(str(sig)) for sig in self.signals}
-        checks = DomainChecks()
         eqs = {}
         for name, sub in self.subsystems.items():
             eqs[name] = sub.equations(
@@ -179,45 +190,25 @@ class ColdBoxPlant:
                 checks,
             )
         out = {sig: eqs[sig.src].v_out[sig] for sig in self.signals}
+        return eqs, out, z
 
-        # Close the coupling block by block: the strongly connected components of the
-        # signal dependency graph, in topological order. A component of one signal that does
-        # not depend on itself is substituted; a loop is solved by Newton steps.
-        zval: dict[Signal, Any] = {}
-        self.loop_blocks: list[list[Signal]] = []
-        loop_residuals = []
-        deps = {s: [o for o in self.signals if ca.depends_on(out[s], z[o])] for s in self.signals}
-        for block in _strongly_connected(self.signals, deps):
-            known = list(zval)
-            exprs = ca.substitute(
-                [out[s] for s in block], [z[k] for k in known], [zval[k] for k in known]
-            )
-            if len(block) == 1 and block[0] not in deps[block[0]]:
-                zval[block[0]] = exprs[0]
-                continue
-            self.loop_blocks.append(block)
-            zb = ca.vertcat(*[z[s] for s in block])
-            resid = zb - ca.vertcat(*exprs)
-            G = ca.Function("loop", [zb, x, u, d], [resid, ca.jacobian(resid, zb)])
-            zk = ca.DM([NEWTON_START[str(s)] for s in block])
-            for _ in range(self.newton_iterations):
-                r, Jr = G(zk, x, u, d)
-                zk = zk - ca.solve(Jr, r)
-            scales = ca.DM([SIGNAL_SCALE[s.name[0]] for s in block])
-            r_scaled = ca.fabs(G(zk, x, u, d)[0] / scales)
-            loop_residuals.append(r_scaled + 0.0 * ca.sum1(r_scaled))  # NaN propagates
-            zval |= dict(zip(block, ca.vertsplit(zk)))
-        zsyms = [z[s] for s in self.signals]
-        zexprs = [zval[s] for s in self.signals]
-
-        def close(e: Any) -> Any:
-            return ca.substitute(e, ca.vertcat(*zsyms), ca.vertcat(*zexprs))
-
+    def _closed_dynamics(
+        self,
+        x: ca.SX,
+        u: ca.SX,
+        d: ca.SX,
+        eqs: dict[str, Any],
+        out: dict[Signal, Any],
+        zsyms: list[ca.SX],
+        close: Any,
+    ) -> tuple[ca.SX, ca.SX]:
+        """xdot and its Jacobian d xdot/dx with the coupling closed. The Jacobian is that
+        of the implicit function theorem on R(z) = z - v_out(z): dz/dx = -R_z^-1 R_x at the
+        solution, so no derivative runs through the Newton steps. Both have their repeated
+        property calls merged (``ca.cse``, cached per machine)."""
         xdot = ca.vertcat(
             *[eqs[s.name].xdot[n] for s in self.subsystems.values() for n in s.state_names]
         )
-        # Jacobian of the closed ODE by the implicit function theorem on R(z) = z - v_out(z):
-        # dz/dx = -R_z^-1 R_x at the solution, so no derivative runs through Newton steps.
         zs = ca.vertcat(*zsyms)
         R = zs - ca.vertcat(*[out[s] for s in self.signals])
         if self.derivatives == "sites":
@@ -244,8 +235,26 @@ class ColdBoxPlant:
         J = cached_transform(
             ca.Function("coldbox_ode_jac_raw", [x, u, d], [J]), self._merged, self._merge_tag
         )(x, u, d)
-        residual = ca.mmax(ca.vertcat(*loop_residuals)) if loop_residuals else ca.SX(0.0)
+        return xdot, J
 
+    def _output_functions(
+        self,
+        x: ca.SX,
+        u: ca.SX,
+        d: ca.SX,
+        eqs: dict[str, Any],
+        checks: DomainChecks,
+        xdot: ca.SX,
+        J: ca.SX,
+        zexprs: list[Any],
+        residual: Any,
+        close: Any,
+    ) -> None:
+        """The plant's Functions: ``ode``, ``ode_jacobian``, ``ode_and_jacobian``,
+        ``y_function`` (the regulated outputs) and ``output_function`` (every tag, y, the
+        coupling values, xdot, the property margins, the coupling residual, the energy
+        terms), and the names ``tag_names``, ``y_names``, ``check_labels``,
+        ``energy_names``."""
         self.tag_names: list[str] = []
         tag_exprs = []
         for eq in eqs.values():
@@ -520,43 +529,6 @@ class ColdBoxPlant:
             out[name] = x[i : i + len(s.state_names)]
             i += len(s.state_names)
         return out
-
-
-def _strongly_connected(
-    nodes: list[Signal], deps: dict[Signal, list[Signal]]
-) -> list[list[Signal]]:
-    """Tarjan's algorithm: strongly connected components of ``deps`` (node -> the nodes it
-    depends on), each listed after the components it depends on."""
-    index: dict[Signal, int] = {}
-    low: dict[Signal, int] = {}
-    stack: list[Signal] = []
-    on_stack: set[Signal] = set()
-    result: list[list[Signal]] = []
-
-    def visit(v: Signal) -> None:
-        index[v] = low[v] = len(index)
-        stack.append(v)
-        on_stack.add(v)
-        for w in deps[v]:
-            if w not in index:
-                visit(w)
-                low[v] = min(low[v], low[w])
-            elif w in on_stack:
-                low[v] = min(low[v], index[w])
-        if low[v] == index[v]:
-            comp = []
-            while True:
-                w = stack.pop()
-                on_stack.discard(w)
-                comp.append(w)
-                if w == v:
-                    break
-            result.append(sorted(comp, key=nodes.index))
-
-    for v in nodes:
-        if v not in index:
-            visit(v)
-    return result
 
 
 @functools.cache

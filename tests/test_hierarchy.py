@@ -22,8 +22,9 @@ from controllers.hierarchy import (
 )
 from controllers.hierarchy.controller import parse_steps, shift_rows
 from controllers.nmpc.local import local_nmpc
+from cryo_gym.coupling import SIGNAL_SCALE
 from cryo_gym.parameters import PlantParams
-from cryo_gym.plant import SIGNAL_SCALE, shared_plant
+from cryo_gym.plant import shared_plant
 from cryo_gym.signals import SETPOINT_ORDER
 from cryo_gym.steady_state import initial_steady_state
 from evaluation.cli import main

@@ -15,7 +15,7 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from cryo_gym.plant import SIGNAL_SCALE
+from cryo_gym.coupling import SIGNAL_SCALE
 from cryo_gym.subsystems.base import Signal, Subsystem
 
 

@@ -54,7 +54,7 @@ def test_rows_keys_and_files(board) -> None:
     assert saved["rows"] == json.loads(json.dumps(rec["rows"]))
     table = (out / "leaderboard.md").read_text()
     assert "| `pi` | prbs |" in table and "load: true" in table
-    pi_oracles = getattr(DecentralizedPI(), "oracles", {})  # none before issue 10's merge
+    pi_oracles = DecentralizedPI().oracles
     assert (oracles_label(pi_oracles) + " |") in table.splitlines()[2]
     assert (out / "leaderboard.png").stat().st_size > 5000
 

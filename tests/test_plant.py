@@ -306,9 +306,9 @@ def _worst_cross(tags: dict[str, float], params) -> float:
 
 def test_envelope_steady_states_without_temperature_cross(plant_direct, ref_ss) -> None:
     """Steady states exist from CV155 20 % to the largest opening that holds a positive load,
-    hold the loads the plant physically holds at 25-35 % (issue 7: about 168, 211, 235,
-    259 W), and no cell crosses by more than the few mK that a cell's isenthalpic pressure
-    drop moves a stream at a pinch (the mean-temperature law crossed by 2.3 K at 30 %)."""
+    hold the loads the plant physically holds at 25-35 % (about 168, 211, 235, 259 W), and no
+    cell crosses by more than the few mK that a cell's isenthalpic pressure drop moves a
+    stream at a pinch (the mean-temperature law crossed by 2.3 K at 30 %)."""
     expected = {35.0: 259.0, 32.5: 235.0, 30.0: 211.0, 25.0: 168.0}
     x0 = ref_ss.x
     for cv in (55.0, 50.0, 45.0, 40.0, 37.5, 35.0, 32.5, 30.0, 27.5, 25.0, 22.5, 20.0):

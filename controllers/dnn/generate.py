@@ -36,11 +36,14 @@ from cryo_gym.signals import CV155_RANGE, HEATER_RANGE, REFERENCE_DP156, plant_t
 
 # The hierarchy settings data can be recorded with (config key ``hierarchy_setting``):
 # "defaults", the hierarchy's current defaults (docs/hierarchy.md: S1's CV155 bound
-# ``HIER_CV155_MIN`` = 25 %, S4's input term R4 = 1e4, seidel sweep); "issue10", the first
-# setting, which recorded the first shipped data set (CV155 >= 45 %, R4 = 0, Jacobi sweep).
-# The config's ``hierarchy`` overrides single keys on top of the setting.
+# ``HIER_CV155_MIN`` = 25 %, S4's input term R4 = 1e4, seidel sweep); "plain", the plain
+# local problems (the decentralised NMPC's CV155 >= 45 %, R4 = 0) with a Jacobi sweep.
+# "issue10" is the name "plain" has in data sets written before it had one (kept: it is
+# part of their configs and hashes). The config's ``hierarchy`` overrides single keys on
+# top of the setting.
 HIERARCHY_SETTINGS: dict[str, dict[str, Any]] = {
     "defaults": {},
+    "plain": {"cv155_min": 45.0, "R4": 0.0, "sweep": "jacobi"},
     "issue10": {"cv155_min": 45.0, "R4": 0.0, "sweep": "jacobi"},
 }
 

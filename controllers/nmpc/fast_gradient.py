@@ -14,7 +14,7 @@ left the property tables) is rejected: the step is halved and the momentum resta
 the last finite iterate (counted in ``rejected``); the best iterate seen is returned (the
 iterates are feasible by projection, the cost is not monotone).
 
-Additions (issue 9; both off by default here, so ``fast_gradient`` alone is the paper's
+Additions (both off by default here, so ``fast_gradient`` alone is the paper's
 truncated setting): a stopping rule on the projected gradient (``pg_tol``, ``pg_abs``), and
 ``CompiledFastGradient``, the same iteration compiled to C with the cost and gradient (one C
 call per solve), which also takes a diagonal scaling of the decisions (``scale``).

@@ -44,17 +44,10 @@ SOLVERS = ("fast_gradient", "ipopt", "ipopt_converged", "ipopt_vm", "ipopt_conve
 IPOPT_TRUNCATED = {"max_iter": 5, "tol": 1e-1}
 IPOPT_CONVERGED = {"max_iter": 100, "tol": 1e-8}
 N_MAX = {"S1": 40, "S4": 50}
-"""Default iteration budget of the fast gradient (the paper's N_max = 50): S1 40 since
-issue 9's last pass. On the 500 solver-benchmark instances the 36 that reach 50 iterations
-gain at most 0.2 % of J (median 5e-7) from iterations 41-50, and the paper's J_bar against
-IPOPT(5) moves from 92.0510 to 92.0528 % (eps variant 92.6186 to 92.6194 %), while the
-worst-case solve is 20 % shorter. S4 keeps 50 (its worst case is within 1 ms already).
-Kept at 40 after measuring 30 and 35 (spikes pass, same 500 instances): J_bar 92.0846 /
-92.0557 / 92.0528 % (paper's; eps 92.6248 / 92.6201 / 92.6194 %) at N_max 30 / 35 / 40,
-but per instance 35 leaves 7 instances more than 1 % above their N_max-40 cost (up to
-2.6x on instances already at J ~ 1e-7 to 1e-4; at most 0.39 % of J_IPOPT(5)), 30 leaves 11
-(up to 4.7 % of J_IPOPT(5)): not negligible by the criterion that took 50 to 40 (at most
-0.2 % of an instance's J), and not needed: the undisturbed worst case at 40 is below 2 ms."""
+"""Default iteration budget of the fast gradient per subsystem (the paper's N_max is 50).
+S1 uses 40: on the solver benchmark's instances the iterations beyond 40 change J by at
+most 0.2 % while the worst-case solve is 20 % shorter (docs/nmpc.md, "Solvers",
+says why); S4 keeps 50."""
 PG_TOL = {"S1": 1e-3, "S4": 1e-5}
 """Default projected-gradient stopping tolerance (relative to the warm start's projected
 gradient), chosen on 150 solver-benchmark instances: the largest value that left every

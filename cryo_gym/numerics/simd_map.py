@@ -81,10 +81,8 @@ __all__ = [
 LANES = 8
 """Doubles per vector (8: one AVX-512 register; the compiler splits it on narrower units)."""
 TRANSLATOR_VERSION = 7
-"""Bumped when the generated C changes (part of the cache key; 2: fused value and
-gradient calls at one point; 3: the wrapper's sparsity built at load time; 4: fmin /
-fmax in vector form; 5: the lane kernels over all lanes of a call, KP interleaved; 6: libm results
-read back by a gather; 7: inputs loaded by a gather)."""
+"""Version of the generated C, part of every lane library's cache key (with this module's
+own source digest): a change of the C rebuilds the libraries."""
 SIMD_FLAGS = ["-O3", "-fPIC", "-shared", "-ffp-contract=off"]
 """Compiler flags of the lane libraries (``codegen.machine_flags()`` are added): no
 fast-math, no FMA contraction (bitwise the scalar code's IEEE results; -O3 only adds loop and

@@ -15,7 +15,7 @@ that instances already at their optimum (J near 0) do not dominate the mean.
 
 Rows (each instance solved by all of them in turn, so the ratios come from one run): the
 fast gradient as ``LocalNMPC`` runs it (compiled iteration, projected-gradient stopping rule),
-the paper's truncated setting (always 50 iterations) compiled and, as before issue 9, as a
+the paper's truncated setting (always 50 iterations) compiled and, as the paper runs it, as a
 Python loop over the compiled cost and gradient with unscaled decisions, IPOPT(5) and
 converged IPOPT each on C code and in CasADi's virtual machine.
 
@@ -175,7 +175,7 @@ def run_solver_benchmark(
         raise ValueError(f"clock_probe_s must be finite and >= 0, got {clock_probe_s!r}")
     plant = shared_plant(PlantParams())
     nmpc = LocalNMPC(plant, name, N=N, step=step, pg_tol=pg_tol, scaling=scaling, N_max=n_max)
-    # the fast gradient as it was before (issue 9): Python loop, unscaled decisions
+    # the paper's fast gradient: a Python loop, unscaled decisions
     python_loop = LocalNMPC(plant, name, N=N, step=step, compiled_iteration=False,
                             scaling="none")  # fmt: skip
     data = build_dataset(name, n_data, N, seed)

@@ -2,7 +2,7 @@
 
   cryo-gym dnn generate [--out DIR] [--episodes N] [--seed S] [--workers W]
                         [--backend process|ray] [--address ADDR] [--episode-length S]
-                        [--dt S] [--hierarchy-setting defaults|issue10]
+                        [--dt S] [--hierarchy-setting defaults|plain]
                         [--data-design cover|prbs] [--json]
   cryo-gym dnn train    --data DIR [--arch 1x25|2x25|3x25|all] [--epochs N] [--seed S]
                         [--val-fraction F] [--threads K] [--time-budget S] [--chunk C]
@@ -54,9 +54,11 @@ def add_parser(sub: Any) -> None:
     ge.add_argument("--address", help="Ray cluster address (with --backend ray)")
     ge.add_argument("--episode-length", type=float, default=600.0, help="s per episode (0, 1e5]")
     ge.add_argument("--dt", type=float, default=2.0, help="control period of the data, s")
-    ge.add_argument("--hierarchy-setting", choices=["defaults", "issue10"], default="defaults",
+    ge.add_argument("--hierarchy-setting", choices=["defaults", "plain", "issue10"],
+                    default="defaults",
                     help="hierarchy the data are recorded with: its current defaults, or "
-                    "issue10 (CV155 >= 45 %%, R4 = 0, Jacobi; the first shipped data)")  # fmt: skip
+                    "plain (CV155 >= 45 %%, R4 = 0, Jacobi; issue10 is its older "
+                    "name)")  # fmt: skip
     ge.add_argument("--data-design", choices=["cover", "prbs"], default="cover",
                     help="cover: loads 170-430 W, levels and pulses, heater drawn (default); "
                     "prbs: binary load 300/420 W, CV155 drawn (the data sets before)")  # fmt: skip
@@ -306,7 +308,7 @@ def bench_command(args: argparse.Namespace) -> dict[str, Any]:
     if model.meta.get("input_names") != spec.input_feature_names:
         raise OptionError(f"--model: {path} does not fit S1 of this plant (retrain it)")
     # The fast gradient on S1's local problem of the model's data: CV155 from the model's
-    # lower output bound (25 % for data of the hierarchy's defaults, 45 % for issue10 data).
+    # lower output bound (25 % for data of the hierarchy's defaults, 45 % for plain data).
     cv = [i for i, n in enumerate(spec.output_feature_names) if n.endswith(":CV155")]
     cv155_min = float(np.min(model.u_lo[cv]))
     step = float(model.meta.get("step") or 10.0)

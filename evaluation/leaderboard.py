@@ -14,7 +14,6 @@ the oracles its controller declares (``controller.oracles``, e.g. ``{"state": "t
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import time
@@ -25,6 +24,8 @@ from statistics import median
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+from cryo_gym import jsonio
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -179,11 +180,21 @@ def run_leaderboard(
     seeds = [int(s) for s in (seeds if seeds is not None else DEFAULT_SEEDS)]
     if not seeds or any(s < 0 for s in seeds):
         raise ValueError(f"seeds must be one or more integers >= 0, got {seeds}")
+    for what, items in (("controllers", controllers), ("scenarios", scenarios), ("seeds", seeds)):
+        repeated = sorted({str(x) for x in items if items.count(x) > 1})
+        if repeated:
+            raise ValueError(f"{what}: {', '.join(repeated)} given more than once")
     workers = int(workers) if workers is not None else (os.cpu_count() or 1)
     if not 1 <= workers <= 64:
         raise ValueError(f"workers must be in [1, 64], got {workers}")
     if not 0 < dt <= 600:
         raise ValueError(f"dt must be in (0, 600] s, got {dt}")
+    if episode_length is not None and not (
+        math.isfinite(episode_length) and dt <= episode_length <= 1e6
+    ):
+        raise ValueError(f"episode_length must be in [dt = {dt:g}, 1e6] s, got {episode_length}")
+    if out is not None:
+        check_writable_folder(Path(out), "out")
     durations = {s: get_scenario(s).duration for s in scenarios}  # ScenarioError if unknown
     from controllers.registry import CONTROLLERS
 
@@ -317,12 +328,17 @@ def plot_leaderboard(record: dict[str, Any], path: str | Path | None = None) -> 
     for i, c in enumerate(controllers):
         rows = [r for r in record["rows"] if r["controller"] == c]
         x = np.arange(len(rows)) + (i - (len(controllers) - 1) / 2) * width
-        y = [r["J_c_cl_mean"] for r in rows]
-        err = [r["J_c_cl_std"] for r in rows]
+        failed = [r["J_c_cl_mean"] is None for r in rows]  # every seed failed: no bar
+        y = [np.nan if f else r["J_c_cl_mean"] for r, f in zip(rows, failed)]
+        err = [0.0 if f else r["J_c_cl_std"] for r, f in zip(rows, failed)]
         bars = ax.bar(x, y, width, yerr=err, label=c, color=f"C{i}", capsize=2)
         for b, r in zip(bars, rows):
             if r["terminated"]:
                 b.set_hatch("//")
+        for xi, f in zip(x, failed):
+            if f:
+                ax.annotate("failed", (xi, 0.02), xycoords=("data", "axes fraction"),
+                            ha="center", rotation=90, fontsize=7, color=f"C{i}")  # fmt: skip
     ax.set_xticks(np.arange(len(scenarios)))
     ax.set_xticklabels(scenarios)
     ax.set_xlabel("scenario")
@@ -330,7 +346,7 @@ def plot_leaderboard(record: dict[str, Any], path: str | Path | None = None) -> 
     ax.set_ylabel("J_c_cl [-] (lower is better)")
     ax.set_title(
         f"cryo-gym leaderboard, seeds {record['seeds']}, dt = {record['dt']:g} s "
-        "(hatched: left the domain)",
+        "(hatched: left the domain; failed: no seed ran)",
         fontsize=9,
     )
     ax.grid(alpha=0.3, axis="y")
@@ -340,6 +356,18 @@ def plot_leaderboard(record: dict[str, Any], path: str | Path | None = None) -> 
     return fig
 
 
+def check_writable_folder(folder: Path, option: str) -> None:
+    """Before any work: ``folder`` exists or can be created and a file can be written in
+    it; ValueError naming ``option`` otherwise."""
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        probe = folder / f".write-test-{os.getpid()}"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as err:
+        raise ValueError(f"{option}: cannot write in {str(folder)!r}: {err.strerror}") from err
+
+
 def write_outputs(record: dict[str, Any], out: Path) -> dict[str, str]:
     """leaderboard.md, leaderboard.json and leaderboard.png in ``out``."""
     out.mkdir(parents=True, exist_ok=True)
@@ -347,7 +375,7 @@ def write_outputs(record: dict[str, Any], out: Path) -> dict[str, str]:
     md.write_text(markdown_table(record) + "\n")
     js = out / "leaderboard.json"
     files = {"markdown": str(md), "json": str(js), "figure": str(out / "leaderboard.png")}
-    js.write_text(json.dumps({**record, "files": files}, indent=2))
+    jsonio.write(js, {**record, "files": files}, indent=2)
     plot_leaderboard(record, out / "leaderboard.png")
     return files
 

@@ -27,6 +27,8 @@ from typing import Any
 
 import numpy as np
 
+from cryo_gym import jsonio
+
 ROOT = Path(__file__).resolve().parents[1]
 GOLDEN = ROOT / "tests" / "data" / "golden"
 TRAJECTORY_TAGS = ("LTB131", "TTb108", "TTb130", "M_out", "PTb207", "PTb218", "TTb128", "Feb150")
@@ -129,7 +131,7 @@ def main(argv: list[str] | None = None) -> int:
             old = json.loads(path.read_text())
             print(f"{name}: largest relative change {_max_rel_diff(data, old):.3g}")
         else:
-            path.write_text(json.dumps(data, indent=1, sort_keys=True) + "\n")
+            jsonio.write(path, data, indent=1, sort_keys=True)
             print(f"wrote {path.relative_to(ROOT)}")
     return 0
 

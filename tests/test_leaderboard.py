@@ -14,6 +14,7 @@ from evaluation.leaderboard import (
     default_controllers,
     markdown_table,
     oracles_label,
+    plot_leaderboard,
     run_leaderboard,
 )
 
@@ -126,6 +127,21 @@ def test_bad_arguments(tmp_path, capsys) -> None:
     assert "workers must be in [1, 64]" in capsys.readouterr().err
     assert main([*base, "--rl", str(tmp_path / "nowhere")]) == 2
     assert "no such folder" in capsys.readouterr().err
+    assert main([*base, "--controllers", "pi", "pi"]) == 2
+    assert "controllers: pi given more than once" in capsys.readouterr().err
+    assert main([*base, "--controllers", "pi", "--seeds", "0", "0"]) == 2
+    assert "seeds: 0 given more than once" in capsys.readouterr().err
+    assert main([*base, "--controllers", "pi", "--episode-length", "-5"]) == 2
+    assert "episode_length must be in" in capsys.readouterr().err
+
+
+def test_an_unwritable_out_folder_is_refused_before_any_episode(tmp_path, capsys) -> None:
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    argv = ["leaderboard", "--controllers", "pi", "--scenarios", "nominal", "--workers", "1",
+            "--no-progress", "--out", str(blocker / "board")]  # fmt: skip
+    assert main(argv) == 2
+    assert "out: cannot write in" in capsys.readouterr().err
 
 
 def test_a_controller_that_fails_is_a_row_not_a_crash() -> None:
@@ -143,6 +159,9 @@ def test_a_controller_that_fails_is_a_row_not_a_crash() -> None:
     assert bad["errors"] == {"0": "RuntimeError: no trained weights"}
     assert bad["J_c_cl_mean"] is None
     assert "| `broken` | nominal | failed: RuntimeError: no trained weights" in markdown_table(rec)
+    fig = plot_leaderboard(rec)  # the failed row is marked, not a TypeError
+    texts = [t.get_text() for t in fig.axes[0].texts]
+    assert texts == ["failed"]
 
 
 def test_quick_and_rl_options_choose_the_runs(monkeypatch) -> None:

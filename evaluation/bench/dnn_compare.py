@@ -32,7 +32,6 @@ other; ``--jobs 2`` runs them side by side on two cores.
 
 from __future__ import annotations
 
-import json
 import re
 import sys
 import time
@@ -41,6 +40,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+from cryo_gym import jsonio
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -244,9 +245,9 @@ def compare(
         "figures": figs,
         "table": md,
     }
-    (out / "compare.json").write_text(json.dumps(rec, indent=1) + "\n")
+    jsonio.write(out / "compare.json", rec, indent=1)
     series = [{"label": r["label"], "period": r["period"], **r["series"]} for r in records]
-    (out / "series.json").write_text(json.dumps(series) + "\n")
+    jsonio.write(out / "series.json", series)
     (out / "compare.md").write_text(md + "\n")
     rec["out"] = str(out)
     return rec

@@ -216,7 +216,10 @@ def run_solver_benchmark(
     # the slowest instances solved again: their best of REPEATS times (a load spike on a
     # shared machine inflates one measurement, not the instance's own cost)
     t_slow: dict[str, float] = {}
+    ran = [row for row in ROWS if results[row]]  # the converged rows need n_converged >= 1
     for row, (solver, pg_tol, _c, n_max) in ROWS.items():
+        if row not in ran:
+            continue
         m = python_loop if row == "fast_gradient_python" else nmpc
         times = np.array([r.time_s for r in results[row]])
         best = times.copy()
@@ -229,8 +232,8 @@ def run_solver_benchmark(
     J = {s: np.array([r.J for r in results[s]]) for s in ROWS}
     nc = len(results["ipopt_converged"])
     fg, ip = J["fast_gradient"], J["ipopt"]
-    solvers = {}
-    for s in ROWS:
+    solvers: dict[str, Any] = {s: None for s in ROWS}  # None: a row that solved no instance
+    for s in ran:
         times = [r.time_s for r in results[s]]
         n = len(times)
         quiet = [t for t, e in zip(times, events[s]) if not e.disturbed]
@@ -277,8 +280,8 @@ def run_solver_benchmark(
         "J_bar_vs_converged_percent": j_bar(fg[:nc], J["ipopt_converged"], EPS),
         "J_bar_paper_vs_converged_percent": j_bar(fg[:nc], J["ipopt_converged"]),
         "J_ratio_median_percent": float(100.0 * np.median((fg + EPS) / (ip + EPS))),
-        "J_ratio_vs_converged_median_percent": float(
-            100.0 * np.median((fg[:nc] + EPS) / (J["ipopt_converged"] + EPS))
+        "J_ratio_vs_converged_median_percent": (
+            float(100.0 * np.median((fg[:nc] + EPS) / (J["ipopt_converged"] + EPS))) if nc else None
         ),
         "n_ipopt_zero_cost": int(np.sum(ip <= 0.0)),
         **converged_breakdown(fg[:nc], J["ipopt_converged"]),
@@ -413,6 +416,11 @@ def markdown_table(rec: dict[str, Any]) -> str:
     ]
     for row, (label, code, nmax, stop) in LABELS.items():
         r = s[row]
+        if r is None:  # no instance (converged rows with --n-converged 0)
+            rows.append(
+                f"| {label.format(scaling=rec['scaling'])} | {code} | not run |" + " |" * 10
+            )
+            continue
         stop = stop.format(pg_tol=rec["pg_tol"])
         nmax = nmax.format(n_max=rec.get("n_max", PAPER_N_MAX))
         label = label.format(scaling=rec["scaling"])

@@ -20,7 +20,6 @@ level with the unknown inside its range), or an output file that cannot be writt
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -31,6 +30,7 @@ import evaluation.cli.leaderboard as leaderboard
 import evaluation.cli.rl as rl
 import evaluation.cli.run as run
 import evaluation.cli.steady_state as steady_state
+from cryo_gym import jsonio
 from evaluation.cli.options import OptionError
 
 Command = tuple[Callable[[argparse.Namespace], dict[str, Any]], Callable[[dict[str, Any]], None]]
@@ -67,7 +67,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         rec = command(args)
         if args.json:
-            print(json.dumps(rec))
+            print(jsonio.dumps(rec))
         else:
             printer(rec)
     except OptionError as err:

@@ -18,8 +18,11 @@ that one runner (``evaluation.runner``) scores them all:
   policy trained with ``observe_load=True``); the runner builds the env with them;
 - ``wrap_env(env) -> env``: the wrappers the controller's policy expects (an RL policy's
   action rescaling and observation normalisation); the identity by default;
-- ``statistics() -> dict``: the episode's accounting of the controller (the hierarchy's
-  real-time accounting, ``run --json`` key ``hierarchy``); {} by default.
+- ``statistics() -> dict``: the episode's accounting of the controller, recorded in the
+  run's JSON under ``statistics_key`` ("statistics"; the hierarchies' real-time accounting
+  under "hierarchy"); with ``updates`` and ``failed_updates`` (updates that gave no usable
+  answer) the runner flags a run whose controller failed (``controller_failed``); {} by
+  default.
 """
 
 from __future__ import annotations
@@ -37,6 +40,7 @@ class Controller(ABC):
     period: float = 2.0
     oracles: dict[str, str] = {}
     env_kwargs: dict[str, Any] = {}
+    statistics_key: str = "statistics"
 
     @abstractmethod
     def reset(self, obs: np.ndarray, info: dict[str, Any], env: Any = None) -> None:

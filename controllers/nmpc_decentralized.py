@@ -20,8 +20,9 @@ import numpy as np
 
 from controllers.base import Controller
 from controllers.hierarchy.agents import AgentQuery
-from controllers.nmpc.local import local_nmpc
-from cryo_gym.signals import plant_from_subsystems, plant_to_action
+from controllers.nmpc.local import MAX_MOVES, MAX_STEP, SOLVERS, local_nmpc
+from cryo_gym.signals import CONTROL_PERIOD_RANGE, plant_from_subsystems, plant_to_action
+from cryo_gym.validation import integer, real
 
 
 class DecentralizedNMPC(Controller):
@@ -35,11 +36,16 @@ class DecentralizedNMPC(Controller):
     def __init__(
         self, period: float = 2.0, solver: str = "fast_gradient", N: int = 6, step: float = 10.0
     ) -> None:
-        self.period = float(period)
+        if solver not in SOLVERS:
+            raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
+        self.period = real("period", period, *CONTROL_PERIOD_RANGE, "s", example=2.0)
         self.solver = solver
-        self.N, self.step = int(N), float(step)
+        self.N = integer("N (moves per horizon)", N, 1, MAX_MOVES)
+        self.step = real("step (prediction move)", step, 0.0, MAX_STEP, "s", lo_open=True,
+                         example=10.0)  # fmt: skip
         self.name = "nmpc-fg" if solver == "fast_gradient" else f"nmpc-{solver}"
         self.stats: dict[str, Any] = {}
+        self.failures = 0
 
     def reset(self, obs: np.ndarray, info: dict[str, Any], env: Any = None) -> None:
         if env is None:
@@ -58,10 +64,12 @@ class DecentralizedNMPC(Controller):
             for n, s in (("S1", self.s1), ("S4", self.s4))
         }  # fmt: skip
         self.stats = {"time_S1": [], "time_S4": [], "status_S1": [], "status_S4": []}
+        self.failures = 0
 
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
         snap = self.env.snapshot()
         parts: dict[str, float] = {}
+        failed = False
         for name, nmpc in (("S1", self.s1), ("S4", self.s4)):
             sub = nmpc.problem.sub
             query = AgentQuery.from_snapshot(snap, sub, self.N)
@@ -69,6 +77,21 @@ class DecentralizedNMPC(Controller):
             sol = nmpc.solve(query.problem_data(), self.warm[name], self.solver)
             self.stats[f"time_{name}"].append(time.perf_counter() - t0)
             self.stats[f"status_{name}"].append(sol.status)
+            failed = failed or not sol.success
             self.warm[name] = np.vstack([sol.u[1:], sol.u[-1:]])
             parts |= dict(zip(sub.input_names, sol.u[0]))
+        # a failed solve returns its warm start: the plan shifted from the last update
+        self.failures += int(failed)
         return plant_to_action(plant_from_subsystems(parts)).astype(np.float32)
+
+    def statistics(self) -> dict[str, Any]:
+        """``updates`` and ``failed_updates`` (an update in which a local solve failed: a
+        non-finite prediction or a solver error; the update applies the shifted last plan),
+        and per subsystem the solves' status counts."""
+        n = len(self.stats.get("time_S1", []))
+        status = {
+            name: {s: self.stats[f"status_{name}"].count(s)
+                   for s in sorted(set(self.stats[f"status_{name}"]))}
+            for name in ("S1", "S4") if f"status_{name}" in self.stats
+        }  # fmt: skip
+        return {"updates": n, "failed_updates": int(self.failures), "status": status}

@@ -14,7 +14,8 @@ def _nmpc(solver: str) -> Callable[..., Controller]:
     def make(**kw: Any) -> Controller:
         from controllers.nmpc_decentralized import DecentralizedNMPC
 
-        return DecentralizedNMPC(solver=solver, **kw)
+        kw.setdefault("solver", solver)  # --option solver=ipopt_converged overrides it
+        return DecentralizedNMPC(**kw)
 
     return make
 

@@ -53,6 +53,7 @@ SETPOINT_RANGES: dict[str, tuple[float, float]] = {
 """Operating ranges of the set-points (scenario definitions and set-point overrides are
 checked against them; the env's observation bounds contain them)."""
 LOAD_NAME, LOAD_UNIT = "NCR22_w", "W"
+CONTROL_PERIOD_RANGE = (0.01, 600.0)  # s, the env's dt and a controller's period
 LOAD_RANGE = (0.0, 800.0)  # W, the heat load NCR22_w a scenario may ask for
 
 # Ranges the local NMPCs optimise over (plant units). All are the paper's actuator ranges

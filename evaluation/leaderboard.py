@@ -26,6 +26,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from cryo_gym import jsonio
+from evaluation.runner import FAILED_UPDATE_SHARE
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -54,6 +55,8 @@ ROW_KEYS = (
     "compute_time_s_max",
     "real_time_margin",
     "oracles",
+    "controller_failed",
+    "controller_failed_seeds",
     "wall_time_s",
     "errors",
 )
@@ -132,6 +135,8 @@ def aggregate(
             "terminated_seeds": [],
             "termination_reasons": {},
             "oracles": {},
+            "controller_failed": False,
+            "controller_failed_seeds": [],
         }
         return row
     J = [e["J_c_cl"] for e in ok]
@@ -155,6 +160,8 @@ def aggregate(
         "compute_time_s_max": float(ct_max),
         "real_time_margin": float(dt / ct_max) if ct_max > 0 else None,  # JSON: no inf
         "oracles": ok[0]["oracles"],
+        "controller_failed": any(e.get("controller_failed") for e in ok),
+        "controller_failed_seeds": [e["seed"] for e in ok if e.get("controller_failed")],
     }
     return row
 
@@ -282,7 +289,7 @@ def markdown_table(record: dict[str, Any]) -> str:
                 f"{next(iter(r['errors'].values()))[:80]} |" + " |" * 10
             )
             continue
-        flag = " †" if r["terminated"] else ""
+        flag = (" †" if r["terminated"] else "") + (" ‡" if r.get("controller_failed") else "")
         e = r["max_abs_error"]
         term = (
             f"{len(r['terminated_seeds'])}/{len(r['seeds'])} "
@@ -306,8 +313,9 @@ def markdown_table(record: dict[str, Any]) -> str:
         f"Seeds {', '.join(map(str, record['seeds']))}; dt = {record['dt']:g} s; J_c_cl mean "
         "± standard deviation over seeds; J_S1..J_S4, M_out violation time: means over seeds; "
         "max errors: the largest over seeds. † the plant left its domain in some seed: that "
-        "seed's J_c_cl is over the time it survived. Real-time margin: dt / the slowest "
-        "control update."
+        "seed's J_c_cl is over the time it survived. ‡ the controller failed more than "
+        f"{FAILED_UPDATE_SHARE:.0%} of its updates in some seed (that seed scores its "
+        "fallback, not the controller). Real-time margin: dt / the slowest control update."
     )
     return "\n".join(lines)
 

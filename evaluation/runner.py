@@ -21,6 +21,12 @@ from controllers.base import Controller
 from cryo_gym import costs
 
 TRACKED = ("LTB131", "TTb108", "TTb130")
+FAILED_UPDATE_SHARE = 0.1
+"""A run whose controller failed more than this share of its control updates (its
+``statistics()["failed_updates"]`` of ``["updates"]``: a local solve that gave no usable
+answer, the plan held instead) is flagged ``controller_failed``: its J_c_cl scores the
+fallback, not the controller. ``cryo-gym run`` then exits with status 1 and the
+leaderboard marks the row."""
 
 
 @dataclass
@@ -53,6 +59,9 @@ class EpisodeResult:
         J = costs.J_c_cl(self.cost_grid[:, 1:])
         over = np.maximum(self.tags["M_out"] - costs.M_OUT_MAX, 0.0)
         violated = over > 0
+        stats = self.extra.get("statistics") or {}
+        updates = int(stats.get("updates", len(self.t)))
+        failed = int(stats.get("failed_updates", 0))
         return {
             "J_c_cl": J["total"],
             "J_s": {k: J[k] for k in costs.SUBSYSTEMS},
@@ -76,7 +85,10 @@ class EpisodeResult:
             "simulated_s": float(self.t[-1]) if len(self.t) else 0.0,
             "n_cost_grid": int(self.cost_grid.shape[0]),
             "oracles": dict(self.extra.get("oracles", {})),
-        } | ({"hierarchy": self.extra["hierarchy"]} if self.extra.get("hierarchy") else {})
+            "updates": updates,
+            "failed_updates": failed,
+            "controller_failed": bool(failed > FAILED_UPDATE_SHARE * max(updates, 1)),
+        } | ({self.extra["statistics_key"]: stats} if stats else {})
 
 
 def score(controller: Controller, scenario: Any, seed: int | None = 0) -> dict[str, Any]:
@@ -166,7 +178,9 @@ def run_episode(
         extra={
             "property_margin": np.array(margins),
             "oracles": dict(controller.oracles),
-            # a coordinator's real-time accounting (HierarchicalController.statistics)
-            "hierarchy": controller.statistics(),
+            # the controller's own accounting (e.g. the coordinator's real-time accounting),
+            # recorded under its statistics_key ("hierarchy" for the hierarchies)
+            "statistics": controller.statistics(),
+            "statistics_key": controller.statistics_key,
         },
     )

@@ -125,3 +125,79 @@ def test_robustness_shifts_the_load_and_reports_every_copy(pi_run, tmp_path) -> 
     for bad in ("pi", "pi@0", "pi@x", "@2"):
         with pytest.raises(ValueError, match="name@period"):
             rob.parse_run(bad)
+
+
+class _Failing(DecentralizedPI):
+    """A PI that reports every second update as failed (the plan held instead)."""
+
+    name = "failing"
+
+    def reset(self, obs, info, env=None):
+        super().reset(obs, info, env)
+        self.n = 0
+
+    def act(self, obs, info):
+        self.n += 1
+        return super().act(obs, info)
+
+    def statistics(self):
+        return {"updates": self.n, "failed_updates": self.n // 2}
+
+
+def test_a_run_whose_controller_failed_is_flagged_and_exits_1(capsys) -> None:
+    from controllers import register_controller
+    from controllers.registry import CONTROLLERS
+    from evaluation.runner import FAILED_UPDATE_SHARE
+
+    s = run_episode(_Failing(), "nominal", episode_length=20.0).summary()
+    assert (s["updates"], s["failed_updates"]) == (10, 5)
+    assert s["controller_failed"] and 5 > FAILED_UPDATE_SHARE * 10
+    assert s["statistics"] == {"updates": 10, "failed_updates": 5}
+    ok = run_episode(DecentralizedPI(), "nominal", episode_length=20.0).summary()
+    assert (ok["failed_updates"], ok["controller_failed"]) == (0, False)
+    register_controller("failing", lambda **kw: _Failing(**kw))
+    try:
+        code = main(["run", "--controller", "failing", "--scenario", "nominal",
+                     "--episode-length", "20", "--json", "--no-progress"])  # fmt: skip
+    finally:
+        CONTROLLERS.pop("failing")
+    out = capsys.readouterr()
+    assert code == 1 and json.loads(out.out)["controller_failed"] is True
+    assert "the controller failed 5 of 10 updates" in out.err
+
+
+@pytest.mark.parametrize(
+    ("option", "needle"),
+    [
+        ("N=2.5", "N (moves per horizon) must be an integer in [1, 100], got 2.5"),
+        ("N=abc", "N (moves per horizon) must be an integer in [1, 100], got 'abc'"),
+        ("N=400", "must be an integer in [1, 100], got 400"),
+        ("step=inf", "step (prediction move) must be in (0, 600] s"),
+        ("solver=newton", "solver must be one of"),
+    ],
+)
+def test_nmpc_options_are_range_checked(capsys, option: str, needle: str) -> None:
+    argv = ["run", "--controller", "nmpc-fg", "--option", option, "--episode-length", "4"]
+    assert main([*argv, "--no-progress"]) == 2
+    assert needle in capsys.readouterr().err
+
+
+def test_every_json_output_is_strict(capsys) -> None:
+    """NaN and Infinity are not JSON: every --json record parses with a strict parser (a
+    non-finite value is written as null)."""
+    from cryo_gym import jsonio
+
+    runs = [
+        ["run", "--controller", "pi", "--scenario", "nominal", "--episode-length", "10"],
+        ["run", "--controller", "hier-dnn", "--scenario", "nominal", "--episode-length", "6"],
+        ["steady-state"],
+    ]
+    for argv in runs:
+        assert main([*argv, "--json", *(["--no-progress"] if argv[0] == "run" else [])]) == 0
+        jsonio.loads_strict(capsys.readouterr().out)
+    assert (
+        jsonio.dumps({"a": float("nan"), "b": [float("inf"), 1.0]})
+        == '{"a": null, "b": [null, 1.0]}'
+    )
+    with pytest.raises(ValueError, match="not strict JSON"):
+        jsonio.loads_strict('{"a": NaN}')

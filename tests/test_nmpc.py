@@ -389,3 +389,16 @@ def test_solver_benchmark_record_holds_the_new_keys() -> None:
     assert "clock-gap probe" in text and "with a value and a Jacobian call" in text
     with pytest.raises(ValueError, match="clock_probe_s"):
         run_solver_benchmark("S4", n_data=3, clock_probe_s=-1.0)
+
+
+@pytest.mark.slow
+def test_solver_benchmark_without_converged_instances() -> None:
+    """``--n-converged 0`` (documented valid): the converged rows are null in the record
+    and "not run" in the table, the other rows and ratios are there."""
+    from evaluation.bench.solver import markdown_table, run_solver_benchmark
+
+    rec = run_solver_benchmark("S4", n_data=2, n_converged=0, clock_probe_s=0.0)
+    assert rec["solvers"]["ipopt_converged"] is None and rec["n_converged"] == 0
+    assert rec["J_bar_vs_converged_percent"] is None
+    assert rec["solvers"]["fast_gradient"]["n"] == 2 and rec["t_max_ratio_ipopt_over_fg"] > 0
+    assert "not run" in markdown_table(rec)

@@ -126,6 +126,7 @@ class HierarchicalController(Controller):
     """The paper's fixed-point hierarchical controller (see the module docstring)."""
 
     oracles = {"state": "true", "load": "measured", "coupling": "true"}
+    statistics_key = "hierarchy"
 
     def __init__(
         self,

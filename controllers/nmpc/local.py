@@ -41,6 +41,10 @@ from cryo_gym.signals import NOMINAL_INPUTS, REFERENCE_LEVEL, subsystem_inputs
 from cryo_gym.steady_state import SteadyStateError, solve_steady_state
 
 SOLVERS = ("fast_gradient", "ipopt", "ipopt_converged", "ipopt_vm", "ipopt_converged_vm")
+MAX_MOVES = 100
+"""Largest N (moves per horizon) a controller option may ask for: the problems unroll the
+horizon in one graph, whose compilation grows with N (minutes from about N = 100)."""
+MAX_STEP = 600.0  # s, longest prediction move a controller option may ask for
 IPOPT_TRUNCATED = {"max_iter": 5, "tol": 1e-1}
 IPOPT_CONVERGED = {"max_iter": 100, "tol": 1e-8}
 N_MAX = {"S1": 40, "S4": 50}

@@ -91,7 +91,7 @@ LABELS = {
         "-",
     ),
     "fast_gradient_python": (
-        "truncated fast gradient, unscaled (before)",
+        "truncated fast gradient, unscaled (the paper's loop)",
         "Python loop + C",
         "50",
         "-",

@@ -14,7 +14,9 @@ Every value in JSON output is SI (Pa, K, kg/s, W, J/kg; openings and level in %)
 Exit status: 0 done; 2 a bad option value (the message names the option and its valid
 range), a request that has no answer in range (``steady-state``: no steady state holds the
 level with the unknown inside its range), or an output file that cannot be written
-(checked before running); 1 a solver failure.
+(checked before running); 1 a solver failure, or a run whose controller failed more than
+``evaluation.runner.FAILED_UPDATE_SHARE`` of its updates (the record is printed first,
+``controller_failed: true``).
 """
 
 from __future__ import annotations
@@ -32,6 +34,7 @@ import evaluation.cli.run as run
 import evaluation.cli.steady_state as steady_state
 from cryo_gym import jsonio
 from evaluation.cli.options import OptionError
+from evaluation.runner import FAILED_UPDATE_SHARE
 
 Command = tuple[Callable[[argparse.Namespace], dict[str, Any]], Callable[[dict[str, Any]], None]]
 
@@ -70,6 +73,14 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(jsonio.dumps(rec))
         else:
             printer(rec)
+        if isinstance(rec, dict) and rec.get("controller_failed"):
+            print(
+                f"cryo-gym {args.command}: failed: the controller failed "
+                f"{rec['failed_updates']} of {rec['updates']} updates (more than "
+                f"{FAILED_UPDATE_SHARE:.0%}): J_c_cl scores its fallback, not the controller",
+                file=sys.stderr,
+            )
+            return 1
     except OptionError as err:
         print(f"cryo-gym {args.command}: error: {err}", file=sys.stderr)
         return 2

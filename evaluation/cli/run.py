@@ -93,6 +93,8 @@ def print_record(rec: dict[str, Any]) -> None:
     print(f"  control update: median {ct['median'] * 1e3:.3f} ms, max {ct['max'] * 1e3:.3f} ms; "
           f"{rec['env_steps_per_s']:.0f} env steps/s")  # fmt: skip
     print(f"  terminated: {rec['terminated']} ({rec['termination_reason']})")
+    print(f"  failed updates: {rec['failed_updates']} of {rec['updates']}"
+          + (" (the controller failed)" if rec["controller_failed"] else ""))  # fmt: skip
     if rec.get("oracles"):
         print("  oracles: " + ", ".join(f"{k} {v}" for k, v in rec["oracles"].items()))
     if "hierarchy" in rec:

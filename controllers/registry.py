@@ -1,5 +1,13 @@
-"""Controllers by name, for the command line (``cryo-gym run --controller NAME``, or
-``rl:DIR`` for a policy saved by ``cryo-gym rl train``)."""
+"""Controllers by name, for the command line and the sweeps.
+
+A name is resolved, in order, as: a registered name (the built-ins, and whatever
+``register_controller`` added in this process); ``rl:DIR``, a policy saved by ``cryo-gym rl
+train``; a plugin's entry point of the group ``cryo_gym.controllers`` (an installed package
+declares ``[project.entry-points."cryo_gym.controllers"] my-name = "my_pkg.module:factory"``);
+``module:attr``, a Controller subclass or a factory importable from ``module``. A factory
+takes the controller's keyword options (``period`` among them) and returns a Controller.
+``runtime_registrations()`` gives what ``register_controller`` added beyond the built-ins,
+which the sweeps ship to their workers."""
 
 from __future__ import annotations
 
@@ -8,6 +16,7 @@ from typing import Any
 
 from controllers.base import Controller
 from controllers.pi import DecentralizedPI
+from cryo_gym.plugins import entry_point_names, plugin_object
 
 
 def _nmpc(solver: str) -> Callable[..., Controller]:
@@ -47,18 +56,56 @@ CONTROLLERS: dict[str, Callable[..., Controller]] = {
 }
 
 
+BUILTIN = tuple(CONTROLLERS)
+ENTRY_POINT_GROUP = "cryo_gym.controllers"
+
+
 def register_controller(name: str, factory: Callable[..., Controller]) -> None:
-    """Make ``factory(period=...)`` available as ``--controller name``."""
+    """Make ``factory(period=...)`` available as ``--controller name`` (in this process and,
+    through ``runtime_registrations``, in the workers of a sweep started from it)."""
+    if not isinstance(name, str) or not name or name.startswith("rl:"):
+        raise ValueError(
+            f"a controller name must be a non-empty string not starting with rl:, got {name!r}"
+        )
+    if not callable(factory):
+        raise ValueError(f"register_controller({name!r}): the factory must be callable")
     CONTROLLERS[name] = factory
 
 
+def runtime_registrations() -> dict[str, Callable[..., Controller]]:
+    """The controllers registered in this process beyond the built-ins (name -> factory)."""
+    return {k: v for k, v in CONTROLLERS.items() if k not in BUILTIN}
+
+
+def resolve_factory(name: str) -> Callable[..., Controller] | None:
+    """The factory of ``name`` (module docstring: registered, entry point, ``module:attr``),
+    registered under ``name`` when found by a plugin; None for an unknown name. An import
+    error of a plugin raises ValueError naming it."""
+    if name in CONTROLLERS:
+        return CONTROLLERS[name]
+    factory = plugin_object(ENTRY_POINT_GROUP, name)
+    if factory is not None:
+        CONTROLLERS[name] = factory
+    return factory
+
+
 def make_controller(name: str, **kwargs: Any) -> Controller:
-    """A controller by name, or ``rl:DIR`` (a saved RL policy, controllers.rl.policy);
-    ValueError lists the known names."""
+    """A controller by name (module docstring), or ``rl:DIR`` (a saved RL policy,
+    controllers.rl.policy); ValueError lists the known names."""
     if name.startswith("rl:"):
         from controllers.rl.policy import RLPolicy
 
         return RLPolicy(name[3:], **kwargs)
-    if name not in CONTROLLERS:
-        raise ValueError(f"unknown controller {name!r}; known: {sorted(CONTROLLERS)}")
-    return CONTROLLERS[name](**kwargs)
+    factory = resolve_factory(name)
+    if factory is None:
+        raise ValueError(
+            f"unknown controller {name!r}; known: {sorted(CONTROLLERS)}, installed plugins "
+            f"{sorted(entry_point_names(ENTRY_POINT_GROUP))}, or module:Class"
+        )
+    controller = factory(**kwargs)
+    if not isinstance(controller, Controller):
+        raise ValueError(
+            f"controller {name!r}: the factory returned a {type(controller).__name__}, "
+            "not a Controller"
+        )
+    return controller

@@ -531,10 +531,15 @@ class ColdBoxPlant:
         return out
 
 
+def shared_plant(params: PlantParams | None = None) -> ColdBoxPlant:
+    """The process's one ``ColdBoxPlant(params, cv156_mode="pi")`` (None: the default
+    parameters): built on first use and shared by every env, controller and benchmark of
+    the process that uses ``params``."""
+    return _shared_plant(DEFAULT_PARAMS if params is None else params)
+
+
 @functools.cache
-def shared_plant(params: PlantParams = DEFAULT_PARAMS) -> ColdBoxPlant:
-    """The process's one ``ColdBoxPlant(params, cv156_mode="pi")``: built on first use and
-    shared by every env, controller and benchmark of the process that uses ``params``."""
+def _shared_plant(params: PlantParams) -> ColdBoxPlant:
     return ColdBoxPlant(params, cv156_mode="pi")
 
 

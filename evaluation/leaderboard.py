@@ -1,10 +1,13 @@
 """``cryo-gym leaderboard``: every controller on every scenario and seed, one table.
 
 Each (controller, scenario, seed) episode runs through ``evaluation.run_episode`` (the same
-runner and J_c_cl as ``cryo-gym run``) in a process pool; the episodes of a pair are then
-aggregated into one row (keys in ``ROW_KEYS``, documented in docs/leaderboard.md) and
-written as ``leaderboard.md`` (a markdown table), ``leaderboard.json`` and
-``leaderboard.png`` (J_c_cl per controller and scenario) in the output folder.
+runner and J_c_cl as ``cryo-gym run``) on the sweep executor (``evaluation.executor``:
+local warm workers or a Ray cluster); the episodes of a pair are then aggregated into one
+row (keys in ``ROW_KEYS``, documented in docs/leaderboard.md) and written as
+``leaderboard.md`` (a markdown table), ``leaderboard.json`` and ``leaderboard.png`` (J_c_cl
+per controller and scenario) in the output folder. Each episode's result is kept in
+``OUT/episodes/`` as it finishes, so a killed leaderboard resumes where it stopped
+(``fresh=True`` ignores them).
 
 Fairness: the scenario instance is drawn from the episode seed by ``env.reset(seed=...)``,
 so every controller sees the same load and set-point profiles for a seed; each row lists
@@ -18,7 +21,6 @@ import math
 import os
 import time
 from collections.abc import Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 from statistics import median
 from typing import TYPE_CHECKING, Any
@@ -26,6 +28,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from cryo_gym import jsonio
+from evaluation.executor import EpisodeJob, Executor, run_episodes, run_job
 from evaluation.runner import FAILED_UPDATE_SHARE
 
 if TYPE_CHECKING:
@@ -74,24 +77,7 @@ def run_one(
     controller: str, scenario: str, seed: int, dt: float, episode_length: float | None
 ) -> dict[str, Any]:
     """One episode; the runner's summary plus ``oracles``, or ``{"error": ...}``."""
-    from controllers import make_controller
-    from evaluation.runner import run_episode
-
-    t0 = time.perf_counter()
-    try:
-        c = make_controller(controller, period=dt)
-        kwargs = {} if episode_length is None else {"episode_length": episode_length}
-        s = run_episode(c, scenario, dt=dt, seed=seed, **kwargs).summary()
-        s["oracles"] = dict(getattr(c, "oracles", {}) or {})
-    except Exception as err:  # noqa: BLE001  (a failing controller is a row, not a crash)
-        s = {"error": f"{type(err).__name__}: {err}"}
-    s.update(
-        controller_key=controller,
-        scenario_key=scenario,
-        seed=seed,
-        wall_time_s=time.perf_counter() - t0,
-    )
-    return s
+    return run_job(EpisodeJob(controller, scenario, seed, dt, episode_length))
 
 
 def _std(values: Sequence[float]) -> float:
@@ -175,12 +161,24 @@ def run_leaderboard(
     dt: float = 2.0,
     episode_length: float | None = None,
     progress: bool = False,
+    backend: str = "process",
+    address: str | None = None,
+    fresh: bool = False,
+    imports: Sequence[str] = (),
 ) -> dict[str, Any]:
     """Run every (controller, scenario, seed); write the table, JSON and figure to ``out``
-    (None: write nothing). Returns ``{"rows": [...], "controllers", "scenarios", "seeds",
-    "dt", "episode_length", "workers", "wall_time_s", "files"}``."""
+    (None: write nothing, keep no episodes). ``backend``/``workers``/``address``: the
+    executor (``evaluation.executor``); ``imports``: modules every worker imports first;
+    ``fresh``: rerun episodes kept in ``OUT/episodes`` by an earlier run. Returns ``{"rows":
+    [...], "controllers", "scenarios", "seeds", "dt", "episode_length", "workers",
+    "backend", "throughput", "wall_time_s", "files"}``."""
     from controllers import make_controller
+    from controllers.registry import resolve_factory
+    from cryo_gym.plugins import import_modules
     from cryo_gym.scenarios import get_scenario
+
+    executor = Executor(backend, workers, address, imports)  # ValueError for bad arguments
+    import_modules(list(imports))
 
     controllers = list(controllers) if controllers else default_controllers()
     scenarios = list(scenarios) if scenarios else list(DEFAULT_SCENARIOS)
@@ -191,9 +189,7 @@ def run_leaderboard(
         repeated = sorted({str(x) for x in items if items.count(x) > 1})
         if repeated:
             raise ValueError(f"{what}: {', '.join(repeated)} given more than once")
-    workers = int(workers) if workers is not None else (os.cpu_count() or 1)
-    if not 1 <= workers <= 64:
-        raise ValueError(f"workers must be in [1, 64], got {workers}")
+    workers = executor.workers
     if not 0 < dt <= 600:
         raise ValueError(f"dt must be in (0, 600] s, got {dt}")
     if episode_length is not None and not (
@@ -203,39 +199,22 @@ def run_leaderboard(
     if out is not None:
         check_writable_folder(Path(out), "out")
     durations = {s: get_scenario(s).duration for s in scenarios}  # ScenarioError if unknown
-    from controllers.registry import CONTROLLERS
-
     for name in controllers:  # fail before running anything on a name that cannot run
         if name.startswith("rl:"):
             make_controller(name, period=dt)  # checks the folder, its files and dt
-        elif name not in CONTROLLERS:
-            raise ValueError(f"unknown controller {name!r}; known: {sorted(CONTROLLERS)}")
+        elif resolve_factory(name) is None:
+            make_controller(name, period=dt)  # raises the "unknown controller" error
 
-    jobs = [(c, s, seed) for c in controllers for s in scenarios for seed in seeds]
-    jobs.sort(key=lambda j: -durations[j[1]])  # long episodes first: better packing
+    jobs = [
+        EpisodeJob(c, s, seed, dt, episode_length)
+        for c in controllers
+        for s in scenarios
+        for seed in seeds
+    ]
+    jobs.sort(key=lambda j: -durations[j.scenario])  # long episodes first: better packing
     t0 = time.perf_counter()
-    results: list[dict[str, Any]] = []
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=len(jobs), unit="episode", desc="leaderboard")
-    if workers == 1:
-        for c, s, seed in jobs:
-            results.append(run_one(c, s, seed, dt, episode_length))
-            if bar is not None:
-                bar.update(1)
-    else:
-        import multiprocessing as mp
-
-        with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
-            futures = [pool.submit(run_one, c, s, seed, dt, episode_length) for c, s, seed in jobs]
-            for f in as_completed(futures):
-                results.append(f.result())
-                if bar is not None:
-                    bar.update(1)
-    if bar is not None:
-        bar.close()
+    store = None if out is None else Path(out) / "episodes"
+    results = run_episodes(jobs, executor, store, fresh, progress, desc="leaderboard")
     rows = []
     for c in controllers:
         for s in scenarios:
@@ -249,6 +228,8 @@ def run_leaderboard(
         "dt": dt,
         "episode_length": episode_length,
         "workers": workers,
+        "backend": backend,
+        "throughput": executor.throughput.as_dict(),
         "wall_time_s": time.perf_counter() - t0,
     }
     if out is not None:

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from cryo_gym.disturbance import BASELINE_LOAD, PAPER_PULSES
 from cryo_gym.scenarios.base import PRBS, Scenario
-from cryo_gym.scenarios.registry import register_scenario
+from cryo_gym.scenarios.registry import mark_builtin, register_scenario
 
 BUILTIN = [
     Scenario("nominal", 1500.0, BASELINE_LOAD, description="constant 407.39 W"),
@@ -47,3 +47,4 @@ BUILTIN = [
 
 for _s in BUILTIN:
     register_scenario(_s.name, _s, overwrite=True)
+mark_builtin()

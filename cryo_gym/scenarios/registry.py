@@ -1,13 +1,23 @@
-"""Scenario registry: built-in scenarios, users' own, and scenario files by path."""
+"""Scenario registry: built-in scenarios, users' own, plugins, and scenario files by path.
+
+``get_scenario(name)`` resolves, in order: a registered name (the built-ins and whatever
+``register_scenario`` added in this process); an entry point of the group
+``cryo_gym.scenarios`` of an installed package; ``module:NAME`` (a Scenario, or a
+zero-argument factory of one, importable from ``module``); a .yaml/.yml/.toml file path.
+``runtime_registrations()`` gives what was registered beyond the built-ins, which the
+sweeps ship to their workers."""
 
 from __future__ import annotations
 
 from collections.abc import Callable
 from pathlib import Path
 
+from cryo_gym.plugins import plugin_object
 from cryo_gym.scenarios.base import Scenario, ScenarioError
 
 _REGISTRY: dict[str, Scenario] = {}
+BUILTIN: tuple[str, ...] = ()  # set by cryo_gym.scenarios.builtin once it has registered
+ENTRY_POINT_GROUP = "cryo_gym.scenarios"
 
 
 def register_scenario(
@@ -41,6 +51,24 @@ def register_scenario(
     return scenario
 
 
+def unregister_scenario(name: str) -> None:
+    """Remove the registration of ``name`` (a built-in cannot be removed: ScenarioError)."""
+    if name in BUILTIN:
+        raise ScenarioError(f"scenario {name!r} is built in: it cannot be unregistered")
+    _REGISTRY.pop(name, None)
+
+
+def runtime_registrations() -> dict[str, Scenario]:
+    """The scenarios registered in this process beyond the built-ins (name -> Scenario)."""
+    return {k: v for k, v in _REGISTRY.items() if k not in BUILTIN}
+
+
+def mark_builtin() -> None:
+    """Record the scenarios registered so far as the built-ins."""
+    global BUILTIN
+    BUILTIN = tuple(_REGISTRY)
+
+
 def list_scenarios() -> list[str]:
     """Names of the registered scenarios, sorted."""
     return sorted(_REGISTRY)
@@ -54,6 +82,18 @@ def get_scenario(name_or_path: str | Path | Scenario) -> Scenario:
     key = str(name_or_path)
     if key in _REGISTRY:
         return _REGISTRY[key]
+    try:
+        found = plugin_object(ENTRY_POINT_GROUP, key)
+    except ValueError as err:
+        raise ScenarioError(str(err)) from err
+    if found is not None:
+        if callable(found) and not isinstance(found, Scenario):
+            found = found()
+        if not isinstance(found, Scenario):
+            raise ScenarioError(
+                f"scenario {key!r}: the plugin gave a {type(found).__name__}, not a Scenario"
+            )
+        return register_scenario(key, found, overwrite=True)
     if key.endswith((".yaml", ".yml", ".toml")) or Path(key).is_file():
         from cryo_gym.scenarios.files import load_scenario_file
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-from evaluation.cli.options import OptionError
+from evaluation.cli.options import OptionError, add_executor_options
 from evaluation.leaderboard import (
     DEFAULT_SCENARIOS,
     DEFAULT_SEEDS,
@@ -54,6 +54,7 @@ def add_leaderboard_parser(sub: Any) -> None:
         f"{' '.join(map(str, QUICK_SEEDS))} (explicit lists win)",
     )
     lb.add_argument("--workers", type=int, help="processes [1, 64] (default: the CPU count)")
+    add_executor_options(lb)
     lb.add_argument("--dt", type=float, default=2.0, help="control period, s (0, 600]")
     lb.add_argument("--episode-length", type=float, help="s (default: each scenario's)")
     lb.add_argument("--out", default="out/leaderboard", help="output folder")
@@ -79,6 +80,10 @@ def leaderboard_command(args: argparse.Namespace) -> dict[str, Any]:
             dt=args.dt,
             episode_length=args.episode_length,
             progress=not args.no_progress,
+            backend=args.backend,
+            address=args.address,
+            fresh=args.fresh,
+            imports=args.imports,
         )
     except ValueError as err:
         raise OptionError(str(err)) from err

@@ -41,6 +41,32 @@ def parse_options(items: list[str], flag: str = "--option") -> dict[str, Any]:
     return options
 
 
+def add_import_option(parser: Any) -> None:
+    """``--import MODULE`` (repeatable): modules imported before the command runs, whose
+    import registers controllers or scenarios (``register_controller``, ...)."""
+    parser.add_argument(
+        "--import", dest="imports", action="append", default=[], metavar="MODULE",
+        help="import MODULE first (its registrations of controllers and scenarios take "
+        "effect, also in every worker); repeatable",
+    )  # fmt: skip
+
+
+def add_executor_options(parser: Any) -> None:
+    """The sweep executor's options (``evaluation.executor``): ``--backend``,
+    ``--address``, ``--fresh`` and ``--import``."""
+    parser.add_argument(
+        "--backend", choices=["process", "ray"], default="process",
+        help="where the episodes run: local worker processes (default) or a Ray cluster "
+        "(pip install 'cryo-gym[ray]')",
+    )  # fmt: skip
+    parser.add_argument("--address", help="Ray cluster address (with --backend ray)")
+    parser.add_argument(
+        "--fresh", action="store_true",
+        help="rerun every episode (ignore the results an earlier run kept in OUT/episodes)",
+    )  # fmt: skip
+    add_import_option(parser)
+
+
 def check_png_path(option: str, name: str) -> None:
     """Before the work runs: ``name`` is a writable .png file whose directory exists (or is
     a single missing directory inside an existing one, created now, as ``out/`` in
@@ -70,4 +96,12 @@ def check_png_path(option: str, name: str) -> None:
         path.unlink()
 
 
-__all__ = ["OptionError", "check_png_path", "in_range", "parse_option_value", "parse_options"]
+__all__ = [
+    "OptionError",
+    "add_executor_options",
+    "add_import_option",
+    "check_png_path",
+    "in_range",
+    "parse_option_value",
+    "parse_options",
+]

@@ -6,7 +6,13 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-from evaluation.cli.options import OptionError, check_png_path, in_range, parse_options
+from evaluation.cli.options import (
+    OptionError,
+    add_import_option,
+    check_png_path,
+    in_range,
+    parse_options,
+)
 
 
 def add_parser(sub: Any) -> None:
@@ -31,6 +37,7 @@ def add_parser(sub: Any) -> None:
         "creates at most its missing directory)",
     )
     rn.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_import_option(rn)
     rn.add_argument(
         "--option",
         action="append",
@@ -44,6 +51,7 @@ def add_parser(sub: Any) -> None:
 def command(args: argparse.Namespace) -> dict[str, Any]:
     """Run ``cryo-gym run``; returns the JSON record."""
     from controllers import make_controller
+    from cryo_gym.plugins import import_modules
     from cryo_gym.scenarios import ScenarioError, get_scenario
     from evaluation import plot_episode, run_episode
 
@@ -52,6 +60,10 @@ def command(args: argparse.Namespace) -> dict[str, Any]:
     in_range("--seed", args.seed, 0, 2**63 - 1, "")
     if args.plot:
         check_png_path("--plot", args.plot)
+    try:
+        import_modules(args.imports)
+    except ValueError as err:
+        raise OptionError(str(err)) from err
     try:
         get_scenario(args.scenario)
     except ScenarioError as err:

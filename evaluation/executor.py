@@ -2,11 +2,11 @@
 Ray cluster, with a store that lets a killed sweep resume.
 
 ``Executor(backend="process", workers=W)`` runs work on W local worker processes that stay
-alive for the whole sweep and start warm: they are forked from a server process that has
-imported cryo-gym and loaded the compiled plant once (``multiprocessing``'s
-``forkserver`` with ``evaluation.executor_preload``; ``spawn`` where there is no
-forkserver), so W workers pay the plant's load once, not per episode, and keep every
-compiled controller they build for their next episodes. ``workers=1`` runs in the calling
+alive for the whole sweep and start warm: on Linux they are forked from the calling
+process once it has loaded the compiled plant (``evaluation.executor_preload``), elsewhere
+(or with torch in use) from a fork server that preloads it, else spawned (``_context``);
+so W workers pay the plant's load once, not per episode, and keep every compiled
+controller they build for their next episodes. ``workers=1`` runs in the calling
 process. ``Executor(backend="ray", address=ADDR)`` sends each unit to a Ray cluster
 (``ray.init(address)``; a local one without ``address``); Ray is an optional extra
 (``pip install 'cryo-gym[ray]'``).
@@ -213,8 +213,18 @@ class Executor:
 
 
 def _context() -> Any:
-    """forkserver with the preloaded plant where available (POSIX), else spawn."""
-    if "forkserver" in mp.get_all_start_methods() and sys.platform != "darwin":
+    """How the local workers start warm. On Linux, forked from this process once it has
+    loaded the plant itself (``evaluation.executor_preload``): the workers share the warm
+    state at no cost, and inherit every registration. Where torch is in use in this
+    process (its thread pools do not survive a fork), or without fork (macOS, Windows):
+    forked from a fork server that preloads the plant (POSIX), else spawned; the
+    registrations are sent along (``registrations``)."""
+    methods = mp.get_all_start_methods()
+    if sys.platform.startswith("linux") and "fork" in methods and "torch" not in sys.modules:
+        import evaluation.executor_preload  # noqa: F401  (the plant, before the fork)
+
+        return mp.get_context("fork")
+    if "forkserver" in methods and sys.platform != "darwin":
         ctx = mp.get_context("forkserver")
         ctx.set_forkserver_preload(["evaluation.executor_preload"])
         return ctx

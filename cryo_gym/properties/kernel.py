@@ -24,10 +24,15 @@ beyond each edge that the table build put into the knots, and zero beyond that.
 
 from __future__ import annotations
 
+import hashlib
+import os
+import zipfile
 from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
+
+from cryo_gym.numerics.codegen import cache_dir
 
 __all__ = ["CubicTable", "TableAxis"]
 
@@ -55,36 +60,26 @@ class TableAxis:
 
     @staticmethod
     def build(grid: np.ndarray, knots: np.ndarray) -> TableAxis:
-        """Axis of ``grid`` (the interpolation nodes) and the spline's full knot vector."""
-        from scipy.interpolate import BSpline  # only when tables are built (slow import)
-
+        """Axis of ``grid`` (the interpolation nodes) and the spline's full knot vector. The
+        basis matrices are computed once per machine and kept in the compile cache (the
+        computation evaluates every basis function of every cell: seconds), keyed by the
+        grid and the knots; a missing or unreadable file is recomputed."""
         grid = np.asarray(grid, dtype=float)
         knots = np.asarray(knots, dtype=float)
         lo, hi, n = float(grid[0]), float(grid[-1]), len(grid)
         beta = _stretching(grid)
-        # every cell must lie inside one knot interval (no knot strictly inside a cell)
-        inner = knots[(knots > lo) & (knots < hi)]
-        if np.any(np.min(np.abs(inner[:, None] - grid[None, :]), axis=1) > 1e-9 * (hi - lo)):
-            raise ValueError("a knot lies inside a grid cell; the kernel needs knots on nodes")
-        edges = np.r_[knots[0], grid, knots[-1]]
-        n_basis = len(knots) - _K1
-        rows = np.zeros((len(edges) - 1, 2 + _K1 * _K1))
-        for r, (a, b) in enumerate(zip(edges[:-1], edges[1:])):
-            centre = 0.5 * (a + b)
-            span = int(np.searchsorted(knots, centre, side="right")) - 1
-            first = span - DEGREE
-            if not 0 <= first <= n_basis - _K1:
-                raise ValueError(f"cell [{a:g}, {b:g}] is outside the knot vector")
-            rows[r, 0], rows[r, 1] = centre, first
-            for i in range(_K1):
-                coef = np.zeros(n_basis)
-                coef[first + i] = 1.0
-                basis = BSpline(knots, coef, DEGREE, extrapolate=False)
-                for p in range(_K1):
-                    # Taylor coefficient of basis i at the cell centre
-                    rows[r, 2 + _K1 * p + i] = float(basis(centre, nu=p)) / float(
-                        np.prod(np.arange(1, p + 1))
-                    )
+        digest = hashlib.sha256(grid.tobytes() + b"|" + knots.tobytes() + b"|1").hexdigest()
+        path = cache_dir() / f"table_axis_{digest[:20]}.npz"
+        try:
+            with np.load(path) as cached:
+                rows = np.array(cached["rows"], dtype=float)
+            if rows.shape != (n + 1, 2 + _K1 * _K1) or not np.isfinite(rows).all():
+                raise ValueError("not this axis")
+        except (OSError, ValueError, KeyError, zipfile.BadZipFile, EOFError):
+            rows = _basis_rows(grid, knots, lo, hi)
+            tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.npz")
+            np.savez(tmp, rows=rows)
+            os.replace(tmp, path)
         return TableAxis(lo, hi, n, beta, float(knots[0]), float(knots[-1]), rows, grid)
 
     def row(self, x: ca.MX) -> ca.MX:
@@ -108,6 +103,37 @@ class TableAxis:
     def outside(self, x: ca.MX) -> ca.MX:
         """1 where x is beyond the linear continuation (the spline is zero there)."""
         return (x < self.ext_lo) + (x > self.ext_hi)
+
+
+def _basis_rows(grid: np.ndarray, knots: np.ndarray, lo: float, hi: float) -> np.ndarray:
+    """Per cell of ``grid`` (and the two continuation spans): centre, first basis index and
+    the Taylor coefficients M[p, i] of the four non-zero basis functions at the centre."""
+    from scipy.interpolate import BSpline  # only when the rows are computed (slow import)
+
+    # every cell must lie inside one knot interval (no knot strictly inside a cell)
+    inner = knots[(knots > lo) & (knots < hi)]
+    if np.any(np.min(np.abs(inner[:, None] - grid[None, :]), axis=1) > 1e-9 * (hi - lo)):
+        raise ValueError("a knot lies inside a grid cell; the kernel needs knots on nodes")
+    edges = np.r_[knots[0], grid, knots[-1]]
+    n_basis = len(knots) - _K1
+    rows = np.zeros((len(edges) - 1, 2 + _K1 * _K1))
+    for r, (a, b) in enumerate(zip(edges[:-1], edges[1:])):
+        centre = 0.5 * (a + b)
+        span = int(np.searchsorted(knots, centre, side="right")) - 1
+        first = span - DEGREE
+        if not 0 <= first <= n_basis - _K1:
+            raise ValueError(f"cell [{a:g}, {b:g}] is outside the knot vector")
+        rows[r, 0], rows[r, 1] = centre, first
+        for i in range(_K1):
+            coef = np.zeros(n_basis)
+            coef[first + i] = 1.0
+            basis = BSpline(knots, coef, DEGREE, extrapolate=False)
+            for p in range(_K1):
+                # Taylor coefficient of basis i at the cell centre
+                rows[r, 2 + _K1 * p + i] = float(basis(centre, nu=p)) / float(
+                    np.prod(np.arange(1, p + 1))
+                )
+    return rows
 
 
 def _fetch(table: ca.DM, start: ca.MX, count: int, rows: ca.DM | None = None) -> ca.MX:

@@ -199,3 +199,175 @@ def test_laws_accept_casadi_symbols() -> None:
     g = ca.Function("g", [x], [ca.jacobian(m, x)])
     assert float(g(55.0)) > 0
     assert np.isfinite(float(g(0.0)))
+
+
+class _ConstantCp:
+    """A property table with constant cp (h = cp T): the case in which every eps-NTU chain
+    is the exact counter-flow exchanger."""
+
+    def __init__(self, cp: float) -> None:
+        self.cp = cp
+
+    def props(self, P: object, h: object) -> dict[str, object]:
+        T = h / self.cp
+        return {"T": T, "rho": P / (R_SPECIFIC * T), "cp": self.cp + 0.0 * h, "s": 0.0 * h,
+                "gamma": 1.667 + 0.0 * h, "Z": 1.0 + 0.0 * h}  # fmt: skip
+
+    def margin(self, P: object, h: object) -> object:
+        return 1.0 + 0.0 * h
+
+    def h_PT(self, P: object, T: object) -> object:
+        return self.cp * T
+
+
+def _steady_exchanger(
+    ex: ExchangerParams, hot_in: Stream, cold_in: Stream, HP: object, LP: object, law: str
+) -> dict[str, object]:
+    """Steady state of exchanger ``ex`` alone (inlets fixed): the cell states that zero every
+    cell's storage rate, by Newton from a linear temperature profile; returns the numeric
+    ExchangerResult fields and the states."""
+    N = ex.N
+    hs, cs = ca.SX.sym("h", N), ca.SX.sym("c", N)
+    scale = 1e4
+    res = counterflow_exchanger(
+        ex, ca.vertsplit(hs * scale), ca.vertsplit(cs * scale), hot_in, cold_in, HP, LP,
+        DomainChecks(), cell_law=law,
+    )  # fmt: skip
+    w = ca.vertcat(hs, cs)
+    g = ca.Function("g", [w], [ca.vertcat(*res.E_rate_hot, *res.E_rate_cold) / 100.0])
+    T_h, T_c = float(hot_in.T), float(cold_in.T)
+    steps = [(i + 1) / N for i in range(N)]
+    guess = [f(HP.h_PT(hot_in.P, T_h + (T_c + 1.0 - T_h) * s)) / scale for s in steps]
+    guess += [f(LP.h_PT(cold_in.P, T_c + (T_h - 1.0 - T_c) * s)) / scale for s in steps]
+    rf = ca.rootfinder("rf", "newton", g, {"abstol": 1e-11, "max_iter": 100})
+    sol = rf(ca.DM(guess))
+    names = ("T_hot", "T_cold", "Q_hot", "E_rate_hot", "E_rate_cold")
+    outs = ca.Function("o", [w], [ca.vertcat(*getattr(res, n)) for n in names])(sol)
+    out = {n: np.asarray(v).ravel() for n, v in zip(names, outs)}
+    out["h_hot"], out["h_cold"] = (np.asarray(sol).ravel()[k * N : (k + 1) * N] * scale
+                                   for k in (0, 1))  # fmt: skip
+    return out
+
+
+def _nef(name: str, N: int) -> ExchangerParams:
+    from dataclasses import replace
+
+    return replace(getattr(P, name), N=N)
+
+
+def _reference_inlets(name: str) -> tuple[Stream, Stream]:
+    """Inlets of NEF34 and NEF1 at the reference operating point (docs/plant.md)."""
+    HP, LP = hp(), lp()
+    if name == "NEF34":
+        hot = Stream(16.0 * BAR, f(HP.h_PT(16.0 * BAR, 78.0)), 78.0, 0.0697)
+        cold = Stream(1.074 * BAR, f(LP.h_PT(1.074 * BAR, 16.3)), 16.3, 0.0697)
+    else:  # NEF1: the bath's saturated vapour after the line drop
+        h_V = f(saturation(1.126 * BAR)["h_V"])
+        cold = Stream(1.112 * BAR, h_V, f(LP.props(1.112 * BAR, h_V)["T"]), 0.0394)
+        hot = Stream(15.93 * BAR, f(HP.h_PT(15.93 * BAR, 9.35)), 9.35, 0.0394)
+    return hot, cold
+
+
+def test_profile_law_is_the_secant_law_for_constant_cp() -> None:
+    """With constant cp the cell's own secant is the pair secant and the temperature
+    difference is linear along the pair (F = 1): the two eps-NTU laws give the same heat at
+    any cell states, not only at a steady state."""
+    HPc, LPc = _ConstantCp(5200.0), _ConstantCp(5250.0)
+    ex = ExchangerParams("X", 0.02, 0.03, 100.0, 0.6 * BAR, 0.35 * BAR, 1580.5, 0.04, 0.07)
+    rng = np.random.default_rng(1)
+    for _ in range(5):
+        hot_in = Stream(16 * BAR, 5200.0 * 20.0, 20.0, 0.04)
+        cold_in = Stream(1.1 * BAR, 5250.0 * 9.0, 9.0, 0.07)
+        h_hot = list(5200.0 * rng.uniform(9.5, 19.5, 3))
+        h_cold = list(5250.0 * rng.uniform(9.5, 19.5, 3))
+        q = {law: [f(v) for v in counterflow_exchanger(
+                ex, h_hot, h_cold, hot_in, cold_in, HPc, LPc, DomainChecks(), cell_law=law
+            ).Q_hot] for law in ("eps_ntu_profile", "eps_ntu")}  # fmt: skip
+        np.testing.assert_allclose(q["eps_ntu_profile"], q["eps_ntu"], rtol=1e-12, atol=1e-9)
+
+
+def test_constant_cp_chain_is_the_exact_counterflow_exchanger_for_any_cell_count() -> None:
+    """Constant cp, unbalanced flows: 1 and 3 cells of the profile law both reach the
+    effectiveness of the whole counter-flow exchanger, eps = (1 - e) / (1 - Cr e),
+    e = exp(-NTU (1 - Cr))."""
+    HPc, LPc = _ConstantCp(5200.0), _ConstantCp(5250.0)
+    m_h, m_c, UA = 0.04, 0.07, 1580.5
+    hot_in = Stream(16 * BAR, 5200.0 * 20.0, 20.0, m_h)
+    cold_in = Stream(1.1 * BAR, 5250.0 * 9.0, 9.0, m_c)
+    C_h, C_c = m_h * 5200.0, m_c * 5250.0
+    Cr, NTU = C_h / C_c, UA / C_h
+    e = math.exp(-NTU * (1 - Cr))
+    eps = (1 - e) / (1 - Cr * e)
+    for N in (1, 3):
+        ex = ExchangerParams("X", 0.02, 0.03, 100.0, 0.6 * BAR, 0.35 * BAR, UA, m_h, m_c, N)
+        s = _steady_exchanger(ex, hot_in, cold_in, HPc, LPc, "eps_ntu_profile")
+        assert s["T_hot"][-1] == pytest.approx(20.0 - eps * 11.0, abs=1e-9), N
+        assert s["T_cold"][-1] == pytest.approx(9.0 + eps * Cr * 11.0, abs=1e-9), N
+
+
+@pytest.mark.parametrize("name", ["NEF34", "NEF1"])
+def test_profile_law_steady_state_balances_and_does_not_cross(name: str) -> None:
+    """Helium, reference inlets: at the steady state every cell stores nothing, the heat
+    the hot side gives is what the cold side takes (m_h dh_h = m_c dh_c = sum Q), and no
+    cell pair crosses (hot outlet above the facing cold inlet, cold outlet below the facing
+    hot inlet)."""
+    HP, LP = hp(), lp()
+    hot_in, cold_in = _reference_inlets(name)
+    s = _steady_exchanger(_nef(name, 3), hot_in, cold_in, HP, LP, "eps_ntu_profile")
+    assert np.max(np.abs(np.concatenate([s["E_rate_hot"], s["E_rate_cold"]]))) < 1e-6
+    q_hot = hot_in.m * (hot_in.h - s["h_hot"][-1])
+    q_cold = cold_in.m * (s["h_cold"][-1] - cold_in.h)
+    assert q_hot == pytest.approx(q_cold, rel=1e-9)
+    assert -np.sum(s["Q_hot"]) == pytest.approx(q_hot, rel=1e-9)
+    T_h = np.concatenate([[hot_in.T], s["T_hot"]])
+    T_c = np.concatenate([[cold_in.T], s["T_cold"]])
+    for i in range(3):
+        j = 2 - i
+        assert T_h[i + 1] > T_c[j] and T_c[j + 1] < T_h[i]  # outlets against facing inlets
+
+
+@pytest.mark.parametrize("name", ["NEF34", "NEF1"])
+def test_profile_law_is_converged_at_three_cells(name: str) -> None:
+    """Helium, reference inlets: 3 cells of the profile law reach the outlets of 40 cells
+    within 3 mK, where 3 cells of the previous law are 25-125 mK off; the previous law
+    refined to 40 cells reaches the same outlets (within 2 mK, converging more slowly;
+    docs/plant.md, cell convergence)."""
+    HP, LP = hp(), lp()
+    hot_in, cold_in = _reference_inlets(name)
+    fine = {law: _steady_exchanger(_nef(name, 40), hot_in, cold_in, HP, LP, law)
+            for law in ("eps_ntu_profile", "eps_ntu")}  # fmt: skip
+    ref = fine["eps_ntu_profile"]
+    for k in ("T_hot", "T_cold"):
+        assert fine["eps_ntu"][k][-1] == pytest.approx(ref[k][-1], abs=2e-3), k
+    new = _steady_exchanger(_nef(name, 3), hot_in, cold_in, HP, LP, "eps_ntu_profile")
+    old = _steady_exchanger(_nef(name, 3), hot_in, cold_in, HP, LP, "eps_ntu")
+    for k in ("T_hot", "T_cold"):
+        assert new[k][-1] == pytest.approx(ref[k][-1], abs=3e-3), k
+        assert abs(old[k][-1] - ref[k][-1]) > 0.02, k
+
+
+def test_unknown_cell_law_is_refused() -> None:
+    res, *_ = _exchanger_example(1580.5)
+    HP, LP = hp(), lp()
+    ex = ExchangerParams("X", 0.02, 0.03, 100.0, 0.6 * BAR, 0.35 * BAR, 1.0, 0.04, 0.07)
+    hot_in = Stream(15.95 * BAR, f(HP.h_PT(15.95 * BAR, 20.0)), 20.0, 0.04)
+    cold_in = Stream(1.10 * BAR, f(LP.h_PT(1.10 * BAR, 9.0)), 9.0, 0.07)
+    with pytest.raises(ValueError, match="cell_law"):
+        counterflow_exchanger(ex, [res.hot_out.h] * 3, [res.cold_out.h] * 3, hot_in, cold_in,
+                              HP, LP, DomainChecks(), cell_law="lmtd")  # fmt: skip
+
+
+def test_profile_law_heat_does_not_depend_on_the_storage_state() -> None:
+    """The profile factor takes each cell's mean-state temperature, which the "outlet"
+    storage option evaluates for it: the heat of every pair is the same with either."""
+    HP, LP = hp(), lp()
+    hot_in, cold_in = _reference_inlets("NEF34")
+    h_hot = [f(HP.h_PT(15.99 * BAR, T)) for T in (60.0, 40.0, 20.6)]
+    h_cold = [f(LP.h_PT(1.07 * BAR, T)) for T in (38.0, 58.0, 75.5)]
+    q = {
+        st: [f(v) for v in counterflow_exchanger(
+            _nef("NEF34", 3), h_hot, h_cold, hot_in, cold_in, HP, LP, DomainChecks(),
+            storage_state=st, cell_law="eps_ntu_profile").Q_hot]
+        for st in ("mean", "outlet")
+    }  # fmt: skip
+    assert q["mean"] == q["outlet"]

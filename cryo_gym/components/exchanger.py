@@ -9,24 +9,49 @@ with rho, cp_He at the cell's mean state (mean pressure, mean enthalpy) and Tbar
 of the cell's inlet and outlet temperatures. Hot cell i faces cold cell j = N - 1 - i
 (counter-current, 0-based). Pressure: P_out = P_in - (K/N) m per cell; no mass storage.
 
-Cell law (``cell_law``):
+Cell law (``cell_law``). Each facing pair is a counter-flow exchanger of conductance UA/N
+whose heat follows from the pair's two *inlet* temperatures by the effectiveness law
 
-- ``"eps_ntu"`` (default): each facing pair is a counter-flow exchanger of conductance
-  UA/N, its heat set by the pair's two *inlet* temperatures,
+    Q = G dT_in / (1 + G / C_max),   G = UA_cell phi(UA_cell (1/C_min - 1/C_max)),
+    phi(x) = (1 - exp(-x)) / x,
 
-      Q = G dT_in / (1 + G / C_max),   G = UA_cell phi(UA_cell (1/C_min - 1/C_max)),
-      phi(x) = (1 - exp(-x)) / x,
+the counter-flow effectiveness eps C_min dT_in written without its 0/0 at balanced flows
+(eps <= 1 for any conductance). The laws differ in the capacity rates C and the conductance:
 
-  which is the counter-flow effectiveness eps C_min dT_in written without its 0/0 at
-  balanced flows. The capacity rates are secants over the pair's span, C_hot = m_hot
-  (h_hot_in - h_hot(T_cold_in)) / dT_in and the same for the cold side, with h(T) from the
-  tables linearised at the stream's own outlet state (its cp there). So Q never exceeds
-  what either stream can exchange before reaching the other inlet's temperature
-  (eps <= 1): at steady state a hot outlet never falls below the facing cold inlet, a cold
-  outlet never rises above the facing hot inlet, and the heat always flows from the warmer
-  inlet (no temperature cross, by construction; see ``_pair_heat``). For constant
-  cp a chain of such cells is exactly the counter-flow exchanger for any N; the cell count
-  only resolves the variation of cp (see docs/plant.md for the convergence study).
+- ``"eps_ntu_profile"``: each stream's capacity rate is its cell's own
+  enthalpy-averaged cp, C = m (h_in - h_out) / (T_in - T_out) over the cell, and the
+  conductance is scaled by the shape of the temperature difference along the pair,
+
+      F = (dT_a + 4 dT_m + dT_b) / (3 (dT_a + dT_b)),
+
+  the Simpson mean of the difference over its trapezoid mean, with dT_a, dT_b the
+  differences at the pair's two ends and dT_m the difference between the two cells' mean
+  states (the mean pressure and enthalpy of each cell, whose properties the storage term
+  already evaluates; no property call more, one per cell with ``storage_state="outlet"``).
+  At a steady state the constant-cp exchanger with those capacity rates then has the
+  cell's own end temperatures, and F corrects its log-mean difference for the curvature
+  that a varying cp gives the profile: Q = UA_cell LMTD F approximates the counter-flow
+  integral UA_cell = int dQ / dT. For constant cp, F = 1 and the capacity rates are the
+  secant law's: the two laws coincide. Where a pair's inlets are within a few tenths of a
+  kelvin (a pinch, or the reversed heat flow of a pinched cold end; the heat there is
+  nil), the capacity rates blend into the secant law's, weight dT_in^2 / (dT_in^2 +
+  dT_p^2), dT_p = 0.3 K: a cell's own secant degenerates there (C = m dh / dT of a stream
+  whose temperature barely changes, or changes with its pressure in the two-phase bath
+  return), and with it the steady-state equations. F is bounded to (0.5, 1.5) and tends to
+  1 as the pair's temperature differences vanish. 3 cells per stream are converged over
+  the operating envelope (docs/plant.md, cell convergence).
+- ``"eps_ntu"`` (default): the capacity rates are secants over the pair's
+  span, C_hot = m_hot (h_hot_in - h_hot(T_cold_in)) / dT_in and the same for the cold side,
+  with h(T) from the tables linearised at the stream's own outlet state (its cp there), and
+  F = 1. So Q never exceeds what either stream can exchange before reaching the other
+  inlet's temperature (eps <= 1): at steady state a hot outlet never falls below the facing
+  cold inlet, a cold outlet never rises above the facing hot inlet, and the heat always
+  flows from the warmer inlet (no temperature cross, by construction; see ``_pair_heat``).
+  For constant cp a chain of such cells is exactly the counter-flow exchanger for any N;
+  with the helium cp, the linearisation and the profile leave 3 cells unconverged inside
+  the chain (docs/plant.md). ``"eps_ntu_profile"`` keeps the no-cross property at steady
+  state: with the cell's own secant, Q <= C_min dT_in is the same bound (and where the
+  capacity rates blend, at a pinch, the cells cross by no more than a few mK; tested).
 - ``"mean_temperature"``: the SimCryogenics reference law, Q_hot_i = (UA/N) (Tbar_cold_j -
   Tbar_hot_i), which needs many cells to converge and lets temperatures cross at small
   JT flows (kept for comparison).
@@ -61,7 +86,11 @@ from cryo_gym.properties import cp_aluminium
 _FLOW_EPS = 1e-4  # kg/s, regularises (m/m_nom)^0.8 at zero flow
 _C_FLOOR = 1e-6  # W/K, smallest capacity rate of the eps-NTU law (a stream at zero flow)
 _DT_SECANT = 1e-4  # K, below this inlet difference the secant cp is the inlet's cp
-CELL_LAWS = ("eps_ntu", "mean_temperature")
+_DT_SPAN = 1e-3  # K, regularises a cell's own secant cp (its 0/0 at zero span)
+_DT_PINCH = 0.3  # K, inlet difference below which the profile law blends into the secant law
+_DT_PROFILE = 0.01  # K, temperature difference below which the profile factor tends to 1
+_PROFILE_MAX = 0.5  # bound of |F - 1|
+CELL_LAWS = ("eps_ntu_profile", "eps_ntu", "mean_temperature")
 
 
 @dataclass
@@ -126,9 +155,11 @@ def _side(
     checks: DomainChecks,
     label: str,
     storage_state: str,
+    mean_T: bool = False,
 ) -> tuple[list[Stream], list[dict[str, Any]]]:
     """Outlet stream of each cell and the properties of its storage term (at the cell's
-    mean state, or at its outlet state)."""
+    mean state, or at its outlet state); ``T_mean`` the temperature at the cell's mean state
+    (mean pressure and enthalpy) if ``mean_T`` or the storage term is taken there."""
     outs: list[Stream] = []
     means: list[dict[str, Any]] = []
     up = inlet
@@ -138,8 +169,11 @@ def _side(
         checks.add(f"{label}[{i}] outlet", table.margin(P_out, h_out))
         if storage_state == "mean":
             means.append(table.props(0.5 * (up.P + P_out), 0.5 * (up.h + h_out)))
+            means[-1]["T_mean"] = means[-1]["T"]
         else:
             means.append(dict(props_out))
+            if mean_T:
+                means[-1]["T_mean"] = table.props(0.5 * (up.P + P_out), 0.5 * (up.h + h_out))["T"]
         out = Stream(P_out, h_out, props_out["T"], inlet.m)
         means[-1]["T_bar"] = 0.5 * (up.T + out.T)
         means[-1]["h_in"] = up.h
@@ -156,6 +190,24 @@ def _phi(x: Any) -> Any:
     return ca.if_else(small, 1.0 - 0.5 * x, -ca.expm1(-x) / ca.if_else(small, 1.0, x))
 
 
+def _profile_factor(dT_a: Any, dT_m: Any, dT_b: Any) -> Any:
+    """F = (dT_a + 4 dT_m + dT_b) / (3 (dT_a + dT_b)), the Simpson over the trapezoid mean
+    of a pair's temperature difference (ends a, b, middle m), written as 1 + r with r =
+    (2/3) (dT_m - dT_avg) / dT_avg (dT_avg the ends' mean): r tends to 0 as dT_avg falls
+    below _DT_PROFILE (a pinch: no profile to speak of, and no 0/0) and is bounded smoothly
+    to |r| < _PROFILE_MAX (the identity to 1e-4 relative for |r| < 0.16)."""
+    dT_avg = 0.5 * (dT_a + dT_b)
+    r = (2.0 / 3.0) * (dT_m - dT_avg) * dT_avg / (dT_avg**2 + _DT_PROFILE**2)
+    return 1.0 + r / (1.0 + (r / _PROFILE_MAX) ** 8) ** 0.125
+
+
+def _own_secant(h_in: Any, h_out: Any, T_in: Any, T_out: Any, cp: Any) -> Any:
+    """A cell's own secant cp, (h_in - h_out) / (T_in - T_out) [J/kg/K], tending to ``cp``
+    as the cell's span vanishes (regularised over _DT_SPAN)."""
+    dT = T_in - T_out
+    return ((h_in - h_out) * dT + _DT_SPAN**2 * cp) / (dT**2 + _DT_SPAN**2)
+
+
 def _pair_heat(
     ua: Any,
     hot: Stream,
@@ -164,6 +216,7 @@ def _pair_heat(
     cold_out: Stream,
     hot_cell: dict[str, Any],
     cold_cell: dict[str, Any],
+    own_secants: bool = False,
 ) -> Any:
     """Heat [W] from the hot to the cold stream of a counter-flow cell pair with inlets
     ``hot``/``cold`` and outlets (the cell states) ``hot_out``/``cold_out``, conductance
@@ -174,7 +227,13 @@ def _pair_heat(
     and pair instead doubled the cost of a plant step). At a steady state the hot outlet
     then stays at or above the facing cold inlet, exactly: m (h_in - h_out) = Q <= m (h_in -
     h_out - cp_out (T_cold_in - T_out)) means T_out >= T_cold_in; the same holds for the
-    cold outlet against the facing hot inlet."""
+    cold outlet against the facing hot inlet.
+
+    ``own_secants`` (the profile law): the capacity rates are each cell's own secant cp
+    over its inlet -> outlet span instead, blended into the pair secants above where the
+    inlets are within about _DT_PINCH (see the module docstring). With the cell's own
+    secant, m (h_in - h_out) = Q <= C dT_in at a steady state is again T_out >= T_cold_in
+    (C_min side; the C_max side follows, its change being the smaller)."""
     dT = hot.T - cold.T
     tiny = ca.fabs(dT) < _DT_SECANT
     dT_safe = ca.if_else(tiny, 1.0, dT)
@@ -182,6 +241,12 @@ def _pair_heat(
     h_cold_at_hot = cold_out.h + cold_cell["cp_cell"] * (hot.T - cold_out.T)
     cp_h = ca.if_else(tiny, hot_cell["cp"], (hot.h - h_hot_at_cold) / dT_safe)
     cp_c = ca.if_else(tiny, cold_cell["cp"], (h_cold_at_hot - cold.h) / dT_safe)
+    if own_secants:
+        w = dT**2 / (dT**2 + _DT_PINCH**2)
+        own_h = _own_secant(hot.h, hot_out.h, hot.T, hot_out.T, cp_h)
+        own_c = _own_secant(cold_out.h, cold.h, cold_out.T, cold.T, cp_c)
+        cp_h = w * own_h + (1.0 - w) * cp_h
+        cp_c = w * own_c + (1.0 - w) * cp_c
     C_h = ca.fmax(hot.m * cp_h, _C_FLOOR)
     C_c = ca.fmax(cold.m * cp_c, _C_FLOOR)
     C_min, C_max = ca.fmin(C_h, C_c), ca.fmax(C_h, C_c)
@@ -210,7 +275,8 @@ def counterflow_exchanger(
     ``storage_state``: where rho and cp_He of the storage term are taken, "mean" (the
     reference) or "outlet" (the cell's own state: one property evaluation per cell instead
     of two; steady states are identical, since the storage term is then zero).
-    ``cell_law``: "eps_ntu" (default) or "mean_temperature" (see the module docstring).
+    ``cell_law``: "eps_ntu" (default), "eps_ntu_profile" or "mean_temperature" (see the
+    module docstring).
     ``inventory``: the cells store helium (see the module docstring); then ``hot_in.m`` is
     the hot side's *outlet* flow (the demand downstream) and ``cold_in.m`` the cold side's
     inlet flow, and the result's ``m_hot_in``/``m_cold_out`` are the flows at the other ends.
@@ -222,23 +288,34 @@ def counterflow_exchanger(
         raise ValueError(f"storage_state must be one of {STORAGE_STATES}, got {storage_state!r}")
     if cell_law not in CELL_LAWS:
         raise ValueError(f"cell_law must be one of {CELL_LAWS}, got {cell_law!r}")
+    profile = cell_law == "eps_ntu_profile"
     hot, hot_mean = _side(
-        hot_table, h_hot, hot_in, p.K_hot, N, checks, f"{p.name} hot", storage_state
+        hot_table, h_hot, hot_in, p.K_hot, N, checks, f"{p.name} hot", storage_state, profile
     )
     cold, cold_mean = _side(
-        cold_table, h_cold, cold_in, p.K_cold, N, checks, f"{p.name} cold", storage_state
-    )
+        cold_table, h_cold, cold_in, p.K_cold, N, checks, f"{p.name} cold", storage_state,
+        profile,
+    )  # fmt: skip
     ua = _ua_cell(p, hot_in.m, cold_in.m, flow_dependent_UA)
     if cell_law == "mean_temperature":
         Q_hot = [ua * (cold_mean[N - 1 - i]["T_bar"] - hot_mean[i]["T_bar"]) for i in range(N)]
     else:
         hot_ins = [hot_in, *hot[:-1]]
         cold_ins = [cold_in, *cold[:-1]]
-        Q_hot = [
-            -_pair_heat(ua, hot_ins[i], cold_ins[N - 1 - i], hot[i], cold[N - 1 - i],
-                        hot_mean[i], cold_mean[N - 1 - i])
-            for i in range(N)
-        ]  # fmt: skip
+        Q_hot = []
+        for i in range(N):
+            j = N - 1 - i
+            ua_pair = ua
+            if profile:  # ends: hot inlet against cold outlet, hot outlet against cold inlet
+                ua_pair = ua * _profile_factor(
+                    hot_ins[i].T - cold[j].T,
+                    hot_mean[i]["T_mean"] - cold_mean[j]["T_mean"],
+                    hot[i].T - cold_ins[j].T,
+                )
+            Q_hot.append(
+                -_pair_heat(ua_pair, hot_ins[i], cold_ins[j], hot[i], cold[j], hot_mean[i],
+                            cold_mean[j], own_secants=profile)
+            )  # fmt: skip
     Q_cold = [-Q_hot[N - 1 - j] for j in range(N)]
 
     m_metal_cell = p.M_metal / (2 * N)

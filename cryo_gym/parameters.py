@@ -104,11 +104,11 @@ class PlantParams:
     # where rho and cp_He of an exchanger cell's storage term are evaluated: "mean" (the
     # reference model's mean state) or "outlet" (the cell state; see components/exchanger.py)
     storage_state: str = "mean"
-    # exchanger cell law (components/exchanger.py): "eps_ntu" (counter-flow effectiveness per
-    # cell pair, no temperature cross by construction), "eps_ntu_profile" (the same with each
-    # cell's own mean cp and the temperature-difference profile) or "mean_temperature" (the
-    # reference model's law, for comparison)
-    cell_law: str = "eps_ntu"
+    # exchanger cell law (components/exchanger.py): "eps_ntu_profile" (counter-flow
+    # effectiveness per cell pair with each cell's own mean cp and the temperature-difference
+    # profile: 3 cells converged over the envelope), "eps_ntu" (the previous default: pair
+    # secants, 0.1-0.2 K off at 3 cells) or "mean_temperature" (the reference model's law)
+    cell_law: str = "eps_ntu_profile"
     # helium held by the exchanger cells (mass and energy balance per cell); off by default,
     # as in the reference model (see components/exchanger.py)
     exchanger_inventory: bool = False

@@ -37,7 +37,7 @@ def test_steady_state_with_load_solves_for_the_heater(capsys) -> None:
     assert held["NCR22_w"] == pytest.approx(base["NCR22_w"] - 10.0, abs=1e-3)
 
 
-@pytest.mark.parametrize(("load", "heater"), [("1000", "-583"), ("0", "416")])
+@pytest.mark.parametrize(("load", "heater"), [("1000", "-587"), ("0", "412")])
 def test_steady_state_outside_the_heater_range_exits_2(capsys, load: str, heater: str) -> None:
     assert main(["steady-state", "--load", load, "--json"]) == 2
     captured = capsys.readouterr()

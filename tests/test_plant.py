@@ -23,10 +23,11 @@ def test_reference_operating_point(ref_ss: SteadyState) -> None:
     for k, v in REFERENCE_FLOWS.items():
         assert t[k] == pytest.approx(v, rel=0.03), k
     for k, v in REFERENCE_TEMPERATURES.items():
-        # inside the exchanger chain the 3-cell default sits up to 0.3 K below the reference
-        # (cell-converged: TTb106 20.72 K, TTb130 10.10 K; docs/plant.md, cell convergence)
-        assert t[k] == pytest.approx(v, abs=0.3), k
-    assert t["TTb108"] == pytest.approx(5.23, abs=0.05)  # the cold end converges at 3 cells
+        # the cell-converged default: within 0.15 K of the reference's CoolProp re-solve
+        # (the NEF2 hot and NEF1 cold outlets 0.13 K above it; docs/plant.md)
+        assert t[k] == pytest.approx(v, abs=0.15), k
+    assert t["TTb108"] == pytest.approx(5.23, abs=0.03)
+    assert t["TTb130"] == pytest.approx(10.08, abs=0.03)
     assert t["T_bath"] == pytest.approx(4.34, abs=0.01)
     assert t["Q_bath"] == pytest.approx(414.0, rel=0.05)
     assert t["PTb207"] == pytest.approx(15.24 * BAR, abs=0.1 * BAR)
@@ -245,8 +246,8 @@ def test_simulator_matches_the_plain_step_and_reuses_w(plant_pi: ColdBoxPlant, r
 
 def test_exchanger_cell_count_is_a_parameter_and_converged(ref_ss: SteadyState) -> None:
     """Convergence study key numbers (docs/plant.md): refining every exchanger from 3 to 4
-    cells moves the held load by less than 0.5 % (the default 3 is within 1 % of the
-    20-cell value, 412.6 W) and the cold end by less than 0.02 K."""
+    cells moves the held load by less than 0.05 % (the default 3 is within 0.1 % of the
+    20-cell value of the previous law, 412.6 W) and TTb108, TTb130 by less than 5 mK."""
     from dataclasses import replace
 
     from cryo_gym.parameters import PlantParams
@@ -257,9 +258,29 @@ def test_exchanger_cell_count_is_a_parameter_and_converged(ref_ss: SteadyState) 
     assert "h_NEF34_cold_3" in plant.state_names and len(plant.state_names) == 29
     ss = solve_steady_state(plant, {"CV155": 55.0, "CV156": 50.0})
     q3, q4 = ref_ss.outputs.tags["Q_bath"], ss.outputs.tags["Q_bath"]
-    assert abs(q3 / q4 - 1) < 5e-3
-    assert q3 == pytest.approx(412.6, rel=0.01)
-    assert ss.outputs.tags["TTb108"] == pytest.approx(ref_ss.outputs.tags["TTb108"], abs=0.02)
+    assert abs(q3 / q4 - 1) < 5e-4
+    assert q3 == pytest.approx(412.6, rel=1e-3)
+    for k in ("TTb108", "TTb130"):
+        assert ss.outputs.tags[k] == pytest.approx(ref_ss.outputs.tags[k], abs=5e-3), k
+
+
+@pytest.mark.parametrize(
+    ("law", "load", "ttb130"), [("eps_ntu", 416.47, 9.935), ("mean_temperature", 423.8, None)]
+)
+def test_previous_cell_laws_stay_selectable(law: str, load: float, ttb130) -> None:
+    """``PlantParams(cell_law=...)`` selects the previous default (eps-NTU with pair
+    secants) and the reference model's mean-temperature law: their published reference
+    points (docs/plant.md, cell convergence), the same states; an unknown law is refused."""
+    from cryo_gym.parameters import PlantParams
+
+    plant = ColdBoxPlant(PlantParams(cell_law=law), cv156_mode="direct", jit=False)
+    assert len(plant.state_names) == 23
+    t = solve_steady_state(plant, {"CV155": 55.0, "CV156": 50.0}, level=60.5).outputs.tags
+    assert t["Q_bath"] == pytest.approx(load, abs=0.05)
+    if ttb130 is not None:
+        assert t["TTb130"] == pytest.approx(ttb130, abs=5e-4)
+    with pytest.raises(ValueError, match="cell_law"):
+        ColdBoxPlant(PlantParams(cell_law="lmtd"), cv156_mode="direct", jit=False)
 
 
 @pytest.mark.parametrize("mode", ["pi", "direct"])

@@ -18,7 +18,7 @@ whose heat follows from the pair's two *inlet* temperatures by the effectiveness
 the counter-flow effectiveness eps C_min dT_in written without its 0/0 at balanced flows
 (eps <= 1 for any conductance). The laws differ in the capacity rates C and the conductance:
 
-- ``"eps_ntu_profile"``: each stream's capacity rate is its cell's own
+- ``"eps_ntu_profile"`` (default): each stream's capacity rate is its cell's own
   enthalpy-averaged cp, C = m (h_in - h_out) / (T_in - T_out) over the cell, and the
   conductance is scaled by the shape of the temperature difference along the pair,
 
@@ -40,7 +40,7 @@ the counter-flow effectiveness eps C_min dT_in written without its 0/0 at balanc
   return), and with it the steady-state equations. F is bounded to (0.5, 1.5) and tends to
   1 as the pair's temperature differences vanish. 3 cells per stream are converged over
   the operating envelope (docs/plant.md, cell convergence).
-- ``"eps_ntu"`` (default): the capacity rates are secants over the pair's
+- ``"eps_ntu"`` (the previous default): the capacity rates are secants over the pair's
   span, C_hot = m_hot (h_hot_in - h_hot(T_cold_in)) / dT_in and the same for the cold side,
   with h(T) from the tables linearised at the stream's own outlet state (its cp there), and
   F = 1. So Q never exceeds what either stream can exchange before reaching the other
@@ -265,7 +265,7 @@ def counterflow_exchanger(
     checks: DomainChecks,
     flow_dependent_UA: bool = False,
     storage_state: str = "mean",
-    cell_law: str = "eps_ntu",
+    cell_law: str = "eps_ntu_profile",
     inventory: bool = False,
 ) -> ExchangerResult:
     """Evaluate exchanger ``p`` at cell states ``h_hot``, ``h_cold`` (N each, J/kg).
@@ -275,8 +275,8 @@ def counterflow_exchanger(
     ``storage_state``: where rho and cp_He of the storage term are taken, "mean" (the
     reference) or "outlet" (the cell's own state: one property evaluation per cell instead
     of two; steady states are identical, since the storage term is then zero).
-    ``cell_law``: "eps_ntu" (default), "eps_ntu_profile" or "mean_temperature" (see the
-    module docstring).
+    ``cell_law``: "eps_ntu_profile" (default), "eps_ntu" (the previous default) or
+    "mean_temperature" (see the module docstring).
     ``inventory``: the cells store helium (see the module docstring); then ``hot_in.m`` is
     the hot side's *outlet* flow (the demand downstream) and ``cold_in.m`` the cold side's
     inlet flow, and the result's ``m_hot_in``/``m_cold_out`` are the flows at the other ends.

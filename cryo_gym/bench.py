@@ -4,13 +4,15 @@ The plant (CV156 through its PI loop) starts at the reference steady state and f
 reference load profile with constant inputs, in steps of dt simulated seconds, on one core,
 through ``PlantSimulator`` (compiled ROS2, zero-copy calls). Reported: the real-time factor
 (simulated s per wall s, median over runs) with W^-1 re-evaluated every step (the default)
-and, side by side, every ``reuse`` steps and with the previous build (``derivatives="ad"``,
-W^-1 and the step in two calls); the cost of one step; the step with a fresh W^-1 (one
-compiled call: Jacobian, W^-1 and both stages) and, measured alone, the compiled ODE
-right-hand side and the W^-1 evaluation (Jacobian and inversion), and the Python call
-overhead of a plain CasADi call that the buffers avoid. Also: the cost of one helium
-property call (HP props, compiled) with each table kernel side by side, alone and with its
-6x2 Jacobian, and how many property calls one right-hand side and one Jacobian make.
+and, side by side, every ``reuse`` steps, with the previous build (``derivatives="ad"``,
+W^-1 and the step in two calls) and with the previous exchanger cell law
+(``PREVIOUS_CELL_LAW``, from its own reference steady state); the cost of one step; the
+step with a fresh W^-1 (one compiled call: Jacobian, W^-1 and both stages) and, measured
+alone, the compiled ODE right-hand side and the W^-1 evaluation (Jacobian and inversion),
+and the Python call overhead of a plain CasADi call that the buffers avoid. Also: the cost
+of one helium property call (HP props, compiled) with each table kernel side by side, alone
+and with its 6x2 Jacobian, and how many property calls one right-hand side and one Jacobian
+make.
 """
 
 from __future__ import annotations
@@ -107,6 +109,7 @@ def bench_cells(
 
 
 EXCHANGERS = ("NEF1", "NEF2", "NEF34")
+PREVIOUS_CELL_LAW = "eps_ntu"  # timed beside the default cell law (docs/plant.md)
 
 
 def kernel_cost(points: int = 1000, runs: int = 7) -> dict[str, dict[str, float]]:
@@ -173,6 +176,7 @@ def bench_plant(
 ) -> dict[str, Any]:
     """Benchmark record; keys documented in docs/plant.md. ``cells``: also measure these
     exchanger cell counts side by side (key ``cells``, see ``bench_cells``)."""
+    from cryo_gym.parameters import PlantParams
     from cryo_gym.plant import ColdBoxPlant
     from cryo_gym.properties.helium import kernel
     from cryo_gym.simulator import JACOBIAN_EVERY, Buffered, PlantSimulator
@@ -192,6 +196,13 @@ def bench_plant(
     # step in two calls
     previous = ColdBoxPlant(cv156_mode="pi", derivatives="ad")
     sims["previous"] = PlantSimulator(previous, dt, fused=False)
+    # the previous exchanger cell law side by side, from its own reference steady state
+    starts = dict.fromkeys(sims, ss)
+    previous_law = ColdBoxPlant(PlantParams(cell_law=PREVIOUS_CELL_LAW), cv156_mode="pi")
+    sims["previous_law"] = PlantSimulator(previous_law, dt)
+    starts["previous_law"] = solve_steady_state(
+        previous_law, {"CV155": 55.0, "DeltaP156": 0.72e5}, level=60.5
+    )
     if kernel() != "bspline":  # the same plant on CasADi's B-splines, side by side
         import os
 
@@ -201,6 +212,7 @@ def bench_plant(
         os.environ[KERNEL_ENV] = "bspline"
         try:
             sims["bspline"] = PlantSimulator(ColdBoxPlant(cv156_mode="pi"), dt)
+            starts["bspline"] = ss
         finally:
             if before is None:
                 del os.environ[KERNEL_ENV]
@@ -212,9 +224,12 @@ def bench_plant(
     final: dict[Any, np.ndarray] = {}
     for _ in range(runs):
         for k, sim in sims.items():
-            factor, final[k] = _timed_run(sim, ss, loads, dt)
+            factor, final[k] = _timed_run(sim, starts[k], loads, dt)
             rtf[k].append(factor)
     level = {k: sims[1].outputs(final[k], ss.u, loads[-1]).tags["LTB131"] for k in sims}
+    level["previous_law"] = (
+        sims["previous_law"].outputs(final["previous_law"], ss.u, loads[-1]).tags["LTB131"]
+    )
 
     # where the time goes: each compiled part alone, through its buffer
     p = np.concatenate([ss.u, ss.d])
@@ -270,6 +285,9 @@ def bench_plant(
         "previous_level_difference": abs(level["previous"] - level[1]),
         "property_calls_per_rhs_previous": sum(calls_prev[0].values()),
         "property_calls_per_jacobian_previous": sum(calls_prev[1].values()),
+        "previous_cell_law": PREVIOUS_CELL_LAW,
+        "real_time_factor_previous_cell_law": median(rtf["previous_law"]),
+        "previous_cell_law_level_difference": abs(level["previous_law"] - level[1]),
     }
 
 
@@ -290,6 +308,13 @@ def print_bench(rec: dict[str, Any]) -> None:
         print(
             f"  same, previous build (AD per direction) {rec['real_time_factor_previous']:9.0f} x"
             f"  (level differs by {rec['previous_level_difference']:.1e} % at the end)"
+        )
+    if rec.get("real_time_factor_previous_cell_law"):
+        law, rtf_law = rec["previous_cell_law"], rec["real_time_factor_previous_cell_law"]
+        print(
+            f"  same, previous cell law ({law}){rtf_law:{24 - len(law)}.0f} x"
+            f"  (default law {rec['real_time_factor'] / rtf_law:.2f}x its speed; level "
+            f"differs by {rec['previous_cell_law_level_difference']:.2f} % at the end)"
         )
     if rec.get("real_time_factor_bspline"):
         print(

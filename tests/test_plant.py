@@ -770,3 +770,24 @@ def test_batch_steps_are_bitwise_the_separate_steps_y_and_level(
     n_y = plant_pi.y_function.n_instructions()  # about 3,000 on its own
     for f, g in zip(plant_pi.symbolic_batch_steps(), plant_pi.symbolic_steps()):
         assert f.n_instructions() < g.n_instructions() + n_y // 100
+
+
+@pytest.mark.slow
+def test_default_exchanger_law_meets_the_envelope_targets_against_20_cells() -> None:
+    """The convergence study's grid (scripts/exchanger_convergence.py: CV155 25-65 % x CV156
+    30-70 %, level held; about 15 s): the default plant's steady states are within 2 % (or
+    3 W) of the 20-cell previous law on Q held, 0.05 K on TTb108 and TTb130, 0.5 % on M_out,
+    where the previous default (3 cells) is not."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "scripts" / "exchanger_convergence.py"
+    spec = importlib.util.spec_from_file_location("exchanger_convergence", path)
+    study = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(study)
+    ref = study.grid(*study.REFERENCE)
+    default = study.compare(study.grid("eps_ntu_profile", 3), ref)
+    assert default["targets_met"], default["worst"]
+    assert max(default["worst"][q]["fraction"] for q in study.TOLERANCES) < 0.2
+    previous = study.compare(study.grid("eps_ntu", 3), ref)
+    assert not previous["targets_met"]

@@ -312,7 +312,7 @@ def print_bench(rec: dict[str, Any]) -> None:
     if rec.get("real_time_factor_previous_cell_law"):
         law, rtf_law = rec["previous_cell_law"], rec["real_time_factor_previous_cell_law"]
         print(
-            f"  same, previous cell law ({law}){rtf_law:{24 - len(law)}.0f} x"
+            f"  same, previous cell law ({law}){rtf_law:{23 - len(law)}.0f} x"
             f"  (default law {rec['real_time_factor'] / rtf_law:.2f}x its speed; level "
             f"differs by {rec['previous_cell_law_level_difference']:.2f} % at the end)"
         )

@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from cryo_gym.disturbance import lookup, profile_arrays
+from cryo_gym.fileio import quote
 from cryo_gym.parameters import PlantParams
 from cryo_gym.signals import (
     LOAD_RANGE,
@@ -73,16 +74,16 @@ def _check_profile(
     if isinstance(profile, str) or not isinstance(profile, Sequence) or not profile:
         raise ScenarioError(
             f"{name}: expected a number in [{lo:g}, {hi:g}] {unit} or a list of "
-            f"[t_start s, value] pairs, got {profile!r}"
+            f"[t_start s, value] pairs, got {quote(profile)}"
         )
     out: Profile = []
     for i, item in enumerate(profile):
         if isinstance(item, str) or not isinstance(item, Sequence) or len(item) != 2:
-            raise ScenarioError(f"{name}[{i}]: expected [t_start s, value], got {item!r}")
+            raise ScenarioError(f"{name}[{i}]: expected [t_start s, value], got {quote(item)}")
         t, v = item
         if not all(is_real(a) and math.isfinite(a) for a in (t, v)):
             raise ScenarioError(
-                f"{name}[{i}]: t_start and value must be finite real numbers, got {item!r}"
+                f"{name}[{i}]: t_start and value must be finite real numbers, got {quote(item)}"
             )
         t, v = float(t), float(v)
         if out and t <= out[-1][0]:
@@ -101,14 +102,14 @@ def check_setpoint(name: str, value: Any, duration: float) -> Profile | str:
     """One set-point definition checked against SETPOINT_RANGES: "reference", a number or a
     profile. Used by scenario definitions and by the env's ``setpoints`` overrides."""
     if name not in SETPOINT_NAMES:
-        raise ScenarioError(f"setpoints: unknown name {name!r}; use {SETPOINT_NAMES}")
+        raise ScenarioError(f"setpoints: unknown name {quote(name)}; use {SETPOINT_NAMES}")
     if isinstance(value, str):
         if value == "reference":
             return "reference"
         raise ScenarioError(
             f"setpoints.{name}: expected 'reference', a number in "
             f"[{SETPOINT_RANGES[name][0]:g}, {SETPOINT_RANGES[name][1]:g}] "
-            f"{_UNIT_WORDS[name]} or a list of [t_start s, value] pairs, got {value!r}"
+            f"{_UNIT_WORDS[name]} or a list of [t_start s, value] pairs, got {quote(value)}"
         )
     return _check_profile(
         f"setpoints.{name}", value, *SETPOINT_RANGES[name], duration, _UNIT_WORDS[name]
@@ -144,19 +145,25 @@ def _check_prbs(i: int, p: Any, duration: float) -> PRBS:
     if isinstance(p, PRBS):
         p = {f: getattr(p, f) for f in PRBS_FIELDS}
     if not isinstance(p, Mapping):
-        raise ScenarioError(f"{where}: expected a mapping {form}, got {p!r}")
+        raise ScenarioError(f"{where}: expected a mapping {form}, got {quote(p)}")
     unknown = set(p) - set(PRBS_FIELDS)
     missing = {"signal", "low", "high"} - set(p)
     if unknown or missing:
-        what = f"unknown fields {sorted(unknown)}" if unknown else f"missing {sorted(missing)}"
+        what = (
+            f"unknown fields {sorted(map(quote, unknown))}"
+            if unknown
+            else f"missing {sorted(missing)}"
+        )
         raise ScenarioError(f"{where}: {what}; expected {form}")
     sig = p["signal"]
     if sig not in ("load", *SETPOINT_NAMES):
-        raise ScenarioError(f"{where}.signal: {sig!r} is not load or a set-point {SETPOINT_NAMES}")
+        raise ScenarioError(
+            f"{where}.signal: {quote(sig)} is not load or a set-point {SETPOINT_NAMES}"
+        )
     vals = {"min_hold": 60.0, "max_hold": 300.0, **{k: v for k, v in p.items() if k != "signal"}}
     for k, v in vals.items():
         if not (is_real(v) and math.isfinite(v)):
-            raise ScenarioError(f"{where}.{k}: expected a finite real number, got {v!r}")
+            raise ScenarioError(f"{where}.{k}: expected a finite real number, got {quote(v)}")
     lo, hi = LOAD_RANGE if sig == "load" else SETPOINT_RANGES[sig]
     unit = "W" if sig == "load" else _UNIT_WORDS[sig]
     if not lo <= vals["low"] < vals["high"] <= hi:
@@ -217,16 +224,20 @@ class Scenario:
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name:
-            raise ScenarioError(f"name: a non-empty string is required, got {self.name!r}")
+            raise ScenarioError(f"name: a non-empty string is required, got {quote(self.name)}")
         if not (is_real(self.duration) and 0 < self.duration <= 1e6):
-            raise ScenarioError(f"duration: must be a number in (0, 1e6] s, got {self.duration!r}")
+            raise ScenarioError(
+                f"duration: must be a number in (0, 1e6] s, got {quote(self.duration)}"
+            )
         self.duration = float(self.duration)
         self.load = _check_profile("load", self.load, *LOAD_RANGE, self.duration, "W")
         if not isinstance(self.setpoints, Mapping):
-            raise ScenarioError(f"setpoints: expected a mapping, got {self.setpoints!r}")
+            raise ScenarioError(f"setpoints: expected a mapping, got {quote(self.setpoints)}")
         unknown = set(self.setpoints) - set(SETPOINT_NAMES)
         if unknown:
-            raise ScenarioError(f"setpoints: unknown names {sorted(unknown)}; use {SETPOINT_NAMES}")
+            raise ScenarioError(
+                f"setpoints: unknown names {sorted(map(quote, unknown))}; use {SETPOINT_NAMES}"
+            )
         self.setpoints = {
             k: check_setpoint(
                 k, self.setpoints.get(k, DEFAULT_LTB131 if k == "LTB131" else "reference"),
@@ -235,10 +246,10 @@ class Scenario:
             for k in SETPOINT_NAMES
         }  # fmt: skip
         if isinstance(self.prbs, (str, Mapping)) or not isinstance(self.prbs, Sequence):
-            raise ScenarioError(f"prbs: expected a list of PRBS entries, got {self.prbs!r}")
+            raise ScenarioError(f"prbs: expected a list of PRBS entries, got {quote(self.prbs)}")
         self.prbs = tuple(_check_prbs(i, p, self.duration) for i, p in enumerate(self.prbs))
         if not isinstance(self.description, str):
-            raise ScenarioError(f"description: expected a string, got {self.description!r}")
+            raise ScenarioError(f"description: expected a string, got {quote(self.description)}")
 
     @property
     def random(self) -> bool:
@@ -250,7 +261,7 @@ class Scenario:
         definition's: "reference", a number or a profile); a PRBS of an overridden
         set-point is dropped."""
         if not isinstance(overrides, Mapping):
-            raise ScenarioError(f"setpoints: expected a mapping, got {overrides!r}")
+            raise ScenarioError(f"setpoints: expected a mapping, got {quote(overrides)}")
         if not overrides:
             return self
         return Scenario(
@@ -266,7 +277,7 @@ class Scenario:
         """Draw the random parts with ``rng`` (required if the scenario is random);
         "reference" set-points are those of the plant with ``params`` (default if None)."""
         if self.random and rng is None:
-            raise ValueError(f"scenario {self.name!r} is random: pass a seeded generator")
+            raise ValueError(f"scenario {quote(self.name)} is random: pass a seeded generator")
         setpoints: dict[str, Profile] = {}
         for k, v in self.setpoints.items():
             if v == "reference":

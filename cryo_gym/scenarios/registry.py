@@ -47,14 +47,14 @@ def list_scenarios() -> list[str]:
 
 
 def get_scenario(name_or_path: str | Path | Scenario) -> Scenario:
-    """A registered scenario by name, a scenario file (.yaml/.yml/.toml) by path, or a
-    Scenario passed through."""
+    """A registered scenario by name, a scenario file (.yaml/.yml/.toml, in any case) by
+    path, or a Scenario passed through."""
     if isinstance(name_or_path, Scenario):
         return name_or_path
     key = str(name_or_path)
     if key in _REGISTRY:
         return _REGISTRY[key]
-    if key.endswith((".yaml", ".yml", ".toml")) or Path(key).is_file():
+    if key.lower().endswith((".yaml", ".yml", ".toml")) or Path(key).is_file():
         from cryo_gym.scenarios.files import load_scenario_file
 
         return load_scenario_file(key)

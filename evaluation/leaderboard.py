@@ -67,16 +67,28 @@ def default_controllers() -> list[str]:
     return list(CONTROLLERS)
 
 
+def _controller_kwargs(controller: str, dt: float, trust_pickle: bool) -> dict[str, Any]:
+    """The keywords of ``make_controller``: ``trust_pickle`` goes to rl:DIR rows only."""
+    return {"period": dt, **({"trust_pickle": True} if trust_pickle and
+                             controller.startswith("rl:") else {})}  # fmt: skip
+
+
 def run_one(
-    controller: str, scenario: str, seed: int, dt: float, episode_length: float | None
+    controller: str,
+    scenario: str,
+    seed: int,
+    dt: float,
+    episode_length: float | None,
+    trust_pickle: bool = False,
 ) -> dict[str, Any]:
-    """One episode; the runner's summary plus ``oracles``, or ``{"error": ...}``."""
+    """One episode; the runner's summary plus ``oracles``, or ``{"error": ...}``
+    (``trust_pickle``: see ``run_leaderboard``)."""
     from controllers import make_controller
     from evaluation.runner import run_episode
 
     t0 = time.perf_counter()
     try:
-        c = make_controller(controller, period=dt)
+        c = make_controller(controller, **_controller_kwargs(controller, dt, trust_pickle))
         kwargs = {} if episode_length is None else {"episode_length": episode_length}
         s = run_episode(c, scenario, dt=dt, seed=seed, **kwargs).summary()
         s["oracles"] = dict(getattr(c, "oracles", {}) or {})
@@ -168,9 +180,13 @@ def run_leaderboard(
     dt: float = 2.0,
     episode_length: float | None = None,
     progress: bool = False,
+    trust_pickle: bool = False,
 ) -> dict[str, Any]:
     """Run every (controller, scenario, seed); write the table, JSON and figure to ``out``
-    (None: write nothing). Returns ``{"rows": [...], "controllers", "scenarios", "seeds",
+    (None: write nothing). ``trust_pickle``: let rl:DIR rows read SB3's pickles of folders
+    without ``policy.npz`` (``controllers.rl.policy``; a pickle runs any code planted in
+    it). The rl:DIR folders are checked (and read) before anything runs. Returns
+    ``{"rows": [...], "controllers", "scenarios", "seeds",
     "dt", "episode_length", "workers", "wall_time_s", "files"}``."""
     from controllers import make_controller
     from cryo_gym.scenarios import get_scenario
@@ -200,7 +216,8 @@ def run_leaderboard(
 
     for name in controllers:  # fail before running anything on a name that cannot run
         if name.startswith("rl:"):
-            make_controller(name, period=dt)  # checks the folder, its files and dt
+            # checks the folder, its files and dt; reads no pickle unless trusted
+            make_controller(name, **_controller_kwargs(name, dt, trust_pickle))
         elif name not in CONTROLLERS:
             raise ValueError(f"unknown controller {name!r}; known: {sorted(CONTROLLERS)}")
 
@@ -215,14 +232,17 @@ def run_leaderboard(
         bar = tqdm(total=len(jobs), unit="episode", desc="leaderboard")
     if workers == 1:
         for c, s, seed in jobs:
-            results.append(run_one(c, s, seed, dt, episode_length))
+            results.append(run_one(c, s, seed, dt, episode_length, trust_pickle))
             if bar is not None:
                 bar.update(1)
     else:
         import multiprocessing as mp
 
         with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
-            futures = [pool.submit(run_one, c, s, seed, dt, episode_length) for c, s, seed in jobs]
+            futures = [
+                pool.submit(run_one, c, s, seed, dt, episode_length, trust_pickle)
+                for c, s, seed in jobs
+            ]
             for f in as_completed(futures):
                 results.append(f.result())
                 if bar is not None:

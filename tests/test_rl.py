@@ -63,7 +63,8 @@ def ppo_run(tmp_path_factory):
 
 def test_short_ppo_run_saves_what_it_documents(ppo_run) -> None:
     out, rec = ppo_run
-    for name in ("model.zip", "vecnormalize.pkl", "config.json", "eval.csv", "learning_curves.png"):
+    for name in ("policy.npz", "vecnormalize.json", "model.zip", "vecnormalize.pkl",
+                 "config.json", "eval.csv", "learning_curves.png"):  # fmt: skip
         assert (out / name).is_file(), name
     saved = json.loads((out / "config.json").read_text())
     assert saved["algo"] == "ppo" and saved["seed"] == 3
@@ -98,9 +99,12 @@ def test_runner_applies_the_training_wrappers(ppo_run) -> None:
     result = run_episode(policy, "load-step-up", seed=0, episode_length=10.0)
     env = CryoColdBoxEnv("load-step-up", dt=2.0)
     obs, _ = env.reset(seed=0)
-    with open(out / "vecnormalize.pkl", "rb") as f:
-        stats = pickle.load(f).obs_rms
-    z = np.clip((obs - stats.mean) / np.sqrt(stats.var + 1e-8), -10, 10).astype(np.float32)
+    stats = json.loads((out / "vecnormalize.json").read_text())
+    with open(out / "vecnormalize.pkl", "rb") as f:  # SB3's own file, written by this test
+        rms = pickle.load(f).obs_rms
+    assert stats["mean"] == rms.mean.tolist() and stats["var"] == rms.var.tolist()
+    mean, var = np.array(stats["mean"]), np.array(stats["var"])
+    z = np.clip((obs - mean) / np.sqrt(var + 1e-8), -10, 10).astype(np.float32)
     a, _ = policy.model.predict(z, deterministic=True)
     physical = env.action_space.low + (np.asarray(a) + 1) / 2 * (
         env.action_space.high - env.action_space.low
@@ -135,14 +139,15 @@ def test_bad_arguments_give_clear_errors(ppo_run, tmp_path, capsys) -> None:
         main(["rl", "train", "--algo", "dqn"])
     assert exc.value.code == 2
     assert "invalid choice: 'dqn'" in capsys.readouterr().err
-    # missing model file
+    # missing policy files
     broken = tmp_path / "broken"
     shutil.copytree(out, broken)
     (broken / "model.zip").unlink()
-    with pytest.raises(PolicyLoadError, match="missing model.zip"):
+    (broken / "policy.npz").unlink()
+    with pytest.raises(PolicyLoadError, match=r"missing policy.npz \(and model.zip\)"):
         make_controller(f"rl:{broken}")
     assert main(["run", "--controller", f"rl:{broken}", "--no-progress"]) == 2
-    assert "missing model.zip" in capsys.readouterr().err
+    assert "missing policy.npz" in capsys.readouterr().err
     with pytest.raises(PolicyLoadError, match="no such folder"):
         make_controller(f"rl:{tmp_path / 'nowhere'}")
     # a model trained on 11 observations, asked to run on 12 (observe_load=True)
@@ -219,3 +224,160 @@ def test_scenario_cycle_alternates_and_is_seeded() -> None:
     assert loads[0] != loads[1]  # a new draw per episode
     assert episodes(5)[1] == loads  # the same draws for the same seed
     assert episodes(6)[1] != loads
+
+
+# -- no code run from a policy folder ---------------------------------------------------
+class _Payload:
+    """Unpickled, it creates the folder ``marker`` (what a planted pickle could do)."""
+
+    def __init__(self, marker: str) -> None:
+        self.marker = marker
+
+    def __reduce__(self):
+        import os
+
+        return (os.mkdir, (self.marker,))
+
+
+def _plant(folder, marker) -> None:
+    """Payloads in both of SB3's pickles: vecnormalize.pkl, and model.zip's data JSON (an
+    entry that SB3's load deserialises with cloudpickle)."""
+    import base64
+    import zipfile
+
+    (folder / "vecnormalize.pkl").write_bytes(pickle.dumps(_Payload(str(marker))))
+    zpath = folder / "model.zip"
+    with zipfile.ZipFile(zpath) as z:
+        members = {n: z.read(n) for n in z.namelist()}
+    data = json.loads(members["data"])
+    blob = base64.b64encode(pickle.dumps(_Payload(str(marker) + "-zip"))).decode()
+    data["policy_class"] = {":type:": "<class 'type'>", ":serialized:": blob}
+    members["data"] = json.dumps(data).encode()
+    with zipfile.ZipFile(zpath, "w") as z:
+        for n, b in members.items():
+            z.writestr(n, b)
+
+
+def test_policy_folders_load_without_pickles_and_planted_ones_do_not_run(
+    ppo_run, tmp_path, capsys
+) -> None:
+    """rl:DIR reads policy.npz and vecnormalize.json only; SB3's pickles, even with a
+    payload planted in them, are never opened (run, leaderboard's validation, Python)
+    unless trust_pickle is given; a folder with only pickles is refused."""
+    out, rec = ppo_run
+    marker = tmp_path / "payload-ran"
+    planted = tmp_path / "planted"
+    shutil.copytree(out, planted)
+    _plant(planted, marker)
+    # the pickle-free files present: the policy loads and scores as trained; no payload ran
+    policy = make_controller(f"rl:{planted}", period=2.0)
+    result = run_episode(policy, "load-step-down", seed=0)
+    assert result.summary()["J_c_cl"] == pytest.approx(rec["final_eval"]["J_c_cl"], rel=1e-12)
+    argv = ["run", "--controller", f"rl:{planted}", "--scenario", "nominal",
+            "--episode-length", "4", "--no-progress", "--json"]  # fmt: skip
+    assert main(argv) == 0
+    capsys.readouterr()
+    # only the pickles (a folder of an older cryo-gym): refused before anything is read
+    old = tmp_path / "old"
+    shutil.copytree(planted, old)
+    (old / "policy.npz").unlink()
+    (old / "vecnormalize.json").unlink()
+    with pytest.raises(PolicyLoadError, match="hold pickles.*--trust-pickle"):
+        make_controller(f"rl:{old}")
+    assert main(["run", "--controller", f"rl:{old}", "--no-progress"]) == 2
+    assert "--trust-pickle" in capsys.readouterr().err
+    lb = ["leaderboard", "--controllers", "pi", "--rl", str(old), "--scenarios", "nominal",
+          "--seeds", "0", "--episode-length", "4", "--workers", "1",
+          "--out", str(tmp_path / "lb"), "--no-progress"]  # fmt: skip
+    assert main(lb) == 2
+    assert "--trust-pickle" in capsys.readouterr().err
+    assert not marker.exists() and not (tmp_path / "payload-ran-zip").exists()
+    assert main(["run", "--controller", "pi", "--trust-pickle", "--no-progress"]) == 2
+    assert "rl:DIR only" in capsys.readouterr().err
+    # the positive control: trusted, the planted pickles do run (and break the load)
+    with pytest.raises(PolicyLoadError, match="model.zip is not a readable SB3 model"):
+        make_controller(f"rl:{old}", trust_pickle=True)
+    assert (tmp_path / "payload-ran-zip").is_dir()
+    (old / "policy.npz").write_bytes((out / "policy.npz").read_bytes())
+    with pytest.raises(PolicyLoadError, match="vecnormalize.pkl does not hold a VecNormalize"):
+        make_controller(f"rl:{old}", trust_pickle=True)
+    assert marker.is_dir()
+
+
+def test_old_folders_load_with_trust_pickle_and_convert(ppo_run, tmp_path) -> None:
+    """A folder with SB3's files only loads with trust_pickle=True, acts like the
+    pickle-free one, and write_pickle_free gives it the pickle-free files."""
+    out, _ = ppo_run
+    old = tmp_path / "old"
+    shutil.copytree(out, old)
+    (old / "policy.npz").unlink()
+    (old / "vecnormalize.json").unlink()
+    trusted = make_controller(f"rl:{old}", trust_pickle=True)
+    safe = make_controller(f"rl:{out}")
+    obs = np.random.default_rng(0).normal(size=(8, 11)).astype(np.float32)
+    assert np.array_equal(trusted.act(obs, {}), safe.act(obs, {}))
+    trusted.write_pickle_free()
+    converted = make_controller(f"rl:{old}")
+    assert np.array_equal(converted.act(obs, {}), safe.act(obs, {}))
+    assert json.loads((old / "vecnormalize.json").read_text()) == json.loads(
+        (out / "vecnormalize.json").read_text()
+    )
+
+
+def test_malformed_policy_folders_name_the_file(ppo_run, tmp_path, capsys) -> None:
+    out, _ = ppo_run
+
+    def broken(name: str, edit) -> str:
+        folder = tmp_path / name
+        shutil.copytree(out, folder)
+        edit(folder)
+        return f"rl:{folder}"
+
+    cases = [
+        ("list", lambda f: (f / "config.json").write_text("[1, 2]"), "config.json must hold"),
+        ("latin", lambda f: (f / "config.json").write_bytes(b'{"a": "\xe9"}'), "not UTF-8"),
+        ("dt", lambda f: (f / "config.json").write_text(
+            json.dumps({**json.loads((out / "config.json").read_text()),
+                        "env_kwargs": {"dt": "abc"}})), "env_kwargs.dt must be a number"),
+        ("npz", lambda f: (f / "policy.npz").write_bytes((out / "policy.npz").read_bytes()[:500]),
+         "policy.npz: not a readable policy file"),
+        ("stats", lambda f: (f / "vecnormalize.json").write_text('{"format": "cryo'),
+         "vecnormalize.json: not a readable statistics file"),
+        ("shape", lambda f: (f / "vecnormalize.json").write_text(json.dumps(
+            {**json.loads((out / "vecnormalize.json").read_text()), "mean": [0.0]})),
+         "mean and var must be"),
+    ]  # fmt: skip
+    for name, edit, message in cases:
+        spec = broken(name, edit)
+        with pytest.raises(PolicyLoadError, match=message):
+            make_controller(spec)
+        assert main(["run", "--controller", spec, "--no-progress"]) == 2, name
+        assert message.split(":")[0] in capsys.readouterr().err
+    # SB3's files, trusted but damaged
+    for name, file in (("zip", "model.zip"), ("pkl", "vecnormalize.pkl")):
+
+        def truncate(f, file=file):
+            (f / "policy.npz").unlink()
+            (f / "vecnormalize.json").unlink()
+            (f / file).write_bytes((out / file).read_bytes()[:100])
+
+        spec = broken(name, truncate)
+        with pytest.raises(PolicyLoadError, match=f"{file} is not a readable"):
+            make_controller(spec, trust_pickle=True)
+
+
+def test_hyperparameter_file_errors_name_the_field(tmp_path) -> None:
+    cases = {
+        "lr": ("CryoColdBox-v0:\n  learning_rate: lin_abc\n", "learning_rate must be a number"),
+        "std": ("CryoColdBox-v0:\n  noise_std: big\n", "noise_std must be a number"),
+        "dup": ("CryoColdBox-v0:\n  n_envs: 2\n  n_envs: 4\n", "line 3.*duplicate key 'n_envs'"),
+        "env": ("CryoColdBox-v0:\n  env_kwargs: [1]\n", "env_kwargs must be a mapping"),
+    }
+    for name, (text, message) in cases.items():
+        path = tmp_path / f"{name}.yml"
+        path.write_text(text)
+        with pytest.raises(HyperparameterError, match=message):
+            load_hyperparameters("ppo", path)
+    (tmp_path / "bin.yml").write_bytes(b"\xff\xfe\x00\x01")
+    with pytest.raises(HyperparameterError, match="bin.yml.*binary"):
+        load_hyperparameters("ppo", tmp_path / "bin.yml")

@@ -28,7 +28,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-import yaml
+from cryo_gym.fileio import TextFileError, load_yaml, quote, read_text
 
 ALGOS = ("ppo", "sac", "td3")
 ENV_ID = "CryoColdBox-v0"
@@ -74,12 +74,10 @@ def load_hyperparameters(algo: str, path: str | Path | None = None) -> Hyperpara
     """Read the ``algo`` settings from ``path`` (default: the shipped file)."""
     check_algo(algo)
     path = Path(path) if path is not None else default_file(algo)
-    if not path.is_file():
-        raise HyperparameterError(f"hyperparameter file {str(path)!r} does not exist")
     try:
-        data = yaml.safe_load(path.read_text()) or {}
-    except yaml.YAMLError as err:
-        raise HyperparameterError(f"{path}: not valid YAML: {err}") from err
+        data = load_yaml(read_text(path, "hyperparameter file"), str(path)) or {}
+    except TextFileError as err:
+        raise HyperparameterError(str(err)) from None
     if not isinstance(data, dict) or not data:
         raise HyperparameterError(f"{path}: expected a mapping of env id -> hyperparameters")
     if ENV_ID in data:
@@ -87,7 +85,8 @@ def load_hyperparameters(algo: str, path: str | Path | None = None) -> Hyperpara
     elif len(data) == 1:
         section = next(iter(data.values()))
     else:
-        raise HyperparameterError(f"{path}: no section {ENV_ID!r} (found {sorted(data)})")
+        found = sorted(quote(k) for k in data)
+        raise HyperparameterError(f"{path}: no section {ENV_ID!r} (found {', '.join(found)})")
     if not isinstance(section, dict):
         raise HyperparameterError(f"{path}: the section must be a mapping of keys")
     return parse_section(algo, section, str(path))
@@ -111,11 +110,18 @@ def parse_section(algo: str, section: dict[str, Any], source: str = "<dict>") ->
         if hp.noise_type not in ("normal", "ornstein-uhlenbeck"):
             raise HyperparameterError(
                 f"{source}: noise_type must be 'normal' or 'ornstein-uhlenbeck', "
-                f"got {hp.noise_type!r}"
+                f"got {quote(hp.noise_type)}"
             )
-    hp.noise_std = float(rest.pop("noise_std", hp.noise_std))
-    hp.env_kwargs = dict(rest.pop("env_kwargs", None) or {})
-    hp.termination_cost = float(rest.pop("termination_cost", hp.termination_cost))
+    hp.noise_std = _float(source, "noise_std", rest.pop("noise_std", hp.noise_std))
+    env_kwargs = rest.pop("env_kwargs", None) or {}
+    if not isinstance(env_kwargs, dict):
+        raise HyperparameterError(
+            f"{source}: env_kwargs must be a mapping, got {quote(env_kwargs)}"
+        )
+    hp.env_kwargs = dict(env_kwargs)
+    hp.termination_cost = _float(
+        source, "termination_cost", rest.pop("termination_cost", hp.termination_cost)
+    )
     if not hp.termination_cost >= 0:
         raise HyperparameterError(f"{source}: termination_cost must be >= 0")
     hp.init_action = str(rest.pop("init_action", hp.init_action))
@@ -130,11 +136,22 @@ def parse_section(algo: str, section: dict[str, Any], source: str = "<dict>") ->
     return hp
 
 
+def _float(source: str, key: str, value: Any) -> float:
+    if isinstance(value, bool):
+        raise HyperparameterError(f"{source}: {key} must be a number, got {quote(value)}")
+    try:
+        return float(value)
+    except (TypeError, ValueError, OverflowError):
+        raise HyperparameterError(f"{source}: {key} must be a number, got {quote(value)}") from None
+
+
 def _int(source: str, key: str, value: Any, lo: int, hi: int) -> int:
     try:
         v = int(float(value))
-    except (TypeError, ValueError) as err:
-        raise HyperparameterError(f"{source}: {key} must be an integer, got {value!r}") from err
+    except (TypeError, ValueError, OverflowError) as err:
+        raise HyperparameterError(
+            f"{source}: {key} must be an integer, got {quote(value)}"
+        ) from err
     if not lo <= v <= hi:
         raise HyperparameterError(f"{source}: {key} must be in [{lo}, {hi}], got {v}")
     return v
@@ -149,21 +166,32 @@ def _normalize(source: str, value: Any) -> dict[str, Any] | None:
         return None
     if isinstance(value, dict):
         return dict(value)
-    raise HyperparameterError(f"{source}: normalize must be a bool or a mapping, got {value!r}")
+    raise HyperparameterError(
+        f"{source}: normalize must be a bool or a mapping, got {quote(value)}"
+    )
 
 
 def _schedule(source: str, key: str, value: Any) -> Any:
     if isinstance(value, str) and value.startswith("lin_"):
-        start = float(value[4:])
+        try:
+            start = float(value[4:])
+        except ValueError:
+            raise HyperparameterError(
+                f"{source}: {key} must be a number or 'lin_<number>', got {quote(value)}"
+            ) from None
 
         def linear(progress_remaining: float) -> float:
             return progress_remaining * start
 
         return linear
+    if isinstance(value, bool):
+        raise HyperparameterError(f"{source}: {key} must be a number or 'lin_<number>'")
     try:
         return float(value)
     except (TypeError, ValueError) as err:
-        raise HyperparameterError(f"{source}: {key} must be a number or 'lin_<value>'") from err
+        raise HyperparameterError(
+            f"{source}: {key} must be a number or 'lin_<number>', got {quote(value)}"
+        ) from err
 
 
 def parse_policy_kwargs(source: str, value: Any) -> dict[str, Any]:
@@ -173,7 +201,7 @@ def parse_policy_kwargs(source: str, value: Any) -> dict[str, Any]:
     elif isinstance(value, str):
         out = _literal(source, "policy_kwargs", value)
         if not isinstance(out, dict):
-            raise HyperparameterError(f"{source}: policy_kwargs must be a dict, got {value!r}")
+            raise HyperparameterError(f"{source}: policy_kwargs must be a dict, got {quote(value)}")
     else:
         raise HyperparameterError(f"{source}: policy_kwargs must be a mapping or a string")
     if isinstance(out.get("activation_fn"), str):
@@ -186,7 +214,7 @@ def _literal(source: str, key: str, text: str) -> Any:
         tree = ast.parse(text.strip(), mode="eval")
         return _eval_node(tree.body)
     except (SyntaxError, ValueError) as err:
-        raise HyperparameterError(f"{source}: cannot read {key} {text!r}: {err}") from err
+        raise HyperparameterError(f"{source}: cannot read {key} {quote(text)}: {err}") from err
 
 
 def _eval_node(node: ast.AST) -> Any:
@@ -213,7 +241,7 @@ def _torch_module(source: str, name: str) -> Any:
     short = name.removeprefix("th.").removeprefix("torch.").removeprefix("nn.")
     module = getattr(nn, short, None)
     if module is None or not isinstance(module, type) or not issubclass(module, nn.Module):
-        raise ValueError(f"{name!r} is not a torch.nn module")
+        raise ValueError(f"{quote(name)} is not a torch.nn module")
     return module
 
 

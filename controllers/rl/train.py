@@ -6,7 +6,10 @@ scenarios, with the termination penalty, actions in [-1, 1]^3 and a ``Monitor``)
 observations with ``VecNormalize`` when the hyperparameters say so, trains, and writes to
 ``out``:
 
-- ``model.zip`` (SB3), ``vecnormalize.pkl`` (the normalisation statistics, if any);
+- ``policy.npz`` (the policy's weights and constructor arguments) and, if the run
+  normalises, ``vecnormalize.json`` (the statistics): what ``rl:DIR`` reads, no pickles;
+- ``model.zip`` and ``vecnormalize.pkl``: SB3's own files, to continue training with SB3
+  (both hold pickles; ``rl:DIR`` reads them only with ``trust_pickle``, docs/rl.md);
 - ``config.json``: algorithm, hyperparameters as read and their file, env keywords,
   scenarios, seed, timesteps, wall time, versions of Python and the libraries, git commit;
 - ``monitor/*.monitor.csv``: one row per training episode (return, length, J_c_cl over the
@@ -247,7 +250,13 @@ def train(
     from stable_baselines3.common.vec_env import VecNormalize
 
     from controllers.pi import DecentralizedPI
-    from controllers.rl.policy import CONFIG_FILE, MODEL_FILE, NORMALIZATION_FILE, RLPolicy
+    from controllers.rl.policy import (
+        CONFIG_FILE,
+        MODEL_FILE,
+        NORMALIZATION_FILE,
+        RLPolicy,
+        save_pickle_free,
+    )
     from cryo_gym.scenarios import get_scenario
 
     check_algo(algo)
@@ -357,6 +366,7 @@ def train(
     model.save(out / MODEL_FILE)
     if vec_normalize is not None:
         vec_normalize.save(str(out / NORMALIZATION_FILE))
+    save_pickle_free(out, model.policy, vec_normalize)
     venv.close()
     if eval_rows:
         with (out / "eval.csv").open("w", newline="") as f:

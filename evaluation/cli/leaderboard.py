@@ -35,6 +35,12 @@ def add_leaderboard_parser(sub: Any) -> None:
         help="add trained policies (rl train --out folders) as rl:DIR rows",
     )
     lb.add_argument(
+        "--trust-pickle",
+        action="store_true",
+        help="for --rl: also read SB3's pickles (model.zip, vecnormalize.pkl) of folders "
+        "without policy.npz; a pickle runs any code planted in it (docs/rl.md)",
+    )
+    lb.add_argument(
         "--scenarios",
         nargs="+",
         metavar="NAME|FILE",
@@ -69,6 +75,8 @@ def leaderboard_command(args: argparse.Namespace) -> dict[str, Any]:
     controllers += [f"rl:{d}" for d in args.rl]
     scenarios = args.scenarios or (list(QUICK_SCENARIOS) if args.quick else None)
     seeds = args.seeds or (list(QUICK_SEEDS) if args.quick else None)
+    if args.trust_pickle and not any(c.startswith("rl:") for c in controllers):
+        raise OptionError("--trust-pickle applies to rl:DIR rows (--rl) only")
     try:
         return run_leaderboard(
             controllers,
@@ -79,6 +87,7 @@ def leaderboard_command(args: argparse.Namespace) -> dict[str, Any]:
             dt=args.dt,
             episode_length=args.episode_length,
             progress=not args.no_progress,
+            trust_pickle=args.trust_pickle,
         )
     except ValueError as err:
         raise OptionError(str(err)) from err

@@ -32,6 +32,13 @@ def add_parser(sub: Any) -> None:
     )
     rn.add_argument("--no-progress", action="store_true", help="no progress bar")
     rn.add_argument(
+        "--trust-pickle",
+        action="store_true",
+        help="for --controller rl:DIR: also read SB3's pickles (model.zip, vecnormalize.pkl) "
+        "of a folder without policy.npz; a pickle runs any code planted in it, so only for "
+        "folders from someone you trust (docs/rl.md)",
+    )
+    rn.add_argument(
         "--option",
         action="append",
         default=[],
@@ -57,6 +64,10 @@ def command(args: argparse.Namespace) -> dict[str, Any]:
     except ScenarioError as err:
         raise OptionError(f"--scenario: {err}") from err
     options = parse_options(args.option)
+    if args.trust_pickle:
+        if not args.controller.startswith("rl:"):
+            raise OptionError("--trust-pickle applies to --controller rl:DIR only")
+        options["trust_pickle"] = True
     try:
         controller = make_controller(args.controller, period=args.dt, **options)
     except (ValueError, TypeError) as err:

@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from controllers.dnn.features import FeatureSpec
-from controllers.dnn.model import DNNModel
+from controllers.dnn.model import DNNModel, name_mismatch
 from controllers.hierarchy.agents import AgentAnswer, AgentQuery, stage_cost
 from controllers.nmpc.prediction import HorizonPrediction
 from cryo_gym.signals import NMPC_INPUT_RANGES
@@ -58,16 +58,18 @@ class DNNAgent:
             N = len(steps)
         self.name, self.sub, self.N = sub.name, sub, int(N)
         self.spec = FeatureSpec.for_subsystem(sub, N)
-        stored_in = model.meta.get("input_names")
-        stored_out = model.meta.get("output_names")
-        if stored_in != self.spec.input_feature_names:
+        inputs = name_mismatch("input_names", model.meta.get("input_names"),
+                               self.spec.input_feature_names)  # fmt: skip
+        if inputs is not None:
             raise ValueError(
                 f"the DNN model's inputs do not match {sub.name} over N = {N} moves on this "
-                f"plant ({len(stored_in or [])} stored, {self.spec.n_in} expected): retrain "
-                "it with `cryo-gym dnn generate` and `cryo-gym dnn train`"
+                f"plant: {inputs}; retrain it with `cryo-gym dnn generate` and "
+                "`cryo-gym dnn train`"
             )
-        if stored_out != self.spec.output_feature_names:
-            raise ValueError(f"the DNN model's outputs do not match {sub.name}'s inputs")
+        outputs = name_mismatch("output_names", model.meta.get("output_names"),
+                                self.spec.output_feature_names)  # fmt: skip
+        if outputs is not None:
+            raise ValueError(f"the DNN model's outputs do not match {sub.name}'s inputs: {outputs}")
         moves = [float(x) for x in steps] if steps else [float(step)] * self.N
         stored = model.meta.get("steps") or (
             [float(model.meta["step"])] * self.N if model.meta.get("step") else None

@@ -3,36 +3,80 @@
 One episode of the generator gives one shard, ``shard-<episode>.npz``: arrays with one row a
 sample (``z``, ``u``, ``J_loc``, ``status``, ``success``, ...). ``manifest.json`` records the
 data set's config, its seed, the code version, and per shard its episode, sample counts
-and the SHA-256 of its arrays (not of the file: the same data give the same hash). Shards
-are written to a temporary file and renamed, and the manifest is rewritten the same way
-after each shard, so a run killed at any moment leaves only
-complete shards and a manifest naming a subset of them. Run again with the same arguments,
-it verifies what is there, skips finished episodes and (re)generates the rest: no sample
-lost, none duplicated. Episode e draws its randomness from ``SeedSequence([seed, e])``,
-so the data do not depend on the number of workers or on the order episodes finish, and
-a data set grows: run again with the same config and seed and more episodes, it keeps the
-verified shards and adds the new episodes (the same data as a run of that size at once).
+and the SHA-256 of its arrays (not of the file: the same data give the same hash). A
+shard also names itself in its zip comment (the data set's identity hash, its episode
+and its content hash), so the shards can be verified without the manifest. Shards and
+manifests are written to a temporary file, flushed and renamed (with the user's umask),
+so a run killed at any moment leaves only complete files.
 
-Workers: a local process pool (``backend="process"``, default), or Ray (``backend="ray"``:
-``ray.init()`` on this machine, or ``address=`` an existing cluster).
+Resuming: run again with the same arguments, it verifies what is there and regenerates
+what fails: a shard that is missing, empty, truncated, damaged (its content hash differs)
+or unreadable is redone; a manifest that cannot be read is moved aside to
+``manifest.json.damaged`` and rebuilt from the shards that name themselves as this data
+set's and verify (a warning says so). No sample lost, none duplicated. Episode e draws its
+randomness from ``SeedSequence([seed, e])``, so the data do not depend on the number of
+workers or on the order episodes finish, and a data set grows: run again with the same
+config and seed and more episodes, it keeps the verified shards and adds the new episodes
+(the same data as a run of that size at once). ``last_run`` says what the last
+``generate`` did (episodes generated, of them regenerated, shards adopted, manifest
+rebuilt).
+
+One writer at a time: ``generate`` holds an exclusive lock on ``.lock`` in the folder
+(``fcntl.flock``: released by the system when the process ends, even by ``kill -9``); a
+second writer gets a ``DatasetBusyError`` naming the holder's pid. Readers (``load``) take
+no lock.
+
+Workers: a local process pool (``backend="process"``, default; spawned processes that
+die with the generating process: ``PR_SET_PDEATHSIG`` on Linux, and a check of the
+parent's pid every second everywhere), or Ray (``backend="ray"``: ``ray.init()`` on this
+machine, or ``address=`` an existing cluster; the shards are then written by this process).
+
+Errors: ``DatasetError`` (a ValueError) for a data set that cannot be used, naming the
+file (a damaged manifest or shard, a missing array or key).
 """
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import importlib
 import json
+import multiprocessing
 import os
-import tempfile
-from collections.abc import Callable, Iterable
+import signal
+import socket
+import sys
+import threading
+import time
+import warnings
+import zipfile
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from cryo_gym.fileio import atomic_write, quote
+
 FORMAT = "cryo-gym-dnn-data/1"
 MANIFEST = "manifest.json"
+DAMAGED_MANIFEST = "manifest.json.damaged"
+LOCK = ".lock"
+_SHARD_KEYS = {"file": str, "episode": int, "n_samples": int, "n_failed": int, "sha256": str}
+
+
+class DatasetError(ValueError):
+    """A data set that cannot be used as it is (the message names the file)."""
+
+
+class DatasetBusyError(DatasetError):
+    """The folder is being written by another process (the message names its pid)."""
+
+
+class _DamagedManifestError(DatasetError):
+    """A manifest that cannot be read or lacks a field (``generate`` rebuilds it)."""
+
 
 EpisodeFn = Callable[[int, np.random.SeedSequence, dict[str, Any]], dict[str, np.ndarray]]
 
@@ -68,29 +112,41 @@ def content_hash(arrays: dict[str, np.ndarray]) -> str:
 
 
 def read_shard(path: Path) -> dict[str, np.ndarray]:
-    with np.load(path, allow_pickle=False) as f:
-        return {k: f[k] for k in f.files}
+    """The arrays of the shard at ``path``; DatasetError naming the file if it is missing
+    or cannot be read (truncated, damaged, not a shard)."""
+    try:
+        with np.load(path, allow_pickle=False) as f:
+            return {k: f[k] for k in f.files}
+    except FileNotFoundError:
+        raise DatasetError(f"{path}: missing") from None
+    except Exception as err:  # noqa: BLE001  (zip, zlib, npy and OS errors of a damaged file)
+        raise DatasetError(f"{path}: not a readable shard ({type(err).__name__}: "
+                           f"{quote(str(err), 200)})") from None  # fmt: skip
 
 
 def shard_hash(path: Path) -> str | None:
     """The content hash of the shard at ``path``, or None if it cannot be read."""
     try:
         return content_hash(read_shard(path))
-    except (OSError, ValueError, EOFError):
+    except DatasetError:
         return None
 
 
-def _atomic_write(path: Path, write: Callable[[Any], None], mode: str = "wb") -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+def shard_record(path: Path) -> dict[str, Any] | None:
+    """What the shard at ``path`` says of itself (its zip comment: ``dataset``, the
+    identity hash of its data set, ``episode`` and ``sha256``), or None."""
     try:
-        with os.fdopen(fd, mode) as fh:
-            write(fh)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+        with zipfile.ZipFile(path) as z:
+            record = json.loads(z.comment.decode())
+    except Exception:  # noqa: BLE001  (no comment, a damaged file: no record)
+        return None
+    return record if isinstance(record, dict) else None
+
+
+def identity(config: dict[str, Any], seed: int, source: str) -> str:
+    """The identity hash of a data set (its config, seed and source; not its size)."""
+    text = json.dumps({"config": config, "seed": int(seed), "source": source}, sort_keys=True)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
 def resolve(source: str | EpisodeFn) -> EpisodeFn:
@@ -116,26 +172,104 @@ def _generate(
     return arrays
 
 
-def _write_shard(out: str, episode: int, arrays: dict[str, np.ndarray]) -> dict[str, Any]:
-    """Write episode ``episode``'s shard (atomically); returns its manifest entry."""
+def _entry(path: Path, episode: int, arrays: dict[str, np.ndarray]) -> dict[str, Any]:
+    """The manifest entry of the shard at ``path`` holding ``arrays``."""
     n = len(next(iter(arrays.values()))) if arrays else 0
-    path = Path(out) / f"shard-{episode:05d}.npz"
-    _atomic_write(path, lambda fh: np.savez(fh, **arrays))
     success = arrays.get("success", np.ones(n, bool))
     return {
         "file": path.name,
-        "episode": episode,
+        "episode": int(episode),
         "n_samples": int(n),
         "n_failed": int(np.count_nonzero(~np.asarray(success, bool))),
         "sha256": content_hash(arrays),
     }
 
 
-def _run_episode(
-    source: str | EpisodeFn, out: str, episode: int, seed: int, config: dict[str, Any]
+def _write_shard(
+    out: str, episode: int, arrays: dict[str, np.ndarray], ident: str
 ) -> dict[str, Any]:
+    """Write episode ``episode``'s shard (atomically, naming itself in its zip comment);
+    returns its manifest entry."""
+    path = Path(out) / f"shard-{episode:05d}.npz"
+    entry = _entry(path, episode, arrays)
+    comment = json.dumps({"dataset": ident, "episode": int(episode), "sha256": entry["sha256"]})
+
+    def write(fh: Any) -> None:
+        np.savez(fh, **arrays)
+        fh.seek(0)
+        with zipfile.ZipFile(fh, "a") as z:
+            z.comment = comment.encode()
+
+    atomic_write(path, write, mode="w+b")
+    return entry
+
+
+def _run_episode(
+    source: str | EpisodeFn, out: str, episode: int, seed: int, config: dict[str, Any],
+    ident: str,
+) -> dict[str, Any]:  # fmt: skip
     """Generate episode ``episode`` and write its shard (in a local worker)."""
-    return _write_shard(out, episode, _generate(source, episode, seed, config))
+    return _write_shard(out, episode, _generate(source, episode, seed, config), ident)
+
+
+def _die_with(parent: int) -> None:
+    """A pool worker's initializer: end this process when ``parent`` (the generating
+    process) ends, by the kernel's parent-death signal on Linux and by a watcher thread
+    that checks the parent's pid every second (any POSIX system)."""
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(1, signal.SIGKILL, 0, 0, 0)  # PR_SET_PDEATHSIG
+        except (OSError, AttributeError):
+            pass
+    if os.getppid() != parent:  # the parent ended before the signal was armed
+        os._exit(1)
+
+    def watch() -> None:
+        while True:
+            time.sleep(1.0)
+            if os.getppid() != parent:
+                os._exit(1)
+
+    threading.Thread(target=watch, name="parent-watch", daemon=True).start()
+
+
+@contextlib.contextmanager
+def _writer_lock(folder: Path) -> Iterator[None]:
+    """Hold the folder's exclusive writer lock (``.lock``); DatasetBusyError naming the
+    holder's pid when another process (or another writer here) holds it."""
+    path = folder / LOCK
+    fh = open(path, "a+")  # noqa: SIM115  (held for the whole block)
+    try:
+        try:
+            import fcntl
+        except ImportError:  # pragma: no cover  (not POSIX: no lock)
+            fcntl = None
+        if fcntl is not None:
+            try:
+                fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                fh.seek(0)
+                try:
+                    holder = json.loads(fh.read() or "{}")
+                except ValueError:
+                    holder = {}
+                raise DatasetBusyError(
+                    f"{folder} is being written by another process (pid "
+                    f"{holder.get('pid', '?')} on {holder.get('host', '?')}, since "
+                    f"{holder.get('since', '?')}; lock file {path}): a data set has one "
+                    "writer at a time; wait for it to end, or stop it"
+                ) from None
+        fh.seek(0)
+        fh.truncate()
+        fh.write(json.dumps({"pid": os.getpid(), "host": socket.gethostname(),
+                             "since": time.strftime("%Y-%m-%dT%H:%M:%S%z")}))  # fmt: skip
+        fh.flush()
+        yield
+    finally:
+        fh.close()  # releases the lock
 
 
 class ShardedDataset:
@@ -143,17 +277,40 @@ class ShardedDataset:
 
     def __init__(self, out: str | Path) -> None:
         self.out = Path(out)
+        self.last_run: dict[str, Any] = {}
 
     @property
     def manifest_path(self) -> Path:
         return self.out / MANIFEST
 
     def manifest(self) -> dict[str, Any]:
-        if not self.manifest_path.is_file():
+        """The manifest; FileNotFoundError if there is none, DatasetError naming the file
+        if it cannot be read or lacks a field (``dnn generate`` with the same arguments
+        rebuilds it)."""
+        path = self.manifest_path
+        if not path.is_file():
             raise FileNotFoundError(f"no data set in {self.out} (no {MANIFEST})")
-        m = json.loads(self.manifest_path.read_text())
+        hint = "run dnn generate again with the same arguments to rebuild it"
+        try:
+            m = json.loads(path.read_bytes().decode("utf-8"))
+        except (OSError, UnicodeDecodeError, ValueError) as err:
+            raise _DamagedManifestError(f"{path} is damaged ({type(err).__name__}: "
+                                        f"{quote(str(err), 120)}): {hint}") from None  # fmt: skip
+        if not isinstance(m, dict):
+            raise _DamagedManifestError(f"{path} is damaged (not a JSON object): {hint}")
         if m.get("format") != FORMAT:
-            raise ValueError(f"{self.manifest_path}: format {m.get('format')!r}, not {FORMAT}")
+            raise DatasetError(f"{path}: format {quote(m.get('format'))}, not {FORMAT}")
+        kinds = {"n_episodes": int, "seed": int, "config": dict, "source": str, "shards": dict}
+        for key, kind in kinds.items():
+            if not isinstance(m.get(key), kind) or isinstance(m.get(key), bool):
+                raise _DamagedManifestError(f"{path} is damaged (its {key!r} is missing or "
+                                            f"not a {kind.__name__}): {hint}")  # fmt: skip
+        for name, entry in m["shards"].items():
+            if not isinstance(entry, dict) or any(
+                not isinstance(entry.get(k), t) for k, t in _SHARD_KEYS.items()
+            ):
+                raise _DamagedManifestError(f"{path} is damaged (shard entry {quote(name)} "
+                                            f"lacks {sorted(_SHARD_KEYS)}): {hint}")  # fmt: skip
         return m
 
     def _write_manifest(self, m: dict[str, Any]) -> None:
@@ -163,7 +320,7 @@ class ShardedDataset:
         m["complete"] = len(shards) == m["n_episodes"]
         m["hash"] = _dataset_hash(m)
         text = json.dumps(m, indent=1, sort_keys=True)
-        _atomic_write(self.manifest_path, lambda fh: fh.write(text), mode="w")
+        atomic_write(self.manifest_path, lambda fh: fh.write(text), mode="w")
 
     def generate(
         self,
@@ -181,8 +338,13 @@ class ShardedDataset:
         A folder that holds a data set of another config or seed is refused rather than
         mixed; one of the same config and seed with fewer episodes grows (its verified
         shards are kept, the new episodes added; the result equals a data set generated at
-        the larger size at once), one with more is refused (no shrinking). ``workers``
-        processes (``backend="process"``) or Ray tasks.
+        the larger size at once), one with more is refused (no shrinking). Shards that
+        fail verification are regenerated and a damaged manifest rebuilt (module
+        docstring); ``last_run`` then holds the episodes ``generated`` in this call, those
+        of them ``regenerated`` (listed before but failing verification), the shards
+        ``adopted`` (verified but not listed) and ``manifest_rebuilt``. ``workers``
+        processes (``backend="process"``) or Ray tasks. DatasetBusyError if another
+        process is writing the folder.
         """
         if int(n_episodes) < 1:
             raise ValueError(f"n_episodes must be >= 1, got {n_episodes}")
@@ -191,51 +353,104 @@ class ShardedDataset:
         if backend not in ("process", "ray"):
             raise ValueError(f"backend must be 'process' or 'ray', got {backend!r}")
         self.out.mkdir(parents=True, exist_ok=True)
+        with _writer_lock(self.out):
+            return self._generate_locked(source, int(n_episodes), int(seed), config,
+                                         int(workers), backend, address, progress)  # fmt: skip
+
+    def _generate_locked(
+        self,
+        source: str | EpisodeFn,
+        n_episodes: int,
+        seed: int,
+        config: dict[str, Any],
+        workers: int,
+        backend: str,
+        address: str | None,
+        progress: bool,
+    ) -> dict[str, Any]:
+        for stray in self.out.glob(".*.tmp"):  # temporary files of a killed writer
+            stray.unlink(missing_ok=True)
         config = json.loads(json.dumps(config))  # plain JSON types, as stored
-        ident = {"n_episodes": int(n_episodes), "seed": int(seed), "config": config,
-                 "source": source if isinstance(source, str) else _qualname(source)}  # fmt: skip
+        name = source if isinstance(source, str) else _qualname(source)
+        ident = {"n_episodes": n_episodes, "seed": seed, "config": config, "source": name}
+        ident_hash = identity(config, seed, name)
+        run: dict[str, Any] = {"generated": [], "regenerated": [], "adopted": [],
+                               "manifest_rebuilt": False}  # fmt: skip
+        m = None
         if self.manifest_path.is_file():
-            m = self.manifest()
+            try:
+                m = self.manifest()
+            except _DamagedManifestError as err:
+                self.manifest_path.replace(self.out / DAMAGED_MANIFEST)
+                run["manifest_rebuilt"] = True
+                warnings.warn(f"{err}; moved to {DAMAGED_MANIFEST} and rebuilt from the "
+                              "shards that verify", RuntimeWarning, stacklevel=3)  # fmt: skip
+        if m is not None:
             for k, v in ident.items():
                 if k != "n_episodes" and m.get(k) != v:
                     raise ValueError(
-                        f"{self.out} holds a data set with another {k} ({m.get(k)!r}, asked "
-                        f"{v!r}): use another folder, or remove it to start afresh"
+                        f"{self.out} holds a data set with another {k} ({quote(m.get(k))}, "
+                        f"asked {quote(v)}): use another folder, or remove it to start afresh"
                     )
-            if int(n_episodes) < int(m["n_episodes"]):
+            if n_episodes < int(m["n_episodes"]):
                 raise ValueError(
                     f"{self.out} holds a data set of {m['n_episodes']} episodes, asked "
                     f"{n_episodes}: a data set grows but does not shrink (use another folder)"
                 )
             # Growth: the same config and seed with more episodes keeps every verified
             # shard and adds the new episodes (episode e's data depend on (seed, e) only).
-            if int(n_episodes) > int(m["n_episodes"]):
+            if n_episodes > int(m["n_episodes"]):
                 m.setdefault("grown", []).append({"from": int(m["n_episodes"]),
-                                                  "to": int(n_episodes),
+                                                  "to": n_episodes,
                                                   "code_version": code_version()})  # fmt: skip
-            m["n_episodes"] = int(n_episodes)
+            m["n_episodes"] = n_episodes
         else:
             m = {"format": FORMAT, **ident, "code_version": code_version(), "shards": {}}
-        # Keep only the shards that verify; stray files of unfinished episodes are redone.
+            if run["manifest_rebuilt"]:
+                m["rebuilt"] = [{"from": DAMAGED_MANIFEST, "code_version": code_version()}]
+        # Keep only the shards that verify; the others are regenerated.
         for key, entry in list(m["shards"].items()):
             path = self.out / entry["file"]
             if not path.is_file() or shard_hash(path) != entry["sha256"]:
                 del m["shards"][key]
-        todo = [e for e in range(int(n_episodes)) if f"{e:05d}" not in m["shards"]]
+                run["regenerated"].append(int(entry["episode"]))
+        # Adopt the shards the manifest does not list (a rebuilt manifest, a shard written
+        # just before a kill) that name themselves as this data set's and verify.
+        for e in range(n_episodes):
+            key = f"{e:05d}"
+            path = self.out / f"shard-{key}.npz"
+            if key in m["shards"] or not path.is_file():
+                continue
+            rec = shard_record(path)
+            if not rec or rec.get("dataset") != ident_hash or rec.get("episode") != e:
+                continue
+            try:
+                arrays = read_shard(path)
+            except DatasetError:
+                continue
+            entry = _entry(path, e, arrays)
+            if entry["sha256"] == rec.get("sha256"):
+                m["shards"][key] = entry
+                run["adopted"].append(e)
+        todo = [e for e in range(n_episodes) if f"{e:05d}" not in m["shards"]]
         self._write_manifest(m)
         bar = None
         if progress and todo:
             from tqdm import tqdm
 
             bar = tqdm(total=len(todo), desc="episodes", unit="episode")
-        for entry in self._dispatch(source, todo, int(seed), config, workers, backend, address):
+        self.last_run = run
+        for entry in self._dispatch(source, todo, seed, config, workers, backend, address,
+                                    ident_hash):  # fmt: skip
             m["shards"][f"{entry['episode']:05d}"] = entry
             self._write_manifest(m)
+            run["generated"].append(int(entry["episode"]))
             if bar is not None:
                 bar.update(1)
                 bar.set_postfix(samples=sum(s["n_samples"] for s in m["shards"].values()))
         if bar is not None:
             bar.close()
+        run["regenerated"] = sorted(set(run["regenerated"]) & set(run["generated"]))
         return self.manifest()
 
     def _dispatch(
@@ -247,32 +462,55 @@ class ShardedDataset:
         workers: int,
         backend: str,
         address: str | None,
+        ident: str,
     ) -> Iterable[dict[str, Any]]:
         out = str(self.out)
         if backend == "ray":
-            yield from _ray_dispatch(source, out, todo, seed, config, address)
+            yield from _ray_dispatch(source, out, todo, seed, config, address, ident)
         elif workers == 1:
             for e in todo:
-                yield _run_episode(source, out, e, seed, config)
-        else:
-            with ProcessPoolExecutor(max_workers=workers) as pool:
-                futures = [pool.submit(_run_episode, source, out, e, seed, config) for e in todo]
+                yield _run_episode(source, out, e, seed, config, ident)
+        elif todo:
+            # Spawned (not forked) workers, whose parent is this process: they die with it.
+            with ProcessPoolExecutor(max_workers=workers,
+                                     mp_context=multiprocessing.get_context("spawn"),
+                                     initializer=_die_with,
+                                     initargs=(os.getpid(),)) as pool:  # fmt: skip
+                futures = [pool.submit(_run_episode, source, out, e, seed, config, ident)
+                           for e in todo]  # fmt: skip
                 for fut in as_completed(futures):
                     yield fut.result()
 
-    def load(self, verify: bool = True) -> dict[str, np.ndarray]:
-        """All samples, shards in episode order, concatenated; checks every shard's hash."""
+    def load(self, verify: bool = True, require: Sequence[str] = ()) -> dict[str, np.ndarray]:
+        """All samples, shards in episode order, concatenated; checks every shard's hash
+        (``verify``) and that every shard holds the arrays ``require``, of one length.
+        DatasetError naming the file for a shard that is missing, unreadable, damaged or
+        incomplete (``dnn generate`` with the same arguments regenerates it)."""
         m = self.manifest()
+        hint = "run dnn generate again with the same arguments to regenerate it"
         parts: dict[str, list[np.ndarray]] = {}
         for key in sorted(m["shards"]):
             entry = m["shards"][key]
             path = self.out / entry["file"]
-            arrays = read_shard(path)
+            try:
+                arrays = read_shard(path)
+            except DatasetError as err:
+                raise DatasetError(f"{err}: {hint}") from None
             if verify and content_hash(arrays) != entry["sha256"]:
-                raise ValueError(f"{path} does not match its hash in the manifest")
+                raise DatasetError(f"{path} does not match its hash in the manifest: {hint}")
+            missing = [k for k in require if k not in arrays]
+            if missing:
+                raise DatasetError(f"{path} has no array {', '.join(missing)} (it holds "
+                                   f"{sorted(arrays)})")  # fmt: skip
+            if len({len(v) for v in arrays.values() if v.ndim}) > 1:
+                raise DatasetError(f"{path}: its arrays have different lengths")
             for k, v in arrays.items():
                 parts.setdefault(k, []).append(v)
-        return {k: np.concatenate(v) for k, v in parts.items()}
+        try:
+            return {k: np.concatenate(v) for k, v in parts.items()}
+        except ValueError as err:
+            raise DatasetError(f"{self.out}: the shards' arrays do not fit together: "
+                               f"{err}") from None  # fmt: skip
 
 
 def _qualname(fn: Callable[..., Any]) -> str:
@@ -294,6 +532,7 @@ def _ray_dispatch(
     seed: int,
     config: dict[str, Any],
     address: str | None,
+    ident: str,
 ) -> Iterable[dict[str, Any]]:
     try:
         import ray
@@ -309,4 +548,4 @@ def _ray_dispatch(
     while pending:
         done, _ = ray.wait(list(pending), num_returns=1)
         episode = pending.pop(done[0])
-        yield _write_shard(out, episode, ray.get(done[0]))
+        yield _write_shard(out, episode, ray.get(done[0]), ident)

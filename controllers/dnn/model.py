@@ -22,6 +22,8 @@ from typing import Any
 import numpy as np
 from scipy.special import expit
 
+from cryo_gym.fileio import atomic_write, quote
+
 FORMAT = "cryo-gym-dnn/1"
 
 
@@ -127,8 +129,7 @@ class DNNModel:
             arrays[f"W{i}"], arrays[f"b{i}"] = W, b
         for a in ("x_mean", "x_std", "y_mean", "y_std", "z_lo", "z_hi", "u_lo", "u_hi"):
             arrays[a] = getattr(self, a)
-        with open(path, "wb") as fh:
-            np.savez(fh, **arrays)
+        atomic_write(path, lambda fh: np.savez(fh, **arrays))  # never half a model file
         return path
 
     @classmethod
@@ -140,8 +141,12 @@ class DNNModel:
         data_hash: str | None = None,
     ) -> DNNModel:
         """Read a model file; with ``input_names``/``output_names``/``data_hash`` given,
-        refuse a model whose layout or training data differ (ValueError naming the field)."""
+        refuse a model whose layout or training data differ (ValueError naming the field).
+        FileNotFoundError for no file; ValueError naming the file for one that cannot be
+        read (truncated, damaged, not a model file, inconsistent shapes)."""
         path = Path(path)
+        if path.is_dir():
+            raise ValueError(f"{path} is a directory, not a DNN model file")
         if not path.is_file():
             raise FileNotFoundError(f"no DNN model file at {path}")
         try:
@@ -151,11 +156,16 @@ class DNNModel:
                 weights = [(f[f"W{i}"], f[f"b{i}"]) for i in range(n_layers)]
                 arrays = {a: f[a] for a in ("x_mean", "x_std", "y_mean", "y_std", "z_lo",
                                             "z_hi", "u_lo", "u_hi")}  # fmt: skip
-        except (OSError, ValueError, KeyError, TypeError) as exc:
-            raise ValueError(f"{path} is not a readable cryo-gym DNN model file: {exc}") from exc
-        if meta.get("format") != FORMAT:
-            raise ValueError(f"{path}: format {meta.get('format')!r}, expected {FORMAT!r}")
-        model = cls(weights, meta=meta, **arrays)
+        except Exception as exc:  # noqa: BLE001  (zip, zlib, npy, JSON errors of a damaged file)
+            why = f"{type(exc).__name__}: {quote(str(exc), 200)}"
+            raise ValueError(f"{path} is not a readable cryo-gym DNN model file ({why})") from None
+        if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+            found = meta.get("format") if isinstance(meta, dict) else meta
+            raise ValueError(f"{path}: format {quote(found)}, expected {FORMAT!r}")
+        try:
+            model = cls(weights, meta=meta, **arrays)
+        except (ValueError, IndexError, TypeError) as exc:
+            raise ValueError(f"{path}: {exc}") from None
         _check(path, "input_names", meta.get("input_names"), input_names)
         _check(path, "output_names", meta.get("output_names"), output_names)
         if data_hash is not None and meta.get("data_hash") != data_hash:
@@ -165,15 +175,31 @@ class DNNModel:
         return model
 
 
+def name_mismatch(what: str, stored: Any, expected: list[str]) -> str | None:
+    """How the names ``stored`` in a model differ from those ``expected`` (the first
+    differing position, the names missing and extra), or None if they are equal."""
+    stored = list(stored or [])
+    expected = list(expected)
+    if stored == expected:
+        return None
+    missing = [n for n in expected if n not in stored]
+    extra = [n for n in stored if n not in expected]
+    detail = []
+    if missing:
+        detail.append(f"this problem's {quote(missing, 200)} not in the model")
+    if extra:
+        detail.append(f"the model's {quote(extra, 200)} not in this problem")
+    if len(stored) != len(expected):
+        return (f"the model has {len(stored)} {what}, this problem {len(expected)}: "
+                f"{'; '.join(detail)} (was it trained on another plant or horizon?)")  # fmt: skip
+    i = next(i for i, (a, b) in enumerate(zip(stored, expected)) if a != b)
+    order = "; ".join(detail) or "the same names in another order"
+    return f"{what}[{i}] is {quote(stored[i])}, this problem {quote(expected[i])} ({order})"
+
+
 def _check(path: Path, what: str, stored: list[str] | None, expected: list[str] | None) -> None:
     if expected is None:
         return
-    stored = list(stored or [])
-    if stored != list(expected):
-        if len(stored) != len(expected):
-            raise ValueError(
-                f"{path}: the model has {len(stored)} {what}, this problem {len(expected)} "
-                "(was it trained on another plant or horizon?)"
-            )
-        i = next(i for i, (a, b) in enumerate(zip(stored, expected)) if a != b)
-        raise ValueError(f"{path}: {what}[{i}] is {stored[i]!r}, this problem {expected[i]!r}")
+    message = name_mismatch(what, stored, expected)
+    if message is not None:
+        raise ValueError(f"{path}: {message}")

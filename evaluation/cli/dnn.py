@@ -145,23 +145,24 @@ def train_command(args: argparse.Namespace) -> dict[str, Any]:
     ds = ShardedDataset(args.data)
     try:
         manifest = ds.manifest()
-        data = ds.load()
+        spec = data_features(ds, manifest)
+        if len(manifest["shards"]) != manifest["n_episodes"]:
+            raise OptionError(
+                f"--data: {args.data} is incomplete ({len(manifest['shards'])} of "
+                f"{manifest['n_episodes']} episodes): run dnn generate again to finish it"
+            )
+        data = ds.load(require=("z", "u", "success"))
+        check_columns(ds, data, spec)
     except (FileNotFoundError, ValueError) as err:
         raise OptionError(f"--data: {err}") from err
-    if not manifest.get("complete"):
-        raise OptionError(
-            f"--data: {args.data} is incomplete ({len(manifest['shards'])} of "
-            f"{manifest['n_episodes']} episodes): run dnn generate again to finish it"
-        )
     ok = np.asarray(data["success"], bool)
-    spec = manifest["config"]["features"]
     meta = {
         "subsystem": manifest["config"].get("subsystem", "S1"),
         "N": manifest["config"].get("N"),
         "step": manifest["config"].get("step"),
         "input_names": spec["input_names"],
         "output_names": spec["output_names"],
-        "data_hash": manifest["hash"],
+        "data_hash": manifest.get("hash"),
         "data_dir": str(Path(args.data).resolve()),
     }
     rows, paths = [], []
@@ -178,6 +179,33 @@ def train_command(args: argparse.Namespace) -> dict[str, Any]:
         paths.append(str(path))
         rows.append(table_row(model))
     return {"models": paths, "rows": rows, "n_failed_excluded": int(np.count_nonzero(~ok))}
+
+
+def data_features(ds: Any, manifest: dict[str, Any]) -> dict[str, Any]:
+    """The data set's layout (``config.features``: input and output names, output
+    bounds), checked; ValueError naming the manifest if it lacks a part."""
+    spec = manifest["config"].get("features")
+    keys = ("input_names", "output_names", "u_lo", "u_hi")
+    if not isinstance(spec, dict) or any(not isinstance(spec.get(k), list) for k in keys):
+        raise ValueError(
+            f"{ds.manifest_path}: config.features must hold the lists {', '.join(keys)} "
+            "(a data set written by dnn generate)"
+        )
+    if len(spec["u_lo"]) != len(spec["output_names"]) or len(spec["u_hi"]) != len(
+        spec["output_names"]
+    ):
+        raise ValueError(f"{ds.manifest_path}: config.features: u_lo and u_hi must have one "
+                         "entry per output name")  # fmt: skip
+    return spec
+
+
+def check_columns(ds: Any, data: dict[str, Any], spec: dict[str, Any]) -> None:
+    """ValueError naming the data set unless z and u have the columns its layout names."""
+    for key, names in (("z", "input_names"), ("u", "output_names")):
+        a = data[key]
+        if a.ndim != 2 or a.shape[1] != len(spec[names]):
+            raise ValueError(f"{ds.out}: {key} has shape {a.shape}, the manifest names "
+                             f"{len(spec[names])} {names}")  # fmt: skip
 
 
 def table_row(model: Any) -> dict[str, Any]:
@@ -252,7 +280,6 @@ def generate_command(args: argparse.Namespace) -> dict[str, Any]:
                       dt=args.dt, hierarchy_setting=args.hierarchy_setting)  # fmt: skip
     cfg["features"] = feature_config(cfg)
     ds = ShardedDataset(args.out)
-    before = len(ds.manifest()["shards"]) if ds.manifest_path.is_file() else 0
     t0 = time.perf_counter()
     try:
         m = ds.generate("controllers.dnn.generate:hierarchy_episode", args.episodes, args.seed,
@@ -261,12 +288,15 @@ def generate_command(args: argparse.Namespace) -> dict[str, Any]:
     except ValueError as err:
         raise OptionError(f"--out: {err}") from err
     wall = time.perf_counter() - t0
-    made = len(m["shards"]) - before
+    made = len(ds.last_run["generated"])
     # Samples made in this call per second and worker (the mean shard size times made).
     per_worker = m["n_samples"] * made / max(len(m["shards"]), 1) / wall / args.workers
     return {
         "out": str(ds.out), "hash": m["hash"], "complete": m["complete"],
         "episodes": len(m["shards"]), "episodes_generated_now": made,
+        "episodes_regenerated": len(ds.last_run["regenerated"]),
+        "shards_adopted": len(ds.last_run["adopted"]),
+        "manifest_rebuilt": ds.last_run["manifest_rebuilt"],
         "n_samples": m["n_samples"], "n_failed": m["n_failed"], "wall_s": wall,
         "samples_per_s_per_worker": per_worker if made else None,
         "hours_for_900k_per_worker": 9e5 / per_worker / 3600 if made and per_worker else None,
@@ -282,7 +312,7 @@ def bench_command(args: argparse.Namespace) -> dict[str, Any]:
     from controllers.dnn.controller import resolve_model
     from controllers.dnn.dataset import ShardedDataset
     from controllers.dnn.features import FeatureSpec
-    from controllers.dnn.model import DNNModel
+    from controllers.dnn.model import DNNModel, name_mismatch
     from controllers.hierarchy.agents import stage_cost
     from controllers.hierarchy.controller import hierarchy_nmpc
     from controllers.nmpc.problem import ProblemData
@@ -299,14 +329,19 @@ def bench_command(args: argparse.Namespace) -> dict[str, Any]:
     if not data_dir:
         raise OptionError("--data: the model names no data set; give --data DIR")
     try:
-        data = ShardedDataset(data_dir).load()
+        data = ShardedDataset(data_dir).load(require=("z", "success"))
     except (FileNotFoundError, ValueError) as err:
         raise OptionError(f"--data: {err}") from err
     plant = ColdBoxPlant(cv156_mode="pi")
     N = int(model.meta.get("N") or 6)
     spec = FeatureSpec.for_subsystem(plant.subsystems["S1"], N)
-    if model.meta.get("input_names") != spec.input_feature_names:
-        raise OptionError(f"--model: {path} does not fit S1 of this plant (retrain it)")
+    mismatch = name_mismatch("input_names", model.meta.get("input_names"),
+                             spec.input_feature_names)  # fmt: skip
+    if mismatch is not None:
+        raise OptionError(f"--model: {path} does not fit S1 of this plant: {mismatch}")
+    if data["z"].ndim != 2 or data["z"].shape[1] != spec.n_in:
+        raise OptionError(f"--data: {data_dir}: z has shape {data['z'].shape}, the model "
+                          f"takes {spec.n_in} inputs")  # fmt: skip
     # The fast gradient on S1's local problem of the model's data: CV155 from the model's
     # lower output bound (25 % for data of the hierarchy's defaults, 45 % for plain data).
     cv = [i for i, n in enumerate(spec.output_feature_names) if n.endswith(":CV155")]

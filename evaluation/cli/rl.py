@@ -20,8 +20,9 @@ def add_rl_parser(sub: Any) -> None:
         help="train PPO, SAC or TD3 on CryoColdBox-v0",
         description="Train an SB3 agent on a mix of scenarios (each sub-env cycles through "
         "them), actions rescaled to [-1, 1], observations normalised by VecNormalize, "
-        "hyperparameters from an rl-zoo3-format YAML file. Writes model.zip, "
-        "vecnormalize.pkl, config.json, monitor/, eval.csv and learning_curves.png to --out; "
+        "hyperparameters from an rl-zoo3-format YAML file. Writes policy.npz and "
+        "vecnormalize.json (read by rl:DIR, no pickles), SB3's model.zip and vecnormalize.pkl, "
+        "config.json, monitor/, eval.csv and learning_curves.png to --out; "
         "evaluate with `cryo-gym run --controller rl:DIR` (docs/rl.md).",
     )
     tr.add_argument("--algo", required=True, choices=ALGOS, help="algorithm")

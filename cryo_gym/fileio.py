@@ -23,6 +23,7 @@ from __future__ import annotations
 import os
 import re
 import reprlib
+import stat
 import tempfile
 import threading
 from collections.abc import Callable
@@ -285,6 +286,7 @@ def load_yaml(text: str, source: str = "<text>") -> Any:
 
 
 _UMASK_LOCK = threading.Lock()
+_RW_ALL = stat.S_IRUSR | stat.S_IWUSR | stat.S_IRGRP | stat.S_IWGRP | stat.S_IROTH | stat.S_IWOTH
 
 
 def umask() -> int:
@@ -297,7 +299,7 @@ def umask() -> int:
     except (OSError, ValueError, IndexError):
         pass
     with _UMASK_LOCK:
-        mask = os.umask(0o022)
+        mask = os.umask(stat.S_IWGRP | stat.S_IWOTH)
         os.umask(mask)
     return mask
 
@@ -310,7 +312,7 @@ def atomic_write(path: str | Path, write: Callable[[IO[Any]], None], mode: str =
     path = Path(path)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
-        os.fchmod(fd, 0o666 & ~umask())
+        os.fchmod(fd, _RW_ALL & ~umask())
         with os.fdopen(fd, mode) as fh:
             write(fh)
             fh.flush()

@@ -368,8 +368,10 @@ class ShardedDataset:
         address: str | None,
         progress: bool,
     ) -> dict[str, Any]:
-        for stray in self.out.glob(".*.tmp"):  # temporary files of a killed writer
-            stray.unlink(missing_ok=True)
+        # The temporary files of a killed writer (its shards' and manifest's only).
+        for pattern in (".shard-*.npz.*.tmp", f".{MANIFEST}.*.tmp"):
+            for stray in self.out.glob(pattern):
+                stray.unlink(missing_ok=True)
         config = json.loads(json.dumps(config))  # plain JSON types, as stored
         name = source if isinstance(source, str) else _qualname(source)
         ident = {"n_episodes": n_episodes, "seed": seed, "config": config, "source": name}

@@ -57,6 +57,11 @@ def quote(value: Any, limit: int = QUOTE_CHARS) -> str:
     return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
+def quote_names(items: Any) -> str:
+    """``items`` (keys of any type) quoted by ``quote``, sorted, as ``[a, b, ...]``."""
+    return "[" + ", ".join(sorted(quote(k) for k in items)) + "]"
+
+
 def read_text(path: str | Path, what: str = "file", max_bytes: int = MAX_TEXT_BYTES) -> str:
     """The UTF-8 text of ``path`` (a ``what``, e.g. "scenario file", in the messages);
     TextFileError naming the file if it is missing, a directory, unreadable, larger than
@@ -342,6 +347,7 @@ __all__ = [
     "bound",
     "load_yaml",
     "quote",
+    "quote_names",
     "read_text",
     "umask",
 ]

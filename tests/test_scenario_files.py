@@ -39,7 +39,7 @@ BOMB = "\n".join(
         ("dup.toml", b"duration = 100\nduration = 200\n", r"dup.toml: cannot parse"),
         ("bomb.yaml", BOMB.encode(), r"bomb.yaml: its aliases .* more than 10,000"),
         ("loop.yaml", b"duration: 100\nload: &a [*a]\n", r"loop.yaml: its aliases"),
-        ("keys.yaml", b"duration: 10\n1: 2\nfoo: 3\n", r"unknown fields 'foo', 1"),
+        ("keys.yaml", b"duration: 10\n1: 2\nfoo: 3\n", r"unknown fields \['foo', 1\]"),
         ("syntax.yaml", b"duration: [1, 2\n", r"syntax.yaml, line 2, column 1"),
         ("list.yaml", b"- 1\n- 2\n", r"expected a mapping of scenario fields, got \[1, 2\]"),
     ],

@@ -28,7 +28,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from cryo_gym.fileio import TextFileError, load_yaml, quote, read_text
+from cryo_gym.fileio import TextFileError, load_yaml, quote, quote_names, read_text
 
 ALGOS = ("ppo", "sac", "td3")
 ENV_ID = "CryoColdBox-v0"
@@ -85,8 +85,7 @@ def load_hyperparameters(algo: str, path: str | Path | None = None) -> Hyperpara
     elif len(data) == 1:
         section = next(iter(data.values()))
     else:
-        found = sorted(quote(k) for k in data)
-        raise HyperparameterError(f"{path}: no section {ENV_ID!r} (found {', '.join(found)})")
+        raise HyperparameterError(f"{path}: no section {ENV_ID!r} (found {quote_names(data)})")
     if not isinstance(section, dict):
         raise HyperparameterError(f"{path}: the section must be a mapping of keys")
     return parse_section(algo, section, str(path))

@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from cryo_gym.disturbance import lookup, profile_arrays
-from cryo_gym.fileio import quote
+from cryo_gym.fileio import quote, quote_names
 from cryo_gym.parameters import PlantParams
 from cryo_gym.signals import (
     LOAD_RANGE,
@@ -149,11 +149,7 @@ def _check_prbs(i: int, p: Any, duration: float) -> PRBS:
     unknown = set(p) - set(PRBS_FIELDS)
     missing = {"signal", "low", "high"} - set(p)
     if unknown or missing:
-        what = (
-            f"unknown fields {sorted(map(quote, unknown))}"
-            if unknown
-            else f"missing {sorted(missing)}"
-        )
+        what = f"unknown fields {quote_names(unknown)}" if unknown else f"missing {sorted(missing)}"
         raise ScenarioError(f"{where}: {what}; expected {form}")
     sig = p["signal"]
     if sig not in ("load", *SETPOINT_NAMES):
@@ -236,7 +232,7 @@ class Scenario:
         unknown = set(self.setpoints) - set(SETPOINT_NAMES)
         if unknown:
             raise ScenarioError(
-                f"setpoints: unknown names {sorted(map(quote, unknown))}; use {SETPOINT_NAMES}"
+                f"setpoints: unknown names {quote_names(unknown)}; use {SETPOINT_NAMES}"
             )
         self.setpoints = {
             k: check_setpoint(

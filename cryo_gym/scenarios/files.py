@@ -30,7 +30,7 @@ from collections import OrderedDict
 from pathlib import Path
 from typing import Any
 
-from cryo_gym.fileio import TextFileError, bound, load_yaml, quote, read_text
+from cryo_gym.fileio import TextFileError, bound, load_yaml, quote, quote_names, read_text
 from cryo_gym.scenarios.base import Scenario, ScenarioError
 
 _KEYS = {"name", "description", "duration", "load", "setpoints", "prbs"}
@@ -75,8 +75,9 @@ def load_scenario_file(path: str | Path) -> Scenario:
         raise ScenarioError(f"{path}: expected a mapping of scenario fields, got {quote(data)}")
     unknown = set(data) - _KEYS
     if unknown:
-        names = sorted(quote(k) for k in unknown)
-        raise ScenarioError(f"{path}: unknown fields {', '.join(names)}; allowed {sorted(_KEYS)}")
+        raise ScenarioError(
+            f"{path}: unknown fields {quote_names(unknown)}; allowed {sorted(_KEYS)}"
+        )
     if "duration" not in data:
         raise ScenarioError(f"{path}: 'duration' (s) is required")
     fields: dict[str, Any] = dict(data)

@@ -73,11 +73,27 @@ def default_controllers() -> list[str]:
     return list(CONTROLLERS)
 
 
+def _options(controller: str, trust_pickle: bool) -> dict[str, Any]:
+    """The options of ``controller`` beyond its period: ``trust_pickle`` goes to rl:DIR
+    rows only."""
+    return {"trust_pickle": True} if trust_pickle and controller.startswith("rl:") else {}
+
+
 def run_one(
-    controller: str, scenario: str, seed: int, dt: float, episode_length: float | None
+    controller: str,
+    scenario: str,
+    seed: int,
+    dt: float,
+    episode_length: float | None,
+    trust_pickle: bool = False,
 ) -> dict[str, Any]:
-    """One episode; the runner's summary plus ``oracles``, or ``{"error": ...}``."""
-    return run_job(EpisodeJob(controller, scenario, seed, dt, episode_length))
+    """One episode; the runner's summary plus ``oracles``, or ``{"error": ...}``
+    (``trust_pickle``: see ``run_leaderboard``)."""
+    return run_job(
+        EpisodeJob(
+            controller, scenario, seed, dt, episode_length, _options(controller, trust_pickle)
+        )
+    )
 
 
 def _std(values: Sequence[float]) -> float:
@@ -165,13 +181,17 @@ def run_leaderboard(
     address: str | None = None,
     fresh: bool = False,
     imports: Sequence[str] = (),
+    trust_pickle: bool = False,
 ) -> dict[str, Any]:
     """Run every (controller, scenario, seed); write the table, JSON and figure to ``out``
     (None: write nothing, keep no episodes). ``backend``/``workers``/``address``: the
     executor (``evaluation.executor``); ``imports``: modules every worker imports first;
-    ``fresh``: rerun episodes kept in ``OUT/episodes`` by an earlier run. Returns ``{"rows":
-    [...], "controllers", "scenarios", "seeds", "dt", "episode_length", "workers",
-    "backend", "throughput", "wall_time_s", "files"}``."""
+    ``fresh``: rerun episodes kept in ``OUT/episodes`` by an earlier run.
+    ``trust_pickle``: let rl:DIR rows read SB3's pickles of folders without
+    ``policy.npz`` (``controllers.rl.policy``; a pickle runs any code planted in it). The
+    rl:DIR folders are checked (and read) before anything runs. Returns ``{"rows": [...],
+    "controllers", "scenarios", "seeds", "dt", "episode_length", "workers", "backend",
+    "throughput", "wall_time_s", "files"}``."""
     from controllers import make_controller
     from controllers.registry import resolve_factory
     from cryo_gym.plugins import import_modules
@@ -201,12 +221,13 @@ def run_leaderboard(
     durations = {s: get_scenario(s).duration for s in scenarios}  # ScenarioError if unknown
     for name in controllers:  # fail before running anything on a name that cannot run
         if name.startswith("rl:"):
-            make_controller(name, period=dt)  # checks the folder, its files and dt
+            # checks the folder, its files and dt; reads no pickle unless trusted
+            make_controller(name, period=dt, **_options(name, trust_pickle))
         elif resolve_factory(name) is None:
             make_controller(name, period=dt)  # raises the "unknown controller" error
 
     jobs = [
-        EpisodeJob(c, s, seed, dt, episode_length)
+        EpisodeJob(c, s, seed, dt, episode_length, _options(c, trust_pickle))
         for c in controllers
         for s in scenarios
         for seed in seeds

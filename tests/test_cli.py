@@ -132,3 +132,22 @@ def test_bench_env_json_keeps_its_keys_and_adds_the_batched_env(capsys) -> None:
 def test_bench_env_rejects_bad_batch_sizes(capsys, value: str) -> None:
     assert main(["bench-env", "--n-envs", value]) == 2
     assert "--n-envs" in capsys.readouterr().err
+
+
+def test_a_command_that_needs_a_missing_extra_names_it(monkeypatch, capsys) -> None:
+    """Without stable-baselines3, ``rl train`` exits 2 and says which extra installs it."""
+    import importlib
+
+    import cryo_gym.extras as extras
+
+    real = importlib.import_module
+
+    def no_sb3(name, *args, **kwargs):
+        if name.split(".")[0] == "stable_baselines3":
+            raise ImportError(f"No module named {name!r}")
+        return real(name, *args, **kwargs)
+
+    monkeypatch.setattr(extras.importlib, "import_module", no_sb3)
+    assert main(["rl", "train", "--algo", "ppo", "--timesteps", "10", "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "rl train needs stable_baselines3" in err and "cryo-gym[rl]" in err

@@ -72,6 +72,10 @@ def test_short_ppo_run_saves_what_it_documents(ppo_run) -> None:
     assert saved["scenarios"] == ["load-step-up", "prbs"]
     assert {"stable_baselines3", "torch", "gymnasium", "cryo_gym"} <= set(saved["versions"])
     assert saved["hyperparams"]["n_steps"] == 64
+    # steps/s of the training alone: the final evaluation (after the learning loop) is not
+    # in its time, which made it 6e10 steps/s when it was subtracted from the wall time
+    assert 0 < saved["steps_per_s"] < 1e5
+    assert saved["train_time_s"] < saved["wall_time_s"]
     # 120 s episodes of 60 steps: 256 steps over 2 envs hold at least 2 finished episodes
     # per env, and the cycle alternates the two scenarios
     with open(next((out / "monitor").glob("0.monitor.csv"))) as f:

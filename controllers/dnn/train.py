@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 
 from controllers.dnn.model import DNNModel
+from cryo_gym.extras import require
 
 STRUCTURES = {"1x25": (25,), "2x25": (25, 25), "3x25": (25, 25, 25)}
 BLOCKS = 16  # fixed partial sums of the gradient: the same result for 1 to 16 threads
@@ -307,7 +308,7 @@ def train(
     ``ms_per_epoch``, ``cpu_time_s``, ``threads``, ``n_train``, ``n_val``, ``epochs``,
     ``best_epoch`` and the config.
     """
-    import torch
+    torch = require("torch", "dnn train")
 
     Z, U = np.asarray(Z, float), np.asarray(U, float)
     if Z.ndim != 2 or U.ndim != 2 or len(Z) != len(U):

@@ -34,6 +34,7 @@ import gymnasium as gym
 import numpy as np
 
 from controllers.base import Controller
+from cryo_gym.extras import require
 from cryo_gym.fileio import TextFileError, atomic_write, quote, read_text
 
 MODEL_FILE = "model.zip"
@@ -54,7 +55,7 @@ class PolicyLoadError(ValueError):
 
 
 def _algo_class(algo: str) -> Any:
-    import stable_baselines3 as sb3
+    sb3 = require("stable_baselines3", "an rl:DIR policy")
 
     classes = {"ppo": sb3.PPO, "sac": sb3.SAC, "td3": sb3.TD3}
     if algo not in classes:

@@ -36,6 +36,7 @@ import numpy as np
 
 from controllers.rl.curves import monitor_rows, plot_learning_curves
 from controllers.rl.hyperparams import Hyperparameters, check_algo, load_hyperparameters
+from cryo_gym.extras import require
 
 DEFAULT_SCENARIOS = ("prbs", "load-step-up", "load-step-down")
 MONITOR_KEYS = ("J_c_cl", "survived_s", "terminated_early", "scenario")
@@ -245,7 +246,7 @@ def train(
     threads: torch CPU threads; max_wall_time [s]: stop (and save) after this much wall
     time even if fewer than timesteps steps are done (recorded in config.json).
     """
-    import stable_baselines3 as sb3  # noqa: F401  (fail early if missing)
+    require("stable_baselines3", "rl train")  # fail early, naming the extra, if missing
     import torch
     from stable_baselines3.common.vec_env import VecNormalize
 
@@ -359,9 +360,11 @@ def train(
     if eval_freq > 0:
         evaluate(0)  # the untrained policy (with init_action steady: about the held start)
     model.learn(total_timesteps=hp.n_timesteps, callback=callback, tb_log_name=algo)
-    wall = time.perf_counter() - t_start
+    # the training's own time: the learning loop, less the evaluations run inside it
+    train_s = time.perf_counter() - t_start - eval_time[0]
     if scorer is not None and (not eval_rows or eval_rows[-1]["timesteps"] != model.num_timesteps):
         evaluate(model.num_timesteps)
+    wall = time.perf_counter() - t_start
 
     model.save(out / MODEL_FILE)
     if vec_normalize is not None:
@@ -380,7 +383,8 @@ def train(
         "stopped_by_wall_time": bool(callback.stopped_by_wall_time),
         "wall_time_s": wall,
         "eval_wall_time_s": eval_time[0],
-        "steps_per_s": model.num_timesteps / max(wall - eval_time[0], 1e-9),
+        "train_time_s": train_s,
+        "steps_per_s": model.num_timesteps / train_s if train_s > 0 else None,
         "n_episodes": len(episodes),
         "n_episodes_terminated": int(sum(bool(e["terminated_early"]) for e in episodes)),
         "final_eval": eval_rows[-1] if eval_rows else None,

@@ -20,9 +20,11 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
-from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
 from cryo_gym.envs.vector import CryoColdBoxVectorEnv
+from cryo_gym.extras import require
+
+VecEnv = require("stable_baselines3.common.vec_env.base_vec_env", "the SB3 adapter").VecEnv
 
 
 def _info_list(infos: dict[str, Any], n: int) -> list[dict[str, Any]]:

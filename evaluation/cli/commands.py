@@ -33,6 +33,7 @@ import evaluation.cli.rl as rl
 import evaluation.cli.run as run
 import evaluation.cli.steady_state as steady_state
 from cryo_gym import jsonio
+from cryo_gym.extras import MissingExtraError
 from evaluation.cli.options import OptionError
 from evaluation.runner import FAILED_UPDATE_SHARE
 
@@ -81,7 +82,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 file=sys.stderr,
             )
             return 1
-    except OptionError as err:
+    except (OptionError, MissingExtraError) as err:
         print(f"cryo-gym {args.command}: error: {err}", file=sys.stderr)
         return 2
     except RuntimeError as err:

@@ -100,3 +100,12 @@ def test_train_and_table2_commands(tmp_path: Path, monkeypatch: pytest.MonkeyPat
     assert row["n_train"] + row["n_val"] == 300 and row["val_mse"] < 1.0
     assert main(argv[:-2] + ["--threads", "17", "--json"]) == 2
     assert "--threads must be in [0, 16]" in capsys.readouterr().err
+    # a validation share that leaves no sample is refused, naming it (not a traceback)
+    assert main([*argv, "--val-fraction", "0.0001"]) == 2
+    assert "--val-fraction 0.0001: 300 samples cannot be split" in capsys.readouterr().err
+
+
+def test_generate_address_needs_the_ray_backend(tmp_path: Path, capsys) -> None:
+    argv = ["dnn", "generate", "--out", str(tmp_path / "d"), "--address", "10.0.0.1:6379"]
+    assert main(argv) == 2
+    assert "--address: a Ray cluster address needs --backend ray" in capsys.readouterr().err

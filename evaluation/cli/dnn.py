@@ -171,10 +171,13 @@ def train_command(args: argparse.Namespace) -> dict[str, Any]:
                           seed=args.seed, threads=args.threads,
                           time_budget_s=args.time_budget, chunk=args.chunk,
                           eval_every=args.eval_every)  # fmt: skip
-        model, rec = train(
-            data["z"][ok], data["u"][ok], cfg, np.asarray(spec["u_lo"]), np.asarray(spec["u_hi"]),
-            meta=meta, progress=not args.no_progress,
-        )  # fmt: skip
+        try:
+            model, rec = train(
+                data["z"][ok], data["u"][ok], cfg, np.asarray(spec["u_lo"]),
+                np.asarray(spec["u_hi"]), meta=meta, progress=not args.no_progress,
+            )  # fmt: skip
+        except ValueError as err:  # e.g. a split that leaves no validation sample
+            raise OptionError(f"--val-fraction {args.val_fraction:g}: {err}") from err
         path = model.save(Path(args.out) / model_filename(hidden))
         paths.append(str(path))
         rows.append(table_row(model))
@@ -276,6 +279,8 @@ def generate_command(args: argparse.Namespace) -> dict[str, Any]:
         raise OptionError(f"--episode-length must be in (0, 1e5] s, got {args.episode_length}")
     if not 0 < args.dt <= 60:
         raise OptionError(f"--dt must be in (0, 60] s, got {args.dt}")
+    if args.address is not None and args.backend != "ray":
+        raise OptionError("--address: a Ray cluster address needs --backend ray")
     cfg = make_config(**DATA_DESIGNS[args.data_design], episode_length=args.episode_length,
                       dt=args.dt, hierarchy_setting=args.hierarchy_setting)  # fmt: skip
     cfg["features"] = feature_config(cfg)

@@ -11,6 +11,8 @@
   cryo-gym dnn bench    [--model PATH] [--data DIR] [--n N] [--json]
   cryo-gym dnn compare  [--scenario NAME] [--model PATH] [--out DIR] [--figures DIR]
                         [--episode-length S] [--seed S] [--jobs J] [--no-progress] [--json]
+  cryo-gym dnn export   --format onnx|st [--model NAME|PATH] --out DIR [--n N] [--seed S]
+                        [--json]
 
 ``generate`` writes a sharded data set of closed-loop S1 solves (``controllers.dnn.generate``)
 and resumes a killed run when called again with the same arguments; called again with more
@@ -30,6 +32,7 @@ with ``--json`` one object with ``rows``, each with ``structure``, ``architectur
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -107,6 +110,8 @@ def add_parser(sub: Any) -> None:
                     help="processes [1, 3] (1: sequential, undisturbed timings)")  # fmt: skip
     cp.add_argument("--no-progress", action="store_true")
     cp.add_argument("--json", action="store_true", help="print one JSON object")
+
+    add_export_parser(dsub)
 
 
 def model_filename(hidden: tuple[int, ...]) -> str:
@@ -370,12 +375,82 @@ def compare_command(args: argparse.Namespace) -> dict[str, Any]:
                    jobs=args.jobs, progress=not args.no_progress)  # fmt: skip
 
 
+# -- dnn export (issue 24, item 4) ----------------------------------------------------------
+def add_export_parser(dsub: Any) -> None:
+    """``cryo-gym dnn export --format onnx|st [--model NAME|PATH] --out DIR [--n N]
+    [--seed S] [--json]``: the model as ``DIR/<model>.onnx`` or ``DIR/<model>.st``
+    (IEC 61131-3 Structured Text), checked against the Python model on N inputs drawn in
+    its training input box (``controllers.dnn.export``)."""
+    ex = dsub.add_parser("export", help="the model as ONNX or IEC 61131-3 Structured Text, "
+                         "checked against the Python model")  # fmt: skip
+    ex.add_argument("--format", required=True, choices=["onnx", "st"],
+                    help="onnx (onnxruntime checks it) or st (Structured Text, checked by "
+                    "its translation to C, compiled and run)")  # fmt: skip
+    ex.add_argument("--model", help="model file or shipped name (default: nn-2-25)")
+    ex.add_argument("--out", required=True, help="folder for the exported file")
+    ex.add_argument("--n", type=int, default=10_000,
+                    help="validation inputs of the check [1, 1000000]")  # fmt: skip
+    ex.add_argument("--seed", type=int, default=0, help="seed of the validation inputs >= 0")
+    ex.add_argument("--json", action="store_true", help="print one JSON object")
+
+
+def writable_folder(option: str, folder: str) -> Path:
+    """``folder``, created if missing, after a test file was written in it; OptionError
+    naming ``option`` otherwise."""
+    import tempfile
+
+    path = Path(folder)
+    if path.exists() and not path.is_dir():
+        raise OptionError(f"{option}: {folder!r} is not a directory")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=path):
+            pass
+    except OSError as err:
+        raise OptionError(f"{option}: cannot write in {folder!r}: {err.strerror or err}") from err
+    return path
+
+
+def export_command(args: argparse.Namespace) -> dict[str, Any]:
+    """Export and check; returns the record of ``controllers.dnn.export.export`` with the
+    model's path and size."""
+    from controllers.dnn.controller import resolve_model
+    from controllers.dnn.export import export
+    from controllers.dnn.model import DNNModel
+
+    if not 1 <= args.n <= 1_000_000:
+        raise OptionError(f"--n must be in [1, 1000000], got {args.n}")
+    if args.seed < 0:
+        raise OptionError(f"--seed must be >= 0, got {args.seed}")
+    path = resolve_model(args.model)
+    try:
+        model = DNNModel.load(path)
+    except (FileNotFoundError, ValueError) as err:
+        raise OptionError(f"--model: {err}") from err
+    if args.format == "onnx":
+        try:
+            import onnx  # noqa: F401
+            import onnxruntime  # noqa: F401
+        except ImportError as err:
+            raise OptionError(
+                f"--format onnx needs the packages onnx and onnxruntime ({err}): "
+                "pip install 'cryo-gym[dnn]'"
+            ) from err
+    out = writable_folder("--out", args.out)
+    rec = export(model, args.format, out, path.stem, source=path.name, n=args.n, seed=args.seed)
+    if not rec["checked"]:
+        print(f"cryo-gym dnn export: warning: {rec['path']} is not checked: {rec['reason']}",
+              file=sys.stderr)  # fmt: skip
+    return {"model": str(path), "model_bytes": path.stat().st_size, **rec}
+
+
 COMMANDS = {
     "generate": generate_command,
     "train": train_command,
     "table2": table2_command,
     "bench": bench_command,
     "compare": compare_command,
+    "export": export_command,
 }
 
 

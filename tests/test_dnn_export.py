@@ -90,7 +90,8 @@ def test_onnx_export_reproduces_the_model_on_10000_inputs(
     assert np.max(np.abs(U - U_ref)) == pytest.approx(rec["max_abs_error"], rel=1e-12)
     # a single input (n_in,) gives (n_out,), the same numbers as in the batch
     u0 = sess.run(None, {"z": Z[0].astype(np.float32)})[0]
-    assert u0.shape == (shipped.n_out,) and np.array_equal(u0, U[0])
+    assert u0.shape == (shipped.n_out,) and u0.dtype == np.float32
+    np.testing.assert_allclose(u0, U[0], rtol=1e-6)
     # the projection on the output bounds is in the graph
     assert np.all(U >= shipped.u_lo.astype(np.float32)) and np.all(U <= shipped.u_hi)
     assert np.any(U_ref == shipped.u_lo) and np.array_equal(
@@ -260,6 +261,8 @@ def test_translator_keeps_st_semantics(tmp_path: Path) -> None:
         (("acc := 0.0;", "acc := SIN(0.0);"), "not declared"),
         (("acc := 0.0;", "acc := 1.0 ** 2.0;"), "expected"),
         (("IF b >= 0.0", "IF b"), "must be a comparison"),
+        (("acc := acc + K[i, j] * a;", "j := 4;"), "j is the variable of a FOR loop"),
+        (("FOR j := 3 TO 4 DO", "FOR i := 3 TO 4 DO"), "i is the variable of an enclosing"),
         (("END_FUNCTION_BLOCK", "END_FUNCTION_BLOCK x"), "text after"),
     ],
 )

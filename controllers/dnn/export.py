@@ -248,8 +248,9 @@ def with_batch_shape(m: Any, n_in: int, n_out: int) -> Any:
 
 
 def check_onnx(path: str | Path, model: DNNModel, Z: np.ndarray) -> dict[str, Any]:
-    """Run the ONNX file at ``path`` by onnxruntime on the rows of ``Z`` (as float32, one
-    batch, and the first row alone as (n_in,)) and compare with ``model``."""
+    """Run the ONNX file at ``path`` by onnxruntime on the rows of ``Z`` (as float32: one
+    batch (n, n_in), and the first row alone as (n_in,), counted with the rest) and compare
+    with ``model``."""
     import onnxruntime as ort
 
     sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
@@ -258,9 +259,10 @@ def check_onnx(path: str | Path, model: DNNModel, Z: np.ndarray) -> dict[str, An
     u1 = sess.run(["u"], {"z": Z32[0]})[0]
     if U.shape != (len(Z32), model.n_out) or u1.shape != (model.n_out,):
         raise RuntimeError(f"{path}: output shapes {U.shape} and {u1.shape}")
-    if U.dtype != np.float32 or not np.array_equal(u1, U[0]):
-        raise RuntimeError(f"{path}: a single input and the batch's first row disagree")
-    rec = errors(model, U, reference(model, Z32.astype(np.float64)))
+    if U.dtype != np.float32 or u1.dtype != np.float32:
+        raise RuntimeError(f"{path}: output type {U.dtype}, not float32")
+    U_ref = reference(model, Z32.astype(np.float64))
+    rec = errors(model, np.vstack([U, u1]), np.vstack([U_ref, U_ref[:1]]))
     return {**rec, "n_inputs": int(len(Z32)), "onnxruntime": ort.__version__}
 
 

@@ -31,12 +31,13 @@ accesses subtract the declared lower bound; with ``bounds_check=True`` every acc
 checked against the declared range and an out-of-range index aborts the program naming
 the array and the line.
 
-The function block becomes a struct (inputs, outputs and local variables, zero-initialised
-like a PLC instance) and a function ``<name>_call(struct *)``; the constants are
-file-scope ``static const`` arrays. ``run`` feeds rows of inputs to the block in the order
-of its ``VAR_INPUT`` declarations, returns its outputs in the order of ``VAR_OUTPUT`` and the
-time per call (the C harness's clock, the inputs written to and the outputs read from the
-instance included).
+The function block becomes a struct ``fb_<name>_t`` (inputs, outputs and local variables as
+members ``v_<name>``, zero-initialised like a PLC instance) and a function
+``fb_<name>_call(fb_<name>_t *)``; the constants are file-scope ``static const`` arrays
+``c_<name>``. The variable of a FOR loop is never assigned inside the loop (as ST
+requires). ``run`` feeds rows of inputs to the block in the order of its ``VAR_INPUT``
+declarations, returns its outputs in the order of ``VAR_OUTPUT`` and the time per call (the
+C harness's clock, the inputs written to and the outputs read from the instance included).
 """
 
 from __future__ import annotations
@@ -135,6 +136,7 @@ class _Parser:
         self.vars: dict[str, Variable] = {}  # upper-case name -> variable
         self.bounds_check = bounds_check
         self.loops = 0
+        self.loop_vars: set[str] = set()
 
     # -- tokens ---------------------------------------------------------------------------
     @property
@@ -274,7 +276,11 @@ class _Parser:
             self.expect("DO")
             v, end = f"self->v_{var.name}", f"st_end_{self.loops}"
             self.loops += 1
+            if var.name in self.loop_vars:
+                raise self.error(f"{var.name} is the variable of an enclosing FOR loop")
+            self.loop_vars.add(var.name)
             body = self.statements(("END_FOR",), depth + 1)
+            self.loop_vars.discard(var.name)
             self.expect("END_FOR")
             self.expect(";")
             # the end value evaluated once, before the first pass
@@ -317,6 +323,8 @@ class _Parser:
     def designator(self, assign: bool = False) -> tuple[str, str]:
         line = self.tok.line
         var = self.variable(self.ident())
+        if assign and var.name in self.loop_vars:
+            raise self.error(f"{var.name} is the variable of a FOR loop around it")
         if assign and var.section in ("constant", "input"):
             what = "an input" if var.section == "input" else "a constant"
             raise self.error(f"{var.name} is {what}")

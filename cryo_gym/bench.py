@@ -471,13 +471,10 @@ def _batched_time_split(v: Any, k: int, batch_steps: int, a: np.ndarray) -> dict
     ROS2 steps with a fresh W^-1 ("fresh") and with a kept one ("step"), y, outputs and
     saturation properties) timed: us per env step in them ("plant") and in everything
     else ("bookkeeping"), and the calls per batch step."""
-    b = v.unwrapped._batch
     spent = [0.0]
     calls: Counter = Counter()
     names = ("fresh", "step", "y", "out", "fresh1", "step1", "y1", "sat")
-    buffers = [(n, getattr(b, n)) for n in names]
-    for e in v.unwrapped.envs:  # one env steps with its own (and a bath limit is bisected)
-        buffers += [("fresh", e.sim._fresh), ("step", e.sim._step), ("y", e._y), ("out", e._out)]
+    buffers = v.unwrapped.kernel.calls()  # the batch's, and the bath-limit bisection's
 
     def timed(name: str, trigger: Any) -> Any:
         def run() -> None:

@@ -79,3 +79,23 @@ def plant_from_subsystems(parts: dict[str, float]) -> np.ndarray:
     if missing:
         raise KeyError(f"missing inputs: {missing}")
     return np.array([float(parts[n]) for n in ACTION_ORDER])
+
+
+# -- the env's observation (cryo_gym.envs): measured tags, sensor noise, bounds ----------
+MEASURED_TAGS = ("LTB131", "TTb108", "TTb130", "M_out", "PTb207", "PTb218", "TTb128", "Feb150")
+"""The plant tags the env observes, in observation order (then the set-points, then
+optionally the load)."""
+SENSOR_NOISE_STD = {  # one sensor standard deviation, SI
+    "LTB131": 0.1, "TTb108": 0.01, "TTb130": 0.01, "M_out": 1e-4,
+    "PTb207": 200.0, "PTb218": 50.0, "TTb128": 0.01, "Feb150": 1e-4,
+}  # fmt: skip
+OBSERVATION_BOUNDS = {
+    "LTB131": (-50.0, 150.0), "TTb108": (0.0, 100.0), "TTb130": (0.0, 100.0),
+    "M_out": (-1.0, 1.0), "PTb207": (0.0, 3.0e6), "PTb218": (0.0, 5.0e5),
+    "TTb128": (0.0, 100.0), "Feb150": (-1.0, 1.0),
+}  # fmt: skip
+"""Bounds of the measured tags' observations, SI: they contain every value a state inside
+the property domain (3.5-85 K, HP P <= 20 bar, LP P <= 2.2 bar) and the level (0-100 %)
+can show with up to 10 sensor standard deviations of noise, so observations are never
+clipped. The set-points' bounds are their ranges, the load's its range
+(``cryo_gym.scenarios``)."""

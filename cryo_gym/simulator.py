@@ -109,6 +109,11 @@ class PlantSimulator:
         self._i_M = plant.state_names.index("M_bath")
         self._V_bath = plant.params.V_bath
 
+    def calls(self) -> list[tuple[str, Buffered]]:
+        """(name, buffer) of the compiled calls: the ROS2 step with a fresh W^-1 ("fresh")
+        and with the kept one ("step"), the outputs ("out") and y ("y"), for timing them."""
+        return [("fresh", self._fresh), ("step", self._step), ("out", self._out), ("y", self._y)]
+
     def reset_jacobian(self) -> None:
         """Force W^-1 to be re-evaluated at the next step (after a jump in state)."""
         self._w_age = self.jacobian_every

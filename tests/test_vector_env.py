@@ -25,7 +25,8 @@ from cryo_gym.envs.cold_box import (
     substep_lengths,
     termination_codes,
 )
-from cryo_gym.envs.vector import ARRAY_MIN_ENVS, CryoColdBoxVectorEnv, _rounded_times
+from cryo_gym.envs.control_step import rounded_times
+from cryo_gym.envs.vector import CryoColdBoxVectorEnv
 from cryo_gym.plant import DOMAIN_TOLERANCE
 from cryo_gym.scenarios import SETPOINT_NAMES, Scenario
 from cryo_gym.scenarios.batch import InstanceBatch
@@ -88,7 +89,7 @@ def test_same_trajectories_as_single_envs_through_autoresets(parallel: str) -> N
     s = _singles(n, info_level="minimal", **kw)
     o1, i1 = v.reset(seed=11)
     if parallel == "simd":  # the lane libraries, not the serial fallback
-        assert v._batch.fresh.f.is_a("External") and v._batch.step.f.is_a("External")
+        assert v.kernel.batch.fresh.f.is_a("External") and v.kernel.batch.step.f.is_a("External")
     o2, i2 = s.reset(seed=11)
     np.testing.assert_array_equal(o1, o2)
     np.testing.assert_array_equal(i1["initial_action"], i2["initial_action"])
@@ -234,7 +235,7 @@ def test_simulator_use_jacobian_continues_as_its_own_w_inverse() -> None:
 
     e = CryoColdBoxEnv(scenario="nominal")
     e.reset(seed=0)
-    x, u, d = e.state, e._u, 407.39
+    x, u, d = e.state, e.snapshot().u, 407.39
     own = PlantSimulator(e.plant, 1.0, jacobian_every=2)
     x1 = own.step(x, u, d)
     x2 = own.step(x1, u, d)  # the second step reuses W^-1 from x
@@ -343,13 +344,13 @@ def test_full_infos_match_those_of_single_envs() -> None:
 
 @pytest.mark.parametrize("n", [1, 4])
 def test_same_step_autoreset_clipping_load_and_scale_as_single_envs(n: int) -> None:
-    """The bookkeeping in arrays (n >= ARRAY_MIN_ENVS) and env by env (n = 1) against
-    single envs: out-of-range actions (clipped), the load observed, a reward scale, noise,
-    SAME_STEP resets with their final infos."""
+    """The batched env of one plant and of four against single envs: out-of-range actions
+    (clipped), the load observed, a reward scale, noise, SAME_STEP resets with their final
+    infos."""
     kw = {"dt": 1.5, "episode_length": 6.0, "observation_noise": 2.0, "observe_load": True,
           "reward_scale": 3.0, "scenario": "prbs"}  # fmt: skip
     v = CryoColdBoxVectorEnv(n, autoreset_mode="SameStep", **kw)
-    assert v._fast == (n >= ARRAY_MIN_ENVS)
+    assert v.kernel.n == n and all(e.kernel is v.kernel for e in v.envs)
     s = _singles(n, mode=AutoresetMode.SAME_STEP, info_level="minimal", **kw)
     (o1, _), (o2, _) = v.reset(seed=21), s.reset(seed=21)
     np.testing.assert_array_equal(o1, o2)
@@ -420,29 +421,24 @@ def test_step_bookkeeping_array_functions() -> None:
         np.array([50.0, 50.0, 0.0, 100.0, 50.0]), xdot, np.array([0.1, -1.0, 0.1, 0.1, 0.1])
     )
     assert codes.tolist() == [0, 1, 2, 3, -1]
-    env = CryoColdBoxEnv(scenario="nominal")  # the single env's checks on floats
-    levels, margin_values = [50.0, 50.0, 0.0, 100.0, 50.0], [0.1, -1.0, 0.1, 0.1, 0.1]
-    for q, code in enumerate(codes):
-        want = None if code < 0 else TERMINATION_REASONS[code]
-        assert env._termination(levels[q], xdot[q], margin_values[q]) == want
     assert [TERMINATION_REASONS[c] for c in codes[:4]] == [
         "integrator_failure", "property_domain", "bath_empty", "bath_overfull",
     ]  # fmt: skip
     # every plant inside (the shortcut without the row-wise selection), and its edges: a
     # margin of exactly -DOMAIN_TOLERANCE is inside, a level of 0 or 100 % is not, a NaN
-    # level is no reason (the single env's checks on floats agree)
+    # level is no reason; one plant (the single env's row) as any row of a batch
     levels = np.array([0.5, 99.9, 50.0, 0.0, 100.0, np.nan])
     margins = np.array([0.0, -DOMAIN_TOLERANCE, 0.1, 0.1, 0.1, 0.1])
     assert termination_codes(levels[:3], np.zeros((3, 3)), margins[:3]).tolist() == [-1] * 3
     codes = termination_codes(levels, np.zeros((6, 3)), margins)
     assert codes.tolist() == [-1, -1, -1, 2, 3, -1]
     for q, code in enumerate(codes):
-        want = None if code < 0 else TERMINATION_REASONS[code]
-        assert env._termination(float(levels[q]), np.zeros(3), float(margins[q])) == want
+        one = termination_codes(levels[q : q + 1], np.zeros((1, 3)), margins[q : q + 1])
+        assert one.tolist() == [code]
     # cost-grid times as the single env rounds them, whole seconds or not
     for t in (np.array([1.0, 2.0, 3.0]), np.array([0.9999999999999999, 2.0000000000000004, 7.5])):
-        assert _rounded_times(t).tolist() == [round(v, 9) for v in t.tolist()]
-    assert _rounded_times(0.9999999999999999) == 1.0
+        assert rounded_times(t).tolist() == [round(v, 9) for v in t.tolist()]
+    assert rounded_times(0.9999999999999999) == 1.0
     a = np.array([[120.0, -3.0, 0.5], [50.0, 10.0, 13.0]])
     np.testing.assert_array_equal(clip_action(a), [[100.0, 0.0, 0.5], [50.0, 10.0, 12.0]])
     np.testing.assert_array_equal(plant_input(clip_action(a))[:, 2], [0.5e5, 12e5])
@@ -624,3 +620,37 @@ def test_batched_scenario_lookups_at_one_common_time() -> None:
         want = [[i.setpoint_at(t)[k] for k in SETPOINT_NAMES] for i in inst]
         np.testing.assert_array_equal(values[:, 1:], want)
         t += float(rng.choice([0.5, 1.0, 2.5]))
+
+
+def test_single_and_batched_envs_run_one_control_step(monkeypatch) -> None:
+    """Both envs are rows of a ControlStep (the single env one plant, the batched env K),
+    so a rule changed in envs/control_step.py changes both alike: here the stage costs
+    (doubled) and the termination checks (every plant 'overfull')."""
+    from cryo_gym.envs import control_step
+    from cryo_gym.envs.control_step import ControlStep
+
+    kw = {"scenario": "nominal", "dt": 2.0}
+    single = CryoColdBoxEnv(info_level="minimal", **kw)
+    batched = {n: CryoColdBoxVectorEnv(n, **kw) for n in (1, 3)}
+    _, info = single.reset(seed=0)
+    a = info["initial_action"]
+    assert isinstance(single.kernel, ControlStep) and single.kernel.n == 1
+    for n, v in batched.items():
+        assert isinstance(v.kernel, ControlStep) and v.kernel.n == n
+        assert all(e.kernel is v.kernel for e in v.envs)
+        v.reset(seed=0)
+    before = [single.step(a)[1], *(v.step(np.tile(a, (n, 1)))[1][0] for n, v in batched.items())]
+    doubled = control_step.grid_stage_costs
+    monkeypatch.setattr(control_step, "grid_stage_costs", lambda y, r: 2.0 * doubled(y, r))
+    after = [single.step(a), *(v.step(np.tile(a, (n, 1))) for n, v in batched.items())]
+    assert before[0] == before[1] == before[2] < 0.0
+    for r in after:  # the same doubling of the same costs (the state has moved on a step)
+        assert np.all(r[1] == after[0][1]) and np.all(r[1] < 1.5 * before[0])
+    overfull = TERMINATION_REASONS.index("bath_overfull")
+    monkeypatch.setattr(
+        control_step, "termination_codes", lambda level, xdot, margin: np.full(level.size, overfull)
+    )
+    ended = [single.step(a), *(v.step(np.tile(a, (n, 1))) for n, v in batched.items())]
+    assert ended[0][2] and ended[0][4]["termination_reason"] == "bath_overfull"
+    for r in ended[1:]:
+        assert r[2].all() and set(r[4]["termination_reason"]) == {"bath_overfull"}

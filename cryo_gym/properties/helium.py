@@ -62,6 +62,7 @@ __all__ = [
     "lp",
     "metadata",
     "saturation",
+    "saturation_function",
     "saturation_margin",
 ]
 
@@ -331,6 +332,13 @@ def saturation(P: Any) -> dict[str, Any]:
     "s_V" (J/kg/K). Valid for P in [0.5e5, 2.2e5] Pa (see ``saturation_margin``).
     """
     return _split(_saturation().props(P), SATURATION_KEYS)
+
+
+def saturation_function(how: str | None = None) -> ca.Function:
+    """The CasADi Function P [Pa] -> the ``SATURATION_KEYS`` properties (one vector, in that
+    order) that ``saturation`` evaluates, of kernel ``how`` (default the active one), for
+    callers that map or compile it themselves (the batched env's bath levels)."""
+    return _saturation(how).props.fun
 
 
 def saturation_margin(P: Any) -> Any:

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from cryo_gym.disturbance import breakpoint_index
+from cryo_gym.disturbance import breakpoint_index, profile_arrays
 from cryo_gym.scenarios.base import SETPOINT_NAMES, ScenarioInstance
 
 _SIGNALS = ("load", *SETPOINT_NAMES)
@@ -40,7 +40,8 @@ class InstanceBatch:
     def set(self, j: int, instance: ScenarioInstance, t: float | None = None) -> None:
         """Env j's instance (after its reset), looked up at t [s] now if given (else at
         the next call)."""
-        self._profiles[j] = [instance._load, *(instance._sp[k] for k in SETPOINT_NAMES)]
+        profiles = (instance.load, *(instance.setpoints[k] for k in SETPOINT_NAMES))
+        self._profiles[j] = [profile_arrays(p) for p in profiles]  # as the instance's lookups
         self._bounds[j] = [(np.inf, -np.inf)] * len(_SIGNALS)
         self._lo[j], self._hi[j] = np.inf, -np.inf
         self._common = None

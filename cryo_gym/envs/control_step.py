@@ -616,7 +616,7 @@ class ControlStep:
             else:
                 js = np.flatnonzero(sub.pending)
                 scored.append((js, T[js], self._y_end[js], values[js, 1:]))
-        cost, grid = self._grid_costs(scored)
+        cost, grid, J = self._grid_costs(scored)
         r = values[sel, 1:].copy()
         load = self._D[sel].copy()
         tags = self._tags[sel]
@@ -645,7 +645,7 @@ class ControlStep:
                 )
         return StepResult(
             rows=idx, obs=obs, reward=rewards, terminated=terminated, truncated=truncated,
-            time=T[sel].copy(), cost_grid=self._grid_rows(idx, grid, every),
+            time=T[sel].copy(), cost_grid=self._grid_rows(idx, grid, J, every),
             action_clipped=was_clipped, applied_action=clipped.astype(np.float32),
             setpoints=r, load=load, property_margin=margin, code=code, tags=tags,
             tag_names=self.out_tag_names, observation_names=self.observation_names,
@@ -757,14 +757,14 @@ class ControlStep:
         return values
 
     # -- the cost grid ------------------------------------------------------------------------
-    def _grid_costs(self, scored: list[tuple]) -> tuple[np.ndarray, list[tuple]]:
-        """The step's cost (n,) and its grid rows (plants or None: all, t, J (m, 4)) from
-        the outputs y and set-points r kept at its grid instants (plants, t, y, r): the
-        stage costs of all instants in one ``grid_stage_costs`` call, added instant by
-        instant in time order (rule 3)."""
+    def _grid_costs(self, scored: list[tuple]) -> tuple[np.ndarray, list[tuple], np.ndarray]:
+        """The step's cost (n,), its grid rows (plants or None: all, t, J (m, 4)) and all
+        their stage costs J from the outputs y and set-points r kept at its grid instants
+        (plants, t, y, r): the stage costs of all instants in one ``grid_stage_costs``
+        call, added instant by instant in time order (rule 3)."""
         cost = np.zeros(self.n)
         if not scored:
-            return cost, []
+            return cost, [], np.zeros((0, 4))
         if len(scored) == 1:
             Ys, Rs = scored[0][2], scored[0][3]
         else:
@@ -781,18 +781,22 @@ class ControlStep:
                 cost[js] += row_costs[start:stop]
             grid.append((js, ts, J[start:stop]))
             start = stop
-        return cost, grid
+        return cost, grid, J
 
-    def _grid_rows(self, idx: np.ndarray, grid: list[tuple], every: bool) -> list:
-        """Each stepped plant's cost-grid rows [t, J_S1..J_S4] of the step: one (plants,
-        instants, 5) array turned into lists at once when every instant scored every
-        plant, else plant by plant."""
-        m = idx.size
-        if every and all([js is None for js, _, _ in grid]):
-            rows = np.empty((m, len(grid), 5))
-            for g, (_, ts, J) in enumerate(grid):
-                rows[:, g, 0] = rounded_times(ts)
-                rows[:, g, 1:] = J
+    def _grid_rows(self, idx: np.ndarray, grid: list[tuple], J: np.ndarray, every: bool) -> list:
+        """Each stepped plant's cost-grid rows [t, J_S1..J_S4] of the step (``grid`` and
+        all its stage costs J from ``_grid_costs``): one (plants, instants, 5) array turned
+        into lists at once when every instant scored every plant, else plant by plant."""
+        m, G = idx.size, len(grid)
+        if every and all([js is None for js, _, _ in grid]):  # J: (instants x plants, 4)
+            times = [rounded_times(ts) for ts in (g[1] for g in grid)]
+            if m * G <= _FEW:  # a few rows: built as lists (cheaper than the arrays below)
+                Jl = J.tolist()
+                ts = [t.tolist() if isinstance(t, np.ndarray) else [t] * m for t in times]
+                return [[[ts[g][q], *Jl[g * m + q]] for g in range(G)] for q in range(m)]
+            rows = np.empty((m, G, 5))
+            rows[:, :, 0] = np.array(times).T  # (instants,) or (instants, plants)
+            rows[:, :, 1:] = J.reshape(G, m, 4).swapaxes(0, 1)
             return rows.tolist()
         where = np.full(self.n, -1)
         where[idx] = np.arange(m)

@@ -640,8 +640,10 @@ def test_single_and_batched_envs_run_one_control_step(monkeypatch) -> None:
         assert all(e.kernel is v.kernel for e in v.envs)
         v.reset(seed=0)
     before = [single.step(a)[1], *(v.step(np.tile(a, (n, 1)))[1][0] for n, v in batched.items())]
-    doubled = control_step.grid_stage_costs
-    monkeypatch.setattr(control_step, "grid_stage_costs", lambda y, r: 2.0 * doubled(y, r))
+    doubled = control_step.stage_costs
+    monkeypatch.setattr(
+        control_step, "stage_costs", lambda y, r: tuple(2.0 * J for J in doubled(y, r))
+    )
     after = [single.step(a), *(v.step(np.tile(a, (n, 1))) for n, v in batched.items())]
     assert before[0] == before[1] == before[2] < 0.0
     for r in after:  # the same doubling of the same costs (the state has moved on a step)

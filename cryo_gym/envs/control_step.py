@@ -17,10 +17,12 @@ once, here, and both give the same bits:
    (``PlantSimulator.step_in_bath_range``, from the same W^-1), which ends the episode;
    so does a non-finite state (the last finite state is kept).
 3. **Costs.** At each grid instant inside the step, the paper's stage costs J_S1..J_S4 of
-   the regulated outputs y against the set-points (``grid_stage_costs``). The instant at
-   the step's end is scored from the end-of-step outputs. The reward is -reward_scale
-   times their sum, added instant by instant in time order, each instant's S1 to S4 in
-   order (``grid_row_costs``).
+   the regulated outputs y against the set-points (``stage_costs``). The instant at the
+   step's end is scored from the end-of-step outputs. The reward is -reward_scale times
+   their sum, added instant by instant in time order, each instant's S1 to S4 in order
+   (``stage_cost_sum``). One plant's few rows are evaluated as Python numbers, a batch's
+   as arrays: the same functions and bits (``cryo_gym.costs`` squares numbers and arrays
+   alike), but for a NaN M_out, which ``costs.J_S3`` prices 0 as a number, NaN in arrays.
 4. **Flags.** Terminated by the first of ``TERMINATION_REASONS``: an integrator failure or
    a bath limit met during the step, then at its end a non-finite xdot, a property margin
    below -DOMAIN_TOLERANCE, LTB131 <= 0 %, LTB131 >= 100 % (``termination_codes``).
@@ -135,20 +137,29 @@ def rounded_times(t: np.ndarray | float) -> np.ndarray | float:
     return np.array([round(v, 9) for v in t.tolist()])
 
 
+def stage_costs(y: Any, r: Any) -> tuple[Any, Any, Any, Any]:
+    """(J_S1, J_S2, J_S3, J_S4), the paper's stage costs (``cryo_gym.costs``), of the
+    regulated outputs y = (LTB131 %, TTb108 K, M_out kg/s, TTb130 K) (``plant.y_names``)
+    and the set-points r = (LTB131 %, TTb108 K, TTb130 K) (``SETPOINT_NAMES``): numbers,
+    or arrays of as many rows each."""
+    zero = np.zeros_like(y[0]) if isinstance(y[0], np.ndarray) else 0.0
+    return (costs.J_S1(y[0], y[1], r[0], r[1]), zero, costs.J_S3(y[2]), costs.J_S4(y[3], r[2]))
+
+
+def stage_cost_sum(J: Any) -> Any:
+    """The sum over the subsystems of stage costs J = (J_S1, .., J_S4) (numbers or arrays),
+    added S1 to S4 in order."""
+    return ((J[0] + J[1]) + J[2]) + J[3]
+
+
 def grid_stage_costs(y: np.ndarray, r: np.ndarray) -> np.ndarray:
-    """(m, 4) stage costs J_S1..J_S4 (``cryo_gym.costs``) from (m, 4) regulated outputs y
-    (``plant.y_names``: LTB131 %, TTb108 K, M_out kg/s, TTb130 K) and (m, 3) set-points r
-    (``SETPOINT_NAMES``: LTB131 %, TTb108 K, TTb130 K)."""
-    J = np.zeros((y.shape[0], 4))
-    J[:, 0] = costs.J_S1(y[:, 0], y[:, 1], r[:, 0], r[:, 1])
-    J[:, 2] = costs.J_S3(y[:, 2])
-    J[:, 3] = costs.J_S4(y[:, 3], r[:, 2])
-    return J
+    """(m, 4) ``stage_costs`` of (m, 4) regulated outputs y and (m, 3) set-points r."""
+    return np.array(stage_costs(y.T, r.T)).T
 
 
 def grid_row_costs(J: np.ndarray) -> np.ndarray:
-    """(m,) sum over the subsystems of (m, 4) stage costs, added S1 to S4 in order."""
-    return ((J[:, 0] + J[:, 1]) + J[:, 2]) + J[:, 3]
+    """(m,) ``stage_cost_sum`` of (m, 4) stage costs."""
+    return stage_cost_sum(J.T)
 
 
 def min_margins(margins: np.ndarray) -> np.ndarray:
@@ -616,7 +627,7 @@ class ControlStep:
             else:
                 js = np.flatnonzero(sub.pending)
                 scored.append((js, T[js], self._y_end[js], values[js, 1:]))
-        cost, grid, J = self._grid_costs(scored)
+        cost, cost_grid = self._cost_grid(scored, idx, every)
         r = values[sel, 1:].copy()
         load = self._D[sel].copy()
         tags = self._tags[sel]
@@ -645,7 +656,7 @@ class ControlStep:
                 )
         return StepResult(
             rows=idx, obs=obs, reward=rewards, terminated=terminated, truncated=truncated,
-            time=T[sel].copy(), cost_grid=self._grid_rows(idx, grid, J, every),
+            time=T[sel].copy(), cost_grid=cost_grid,
             action_clipped=was_clipped, applied_action=clipped.astype(np.float32),
             setpoints=r, load=load, property_margin=margin, code=code, tags=tags,
             tag_names=self.out_tag_names, observation_names=self.observation_names,
@@ -757,14 +768,26 @@ class ControlStep:
         return values
 
     # -- the cost grid ------------------------------------------------------------------------
-    def _grid_costs(self, scored: list[tuple]) -> tuple[np.ndarray, list[tuple], np.ndarray]:
-        """The step's cost (n,), its grid rows (plants or None: all, t, J (m, 4)) and all
-        their stage costs J from the outputs y and set-points r kept at its grid instants
-        (plants, t, y, r): the stage costs of all instants in one ``grid_stage_costs``
-        call, added instant by instant in time order (rule 3)."""
+    def _cost_grid(
+        self, scored: list[tuple], idx: np.ndarray, every: bool
+    ) -> tuple[np.ndarray, list[list[list[float]]]]:
+        """Rule 3: the step's cost (n,) and the cost-grid rows [t, J_S1..J_S4] of each
+        plant idx from the outputs y and set-points r kept at its grid instants (plants or
+        None: all, t, y, r): ``stage_costs`` of every row, each instant's summed by
+        ``stage_cost_sum``, added instant by instant in time order. One plant: its few
+        rows as Python numbers (numpy's per-call cost would be most of it); more: all rows
+        in arrays at once."""
+        if self.n == 1:  # every entry is one row, of plant 0
+            rows, c = [], 0.0
+            for _js, ts, Y, R in scored:
+                J = stage_costs(Y.tolist()[0], R.tolist()[0])
+                c += stage_cost_sum(J)
+                t = rounded_times(ts)
+                rows.append([t if isinstance(t, float) else t.tolist()[0], *J])
+            return np.array([c]), [rows]
         cost = np.zeros(self.n)
         if not scored:
-            return cost, [], np.zeros((0, 4))
+            return cost, [[] for _ in range(idx.size)]
         if len(scored) == 1:
             Ys, Rs = scored[0][2], scored[0][3]
         else:
@@ -772,40 +795,39 @@ class ControlStep:
             Rs = np.concatenate([s[3] for s in scored])
         J = grid_stage_costs(Ys, Rs)
         row_costs = grid_row_costs(J)
-        grid, start = [], 0
-        for js, ts, Y, _r in scored:
+        start = 0
+        for js, _ts, Y, _r in scored:
             stop = start + Y.shape[0]
             if js is None:
                 cost += row_costs[start:stop]
             else:
                 cost[js] += row_costs[start:stop]
-            grid.append((js, ts, J[start:stop]))
             start = stop
-        return cost, grid, J
+        return cost, self._grid_rows(scored, J, idx, every)
 
-    def _grid_rows(self, idx: np.ndarray, grid: list[tuple], J: np.ndarray, every: bool) -> list:
-        """Each stepped plant's cost-grid rows [t, J_S1..J_S4] of the step (``grid`` and
-        all its stage costs J from ``_grid_costs``): one (plants, instants, 5) array turned
-        into lists at once when every instant scored every plant, else plant by plant."""
-        m, G = idx.size, len(grid)
-        if every and all([js is None for js, _, _ in grid]):  # J: (instants x plants, 4)
-            times = [rounded_times(ts) for ts in (g[1] for g in grid)]
-            if m * G <= _FEW:  # a few rows: built as lists (cheaper than the arrays below)
-                Jl = J.tolist()
-                ts = [t.tolist() if isinstance(t, np.ndarray) else [t] * m for t in times]
-                return [[[ts[g][q], *Jl[g * m + q]] for g in range(G)] for q in range(m)]
+    def _grid_rows(
+        self, scored: list[tuple], J: np.ndarray, idx: np.ndarray, every: bool
+    ) -> list[list[list[float]]]:
+        """Each plant idx's cost-grid rows from the kept instants and all their stage costs
+        J: one (plants, instants, 5) array turned into lists at once when every instant
+        scored every plant, else plant by plant."""
+        m, G = idx.size, len(scored)
+        if every and all([s[0] is None for s in scored]):  # J: (instants x plants, 4)
             rows = np.empty((m, G, 5))
-            rows[:, :, 0] = np.array(times).T  # (instants,) or (instants, plants)
+            rows[:, :, 0] = np.array([rounded_times(s[1]) for s in scored]).T
             rows[:, :, 1:] = J.reshape(G, m, 4).swapaxes(0, 1)
             return rows.tolist()
         where = np.full(self.n, -1)
         where[idx] = np.arange(m)
         out: list[list[list[float]]] = [[] for _ in range(m)]
-        for js, ts, J in grid:
+        start = 0
+        for js, ts, Y, _r in scored:
+            stop = start + Y.shape[0]
             js = self._all if js is None else js
             times = np.broadcast_to(rounded_times(ts), js.shape).tolist()
-            for j, tj, Jrow in zip(js.tolist(), times, J.tolist()):
+            for j, tj, Jrow in zip(js.tolist(), times, J[start:stop].tolist()):
                 out[where[j]].append([tj, *Jrow])
+            start = stop
         return out
 
 
@@ -827,6 +849,8 @@ __all__ = [
     "on_cost_grid",
     "plant_input",
     "rounded_times",
+    "stage_cost_sum",
+    "stage_costs",
     "step_info",
     "substep_lengths",
     "termination_codes",

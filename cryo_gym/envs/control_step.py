@@ -10,12 +10,11 @@ once, here, and both give the same bits:
    plant input for the step (``plant_input``).
 2. **Physics.** Sub-steps of at most ``sim_dt`` that stop at the end of the step and at
    every instant of the 1 s cost grid (``substep_lengths``). ROS2 evaluates W^-1 at the
-   step's first sub-step, again when the sub-step length changes, and every
-   ``jacobian_every`` sub-steps (or, with ``jacobian_across_steps``, only every
-   ``jacobian_every`` sub-steps). A sub-step that leaves the bath's range
-   (LTB131 < 0 or > 100 %) is redone by bisection up to where the bath empties or fills
-   (``PlantSimulator.step_in_bath_range``, from the same W^-1), which ends the episode;
-   so does a non-finite state (the last finite state is kept).
+   step's first sub-step (not with ``jacobian_across_steps``), again when the sub-step
+   length changes and after ``jacobian_every`` sub-steps. A sub-step that leaves the
+   bath's range (LTB131 < 0 or > 100 %) is redone by bisection up to where the bath
+   empties or fills (``PlantSimulator.step_in_bath_range``, from the same W^-1), which
+   ends the episode; so does a non-finite state (the last finite state is kept).
 3. **Costs.** At each grid instant inside the step, the paper's stage costs J_S1..J_S4 of
    the regulated outputs y against the set-points (``stage_costs``). The instant at the
    step's end is scored from the end-of-step outputs. The reward is -reward_scale times
@@ -66,6 +65,7 @@ _UNIT_WORDS = {"%": "percent"}  # messages avoid the percent sign (see cryo_gym.
 TERMINATION_REASONS = ("integrator_failure", "property_domain", "bath_empty", "bath_overfull")
 _NOISE_STD = np.array([SENSOR_NOISE_STD[n] for n in MEASURED_TAGS])
 _I_RHO_L, _I_RHO_V = SATURATION_KEYS.index("rho_L"), SATURATION_KEYS.index("rho_V")
+_Y_TAGS = ("LTB131", "TTb108", "M_out", "TTb130")  # the regulated outputs (plant.y_names)
 _FEW = 16  # up to so many entries, Python's comparisons are cheaper than numpy reductions
 
 
@@ -306,7 +306,8 @@ def step_info(result: StepResult, q: int) -> dict[str, Any]:
         obs = result.obs[q].astype(float).tolist()
         info["tags"] = tags
         info["state"] = result.state[q]
-        info["J_s"] = costs.stage_costs(tags, r)
+        J = stage_costs([tags[k] for k in _Y_TAGS], result.setpoints[q].tolist())
+        info["J_s"] = dict(zip(costs.SUBSYSTEMS, J))
         info["M_out_violation"] = max(tags["M_out"] - costs.M_OUT_MAX, 0.0)
         info["observation"] = dict(zip(result.observation_names, obs))
         info["coupling_residual"] = float(result.coupling_residual[q])

@@ -27,8 +27,7 @@ from typing import Any
 import numpy as np
 
 from controllers.base import Controller
-from cryo_gym.envs.cold_box import MEASURED_TAGS
-from cryo_gym.signals import HEATER_RANGE, REFERENCE_ACTION, SETPOINT_ORDER
+from cryo_gym.signals import HEATER_RANGE, MEASURED_TAGS, REFERENCE_ACTION, SETPOINT_ORDER
 
 # Observation indices by name, from the env's documented observation order.
 OBS = {n: i for i, n in enumerate([*MEASURED_TAGS, *(f"{k}_sp" for k in SETPOINT_ORDER)])}

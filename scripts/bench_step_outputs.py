@@ -30,10 +30,10 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from cryo_gym.envs.vector import STEP_TAGS
+from cryo_gym.envs.batch_plant import STEP_TAGS
 from cryo_gym.numerics.buffers import Buffered
 from cryo_gym.numerics.simd_map import simd_map
-from cryo_gym.properties.helium import _saturation
+from cryo_gym.properties.helium import saturation_function
 from evaluation.bench.simd import bench_inputs
 
 
@@ -79,7 +79,7 @@ def main() -> None:
         plant.symbolic_batch_steps(),
     )
     fresh_y_fast, step_y_fast = plant.fast_batch_steps()
-    sat = _saturation().props.fun
+    sat = saturation_function()
     cases = {
         "outputs": (plant.output_function, plant.fast_outputs, [X, U, D]),
         "step_outputs": (

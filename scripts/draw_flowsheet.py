@@ -86,8 +86,7 @@ KIND_COLOURS = {"measured": "#1f4e9c", "input": "#c05000", "load": "#b0006a"}
 def env_tags() -> dict[str, str]:
     """Every tag of the env's observation and action, and the load: tag -> kind
     ("measured", "input", "load"), read from the code."""
-    from cryo_gym.envs.cold_box import MEASURED_TAGS
-    from cryo_gym.signals import ACTION_ORDER
+    from cryo_gym.signals import ACTION_ORDER, MEASURED_TAGS
 
     tags = dict.fromkeys(MEASURED_TAGS, "measured")
     tags |= dict.fromkeys(ACTION_ORDER, "input")

@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 
 from cryo_gym.envs.cold_box import CryoColdBoxEnv
+from cryo_gym.numerics.buffers import Buffered
 from cryo_gym.numerics.simd_map import simd_map
 
 
@@ -38,9 +39,6 @@ def bench_functions(n: int = 64, runs: int = 7, calls: int = 20) -> dict[str, di
     of ``calls`` calls each), at the starting steady state of CryoColdBox-v0 with the
     states perturbed by 1e-3 relative. Also checks that the outputs are bitwise equal
     (``bitwise``)."""
-
-    from cryo_gym.simulator import Buffered
-
     env, a = bench_inputs(n, 1.0)
     plant = env.plant
     X, U, D, H, P, W = (a[k] for k in ("X", "U", "D", "H", "P", "W"))

@@ -427,3 +427,52 @@ def test_normalized_env_is_of_order_one_under_the_pi_baseline() -> None:
     assert not term
     assert -2.0 < np.mean(rewards) < -0.5  # about -1 per 2 s step
     assert np.max(np.abs(scaled)) < 4.0
+
+
+def test_an_initial_state_outside_the_domain_is_refused_naming_it() -> None:
+    """A finite state vector the plant cannot start from (zeros: no pressure, no bath) is a
+    clear ValueError through gym.make, reset(options=...) and the batched env; a state the
+    env reached itself is accepted."""
+    bad = np.zeros(23)
+    with pytest.raises(ValueError, match="initial_state is not a state the plant can start"):
+        gym.make("CryoColdBox-v0", initial_state=bad)
+    env = gym.make("CryoColdBox-v0", scenario="nominal")
+    env.reset(seed=0)
+    good = env.unwrapped.state
+    with pytest.raises(ValueError, match="helium properties outside their tables"):
+        env.reset(options={"initial_state": bad})
+    obs, _ = env.reset(options={"initial_state": good})
+    assert env.observation_space.contains(obs)
+    with pytest.raises(ValueError, match="initial_state is not a state"):
+        gym.make_vec("CryoColdBox-v0", num_envs=2, vectorization_mode="vector_entry_point",
+                     initial_state=bad)  # fmt: skip
+
+
+@pytest.mark.parametrize(("length", "dt", "steps", "grid"), [(3.0, 2.0, 2, 3), (5.0, 2.0, 3, 5)])
+def test_an_episode_length_not_a_multiple_of_dt_ends_exactly_at_it(length, dt, steps, grid):
+    """The last control step is shorter: the episode simulates exactly episode_length s and
+    scores exactly its cost-grid instants (single and batched env alike)."""
+    env = gym.make("CryoColdBox-v0", scenario="nominal", episode_length=length, dt=dt)
+    _, info = env.reset(seed=0)
+    rows, times = [], []
+    for k in range(steps):
+        _, _, term, trunc, info = env.step(info["applied_action"] if k else info["initial_action"])
+        rows += info["cost_grid"]
+        times.append(info["time"])
+    assert trunc and not term and times[-1] == length and len(rows) == grid
+    v = gym.make_vec("CryoColdBox-v0", num_envs=2, vectorization_mode="vector_entry_point",
+                     scenario="nominal", episode_length=length, dt=dt)  # fmt: skip
+    _, vinfo = v.reset(seed=0)
+    for _ in range(steps):
+        _, _, _, vtrunc, vinfo = v.step(
+            np.tile(vinfo.get("applied_action", vinfo.get("initial_action"))[0], (2, 1))
+        )
+    assert vtrunc.all() and (vinfo["time"] == length).all()
+
+
+@pytest.mark.parametrize("action", [[True, False, True], np.array([True, False, True])])
+def test_boolean_actions_are_refused(action) -> None:
+    env = gym.make("CryoColdBox-v0", scenario="nominal")
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="got booleans"):
+        env.step(action)

@@ -490,24 +490,27 @@ def test_jacobian_across_steps_is_opt_in_and_within_the_accuracy_table() -> None
 
 
 def test_property_domain_and_integrator_failure_end_one_env_each_as_single_envs() -> None:
-    """Envs 1 and 2 start off the tables (enthalpies x 0.05) and with a buffer pressure
-    the integrator cannot follow (x 10): each ends after one step with the single env's
-    reason, rewards and observations (the array path's termination codes)."""
+    """Envs 1 and 2 are put off the tables (enthalpies x 0.05) and at a buffer pressure the
+    integrator cannot follow (x 10) after their reset (an initial_state there is refused):
+    each ends after one step with the single env's reason, rewards and observations (the
+    array path's termination codes)."""
     e = CryoColdBoxEnv(scenario="nominal")
     e.reset(seed=0)
     x, names = e.state, e.state_names
     off_tables, diverging = x.copy(), x.copy()
     off_tables[[i for i, k in enumerate(names) if k.startswith("h_")]] *= 0.05
     diverging[names.index("P_buffer")] *= 10.0
-    opts = [None, {"initial_state": off_tables}, {"initial_state": diverging}]
+    states = {1: off_tables, 2: diverging}
     v = CryoColdBoxVectorEnv(3, scenario="nominal", autoreset_mode="SameStep")
     s = _singles(3, mode=AutoresetMode.SAME_STEP, scenario="nominal", info_level="minimal")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        v.reset(seed=0, options=opts)
+        v.reset(seed=0)
         s.reset(seed=0)
-        for j in (1, 2):
-            s.envs[j].reset(seed=j, options=opts[j])
+        for j, xj in states.items():  # the plants' state rows, written in place
+            single, batched = s.envs[j].unwrapped, v.unwrapped.envs[j]
+            single.kernel.X[single._row] = xj  # noqa: SLF001
+            batched.kernel.X[batched._row] = xj  # noqa: SLF001
         a = np.tile(HOLD, (3, 1))
         r1, r2 = v.step(a), s.step(a)
     _assert_same_step(r1, r2, 0)

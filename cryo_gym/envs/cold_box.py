@@ -20,7 +20,7 @@ a ``ControlStep`` of one plant, the batched ``CryoColdBoxVectorEnv`` one of K.
 | 1 | NCR22_a heater power | W | [0, 55] |
 | 2 | DeltaP156 set-point of the CV156 PI loop | bar | [0, 12] |
 
-A NaN or infinite entry raises ValueError naming it; an out-of-range action is clipped and
+A NaN or infinite entry (or booleans) raises ValueError naming it; an out-of-range action is clipped and
 ``info["action_clipped"]`` is True. ``CryoColdBoxNormalized-v0`` (``envs/wrappers.py``)
 takes actions in [-1, 1]^3 through Gymnasium's ``RescaleAction``.
 
@@ -56,7 +56,9 @@ the reference drop, the heater solving for the level (else CV155 solving with th
 its nearest bound); ``info["initial_action"]`` is the input that holds it. A load that no
 input holds (above about 430 W) starts at the steady state of the largest held load, with a
 UserWarning and ``info["initial_state_note"]`` saying so. ``initial_state`` may instead
-give a state vector, or {"x": state, "action": initial action}. ``reset(options=...)``
+give a state vector, or {"x": state, "action": initial action}: it must be finite and a
+state the plant can start from (every property query inside the tables, 0 < LTB131 <
+100 %), else ValueError says what is wrong. ``reset(options=...)``
 takes ``scenario``, ``setpoints`` and ``initial_state`` for that episode only; other keys
 raise ValueError.
 
@@ -64,8 +66,9 @@ raise ValueError.
 ``terminated``: the plant leaves its physical domain: bath empty (LTB131 <= 0) or full of
 liquid (LTB131 >= 100), a helium-property query outside the tables, or a non-finite state
 (integrator failure); ``info["termination_reason"]`` says which. ``truncated``: the end of
-the episode (``episode_length``, default the scenario's duration). After either, ``step``
-raises RuntimeError until ``reset()`` (nothing is integrated past the end).
+the episode (``episode_length``, default the scenario's duration); a length that is not a
+multiple of dt ends exactly at it (the last control step is shorter). After either,
+``step`` raises RuntimeError until ``reset()`` (nothing is integrated past the end).
 
 ## Arguments
 scenario (name, YAML/TOML path or Scenario; default "paper-pulses"), dt (control period
@@ -133,7 +136,7 @@ from cryo_gym.envs.render import HISTORY_KEYS
 from cryo_gym.envs.snapshot import PlantSnapshot
 from cryo_gym.numerics.buffers import Buffered
 from cryo_gym.parameters import BAR, PlantParams
-from cryo_gym.plant import shared_plant
+from cryo_gym.plant import DOMAIN_TOLERANCE, shared_plant
 from cryo_gym.scenarios import SETPOINT_NAMES, SETPOINT_RANGES, Scenario, get_scenario
 from cryo_gym.scenarios.base import LOAD_RANGE
 from cryo_gym.signals import MEASURED_TAGS, OBSERVATION_BOUNDS, REFERENCE_ACTION, SENSOR_NOISE_STD
@@ -525,7 +528,34 @@ class CryoColdBoxEnv(gym.Env):
             )
         if a.shape != (3,) or not np.all(np.isfinite(a)):
             raise ValueError(f"initial_state['action'] must be 3 finite entries {ACTION_NAMES}")
-        return x, np.clip(a, ACTION_LOW, ACTION_HIGH)
+        a = np.clip(a, ACTION_LOW, ACTION_HIGH)
+        self._check_in_domain(x, a)
+        return x, a
+
+    def _check_in_domain(self, x: np.ndarray, a: np.ndarray) -> None:
+        """ValueError unless the plant at state x with action a is inside its physical
+        domain: every helium-property query inside the tables, a finite right-hand side and
+        outputs, the bath two-phase with 0 < LTB131 < 100 % (the start of an episode must be
+        a state the env can step; the scenario's load at t = 0 is assumed)."""
+        load = float(self._base_scenario.load[0][1])
+        out = self.sim.outputs(x, plant_input(a), load)
+        values = np.array([*out.tags.values(), *out.xdot])
+        problems = []
+        if not np.all(np.isfinite(values)):
+            problems.append("non-finite outputs or derivatives")
+        if not out.margin >= -DOMAIN_TOLERANCE:
+            bad = [k for k, m in self.plant.margins(x, plant_input(a), load).items()
+                   if not m >= -DOMAIN_TOLERANCE]  # fmt: skip
+            problems.append(f"helium properties outside their tables at {bad[:5]}")
+        level = out.tags.get("LTB131", float("nan"))
+        if not 0.0 < level < 100.0:
+            problems.append(f"bath level LTB131 {level:.4g} % not in (0, 100) %")
+        if problems:
+            raise ValueError(
+                "initial_state is not a state the plant can start from: "
+                + "; ".join(problems)
+                + " (start from a state of env.unwrapped.state, or leave initial_state unset)"
+            )
 
 
 # names kept importable from here: the step's rules live in envs/control_step.py, the

@@ -84,7 +84,9 @@ def _within(a: np.ndarray, lo: float, hi: float, closed: bool = True) -> bool:
 # -- the rules, as functions of arrays ----------------------------------------------------
 def check_action(action: Any) -> np.ndarray:
     """``action`` as 3 float64 numbers (CV155 %, NCR22_a W, DeltaP156 bar); ValueError
-    for another shape or a non-finite entry (naming it, its unit and its range)."""
+    for booleans, another shape or a non-finite entry (naming it, its unit and its range)."""
+    if _is_boolean(action):
+        raise ValueError(f"action must be 3 numbers {ACTION_NAMES}, got booleans {action!r}")
     try:
         a = np.asarray(action, dtype=np.float64).reshape(-1)
     except (TypeError, ValueError) as err:
@@ -101,6 +103,16 @@ def check_action(action: Any) -> np.ndarray:
                 f"[{ACTION_LOW[i]:g}, {ACTION_HIGH[i]:g}]"
             )
     return a
+
+
+def _is_boolean(action: Any) -> bool:
+    """Whether ``action`` holds booleans (a bool array, or a sequence with a bool in it):
+    they would be read as 1 and 0."""
+    if isinstance(action, np.ndarray):
+        return action.dtype == np.bool_
+    if isinstance(action, (list, tuple)):
+        return any(isinstance(v, (bool, np.bool_)) or _is_boolean(v) for v in action)
+    return isinstance(action, (bool, np.bool_))
 
 
 def clip_action(a: np.ndarray) -> np.ndarray:
@@ -355,6 +367,7 @@ class ControlStep:
         self.ended: list[str | None] = [None] * n
         self.done = np.zeros(n, dtype=bool)  # ended[j] is not None
         self.rngs: list[Any] = [None] * n  # each plant's generator (observation noise)
+        self._end = np.zeros(n)  # each episode's end [s]: its last step stops there
         self._end_m = np.zeros(n)  # each episode's end less 1e-9 s, as the step compares
         self._instances = InstanceBatch(n)
         self._w_age = np.zeros(n, dtype=int)  # sub-steps since each plant's W^-1
@@ -451,6 +464,7 @@ class ControlStep:
         self.X[j], self.U[j], self.T[j] = x, u, 0.0
         self._w_age[j] = self._w_every
         self.done[j], self.ended[j] = False, None
+        self._end[j] = episode_length
         self._end_m[j] = episode_length - 1e-9
         self._instances.set(j, instance, 0.0)
         self.rngs[j] = rng
@@ -490,9 +504,13 @@ class ControlStep:
             t = float(T[0])
             te = t + s.dt
             te_m = te - 1e-9
-        else:
+            if te > float(self._end[idx].min()) + 1e-9:  # an episode ends inside this step
+                lock = False
+        if not lock:
+            # a step that would pass the episode's end stops at it (a last, shorter step)
             t_end = T.copy()
-            t_end[idx] = T[idx] + s.dt
+            stop = T[idx] + s.dt
+            t_end[idx] = np.where(stop > self._end[idx] + 1e-9, self._end[idx], stop)
             t_end_m = t_end - 1e-9
             active = np.zeros(n, dtype=bool)
             active[idx] = True

@@ -246,6 +246,8 @@ class CryoColdBoxVectorEnv(VectorEnv):
         """The (K, 3) actions as float64; a non-finite entry in a row of the envs ``idx``
         (those stepping; ``every``: all) raises ValueError naming the env and the entry."""
         n = self.num_envs
+        if isinstance(actions, np.ndarray) and actions.dtype == np.bool_:
+            raise ValueError(f"actions must be a ({n}, 3) array of numbers, got booleans")
         try:
             a = np.asarray(actions, dtype=np.float64)
         except (TypeError, ValueError) as err:

@@ -304,8 +304,8 @@ class CryoColdBoxEnv(gym.Env):
 
     @property
     def reward_scale(self) -> float:
-        """The reward's factor on the summed stage costs (settable, as every argument of
-        the step's ``settings``: for a batched env's plant, every plant's)."""
+        """The reward's factor on the summed stage costs (settable; for a plant of a batched
+        env, that of every plant)."""
         return self._step_settings().reward_scale
 
     @reward_scale.setter

@@ -62,7 +62,7 @@ def _no_plant(v: Any, touch_mb: float) -> list[float]:
         return None
 
     for name in CALLS:
-        getattr(v._batch, name).trigger = touch if touch_mb > 0 else nothing
+        getattr(v.kernel.batch, name).trigger = touch if touch_mb > 0 else nothing
     return inside
 
 

@@ -37,7 +37,8 @@ def _plant_args(plant: ColdBoxPlant, name: str, f: ca.Function, n: int, seed: in
 
     env = CryoColdBoxEnv()
     env.reset(seed=0)
-    x0, u0 = env._x, env._u
+    snap = env.snapshot()
+    x0, u0 = snap.x, snap.u
     rng = np.random.default_rng(seed)
     X = x0[:, None] * (1.0 + 1e-3 * rng.standard_normal((x0.size, n)))
     U = u0[:, None] + rng.normal(0.0, 1.0, (u0.size, n)) * np.array([[2.0], [2.0], [0.02]])

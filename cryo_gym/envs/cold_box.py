@@ -20,9 +20,9 @@ a ``ControlStep`` of one plant, the batched ``CryoColdBoxVectorEnv`` one of K.
 | 1 | NCR22_a heater power | W | [0, 55] |
 | 2 | DeltaP156 set-point of the CV156 PI loop | bar | [0, 12] |
 
-A NaN or infinite entry (or booleans) raises ValueError naming it; an out-of-range action is clipped and
-``info["action_clipped"]`` is True. ``CryoColdBoxNormalized-v0`` (``envs/wrappers.py``)
-takes actions in [-1, 1]^3 through Gymnasium's ``RescaleAction``.
+A NaN or infinite entry (or booleans) raises ValueError naming it; an out-of-range action
+is clipped and ``info["action_clipped"]`` is True. ``CryoColdBoxNormalized-v0``
+(``envs/wrappers.py``) takes actions in [-1, 1]^3 through Gymnasium's ``RescaleAction``.
 
 ## Observation Space
 ``Box(11,)`` (or 12 with ``observe_load=True``) float32, SI units, in ``env.observation_names``
@@ -449,17 +449,6 @@ class CryoColdBoxEnv(gym.Env):
     @property
     def state_names(self) -> list[str]:
         return list(self.plant.state_names)
-
-    @property
-    def _x(self) -> np.ndarray:
-        """The state (a view of the ControlStep's row; kept for existing harnesses: use
-        ``state`` or ``snapshot()``)."""
-        return self.kernel.X[self._row]
-
-    @property
-    def _u(self) -> np.ndarray:
-        """The input [plant units] (a view; kept for existing harnesses: ``snapshot()``)."""
-        return self.kernel.U[self._row]
 
     def snapshot(self) -> PlantSnapshot:
         """The plant now, in plant units (``cryo_gym.envs.snapshot``): for model-based

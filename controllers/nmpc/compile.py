@@ -7,18 +7,23 @@ evaluates every helium-kernel value again in its reverse sweep. Here the library
 cost (z, p) -> J and ``jac_<name>``: (z, p, J) -> (dJ/dz, dJ/dp), both rows of the
 gradient whose reverse sweep calls only the kernel's Jacobians, so IPOPT and the fast
 gradient pay the same price for a gradient. Cached in ``codegen.cache_dir()`` under a hash
-of both functions.
+of both functions (``codegen.function_key``) and the build.
 """
 
 from __future__ import annotations
 
 import hashlib
-import subprocess
-import warnings
 
 import casadi as ca
 
-from cryo_gym.numerics.codegen import build_library, cache_dir, jit_enabled, library_key
+from cryo_gym.numerics.codegen import (
+    build_library,
+    cache_dir,
+    function_key,
+    jit_enabled,
+    library_key,
+    load_external,
+)
 
 FLAGS = ["-O1", "-fPIC", "-shared", "-ffp-contract=off"]
 """Compiler flags of the local problem's libraries (this one, the cost and gradient and the
@@ -46,14 +51,8 @@ def compiled_cost_with_gradient(
         f"jac_{name}", [z, p, J_nom], [gz.T, gp.T], ["z", "p", "out_J"],
         ["jac_J_z", "jac_J_p"],
     )  # fmt: skip
-    key = cost.serialize() + jac.serialize() + library_key(FLAGS)
-    digest = hashlib.sha256(key.encode()).hexdigest()[:20]
+    digest = hashlib.sha256(
+        "\n".join([function_key(cost), function_key(jac), library_key(FLAGS)]).encode()
+    ).hexdigest()[:20]
     lib = cache_dir() / f"{name}_revjac_{digest}.so"
-    if not lib.exists():
-        try:
-            build_library(cost, lib, FLAGS, extra=[jac])
-        except (OSError, subprocess.CalledProcessError) as err:
-            warnings.warn(f"compiling {name} failed ({err}); using the CasADi virtual machine",
-                          RuntimeWarning, stacklevel=2)  # fmt: skip
-            return cost
-    return ca.external(name, str(lib))
+    return load_external(name, lib, lambda: build_library(cost, lib, FLAGS, extra=[jac]), cost)

@@ -2,10 +2,33 @@
 
 The plant step and output functions are generated as C (``Function.generate``), compiled
 with the system C compiler and loaded back with ``casadi.external``. Builds are cached in
-``$CRYO_GYM_CACHE`` (default ``~/.cache/cryo-gym``) under a hash of the serialised function,
-so a given model compiles once per machine. Set ``CRYO_GYM_JIT=0`` to skip compilation and
-use CasADi's virtual machine (slower, same numbers); a failed compilation falls back to it
-with a warning.
+``$CRYO_GYM_CACHE`` (default ``~/.cache/cryo-gym``; ``cache_dir``), so a given model
+compiles once per machine. Set ``CRYO_GYM_JIT=0`` to skip compilation and use CasADi's
+virtual machine (slower, same numbers); a failed compilation falls back to it with a
+warning.
+
+Cache keys (``function_key``, ``build_key``, ``library_key``) depend on the function and
+the build only: CasADi's serialisation of the function with every path inside the cache
+folder written relative to it, the compiler flags, the machine flags and their meaning
+here, the names of the linked kernel libraries (which name their content) and
+``CACHE_FORMAT``. The folder's own path is in no key and in no library (a library finds
+the libraries it links in its own folder, ``$ORIGIN``), so a cache copied or moved to
+another path is used as it is. ``cached_transform`` results are stored with the cache
+folder's path replaced by a placeholder and returned as loaded back from that form, so a
+run that computes a transform and a run that loads it build the same graphs on it (the
+same keys downstream, the same code).
+
+Integrity: every library and stored transform is written under a temporary name and
+renamed into place (never written in place), with a seal beside it (``<file>.sha256``:
+size and SHA-256). A file is used only if its seal matches (``verified``); a missing,
+truncated or altered file, or one without a seal, is rebuilt.
+
+Notices: a build expected to take more than ``LONG_BUILD_S`` seconds (a compilation, by the
+size of its C source and the optimisation level, ``expected_compile_s``; a slow symbolic
+transform, by the size of its input) logs one line on the ``cryo_gym.compile`` logger
+first, saying what is built and about how long it may take; a cache hit logs nothing. The
+logger prints to stderr unless its level is raised (``logging.getLogger("cryo_gym.compile")
+.setLevel(logging.WARNING)``) or ``CRYO_GYM_QUIET=1``.
 
 Machine flags (``machine_flags``): on x86-64 every library is compiled for the CPU it runs on
 (``-march=native``, e.g. AVX2/AVX-512 vectors in the helium kernel) with
@@ -21,14 +44,19 @@ from __future__ import annotations
 
 import functools
 import hashlib
+import inspect
+import logging
 import os
 import platform
 import shutil
 import subprocess
+import sys
 import tempfile
+import time
 import warnings
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import casadi as ca
 
@@ -40,12 +68,69 @@ NATIVE_ENV = "CRYO_GYM_NATIVE"
 """Environment variable: 0 / false / no / off compiles for the baseline x86-64 only."""
 NATIVE_FLAGS = ("-march=native", "-ffp-contract=off")
 """Machine flags (x86-64): the CPU's own instruction set, no fused multiply-add."""
+CACHE_FORMAT = "3"
+"""Version of the cache's layout (sealed files, libraries that find their kernels in their
+own folder, relocatable transforms): part of every key."""
+LONG_BUILD_S = 5.0
+"""Builds expected to take longer than this [s] are announced (module docstring)."""
+COMPILE_S_PER_MB = {"-O0": 4.0, "-O1": 12.0, "-O2": 30.0, "-O3": 40.0}
+"""Seconds of compilation per MB of C source by optimisation level, measured for CasADi's
+generated code and the lane libraries on the project's 2-core machines under load (about
++-50 %): the estimate of ``expected_compile_s``."""
+TRANSFORM_S_PER_OP = 4e-5
+"""Seconds per operation of the input of a symbolic transform (``ca.cse`` and the
+call-site rewrites, ``cached_transform``), measured as ``COMPILE_S_PER_MB``."""
+QUIET_ENV = "CRYO_GYM_QUIET"
+"""Environment variable: 1 / true / yes / on silences the build notices."""
+_PLACEHOLDER = "@CRYO_GYM_CACHE@"
+"""The cache folder's path in stored transforms (``cached_transform``)."""
+
+log = logging.getLogger("cryo_gym.compile")
+"""The build notices (module docstring)."""
+
+
+class _StderrHandler(logging.Handler):
+    """Writes to the ``sys.stderr`` of the moment (so captured or redirected stderr gets
+    the notices too)."""
+
+    def emit(self, record: logging.LogRecord) -> None:
+        try:
+            sys.stderr.write(self.format(record) + "\n")
+            sys.stderr.flush()
+        except Exception:  # noqa: BLE001 - logging must not raise
+            self.handleError(record)
+
+
+if not log.handlers:
+    _handler = _StderrHandler()
+    _handler.setFormatter(logging.Formatter("cryo-gym: %(message)s"))
+    log.addHandler(_handler)
+    log.setLevel(logging.INFO)
+    log.propagate = False
+
+
+def _off(name: str, default: str) -> bool:
+    return os.environ.get(name, default).strip().lower() in ("0", "false", "no", "off")
+
+
+def notice(message: str) -> None:
+    """One line on the ``cryo_gym.compile`` logger (stderr by default), unless
+    ``CRYO_GYM_QUIET`` is set."""
+    if os.environ.get(QUIET_ENV, "").strip().lower() in ("1", "true", "yes", "on"):
+        return
+    log.info(message)
+
+
+def _duration(seconds: float) -> str:
+    if seconds < 90:
+        return f"about {max(5, round(seconds / 5) * 5):.0f} s"
+    return f"about {max(2, round(seconds / 60)):.0f} min"
 
 
 def cache_dir() -> Path:
-    """Directory holding the compiled libraries."""
+    """Directory holding the compiled libraries (absolute; created if missing)."""
     root = os.environ.get("CRYO_GYM_CACHE") or Path.home() / ".cache" / "cryo-gym"
-    path = Path(root) / f"casadi-{ca.__version__}"
+    path = Path(os.path.abspath(os.path.expanduser(str(root)))) / f"casadi-{ca.__version__}"
     path.mkdir(parents=True, exist_ok=True)
     return path
 
@@ -53,7 +138,7 @@ def cache_dir() -> Path:
 def jit_enabled() -> bool:
     """Whether compilation is enabled (``CRYO_GYM_JIT`` unset or not 0) and a compiler
     exists."""
-    if os.environ.get("CRYO_GYM_JIT", "1").strip().lower() in ("0", "false", "no", "off"):
+    if _off("CRYO_GYM_JIT", "1"):
         return False
     return find_compiler() is not None
 
@@ -84,7 +169,7 @@ def _native_probe(compiler: str) -> str | None:
 def machine_flags(compiler: str | None = None) -> list[str]:
     """``NATIVE_FLAGS`` on x86-64 when ``CRYO_GYM_NATIVE`` is not 0 and the compiler takes
     them, else none (see the module docstring)."""
-    if os.environ.get(NATIVE_ENV, "1").strip().lower() in ("0", "false", "no", "off"):
+    if _off(NATIVE_ENV, "1"):
         return []
     if platform.machine().lower() not in ("x86_64", "amd64"):
         return []
@@ -105,9 +190,11 @@ def machine_signature(compiler: str | None = None) -> str:
 
 
 def build_key(flags: list[str], compiler: str | None = None) -> str:
-    """The part of a cache key that the compilation adds to the source: the architecture,
-    flags, machine flags and their meaning here (``machine_signature``)."""
-    head = f"{platform.machine()} " + " ".join([*flags, *machine_flags(compiler)])
+    """The part of a cache key that the compilation adds to the source: ``CACHE_FORMAT``,
+    the architecture, flags, machine flags and their meaning here (``machine_signature``)."""
+    head = f"format {CACHE_FORMAT} {platform.machine()} " + " ".join(
+        [*flags, *machine_flags(compiler)]
+    )
     return head + "\n" + machine_signature(compiler)
 
 
@@ -135,6 +222,185 @@ def library_key(flags: list[str]) -> str:
     return build_key(flags) + " ".join(sorted(p.name for p in linked_kernels()))
 
 
+# -- keys -------------------------------------------------------------------------------
+def _decode(text: str) -> bytes:
+    """The bytes of CasADi's text serialisation (two letters a-p per byte, low nibble
+    first)."""
+    raw = text.encode("ascii")
+    return bytes((raw[i] - 97) | (raw[i + 1] - 97) << 4 for i in range(0, len(raw), 2))
+
+
+def _encode(data: bytes) -> str:
+    """Inverse of ``_decode``."""
+    return "".join(chr(97 + (b & 15)) + chr(97 + (b >> 4)) for b in data)
+
+
+def _rebase(text: str, old: str, new: str) -> str:
+    """CasADi's text serialisation ``text`` with every string that begins with the folder
+    ``old`` (e.g. an external library's path) made to begin with ``new`` instead, its length
+    field (4 bytes before it) updated."""
+    prefix = os.fsencode(old.rstrip(os.sep) + os.sep)
+    pattern = _encode(prefix)
+    out, pos = [], 0
+    i = text.find(pattern)
+    while i >= 0:
+        if i % 2 == 0 and i >= 8:
+            length = int.from_bytes(_decode(text[i - 8 : i]), "little", signed=True)
+            end = i + 2 * length
+            value = _decode(text[i:end]) if len(prefix) <= length <= 4096 else b"\0"
+            if end <= len(text) and b"\0" not in value:
+                value = os.fsencode(new.rstrip(os.sep) + os.sep) + value[len(prefix) :]
+                head = _encode(len(value).to_bytes(4, "little", signed=True))
+                out += [text[pos : i - 8], head, _encode(value)]
+                pos = end
+                i = text.find(pattern, end)
+                continue
+        i = text.find(pattern, i + 1)
+    out.append(text[pos:])
+    return "".join(out)
+
+
+def _portable(text: str) -> str:
+    """``text`` (a serialisation) with the cache folder's path replaced by a placeholder."""
+    return _rebase(text, str(cache_dir()), _PLACEHOLDER)
+
+
+def function_key(f: ca.Function) -> str:
+    """SHA-256 of ``f``'s serialisation with every path inside the cache folder written
+    relative to it (the libraries of the externals it calls, whose names name their
+    content): the same for the same function wherever the cache is."""
+    return hashlib.sha256(_portable(f.serialize()).encode()).hexdigest()
+
+
+def _digest(*parts: str) -> str:
+    return hashlib.sha256("\n".join(parts).encode()).hexdigest()[:20]
+
+
+def transform_key(transform: Callable[..., Any]) -> str:
+    """SHA-256 of the source of ``transform`` (a function, method, lambda or
+    ``functools.partial``) and of the functions it calls by global name or holds in its
+    closure, followed in its own top-level package and in this one, with the plain values
+    (str, int, float, bool, None, tuples of them) of its closure: a change of that code
+    changes the key. Code reached otherwise (methods called through attributes, module
+    constants) is not followed: a change there must change the caller's tag."""
+    roots = {__name__.split(".")[0]}
+    parts: list[str] = []
+    seen: set[int] = set()
+
+    def names(code: Any) -> list[str]:
+        out = list(code.co_names)
+        for c in code.co_consts:
+            if inspect.iscode(c):
+                out += names(c)
+        return out
+
+    def visit(obj: Any) -> None:
+        if isinstance(obj, functools.partial):
+            parts.append(repr([a for a in obj.args if _plain(a)]))
+            visit(obj.func)
+            return
+        fn = inspect.unwrap(getattr(obj, "__func__", obj))
+        code = getattr(fn, "__code__", None)
+        if code is None or id(code) in seen:
+            return
+        if str(getattr(fn, "__module__", "") or "").split(".")[0] not in roots:
+            return
+        seen.add(id(code))
+        try:
+            parts.append(inspect.getsource(fn))
+        except (OSError, TypeError):
+            parts.append(code.co_code.hex())
+        glob = getattr(fn, "__globals__", {})
+        for name in names(code):
+            if name in glob:
+                visit(glob[name])
+        for cell in getattr(fn, "__closure__", None) or ():
+            try:
+                value = cell.cell_contents
+            except ValueError:
+                continue
+            if _plain(value):
+                parts.append(repr(value))
+            else:
+                visit(value)
+
+    top = getattr(getattr(transform, "func", transform), "__module__", None) or ""
+    roots.add(str(top).split(".")[0])
+    visit(transform)
+    return hashlib.sha256("\n".join(parts).encode()).hexdigest()
+
+
+def _plain(value: Any) -> bool:
+    if isinstance(value, tuple):
+        return all(_plain(v) for v in value)
+    return value is None or isinstance(value, (str, int, float, bool))
+
+
+# -- sealed files ------------------------------------------------------------------------
+def _seal_of(path: Path) -> Path:
+    return path.with_name(path.name + ".sha256")
+
+
+def _seal_text(data: bytes) -> str:
+    return f"{len(data)} {hashlib.sha256(data).hexdigest()}\n"
+
+
+def verified(path: Path) -> bool:
+    """Whether ``path`` exists with a seal (``<file>.sha256``) that matches its size and
+    SHA-256 (module docstring)."""
+    return _verified_bytes(path) is not None
+
+
+def _verified_bytes(path: Path) -> bytes | None:
+    """The content of ``path`` if it matches its seal, else None."""
+    try:
+        seal = _seal_of(path).read_text().split()
+        if len(seal) != 2 or int(seal[0]) != path.stat().st_size:
+            return None
+        data = path.read_bytes()
+    except (OSError, ValueError):
+        return None
+    return data if _seal_text(data).split() == seal else None
+
+
+def discard(path: Path) -> None:
+    """Remove ``path`` and its seal (missing files are fine)."""
+    for p in (path, _seal_of(path)):
+        p.unlink(missing_ok=True)
+
+
+def _fsynced(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _install(tmp: Path, path: Path) -> None:
+    """Move the finished file ``tmp`` (same file system) to ``path`` with its seal: both
+    written under temporary names and renamed into place, the file first."""
+    _fsynced(tmp)
+    seal_tmp = tmp.with_name(tmp.name + ".sha256")
+    seal_tmp.write_text(_seal_text(tmp.read_bytes()))
+    _fsynced(seal_tmp)
+    os.replace(tmp, path)
+    os.replace(seal_tmp, _seal_of(path))
+
+
+def write_sealed(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` atomically, with its seal (module docstring)."""
+    fd, name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+        _install(Path(name), path)
+    finally:
+        Path(name).unlink(missing_ok=True)
+        Path(name + ".sha256").unlink(missing_ok=True)
+
+
+# -- transforms --------------------------------------------------------------------------
 def text_source(filename: str, text: str) -> Callable[[Path], Path]:
     """A ``write_source`` for ``compile_library``: ``text`` written to ``filename``."""
 
@@ -146,25 +412,52 @@ def text_source(filename: str, text: str) -> Callable[[Path], Path]:
     return write
 
 
+def _load_transform(path: Path) -> ca.Function | None:
+    """The stored transform at ``path`` (its seal checked, the placeholder made this cache
+    folder), or None if it is missing or fails either check (then it is discarded)."""
+    data = _verified_bytes(path)
+    if data is None:
+        if path.exists() or _seal_of(path).exists():
+            discard(path)
+        return None
+    try:
+        return _loaded(data.decode("ascii"))
+    except (RuntimeError, UnicodeDecodeError):
+        discard(path)
+        return None
+
+
 def cached_transform(
     f: ca.Function, transform: Callable[[ca.Function], ca.Function], tag: str
 ) -> ca.Function:
     """``transform(f)``, computed once per machine and kept in the cache (CasADi's own
-    serialisation), keyed by a hash of ``f``. For slow symbolic passes such as ``ca.cse``."""
-    digest = hashlib.sha256(f.serialize().encode()).hexdigest()[:20]
-    path = cache_dir() / f"{f.name()}_{tag}_{digest}.casadi"
-    if path.exists():
-        try:
-            return ca.Function.load(str(path))
-        except RuntimeError:
-            path.unlink(missing_ok=True)  # a corrupt cache entry: rebuild it
-    g = transform(f)
-    tmp = path.with_suffix(f".{os.getpid()}.tmp")
-    g.save(str(tmp))
-    os.replace(tmp, path)
-    return g
+    serialisation, sealed and with the cache folder's path as a placeholder), for slow
+    symbolic passes such as ``ca.cse``. Keyed by ``function_key(f)``, ``tag`` and
+    ``transform_key(transform)``. The result is always the stored form loaded back (on a
+    miss too), so graphs built on it are the same whether it was computed or loaded."""
+    key = _digest(function_key(f), tag, transform_key(transform), CACHE_FORMAT)
+    path = cache_dir() / f"{f.name()}_{tag}_{key}.casadi"
+    g = _load_transform(path)
+    if g is not None:
+        return g
+    n_ops = f.n_instructions() if f.is_a("SXFunction") else 0
+    expected = n_ops * TRANSFORM_S_PER_OP
+    if expected > LONG_BUILD_S:
+        notice(
+            f"building {f.name()} ({tag}, {n_ops:,} operations): {_duration(expected)}, once; "
+            f"cached in {cache_dir()}"
+        )
+    text = _portable(transform(f).serialize())
+    write_sealed(path, text.encode("ascii"))
+    return _loaded(text)
 
 
+def _loaded(text: str) -> ca.Function:
+    """The Function of a stored transform's text (the placeholder made this cache folder)."""
+    return ca.Function.deserialize(_rebase(text, _PLACEHOLDER, str(cache_dir())))
+
+
+# -- libraries ---------------------------------------------------------------------------
 def compiled(
     f: ca.Function,
     enabled: bool | None = None,
@@ -174,32 +467,74 @@ def compiled(
     """A compiled copy of ``f`` (same inputs and outputs), or ``f`` itself if compilation is
     disabled or fails. ``with_jacobian`` puts ``f.jacobian()`` in the same library, so that
     CasADi can differentiate the compiled function (e.g. for ``nlpsol``). ``flags``: the
-    compiler flags (default ``OPT_FLAGS``; ``machine_flags`` are added)."""
+    compiler flags (default ``OPT_FLAGS``; ``machine_flags`` are added). Keyed by
+    ``function_key(f)``, ``library_key(flags)`` and ``with_jacobian``."""
     flags = list(OPT_FLAGS if flags is None else flags)
     if enabled is None:
         enabled = jit_enabled()
     if not enabled:
         return f
-    key = f.serialize() + library_key(flags)
-    digest = hashlib.sha256(key.encode()).hexdigest()[:20]
+    digest = _digest(function_key(f), library_key(flags), f"jacobian {with_jacobian}")
     name = f.name()
     lib = cache_dir() / f"{name}{'_jac' if with_jacobian else ''}_{digest}.so"
-    if not lib.exists():
+    return load_external(
+        name,
+        lib,
+        lambda: build_library(f, lib, flags, [f.jacobian()] if with_jacobian else None),
+        fallback=f,
+    )
+
+
+def load_external(
+    name: str, lib: Path, build: Callable[[], None], fallback: ca.Function | None = None
+) -> ca.Function:
+    """``casadi.external(name, lib)``, building ``lib`` first (``build()``) unless it is
+    ``verified``, and once more if it is verified but does not load. If building fails
+    (OSError, CalledProcessError) or the rebuilt library does not load either: ``fallback``
+    with a RuntimeWarning, or the error if ``fallback`` is None."""
+    try:
+        if not verified(lib):
+            discard(lib)
+            build()
         try:
-            build_library(f, lib, flags, extra=[f.jacobian()] if with_jacobian else None)
-        except (OSError, subprocess.CalledProcessError) as err:
-            warnings.warn(
-                f"compiling {name} failed ({err}); using the CasADi virtual machine",
-                RuntimeWarning,
-                stacklevel=2,
-            )
-            return f
-    return ca.external(name, str(lib))
+            return ca.external(name, str(lib))
+        except RuntimeError:  # sealed, yet it does not load: once more from scratch
+            discard(lib)
+            build()
+            return ca.external(name, str(lib))
+    except (OSError, subprocess.CalledProcessError, RuntimeError) as err:
+        if fallback is None:
+            raise
+        detail = (getattr(err, "stderr", b"") or b"").decode(errors="replace")[:300]
+        warnings.warn(
+            f"compiling {name} failed ({err} {detail}".rstrip() + "); using the CasADi virtual "
+            "machine",
+            RuntimeWarning,
+            stacklevel=3,
+        )
+        return fallback
 
 
 def compiled_with_jacobian(f: ca.Function, enabled: bool | None = None) -> ca.Function:
     """``compiled(f, enabled, with_jacobian=True)``."""
     return compiled(f, enabled, with_jacobian=True)
+
+
+def expected_compile_s(c_bytes: int, flags: list[str]) -> float:
+    """Rough duration [s] of compiling ``c_bytes`` of C with ``flags`` (their last -O
+    level, ``COMPILE_S_PER_MB``)."""
+    level = next((g for g in reversed(flags) if g.startswith("-O")), "-O0")
+    return c_bytes / 1e6 * COMPILE_S_PER_MB.get(level, COMPILE_S_PER_MB["-O2"])
+
+
+def _link_flags(lib: Path, link: list[str]) -> list[str]:
+    """The shared library's own name (soname / install name: libraries that link it record
+    that name, not a path) and, when it links others, its own folder as the place to find
+    them."""
+    if sys.platform == "darwin":
+        own = [f"-Wl,-install_name,@rpath/{lib.name}"]
+        return own + (["-Wl,-rpath,@loader_path"] if link else [])
+    return [f"-Wl,-soname,{lib.name}"] + (["-Wl,-rpath,$ORIGIN"] if link else [])
 
 
 def compile_library(
@@ -208,25 +543,40 @@ def compile_library(
     flags: list[str],
     compiler: str | None = None,
     link: list[str] | None = None,
+    expected_s: float | None = None,
 ) -> None:
     """Compile the C source that ``write_source(folder)`` writes (it returns the file) into
-    the shared library ``lib``: in a temporary folder next to ``lib`` and renamed to it
-    atomically (same file system), so a half-written library is never named. ``flags`` are
-    used as given (callers that want ``machine_flags`` add them, and ``build_key`` to their
-    cache key)."""
+    the shared library ``lib``: in a temporary folder next to ``lib``, then renamed to it
+    with its seal (a half-written library is never named; ``verified``). ``link``: the
+    libraries it links (found at run time in ``lib``'s own folder). ``flags`` are used as
+    given (callers that want ``machine_flags`` add them, and ``build_key`` to their cache
+    key). A compilation expected to take more than ``LONG_BUILD_S`` (``expected_s``, by
+    default ``expected_compile_s`` of the source) is announced (``notice``)."""
     cc = compiler or find_compiler()
     if cc is None:
         raise OSError("no C compiler found (set CC, or install gcc or cc)")
+    link = list(link or [])
     with tempfile.TemporaryDirectory(dir=lib.parent) as tmp:
         c_file = write_source(Path(tmp))
+        expected = (
+            expected_compile_s(c_file.stat().st_size, flags) if expected_s is None else expected_s
+        )
+        if expected > LONG_BUILD_S:
+            stem = lib.name.rsplit("_", 1)[0]
+            notice(
+                f"compiling {stem} ({c_file.stat().st_size / 1e6:.1f} MB of C) to machine code: "
+                f"{_duration(expected)}, once; cached in {lib.parent}"
+            )
         tmp_lib = Path(tmp) / lib.name
+        t0 = time.perf_counter()
         subprocess.run(
-            [cc, *flags, str(c_file), *(link or []), "-o", str(tmp_lib),
+            [cc, *flags, *_link_flags(lib, link), str(c_file), *link, "-o", str(tmp_lib),
              "-lm"],
             check=True,
             capture_output=True,
         )  # fmt: skip
-        os.replace(tmp_lib, lib)
+        log.debug("compiled %s in %.1f s", lib.name, time.perf_counter() - t0)
+        _install(tmp_lib, lib)
 
 
 def build_library(

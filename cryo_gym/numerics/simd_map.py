@@ -59,12 +59,16 @@ import casadi as ca
 from cryo_gym.numerics.codegen import (
     cache_dir,
     compile_library,
+    discard,
     find_compiler,
+    function_key,
     jit_enabled,
     library_key,
     linked_kernels,
+    load_external,
     machine_flags,
     text_source,
+    verified,
 )
 
 __all__ = [
@@ -567,23 +571,25 @@ def simd_map(
         calls = lane_calls() if lane_kernels else None
         flags = SIMD_FLAGS + [g for g in machine_flags() if g not in SIMD_FLAGS]
         digest = _key(
-            f.serialize(), str(TRANSLATOR_VERSION), _SOURCE_DIGEST, str(lanes),
+            function_key(f), str(TRANSLATOR_VERSION), _SOURCE_DIGEST, str(lanes),
             library_key(flags), str(lane_kernels), _prelude(lanes), calls.key if calls else "",
         )  # fmt: skip
         body_lib = cache_dir() / f"simd_{f.name()}_{digest}.so"
         prefix = f"cryo_simd_{digest}"
-        if not body_lib.exists():
+        if not verified(body_lib):
+            discard(body_lib)
             src, _callees = translate(f, prefix, lanes, calls)
             links = [str(p) for p in linked_kernels()]
             compile_library(body_lib, text_source(f"simd_{f.name()}.c", src), flags, link=links)
         name = f"simd_{f.name()}_{n}"
         wrap_lib = cache_dir() / f"{name}_{digest}.so"
-        if not wrap_lib.exists():
-            compile_library(
+        return load_external(
+            name, wrap_lib,
+            lambda: compile_library(
                 wrap_lib, text_source(f"{name}.c", _wrapper(f, n, name, prefix)),
-                ["-O1", "-fPIC", "-shared"], link=[str(body_lib), f"-Wl,-rpath,{body_lib.parent}"],
-            )  # fmt: skip
-        return ca.external(name, str(wrap_lib))
+                ["-O1", "-fPIC", "-shared"], link=[str(body_lib)],
+            ),
+        )  # fmt: skip
     except NotImplementedError as err:
         reason = f"not translated: {err}"
     except (OSError, subprocess.CalledProcessError, RuntimeError) as err:

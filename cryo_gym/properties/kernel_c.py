@@ -35,9 +35,11 @@ from cryo_gym.numerics.codegen import (
     build_key,
     cache_dir,
     compile_library,
+    discard,
     machine_flags,
     register_linked_library,
     text_source,
+    verified,
 )
 from cryo_gym.properties.kernel import CubicTable, TableAxis
 
@@ -56,6 +58,10 @@ KERNEL_FLAGS = ["-O3", "-fPIC", "-shared", "-ffp-contract=off"]
 """Compiler flags of the kernel library (no fast-math: IEEE results, as the B-spline's),
 with ``codegen.machine_flags`` added (the CPU's vector instructions, no fused
 multiply-add: bitwise the same results, about 1.5x faster Jacobians on AVX2)."""
+KERNEL_COMPILE_S_PER_MB = 2.0
+"""Seconds of compilation per MB of the kernel's C (mostly constant tables, so much less
+than ``codegen.COMPILE_S_PER_MB`` of code; 3.1 MB in about 6 s on a loaded 2-core machine):
+the estimate of the build notice."""
 
 COMMON_SOURCE = r"""
 #include <math.h>
@@ -363,16 +369,21 @@ def _table_source(fname: str, table: CubicTable, coeffs: np.ndarray) -> str:
 
 def build(tables: dict[str, tuple[CubicTable, np.ndarray]], compiler: str) -> Path:
     """Compile the kernel of ``tables`` (name -> (table, coefficient array)) into the
-    cache, once per content; returns the library path."""
+    cache, once per content (rebuilt if the cached library fails its seal,
+    ``codegen.verified``); returns the library path."""
     parts = [COMMON_SOURCE]
     for name, (table, coeffs) in sorted(tables.items()):
         parts.append(_table_source(f"cryo_he_{name}", table, coeffs))
     src = "".join(parts)
     digest = hashlib.sha256((build_key(KERNEL_FLAGS, compiler) + src).encode()).hexdigest()[:16]
     lib = cache_dir() / f"cryo_he_kernel_{digest}.so"
-    if not lib.exists():
+    if not verified(lib):  # missing, or not as it was written (``codegen.verified``)
+        discard(lib)
         flags = [*KERNEL_FLAGS, *machine_flags(compiler)]
-        compile_library(lib, text_source("cryo_he_kernel.c", src), flags, compiler)
+        expected = len(src) / 1e6 * KERNEL_COMPILE_S_PER_MB
+        compile_library(
+            lib, text_source("cryo_he_kernel.c", src), flags, compiler, expected_s=expected
+        )
     _LIBS[digest] = lib
     register_linked_library(lib)  # code generated from graphs that call the kernel links it
     return lib

@@ -210,6 +210,23 @@ def test_damaged_transform_is_recomputed(tmp_path: Path, monkeypatch, how: str) 
     assert len(calls) == 2
 
 
+def test_stored_files_follow_the_umask(tmp_path: Path, monkeypatch) -> None:
+    monkeypatch.setenv("CRYO_GYM_CACHE", str(tmp_path))
+    umask = os.umask(0o022)
+    try:
+        x = ca.SX.sym("x")
+        codegen.cached_transform(ca.Function("cache_mode", [x], [x * x]), _same, "m")
+    finally:
+        os.umask(umask)
+    (path,) = tmp_path.rglob("cache_mode_m_*.casadi")
+    for p in (path, Path(str(path) + ".sha256")):
+        assert p.stat().st_mode & 0o777 == 0o644, p
+
+
+def _same(f: ca.Function) -> ca.Function:
+    return f
+
+
 def test_transform_key_follows_the_transform_code() -> None:
     def a(f: ca.Function) -> ca.Function:
         return f

@@ -389,8 +389,10 @@ def _install(tmp: Path, path: Path) -> None:
 
 
 def write_sealed(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` atomically, with its seal (module docstring)."""
-    fd, name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    """Write ``data`` to ``path`` atomically, with its seal (module docstring); the file's
+    mode follows the umask."""
+    name = str(path.parent / f".{path.name}.{os.getpid()}.{os.urandom(4).hex()}.tmp")
+    fd = os.open(name, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
     try:
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)

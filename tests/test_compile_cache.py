@@ -261,6 +261,10 @@ def test_long_builds_are_announced_and_hits_are_silent(tmp_path: Path, monkeypat
     assert len(err) == 1 and "building cache_notice" in err[0]  # the transform's miss only
     codegen.cached_transform(f, same, "id")
     assert capsys.readouterr().err == "" and g.name() == "cache_notice"
+    monkeypatch.setattr(codegen, "LARGE_SOURCE_MB", 0.0)  # a large source: the memory too
+    codegen.compiled(ca.Function("cache_large", [x], [x * 5.0]), True)
+    err = capsys.readouterr().err
+    assert "compiling cache_large" in err and "or more" in err and "GB of memory" in err
     monkeypatch.setenv(codegen.QUIET_ENV, "1")
     codegen.compiled(ca.Function("cache_quiet", [x], [x * 3.0]), True)
     assert capsys.readouterr().err == ""

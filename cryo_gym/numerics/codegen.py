@@ -77,7 +77,13 @@ COMPILE_S_PER_MB = {"-O0": 4.0, "-O1": 12.0, "-O2": 30.0, "-O3": 40.0}
 """Seconds of compilation per MB of C source by optimisation level, measured for CasADi's
 generated code and the lane libraries on the project's 2-core machines under load (about
 +-50 %): the estimate of ``expected_compile_s``."""
-TRANSFORM_S_PER_OP = 4e-5
+LARGE_SOURCE_MB = 5.0
+"""C sources above this size [MB] compile slower than in proportion and need much memory:
+their notice says "or more" and the memory (``COMPILE_GB_PER_MB``)."""
+COMPILE_GB_PER_MB = 0.6
+"""The compiler's memory per MB of generated C (-O1, the N = 400 horizon of S1: 31 MB of C,
+about 20 GB)."""
+TRANSFORM_S_PER_OP = 2e-5
 """Seconds per operation of the input of a symbolic transform (``ca.cse`` and the
 call-site rewrites, ``cached_transform``), measured as ``COMPILE_S_PER_MB``."""
 QUIET_ENV = "CRYO_GYM_QUIET"
@@ -564,10 +570,15 @@ def compile_library(
             expected_compile_s(c_file.stat().st_size, flags) if expected_s is None else expected_s
         )
         if expected > LONG_BUILD_S:
-            stem = lib.name.rsplit("_", 1)[0]
+            mb = c_file.stat().st_size / 1e6
+            large = (
+                f" or more, and about {mb * COMPILE_GB_PER_MB:.0f} GB of memory"
+                if mb > LARGE_SOURCE_MB and expected_s is None
+                else ""
+            )
             notice(
-                f"compiling {stem} ({c_file.stat().st_size / 1e6:.1f} MB of C) to machine code: "
-                f"{_duration(expected)}, once; cached in {lib.parent}"
+                f"compiling {lib.name.rsplit('_', 1)[0]} ({mb:.1f} MB of C) to machine code: "
+                f"{_duration(expected)}{large}, once; cached in {lib.parent}"
             )
         tmp_lib = Path(tmp) / lib.name
         t0 = time.perf_counter()

@@ -73,10 +73,11 @@ CACHE_FORMAT = "3"
 own folder, relocatable transforms): part of every key."""
 LONG_BUILD_S = 5.0
 """Builds expected to take longer than this [s] are announced (module docstring)."""
-COMPILE_S_PER_MB = {"-O0": 4.0, "-O1": 12.0, "-O2": 30.0, "-O3": 40.0}
-"""Seconds of compilation per MB of C source by optimisation level, measured for CasADi's
-generated code and the lane libraries on the project's 2-core machines under load (about
-+-50 %): the estimate of ``expected_compile_s``."""
+COMPILE_S_PER_MB = {"-O0": 3.0, "-O1": 10.0, "-O2": 18.0, "-O3": 22.0}
+"""Seconds of compilation per MB of CasADi's generated C by optimisation level, on the
+project's 2-core machines under moderate load (idle about 0.6x these, fully loaded about
+2x; e.g. the plant's fresh ROS2 step, 0.9 MB at -O2: 9.4 s idle, 35 s at load 7): the
+estimate of ``expected_compile_s``."""
 LARGE_SOURCE_MB = 5.0
 """C sources above this size [MB] compile slower than in proportion and need much memory:
 their notice says "or more" and the memory (``COMPILE_GB_PER_MB``)."""
@@ -85,7 +86,8 @@ COMPILE_GB_PER_MB = 0.6
 about 20 GB)."""
 TRANSFORM_S_PER_OP = 2e-5
 """Seconds per operation of the input of a symbolic transform (``ca.cse`` and the
-call-site rewrites, ``cached_transform``), measured as ``COMPILE_S_PER_MB``."""
+call-site rewrites, ``cached_transform``; the N = 400 S1 prediction's 962,130 operations
+merge in 10-20 s)."""
 QUIET_ENV = "CRYO_GYM_QUIET"
 """Environment variable: 1 / true / yes / on silences the build notices."""
 _PLACEHOLDER = "@CRYO_GYM_CACHE@"

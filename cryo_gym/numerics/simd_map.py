@@ -93,6 +93,11 @@ fast-math, no FMA contraction (bitwise the scalar code's IEEE results; -O3 only 
 inlining transformations, 3-4 % faster than -O2 here, -O1 4x slower). Not -fno-math-errno:
 with it GCC treats fmin / fmax as commutative and swaps their arguments, which changes the
 sign of fmin(0, -0)."""
+SIMD_COMPILE_S = (1.5, 4.5e-4)
+"""Compile time of a lane library [s]: a + b x (instructions of the Function), for the build
+notice (``codegen.compile_library``); its C is mostly the lane kernels' tables, so its size
+says little (the batched env's fresh step, 35k instructions: 12 s on an idle 2-core machine;
+its y, 3k instructions in 2.9 MB of C: 1.6 s)."""
 _LANE_CHOICES = (2, 4, 8, 16, 32, 64)
 """Lane counts the generated C handles (GCC vectors are powers of two; the kernels
 interleave two lanes)."""
@@ -580,7 +585,11 @@ def simd_map(
             discard(body_lib)
             src, _callees = translate(f, prefix, lanes, calls)
             links = [str(p) for p in linked_kernels()]
-            compile_library(body_lib, text_source(f"simd_{f.name()}.c", src), flags, link=links)
+            expected = SIMD_COMPILE_S[0] + SIMD_COMPILE_S[1] * f.n_instructions()
+            compile_library(
+                body_lib, text_source(f"simd_{f.name()}.c", src), flags, link=links,
+                expected_s=expected,
+            )  # fmt: skip
         name = f"simd_{f.name()}_{n}"
         wrap_lib = cache_dir() / f"{name}_{digest}.so"
         return load_external(

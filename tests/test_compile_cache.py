@@ -115,6 +115,36 @@ def test_copied_cache_is_used_as_is(tmp_path: Path) -> None:
     assert second["value"] == first["value"]
 
 
+def test_a_transform_leaves_the_functions_it_sees_as_they_were(tmp_path: Path, monkeypatch) -> None:
+    """Computing a transform (a cache miss) does not change what later graphs on the same
+    Functions serialise to, so a process after a miss builds the keys of one after a hit
+    (a site Jacobian caches derivatives in the MX Functions it differentiates, and
+    CasADi's later derivatives of them use those: ``bench-plant``'s B-spline plant
+    compiled again on the second run)."""
+    from cryo_gym.numerics.site_jacobian import site_jacobian
+
+    monkeypatch.setenv("CRYO_GYM_CACHE", str(tmp_path))
+    knots = [[0.0] * 3 + list(np.linspace(0.0, 1.0, 8)) + [1.0] * 3]
+    spline = ca.Function.bspline("B", knots, list(np.linspace(1.0, 2.0, 10)), [3], 1, {})
+    X = ca.MX.sym("X")
+    F = ca.Function("F", [X], [spline(X) * X], {"never_inline": True})
+    x = ca.SX.sym("x")
+
+    def graph() -> ca.Function:
+        y = F(x)
+        return ca.Function("cache_sj", [x], [y, ca.jacobian(y, x)])
+
+    def jacobians(f: ca.Function) -> ca.Function:
+        return ca.Function(f.name(), f.sx_in(), [b[0] for b in site_jacobian(f, [0])])
+
+    before = codegen.function_key(graph())
+    g = codegen.cached_transform(graph(), jacobians, "sj")
+    assert codegen.function_key(graph()) == before
+    assert float(g(0.3)[0]) == pytest.approx(
+        float(ca.Function("r", [x], [ca.jacobian(F(x), x)])(0.3))
+    )
+
+
 def test_function_key_does_not_depend_on_the_cache_path(tmp_path: Path, monkeypatch) -> None:
     keys = []
     for name in ("one", "two-longer"):

@@ -49,6 +49,7 @@ import logging
 import os
 import platform
 import shutil
+import stat
 import subprocess
 import sys
 import tempfile
@@ -90,6 +91,8 @@ call-site rewrites, ``cached_transform``; the N = 400 S1 prediction's 962,130 op
 merge in 10-20 s)."""
 QUIET_ENV = "CRYO_GYM_QUIET"
 """Environment variable: 1 / true / yes / on silences the build notices."""
+_RW_ALL = stat.S_IRUSR | stat.S_IWUSR | stat.S_IRGRP | stat.S_IWGRP | stat.S_IROTH | stat.S_IWOTH
+"""Mode of a new stored file before the umask (read and write for all)."""
 _PLACEHOLDER = "@CRYO_GYM_CACHE@"
 """The cache folder's path in stored transforms (``cached_transform``)."""
 
@@ -400,7 +403,7 @@ def write_sealed(path: Path, data: bytes) -> None:
     """Write ``data`` to ``path`` atomically, with its seal (module docstring); the file's
     mode follows the umask."""
     name = str(path.parent / f".{path.name}.{os.getpid()}.{os.urandom(4).hex()}.tmp")
-    fd = os.open(name, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
+    fd = os.open(name, os.O_WRONLY | os.O_CREAT | os.O_EXCL, _RW_ALL)
     try:
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
@@ -443,8 +446,11 @@ def cached_transform(
     """``transform(f)``, computed once per machine and kept in the cache (CasADi's own
     serialisation, sealed and with the cache folder's path as a placeholder), for slow
     symbolic passes such as ``ca.cse``. Keyed by ``function_key(f)``, ``tag`` and
-    ``transform_key(transform)``. The result is always the stored form loaded back (on a
-    miss too), so graphs built on it are the same whether it was computed or loaded."""
+    ``transform_key(transform)``. On a miss the transform runs on a copy of ``f`` (its
+    side effects on the Functions ``f`` calls, such as cached derivatives, stay off this
+    process's instances), and the result is always the stored form loaded back, so this
+    process and the graphs built on the result are the same whether it was computed or
+    loaded."""
     key = _digest(function_key(f), tag, transform_key(transform), CACHE_FORMAT)
     path = cache_dir() / f"{f.name()}_{tag}_{key}.casadi"
     g = _load_transform(path)
@@ -457,7 +463,9 @@ def cached_transform(
             f"building {f.name()} ({tag}, {n_ops:,} operations): {_duration(expected)}, once; "
             f"cached in {cache_dir()}"
         )
-    text = _portable(transform(f).serialize())
+    # on a copy: later derivatives of the Functions f calls would use derivatives that the
+    # transform cached in them, and build other graphs than after a hit
+    text = _portable(transform(ca.Function.deserialize(f.serialize())).serialize())
     write_sealed(path, text.encode("ascii"))
     return _loaded(text)
 

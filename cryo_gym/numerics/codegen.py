@@ -14,9 +14,9 @@ here, the names of the linked kernel libraries (which name their content) and
 ``CACHE_FORMAT``. The folder's own path is in no key and in no library (a library finds
 the libraries it links in its own folder, ``$ORIGIN``), so a cache copied or moved to
 another path is used as it is. ``cached_transform`` results are stored with the cache
-folder's path replaced by a placeholder and returned as loaded back from that form, so a
-run that computes a transform and a run that loads it build the same graphs on it (the
-same keys downstream, the same code).
+folder's path replaced by a placeholder and returned as loaded back from that form, and
+the transform runs on a copy of its input, so a run that computes a transform and a run
+that loads it build the same graphs on it (the same keys downstream, the same code).
 
 Integrity: every library and stored transform is written under a temporary name and
 renamed into place (never written in place), with a seal beside it (``<file>.sha256``:

@@ -374,6 +374,12 @@ def _verified_bytes(path: Path) -> bytes | None:
     return data if _seal_text(data).split() == seal else None
 
 
+def read_sealed(path: Path) -> bytes | None:
+    """The content of ``path`` written by ``write_sealed``, or None when it is missing or
+    does not match its seal (the caller then rebuilds it)."""
+    return _verified_bytes(path)
+
+
 def discard(path: Path) -> None:
     """Remove ``path`` and its seal (missing files are fine)."""
     for p in (path, _seal_of(path)):

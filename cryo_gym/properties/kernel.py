@@ -25,14 +25,13 @@ beyond each edge that the table build put into the knots, and zero beyond that.
 from __future__ import annotations
 
 import hashlib
-import os
-import zipfile
+import io
 from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
 
-from cryo_gym.numerics.codegen import cache_dir
+from cryo_gym.numerics.codegen import cache_dir, read_sealed, write_sealed
 
 __all__ = ["CubicTable", "TableAxis"]
 
@@ -69,17 +68,19 @@ class TableAxis:
         lo, hi, n = float(grid[0]), float(grid[-1]), len(grid)
         beta = _stretching(grid)
         digest = hashlib.sha256(grid.tobytes() + b"|" + knots.tobytes() + b"|1").hexdigest()
-        path = cache_dir() / f"table_axis_{digest[:20]}.npz"
-        try:
-            with np.load(path) as cached:
-                rows = np.array(cached["rows"], dtype=float)
-            if rows.shape != (n + 1, 2 + _K1 * _K1) or not np.isfinite(rows).all():
-                raise ValueError("not this axis")
-        except (OSError, ValueError, KeyError, zipfile.BadZipFile, EOFError):
+        path = cache_dir() / f"table_axis_{digest[:20]}.npy"
+        data = read_sealed(path)
+        rows = None
+        if data is not None:
+            try:
+                rows = np.load(io.BytesIO(data), allow_pickle=False)
+            except ValueError:
+                rows = None
+        if rows is None or rows.shape != (n + 1, 2 + _K1 * _K1) or not np.isfinite(rows).all():
             rows = _basis_rows(grid, knots, lo, hi)
-            tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.npz")
-            np.savez(tmp, rows=rows)
-            os.replace(tmp, path)
+            buf = io.BytesIO()
+            np.save(buf, rows, allow_pickle=False)
+            write_sealed(path, buf.getvalue())
         return TableAxis(lo, hi, n, beta, float(knots[0]), float(knots[-1]), rows, grid)
 
     def row(self, x: ca.MX) -> ca.MX:

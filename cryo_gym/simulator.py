@@ -16,7 +16,9 @@ from typing import Any
 
 import numpy as np
 
-from cryo_gym.plant import ColdBoxPlant, PlantOutputs, _min_margin
+from cryo_gym.components.bath import liquid_level
+from cryo_gym.numerics.buffers import Buffered
+from cryo_gym.plant import ColdBoxPlant, PlantOutputs, min_margin
 from cryo_gym.properties import saturation
 
 BATH_EMPTY = "bath_empty"
@@ -24,45 +26,6 @@ BATH_OVERFULL = "bath_overfull"
 BATH_LIMIT_BISECTIONS = 30
 JACOBIAN_EVERY = 1
 """Default W^-1 reuse: every step (docs/plant.md, "Integration", says why)."""
-
-
-def liquid_level(M: Any, rho_L: Any, rho_V: Any, V_bath: float) -> Any:
-    """LTB131 [%] of a bath of volume V_bath [m3] holding M [kg] of helium with saturated
-    densities rho_L, rho_V [kg/m3]: the liquid share of the mass, (1 - X) 100 (floats or
-    arrays)."""
-    v_L, v_V = 1.0 / rho_L, 1.0 / rho_V
-    return (1.0 - (V_bath / M - v_L) / (v_V - v_L)) * 100.0
-
-
-class Buffered:
-    """A CasADi Function with preallocated, column-major numpy in/out arrays."""
-
-    def __init__(self, f: Any) -> None:
-        self.f = f
-        self.buf, self.trigger = f.buffer()
-        self.args = [np.zeros(f.nnz_in(i)) for i in range(f.n_in())]
-        self.res = [np.zeros(f.nnz_out(i)) for i in range(f.n_out())]
-        for i, a in enumerate(self.args):
-            self.bind_arg(i, a)
-        for i, r in enumerate(self.res):
-            self.bind_res(i, r)
-
-    def __call__(self, *args: Any) -> list[np.ndarray]:
-        for a, v in zip(self.args, args):
-            a[:] = v
-        self.trigger()
-        return self.res
-
-    def bind_arg(self, i: int, array: np.ndarray) -> None:
-        """Input ``i`` read from ``array`` (contiguous float64, its size) from now on, e.g.
-        another function's buffer, so that nothing is copied between the two."""
-        self.args[i] = array
-        self.buf.set_arg(i, memoryview(array))
-
-    def bind_res(self, i: int, array: np.ndarray) -> None:
-        """Output ``i`` written into ``array`` from now on (see ``bind_arg``)."""
-        self.res[i] = array
-        self.buf.set_res(i, memoryview(array))
 
 
 class PlantSimulator:
@@ -108,6 +71,11 @@ class PlantSimulator:
         self._i_P = plant.state_names.index("P_bath")
         self._i_M = plant.state_names.index("M_bath")
         self._V_bath = plant.params.V_bath
+
+    def calls(self) -> list[tuple[str, Buffered]]:
+        """(name, buffer) of the compiled calls: the ROS2 step with a fresh W^-1 ("fresh")
+        and with the kept one ("step"), the outputs ("out") and y ("y"), for timing them."""
+        return [("fresh", self._fresh), ("step", self._step), ("out", self._out), ("y", self._y)]
 
     def reset_jacobian(self) -> None:
         """Force W^-1 to be re-evaluated at the next step (after a jump in state)."""
@@ -187,7 +155,7 @@ class PlantSimulator:
             tags=dict(zip(p.tag_names, tags.tolist())),
             v=dict(zip(self._signal_names, v.tolist())),
             xdot=xdot.copy(),
-            margin=_min_margin(margins),
+            margin=min_margin(margins),
             coupling_residual=float(resid[0]),
             energy=dict(zip(p.energy_names, energy.tolist())),
         )

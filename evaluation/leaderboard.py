@@ -1,10 +1,13 @@
 """``cryo-gym leaderboard``: every controller on every scenario and seed, one table.
 
 Each (controller, scenario, seed) episode runs through ``evaluation.run_episode`` (the same
-runner and J_c_cl as ``cryo-gym run``) in a process pool; the episodes of a pair are then
-aggregated into one row (keys in ``ROW_KEYS``, documented in docs/leaderboard.md) and
-written as ``leaderboard.md`` (a markdown table), ``leaderboard.json`` and
-``leaderboard.png`` (J_c_cl per controller and scenario) in the output folder.
+runner and J_c_cl as ``cryo-gym run``) on the sweep executor (``evaluation.executor``:
+local warm workers or a Ray cluster); the episodes of a pair are then aggregated into one
+row (keys in ``ROW_KEYS``, documented in docs/leaderboard.md) and written as
+``leaderboard.md`` (a markdown table), ``leaderboard.json`` and ``leaderboard.png`` (J_c_cl
+per controller and scenario) in the output folder. Each episode's result is kept in
+``OUT/episodes/`` as it finishes, so a killed leaderboard resumes where it stopped
+(``fresh=True`` ignores them).
 
 Fairness: the scenario instance is drawn from the episode seed by ``env.reset(seed=...)``,
 so every controller sees the same load and set-point profiles for a seed; each row lists
@@ -14,17 +17,22 @@ the oracles its controller declares (``controller.oracles``, e.g. ``{"state": "t
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import time
 from collections.abc import Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 from statistics import median
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+from cryo_gym import jsonio
+from evaluation.executor import EpisodeJob, Executor, run_episodes, run_job
+from evaluation.runner import FAILED_UPDATE_SHARE
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 DEFAULT_SCENARIOS = ("paper-pulses", "load-step-up", "load-step-down", "prbs")
 DEFAULT_SEEDS = (0, 1, 2)
@@ -50,6 +58,8 @@ ROW_KEYS = (
     "compute_time_s_max",
     "real_time_margin",
     "oracles",
+    "controller_failed",
+    "controller_failed_seeds",
     "wall_time_s",
     "errors",
 )
@@ -63,28 +73,27 @@ def default_controllers() -> list[str]:
     return list(CONTROLLERS)
 
 
-def run_one(
-    controller: str, scenario: str, seed: int, dt: float, episode_length: float | None
-) -> dict[str, Any]:
-    """One episode; the runner's summary plus ``oracles``, or ``{"error": ...}``."""
-    from controllers import make_controller
-    from evaluation.runner import run_episode
+def _options(controller: str, trust_pickle: bool) -> dict[str, Any]:
+    """The options of ``controller`` beyond its period: ``trust_pickle`` goes to rl:DIR
+    rows only."""
+    return {"trust_pickle": True} if trust_pickle and controller.startswith("rl:") else {}
 
-    t0 = time.perf_counter()
-    try:
-        c = make_controller(controller, period=dt)
-        kwargs = {} if episode_length is None else {"episode_length": episode_length}
-        s = run_episode(c, scenario, dt=dt, seed=seed, **kwargs).summary()
-        s["oracles"] = dict(getattr(c, "oracles", {}) or {})
-    except Exception as err:  # noqa: BLE001  (a failing controller is a row, not a crash)
-        s = {"error": f"{type(err).__name__}: {err}"}
-    s.update(
-        controller_key=controller,
-        scenario_key=scenario,
-        seed=seed,
-        wall_time_s=time.perf_counter() - t0,
+
+def run_one(
+    controller: str,
+    scenario: str,
+    seed: int,
+    dt: float,
+    episode_length: float | None,
+    trust_pickle: bool = False,
+) -> dict[str, Any]:
+    """One episode; the runner's summary plus ``oracles``, or ``{"error": ...}``
+    (``trust_pickle``: see ``run_leaderboard``)."""
+    return run_job(
+        EpisodeJob(
+            controller, scenario, seed, dt, episode_length, _options(controller, trust_pickle)
+        )
     )
-    return s
 
 
 def _std(values: Sequence[float]) -> float:
@@ -128,6 +137,8 @@ def aggregate(
             "terminated_seeds": [],
             "termination_reasons": {},
             "oracles": {},
+            "controller_failed": False,
+            "controller_failed_seeds": [],
         }
         return row
     J = [e["J_c_cl"] for e in ok]
@@ -151,6 +162,8 @@ def aggregate(
         "compute_time_s_max": float(ct_max),
         "real_time_margin": float(dt / ct_max) if ct_max > 0 else None,  # JSON: no inf
         "oracles": ok[0]["oracles"],
+        "controller_failed": any(e.get("controller_failed") for e in ok),
+        "controller_failed_seeds": [e["seed"] for e in ok if e.get("controller_failed")],
     }
     return row
 
@@ -164,57 +177,65 @@ def run_leaderboard(
     dt: float = 2.0,
     episode_length: float | None = None,
     progress: bool = False,
+    backend: str = "process",
+    address: str | None = None,
+    fresh: bool = False,
+    imports: Sequence[str] = (),
+    trust_pickle: bool = False,
 ) -> dict[str, Any]:
     """Run every (controller, scenario, seed); write the table, JSON and figure to ``out``
-    (None: write nothing). Returns ``{"rows": [...], "controllers", "scenarios", "seeds",
-    "dt", "episode_length", "workers", "wall_time_s", "files"}``."""
+    (None: write nothing, keep no episodes). ``backend``/``workers``/``address``: the
+    executor (``evaluation.executor``); ``imports``: modules every worker imports first;
+    ``fresh``: rerun episodes kept in ``OUT/episodes`` by an earlier run.
+    ``trust_pickle``: let rl:DIR rows read SB3's pickles of folders without
+    ``policy.npz`` (``controllers.rl.policy``; a pickle runs any code planted in it). The
+    rl:DIR folders are checked (and read) before anything runs. Returns ``{"rows": [...],
+    "controllers", "scenarios", "seeds", "dt", "episode_length", "workers", "backend",
+    "throughput", "wall_time_s", "files"}``."""
     from controllers import make_controller
+    from controllers.registry import resolve_factory
+    from cryo_gym.plugins import import_modules
     from cryo_gym.scenarios import get_scenario
+
+    executor = Executor(backend, workers, address, imports)  # ValueError for bad arguments
+    import_modules(list(imports))
 
     controllers = list(controllers) if controllers else default_controllers()
     scenarios = list(scenarios) if scenarios else list(DEFAULT_SCENARIOS)
     seeds = [int(s) for s in (seeds if seeds is not None else DEFAULT_SEEDS)]
     if not seeds or any(s < 0 for s in seeds):
         raise ValueError(f"seeds must be one or more integers >= 0, got {seeds}")
-    workers = int(workers) if workers is not None else (os.cpu_count() or 1)
-    if not 1 <= workers <= 64:
-        raise ValueError(f"workers must be in [1, 64], got {workers}")
+    for what, items in (("controllers", controllers), ("scenarios", scenarios), ("seeds", seeds)):
+        repeated = sorted({str(x) for x in items if items.count(x) > 1})
+        if repeated:
+            raise ValueError(f"{what}: {', '.join(repeated)} given more than once")
+    workers = executor.workers
     if not 0 < dt <= 600:
         raise ValueError(f"dt must be in (0, 600] s, got {dt}")
+    if episode_length is not None and not (
+        math.isfinite(episode_length) and dt <= episode_length <= 1e6
+    ):
+        raise ValueError(f"episode_length must be in [dt = {dt:g}, 1e6] s, got {episode_length}")
+    if out is not None:
+        check_writable_folder(Path(out), "out")
     durations = {s: get_scenario(s).duration for s in scenarios}  # ScenarioError if unknown
-    from controllers.registry import CONTROLLERS
-
     for name in controllers:  # fail before running anything on a name that cannot run
         if name.startswith("rl:"):
-            make_controller(name, period=dt)  # checks the folder, its files and dt
-        elif name not in CONTROLLERS:
-            raise ValueError(f"unknown controller {name!r}; known: {sorted(CONTROLLERS)}")
+            # checks the folder, its files and dt; reads no pickle unless trusted
+            make_controller(name, period=dt, **_options(name, trust_pickle))
+        elif resolve_factory(name) is None:
+            make_controller(name, period=dt)  # raises the "unknown controller" error
 
-    jobs = [(c, s, seed) for c in controllers for s in scenarios for seed in seeds]
-    jobs.sort(key=lambda j: -durations[j[1]])  # long episodes first: better packing
+    jobs = [
+        EpisodeJob(c, s, seed, dt, episode_length, _options(c, trust_pickle))
+        for c in controllers
+        for s in scenarios
+        for seed in seeds
+    ]
+    jobs.sort(key=lambda j: -durations[j.scenario])  # long episodes first: better packing
     t0 = time.perf_counter()
-    results: list[dict[str, Any]] = []
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=len(jobs), unit="episode", desc="leaderboard")
-    if workers == 1:
-        for c, s, seed in jobs:
-            results.append(run_one(c, s, seed, dt, episode_length))
-            if bar is not None:
-                bar.update(1)
-    else:
-        import multiprocessing as mp
-
-        with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
-            futures = [pool.submit(run_one, c, s, seed, dt, episode_length) for c, s, seed in jobs]
-            for f in as_completed(futures):
-                results.append(f.result())
-                if bar is not None:
-                    bar.update(1)
-    if bar is not None:
-        bar.close()
+    store = None if out is None else Path(out) / "episodes"
+    results = run_episodes(jobs, executor, store, fresh, progress, desc="leaderboard")
     rows = []
     for c in controllers:
         for s in scenarios:
@@ -228,6 +249,8 @@ def run_leaderboard(
         "dt": dt,
         "episode_length": episode_length,
         "workers": workers,
+        "backend": backend,
+        "throughput": executor.throughput.as_dict(),
         "wall_time_s": time.perf_counter() - t0,
     }
     if out is not None:
@@ -248,7 +271,8 @@ def _spread(row: dict[str, Any]) -> float:
     return 0.0 if std < 1e-9 * abs(mean) else std
 
 
-def _oracles(o: dict[str, Any]) -> str:
+def oracles_label(o: dict[str, Any]) -> str:
+    """The oracles column of the table: "key: value, ..." or "none declared"."""
     return ", ".join(f"{k}: {v}" for k, v in sorted(o.items())) if o else "none declared"
 
 
@@ -267,7 +291,7 @@ def markdown_table(record: dict[str, Any]) -> str:
                 f"{next(iter(r['errors'].values()))[:80]} |" + " |" * 10
             )
             continue
-        flag = " †" if r["terminated"] else ""
+        flag = (" †" if r["terminated"] else "") + (" ‡" if r.get("controller_failed") else "")
         e = r["max_abs_error"]
         term = (
             f"{len(r['terminated_seeds'])}/{len(r['seeds'])} "
@@ -284,56 +308,74 @@ def markdown_table(record: dict[str, Any]) -> str:
             + f" | {e['LTB131']:.2f} % / {e['TTb108']:.2f} K / {e['TTb130']:.2f} K | "
             f"{r['violation_time_s']:.0f} s | {term} | "
             f"{r['compute_time_s_median'] * 1e3:.2f} / {r['compute_time_s_max'] * 1e3:.2f} ms | "
-            f"{_fmt(r['real_time_margin'], 3)}x | {_oracles(r['oracles'])} |"
+            f"{_fmt(r['real_time_margin'], 3)}x | {oracles_label(r['oracles'])} |"
         )
     lines.append("")
     lines.append(
         f"Seeds {', '.join(map(str, record['seeds']))}; dt = {record['dt']:g} s; J_c_cl mean "
         "± standard deviation over seeds; J_S1..J_S4, M_out violation time: means over seeds; "
         "max errors: the largest over seeds. † the plant left its domain in some seed: that "
-        "seed's J_c_cl is over the time it survived. Real-time margin: dt / the slowest "
-        "control update."
+        "seed's J_c_cl is over the time it survived. ‡ the controller failed more than "
+        f"{FAILED_UPDATE_SHARE:.0%} of its updates in some seed (that seed scores its "
+        "fallback, not the controller). Real-time margin: dt / the slowest control update."
     )
     return "\n".join(lines)
 
 
-def plot_leaderboard(record: dict[str, Any], path: Path) -> Path:
+def plot_leaderboard(record: dict[str, Any], path: str | Path | None = None) -> Figure:
     """Grouped bars of J_c_cl (log scale, std as error bars) per scenario and controller;
-    hatched where the plant left its domain."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    hatched where the plant left its domain. Returns the ``matplotlib.figure.Figure`` (no
+    pyplot state); with ``path`` it is also written there (PNG, 90 dpi)."""
+    from matplotlib.figure import Figure
 
     controllers, scenarios = record["controllers"], record["scenarios"]
     width = 0.8 / max(len(controllers), 1)
-    fig, ax = plt.subplots(
-        figsize=(max(6, 1.6 * len(scenarios) * max(1, len(controllers) / 3)), 4.5)
+    fig = Figure(
+        figsize=(max(6, 1.6 * len(scenarios) * max(1, len(controllers) / 3)), 4.5),
+        layout="constrained",
     )
+    ax = fig.subplots()
     for i, c in enumerate(controllers):
         rows = [r for r in record["rows"] if r["controller"] == c]
         x = np.arange(len(rows)) + (i - (len(controllers) - 1) / 2) * width
-        y = [r["J_c_cl_mean"] for r in rows]
-        err = [r["J_c_cl_std"] for r in rows]
+        failed = [r["J_c_cl_mean"] is None for r in rows]  # every seed failed: no bar
+        y = [np.nan if f else r["J_c_cl_mean"] for r, f in zip(rows, failed)]
+        err = [0.0 if f else r["J_c_cl_std"] for r, f in zip(rows, failed)]
         bars = ax.bar(x, y, width, yerr=err, label=c, color=f"C{i}", capsize=2)
         for b, r in zip(bars, rows):
             if r["terminated"]:
                 b.set_hatch("//")
+        for xi, f in zip(x, failed):
+            if f:
+                ax.annotate("failed", (xi, 0.02), xycoords=("data", "axes fraction"),
+                            ha="center", rotation=90, fontsize=7, color=f"C{i}")  # fmt: skip
     ax.set_xticks(np.arange(len(scenarios)))
     ax.set_xticklabels(scenarios)
+    ax.set_xlabel("scenario")
     ax.set_yscale("log")
-    ax.set_ylabel("J_c_cl (lower is better)")
+    ax.set_ylabel("J_c_cl [-] (lower is better)")
     ax.set_title(
         f"cryo-gym leaderboard, seeds {record['seeds']}, dt = {record['dt']:g} s "
-        "(hatched: left the domain)",
+        "(hatched: left the domain; failed: no seed ran)",
         fontsize=9,
     )
     ax.grid(alpha=0.3, axis="y")
     ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    return path
+    if path is not None:
+        fig.savefig(path, dpi=90)
+    return fig
+
+
+def check_writable_folder(folder: Path, option: str) -> None:
+    """Before any work: ``folder`` exists or can be created and a file can be written in
+    it; ValueError naming ``option`` otherwise."""
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        probe = folder / f".write-test-{os.getpid()}"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as err:
+        raise ValueError(f"{option}: cannot write in {str(folder)!r}: {err.strerror}") from err
 
 
 def write_outputs(record: dict[str, Any], out: Path) -> dict[str, str]:
@@ -343,7 +385,7 @@ def write_outputs(record: dict[str, Any], out: Path) -> dict[str, str]:
     md.write_text(markdown_table(record) + "\n")
     js = out / "leaderboard.json"
     files = {"markdown": str(md), "json": str(js), "figure": str(out / "leaderboard.png")}
-    js.write_text(json.dumps({**record, "files": files}, indent=2))
+    jsonio.write(js, {**record, "files": files}, indent=2)
     plot_leaderboard(record, out / "leaderboard.png")
     return files
 
@@ -355,6 +397,7 @@ __all__ = [
     "aggregate",
     "default_controllers",
     "markdown_table",
+    "plot_leaderboard",
     "run_leaderboard",
     "write_outputs",
 ]

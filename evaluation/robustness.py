@@ -46,13 +46,14 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import sys
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from cryo_gym import jsonio
 
 DEFAULT_RUNS = ("hier-fg@2", "hier-dnn@2", "hier-dnn@0.7")
 DEFAULT_OFFSETS = (-1.0, -0.5, 0.0, 0.5, 1.0)
@@ -448,12 +449,12 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     text = suite_table(result) if suite_mode else table(result)
-    (out / "robustness.json").write_text(json.dumps(result, indent=1))
+    jsonio.write(out / "robustness.json", result, indent=1)
     (out / "robustness.md").write_text(text + "\n")
     fig_path = Path(a.figure) if a.figure else out / "robustness.png"
     fig_path.parent.mkdir(parents=True, exist_ok=True)
     (suite_figure if suite_mode else figure)(result, fig_path)
-    print(json.dumps(result) if a.json else text)
+    print(jsonio.dumps(result) if a.json else text)
     return 0
 
 

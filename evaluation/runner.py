@@ -21,6 +21,12 @@ from controllers.base import Controller
 from cryo_gym import costs
 
 TRACKED = ("LTB131", "TTb108", "TTb130")
+FAILED_UPDATE_SHARE = 0.1
+"""A run whose controller failed more than this share of its control updates (its
+``statistics()["failed_updates"]`` of ``["updates"]``: a local solve that gave no usable
+answer, the plan held instead) is flagged ``controller_failed``: its J_c_cl scores the
+fallback, not the controller. ``cryo-gym run`` then exits with status 1 and the
+leaderboard marks the row."""
 
 
 @dataclass
@@ -53,6 +59,9 @@ class EpisodeResult:
         J = costs.J_c_cl(self.cost_grid[:, 1:])
         over = np.maximum(self.tags["M_out"] - costs.M_OUT_MAX, 0.0)
         violated = over > 0
+        stats = self.extra.get("statistics") or {}
+        updates = int(stats.get("updates", len(self.t)))
+        failed = int(stats.get("failed_updates", 0))
         return {
             "J_c_cl": J["total"],
             "J_s": {k: J[k] for k in costs.SUBSYSTEMS},
@@ -76,7 +85,16 @@ class EpisodeResult:
             "simulated_s": float(self.t[-1]) if len(self.t) else 0.0,
             "n_cost_grid": int(self.cost_grid.shape[0]),
             "oracles": dict(self.extra.get("oracles", {})),
-        } | ({"hierarchy": self.extra["hierarchy"]} if self.extra.get("hierarchy") else {})
+            "updates": updates,
+            "failed_updates": failed,
+            "controller_failed": bool(failed > FAILED_UPDATE_SHARE * max(updates, 1)),
+        } | ({self.extra["statistics_key"]: stats} if stats else {})
+
+
+def score(controller: Controller, scenario: Any, seed: int | None = 0) -> dict[str, Any]:
+    """The summary of one episode of ``controller`` on ``scenario`` at its period (the
+    ``Scorer`` that RL training evaluates its policies with)."""
+    return run_episode(controller, scenario, seed=seed).summary()
 
 
 def run_episode(
@@ -92,17 +110,15 @@ def run_episode(
 
     ``env``: a CryoColdBox-v0, possibly wrapped (then ``scenario``, ``dt`` and
     ``env_kwargs`` are its own). Without it the runner makes one, with the controller's
-    ``env_kwargs`` attribute (if any) under ``env_kwargs``, and passes it through the
-    controller's ``wrap_env(env)`` (if any; e.g. the RL policies' training wrappers). The
-    recorded tags, actions and costs always come from the plant env's ``info``.
+    ``env_kwargs`` under ``env_kwargs``, and passes it through the controller's
+    ``wrap_env(env)`` (e.g. the RL policies' training wrappers). The recorded tags, actions
+    and costs always come from the plant env's ``info``.
     """
     if env is None:
         dt = float(controller.period if dt is None else dt)
-        kwargs = {**getattr(controller, "env_kwargs", {}), **env_kwargs}
+        kwargs = {**controller.env_kwargs, **env_kwargs}
         env = gym.make("CryoColdBox-v0", scenario=scenario, dt=dt, **kwargs).unwrapped
-        wrap = getattr(controller, "wrap_env", None)
-        if wrap is not None:
-            env = wrap(env)
+        env = controller.wrap_env(env)
     base = env.unwrapped
     if dt is not None and abs(float(dt) - base.dt) > 1e-9:
         raise ValueError(f"dt = {dt:g} s differs from the given env's dt = {base.dt:g} s")
@@ -161,8 +177,10 @@ def run_episode(
         wall_time=wall,
         extra={
             "property_margin": np.array(margins),
-            "oracles": dict(getattr(controller, "oracles", {})),
-            # a coordinator's real-time accounting (HierarchicalController.statistics)
-            "hierarchy": controller.statistics() if hasattr(controller, "statistics") else {},
+            "oracles": dict(controller.oracles),
+            # the controller's own accounting (e.g. the coordinator's real-time accounting),
+            # recorded under its statistics_key ("hierarchy" for the hierarchies)
+            "statistics": controller.statistics(),
+            "statistics_key": controller.statistics_key,
         },
     )

@@ -27,6 +27,8 @@ from typing import Any
 
 import numpy as np
 
+from cryo_gym import jsonio
+
 ROOT = Path(__file__).resolve().parents[1]
 GOLDEN = ROOT / "tests" / "data" / "golden"
 TRAJECTORY_TAGS = ("LTB131", "TTb108", "TTb130", "M_out", "PTb207", "PTb218", "TTb128", "Feb150")
@@ -34,12 +36,14 @@ TRAJECTORY_TAGS = ("LTB131", "TTb108", "TTb130", "M_out", "PTb207", "PTb218", "T
 
 def reference_operating_point() -> dict[str, Any]:
     """The reference operating point as the CLI's flat SI record (floats only)."""
-    from cryo_gym.cli import steady_state_record
     from cryo_gym.plant import ColdBoxPlant
-    from cryo_gym.steady_state import solve_steady_state
+    from cryo_gym.signals import REFERENCE_CV155, REFERENCE_CV156, REFERENCE_LEVEL
+    from cryo_gym.steady_state import solve_steady_state, steady_state_record
 
     ss = solve_steady_state(
-        ColdBoxPlant(cv156_mode="direct"), {"CV155": 55.0, "CV156": 50.0}, level=60.5
+        ColdBoxPlant(cv156_mode="direct"),
+        {"CV155": REFERENCE_CV155, "CV156": REFERENCE_CV156},
+        level=REFERENCE_LEVEL,
     )
     rec = steady_state_record(ss)
     return {k: v for k, v in rec.items() if isinstance(v, float) and k != "residual"}
@@ -48,12 +52,13 @@ def reference_operating_point() -> dict[str, Any]:
 def reference_trajectory() -> dict[str, Any]:
     """300 s of the plant with the inputs held, under the paper-pulses load."""
     from cryo_gym.disturbance import paper_pulses_load
-    from cryo_gym.envs.cold_box import _initial_steady_state, _plant
     from cryo_gym.parameters import PlantParams
+    from cryo_gym.plant import shared_plant
     from cryo_gym.simulator import PlantSimulator
+    from cryo_gym.steady_state import initial_steady_state
 
-    plant = _plant(PlantParams())
-    x, u, _ = _initial_steady_state(plant, 407.39, 60.5)
+    plant = shared_plant(PlantParams())
+    x, u, _ = initial_steady_state(plant, 407.39, 60.5)
     sim = PlantSimulator(plant, 1.0)
     rows = {k: [] for k in ("t", *TRAJECTORY_TAGS)}
     for k in range(301):
@@ -126,7 +131,7 @@ def main(argv: list[str] | None = None) -> int:
             old = json.loads(path.read_text())
             print(f"{name}: largest relative change {_max_rel_diff(data, old):.3g}")
         else:
-            path.write_text(json.dumps(data, indent=1, sort_keys=True) + "\n")
+            jsonio.write(path, data, indent=1, sort_keys=True)
             print(f"wrote {path.relative_to(ROOT)}")
     return 0
 

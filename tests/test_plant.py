@@ -23,10 +23,11 @@ def test_reference_operating_point(ref_ss: SteadyState) -> None:
     for k, v in REFERENCE_FLOWS.items():
         assert t[k] == pytest.approx(v, rel=0.03), k
     for k, v in REFERENCE_TEMPERATURES.items():
-        # inside the exchanger chain the 3-cell default sits up to 0.3 K below the reference
-        # (cell-converged: TTb106 20.72 K, TTb130 10.10 K; docs/plant.md, cell convergence)
-        assert t[k] == pytest.approx(v, abs=0.3), k
-    assert t["TTb108"] == pytest.approx(5.23, abs=0.05)  # the cold end converges at 3 cells
+        # the cell-converged default: within 0.15 K of the reference's CoolProp re-solve
+        # (the NEF2 hot and NEF1 cold outlets 0.13 K above it; docs/plant.md)
+        assert t[k] == pytest.approx(v, abs=0.15), k
+    assert t["TTb108"] == pytest.approx(5.23, abs=0.03)
+    assert t["TTb130"] == pytest.approx(10.08, abs=0.03)
     assert t["T_bath"] == pytest.approx(4.34, abs=0.01)
     assert t["Q_bath"] == pytest.approx(414.0, rel=0.05)
     assert t["PTb207"] == pytest.approx(15.24 * BAR, abs=0.1 * BAR)
@@ -176,7 +177,7 @@ def test_ros2_stages_are_solves_with_w(plant_pi, ref_ss_pi) -> None:
     step again with ``ros2_step_w``, away from the steady state (f(x0) != 0)."""
     import casadi as ca
 
-    from cryo_gym.integrators import GAMMA
+    from cryo_gym.numerics.integrators import GAMMA
 
     nx, nu = len(plant_pi.state_names), len(plant_pi.input_names)
     xs, ps = ca.SX.sym("x", nx), ca.SX.sym("p", nu + 1)
@@ -245,8 +246,8 @@ def test_simulator_matches_the_plain_step_and_reuses_w(plant_pi: ColdBoxPlant, r
 
 def test_exchanger_cell_count_is_a_parameter_and_converged(ref_ss: SteadyState) -> None:
     """Convergence study key numbers (docs/plant.md): refining every exchanger from 3 to 4
-    cells moves the held load by less than 0.5 % (the default 3 is within 1 % of the
-    20-cell value, 412.6 W) and the cold end by less than 0.02 K."""
+    cells moves the held load by less than 0.05 % (the default 3 is within 0.1 % of the
+    20-cell value of the previous law, 412.6 W) and TTb108, TTb130 by less than 5 mK."""
     from dataclasses import replace
 
     from cryo_gym.parameters import PlantParams
@@ -257,9 +258,29 @@ def test_exchanger_cell_count_is_a_parameter_and_converged(ref_ss: SteadyState) 
     assert "h_NEF34_cold_3" in plant.state_names and len(plant.state_names) == 29
     ss = solve_steady_state(plant, {"CV155": 55.0, "CV156": 50.0})
     q3, q4 = ref_ss.outputs.tags["Q_bath"], ss.outputs.tags["Q_bath"]
-    assert abs(q3 / q4 - 1) < 5e-3
-    assert q3 == pytest.approx(412.6, rel=0.01)
-    assert ss.outputs.tags["TTb108"] == pytest.approx(ref_ss.outputs.tags["TTb108"], abs=0.02)
+    assert abs(q3 / q4 - 1) < 5e-4
+    assert q3 == pytest.approx(412.6, rel=1e-3)
+    for k in ("TTb108", "TTb130"):
+        assert ss.outputs.tags[k] == pytest.approx(ref_ss.outputs.tags[k], abs=5e-3), k
+
+
+@pytest.mark.parametrize(
+    ("law", "load", "ttb130"), [("eps_ntu", 416.47, 9.935), ("mean_temperature", 423.8, None)]
+)
+def test_previous_cell_laws_stay_selectable(law: str, load: float, ttb130) -> None:
+    """``PlantParams(cell_law=...)`` selects the previous default (eps-NTU with pair
+    secants) and the reference model's mean-temperature law: their published reference
+    points (docs/plant.md, cell convergence), the same states; an unknown law is refused."""
+    from cryo_gym.parameters import PlantParams
+
+    plant = ColdBoxPlant(PlantParams(cell_law=law), cv156_mode="direct", jit=False)
+    assert len(plant.state_names) == 23
+    t = solve_steady_state(plant, {"CV155": 55.0, "CV156": 50.0}, level=60.5).outputs.tags
+    assert t["Q_bath"] == pytest.approx(load, abs=0.05)
+    if ttb130 is not None:
+        assert t["TTb130"] == pytest.approx(ttb130, abs=5e-4)
+    with pytest.raises(ValueError, match="cell_law"):
+        ColdBoxPlant(PlantParams(cell_law="lmtd"), cv156_mode="direct", jit=False)
 
 
 @pytest.mark.parametrize("mode", ["pi", "direct"])
@@ -306,9 +327,9 @@ def _worst_cross(tags: dict[str, float], params) -> float:
 
 def test_envelope_steady_states_without_temperature_cross(plant_direct, ref_ss) -> None:
     """Steady states exist from CV155 20 % to the largest opening that holds a positive load,
-    hold the loads the plant physically holds at 25-35 % (issue 7: about 168, 211, 235,
-    259 W), and no cell crosses by more than the few mK that a cell's isenthalpic pressure
-    drop moves a stream at a pinch (the mean-temperature law crossed by 2.3 K at 30 %)."""
+    hold the loads the plant physically holds at 25-35 % (about 168, 211, 235, 259 W), and no
+    cell crosses by more than the few mK that a cell's isenthalpic pressure drop moves a
+    stream at a pinch (the mean-temperature law crossed by 2.3 K at 30 %)."""
     expected = {35.0: 259.0, 32.5: 235.0, 30.0: 211.0, 25.0: 168.0}
     x0 = ref_ss.x
     for cv in (55.0, 50.0, 45.0, 40.0, 37.5, 35.0, 32.5, 30.0, 27.5, 25.0, 22.5, 20.0):
@@ -473,7 +494,7 @@ def test_property_kernels_give_the_same_trajectory(plant_pi_vm, ref_ss_pi, monke
 
 
 def _call_counts(f) -> dict[str, int]:
-    from cryo_gym.bench import property_calls
+    from evaluation.bench.plant import property_calls
 
     return property_calls(f)
 
@@ -484,8 +505,8 @@ def test_site_jacobian_equals_casadi_ad_with_fewer_kernel_calls() -> None:
     rounding, with each kernel call differentiated once (no per-direction forward calls)."""
     import casadi as ca
 
+    from cryo_gym.numerics.site_jacobian import site_jacobian
     from cryo_gym.properties import helium
-    from cryo_gym.site_jacobian import site_jacobian
 
     if helium.kernel() != "c":
         pytest.skip("the call-site structure is the compiled kernel's")
@@ -558,8 +579,8 @@ def test_derivative_wrappers_become_shared_jacobian_calls() -> None:
     same point; the values stay those of CasADi's wrappers to rounding."""
     import casadi as ca
 
+    from cryo_gym.numerics.site_jacobian import forward_calls_to_jacobians
     from cryo_gym.properties import helium
-    from cryo_gym.site_jacobian import forward_calls_to_jacobians
 
     if helium.kernel() != "c":
         pytest.skip("the wrappers are the compiled kernel's")
@@ -587,8 +608,8 @@ def test_site_gradient_through_a_forward_derivative_equals_casadis() -> None:
     wrappers left and no more value calls than the cost's own."""
     import casadi as ca
 
+    from cryo_gym.numerics.site_jacobian import site_gradient
     from cryo_gym.properties import helium
-    from cryo_gym.site_jacobian import site_gradient
 
     if helium.kernel() != "c":
         pytest.skip("the wrappers are the compiled kernel's")
@@ -620,8 +641,8 @@ def test_merged_value_and_jacobian_calls_give_the_same_bits_with_one_call_per_po
     the cost and gradient are bitwise those of the separate calls."""
     import casadi as ca
 
+    from cryo_gym.numerics.site_jacobian import merge_value_jacobian_calls, site_gradient
     from cryo_gym.properties import helium, kernel_c
-    from cryo_gym.site_jacobian import merge_value_jacobian_calls, site_gradient
 
     if helium.kernel() != "c":
         pytest.skip("the combined entry is the compiled kernel's")
@@ -665,7 +686,7 @@ def test_step_outputs_are_bitwise_those_of_the_full_output_function(
     virtual machine and in ``simd_map``'s lanes, at states away from the steady state, far
     outside the tables and with a NaN query, and it leaves out the work that only the other
     outputs (v, coupling residual, energy, the other tags) need."""
-    from cryo_gym.simd_map import simd_map
+    from cryo_gym.numerics.simd_map import simd_map
 
     tags = ["TTb108", "LTB131", "M_out", "PTb207"]
     rng = np.random.default_rng(11)
@@ -717,7 +738,7 @@ def test_batch_steps_are_bitwise_the_separate_steps_y_and_level(
     ``liquid_level``), compiled, in the virtual machine and in ``simd_map``'s lanes; y
     adds no instruction to the step, not its own ~3,000 (its property calls and
     arithmetic are those of the step's first right-hand side)."""
-    from cryo_gym.simd_map import simd_map
+    from cryo_gym.numerics.simd_map import simd_map
     from cryo_gym.simulator import PlantSimulator
 
     rng = np.random.default_rng(12)
@@ -749,3 +770,24 @@ def test_batch_steps_are_bitwise_the_separate_steps_y_and_level(
     n_y = plant_pi.y_function.n_instructions()  # about 3,000 on its own
     for f, g in zip(plant_pi.symbolic_batch_steps(), plant_pi.symbolic_steps()):
         assert f.n_instructions() < g.n_instructions() + n_y // 100
+
+
+@pytest.mark.slow
+def test_default_exchanger_law_meets_the_envelope_targets_against_20_cells() -> None:
+    """The convergence study's grid (scripts/exchanger_convergence.py: CV155 25-65 % x CV156
+    30-70 %, level held; about 15 s): the default plant's steady states are within 2 % (or
+    3 W) of the 20-cell previous law on Q held, 0.05 K on TTb108 and TTb130, 0.5 % on M_out,
+    where the previous default (3 cells) is not."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "scripts" / "exchanger_convergence.py"
+    spec = importlib.util.spec_from_file_location("exchanger_convergence", path)
+    study = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(study)
+    ref = study.grid(*study.REFERENCE)
+    default = study.compare(study.grid("eps_ntu_profile", 3), ref)
+    assert default["targets_met"], default["worst"]
+    assert max(default["worst"][q]["fraction"] for q in study.TOLERANCES) < 0.2
+    previous = study.compare(study.grid("eps_ntu", 3), ref)
+    assert not previous["targets_met"]

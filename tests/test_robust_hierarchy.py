@@ -19,15 +19,15 @@ from controllers.hierarchy import (
     NMPCAgent,
     OpenLoopAgent,
 )
+from controllers.nmpc.local import local_nmpc
 from controllers.nmpc.problem import LocalProblem, ProblemData, m_out_columns
 from controllers.nmpc.steady_map import MapGrid, QuasiSteadyMap, level_rate
 from controllers.nmpc.tail import TailSettings, tail_cost
-from controllers.nmpc_decentralized import local_nmpc
 from cryo_gym import costs
-from cryo_gym.envs.cold_box import _initial_steady_state, _plant
 from cryo_gym.parameters import BAR, PlantParams
+from cryo_gym.plant import shared_plant
 from cryo_gym.scenarios import builtin, get_scenario
-from cryo_gym.steady_state import solve_steady_state
+from cryo_gym.steady_state import initial_steady_state, solve_steady_state
 from evaluation import run_episode
 
 LOAD = 407.39
@@ -37,12 +37,12 @@ NEW = ("setpoint-programme", "capacity-ramp", "capacity-pulses")
 
 @pytest.fixture(scope="module")
 def plant():
-    return _plant(PlantParams())
+    return shared_plant(PlantParams())
 
 
 @pytest.fixture(scope="module")
 def steady(plant):
-    x, u, _ = _initial_steady_state(plant, LOAD, 60.5)
+    x, u, _ = initial_steady_state(plant, LOAD, 60.5)
     return x, u, plant.outputs(x, u, [LOAD])
 
 
@@ -205,7 +205,7 @@ def test_robustness_suite_record_keys(tmp_path) -> None:
     shifted = rob.shifted(get_scenario("capacity-pulses"), 1.0)
     assert (shifted.prbs[0].low, shifted.prbs[0].high) == (351.0, 426.0)
     argv = ["--suite", "--runs", "pi@2:pairing=classic", "--scenarios",
-            "nominal,capacity-pulses", "--seeds", "0,1", "--load-offsets", "-1,0",
+            "nominal,capacity-pulses", "--seeds", "0,1", "--load-offsets=-1,0",
             "--episode-length", "4", "--out", str(tmp_path)]  # fmt: skip
     assert rob.main(argv) == 0
     rec = json.loads((tmp_path / "robustness.json").read_text())

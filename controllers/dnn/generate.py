@@ -11,7 +11,7 @@ An episode (``hierarchy_episode``, the ``source`` of ``ShardedDataset.generate``
    load and a level near the LTB131 set-point, by default at a drawn heater power with
    CV155 solving for the level (a steady state at any load of the range); or, as the
    first data sets (``initial_state="cv155"``), at a drawn CV155 with the heater solving
-   for the level (``_initial_state``);
+   for the level (``initial_state``);
 3. runs the hierarchical controller (S1 and S4 by the fast gradient, the paper's choice
    for the data; in the setting ``hierarchy_setting``, by default the hierarchy's current
    defaults) on the plant, and records every S1 local solve made during the
@@ -25,27 +25,31 @@ on (seed, episode, config), not on the workers.
 
 from __future__ import annotations
 
-from functools import cache
 from typing import Any
 
 import numpy as np
 
 from controllers.dnn.agent import input_bounds
 from controllers.dnn.features import FeatureSpec
-from cryo_gym.signals import REFERENCE_DP156, plant_to_action
+from cryo_gym.plant import shared_plant
+from cryo_gym.signals import CV155_RANGE, HEATER_RANGE, REFERENCE_DP156, plant_to_action
 
 # The hierarchy settings data can be recorded with (config key ``hierarchy_setting``):
 # "defaults", the hierarchy's current defaults (docs/hierarchy.md: S1's CV155 bound
 # ``HIER_CV155_MIN`` = 25 %, S4's input term R4 = 1e4, seidel sweep, the tails and S3's
-# constraint in the local problems); "issue10", the first setting, which recorded the first
-# shipped data set (CV155 >= 45 %, R4 = 0, Jacobi sweep, budget 4 with one component per
-# update, the local NMPCs' own iteration budgets, no tail, no M_out in the local problems).
-# The config's ``hierarchy`` overrides single keys on top of the setting.
+# constraint in the local problems); "plain", the plain local problems (the decentralised
+# NMPC's CV155 >= 45 %, R4 = 0) with a Jacobi sweep, the earlier search (budget 4, one
+# component of r per update, the local NMPCs' own iteration budgets), no tail and no M_out
+# in the local problems. "issue10" is the name "plain" has in data sets written before it
+# had one (kept: it is part of their configs and hashes). The config's ``hierarchy``
+# overrides single keys on top of the setting.
+_PLAIN = {"cv155_min": 45.0, "R4": 0.0, "sweep": "jacobi", "budget": 4, "cyclic": 1,
+          "fg_iters": 0, "m_out_local": 0, "tail": 0, "desired": 0}  # fmt: skip
 HIERARCHY_SETTINGS: dict[str, dict[str, Any]] = {
     "defaults": {},
-    "issue10": {"cv155_min": 45.0, "R4": 0.0, "sweep": "jacobi", "budget": 4, "cyclic": 1,
-                "fg_iters": 0, "m_out_local": 0, "tail": 0, "desired": 0},
-}  # fmt: skip
+    "plain": dict(_PLAIN),
+    "issue10": dict(_PLAIN),
+}
 
 # The load designs (config key ``load_signal``), each a piecewise-constant profile with
 # levels held for a time drawn in ``load_hold``:
@@ -77,7 +81,7 @@ DEFAULT_CONFIG: dict[str, Any] = {
     "TTb108_range": [5.0, 5.6],
     "setpoint_hold": [100.0, 400.0],
     "initial_state": "heater",
-    "initial_heater_range": [0.0, 55.0],
+    "initial_heater_range": list(HEATER_RANGE),
     "cv155_range": [50.0, 65.0],
     "level_offset": 3.0,
     "hierarchy_setting": "defaults",
@@ -128,7 +132,7 @@ def make_config(**overrides: Any) -> dict[str, Any]:
         raise ValueError(f"load_baseline_range {cfg['load_baseline_range']} must lie inside "
                          f"load_range {cfg['load_range']}")  # fmt: skip
     h_lo, h_hi = cfg["initial_heater_range"]
-    if not (0.0 <= h_lo and h_hi <= 55.0):
+    if not (HEATER_RANGE[0] <= h_lo and h_hi <= HEATER_RANGE[1]):
         raise ValueError(f"initial_heater_range must lie in [0, 55] W (NCR22_a), got "
                          f"{cfg['initial_heater_range']}")  # fmt: skip
     if cfg["load_hold"][0] <= 0 or cfg["setpoint_hold"][0] <= 0:
@@ -136,13 +140,6 @@ def make_config(**overrides: Any) -> dict[str, Any]:
     if not cfg["episode_length"] > 0 or not cfg["dt"] > 0:
         raise ValueError("episode_length and dt must be > 0 s")
     return cfg
-
-
-@cache
-def _plant() -> Any:
-    from cryo_gym.plant import ColdBoxPlant
-
-    return ColdBoxPlant(cv156_mode="pi")
 
 
 def hierarchy_kwargs(config: dict[str, Any]) -> dict[str, Any]:
@@ -159,7 +156,7 @@ def feature_config(config: dict[str, Any]) -> dict[str, Any]:
     CV155 from the hierarchy's ``cv155_min`` (e.g. 25-100 % with the defaults)."""
     from controllers.hierarchy.controller import HIER_CV155_MIN
 
-    sub = _plant().subsystems[config["subsystem"]]
+    sub = shared_plant().subsystems[config["subsystem"]]
     spec = FeatureSpec.for_subsystem(sub, config["N"])
     lo, hi = input_bounds(sub, config["N"])
     if config["subsystem"] == "S1":
@@ -204,7 +201,7 @@ def load_profile(rng: np.random.Generator, cfg: dict[str, Any], T: float) -> lis
     return out
 
 
-def _initial_state(rng: np.random.Generator, load: float, level: float, cfg: dict) -> dict:
+def initial_state(rng: np.random.Generator, load: float, level: float, cfg: dict) -> dict:
     """A steady state at ``load`` [W] near ``level`` [%] (``cfg["initial_state"]``):
 
     "heater": NCR22_a drawn in ``initial_heater_range``, CV155 solving for the level; where
@@ -217,7 +214,7 @@ def _initial_state(rng: np.random.Generator, load: float, level: float, cfg: dic
     """
     from cryo_gym.steady_state import SteadyStateError, solve_steady_state
 
-    plant = _plant()
+    plant = shared_plant()
     h_lo, h_hi = (float(v) for v in cfg["initial_heater_range"])
     for _ in range(200):
         if cfg["initial_state"] == "heater":
@@ -239,7 +236,8 @@ def _initial_state(rng: np.random.Generator, load: float, level: float, cfg: dic
             continue
         cv = float(ss.u[plant.input_names.index("CV155")])
         heater = float(ss.u[plant.input_names.index("NCR22_a")])
-        if 0.0 <= heater <= 55.0 and 0.0 <= cv <= 100.0 and np.all(np.isfinite(ss.x)):
+        heater_ok = HEATER_RANGE[0] <= heater <= HEATER_RANGE[1]
+        if heater_ok and CV155_RANGE[0] <= cv <= CV155_RANGE[1] and np.all(np.isfinite(ss.x)):
             action = plant_to_action(ss.u)
             return {"x": ss.x.copy(), "action": action, "CV155": cv, "level": lev,
                     "NCR22_a": heater}  # fmt: skip
@@ -264,9 +262,9 @@ def hierarchy_episode(
     load = load_profile(rng, cfg, T)
     ltb = _prbs(rng, "LTB131", *cfg["LTB131_range"], cfg["setpoint_hold"], T)
     ttb = _prbs(rng, "TTb108", *cfg["TTb108_range"], cfg["setpoint_hold"], T)
-    init = _initial_state(rng, load[0][1], ltb[0][1], cfg)
+    init = initial_state(rng, load[0][1], ltb[0][1], cfg)
     scenario = Scenario(f"dnn-data-{episode}", T, load, {"LTB131": ltb, "TTb108": ttb})
-    spec = FeatureSpec.for_subsystem(_plant().subsystems[cfg["subsystem"]], cfg["N"])
+    spec = FeatureSpec.for_subsystem(shared_plant().subsystems[cfg["subsystem"]], cfg["N"])
     rows: dict[str, list] = {k: [] for k in ("z", "u", "J_loc", "status", "success", "t")}
     clock = [0.0]
 

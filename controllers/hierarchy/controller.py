@@ -53,7 +53,7 @@ from controllers.hierarchy.coordinator import (
     UpdateStats,
 )
 from controllers.hierarchy.fixed_point import FixedPointSettings
-from controllers.nmpc.local import SOLVERS, LocalNMPC
+from controllers.nmpc.local import MAX_MOVES, MAX_STEP, SOLVERS, LocalNMPC, local_nmpc
 from controllers.nmpc.steady_map import (
     MapAnchor,
     QuasiSteadyMap,
@@ -61,16 +61,18 @@ from controllers.nmpc.steady_map import (
     slow_time_constant,
 )
 from controllers.nmpc.tail import TERMS, Tail, TailSettings
-from controllers.nmpc_decentralized import local_nmpc
 from cryo_gym.signals import (
+    CONTROL_PERIOD_RANGE,
     NMPC_INPUT_RANGES,
     REFERENCE_DP156,
     SETPOINT_ORDER,
     plant_from_subsystems,
     plant_to_action,
 )
+from cryo_gym.validation import integer, real
 
 GUESSES = ("shifted", "held")
+MAX_FG_ITERS = 10_000  # the largest fg_iters an option may ask for
 TAIL_TERMS = ("own", "all")  # each local tail: its own outputs (S1 with M_out), or all four
 _OPEN_LOOP: dict[tuple, OpenLoopAgent] = {}
 _RANGED: dict[tuple, LocalNMPC] = {}
@@ -91,7 +93,7 @@ def _open_loop_agent(plant: Any, name: str, N: int, step: float, steps: Any) -> 
     return _OPEN_LOOP[key]
 
 
-def _nmpc(
+def hierarchy_nmpc(
     plant: Any,
     name: str,
     N: int,
@@ -114,7 +116,7 @@ def _nmpc(
         return local_nmpc(plant, name, N, step, steps)
     key = (id(plant), name, N, step, steps, cv155_min if s1 else None, R4 if s4 else None,
            bool(m_out) and (name == "S1" or m_out == 2),
-           None if tail is None else (tail.key, tail.settings))  # fmt: skip
+           None if tail is None else (tail.key, tail.settings, tail.terms))  # fmt: skip
     if key not in _RANGED:
         kw: dict[str, Any] = {"m_out": bool(m_out) and (name == "S1" or m_out == 2),
                               "tail": tail}  # fmt: skip
@@ -163,6 +165,7 @@ class HierarchicalController(Controller):
     """The paper's fixed-point hierarchical controller (see the module docstring)."""
 
     oracles = {"state": "true", "load": "measured", "coupling": "true"}
+    statistics_key = "hierarchy"
 
     def __init__(
         self,
@@ -199,15 +202,15 @@ class HierarchicalController(Controller):
     ) -> None:
         if solver not in SOLVERS:
             raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
-        if not (isinstance(period, (int, float)) and period > 0):
-            raise ValueError(f"period must be > 0 s, got {period!r}")
-        if not (isinstance(N, int) and N >= 1):
-            raise ValueError(f"N (moves per horizon) must be an integer >= 1, got {N!r}")
-        if not (isinstance(step, (int, float)) and step > 0):
-            raise ValueError(f"step (prediction move) must be > 0 s, got {step!r}")
-        if fg_iters is not None and not (isinstance(fg_iters, int) and fg_iters >= 0):
-            raise ValueError(f"fg_iters must be an integer >= 0, got {fg_iters!r}")
-        fg_iters = fg_iters or None  # 0: each local NMPC's own budget (``local.N_MAX``)
+        period = real("period", period, *CONTROL_PERIOD_RANGE, "s", example=2.0)
+        N = integer("N (moves per horizon)", N, 1, MAX_MOVES)
+        step = real("step (prediction move)", step, 0.0, MAX_STEP, "s", lo_open=True,
+                    example=10.0)  # fmt: skip
+        if fg_iters is not None:  # 0: each local NMPC's own budget (``local.N_MAX``)
+            fg_iters = integer("fg_iters (FG iterations per local solve)", fg_iters, 0,
+                               MAX_FG_ITERS) or None  # fmt: skip
+        if recorder is not None and not callable(recorder):
+            raise ValueError(f"recorder must be callable or None, got {recorder!r}")
         if guess not in GUESSES:
             raise ValueError(f"guess must be one of {GUESSES}, got {guess!r}")
         if not (isinstance(cv155_min, (int, float)) and 0.0 <= cv155_min < 100.0):
@@ -242,6 +245,9 @@ class HierarchicalController(Controller):
         self.cv155_min, self.R4 = float(cv155_min), float(R4)
         self.steps = parse_steps(steps)
         if self.steps is not None:
+            if len(self.steps) > MAX_MOVES or max(self.steps) > MAX_STEP:
+                raise ValueError(f"steps: at most {MAX_MOVES} moves of at most {MAX_STEP:g} s "
+                                 f"each, got {steps!r}")  # fmt: skip
             self.N = len(self.steps)
         self.name = "hier-fg" if solver == "fast_gradient" else f"hier-{solver}"
         self.settings = CoordinatorSettings(
@@ -259,8 +265,9 @@ class HierarchicalController(Controller):
         open-loop prediction. Subclasses replace agents here (e.g. a DNN for S1)."""
         sub = plant.subsystems[name]
         if sub.input_names:
-            nmpc = _nmpc(plant, name, self.N, self.step, self.steps, self.cv155_min, self.R4,
-                         self.m_out_local, self.tail_model(plant, name))  # fmt: skip
+            tail = self.tail_model(plant, name)
+            nmpc = hierarchy_nmpc(plant, name, self.N, self.step, self.steps, self.cv155_min,
+                                  self.R4, self.m_out_local, tail)  # fmt: skip
             return NMPCAgent(nmpc, self.solver, self.fg_iters)
         return _open_loop_agent(plant, name, self.N, self.step, self.steps)
 

@@ -35,25 +35,23 @@ import numpy as np
 from controllers.nmpc.fast_gradient import FastGradientResult, fast_gradient
 from controllers.nmpc.prediction import Prediction
 from controllers.nmpc.problem import WEIGHTS, LocalProblem, ProblemData
+from cryo_gym import costs
 from cryo_gym.plant import ColdBoxPlant
-from cryo_gym.signals import subsystem_inputs
+from cryo_gym.signals import NOMINAL_INPUTS, REFERENCE_LEVEL, subsystem_inputs
 from cryo_gym.steady_state import SteadyStateError, solve_steady_state
 
 SOLVERS = ("fast_gradient", "ipopt", "ipopt_converged", "ipopt_vm", "ipopt_converged_vm")
+MAX_MOVES = 100
+"""Largest N (moves per horizon) a controller option may ask for: the problems unroll the
+horizon in one graph, whose compilation grows with N (minutes from about N = 100)."""
+MAX_STEP = 600.0  # s, longest prediction move a controller option may ask for
 IPOPT_TRUNCATED = {"max_iter": 5, "tol": 1e-1}
 IPOPT_CONVERGED = {"max_iter": 100, "tol": 1e-8}
 N_MAX = {"S1": 40, "S4": 50}
-"""Default iteration budget of the fast gradient (the paper's N_max = 50): S1 40 since
-issue 9's last pass. On the 500 solver-benchmark instances the 36 that reach 50 iterations
-gain at most 0.2 % of J (median 5e-7) from iterations 41-50, and the paper's J_bar against
-IPOPT(5) moves from 92.0510 to 92.0528 % (eps variant 92.6186 to 92.6194 %), while the
-worst-case solve is 20 % shorter. S4 keeps 50 (its worst case is within 1 ms already).
-Kept at 40 after measuring 30 and 35 (spikes pass, same 500 instances): J_bar 92.0846 /
-92.0557 / 92.0528 % (paper's; eps 92.6248 / 92.6201 / 92.6194 %) at N_max 30 / 35 / 40,
-but per instance 35 leaves 7 instances more than 1 % above their N_max-40 cost (up to
-2.6x on instances already at J ~ 1e-7 to 1e-4; at most 0.39 % of J_IPOPT(5)), 30 leaves 11
-(up to 4.7 % of J_IPOPT(5)): not negligible by the criterion that took 50 to 40 (at most
-0.2 % of an instance's J), and not needed: the undisturbed worst case at 40 is below 2 ms."""
+"""Default iteration budget of the fast gradient per subsystem (the paper's N_max is 50).
+S1 uses 40: on the solver benchmark's instances the iterations beyond 40 change J by at
+most 0.2 % while the worst-case solve is 20 % shorter (docs/nmpc.md, "Solvers",
+says why); S4 keeps 50."""
 PG_TOL = {"S1": 1e-3, "S4": 1e-5}
 """Default projected-gradient stopping tolerance (relative to the warm start's projected
 gradient), chosen on 150 solver-benchmark instances: the largest value that left every
@@ -138,7 +136,9 @@ class LocalNMPC:
     def name(self) -> str:
         return self.problem.name
 
-    def _ipopt_solver(self, which: str) -> ca.Function:
+    def ipopt_solver(self, which: str) -> ca.Function:
+        """The IPOPT solver ``which`` ("ipopt", "ipopt_vm", "ipopt_converged", ...) of this
+        problem, built (and compiled) on first use, so callers can build it before timing."""
         if which not in self._ipopt:
             opts = IPOPT_TRUNCATED if which in ("ipopt", "ipopt_vm") else IPOPT_CONVERGED
             pb = self.problem
@@ -202,7 +202,7 @@ class LocalNMPC:
         pb = self.problem
         z0 = np.clip(pb.to_scaled(warm if warm is not None else 0.5 * (pb.lo + pb.hi)), 0, 1)
         if solver != "fast_gradient":
-            self._ipopt_solver(solver)  # built once, outside the timing
+            self.ipopt_solver(solver)  # built once, outside the timing
         fg_c = solver == "fast_gradient" and self.compiled_iteration
         buffers = pb.solve_buffers(fg_c)  # p written in place (the compiled FG's own input)
         t0 = time.perf_counter()
@@ -212,7 +212,7 @@ class LocalNMPC:
                                       self.pg_tol if pg_tol is None else pg_tol)  # fmt: skip
             z, J, iters, status = res.u, res.J, res.iterations, res.status
         else:
-            S = self._ipopt_solver(solver)
+            S = self.ipopt_solver(solver)
             out = S(x0=z0, p=p, lbx=0.0, ubx=1.0)
             st = S.stats()
             z = np.clip(np.asarray(out["x"]).ravel(), 0.0, 1.0)
@@ -228,7 +228,7 @@ class LocalNMPC:
         u = pb.to_inputs(z)
         pred = buffers.predict(u)
         if not finite:
-            J = float(np.sum(np.asarray(WEIGHTS[pb.name]) * (pred.y - data.r) ** 2))
+            J = float(costs.tracking_cost(pred.y - data.r, WEIGHTS[pb.name]))
         elapsed = time.perf_counter() - t0
         success = finite and status in ("ok", "max_iter")
         if not success:
@@ -237,6 +237,19 @@ class LocalNMPC:
 
 
 _REFERENCE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # plant -> point
+
+
+_SHARED: dict[tuple, LocalNMPC] = {}
+
+
+def local_nmpc(
+    plant: ColdBoxPlant, name: str, N: int, step: float, steps: tuple[float, ...] | None = None
+) -> LocalNMPC:
+    """A LocalNMPC per (plant, subsystem, N, step or steps), built once per process."""
+    key = (id(plant), name, N, step, steps)
+    if key not in _SHARED:
+        _SHARED[key] = LocalNMPC(plant, name, N=N, step=step, steps=steps)
+    return _SHARED[key]
 
 
 def jacobi_scale(plant: ColdBoxPlant, pb: LocalProblem, h: float = 1e-4) -> np.ndarray:
@@ -251,7 +264,7 @@ def jacobi_scale(plant: ColdBoxPlant, pb: LocalProblem, h: float = 1e-4) -> np.n
     n = pb.n_dec
     try:
         if plant not in _REFERENCE:
-            ss = solve_steady_state(plant, {"CV155": 55.0, "DeltaP156": 0.72e5}, level=60.5)
+            ss = solve_steady_state(plant, NOMINAL_INPUTS, level=REFERENCE_LEVEL)
             _REFERENCE[plant] = (ss.x, ss.u, ss.d, plant.outputs(ss.x, ss.u, ss.d))
     except (SteadyStateError, ValueError, KeyError):  # e.g. a plant without DeltaP156
         return np.ones(n)

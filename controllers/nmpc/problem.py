@@ -19,6 +19,7 @@ Decision variables are scaled to [0, 1] by the actuator ranges (``cryo_gym.signa
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import partial
 from typing import Any
 
 import casadi as ca
@@ -26,36 +27,42 @@ import numpy as np
 
 from controllers.nmpc.compile import FLAGS, compiled_cost_with_gradient
 from controllers.nmpc.fast_gradient import CompiledFastGradient
-from controllers.nmpc.prediction import HorizonPrediction, Prediction, merged
+from controllers.nmpc.prediction import HorizonPrediction, Prediction, horizon_rhs, merged
 from controllers.nmpc.tail import BIAS, move_weights, tail_cost
 from cryo_gym import costs
-from cryo_gym.codegen import cached_transform, compiled, compiled_with_jacobian
 from cryo_gym.disturbance import BASELINE_LOAD
+from cryo_gym.numerics.buffers import Buffered
+from cryo_gym.numerics.codegen import cached_transform, compiled, compiled_with_jacobian
+from cryo_gym.numerics.integrators import ros2_stage
+from cryo_gym.numerics.site_jacobian import REWRITE_VERSION, site_gradient
 from cryo_gym.plant import ColdBoxPlant
 from cryo_gym.properties.kernel_c import value_and_jacobian
-from cryo_gym.signals import NMPC_INPUT_RANGES, REFERENCE_DP156
-from cryo_gym.simulator import Buffered
-from cryo_gym.site_jacobian import REWRITE_VERSION, site_gradient
+from cryo_gym.signals import (
+    NMPC_INPUT_RANGES,
+    REFERENCE_CV155,
+    REFERENCE_DP156,
+    REFERENCE_LEVEL,
+)
 
 INPUT_RANGES = NMPC_INPUT_RANGES  # kept for callers of the old name
+WEIGHTS = costs.TRACKING_WEIGHTS
 # presumed values of a tail's other inputs when none are given: the reference point's
-_PRESUMED_DEFAULT = {"CV155": 55.0, "NCR22_a": 0.0, "DeltaP156": REFERENCE_DP156,
-                     "NCR22_w": BASELINE_LOAD, "end:rate": 0.0, "end:M_out": 0.07,
+_PRESUMED_DEFAULT = {"CV155": REFERENCE_CV155, "NCR22_a": 0.0, "DeltaP156": REFERENCE_DP156,
+                     "NCR22_w": BASELINE_LOAD, "end:rate": 0.0, "end:M_out": costs.M_OUT_MAX,
                      "end:P_bath": 1.126e5, "end:M_bath": 5.1}  # fmt: skip
 
 
-def _presumed_default(name: str) -> float:
-    """A presumed value none was given for: the reference operating point's (inputs,
-    bath state, a zero level rate; outputs and set-points at the reference set-points)."""
+def presumed_default(name: str) -> float:
+    """A presumed value none was given for: the reference operating point's (inputs, the
+    bath's state, a zero level rate and no map correction; outputs and set-points at the
+    reference set-points)."""
     if name in _PRESUMED_DEFAULT:
         return _PRESUMED_DEFAULT[name]
     if name.startswith("bias:"):
         return 0.0
     key = name.split(":", 1)[-1]
-    return {"LTB131": 60.5, "TTb108": 5.21, "TTb130": 9.93, "M_out": 0.07}[key]
-
-
-WEIGHTS = {"S1": [costs.Q1[0], costs.Q1[1]], "S4": [costs.Q4]}
+    return {"LTB131": REFERENCE_LEVEL, "TTb108": 5.21, "TTb130": 9.93,
+            "M_out": costs.M_OUT_MAX}[key]  # fmt: skip
 
 
 @dataclass
@@ -190,11 +197,10 @@ class LocalProblem:
         V = ca.SX.sym("V", self.nv, self.N)
         D = ca.SX.sym("D", self.nd, self.N)
         Wi = ca.SX.sym("W_inv", self.nx * self.nx * len(self.prediction.h_values))
-        Q = ca.DM(WEIGHTS[self.name])
         U = ca.DM(self.lo) + ca.diag(ca.DM(self.hi - self.lo)) @ ca.reshape(z, self.nu, self.N)
         Xs, Y, Vo, _ = self.prediction.symbolic(x0, U, V, D, Wi)
         E = Y - ca.repmat(r, 1, self.N)
-        J = ca.sum2(ca.sum1(ca.repmat(Q, 1, self.N) * E**2)) + self._input_term(z)
+        J = costs.tracking_cost(E, WEIGHTS[self.name]) + self._input_term(z)
         extra = ca.SX.sym("extra", self.n_extra)
         m_out = ca.sum1(Vo[self.m_out_cols, :]) + extra[: self.n_flow].T if self.n_flow else None
         if self.m_out:  # S3's constraint seen from this branch (see the class docstring)
@@ -246,11 +252,10 @@ class LocalProblem:
         W, h, r = ca.SX.sym("W", nx, nx), ca.SX.sym("h"), ca.SX.sym("r", ny)
         u, v, d = a[:nu], a[nu : nu + nv], a[nu + nv :]
         xe = x
+        rhs, solve = partial(horizon_rhs, f, u=u, v=v, d=d), partial(ca.mtimes, W)
         for _ in range(self.n_sub):
-            k1 = ca.mtimes(W, f(xe, u, v, d)[0])
-            k2 = ca.mtimes(W, f(xe + h * k1, u, v, d)[0] - 2.0 * k1)
-            xe = xe + h * (1.5 * k1 + 0.5 * k2)
-        Ji = ca.sum1(ca.DM(WEIGHTS[self.name]) * (f(xe, u, v, d)[1] - r) ** 2)
+            xe = ros2_stage(rhs, xe, h, solve)
+        Ji = costs.tracking_cost(f(xe, u, v, d)[1] - r, WEIGHTS[self.name])
         move = ca.Function(f"{tag}_move", [x, a, ca.vec(W), h, r], [xe, Ji])
         move = merged(move)
         z, p = ca.MX.sym("z", self.n_dec), ca.MX.sym("p", nx + ny + (nv + nd) * N +
@@ -400,7 +405,7 @@ class LocalProblem:
                 raise ValueError(f"m_other must have {self.N} entries (one per move), got "
                                  f"{m.shape}")  # fmt: skip
         given = data.presumed or {}
-        pres = [float(given[n]) if n in given else _presumed_default(n) for n in
+        pres = [float(given[n]) if n in given else presumed_default(n) for n in
                 self.presumed_names]  # fmt: skip
         return np.concatenate([m, pres])
 

@@ -41,11 +41,11 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from cryo_gym.codegen import cache_dir, compiled
 from cryo_gym.components.bath import mass_from_level, vapour_fraction
+from cryo_gym.numerics.codegen import cache_dir, compiled
 from cryo_gym.parameters import BAR
 from cryo_gym.properties import saturation
-from cryo_gym.steady_state import SteadyStateError, _scales, solve_steady_state
+from cryo_gym.steady_state import SteadyStateError, solve_steady_state
 
 MAP_VERSION = 2
 OUTPUTS = ("M_dot_bath", "TTb108", "TTb130", "M_out")
@@ -237,6 +237,15 @@ def level_rate(V_bath: float, P_bath: Any, M_bath: Any, M_dot: Any) -> Any:
 _DX_DM: dict[float, ca.Function] = {}
 
 
+def state_scales(plant: Any) -> np.ndarray:
+    """The Newton unknowns' scales of every plant state: 1e4 J/kg for an enthalpy, 1 bar for
+    a pressure, 10 % for the CV156 PI's integral, 1 kg for the bath mass (those of
+    ``steady_state``)."""
+    fixed = {"I156": 10.0, "M_bath": 1.0}
+    return np.array([1e4 if n.startswith("h_") else BAR if n.startswith("P_") else fixed[n]
+                     for n in plant.state_names])  # fmt: skip
+
+
 class _QuasiSteady:
     """Newton on dx/dt = 0 for every state but the bath mass (pinned at ``LEVEL``), with
     the inputs and the bath heat q as parameters; compiled with its Jacobian."""
@@ -249,7 +258,7 @@ class _QuasiSteady:
         self.nx = len(names)
         self.iM, self.iP = names.index("M_bath"), names.index("P_bath")
         self.free = [i for i in range(self.nx) if i != self.iM]
-        self.sc = _scales(plant)[self.free]
+        self.sc = state_scales(plant)[self.free]
         w = ca.SX.sym("w", self.nx - 1)
         p = ca.SX.sym("p", len(plant.input_names) + 1)
         x = [None] * self.nx

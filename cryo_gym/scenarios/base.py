@@ -22,16 +22,23 @@ from typing import Any
 import numpy as np
 
 from cryo_gym.disturbance import lookup, profile_arrays
+from cryo_gym.fileio import quote, quote_names
 from cryo_gym.parameters import PlantParams
+from cryo_gym.signals import (
+    LOAD_RANGE,
+    REFERENCE_CV155,
+    REFERENCE_CV156,
+    REFERENCE_LEVEL,
+    SETPOINT_NAMES,
+    SETPOINT_RANGES,
+    SETPOINT_UNITS,
+    unit_word,
+)
 from cryo_gym.validation import is_real
 
-SETPOINT_NAMES = ("LTB131", "TTb108", "TTb130")
-SETPOINT_UNITS = {"LTB131": "percent", "TTb108": "K", "TTb130": "K"}
-# Operating ranges used to validate definitions and set-point overrides (and the PRBS recipe
-# below); the env's observation bounds contain them, so a set-point is never clipped.
-SETPOINT_RANGES = {"LTB131": (5.0, 95.0), "TTb108": (4.4, 8.0), "TTb130": (6.0, 14.0)}
-LOAD_RANGE = (0.0, 800.0)  # W
-DEFAULT_LTB131 = 60.5  # %, the paper's usual set-point
+# message units of the set-points ("percent" for %: see cryo_gym.signals.unit_word)
+_UNIT_WORDS = {k: unit_word(u) for k, u in SETPOINT_UNITS.items()}
+DEFAULT_LTB131 = REFERENCE_LEVEL  # %, the paper's usual set-point
 MIN_HOLD = 1.0  # s, shortest PRBS hold: the 1 s cost grid (costs.COST_GRID_DT)
 MAX_BREAKPOINTS = 100_000  # cap on duration / min_hold of a PRBS
 PRBS_FIELDS = ("signal", "low", "high", "min_hold", "max_hold")
@@ -50,7 +57,8 @@ def reference_setpoints(params: PlantParams | None = None) -> dict[str, float]:
     from cryo_gym.steady_state import solve_steady_state
 
     plant = ColdBoxPlant(params or PlantParams(), cv156_mode="direct")
-    ss = solve_steady_state(plant, {"CV155": 55.0, "CV156": 50.0}, level=DEFAULT_LTB131)
+    inputs = {"CV155": REFERENCE_CV155, "CV156": REFERENCE_CV156}
+    ss = solve_steady_state(plant, inputs, level=DEFAULT_LTB131)
     t = ss.outputs.tags
     return {"LTB131": DEFAULT_LTB131, "TTb108": t["TTb108"], "TTb130": t["TTb130"]}
 
@@ -66,16 +74,16 @@ def _check_profile(
     if isinstance(profile, str) or not isinstance(profile, Sequence) or not profile:
         raise ScenarioError(
             f"{name}: expected a number in [{lo:g}, {hi:g}] {unit} or a list of "
-            f"[t_start s, value] pairs, got {profile!r}"
+            f"[t_start s, value] pairs, got {quote(profile)}"
         )
     out: Profile = []
     for i, item in enumerate(profile):
         if isinstance(item, str) or not isinstance(item, Sequence) or len(item) != 2:
-            raise ScenarioError(f"{name}[{i}]: expected [t_start s, value], got {item!r}")
+            raise ScenarioError(f"{name}[{i}]: expected [t_start s, value], got {quote(item)}")
         t, v = item
         if not all(is_real(a) and math.isfinite(a) for a in (t, v)):
             raise ScenarioError(
-                f"{name}[{i}]: t_start and value must be finite real numbers, got {item!r}"
+                f"{name}[{i}]: t_start and value must be finite real numbers, got {quote(item)}"
             )
         t, v = float(t), float(v)
         if out and t <= out[-1][0]:
@@ -94,17 +102,17 @@ def check_setpoint(name: str, value: Any, duration: float) -> Profile | str:
     """One set-point definition checked against SETPOINT_RANGES: "reference", a number or a
     profile. Used by scenario definitions and by the env's ``setpoints`` overrides."""
     if name not in SETPOINT_NAMES:
-        raise ScenarioError(f"setpoints: unknown name {name!r}; use {SETPOINT_NAMES}")
+        raise ScenarioError(f"setpoints: unknown name {quote(name)}; use {SETPOINT_NAMES}")
     if isinstance(value, str):
         if value == "reference":
             return "reference"
         raise ScenarioError(
             f"setpoints.{name}: expected 'reference', a number in "
             f"[{SETPOINT_RANGES[name][0]:g}, {SETPOINT_RANGES[name][1]:g}] "
-            f"{SETPOINT_UNITS[name]} or a list of [t_start s, value] pairs, got {value!r}"
+            f"{_UNIT_WORDS[name]} or a list of [t_start s, value] pairs, got {quote(value)}"
         )
     return _check_profile(
-        f"setpoints.{name}", value, *SETPOINT_RANGES[name], duration, SETPOINT_UNITS[name]
+        f"setpoints.{name}", value, *SETPOINT_RANGES[name], duration, _UNIT_WORDS[name]
     )
 
 
@@ -137,21 +145,23 @@ def _check_prbs(i: int, p: Any, duration: float) -> PRBS:
     if isinstance(p, PRBS):
         p = {f: getattr(p, f) for f in PRBS_FIELDS}
     if not isinstance(p, Mapping):
-        raise ScenarioError(f"{where}: expected a mapping {form}, got {p!r}")
+        raise ScenarioError(f"{where}: expected a mapping {form}, got {quote(p)}")
     unknown = set(p) - set(PRBS_FIELDS)
     missing = {"signal", "low", "high"} - set(p)
     if unknown or missing:
-        what = f"unknown fields {sorted(unknown)}" if unknown else f"missing {sorted(missing)}"
+        what = f"unknown fields {quote_names(unknown)}" if unknown else f"missing {sorted(missing)}"
         raise ScenarioError(f"{where}: {what}; expected {form}")
     sig = p["signal"]
     if sig not in ("load", *SETPOINT_NAMES):
-        raise ScenarioError(f"{where}.signal: {sig!r} is not load or a set-point {SETPOINT_NAMES}")
+        raise ScenarioError(
+            f"{where}.signal: {quote(sig)} is not load or a set-point {SETPOINT_NAMES}"
+        )
     vals = {"min_hold": 60.0, "max_hold": 300.0, **{k: v for k, v in p.items() if k != "signal"}}
     for k, v in vals.items():
         if not (is_real(v) and math.isfinite(v)):
-            raise ScenarioError(f"{where}.{k}: expected a finite real number, got {v!r}")
+            raise ScenarioError(f"{where}.{k}: expected a finite real number, got {quote(v)}")
     lo, hi = LOAD_RANGE if sig == "load" else SETPOINT_RANGES[sig]
-    unit = "W" if sig == "load" else SETPOINT_UNITS[sig]
+    unit = "W" if sig == "load" else _UNIT_WORDS[sig]
     if not lo <= vals["low"] < vals["high"] <= hi:
         raise ScenarioError(
             f"{where}: need {lo:g} <= low < high <= {hi:g} {unit}, "
@@ -210,16 +220,20 @@ class Scenario:
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name:
-            raise ScenarioError(f"name: a non-empty string is required, got {self.name!r}")
+            raise ScenarioError(f"name: a non-empty string is required, got {quote(self.name)}")
         if not (is_real(self.duration) and 0 < self.duration <= 1e6):
-            raise ScenarioError(f"duration: must be a number in (0, 1e6] s, got {self.duration!r}")
+            raise ScenarioError(
+                f"duration: must be a number in (0, 1e6] s, got {quote(self.duration)}"
+            )
         self.duration = float(self.duration)
         self.load = _check_profile("load", self.load, *LOAD_RANGE, self.duration, "W")
         if not isinstance(self.setpoints, Mapping):
-            raise ScenarioError(f"setpoints: expected a mapping, got {self.setpoints!r}")
+            raise ScenarioError(f"setpoints: expected a mapping, got {quote(self.setpoints)}")
         unknown = set(self.setpoints) - set(SETPOINT_NAMES)
         if unknown:
-            raise ScenarioError(f"setpoints: unknown names {sorted(unknown)}; use {SETPOINT_NAMES}")
+            raise ScenarioError(
+                f"setpoints: unknown names {quote_names(unknown)}; use {SETPOINT_NAMES}"
+            )
         self.setpoints = {
             k: check_setpoint(
                 k, self.setpoints.get(k, DEFAULT_LTB131 if k == "LTB131" else "reference"),
@@ -228,10 +242,10 @@ class Scenario:
             for k in SETPOINT_NAMES
         }  # fmt: skip
         if isinstance(self.prbs, (str, Mapping)) or not isinstance(self.prbs, Sequence):
-            raise ScenarioError(f"prbs: expected a list of PRBS entries, got {self.prbs!r}")
+            raise ScenarioError(f"prbs: expected a list of PRBS entries, got {quote(self.prbs)}")
         self.prbs = tuple(_check_prbs(i, p, self.duration) for i, p in enumerate(self.prbs))
         if not isinstance(self.description, str):
-            raise ScenarioError(f"description: expected a string, got {self.description!r}")
+            raise ScenarioError(f"description: expected a string, got {quote(self.description)}")
 
     @property
     def random(self) -> bool:
@@ -243,7 +257,7 @@ class Scenario:
         definition's: "reference", a number or a profile); a PRBS of an overridden
         set-point is dropped."""
         if not isinstance(overrides, Mapping):
-            raise ScenarioError(f"setpoints: expected a mapping, got {overrides!r}")
+            raise ScenarioError(f"setpoints: expected a mapping, got {quote(overrides)}")
         if not overrides:
             return self
         return Scenario(
@@ -259,7 +273,7 @@ class Scenario:
         """Draw the random parts with ``rng`` (required if the scenario is random);
         "reference" set-points are those of the plant with ``params`` (default if None)."""
         if self.random and rng is None:
-            raise ValueError(f"scenario {self.name!r} is random: pass a seeded generator")
+            raise ValueError(f"scenario {quote(self.name)} is random: pass a seeded generator")
         setpoints: dict[str, Profile] = {}
         for k, v in self.setpoints.items():
             if v == "reference":

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 from cryo_gym.disturbance import BASELINE_LOAD, PAPER_PULSES
 from cryo_gym.scenarios.base import PRBS, Scenario
-from cryo_gym.scenarios.registry import register_scenario
+from cryo_gym.scenarios.registry import mark_builtin, register_scenario
 
 
 def _ramp(t0: float, w0: float, t1: float, w1: float, every: float = 10.0) -> list:
@@ -87,3 +87,4 @@ BUILTIN = [
 
 for _s in BUILTIN:
     register_scenario(_s.name, _s, overwrite=True)
+mark_builtin()

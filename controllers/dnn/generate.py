@@ -36,15 +36,19 @@ from cryo_gym.signals import CV155_RANGE, HEATER_RANGE, REFERENCE_DP156, plant_t
 
 # The hierarchy settings data can be recorded with (config key ``hierarchy_setting``):
 # "defaults", the hierarchy's current defaults (docs/hierarchy.md: S1's CV155 bound
-# ``HIER_CV155_MIN`` = 25 %, S4's input term R4 = 1e4, seidel sweep); "plain", the plain
-# local problems (the decentralised NMPC's CV155 >= 45 %, R4 = 0) with a Jacobi sweep.
-# "issue10" is the name "plain" has in data sets written before it had one (kept: it is
-# part of their configs and hashes). The config's ``hierarchy`` overrides single keys on
-# top of the setting.
+# ``HIER_CV155_MIN`` = 25 %, S4's input term R4 = 1e4, seidel sweep, the tails and S3's
+# constraint in the local problems); "plain", the plain local problems (the decentralised
+# NMPC's CV155 >= 45 %, R4 = 0) with a Jacobi sweep, the earlier search (budget 4, one
+# component of r per update, the local NMPCs' own iteration budgets), no tail and no M_out
+# in the local problems. "issue10" is the name "plain" has in data sets written before it
+# had one (kept: it is part of their configs and hashes). The config's ``hierarchy``
+# overrides single keys on top of the setting.
+_PLAIN = {"cv155_min": 45.0, "R4": 0.0, "sweep": "jacobi", "budget": 4, "cyclic": 1,
+          "fg_iters": 0, "m_out_local": 0, "tail": 0, "desired": 0}  # fmt: skip
 HIERARCHY_SETTINGS: dict[str, dict[str, Any]] = {
     "defaults": {},
-    "plain": {"cv155_min": 45.0, "R4": 0.0, "sweep": "jacobi"},
-    "issue10": {"cv155_min": 45.0, "R4": 0.0, "sweep": "jacobi"},
+    "plain": dict(_PLAIN),
+    "issue10": dict(_PLAIN),
 }
 
 # The load designs (config key ``load_signal``), each a piecewise-constant profile with

@@ -41,7 +41,11 @@ class AgentQuery:
     """x: (n_x,) subsystem state; r: (n_y,) set-point sent by the coordinator (None for an
     uncontrolled subsystem); r_desired: (n_y,) the desired set-point r^d; v_in: (N, n_vin)
     presumed incoming profile; d: (N, n_d) disturbance profile; warm: (N, n_u) warm start of
-    the inputs (None: the agent's own), all plant units."""
+    the inputs (None: the agent's own); m_other: (N,) the presumed return flow of the other
+    branch into M_out (for agents whose local problem holds S3's constraint; None: not
+    sent); presumed: the last-move inputs of the other controlled subsystems and the load
+    (names of ``tail.PRESUMED``; for agents whose local problem has a tail; None: not
+    sent), all plant units."""
 
     x: np.ndarray
     r: np.ndarray | None
@@ -49,6 +53,8 @@ class AgentQuery:
     v_in: np.ndarray
     d: np.ndarray
     warm: np.ndarray | None = None
+    m_other: np.ndarray | None = None
+    presumed: dict[str, float] | None = None
 
     @classmethod
     def from_snapshot(
@@ -63,8 +69,8 @@ class AgentQuery:
         return cls(snap.x_sub[sub.name].copy(), r, None if r is None else r.copy(), v_in, d, warm)
 
     def problem_data(self) -> ProblemData:
-        """The local NMPC's instance (x, r, v_in, d) of this query."""
-        return ProblemData(self.x, self.r, self.v_in, self.d)
+        """The local NMPC's instance (x, r, v_in, d, m_other, presumed) of this query."""
+        return ProblemData(self.x, self.r, self.v_in, self.d, self.m_other, self.presumed)
 
 
 @dataclass
@@ -75,7 +81,8 @@ class AgentAnswer:
     "ok", "max_iter", "nan", "ipopt:..."); success (the profiles are finite and usable, even
     when the solver failed and returned its warm start: the status then says so),
     iterations, time_s (wall time of the answer); margin: min property margin of the
-    prediction (< 0: it left the tables)."""
+    prediction (< 0: it left the tables); x_end: (n_x,) the predicted state at the end of
+    the horizon (None if unknown)."""
 
     u: np.ndarray
     y: np.ndarray
@@ -87,6 +94,7 @@ class AgentAnswer:
     iterations: int
     time_s: float
     margin: float
+    x_end: np.ndarray | None = None
 
 
 class LocalAgent(Protocol):
@@ -121,6 +129,8 @@ class NMPCAgent:
         self.prediction = nmpc.problem.prediction
         if solver != "fast_gradient":
             nmpc.ipopt_solver(solver)  # build once, outside any timing
+        elif N_max is not None and nmpc.compiled_iteration:
+            nmpc.problem.fast_gradient.prepare(N_max)  # the same: a budget beyond one chunk
 
     def answer(self, query: AgentQuery) -> AgentAnswer:
         data = query.problem_data()
@@ -135,6 +145,7 @@ class NMPCAgent:
             u=sol.u, y=pred.y, v_out=pred.v_out, J_s=J_s, J_loc=J_loc, status=sol.status,
             success=usable,
             iterations=sol.iterations, time_s=sol.time_s, margin=float(np.min(pred.margin)),
+            x_end=pred.x[-1],
         )  # fmt: skip
 
 
@@ -166,4 +177,5 @@ class OpenLoopAgent:
             u=np.zeros((self.N, 0)), y=pred.y, v_out=pred.v_out, J_s=J, J_loc=J,
             status="ok" if ok else "nan", success=ok, iterations=1,
             time_s=time.perf_counter() - t0, margin=float(np.min(pred.margin)),
+            x_end=pred.x[-1],
         )  # fmt: skip

@@ -302,6 +302,32 @@ def test_model_file_round_trip_and_rejections(tmp_path: Path) -> None:
         DNNModel.load(tmp_path / "missing.npz")
 
 
+def test_model_file_with_non_finite_weights_is_refused_at_load(tmp_path: Path) -> None:
+    """A model file whose weights, standardisation or bounds hold NaN or inf (a run of
+    hier-dnn would score the held inputs as valid) is refused at load, naming the file
+    and the array; so are bounds in the wrong order."""
+    rng = np.random.default_rng(0)
+    good = {"W0": rng.normal(size=(3, 2)), "b0": rng.normal(size=3),
+            "W1": rng.normal(size=(1, 3)), "b1": rng.normal(size=1)}  # fmt: skip
+    scale = {"x_mean": [0.0, 0.0], "x_std": [1.0, 1.0], "y_mean": [0.0], "y_std": [1.0],
+             "z_lo": [-1.0, -1.0], "z_hi": [1.0, 1.0], "u_lo": [-1.0], "u_hi": [1.0]}  # fmt: skip
+    path = DNNModel([(good["W0"], good["b0"]), (good["W1"], good["b1"])], **scale).save(
+        tmp_path / "m.npz"
+    )
+    assert DNNModel.load(path).architecture == [2, 3, 1]
+    with np.load(path) as f:
+        arrays = {k: f[k] for k in f.files}
+    for key, value, why in (("W0", np.nan, "W0 has 6 non-finite entries of 6"),
+                            ("b1", np.inf, "b1 has 1 non-finite"),
+                            ("y_std", np.inf, "y_std has non-finite"),
+                            ("z_hi", np.nan, "z_hi has non-finite"),
+                            ("u_lo", 5.0, r"a lower bound \(u_lo or z_lo\)")):  # fmt: skip
+        bad = tmp_path / f"bad-{key}.npz"
+        np.savez(bad, **{**arrays, key: np.full_like(arrays[key], value)})
+        with pytest.raises(ValueError, match=f"bad-{key}.npz: {why}"):
+            DNNModel.load(bad)
+
+
 def test_parse_arch() -> None:
     assert parse_arch("2x25") == (25, 25) and parse_arch("25,10") == (25, 10)
     for bad in ("x", "0x25", "2x0", ""):

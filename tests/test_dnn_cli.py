@@ -63,6 +63,18 @@ def test_compare_rejects_bad_options(capsys: pytest.CaptureFixture[str]) -> None
     assert "--model" in capsys.readouterr().err
 
 
+def test_compare_checks_its_output_folders_before_the_episodes(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    (tmp_path / "file").write_text("x")
+    under_file = str(tmp_path / "file" / "figs")
+    argv = ["dnn", "compare", "--scenario", "nominal", "--episode-length", "6"]
+    assert main([*argv, "--out", str(tmp_path / "c"), "--figures", under_file]) == 2
+    assert "--figures: cannot write in" in capsys.readouterr().err
+    assert main([*argv, "--out", str(tmp_path / "file")]) == 2
+    assert "is not a directory" in capsys.readouterr().err
+
+
 TOY = """
 import numpy as np
 
@@ -100,8 +112,18 @@ def test_train_and_table2_commands(tmp_path: Path, monkeypatch: pytest.MonkeyPat
     assert row["n_train"] + row["n_val"] == 300 and row["val_mse"] < 1.0
     assert main(argv[:-2] + ["--threads", "17", "--json"]) == 2
     assert "--threads must be in [0, 16]" in capsys.readouterr().err
+    # the model just trained is kept: a second training to the same --out needs --force
+    before = (tmp_path / "models" / "nn-1-6.npz").read_bytes()
+    assert main(argv) == 2
+    assert "nn-1-6.npz exists; --force overwrites it" in capsys.readouterr().err
+    assert (tmp_path / "models" / "nn-1-6.npz").read_bytes() == before
+    # an --out that cannot be a folder is refused before the training
+    (tmp_path / "file").write_text("x")
+    out_at = argv.index("--out") + 1
+    assert main([*argv[:out_at], str(tmp_path / "file" / "m"), *argv[out_at + 1 :]]) == 2
+    assert "--out: cannot write in" in capsys.readouterr().err
     # a validation share that leaves no sample is refused, naming it (not a traceback)
-    assert main([*argv, "--val-fraction", "0.0001"]) == 2
+    assert main([*argv, "--force", "--val-fraction", "0.0001"]) == 2
     assert "--val-fraction 0.0001: 300 samples cannot be split" in capsys.readouterr().err
 
 

@@ -61,8 +61,18 @@ class DNNModel:
         for (W, b), (W2, _) in zip(self.weights[:-1], self.weights[1:]):
             if b.size != W.shape[0] or W2.shape[1] != W.shape[0]:
                 raise ValueError("layer shapes do not chain")
+        for i, (W, b) in enumerate(self.weights):
+            for name, a in ((f"W{i}", W), (f"b{i}", b)):
+                if not np.all(np.isfinite(a)):
+                    bad = int(np.count_nonzero(~np.isfinite(a)))
+                    raise ValueError(f"{name} has {bad} non-finite entries of {a.size}")
+        for a in ("x_mean", "x_std", "y_mean", "y_std", "z_lo", "z_hi", "u_lo", "u_hi"):
+            if not np.all(np.isfinite(getattr(self, a))):
+                raise ValueError(f"{a} has non-finite entries")
         if np.any(self.x_std <= 0) or np.any(self.y_std <= 0):
             raise ValueError("standard deviations must be positive")
+        if np.any(self.u_lo > self.u_hi) or np.any(self.z_lo > self.z_hi):
+            raise ValueError("a lower bound (u_lo or z_lo) lies above its upper bound")
         self._fold()
 
     # -- shape ----------------------------------------------------------------------------

@@ -6,7 +6,7 @@
                         [--data-design cover|prbs] [--json]
   cryo-gym dnn train    --data DIR [--arch 1x25|2x25|3x25|all] [--epochs N] [--seed S]
                         [--val-fraction F] [--threads K] [--time-budget S] [--chunk C]
-                        [--eval-every E] [--out DIR] [--json]
+                        [--eval-every E] [--out DIR] [--force] [--json]
   cryo-gym dnn table2   [--models DIR] [--json]
   cryo-gym dnn bench    [--model PATH] [--data DIR] [--n N] [--json]
   cryo-gym dnn compare  [--scenario NAME] [--model PATH] [--out DIR] [--figures DIR]
@@ -20,7 +20,9 @@ and resumes a killed run when called again with the same arguments; called again
 
 ``train`` fits one network (or the three of Table 2 with ``--arch all``) on the successful
 samples of a data set written by ``dnn generate`` and saves ``nn-<L>-<H>.npz`` in ``--out``
-with the architecture, scaling, input/output names and the data set's manifest hash.
+with the architecture, scaling, input/output names and the data set's manifest hash;
+``--out`` is checked before the training, and a model file already there is kept unless
+``--force`` is given.
 ``compare`` runs hier-fg at 2 s, hier-dnn at 2 s and at 0.7 s on one scenario and writes
 the J_c_cl table, the overlay figure and the S1 computation-time figure
 (``evaluation.bench.dnn_compare``).
@@ -37,7 +39,7 @@ from pathlib import Path
 from typing import Any
 
 from controllers.dnn.train import STRUCTURES, parse_arch
-from evaluation.cli.options import OptionError
+from evaluation.cli.options import OptionError, writable_folder
 
 DEFAULT_MODELS = Path("out/dnn/models")
 DEFAULT_DATA = Path("out/dnn/data")
@@ -84,7 +86,10 @@ def add_parser(sub: Any) -> None:
                     help="epochs between validation checks [1, 1e6]")  # fmt: skip
     tr.add_argument("--time-budget", type=float, default=None,
                     help="stop each network's training after this many s (> 0)")  # fmt: skip
-    tr.add_argument("--out", default=str(DEFAULT_MODELS), help="folder for the model files")
+    tr.add_argument("--out", default=str(DEFAULT_MODELS), help="folder for the model files "
+                    "(checked before training)")  # fmt: skip
+    tr.add_argument("--force", action="store_true",
+                    help="overwrite a model file of the same name in --out")  # fmt: skip
     tr.add_argument("--no-progress", action="store_true")
     tr.add_argument("--json", action="store_true", help="print one JSON object")
 
@@ -147,6 +152,11 @@ def train_command(args: argparse.Namespace) -> dict[str, Any]:
         archs = list(STRUCTURES.values()) if args.arch == "all" else [parse_arch(args.arch)]
     except ValueError as err:
         raise OptionError(str(err)) from err
+    out = writable_folder("--out", args.out)
+    taken = [str(out / model_filename(h)) for h in archs if (out / model_filename(h)).exists()]
+    if taken and not args.force:
+        raise OptionError(f"--out: {', '.join(taken)} exists; --force overwrites it, or give "
+                          "another --out")  # fmt: skip
     ds = ShardedDataset(args.data)
     try:
         manifest = ds.manifest()
@@ -183,7 +193,7 @@ def train_command(args: argparse.Namespace) -> dict[str, Any]:
             )  # fmt: skip
         except ValueError as err:  # e.g. a split that leaves no validation sample
             raise OptionError(f"--val-fraction {args.val_fraction:g}: {err}") from err
-        path = model.save(Path(args.out) / model_filename(hidden))
+        path = model.save(out / model_filename(hidden))
         paths.append(str(path))
         rows.append(table_row(model))
     return {"models": paths, "rows": rows, "n_failed_excluded": int(np.count_nonzero(~ok))}
@@ -410,6 +420,9 @@ def compare_command(args: argparse.Namespace) -> dict[str, Any]:
             DNNModel.load(args.model)
         except (FileNotFoundError, ValueError) as err:
             raise OptionError(f"--model: {err}") from err
+    writable_folder("--out", args.out)
+    if args.figures is not None:
+        writable_folder("--figures", args.figures)
     return compare(scenario=args.scenario, model=args.model, out=args.out,
                    figures=args.figures, seed=args.seed, episode_length=args.episode_length,
                    jobs=args.jobs, progress=not args.no_progress)  # fmt: skip
@@ -432,23 +445,6 @@ def add_export_parser(dsub: Any) -> None:
                     help="validation inputs of the check [1, 1000000]")  # fmt: skip
     ex.add_argument("--seed", type=int, default=0, help="seed of the validation inputs >= 0")
     ex.add_argument("--json", action="store_true", help="print one JSON object")
-
-
-def writable_folder(option: str, folder: str) -> Path:
-    """``folder``, created if missing, after a test file was written in it; OptionError
-    naming ``option`` otherwise."""
-    import tempfile
-
-    path = Path(folder)
-    if path.exists() and not path.is_dir():
-        raise OptionError(f"{option}: {folder!r} is not a directory")
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryFile(dir=path):
-            pass
-    except OSError as err:
-        raise OptionError(f"{option}: cannot write in {folder!r}: {err.strerror or err}") from err
-    return path
 
 
 def export_command(args: argparse.Namespace) -> dict[str, Any]:

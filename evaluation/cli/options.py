@@ -1,10 +1,13 @@
 """What every ``cryo-gym`` subcommand shares: its error for a bad option, range checks, the
-``--option KEY=VALUE`` value parser and the output-path check made before any work."""
+``--option KEY=VALUE`` value parser and the output-path checks made before any work."""
 
 from __future__ import annotations
 
+import tempfile
 from pathlib import Path
 from typing import Any
+
+from cryo_gym.fileio import quote
 
 
 class OptionError(ValueError):
@@ -96,6 +99,22 @@ def check_png_path(option: str, name: str) -> None:
         path.unlink()
 
 
+def writable_folder(option: str, folder: str) -> Path:
+    """``folder``, created if missing, after a test file was written in it; OptionError
+    naming ``option`` otherwise."""
+    path = Path(folder)
+    if path.exists() and not path.is_dir():
+        raise OptionError(f"{option}: {quote(folder)} is not a directory")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=path):
+            pass
+    except OSError as err:
+        why = err.strerror or err
+        raise OptionError(f"{option}: cannot write in {quote(folder)}: {why}") from err
+    return path
+
+
 __all__ = [
     "OptionError",
     "add_executor_options",
@@ -104,4 +123,5 @@ __all__ = [
     "in_range",
     "parse_option_value",
     "parse_options",
+    "writable_folder",
 ]

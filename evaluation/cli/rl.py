@@ -4,11 +4,15 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 from typing import Any
 
 from controllers.rl.hyperparams import ALGOS
 from controllers.rl.train import DEFAULT_SCENARIOS
-from evaluation.cli.options import OptionError
+from cryo_gym.fileio import quote
+from evaluation.cli.options import OptionError, writable_folder
+
+SAVED = ("config.json", "policy.npz", "model.zip")
 
 
 def add_rl_parser(sub: Any) -> None:
@@ -36,7 +40,9 @@ def add_rl_parser(sub: Any) -> None:
         metavar="NAME|FILE",
         help=f"training scenarios (default {' '.join(DEFAULT_SCENARIOS)})",
     )
-    tr.add_argument("--out", help="output folder (default runs/ALGO)")
+    tr.add_argument("--out", help="output folder (default runs/ALGO; checked before training)")
+    tr.add_argument("--force", action="store_true",
+                    help="overwrite a policy already saved in --out")  # fmt: skip
     tr.add_argument(
         "--hyperparams",
         metavar="YAML",
@@ -73,6 +79,12 @@ def rl_command(args: argparse.Namespace) -> dict[str, Any]:
     from controllers.rl.train import train
     from evaluation.runner import score
 
+    out = args.out or f"runs/{args.algo}"
+    saved = [f for f in SAVED if (Path(out) / f).exists()]
+    if saved and not args.force and Path(out).is_dir():
+        raise OptionError(f"--out: {quote(out)} holds a saved policy ({', '.join(saved)}); "
+                          "--force overwrites it, or give another --out")  # fmt: skip
+    writable_folder("--out", out)
     try:
         return train(
             args.algo,
@@ -80,7 +92,7 @@ def rl_command(args: argparse.Namespace) -> dict[str, Any]:
             seed=args.seed,
             n_envs=args.n_envs,
             scenarios=args.scenario,
-            out=args.out or f"runs/{args.algo}",
+            out=out,
             hyperparams=args.hyperparams,
             tensorboard=args.tensorboard,
             progress=not args.no_progress,

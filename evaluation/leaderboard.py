@@ -28,6 +28,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from cryo_gym import jsonio
+from cryo_gym.fileio import quote
 from evaluation.executor import EpisodeJob, Executor, run_episodes, run_job
 from evaluation.runner import FAILED_UPDATE_SHARE
 
@@ -202,9 +203,16 @@ def run_leaderboard(
 
     controllers = list(controllers) if controllers else default_controllers()
     scenarios = list(scenarios) if scenarios else list(DEFAULT_SCENARIOS)
-    seeds = [int(s) for s in (seeds if seeds is not None else DEFAULT_SEEDS)]
-    if not seeds or any(s < 0 for s in seeds):
-        raise ValueError(f"seeds must be one or more integers >= 0, got {seeds}")
+    seeds = list(seeds if seeds is not None else DEFAULT_SEEDS)
+    if not seeds or any(
+        isinstance(s, bool) or not isinstance(s, (int, np.integer)) or s < 0 for s in seeds
+    ):
+        raise ValueError(f"seeds must be one or more integers >= 0, got {quote(seeds)}")
+    seeds = [int(s) for s in seeds]
+    for what, items in (("controllers", controllers), ("scenarios", scenarios)):
+        bad = [x for x in items if not isinstance(x, (str, Path)) or not str(x)]
+        if bad or (what == "controllers" and any(isinstance(x, Path) for x in items)):
+            raise ValueError(f"{what} must be names (strings), got {quote(bad or items)}")
     for what, items in (("controllers", controllers), ("scenarios", scenarios), ("seeds", seeds)):
         repeated = sorted({str(x) for x in items if items.count(x) > 1})
         if repeated:

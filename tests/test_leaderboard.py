@@ -135,6 +135,21 @@ def test_bad_arguments(tmp_path, capsys) -> None:
     assert "episode_length must be in" in capsys.readouterr().err
 
 
+def test_run_leaderboard_refuses_seeds_and_names_of_the_wrong_type() -> None:
+    """Through the Python API: a seed 1.5 or True is refused (not truncated to 1), and so is
+    a controller or scenario that is not a name (not an AttributeError)."""
+    from evaluation.leaderboard import run_leaderboard
+
+    kw = {"workers": 1, "out": None, "progress": False, "episode_length": 4}
+    for seeds in ([1.5], [True], ["0"]):
+        with pytest.raises(ValueError, match="seeds must be one or more integers"):
+            run_leaderboard(["pi"], ["nominal"], seeds, **kw)
+    with pytest.raises(ValueError, match="controllers must be names"):
+        run_leaderboard([3], ["nominal"], [0], **kw)
+    with pytest.raises(ValueError, match="scenarios must be names"):
+        run_leaderboard(["pi"], [None], [0], **kw)
+
+
 def test_an_unwritable_out_folder_is_refused_before_any_episode(tmp_path, capsys) -> None:
     blocker = tmp_path / "file"
     blocker.write_text("not a folder")

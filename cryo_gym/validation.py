@@ -14,9 +14,12 @@ from typing import Any
 
 import numpy as np
 
+from cryo_gym.fileio import quote
+
 
 def _describe(value: Any) -> str:
-    return f"{value!r} ({type(value).__name__})"
+    """The value as quoted in a message: its repr, bounded (``fileio.quote``), and type."""
+    return f"{quote(value)} ({type(value).__name__})"
 
 
 def is_real(value: Any) -> bool:

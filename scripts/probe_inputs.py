@@ -366,7 +366,7 @@ BASE_ARGS: dict[str, list[str]] = {
     "dnn generate": ["dnn", "generate", "--out", "data", "--episodes", "1",
                      "--episode-length", "4", "--no-progress", "--json"],
     "dnn train": ["dnn", "train", "--data", "data", "--epochs", "5", "--threads", "1",
-                  "--out", "models", "--no-progress", "--json"],
+                  "--out", "m2", "--no-progress", "--json"],
     "dnn table2": ["dnn", "table2", "--models", "models", "--json"],
     "dnn bench": ["dnn", "bench", "--model", "models/nn-2-25.npz", "--data", "data", "--n",
                   "2", "--json"],

@@ -103,6 +103,8 @@ def test_bad_actions(env) -> None:
         ({"dt": -1.0}, r"dt must be in \[0.01, 600\] s \(e.g. 2\)"),
         ({"dt": True}, r"dt must be a real number .* got True \(bool\)"),
         ({"dt": "2"}, r"dt must be a real number .* got '2' \(str\)"),
+        # the value quoted is bounded: a million-entry list is not printed whole
+        ({"dt": list(range(10**6))}, r"got \[0, 1, 2, 3, 4, 5, \.\.\.\] \(list\)$"),
         ({"episode_length": 1.0}, r"episode_length must be in \[2, 1e\+06\] s"),
         ({"jacobian_every": 2.5}, r"jacobian_every must be an integer in \[1, 100000\]"),
         ({"jacobian_every": True}, r"jacobian_every must be an integer"),

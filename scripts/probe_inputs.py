@@ -46,6 +46,7 @@ import pickle
 import re
 import shutil
 import signal
+import stat
 import subprocess
 import sys
 import tempfile
@@ -734,7 +735,7 @@ def truncate(path: Path, keep: float = 0.5) -> None:
 def flip(path: Path, at: float = 0.5) -> None:
     data = bytearray(path.read_bytes())
     i = int(len(data) * at)
-    data[i] ^= 0xFF
+    data[i] ^= 255
     path.write_bytes(bytes(data))
 
 
@@ -1136,7 +1137,7 @@ def cli_misc_probes() -> list[Probe]:
     def ro_dir(tmp: Path) -> None:
         common_setup(tmp)
         (tmp / ro).mkdir()
-        (tmp / ro).chmod(0o500)
+        (tmp / ro).chmod(stat.S_IRUSR | stat.S_IXUSR)
 
     probes = [
         Probe(id="run --plot not png", group="cli-outputs",

@@ -554,3 +554,7 @@ def test_shipped_models_are_selectable_by_name(tmp_path: Path) -> None:
     other = tmp_path / "nn-2-25.npz"
     assert resolve_model(str(other)) == other  # a path stays a path, even a missing one
     assert resolve_model("nn-9-99") == Path("nn-9-99")  # unknown name: reported as missing
+    # --option model=0 arrives as an int, model= as "": named, not a TypeError
+    for bad in (0, 2.5, "", ["m.npz"]):
+        with pytest.raises(ValueError, match="model must be a model file path"):
+            resolve_model(bad)

@@ -21,6 +21,7 @@ from typing import Any
 from controllers.dnn.agent import DNNAgent
 from controllers.dnn.model import DNNModel
 from controllers.hierarchy.controller import HierarchicalController
+from cryo_gym.fileio import quote
 
 
 def shipped_model_path(name: str = "nn-2-25") -> Path:
@@ -38,6 +39,11 @@ def resolve_model(model: str | None) -> Path:
     "nn-2-25"), or None for the default NN-2-25."""
     if model is None:
         return default_model_path()
+    if not isinstance(model, (str, Path)) or not str(model):
+        raise ValueError(
+            f"model must be a model file path or a shipped model's name (e.g. nn-2-25), "
+            f"got {quote(model)}"
+        )
     path = Path(model)
     if not path.is_file() and path.suffix == "" and shipped_model_path(model).is_file():
         return shipped_model_path(model)

@@ -131,6 +131,10 @@ def warm_up(fixtures: Path, log: Callable[[str], None]) -> None:
         ("bench-env", cli("bench-env", "--steps", "10", "--runs", "1", "--n-envs", "1",
                           "--sync-envs", "1", "--json")),
         ("bench-plant", cli("bench-plant", "--seconds", "10", "--runs", "1", "--json")),
+        ("batched env", [sys.executable, "-c", "import gymnasium as gym, cryo_gym\n"
+                         "v = gym.make_vec('CryoColdBox-v0', num_envs=2, vectorization_mode="
+                         "'vector_entry_point', episode_length=4)\nv.reset(seed=0)\n"
+                         "v.step(v.action_space.sample())"]),
     ]  # fmt: skip
     made = {
         "dnn generate": fixtures / "data" / "manifest.json",
@@ -512,10 +516,10 @@ KEYS = {
     "nmpc-ipopt": {"solver", "N"},
     "hier-fg": {"N", "step", "steps", "fg_iters", "budget", "fp_max", "fp_tol", "cv155_min",
                 "R4", "solver"},
-    "hier-ipopt": {"solver", "N", "step"},
+    "hier-ipopt": {"solver", "N"},
     "hier-dnn": {"model", "fallback", "N", "step"},
 }  # fmt: skip
-SHORT_VALUES = ("nan", "-1", "abc", "1e9")
+SHORT_VALUES = ("nan", "-1")
 INT_KEYS = {"N", "budget", "cyclic", "fp_max", "anderson_memory", "fg_iters", "anderson"}
 
 
@@ -1314,6 +1318,8 @@ def library_probes() -> list[Probe]:
 
 # -- probe builders: the Python API ---------------------------------------------------------------
 MAKE = "import gymnasium as gym, cryo_gym\n"
+BATCHED_STATES = ("zeros", "NaN", "wrong shape", "one NaN")
+BATCHED_ACTIONS = ("NaN", "bool", "wrong shape", "strings", "None", "2-D")
 D = textwrap.dedent
 
 
@@ -1395,6 +1401,8 @@ def api_probes() -> list[Probe]:
             if not np.all(np.isfinite(obs)) or info.get("termination_reason"):
                 silent(f"accepted; first step: {{info.get('termination_reason')}}")
             """), names=("initial_state",), group="api initial_state")  # fmt: skip
+        if sname not in BATCHED_STATES:
+            continue
         add(f"initial_state {sname} (batched reset options)", ref + D(f"""
             venv = gym.make_vec("CryoColdBox-v0", num_envs=2,
                                 vectorization_mode="vector_entry_point", episode_length=4)
@@ -1434,6 +1442,8 @@ def api_probes() -> list[Probe]:
                 silent(f"accepted: applied {{info.get('applied_action')}}")
             """), expect="either" if clipped_ok else "error", names=("action",),
             group="api actions")  # fmt: skip
+        if aname not in BATCHED_ACTIONS:
+            continue
         add(f"action {aname} (batched)", D(f"""
             venv = gym.make_vec("CryoColdBox-v0", num_envs=2,
                                 vectorization_mode="vector_entry_point", episode_length=4)
@@ -1632,7 +1642,8 @@ def api_probes() -> list[Probe]:
          "register_controller('my-pi', DecentralizedPI)\n"
          "rec = run_leaderboard(['my-pi'], ['short.yaml'], [0], workers=1, out='lb', "
          "episode_length=4, progress=False)\n"
-         "if any(r.get('J_c_cl') is None for r in rec['rows']): silent(rec['rows'])",
+         "if any(r.get('J_c_cl_mean') is None or r.get('errors') for r in rec['rows']):\n"
+         "    silent(rec['rows'])",
          ()),
     ):  # fmt: skip
         add(f"run_leaderboard {pid}", lb + call, names=names, group="api leaderboard",

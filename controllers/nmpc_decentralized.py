@@ -21,6 +21,7 @@ import numpy as np
 from controllers.base import Controller
 from controllers.hierarchy.agents import AgentQuery
 from controllers.nmpc.local import MAX_MOVES, MAX_STEP, SOLVERS, local_nmpc
+from cryo_gym.fileio import quote
 from cryo_gym.signals import CONTROL_PERIOD_RANGE, plant_from_subsystems, plant_to_action
 from cryo_gym.validation import integer, real
 
@@ -37,7 +38,7 @@ class DecentralizedNMPC(Controller):
         self, period: float = 2.0, solver: str = "fast_gradient", N: int = 6, step: float = 10.0
     ) -> None:
         if solver not in SOLVERS:
-            raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
+            raise ValueError(f"solver must be one of {SOLVERS}, got {quote(solver)}")
         self.period = real("period", period, *CONTROL_PERIOD_RANGE, "s", example=2.0)
         self.solver = solver
         self.N = integer("N (moves per horizon)", N, 1, MAX_MOVES)

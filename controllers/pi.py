@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from controllers.base import Controller
+from cryo_gym.fileio import quote
 from cryo_gym.signals import HEATER_RANGE, MEASURED_TAGS, REFERENCE_ACTION, SETPOINT_ORDER
 
 # Observation indices by name, from the env's documented observation order.
@@ -67,7 +68,7 @@ class DecentralizedPI(Controller):
 
     def __init__(self, period: float = 2.0, pairing: str = "mid-range") -> None:
         if pairing not in ("mid-range", "classic"):
-            raise ValueError(f"pairing must be 'mid-range' or 'classic', got {pairing!r}")
+            raise ValueError(f"pairing must be 'mid-range' or 'classic', got {quote(pairing)}")
         if not period > 0:
             raise ValueError(f"period must be > 0 s, got {period}")
         self.period = float(period)

@@ -16,6 +16,7 @@ from typing import Any
 
 from controllers.base import Controller
 from controllers.pi import DecentralizedPI
+from cryo_gym.fileio import quote
 from cryo_gym.plugins import entry_point_names, plugin_object
 
 
@@ -65,10 +66,10 @@ def register_controller(name: str, factory: Callable[..., Controller]) -> None:
     through ``runtime_registrations``, in the workers of a sweep started from it)."""
     if not isinstance(name, str) or not name or name.startswith("rl:"):
         raise ValueError(
-            f"a controller name must be a non-empty string not starting with rl:, got {name!r}"
+            f"a controller name must be a non-empty string not starting with rl:, got {quote(name)}"
         )
     if not callable(factory):
-        raise ValueError(f"register_controller({name!r}): the factory must be callable")
+        raise ValueError(f"register_controller({quote(name)}): the factory must be callable")
     CONTROLLERS[name] = factory
 
 
@@ -99,13 +100,13 @@ def make_controller(name: str, **kwargs: Any) -> Controller:
     factory = resolve_factory(name)
     if factory is None:
         raise ValueError(
-            f"unknown controller {name!r}; known: {sorted(CONTROLLERS)}, installed plugins "
+            f"unknown controller {quote(name)}; known: {sorted(CONTROLLERS)}, installed plugins "
             f"{sorted(entry_point_names(ENTRY_POINT_GROUP))}, or module:Class"
         )
     controller = factory(**kwargs)
     if not isinstance(controller, Controller):
         raise ValueError(
-            f"controller {name!r}: the factory returned a {type(controller).__name__}, "
+            f"controller {quote(name)}: the factory returned a {type(controller).__name__}, "
             "not a Controller"
         )
     return controller

@@ -41,6 +41,7 @@ from pathlib import Path
 from typing import Any
 
 from cryo_gym import jsonio
+from cryo_gym.fileio import quote
 
 BACKENDS = ("process", "ray")
 MAX_WORKERS = 64
@@ -128,7 +129,7 @@ class Executor:
         imports: Sequence[str] = (),
     ) -> None:
         if backend not in BACKENDS:
-            raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+            raise ValueError(f"backend must be one of {BACKENDS}, got {quote(backend)}")
         if address is not None and backend != "ray":
             raise ValueError("address: a Ray cluster address needs backend ray (--backend ray)")
         if workers is not None and not (
@@ -136,7 +137,7 @@ class Executor:
             and not isinstance(workers, bool)
             and 1 <= workers <= MAX_WORKERS
         ):
-            raise ValueError(f"workers must be in [1, {MAX_WORKERS}], got {workers!r}")
+            raise ValueError(f"workers must be in [1, {MAX_WORKERS}], got {quote(workers)}")
         if backend == "ray":
             try:
                 import ray  # noqa: F401

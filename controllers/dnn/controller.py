@@ -64,7 +64,7 @@ class HierarchicalDNN(HierarchicalController):
         if "solver" in kwargs and kwargs["solver"] != "fast_gradient":
             raise ValueError("hier-dnn runs S4 with the fast gradient; solver is not an option")
         if fallback not in FALLBACKS:
-            raise ValueError(f"fallback must be one of {FALLBACKS}, got {fallback!r}")
+            raise ValueError(f"fallback must be one of {FALLBACKS}, got {quote(fallback)}")
         super().__init__(period=period, **kwargs)
         self.fallback = fallback
         self.model_path = resolve_model(model)

@@ -155,7 +155,7 @@ def resolve(source: str | EpisodeFn) -> EpisodeFn:
         return source
     module, _, name = str(source).partition(":")
     if not name:
-        raise ValueError(f"source must be 'module:function', got {source!r}")
+        raise ValueError(f"source must be 'module:function', got {quote(source)}")
     return getattr(importlib.import_module(module), name)
 
 
@@ -303,7 +303,7 @@ class ShardedDataset:
         kinds = {"n_episodes": int, "seed": int, "config": dict, "source": str, "shards": dict}
         for key, kind in kinds.items():
             if not isinstance(m.get(key), kind) or isinstance(m.get(key), bool):
-                raise _DamagedManifestError(f"{path} is damaged (its {key!r} is missing or "
+                raise _DamagedManifestError(f"{path} is damaged (its {quote(key)} is missing or "
                                             f"not a {kind.__name__}): {hint}")  # fmt: skip
         for name, entry in m["shards"].items():
             if not isinstance(entry, dict) or any(
@@ -351,7 +351,7 @@ class ShardedDataset:
         if int(workers) < 1:
             raise ValueError(f"workers must be >= 1, got {workers}")
         if backend not in ("process", "ray"):
-            raise ValueError(f"backend must be 'process' or 'ray', got {backend!r}")
+            raise ValueError(f"backend must be 'process' or 'ray', got {quote(backend)}")
         self.out.mkdir(parents=True, exist_ok=True)
         with _writer_lock(self.out):
             return self._generate_locked(source, int(n_episodes), int(seed), config,

@@ -180,7 +180,7 @@ class DNNModel:
         _check(path, "output_names", meta.get("output_names"), output_names)
         if data_hash is not None and meta.get("data_hash") != data_hash:
             raise ValueError(
-                f"{path} was trained on data {meta.get('data_hash')!r}, not {data_hash!r}"
+                f"{path} was trained on data {quote(meta.get('data_hash'))}, not {quote(data_hash)}"
             )
         return model
 

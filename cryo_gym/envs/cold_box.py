@@ -134,6 +134,7 @@ from cryo_gym.envs.control_step import (
 )
 from cryo_gym.envs.render import HISTORY_KEYS
 from cryo_gym.envs.snapshot import PlantSnapshot
+from cryo_gym.fileio import quote
 from cryo_gym.numerics.buffers import Buffered
 from cryo_gym.parameters import BAR, PlantParams
 from cryo_gym.plant import DOMAIN_TOLERANCE, shared_plant
@@ -192,12 +193,12 @@ class CryoColdBoxEnv(gym.Env):
             raise ValueError(f"params must be a PlantParams or None, got {type(params).__name__}")
         self.params = params or PlantParams()
         if info_level not in INFO_LEVELS:
-            raise ValueError(f"info_level must be one of {INFO_LEVELS}, got {info_level!r}")
+            raise ValueError(f"info_level must be one of {INFO_LEVELS}, got {quote(info_level)}")
         self.info_level = info_level
         self.dt = real("dt", dt, 0.01, 600.0, "s", example=2.0)
         self.sim_dt = real("sim_dt", sim_dt, 0.01, 10.0, "s", example=1.0)
         if setpoints is not None and not isinstance(setpoints, Mapping):
-            raise ValueError(f"setpoints must be a dict of set-points, got {setpoints!r}")
+            raise ValueError(f"setpoints must be a dict of set-points, got {quote(setpoints)}")
         self.setpoint_override = dict(setpoints or {})
         self._episode_length_arg = episode_length
         self._base_scenario = get_scenario(scenario).with_setpoints(self.setpoint_override)
@@ -209,7 +210,7 @@ class CryoColdBoxEnv(gym.Env):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(
                 f"render_mode must be None or one of {self.metadata['render_modes']}, "
-                f"got {render_mode!r}"
+                f"got {quote(render_mode)}"
             )
         self.render_mode = render_mode
         self.render_window = real(
@@ -348,7 +349,7 @@ class CryoColdBoxEnv(gym.Env):
         scenario, initial = self._base_scenario, self._base_initial
         if options is not None:
             if not isinstance(options, Mapping):
-                raise ValueError(f"reset options must be a dict, got {options!r}")
+                raise ValueError(f"reset options must be a dict, got {quote(options)}")
             unknown = set(options) - set(RESET_OPTIONS)
             if unknown:
                 raise ValueError(

@@ -48,6 +48,7 @@ import numpy as np
 from cryo_gym import costs
 from cryo_gym.components.bath import liquid_level
 from cryo_gym.envs.batch_plant import STEP_TAGS, BatchPlant
+from cryo_gym.fileio import quote
 from cryo_gym.numerics.buffers import Buffered
 from cryo_gym.plant import DOMAIN_TOLERANCE, ColdBoxPlant
 from cryo_gym.properties.helium import SATURATION_KEYS
@@ -86,11 +87,11 @@ def check_action(action: Any) -> np.ndarray:
     """``action`` as 3 float64 numbers (CV155 %, NCR22_a W, DeltaP156 bar); ValueError
     for booleans, another shape or a non-finite entry (naming it, its unit and its range)."""
     if _is_boolean(action):
-        raise ValueError(f"action must be 3 numbers {ACTION_NAMES}, got booleans {action!r}")
+        raise ValueError(f"action must be 3 numbers {ACTION_NAMES}, got booleans {quote(action)}")
     try:
         a = np.asarray(action, dtype=np.float64).reshape(-1)
     except (TypeError, ValueError) as err:
-        raise ValueError(f"action must be 3 numbers {ACTION_NAMES}, got {action!r}") from err
+        raise ValueError(f"action must be 3 numbers {ACTION_NAMES}, got {quote(action)}") from err
     if a.shape != (3,):
         raise ValueError(f"action must have 3 entries {ACTION_NAMES}, got shape {a.shape}")
     if all(map(math.isfinite, a.tolist())):

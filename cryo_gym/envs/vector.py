@@ -51,6 +51,7 @@ from cryo_gym.envs.wrappers import (
     normalized_vector_env,
     observation_scaling,
 )
+from cryo_gym.fileio import quote
 from cryo_gym.scenarios import SETPOINT_NAMES
 from cryo_gym.validation import flag, integer
 
@@ -91,10 +92,10 @@ class CryoColdBoxVectorEnv(VectorEnv):
         except ValueError as err:
             modes = [m.value for m in AutoresetMode]
             raise ValueError(
-                f"autoreset_mode must be one of {modes}, got {autoreset_mode!r}"
+                f"autoreset_mode must be one of {modes}, got {quote(autoreset_mode)}"
             ) from err
         if parallel not in PARALLEL_MODES:
-            raise ValueError(f"parallel must be one of {PARALLEL_MODES}, got {parallel!r}")
+            raise ValueError(f"parallel must be one of {PARALLEL_MODES}, got {quote(parallel)}")
         threads = integer("threads", threads, 1, 256)
         self.jacobian_across_steps = flag("jacobian_across_steps", jacobian_across_steps)
         if env_kwargs.get("render_mode") is not None:
@@ -154,7 +155,7 @@ class CryoColdBoxVectorEnv(VectorEnv):
         elif isinstance(seed, Sequence) and len(seed) == n:
             seeds = list(seed)
         else:
-            raise ValueError(f"seed must be None, an int or a list of {n} seeds, got {seed!r}")
+            raise ValueError(f"seed must be None, an int or a list of {n} seeds, got {quote(seed)}")
         mask = np.ones(n, dtype=bool)
         if options is None or isinstance(options, Mapping):
             opts = dict(options or {})
@@ -164,7 +165,7 @@ class CryoColdBoxVectorEnv(VectorEnv):
         elif isinstance(options, Sequence) and not isinstance(options, str) and len(options) == n:
             per_env = list(options)
         else:
-            raise ValueError(f"options must be a dict or a list of {n} dicts, got {options!r}")
+            raise ValueError(f"options must be a dict or a list of {n} dicts, got {quote(options)}")
         infos: dict[str, Any] = {}
         for j in np.flatnonzero(mask):
             self._obs[j], info = self.envs[j].reset(seed=seeds[j], options=per_env[j])
@@ -238,7 +239,7 @@ class CryoColdBoxVectorEnv(VectorEnv):
         if m.dtype != np.bool_ or m.shape != (self.num_envs,) or not m.any():
             raise ValueError(
                 f"options['reset_mask'] must be a bool array of shape ({self.num_envs},) "
-                f"with at least one True, got {mask!r}"
+                f"with at least one True, got {quote(mask)}"
             )
         return m
 
@@ -252,7 +253,7 @@ class CryoColdBoxVectorEnv(VectorEnv):
             a = np.asarray(actions, dtype=np.float64)
         except (TypeError, ValueError) as err:
             raise ValueError(
-                f"actions must be a ({n}, 3) array of {ACTION_NAMES}, got {actions!r}"
+                f"actions must be a ({n}, 3) array of {ACTION_NAMES}, got {quote(actions)}"
             ) from err
         if a.shape != (n, 3):
             raise ValueError(f"actions must have shape ({n}, 3) {ACTION_NAMES}, got {a.shape}")

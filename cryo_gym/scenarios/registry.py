@@ -12,6 +12,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from pathlib import Path
 
+from cryo_gym.fileio import quote
 from cryo_gym.plugins import plugin_object
 from cryo_gym.scenarios.base import Scenario, ScenarioError
 
@@ -32,16 +33,18 @@ def register_scenario(
     definition.
     """
     if name in _REGISTRY and not overwrite:
-        raise ScenarioError(f"scenario {name!r} is already registered (overwrite=True replaces)")
+        raise ScenarioError(
+            f"scenario {quote(name)} is already registered (overwrite=True replaces)"
+        )
     if scenario is None:
         try:
             scenario = Scenario(name=name, **definition)  # type: ignore[arg-type]
         except TypeError as err:  # an unknown keyword
-            raise ScenarioError(f"register_scenario({name!r}): {err}") from err
+            raise ScenarioError(f"register_scenario({quote(name)}): {err}") from err
     elif callable(scenario) and not isinstance(scenario, Scenario):
         scenario = scenario()
     if not isinstance(scenario, Scenario):
-        raise ScenarioError(f"register_scenario({name!r}): expected a Scenario")
+        raise ScenarioError(f"register_scenario({quote(name)}): expected a Scenario")
     if scenario.name != name:
         scenario = Scenario(
             name=name, duration=scenario.duration, load=scenario.load,
@@ -54,7 +57,7 @@ def register_scenario(
 def unregister_scenario(name: str) -> None:
     """Remove the registration of ``name`` (a built-in cannot be removed: ScenarioError)."""
     if name in BUILTIN:
-        raise ScenarioError(f"scenario {name!r} is built in: it cannot be unregistered")
+        raise ScenarioError(f"scenario {quote(name)} is built in: it cannot be unregistered")
     _REGISTRY.pop(name, None)
 
 
@@ -91,7 +94,7 @@ def get_scenario(name_or_path: str | Path | Scenario) -> Scenario:
             found = found()
         if not isinstance(found, Scenario):
             raise ScenarioError(
-                f"scenario {key!r}: the plugin gave a {type(found).__name__}, not a Scenario"
+                f"scenario {quote(key)}: the plugin gave a {type(found).__name__}, not a Scenario"
             )
         return register_scenario(key, found, overwrite=True)
     if key.lower().endswith((".yaml", ".yml", ".toml")) or Path(key).is_file():
@@ -99,5 +102,6 @@ def get_scenario(name_or_path: str | Path | Scenario) -> Scenario:
 
         return load_scenario_file(key)
     raise ScenarioError(
-        f"unknown scenario {key!r}: registered are {list_scenarios()}, or give a .yaml/.toml path"
+        f"unknown scenario {quote(key)}: registered are {list_scenarios()}, or give a "
+        ".yaml/.toml path"
     )

@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
+from cryo_gym.fileio import quote
 from evaluation.cli.options import OptionError, in_range
 
 
@@ -80,10 +81,10 @@ def bench_plant_command(args: argparse.Namespace) -> dict[str, Any]:
     try:
         cells = [int(c) for c in args.cells.split(",") if c.strip()]
     except ValueError:
-        msg = f"--cells must be a comma-separated list of integers, got {args.cells!r}"
+        msg = f"--cells must be a comma-separated list of integers, got {quote(args.cells)}"
         raise OptionError(msg) from None
     if any(not 1 <= c <= 40 for c in cells):
-        raise OptionError(f"--cells must be in [1, 40], got {args.cells!r}")
+        raise OptionError(f"--cells must be in [1, 40], got {quote(args.cells)}")
     return bench_plant(seconds=args.seconds, runs=args.runs, dt=args.dt, cells=cells)
 
 
@@ -101,7 +102,7 @@ def bench_env_command(args: argparse.Namespace) -> dict[str, Any]:
         except ValueError:
             raise OptionError(
                 f"--n-envs must be comma-separated integers in [1, 4096] or 'none', "
-                f"got {args.n_envs!r}"
+                f"got {quote(args.n_envs)}"
             ) from None
         for k in sizes:
             in_range("--n-envs", k, 1, 4096, "")

@@ -39,7 +39,7 @@ def parse_options(items: list[str], flag: str = "--option") -> dict[str, Any]:
     for item in items:
         key, sep, value = item.partition("=")
         if not sep or not key:
-            raise OptionError(f"{flag} must be KEY=VALUE, got {item!r}")
+            raise OptionError(f"{flag} must be KEY=VALUE, got {quote(item)}")
         options[key] = parse_option_value(value)
     return options
 

@@ -69,6 +69,9 @@ def test_steady_state_table_output(capsys) -> None:
         (["steady-state", "--hold-level", "--load", "400"], "--hold-level"),
         (["steady-state", "--solve-for", "cv155"], "needs --load"),
         (["bench-plant", "--runs", "0"], "--runs must be in [1, 50]"),
+        # a step of 1e-320 s passed (0, 10] and never ended: the env's own lower bound now
+        (["bench-plant", "--dt", "1e-320"], "--dt must be in [0.01, 10] s, got 9.99989e-321"),
+        (["bench-env", "--dt", "0.001"], "--dt must be in [0.01, 600] s, got 0.001"),
         (["run", "--seed", "-1"], "--seed must be in [0, 9223372036854775807], got -1"),
         (["solver-benchmark", "--seed", "-1"], "--seed must be in [0, "),
         (["solver-benchmark", "--pg-tol", "2"], "--pg-tol must be in [0, 1], got 2"),

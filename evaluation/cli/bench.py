@@ -7,6 +7,7 @@ import argparse
 from typing import Any
 
 from cryo_gym.fileio import quote
+from cryo_gym.signals import CONTROL_PERIOD_RANGE
 from evaluation.cli.options import OptionError, in_range
 
 
@@ -30,7 +31,7 @@ def add_parsers(sub: Any) -> None:
     be.add_argument("--jacobian-across-steps", type=int, default=None, metavar="N",
                     help="batched envs with the opt-in W^-1 every N sub-steps across "
                     "control steps [1, 1000] (not the single env's trajectory)")  # fmt: skip
-    be.add_argument("--dt", type=float, default=2.0, help="control period, s (0, 600]")
+    be.add_argument("--dt", type=float, default=2.0, help="control period, s [0.01, 600]")
     be.add_argument("--json", action="store_true", help="print one JSON object")
 
     sb = sub.add_parser(
@@ -63,7 +64,7 @@ def add_parsers(sub: Any) -> None:
     bp = sub.add_parser("bench-plant", help="real-time factor of the coupled plant")
     bp.add_argument("--seconds", type=float, default=600.0, help="simulated s per run [10, 1e5]")
     bp.add_argument("--runs", type=int, default=5, help="runs, the median is reported [1, 50]")
-    bp.add_argument("--dt", type=float, default=1.0, help="step, s (0, 10]")
+    bp.add_argument("--dt", type=float, default=1.0, help="step, s [0.01, 10]")
     bp.add_argument(
         "--cells", default="", help="also measure these exchanger cell counts, e.g. 2,3,4,6"
     )
@@ -76,8 +77,7 @@ def bench_plant_command(args: argparse.Namespace) -> dict[str, Any]:
 
     in_range("--seconds", args.seconds, 10.0, 1e5, "s")
     in_range("--runs", args.runs, 1, 50, "")
-    if not 0 < args.dt <= 10:
-        raise OptionError(f"--dt must be in (0, 10] s, got {args.dt:g}")
+    in_range("--dt", args.dt, CONTROL_PERIOD_RANGE[0], 10.0, "s")
     try:
         cells = [int(c) for c in args.cells.split(",") if c.strip()]
     except ValueError:
@@ -106,8 +106,7 @@ def bench_env_command(args: argparse.Namespace) -> dict[str, Any]:
             ) from None
         for k in sizes:
             in_range("--n-envs", k, 1, 4096, "")
-    if not 0 < args.dt <= 600:
-        raise OptionError(f"--dt must be in (0, 600] s, got {args.dt:g}")
+    in_range("--dt", args.dt, *CONTROL_PERIOD_RANGE, "s")
     if args.jacobian_across_steps is not None:
         in_range("--jacobian-across-steps", args.jacobian_across_steps, 1, 1000, "")
     return bench_env(

@@ -29,6 +29,7 @@ import numpy as np
 
 from cryo_gym import jsonio
 from cryo_gym.fileio import quote
+from cryo_gym.signals import CONTROL_PERIOD_RANGE
 from evaluation.executor import EpisodeJob, Executor, run_episodes, run_job
 from evaluation.runner import FAILED_UPDATE_SHARE
 
@@ -218,8 +219,11 @@ def run_leaderboard(
         if repeated:
             raise ValueError(f"{what}: {', '.join(repeated)} given more than once")
     workers = executor.workers
-    if not 0 < dt <= 600:
-        raise ValueError(f"dt must be in (0, 600] s, got {dt}")
+    if not (
+        isinstance(dt, (int, float)) and CONTROL_PERIOD_RANGE[0] <= dt <= CONTROL_PERIOD_RANGE[1]
+    ):
+        lo, hi = CONTROL_PERIOD_RANGE
+        raise ValueError(f"dt must be in [{lo:g}, {hi:g}] s, got {quote(dt)}")
     if episode_length is not None and not (
         math.isfinite(episode_length) and dt <= episode_length <= 1e6
     ):
@@ -343,6 +347,8 @@ def plot_leaderboard(record: dict[str, Any], path: str | Path | None = None) -> 
         layout="constrained",
     )
     ax = fig.subplots()
+    values = [r["J_c_cl_mean"] for r in record["rows"] if r["J_c_cl_mean"] is not None]
+    positive = any(math.isfinite(v) and v > 0 for v in values)
     for i, c in enumerate(controllers):
         rows = [r for r in record["rows"] if r["controller"] == c]
         x = np.arange(len(rows)) + (i - (len(controllers) - 1) / 2) * width
@@ -360,7 +366,10 @@ def plot_leaderboard(record: dict[str, Any], path: str | Path | None = None) -> 
     ax.set_xticks(np.arange(len(scenarios)))
     ax.set_xticklabels(scenarios)
     ax.set_xlabel("scenario")
-    ax.set_yscale("log")
+    if positive:  # a log axis needs a positive bar; with every row failed, a linear one
+        ax.set_yscale("log")
+    else:
+        ax.set_ylim(0.0, 1.0)
     ax.set_ylabel("J_c_cl [-] (lower is better)")
     ax.set_title(
         f"cryo-gym leaderboard, seeds {record['seeds']}, dt = {record['dt']:g} s "

@@ -368,7 +368,7 @@ BASE_ARGS: dict[str, list[str]] = {
     "leaderboard": ["leaderboard", "--controllers", "pi", "--scenarios", "short.yaml",
                     "--seeds", "0", "--workers", "1", "--episode-length", "4", "--out", "lb",
                     "--no-progress", "--json"],
-    "dnn generate": ["dnn", "generate", "--out", "data", "--episodes", "1",
+    "dnn generate": ["dnn", "generate", "--out", "data2", "--episodes", "1",
                      "--episode-length", "4", "--no-progress", "--json"],
     "dnn train": ["dnn", "train", "--data", "data", "--epochs", "5", "--threads", "1",
                   "--out", "m2", "--no-progress", "--json"],
@@ -380,6 +380,8 @@ BASE_ARGS: dict[str, list[str]] = {
     "dnn export": ["dnn", "export", "--format", "st", "--out", "exp", "--n", "10", "--json"],
 }  # fmt: skip
 LIST_OPTIONS = {("bench-env", "--n-envs"), ("bench-plant", "--cells")}
+# options whose empty value is their default (no extra cell counts)
+EMPTY_OK = {("bench-plant", "--cells")}
 # options whose value may legitimately be +inf (a budget that never ends the run)
 INF_OK = {"--max-wall-time", "--time-budget"}
 
@@ -441,7 +443,8 @@ def cli_option_probes() -> list[Probe]:
         for opt in numeric_options(p, cmd):
             base = without(BASE_ARGS[cmd], opt)
             for v in BAD_NUMBERS:
-                never_valid = v in ("nan", "-inf", "abc", "") or (v == "inf" and opt not in INF_OK)
+                never_valid = v in ("nan", "-inf", "abc") or (v == "inf" and opt not in INF_OK)
+                never_valid = never_valid or (v == "" and (cmd, opt) not in EMPTY_OK)
                 names = (opt, opt.lstrip("-"), opt.lstrip("-").replace("-", "_"))
                 probes.append(Probe(
                     id=f"cli {cmd} {opt}={v!r}", group=f"cli-options {cmd}",

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import json
 
 import pytest
@@ -133,6 +134,9 @@ def test_bad_arguments(tmp_path, capsys) -> None:
     assert "seeds: 0 given more than once" in capsys.readouterr().err
     assert main([*base, "--controllers", "pi", "--episode-length", "-5"]) == 2
     assert "episode_length must be in" in capsys.readouterr().err
+    # below the env's 0.01 s every episode failed and the figure raised at the end
+    assert main([*base, "--controllers", "pi", "--dt", "1e-320"]) == 2
+    assert "dt must be in [0.01, 600] s, got 1e-320" in capsys.readouterr().err
 
 
 def test_run_leaderboard_refuses_seeds_and_names_of_the_wrong_type() -> None:
@@ -177,6 +181,11 @@ def test_a_controller_that_fails_is_a_row_not_a_crash() -> None:
     fig = plot_leaderboard(rec)  # the failed row is marked, not a TypeError
     texts = [t.get_text() for t in fig.axes[0].texts]
     assert texts == ["failed"]
+    # every row failed: the figure still comes out (no log axis without a positive bar)
+    only_bad = {**rec, "controllers": ["broken"], "rows": [bad]}
+    fig = plot_leaderboard(only_bad)
+    fig.savefig(io.BytesIO(), format="png")
+    assert fig.axes[0].get_yscale() == "linear"
 
 
 def test_quick_and_rl_options_choose_the_runs(monkeypatch) -> None:

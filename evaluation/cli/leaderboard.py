@@ -61,7 +61,7 @@ def add_leaderboard_parser(sub: Any) -> None:
     )
     lb.add_argument("--workers", type=int, help="processes [1, 64] (default: the CPU count)")
     add_executor_options(lb)
-    lb.add_argument("--dt", type=float, default=2.0, help="control period, s (0, 600]")
+    lb.add_argument("--dt", type=float, default=2.0, help="control period, s [0.01, 600]")
     lb.add_argument("--episode-length", type=float, help="s (default: each scenario's)")
     lb.add_argument("--out", default="out/leaderboard", help="output folder")
     lb.add_argument("--no-progress", action="store_true", help="no progress bar")

@@ -127,6 +127,19 @@ def test_train_and_table2_commands(tmp_path: Path, monkeypatch: pytest.MonkeyPat
     assert "--val-fraction 0.0001: 300 samples cannot be split" in capsys.readouterr().err
 
 
+def test_generate_and_compare_refuse_episodes_shorter_than_a_step(tmp_path: Path, capsys) -> None:
+    """An episode length or period below the env's bounds was passed to the episodes and
+    came back as a traceback (compare) or a failed data set (generate)."""
+    out = str(tmp_path / "d")
+    assert main(["dnn", "generate", "--out", out, "--dt", "1e-320"]) == 2
+    assert "--dt must be in [0.01, 60] s" in capsys.readouterr().err
+    assert main(["dnn", "generate", "--out", out, "--episode-length", "1"]) == 2
+    assert "--episode-length must be in [2, 100000] s, got 1" in capsys.readouterr().err
+    assert main(["dnn", "compare", "--out", out, "--episode-length", "1e-320"]) == 2
+    assert "--episode-length must be in [2, 100000] s" in capsys.readouterr().err
+    assert not (tmp_path / "d").exists()
+
+
 def test_generate_address_needs_the_ray_backend(tmp_path: Path, capsys) -> None:
     argv = ["dnn", "generate", "--out", str(tmp_path / "d"), "--address", "10.0.0.1:6379"]
     assert main(argv) == 2

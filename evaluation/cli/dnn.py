@@ -39,7 +39,8 @@ from pathlib import Path
 from typing import Any
 
 from controllers.dnn.train import STRUCTURES, parse_arch
-from evaluation.cli.options import OptionError, writable_folder
+from cryo_gym.signals import CONTROL_PERIOD_RANGE
+from evaluation.cli.options import OptionError, in_range, writable_folder
 
 DEFAULT_MODELS = Path("out/dnn/models")
 DEFAULT_DATA = Path("out/dnn/data")
@@ -57,8 +58,10 @@ def add_parser(sub: Any) -> None:
     ge.add_argument("--workers", type=int, default=1, help="local processes [1, 256]")
     ge.add_argument("--backend", choices=["process", "ray"], default="process")
     ge.add_argument("--address", help="Ray cluster address (with --backend ray)")
-    ge.add_argument("--episode-length", type=float, default=600.0, help="s per episode (0, 1e5]")
-    ge.add_argument("--dt", type=float, default=2.0, help="control period of the data, s")
+    ge.add_argument("--episode-length", type=float, default=600.0,
+                    help="s per episode [dt, 1e5]")  # fmt: skip
+    ge.add_argument("--dt", type=float, default=2.0,
+                    help="control period of the data, s [0.01, 60]")  # fmt: skip
     ge.add_argument("--hierarchy-setting", choices=["defaults", "plain", "issue10"],
                     default="defaults",
                     help="hierarchy the data are recorded with: its current defaults, or "
@@ -109,7 +112,8 @@ def add_parser(sub: Any) -> None:
     cp.add_argument("--out", default="results/dnn-compare", help="folder for the table, JSON")
     cp.add_argument("--figures", help="folder for the two PNGs (default: --out)")
     cp.add_argument("--episode-length", type=float, default=None,
-                    help="simulate only the first S s (default: the whole scenario)")  # fmt: skip
+                    help="simulate only the first S s, [2, 1e5] (default: the whole "
+                    "scenario)")  # fmt: skip
     cp.add_argument("--seed", type=int, default=0, help="episode seed >= 0")
     cp.add_argument("--jobs", type=int, default=1,
                     help="processes [1, 3] (1: sequential, undisturbed timings)")  # fmt: skip
@@ -290,10 +294,8 @@ def generate_command(args: argparse.Namespace) -> dict[str, Any]:
             raise OptionError(f"{opt} must be in [{lo}, {hi}], got {v}")
     if args.seed < 0:
         raise OptionError(f"--seed must be >= 0, got {args.seed}")
-    if not 0 < args.episode_length <= 1e5:
-        raise OptionError(f"--episode-length must be in (0, 1e5] s, got {args.episode_length}")
-    if not 0 < args.dt <= 60:
-        raise OptionError(f"--dt must be in (0, 60] s, got {args.dt}")
+    in_range("--dt", args.dt, CONTROL_PERIOD_RANGE[0], 60.0, "s")
+    in_range("--episode-length", args.episode_length, args.dt, 1e5, "s")
     if args.address is not None and args.backend != "ray":
         raise OptionError("--address: a Ray cluster address needs --backend ray")
     cfg = make_config(**DATA_DESIGNS[args.data_design], episode_length=args.episode_length,
@@ -403,14 +405,14 @@ def compare_command(args: argparse.Namespace) -> dict[str, Any]:
     """The closed-loop comparison of the paper's section 5 (``evaluation.bench.dnn_compare``)."""
     from controllers.dnn.model import DNNModel
     from cryo_gym.scenarios import ScenarioError, get_scenario
-    from evaluation.bench.dnn_compare import compare
+    from evaluation.bench.dnn_compare import RUNS, compare
 
     if not 1 <= args.jobs <= 3:
         raise OptionError(f"--jobs must be in [1, 3], got {args.jobs}")
     if args.seed < 0:
         raise OptionError(f"--seed must be >= 0, got {args.seed}")
-    if args.episode_length is not None and not 0 < args.episode_length <= 1e5:
-        raise OptionError(f"--episode-length must be in (0, 1e5] s, got {args.episode_length}")
+    longest = max(period for _name, period in RUNS)  # every run makes at least one step
+    in_range("--episode-length", args.episode_length, longest, 1e5, "s")
     try:
         get_scenario(args.scenario)
     except ScenarioError as err:

@@ -478,3 +478,11 @@ def test_boolean_actions_are_refused(action) -> None:
     env.reset(seed=0)
     with pytest.raises(ValueError, match="got booleans"):
         env.step(action)
+
+
+def test_complex_actions_are_refused() -> None:
+    """A complex action lost its imaginary part silently (numpy's cast to float)."""
+    env = gym.make("CryoColdBox-v0", scenario="nominal")
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="action must be 3 real numbers"):
+        env.step(np.array([50.0, 10.0, 0.7]) + 1j)

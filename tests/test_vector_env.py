@@ -187,6 +187,11 @@ def test_bad_input_is_named() -> None:
     bad[1, 2] = np.nan
     with pytest.raises(ValueError, match=r"actions\[1\]: action\[2\] \(DeltaP156"):
         v.step(bad)
+    # booleans as a nested list (not only a bool array) and complex numbers are refused
+    with pytest.raises(ValueError, match="got booleans"):
+        v.step([[True, False, True]] * 2)
+    with pytest.raises(ValueError, match="real numbers, got complex"):
+        v.step(np.tile(HOLD, (2, 1)) + 1j)
     obs, *_ = v.step(np.tile(HOLD, (2, 1)))  # nothing was stepped by the failed calls
     assert v.envs[0].t == 2.0 and v.envs[1].t == 2.0
     with pytest.raises(ValueError, match="seed"):

@@ -86,6 +86,8 @@ def _within(a: np.ndarray, lo: float, hi: float, closed: bool = True) -> bool:
 def check_action(action: Any) -> np.ndarray:
     """``action`` as 3 float64 numbers (CV155 %, NCR22_a W, DeltaP156 bar); ValueError
     for booleans, another shape or a non-finite entry (naming it, its unit and its range)."""
+    if np.iscomplexobj(action):  # the imaginary parts would be dropped
+        raise ValueError(f"action must be 3 real numbers {ACTION_NAMES}, got {quote(action)}")
     if _is_boolean(action):
         raise ValueError(f"action must be 3 numbers {ACTION_NAMES}, got booleans {quote(action)}")
     try:

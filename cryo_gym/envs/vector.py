@@ -247,8 +247,14 @@ class CryoColdBoxVectorEnv(VectorEnv):
         """The (K, 3) actions as float64; a non-finite entry in a row of the envs ``idx``
         (those stepping; ``every``: all) raises ValueError naming the env and the entry."""
         n = self.num_envs
-        if isinstance(actions, np.ndarray) and actions.dtype == np.bool_:
+        try:
+            raw_dtype = np.asarray(actions).dtype  # lists too: booleans would be 1 and 0
+        except (TypeError, ValueError):
+            raw_dtype = None
+        if raw_dtype == np.bool_:
             raise ValueError(f"actions must be a ({n}, 3) array of numbers, got booleans")
+        if raw_dtype is not None and np.issubdtype(raw_dtype, np.complexfloating):
+            raise ValueError(f"actions must be a ({n}, 3) array of real numbers, got complex")
         try:
             a = np.asarray(actions, dtype=np.float64)
         except (TypeError, ValueError) as err:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import json
 
 import pytest
@@ -133,6 +134,24 @@ def test_bad_arguments(tmp_path, capsys) -> None:
     assert "seeds: 0 given more than once" in capsys.readouterr().err
     assert main([*base, "--controllers", "pi", "--episode-length", "-5"]) == 2
     assert "episode_length must be in" in capsys.readouterr().err
+    # below the env's 0.01 s every episode failed and the figure raised at the end
+    assert main([*base, "--controllers", "pi", "--dt", "1e-320"]) == 2
+    assert "dt must be in [0.01, 600] s, got 1e-320" in capsys.readouterr().err
+
+
+def test_run_leaderboard_refuses_seeds_and_names_of_the_wrong_type() -> None:
+    """Through the Python API: a seed 1.5 or True is refused (not truncated to 1), and so is
+    a controller or scenario that is not a name (not an AttributeError)."""
+    from evaluation.leaderboard import run_leaderboard
+
+    kw = {"workers": 1, "out": None, "progress": False, "episode_length": 4}
+    for seeds in ([1.5], [True], ["0"]):
+        with pytest.raises(ValueError, match="seeds must be one or more integers"):
+            run_leaderboard(["pi"], ["nominal"], seeds, **kw)
+    with pytest.raises(ValueError, match="controllers must be names"):
+        run_leaderboard([3], ["nominal"], [0], **kw)
+    with pytest.raises(ValueError, match="scenarios must be names"):
+        run_leaderboard(["pi"], [None], [0], **kw)
 
 
 def test_an_unwritable_out_folder_is_refused_before_any_episode(tmp_path, capsys) -> None:
@@ -162,6 +181,11 @@ def test_a_controller_that_fails_is_a_row_not_a_crash() -> None:
     fig = plot_leaderboard(rec)  # the failed row is marked, not a TypeError
     texts = [t.get_text() for t in fig.axes[0].texts]
     assert texts == ["failed"]
+    # every row failed: the figure still comes out (no log axis without a positive bar)
+    only_bad = {**rec, "controllers": ["broken"], "rows": [bad]}
+    fig = plot_leaderboard(only_bad)
+    fig.savefig(io.BytesIO(), format="png")
+    assert fig.axes[0].get_yscale() == "linear"
 
 
 def test_quick_and_rl_options_choose_the_runs(monkeypatch) -> None:

@@ -6,7 +6,7 @@
                         [--data-design cover|prbs] [--json]
   cryo-gym dnn train    --data DIR [--arch 1x25|2x25|3x25|all] [--epochs N] [--seed S]
                         [--val-fraction F] [--threads K] [--time-budget S] [--chunk C]
-                        [--eval-every E] [--out DIR] [--json]
+                        [--eval-every E] [--out DIR] [--force] [--json]
   cryo-gym dnn table2   [--models DIR] [--json]
   cryo-gym dnn bench    [--model PATH] [--data DIR] [--n N] [--json]
   cryo-gym dnn compare  [--scenario NAME] [--model PATH] [--out DIR] [--figures DIR]
@@ -20,7 +20,9 @@ and resumes a killed run when called again with the same arguments; called again
 
 ``train`` fits one network (or the three of Table 2 with ``--arch all``) on the successful
 samples of a data set written by ``dnn generate`` and saves ``nn-<L>-<H>.npz`` in ``--out``
-with the architecture, scaling, input/output names and the data set's manifest hash.
+with the architecture, scaling, input/output names and the data set's manifest hash;
+``--out`` is checked before the training, and a model file already there is kept unless
+``--force`` is given.
 ``compare`` runs hier-fg at 2 s, hier-dnn at 2 s and at 0.7 s on one scenario and writes
 the J_c_cl table, the overlay figure and the S1 computation-time figure
 (``evaluation.bench.dnn_compare``).
@@ -37,7 +39,8 @@ from pathlib import Path
 from typing import Any
 
 from controllers.dnn.train import STRUCTURES, parse_arch
-from evaluation.cli.options import OptionError
+from cryo_gym.signals import CONTROL_PERIOD_RANGE
+from evaluation.cli.options import OptionError, in_range, writable_folder
 
 DEFAULT_MODELS = Path("out/dnn/models")
 DEFAULT_DATA = Path("out/dnn/data")
@@ -55,8 +58,10 @@ def add_parser(sub: Any) -> None:
     ge.add_argument("--workers", type=int, default=1, help="local processes [1, 256]")
     ge.add_argument("--backend", choices=["process", "ray"], default="process")
     ge.add_argument("--address", help="Ray cluster address (with --backend ray)")
-    ge.add_argument("--episode-length", type=float, default=600.0, help="s per episode (0, 1e5]")
-    ge.add_argument("--dt", type=float, default=2.0, help="control period of the data, s")
+    ge.add_argument("--episode-length", type=float, default=600.0,
+                    help="s per episode [dt, 1e5]")  # fmt: skip
+    ge.add_argument("--dt", type=float, default=2.0,
+                    help="control period of the data, s [0.01, 60]")  # fmt: skip
     ge.add_argument("--hierarchy-setting", choices=["defaults", "plain", "issue10"],
                     default="defaults",
                     help="hierarchy the data are recorded with: its current defaults, or "
@@ -84,7 +89,10 @@ def add_parser(sub: Any) -> None:
                     help="epochs between validation checks [1, 1e6]")  # fmt: skip
     tr.add_argument("--time-budget", type=float, default=None,
                     help="stop each network's training after this many s (> 0)")  # fmt: skip
-    tr.add_argument("--out", default=str(DEFAULT_MODELS), help="folder for the model files")
+    tr.add_argument("--out", default=str(DEFAULT_MODELS), help="folder for the model files "
+                    "(checked before training)")  # fmt: skip
+    tr.add_argument("--force", action="store_true",
+                    help="overwrite a model file of the same name in --out")  # fmt: skip
     tr.add_argument("--no-progress", action="store_true")
     tr.add_argument("--json", action="store_true", help="print one JSON object")
 
@@ -104,7 +112,8 @@ def add_parser(sub: Any) -> None:
     cp.add_argument("--out", default="results/dnn-compare", help="folder for the table, JSON")
     cp.add_argument("--figures", help="folder for the two PNGs (default: --out)")
     cp.add_argument("--episode-length", type=float, default=None,
-                    help="simulate only the first S s (default: the whole scenario)")  # fmt: skip
+                    help="simulate only the first S s, [2, 1e5] (default: the whole "
+                    "scenario)")  # fmt: skip
     cp.add_argument("--seed", type=int, default=0, help="episode seed >= 0")
     cp.add_argument("--jobs", type=int, default=1,
                     help="processes [1, 3] (1: sequential, undisturbed timings)")  # fmt: skip
@@ -147,6 +156,11 @@ def train_command(args: argparse.Namespace) -> dict[str, Any]:
         archs = list(STRUCTURES.values()) if args.arch == "all" else [parse_arch(args.arch)]
     except ValueError as err:
         raise OptionError(str(err)) from err
+    out = writable_folder("--out", args.out)
+    taken = [str(out / model_filename(h)) for h in archs if (out / model_filename(h)).exists()]
+    if taken and not args.force:
+        raise OptionError(f"--out: {', '.join(taken)} exists; --force overwrites it, or give "
+                          "another --out")  # fmt: skip
     ds = ShardedDataset(args.data)
     try:
         manifest = ds.manifest()
@@ -183,7 +197,7 @@ def train_command(args: argparse.Namespace) -> dict[str, Any]:
             )  # fmt: skip
         except ValueError as err:  # e.g. a split that leaves no validation sample
             raise OptionError(f"--val-fraction {args.val_fraction:g}: {err}") from err
-        path = model.save(Path(args.out) / model_filename(hidden))
+        path = model.save(out / model_filename(hidden))
         paths.append(str(path))
         rows.append(table_row(model))
     return {"models": paths, "rows": rows, "n_failed_excluded": int(np.count_nonzero(~ok))}
@@ -280,10 +294,8 @@ def generate_command(args: argparse.Namespace) -> dict[str, Any]:
             raise OptionError(f"{opt} must be in [{lo}, {hi}], got {v}")
     if args.seed < 0:
         raise OptionError(f"--seed must be >= 0, got {args.seed}")
-    if not 0 < args.episode_length <= 1e5:
-        raise OptionError(f"--episode-length must be in (0, 1e5] s, got {args.episode_length}")
-    if not 0 < args.dt <= 60:
-        raise OptionError(f"--dt must be in (0, 60] s, got {args.dt}")
+    in_range("--dt", args.dt, CONTROL_PERIOD_RANGE[0], 60.0, "s")
+    in_range("--episode-length", args.episode_length, args.dt, 1e5, "s")
     if args.address is not None and args.backend != "ray":
         raise OptionError("--address: a Ray cluster address needs --backend ray")
     cfg = make_config(**DATA_DESIGNS[args.data_design], episode_length=args.episode_length,
@@ -393,14 +405,14 @@ def compare_command(args: argparse.Namespace) -> dict[str, Any]:
     """The closed-loop comparison of the paper's section 5 (``evaluation.bench.dnn_compare``)."""
     from controllers.dnn.model import DNNModel
     from cryo_gym.scenarios import ScenarioError, get_scenario
-    from evaluation.bench.dnn_compare import compare
+    from evaluation.bench.dnn_compare import RUNS, compare
 
     if not 1 <= args.jobs <= 3:
         raise OptionError(f"--jobs must be in [1, 3], got {args.jobs}")
     if args.seed < 0:
         raise OptionError(f"--seed must be >= 0, got {args.seed}")
-    if args.episode_length is not None and not 0 < args.episode_length <= 1e5:
-        raise OptionError(f"--episode-length must be in (0, 1e5] s, got {args.episode_length}")
+    longest = max(period for _name, period in RUNS)  # every run makes at least one step
+    in_range("--episode-length", args.episode_length, longest, 1e5, "s")
     try:
         get_scenario(args.scenario)
     except ScenarioError as err:
@@ -410,6 +422,9 @@ def compare_command(args: argparse.Namespace) -> dict[str, Any]:
             DNNModel.load(args.model)
         except (FileNotFoundError, ValueError) as err:
             raise OptionError(f"--model: {err}") from err
+    writable_folder("--out", args.out)
+    if args.figures is not None:
+        writable_folder("--figures", args.figures)
     return compare(scenario=args.scenario, model=args.model, out=args.out,
                    figures=args.figures, seed=args.seed, episode_length=args.episode_length,
                    jobs=args.jobs, progress=not args.no_progress)  # fmt: skip
@@ -432,23 +447,6 @@ def add_export_parser(dsub: Any) -> None:
                     help="validation inputs of the check [1, 1000000]")  # fmt: skip
     ex.add_argument("--seed", type=int, default=0, help="seed of the validation inputs >= 0")
     ex.add_argument("--json", action="store_true", help="print one JSON object")
-
-
-def writable_folder(option: str, folder: str) -> Path:
-    """``folder``, created if missing, after a test file was written in it; OptionError
-    naming ``option`` otherwise."""
-    import tempfile
-
-    path = Path(folder)
-    if path.exists() and not path.is_dir():
-        raise OptionError(f"{option}: {folder!r} is not a directory")
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryFile(dir=path):
-            pass
-    except OSError as err:
-        raise OptionError(f"{option}: cannot write in {folder!r}: {err.strerror or err}") from err
-    return path
 
 
 def export_command(args: argparse.Namespace) -> dict[str, Any]:

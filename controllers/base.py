@@ -22,7 +22,10 @@ that one runner (``evaluation.runner``) scores them all:
   run's JSON under ``statistics_key`` ("statistics"; the hierarchies' real-time accounting
   under "hierarchy"); with ``updates`` and ``failed_updates`` (updates that gave no usable
   answer) the runner flags a run whose controller failed (``controller_failed``); {} by
-  default.
+  default;
+- ``observer_statistics() -> dict``: with an estimator in place of the oracles
+  (``controllers.estimation``: the controller's ``feedback``), the estimator's accounting,
+  recorded in the run's JSON under "observer"; {} otherwise.
 """
 
 from __future__ import annotations
@@ -58,3 +61,10 @@ class Controller(ABC):
     def statistics(self) -> dict[str, Any]:
         """The episode's accounting of the controller (default: none)."""
         return {}
+
+    def observer_statistics(self) -> dict[str, Any]:
+        """The estimator's accounting (``feedback.statistics()``, see
+        ``controllers.estimation.Feedback``) when the controller has a ``feedback``; {}
+        otherwise."""
+        feedback = getattr(self, "feedback", None)
+        return feedback.statistics() if feedback is not None else {}

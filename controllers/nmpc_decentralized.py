@@ -9,6 +9,10 @@ current heat load NCR22_w, all held over the horizon):
 
 each with its own ``LocalNMPC`` (fast gradient by default, or IPOPT), warm-started from its
 previous solution shifted by one move. The first move of each is applied.
+
+With ``observer="ekf"`` the snapshot is the estimate of an extended Kalman filter on the
+observation instead (``controllers.estimation``: output feedback, no oracle); ``mismatch``
+gives the controller's model parameter errors; the ``ekf_*`` options tune the filter.
 """
 
 from __future__ import annotations
@@ -19,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from controllers.base import Controller
+from controllers.estimation import attach_feedback
 from controllers.hierarchy.agents import AgentQuery
 from controllers.nmpc.local import MAX_MOVES, MAX_STEP, SOLVERS, local_nmpc
 from cryo_gym.signals import CONTROL_PERIOD_RANGE, plant_from_subsystems, plant_to_action
@@ -28,14 +33,17 @@ from cryo_gym.validation import integer, real
 class DecentralizedNMPC(Controller):
     """S1 and S4 local NMPCs with ``solver`` "fast_gradient" or "ipopt" (see module doc).
 
-    N: moves per horizon (6); step: prediction step [s] (10); period: control period [s].
+    N: moves per horizon (6); step: prediction step [s] (10); period: control period [s];
+    observer ("none" or "ekf"), mismatch and the ``ekf_*`` options: how the plant is read
+    (``controllers.estimation.Feedback``).
     """
 
     oracles = {"state": "true", "load": "measured", "coupling": "true"}
 
     def __init__(
-        self, period: float = 2.0, solver: str = "fast_gradient", N: int = 6, step: float = 10.0
-    ) -> None:
+        self, period: float = 2.0, solver: str = "fast_gradient", N: int = 6, step: float = 10.0,
+        observer: str = "none", mismatch: Any = 0.0, **observer_options: Any,
+    ) -> None:  # fmt: skip
         if solver not in SOLVERS:
             raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
         self.period = real("period", period, *CONTROL_PERIOD_RANGE, "s", example=2.0)
@@ -44,20 +52,21 @@ class DecentralizedNMPC(Controller):
         self.step = real("step (prediction move)", step, 0.0, MAX_STEP, "s", lo_open=True,
                          example=10.0)  # fmt: skip
         self.name = "nmpc-fg" if solver == "fast_gradient" else f"nmpc-{solver}"
+        attach_feedback(self, observer, mismatch, observer_options)
         self.stats: dict[str, Any] = {}
         self.failures = 0
 
     def reset(self, obs: np.ndarray, info: dict[str, Any], env: Any = None) -> None:
         if env is None:
-            raise ValueError("DecentralizedNMPC needs the env (full-state feedback)")
+            raise ValueError("DecentralizedNMPC needs the env (its snapshot or its model)")
         self.env = env
-        plant = env.plant
+        plant = self.feedback.model(env)
         self.s1 = local_nmpc(plant, "S1", self.N, self.step)
         self.s4 = local_nmpc(plant, "S4", self.N, self.step)
         if self.solver != "fast_gradient":  # build IPOPT now, not in the first update
             self.s1.ipopt_solver(self.solver)
             self.s4.ipopt_solver(self.solver)
-        snap = env.snapshot()
+        snap = self.feedback.reset(obs, info, env)
         self.warm = {
             n: np.tile([snap.u[plant.input_names.index(i)] for i in s.problem.input_names],
                        (self.N, 1))
@@ -67,7 +76,7 @@ class DecentralizedNMPC(Controller):
         self.failures = 0
 
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
-        snap = self.env.snapshot()
+        snap = self.feedback.snapshot(obs, info)
         parts: dict[str, float] = {}
         failed = False
         for name, nmpc in (("S1", self.s1), ("S4", self.s4)):

@@ -1,5 +1,9 @@
 """Controllers by name, for the command line (``cryo-gym run --controller NAME``, or
-``rl:DIR`` for a policy saved by ``cryo-gym rl train``)."""
+``rl:DIR`` for a policy saved by ``cryo-gym rl train``).
+
+Each model-based controller also has an output-feedback variant, ``NAME+ekf``: the same
+controller with ``observer="ekf"`` (``controllers.estimation``; oracles "estimated"), so
+that the leaderboard lists it as its own row."""
 
 from __future__ import annotations
 
@@ -36,6 +40,16 @@ def _hier_dnn(**kw: Any) -> Controller:
     return HierarchicalDNN(**kw)
 
 
+def _with_ekf(factory: Callable[..., Controller]) -> Callable[..., Controller]:
+    """``factory`` with ``observer="ekf"`` (an ``observer`` option overrides it)."""
+
+    def make(**kw: Any) -> Controller:
+        kw.setdefault("observer", "ekf")
+        return factory(**kw)
+
+    return make
+
+
 CONTROLLERS: dict[str, Callable[..., Controller]] = {
     "pi": DecentralizedPI,
     "pi-classic": lambda **kw: DecentralizedPI(pairing="classic", **kw),
@@ -45,6 +59,10 @@ CONTROLLERS: dict[str, Callable[..., Controller]] = {
     "hier-ipopt": _hier("ipopt"),
     "hier-dnn": _hier_dnn,
 }
+MODEL_BASED = ("nmpc-fg", "nmpc-ipopt", "hier-fg", "hier-ipopt", "hier-dnn")
+"""The controllers that read the plant through ``controllers.estimation.Feedback``."""
+for _name in MODEL_BASED:
+    CONTROLLERS[f"{_name}+ekf"] = _with_ekf(CONTROLLERS[_name])
 
 
 def register_controller(name: str, factory: Callable[..., Controller]) -> None:

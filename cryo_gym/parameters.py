@@ -117,3 +117,36 @@ class PlantParams:
 
 
 DEFAULT_PARAMS = PlantParams()
+
+
+MISMATCH_NAMES = ("UA", "eta", "Cv")
+"""The parameters a model may be given with a relative error (``scaled_params``): UA of the
+three exchangers, the turbine's isentropic efficiency, Cv_max of both valves."""
+MISMATCH_RANGE = (-0.2, 0.2)
+"""Relative error of each of ``MISMATCH_NAMES`` a model may be given (``scaled_params``)."""
+
+
+def scaled_params(params: PlantParams, errors: dict[str, float]) -> PlantParams:
+    """``params`` with relative errors ``errors`` (name in ``MISMATCH_NAMES`` -> e, the
+    parameter multiplied by 1 + e, e in ``MISMATCH_RANGE``): "UA" scales NEF1's, NEF2's
+    and NEF34's UA, "eta" the turbine's efficiency, "Cv" CV155's and CV156's Cv_max.
+    ValueError naming the parameter for an unknown name or an error out of range."""
+    lo, hi = MISMATCH_RANGE
+    for name, e in errors.items():
+        if name not in MISMATCH_NAMES:
+            raise ValueError(f"mismatch: unknown parameter {name!r}; use {MISMATCH_NAMES}")
+        if not (isinstance(e, (int, float)) and lo <= e <= hi):
+            raise ValueError(
+                f"mismatch: the relative error of {name} must be in [{lo:g}, {hi:g}] "
+                f"(e.g. 0.03), got {e!r}"
+            )
+    f = {n: 1.0 + float(errors.get(n, 0.0)) for n in MISMATCH_NAMES}
+    changes: dict[str, object] = {
+        ex: replace(getattr(params, ex), UA=getattr(params, ex).UA * f["UA"])
+        for ex in ("NEF1", "NEF2", "NEF34")
+    }
+    changes["turbine"] = replace(params.turbine, eta=params.turbine.eta * f["eta"])
+    for valve in ("CV155", "CV156"):
+        v = getattr(params, valve)
+        changes[valve] = replace(v, Cv_max=v.Cv_max * f["Cv"])
+    return replace(params, **changes)

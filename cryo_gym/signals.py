@@ -55,6 +55,7 @@ checked against them; the env's observation bounds contain them)."""
 LOAD_NAME, LOAD_UNIT = "NCR22_w", "W"
 CONTROL_PERIOD_RANGE = (0.01, 600.0)  # s, the env's dt and a controller's period
 LOAD_RANGE = (0.0, 800.0)  # W, the heat load NCR22_w a scenario may ask for
+OBSERVATION_NOISE_RANGE = (0.0, 10.0)  # the env's sensor noise, a multiple of SENSOR_NOISE_STD
 
 # Ranges the local NMPCs optimise over (plant units). All are the paper's actuator ranges
 # except CV155 >= 45 %: below it the JT stream leaves NEF1 colder than the bath and the

@@ -97,7 +97,10 @@ def initial_guess(plant: ColdBoxPlant, level: float = REFERENCE_LEVEL) -> np.nda
     return plant.state_vector(values)
 
 
-def _scales(plant: ColdBoxPlant) -> np.ndarray:
+def state_scales(plant: ColdBoxPlant) -> np.ndarray:
+    """A typical magnitude of each state (``plant.state_names`` order): 1e4 J/kg for the
+    enthalpies, 1 bar for the pressures, 10 % for I156, 1 kg for M_bath; the Newton
+    unknowns here and the state estimator's coordinates are scaled by them."""
     s = []
     for n in plant.state_names:
         if n.startswith("h_"):
@@ -138,7 +141,7 @@ def solve_steady_state(
     solver, names = _rootfinder(plant, solve_for, level, tol)
     guess = initial_guess(plant, level) if x0 is None else np.asarray(x0, float)
     free_idx = [i for i, n in enumerate(plant.state_names) if n != "M_bath"]
-    sc = _scales(plant)[free_idx]
+    sc = state_scales(plant)[free_idx]
     unknown_scale = {"load": 100.0, "heater": 10.0, "cv155": 10.0}[solve_for]
     unknown0 = {
         "load": _REF_LOAD if load is None else load,
@@ -201,7 +204,7 @@ def _rootfinder(
     i_M = plant.state_names.index("M_bath")
     i_P = plant.state_names.index("P_bath")
     free_idx = [i for i in range(nx) if i != i_M]
-    sc = _scales(plant)
+    sc = state_scales(plant)
     unknown_scale = {"load": 100.0, "heater": 10.0, "cv155": 10.0}[solve_for]
     w = ca.SX.sym("w", nx)  # nx - 1 free states (scaled) + the unknown (scaled)
     p = ca.SX.sym("p", len(plant.input_names) + 1)  # u ; load
@@ -273,7 +276,7 @@ def _finish(
         u[plant.input_names.index("CV155")] = q
     d = np.array([float(load)])
     out = plant.outputs(x, u, d)
-    residual = float(np.max(np.abs(out.xdot / _scales(plant))))
+    residual = float(np.max(np.abs(out.xdot / state_scales(plant))))
     if not np.isfinite(residual) or not in_domain(out.margin):
         bad = [k for k, m in plant.margins(x, u, d).items() if not in_domain(m)]
         raise SteadyStateError(

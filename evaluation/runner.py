@@ -55,7 +55,14 @@ class EpisodeResult:
     extra: dict[str, Any] = field(default_factory=dict)
 
     def summary(self) -> dict[str, Any]:
-        """The JSON record (keys documented in docs/evaluation.md)."""
+        """The JSON record (keys documented in docs/evaluation.md); with ``observer`` the
+        estimator's accounting when the controller reads an estimate."""
+        rec = self._summary()
+        if self.extra.get("observer"):
+            rec["observer"] = self.extra["observer"]
+        return rec
+
+    def _summary(self) -> dict[str, Any]:
         J = costs.J_c_cl(self.cost_grid[:, 1:])
         over = np.maximum(self.tags["M_out"] - costs.M_OUT_MAX, 0.0)
         violated = over > 0
@@ -182,5 +189,7 @@ def run_episode(
             # recorded under its statistics_key ("hierarchy" for the hierarchies)
             "statistics": controller.statistics(),
             "statistics_key": controller.statistics_key,
+            # the estimator's accounting when the controller reads an estimate
+            "observer": getattr(controller, "observer_statistics", dict)(),
         },
     )

@@ -68,7 +68,7 @@ class HierarchicalDNN(HierarchicalController):
                 "`cryo-gym dnn generate` and `cryo-gym dnn train` (docs/dnn.md)"
             )
         self.model = DNNModel.load(self.model_path)
-        self.name = "hier-dnn"
+        self.name = self.feedback.label("hier-dnn")
         self.dnn_agent: DNNAgent | None = None
 
     def make_agent(self, plant: Any, name: str) -> Any:

@@ -18,7 +18,10 @@ guess, steps (move lengths, e.g. "5,10,20,40,80,160": moves growing along the ho
 bound_LTB131, bound_TTb108, bound_TTb130 (half-widths around r^d), rhobeg, cv155_min
 (S1's lower CV155 bound, % ; default 25, the plain local NMPC's is 45), R4 (S4's weight on
 ((DeltaP156 - 0.7212 bar) / 12 bar)^2 per move; default 1e4, the paper's R = 0 is R4=0),
-sweep ("seidel", default, or "jacobi": the order of the answers in a fixed-point iteration).
+sweep ("seidel", default, or "jacobi": the order of the answers in a fixed-point iteration),
+observer ("none", or "ekf": step 1 reads the estimate of an extended Kalman filter on the
+observation instead, no oracle), mismatch (the model's parameter errors) and the ``ekf_*``
+tuning (``controllers.estimation.Feedback``).
 ``statistics()`` summarises the real-time accounting of the episode (docs/hierarchy.md).
 """
 
@@ -30,6 +33,7 @@ from typing import Any
 import numpy as np
 
 from controllers.base import Controller
+from controllers.estimation import attach_feedback
 from controllers.hierarchy.agents import NMPCAgent, OpenLoopAgent
 from controllers.hierarchy.coordinator import (
     DEFAULT_BOUNDS,
@@ -152,6 +156,9 @@ class HierarchicalController(Controller):
         R4: float = HIER_R4,
         sweep: str = "seidel",
         recorder: Recorder | None = None,
+        observer: str = "none",
+        mismatch: Any = 0.0,
+        **observer_options: Any,
     ) -> None:
         if solver not in SOLVERS:
             raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
@@ -180,6 +187,7 @@ class HierarchicalController(Controller):
         if self.steps is not None:
             self.N = len(self.steps)
         self.name = "hier-fg" if solver == "fast_gradient" else f"hier-{solver}"
+        attach_feedback(self, observer, mismatch, observer_options)
         self.settings = CoordinatorSettings(
             fp=FixedPointSettings(n_max=fp_max, tol=fp_tol, relaxation=relaxation,
                                   anderson=bool(anderson), memory=anderson_memory),
@@ -204,11 +212,11 @@ class HierarchicalController(Controller):
         if env is None or not hasattr(env, "snapshot"):
             raise ValueError("HierarchicalController needs the env (its snapshot())")
         self.env = env
-        plant = env.plant
+        plant = self.feedback.model(env)
         agents = {name: self.make_agent(plant, name) for name in plant.subsystems}
         self.coordinator = Coordinator(agents, self.settings, self.recorder)
         self.row_times = next(iter(agents.values())).prediction.row_times
-        snap = env.snapshot()
+        snap = self.feedback.reset(obs, info, env)
         self.r = np.array([snap.setpoints[k] for k in SETPOINT_ORDER])
         self.warm = {
             n: np.tile([snap.u[plant.input_names.index(i)] for i in a.sub.input_names],
@@ -221,7 +229,7 @@ class HierarchicalController(Controller):
         self.r_history: list[np.ndarray] = []
 
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
-        snap = self.env.snapshot()
+        snap = self.feedback.snapshot(obs, info)
         routing = self.coordinator.routing
         v_now = np.array([snap.coupling[str(s)] for s in routing.v_in_signals])
         times = self.row_times

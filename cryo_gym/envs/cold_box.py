@@ -115,7 +115,7 @@ from cryo_gym.parameters import BAR, PlantParams
 from cryo_gym.plant import DOMAIN_TOLERANCE, shared_plant
 from cryo_gym.scenarios import SETPOINT_NAMES, SETPOINT_RANGES, Scenario, get_scenario
 from cryo_gym.scenarios.base import LOAD_RANGE
-from cryo_gym.signals import ACTION_ORDER, INPUTS, REFERENCE_ACTION
+from cryo_gym.signals import ACTION_ORDER, INPUTS, OBSERVATION_NOISE_RANGE, REFERENCE_ACTION
 from cryo_gym.simulator import PlantSimulator
 from cryo_gym.steady_state import initial_steady_state
 from cryo_gym.validation import flag, integer, real
@@ -278,7 +278,7 @@ class CryoColdBoxEnv(gym.Env):
         self.scenario = self._base_scenario
         self.episode_length = self._episode_length(self.scenario)
         self.observation_noise = real(
-            "observation_noise", observation_noise, 0.0, 10.0, example=1.0
+            "observation_noise", observation_noise, *OBSERVATION_NOISE_RANGE, example=1.0
         )
         self.observe_load = flag("observe_load", observe_load)
         self.reward_scale = real("reward_scale", reward_scale, 0.0, 1e6, lo_open=True, example=1.0)

@@ -9,6 +9,7 @@ Subcommands:
   rl train          train PPO / SAC / TD3 with Stable-Baselines3 (``rl``)
   leaderboard       every controller on every scenario and seed (``leaderboard``)
   dnn               DNN imitation of S1's NMPC: generate, train, table2, bench, compare (``dnn``)
+  observe           the heat-load and state estimator beside a controller (``observe``)
 
 Every value in JSON output is SI (Pa, K, kg/s, W, J/kg; openings and level in %).
 Exit status: 0 done; 2 a bad option value (the message names the option and its valid
@@ -29,6 +30,7 @@ from typing import Any
 import evaluation.cli.bench as bench
 import evaluation.cli.dnn as dnn
 import evaluation.cli.leaderboard as leaderboard
+import evaluation.cli.observe as observe
 import evaluation.cli.rl as rl
 import evaluation.cli.run as run
 import evaluation.cli.steady_state as steady_state
@@ -47,6 +49,7 @@ COMMANDS: dict[str, Command] = {  # subcommand -> (run it and return the record,
     "rl": (rl.rl_command, rl.print_rl),
     "leaderboard": (leaderboard.leaderboard_command, leaderboard.print_leaderboard),
     "dnn": (dnn.dnn_command, dnn.print_dnn),
+    "observe": (observe.command, observe.print_record),
 }
 
 
@@ -60,6 +63,7 @@ def parser() -> argparse.ArgumentParser:
     rl.add_rl_parser(sub)
     leaderboard.add_leaderboard_parser(sub)
     dnn.add_parser(sub)
+    observe.add_parser(sub)
     return ap
 
 

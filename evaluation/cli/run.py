@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
+from cryo_gym.signals import OBSERVATION_NOISE_RANGE
 from evaluation.cli.options import OptionError, check_png_path, in_range, parse_options
 
 
@@ -23,6 +24,13 @@ def add_parser(sub: Any) -> None:
     rn.add_argument("--dt", type=float, default=2.0, help="control period, s (0, 600]")
     rn.add_argument("--seed", type=int, default=0, help="episode seed [0, 2^63) (default 0)")
     rn.add_argument("--episode-length", type=float, help="s (default: the scenario's)")
+    rn.add_argument(
+        "--observation-noise",
+        type=float,
+        default=0.0,
+        help="sensor noise on the measured tags, a multiple of SENSOR_NOISE_STD [0, 10] "
+        "(default 0)",
+    )
     rn.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     rn.add_argument(
         "--plot",
@@ -50,6 +58,8 @@ def command(args: argparse.Namespace) -> dict[str, Any]:
     if not 0 < args.dt <= 600:
         raise OptionError(f"--dt must be in (0, 600] s, got {args.dt:g}")
     in_range("--seed", args.seed, 0, 2**63 - 1, "")
+    in_range("--observation-noise", args.observation_noise, *OBSERVATION_NOISE_RANGE,
+             "x SENSOR_NOISE_STD")  # fmt: skip
     if args.plot:
         check_png_path("--plot", args.plot)
     try:
@@ -64,6 +74,8 @@ def command(args: argparse.Namespace) -> dict[str, Any]:
     kwargs = {}
     if args.episode_length is not None:
         kwargs["episode_length"] = args.episode_length
+    if args.observation_noise:
+        kwargs["observation_noise"] = args.observation_noise
     try:
         result = run_episode(
             controller, args.scenario, dt=args.dt, seed=args.seed,
@@ -72,6 +84,7 @@ def command(args: argparse.Namespace) -> dict[str, Any]:
     except ValueError as err:
         raise OptionError(str(err)) from err
     rec = result.summary()
+    rec["observation_noise"] = float(args.observation_noise)
     if args.plot:
         plot_episode(result, args.plot)
         rec["plot"] = str(args.plot)
@@ -97,6 +110,10 @@ def print_record(rec: dict[str, Any]) -> None:
           + (" (the controller failed)" if rec["controller_failed"] else ""))  # fmt: skip
     if rec.get("oracles"):
         print("  oracles: " + ", ".join(f"{k} {v}" for k, v in rec["oracles"].items()))
+    if rec.get("observation_noise"):
+        print(f"  sensor noise: {rec['observation_noise']:g} x SENSOR_NOISE_STD")
+    if "observer" in rec:
+        print_observer(rec["observer"])
     if "hierarchy" in rec:
         print_hierarchy(rec["hierarchy"])
     if "plot" in rec:
@@ -123,3 +140,16 @@ def print_hierarchy(h: dict[str, Any]) -> None:
         for n, v in h["local_solve_time_s"].items()
     )
     print(f"    local solve time median/max: {solves}")
+
+
+def print_observer(o: dict[str, Any]) -> None:
+    """The estimator's accounting (``run --json`` key ``observer``) as text."""
+    mismatch = ", ".join(f"{k} {100 * v:+g} %" for k, v in o.get("mismatch", {}).items())
+    print(f"  observer: {o['observer']}" + (f", model mismatch {mismatch}" if mismatch else ""))
+    if "updates" in o:
+        line = f"    {o['updates']} updates, {o['failed_updates']} failed"
+        if "update_time_s" in o:
+            ut = o["update_time_s"]
+            line += (f"; update median {ut['median'] * 1e6:.0f} us, max "
+                     f"{ut['max'] * 1e6:.0f} us")  # fmt: skip
+        print(line)

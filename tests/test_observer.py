@@ -1,0 +1,265 @@
+"""The state and heat-load estimator (controllers.estimation) and the output-feedback
+controllers: nothing but the observation reaches them, the load step is tracked without a
+steady bias, no update emits a NaN, and the observe command and its record."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import cryo_gym  # noqa: F401  (registers CryoColdBox-v0)
+from controllers import make_controller
+from controllers.estimation import (
+    ESTIMATED_ORACLES,
+    EKFSettings,
+    EstimatedSnapshot,
+    ExtendedKalmanFilter,
+    Feedback,
+    parse_mismatch,
+)
+from controllers.registry import CONTROLLERS, MODEL_BASED
+from cryo_gym import jsonio
+from cryo_gym.parameters import PlantParams, scaled_params
+from evaluation.cli import main
+from evaluation.observer import observe
+from evaluation.robustness import label, parse_run, run_options
+
+ALLOWED_INFO = ("time", "applied_action", "initial_action")
+ALLOWED_ENV = ("params", "plant", "dt")
+
+
+class TruthGuard:
+    """The env as an output-feedback controller may see it: its parameters, its plant (the
+    model: names and functions, no state) and dt. ``snapshot()`` and every other attribute
+    (the state, the load, the scenario, the simulator, ...) raise."""
+
+    def __init__(self, env: Any) -> None:
+        object.__setattr__(self, "_guarded", env)
+
+    def snapshot(self) -> None:
+        raise AssertionError("an output-feedback controller called env.snapshot()")
+
+    def __getattr__(self, name: str) -> Any:
+        if name in ALLOWED_ENV:
+            return getattr(object.__getattribute__(self, "_guarded"), name)
+        raise AssertionError(f"an output-feedback controller read env.{name}")
+
+
+class GuardedInfo(dict):
+    """A step's info of which only the applied action, the time and the initial action may
+    be read (the true load, state and tags raise)."""
+
+    def _check(self, key: Any) -> None:
+        if key not in ALLOWED_INFO:
+            raise AssertionError(f"an output-feedback controller read info[{key!r}]")
+
+    def __getitem__(self, key: Any) -> Any:
+        self._check(key)
+        return super().__getitem__(key)
+
+    def get(self, key: Any, default: Any = None) -> Any:
+        self._check(key)
+        return super().get(key, default)
+
+    def __iter__(self) -> Any:
+        raise AssertionError("an output-feedback controller iterated over info")
+
+    def items(self) -> Any:
+        raise AssertionError("an output-feedback controller iterated over info")
+
+    def values(self) -> Any:
+        raise AssertionError("an output-feedback controller iterated over info")
+
+
+def _guarded_episode(name: str, steps: int, **kw: Any) -> tuple[Any, list[np.ndarray]]:
+    """``steps`` control steps of controller ``name`` that sees only ``TruthGuard`` and
+    ``GuardedInfo``; the env's snapshot is patched to raise as well."""
+    ctrl = make_controller(name, **kw)
+    env = gym.make("CryoColdBox-v0", scenario="load-step-up", dt=ctrl.period).unwrapped
+    obs, info = env.reset(seed=0)
+
+    def refuse() -> None:
+        raise AssertionError("env.snapshot() called")
+
+    env.snapshot = refuse  # type: ignore[method-assign]
+    guard = TruthGuard(env)
+    ctrl.reset(obs, GuardedInfo(info), guard)
+    actions = []
+    for _ in range(steps):
+        a = ctrl.act(obs, GuardedInfo(info))
+        assert np.isfinite(a).all()
+        actions.append(a)
+        obs, _r, term, trunc, info = env.step(a)
+        assert not (term or trunc)
+    return ctrl, actions
+
+
+@pytest.mark.parametrize("name", ["nmpc-fg+ekf", "hier-fg+ekf", "hier-dnn+ekf"])
+def test_output_feedback_controllers_read_nothing_but_the_observation(name: str) -> None:
+    ctrl, _ = _guarded_episode(name, 5)
+    assert ctrl.oracles == ESTIMATED_ORACLES
+    assert ctrl.name == name
+    stats = ctrl.observer_statistics()
+    # the first act reads the reset observation, which the prior already used
+    assert stats["observer"] == "ekf" and stats["updates"] == 4 and stats["failed_updates"] == 0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["nmpc-ipopt+ekf", "hier-ipopt+ekf"])
+def test_the_ipopt_controllers_with_the_observer_read_nothing_but_the_observation(
+    name: str,
+) -> None:
+    ctrl, _ = _guarded_episode(name, 3)
+    assert ctrl.oracles == ESTIMATED_ORACLES
+
+
+def test_the_guard_catches_an_oracle_controller() -> None:
+    """The guard works: the full-state controller fails under it."""
+    with pytest.raises(AssertionError, match="snapshot"):
+        _guarded_episode("nmpc-fg", 1)
+
+
+def test_every_model_based_controller_has_an_observer_variant() -> None:
+    for name in MODEL_BASED:
+        assert f"{name}+ekf" in CONTROLLERS
+    c = make_controller("nmpc-fg", observer="ekf")
+    assert c.name == "nmpc-fg+ekf" and c.oracles == ESTIMATED_ORACLES
+    assert make_controller("hier-fg").oracles["state"] == "true"
+    with pytest.raises(ValueError, match="observer must be one of"):
+        make_controller("hier-fg", observer="mhe")
+    with pytest.raises(ValueError, match="need observer=ekf"):
+        make_controller("nmpc-fg", ekf_q_load=1.0)
+    with pytest.raises(ValueError, match="ekf_q_load must be in"):
+        make_controller("nmpc-fg+ekf", ekf_q_load=-1.0)
+    with pytest.raises(ValueError, match="unknown option"):
+        make_controller("hier-fg+ekf", ekf_typo=1.0)
+
+
+def test_mismatch_specs_and_scaled_parameters() -> None:
+    assert parse_mismatch(0) == {} and parse_mismatch(None) == {}
+    assert parse_mismatch(0.03) == {"UA": 0.03, "eta": 0.03, "Cv": 0.03}
+    assert parse_mismatch("UA:0.03,eta:-0.02") == {"UA": 0.03, "eta": -0.02}
+    for bad in ("UA:0.5", "xx:0.01", "UA=0.01", 0.3, True):
+        with pytest.raises(ValueError, match="mismatch"):
+            parse_mismatch(bad)
+    p = PlantParams()
+    q = scaled_params(p, {"UA": 0.03, "eta": -0.02, "Cv": 0.01})
+    assert q.NEF2.UA == pytest.approx(1.03 * p.NEF2.UA)
+    assert q.NEF34.UA == pytest.approx(1.03 * p.NEF34.UA)
+    assert q.turbine.eta == pytest.approx(0.98 * p.turbine.eta)
+    assert q.CV156.Cv_max == pytest.approx(1.01 * p.CV156.Cv_max)
+    assert q.NEF2.V_hot == p.NEF2.V_hot and scaled_params(p, {}) == p
+
+
+def test_settings_and_run_specs() -> None:
+    assert set(EKFSettings.option_names()) >= {"ekf_q_load", "ekf_r", "ekf_q_state"}
+    with pytest.raises(ValueError, match="ekf_r must be in"):
+        EKFSettings(r=0.0)
+    assert parse_run("hier-fg+ekf@2 mismatch=0.03") == ("hier-fg+ekf", 2.0)
+    assert run_options("hier-fg+ekf@2 mismatch=0.03 ekf_q_load=5") == {
+        "mismatch": 0.03, "ekf_q_load": 5,
+    }  # fmt: skip
+    assert label("hier-fg@2") == "hier-fg 2 s"
+    with pytest.raises(ValueError, match="KEY=VALUE"):
+        run_options("hier-fg@2 mismatch")
+
+
+def _trace(scenario: str, noise: float = 0.0) -> dict[str, Any]:
+    rec, _trace, _res = observe(make_controller("pi"), scenario, observation_noise=noise)
+    return rec
+
+
+@pytest.mark.parametrize("scenario", ["load-step-up", "load-step-down"])
+def test_the_load_is_tracked_within_5_w_in_60_s_without_steady_bias(scenario: str) -> None:
+    rec = _trace(scenario)
+    (step,) = rec["load_steps"]
+    assert abs(step["to_W"] - step["from_W"]) == pytest.approx(100.0)
+    assert step["settle_s"] is not None and step["settle_s"] <= 60.0
+    assert step["max_error_after_60s_W"] <= 5.0
+    assert rec["steady_bias_max_abs_W"] < 0.1
+    assert rec["estimator"]["failed_updates"] == 0
+    assert rec["level_error_pct"]["rms"] < 0.05
+
+
+def test_with_sensor_noise_the_estimate_has_no_steady_bias() -> None:
+    rec = _trace("load-step-up", noise=1.0)
+    assert rec["steady_bias_max_abs_W"] < 2.0
+    assert rec["load_error_W"]["rms"] < 20.0
+    assert rec["level_error_pct"]["rms"] < rec["measured_level_error_pct"]["rms"]
+    assert 2.0 < rec["estimator"]["nis"]["mean"] < 16.0  # 8 for a consistent filter
+
+
+def test_a_failed_update_is_caught_and_never_emits_nan() -> None:
+    env = gym.make("CryoColdBox-v0", scenario="nominal").unwrapped
+    obs, info = env.reset(seed=0)
+    ekf = ExtendedKalmanFilter(env.plant)
+    snap = ekf.reset(obs, info)
+    assert isinstance(snap, EstimatedSnapshot) and snap.estimated
+
+    def finite(s: EstimatedSnapshot) -> bool:
+        values = [*s.x, s.load, s.load_std, *s.coupling.values(), *s.covariance.ravel()]
+        return all(math.isfinite(v) for v in values)
+
+    a = info["initial_action"]
+    obs, _r, _te, _tr, info = env.step(a)
+    bad = obs.copy()
+    bad[3] = np.nan  # a sensor gives no number
+    s = ekf.update(bad, info)
+    assert finite(s) and ekf.counts["non_finite_measurements"] == 1
+    obs, _r, _te, _tr, info = env.step(a)
+    wild = obs.copy()
+    wild[:8] = 1e30  # an absurd measurement: singular or out-of-domain correction
+    s = ekf.update(wild, info)
+    assert finite(s) and ekf.counts["skipped_corrections"] == 1
+    obs, _r, _te, _tr, info = env.step(a)
+    crazy = dict(info, applied_action=np.array([np.inf, 0.0, 0.0]))  # prediction fails
+    s = ekf.update(obs, crazy)
+    assert finite(s) and ekf.counts["failed_predictions"] == 1
+    obs, _r, _te, _tr, info = env.step(a)
+    s = ekf.update(obs, info)  # and it carries on
+    assert finite(s)
+    stats = ekf.statistics()
+    assert stats["updates"] == 4 and stats["failed_updates"] == 3
+    assert abs(s.load - info["load"]) < 50.0
+
+
+def test_feedback_without_observer_is_the_env_snapshot() -> None:
+    fb = Feedback()
+    env = gym.make("CryoColdBox-v0", scenario="nominal").unwrapped
+    obs, info = env.reset(seed=0)
+    assert fb.model(env) is env.plant
+    s = fb.reset(obs, info, env)
+    assert not isinstance(s, EstimatedSnapshot) and fb.statistics() == {}
+
+
+def test_observe_command_json_and_figure(tmp_path: Any, capsys: Any) -> None:
+    png = tmp_path / "obs" / "observer.png"
+    code = main(["observe", "--scenario", "load-step-down", "--controller", "pi",
+                 "--episode-length", "300", "--json", "--no-progress", "--plot", str(png),
+                 "--observation-noise", "1"])  # fmt: skip
+    assert code == 0
+    rec = jsonio.loads_strict(capsys.readouterr().out)
+    for key in ("load_error_W", "level_error_pct", "load_steps", "steady_bias_W",
+                "update_time_us", "estimator", "J_c_cl", "mismatch", "settings"):  # fmt: skip
+        assert key in rec
+    assert rec["observation_noise"] == 1.0 and rec["plot"] == str(png)
+    assert png.stat().st_size > 10_000
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--observer-option", "ekf_q_load=-1"], "ekf_q_load must be in"),
+        (["--observer-option", "mismatch=0.5"], "mismatch"),
+        (["--observation-noise", "11"], "--observation-noise must be in"),
+        (["--plot", "/nonexistent-dir/sub/x.png"], "--plot"),
+    ],
+)
+def test_observe_rejects_bad_options_before_running(args: list[str], message: str,
+                                                    capsys: Any) -> None:  # fmt: skip
+    assert main(["observe", "--no-progress", *args]) == 2
+    assert message in capsys.readouterr().err

@@ -18,7 +18,9 @@ of ``SENSOR_NOISE_STD``) for every episode.
 Writes ``robustness.md`` and ``robustness.json`` to ``--out``: ``scenario``,
 ``load_offsets_W``, ``observation_noise``, ``runs`` (one record per episode: ``label``,
 ``controller``, ``period``, ``options``, ``offset_W``, ``J_c_cl``, ``terminated``,
-``termination_reason``, ``update_max_s``, ``oracles``) and ``summary`` (per label:
+``termination_reason``, ``update_max_s``, ``oracles``, ``failed_updates``,
+``observer_update_s``: the estimator's {median, max, mean} update time or None) and
+``summary`` (per label:
 ``median``, ``min``, ``max``, ``n_terminated``, ``oracles``).
 """
 
@@ -114,6 +116,8 @@ def _run(job: tuple[str, str, float, str | None, float]) -> dict[str, Any]:
         "termination_reason": rec["termination_reason"],
         "update_max_s": float(rec["compute_time_s"]["max"]),
         "oracles": dict(rec.get("oracles", {})),
+        "failed_updates": int(rec.get("failed_updates", 0)),
+        "observer_update_s": rec.get("observer", {}).get("update_time_s"),
     }
 
 

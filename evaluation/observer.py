@@ -77,6 +77,16 @@ def _errors(e: np.ndarray) -> dict[str, float]:
             "max_abs": float(np.max(np.abs(e)))}  # fmt: skip
 
 
+def _quantiles(seconds: np.ndarray) -> dict[str, float | None]:
+    """{median, mean, p90, p99, max} of times [s] in microseconds (None without any)."""
+    us = seconds * 1e6
+    if us.size == 0:
+        return dict.fromkeys(("median", "mean", "p90", "p99", "max"))
+    return {"median": float(np.median(us)), "mean": float(np.mean(us)),
+            "p90": float(np.percentile(us, 90)), "p99": float(np.percentile(us, 99)),
+            "max": float(np.max(us))}  # fmt: skip
+
+
 def load_steps(tr: ObserverTrace, band: float = SETTLE_BAND_W) -> list[dict[str, Any]]:
     """Every load step: ``t`` [s] (first observation after the change), ``from_W``,
     ``to_W``, ``settle_s`` (module docstring; None if the estimate never stays inside the
@@ -128,7 +138,9 @@ def observer_record(
     tr = observer_trace(result, wrapped.history)
     stats = wrapped.observer_statistics()
     summary = result.summary()
-    times = np.asarray(wrapped.feedback.estimator.times if wrapped.feedback.estimator else [])
+    est = wrapped.feedback.estimator
+    times = np.asarray(est.times if est else [])
+    cpu = np.asarray(est.cpu_times if est else [])
     biases = steady_biases(tr)
     return {
         "controller": result.controller,
@@ -148,12 +160,8 @@ def observer_record(
         "load_steps": load_steps(tr, band),
         "steady_bias_W": biases,
         "steady_bias_max_abs_W": max((abs(b["bias_W"]) for b in biases), default=None),
-        "update_time_us": {
-            "median": float(np.median(times) * 1e6) if times.size else None,
-            "mean": float(np.mean(times) * 1e6) if times.size else None,
-            "p90": float(np.percentile(times, 90) * 1e6) if times.size else None,
-            "max": float(np.max(times) * 1e6) if times.size else None,
-        },
+        "update_time_us": _quantiles(times),
+        "update_cpu_time_us": _quantiles(cpu),
         "estimator": {k: v for k, v in stats.items() if k not in ("settings", "mismatch")},
     }
 

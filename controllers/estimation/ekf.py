@@ -271,7 +271,8 @@ class ExtendedKalmanFilter:
             "skipped_corrections": 0, "damped_corrections": 0, "non_finite_measurements": 0,
             "reverted": 0,
         }  # fmt: skip
-        self.times: list[float] = []
+        self.times: list[float] = []  # wall time of each update [s]
+        self.cpu_times: list[float] = []  # CPU time of this thread in each update [s]
         self.nis: list[float] = []
         self.start_note = ""
 
@@ -316,7 +317,7 @@ class ExtendedKalmanFilter:
         dt = t - self.t
         if dt <= 1e-9:
             return self._snap
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         u = action_to_plant(np.asarray(info["applied_action"], dtype=float))
         if np.isfinite(u).all():
             failed = not self._predict(u, dt)
@@ -343,6 +344,7 @@ class ExtendedKalmanFilter:
         self.counts["failed_updates"] += int(failed)
         self._snap = snap
         self.times.append(time.perf_counter() - t0)
+        self.cpu_times.append(time.thread_time() - c0)
         return self._snap
 
     @property
@@ -447,15 +449,15 @@ class ExtendedKalmanFilter:
         """Counts (``updates``, ``failed_updates``, ``failed_predictions``,
         ``skipped_corrections``, ``damped_corrections``, ``non_finite_measurements``,
         ``reverted``), the
-        wall time of an update ``update_time_s`` {median, max, mean}, the normalised
+        wall time of an update ``update_time_s`` {median, max, mean} and its CPU time
+        ``update_cpu_time_s`` (the thread's: without the waits of a busy machine), the normalised
         innovation squared ``nis`` {median, mean} (8 on average for a consistent filter),
         the prior's ``start`` note and the ``settings``."""
         stats: dict[str, Any] = {"estimator": self.name, **self.counts, "start": self.start_note}
-        if self.times:
-            stats["update_time_s"] = {
-                "median": float(median(self.times)), "max": float(max(self.times)),
-                "mean": float(np.mean(self.times)),
-            }  # fmt: skip
+        for key, values in (("update_time_s", self.times), ("update_cpu_time_s", self.cpu_times)):
+            if values:
+                stats[key] = {"median": float(median(values)), "max": float(max(values)),
+                              "mean": float(np.mean(values))}  # fmt: skip
         if self.nis:
             stats["nis"] = {"median": float(median(self.nis)), "mean": float(np.mean(self.nis))}
         stats["settings"] = self.settings.as_dict()

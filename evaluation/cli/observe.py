@@ -140,9 +140,11 @@ def print_record(rec: dict[str, Any]) -> None:
             f"  steady bias (last 60 s of each hold): largest "
             f"{rec['steady_bias_max_abs_W']:.3f} W over {len(rec['steady_bias_W'])} holds"
         )
-    ut = rec["update_time_us"]
-    print(f"  estimator update: median {_num(ut['median'], '.0f')} us, p90 "
-          f"{_num(ut['p90'], '.0f')} us, max {_num(ut['max'], '.0f')} us")  # fmt: skip
+    ut, uc = rec["update_time_us"], rec["update_cpu_time_us"]
+    print(f"  estimator update: wall median {_num(ut['median'], '.0f')} us, p90 "
+          f"{_num(ut['p90'], '.0f')} us, max {_num(ut['max'], '.0f')} us; CPU median "
+          f"{_num(uc['median'], '.0f')} us, mean {_num(uc['mean'], '.0f')} us, p99 "
+          f"{_num(uc['p99'], '.0f')} us")  # fmt: skip
     st = rec["estimator"]
     print(f"  {st.get('updates', 0)} updates, {st.get('failed_updates', 0)} failed "
           f"({st.get('skipped_corrections', 0)} corrections skipped, "

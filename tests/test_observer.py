@@ -263,3 +263,14 @@ def test_observe_rejects_bad_options_before_running(args: list[str], message: st
                                                     capsys: Any) -> None:  # fmt: skip
     assert main(["observe", "--no-progress", *args]) == 2
     assert message in capsys.readouterr().err
+
+
+def test_the_leaderboard_lists_an_observer_variant_as_its_own_row() -> None:
+    from evaluation.leaderboard import markdown_table, run_leaderboard
+
+    res = run_leaderboard(["nmpc-fg", "nmpc-fg+ekf"], ["nominal"], [0], workers=1, out=None,
+                          episode_length=20.0)  # fmt: skip
+    rows = {r["controller"]: r for r in res["rows"]}
+    assert rows["nmpc-fg"]["oracles"]["state"] == "true"
+    assert rows["nmpc-fg+ekf"]["oracles"] == ESTIMATED_ORACLES
+    assert "coupling: estimated, load: estimated, state: estimated" in markdown_table(res)

@@ -263,6 +263,7 @@ class ExtendedKalmanFilter:
         self.sigma = s.r * np.array([SENSOR_NOISE_STD[n] for n in MEASURED_TAGS])
         self.q_diag = np.concatenate([np.full(nx, s.q_state**2), [(s.q_load / LOAD_SCALE) ** 2]])
         self._snap: EstimatedSnapshot | None = None
+        self._checked: tuple | None = None
         self._reset_counters()
 
     def _reset_counters(self) -> None:
@@ -397,8 +398,9 @@ class ExtendedKalmanFilter:
         for k in range(DAMPING_HALVINGS + 1):
             z_new = self.z + (0.5**k) * dz * m.scale
             z_new[nx] = min(max(z_new[nx], LOAD_RANGE[0]), LOAD_RANGE[1])
-            _tags, _v, margin = m.outputs(z_new[:nx], self.u, float(z_new[nx]))
-            if margin >= -DOMAIN_TOLERANCE and np.isfinite(_tags).all():
+            tags, v, margin = m.outputs(z_new[:nx], self.u, float(z_new[nx]))
+            if margin >= -DOMAIN_TOLERANCE and np.isfinite(tags).all():
+                self._checked = (z_new, self.u, tags, v)  # the snapshot's outputs
                 break
         else:
             return self._skip(), innovation
@@ -426,7 +428,12 @@ class ExtendedKalmanFilter:
         finite (the caller reverts to the last good estimate, ``_good``)."""
         m, plant, nx = self.model, self.plant, self.model.nx
         x, d = self.z[:nx].copy(), float(self.z[nx])
-        tags, v, _margin = m.outputs(x, self.u, d)
+        c = self._checked
+        if c is not None and c[0] is self.z and c[1] is self.u:
+            tags, v = c[2], c[3]  # evaluated by the correction's domain check
+        else:
+            tags, v, _margin = m.outputs(x, self.u, d)
+        self._checked = None
         if not (np.isfinite(tags).all() and np.isfinite(v).all() and np.isfinite(self.P).all()):
             return None
         self._good = (self.z.copy(), self.u.copy())

@@ -54,10 +54,10 @@ def parse_mismatch(spec: Any) -> dict[str, float]:
         for item in spec.split(","):
             name, sep, value = item.strip().partition(":")
             try:
-                errors[name.strip()] = float(value) if sep else float("nan")
+                errors[name.strip()] = float(value)
             except ValueError:
-                errors[name.strip()] = float("nan")
-            if not sep or errors[name.strip()] != errors[name.strip()]:
+                sep = ""
+            if not sep:
                 raise ValueError(
                     f"mismatch: expected a number in [{lo:g}, {hi:g}] or NAME:VALUE pairs "
                     f"(NAME in {MISMATCH_NAMES}), e.g. UA:0.03,eta:-0.03; got {spec!r}"

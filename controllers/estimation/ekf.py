@@ -5,7 +5,7 @@ parameters), the load NCR22_w an augmented random-walk state, so that z = (x, d)
 
     x_{k+1} = Phi(x_k, u_k, d_k) + w_x     n ROS2 sub-steps of at most h_max over the period
     d_{k+1} = d_k + w_d                   the load as a random walk (integrating disturbance)
-    y_k     = h(x_k, u_k, d_k) + v        the 8 measured tags (``MEASURED_TAGS``, SI)
+    y_k     = h(x_k, u_k, d_k) + v        the 8 measured tags (``signals.MEASURED_TAGS``, SI)
 
 with u_k the input the env applied over the step (``info["applied_action"]``). A model
 that predicts the measured tags with a load offset is corrected through d: at a steady
@@ -56,12 +56,17 @@ import numpy as np
 
 from controllers.estimation.snapshot import EstimatedSnapshot
 from cryo_gym.disturbance import BASELINE_LOAD
-from cryo_gym.envs.cold_box import MEASURED_TAGS, SENSOR_NOISE_STD
 from cryo_gym.numerics.buffers import Buffered
 from cryo_gym.numerics.codegen import compiled
 from cryo_gym.numerics.integrators import GAMMA
 from cryo_gym.plant import DOMAIN_TOLERANCE, ColdBoxPlant
-from cryo_gym.signals import LOAD_RANGE, SETPOINT_NAMES, action_to_plant
+from cryo_gym.signals import (
+    LOAD_RANGE,
+    MEASURED_TAGS,
+    SENSOR_NOISE_STD,
+    SETPOINT_NAMES,
+    action_to_plant,
+)
 from cryo_gym.simulator import PlantSimulator
 from cryo_gym.steady_state import (
     SteadyStateError,

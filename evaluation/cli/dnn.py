@@ -11,6 +11,8 @@
   cryo-gym dnn bench    [--model PATH] [--data DIR] [--n N] [--json]
   cryo-gym dnn compare  [--scenario NAME] [--model PATH] [--out DIR] [--figures DIR]
                         [--episode-length S] [--seed S] [--jobs J] [--no-progress] [--json]
+  cryo-gym dnn export   --format onnx|st [--model NAME|PATH] --out DIR [--n N] [--seed S]
+                        [--json]
 
 ``generate`` writes a sharded data set of closed-loop S1 solves (``controllers.dnn.generate``)
 and resumes a killed run when called again with the same arguments; called again with more
@@ -30,6 +32,7 @@ with ``--json`` one object with ``rows``, each with ``structure``, ``architectur
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -108,6 +111,8 @@ def add_parser(sub: Any) -> None:
     cp.add_argument("--no-progress", action="store_true")
     cp.add_argument("--json", action="store_true", help="print one JSON object")
 
+    add_export_parser(dsub)
+
 
 def model_filename(hidden: tuple[int, ...]) -> str:
     return (
@@ -145,23 +150,24 @@ def train_command(args: argparse.Namespace) -> dict[str, Any]:
     ds = ShardedDataset(args.data)
     try:
         manifest = ds.manifest()
-        data = ds.load()
+        spec = data_features(ds, manifest)
+        if len(manifest["shards"]) != manifest["n_episodes"]:
+            raise OptionError(
+                f"--data: {args.data} is incomplete ({len(manifest['shards'])} of "
+                f"{manifest['n_episodes']} episodes): run dnn generate again to finish it"
+            )
+        data = ds.load(require=("z", "u", "success"))
+        check_columns(ds, data, spec)
     except (FileNotFoundError, ValueError) as err:
         raise OptionError(f"--data: {err}") from err
-    if not manifest.get("complete"):
-        raise OptionError(
-            f"--data: {args.data} is incomplete ({len(manifest['shards'])} of "
-            f"{manifest['n_episodes']} episodes): run dnn generate again to finish it"
-        )
     ok = np.asarray(data["success"], bool)
-    spec = manifest["config"]["features"]
     meta = {
         "subsystem": manifest["config"].get("subsystem", "S1"),
         "N": manifest["config"].get("N"),
         "step": manifest["config"].get("step"),
         "input_names": spec["input_names"],
         "output_names": spec["output_names"],
-        "data_hash": manifest["hash"],
+        "data_hash": manifest.get("hash"),
         "data_dir": str(Path(args.data).resolve()),
     }
     rows, paths = [], []
@@ -170,14 +176,44 @@ def train_command(args: argparse.Namespace) -> dict[str, Any]:
                           seed=args.seed, threads=args.threads,
                           time_budget_s=args.time_budget, chunk=args.chunk,
                           eval_every=args.eval_every)  # fmt: skip
-        model, rec = train(
-            data["z"][ok], data["u"][ok], cfg, np.asarray(spec["u_lo"]), np.asarray(spec["u_hi"]),
-            meta=meta, progress=not args.no_progress,
-        )  # fmt: skip
+        try:
+            model, rec = train(
+                data["z"][ok], data["u"][ok], cfg, np.asarray(spec["u_lo"]),
+                np.asarray(spec["u_hi"]), meta=meta, progress=not args.no_progress,
+            )  # fmt: skip
+        except ValueError as err:  # e.g. a split that leaves no validation sample
+            raise OptionError(f"--val-fraction {args.val_fraction:g}: {err}") from err
         path = model.save(Path(args.out) / model_filename(hidden))
         paths.append(str(path))
         rows.append(table_row(model))
     return {"models": paths, "rows": rows, "n_failed_excluded": int(np.count_nonzero(~ok))}
+
+
+def data_features(ds: Any, manifest: dict[str, Any]) -> dict[str, Any]:
+    """The data set's layout (``config.features``: input and output names, output
+    bounds), checked; ValueError naming the manifest if it lacks a part."""
+    spec = manifest["config"].get("features")
+    keys = ("input_names", "output_names", "u_lo", "u_hi")
+    if not isinstance(spec, dict) or any(not isinstance(spec.get(k), list) for k in keys):
+        raise ValueError(
+            f"{ds.manifest_path}: config.features must hold the lists {', '.join(keys)} "
+            "(a data set written by dnn generate)"
+        )
+    if len(spec["u_lo"]) != len(spec["output_names"]) or len(spec["u_hi"]) != len(
+        spec["output_names"]
+    ):
+        raise ValueError(f"{ds.manifest_path}: config.features: u_lo and u_hi must have one "
+                         "entry per output name")  # fmt: skip
+    return spec
+
+
+def check_columns(ds: Any, data: dict[str, Any], spec: dict[str, Any]) -> None:
+    """ValueError naming the data set unless z and u have the columns its layout names."""
+    for key, names in (("z", "input_names"), ("u", "output_names")):
+        a = data[key]
+        if a.ndim != 2 or a.shape[1] != len(spec[names]):
+            raise ValueError(f"{ds.out}: {key} has shape {a.shape}, the manifest names "
+                             f"{len(spec[names])} {names}")  # fmt: skip
 
 
 def table_row(model: Any) -> dict[str, Any]:
@@ -248,11 +284,12 @@ def generate_command(args: argparse.Namespace) -> dict[str, Any]:
         raise OptionError(f"--episode-length must be in (0, 1e5] s, got {args.episode_length}")
     if not 0 < args.dt <= 60:
         raise OptionError(f"--dt must be in (0, 60] s, got {args.dt}")
+    if args.address is not None and args.backend != "ray":
+        raise OptionError("--address: a Ray cluster address needs --backend ray")
     cfg = make_config(**DATA_DESIGNS[args.data_design], episode_length=args.episode_length,
                       dt=args.dt, hierarchy_setting=args.hierarchy_setting)  # fmt: skip
     cfg["features"] = feature_config(cfg)
     ds = ShardedDataset(args.out)
-    before = len(ds.manifest()["shards"]) if ds.manifest_path.is_file() else 0
     t0 = time.perf_counter()
     try:
         m = ds.generate("controllers.dnn.generate:hierarchy_episode", args.episodes, args.seed,
@@ -261,12 +298,15 @@ def generate_command(args: argparse.Namespace) -> dict[str, Any]:
     except ValueError as err:
         raise OptionError(f"--out: {err}") from err
     wall = time.perf_counter() - t0
-    made = len(m["shards"]) - before
+    made = len(ds.last_run["generated"])
     # Samples made in this call per second and worker (the mean shard size times made).
     per_worker = m["n_samples"] * made / max(len(m["shards"]), 1) / wall / args.workers
     return {
         "out": str(ds.out), "hash": m["hash"], "complete": m["complete"],
         "episodes": len(m["shards"]), "episodes_generated_now": made,
+        "episodes_regenerated": len(ds.last_run["regenerated"]),
+        "shards_adopted": len(ds.last_run["adopted"]),
+        "manifest_rebuilt": ds.last_run["manifest_rebuilt"],
         "n_samples": m["n_samples"], "n_failed": m["n_failed"], "wall_s": wall,
         "samples_per_s_per_worker": per_worker if made else None,
         "hours_for_900k_per_worker": 9e5 / per_worker / 3600 if made and per_worker else None,
@@ -282,7 +322,7 @@ def bench_command(args: argparse.Namespace) -> dict[str, Any]:
     from controllers.dnn.controller import resolve_model
     from controllers.dnn.dataset import ShardedDataset
     from controllers.dnn.features import FeatureSpec
-    from controllers.dnn.model import DNNModel
+    from controllers.dnn.model import DNNModel, name_mismatch
     from controllers.hierarchy.agents import stage_cost
     from controllers.hierarchy.controller import hierarchy_nmpc
     from controllers.nmpc.problem import ProblemData
@@ -299,14 +339,19 @@ def bench_command(args: argparse.Namespace) -> dict[str, Any]:
     if not data_dir:
         raise OptionError("--data: the model names no data set; give --data DIR")
     try:
-        data = ShardedDataset(data_dir).load()
+        data = ShardedDataset(data_dir).load(require=("z", "success"))
     except (FileNotFoundError, ValueError) as err:
         raise OptionError(f"--data: {err}") from err
     plant = ColdBoxPlant(cv156_mode="pi")
     N = int(model.meta.get("N") or 6)
     spec = FeatureSpec.for_subsystem(plant.subsystems["S1"], N)
-    if model.meta.get("input_names") != spec.input_feature_names:
-        raise OptionError(f"--model: {path} does not fit S1 of this plant (retrain it)")
+    mismatch = name_mismatch("input_names", model.meta.get("input_names"),
+                             spec.input_feature_names)  # fmt: skip
+    if mismatch is not None:
+        raise OptionError(f"--model: {path} does not fit S1 of this plant: {mismatch}")
+    if data["z"].ndim != 2 or data["z"].shape[1] != spec.n_in:
+        raise OptionError(f"--data: {data_dir}: z has shape {data['z'].shape}, the model "
+                          f"takes {spec.n_in} inputs")  # fmt: skip
     # The fast gradient on S1's local problem of the model's data: CV155 from the model's
     # lower output bound (25 % for data of the hierarchy's defaults, 45 % for plain data).
     cv = [i for i, n in enumerate(spec.output_feature_names) if n.endswith(":CV155")]
@@ -370,12 +415,82 @@ def compare_command(args: argparse.Namespace) -> dict[str, Any]:
                    jobs=args.jobs, progress=not args.no_progress)  # fmt: skip
 
 
+# -- dnn export (issue 24, item 4) ----------------------------------------------------------
+def add_export_parser(dsub: Any) -> None:
+    """``cryo-gym dnn export --format onnx|st [--model NAME|PATH] --out DIR [--n N]
+    [--seed S] [--json]``: the model as ``DIR/<model>.onnx`` or ``DIR/<model>.st``
+    (IEC 61131-3 Structured Text), checked against the Python model on N inputs drawn in
+    its training input box (``controllers.dnn.export``)."""
+    ex = dsub.add_parser("export", help="the model as ONNX or IEC 61131-3 Structured Text, "
+                         "checked against the Python model")  # fmt: skip
+    ex.add_argument("--format", required=True, choices=["onnx", "st"],
+                    help="onnx (onnxruntime checks it) or st (Structured Text, checked by "
+                    "its translation to C, compiled and run)")  # fmt: skip
+    ex.add_argument("--model", help="model file or shipped name (default: nn-2-25)")
+    ex.add_argument("--out", required=True, help="folder for the exported file")
+    ex.add_argument("--n", type=int, default=10_000,
+                    help="validation inputs of the check [1, 1000000]")  # fmt: skip
+    ex.add_argument("--seed", type=int, default=0, help="seed of the validation inputs >= 0")
+    ex.add_argument("--json", action="store_true", help="print one JSON object")
+
+
+def writable_folder(option: str, folder: str) -> Path:
+    """``folder``, created if missing, after a test file was written in it; OptionError
+    naming ``option`` otherwise."""
+    import tempfile
+
+    path = Path(folder)
+    if path.exists() and not path.is_dir():
+        raise OptionError(f"{option}: {folder!r} is not a directory")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=path):
+            pass
+    except OSError as err:
+        raise OptionError(f"{option}: cannot write in {folder!r}: {err.strerror or err}") from err
+    return path
+
+
+def export_command(args: argparse.Namespace) -> dict[str, Any]:
+    """Export and check; returns the record of ``controllers.dnn.export.export`` with the
+    model's path and size."""
+    from controllers.dnn.controller import resolve_model
+    from controllers.dnn.export import export
+    from controllers.dnn.model import DNNModel
+
+    if not 1 <= args.n <= 1_000_000:
+        raise OptionError(f"--n must be in [1, 1000000], got {args.n}")
+    if args.seed < 0:
+        raise OptionError(f"--seed must be >= 0, got {args.seed}")
+    path = resolve_model(args.model)
+    try:
+        model = DNNModel.load(path)
+    except (FileNotFoundError, ValueError) as err:
+        raise OptionError(f"--model: {err}") from err
+    if args.format == "onnx":
+        try:
+            import onnx  # noqa: F401
+            import onnxruntime  # noqa: F401
+        except ImportError as err:
+            raise OptionError(
+                f"--format onnx needs the packages onnx and onnxruntime ({err}): "
+                "pip install 'cryo-gym[dnn]'"
+            ) from err
+    out = writable_folder("--out", args.out)
+    rec = export(model, args.format, out, path.stem, source=path.name, n=args.n, seed=args.seed)
+    if not rec["checked"]:
+        print(f"cryo-gym dnn export: warning: {rec['path']} is not checked: {rec['reason']}",
+              file=sys.stderr)  # fmt: skip
+    return {"model": str(path), "model_bytes": path.stat().st_size, **rec}
+
+
 COMMANDS = {
     "generate": generate_command,
     "train": train_command,
     "table2": table2_command,
     "bench": bench_command,
     "compare": compare_command,
+    "export": export_command,
 }
 
 

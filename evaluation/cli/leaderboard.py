@@ -6,7 +6,7 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-from evaluation.cli.options import OptionError
+from evaluation.cli.options import OptionError, add_executor_options
 from evaluation.leaderboard import (
     DEFAULT_SCENARIOS,
     DEFAULT_SEEDS,
@@ -35,6 +35,12 @@ def add_leaderboard_parser(sub: Any) -> None:
         help="add trained policies (rl train --out folders) as rl:DIR rows",
     )
     lb.add_argument(
+        "--trust-pickle",
+        action="store_true",
+        help="for --rl: also read SB3's pickles (model.zip, vecnormalize.pkl) of folders "
+        "without policy.npz; a pickle runs any code planted in it (docs/rl.md)",
+    )
+    lb.add_argument(
         "--scenarios",
         nargs="+",
         metavar="NAME|FILE",
@@ -54,6 +60,7 @@ def add_leaderboard_parser(sub: Any) -> None:
         f"{' '.join(map(str, QUICK_SEEDS))} (explicit lists win)",
     )
     lb.add_argument("--workers", type=int, help="processes [1, 64] (default: the CPU count)")
+    add_executor_options(lb)
     lb.add_argument("--dt", type=float, default=2.0, help="control period, s (0, 600]")
     lb.add_argument("--episode-length", type=float, help="s (default: each scenario's)")
     lb.add_argument("--out", default="out/leaderboard", help="output folder")
@@ -69,6 +76,8 @@ def leaderboard_command(args: argparse.Namespace) -> dict[str, Any]:
     controllers += [f"rl:{d}" for d in args.rl]
     scenarios = args.scenarios or (list(QUICK_SCENARIOS) if args.quick else None)
     seeds = args.seeds or (list(QUICK_SEEDS) if args.quick else None)
+    if args.trust_pickle and not any(c.startswith("rl:") for c in controllers):
+        raise OptionError("--trust-pickle applies to rl:DIR rows (--rl) only")
     try:
         return run_leaderboard(
             controllers,
@@ -79,6 +88,11 @@ def leaderboard_command(args: argparse.Namespace) -> dict[str, Any]:
             dt=args.dt,
             episode_length=args.episode_length,
             progress=not args.no_progress,
+            backend=args.backend,
+            address=args.address,
+            fresh=args.fresh,
+            imports=args.imports,
+            trust_pickle=args.trust_pickle,
         )
     except ValueError as err:
         raise OptionError(str(err)) from err

@@ -12,7 +12,13 @@ import argparse
 from typing import Any
 
 from cryo_gym.signals import OBSERVATION_NOISE_RANGE
-from evaluation.cli.options import OptionError, check_png_path, in_range, parse_options
+from evaluation.cli.options import (
+    OptionError,
+    add_import_option,
+    check_png_path,
+    in_range,
+    parse_options,
+)
 
 
 def add_parser(sub: Any) -> None:
@@ -48,6 +54,7 @@ def add_parser(sub: Any) -> None:
         "run; creates at most its missing directory)",
     )
     ob.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_import_option(ob)
     ob.add_argument(
         "--option",
         action="append",
@@ -70,6 +77,7 @@ def command(args: argparse.Namespace) -> dict[str, Any]:
     """Run ``cryo-gym observe``; returns the JSON record."""
     from controllers import make_controller
     from controllers.estimation import Feedback
+    from cryo_gym.plugins import import_modules
     from cryo_gym.scenarios import ScenarioError, get_scenario
     from evaluation.observer import observe, plot_observer
 
@@ -81,6 +89,10 @@ def command(args: argparse.Namespace) -> dict[str, Any]:
     in_range("--band", args.band, 0.01, 1000.0, "W")
     if args.plot:
         check_png_path("--plot", args.plot)
+    try:
+        import_modules(args.imports)
+    except ValueError as err:
+        raise OptionError(str(err)) from err
     try:
         get_scenario(args.scenario)
     except ScenarioError as err:

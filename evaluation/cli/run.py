@@ -7,7 +7,13 @@ import argparse
 from typing import Any
 
 from cryo_gym.signals import OBSERVATION_NOISE_RANGE
-from evaluation.cli.options import OptionError, check_png_path, in_range, parse_options
+from evaluation.cli.options import (
+    OptionError,
+    add_import_option,
+    check_png_path,
+    in_range,
+    parse_options,
+)
 
 
 def add_parser(sub: Any) -> None:
@@ -39,6 +45,14 @@ def add_parser(sub: Any) -> None:
         "creates at most its missing directory)",
     )
     rn.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_import_option(rn)
+    rn.add_argument(
+        "--trust-pickle",
+        action="store_true",
+        help="for --controller rl:DIR: also read SB3's pickles (model.zip, vecnormalize.pkl) "
+        "of a folder without policy.npz; a pickle runs any code planted in it, so only for "
+        "folders from someone you trust (docs/rl.md)",
+    )
     rn.add_argument(
         "--option",
         action="append",
@@ -52,6 +66,7 @@ def add_parser(sub: Any) -> None:
 def command(args: argparse.Namespace) -> dict[str, Any]:
     """Run ``cryo-gym run``; returns the JSON record."""
     from controllers import make_controller
+    from cryo_gym.plugins import import_modules
     from cryo_gym.scenarios import ScenarioError, get_scenario
     from evaluation import plot_episode, run_episode
 
@@ -63,10 +78,18 @@ def command(args: argparse.Namespace) -> dict[str, Any]:
     if args.plot:
         check_png_path("--plot", args.plot)
     try:
+        import_modules(args.imports)
+    except ValueError as err:
+        raise OptionError(str(err)) from err
+    try:
         get_scenario(args.scenario)
     except ScenarioError as err:
         raise OptionError(f"--scenario: {err}") from err
     options = parse_options(args.option)
+    if args.trust_pickle:
+        if not args.controller.startswith("rl:"):
+            raise OptionError("--trust-pickle applies to --controller rl:DIR only")
+        options["trust_pickle"] = True
     try:
         controller = make_controller(args.controller, period=args.dt, **options)
     except (ValueError, TypeError) as err:

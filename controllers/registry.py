@@ -7,7 +7,11 @@ declares ``[project.entry-points."cryo_gym.controllers"] my-name = "my_pkg.modul
 ``module:attr``, a Controller subclass or a factory importable from ``module``. A factory
 takes the controller's keyword options (``period`` among them) and returns a Controller.
 ``runtime_registrations()`` gives what ``register_controller`` added beyond the built-ins,
-which the sweeps ship to their workers."""
+which the sweeps ship to their workers.
+
+Each model-based controller also has a built-in output-feedback variant, ``NAME+ekf``: the
+same controller with ``observer="ekf"`` (``controllers.estimation``; oracles "estimated"),
+so that the leaderboard lists it as its own row."""
 
 from __future__ import annotations
 
@@ -46,6 +50,16 @@ def _hier_dnn(**kw: Any) -> Controller:
     return HierarchicalDNN(**kw)
 
 
+def _with_ekf(factory: Callable[..., Controller]) -> Callable[..., Controller]:
+    """``factory`` with ``observer="ekf"`` (an ``observer`` option overrides it)."""
+
+    def make(**kw: Any) -> Controller:
+        kw.setdefault("observer", "ekf")
+        return factory(**kw)
+
+    return make
+
+
 CONTROLLERS: dict[str, Callable[..., Controller]] = {
     "pi": DecentralizedPI,
     "pi-classic": lambda **kw: DecentralizedPI(pairing="classic", **kw),
@@ -55,6 +69,10 @@ CONTROLLERS: dict[str, Callable[..., Controller]] = {
     "hier-ipopt": _hier("ipopt"),
     "hier-dnn": _hier_dnn,
 }
+MODEL_BASED = ("nmpc-fg", "nmpc-ipopt", "hier-fg", "hier-ipopt", "hier-dnn")
+"""The controllers that read the plant through ``controllers.estimation.Feedback``."""
+for _name in MODEL_BASED:
+    CONTROLLERS[f"{_name}+ekf"] = _with_ekf(CONTROLLERS[_name])
 
 
 BUILTIN = tuple(CONTROLLERS)

@@ -2,11 +2,12 @@
 
     python -m evaluation.robustness [--scenario paper-pulses] [--runs hier-fg@2 ...]
                                      [--load-offsets -1,-0.5,0,0.5,1] [--model PATH]
-                                     [--jobs J] [--out DIR] [--json]
+                                     [--observation-noise X] [--jobs J] [--out DIR] [--json]
     python -m evaluation.robustness --suite [--runs hier-fg@2 ...] [--scenarios a,b,...]
                                      [--seeds 0,1,2] [--load-offsets -1,0,1]
                                      [--baselines pi@2,pi-classic@2] [--episode-length S]
-                                     [--model PATH] [--jobs J] [--out DIR] [--json]
+                                     [--model PATH] [--observation-noise X] [--jobs J]
+                                     [--out DIR] [--json]
 
 The hierarchy's set-point optimiser (Py-BOBYQA with a fixed budget) and the truncated local
 solves make J_c_cl on one deterministic scenario sensitive to rounding-level changes of the
@@ -14,29 +15,31 @@ model or the solvers: a single episode is one sample, not a figure. This benchma
 controller of ``--runs`` (``name@period``, period in s) on copies of ``--scenario`` whose
 whole load profile is shifted by each of ``--load-offsets`` [W] (a shift of 1 W is 0.25 %
 of the baseline), and reports per controller the J_c_cl of every copy and their median,
-minimum and maximum. ``--model`` is passed to ``hier-dnn`` runs.
+minimum and maximum. ``--model`` is passed to ``hier-dnn`` runs. A run may carry controller
+options after its name, in the same argument: ``"hier-fg+ekf@2 mismatch=0.03"`` (the
+label then holds them). ``--observation-noise`` turns the env's sensor noise on (a multiple
+of ``SENSOR_NOISE_STD``) for every episode.
 
 Writes ``robustness.md``, ``robustness.json`` and ``robustness.png`` (J_c_cl against the
-shift) to ``--out``: ``scenario``,
-``load_offsets_W``, ``runs`` (one record per episode: ``label``, ``controller``,
-``period``, ``offset_W``, ``J_c_cl``, ``terminated``, ``termination_reason``,
-``update_max_s``) and ``summary`` (per label: ``median``, ``min``, ``max``,
-``n_terminated``).
+shift) to ``--out``: ``scenario``, ``load_offsets_W``, ``observation_noise``, ``runs`` (one
+record per episode: ``label``, ``controller``, ``period``, ``options``, ``scenario``,
+``seed``, ``offset_W``, ``J_c_cl``, ``terminated``, ``termination_reason``,
+``update_max_s``, ``simulated_s``, ``oracles``, ``failed_updates``, ``observer_update_s``:
+the estimator's {median, max, mean} update time or None) and ``summary`` (per label:
+``median``, ``min``, ``max``, ``n_terminated``, ``oracles``).
 
 ``--suite`` runs every controller of ``--runs`` and the two PI pairings (``--baselines``) on
 every built-in scenario (or ``--scenarios``), for each seed of ``--seeds`` where the
 scenario draws from the seed (PRBS; the others once, seed 0) and each load shift of
-``--load-offsets`` (default -1, 0, +1 W; a PRBS of the load is shifted with it). A run
-spec may carry controller options: ``hier-fg@2:tail=0,budget=8``. It reports per run and
-scenario the median, minimum and maximum J_c_cl over the episodes, their spread max / min,
-the ratio of the median to the better baseline's median (``better_baseline``: the lower
-median), the terminations, and those where every baseline completed the same episode.
-Writes ``robustness.json``, ``robustness.md`` and ``robustness.png`` (median with min-max
-bars per scenario, log scale; ``--figure PATH`` writes it there instead) to ``--out``.
-The suite's JSON record: ``suite`` (True), ``scenarios``, ``seeds``, ``load_offsets_W``,
-``baselines`` (labels), ``labels`` (the runs' labels), ``runs`` (one record per episode:
-``label``, ``controller``, ``period``, ``options``, ``scenario``, ``seed``, ``offset_W``,
-``J_c_cl``, ``terminated``, ``termination_reason``, ``update_max_s``, ``simulated_s``) and
+``--load-offsets`` (default -1, 0, +1 W; a PRBS of the load is shifted with it). It reports
+per run and scenario the median, minimum and maximum J_c_cl over the episodes, their spread
+max / min, the ratio of the median to the better baseline's median (``better_baseline``:
+the lower median), the terminations, and those where every baseline completed the same
+episode. Writes ``robustness.json``, ``robustness.md`` and ``robustness.png`` (median with
+min-max bars per scenario, log scale; ``--figure PATH`` writes it there instead) to
+``--out``. The suite's JSON record: ``suite`` (True), ``scenarios``, ``seeds``,
+``load_offsets_W``, ``baselines`` (their specs), ``labels`` (the runs' specs, the labels of
+the suite), ``observation_noise``, ``runs`` (one record per episode, as above) and
 ``summary`` (label -> scenario -> ``median``, ``min``, ``max``, ``spread``, ``n``,
 ``n_terminated``, ``n_terminated_where_baselines_complete``, ``update_max_s``,
 ``ratio_to_better_baseline``, ``better_baseline``).
@@ -54,6 +57,7 @@ from typing import Any
 import numpy as np
 
 from cryo_gym import jsonio
+from cryo_gym.signals import OBSERVATION_NOISE_RANGE
 
 DEFAULT_RUNS = ("hier-fg@2", "hier-dnn@2", "hier-dnn@0.7")
 DEFAULT_OFFSETS = (-1.0, -0.5, 0.0, 0.5, 1.0)
@@ -65,7 +69,8 @@ SUITE_BASELINES = ("pi@2", "pi-classic@2")
 
 def parse_run(spec: str) -> tuple[str, float]:
     """``"name@period"`` -> (name, period [s]); ValueError naming the spec otherwise."""
-    name, sep, period = spec.partition("@")
+    head = spec.split()[0].partition(":")[0] if spec.split() else ""
+    name, sep, period = head.partition("@")
     try:
         value = float(period) if sep else float("nan")
     except ValueError:
@@ -76,17 +81,25 @@ def parse_run(spec: str) -> tuple[str, float]:
 
 
 def parse_spec(spec: str) -> tuple[str, float, dict[str, Any]]:
-    """``"name@period[:key=value,...]"`` -> (name, period [s], options); option values are
-    read as int, then float, else kept as strings (as ``cryo-gym run --option``)."""
-    head, _, opts = spec.partition(":")
-    name, period = parse_run(head)
+    """A run spec -> (name, period [s], options). Options follow the period after a colon,
+    comma-separated (``"hier-fg@2:tail=0,budget=8"``), or after a space in the same argument
+    (``"hier-fg+ekf@2 mismatch=0.03"``); values are read as ``--option``'s: int, else float,
+    else string."""
+    name, period = parse_run(spec)
+    first, *rest = spec.split()
+    items = [*filter(None, first.partition(":")[2].split(",")), *rest]
     options: dict[str, Any] = {}
-    for item in filter(None, opts.split(",")):
-        key, eq, value = item.partition("=")
+    for item in items:
+        key, eq, text = item.partition("=")
         if not key or not eq:
-            raise ValueError(f"--runs: options must be key=value, got {item!r} in {spec!r}")
-        options[key] = _value(value)
+            raise ValueError(f"--runs: options must be KEY=VALUE, got {item!r} in {spec!r}")
+        options[key] = _value(text)
     return name, period, options
+
+
+def run_options(spec: str) -> dict[str, Any]:
+    """The controller options of a run spec (``parse_spec``)."""
+    return parse_spec(spec)[2]
 
 
 def _value(text: str) -> Any:
@@ -96,6 +109,13 @@ def _value(text: str) -> Any:
         except ValueError:
             pass
     return text
+
+
+def label(spec: str) -> str:
+    """A run's label: "name period s", then its options if the spec has any."""
+    name, period, options = parse_spec(spec)
+    opts = ",".join(f"{k}={v}" for k, v in options.items())
+    return f"{name} {period:g} s" + (f" {opts}" if opts else "")
 
 
 def shifted(scenario: Any, offset: float) -> Any:
@@ -115,36 +135,52 @@ def shifted(scenario: Any, offset: float) -> Any:
                                prbs=prbs)  # fmt: skip
 
 
-def _label(spec: str) -> str:
-    """A run's label: "name period s", then its options if the spec has any."""
-    name, period, options = parse_spec(spec)
-    opts = ",".join(f"{k}={v}" for k, v in options.items())
-    return f"{name} {period:g} s" + (f" {opts}" if opts else "")
+def _check_noise(observation_noise: float) -> float:
+    lo, hi = OBSERVATION_NOISE_RANGE
+    if not lo <= observation_noise <= hi:
+        raise ValueError(f"--observation-noise must be in [{lo:g}, {hi:g}] x SENSOR_NOISE_STD, "
+                         f"got {observation_noise:g}")  # fmt: skip
+    return float(observation_noise)
 
 
-def _run(job: tuple[str, float, str, float, str | None]) -> dict[str, Any]:
-    spec, _period, scenario_name, offset, model = job
+def _episode(job: dict[str, Any]) -> dict[str, Any]:
+    """One episode of a run spec on a shifted scenario; the record of both modes."""
     from controllers import make_controller
     from cryo_gym.scenarios import get_scenario
     from evaluation import run_episode
 
+    spec, model, noise = job["spec"], job["model"], job["noise"]
     name, period, options = parse_spec(spec)
     kw: dict[str, Any] = dict(options)
-    if name == "hier-dnn" and model:
+    if name.startswith("hier-dnn") and model:
         kw.setdefault("model", model)
     ctrl = make_controller(name, period=period, **kw)
-    res = run_episode(ctrl, shifted(get_scenario(scenario_name), offset), dt=period, seed=0)
+    env_kw: dict[str, Any] = {"observation_noise": noise} if noise else {}
+    if job.get("episode_length") is not None:
+        env_kw["episode_length"] = float(job["episode_length"])
+    scen = shifted(get_scenario(job["scenario"]), job["offset"])
+    res = run_episode(ctrl, scen, dt=period, seed=job["seed"], **env_kw)
     rec = res.summary()
     return {
-        "label": _label(spec),
-        "controller": name,
-        "period": period,
-        "offset_W": offset,
-        "J_c_cl": float(rec["J_c_cl"]),
-        "terminated": bool(rec["terminated"]),
+        "label": job.get("label") or label(spec), "controller": name, "period": period,
+        "options": options,
+        "scenario": job["scenario"], "seed": job["seed"], "offset_W": job["offset"],
+        "J_c_cl": float(rec["J_c_cl"]), "terminated": bool(rec["terminated"]),
         "termination_reason": rec["termination_reason"],
         "update_max_s": float(rec["compute_time_s"]["max"]),
-    }
+        "simulated_s": float(rec["simulated_s"]),
+        "oracles": dict(rec.get("oracles", {})),
+        "failed_updates": int(rec.get("failed_updates", 0)),
+        "observer_update_s": rec.get("observer", {}).get("update_time_s"),
+    }  # fmt: skip
+
+
+def _labels(runs: tuple[str, ...]) -> list[str]:
+    labels = [label(s) for s in runs]  # a bad spec fails here, before any episode
+    repeated = sorted({lab for lab in labels if labels.count(lab) > 1})
+    if repeated:
+        raise ValueError(f"--runs: {', '.join(repeated)} given more than once")
+    return labels
 
 
 def robustness(
@@ -153,6 +189,7 @@ def robustness(
     offsets: tuple[float, ...] = DEFAULT_OFFSETS,
     model: str | None = None,
     jobs: int = 1,
+    observation_noise: float = 0.0,
 ) -> dict[str, Any]:
     """Run every (controller, offset) episode; returns the JSON record of the module."""
     from cryo_gym.scenarios import get_scenario
@@ -162,67 +199,47 @@ def robustness(
         raise ValueError("--load-offsets: at least one offset is needed")
     if jobs < 1:
         raise ValueError(f"--jobs must be >= 1, got {jobs}")
-    specs = [(s, parse_spec(s)[1]) for s in runs]
-    todo = [(spec, p, scenario, float(o), model) for spec, p in specs for o in offsets]
+    labels = _labels(runs)
+    noise = _check_noise(observation_noise)
+    todo = [{"spec": s, "scenario": scenario, "seed": 0, "offset": float(o), "model": model,
+             "noise": noise} for s in runs for o in offsets]  # fmt: skip
     records: list[dict[str, Any]] = []
     with ProcessPoolExecutor(max_workers=jobs) as pool:
-        for i, rec in enumerate(pool.map(_run, todo), 1):
+        for i, rec in enumerate(pool.map(_episode, todo), 1):
             records.append(rec)
             print(f"[{i}/{len(todo)}] {rec['label']} {rec['offset_W']:+g} W: "
                   f"J_c_cl {rec['J_c_cl']:,.0f}", file=sys.stderr, flush=True)  # fmt: skip
-    summary: dict[str, dict[str, float]] = {}
-    for spec, _p in specs:
-        lab = _label(spec)
-        js = np.array([r["J_c_cl"] for r in records if r["label"] == lab])
+    summary: dict[str, dict[str, Any]] = {}
+    for lab in labels:
+        mine = [r for r in records if r["label"] == lab]
+        js = np.array([r["J_c_cl"] for r in mine])
         summary[lab] = {
             "median": float(np.median(js)),
             "min": float(js.min()),
             "max": float(js.max()),
-            "n_terminated": int(sum(r["terminated"] for r in records if r["label"] == lab)),
+            "n_terminated": int(sum(r["terminated"] for r in mine)),
+            "oracles": mine[0]["oracles"],
         }
     return {"scenario": scenario, "load_offsets_W": [float(o) for o in offsets],
-            "runs": records, "summary": summary}  # fmt: skip
+            "observation_noise": noise, "runs": records, "summary": summary}  # fmt: skip
 
 
 def table(result: dict[str, Any]) -> str:
     """Markdown: one row per controller, one column per load offset, then the spread."""
     offs = result["load_offsets_W"]
     head = " | ".join(f"{o:+g} W" for o in offs)
-    rows = [f"| run | {head} | median | min - max | terminated |",
-            "|---|" + "---|" * (len(offs) + 3)]  # fmt: skip
+    rows = [f"| run | {head} | median | min - max | terminated | oracles |",
+            "|---|" + "---|" * (len(offs) + 4)]  # fmt: skip
     for lab, s in result["summary"].items():
         cells = []
         for o in offs:
             r = next(r for r in result["runs"] if r["label"] == lab and r["offset_W"] == o)
             cells.append(f"{r['J_c_cl']:,.0f}" + ("†" if r["terminated"] else ""))
-        rows.append(f"| {lab} | {' | '.join(cells)} | {s['median']:,.0f} | "
-                    f"{s['min']:,.0f} - {s['max']:,.0f} | {s['n_terminated']} |")  # fmt: skip
+        oracles = ", ".join(f"{k}: {v}" for k, v in sorted(s["oracles"].items())) or "none"
+        spread = f"{s['min']:,.0f} - {s['max']:,.0f}"
+        rows.append(f"| {lab} | {' | '.join(cells)} | {s['median']:,.0f} | {spread} | "
+                    f"{s['n_terminated']} | {oracles} |")  # fmt: skip
     return "\n".join(rows)
-
-
-def _suite_episode(job: tuple) -> dict[str, Any]:
-    spec, scenario_name, seed, offset, model, episode_length = job
-    from controllers import make_controller
-    from cryo_gym.scenarios import get_scenario
-    from evaluation import run_episode
-
-    name, period, options = parse_spec(spec)
-    kw: dict[str, Any] = dict(options)
-    if name == "hier-dnn" and model:
-        kw.setdefault("model", model)
-    ctrl = make_controller(name, period=period, **kw)
-    extra = {} if episode_length is None else {"episode_length": float(episode_length)}
-    scen = shifted(get_scenario(scenario_name), offset)
-    res = run_episode(ctrl, scen, dt=period, seed=seed, **extra)
-    rec = res.summary()
-    return {
-        "label": spec, "controller": name, "period": period, "options": options,
-        "scenario": scenario_name, "seed": seed, "offset_W": offset,
-        "J_c_cl": float(rec["J_c_cl"]), "terminated": bool(rec["terminated"]),
-        "termination_reason": rec["termination_reason"],
-        "update_max_s": float(rec["compute_time_s"]["max"]),
-        "simulated_s": float(rec["simulated_s"]),
-    }  # fmt: skip
 
 
 def suite(
@@ -234,6 +251,7 @@ def suite(
     model: str | None = None,
     jobs: int = 1,
     episode_length: float | None = None,
+    observation_noise: float = 0.0,
 ) -> dict[str, Any]:
     """Every run and baseline on every scenario, seed (random scenarios) and load shift;
     returns the suite's JSON record (module docstring)."""
@@ -250,14 +268,16 @@ def suite(
     labels = list(dict.fromkeys([*runs, *baselines]))
     for spec in labels:
         parse_spec(spec)  # a bad spec fails here
+    noise = _check_noise(observation_noise)
     todo = [
-        (spec, n, seed, float(o), model, episode_length)
+        {"spec": spec, "label": spec, "scenario": n, "seed": seed, "offset": float(o),
+         "model": model, "noise": noise, "episode_length": episode_length}
         for n in names for seed in (seeds if scen[n].random else (0,))
         for o in offsets for spec in labels
     ]  # fmt: skip
     records: list[dict[str, Any]] = []
     with ProcessPoolExecutor(max_workers=jobs) as pool:
-        for i, rec in enumerate(pool.map(_suite_episode, todo), 1):
+        for i, rec in enumerate(pool.map(_episode, todo), 1):
             records.append(rec)
             print(f"[{i}/{len(todo)}] {rec['label']} {rec['scenario']} seed {rec['seed']} "
                   f"{rec['offset_W']:+g} W: J_c_cl {rec['J_c_cl']:,.1f}"
@@ -266,7 +286,7 @@ def suite(
     return {
         "suite": True, "scenarios": list(names), "seeds": [int(x) for x in seeds],
         "load_offsets_W": [float(o) for o in offsets], "baselines": list(baselines),
-        "labels": labels, "runs": records,
+        "labels": labels, "observation_noise": noise, "runs": records,
         "summary": _suite_summary(records, labels, names, tuple(baselines)),
     }  # fmt: skip
 
@@ -403,11 +423,19 @@ def main(argv: list[str] | None = None) -> int:
                                  formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
     ap.add_argument("--scenario", default="paper-pulses")
     ap.add_argument("--runs", nargs="+", default=None,
-                    help="name@period [s] (suite: name@period[:key=value,...])")  # fmt: skip
+                    help='name@period [s], optionally with controller options: '
+                         '"hier-fg@2:tail=0,budget=8" or '
+                         '"hier-fg+ekf@2 mismatch=0.03"')  # fmt: skip
     ap.add_argument("--load-offsets", default=None,
                     help="comma-separated load shifts [W] (default -1,-0.5,0,0.5,1; suite "
                          "-1,0,1)")  # fmt: skip
     ap.add_argument("--model", default=None, help="model file for hier-dnn runs")
+    ap.add_argument(
+        "--observation-noise",
+        type=float,
+        default=0.0,
+        help="sensor noise, a multiple of SENSOR_NOISE_STD [0, 10] (default 0)",
+    )
     ap.add_argument("--jobs", type=int, default=1)
     ap.add_argument("--out", default="results/robustness")
     ap.add_argument("--json", action="store_true", help="print the JSON record")
@@ -440,10 +468,10 @@ def main(argv: list[str] | None = None) -> int:
             names = tuple(x.strip() for x in a.scenarios.split(",")) if a.scenarios else None
             base = tuple(x.strip() for x in a.baselines.split(",") if x.strip())
             result = suite(tuple(a.runs or SUITE_RUNS), names, seeds, offsets, base, a.model,
-                           a.jobs, a.episode_length)  # fmt: skip
+                           a.jobs, a.episode_length, a.observation_noise)  # fmt: skip
         else:
             result = robustness(a.scenario, tuple(a.runs or DEFAULT_RUNS), offsets, a.model,
-                                a.jobs)  # fmt: skip
+                                a.jobs, a.observation_noise)  # fmt: skip
     except ValueError as err:
         ap.error(str(err))
     out = Path(a.out)

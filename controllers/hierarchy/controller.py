@@ -30,7 +30,10 @@ the default), tail (0/1), tail_tau (the tail's relaxation time constant, s; 0, t
 default: the quasi-steady values from the end of each move on), tail_length (s; default the
 plant's slowest time constant), tail_terms ("all", default: every local tail holds all
 four terms; "own": each its own outputs, S1 with M_out), tail_moves ("every", default, or
-"last"), anchor (0/1), desired (0/1: J_c(r^d) at every update).
+"last"), anchor (0/1), desired (0/1: J_c(r^d) at every update), observer ("none", or
+"ekf": step 1 reads the estimate of an extended Kalman filter on the observation instead,
+no oracle), mismatch (the model's parameter errors) and the ``ekf_*`` tuning
+(``controllers.estimation.Feedback``).
 ``statistics()`` summarises the real-time accounting of the episode (docs/hierarchy.md).
 """
 
@@ -43,6 +46,7 @@ from typing import Any
 import numpy as np
 
 from controllers.base import Controller
+from controllers.estimation import attach_feedback
 from controllers.hierarchy.agents import NMPCAgent, OpenLoopAgent
 from controllers.hierarchy.coordinator import (
     DEFAULT_BOUNDS,
@@ -199,6 +203,9 @@ class HierarchicalController(Controller):
         anchor: int | bool = True,
         desired: int | bool = True,
         recorder: Recorder | None = None,
+        observer: str = "none",
+        mismatch: Any = 0.0,
+        **observer_options: Any,
     ) -> None:
         if solver not in SOLVERS:
             raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
@@ -250,6 +257,7 @@ class HierarchicalController(Controller):
                                  f"each, got {steps!r}")  # fmt: skip
             self.N = len(self.steps)
         self.name = "hier-fg" if solver == "fast_gradient" else f"hier-{solver}"
+        attach_feedback(self, observer, mismatch, observer_options)
         self.settings = CoordinatorSettings(
             fp=FixedPointSettings(n_max=fp_max, tol=fp_tol, relaxation=relaxation,
                                   anderson=bool(anderson), memory=anderson_memory),
@@ -300,7 +308,7 @@ class HierarchicalController(Controller):
         if env is None or not hasattr(env, "snapshot"):
             raise ValueError("HierarchicalController needs the env (its snapshot())")
         self.env = env
-        plant = env.plant
+        plant = self.feedback.model(env)
         agents = {name: self.make_agent(plant, name) for name in plant.subsystems}
         settings = dataclasses.replace(self.settings, tail=self.tail_model(plant))
         self.coordinator = Coordinator(agents, settings, self.recorder)
@@ -312,7 +320,7 @@ class HierarchicalController(Controller):
             self.anchor = _ANCHORS[key]
             self.anchor.reset()
         self.row_times = next(iter(agents.values())).prediction.row_times
-        snap = env.snapshot()
+        snap = self.feedback.reset(obs, info, env)
         self.r = np.array([snap.setpoints[k] for k in SETPOINT_ORDER])
         self.warm = {
             n: np.tile([snap.u[plant.input_names.index(i)] for i in a.sub.input_names],
@@ -325,7 +333,7 @@ class HierarchicalController(Controller):
         self.r_history: list[np.ndarray] = []
 
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
-        snap = self.env.snapshot()
+        snap = self.feedback.snapshot(obs, info)
         routing = self.coordinator.routing
         v_now = np.array([snap.coupling[str(s)] for s in routing.v_in_signals])
         times = self.row_times

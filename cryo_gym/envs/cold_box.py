@@ -140,7 +140,13 @@ from cryo_gym.parameters import BAR, PlantParams
 from cryo_gym.plant import DOMAIN_TOLERANCE, shared_plant
 from cryo_gym.scenarios import SETPOINT_NAMES, SETPOINT_RANGES, Scenario, get_scenario
 from cryo_gym.scenarios.base import LOAD_RANGE
-from cryo_gym.signals import MEASURED_TAGS, OBSERVATION_BOUNDS, REFERENCE_ACTION, SENSOR_NOISE_STD
+from cryo_gym.signals import (
+    MEASURED_TAGS,
+    OBSERVATION_BOUNDS,
+    OBSERVATION_NOISE_RANGE,
+    REFERENCE_ACTION,
+    SENSOR_NOISE_STD,
+)
 from cryo_gym.simulator import PlantSimulator
 from cryo_gym.steady_state import initial_steady_state
 from cryo_gym.validation import flag, integer, real
@@ -160,7 +166,7 @@ INFO_FULL_KEYS = (
 
 
 def _checked_noise(value: Any) -> float:
-    return real("observation_noise", value, 0.0, 10.0, example=1.0)
+    return real("observation_noise", value, *OBSERVATION_NOISE_RANGE, example=1.0)
 
 
 def _checked_reward_scale(value: Any) -> float:

@@ -402,8 +402,13 @@ def test_normalized_env_maps_actions_observations_and_rewards() -> None:
                                list(info["observation"].values()), rtol=1e-5)  # fmt: skip
     _, r, _, _, i = e.step(np.array([-1.0, 0.0, 1.0], dtype=np.float32))
     np.testing.assert_allclose(i["applied_action"], [0.0, 27.5, 12.0], rtol=1e-6)
-    assert r == pytest.approx(-phys.reward_scale * sum(sum(row[1:]) for row in i["cost_grid"]))
+    x = phys.reward_scale * sum(sum(row[1:]) for row in i["cost_grid"])
+    assert r == pytest.approx(-x / (1 + x))  # the bounded transform of the scaled cost
     assert NormalizedActions(phys).action_space == e.action_space
+    lin = gym.make("CryoColdBoxNormalized-v0", scenario="nominal", reward_transform="linear")
+    lin.reset(seed=0)
+    _, r, _, _, i = lin.step(np.array([-1.0, 0.0, 1.0], dtype=np.float32))
+    assert r == pytest.approx(-x)
 
 
 def test_normalized_env_is_of_order_one_under_the_pi_baseline() -> None:
@@ -425,7 +430,7 @@ def test_normalized_env_is_of_order_one_under_the_pi_baseline() -> None:
         scaled.append(obs)
         done = term or trunc
     assert not term
-    assert -2.0 < np.mean(rewards) < -0.5  # about -1 per 2 s step
+    assert -0.9 < np.mean(rewards) < -0.2  # the bounded -x / (1 + x) of x about 1 per step
     assert np.max(np.abs(scaled)) < 4.0
 
 
@@ -476,3 +481,91 @@ def test_boolean_actions_are_refused(action) -> None:
     env.reset(seed=0)
     with pytest.raises(ValueError, match="got booleans"):
         env.step(action)
+
+
+def _assert_finite(value, where: str) -> None:
+    """Every number in ``value`` (dicts, lists, arrays, numbers) is finite."""
+    if isinstance(value, dict):
+        for k, v in value.items():
+            _assert_finite(v, f"{where}.{k}")
+    elif isinstance(value, (list, tuple)) or (
+        isinstance(value, np.ndarray) and value.dtype == object
+    ):
+        for i, v in enumerate(value):
+            _assert_finite(v, f"{where}[{i}]")
+    elif isinstance(value, np.ndarray) and value.dtype.kind == "f":
+        assert np.isfinite(value).all(), where
+    elif isinstance(value, float):
+        assert np.isfinite(value), f"{where} = {value}"
+
+
+@pytest.mark.parametrize("env_id", ["CryoColdBox-v0", "CryoColdBoxNormalized-v0"])
+def test_random_actions_never_give_a_non_finite_value(env_id: str) -> None:
+    """Soak: 2,000 steps of clipped-Gaussian and uniform actions on the [-1, 1] scale
+    (mapped onto the physical ranges for CryoColdBox-v0), dozens of episodes ending in
+    every way: every observation, reward and info value finite, the rewards of the
+    normalised env in (-1, 0]."""
+    e = gym.make(env_id, scenario="prbs")
+    lo, hi = e.action_space.low, e.action_space.high
+    rng = np.random.default_rng(0)
+    obs, info = e.reset(seed=0)
+    _assert_finite(info, "reset info")
+    ends = 0
+    for k in range(2000):
+        u = np.clip(rng.normal(0.0, 1.0, 3), -1, 1) if k % 2 else rng.uniform(-1, 1, 3)
+        obs, r, term, trunc, info = e.step((lo + (u + 1) / 2 * (hi - lo)).astype(np.float32))
+        _assert_finite(obs, "obs")
+        _assert_finite(float(r), "reward")
+        _assert_finite(info, "info")
+        if env_id == "CryoColdBoxNormalized-v0":
+            assert -1.0 < r <= 0.0
+        if term or trunc:
+            ends += term
+            obs, info = e.reset()
+    assert ends >= 10  # the soak reaches the domain's edges
+    e.close()
+
+
+@pytest.mark.parametrize("mode", ["NextStep", "SameStep"])
+def test_random_actions_never_give_a_non_finite_value_in_the_batched_envs(mode: str) -> None:
+    from cryo_gym.envs.vector import CryoColdBoxNormalizedVectorEnv, CryoColdBoxVectorEnv
+
+    rng = np.random.default_rng(1)
+    for venv in (
+        CryoColdBoxNormalizedVectorEnv(8, scenario="prbs", autoreset_mode=mode),
+        CryoColdBoxVectorEnv(4, scenario="prbs", autoreset_mode=mode, info_level="full"),
+    ):
+        lo, hi = venv.single_action_space.low, venv.single_action_space.high
+        obs, info = venv.reset(seed=1)
+        ends = 0
+        for _ in range(250):
+            u = np.clip(rng.normal(0.0, 1.0, (venv.num_envs, 3)), -1, 1)
+            obs, r, term, trunc, info = venv.step(lo + (u + 1) / 2 * (hi - lo))
+            _assert_finite(obs, "obs")
+            _assert_finite(r, "reward")
+            _assert_finite(info, "infos")
+            ends += int(term.sum())
+        assert ends >= 5
+        venv.close()
+
+
+def test_non_finite_end_of_step_outputs_give_the_last_finite_ones() -> None:
+    """Rule 6 of the control step, forced: NaN tags, a NaN cost-grid instant and an
+    out-of-table margin become the last finite tags, a dropped instant (the reward from
+    the others) and OUT_OF_TABLES_MARGIN."""
+    from cryo_gym.envs.control_step import OUT_OF_TABLES_MARGIN
+
+    e = gym.make("CryoColdBox-v0", scenario="nominal").unwrapped
+    e.reset(seed=0)
+    e.step([55.0, 16.0, 0.72])
+    kernel = e.kernel
+    last = kernel._last_tags[0].copy()
+    tags = np.full((1, last.size), np.nan)
+    grid = [[[1.0, 1.0, 0.0, 2.0, 3.0], [2.0, np.nan, 0.0, 0.0, 1.0]]]
+    cost = np.array([np.nan])
+    out_tags, margin = kernel._finite_results(
+        np.array([0]), slice(None), cost, grid, tags, np.array([-np.inf]), None
+    )
+    np.testing.assert_array_equal(out_tags[0], last)
+    assert grid == [[[1.0, 1.0, 0.0, 2.0, 3.0]]] and cost.tolist() == [6.0]
+    assert margin.tolist() == [OUT_OF_TABLES_MARGIN]

@@ -47,7 +47,13 @@ range.
 ## Rewards
 ``-reward_scale * sum over the cost-grid instants inside the step of sum_s J_s`` with the
 paper's stage costs (``cryo_gym.costs``). Over an episode the rewards sum to
-``-reward_scale * N_sim * J_c_cl``. ``info["J_s"]`` has the stage costs at the end of the
+``-reward_scale * N_sim * J_c_cl``. With ``reward_transform="bounded"`` the reward is
+``-x / (1 + x)`` of that magnitude x (``control_step.bounded_reward``): in (-1, 0], about
+``-x`` while x is small (the default of ``CryoColdBoxNormalized-v0``). Neither changes
+J_c_cl, which the cost grid gives. A step that leaves the domain returns the last finite
+observation and a finite reward, that of its instants whose stage costs are finite (an
+instant outside the property domain is not scored); no observation, reward or info value
+is ever NaN or infinite (``control_step``, rule 6). ``info["J_s"]`` has the stage costs at the end of the
 step, ``info["cost_grid"]`` the (t, J_S1..J_S4) rows of the step.
 
 ## Starting State
@@ -75,7 +81,8 @@ scenario (name, YAML/TOML path or Scenario; default "paper-pulses"), dt (control
 [0.01, 600] s; default 2.0), episode_length ([dt, 1e6] s; default the scenario's duration),
 setpoints (dict overriding the scenario's: a number, a [[t, value], ...] profile or
 "reference"), observation_noise (multiple of SENSOR_NOISE_STD in [0, 10], default 0),
-observe_load (bool), initial_state, reward_scale ((0, 1e6], default 1.0), sim_dt (max
+observe_load (bool), initial_state, reward_scale ((0, 1e6], default 1.0),
+reward_transform ("linear", the default, or "bounded"; see Rewards), sim_dt (max
 integration sub-step [0.01, 10] s, default 1.0), jacobian_every (integer >= 1: ROS2 W^-1
 reuse in sub-steps; default None: once per control step, i.e. every ceil(dt / sim_dt)
 sub-steps of the same size), render_mode (None, "rgb_array", "human"), render_window
@@ -146,6 +153,7 @@ from cryo_gym.validation import flag, integer, real
 
 RESET_OPTIONS = ("scenario", "setpoints", "initial_state")
 INFO_LEVELS = ("full", "minimal")
+REWARD_TRANSFORMS = ("linear", "bounded")
 # info keys of every step; "full" adds INFO_FULL_KEYS (the dicts of all tags and of the
 # observation, the state, ...; about 90 values built per step)
 INFO_MINIMAL_KEYS = (
@@ -181,6 +189,7 @@ class CryoColdBoxEnv(gym.Env):
         observe_load: bool = False,
         initial_state: Any = None,
         reward_scale: float = 1.0,
+        reward_transform: str = "linear",
         sim_dt: float = 1.0,
         jacobian_every: int | None = None,
         render_mode: str | None = None,
@@ -206,6 +215,12 @@ class CryoColdBoxEnv(gym.Env):
         observation_noise = _checked_noise(observation_noise)
         self.observe_load = flag("observe_load", observe_load)
         reward_scale = _checked_reward_scale(reward_scale)
+        if reward_transform not in REWARD_TRANSFORMS:
+            raise ValueError(
+                f"reward_transform must be one of {list(REWARD_TRANSFORMS)}, "
+                f"got {reward_transform!r}"
+            )
+        self.reward_transform = reward_transform
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(
                 f"render_mode must be None or one of {self.metadata['render_modes']}, "
@@ -221,8 +236,8 @@ class CryoColdBoxEnv(gym.Env):
         self.jacobian_every = jacobian_every
         self.settings = StepSettings(
             dt=self.dt, sim_dt=self.sim_dt, jacobian_every=self._w_every(),
-            reward_scale=reward_scale, observation_noise=observation_noise,
-            observe_load=self.observe_load, all_tags=info_level == "full",
+            reward_scale=reward_scale, reward_transform=reward_transform,
+            observation_noise=observation_noise, observe_load=self.observe_load, all_tags=info_level == "full",
         )  # fmt: skip
         self._build_simulator()
         self._base_initial = self._check_initial_state(initial_state)
@@ -377,6 +392,7 @@ class CryoColdBoxEnv(gym.Env):
         self.kernel.start(self._row, x, u0, self.episode_length, self.instance, self.np_random)
         self._started = True
         tags = self._out(x, u0, load0)[0]
+        self.kernel.remember(self._row, tags)
         self._history = {k: [] for k in HISTORY_KEYS}
         if self.render_mode is not None:
             self._record(self.tag_names, tags, load0, r0)

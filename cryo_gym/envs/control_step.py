@@ -22,6 +22,9 @@ once, here, and both give the same bits:
    (``stage_cost_sum``). One plant's few rows are evaluated as Python numbers, a batch's
    as arrays: the same functions and bits (``cryo_gym.costs`` squares numbers and arrays
    alike), but for a NaN M_out, which ``costs.J_S3`` prices 0 as a number, NaN in arrays.
+   With ``reward_transform="bounded"`` the reward is ``-x / (1 + x)`` of the linear
+   reward's magnitude ``x = reward_scale * cost`` (``bounded_reward``): in (-1, 0], about
+   ``-x`` for small costs, near -1 for any large one.
 4. **Flags.** Terminated by the first of ``TERMINATION_REASONS``: an integrator failure or
    a bath limit met during the step, then at its end a non-finite xdot, a property margin
    below -DOMAIN_TOLERANCE, LTB131 <= 0 %, LTB131 >= 100 % (``termination_codes``).
@@ -30,6 +33,14 @@ once, here, and both give the same bits:
    plant's own generator, the set-points, and optionally the load (``observations``). The
    single env's info dict (``step_info``) and the batched env's arrays come from the same
    ``StepResult``.
+6. **Never a non-finite value.** The outputs at the end of a step that leaves the domain
+   can be NaN (a property query outside the tables, an integrator failure). Then the
+   plant's observation and tags are its last finite ones (those of the previous step's
+   end, or of its reset), a cost-grid instant with a non-finite stage cost is dropped
+   (not scored: the plant has no defined outputs there) and the reward is that of the
+   step's other instants, and a property margin of a query outside the tables (-inf,
+   ``min_margins``) is reported as ``OUT_OF_TABLES_MARGIN`` (``finite_results``). So the
+   observation, the reward and every info value are finite on every step.
 
 When every plant steps from the same time (one plant always; a batch reset together), the
 times, sub-step lengths and grid checks are Python floats through the scalar forms of the
@@ -68,6 +79,7 @@ TERMINATION_REASONS = ("integrator_failure", "property_domain", "bath_empty", "b
 _NOISE_STD = np.array([SENSOR_NOISE_STD[n] for n in MEASURED_TAGS])
 _I_RHO_L, _I_RHO_V = SATURATION_KEYS.index("rho_L"), SATURATION_KEYS.index("rho_V")
 _Y_TAGS = ("LTB131", "TTb108", "M_out", "TTb130")  # the regulated outputs (plant.y_names)
+OUT_OF_TABLES_MARGIN = -1e6  # the reported margin of a query outside the tables (rule 6)
 _FEW = 16  # up to so many entries, Python's comparisons are cheaper than numpy reductions
 
 
@@ -166,6 +178,14 @@ def stage_cost_sum(J: Any) -> Any:
     return ((J[0] + J[1]) + J[2]) + J[3]
 
 
+def bounded_reward(cost: Any, reward_scale: float) -> Any:
+    """The bounded reward ``-x / (1 + x)``, ``x = reward_scale * cost`` (>= 0), of a step's
+    summed stage costs (numbers or arrays): in (-1, 0], ``-x`` to first order for small
+    costs (rule 3)."""
+    x = reward_scale * cost
+    return -x / (1.0 + x)
+
+
 def grid_stage_costs(y: np.ndarray, r: np.ndarray) -> np.ndarray:
     """(m, 4) ``stage_costs`` of (m, 4) regulated outputs y and (m, 3) set-points r."""
     return np.array(stage_costs(y.T, r.T)).T
@@ -250,6 +270,7 @@ class StepSettings:
     sim_dt: float
     jacobian_every: int
     reward_scale: float = 1.0
+    reward_transform: str = "linear"
     observation_noise: float = 0.0
     observe_load: bool = False
     all_tags: bool = True
@@ -415,6 +436,12 @@ class ControlStep:
         self.out_tag_names = tuple(plant.tag_names) if s.all_tags else STEP_TAGS
         self._i_measured = np.array([self.out_tag_names.index(k) for k in MEASURED_TAGS])
         self._i_level = self.out_tag_names.index("LTB131")
+        self._i_out_tags = np.array([plant.tag_names.index(k) for k in self.out_tag_names])
+        if getattr(self, "_last_tags", None) is None or self._last_tags.shape[1] != len(
+            self.out_tag_names
+        ):
+            self._last_tags = np.zeros((n, len(self.out_tag_names)))
+            self._last_resid = np.zeros(n)
         self._sat_rows = b.sat.res[0].reshape(n, -1)
         self._values_version = -1  # the load is copied into the new buffers at the next step
         self._w_every = s.jacobian_every
@@ -660,7 +687,12 @@ class ControlStep:
         truncated = self._end_m[sel] <= T[sel]
         if np.count_nonzero(terminated):
             truncated &= ~terminated
-        rewards = -s.reward_scale * cost[sel]
+        resid = self._resid[sel, 0].copy() if s.all_tags else None
+        tags, margin = self._finite_results(idx, sel, cost, cost_grid, tags, margin, resid)
+        if s.reward_transform == "bounded":
+            rewards = bounded_reward(cost[sel], s.reward_scale)
+        else:
+            rewards = -s.reward_scale * cost[sel]
         noisy = s.observation_noise > 0
         rngs = (self.rngs if every else [self.rngs[j] for j in idx.tolist()]) if noisy else []
         obs = observations(
@@ -681,9 +713,51 @@ class ControlStep:
             action_clipped=was_clipped, applied_action=clipped.astype(np.float32),
             setpoints=r, load=load, property_margin=margin, code=code, tags=tags,
             tag_names=self.out_tag_names, observation_names=self.observation_names,
-            state=self.X[sel].copy() if s.all_tags else None,
-            coupling_residual=self._resid[sel, 0].copy() if s.all_tags else None,
+            state=self.X[sel].copy() if s.all_tags else None, coupling_residual=resid,
         )  # fmt: skip
+
+    def _finite_results(
+        self,
+        idx: np.ndarray,
+        sel: Any,
+        cost: np.ndarray,
+        cost_grid: list[list[list[float]]],
+        tags: np.ndarray,
+        margin: np.ndarray,
+        resid: np.ndarray | None,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Rule 6: the step's results of the plants idx made finite in place (cost,
+        cost-grid rows, coupling residuals) or as new arrays (tags, margins, returned); each
+        plant's finite tags and coupling residual kept for the next step. One sum per
+        array when everything is finite (the common case)."""
+        if not math.isfinite(np.add.reduce(cost[sel], axis=None)):
+            for q, j in enumerate(idx.tolist()):
+                if math.isfinite(cost[j]):
+                    continue
+                rows = [row for row in cost_grid[q] if all(map(math.isfinite, row[1:]))]
+                c = 0.0
+                for row in rows:  # time order, as the step adds them
+                    c += stage_cost_sum(row[1:])
+                cost_grid[q][:], cost[j] = rows, c
+        if not math.isfinite(np.add.reduce(tags, axis=None)):
+            tags = tags.copy()
+            bad = ~np.isfinite(tags).all(axis=1)
+            tags[bad] = self._last_tags[idx[bad]]
+        self._last_tags[sel] = tags
+        if resid is not None:
+            if not math.isfinite(np.add.reduce(resid, axis=None)):
+                bad = ~np.isfinite(resid)
+                resid[bad] = self._last_resid[idx[bad]]
+            self._last_resid[sel] = resid
+        if not math.isfinite(np.add.reduce(margin, axis=None)):
+            margin = np.where(np.isfinite(margin), margin, OUT_OF_TABLES_MARGIN)
+        return tags, margin
+
+    def remember(self, j: int, tags: np.ndarray) -> None:
+        """Plant j's tags at its reset (every tag of the plant, ``plant.tag_names``
+        order): the last finite ones until its first step (rule 6)."""
+        self._last_tags[j] = np.asarray(tags)[self._i_out_tags]
+        self._last_resid[j] = 0.0
 
     # -- the compiled calls for all plants or some -------------------------------------------
     def _ros2_rows(self, live: Any) -> np.ndarray:
@@ -857,10 +931,12 @@ __all__ = [
     "ACTION_LOW",
     "ACTION_NAMES",
     "ACTION_UNITS",
+    "OUT_OF_TABLES_MARGIN",
     "TERMINATION_REASONS",
     "ControlStep",
     "StepResult",
     "StepSettings",
+    "bounded_reward",
     "check_action",
     "clip_action",
     "grid_row_costs",

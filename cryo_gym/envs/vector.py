@@ -388,16 +388,23 @@ class CryoColdBoxVectorEnv(VectorEnv):
 
 class CryoColdBoxNormalizedVectorEnv(VectorWrapper):
     """The batched CryoColdBoxNormalized-v0: a ``CryoColdBoxVectorEnv`` (``unwrapped``;
-    keywords as its, ``reward_scale`` default ``NORMALIZED_REWARD_SCALE``) in Gymnasium's
+    keywords as its, ``reward_scale`` default ``NORMALIZED_REWARD_SCALE``,
+    ``reward_transform`` default ``"bounded"``, as the single one) in Gymnasium's
     vector wrappers for actions in [-1, 1]^3 and scaled observations
     (``envs/wrappers.py``, ``normalized_vector_env``): the same trajectories as K
     ``CryoColdBoxNormalizedEnv`` (tested). Infos are physical, plus
     ``initial_action_normalized`` at reset."""
 
     def __init__(
-        self, num_envs: int = 1, reward_scale: float = NORMALIZED_REWARD_SCALE, **kwargs: Any
+        self,
+        num_envs: int = 1,
+        reward_scale: float = NORMALIZED_REWARD_SCALE,
+        reward_transform: str = "bounded",
+        **kwargs: Any,
     ) -> None:
-        physical = CryoColdBoxVectorEnv(num_envs, reward_scale=reward_scale, **kwargs)
+        physical = CryoColdBoxVectorEnv(
+            num_envs, reward_scale=reward_scale, reward_transform=reward_transform, **kwargs
+        )
         super().__init__(normalized_vector_env(physical))
         self.observation_center, self.observation_scale = observation_scaling(
             physical.observation_names

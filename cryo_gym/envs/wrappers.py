@@ -7,9 +7,13 @@ The physical ``CryoColdBox-v0`` wrapped in Gymnasium's own wrappers:
 - observations ``(obs - OBSERVATION_CENTER) / OBSERVATION_SCALE`` per name
   (``gymnasium.wrappers.TransformObservation``): the reference operating point maps near 0
   and a typical excursion under control to about 1;
-- rewards ``-reward_scale * sum J_s`` with ``reward_scale = NORMALIZED_REWARD_SCALE``
-  (2.5e-5) by default: the PI baseline on ``paper-pulses`` (J_c_cl about 2e4 on the 1 s grid)
-  earns about -1 per 2 s step.
+- rewards of order one: by default the bounded ``-x / (1 + x)`` of the scaled step cost
+  ``x = reward_scale * sum J_s`` (``reward_transform="bounded"``,
+  ``control_step.bounded_reward``) with ``reward_scale = NORMALIZED_REWARD_SCALE`` (2.5e-5):
+  the PI baseline on ``paper-pulses`` (J_c_cl about 2e4 on the 1 s grid, x about 1 per 2 s
+  step) earns about -0.5 per step, a policy far from the set-points (x of 100 and more,
+  e.g. random actions) close to -1, never below. ``reward_transform="linear"`` gives
+  ``-x`` itself, as ``CryoColdBox-v0``. J_c_cl is the cost grid's, under either.
 
 ``CryoColdBoxNormalizedEnv`` is itself a ``gymnasium.Env`` (``env.unwrapped`` is this
 class, so the checkers run on it without a "wrapped env" warning); ``env.unwrapped.physical``
@@ -139,8 +143,15 @@ class CryoColdBoxNormalizedEnv(gym.Env):
 
     metadata = CryoColdBoxEnv.metadata
 
-    def __init__(self, reward_scale: float = NORMALIZED_REWARD_SCALE, **kwargs: Any) -> None:
-        self.physical = CryoColdBoxEnv(reward_scale=reward_scale, **kwargs)
+    def __init__(
+        self,
+        reward_scale: float = NORMALIZED_REWARD_SCALE,
+        reward_transform: str = "bounded",
+        **kwargs: Any,
+    ) -> None:
+        self.physical = CryoColdBoxEnv(
+            reward_scale=reward_scale, reward_transform=reward_transform, **kwargs
+        )
         self.render_mode = self.physical.render_mode
         self.observation_center, self.observation_scale = observation_scaling(
             self.physical.observation_names

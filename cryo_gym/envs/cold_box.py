@@ -53,8 +53,8 @@ paper's stage costs (``cryo_gym.costs``). Over an episode the rewards sum to
 J_c_cl, which the cost grid gives. A step that leaves the domain returns the last finite
 observation and a finite reward, that of its instants whose stage costs are finite (an
 instant outside the property domain is not scored); no observation, reward or info value
-is ever NaN or infinite (``control_step``, rule 6). ``info["J_s"]`` has the stage costs at the end of the
-step, ``info["cost_grid"]`` the (t, J_S1..J_S4) rows of the step.
+is ever NaN or infinite (``control_step``, rule 6). ``info["J_s"]`` has the stage costs
+at the end of the step, ``info["cost_grid"]`` the (t, J_S1..J_S4) rows of the step.
 
 ## Starting State
 A steady state at the scenario's t = 0 load and LTB131 set-point: CV155 55 %, DeltaP156 at
@@ -237,7 +237,8 @@ class CryoColdBoxEnv(gym.Env):
         self.settings = StepSettings(
             dt=self.dt, sim_dt=self.sim_dt, jacobian_every=self._w_every(),
             reward_scale=reward_scale, reward_transform=reward_transform,
-            observation_noise=observation_noise, observe_load=self.observe_load, all_tags=info_level == "full",
+            observation_noise=observation_noise, observe_load=self.observe_load,
+            all_tags=info_level == "full",
         )  # fmt: skip
         self._build_simulator()
         self._base_initial = self._check_initial_state(initial_state)

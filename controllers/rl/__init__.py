@@ -7,3 +7,5 @@
 - ``controllers.rl.train``: ``train`` (``cryo-gym rl train``);
 - ``controllers.rl.policy.RLPolicy``: a saved policy as a controller (``rl:DIR``).
 """
+
+import controllers.rl.scenarios  # noqa: F401  (registers the RL scenarios)

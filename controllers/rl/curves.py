@@ -13,7 +13,8 @@ if TYPE_CHECKING:
 
 def plot_learning_curves(folder: str | Path, path: str | Path | None = None) -> Figure:
     """Training episodes' J_c_cl per scenario (x: the plant left its domain) and the
-    evaluation J_c_cl against the PI baseline, over env steps; log scale.
+    evaluation J_c_cl on each validation scenario against the PI baseline, with the step of
+    the best policy, over env steps; log scale.
 
     Writes the figure to ``path`` (default ``learning_curves.png`` in ``folder``; PNG,
     90 dpi) and returns the ``matplotlib.figure.Figure`` (no pyplot state)."""
@@ -42,27 +43,23 @@ def plot_learning_curves(folder: str | Path, path: str | Path | None = None) -> 
     if (folder / "eval.csv").exists():  # no evaluations without a scorer
         with (folder / "eval.csv").open() as f:
             rows = list(csv.DictReader(f))
-    x = [int(r["timesteps"]) for r in rows]
-    y = [float(r["J_c_cl"]) for r in rows]
-    term = [r["terminated"] == "True" for r in rows]
-    ax[1].plot(x, y, "k-", lw=0.8)
-    ax[1].scatter(
-        [a for a, t in zip(x, term) if not t],
-        [b for b, t in zip(y, term) if not t],
-        color="k",
-        label="policy (deterministic)",
-    )
-    ax[1].scatter(
-        [a for a, t in zip(x, term) if t],
-        [b for b, t in zip(y, term) if t],
-        color="r",
-        marker="x",
-        label="policy, left the domain",
-    )
-    if record.get("eval_pi_J_c_cl") is not None:
-        ax[1].axhline(record["eval_pi_J_c_cl"], color="C2", ls="--", label="pi")
+    pi = record.get("eval_pi") or {}
+    for i, name in enumerate(record.get("eval_scenarios", [])):
+        mine = [r for r in rows if r["scenario"] == name]
+        x = [int(r["timesteps"]) for r in mine]
+        y = [float(r["J_c_cl"]) for r in mine]
+        term = [r["terminated"] == "True" for r in mine]
+        c = f"C{i}"
+        ax[1].plot(x, y, "-", color=c, lw=0.8, label=f"policy on {name} (deterministic)")
+        ax[1].scatter([a for a, t in zip(x, term) if t], [b for b, t in zip(y, term) if t],
+                      color="r", marker="x")  # fmt: skip
+        if name in pi.get("J_c_cl", {}):
+            ax[1].axhline(pi["J_c_cl"][name], color=c, ls="--", label=f"pi on {name}")
+    best = record.get("best_eval")
+    if best:
+        ax[1].axvline(best["timesteps"], color="k", ls=":", label="best policy (validation)")
     ax[1].set_yscale("log")
-    ax[1].set_ylabel(f"J_c_cl on {record['eval_scenario']} [-]")
+    ax[1].set_ylabel("J_c_cl on the validation scenarios [-] (x: left the domain)")
     ax[1].set_xlabel("env steps [-]")
     ax[1].legend(fontsize=7)
     wall = record.get("wall_time_s", float("nan"))

@@ -1,22 +1,36 @@
 """Hyperparameter files in the rl-zoo3 format: one YAML section per env id.
 
-A file maps ``CryoColdBox-v0`` (or any id; a file with one section is used whatever its id)
-to the keys of one algorithm. The rl-zoo3 keys understood here:
+The shipped files (``configs/{ppo,sac,td3}.yml``) load in rl-zoo3 unchanged: a section
+``CryoColdBoxNormalized-v0`` (what ``cryo-gym rl train`` reads) and one for
+``CryoColdBox-v0`` (rl-zoo3 only), each of rl-zoo3's keys alone, and a section
+``cryo-gym`` with cryo-gym's extensions, which rl-zoo3 never reads (it reads the section of
+the env id it trains). A file with one env section is used whatever its id. The rl-zoo3
+keys understood here:
 
 - ``n_envs``, ``n_timesteps``, ``policy``;
 - ``normalize``: ``true`` / ``false`` or a string/mapping of ``VecNormalize`` keywords,
   e.g. ``"{'norm_obs': True, 'norm_reward': False}"``;
+- ``env_kwargs``: keywords of the env (``dt``, ``reward_scale``, ``reward_transform``,
+  ``observe_load``, ``observation_noise``, ...), rl-zoo3's key for them too;
 - ``policy_kwargs``: a mapping or rl-zoo3's string ``"dict(net_arch=[64, 64],
   activation_fn=nn.Tanh)"``, read without ``eval`` (literals, ``dict(...)`` and the names
   ``nn.<Module>`` / ``th.nn.<Module>`` only);
 - ``learning_rate``, ``clip_range``: a number or ``"lin_<value>"`` (linear decay to 0);
 - ``noise_type`` (``normal`` | ``ornstein-uhlenbeck``) and ``noise_std`` for TD3/SAC.
 
-cryo-gym extensions: ``env_kwargs`` (keywords of ``CryoColdBox-v0``, e.g. ``dt``,
-``reward_scale``, ``observe_load``), ``termination_cost`` (J per s, docs/rl.md) and
-``init_action`` (``steady``: the untrained policy's mean action is the starting steady-state
-input; ``zero``: SB3's initialisation, mid-range inputs). Every other key
-is passed to the SB3 algorithm's constructor as it is; SB3 rejects unknown ones.
+Every other key of the env section is passed to the SB3 algorithm's constructor as it is;
+SB3 rejects unknown ones. The ``cryo-gym`` section (all optional):
+
+- ``residual``: ``pi`` or ``pi-classic``: the policy's actions are residuals around that PI
+  (``controllers.rl.residual``), ``none`` (default): the policy acts alone;
+- ``residual_scale``: the residual's bound per input on the [-1, 1] scale (3 numbers or
+  one; default 0.1, 0.1, 0.05);
+- ``termination_penalty``: reward charged per control step not survived when the plant
+  leaves its domain (default 1.0, the bound of the bounded reward), for at most
+  ``termination_horizon`` steps (default ``1 / (1 - gamma)``);
+- ``init_action``: ``steady`` (default without residual: the untrained policy's mean action
+  is the starting steady-state input), ``zero`` (SB3's initialisation; with a residual the
+  default, and then the untrained mean residual is 0: the PI itself).
 """
 
 from __future__ import annotations
@@ -31,7 +45,8 @@ from typing import Any
 from cryo_gym.fileio import TextFileError, load_yaml, quote, quote_names, read_text
 
 ALGOS = ("ppo", "sac", "td3")
-ENV_ID = "CryoColdBox-v0"
+ENV_ID = "CryoColdBoxNormalized-v0"
+EXTENSIONS = "cryo-gym"
 _UNSUPPORTED = ("env_wrapper", "frame_stack", "callback", "vec_env_wrapper")
 
 
@@ -53,8 +68,12 @@ class Hyperparameters:
     noise_type: str | None = None
     noise_std: float = 0.1
     env_kwargs: dict[str, Any] = field(default_factory=dict)
-    termination_cost: float = 1e6
+    termination_penalty: float = 1.0
+    termination_horizon: float | None = None
+    residual: str | None = None
+    residual_scale: list[float] = field(default_factory=lambda: [0.1, 0.1, 0.05])
     init_action: str = "steady"
+    extensions: dict[str, Any] = field(default_factory=dict)
     algo_kwargs: dict[str, Any] = field(default_factory=dict)
 
 
@@ -80,15 +99,54 @@ def load_hyperparameters(algo: str, path: str | Path | None = None) -> Hyperpara
         raise HyperparameterError(str(err)) from None
     if not isinstance(data, dict) or not data:
         raise HyperparameterError(f"{path}: expected a mapping of env id -> hyperparameters")
-    if ENV_ID in data:
-        section = data[ENV_ID]
-    elif len(data) == 1:
-        section = next(iter(data.values()))
+    extensions = data.get(EXTENSIONS, {}) or {}
+    envs = {k: v for k, v in data.items() if k != EXTENSIONS}
+    if ENV_ID in envs:
+        section = envs[ENV_ID]
+    elif len(envs) == 1:
+        section = next(iter(envs.values()))
     else:
         raise HyperparameterError(f"{path}: no section {ENV_ID!r} (found {quote_names(data)})")
     if not isinstance(section, dict):
         raise HyperparameterError(f"{path}: the section must be a mapping of keys")
-    return parse_section(algo, section, str(path))
+    if not isinstance(extensions, dict):
+        raise HyperparameterError(f"{path}: the section {EXTENSIONS!r} must be a mapping")
+    hp = parse_section(algo, section, str(path))
+    parse_extensions(hp, extensions, str(path))
+    return hp
+
+
+def parse_extensions(hp: Hyperparameters, ext: dict[str, Any], source: str) -> None:
+    """The ``cryo-gym`` section into ``hp`` (module docstring)."""
+    from controllers.rl.residual import check_residual
+
+    unknown = set(ext) - {"residual", "residual_scale", "termination_penalty",
+                          "termination_horizon", "init_action"}  # fmt: skip
+    if unknown:
+        raise HyperparameterError(f"{source}: {EXTENSIONS}: unknown keys {sorted(unknown)}")
+    hp.extensions = copy.deepcopy(ext)
+    residual = ext.get("residual", "none")
+    if residual not in (None, "none"):
+        try:
+            hp.residual, hp.residual_scale = check_residual(
+                residual, ext.get("residual_scale", hp.residual_scale), source
+            )
+        except ValueError as err:
+            raise HyperparameterError(str(err)) from None
+        hp.init_action = "zero"
+    hp.termination_penalty = _float(
+        source, "termination_penalty", ext.get("termination_penalty", hp.termination_penalty)
+    )
+    if not hp.termination_penalty >= 0:
+        raise HyperparameterError(f"{source}: termination_penalty must be >= 0")
+    if ext.get("termination_horizon") is not None:
+        hp.termination_horizon = _float(source, "termination_horizon",
+                                        ext["termination_horizon"])  # fmt: skip
+        if not hp.termination_horizon >= 0:
+            raise HyperparameterError(f"{source}: termination_horizon must be >= 0 steps")
+    hp.init_action = str(ext.get("init_action", hp.init_action))
+    if hp.init_action not in ("steady", "zero"):
+        raise HyperparameterError(f"{source}: init_action must be 'steady' or 'zero'")
 
 
 def parse_section(algo: str, section: dict[str, Any], source: str = "<dict>") -> Hyperparameters:
@@ -118,14 +176,12 @@ def parse_section(algo: str, section: dict[str, Any], source: str = "<dict>") ->
             f"{source}: env_kwargs must be a mapping, got {quote(env_kwargs)}"
         )
     hp.env_kwargs = dict(env_kwargs)
-    hp.termination_cost = _float(
-        source, "termination_cost", rest.pop("termination_cost", hp.termination_cost)
-    )
-    if not hp.termination_cost >= 0:
-        raise HyperparameterError(f"{source}: termination_cost must be >= 0")
-    hp.init_action = str(rest.pop("init_action", hp.init_action))
-    if hp.init_action not in ("steady", "zero"):
-        raise HyperparameterError(f"{source}: init_action must be 'steady' or 'zero'")
+    for key in ("termination_cost", "termination_penalty", "init_action", "residual"):
+        if key in rest:
+            raise HyperparameterError(
+                f"{source}: {key!r} is a cryo-gym extension: it goes into the section "
+                f"{EXTENSIONS!r} (rl-zoo3 would pass it to the algorithm)"
+            )
     if "policy_kwargs" in rest:
         rest["policy_kwargs"] = parse_policy_kwargs(source, rest["policy_kwargs"])
     for key in ("learning_rate", "clip_range"):
@@ -251,6 +307,7 @@ __all__ = [
     "check_algo",
     "default_file",
     "load_hyperparameters",
+    "parse_extensions",
     "parse_policy_kwargs",
     "parse_section",
 ]

@@ -383,6 +383,19 @@ class RLPolicy(Controller):
             "state": "measured",
             "load": "true" if self.env_kwargs["observe_load"] else "none",
         }
+        # runs of CryoColdBoxNormalized-v0 (the normalised env's maps, then the statistics
+        # and, with a residual, the PI: controllers.rl.residual); older runs trained on
+        # CryoColdBox-v0 with RescaleAction and VecNormalize only
+        self.normalized_env = record.get("env_id") == "CryoColdBoxNormalized-v0"
+        residual = record.get("residual")
+        if residual is not None and not (
+            isinstance(residual, dict) and {"base", "scale"} <= set(residual)
+        ):
+            raise PolicyLoadError(f"{name}: {CONFIG_FILE}: residual must be an object with "
+                                  "base and scale")  # fmt: skip
+        self.residual_spec = residual
+        self.residual: Any = None
+        self._fresh = False
 
     def wrap_env(self, env: gym.Env) -> gym.Env:
         """``env`` (a CryoColdBox-v0) with the training wrappers and frozen statistics."""
@@ -396,6 +409,8 @@ class RLPolicy(Controller):
             )
         want = tuple(self.model.observation_space.shape)
         got = tuple(env.observation_space.shape)
+        if self.residual_spec is not None:
+            got = (got[0] + 3,)  # the PI's action appended
         if want != got:
             raise ValueError(
                 f"{self.name}: the model takes observations of shape {want}, the env gives "
@@ -405,7 +420,9 @@ class RLPolicy(Controller):
         if stats_shape != got:
             raise ValueError(f"{self.name}: {STATS_FILE} has statistics of shape "
                              f"{stats_shape}, the env gives {got}")  # fmt: skip
-        return evaluation_wrappers(env, self.vec_normalize)
+        if not self.normalized_env:
+            return evaluation_wrappers(env, self.vec_normalize)
+        return normalized_env_maps(env)
 
     def reset(self, obs: np.ndarray, info: dict[str, Any], env: Any = None) -> None:
         if abs(self.period - self.trained_dt) > 1e-9:
@@ -413,11 +430,52 @@ class RLPolicy(Controller):
                 f"{self.name} was trained at dt = {self.trained_dt:g} s, asked to run at "
                 f"{self.period:g} s"
             )
+        if self.residual_spec is not None:
+            from controllers.rl.residual import ResidualPI
+            from controllers.rl.vec import observation_names
+            from cryo_gym.envs.wrappers import observation_scaling
+
+            center, scale = observation_scaling(observation_names(self.env_kwargs))
+            spec = self.residual_spec
+            self.residual = ResidualPI(1, spec["base"], spec["scale"], self.period, center, scale)
+            self.residual.reset(0, obs, info)
+            self._fresh = True
 
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
         """The deterministic action in [-1, 1]^3 (``wrap_env`` rescales it)."""
-        action, _ = self.model.predict(np.asarray(obs, dtype=np.float32), deterministic=True)
-        return np.asarray(action, dtype=np.float32)
+        o = np.asarray(obs, dtype=np.float32)
+        if self.residual is not None:
+            if not self._fresh:  # the PI's action for this step (reset gave the first)
+                self.residual.update(0, o)
+            self._fresh = False
+            o = self.residual.observation(o[None])[0]
+        if self.normalized_env and self.vec_normalize is not None:
+            o = np.asarray(self.vec_normalize.normalize_obs(o), dtype=np.float32)
+        action, _ = self.model.predict(o, deterministic=True)
+        action = np.asarray(action, dtype=np.float32).reshape(3)
+        if self.residual is not None:
+            action = self.residual.compose(action[None])[0]
+        return action
+
+
+def normalized_env_maps(env: gym.Env) -> gym.Env:
+    """The runner's CryoColdBox-v0 ``env`` with CryoColdBoxNormalized-v0's maps: actions in
+    [-1, 1]^3 (``RescaleAction``) and scaled observations, the numbers of the normalised env
+    the policy was trained on."""
+    from functools import partial
+
+    from cryo_gym.envs.wrappers import (
+        NormalizedActions,
+        observation_scaling,
+        scale_observation,
+        scaled_box,
+    )
+
+    center, scale = observation_scaling(list(env.unwrapped.observation_names))
+    space = scaled_box(env.observation_space, center, scale)
+    return gym.wrappers.TransformObservation(
+        NormalizedActions(env), partial(scale_observation, center=center, scale=scale), space
+    )
 
 
 __all__ = [
@@ -425,5 +483,6 @@ __all__ = [
     "PolicyLoadError",
     "RLPolicy",
     "load_pickle_free",
+    "normalized_env_maps",
     "save_pickle_free",
 ]

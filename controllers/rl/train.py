@@ -1,22 +1,29 @@
-"""Train an SB3 agent (PPO, SAC, TD3) on CryoColdBox-v0: ``cryo-gym rl train``.
+"""Train an SB3 agent (PPO, SAC, TD3) on CryoColdBoxNormalized-v0: ``cryo-gym rl train``.
 
-``train`` builds ``n_envs`` sub-envs (each a ``ScenarioCycle`` over the training
-scenarios, with the termination penalty, actions in [-1, 1]^3 and a ``Monitor``) in SB3's
-``DummyVecEnv`` (one process: the plant is fast and the machines are small), normalises
-observations with ``VecNormalize`` when the hyperparameters say so, trains, and writes to
-``out``:
+``train`` builds the training vector env (``controllers.rl.vec``: the batched env by
+default, or SB3's ``DummyVecEnv`` / ``SubprocVecEnv`` of single envs; optionally residual
+actions around a PI), normalises observations with ``VecNormalize`` when the
+hyperparameters say so, trains, and writes to ``out``:
 
 - ``policy.npz`` (the policy's weights and constructor arguments) and, if the run
   normalises, ``vecnormalize.json`` (the statistics): what ``rl:DIR`` reads, no pickles;
+- ``best/``: the same files (and ``config.json``) of the best policy on the validation
+  scenarios (``controllers.rl.scenarios``, never a scoring scenario), an SB3
+  ``EvalCallback``-style checkpoint, kept whenever an evaluation improves on it;
 - ``model.zip`` and ``vecnormalize.pkl``: SB3's own files, to continue training with SB3
   (both hold pickles; ``rl:DIR`` reads them only with ``trust_pickle``, docs/rl.md);
 - ``config.json``: algorithm, hyperparameters as read and their file, env keywords,
-  scenarios, seed, timesteps, wall time, versions of Python and the libraries, git commit;
-- ``monitor/*.monitor.csv``: one row per training episode (return, length, J_c_cl over the
+  scenarios, seed, timesteps, wall time, steps/s, versions, git commit;
+- ``monitor/vec.monitor.csv``: one row per training episode (return, length, J_c_cl over the
   time survived, whether the plant left its domain, scenario);
-- ``eval.csv``: J_c_cl of the deterministic policy on ``eval_scenario`` before training,
-  every ``eval_freq`` steps and at the end, through the same runner as every controller;
-- ``learning_curves.png``: both curves, with the PI baseline's J_c_cl on ``eval_scenario``.
+- ``eval.csv``: J_c_cl of the deterministic policy on each validation scenario before
+  training, every ``eval_freq`` steps and at the end, through the same runner as every
+  controller, and the validation score (their mean; a policy that leaves the domain in one
+  of them is never the best);
+- ``learning_curves.png``: both curves, with the PI baseline's validation score;
+- with ``tensorboard``: SB3's logs plus ``eval/J_c_cl`` (each validation scenario and their
+  mean), ``eval/terminations``, ``eval/survived_s``, and per training episode
+  ``episodes/J_c_cl``, ``episodes/survived_s`` and ``episodes/terminated``.
 """
 
 from __future__ import annotations
@@ -36,10 +43,12 @@ import numpy as np
 
 from controllers.rl.curves import monitor_rows, plot_learning_curves
 from controllers.rl.hyperparams import Hyperparameters, check_algo, load_hyperparameters
+from controllers.rl.scenarios import SCORING_SCENARIOS, TRAINING_SCENARIOS, VALIDATION_SCENARIOS
+from controllers.rl.vec import MONITOR_KEYS, VEC_ENVS, make_training_venv
 from cryo_gym.extras import require
 
-DEFAULT_SCENARIOS = ("prbs", "load-step-up", "load-step-down")
-MONITOR_KEYS = ("J_c_cl", "survived_s", "terminated_early", "scenario")
+DEFAULT_SCENARIOS = TRAINING_SCENARIOS
+BEST_DIR = "best"
 
 
 def _versions() -> dict[str, str]:
@@ -83,40 +92,6 @@ def _check_env_kwargs(env_kwargs: dict[str, Any]) -> None:
     bad = set(env_kwargs) - allowed
     if bad:
         raise ValueError(f"env_kwargs: unknown keys {sorted(bad)}; allowed {sorted(allowed)}")
-
-
-def make_training_env(
-    scenarios: Sequence[str],
-    n_envs: int,
-    env_kwargs: dict[str, Any],
-    termination_cost: float,
-    monitor_dir: Path | None,
-) -> Any:
-    """The DummyVecEnv of ``n_envs`` scenario cycles (module docstring), not normalised."""
-    from stable_baselines3.common.monitor import Monitor
-    from stable_baselines3.common.vec_env import DummyVecEnv
-
-    from controllers.rl.wrappers import (
-        EpisodeScore,
-        ScenarioCycle,
-        TerminationPenalty,
-        rescale_actions,
-    )
-    from cryo_gym.envs import CryoColdBoxEnv
-
-    def factory(i: int) -> Any:
-        def make() -> Any:
-            inner = [
-                EpisodeScore(TerminationPenalty(CryoColdBoxEnv(s, **env_kwargs), termination_cost))
-                for s in scenarios
-            ]
-            env = rescale_actions(ScenarioCycle(inner, offset=i))
-            filename = None if monitor_dir is None else str(monitor_dir / str(i))
-            return Monitor(env, filename=filename, info_keywords=MONITOR_KEYS)
-
-        return make
-
-    return DummyVecEnv([factory(i) for i in range(n_envs)])
 
 
 def _initial_action(scenarios: Sequence[str], env_kwargs: dict[str, Any]) -> np.ndarray:
@@ -183,7 +158,8 @@ def _make_model(hp: Hyperparameters, venv: Any, seed: int, tensorboard_log: str 
 def _make_callback(
     total: int, progress: bool, evaluate: Any, eval_freq: int, max_wall_time: float | None
 ) -> Any:
-    """Progress bar, periodic evaluation and the wall-time budget, as one SB3 callback."""
+    """Progress bar, periodic evaluation, the wall-time budget and the training episodes'
+    TensorBoard scalars, as one SB3 callback."""
     from stable_baselines3.common.callbacks import BaseCallback
 
     class Callback(BaseCallback):
@@ -200,8 +176,15 @@ def _make_callback(
         def _on_step(self) -> bool:
             if self.bar is not None:
                 self.bar.update(min(self.num_timesteps, total) - self.bar.n)
+            for info in self.locals.get("infos", ()):
+                if "J_c_cl" in info and "episode" in info:
+                    self.logger.record_mean("episodes/J_c_cl", float(info["J_c_cl"]))
+                    self.logger.record_mean("episodes/survived_s", float(info["survived_s"]))
+                    self.logger.record_mean(
+                        "episodes/terminated", float(bool(info["terminated_early"]))
+                    )
             if self.num_timesteps >= self.next_eval:
-                evaluate(self.num_timesteps)
+                evaluate(self.num_timesteps, self.logger)
                 self.next_eval += eval_freq
             if max_wall_time is not None and time.perf_counter() - self.t0 > max_wall_time:
                 self.stopped_by_wall_time = True
@@ -215,10 +198,18 @@ def _make_callback(
     return Callback()
 
 
-Scorer = Callable[[Any, str], Mapping[str, Any]]
-"""(controller, scenario name) -> the summary of one seed-0 episode with at least the keys
-J_c_cl, terminated, termination_reason, simulated_s and violation_time_s
-(``evaluation.runner.EpisodeResult.summary``): how training scores its policies."""
+Scorer = Callable[..., Mapping[str, Any]]
+"""(controller, scenario name, seed=0) -> the summary of one episode with at least the
+keys J_c_cl, terminated, termination_reason, simulated_s and violation_time_s
+(``evaluation.runner.score``): how training scores its policies."""
+
+
+def validation_score(rows: Sequence[Mapping[str, Any]]) -> float:
+    """The mean J_c_cl of one evaluation's validation episodes; inf if one left the
+    domain (such a policy is never the best)."""
+    if any(r["terminated"] for r in rows):
+        return math.inf
+    return float(np.mean([r["J_c_cl"] for r in rows]))
 
 
 def train(
@@ -231,20 +222,22 @@ def train(
     hyperparams: str | Path | None = None,
     tensorboard: bool = False,
     progress: bool = True,
-    eval_scenario: str = "paper-pulses",
+    eval_scenarios: Sequence[str] = VALIDATION_SCENARIOS,
     eval_freq: int | None = None,
     threads: int = 1,
     max_wall_time: float | None = None,
     scorer: Scorer | None = None,
+    vec_env: str = "batched",
 ) -> dict[str, Any]:
     """Train ``algo`` and save it to ``out`` (module docstring); returns the config record.
 
     timesteps / n_envs override the hyperparameter file's n_timesteps / n_envs; eval_freq
     (env steps, default timesteps / 10; 0: only at the end) scores the policy on
-    eval_scenario with ``scorer`` (the command line passes ``evaluation.runner.score``;
-    None: no evaluation episodes, ``final_eval`` and ``eval_pi_J_c_cl`` are None);
-    threads: torch CPU threads; max_wall_time [s]: stop (and save) after this much wall
-    time even if fewer than timesteps steps are done (recorded in config.json).
+    eval_scenarios (seed 0; never a scoring scenario: ValueError) with ``scorer`` (the
+    command line passes ``evaluation.runner.score``; None: no evaluation episodes and no
+    best-policy checkpoint); threads: torch CPU threads; max_wall_time [s]: stop (and
+    save) after this much wall time even if fewer than timesteps steps are done;
+    vec_env: ``batched`` | ``dummy`` | ``subproc`` (``controllers.rl.vec``).
     """
     require("stable_baselines3", "rl train")  # fail early, naming the extra, if missing
     import torch
@@ -261,6 +254,8 @@ def train(
     from cryo_gym.scenarios import get_scenario
 
     check_algo(algo)
+    if vec_env not in VEC_ENVS:
+        raise ValueError(f"vec_env must be one of {list(VEC_ENVS)}, got {vec_env!r}")
     hp = load_hyperparameters(algo, hyperparams)
     if timesteps is not None:
         if not 1 <= timesteps <= 10**9:
@@ -272,8 +267,15 @@ def train(
         hp.n_envs = int(n_envs)
     if not scenarios:
         raise ValueError("scenarios: give at least one")
-    names = [get_scenario(s).name for s in scenarios]  # ScenarioError (a ValueError) if bad
-    eval_name = get_scenario(eval_scenario).name
+    found = [get_scenario(s) for s in scenarios]  # ScenarioError (a ValueError) if bad
+    names = [s.name for s in found]
+    eval_names = [get_scenario(s).name for s in eval_scenarios]
+    scoring = sorted(set(eval_names) & set(SCORING_SCENARIOS))
+    if scoring:
+        raise ValueError(
+            f"eval scenarios {scoring} are scoring scenarios: a policy is never selected on "
+            f"them (validation scenarios: {list(VALIDATION_SCENARIOS)})"
+        )
     if eval_freq is None:
         eval_freq = max(hp.n_timesteps // 10, 1)
     if eval_freq < 0:
@@ -292,6 +294,14 @@ def train(
             )
     env_kwargs = {"dt": 2.0, **hp.env_kwargs}
     _check_env_kwargs(env_kwargs)
+    dt = float(env_kwargs["dt"])
+    gamma = float(hp.algo_kwargs.get("gamma", 0.99))
+    horizon = hp.termination_horizon
+    if horizon is None:
+        horizon = 1.0 / (1.0 - gamma) if gamma < 1 else math.inf
+    length = env_kwargs.get("episode_length")
+    lengths = {s.name: float(length if length is not None else s.duration) for s in found}
+    residual = None if hp.residual is None else {"base": hp.residual, "scale": hp.residual_scale}
 
     out = Path(out)
     (out / "monitor").mkdir(parents=True, exist_ok=True)
@@ -301,64 +311,103 @@ def train(
         tb_dir = str(out / "tensorboard")
     torch.set_num_threads(int(threads))
 
-    venv = make_training_env(names, hp.n_envs, env_kwargs, hp.termination_cost, out / "monitor")
+    venv, _ = make_training_venv(
+        vec_env, names, hp.n_envs, env_kwargs, lengths, hp.termination_penalty, horizon,
+        residual, out / "monitor",
+    )  # fmt: skip
     venv.seed(seed)
     vec_normalize = None
     if hp.normalize is not None:
-        gamma = float(hp.algo_kwargs.get("gamma", 0.99))
         venv = vec_normalize = VecNormalize(venv, **{"gamma": gamma, **hp.normalize})
     model = _make_model(hp, venv, seed, tb_dir)
     if hp.init_action == "steady":
         _set_initial_action(model, algo, _initial_action(names, env_kwargs))
+    elif residual is not None:  # the untrained mean residual is 0: the PI itself
+        _set_initial_action(model, algo, np.zeros(3))
 
     record: dict[str, Any] = {
         "algo": algo,
+        "env_id": "CryoColdBoxNormalized-v0",
         "hyperparams_file": hp.source,
         "hyperparams": hp.raw,
+        "extensions": hp.extensions,
         "n_timesteps": hp.n_timesteps,
         "n_envs": hp.n_envs,
+        "vec_env": vec_env,
         "seed": seed,
         "scenarios": names,
         "env_kwargs": env_kwargs,
-        "termination_cost": hp.termination_cost,
+        "residual": residual,
+        "termination_penalty": hp.termination_penalty,
+        "termination_horizon": horizon,
         "init_action": hp.init_action,
         "normalize": hp.normalize,
         "observation_shape": list(venv.observation_space.shape),
-        "eval_scenario": eval_name,
+        "eval_scenarios": eval_names,
+        "oracles": {"state": "measured",
+                    "load": "true" if env_kwargs.get("observe_load") else "none"},
         "versions": _versions(),
         "command": sys.argv,
-    }
+    }  # fmt: skip
 
-    record["eval_pi_J_c_cl"] = None
+    record["eval_pi"] = None
     if scorer is not None:
-        pi = scorer(DecentralizedPI(period=env_kwargs["dt"]), eval_name)
-        record["eval_pi_J_c_cl"] = pi["J_c_cl"]
+        pi = DecentralizedPI(period=dt)
+        rows = [scorer(pi, name) for name in eval_names]
+        record["eval_pi"] = {
+            "controller": "pi",
+            "J_c_cl": {n: r["J_c_cl"] for n, r in zip(eval_names, rows)},
+            "score": validation_score(rows),
+        }
     eval_rows: list[dict[str, Any]] = []
+    best: dict[str, Any] = {"score": math.inf, "timesteps": None}
     t_start = time.perf_counter()
     eval_time = [0.0]
 
-    def evaluate(step: int) -> None:
+    def evaluate(step: int, logger: Any = None) -> None:
         if scorer is None:
             return
         t0 = time.perf_counter()
         policy = RLPolicy.from_parts(f"{algo}@{step}", model, vec_normalize, record)
-        s = scorer(policy, eval_name)
+        rows = []
+        for name in eval_names:
+            s = scorer(policy, name)
+            rows.append(
+                {
+                    "timesteps": step,
+                    "wall_s": round(time.perf_counter() - t_start, 2),
+                    "scenario": name,
+                    "J_c_cl": s["J_c_cl"],
+                    "terminated": s["terminated"],
+                    "termination_reason": s["termination_reason"],
+                    "survived_s": s["simulated_s"],
+                    "violation_time_s": s["violation_time_s"],
+                }
+            )
+        score = validation_score(rows)
+        for r in rows:
+            r["score"] = score
+        eval_rows.extend(rows)
+        if score < best["score"]:
+            best.update(score=score, timesteps=step)
+            folder = out / BEST_DIR
+            folder.mkdir(exist_ok=True)
+            save_pickle_free(folder, model.policy, vec_normalize)
+            (folder / CONFIG_FILE).write_text(
+                dumps({**record, "best_timesteps": step, "best_score": score})
+            )
+        if logger is not None:
+            for r in rows:
+                logger.record(f"eval/J_c_cl/{r['scenario']}", r["J_c_cl"])
+            logger.record("eval/J_c_cl/mean", float(np.mean([r["J_c_cl"] for r in rows])))
+            logger.record("eval/terminations", sum(bool(r["terminated"]) for r in rows))
+            logger.record("eval/survived_s", float(np.mean([r["survived_s"] for r in rows])))
+            logger.record("eval/best_score", best["score"])
         eval_time[0] += time.perf_counter() - t0
-        eval_rows.append(
-            {
-                "timesteps": step,
-                "wall_s": round(time.perf_counter() - t_start, 2),
-                "J_c_cl": s["J_c_cl"],
-                "terminated": s["terminated"],
-                "termination_reason": s["termination_reason"],
-                "survived_s": s["simulated_s"],
-                "violation_time_s": s["violation_time_s"],
-            }
-        )
 
     callback = _make_callback(hp.n_timesteps, progress, evaluate, eval_freq, max_wall_time)
     if eval_freq > 0:
-        evaluate(0)  # the untrained policy (with init_action steady: about the held start)
+        evaluate(0)  # the untrained policy (with a residual: the PI itself)
     model.learn(total_timesteps=hp.n_timesteps, callback=callback, tb_log_name=algo)
     # the training's own time: the learning loop, less the evaluations run inside it
     train_s = time.perf_counter() - t_start - eval_time[0]
@@ -377,6 +426,9 @@ def train(
             writer.writeheader()
             writer.writerows(eval_rows)
     episodes = monitor_rows(out / "monitor")
+    last = (
+        [r for r in eval_rows if r["timesteps"] == eval_rows[-1]["timesteps"]] if eval_rows else []
+    )
     record |= {
         "timesteps_done": int(model.num_timesteps),
         "max_wall_time_s": max_wall_time,
@@ -386,17 +438,27 @@ def train(
         "train_time_s": train_s,
         "steps_per_s": model.num_timesteps / train_s if train_s > 0 else None,
         "n_episodes": len(episodes),
-        "n_episodes_terminated": int(sum(bool(e["terminated_early"]) for e in episodes)),
-        "final_eval": eval_rows[-1] if eval_rows else None,
-        "best_eval_J_c_cl": min(r["J_c_cl"] for r in eval_rows if not r["terminated"])
-        if any(not r["terminated"] for r in eval_rows)
-        else None,
-    }
-    (out / CONFIG_FILE).write_text(json.dumps(record, indent=2, default=str))
+        "n_episodes_terminated": int(sum(_truthy(e["terminated_early"]) for e in episodes)),
+        "final_eval": {"score": validation_score(last), "rows": last} if last else None,
+        "best_eval": None if best["timesteps"] is None else {
+            "score": best["score"], "timesteps": best["timesteps"], "folder": BEST_DIR},
+    }  # fmt: skip
+    (out / CONFIG_FILE).write_text(dumps(record))
     curves = out / "learning_curves.png"
     plot_learning_curves(out, curves)
     record["learning_curves"] = str(curves)
     return record
 
 
-__all__ = ["DEFAULT_SCENARIOS", "Scorer", "make_training_env", "train"]
+def _truthy(v: Any) -> bool:
+    return v in (True, "True", "true", "1", 1)
+
+
+def dumps(record: dict[str, Any]) -> str:
+    """A record as strict JSON (infinities as null)."""
+    from cryo_gym.jsonio import dumps as strict
+
+    return strict(record, indent=2, default=str)
+
+
+__all__ = ["BEST_DIR", "DEFAULT_SCENARIOS", "Scorer", "train", "validation_score"]

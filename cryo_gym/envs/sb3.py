@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from cryo_gym.envs.vector import CryoColdBoxVectorEnv
+from cryo_gym.envs.vector import CryoColdBoxNormalizedVectorEnv, CryoColdBoxVectorEnv
 from cryo_gym.extras import require
 
 VecEnv = require("stable_baselines3.common.vec_env.base_vec_env", "the SB3 adapter").VecEnv
@@ -42,11 +42,16 @@ def _info_list(infos: dict[str, Any], n: int) -> list[dict[str, Any]]:
 
 class CryoColdBoxSB3VecEnv(VecEnv):
     """K cold boxes as an SB3 VecEnv; the arguments are ``CryoColdBoxVectorEnv``'s (its
-    autoreset is SAME_STEP, as SB3 expects)."""
+    autoreset is SAME_STEP, as SB3 expects). ``normalized=True``: the batched
+    CryoColdBoxNormalized-v0 (``CryoColdBoxNormalizedVectorEnv``: actions in [-1, 1]^3,
+    scaled observations, bounded rewards), the same episodes as SB3's ``DummyVecEnv`` of
+    ``CryoColdBoxNormalizedEnv``; ``get_attr`` and ``env_method`` reach the physical
+    single envs of its rows either way."""
 
-    def __init__(self, num_envs: int = 1, **kwargs: Any) -> None:
+    def __init__(self, num_envs: int = 1, normalized: bool = False, **kwargs: Any) -> None:
         kwargs.pop("autoreset_mode", None)
-        self.venv = CryoColdBoxVectorEnv(num_envs, autoreset_mode="SameStep", **kwargs)
+        cls = CryoColdBoxNormalizedVectorEnv if normalized else CryoColdBoxVectorEnv
+        self.venv = cls(num_envs, autoreset_mode="SameStep", **kwargs)
         super().__init__(
             self.venv.num_envs, self.venv.single_observation_space, self.venv.single_action_space
         )
@@ -82,7 +87,8 @@ class CryoColdBoxSB3VecEnv(VecEnv):
         self.venv.close()
 
     def _targets(self, indices: Any) -> list[Any]:
-        return [self.venv.envs[i] for i in self._get_indices(indices)]
+        envs = self.venv.unwrapped.envs
+        return [envs[i] for i in self._get_indices(indices)]
 
     def get_attr(self, attr_name: str, indices: Any = None) -> list[Any]:
         return [getattr(e, attr_name) for e in self._targets(indices)]

@@ -7,7 +7,9 @@ import argparse
 from typing import Any
 
 from controllers.rl.hyperparams import ALGOS
+from controllers.rl.scenarios import VALIDATION_SCENARIOS
 from controllers.rl.train import DEFAULT_SCENARIOS
+from controllers.rl.vec import VEC_ENVS
 from evaluation.cli.options import OptionError
 
 
@@ -17,13 +19,15 @@ def add_rl_parser(sub: Any) -> None:
     rl_sub = rl.add_subparsers(dest="rl_command", required=True)
     tr = rl_sub.add_parser(
         "train",
-        help="train PPO, SAC or TD3 on CryoColdBox-v0",
-        description="Train an SB3 agent on a mix of scenarios (each sub-env cycles through "
-        "them), actions rescaled to [-1, 1], observations normalised by VecNormalize, "
-        "hyperparameters from an rl-zoo3-format YAML file. Writes policy.npz and "
-        "vecnormalize.json (read by rl:DIR, no pickles), SB3's model.zip and vecnormalize.pkl, "
-        "config.json, monitor/, eval.csv and learning_curves.png to --out; "
-        "evaluate with `cryo-gym run --controller rl:DIR` (docs/rl.md).",
+        help="train PPO, SAC or TD3 on CryoColdBoxNormalized-v0",
+        description="Train an SB3 agent on CryoColdBoxNormalized-v0 (the batched env by "
+        "default; env i runs training scenario i mod their number), optionally as residual "
+        "actions around a PI, observations normalised by VecNormalize, hyperparameters from "
+        "an rl-zoo3-format YAML file. Writes policy.npz and vecnormalize.json (read by "
+        "rl:DIR, no pickles), best/ (the best policy on the validation scenarios), SB3's "
+        "model.zip and vecnormalize.pkl, config.json, monitor/, eval.csv and "
+        "learning_curves.png to --out; evaluate with `cryo-gym run --controller rl:DIR` "
+        "(docs/rl.md).",
     )
     tr.add_argument("--algo", required=True, choices=ALGOS, help="algorithm")
     tr.add_argument("--timesteps", type=int, help="env steps [1, 1e9] (default: the file's)")
@@ -49,8 +53,18 @@ def add_rl_parser(sub: Any) -> None:
     )
     tr.add_argument(
         "--eval-scenario",
-        default="paper-pulses",
-        help="scenario of the periodic evaluation (default paper-pulses)",
+        nargs="+",
+        default=list(VALIDATION_SCENARIOS),
+        metavar="NAME|FILE",
+        help="validation scenarios of the periodic evaluation and the best-policy checkpoint "
+        f"(default {' '.join(VALIDATION_SCENARIOS)}; never a scoring scenario)",
+    )
+    tr.add_argument(
+        "--vec-env",
+        choices=VEC_ENVS,
+        default="batched",
+        help="the vector env: the native batched env in one process (default), SB3's "
+        "DummyVecEnv or SubprocVecEnv of single envs",
     )
     tr.add_argument(
         "--eval-freq",
@@ -84,7 +98,8 @@ def rl_command(args: argparse.Namespace) -> dict[str, Any]:
             hyperparams=args.hyperparams,
             tensorboard=args.tensorboard,
             progress=not args.no_progress,
-            eval_scenario=args.eval_scenario,
+            eval_scenarios=args.eval_scenario,
+            vec_env=args.vec_env,
             eval_freq=args.eval_freq,
             threads=args.threads,
             max_wall_time=args.max_wall_time,
@@ -96,17 +111,22 @@ def rl_command(args: argparse.Namespace) -> dict[str, Any]:
 
 def print_rl(rec: dict[str, Any]) -> None:
     """The training record as text."""
-    ev = rec["final_eval"]
     print(
-        f"{rec['algo']}: {rec['timesteps_done']} steps in {rec['wall_time_s']:.0f} s "
-        f"({rec['steps_per_s']:.0f} steps/s), {rec['n_episodes']} training episodes, "
-        f"{rec['n_episodes_terminated']} left the domain"
+        f"{rec['algo']}: {rec['timesteps_done']} steps in {rec['train_time_s']:.0f} s of "
+        f"training ({rec['steps_per_s']:.0f} steps/s, {rec['vec_env']} vec env), "
+        f"{rec['n_episodes']} training episodes, {rec['n_episodes_terminated']} left the domain"
     )
-    print(
-        f"  {rec['eval_scenario']}: J_c_cl {ev['J_c_cl']:.6g} (pi {rec['eval_pi_J_c_cl']:.6g}), "
-        f"terminated {ev['terminated']} ({ev['termination_reason']}), "
-        f"survived {ev['survived_s']:g} s"
-    )
+    ev, best, pi = rec["final_eval"], rec["best_eval"], rec["eval_pi"]
+    if ev is not None:
+        for r in ev["rows"]:
+            ref = f" (pi {pi['J_c_cl'][r['scenario']]:.6g})" if pi else ""
+            print(
+                f"  {r['scenario']}: final J_c_cl {r['J_c_cl']:.6g}{ref}, terminated "
+                f"{r['terminated']} ({r['termination_reason']}), survived {r['survived_s']:g} s"
+            )
+    if best is not None:
+        print(f"  best validation score {best['score']:.6g} at {best['timesteps']} steps, in "
+              f"{best['folder']}/")  # fmt: skip
     print(
         f"  saved to {rec['learning_curves'].rsplit('/', 1)[0]}; curves: {rec['learning_curves']}"
     )

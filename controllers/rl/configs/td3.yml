@@ -1,23 +1,43 @@
-# TD3 hyperparameters for CryoColdBox-v0, in the rl-zoo3 format (see ppo.yml for the keys).
-# noise_type / noise_std: Gaussian ("normal") or Ornstein-Uhlenbeck ("ornstein-uhlenbeck")
-# exploration noise on the [-1, 1] actions, as in rl-zoo3.
+# TD3 hyperparameters in the rl-zoo3 format (see ppo.yml for the layout). noise_type /
+# noise_std: Gaussian ("normal") or Ornstein-Uhlenbeck exploration noise, as in rl-zoo3.
+CryoColdBoxNormalized-v0:
+  n_envs: 8
+  n_timesteps: !!float 2e5
+  policy: 'MlpPolicy'
+  normalize: "{'norm_obs': True, 'norm_reward': False}"
+  learning_rate: !!float 1e-3
+  buffer_size: 300000
+  batch_size: 256
+  learning_starts: 2000
+  gamma: 0.99
+  tau: 0.005
+  train_freq: 1
+  gradient_steps: 2
+  noise_type: 'normal'
+  noise_std: 0.1
+  policy_kwargs: "dict(net_arch=[64, 64])"
+  env_kwargs:
+    dt: 2.0
+    reward_scale: !!float 5e-6
+
 CryoColdBox-v0:
   n_envs: 1
   n_timesteps: !!float 5e4
   policy: 'MlpPolicy'
-  normalize: "{'norm_obs': True, 'norm_reward': False}"
+  normalize: true
   learning_rate: !!float 1e-3
   buffer_size: 200000
   batch_size: 256
   learning_starts: 1000
   gamma: 0.99
-  tau: 0.005
-  train_freq: 2
-  gradient_steps: 1
   noise_type: 'normal'
   noise_std: 0.1
-  policy_kwargs: "dict(net_arch=[128, 128])"
+  policy_kwargs: "dict(net_arch=[64, 64])"
   env_kwargs:
     dt: 2.0
     reward_scale: !!float 1e-5
-  termination_cost: !!float 1e6
+
+cryo-gym:
+  residual: pi
+  residual_scale: [0.1, 0.1, 0.05]
+  termination_penalty: 1.0

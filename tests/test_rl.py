@@ -17,15 +17,15 @@ from controllers import make_controller  # noqa: E402
 from controllers.rl.hyperparams import HyperparameterError, load_hyperparameters  # noqa: E402
 from controllers.rl.policy import PolicyLoadError  # noqa: E402
 from controllers.rl.train import train  # noqa: E402
-from controllers.rl.wrappers import ScenarioCycle, TerminationPenalty  # noqa: E402
 from cryo_gym.envs import CryoColdBoxEnv  # noqa: E402
 from evaluation import run_episode  # noqa: E402
 from evaluation.cli import main  # noqa: E402
 from evaluation.runner import score  # noqa: E402
 
 TINY_PPO = """
-CryoColdBox-v0:
+CryoColdBoxNormalized-v0:
   n_envs: 2
+  n_timesteps: 256
   policy: 'MlpPolicy'
   normalize: "{'norm_obs': True, 'norm_reward': False}"
   n_steps: 64
@@ -37,7 +37,9 @@ CryoColdBox-v0:
     dt: 2.0
     reward_scale: !!float 1e-5
     episode_length: 120.0
-  termination_cost: !!float 1e6
+cryo-gym:
+  residual: pi
+  residual_scale: [0.1, 0.1, 0.05]
 """
 
 
@@ -55,7 +57,7 @@ def ppo_run(tmp_path_factory):
         hyperparams=hp,
         progress=False,
         eval_freq=0,
-        eval_scenario="load-step-down",
+        eval_scenarios=["rl-validation-pulses"],
         scorer=score,
     )
     return folder / "run", rec
@@ -64,7 +66,8 @@ def ppo_run(tmp_path_factory):
 def test_short_ppo_run_saves_what_it_documents(ppo_run) -> None:
     out, rec = ppo_run
     for name in ("policy.npz", "vecnormalize.json", "model.zip", "vecnormalize.pkl",
-                 "config.json", "eval.csv", "learning_curves.png"):  # fmt: skip
+                 "config.json", "eval.csv", "learning_curves.png", "best/policy.npz",
+                 "best/vecnormalize.json", "best/config.json"):  # fmt: skip
         assert (out / name).is_file(), name
     saved = json.loads((out / "config.json").read_text())
     assert saved["algo"] == "ppo" and saved["seed"] == 3
@@ -72,17 +75,20 @@ def test_short_ppo_run_saves_what_it_documents(ppo_run) -> None:
     assert saved["scenarios"] == ["load-step-up", "prbs"]
     assert {"stable_baselines3", "torch", "gymnasium", "cryo_gym"} <= set(saved["versions"])
     assert saved["hyperparams"]["n_steps"] == 64
+    assert saved["vec_env"] == "batched" and saved["residual"]["base"] == "pi"
+    assert saved["observation_shape"] == [14]  # 11 observations and the PI's 3 actions
     # steps/s of the training alone: the final evaluation (after the learning loop) is not
     # in its time, which made it 6e10 steps/s when it was subtracted from the wall time
     assert 0 < saved["steps_per_s"] < 1e5
     assert saved["train_time_s"] < saved["wall_time_s"]
     # 120 s episodes of 60 steps: 256 steps over 2 envs hold at least 2 finished episodes
-    # per env, and the cycle alternates the two scenarios
-    with open(next((out / "monitor").glob("0.monitor.csv"))) as f:
+    # per env; env i runs scenario i
+    with open(out / "monitor" / "vec.monitor.csv") as f:
         f.readline()
         episodes = list(csv.DictReader(f))
-    assert len(episodes) >= 2
-    assert [e["scenario"] for e in episodes[:2]] == ["load-step-up", "prbs"]
+    assert len(episodes) >= 4
+    assert {e["scenario"] for e in episodes} == {"load-step-up", "prbs"}
+    assert all(float(e["J_c_cl"]) > 0 for e in episodes)
 
 
 def test_reloaded_policy_scores_like_the_trained_one(ppo_run) -> None:
@@ -90,31 +96,71 @@ def test_reloaded_policy_scores_like_the_trained_one(ppo_run) -> None:
     of training (same model, same frozen statistics, same wrappers)."""
     out, rec = ppo_run
     policy = make_controller(f"rl:{out}", period=2.0)
-    result = run_episode(policy, "load-step-down", seed=0)
-    assert result.summary()["J_c_cl"] == pytest.approx(rec["final_eval"]["J_c_cl"], rel=1e-12)
+    result = run_episode(policy, "rl-validation-pulses", seed=0)
+    final = rec["final_eval"]["rows"][0]["J_c_cl"]
+    assert result.summary()["J_c_cl"] == pytest.approx(final, rel=1e-12)
     assert policy.oracles == {"state": "measured", "load": "none"}
 
 
 def test_runner_applies_the_training_wrappers(ppo_run) -> None:
-    """The first applied action is the model's output on the normalised observation,
-    mapped from [-1, 1] to the physical ranges."""
+    """The first applied action is the PI's plus the residual scale times the model's
+    output on the normalised observation with the PI's action appended, mapped from
+    [-1, 1] to the physical ranges."""
+    from controllers import DecentralizedPI
+    from cryo_gym.envs.wrappers import observation_scaling
+
     out, _ = ppo_run
     policy = make_controller(f"rl:{out}")
     result = run_episode(policy, "load-step-up", seed=0, episode_length=10.0)
     env = CryoColdBoxEnv("load-step-up", dt=2.0)
-    obs, _ = env.reset(seed=0)
+    obs, info = env.reset(seed=0)
+    lo, hi = env.action_space.low, env.action_space.high
+    pi = DecentralizedPI()
+    center, scale = observation_scaling(env.observation_names)
+    scaled = ((obs - center) / scale).astype(np.float32)
+    pi.reset(center + scale * scaled.astype(float), info)
+    a_pi = 2 * (pi.act(center + scale * scaled.astype(float), {}) - lo) / (hi - lo) - 1
     stats = json.loads((out / "vecnormalize.json").read_text())
     with open(out / "vecnormalize.pkl", "rb") as f:  # SB3's own file, written by this test
         rms = pickle.load(f).obs_rms
     assert stats["mean"] == rms.mean.tolist() and stats["var"] == rms.var.tolist()
     mean, var = np.array(stats["mean"]), np.array(stats["var"])
-    z = np.clip((obs - mean) / np.sqrt(var + 1e-8), -10, 10).astype(np.float32)
-    a, _ = policy.model.predict(z, deterministic=True)
-    physical = env.action_space.low + (np.asarray(a) + 1) / 2 * (
-        env.action_space.high - env.action_space.low
-    )
-    physical = np.clip(physical, env.action_space.low, env.action_space.high)
+    o = np.concatenate([scaled, a_pi.astype(np.float32)])
+    z = np.clip((o - mean) / np.sqrt(var + 1e-8), -10, 10).astype(np.float32)
+    r, _ = policy.model.predict(z, deterministic=True)
+    a = np.clip(a_pi + np.array([0.1, 0.1, 0.05]) * np.clip(r, -1, 1), -1, 1)
+    physical = np.clip(lo + (a + 1) / 2 * (hi - lo), lo, hi)
     np.testing.assert_allclose(result.actions[0], physical, rtol=1e-5, atol=1e-5)
+
+
+def test_batched_and_dummy_training_envs_give_the_same_episodes() -> None:
+    """The training vector env over the batched env and over SB3's DummyVecEnv: the same
+    observations (with the PI's actions), rewards and episode ends for the same actions,
+    a termination charged the penalty."""
+    from controllers.rl.vec import make_training_venv
+
+    kw = {"dt": 10.0, "reward_scale": 5e-6}
+    lengths = {"nominal": 1500.0, "prbs": 3600.0}
+    res = {"base": "pi", "scale": [1.0, 1.0, 1.0]}
+    runs = []
+    for vec_env in ("batched", "dummy"):
+        venv, _ = make_training_venv(vec_env, ["nominal", "prbs"], 2, kw, lengths, 1.0, 100.0,
+                                     res, None)  # fmt: skip
+        venv.seed(4)
+        steps = [venv.reset()]
+        for k in range(12):  # CV155 open, heater off in env 0: its bath empties
+            act = np.array([[1.0, -1.0, -1.0], [0.1 * (k % 3 - 1)] * 3], dtype=np.float32)
+            obs, r, done, infos = venv.step(act)
+            steps.append((obs, r, done, [i.get("termination_penalty") for i in infos]))
+        runs.append(steps)
+        venv.close()
+    np.testing.assert_array_equal(runs[0][0], runs[1][0])
+    for (o1, r1, d1, p1), (o2, r2, d2, p2) in zip(runs[0][1:], runs[1][1:]):
+        np.testing.assert_allclose(o1, o2, rtol=1e-6, atol=1e-6)
+        np.testing.assert_allclose(r1, r2, rtol=1e-6)
+        assert d1.tolist() == d2.tolist() and p1 == p2
+    penalties = [p[0] for _, _, _, p in runs[0][1:] if p[0] is not None]
+    assert penalties == [100.0]  # min(steps left, horizon) x 1.0
 
 
 def test_run_cli_with_rl_controller(ppo_run, capsys) -> None:
@@ -154,8 +200,8 @@ def test_bad_arguments_give_clear_errors(ppo_run, tmp_path, capsys) -> None:
     assert "missing policy.npz" in capsys.readouterr().err
     with pytest.raises(PolicyLoadError, match="no such folder"):
         make_controller(f"rl:{tmp_path / 'nowhere'}")
-    # a model trained on 11 observations, asked to run on 12 (observe_load=True)
-    with pytest.raises(ValueError, match=r"shape \(11,\), the env gives \(12,\)"):
+    # a model trained on 11 observations (+3), asked to run on 12 (observe_load=True)
+    with pytest.raises(ValueError, match=r"shape \(14,\), the env gives \(15,\)"):
         run_episode(make_controller(f"rl:{out}"), "nominal", observe_load=True)
     with pytest.raises(ValueError, match="trained at dt = 2 s"):
         run_episode(make_controller(f"rl:{out}"), "nominal", dt=5.0)
@@ -171,13 +217,32 @@ def test_bad_arguments_give_clear_errors(ppo_run, tmp_path, capsys) -> None:
         train("ppo", timesteps=0, out=tmp_path / "x")
     with pytest.raises(ValueError, match="unknown scenario"):
         train("ppo", timesteps=10, scenarios=["no-such-scenario"], out=tmp_path / "x")
+    with pytest.raises(ValueError, match="scoring scenarios: a policy is never selected"):
+        train("ppo", timesteps=10, eval_scenarios=["paper-pulses"], out=tmp_path / "x")
+    with pytest.raises(ValueError, match="vec_env must be one of"):
+        train("ppo", timesteps=10, vec_env="ray", out=tmp_path / "x")
 
 
 def test_hyperparameter_files(tmp_path) -> None:
+    """The shipped files: rl-zoo3 sections for both ids with rl-zoo3's keys only (no
+    cryo-gym key that rl-zoo3 would pass to the algorithm), cryo-gym's extensions in
+    their own section."""
+    import yaml
+
+    from controllers.rl.hyperparams import default_file
+
     for algo in ("ppo", "sac", "td3"):
         hp = load_hyperparameters(algo)
         assert hp.normalize == {"norm_obs": True, "norm_reward": False}
         assert hp.env_kwargs["reward_scale"] > 0
+        assert hp.residual == "pi" and hp.init_action == "zero"
+        data = yaml.safe_load(default_file(algo).read_text())  # as rl-zoo3 reads it
+        assert {"CryoColdBoxNormalized-v0", "CryoColdBox-v0", "cryo-gym"} <= set(data)
+        for env_id in ("CryoColdBoxNormalized-v0", "CryoColdBox-v0"):
+            section = data[env_id]
+            assert "n_timesteps" in section and "env_kwargs" in section
+            assert not {"termination_cost", "termination_penalty", "init_action",
+                        "residual"} & set(section)  # fmt: skip
     import torch.nn as nn
 
     ppo = load_hyperparameters("ppo")
@@ -187,47 +252,19 @@ def test_hyperparameter_files(tmp_path) -> None:
     with pytest.raises(HyperparameterError, match="cannot read policy_kwargs"):
         load_hyperparameters("ppo", evil)
     unknown = tmp_path / "unknown.yml"
-    unknown.write_text("CryoColdBox-v0:\n  n_steps: 64\n  not_a_ppo_option: 1\n")
+    unknown.write_text("CryoColdBoxNormalized-v0:\n  n_steps: 64\n  not_a_ppo_option: 1\n")
     with pytest.raises(ValueError, match="not accepted by PPO.*not_a_ppo_option"):
         train("ppo", timesteps=10, hyperparams=unknown, out=tmp_path / "u", progress=False)
     with pytest.raises(HyperparameterError, match="does not exist"):
         load_hyperparameters("sac", tmp_path / "missing.yml")
-
-
-def test_termination_is_charged_for_the_time_not_survived() -> None:
-    """CV155 fully open with the heater off empties the bath in about a minute; the last
-    reward then also carries reward_scale x termination_cost x the time left."""
-    env = TerminationPenalty(CryoColdBoxEnv("nominal", dt=10.0, reward_scale=1e-5), 1e6)
-    plain = CryoColdBoxEnv("nominal", dt=10.0, reward_scale=1e-5)
-    env.reset(seed=0)
-    plain.reset(seed=0)
-    for _ in range(30):
-        _, r, term, trunc, info = env.step([100.0, 0.0, 0.0])
-        _, r_plain, *_ = plain.step([100.0, 0.0, 0.0])
-        if term or trunc:
-            break
-    assert term and info["termination_reason"] == "bath_empty"
-    left = 1500.0 - info["time"]
-    assert left > 1000.0
-    assert r == pytest.approx(r_plain - 1e-5 * 1e6 * left)
-
-
-def test_scenario_cycle_alternates_and_is_seeded() -> None:
-    def episodes(seed: int) -> tuple[list[str], list]:
-        cyc = ScenarioCycle([CryoColdBoxEnv("prbs"), CryoColdBoxEnv("nominal")], offset=1)
-        names, prbs_loads = [], []
-        for k in range(4):
-            cyc.reset(seed=seed if k == 0 else None)
-            names.append(cyc.active.scenario.name)
-            if names[-1] == "prbs":
-                prbs_loads.append(cyc.active.instance.load)
-        return names, prbs_loads
-
-    names, loads = episodes(5)
-    assert names == ["nominal", "prbs", "nominal", "prbs"]
-    assert loads[0] != loads[1]  # a new draw per episode
-    assert episodes(5)[1] == loads  # the same draws for the same seed
-    assert episodes(6)[1] != loads
+    moved = tmp_path / "moved.yml"
+    moved.write_text("CryoColdBoxNormalized-v0:\n  termination_cost: 1\n")
+    with pytest.raises(HyperparameterError, match="goes into the section 'cryo-gym'"):
+        load_hyperparameters("ppo", moved)
+    ext = tmp_path / "ext.yml"
+    ext.write_text("A-v0:\n  n_steps: 64\ncryo-gym:\n  residual: pid\n")
+    with pytest.raises(HyperparameterError, match="residual must be one of"):
+        load_hyperparameters("ppo", ext)
 
 
 # -- no code run from a policy folder ---------------------------------------------------
@@ -275,8 +312,9 @@ def test_policy_folders_load_without_pickles_and_planted_ones_do_not_run(
     _plant(planted, marker)
     # the pickle-free files present: the policy loads and scores as trained; no payload ran
     policy = make_controller(f"rl:{planted}", period=2.0)
-    result = run_episode(policy, "load-step-down", seed=0)
-    assert result.summary()["J_c_cl"] == pytest.approx(rec["final_eval"]["J_c_cl"], rel=1e-12)
+    result = run_episode(policy, "rl-validation-pulses", seed=0)
+    final = rec["final_eval"]["rows"][0]["J_c_cl"]
+    assert result.summary()["J_c_cl"] == pytest.approx(final, rel=1e-12)
     argv = ["run", "--controller", f"rl:{planted}", "--scenario", "nominal",
             "--episode-length", "4", "--no-progress", "--json"]  # fmt: skip
     assert main(argv) == 0
@@ -318,11 +356,16 @@ def test_old_folders_load_with_trust_pickle_and_convert(ppo_run, tmp_path) -> No
     (old / "vecnormalize.json").unlink()
     trusted = make_controller(f"rl:{old}", trust_pickle=True)
     safe = make_controller(f"rl:{out}")
-    obs = np.random.default_rng(0).normal(size=(8, 11)).astype(np.float32)
-    assert np.array_equal(trusted.act(obs, {}), safe.act(obs, {}))
+    obs = np.random.default_rng(0).normal(size=(8, 14)).astype(np.float32)
+
+    def act(p):
+        z = p.vec_normalize.normalize_obs(obs)
+        return p.model.predict(np.asarray(z, np.float32), deterministic=True)[0]
+
+    assert np.array_equal(act(trusted), act(safe))
     trusted.write_pickle_free()
     converted = make_controller(f"rl:{old}")
-    assert np.array_equal(converted.act(obs, {}), safe.act(obs, {}))
+    assert np.array_equal(act(converted), act(safe))
     assert json.loads((old / "vecnormalize.json").read_text()) == json.loads(
         (out / "vecnormalize.json").read_text()
     )

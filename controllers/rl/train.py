@@ -29,7 +29,6 @@ hyperparameters say so, trains, and writes to ``out``:
 from __future__ import annotations
 
 import csv
-import json
 import math
 import platform
 import subprocess
@@ -44,7 +43,7 @@ import numpy as np
 from controllers.rl.curves import monitor_rows, plot_learning_curves
 from controllers.rl.hyperparams import Hyperparameters, check_algo, load_hyperparameters
 from controllers.rl.scenarios import SCORING_SCENARIOS, TRAINING_SCENARIOS, VALIDATION_SCENARIOS
-from controllers.rl.vec import MONITOR_KEYS, VEC_ENVS, make_training_venv
+from controllers.rl.vec import VEC_ENVS, make_training_venv
 from cryo_gym.extras import require
 
 DEFAULT_SCENARIOS = TRAINING_SCENARIOS

@@ -24,7 +24,7 @@ SB3 rejects unknown ones. The ``cryo-gym`` section (all optional):
 - ``residual``: ``pi`` or ``pi-classic``: the policy's actions are residuals around that PI
   (``controllers.rl.residual``), ``none`` (default): the policy acts alone;
 - ``residual_scale``: the residual's bound per input on the [-1, 1] scale (3 numbers or
-  one; default 0.1, 0.1, 0.05);
+  one; default 0.1, 0.2, 0.5);
 - ``termination_penalty``: reward charged per control step not survived when the plant
   leaves its domain (default 1.0, the bound of the bounded reward), for at most
   ``termination_horizon`` steps (default ``1 / (1 - gamma)``);
@@ -71,7 +71,7 @@ class Hyperparameters:
     termination_penalty: float = 1.0
     termination_horizon: float | None = None
     residual: str | None = None
-    residual_scale: list[float] = field(default_factory=lambda: [0.1, 0.1, 0.05])
+    residual_scale: list[float] = field(default_factory=lambda: [0.1, 0.2, 0.5])
     init_action: str = "steady"
     extensions: dict[str, Any] = field(default_factory=dict)
     algo_kwargs: dict[str, Any] = field(default_factory=dict)

@@ -274,6 +274,22 @@ def _read_config(folder: Path, name: str) -> dict[str, Any]:
     return record
 
 
+SHIPPED_POLICIES = ("ppo", "sac")
+"""Policies shipped with cryo-gym (package data ``controllers/rl/policies/NAME``), loadable
+as ``rl:NAME`` without training; docs/rl.md gives the command that rebuilds each."""
+
+
+def shipped_folder(name: str) -> Path | None:
+    """The package folder of the shipped policy ``name`` (``SHIPPED_POLICIES``), or None
+    (then ``rl:NAME`` is a folder path)."""
+    if name not in SHIPPED_POLICIES:
+        return None
+    from importlib import resources
+
+    folder = Path(str(resources.files("controllers.rl") / "policies" / name))
+    return folder if folder.is_dir() else None
+
+
 class RLPolicy(Controller):
     """A saved SB3 policy (see the module docstring). ``period`` must be the training dt;
     ``trust_pickle``: read SB3's pickles (``model.zip``, ``vecnormalize.pkl``) of a folder
@@ -282,8 +298,8 @@ class RLPolicy(Controller):
     def __init__(
         self, path: str | Path, period: float | None = None, trust_pickle: bool = False
     ) -> None:
-        folder = Path(path)
         name = f"rl:{path}"
+        folder = shipped_folder(str(path)) or Path(path)
         if not folder.is_dir():
             raise PolicyLoadError(f"{name}: no such folder (give the --out of rl train)")
         if not (folder / CONFIG_FILE).is_file():
@@ -479,10 +495,12 @@ def normalized_env_maps(env: gym.Env) -> gym.Env:
 
 
 __all__ = [
+    "SHIPPED_POLICIES",
     "ObsNormalization",
     "PolicyLoadError",
     "RLPolicy",
     "load_pickle_free",
     "normalized_env_maps",
     "save_pickle_free",
+    "shipped_folder",
 ]

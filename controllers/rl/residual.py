@@ -31,7 +31,7 @@ from controllers.pi import DecentralizedPI
 from cryo_gym.envs.control_step import ACTION_HIGH, ACTION_LOW
 
 RESIDUAL_BASES = {"pi": "mid-range", "pi-classic": "classic"}
-DEFAULT_RESIDUAL_SCALE = (0.1, 0.1, 0.05)
+DEFAULT_RESIDUAL_SCALE = (0.1, 0.2, 0.5)
 N_BASE_OBS = 11  # the PI reads the measured tags and set-points (MEASURED_TAGS + set-points)
 
 

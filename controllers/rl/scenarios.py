@@ -8,9 +8,12 @@ uses:
 - ``rl-validation-pulses`` (1500 s): 407.39 W with -150 W over [150, 450) s, -225 W over
   [700, 850) s and +40 W over [1050, 1250) s: pulses of other depths, lengths and signs
   than ``paper-pulses``';
-- ``rl-validation-prbs`` (2400 s): the PRBS recipe of ``prbs`` over other ranges (load
+- ``rl-validation-prbs`` (1800 s): the PRBS recipe of ``prbs`` over other ranges (load
   [290, 430] W; LTB131 [56, 65] %, TTb108 [5.05, 5.55] K, TTb130 [9.6, 10.7] K), so its
-  draws differ from ``prbs``' for every seed; scored at seed 0.
+  draws differ from ``prbs``' for every seed; scored at seeds 0, 1 and 2.
+
+A validation episode is ``NAME`` (seed 0) or ``NAME@SEED`` (``VALIDATION_SCENARIOS``, the
+default of ``rl train --eval-scenario``).
 
 Training scenario besides ``prbs`` (drawn at fresh seeds per episode):
 
@@ -23,7 +26,9 @@ from __future__ import annotations
 from cryo_gym.disturbance import BASELINE_LOAD
 from cryo_gym.scenarios import PRBS, Scenario, list_scenarios, register_scenario
 
-VALIDATION_SCENARIOS = ("rl-validation-pulses", "rl-validation-prbs")
+VALIDATION_SCENARIOS = (
+    "rl-validation-pulses", "rl-validation-prbs@0", "rl-validation-prbs@1", "rl-validation-prbs@2",
+)  # fmt: skip
 TRAINING_SCENARIOS = ("prbs", "rl-training-load")
 SCORING_SCENARIOS = ("paper-pulses", "prbs", "load-step-up", "load-step-down")
 
@@ -36,7 +41,7 @@ RL_SCENARIOS = [
         description="RL validation: load pulses unlike paper-pulses'",
     ),
     Scenario(
-        "rl-validation-prbs", 2400.0, _B,
+        "rl-validation-prbs", 1800.0, _B,
         prbs=(
             PRBS("load", 290.0, 430.0, 60.0, 300.0),
             PRBS("LTB131", 56.0, 65.0, 300.0, 900.0),
@@ -50,6 +55,20 @@ RL_SCENARIOS = [
         description="RL training: deep PRBS of the load",
     ),
 ]  # fmt: skip
+
+
+def parse_episode(spec: str) -> tuple[str, int]:
+    """``NAME`` or ``NAME@SEED`` as (name, seed); ValueError for a bad seed."""
+    name, sep, seed = str(spec).rpartition("@")
+    if not sep:
+        return str(spec), 0
+    try:
+        value = int(seed)
+    except ValueError:
+        raise ValueError(f"eval scenario {spec!r}: the seed after @ must be an integer") from None
+    if value < 0:
+        raise ValueError(f"eval scenario {spec!r}: the seed must be >= 0")
+    return name, value
 
 
 def register_rl_scenarios() -> None:
@@ -67,5 +86,6 @@ __all__ = [
     "SCORING_SCENARIOS",
     "TRAINING_SCENARIOS",
     "VALIDATION_SCENARIOS",
+    "parse_episode",
     "register_rl_scenarios",
 ]

@@ -8,8 +8,9 @@ hyperparameters say so, trains, and writes to ``out``:
 - ``policy.npz`` (the policy's weights and constructor arguments) and, if the run
   normalises, ``vecnormalize.json`` (the statistics): what ``rl:DIR`` reads, no pickles;
 - ``best/``: the same files (and ``config.json``) of the best policy on the validation
-  scenarios (``controllers.rl.scenarios``, never a scoring scenario), an SB3
-  ``EvalCallback``-style checkpoint, kept whenever an evaluation improves on it;
+  episodes (``controllers.rl.scenarios``, never a scoring scenario), an SB3
+  ``EvalCallback``-style checkpoint, kept whenever an evaluation improves on it, and
+  ``checkpoints/STEP/`` the same of every evaluated policy;
 - ``model.zip`` and ``vecnormalize.pkl``: SB3's own files, to continue training with SB3
   (both hold pickles; ``rl:DIR`` reads them only with ``trust_pickle``, docs/rl.md);
 - ``config.json``: algorithm, hyperparameters as read and their file, env keywords,
@@ -42,12 +43,18 @@ import numpy as np
 
 from controllers.rl.curves import monitor_rows, plot_learning_curves
 from controllers.rl.hyperparams import Hyperparameters, check_algo, load_hyperparameters
-from controllers.rl.scenarios import SCORING_SCENARIOS, TRAINING_SCENARIOS, VALIDATION_SCENARIOS
+from controllers.rl.scenarios import (
+    SCORING_SCENARIOS,
+    TRAINING_SCENARIOS,
+    VALIDATION_SCENARIOS,
+    parse_episode,
+)
 from controllers.rl.vec import VEC_ENVS, make_training_venv
 from cryo_gym.extras import require
 
 DEFAULT_SCENARIOS = TRAINING_SCENARIOS
 BEST_DIR = "best"
+CHECKPOINTS_DIR = "checkpoints"
 
 
 def _versions() -> dict[str, str]:
@@ -268,8 +275,11 @@ def train(
         raise ValueError("scenarios: give at least one")
     found = [get_scenario(s) for s in scenarios]  # ScenarioError (a ValueError) if bad
     names = [s.name for s in found]
-    eval_names = [get_scenario(s).name for s in eval_scenarios]
-    scoring = sorted(set(eval_names) & set(SCORING_SCENARIOS))
+    episodes_spec = [parse_episode(s) for s in eval_scenarios]
+    episodes_spec = [(get_scenario(n).name, seed) for n, seed in episodes_spec]
+    eval_names = [n if seed == 0 and "@" not in spec else f"{n}@{seed}"
+                  for (n, seed), spec in zip(episodes_spec, eval_scenarios)]  # fmt: skip
+    scoring = sorted({n for n, _ in episodes_spec} & set(SCORING_SCENARIOS))
     if scoring:
         raise ValueError(
             f"eval scenarios {scoring} are scoring scenarios: a policy is never selected on "
@@ -352,7 +362,7 @@ def train(
     record["eval_pi"] = None
     if scorer is not None:
         pi = DecentralizedPI(period=dt)
-        rows = [scorer(pi, name) for name in eval_names]
+        rows = [scorer(pi, name, seed=seed) for name, seed in episodes_spec]
         record["eval_pi"] = {
             "controller": "pi",
             "J_c_cl": {n: r["J_c_cl"] for n, r in zip(eval_names, rows)},
@@ -369,8 +379,8 @@ def train(
         t0 = time.perf_counter()
         policy = RLPolicy.from_parts(f"{algo}@{step}", model, vec_normalize, record)
         rows = []
-        for name in eval_names:
-            s = scorer(policy, name)
+        for name, (scenario, seed) in zip(eval_names, episodes_spec):
+            s = scorer(policy, scenario, seed=seed)
             rows.append(
                 {
                     "timesteps": step,
@@ -387,14 +397,19 @@ def train(
         for r in rows:
             r["score"] = score
         eval_rows.extend(rows)
+        # every evaluated policy is kept (checkpoints/STEP, about 100 kB each), the best
+        # also as best/
+        folders = [out / CHECKPOINTS_DIR / str(step)]
         if score < best["score"]:
             best.update(score=score, timesteps=step)
-            folder = out / BEST_DIR
-            folder.mkdir(exist_ok=True)
+            folders.append(out / BEST_DIR)
+        for folder in folders:
+            folder.mkdir(parents=True, exist_ok=True)
             save_pickle_free(folder, model.policy, vec_normalize)
             (folder / CONFIG_FILE).write_text(
-                dumps({**record, "best_timesteps": step, "best_score": score})
-            )
+                dumps({**record, "timesteps_done": step, "validation_score": score,
+                       "validation": rows})
+            )  # fmt: skip
         if logger is not None:
             for r in rows:
                 logger.record(f"eval/J_c_cl/{r['scenario']}", r["J_c_cl"])

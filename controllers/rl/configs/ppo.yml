@@ -42,5 +42,5 @@ CryoColdBox-v0:
 # cryo-gym's extensions (rl-zoo3 ignores this section): residual actions around the PI
 cryo-gym:
   residual: pi
-  residual_scale: [0.1, 0.1, 0.05]
+  residual_scale: [0.1, 0.2, 0.5]
   termination_penalty: 1.0

@@ -36,5 +36,5 @@ CryoColdBox-v0:
 
 cryo-gym:
   residual: pi
-  residual_scale: [0.1, 0.1, 0.05]
+  residual_scale: [0.1, 0.2, 0.5]
   termination_penalty: 1.0

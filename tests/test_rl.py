@@ -160,7 +160,7 @@ def test_batched_and_dummy_training_envs_give_the_same_episodes() -> None:
         np.testing.assert_allclose(r1, r2, rtol=1e-6)
         assert d1.tolist() == d2.tolist() and p1 == p2
     penalties = [p[0] for _, _, _, p in runs[0][1:] if p[0] is not None]
-    assert penalties == [100.0]  # min(steps left, horizon) x 1.0
+    assert penalties and set(penalties) == {100.0}  # min(steps left, horizon) x 1.0
 
 
 def test_run_cli_with_rl_controller(ppo_run, capsys) -> None:

@@ -428,3 +428,24 @@ def test_hyperparameter_file_errors_name_the_field(tmp_path) -> None:
     (tmp_path / "bin.yml").write_bytes(b"\xff\xfe\x00\x01")
     with pytest.raises(HyperparameterError, match="bin.yml.*binary"):
         load_hyperparameters("ppo", tmp_path / "bin.yml")
+
+
+def test_shipped_policies_load_by_name_without_pickles() -> None:
+    """rl:ppo and rl:sac: package data (a few hundred kB at most, no pickle), loadable by
+    name, residual policies around the PI with its oracles, named by their shipped name."""
+    from controllers.rl.policy import SHIPPED_POLICIES, shipped_folder
+
+    for name in SHIPPED_POLICIES:
+        folder = shipped_folder(name)
+        assert folder is not None, name
+        assert sorted(p.name for p in folder.iterdir()) == [
+            "config.json", "policy.npz", "vecnormalize.json"]  # fmt: skip
+        assert sum(p.stat().st_size for p in folder.iterdir()) < 500_000
+        record = json.loads((folder / "config.json").read_text())
+        assert record["shipped_name"] == name and record["residual"]["base"] == "pi"
+        assert "/work" not in json.dumps(record["command"])
+        policy = make_controller(f"rl:{name}")
+        assert policy.name == f"rl:{name}"
+        assert policy.oracles == {"state": "measured", "load": "none"}
+        s = run_episode(policy, "load-step-down", seed=0, episode_length=60.0).summary()
+        assert not s["terminated"] and s["J_c_cl"] > 0

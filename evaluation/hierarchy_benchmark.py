@@ -163,8 +163,11 @@ def overlay(
     return fig
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m evaluation.hierarchy_benchmark",
+def main(
+    argv: list[str] | None = None, prog: str = "python -m evaluation.hierarchy_benchmark"
+) -> int:
+    """The command line (module docstring); returns the exit status."""
+    ap = argparse.ArgumentParser(prog=prog,
                                  description=__doc__.split("\n")[0])  # fmt: skip
     ap.add_argument("--quick", action="store_true", help="paper-pulses only")
     ap.add_argument("--ablation", action="store_true", help="hier-fg cuts on paper-pulses")

@@ -255,9 +255,9 @@ def suite(
 ) -> dict[str, Any]:
     """Every run and baseline on every scenario, seed (random scenarios) and load shift;
     returns the suite's JSON record (module docstring)."""
-    from cryo_gym.scenarios import get_scenario, list_scenarios
+    from cryo_gym.scenarios import builtin_scenarios, get_scenario
 
-    names = tuple(scenarios) if scenarios else tuple(list_scenarios())
+    names = tuple(scenarios) if scenarios else tuple(builtin_scenarios())
     scen = {n: get_scenario(n) for n in names}  # a bad name fails here, before any episode
     if not offsets or not seeds:
         raise ValueError("--load-offsets and --seeds: at least one value each")
@@ -418,8 +418,9 @@ def _floats(text: str, what: str) -> tuple[float, ...]:
         raise ValueError(f"{what}: comma-separated numbers expected, got {text!r}") from err
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m evaluation.robustness", description=__doc__,
+def main(argv: list[str] | None = None, prog: str = "python -m evaluation.robustness") -> int:
+    """The command line (module docstring); returns the exit status."""
+    ap = argparse.ArgumentParser(prog=prog, description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
     ap.add_argument("--scenario", default="paper-pulses")
     ap.add_argument("--runs", nargs="+", default=None,

@@ -431,7 +431,7 @@ def test_hyperparameter_file_errors_name_the_field(tmp_path) -> None:
 
 
 def test_shipped_policies_load_by_name_without_pickles() -> None:
-    """rl:ppo and rl:sac: package data (a few hundred kB at most, no pickle), loadable by
+    """rl:ppo: package data (a few hundred kB at most, no pickle), loadable by
     name, residual policies around the PI with its oracles, named by their shipped name."""
     from controllers.rl.policy import SHIPPED_POLICIES, shipped_folder
 

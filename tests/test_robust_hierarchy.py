@@ -189,11 +189,11 @@ def test_hierarchy_is_deterministic_over_two_identical_runs() -> None:
 
 
 # -- the robustness suite ----------------------------------------------------------------------
-SUITE_KEYS = {"suite", "scenarios", "seeds", "load_offsets_W", "baselines", "labels", "runs",
-              "summary"}  # fmt: skip
+SUITE_KEYS = {"suite", "scenarios", "seeds", "load_offsets_W", "baselines", "labels",
+              "observation_noise", "runs", "summary"}  # fmt: skip
 RUN_KEYS = {"label", "controller", "period", "options", "scenario", "seed", "offset_W",
             "J_c_cl", "terminated", "termination_reason", "update_max_s",
-            "simulated_s"}  # fmt: skip
+            "simulated_s", "oracles", "failed_updates", "observer_update_s"}  # fmt: skip
 CELL_KEYS = {"median", "min", "max", "spread", "n", "n_terminated",
              "n_terminated_where_baselines_complete", "update_max_s",
              "ratio_to_better_baseline", "better_baseline"}  # fmt: skip
@@ -225,6 +225,27 @@ def test_robustness_suite_record_keys(tmp_path) -> None:
     assert (tmp_path / "robustness.md").exists() and (tmp_path / "robustness.png").exists()
     with pytest.raises(SystemExit):
         rob.main(["--suite", "--scenarios", "nope", "--out", str(tmp_path)])
+
+
+def test_cryo_gym_robustness_forwards_to_the_suite_and_runs_the_built_ins(tmp_path, capsys) -> None:
+    """``cryo-gym robustness`` is ``python -m evaluation.robustness`` (same options, exit 2 on
+    a bad one); the suite's default scenarios are the built-ins, not those registered at
+    run time (importing the RL package registers its training scenarios)."""
+    import controllers.rl  # noqa: F401  (registers rl-training-load, rl-validation-*)
+    from cryo_gym.scenarios import builtin_scenarios, list_scenarios
+    from evaluation.cli import main
+
+    assert "rl-validation-pulses" in list_scenarios()
+    assert "rl-validation-pulses" not in builtin_scenarios()
+    assert {"paper-pulses", "capacity-ramp", "setpoint-programme"} <= set(builtin_scenarios())
+    with pytest.raises(SystemExit) as err:
+        main(["robustness", "--suite", "--scenarios", "nope", "--out", str(tmp_path)])
+    assert err.value.code == 2 and "cryo-gym robustness" in capsys.readouterr().err
+    argv = ["robustness", "--runs", "pi@2", "--scenario", "nominal", "--load-offsets=0,1",
+            "--out", str(tmp_path)]  # fmt: skip
+    assert main(argv) == 0
+    rec = json.loads((tmp_path / "robustness.json").read_text())
+    assert [r["offset_W"] for r in rec["runs"]] == [0.0, 1.0]
 
 
 @pytest.mark.slow

@@ -274,7 +274,7 @@ def _read_config(folder: Path, name: str) -> dict[str, Any]:
     return record
 
 
-SHIPPED_POLICIES = ("ppo", "sac")
+SHIPPED_POLICIES = ("ppo",)
 """Policies shipped with cryo-gym (package data ``controllers/rl/policies/NAME``), loadable
 as ``rl:NAME`` without training; docs/rl.md gives the command that rebuilds each."""
 

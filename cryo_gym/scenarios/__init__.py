@@ -16,7 +16,12 @@ from cryo_gym.scenarios.base import (
     reference_setpoints,
 )
 from cryo_gym.scenarios.files import load_scenario_file
-from cryo_gym.scenarios.registry import get_scenario, list_scenarios, register_scenario
+from cryo_gym.scenarios.registry import (
+    builtin_scenarios,
+    get_scenario,
+    list_scenarios,
+    register_scenario,
+)
 
 list = list_scenarios  # noqa: A001  (the documented name: cryo_gym.scenarios.list())
 
@@ -27,6 +32,7 @@ __all__ = [
     "Scenario",
     "ScenarioError",
     "ScenarioInstance",
+    "builtin_scenarios",
     "check_setpoint",
     "get_scenario",
     "list_scenarios",

@@ -72,6 +72,11 @@ def mark_builtin() -> None:
     BUILTIN = tuple(_REGISTRY)
 
 
+def builtin_scenarios() -> list[str]:
+    """Names of the built-in scenarios, sorted (not those registered at run time)."""
+    return sorted(BUILTIN)
+
+
 def list_scenarios() -> list[str]:
     """Names of the registered scenarios, sorted."""
     return sorted(_REGISTRY)

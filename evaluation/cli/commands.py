@@ -10,6 +10,10 @@ Subcommands:
   leaderboard       every controller on every scenario and seed (``leaderboard``)
   dnn               DNN imitation of S1's NMPC: generate, train, table2, bench, compare (``dnn``)
   observe           the heat-load and state estimator beside a controller (``observe``)
+  robustness        J_c_cl over seeds and load shifts, the robustness suite
+                    (``evaluation.robustness``; its own options: ``cryo-gym robustness -h``)
+  hierarchy-benchmark  the hierarchy against PI and decentralised NMPC
+                    (``evaluation.hierarchy_benchmark``; ``cryo-gym hierarchy-benchmark -h``)
 
 Every value in JSON output is SI (Pa, K, kg/s, W, J/kg; openings and level in %).
 Exit status: 0 done; 2 a bad option value (the message names the option and its valid
@@ -23,6 +27,7 @@ level with the unknown inside its range), or an output file that cannot be writt
 from __future__ import annotations
 
 import argparse
+import importlib
 import sys
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -54,6 +59,12 @@ COMMANDS: dict[str, Command] = {  # subcommand -> (run it and return the record,
 }
 
 
+FORWARDED = {  # subcommand -> module whose main(argv, prog) takes the rest of the line
+    "robustness": "evaluation.robustness",
+    "hierarchy-benchmark": "evaluation.hierarchy_benchmark",
+}
+
+
 def parser() -> argparse.ArgumentParser:
     """The ``cryo-gym`` argument parser with every subcommand."""
     ap = argparse.ArgumentParser(prog="cryo-gym", description=__doc__.split("\n")[0])
@@ -65,11 +76,18 @@ def parser() -> argparse.ArgumentParser:
     leaderboard.add_leaderboard_parser(sub)
     dnn.add_parser(sub)
     observe.add_parser(sub)
+    for name, module in FORWARDED.items():
+        fw = sub.add_parser(name, add_help=False, help=f"{module} (its options: {name} -h)")
+        fw.add_argument("args", nargs=argparse.REMAINDER)
     return ap
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``cryo-gym`` console script; returns the exit status."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] in FORWARDED:
+        module = importlib.import_module(FORWARDED[argv[0]])
+        return int(module.main(argv[1:], prog=f"cryo-gym {argv[0]}"))
     args = parser().parse_args(argv)
     command, printer = COMMANDS[args.command]
     try:
@@ -95,4 +113,4 @@ def main(argv: Sequence[str] | None = None) -> int:
     return 0
 
 
-__all__ = ["COMMANDS", "main", "parser"]
+__all__ = ["COMMANDS", "FORWARDED", "main", "parser"]

@@ -161,13 +161,20 @@ def test_training_is_the_same_for_any_thread_count() -> None:
 
 
 def test_data_records_the_hierarchy_setting_and_its_cv155_range() -> None:
-    from controllers.dnn.generate import feature_config, hierarchy_kwargs, make_config
+    from controllers.dnn.generate import (
+        HIERARCHY_SETTINGS,
+        feature_config,
+        hierarchy_kwargs,
+        make_config,
+    )
     from controllers.hierarchy.controller import HIER_CV155_MIN
 
+    plain = {"cv155_min": 45.0, "R4": 0.0, "sweep": "jacobi", "budget": 4, "cyclic": 1,
+             "fg_iters": 0, "m_out_local": 0, "tail": 0, "desired": 0}  # fmt: skip
+    assert HIERARCHY_SETTINGS["issue10"] == HIERARCHY_SETTINGS["plain"]  # the older name
     names = None
-    for setting, cv_min, kw in (("defaults", HIER_CV155_MIN, {}),
-                                ("issue10", 45.0, {"cv155_min": 45.0, "R4": 0.0,
-                                                   "sweep": "jacobi"})):  # fmt: skip
+    for setting, cv_min, kw in (("defaults", HIER_CV155_MIN, {}), ("plain", 45.0, plain),
+                                ("issue10", 45.0, plain)):  # fmt: skip
         cfg = make_config(hierarchy_setting=setting)
         assert hierarchy_kwargs(cfg) == kw
         f = feature_config(cfg)

@@ -67,10 +67,19 @@ SUITE_SEEDS = (0, 1, 2)
 SUITE_BASELINES = ("pi@2", "pi-classic@2")
 
 
+def _split(spec: str) -> tuple[str, str, str, str]:
+    """spec -> (name, "@" or "", period text, comma-separated options after a colon)."""
+    first = spec.split()[0] if spec.split() else ""
+    name, sep, rest = first.rpartition("@")  # a name may hold a colon (rl:DIR)
+    if not sep:
+        name, rest = first.partition(":")[0], ""
+    period, _, opts = rest.partition(":")
+    return name, sep, period, opts
+
+
 def parse_run(spec: str) -> tuple[str, float]:
     """``"name@period"`` -> (name, period [s]); ValueError naming the spec otherwise."""
-    head = spec.split()[0].partition(":")[0] if spec.split() else ""
-    name, sep, period = head.partition("@")
+    name, sep, period, _ = _split(spec)
     try:
         value = float(period) if sep else float("nan")
     except ValueError:
@@ -84,10 +93,9 @@ def parse_spec(spec: str) -> tuple[str, float, dict[str, Any]]:
     """A run spec -> (name, period [s], options). Options follow the period after a colon,
     comma-separated (``"hier-fg@2:tail=0,budget=8"``), or after a space in the same argument
     (``"hier-fg+ekf@2 mismatch=0.03"``); values are read as ``--option``'s: int, else float,
-    else string."""
+    else string. The name may hold a colon (``"rl:ppo@2"``)."""
     name, period = parse_run(spec)
-    first, *rest = spec.split()
-    items = [*filter(None, first.partition(":")[2].split(",")), *rest]
+    items = [*filter(None, _split(spec)[3].split(",")), *spec.split()[1:]]
     options: dict[str, Any] = {}
     for item in items:
         key, eq, text = item.partition("=")

@@ -256,3 +256,15 @@ def test_robustness_suite_runs_the_hierarchy_on_one_scenario() -> None:
     cell = rec["summary"]["hier-fg@2"]["load-step-down"]
     assert cell["n"] == 1 and cell["n_terminated"] == 0
     assert cell["ratio_to_better_baseline"] < 0.7 and cell["update_max_s"] < 2.0
+
+
+def test_run_specs_take_options_after_a_colon_or_a_space_and_names_with_a_colon() -> None:
+    from evaluation.robustness import label, parse_spec
+
+    assert parse_spec("rl:ppo@2") == ("rl:ppo", 2.0, {})
+    assert parse_spec("hier-fg@2:tail=0,budget=8") == ("hier-fg", 2.0, {"tail": 0, "budget": 8})
+    assert parse_spec("hier-fg+ekf@2 mismatch=0.03") == ("hier-fg+ekf", 2.0, {"mismatch": 0.03})
+    assert label("hier-fg@0.7:tail=0") == "hier-fg 0.7 s tail=0"
+    for bad in ("pi", "pi@x", "@2", "pi@-1", "pi@2:tail"):
+        with pytest.raises(ValueError, match="--runs"):
+            parse_spec(bad)

@@ -3,11 +3,15 @@
     python -m evaluation.robustness [--scenario paper-pulses] [--runs hier-fg@2 ...]
                                      [--load-offsets -1,-0.5,0,0.5,1] [--model PATH]
                                      [--observation-noise X] [--jobs J] [--out DIR] [--json]
+                                     [--backend process|ray] [--address ADDR] [--fresh]
     python -m evaluation.robustness --suite [--runs hier-fg@2 ...] [--scenarios a,b,...]
                                      [--seeds 0,1,2] [--load-offsets -1,0,1]
                                      [--baselines pi@2,pi-classic@2] [--episode-length S]
                                      [--model PATH] [--observation-noise X] [--jobs J]
-                                     [--out DIR] [--json]
+                                     [--out DIR] [--json] [--backend process|ray]
+                                     [--address ADDR] [--fresh]
+
+(``cryo-gym robustness ...`` is the same command.)
 
 The hierarchy's set-point optimiser (Py-BOBYQA with a fixed budget) and the truncated local
 solves make J_c_cl on one deterministic scenario sensitive to rounding-level changes of the
@@ -19,6 +23,13 @@ minimum and maximum. ``--model`` is passed to ``hier-dnn`` runs. A run may carry
 options after its name, in the same argument: ``"hier-fg+ekf@2 mismatch=0.03"`` (the
 label then holds them). ``--observation-noise`` turns the env's sensor noise on (a multiple
 of ``SENSOR_NOISE_STD``) for every episode.
+
+Episodes run on ``--jobs`` workers of the sweep executor (``evaluation.executor``: local
+processes, or a Ray cluster with ``--backend ray [--address ADDR]``). Each episode's record
+is kept in ``OUT/episodes/`` as it finishes, under a hash of the run spec, the scenario's
+content, seed, shift, noise, episode length, a model file's content and the package
+version: a killed sweep run again resumes where it stopped, and a sweep that shares
+episodes with an earlier one reuses them (``--fresh`` reruns every episode).
 
 Writes ``robustness.md``, ``robustness.json`` and ``robustness.png`` (J_c_cl against the
 shift) to ``--out``: ``scenario``, ``load_offsets_W``, ``observation_noise``, ``runs`` (one
@@ -49,8 +60,9 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import hashlib
+import json
 import sys
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -183,6 +195,65 @@ def _episode(job: dict[str, Any]) -> dict[str, Any]:
     }  # fmt: skip
 
 
+def episode_key(job: dict[str, Any]) -> str:
+    """A hash of everything that makes an episode's record: the job (run spec, scenario
+    name, seed, load shift, observation noise, episode length, model), the scenario's
+    content, a model file's content and the package version."""
+    from cryo_gym import __version__
+    from cryo_gym.scenarios import get_scenario
+
+    model = job.get("model")
+    model_hash = None
+    if model and Path(str(model)).is_file():
+        model_hash = hashlib.sha256(Path(str(model)).read_bytes()).hexdigest()
+    text = json.dumps(
+        [job, dataclasses.asdict(get_scenario(job["scenario"])), model_hash, __version__],
+        sort_keys=True, default=str,
+    )  # fmt: skip
+    return hashlib.sha256(text.encode()).hexdigest()[:24]
+
+
+def _sweep(
+    todo: list[dict[str, Any]],
+    workers: int,
+    backend: str,
+    address: str | None,
+    store: str | Path | None,
+    fresh: bool,
+) -> list[dict[str, Any]]:
+    """Every job's record, in the order of ``todo``: the stored ones reused, the others run
+    on the executor and stored as they finish; a line on stderr per finished episode."""
+    from evaluation.executor import Executor
+
+    executor = Executor(backend=backend, workers=workers, address=address)
+    folder = Path(store) if store is not None else None
+    records: list[dict[str, Any] | None] = [None] * len(todo)
+    pending = []
+    for i, job in enumerate(todo):
+        path = folder / f"{episode_key(job)}.json" if folder is not None else None
+        if path is not None and not fresh and path.is_file():
+            try:
+                records[i] = jsonio.loads_strict(path.read_text())
+            except (OSError, ValueError):
+                records[i] = None  # unreadable: run it again
+        if records[i] is None:
+            pending.append(i)
+    if len(pending) < len(todo):
+        print(f"{len(todo) - len(pending)} of {len(todo)} episodes reused from {folder}",
+              file=sys.stderr, flush=True)  # fmt: skip
+    for n, (k, rec) in enumerate(executor.map_unordered(_episode, [todo[i] for i in pending]), 1):
+        i = pending[k]
+        records[i] = rec
+        if folder is not None:
+            folder.mkdir(parents=True, exist_ok=True)
+            jsonio.write(folder / f"{episode_key(todo[i])}.json", rec)
+        print(f"[{n}/{len(pending)}] {rec['label']} {rec['scenario']} seed {rec['seed']} "
+              f"{rec['offset_W']:+g} W: J_c_cl {rec['J_c_cl']:,.1f}"
+              + (f" (terminated: {rec['termination_reason']})" if rec["terminated"] else ""),
+              file=sys.stderr, flush=True)  # fmt: skip
+    return [r for r in records if r is not None]
+
+
 def _labels(runs: tuple[str, ...]) -> list[str]:
     labels = [label(s) for s in runs]  # a bad spec fails here, before any episode
     repeated = sorted({lab for lab in labels if labels.count(lab) > 1})
@@ -198,8 +269,15 @@ def robustness(
     model: str | None = None,
     jobs: int = 1,
     observation_noise: float = 0.0,
+    backend: str = "process",
+    address: str | None = None,
+    store: str | Path | None = None,
+    fresh: bool = False,
 ) -> dict[str, Any]:
-    """Run every (controller, offset) episode; returns the JSON record of the module."""
+    """Run every (controller, offset) episode; returns the JSON record of the module.
+    ``jobs`` workers of ``backend`` (``evaluation.executor``); with ``store`` (a folder)
+    each episode's record is kept there as it finishes and reused when run again (not with
+    ``fresh``)."""
     from cryo_gym.scenarios import get_scenario
 
     get_scenario(scenario)  # a bad name fails here, before any episode
@@ -211,12 +289,7 @@ def robustness(
     noise = _check_noise(observation_noise)
     todo = [{"spec": s, "scenario": scenario, "seed": 0, "offset": float(o), "model": model,
              "noise": noise} for s in runs for o in offsets]  # fmt: skip
-    records: list[dict[str, Any]] = []
-    with ProcessPoolExecutor(max_workers=jobs) as pool:
-        for i, rec in enumerate(pool.map(_episode, todo), 1):
-            records.append(rec)
-            print(f"[{i}/{len(todo)}] {rec['label']} {rec['offset_W']:+g} W: "
-                  f"J_c_cl {rec['J_c_cl']:,.0f}", file=sys.stderr, flush=True)  # fmt: skip
+    records = _sweep(todo, jobs, backend, address, store, fresh)
     summary: dict[str, dict[str, Any]] = {}
     for lab in labels:
         mine = [r for r in records if r["label"] == lab]
@@ -260,9 +333,14 @@ def suite(
     jobs: int = 1,
     episode_length: float | None = None,
     observation_noise: float = 0.0,
+    backend: str = "process",
+    address: str | None = None,
+    store: str | Path | None = None,
+    fresh: bool = False,
 ) -> dict[str, Any]:
     """Every run and baseline on every scenario, seed (random scenarios) and load shift;
-    returns the suite's JSON record (module docstring)."""
+    returns the suite's JSON record (module docstring). Workers and the store as for
+    ``robustness``."""
     from cryo_gym.scenarios import builtin_scenarios, get_scenario
 
     names = tuple(scenarios) if scenarios else tuple(builtin_scenarios())
@@ -283,14 +361,7 @@ def suite(
         for n in names for seed in (seeds if scen[n].random else (0,))
         for o in offsets for spec in labels
     ]  # fmt: skip
-    records: list[dict[str, Any]] = []
-    with ProcessPoolExecutor(max_workers=jobs) as pool:
-        for i, rec in enumerate(pool.map(_episode, todo), 1):
-            records.append(rec)
-            print(f"[{i}/{len(todo)}] {rec['label']} {rec['scenario']} seed {rec['seed']} "
-                  f"{rec['offset_W']:+g} W: J_c_cl {rec['J_c_cl']:,.1f}"
-                  + (f" (terminated: {rec['termination_reason']})" if rec["terminated"] else ""),
-                  file=sys.stderr, flush=True)  # fmt: skip
+    records = _sweep(todo, jobs, backend, address, store, fresh)
     return {
         "suite": True, "scenarios": list(names), "seeds": [int(x) for x in seeds],
         "load_offsets_W": [float(o) for o in offsets], "baselines": list(baselines),
@@ -445,7 +516,12 @@ def main(argv: list[str] | None = None, prog: str = "python -m evaluation.robust
         default=0.0,
         help="sensor noise, a multiple of SENSOR_NOISE_STD [0, 10] (default 0)",
     )
-    ap.add_argument("--jobs", type=int, default=1)
+    ap.add_argument("--jobs", type=int, default=1, help="workers (default 1)")
+    ap.add_argument("--backend", default="process", choices=("process", "ray"),
+                    help="local worker processes or a Ray cluster (default process)")  # fmt: skip
+    ap.add_argument("--address", default=None, help="a running Ray cluster (--backend ray)")
+    ap.add_argument("--fresh", action="store_true",
+                    help="rerun every episode (default: reuse those in OUT/episodes)")  # fmt: skip
     ap.add_argument("--out", default="results/robustness")
     ap.add_argument("--json", action="store_true", help="print the JSON record")
     ap.add_argument("--figure", default=None,
@@ -470,17 +546,21 @@ def main(argv: list[str] | None = None, prog: str = "python -m evaluation.robust
     a = ap.parse_args(argv)
     suite_mode = a.suite or a.scenarios is not None
     default = SUITE_OFFSETS if suite_mode else DEFAULT_OFFSETS
+    sweep = {"backend": a.backend, "address": a.address, "fresh": a.fresh,
+             "store": Path(a.out) / "episodes"}  # fmt: skip
     try:
+        if a.address is not None and a.backend != "ray":
+            raise ValueError("--address: a Ray cluster address needs --backend ray")
         offsets = _floats(a.load_offsets, "--load-offsets") if a.load_offsets else default
         if suite_mode:
             seeds = tuple(int(x) for x in _floats(a.seeds, "--seeds"))
             names = tuple(x.strip() for x in a.scenarios.split(",")) if a.scenarios else None
             base = tuple(x.strip() for x in a.baselines.split(",") if x.strip())
             result = suite(tuple(a.runs or SUITE_RUNS), names, seeds, offsets, base, a.model,
-                           a.jobs, a.episode_length, a.observation_noise)  # fmt: skip
+                           a.jobs, a.episode_length, a.observation_noise, **sweep)  # fmt: skip
         else:
             result = robustness(a.scenario, tuple(a.runs or DEFAULT_RUNS), offsets, a.model,
-                                a.jobs, a.observation_noise)  # fmt: skip
+                                a.jobs, a.observation_noise, **sweep)  # fmt: skip
     except ValueError as err:
         ap.error(str(err))
     out = Path(a.out)

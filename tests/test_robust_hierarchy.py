@@ -268,3 +268,31 @@ def test_run_specs_take_options_after_a_colon_or_a_space_and_names_with_a_colon(
     for bad in ("pi", "pi@x", "@2", "pi@-1", "pi@2:tail"):
         with pytest.raises(ValueError, match="--runs"):
             parse_spec(bad)
+
+
+def test_robustness_keeps_each_episode_and_resumes(tmp_path, capsys) -> None:
+    """A sweep run again reuses the episodes kept in OUT/episodes (a killed sweep resumes);
+    --fresh reruns them; a changed shift is a new episode; --address needs --backend ray."""
+    from evaluation import robustness as rob
+
+    argv = ["--suite", "--runs", "pi@2", "--baselines", "pi-classic@2", "--scenarios",
+            "nominal", "--load-offsets=0", "--episode-length", "4",
+            "--out", str(tmp_path)]  # fmt: skip
+    assert rob.main(argv) == 0
+    kept = sorted((tmp_path / "episodes").glob("*.json"))
+    assert len(kept) == 2
+    record = json.loads(kept[0].read_text())
+    record["J_c_cl"] = 12345.0  # marks the kept file: a rerun must read it, not simulate
+    kept[0].write_text(json.dumps(record))
+    capsys.readouterr()
+    assert rob.main(argv) == 0
+    assert "2 of 2 episodes reused" in capsys.readouterr().err
+    rec = json.loads((tmp_path / "robustness.json").read_text())
+    assert 12345.0 in [r["J_c_cl"] for r in rec["runs"]]
+    assert rob.main([*argv, "--fresh"]) == 0
+    rec = json.loads((tmp_path / "robustness.json").read_text())
+    assert 12345.0 not in [r["J_c_cl"] for r in rec["runs"]]
+    assert rob.main([*argv[:-2], "--load-offsets=1", "--out", str(tmp_path)]) == 0
+    assert len(list((tmp_path / "episodes").glob("*.json"))) == 4
+    with pytest.raises(SystemExit):
+        rob.main([*argv, "--address", "localhost:6379"])

@@ -348,6 +348,52 @@ def run_episodes(
     return [r for r in results if r is not None]
 
 
+def run_stored(
+    fn: Callable[[Any], dict[str, Any]],
+    items: Sequence[Any],
+    keys: Sequence[str],
+    executor: Executor | None = None,
+    store: str | Path | None = None,
+    fresh: bool = False,
+    on_result: Callable[[int, int, dict[str, Any]], None] | None = None,
+) -> list[dict[str, Any]]:
+    """``fn(item)`` (a JSON-able dict) for every item, in the order of ``items``. With
+    ``store`` (a folder) each result is kept as ``FOLDER/<key>.json`` (``keys[i]``: a hash
+    of what makes item i's result) as it finishes, and reused when run again (not with
+    ``fresh``; an unreadable file is run again). ``on_result(n, total, result)`` is called
+    per result computed here (n counts them)."""
+    if len(keys) != len(items):
+        raise ValueError(f"keys: one per item, got {len(keys)} for {len(items)}")
+    executor = executor or Executor(workers=1)
+    folder = Path(store) if store is not None else None
+    results: list[dict[str, Any] | None] = [None] * len(items)
+    for i, key in enumerate(keys):
+        if folder is not None and not fresh:
+            try:
+                results[i] = jsonio.loads_strict((folder / f"{key}.json").read_text())
+            except (OSError, ValueError):
+                results[i] = None
+    todo = [i for i, r in enumerate(results) if r is None]
+    executor.throughput.skipped += len(items) - len(todo)
+    for n, (k, result) in enumerate(executor.map_unordered(fn, [items[i] for i in todo]), 1):
+        i = todo[k]
+        results[i] = result
+        if folder is not None:
+            folder.mkdir(parents=True, exist_ok=True)
+            jsonio.write(folder / f"{keys[i]}.json", result)
+        if on_result is not None:
+            on_result(n, len(todo), result)
+    return [r for r in results if r is not None]
+
+
+def content_key(*parts: Any) -> str:
+    """A short hash of ``parts`` (JSON-able, others by ``str``) and the package version."""
+    from cryo_gym import __version__
+
+    text = json.dumps([*parts, __version__], sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:24]
+
+
 def check_backend_args(backend: str, address: str | None) -> None:
     """ValueError for ``--address`` without ``--backend ray`` (before any work)."""
     if address is not None and backend != "ray":
@@ -358,6 +404,8 @@ __all__ = [
     "BACKENDS",
     "EpisodeJob",
     "EpisodeStore",
+    "content_key",
+    "run_stored",
     "Executor",
     "Throughput",
     "check_backend_args",

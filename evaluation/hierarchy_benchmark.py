@@ -3,17 +3,22 @@
     python -m evaluation.hierarchy_benchmark [--quick] [--jobs 2] [--out results/hierarchy]
         [--controllers pi,nmpc-fg,...] [--scenarios paper-pulses,...] [--ablation]
         [--option KEY=VALUE ...]   (options of hier-fg / hier-ipopt)
+        [--backend process|ray] [--address ADDR] [--fresh]
+    cryo-gym hierarchy-benchmark ...   (the same command)
 
-Runs every (controller, scenario) episode at dt = 2 s, seed 0, in a pool of ``--jobs``
-processes (one core each), writes ``results.json`` (one ``cryo-gym run --json`` record per
-run, with ``hierarchy`` for the coordinators), ``results.md`` (the results table of
-docs/hierarchy.md) and the overlay figure ``--figure`` (default
+Runs every (controller, scenario) episode at dt = 2 s, seed 0, on ``--jobs`` workers of the
+sweep executor (``evaluation.executor``; ``--backend ray`` for a Ray cluster), each
+episode's record kept in ``OUT/episodes/`` as it finishes and reused when run again (a
+killed benchmark resumes; ``--fresh`` reruns every episode). It writes ``results.json``
+(one ``cryo-gym run --json`` record per run, with ``hierarchy`` for the coordinators),
+``results.md`` (the results table of docs/hierarchy.md) and the overlay figure ``--figure`` (default
 docs/img/hierarchy-paper-pulses.png: the trajectories of every controller on paper-pulses,
 the paper's comparison figure). ``--quick``: paper-pulses only.
 ``--ablation``: hier-fg on paper-pulses with each of the default's choices undone (CV155
-bound, R4, sweep: the issue-10 setting) and the cuts of docs/hierarchy.md (budget,
+bound, R4, sweep: together the plain setting) and the cuts of docs/hierarchy.md (budget,
 fixed-point iterations, FG iterations), to measure what each costs in J_c_cl against the
-default run of the main table (``ablation.json``, ``ablation.md``).
+default run of the main table (``ablation.json``, ``ablation.md``). These are single
+episodes; the medians over seeds and load shifts come from ``evaluation.robustness``.
 
 Update times are measured while the other job of the pool runs on the other core.
 """
@@ -21,9 +26,10 @@ Update times are measured while the other job of the pool runs on the other core
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
+import sys
 import time
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -35,7 +41,7 @@ if TYPE_CHECKING:
 CONTROLLERS = ("pi", "nmpc-fg", "nmpc-ipopt", "hier-fg", "hier-ipopt")
 SCENARIOS = ("paper-pulses", "load-step-up", "load-step-down", "prbs")
 ABLATION: list[tuple[str, dict[str, Any]]] = [  # the default run is in the main table
-    ("issue-10 setting (CV155 >= 45 %, R4 = 0, Jacobi)",
+    ("plain setting (CV155 >= 45 %, R4 = 0, Jacobi)",
      {"cv155_min": 45.0, "R4": 0.0, "sweep": "jacobi"}),
     ("CV155 >= 45 %", {"cv155_min": 45.0}),
     ("R4 = 0 (the paper's R)", {"R4": 0.0}),
@@ -49,7 +55,7 @@ TRACES = ("LTB131", "TTb108", "TTb130", "M_out")
 
 def _run(job: tuple[str, str, dict[str, Any], str]) -> dict[str, Any]:
     """One episode; returns its JSON record plus the traces for the overlay figure."""
-    name, scenario, options, label = job
+    name, scenario, options, label = tuple(job)
     from controllers import make_controller
     from evaluation import run_episode
 
@@ -173,7 +179,12 @@ def main(
     ap.add_argument("--ablation", action="store_true", help="hier-fg cuts on paper-pulses")
     ap.add_argument("--sensitivity", action="store_true",
                     help="print the level's response to DeltaP156 steps")  # fmt: skip
-    ap.add_argument("--jobs", type=int, default=2, help="processes (default 2)")
+    ap.add_argument("--jobs", type=int, default=2, help="workers (default 2)")
+    ap.add_argument("--backend", default="process", choices=("process", "ray"),
+                    help="local worker processes or a Ray cluster (default process)")  # fmt: skip
+    ap.add_argument("--address", default=None, help="a running Ray cluster (--backend ray)")
+    ap.add_argument("--fresh", action="store_true",
+                    help="rerun every episode (default: reuse those in OUT/episodes)")  # fmt: skip
     ap.add_argument("--out", default="results/hierarchy", help="output directory")
     ap.add_argument("--figure", default="docs/img/hierarchy-paper-pulses.png",
                     help="overlay figure (default: the one in docs/hierarchy.md)")  # fmt: skip
@@ -182,8 +193,10 @@ def main(
     ap.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
                     help="option of hier-fg / hier-ipopt, repeatable")  # fmt: skip
     args = ap.parse_args(argv)
-    if args.jobs < 1:
-        ap.error("--jobs must be >= 1")
+    if not 1 <= args.jobs <= 64:
+        ap.error(f"--jobs must be in [1, 64], got {args.jobs}")
+    if args.address is not None and args.backend != "ray":
+        ap.error("--address: a Ray cluster address needs --backend ray")
     if args.sensitivity:
         print(level_response())
         return 0
@@ -208,8 +221,20 @@ def main(
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    with ProcessPoolExecutor(max_workers=args.jobs) as pool:
-        records = list(pool.map(_run, jobs))
+    from cryo_gym.scenarios import get_scenario
+    from evaluation.executor import Executor, content_key, run_stored
+
+    try:
+        keys = [content_key(list(j), dataclasses.asdict(get_scenario(j[1]))) for j in jobs]
+    except ValueError as err:  # an unknown scenario, before any episode
+        ap.error(str(err))
+    executor = Executor(backend=args.backend, workers=args.jobs, address=args.address)
+
+    def line(n: int, total: int, rec: dict[str, Any]) -> None:
+        print(f"[{n}/{total}] {rec['label']} {rec['scenario']}: J_c_cl {rec['J_c_cl']:,.1f}",
+              file=sys.stderr, flush=True)  # fmt: skip
+
+    records = run_stored(_run, jobs, keys, executor, out / "episodes", args.fresh, line)
     order = {(c, s): i for i, (c, s, _, _) in enumerate(jobs)}
     records.sort(key=lambda r: (r["scenario"], order[(r["controller"], r["scenario"])]))
     name = "ablation" if args.ablation else "results"

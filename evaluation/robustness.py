@@ -61,7 +61,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import hashlib
-import json
 import sys
 from pathlib import Path
 from typing import Any
@@ -199,18 +198,14 @@ def episode_key(job: dict[str, Any]) -> str:
     """A hash of everything that makes an episode's record: the job (run spec, scenario
     name, seed, load shift, observation noise, episode length, model), the scenario's
     content, a model file's content and the package version."""
-    from cryo_gym import __version__
     from cryo_gym.scenarios import get_scenario
+    from evaluation.executor import content_key
 
     model = job.get("model")
     model_hash = None
     if model and Path(str(model)).is_file():
         model_hash = hashlib.sha256(Path(str(model)).read_bytes()).hexdigest()
-    text = json.dumps(
-        [job, dataclasses.asdict(get_scenario(job["scenario"])), model_hash, __version__],
-        sort_keys=True, default=str,
-    )  # fmt: skip
-    return hashlib.sha256(text.encode()).hexdigest()[:24]
+    return content_key(job, dataclasses.asdict(get_scenario(job["scenario"])), model_hash)
 
 
 def _sweep(
@@ -223,35 +218,22 @@ def _sweep(
 ) -> list[dict[str, Any]]:
     """Every job's record, in the order of ``todo``: the stored ones reused, the others run
     on the executor and stored as they finish; a line on stderr per finished episode."""
-    from evaluation.executor import Executor
+    from evaluation.executor import Executor, run_stored
 
     executor = Executor(backend=backend, workers=workers, address=address)
-    folder = Path(store) if store is not None else None
-    records: list[dict[str, Any] | None] = [None] * len(todo)
-    pending = []
-    for i, job in enumerate(todo):
-        path = folder / f"{episode_key(job)}.json" if folder is not None else None
-        if path is not None and not fresh and path.is_file():
-            try:
-                records[i] = jsonio.loads_strict(path.read_text())
-            except (OSError, ValueError):
-                records[i] = None  # unreadable: run it again
-        if records[i] is None:
-            pending.append(i)
-    if len(pending) < len(todo):
-        print(f"{len(todo) - len(pending)} of {len(todo)} episodes reused from {folder}",
-              file=sys.stderr, flush=True)  # fmt: skip
-    for n, (k, rec) in enumerate(executor.map_unordered(_episode, [todo[i] for i in pending]), 1):
-        i = pending[k]
-        records[i] = rec
-        if folder is not None:
-            folder.mkdir(parents=True, exist_ok=True)
-            jsonio.write(folder / f"{episode_key(todo[i])}.json", rec)
-        print(f"[{n}/{len(pending)}] {rec['label']} {rec['scenario']} seed {rec['seed']} "
+
+    def line(n: int, total: int, rec: dict[str, Any]) -> None:
+        print(f"[{n}/{total}] {rec['label']} {rec['scenario']} seed {rec['seed']} "
               f"{rec['offset_W']:+g} W: J_c_cl {rec['J_c_cl']:,.1f}"
               + (f" (terminated: {rec['termination_reason']})" if rec["terminated"] else ""),
               file=sys.stderr, flush=True)  # fmt: skip
-    return [r for r in records if r is not None]
+
+    records = run_stored(_episode, todo, [episode_key(j) for j in todo], executor, store,
+                         fresh, line)  # fmt: skip
+    if executor.throughput.skipped:
+        print(f"{executor.throughput.skipped} of {len(todo)} episodes reused from {store}",
+              file=sys.stderr, flush=True)  # fmt: skip
+    return records
 
 
 def _labels(runs: tuple[str, ...]) -> list[str]:

@@ -296,3 +296,23 @@ def test_robustness_keeps_each_episode_and_resumes(tmp_path, capsys) -> None:
     assert len(list((tmp_path / "episodes").glob("*.json"))) == 4
     with pytest.raises(SystemExit):
         rob.main([*argv, "--address", "localhost:6379"])
+
+
+def test_hierarchy_benchmark_keeps_each_episode_and_resumes(tmp_path) -> None:
+    """The hierarchy benchmark's episodes are kept in OUT/episodes and reused when run
+    again (a marked kept file shows up in the table); --fresh reruns them."""
+    from evaluation import hierarchy_benchmark as hb
+
+    argv = ["--controllers", "pi", "--scenarios", "load-step-down", "--jobs", "1",
+            "--out", str(tmp_path), "--figure", str(tmp_path / "overlay.png")]  # fmt: skip
+    assert hb.main(argv) == 0
+    (kept,) = (tmp_path / "episodes").glob("*.json")
+    record = json.loads(kept.read_text())
+    record["J_c_cl"] = 12345.0
+    kept.write_text(json.dumps(record))
+    assert hb.main(argv) == 0
+    assert json.loads((tmp_path / "results.json").read_text())[0]["J_c_cl"] == 12345.0
+    assert hb.main([*argv, "--fresh"]) == 0
+    assert json.loads((tmp_path / "results.json").read_text())[0]["J_c_cl"] != 12345.0
+    with pytest.raises(SystemExit):
+        hb.main([*argv, "--address", "localhost:6379"])

@@ -268,8 +268,11 @@ class _QuasiSteady:
         xdot = plant.ode(ca.vertcat(*x), p[:-1], p[-1])
         res = ca.vertcat(*[xdot[i] / self.sc[k] for k, i in enumerate(self.free)])
         g = compiled(ca.Function("qss_residual", [w, p], [res]), with_jacobian=True)
+        # An iterate outside the property tables evaluates to NaN: the step is refused
+        # below (non-finite iterate, a shorter step), so CasADi's warning is not shown.
         self.rf = ca.rootfinder("qss", "newton", g, {"abstol": 1e-9, "max_iter": 30,
-                                                     "error_on_fail": True})  # fmt: skip
+                                                     "error_on_fail": True,
+                                                     "show_eval_warnings": False})  # fmt: skip
         self.solves = 0
 
     def state(self, w: np.ndarray) -> np.ndarray | None:

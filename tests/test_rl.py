@@ -449,3 +449,15 @@ def test_shipped_policies_load_by_name_without_pickles() -> None:
         assert policy.oracles == {"state": "measured", "load": "none"}
         s = run_episode(policy, "load-step-down", seed=0, episode_length=60.0).summary()
         assert not s["terminated"] and s["J_c_cl"] > 0
+
+
+def test_training_on_a_scenario_file(ppo_run, tmp_path) -> None:
+    """``rl train --scenario FILE``: the envs read the file (its name is not registered);
+    the record names the scenario by the file's ``name``."""
+    path = tmp_path / "my-day.yaml"
+    path.write_text("name: my-day\nduration: 60\nload: 380\n")
+    rec = train("ppo", timesteps=64, seed=1, scenarios=[str(path)], out=tmp_path / "run",
+                hyperparams=ppo_run[0].parent / "ppo.yml", progress=False, eval_freq=0,
+                eval_scenarios=["rl-validation-pulses"], scorer=score)  # fmt: skip
+    assert rec["scenarios"] == ["my-day"]
+    assert rec["timesteps_done"] >= 64

@@ -274,7 +274,8 @@ def train(
     if not scenarios:
         raise ValueError("scenarios: give at least one")
     found = [get_scenario(s) for s in scenarios]  # ScenarioError (a ValueError) if bad
-    names = [s.name for s in found]
+    names = [s.name for s in found]  # for the record; the envs take what was given (a file
+    specs = [str(s) for s in scenarios]  # path is not a registered name)
     episodes_spec = [parse_episode(s) for s in eval_scenarios]
     episodes_spec = [(get_scenario(n).name, seed) for n, seed in episodes_spec]
     eval_names = [n if seed == 0 and "@" not in spec else f"{n}@{seed}"
@@ -321,7 +322,7 @@ def train(
     torch.set_num_threads(int(threads))
 
     venv, _ = make_training_venv(
-        vec_env, names, hp.n_envs, env_kwargs, lengths, hp.termination_penalty, horizon,
+        vec_env, specs, hp.n_envs, env_kwargs, lengths, hp.termination_penalty, horizon,
         residual, out / "monitor",
     )  # fmt: skip
     venv.seed(seed)
@@ -330,7 +331,7 @@ def train(
         venv = vec_normalize = VecNormalize(venv, **{"gamma": gamma, **hp.normalize})
     model = _make_model(hp, venv, seed, tb_dir)
     if hp.init_action == "steady":
-        _set_initial_action(model, algo, _initial_action(names, env_kwargs))
+        _set_initial_action(model, algo, _initial_action(specs, env_kwargs))
     elif residual is not None:  # the untrained mean residual is 0: the PI itself
         _set_initial_action(model, algo, np.zeros(3))
 

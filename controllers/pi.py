@@ -9,14 +9,15 @@ Pairing (``pairing="mid-range"``, the default), and why:
 - DeltaP156 mid-ranges the heater: a slow loop moves DeltaP156 so that the heater returns to
   the middle of its range. The heater alone has 55 W of authority against the 225 W load
   pulses; a larger DeltaP156 lowers the turbine flow and with it the refrigeration (about
-  -55 W of held load per bar near the reference point), which is what absorbs large load
+  -30 W of held load per bar near the reference point), which is what absorbs large load
   changes;
 - CV155 on TTb108: the JT inlet temperature answers CV155 within seconds (+0.12 K per %).
 TTb130 is not paired: near the reference point DeltaP156 moves it little and with sign
 changes (its steady gain is ~0.1 K/bar), so a TTb130 loop on DeltaP156 lets the level go.
 
-``pairing="classic"`` is the textbook alternative of the issue (heater on LTB131, CV155 on
-TTb108, DeltaP156 on TTb130); the README compares both on ``paper-pulses``.
+``pairing="classic"`` (``pi-classic``) is the textbook alternative (heater on LTB131,
+CV155 on TTb108, DeltaP156 on TTb130); the robustness suite scores both on every built-in
+scenario (README, "How the hierarchy scores").
 """
 
 from __future__ import annotations

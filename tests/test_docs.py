@@ -19,6 +19,8 @@ ABSOLUTE_PATH = re.compile(r"/work/|/root/|/home/|/tmp/|/Users/|C:\\")
 LOG_WORDS = re.compile(r"\bissue \d+|\bsession\b|\bhelpers?\b", re.IGNORECASE)
 # A line that is only a placeholder for text still to be written.
 PLACEHOLDER_LINES = {"RESULTS", "ABLATION", "LIMITS", "RESULTS_SECTION", "TODO", "TBD"}
+# A placeholder word inside a line (e.g. SOMETHING_RESULT, @@TABLE@@).
+PLACEHOLDER_WORD = re.compile(r"\b[A-Z]+_(?:RESULTS?|SECTION|TABLE|FIGURE)\b|@@\w*@@")
 # An image reference in markdown: ![alt](path) or a bare docs/img/... path.
 IMAGE_LINK = re.compile(r"!\[[^\]]*\]\(([^)\s]+)\)")
 IMAGE_PATH = re.compile(r"(?:docs/)?img/[\w./-]+\.(?:png|svg|jpg|jpeg|gif)")
@@ -61,10 +63,11 @@ def image_refs(path: Path) -> list[tuple[int, Path]]:
 
 
 def test_no_absolute_paths_or_log_words() -> None:
-    """Guards the docs against machine paths (/work/..., /root/..., C:\\...) and the words
-    of a development log (issue N, session, helper): history belongs in CHANGELOG.md."""
+    """Guards the docs and the CHANGELOG against machine paths (/work/..., /root/...,
+    C:\\...) and the words of a development log (issue N, session, helper): the CHANGELOG
+    says what changed for a user, not where the work came from."""
     bad = []
-    for path in doc_files():
+    for path in [*doc_files(), ROOT / "CHANGELOG.md"]:
         for i, line in enumerate(lines_of(path), 1):
             if ABSOLUTE_PATH.search(line):
                 bad.append("absolute path: " + where(path, i, line))
@@ -110,7 +113,7 @@ def test_no_placeholders() -> None:
     bad = []
     for path in doc_files():
         for i, line in enumerate(lines_of(path), 1):
-            if line.strip() in PLACEHOLDER_LINES or "XXX" in line:
+            if line.strip() in PLACEHOLDER_LINES or "XXX" in line or PLACEHOLDER_WORD.search(line):
                 bad.append(where(path, i, line))
     assert not bad, "placeholders:\n" + "\n".join(bad)
 

@@ -1,7 +1,7 @@
 """Benchmark of one RPROP epoch of NN-L-H training: autograd on the full batch (the first
 implementation) against ``train.ChunkedMLP`` with 1 and 2 threads, side by side in one run.
 
-    python scripts/bench_dnn_train.py --data /work/dnn-run2/data [--n 450000] [--arch 2x25]
+    python scripts/bench_dnn_train.py --data runs/dnn/data [--n 450000] [--arch 2x25]
         [--epochs 20] [--rounds 3] [--chunk 8192] [--json]
 
 One epoch = the full-batch gradient and the ``torch.optim.Rprop`` step, float32, on the

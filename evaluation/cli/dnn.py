@@ -182,7 +182,7 @@ def train_command(args: argparse.Namespace) -> dict[str, Any]:
         "input_names": spec["input_names"],
         "output_names": spec["output_names"],
         "data_hash": manifest.get("hash"),
-        "data_dir": str(Path(args.data).resolve()),
+        "data_dir": str(Path(args.data)),  # as given: a hint for dnn bench, not a machine path
     }
     rows, paths = [], []
     for hidden in archs:
@@ -430,7 +430,7 @@ def compare_command(args: argparse.Namespace) -> dict[str, Any]:
                    jobs=args.jobs, progress=not args.no_progress)  # fmt: skip
 
 
-# -- dnn export (issue 24, item 4) ----------------------------------------------------------
+# -- dnn export -----------------------------------------------------------------------------------
 def add_export_parser(dsub: Any) -> None:
     """``cryo-gym dnn export --format onnx|st [--model NAME|PATH] --out DIR [--n N]
     [--seed S] [--json]``: the model as ``DIR/<model>.onnx`` or ``DIR/<model>.st``

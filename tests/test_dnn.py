@@ -565,3 +565,32 @@ def test_shipped_models_are_selectable_by_name(tmp_path: Path) -> None:
     for bad in (0, 2.5, "", ["m.npz"]):
         with pytest.raises(ValueError, match="model must be a model file path"):
             resolve_model(bad)
+
+
+def test_hier_dnn_runs_the_network_in_the_hierarchy_it_was_recorded_in(tmp_path) -> None:
+    """The model file's meta "hierarchy" gives the coordinator's defaults (the shipped
+    NN-2-25: the earlier search without tails); options given override them; a malformed
+    record is refused naming the model."""
+    import json
+
+    from controllers.dnn.controller import HierarchicalDNN, default_model_path
+
+    shipped = HierarchicalDNN(period=0.7)
+    assert shipped.recorded_hierarchy == {"budget": 4, "cyclic": 1, "fg_iters": 0,
+                                          "m_out_local": 0, "tail": 0, "desired": 0}  # fmt: skip
+    assert shipped.settings.budget == 4 and not shipped.use_tail
+    given = HierarchicalDNN(period=0.7, budget=8, tail=1)
+    assert given.settings.budget == 8 and given.use_tail
+    assert "budget" not in given.recorded_hierarchy
+    data = dict(np.load(default_model_path(), allow_pickle=False))
+    meta = json.loads(str(data["meta"]))
+    for record, ok in (({}, True), ([1, 2], False)):
+        meta["hierarchy"] = record
+        data["meta"] = np.array(json.dumps(meta))
+        path = tmp_path / "m.npz"
+        np.savez(path, **data)
+        if ok:
+            assert HierarchicalDNN(period=2.0, model=str(path)).settings.budget == 8
+        else:
+            with pytest.raises(ValueError, match="meta 'hierarchy'"):
+                HierarchicalDNN(period=2.0, model=str(path))

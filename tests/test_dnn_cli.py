@@ -105,6 +105,11 @@ def test_train_and_table2_commands(tmp_path: Path, monkeypatch: pytest.MonkeyPat
     assert main(argv) == 0
     rec = json.loads(capsys.readouterr().out)
     assert rec["rows"][0]["threads"] == 2 and rec["rows"][0]["epochs"] == 40
+    from controllers.dnn.model import DNNModel
+
+    meta = DNNModel.load(tmp_path / "models" / "nn-1-6.npz").meta
+    assert meta["hierarchy"] == {}  # the data's setting: the current defaults
+    assert meta["data_dir"] == str(tmp_path / "data")  # as given
     assert main(["dnn", "table2", "--models", str(tmp_path / "models"), "--json"]) == 0
     row = json.loads(capsys.readouterr().out)["rows"][0]
     keys = {"structure", "architecture", "val_mse", "train_time_s", "n_train", "n_val", "epochs"}

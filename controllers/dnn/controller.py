@@ -10,6 +10,13 @@ fast-gradient NMPC (the ``hier-fg`` agent) instead of the network; the default,
 ``fallback="none"``, is the pure network, as in the paper. ``statistics()`` adds ``dnn``:
 calls, calls outside the training data's range (per input too), fallback calls and their
 time, and the inference time.
+
+A network imitates S1's NMPC in the hierarchy its data were recorded in: the model file's
+``meta["hierarchy"]`` (the recorded hierarchy options, written by ``dnn train``) are the
+defaults of the coordinator it runs in, and options given here override them. The shipped
+NN-2-25 was recorded in the hierarchy's earlier search without tails (``budget=4``,
+``cyclic=1``, ``fg_iters=0``, ``m_out_local=0``, ``tail=0``, ``desired=0``); a network
+trained on data of the current defaults runs in the current defaults.
 """
 
 from __future__ import annotations
@@ -65,15 +72,22 @@ class HierarchicalDNN(HierarchicalController):
             raise ValueError("hier-dnn runs S4 with the fast gradient; solver is not an option")
         if fallback not in FALLBACKS:
             raise ValueError(f"fallback must be one of {FALLBACKS}, got {quote(fallback)}")
-        super().__init__(period=period, **kwargs)
-        self.fallback = fallback
-        self.model_path = resolve_model(model)
-        if not self.model_path.is_file():
+        model_path = resolve_model(model)
+        if not model_path.is_file():
             raise ValueError(
-                f"model: no DNN model file at {self.model_path}; train one with "
+                f"model: no DNN model file at {model_path}; train one with "
                 "`cryo-gym dnn generate` and `cryo-gym dnn train` (docs/dnn.md)"
             )
-        self.model = DNNModel.load(self.model_path)
+        loaded = DNNModel.load(model_path)
+        recorded = loaded.meta.get("hierarchy") or {}
+        if not isinstance(recorded, dict):
+            raise ValueError(f"model: {model_path}: meta 'hierarchy' must be an object of "
+                             f"hierarchy options, got {quote(recorded)}")  # fmt: skip
+        self.recorded_hierarchy = {k: v for k, v in recorded.items() if k not in kwargs}
+        super().__init__(period=period, **{**self.recorded_hierarchy, **kwargs})
+        self.fallback = fallback
+        self.model_path = model_path
+        self.model = loaded
         self.name = self.feedback.label("hier-dnn")
         self.dnn_agent: DNNAgent | None = None
 

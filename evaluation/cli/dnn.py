@@ -174,6 +174,8 @@ def train_command(args: argparse.Namespace) -> dict[str, Any]:
         check_columns(ds, data, spec)
     except (FileNotFoundError, ValueError) as err:
         raise OptionError(f"--data: {err}") from err
+    from controllers.dnn.generate import hierarchy_kwargs
+
     ok = np.asarray(data["success"], bool)
     meta = {
         "subsystem": manifest["config"].get("subsystem", "S1"),
@@ -183,6 +185,8 @@ def train_command(args: argparse.Namespace) -> dict[str, Any]:
         "output_names": spec["output_names"],
         "data_hash": manifest.get("hash"),
         "data_dir": str(Path(args.data)),  # as given: a hint for dnn bench, not a machine path
+        # the hierarchy the data were recorded in: hier-dnn runs the network in it
+        "hierarchy": hierarchy_kwargs(manifest["config"]),
     }
     rows, paths = [], []
     for hidden in archs:

@@ -112,7 +112,7 @@ def test_bench_plant_json(capsys) -> None:
 
 
 def test_the_docstring_lists_every_subcommand() -> None:
-    names = set(cli.COMMANDS)
+    names = set(cli.COMMANDS) | set(cli.FORWARDED)
     assert {"run", "solver-benchmark", "bench-env", "steady-state", "bench-plant"} <= names
     listed = {line.split()[0] for line in cli.__doc__.split("Subcommands:")[1].split("\n\n")[0]
               .strip().splitlines()}  # fmt: skip

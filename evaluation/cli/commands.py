@@ -10,10 +10,8 @@ Subcommands:
   leaderboard       every controller on every scenario and seed (``leaderboard``)
   dnn               DNN imitation of S1's NMPC: generate, train, table2, bench, compare (``dnn``)
   observe           the heat-load and state estimator beside a controller (``observe``)
-  robustness        J_c_cl over seeds and load shifts, the robustness suite
-                    (``evaluation.robustness``; its own options: ``cryo-gym robustness -h``)
-  hierarchy-benchmark  the hierarchy against PI and decentralised NMPC
-                    (``evaluation.hierarchy_benchmark``; ``cryo-gym hierarchy-benchmark -h``)
+  robustness        J_c_cl over seeds and load shifts (``evaluation.robustness``)
+  hierarchy-benchmark  the hierarchy against PI and decentralised NMPC (its own module)
 
 Every value in JSON output is SI (Pa, K, kg/s, W, J/kg; openings and level in %).
 Exit status: 0 done; 2 a bad option value (the message names the option and its valid

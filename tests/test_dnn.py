@@ -454,12 +454,16 @@ def test_dataset_rejections(tmp_path: Path, episodes_module: Path) -> None:
 # -- the pipeline on the plant: data from the hierarchy, a network, the agent, hier-dnn ----
 @pytest.fixture(scope="module")
 def tiny_pipeline(tmp_path_factory: pytest.TempPathFactory) -> dict:
-    """One 12 s closed-loop episode of hier-fg (about 70 S1 solves), a small network."""
+    """One 12 s closed-loop episode of hier-fg (about 70 S1 solves), a small network. The
+    hierarchy without tails and with the earlier search (the shipped network's setting): the
+    pipeline is the same for every setting, and these problems are compiled for the other
+    tests already."""
     pytest.importorskip("torch")
     from controllers.dnn.generate import feature_config, make_config
 
     root = tmp_path_factory.mktemp("dnn")
-    cfg = make_config(episode_length=12.0)
+    cfg = make_config(episode_length=12.0, hierarchy={"budget": 4, "cyclic": 1, "fg_iters": 0,
+                      "m_out_local": 0, "tail": 0, "desired": 0})  # fmt: skip
     cfg["features"] = feature_config(cfg)
     ds = ShardedDataset(root / "data")
     m = ds.generate("controllers.dnn.generate:hierarchy_episode", 1, 5, cfg)

@@ -316,3 +316,17 @@ def test_hierarchy_benchmark_keeps_each_episode_and_resumes(tmp_path) -> None:
     assert json.loads((tmp_path / "results.json").read_text())[0]["J_c_cl"] != 12345.0
     with pytest.raises(SystemExit):
         hb.main([*argv, "--address", "localhost:6379"])
+
+
+@pytest.mark.parametrize(
+    ("options", "named"),
+    [({"fp_tol": "abc"}, "fp_tol"), ({"relaxation": "x"}, "relaxation"),
+     ({"bound_LTB131": float("nan")}, "bound_LTB131"), ({"bound_TTb108": -1}, "bound_TTb108"),
+     ({"rhobeg": "x"}, "rhobeg")],
+)  # fmt: skip
+def test_a_bad_hierarchy_option_is_refused_naming_it(options, named) -> None:
+    """The probe set found these refused with a numpy message or an internal name."""
+    from controllers import make_controller
+
+    with pytest.raises(ValueError, match=named):
+        make_controller("hier-fg", period=2.0, **options)

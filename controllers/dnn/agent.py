@@ -75,7 +75,8 @@ class DNNAgent:
             [float(model.meta["step"])] * self.N if model.meta.get("step") else None
         )
         if stored is not None and [float(x) for x in stored] != moves:
-            raise ValueError(f"the DNN model imitates moves of {stored} s, not {moves} s")
+            raise ValueError(f"step / steps: the DNN model imitates moves of {stored} s, not "
+                             f"{moves} s")  # fmt: skip
         self.model = model
         self.prediction = HorizonPrediction(sub, self.N, moves[0], steps=tuple(moves))
         if fallback is not None and getattr(fallback, "name", sub.name) != sub.name:

@@ -82,9 +82,11 @@ class CoordinatorSettings:
         if bad:
             raise ValueError(f"bounds: unknown set-points {sorted(bad)}; use {SETPOINT_ORDER}")
         for k, w in self.bounds.items():
-            if not (np.isfinite(w) and w >= 0):
-                raise ValueError(f"bounds[{k}] must be a half-width >= 0, got {w!r}")
-        if not 0 < self.rhobeg <= 0.5:
+            if not (isinstance(w, (int, float, np.integer, np.floating)) and np.isfinite(w)
+                    and w >= 0):  # fmt: skip
+                raise ValueError(f"bound_{k} (the half-width of r's box around r^d) must be a "
+                                 f"number >= 0, got {w!r}")  # fmt: skip
+        if not (isinstance(self.rhobeg, (int, float)) and 0 < self.rhobeg <= 0.5):
             raise ValueError(f"rhobeg must be in (0, 0.5], got {self.rhobeg!r}")
 
 

@@ -27,6 +27,9 @@ FAILED_UPDATE_SHARE = 0.1
 answer, the plan held instead) is flagged ``controller_failed``: its J_c_cl scores the
 fallback, not the controller. ``cryo-gym run`` then exits with status 1 and the
 leaderboard marks the row."""
+MAX_EPISODE_STEPS = 5_000_000
+"""Control steps of one episode at most: the runner keeps every step's tags, actions and
+costs (about 0.5 kB a step), so 5 million steps need a few GB."""
 
 
 @dataclass
@@ -130,6 +133,13 @@ def run_episode(
     if dt is not None and abs(float(dt) - base.dt) > 1e-9:
         raise ValueError(f"dt = {dt:g} s differs from the given env's dt = {base.dt:g} s")
     dt = float(base.dt)
+    n_planned = base.episode_length / dt
+    if n_planned > MAX_EPISODE_STEPS:
+        raise ValueError(
+            f"episode_length / dt = {base.episode_length:g} s / {dt:g} s = {n_planned:,.0f} "
+            f"control steps; at most {MAX_EPISODE_STEPS:,} per episode (the runner records "
+            "every step): a shorter episode_length or a longer dt"
+        )
     controller.period = dt
     obs, info = env.reset(seed=seed)
     controller.reset(obs, info, base)

@@ -201,3 +201,23 @@ def test_every_json_output_is_strict(capsys) -> None:
     )
     with pytest.raises(ValueError, match="not strict JSON"):
         jsonio.loads_strict('{"a": NaN}')
+
+
+def test_an_episode_of_more_control_steps_than_the_runner_records_is_refused(capsys) -> None:
+    """dt 0.01 s over 1e6 s would be 1e8 recorded steps (tens of GB): refused at once,
+    naming episode_length and dt; the leaderboard names its own --out."""
+    from evaluation.cli import main
+    from evaluation.runner import MAX_EPISODE_STEPS
+
+    assert main(["run", "--dt", "0.01", "--episode-length", "1e6", "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "episode_length / dt" in err and f"{MAX_EPISODE_STEPS:,}" in err
+
+
+def test_the_leaderboard_names_its_out_option(tmp_path, capsys) -> None:
+    from evaluation.cli import main
+
+    (tmp_path / "f").write_text("x")
+    argv = ["leaderboard", "--controllers", "pi", "--quick", "--out", str(tmp_path / "f" / "x")]
+    assert main(argv) == 2
+    assert "--out:" in capsys.readouterr().err

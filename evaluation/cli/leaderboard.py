@@ -6,7 +6,7 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-from evaluation.cli.options import OptionError, add_executor_options
+from evaluation.cli.options import OptionError, add_executor_options, writable_folder
 from evaluation.leaderboard import (
     DEFAULT_SCENARIOS,
     DEFAULT_SEEDS,
@@ -78,6 +78,8 @@ def leaderboard_command(args: argparse.Namespace) -> dict[str, Any]:
     seeds = args.seeds or (list(QUICK_SEEDS) if args.quick else None)
     if args.trust_pickle and not any(c.startswith("rl:") for c in controllers):
         raise OptionError("--trust-pickle applies to rl:DIR rows (--rl) only")
+    if args.out is not None:
+        writable_folder("--out", args.out)  # the option's own name in the message
     try:
         return run_leaderboard(
             controllers,

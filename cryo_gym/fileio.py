@@ -64,13 +64,15 @@ def quote_names(items: Any) -> str:
 
 def read_text(path: str | Path, what: str = "file", max_bytes: int = MAX_TEXT_BYTES) -> str:
     """The UTF-8 text of ``path`` (a ``what``, e.g. "scenario file", in the messages);
-    TextFileError naming the file if it is missing, a directory, unreadable, larger than
-    ``max_bytes``, binary or not UTF-8."""
+    TextFileError naming the file if it is missing, a directory or another non-regular file
+    (a FIFO would block), unreadable, larger than ``max_bytes``, binary or not UTF-8."""
     path = Path(path)
     if path.is_dir():
         raise TextFileError(f"{what} {str(path)!r} is a directory, not a file")
     if not path.exists():
         raise TextFileError(f"{what} {str(path)!r} does not exist")
+    if not path.is_file():  # a FIFO, a socket or a device would block or never end
+        raise TextFileError(f"{what} {str(path)!r} is not a regular file")
     try:
         size = path.stat().st_size
         if size > max_bytes:

@@ -598,3 +598,19 @@ def test_hier_dnn_runs_the_network_in_the_hierarchy_it_was_recorded_in(tmp_path)
         else:
             with pytest.raises(ValueError, match="meta 'hierarchy'"):
                 HierarchicalDNN(period=2.0, model=str(path))
+
+
+def test_a_model_whose_names_do_not_fit_its_network_is_refused(tmp_path) -> None:
+    """Three input names for a 34-input network were read without a word (probe set)."""
+    import json
+
+    from controllers.dnn.controller import default_model_path
+    from controllers.dnn.model import DNNModel
+
+    data = dict(np.load(default_model_path(), allow_pickle=False))
+    meta = json.loads(str(data["meta"]))
+    meta["input_names"] = ["a"] * 3
+    data["meta"] = np.array(json.dumps(meta))
+    np.savez(tmp_path / "m.npz", **data)
+    with pytest.raises(ValueError, match="not the 34 names of the network's inputs"):
+        DNNModel.load(tmp_path / "m.npz")

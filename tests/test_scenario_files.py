@@ -134,3 +134,13 @@ def test_a_week_long_recorded_profile_is_read_once_in_seconds(
     assert len(calls) == 1  # the run's check and its env reused the first reading
     path.write_text("duration: 100\nload: 300\n")  # a new content is read again
     assert get_scenario(str(path)).duration == 100.0 and len(calls) == 2
+
+
+def test_a_fifo_given_as_a_scenario_file_is_refused_at_once(tmp_path: Path) -> None:
+    """A named pipe blocked the reader for ever (the probe set's 'scenario fifo')."""
+    import os
+
+    fifo = tmp_path / "day.yaml"
+    os.mkfifo(fifo)
+    with pytest.raises(ScenarioError, match="not a regular file"):
+        get_scenario(str(fifo))

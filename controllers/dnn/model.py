@@ -176,6 +176,11 @@ class DNNModel:
             model = cls(weights, meta=meta, **arrays)
         except (ValueError, IndexError, TypeError) as exc:
             raise ValueError(f"{path}: {exc}") from None
+        for key, n in (("input_names", model.n_in), ("output_names", model.n_out)):
+            names = meta.get(key)
+            if names is not None and (not isinstance(names, list) or len(names) != n):
+                raise ValueError(f"{path}: meta {key} holds {quote(names, 120)}, not the "
+                                 f"{n} names of the network's {key.split('_')[0]}s")  # fmt: skip
         _check(path, "input_names", meta.get("input_names"), input_names)
         _check(path, "output_names", meta.get("output_names"), output_names)
         if data_hash is not None and meta.get("data_hash") != data_hash:

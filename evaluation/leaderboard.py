@@ -202,8 +202,11 @@ def run_leaderboard(
     executor = Executor(backend, workers, address, imports)  # ValueError for bad arguments
     import_modules(list(imports))
 
-    controllers = list(controllers) if controllers else default_controllers()
-    scenarios = list(scenarios) if scenarios else list(DEFAULT_SCENARIOS)
+    for what, given in (("controllers", controllers), ("scenarios", scenarios)):
+        if given is not None and not list(given):
+            raise ValueError(f"{what}: an empty list (None runs the defaults)")
+    controllers = list(controllers) if controllers is not None else default_controllers()
+    scenarios = list(scenarios) if scenarios is not None else list(DEFAULT_SCENARIOS)
     seeds = list(seeds if seeds is not None else DEFAULT_SEEDS)
     if not seeds or any(
         isinstance(s, bool) or not isinstance(s, (int, np.integer)) or s < 0 for s in seeds

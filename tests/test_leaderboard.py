@@ -205,3 +205,14 @@ def test_quick_and_rl_options_choose_the_runs(monkeypatch) -> None:
     assert (seen["scenarios"], seen["seeds"]) == (["paper-pulses", "load-step-up"], [4, 5])
     assert main(["leaderboard", "--controllers", "pi", "--json"]) == 0
     assert (seen["controllers"], seen["scenarios"], seen["seeds"]) == (["pi"], None, None)
+
+
+def test_an_empty_list_of_controllers_or_scenarios_is_refused(tmp_path) -> None:
+    """An empty list ran the defaults without a word (probe set); None still does."""
+    from evaluation.leaderboard import run_leaderboard
+
+    for kw in ({"controllers": []}, {"scenarios": []}):
+        args = {"controllers": ["pi"], "scenarios": ["nominal"], **kw}
+        with pytest.raises(ValueError, match="an empty list"):
+            run_leaderboard(args["controllers"], args["scenarios"], [0], workers=1,
+                            out=tmp_path, episode_length=4, progress=False)  # fmt: skip

@@ -96,8 +96,10 @@ def _within(a: np.ndarray, lo: float, hi: float, closed: bool = True) -> bool:
 
 # -- the rules, as functions of arrays ----------------------------------------------------
 def check_action(action: Any) -> np.ndarray:
-    """``action`` as 3 float64 numbers (CV155 %, NCR22_a W, DeltaP156 bar); ValueError
-    for booleans, another shape or a non-finite entry (naming it, its unit and its range)."""
+    """``action`` as 3 float64 numbers (CV155 %, NCR22_a W, DeltaP156 bar), from any array
+    or sequence that holds exactly 3 numbers (shape (3,), or (1, 3) as a batched policy
+    returns it); ValueError for booleans, complex numbers, another number of entries or a
+    non-finite entry (naming it, its unit and its range)."""
     if np.iscomplexobj(action):  # the imaginary parts would be dropped
         raise ValueError(f"action must be 3 real numbers {ACTION_NAMES}, got {quote(action)}")
     if _is_boolean(action):

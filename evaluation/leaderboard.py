@@ -217,8 +217,13 @@ def run_leaderboard(
         bad = [x for x in items if not isinstance(x, (str, Path)) or not str(x)]
         if bad or (what == "controllers" and any(isinstance(x, Path) for x in items)):
             raise ValueError(f"{what} must be names (strings), got {quote(bad or items)}")
+
+    def same(x: Any) -> str:  # a scenario file by the file it is (short.yaml, ./short.yaml)
+        return str(Path(x).resolve()) if Path(x).is_file() else str(x)
+
     for what, items in (("controllers", controllers), ("scenarios", scenarios), ("seeds", seeds)):
-        repeated = sorted({str(x) for x in items if items.count(x) > 1})
+        keys = [same(x) if what == "scenarios" else str(x) for x in items]
+        repeated = sorted({str(x) for x, k in zip(items, keys) if keys.count(k) > 1})
         if repeated:
             raise ValueError(f"{what}: {', '.join(repeated)} given more than once")
     workers = executor.workers

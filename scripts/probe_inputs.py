@@ -781,6 +781,14 @@ def rl_probes() -> list[Probe]:
 
         return m
 
+    def env_field(key: str, value: Any) -> Callable[[Path], None]:  # config's env_kwargs
+        def m(f: Path) -> None:
+            rec = json.loads((f / "config.json").read_text())
+            rec.setdefault("env_kwargs", {})[key] = value
+            (f / "config.json").write_text(json.dumps(rec))
+
+        return m
+
     cases: list[tuple[str, Callable[[Path], None], tuple[str, ...]]] = [
         ("config.json a list", json_edit("config.json", "[1, 2]"), ("config.json",)),
         ("config.json truncated", lambda f: truncate(f / "config.json"), ("config.json",)),
@@ -789,9 +797,9 @@ def rl_probes() -> list[Probe]:
         ("config.json empty", json_edit("config.json", ""), ("config.json",)),
         ("config.json NaN", json_edit("config.json", '{"algo": NaN}'), ("config.json", "algo")),
         ("config.json missing", lambda f: (f / "config.json").unlink(), ("config.json",)),
-        ("config dt string", config_field("dt", "abc"), ("dt",)),
-        ("config dt NaN", config_field("dt", float("nan")), ("dt",)),
-        ("config dt negative", config_field("dt", -2), ("dt",)),
+        ("config dt string", env_field("dt", "abc"), ("dt",)),
+        ("config dt NaN", env_field("dt", float("nan")), ("dt",)),
+        ("config dt negative", env_field("dt", -2), ("dt",)),
         ("config algo unknown", config_field("algo", "dqn"), ("algo", "dqn")),
         ("config algo list", config_field("algo", [1]), ("algo",)),
         ("config normalize bogus", config_field("normalize", "yes"), ("normalize",)),
@@ -1270,9 +1278,12 @@ def cli_misc_probes() -> list[Probe]:
         ("hyperparams binary", b"\xff\xfe\x00\x01", ("hp.yml",)),
         ("hyperparams a list", "- 1\n", ("hp.yml",)),
         ("hyperparams no algo", "sac:\n  n_steps: 64\n", ("ppo", "hp.yml")),
-        ("hyperparams NaN", "ppo:\n  learning_rate: .nan\n", ("learning_rate",)),
-        ("hyperparams negative n_steps", "ppo:\n  n_steps: -5\n", ("n_steps",)),
-        ("hyperparams unknown key", "ppo:\n  n_stepz: 64\n", ("n_stepz",)),
+        ("hyperparams NaN", "CryoColdBoxNormalized-v0:\n  learning_rate: .nan\n",
+         ("learning_rate",)),
+        ("hyperparams negative n_steps", "CryoColdBoxNormalized-v0:\n  n_steps: -5\n",
+         ("n_steps",)),
+        ("hyperparams unknown key", "CryoColdBoxNormalized-v0:\n  n_stepz: 64\n",
+         ("n_stepz",)),
         ("hyperparams policy_kwargs code", "ppo:\n  policy_kwargs: \"dict(x=__import__("
          "'os').system('touch PAYLOAD_RAN'))\"\n", ("policy_kwargs",)),
         ("hyperparams laughs", LAUGHS.replace("duration", "ppo"), ("hp.yml",)),

@@ -216,3 +216,18 @@ def test_an_empty_list_of_controllers_or_scenarios_is_refused(tmp_path) -> None:
         with pytest.raises(ValueError, match="an empty list"):
             run_leaderboard(args["controllers"], args["scenarios"], [0], workers=1,
                             out=tmp_path, episode_length=4, progress=False)  # fmt: skip
+
+
+def test_a_scenario_file_given_twice_by_two_paths_is_refused(tmp_path, capsys, monkeypatch) -> None:
+    """short.yaml and ./short.yaml are one scenario (the probe set ran it twice); --address
+    without --backend ray is refused naming --address."""
+    from evaluation.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "short.yaml").write_text("duration: 4\nload: 400\n")
+    argv = ["leaderboard", "--controllers", "pi", "--seeds", "0", "--workers", "1", "--out",
+            "lb", "--no-progress"]  # fmt: skip
+    assert main([*argv, "--scenarios", "short.yaml", "./short.yaml"]) == 2
+    assert "given more than once" in capsys.readouterr().err
+    assert main([*argv, "--scenarios", "short.yaml", "--address", "127.0.0.1:1"]) == 2
+    assert "--address:" in capsys.readouterr().err

@@ -461,3 +461,23 @@ def test_training_on_a_scenario_file(ppo_run, tmp_path) -> None:
                 eval_scenarios=["rl-validation-pulses"], scorer=score)  # fmt: skip
     assert rec["scenarios"] == ["my-day"]
     assert rec["timesteps_done"] >= 64
+
+
+@pytest.mark.parametrize(
+    ("text", "named"),
+    [("sac:\n  n_steps: 64\n", "named after an algorithm"),
+     ("CryoColdBoxNormalized-v0:\n  learning_rate: .nan\n", "learning_rate"),
+     ("CryoColdBoxNormalized-v0:\n  n_steps: -5\n", "n_steps"),
+     ("CryoColdBoxNormalized-v0:\n  gamma: .inf\n", "gamma")],
+)  # fmt: skip
+def test_hyperparameter_values_sb3_would_reject_late_are_refused_naming_them(
+    tmp_path, text, named
+) -> None:
+    """The probe set: an algorithm-named section was read as the env's, a NaN learning rate
+    reached SB3's own message, a negative n_steps its AssertionError."""
+    from controllers.rl.hyperparams import HyperparameterError, load_hyperparameters
+
+    path = tmp_path / "hp.yml"
+    path.write_text(text)
+    with pytest.raises(HyperparameterError, match=named):
+        load_hyperparameters("ppo", path)

@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import ast
 import copy
+import math
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -103,6 +104,11 @@ def load_hyperparameters(algo: str, path: str | Path | None = None) -> Hyperpara
     envs = {k: v for k, v in data.items() if k != EXTENSIONS}
     if ENV_ID in envs:
         section = envs[ENV_ID]
+    elif len(envs) == 1 and next(iter(envs)) in ALGOS:
+        raise HyperparameterError(
+            f"{path}: a section named after an algorithm ({quote(next(iter(envs)))}) is not an "
+            f"env id: the file holds one section per env id, e.g. {ENV_ID!r}, for {algo}"
+        )
     elif len(envs) == 1:
         section = next(iter(envs.values()))
     else:
@@ -149,6 +155,10 @@ def parse_extensions(hp: Hyperparameters, ext: dict[str, Any], source: str) -> N
         raise HyperparameterError(f"{source}: init_action must be 'steady' or 'zero'")
 
 
+_POSITIVE_COUNTS = ("n_steps", "batch_size", "n_epochs", "buffer_size")
+"""Algorithm keys that count steps or samples: integers >= 1 (SB3 asserts on them)."""
+
+
 def parse_section(algo: str, section: dict[str, Any], source: str = "<dict>") -> Hyperparameters:
     """Hyperparameters from one rl-zoo3 section (a dict as read from the YAML)."""
     for key in _UNSUPPORTED:
@@ -187,6 +197,15 @@ def parse_section(algo: str, section: dict[str, Any], source: str = "<dict>") ->
     for key in ("learning_rate", "clip_range"):
         if key in rest:
             rest[key] = _schedule(source, key, rest[key])
+            if isinstance(rest[key], float) and not (math.isfinite(rest[key]) and rest[key] > 0):
+                raise HyperparameterError(f"{source}: {key} must be a number > 0 or "
+                                          f"'lin_<number>', got {rest[key]}")  # fmt: skip
+    for key, value in rest.items():
+        if isinstance(value, float) and not math.isfinite(value):
+            raise HyperparameterError(f"{source}: {key} must be finite, got {value}")
+    for key in _POSITIVE_COUNTS:
+        if key in rest:
+            rest[key] = _int(source, key, rest[key], 1, 10**9)
     hp.algo_kwargs = rest
     return hp
 

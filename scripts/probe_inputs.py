@@ -1271,10 +1271,11 @@ def cli_misc_probes() -> list[Probe]:
               argv=cli(*BASE_ARGS["dnn generate"], "--address", "127.0.0.1:1"),
               names=("--address",)),
     ]  # fmt: skip
+    ENV = "CryoColdBoxNormalized-v0:"  # noqa: N806  (the section of an rl-zoo3 file)
     hp_cases = [
-        ("hyperparams learning_rate lin_abc", "ppo:\n  learning_rate: lin_abc\n",
+        ("hyperparams learning_rate lin_abc", ENV + "\n  learning_rate: lin_abc\n",
          ("learning_rate",)),
-        ("hyperparams duplicate key", "ppo:\n  n_steps: 64\n  n_steps: 32\n", ("n_steps",)),
+        ("hyperparams duplicate key", ENV + "\n  n_steps: 64\n  n_steps: 32\n", ("n_steps",)),
         ("hyperparams binary", b"\xff\xfe\x00\x01", ("hp.yml",)),
         ("hyperparams a list", "- 1\n", ("hp.yml",)),
         ("hyperparams no algo", "sac:\n  n_steps: 64\n", ("ppo", "hp.yml")),
@@ -1284,7 +1285,7 @@ def cli_misc_probes() -> list[Probe]:
          ("n_steps",)),
         ("hyperparams unknown key", "CryoColdBoxNormalized-v0:\n  n_stepz: 64\n",
          ("n_stepz",)),
-        ("hyperparams policy_kwargs code", "ppo:\n  policy_kwargs: \"dict(x=__import__("
+        ("hyperparams policy_kwargs code", ENV + "\n  policy_kwargs: \"dict(x=__import__("
          "'os').system('touch PAYLOAD_RAN'))\"\n", ("policy_kwargs",)),
         ("hyperparams laughs", LAUGHS.replace("duration", "ppo"), ("hp.yml",)),
     ]  # fmt: skip

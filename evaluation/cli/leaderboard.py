@@ -79,7 +79,7 @@ def leaderboard_command(args: argparse.Namespace) -> dict[str, Any]:
     if args.trust_pickle and not any(c.startswith("rl:") for c in controllers):
         raise OptionError("--trust-pickle applies to rl:DIR rows (--rl) only")
     if args.address is not None and args.backend != "ray":
-        raise OptionError("--address: a Ray cluster address needs --backend ray")
+        raise OptionError("--address: a Ray cluster address needs backend ray (--backend ray)")
     if args.out is not None:
         writable_folder("--out", args.out)  # the option's own name in the message
     try:

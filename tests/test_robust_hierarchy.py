@@ -330,3 +330,14 @@ def test_a_bad_hierarchy_option_is_refused_naming_it(options, named) -> None:
 
     with pytest.raises(ValueError, match=named):
         make_controller("hier-fg", period=2.0, **options)
+
+
+def test_a_horizon_too_short_for_the_tail_is_refused_naming_steps() -> None:
+    """steps='nan' was taken, and one move with the tail failed deep in the problem's build
+    without naming steps (probe set); tail=0 runs a single move."""
+    from controllers import make_controller
+
+    for options in ({"steps": "nan"}, {"steps": "2.5"}, {"N": 1}):
+        with pytest.raises(ValueError, match="steps"):
+            make_controller("hier-fg", period=2.0, **options)
+    assert make_controller("hier-fg", period=2.0, steps="2.5", tail=0).N == 1

@@ -142,8 +142,8 @@ def parse_steps(steps: Any) -> tuple[float, ...] | None:
         out = tuple(float(s) for s in items)
     except ValueError as err:
         raise ValueError(f"steps must be move lengths in s, e.g. 5,10,20; got {steps!r}") from err
-    if not out or min(out) <= 0:
-        raise ValueError(f"steps must be > 0 s, got {steps!r}")
+    if not out or not all(np.isfinite(out)) or min(out) <= 0:
+        raise ValueError(f"steps must be finite move lengths > 0 s, got {steps!r}")
     return out
 
 
@@ -256,6 +256,9 @@ class HierarchicalController(Controller):
                 raise ValueError(f"steps: at most {MAX_MOVES} moves of at most {MAX_STEP:g} s "
                                  f"each, got {steps!r}")  # fmt: skip
             self.N = len(self.steps)
+        if self.use_tail and self.N < 2:
+            raise ValueError(f"N / steps: the tail cost needs at least 2 moves, got N = {self.N} "
+                             "(tail=0 runs a single move)")  # fmt: skip
         self.name = "hier-fg" if solver == "fast_gradient" else f"hier-{solver}"
         attach_feedback(self, observer, mismatch, observer_options)
         self.settings = CoordinatorSettings(

@@ -149,3 +149,16 @@ def test_generate_address_needs_the_ray_backend(tmp_path: Path, capsys) -> None:
     argv = ["dnn", "generate", "--out", str(tmp_path / "d"), "--address", "10.0.0.1:6379"]
     assert main(argv) == 2
     assert "--address: a Ray cluster address needs --backend ray" in capsys.readouterr().err
+
+
+def test_generate_names_an_out_that_is_a_file_and_train_bounds_the_width(tmp_path, capsys):
+    """The probe set: dnn generate --out FILE raised FileExistsError; --arch 2x99999999
+    reached torch's allocator."""
+    from evaluation.cli import main
+
+    (tmp_path / "f").write_text("x")
+    assert main(["dnn", "generate", "--out", str(tmp_path / "f"), "--episodes", "1",
+                 "--no-progress"]) == 2  # fmt: skip
+    assert "--out:" in capsys.readouterr().err
+    assert main(["dnn", "train", "--data", str(tmp_path), "--arch", "2x99999999"]) == 2
+    assert "--arch" in capsys.readouterr().err

@@ -41,6 +41,9 @@ STRUCTURES = {"1x25": (25,), "2x25": (25, 25), "3x25": (25, 25, 25)}
 BLOCKS = 16  # fixed partial sums of the gradient: the same result for 1 to 16 threads
 
 
+MAX_WIDTH = 4096  # neurons per hidden layer at most (the paper's are 25)
+
+
 def parse_arch(arch: str) -> tuple[int, ...]:
     """Hidden layer sizes from ``"LxH"`` (e.g. ``"2x25"``) or ``"25,25"``."""
     m = re.fullmatch(r"\s*(\d+)\s*x\s*(\d+)\s*", arch)
@@ -51,8 +54,9 @@ def parse_arch(arch: str) -> tuple[int, ...]:
             sizes = tuple(int(s) for s in arch.split(","))
         except ValueError:
             sizes = ()
-    if not sizes or min(sizes) < 1 or len(sizes) > 10:
-        raise ValueError(f"--arch must be like 2x25 or 25,25 (1-10 layers), got {arch!r}")
+    if not sizes or min(sizes) < 1 or len(sizes) > 10 or max(sizes) > MAX_WIDTH:
+        raise ValueError(f"--arch must be like 2x25 or 25,25 (1-10 layers of 1-{MAX_WIDTH} "
+                         f"neurons), got {arch!r}")  # fmt: skip
     return sizes
 
 

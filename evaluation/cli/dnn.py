@@ -299,6 +299,8 @@ def generate_command(args: argparse.Namespace) -> dict[str, Any]:
     if args.seed < 0:
         raise OptionError(f"--seed must be >= 0, got {args.seed}")
     in_range("--dt", args.dt, CONTROL_PERIOD_RANGE[0], 60.0, "s")
+    if Path(args.out).exists() and not Path(args.out).is_dir():  # nothing created here
+        raise OptionError(f"--out: {args.out!r} is not a directory")
     in_range("--episode-length", args.episode_length, args.dt, 1e5, "s")
     if args.address is not None and args.backend != "ray":
         raise OptionError("--address: a Ray cluster address needs --backend ray")

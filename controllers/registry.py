@@ -15,6 +15,8 @@ so that the leaderboard lists it as its own row."""
 
 from __future__ import annotations
 
+import math
+import numbers
 from collections.abc import Callable
 from typing import Any
 
@@ -110,7 +112,14 @@ def resolve_factory(name: str) -> Callable[..., Controller] | None:
 
 def make_controller(name: str, **kwargs: Any) -> Controller:
     """A controller by name (module docstring), or ``rl:DIR`` (a saved RL policy,
-    controllers.rl.policy); ValueError lists the known names."""
+    controllers.rl.policy); ValueError lists the known names, and names ``period`` when it
+    is not a finite number of seconds > 0."""
+    if not isinstance(name, str):
+        raise ValueError(f"controller name must be a string, got {quote(name)}")
+    if "period" in kwargs and kwargs["period"] is not None:
+        p = kwargs["period"]
+        if isinstance(p, bool) or not isinstance(p, numbers.Real) or not 0 < p < math.inf:
+            raise ValueError(f"period must be a finite number of seconds > 0, got {quote(p)}")
     if name.startswith("rl:"):
         from controllers.rl.policy import RLPolicy
 

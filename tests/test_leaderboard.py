@@ -231,3 +231,19 @@ def test_a_scenario_file_given_twice_by_two_paths_is_refused(tmp_path, capsys, m
     assert "given more than once" in capsys.readouterr().err
     assert main([*argv, "--scenarios", "short.yaml", "--address", "127.0.0.1:1"]) == 2
     assert "--address:" in capsys.readouterr().err
+
+
+def test_make_controller_names_a_bad_name_or_period() -> None:
+    """The probe set: None or 42 as a name was an AttributeError, period='abc' a TypeError,
+    and period=inf was taken."""
+    import numpy as np
+
+    from controllers import make_controller
+
+    for name in (None, 42):
+        with pytest.raises(ValueError, match="controller name must be a string"):
+            make_controller(name)
+    for period in ("abc", float("inf"), 0.0, -2.0, True):
+        with pytest.raises(ValueError, match="period must be a finite number"):
+            make_controller("pi", period=period)
+    assert make_controller("pi", period=np.float64(2.0)).period == 2.0

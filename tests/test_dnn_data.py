@@ -292,3 +292,19 @@ def test_kill_9_of_the_writer_ends_its_workers_and_frees_the_folder(
     data = ds.load()
     assert np.array_equal(np.unique(data["episode"]), np.arange(8))
     assert len(data["z"]) == sum(40 + e % 4 for e in range(8))  # none lost, none twice
+
+
+def test_a_directory_where_a_shard_goes_is_refused_before_any_episode(
+    tmp_path: Path, toy: Path
+) -> None:
+    """It was an IsADirectoryError from a worker's atomic write (probe set)."""
+    from controllers.dnn.dataset import DatasetError
+
+    ds = ShardedDataset(tmp_path / "d")
+    ds.generate(SOURCE, 2, 3, {"features": FEATURES})
+    shard = tmp_path / "d" / "shard-00000.npz"
+    shard.unlink()
+    shard.mkdir()
+    with pytest.raises(DatasetError, match="shard-00000.npz is not a file"):
+        ds.generate(SOURCE, 2, 3, {"features": FEATURES})
+    assert shard.is_dir()  # nothing of the user's removed

@@ -435,6 +435,11 @@ class ShardedDataset:
                 m["shards"][key] = entry
                 run["adopted"].append(e)
         todo = [e for e in range(n_episodes) if f"{e:05d}" not in m["shards"]]
+        for e in todo:  # a shard's place taken by something that is not a file: refused
+            taken = self.out / f"shard-{e:05d}.npz"
+            if taken.exists() and not taken.is_file():
+                raise DatasetError(f"{taken} is not a file (a directory?), where episode {e}'s "
+                                   "shard goes: move it away and run again")  # fmt: skip
         self._write_manifest(m)
         bar = None
         if progress and todo:

@@ -294,10 +294,11 @@ def test_kill_9_of_the_writer_ends_its_workers_and_frees_the_folder(
     assert len(data["z"]) == sum(40 + e % 4 for e in range(8))  # none lost, none twice
 
 
-def test_a_directory_where_a_shard_goes_is_refused_before_any_episode(
+def test_a_directory_where_a_shard_goes_is_refused_or_replaced_when_empty(
     tmp_path: Path, toy: Path
 ) -> None:
-    """It was an IsADirectoryError from a worker's atomic write (probe set)."""
+    """It was an IsADirectoryError from a worker's atomic write (probe set): a directory
+    with files is refused before any episode, an empty one replaced by the shard."""
     from controllers.dnn.dataset import DatasetError
 
     ds = ShardedDataset(tmp_path / "d")
@@ -305,6 +306,10 @@ def test_a_directory_where_a_shard_goes_is_refused_before_any_episode(
     shard = tmp_path / "d" / "shard-00000.npz"
     shard.unlink()
     shard.mkdir()
+    (shard / "notes.txt").write_text("mine")
     with pytest.raises(DatasetError, match="shard-00000.npz is not a file"):
         ds.generate(SOURCE, 2, 3, {"features": FEATURES})
-    assert shard.is_dir()  # nothing of the user's removed
+    assert (shard / "notes.txt").read_text() == "mine"  # nothing of the user's removed
+    (shard / "notes.txt").unlink()  # an empty directory: the shard takes its place
+    m = ds.generate(SOURCE, 2, 3, {"features": FEATURES})
+    assert shard.is_file() and len(m["shards"]) == 2

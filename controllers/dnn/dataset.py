@@ -390,8 +390,19 @@ class ShardedDataset:
         if m is not None:
             for k, v in ident.items():
                 if k != "n_episodes" and m.get(k) != v:
+                    held = m.get(k)
+                    if isinstance(held, dict) and isinstance(v, dict):  # name the keys
+                        keys = sorted(str(x) for x in set(held) | set(v)
+                                      if held.get(x) != v.get(x))  # fmt: skip
+                        raise ValueError(
+                            f"{self.out} holds a data set with another {k}: its manifest's "
+                            f"{k} differs in {', '.join(keys)} (held "
+                            f"{quote({x: held.get(x) for x in keys})}, asked "
+                            f"{quote({x: v.get(x) for x in keys})}): use another "
+                            "folder, or remove it to start afresh"
+                        )
                     raise ValueError(
-                        f"{self.out} holds a data set with another {k} ({quote(m.get(k))}, "
+                        f"{self.out} holds a data set with another {k} ({quote(held)}, "
                         f"asked {quote(v)}): use another folder, or remove it to start afresh"
                     )
             if n_episodes < int(m["n_episodes"]):
@@ -435,11 +446,14 @@ class ShardedDataset:
                 m["shards"][key] = entry
                 run["adopted"].append(e)
         todo = [e for e in range(n_episodes) if f"{e:05d}" not in m["shards"]]
-        for e in todo:  # a shard's place taken by something that is not a file: refused
+        for e in todo:  # a shard's place taken by something that is not a file
             taken = self.out / f"shard-{e:05d}.npz"
-            if taken.exists() and not taken.is_file():
-                raise DatasetError(f"{taken} is not a file (a directory?), where episode {e}'s "
-                                   "shard goes: move it away and run again")  # fmt: skip
+            if taken.is_dir() and not any(taken.iterdir()):
+                taken.rmdir()  # an empty directory holds nothing: the shard takes its place
+            elif taken.exists() and not taken.is_file():
+                raise DatasetError(f"{taken} is not a file (a directory with files?), where "
+                                   f"episode {e}'s shard goes: move it away and run "
+                                   "again")  # fmt: skip
         self._write_manifest(m)
         bar = None
         if progress and todo:

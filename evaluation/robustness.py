@@ -69,6 +69,7 @@ import numpy as np
 
 from cryo_gym import jsonio
 from cryo_gym.signals import OBSERVATION_NOISE_RANGE
+from evaluation.executor import check_backend_args
 
 DEFAULT_RUNS = ("hier-fg@2", "hier-dnn@2", "hier-dnn@0.7")
 DEFAULT_OFFSETS = (-1.0, -0.5, 0.0, 0.5, 1.0)
@@ -415,13 +416,11 @@ def suite_table(result: dict[str, Any]) -> str:
 
 def suite_figure(result: dict[str, Any], path: Path) -> Path:
     """Median J_c_cl per scenario and run, min-max as error bars, log scale (PNG)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from cryo_gym.envs.render import new_figure
 
     names, labels = result["scenarios"], result["labels"]
-    fig, ax = plt.subplots(figsize=(max(7.0, 1.3 * len(names) * max(1, len(labels) / 3)), 4.5))
+    fig = new_figure((max(7.0, 1.3 * len(names) * max(1, len(labels) / 3)), 4.5))
+    ax = fig.subplots()
     width = 0.8 / max(len(labels), 1)
     x = np.arange(len(names))
     floor = 1e-2  # a zero cost drawn at the axis floor (log scale)
@@ -439,22 +438,16 @@ def suite_figure(result: dict[str, Any], path: Path) -> Path:
     ax.set_title("J_c_cl over seeds and load shifts "
                  f"({', '.join(f'{o:+g}' for o in result['load_offsets_W'])} W)")  # fmt: skip
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    try:
-        fig.savefig(path, dpi=90)
-    finally:
-        plt.close(fig)
+    fig.savefig(path, dpi=90)  # a Figure outside pyplot: nothing to close, no backend set
     return path
 
 
 def figure(result: dict[str, Any], path: Path) -> Path:
     """The single-scenario benchmark's figure: J_c_cl against the load shift per run."""
-    import matplotlib
+    from cryo_gym.envs.render import new_figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(6.5, 4.0))
+    fig = new_figure((6.5, 4.0))
+    ax = fig.subplots()
     for lab in result["summary"]:
         rs = sorted((r for r in result["runs"] if r["label"] == lab), key=lambda r: r["offset_W"])
         ax.plot([r["offset_W"] for r in rs], [max(r["J_c_cl"], 1e-2) for r in rs], "o-",
@@ -464,11 +457,7 @@ def figure(result: dict[str, Any], path: Path) -> Path:
     ax.set_ylabel("J_c_cl")
     ax.set_title(f"J_c_cl on {result['scenario']} under load shifts")
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    try:
-        fig.savefig(path, dpi=90)
-    finally:
-        plt.close(fig)
+    fig.savefig(path, dpi=90)  # a Figure outside pyplot: nothing to close, no backend set
     return path
 
 
@@ -531,8 +520,7 @@ def main(argv: list[str] | None = None, prog: str = "python -m evaluation.robust
     sweep = {"backend": a.backend, "address": a.address, "fresh": a.fresh,
              "store": Path(a.out) / "episodes"}  # fmt: skip
     try:
-        if a.address is not None and a.backend != "ray":
-            raise ValueError("--address: a Ray cluster address needs --backend ray")
+        check_backend_args(a.backend, a.address)
         offsets = _floats(a.load_offsets, "--load-offsets") if a.load_offsets else default
         if suite_mode:
             seeds = tuple(int(x) for x in _floats(a.seeds, "--seeds"))

@@ -16,7 +16,6 @@ so that the leaderboard lists it as its own row."""
 from __future__ import annotations
 
 import math
-import numbers
 from collections.abc import Callable
 from typing import Any
 
@@ -24,6 +23,7 @@ from controllers.base import Controller
 from controllers.pi import DecentralizedPI
 from cryo_gym.fileio import quote
 from cryo_gym.plugins import entry_point_names, plugin_object
+from cryo_gym.validation import is_real
 
 
 def _nmpc(solver: str) -> Callable[..., Controller]:
@@ -118,7 +118,7 @@ def make_controller(name: str, **kwargs: Any) -> Controller:
         raise ValueError(f"controller name must be a string, got {quote(name)}")
     if "period" in kwargs and kwargs["period"] is not None:
         p = kwargs["period"]
-        if isinstance(p, bool) or not isinstance(p, numbers.Real) or not 0 < p < math.inf:
+        if not (is_real(p) and 0 < p < math.inf):
             raise ValueError(f"period must be a finite number of seconds > 0, got {quote(p)}")
     if name.startswith("rl:"):
         from controllers.rl.policy import RLPolicy

@@ -195,8 +195,12 @@ def main(
     args = ap.parse_args(argv)
     if not 1 <= args.jobs <= 64:
         ap.error(f"--jobs must be in [1, 64], got {args.jobs}")
-    if args.address is not None and args.backend != "ray":
-        ap.error("--address: a Ray cluster address needs --backend ray")
+    from evaluation.executor import check_backend_args
+
+    try:
+        check_backend_args(args.backend, args.address)
+    except ValueError as err:
+        ap.error(str(err))
     if args.sensitivity:
         print(level_response())
         return 0

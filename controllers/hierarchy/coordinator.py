@@ -38,6 +38,7 @@ from controllers.hierarchy.agents import AgentAnswer, AgentQuery, LocalAgent
 from controllers.hierarchy.fixed_point import FixedPointSettings, fixed_point
 from controllers.hierarchy.routing import Routing
 from cryo_gym.signals import SETPOINT_ORDER
+from cryo_gym.validation import is_real
 
 # Order of the agents' answers within one fixed-point iteration: "jacobi", all with the
 # same incoming profile (a parallel lower layer); "seidel", the controlled agents first
@@ -82,11 +83,10 @@ class CoordinatorSettings:
         if bad:
             raise ValueError(f"bounds: unknown set-points {sorted(bad)}; use {SETPOINT_ORDER}")
         for k, w in self.bounds.items():
-            if not (isinstance(w, (int, float, np.integer, np.floating)) and np.isfinite(w)
-                    and w >= 0):  # fmt: skip
+            if not (is_real(w) and np.isfinite(w) and w >= 0):
                 raise ValueError(f"bound_{k} (the half-width of r's box around r^d) must be a "
                                  f"number >= 0, got {w!r}")  # fmt: skip
-        if not (isinstance(self.rhobeg, (int, float)) and 0 < self.rhobeg <= 0.5):
+        if not (is_real(self.rhobeg) and 0 < self.rhobeg <= 0.5):
             raise ValueError(f"rhobeg must be in (0, 0.5], got {self.rhobeg!r}")
 
 

@@ -21,6 +21,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from cryo_gym.validation import is_real
+
 
 @dataclass(frozen=True)
 class FixedPointSettings:
@@ -37,10 +39,10 @@ class FixedPointSettings:
         if not (isinstance(self.n_max, int) and self.n_max >= 1):
             raise ValueError(f"fp_max (fixed-point iterations) must be an integer >= 1, got "
                              f"{self.n_max!r}")  # fmt: skip
-        if not (_real(self.tol) and self.tol > 0):
+        if not (is_real(self.tol) and np.isfinite(self.tol) and self.tol > 0):
             raise ValueError(f"fp_tol (fixed-point tolerance) must be a number > 0, got "
                              f"{self.tol!r}")  # fmt: skip
-        if not (_real(self.relaxation) and 0.0 < self.relaxation <= 1.0):
+        if not (is_real(self.relaxation) and 0.0 < self.relaxation <= 1.0):
             raise ValueError(f"relaxation must be a number in (0, 1], got {self.relaxation!r}")
         if not (isinstance(self.memory, int) and self.memory >= 1):
             raise ValueError(f"anderson_memory must be an integer >= 1, got {self.memory!r}")
@@ -105,9 +107,3 @@ def fixed_point(
         v=v.reshape(shape), g=g.reshape(shape), iterations=it, eps=eps,
         converged=status == "converged", status=status, eps_history=hist,
     )  # fmt: skip
-
-
-def _real(value: object) -> bool:
-    """A finite real number (not a string, not a bool)."""
-    return (isinstance(value, (int, float, np.integer, np.floating))
-            and not isinstance(value, bool) and bool(np.isfinite(value)))  # fmt: skip

@@ -4,12 +4,14 @@ Each probe runs in its own subprocess, in its own temporary folder, with a timeo
 a time (``--jobs``), and gets one outcome:
 
 - ``ok``: a clear error that names the option, file or field at fault (exit 2 on the
-  command line; a ValueError or TypeError in the Python API), or the right result;
+  command line; a ValueError or TypeError in the Python API, gymnasium's ResetNeeded for a
+  step where a reset is due), or the right result;
 - ``silent``: exit 0 or a normal-looking result where an error or a flag was due (a bad
   value accepted, a run whose controller failed most updates scored as valid, a NaN in a
   JSON output, a result that ignored an option);
 - ``traceback``: a Python traceback on stderr (or, in the Python API, an exception other
-  than ValueError/TypeError/FileNotFoundError), or a crash signal;
+  than ValueError/TypeError/FileNotFoundError, or gymnasium's ResetNeeded for a step where
+  a reset is due), or a crash signal;
 - ``hang``: no answer within the timeout;
 - ``misleading``: an error that does not name its cause (the option, file or field), or a
   refusal of a valid input;
@@ -68,7 +70,7 @@ OUTCOMES = ("ok", "silent", "traceback", "hang", "misleading", "code_ran")
 BAD_NUMBERS = ("nan", "inf", "-inf", "-1", "0", "1e308", "1e-320", "abc", "")
 BAD_OPTION_VALUES = ("nan", "inf", "-1", "0", "1e9", "abc", "", "2.5")
 MARKER = "PAYLOAD_RAN"
-CLEAR_API_ERRORS = ("ValueError", "TypeError", "FileNotFoundError")
+CLEAR_API_ERRORS = ("ValueError", "TypeError", "FileNotFoundError", "ResetNeeded")
 
 
 @dataclass
@@ -277,6 +279,7 @@ def emit(d):
 def silent(why):
     emit({{"status": "silent", "why": str(why)}})
     sys.exit(0)
+from gymnasium.error import ResetNeeded
 CLEAR = ({clear})
 import numpy as np
 try:

@@ -168,6 +168,8 @@ def test_commands_name_the_bad_file(
     (out / "manifest.json").write_text(json.dumps({**man, "config": {}}))
     assert main(train) == 2
     assert "config.features must hold" in capsys.readouterr().err
+    assert main(["dnn", "bench", "--data", str(out), "--n", "2"]) == 2  # bench checks it too
+    assert "config.features must hold" in capsys.readouterr().err
     (out / "manifest.json").write_text(json.dumps(man))
     # damaged model files: named, no BadZipFile, EOFError or KeyError
     model = ROOT / "cryo_gym" / "data" / "dnn" / "nn-2-25.npz"

@@ -161,8 +161,10 @@ def test_stepping_after_the_end_raises_until_reset() -> None:
     a = info["initial_action"]
     assert [e.step(a)[3] for _ in range(2)] == [False, True]
     t_end = e.unwrapped.t
-    with pytest.raises(RuntimeError, match=r"episode has ended \(truncated\).*call reset"):
+    with pytest.raises(RuntimeError, match=r"episode has ended \(truncated\).*call reset") as exc:
         e.step(a)
+    # gymnasium's own error for a step where a reset is due, so one except catches both
+    assert isinstance(exc.value, gym.error.ResetNeeded)
     assert e.unwrapped.t == t_end  # nothing was integrated
     e.reset(seed=0)
     assert e.step(a)[3] is False

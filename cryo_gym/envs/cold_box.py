@@ -139,6 +139,7 @@ from cryo_gym.envs.control_step import (
     substep_lengths,
     termination_codes,
 )
+from cryo_gym.envs.errors import ResetNeeded
 from cryo_gym.envs.render import HISTORY_KEYS
 from cryo_gym.envs.snapshot import PlantSnapshot
 from cryo_gym.fileio import quote
@@ -489,12 +490,13 @@ class CryoColdBoxEnv(gym.Env):
         )  # fmt: skip
 
     def _check_running(self) -> None:
-        """RuntimeError before the first reset and after the episode's end."""
+        """:class:`~cryo_gym.envs.errors.ResetNeeded` (a RuntimeError) before the first
+        reset and after the episode's end."""
         if not self._started:
-            raise RuntimeError("call reset() before step()")
+            raise ResetNeeded("call reset() before step()")
         ended = self._kernel.ended[self._row]
         if ended is not None:
-            raise RuntimeError(
+            raise ResetNeeded(
                 f"the episode has ended ({ended}) at t = {self.t:g} s: call reset() "
                 "before stepping again"
             )

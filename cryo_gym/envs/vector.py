@@ -45,6 +45,7 @@ from cryo_gym.envs.control_step import (
     check_action,
     step_info,
 )
+from cryo_gym.envs.errors import ResetNeeded
 from cryo_gym.envs.wrappers import (
     NORMALIZED_REWARD_SCALE,
     normalized_action,
@@ -190,7 +191,7 @@ class CryoColdBoxVectorEnv(VectorEnv):
         acts = self._check_actions(actions, idx, every)
         done = kernel.done if every else kernel.done[idx]
         for j in (idx[done] if done.any() else ())[:1]:
-            raise RuntimeError(
+            raise ResetNeeded(
                 f"env {j}: the episode has ended ({kernel.ended[j]}): reset it, e.g. "
                 "reset(options={'reset_mask': mask}) (autoreset_mode DISABLED)"
             )

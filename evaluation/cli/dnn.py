@@ -357,9 +357,14 @@ def bench_command(args: argparse.Namespace) -> dict[str, Any]:
     if not data_dir:
         raise OptionError("--data: the model names no data set; give --data DIR")
     try:
-        data = ShardedDataset(data_dir).load(require=("z", "success"))
+        ds = ShardedDataset(data_dir)
+        layout = data_features(ds, ds.manifest())  # the data's input names, checked below
+        data = ds.load(require=("z", "success"))
     except (FileNotFoundError, ValueError) as err:
         raise OptionError(f"--data: {err}") from err
+    bad = name_mismatch("input_names", model.meta.get("input_names"), layout["input_names"])
+    if bad is not None:
+        raise OptionError(f"--data: {data_dir} is not this model's data: {bad}")
     plant = ColdBoxPlant(cv156_mode="pi")
     N = int(model.meta.get("N") or 6)
     spec = FeatureSpec.for_subsystem(plant.subsystems["S1"], N)

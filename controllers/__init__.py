@@ -1,8 +1,8 @@
 """Controllers scored by the cryo-gym runner. Select one by name with ``make_controller``."""
 
-from controllers.base import Controller
-from controllers.pi import DecentralizedPI, PILoop
-from controllers.registry import CONTROLLERS, make_controller, register_controller
+from cryo_gym.controllers.base import Controller
+from cryo_gym.controllers.pi import DecentralizedPI, PILoop
+from cryo_gym.controllers.registry import CONTROLLERS, make_controller, register_controller
 
 __all__ = [
     "CONTROLLERS",

@@ -1,7 +1,7 @@
 """What a controller is: a policy with a control period, reset per episode.
 
 Every cryo-gym controller (PI, NMPC, coordinator, DNN, RL) implements this interface so
-that one runner (``evaluation.runner``) scores them all:
+that one runner (``cryo_gym.evaluation.runner``) scores them all:
 
 - ``period`` [s]: the control period it is designed for (the runner's default env dt);
 - ``reset(obs, info, env)``: start of an episode (``info["initial_action"]`` is the input
@@ -24,7 +24,7 @@ that one runner (``evaluation.runner``) scores them all:
   answer) the runner flags a run whose controller failed (``controller_failed``); {} by
   default;
 - ``observer_statistics() -> dict``: with an estimator in place of the oracles
-  (``controllers.estimation``: the controller's ``feedback``), the estimator's accounting,
+  (``cryo_gym.controllers.estimation``: the controller's ``feedback``), the estimator's accounting,
   recorded in the run's JSON under "observer"; {} otherwise.
 """
 
@@ -64,7 +64,7 @@ class Controller(ABC):
 
     def observer_statistics(self) -> dict[str, Any]:
         """The estimator's accounting (``feedback.statistics()``, see
-        ``controllers.estimation.Feedback``) when the controller has a ``feedback``; {}
+        ``cryo_gym.controllers.estimation.Feedback``) when the controller has a ``feedback``; {}
         otherwise."""
         feedback = getattr(self, "feedback", None)
         return feedback.statistics() if feedback is not None else {}

@@ -11,7 +11,7 @@ each with its own ``LocalNMPC`` (fast gradient by default, or IPOPT), warm-start
 previous solution shifted by one move. The first move of each is applied.
 
 With ``observer="ekf"`` the snapshot is the estimate of an extended Kalman filter on the
-observation instead (``controllers.estimation``: output feedback, no oracle); ``mismatch``
+observation instead (``cryo_gym.controllers.estimation``: output feedback, no oracle); ``mismatch``
 gives the controller's model parameter errors; the ``ekf_*`` options tune the filter.
 """
 
@@ -22,10 +22,10 @@ from typing import Any
 
 import numpy as np
 
-from controllers.base import Controller
-from controllers.estimation import attach_feedback
-from controllers.hierarchy.agents import AgentQuery
-from controllers.nmpc.local import MAX_MOVES, MAX_STEP, SOLVERS, local_nmpc
+from cryo_gym.controllers.base import Controller
+from cryo_gym.controllers.estimation import attach_feedback
+from cryo_gym.controllers.hierarchy.agents import AgentQuery
+from cryo_gym.controllers.nmpc.local import MAX_MOVES, MAX_STEP, SOLVERS, local_nmpc
 from cryo_gym.fileio import quote
 from cryo_gym.signals import CONTROL_PERIOD_RANGE, plant_from_subsystems, plant_to_action
 from cryo_gym.validation import integer, real
@@ -36,7 +36,7 @@ class DecentralizedNMPC(Controller):
 
     N: moves per horizon (6); step: prediction step [s] (10); period: control period [s];
     observer ("none" or "ekf"), mismatch and the ``ekf_*`` options: how the plant is read
-    (``controllers.estimation.Feedback``).
+    (``cryo_gym.controllers.estimation.Feedback``).
     """
 
     oracles = {"state": "true", "load": "measured", "coupling": "true"}

@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from controllers.base import Controller
+from cryo_gym.controllers.base import Controller
 from cryo_gym.fileio import quote
 from cryo_gym.signals import HEATER_RANGE, MEASURED_TAGS, REFERENCE_ACTION, SETPOINT_ORDER
 

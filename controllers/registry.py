@@ -10,7 +10,7 @@ takes the controller's keyword options (``period`` among them) and returns a Con
 which the sweeps ship to their workers.
 
 Each model-based controller also has a built-in output-feedback variant, ``NAME+ekf``: the
-same controller with ``observer="ekf"`` (``controllers.estimation``; oracles "estimated"),
+same controller with ``observer="ekf"`` (``cryo_gym.controllers.estimation``; oracles "estimated"),
 so that the leaderboard lists it as its own row."""
 
 from __future__ import annotations
@@ -19,8 +19,8 @@ import math
 from collections.abc import Callable
 from typing import Any
 
-from controllers.base import Controller
-from controllers.pi import DecentralizedPI
+from cryo_gym.controllers.base import Controller
+from cryo_gym.controllers.pi import DecentralizedPI
 from cryo_gym.fileio import quote
 from cryo_gym.plugins import entry_point_names, plugin_object
 from cryo_gym.validation import is_real
@@ -28,7 +28,7 @@ from cryo_gym.validation import is_real
 
 def _nmpc(solver: str) -> Callable[..., Controller]:
     def make(**kw: Any) -> Controller:
-        from controllers.nmpc_decentralized import DecentralizedNMPC
+        from cryo_gym.controllers.nmpc_decentralized import DecentralizedNMPC
 
         kw.setdefault("solver", solver)  # --option solver=ipopt_converged overrides it
         return DecentralizedNMPC(**kw)
@@ -38,7 +38,7 @@ def _nmpc(solver: str) -> Callable[..., Controller]:
 
 def _hier(solver: str) -> Callable[..., Controller]:
     def make(**kw: Any) -> Controller:
-        from controllers.hierarchy import HierarchicalController
+        from cryo_gym.controllers.hierarchy import HierarchicalController
 
         kw.setdefault("solver", solver)  # --option solver=ipopt_converged overrides it
         return HierarchicalController(**kw)
@@ -47,7 +47,7 @@ def _hier(solver: str) -> Callable[..., Controller]:
 
 
 def _hier_dnn(**kw: Any) -> Controller:
-    from controllers.dnn.controller import HierarchicalDNN
+    from cryo_gym.controllers.dnn.controller import HierarchicalDNN
 
     return HierarchicalDNN(**kw)
 
@@ -72,7 +72,7 @@ CONTROLLERS: dict[str, Callable[..., Controller]] = {
     "hier-dnn": _hier_dnn,
 }
 MODEL_BASED = ("nmpc-fg", "nmpc-ipopt", "hier-fg", "hier-ipopt", "hier-dnn")
-"""The controllers that read the plant through ``controllers.estimation.Feedback``."""
+"""The controllers that read the plant through ``cryo_gym.controllers.estimation.Feedback``."""
 for _name in MODEL_BASED:
     CONTROLLERS[f"{_name}+ekf"] = _with_ekf(CONTROLLERS[_name])
 
@@ -112,7 +112,7 @@ def resolve_factory(name: str) -> Callable[..., Controller] | None:
 
 def make_controller(name: str, **kwargs: Any) -> Controller:
     """A controller by name (module docstring), or ``rl:DIR`` (a saved RL policy,
-    controllers.rl.policy); ValueError lists the known names, and names ``period`` when it
+    cryo_gym.controllers.rl.policy); ValueError lists the known names, and names ``period`` when it
     is not a finite number of seconds > 0."""
     if not isinstance(name, str):
         raise ValueError(f"controller name must be a string, got {quote(name)}")
@@ -121,7 +121,7 @@ def make_controller(name: str, **kwargs: Any) -> Controller:
         if not (is_real(p) and 0 < p < math.inf):
             raise ValueError(f"period must be a finite number of seconds > 0, got {quote(p)}")
     if name.startswith("rl:"):
-        from controllers.rl.policy import RLPolicy
+        from cryo_gym.controllers.rl.policy import RLPolicy
 
         return RLPolicy(name[3:], **kwargs)
     factory = resolve_factory(name)

@@ -3,7 +3,7 @@ Ray cluster, with a store that lets a killed sweep resume.
 
 ``Executor(backend="process", workers=W)`` runs work on W local worker processes that stay
 alive for the whole sweep and start warm: on Linux they are forked from the calling
-process once it has loaded the compiled plant (``evaluation.executor_preload``), elsewhere
+process once it has loaded the compiled plant (``cryo_gym.evaluation.executor_preload``), elsewhere
 (or with torch in use) from a fork server that preloads it, else spawned (``_context``);
 so W workers pay the plant's load once, not per episode, and keep every compiled
 controller they build for their next episodes. ``workers=1`` runs in the calling
@@ -21,7 +21,8 @@ episode length); its ``key()`` hashes all of it with the scenario's content and 
 package version. ``run_episodes(jobs, executor, store=FOLDER)`` writes each episode's
 summary to ``FOLDER/<key>.json`` as it finishes (atomically) and, run again, skips every
 job whose file is there: a killed sweep loses at most the episodes in flight
-(``fresh=True`` ignores the store). Throughput is reported per worker and in total
+(``fresh=True`` ignores the store). Local workers end with the sweep's process, even after
+``kill -9`` (``_die_with``). Throughput is reported per worker and in total
 (``Executor.throughput``).
 """
 
@@ -32,7 +33,9 @@ import hashlib
 import json
 import multiprocessing as mp
 import os
+import signal
 import sys
+import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -52,7 +55,7 @@ def registrations(imports: Sequence[str] = ()) -> bytes:
     ``imports`` modules, as bytes a worker installs with ``install_registrations``."""
     import cloudpickle
 
-    from controllers.registry import runtime_registrations as controllers
+    from cryo_gym.controllers.registry import runtime_registrations as controllers
     from cryo_gym.scenarios.registry import runtime_registrations as scenarios
 
     return cloudpickle.dumps(
@@ -69,7 +72,7 @@ def install_registrations(payload: bytes | None) -> None:
         return
     import pickle
 
-    from controllers.registry import CONTROLLERS
+    from cryo_gym.controllers.registry import CONTROLLERS
     from cryo_gym.plugins import import_modules
     from cryo_gym.scenarios.registry import register_scenario
 
@@ -81,8 +84,40 @@ def install_registrations(payload: bytes | None) -> None:
     _INSTALLED.add(payload)
 
 
-def _worker_init(payload: bytes | None) -> None:
+def _worker_init(payload: bytes | None, parent: int | None = None) -> None:
+    """A local worker's initializer: end with ``parent`` (``_die_with``), then install the
+    registrations."""
+    if parent is not None:
+        _die_with(parent)
     install_registrations(payload)
+
+
+def _die_with(parent: int) -> None:
+    """End this process when ``parent`` (the sweep's process) ends, even by ``kill -9``:
+    by the kernel's parent-death signal on Linux, and by a watcher thread that checks the
+    parent's pid every second (any POSIX system). No orphan keeps working. ``parent`` 0:
+    this process's parent now (a fork server's worker: the fork server, which ends when
+    the sweep's process does)."""
+    if parent == 0:
+        parent = os.getppid()
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(1, signal.SIGKILL, 0, 0, 0)  # PR_SET_PDEATHSIG
+        except (OSError, AttributeError):
+            pass
+    if os.getppid() != parent:  # the parent ended before the signal was armed
+        os._exit(1)
+
+    def watch() -> None:
+        while True:
+            time.sleep(1.0)
+            if os.getppid() != parent:
+                os._exit(1)
+
+    threading.Thread(target=watch, name="parent-watch", daemon=True).start()
 
 
 def _call(fn: Callable[[Any], Any], item: Any, payload: bytes | None) -> Any:
@@ -177,7 +212,7 @@ class Executor:
 
     @staticmethod
     def _has_runtime() -> bool:
-        from controllers.registry import runtime_registrations as controllers
+        from cryo_gym.controllers.registry import runtime_registrations as controllers
         from cryo_gym.scenarios.registry import runtime_registrations as scenarios
 
         return bool(controllers() or scenarios())
@@ -186,8 +221,11 @@ class Executor:
         self, fn: Callable[[Any], Any], items: Sequence[Any], payload: bytes | None
     ) -> Iterator[tuple[int, Any]]:
         workers = min(self.workers, len(items))
+        self.throughput.workers = workers  # the processes that ran (per-worker rates)
+        ctx = _context()
+        parent = 0 if ctx.get_start_method() == "forkserver" else os.getpid()
         with ProcessPoolExecutor(
-            workers, mp_context=_context(), initializer=_worker_init, initargs=(payload,)
+            workers, mp_context=ctx, initializer=_worker_init, initargs=(payload, parent)
         ) as pool:
             futures = {pool.submit(fn, item): i for i, item in enumerate(items)}
             pending = set(futures)
@@ -215,19 +253,19 @@ class Executor:
 
 def _context() -> Any:
     """How the local workers start warm. On Linux, forked from this process once it has
-    loaded the plant itself (``evaluation.executor_preload``): the workers share the warm
+    loaded the plant itself (``cryo_gym.evaluation.executor_preload``): the workers share the warm
     state at no cost, and inherit every registration. Where torch is in use in this
     process (its thread pools do not survive a fork), or without fork (macOS, Windows):
     forked from a fork server that preloads the plant (POSIX), else spawned; the
     registrations are sent along (``registrations``)."""
     methods = mp.get_all_start_methods()
     if sys.platform.startswith("linux") and "fork" in methods and "torch" not in sys.modules:
-        import evaluation.executor_preload  # noqa: F401  (the plant, before the fork)
+        import cryo_gym.evaluation.executor_preload  # noqa: F401  (the plant, before the fork)
 
         return mp.get_context("fork")
     if "forkserver" in methods and sys.platform != "darwin":
         ctx = mp.get_context("forkserver")
-        ctx.set_forkserver_preload(["evaluation.executor_preload"])
+        ctx.set_forkserver_preload(["cryo_gym.evaluation.executor_preload"])
         return ctx
     return mp.get_context("spawn")
 
@@ -266,8 +304,8 @@ def run_job(job: EpisodeJob) -> dict[str, Any]:
     """The runner's summary of one episode, with ``oracles``, ``wall_time_s`` and the job's
     fields; ``{"error": ...}`` (and the job's fields) when the controller cannot be built
     or the episode raises: a failing controller is a result, not a crash."""
-    from controllers import make_controller
-    from evaluation.runner import run_episode
+    from cryo_gym.controllers import make_controller
+    from cryo_gym.evaluation.runner import run_episode
 
     t0 = time.perf_counter()
     try:

@@ -4,8 +4,8 @@ worker starts warm."""
 
 import gymnasium as gym
 
-import controllers  # noqa: F401
 import cryo_gym  # noqa: F401
-import evaluation.runner  # noqa: F401
+import cryo_gym.controllers  # noqa: F401
+import cryo_gym.evaluation.runner  # noqa: F401
 
 gym.make("CryoColdBox-v0").unwrapped.reset(seed=0)  # the plant, its steps and outputs

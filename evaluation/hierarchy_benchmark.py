@@ -1,13 +1,13 @@
 """Benchmark of the hierarchical controller against PI and decentralised NMPC (one command).
 
-    python -m evaluation.hierarchy_benchmark [--quick] [--jobs 2] [--out results/hierarchy]
+    python -m cryo_gym.evaluation.hierarchy_benchmark [--quick] [--jobs 2] [--out results/hierarchy]
         [--controllers pi,nmpc-fg,...] [--scenarios paper-pulses,...] [--ablation]
         [--option KEY=VALUE ...]   (options of hier-fg / hier-ipopt)
         [--backend process|ray] [--address ADDR] [--fresh]
     cryo-gym hierarchy-benchmark ...   (the same command)
 
 Runs every (controller, scenario) episode at dt = 2 s, seed 0, on ``--jobs`` workers of the
-sweep executor (``evaluation.executor``; ``--backend ray`` for a Ray cluster), each
+sweep executor (``cryo_gym.evaluation.executor``; ``--backend ray`` for a Ray cluster), each
 episode's record kept in ``OUT/episodes/`` as it finishes and reused when run again (a
 killed benchmark resumes; ``--fresh`` reruns every episode). It writes ``results.json``
 (one ``cryo-gym run --json`` record per run, with ``hierarchy`` for the coordinators),
@@ -18,7 +18,7 @@ the paper's comparison figure). ``--quick``: paper-pulses only.
 bound, R4, sweep: together the plain setting) and the cuts of docs/hierarchy.md (budget,
 fixed-point iterations, FG iterations), to measure what each costs in J_c_cl against the
 default run of the main table (``ablation.json``, ``ablation.md``). These are single
-episodes; the medians over seeds and load shifts come from ``evaluation.robustness``.
+episodes; the medians over seeds and load shifts come from ``cryo_gym.evaluation.robustness``.
 
 Update times are measured while the other job of the pool runs on the other core.
 """
@@ -56,8 +56,8 @@ TRACES = ("LTB131", "TTb108", "TTb130", "M_out")
 def _run(job: tuple[str, str, dict[str, Any], str]) -> dict[str, Any]:
     """One episode; returns its JSON record plus the traces for the overlay figure."""
     name, scenario, options, label = tuple(job)
-    from controllers import make_controller
-    from evaluation import run_episode
+    from cryo_gym.controllers import make_controller
+    from cryo_gym.evaluation import run_episode
 
     kw = options if name.startswith("hier") else {}
     ctrl = make_controller(name, period=2.0, **kw)
@@ -170,7 +170,7 @@ def overlay(
 
 
 def main(
-    argv: list[str] | None = None, prog: str = "python -m evaluation.hierarchy_benchmark"
+    argv: list[str] | None = None, prog: str = "python -m cryo_gym.evaluation.hierarchy_benchmark"
 ) -> int:
     """The command line (module docstring); returns the exit status."""
     ap = argparse.ArgumentParser(prog=prog,
@@ -195,7 +195,7 @@ def main(
     args = ap.parse_args(argv)
     if not 1 <= args.jobs <= 64:
         ap.error(f"--jobs must be in [1, 64], got {args.jobs}")
-    from evaluation.executor import check_backend_args
+    from cryo_gym.evaluation.executor import check_backend_args
 
     try:
         check_backend_args(args.backend, args.address)
@@ -204,7 +204,7 @@ def main(
     if args.sensitivity:
         print(level_response())
         return 0
-    from evaluation.cli.options import parse_option_value
+    from cryo_gym.evaluation.cli.options import parse_option_value
 
     opts = {}
     for item in args.option:
@@ -225,8 +225,8 @@ def main(
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
+    from cryo_gym.evaluation.executor import Executor, content_key, run_stored
     from cryo_gym.scenarios import get_scenario
-    from evaluation.executor import Executor, content_key, run_stored
 
     try:
         keys = [content_key(list(j), dataclasses.asdict(get_scenario(j[1]))) for j in jobs]

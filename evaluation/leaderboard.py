@@ -1,7 +1,7 @@
 """``cryo-gym leaderboard``: every controller on every scenario and seed, one table.
 
-Each (controller, scenario, seed) episode runs through ``evaluation.run_episode`` (the same
-runner and J_c_cl as ``cryo-gym run``) on the sweep executor (``evaluation.executor``:
+Each (controller, scenario, seed) episode runs through ``cryo_gym.evaluation.run_episode`` (the same
+runner and J_c_cl as ``cryo-gym run``) on the sweep executor (``cryo_gym.evaluation.executor``:
 local warm workers or a Ray cluster); the episodes of a pair are then aggregated into one
 row (keys in ``ROW_KEYS``, documented in docs/leaderboard.md) and written as
 ``leaderboard.md`` (a markdown table), ``leaderboard.json`` and ``leaderboard.png`` (J_c_cl
@@ -28,10 +28,10 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from cryo_gym import jsonio
+from cryo_gym.evaluation.executor import EpisodeJob, Executor, run_episodes, run_job
+from cryo_gym.evaluation.runner import FAILED_UPDATE_SHARE
 from cryo_gym.fileio import quote
 from cryo_gym.signals import CONTROL_PERIOD_RANGE
-from evaluation.executor import EpisodeJob, Executor, run_episodes, run_job
-from evaluation.runner import FAILED_UPDATE_SHARE
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -70,7 +70,7 @@ ROW_KEYS = (
 def default_controllers() -> list[str]:
     """Every registered controller (pi, pi-classic, nmpc-fg, nmpc-ipopt, and whatever else
     is registered, e.g. hierarchical and DNN controllers), in registration order."""
-    from controllers.registry import CONTROLLERS
+    from cryo_gym.controllers.registry import CONTROLLERS
 
     return list(CONTROLLERS)
 
@@ -187,15 +187,15 @@ def run_leaderboard(
 ) -> dict[str, Any]:
     """Run every (controller, scenario, seed); write the table, JSON and figure to ``out``
     (None: write nothing, keep no episodes). ``backend``/``workers``/``address``: the
-    executor (``evaluation.executor``); ``imports``: modules every worker imports first;
+    executor (``cryo_gym.evaluation.executor``); ``imports``: modules every worker imports first;
     ``fresh``: rerun episodes kept in ``OUT/episodes`` by an earlier run.
     ``trust_pickle``: let rl:DIR rows read SB3's pickles of folders without
-    ``policy.npz`` (``controllers.rl.policy``; a pickle runs any code planted in it). The
+    ``policy.npz`` (``cryo_gym.controllers.rl.policy``; a pickle runs any code planted in it). The
     rl:DIR folders are checked (and read) before anything runs. Returns ``{"rows": [...],
     "controllers", "scenarios", "seeds", "dt", "episode_length", "workers", "backend",
     "throughput", "wall_time_s", "files"}``."""
-    from controllers import make_controller
-    from controllers.registry import resolve_factory
+    from cryo_gym.controllers import make_controller
+    from cryo_gym.controllers.registry import resolve_factory
     from cryo_gym.plugins import import_modules
     from cryo_gym.scenarios import get_scenario
 

@@ -1,7 +1,7 @@
 """The heat-load observer beside any controller: run, score the estimate, draw it.
 
 ``observe`` runs a controller on a scenario with the extended Kalman filter
-(``controllers.estimation.WithObserver``) reading the same observations, and compares the
+(``cryo_gym.controllers.estimation.WithObserver``) reading the same observations, and compares the
 estimate with the truth the env records: the load NCR22_w and the bath level LTB131 at
 every observation after the start. ``observer_record`` is the JSON record of
 ``cryo-gym observe`` (keys in docs/observer.md), ``plot_observer`` its figure.
@@ -20,10 +20,10 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from controllers.base import Controller
-from controllers.estimation import WithObserver
-from controllers.estimation.feedback import describe_mismatch
-from evaluation.runner import EpisodeResult, run_episode
+from cryo_gym.controllers.base import Controller
+from cryo_gym.controllers.estimation import WithObserver
+from cryo_gym.controllers.estimation.feedback import describe_mismatch
+from cryo_gym.evaluation.runner import EpisodeResult, run_episode
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -178,7 +178,7 @@ def observe(
     **env_kwargs: Any,
 ) -> tuple[dict[str, Any], ObserverTrace, EpisodeResult]:
     """One episode of ``controller`` with the EKF beside it (``mismatch`` and
-    ``estimator_options``, the ``ekf_*`` tuning, as ``controllers.estimation.Feedback``'s);
+    ``estimator_options``, the ``ekf_*`` tuning, as ``cryo_gym.controllers.estimation.Feedback``'s);
     returns (record, trace, episode)."""
     wrapped = WithObserver(controller, mismatch, **(estimator_options or {}))
     result = run_episode(wrapped, scenario, dt=dt, seed=seed, progress=progress, **env_kwargs)

@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from cryo_gym.envs.render import figure
-from evaluation.runner import EpisodeResult
+from cryo_gym.evaluation.runner import EpisodeResult
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure

@@ -1,10 +1,10 @@
 """Robustness of a closed-loop J_c_cl: its spread under small shifts of the scenario's load.
 
-    python -m evaluation.robustness [--scenario paper-pulses] [--runs hier-fg@2 ...]
+    python -m cryo_gym.evaluation.robustness [--scenario paper-pulses] [--runs hier-fg@2 ...]
                                      [--load-offsets -1,-0.5,0,0.5,1] [--model PATH]
                                      [--observation-noise X] [--jobs J] [--out DIR] [--json]
                                      [--backend process|ray] [--address ADDR] [--fresh]
-    python -m evaluation.robustness --suite [--runs hier-fg@2 ...] [--scenarios a,b,...]
+    python -m cryo_gym.evaluation.robustness --suite [--runs hier-fg@2 ...] [--scenarios a,b,...]
                                      [--seeds 0,1,2] [--load-offsets -1,0,1]
                                      [--baselines pi@2,pi-classic@2] [--episode-length S]
                                      [--model PATH] [--observation-noise X] [--jobs J]
@@ -24,7 +24,7 @@ options after its name, in the same argument: ``"hier-fg+ekf@2 mismatch=0.03"`` 
 label then holds them). ``--observation-noise`` turns the env's sensor noise on (a multiple
 of ``SENSOR_NOISE_STD``) for every episode.
 
-Episodes run on ``--jobs`` workers of the sweep executor (``evaluation.executor``: local
+Episodes run on ``--jobs`` workers of the sweep executor (``cryo_gym.evaluation.executor``: local
 processes, or a Ray cluster with ``--backend ray [--address ADDR]``). Each episode's record
 is kept in ``OUT/episodes/`` as it finishes, under a hash of the run spec, the scenario's
 content, seed, shift, noise, episode length, a model file's content and the package
@@ -68,8 +68,8 @@ from typing import Any
 import numpy as np
 
 from cryo_gym import jsonio
+from cryo_gym.evaluation.executor import check_backend_args
 from cryo_gym.signals import OBSERVATION_NOISE_RANGE
-from evaluation.executor import check_backend_args
 
 DEFAULT_RUNS = ("hier-fg@2", "hier-dnn@2", "hier-dnn@0.7")
 DEFAULT_OFFSETS = (-1.0, -0.5, 0.0, 0.5, 1.0)
@@ -165,9 +165,9 @@ def _check_noise(observation_noise: float) -> float:
 
 def _episode(job: dict[str, Any]) -> dict[str, Any]:
     """One episode of a run spec on a shifted scenario; the record of both modes."""
-    from controllers import make_controller
+    from cryo_gym.controllers import make_controller
+    from cryo_gym.evaluation import run_episode
     from cryo_gym.scenarios import get_scenario
-    from evaluation import run_episode
 
     spec, model, noise = job["spec"], job["model"], job["noise"]
     name, period, options = parse_spec(spec)
@@ -199,8 +199,8 @@ def episode_key(job: dict[str, Any]) -> str:
     """A hash of everything that makes an episode's record: the job (run spec, scenario
     name, seed, load shift, observation noise, episode length, model), the scenario's
     content, a model file's content and the package version."""
+    from cryo_gym.evaluation.executor import content_key
     from cryo_gym.scenarios import get_scenario
-    from evaluation.executor import content_key
 
     model = job.get("model")
     model_hash = None
@@ -219,7 +219,7 @@ def _sweep(
 ) -> list[dict[str, Any]]:
     """Every job's record, in the order of ``todo``: the stored ones reused, the others run
     on the executor and stored as they finish; a line on stderr per finished episode."""
-    from evaluation.executor import Executor, run_stored
+    from cryo_gym.evaluation.executor import Executor, run_stored
 
     executor = Executor(backend=backend, workers=workers, address=address)
 
@@ -258,7 +258,7 @@ def robustness(
     fresh: bool = False,
 ) -> dict[str, Any]:
     """Run every (controller, offset) episode; returns the JSON record of the module.
-    ``jobs`` workers of ``backend`` (``evaluation.executor``); with ``store`` (a folder)
+    ``jobs`` workers of ``backend`` (``cryo_gym.evaluation.executor``); with ``store`` (a folder)
     each episode's record is kept there as it finishes and reused when run again (not with
     ``fresh``)."""
     from cryo_gym.scenarios import get_scenario
@@ -468,7 +468,9 @@ def _floats(text: str, what: str) -> tuple[float, ...]:
         raise ValueError(f"{what}: comma-separated numbers expected, got {text!r}") from err
 
 
-def main(argv: list[str] | None = None, prog: str = "python -m evaluation.robustness") -> int:
+def main(
+    argv: list[str] | None = None, prog: str = "python -m cryo_gym.evaluation.robustness"
+) -> int:
     """The command line (module docstring); returns the exit status."""
     ap = argparse.ArgumentParser(prog=prog, description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip

@@ -17,8 +17,8 @@ import gymnasium as gym
 import numpy as np
 
 import cryo_gym  # noqa: F401  (registers CryoColdBox-v0)
-from controllers.base import Controller
 from cryo_gym import costs
+from cryo_gym.controllers.base import Controller
 
 TRACKED = ("LTB131", "TTb108", "TTb130")
 FAILED_UPDATE_SHARE = 0.1

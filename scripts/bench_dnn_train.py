@@ -25,7 +25,7 @@ import numpy as np
 
 
 def _load(data: str, n: int | None) -> tuple[np.ndarray, np.ndarray, bool]:
-    from controllers.dnn.dataset import ShardedDataset
+    from cryo_gym.controllers.dnn.dataset import ShardedDataset
 
     d = ShardedDataset(data).load()
     ok = np.asarray(d["success"], bool)
@@ -41,7 +41,7 @@ def bench(Z: np.ndarray, U: np.ndarray, hidden: tuple[int, ...], epochs: int, ro
           chunk: int) -> dict[str, Any]:  # fmt: skip
     import torch
 
-    from controllers.dnn.train import ChunkedMLP, standardisation
+    from cryo_gym.controllers.dnn.train import ChunkedMLP, standardisation
 
     torch.set_num_threads(1)
     xm, xs = standardisation(Z)
@@ -101,7 +101,7 @@ def bench(Z: np.ndarray, U: np.ndarray, hidden: tuple[int, ...], epochs: int, ro
 
 
 def main(argv: list[str] | None = None) -> int:
-    from controllers.dnn.train import parse_arch
+    from cryo_gym.controllers.dnn.train import parse_arch
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--data", required=True, help="data set folder (dnn generate)")

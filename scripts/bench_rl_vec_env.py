@@ -34,7 +34,7 @@ def main() -> None:
     ap.add_argument("--json", action="store_true", help="print the record as JSON")
     args = ap.parse_args()
 
-    from controllers.rl.train import train
+    from cryo_gym.controllers.rl.train import train
 
     root = Path(args.out or tempfile.mkdtemp(prefix="bench-rl-"))
     load_before = os.getloadavg()

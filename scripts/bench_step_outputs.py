@@ -31,10 +31,10 @@ import casadi as ca
 import numpy as np
 
 from cryo_gym.envs.batch_plant import STEP_TAGS
+from cryo_gym.evaluation.bench.simd import bench_inputs
 from cryo_gym.numerics.buffers import Buffered
 from cryo_gym.numerics.simd_map import simd_map
 from cryo_gym.properties.helium import saturation_function
-from evaluation.bench.simd import bench_inputs
 
 
 def _timer(g: ca.Function, args: list[np.ndarray]) -> tuple[Any, list[np.ndarray]]:

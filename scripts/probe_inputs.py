@@ -18,7 +18,7 @@ a time (``--jobs``), and gets one outcome:
 - ``code_ran``: a payload planted in a policy folder ran (it creates a marker file).
 
 The probes are built programmatically: every numeric option of every subcommand (found in
-``evaluation.cli.commands.parser()``) with nan, inf, -inf, -1, 0, 1e308, 1e-320, abc and
+``cryo_gym.evaluation.cli.commands.parser()``) with nan, inf, -inf, -1, 0, 1e308, 1e-320, abc and
 ""; ``--option KEY=VALUE`` of every registered controller with the keys of its constructor
 and unknown keys; damaged scenario files, policy folders, DNN model files and data sets, a
 truncated compiled library; the Python API (``gym.make``, ``reset(options=...)``, actions,
@@ -101,7 +101,7 @@ SHORT_SCENARIO = "name: short\nduration: 10\nload: 407.39\n"
 
 
 def cli(*args: str) -> list[str]:
-    return [sys.executable, "-m", "evaluation.cli", *args]
+    return [sys.executable, "-m", "cryo_gym.evaluation.cli", *args]
 
 
 def run_quiet(argv: list[str], cwd: Path, timeout: float = 900) -> subprocess.CompletedProcess:
@@ -397,7 +397,7 @@ def common_setup(tmp: Path) -> None:
 
 
 def subcommands() -> dict[str, argparse.ArgumentParser]:
-    from evaluation.cli.commands import parser
+    from cryo_gym.evaluation.cli.commands import parser
 
     out: dict[str, argparse.ArgumentParser] = {}
 
@@ -483,10 +483,10 @@ def value_honoured(cmd: str, opt: str, v: str) -> Callable[[Any, Path], str | No
 def controller_keys() -> dict[str, dict[str, Any]]:
     """Per registered controller, the keyword options of its constructor and their
     defaults (the period excluded)."""
-    from controllers.dnn.controller import HierarchicalDNN
-    from controllers.hierarchy import HierarchicalController
-    from controllers.nmpc_decentralized import DecentralizedNMPC
-    from controllers.pi import DecentralizedPI
+    from cryo_gym.controllers.dnn.controller import HierarchicalDNN
+    from cryo_gym.controllers.hierarchy import HierarchicalController
+    from cryo_gym.controllers.nmpc_decentralized import DecentralizedNMPC
+    from cryo_gym.controllers.pi import DecentralizedPI
 
     def keys(cls: type, drop: tuple[str, ...] = ()) -> dict[str, Any]:
         out = {}
@@ -852,7 +852,7 @@ def rl_probes() -> list[Probe]:
               setup=planted, names=("pickle", "--trust-pickle")),
         Probe(id="rl:DIR planted pickles (make_controller)", group="security",
               code="""
-              from controllers import make_controller
+              from cryo_gym.controllers import make_controller
               make_controller("rl:pol")
               """, setup=planted, names=("pickle", "trust_pickle")),
         Probe(id="rl:DIR missing folder", group="files rl-folder",
@@ -976,7 +976,7 @@ def dnn_model_probes() -> list[Probe]:
                       names=("nn-2-25.npz",)),
                 Probe(id=f"dnn model {cid} (DNNModel.load)", group="files dnn-model",
                       code="""
-                      from controllers.dnn.model import DNNModel
+                      from cryo_gym.controllers.dnn.model import DNNModel
                       DNNModel.load("m.npz")
                       """, setup=setup, names=("m.npz",)),
             ]  # fmt: skip
@@ -1573,7 +1573,7 @@ def api_probes() -> list[Probe]:
         add(
             f"make_controller {spec}",
             D(f"""
-            from controllers import make_controller
+            from cryo_gym.controllers import make_controller
             make_controller({spec})
             """),
             names=names,
@@ -1585,7 +1585,7 @@ def api_probes() -> list[Probe]:
         add(
             f"make_controller pi {kw}={v}",
             D(f"""
-            from controllers import make_controller
+            from cryo_gym.controllers import make_controller
             make_controller("pi", {kw}={v})
             """),
             names=(kw,),
@@ -1598,7 +1598,7 @@ def api_probes() -> list[Probe]:
             add(
                 f"make_controller {ctrl} {kw}={v}",
                 D(f"""
-                from controllers import make_controller
+                from cryo_gym.controllers import make_controller
                 make_controller({ctrl!r}, {kw}={v})
                 """),
                 names=(kw,),
@@ -1607,7 +1607,7 @@ def api_probes() -> list[Probe]:
     add(
         "register_controller bad name",
         D("""
-        from controllers.registry import register_controller
+        from cryo_gym.controllers.registry import register_controller
         register_controller("rl:x", lambda **k: None)
         """),
         names=("name",),
@@ -1616,8 +1616,8 @@ def api_probes() -> list[Probe]:
     add(
         "register_controller returns not a controller",
         D("""
-        from controllers.registry import register_controller
-        from controllers import make_controller
+        from cryo_gym.controllers.registry import register_controller
+        from cryo_gym.controllers import make_controller
         register_controller("bogus", lambda **k: 42)
         make_controller("bogus")
         """),
@@ -1627,15 +1627,15 @@ def api_probes() -> list[Probe]:
     add(
         "run_episode with pi dt mismatch",
         D("""
-        from controllers import make_controller
-        from evaluation import run_episode
+        from cryo_gym.controllers import make_controller
+        from cryo_gym.evaluation import run_episode
         env = gym.make("CryoColdBox-v0", episode_length=4, dt=2).unwrapped
         run_episode(make_controller("pi"), env=env, dt=3)
         """),
         names=("dt",),
         group="api runner",
     )
-    lb = "from evaluation.leaderboard import run_leaderboard\n"
+    lb = "from cryo_gym.evaluation.leaderboard import run_leaderboard\n"
     for pid, call, names in (
         ("duplicate controllers", "run_leaderboard(['pi', 'pi'], ['short.yaml'], [0], "
          "workers=1, out='lb', episode_length=4, progress=False)", ("duplicate", "pi")),
@@ -1655,8 +1655,9 @@ def api_probes() -> list[Probe]:
          "episode_length=4, progress=False)", ("controller",)),
         ("controller a number", "run_leaderboard([3], ['short.yaml'], [0], workers=1, "
          "out='lb', episode_length=4, progress=False)", ("controller", "3")),
-        ("registered in the caller", "from controllers.registry import register_controller\n"
-         "from controllers.pi import DecentralizedPI\n"
+        ("registered in the caller",
+         "from cryo_gym.controllers.registry import register_controller\n"
+         "from cryo_gym.controllers.pi import DecentralizedPI\n"
          "register_controller('my-pi', DecentralizedPI)\n"
          "rec = run_leaderboard(['my-pi'], ['short.yaml'], [0], workers=1, out='lb', "
          "episode_length=4, progress=False)\n"

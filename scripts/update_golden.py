@@ -75,8 +75,8 @@ def reference_trajectory() -> dict[str, Any]:
 
 def pi_paper_pulses() -> dict[str, Any]:
     """The PI baseline's scores on paper-pulses (dt 2 s, seed 0)."""
-    from controllers import DecentralizedPI
-    from evaluation import run_episode
+    from cryo_gym.controllers import DecentralizedPI
+    from cryo_gym.evaluation import run_episode
 
     res = run_episode(DecentralizedPI(), "paper-pulses", dt=2.0, seed=0)
     s = res.summary()

@@ -6,9 +6,9 @@ import json
 
 import pytest
 
+from cryo_gym.evaluation.cli import commands as cli
+from cryo_gym.evaluation.cli import main
 from cryo_gym.steady_state import STEADY_STATE_KEYS
-from evaluation.cli import commands as cli
-from evaluation.cli import main
 
 
 def _json(capsys: pytest.CaptureFixture[str], argv: list[str]) -> dict:

@@ -314,7 +314,7 @@ def test_readme_main_job_twice_in_a_fresh_cache(tmp_path: Path) -> None:
     file added to the cache, no build notice) and prints the same figures."""
     env = {**os.environ, "CRYO_GYM_CACHE": str(tmp_path / "cache")}
     env.pop(codegen.QUIET_ENV, None)
-    cmd = [sys.executable, "-m", "evaluation.cli", "run", "--controller", "pi",
+    cmd = [sys.executable, "-m", "cryo_gym.evaluation.cli", "run", "--controller", "pi",
            "--scenario", "paper-pulses", "--json"]  # fmt: skip
     runs = []
     for _ in range(2):

@@ -14,10 +14,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from controllers.dnn.dataset import ShardedDataset
-from controllers.dnn.features import FeatureSpec
-from controllers.dnn.model import DNNModel
-from controllers.dnn.train import (
+from cryo_gym.controllers.dnn.dataset import ShardedDataset
+from cryo_gym.controllers.dnn.features import FeatureSpec
+from cryo_gym.controllers.dnn.model import DNNModel
+from cryo_gym.controllers.dnn.train import (
     BLOCKS,
     ChunkedMLP,
     TrainConfig,
@@ -161,13 +161,13 @@ def test_training_is_the_same_for_any_thread_count() -> None:
 
 
 def test_data_records_the_hierarchy_setting_and_its_cv155_range() -> None:
-    from controllers.dnn.generate import (
+    from cryo_gym.controllers.dnn.generate import (
         HIERARCHY_SETTINGS,
         feature_config,
         hierarchy_kwargs,
         make_config,
     )
-    from controllers.hierarchy.controller import HIER_CV155_MIN
+    from cryo_gym.controllers.hierarchy.controller import HIER_CV155_MIN
 
     plain = {"cv155_min": 45.0, "R4": 0.0, "sweep": "jacobi", "budget": 4, "cyclic": 1,
              "fg_iters": 0, "m_out_local": 0, "tail": 0, "desired": 0}  # fmt: skip
@@ -192,7 +192,7 @@ def test_data_records_the_hierarchy_setting_and_its_cv155_range() -> None:
 
 
 def test_data_config_validation_names_the_key() -> None:
-    from controllers.dnn.generate import DATA_DESIGNS, make_config
+    from cryo_gym.controllers.dnn.generate import DATA_DESIGNS, make_config
 
     for bad, key in (({"load_signal": "sine"}, "load_signal"),
                      ({"initial_state": "random"}, "initial_state"),
@@ -213,7 +213,7 @@ def test_data_config_validation_names_the_key() -> None:
 
 @pytest.mark.parametrize("signal", ["prbs", "levels", "pulses", "mixed"])
 def test_load_profiles_stay_in_their_design(signal: str) -> None:
-    from controllers.dnn.generate import load_profile, make_config
+    from cryo_gym.controllers.dnn.generate import load_profile, make_config
 
     cfg = make_config(load_signal=signal)
     lo, hi = cfg["load_range"]
@@ -236,7 +236,7 @@ def test_load_profiles_stay_in_their_design(signal: str) -> None:
 
 
 def test_initial_state_is_a_steady_state_at_low_and_high_load(plant_pi) -> None:
-    from controllers.dnn.generate import initial_state, make_config
+    from cryo_gym.controllers.dnn.generate import initial_state, make_config
     from cryo_gym.signals import action_to_plant
 
     cfg = make_config()
@@ -370,8 +370,12 @@ def episodes_module(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
 
 
 def test_same_data_for_one_and_two_workers(tmp_path: Path, episodes_module: Path) -> None:
-    a = ShardedDataset(tmp_path / "a").generate("toy_episodes:episode", 6, 7, {}, workers=1)
-    b = ShardedDataset(tmp_path / "b").generate("toy_episodes:episode", 6, 7, {}, workers=2)
+    from cryo_gym.evaluation.executor import Executor
+
+    a = ShardedDataset(tmp_path / "a").generate("toy_episodes:episode", 6, 7, {})
+    two = Executor(workers=2)
+    b = ShardedDataset(tmp_path / "b").generate("toy_episodes:episode", 6, 7, {}, executor=two)
+    assert two.throughput.units == 6 and two.throughput.workers == 2  # ran on the workers
     assert a["hash"] == b["hash"] and a["complete"] and a["n_samples"] == b["n_samples"]
     da, db = ShardedDataset(tmp_path / "a").load(), ShardedDataset(tmp_path / "b").load()
     for k in da:
@@ -387,7 +391,7 @@ def test_resume_after_kill_loses_and_duplicates_nothing(
     ref = ShardedDataset(tmp_path / "ref").generate("toy_episodes:episode", 10, 1, {"sleep": 0.15})
     out = tmp_path / "killed"
     code = (
-        "from controllers.dnn.dataset import ShardedDataset; "
+        "from cryo_gym.controllers.dnn.dataset import ShardedDataset; "
         f"ShardedDataset({str(out)!r}).generate('toy_episodes:episode', 10, 1, {{'sleep': 0.15}})"
     )
     proc = subprocess.Popen([sys.executable, "-c", code], env=os.environ.copy())
@@ -437,9 +441,8 @@ def test_dataset_rejections(tmp_path: Path, episodes_module: Path) -> None:
     ds = ShardedDataset(tmp_path / "d")
     with pytest.raises(FileNotFoundError, match="no data set"):
         ds.load()
-    for kw, msg in (({"workers": 0}, "workers"), ({"backend": "mpi"}, "backend")):
-        with pytest.raises(ValueError, match=msg):
-            ds.generate("toy_episodes:episode", 2, 0, {}, **kw)
+    with pytest.raises(TypeError, match="executor must have a map_unordered"):
+        ds.generate("toy_episodes:episode", 2, 0, {}, executor=2)
     with pytest.raises(ValueError, match="n_episodes"):
         ds.generate("toy_episodes:episode", 0, 0, {})
     ds.generate("toy_episodes:episode", 2, 0, {})
@@ -459,14 +462,14 @@ def tiny_pipeline(tmp_path_factory: pytest.TempPathFactory) -> dict:
     pipeline is the same for every setting, and these problems are compiled for the other
     tests already."""
     pytest.importorskip("torch")
-    from controllers.dnn.generate import feature_config, make_config
+    from cryo_gym.controllers.dnn.generate import feature_config, make_config
 
     root = tmp_path_factory.mktemp("dnn")
     cfg = make_config(episode_length=12.0, hierarchy={"budget": 4, "cyclic": 1, "fg_iters": 0,
                       "m_out_local": 0, "tail": 0, "desired": 0})  # fmt: skip
     cfg["features"] = feature_config(cfg)
     ds = ShardedDataset(root / "data")
-    m = ds.generate("controllers.dnn.generate:hierarchy_episode", 1, 5, cfg)
+    m = ds.generate("cryo_gym.controllers.dnn.generate:hierarchy_episode", 1, 5, cfg)
     data = ds.load()
     ok = data["success"]
     lo, hi = np.array(cfg["features"]["u_lo"]), np.array(cfg["features"]["u_hi"])
@@ -494,8 +497,8 @@ def test_generated_samples_are_s1_solves(tiny_pipeline: dict, plant_pi) -> None:
 def test_dnn_agent_answers_inside_bounds_and_counts_extrapolation(
     tiny_pipeline: dict, plant_pi
 ) -> None:
-    from controllers.dnn.agent import DNNAgent
-    from controllers.hierarchy.agents import AgentQuery
+    from cryo_gym.controllers.dnn.agent import DNNAgent
+    from cryo_gym.controllers.hierarchy.agents import AgentQuery
 
     agent = DNNAgent(plant_pi.subsystems["S1"], tiny_pipeline["model"], 6, 10.0)
     spec, d = agent.spec, tiny_pipeline["data"]
@@ -516,9 +519,9 @@ def test_dnn_agent_answers_inside_bounds_and_counts_extrapolation(
 
 
 def test_dnn_agent_fallback_answers_out_of_range_calls(tiny_pipeline: dict, plant_pi) -> None:
-    from controllers.dnn.agent import DNNAgent
-    from controllers.hierarchy.agents import AgentQuery, NMPCAgent
-    from controllers.hierarchy.controller import hierarchy_nmpc
+    from cryo_gym.controllers.dnn.agent import DNNAgent
+    from cryo_gym.controllers.hierarchy.agents import AgentQuery, NMPCAgent
+    from cryo_gym.controllers.hierarchy.controller import hierarchy_nmpc
 
     sub = plant_pi.subsystems["S1"]
     fg = NMPCAgent(hierarchy_nmpc(plant_pi, "S1", 6, 10.0, None, 25.0, 0.0), "fast_gradient")
@@ -538,8 +541,8 @@ def test_dnn_agent_fallback_answers_out_of_range_calls(tiny_pipeline: dict, plan
 
 
 def test_hier_dnn_runs_in_closed_loop(tiny_pipeline: dict) -> None:
-    from controllers import make_controller
-    from evaluation import run_episode
+    from cryo_gym.controllers import make_controller
+    from cryo_gym.evaluation import run_episode
 
     ctrl = make_controller("hier-dnn", period=0.7, model=str(tiny_pipeline["path"]))
     res = run_episode(ctrl, "nominal", dt=0.7, episode_length=7.0)
@@ -558,7 +561,7 @@ def test_hier_dnn_runs_in_closed_loop(tiny_pipeline: dict) -> None:
 
 
 def test_shipped_models_are_selectable_by_name(tmp_path: Path) -> None:
-    from controllers.dnn.controller import default_model_path, resolve_model
+    from cryo_gym.controllers.dnn.controller import default_model_path, resolve_model
 
     assert resolve_model(None) == default_model_path() == resolve_model("nn-2-25")
     assert default_model_path().is_file() and default_model_path().name == "nn-2-25.npz"
@@ -577,7 +580,7 @@ def test_hier_dnn_runs_the_network_in_the_hierarchy_it_was_recorded_in(tmp_path)
     record is refused naming the model."""
     import json
 
-    from controllers.dnn.controller import HierarchicalDNN, default_model_path
+    from cryo_gym.controllers.dnn.controller import HierarchicalDNN, default_model_path
 
     shipped = HierarchicalDNN(period=0.7)
     assert shipped.recorded_hierarchy == {"budget": 4, "cyclic": 1, "fg_iters": 0,
@@ -604,8 +607,8 @@ def test_a_model_whose_names_do_not_fit_its_network_is_refused(tmp_path) -> None
     """Three input names for a 34-input network were read without a word (probe set)."""
     import json
 
-    from controllers.dnn.controller import default_model_path
-    from controllers.dnn.model import DNNModel
+    from cryo_gym.controllers.dnn.controller import default_model_path
+    from cryo_gym.controllers.dnn.model import DNNModel
 
     data = dict(np.load(default_model_path(), allow_pickle=False))
     meta = json.loads(str(data["meta"]))

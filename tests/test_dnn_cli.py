@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from evaluation.cli import main
+from cryo_gym.evaluation.cli import main
 
 PNG = b"\x89PNG\r\n\x1a\n"
 
@@ -45,13 +45,31 @@ def test_compare_writes_the_three_runs_table_and_figures(compared: tuple[dict, P
 def test_compare_reports_the_runs_it_made(compared: tuple[dict, Path]) -> None:
     """The table's J_c_cl is the episode's: an independent run of hier-dnn at 0.7 s on the
     same scenario and seed scores the same."""
-    from controllers import make_controller
-    from evaluation import run_episode
+    from cryo_gym.controllers import make_controller
+    from cryo_gym.evaluation import run_episode
 
     rec, _ = compared
     ctrl = make_controller("hier-dnn", period=0.7)
     res = run_episode(ctrl, "nominal", dt=0.7, seed=0, episode_length=6.0)
     assert res.summary()["J_c_cl"] == pytest.approx(rec["runs"][2]["J_c_cl"], rel=1e-9)
+
+
+def test_compare_reuses_its_kept_episodes(compared: tuple[dict, Path], capsys) -> None:
+    """Run again on the same --out, the comparison reuses the three episodes kept in
+    OUT/episodes (a killed comparison resumes) with the same table; --fresh reruns them."""
+    rec, out = compared
+    assert len(list((out / "episodes").glob("*.json"))) == 3
+    argv = ["dnn", "compare", "--scenario", "nominal", "--episode-length", "6", "--out",
+            str(out), "--figures", str(out / "img"), "--no-progress", "--json"]  # fmt: skip
+    assert main(argv) == 0
+    again = json.loads(capsys.readouterr().out)
+    assert again["episodes_reused"] == 3 and again["table"] == rec["table"]
+    kept = out / "episodes"
+    victim = sorted(kept.glob("*.json"))[0]
+    victim.write_text("{torn")  # an unreadable record is run again, the others reused
+    assert main(argv) == 0
+    assert json.loads(capsys.readouterr().out)["episodes_reused"] == 2
+    assert json.loads(victim.read_text())["J_c_cl"] >= 0
 
 
 def test_compare_rejects_bad_options(capsys: pytest.CaptureFixture[str]) -> None:
@@ -90,7 +108,7 @@ def test_train_and_table2_commands(tmp_path: Path, monkeypatch: pytest.MonkeyPat
                                    capsys: pytest.CaptureFixture[str]) -> None:  # fmt: skip
     """dnn train with the speed options, and table2's JSON keys (the issue's contract)."""
     pytest.importorskip("torch")
-    from controllers.dnn.dataset import ShardedDataset
+    from cryo_gym.controllers.dnn.dataset import ShardedDataset
 
     (tmp_path / "toy_train_episodes.py").write_text(TOY)
     monkeypatch.syspath_prepend(str(tmp_path))
@@ -105,7 +123,7 @@ def test_train_and_table2_commands(tmp_path: Path, monkeypatch: pytest.MonkeyPat
     assert main(argv) == 0
     rec = json.loads(capsys.readouterr().out)
     assert rec["rows"][0]["threads"] == 2 and rec["rows"][0]["epochs"] == 40
-    from controllers.dnn.model import DNNModel
+    from cryo_gym.controllers.dnn.model import DNNModel
 
     meta = DNNModel.load(tmp_path / "models" / "nn-1-6.npz").meta
     assert meta["hierarchy"] == {}  # the data's setting: the current defaults
@@ -154,7 +172,7 @@ def test_generate_address_needs_the_ray_backend(tmp_path: Path, capsys) -> None:
 def test_generate_names_an_out_that_is_a_file_and_train_bounds_the_width(tmp_path, capsys):
     """The probe set: dnn generate --out FILE raised FileExistsError; --arch 2x99999999
     reached torch's allocator."""
-    from evaluation.cli import main
+    from cryo_gym.evaluation.cli import main
 
     (tmp_path / "f").write_text("x")
     assert main(["dnn", "generate", "--out", str(tmp_path / "f"), "--episodes", "1",

@@ -12,20 +12,22 @@ import subprocess
 import sys
 import textwrap
 import time
+import types
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from controllers.dnn.dataset import (
+from cryo_gym.controllers.dnn.dataset import (
     DAMAGED_MANIFEST,
     DatasetBusyError,
     DatasetError,
     ShardedDataset,
     shard_record,
 )
-from controllers.dnn.model import DNNModel
-from evaluation.cli import main
+from cryo_gym.controllers.dnn.model import DNNModel
+from cryo_gym.evaluation.cli import main
+from cryo_gym.evaluation.executor import Executor
 
 ROOT = Path(__file__).resolve().parents[1]
 SOURCE = "toy_data_episodes:episode"
@@ -204,7 +206,7 @@ def test_generate_command_counts_a_regenerated_episode(
     regeneration included (it reported 0)."""
     import toy_data_episodes
 
-    import controllers.dnn.generate as gen
+    import cryo_gym.controllers.dnn.generate as gen
 
     monkeypatch.setattr(gen, "hierarchy_episode", toy_data_episodes.episode)
     argv = ["dnn", "generate", "--out", str(tmp_path / "d"), "--episodes", "3",
@@ -260,8 +262,10 @@ def test_kill_9_of_the_writer_ends_its_workers_and_frees_the_folder(
     out = tmp_path / "d"
     config = {"sleep": 0.8}
     code = (
-        "from controllers.dnn.dataset import ShardedDataset; "
-        f"ShardedDataset({str(out)!r}).generate({SOURCE!r}, 8, 5, {config!r}, workers=2)"
+        "from cryo_gym.controllers.dnn.dataset import ShardedDataset; "
+        "from cryo_gym.evaluation.executor import Executor; "
+        f"ShardedDataset({str(out)!r}).generate({SOURCE!r}, 8, 5, {config!r}, "
+        "executor=Executor(workers=2))"
     )
     proc = subprocess.Popen([sys.executable, "-c", code], env=os.environ.copy())
     workers: list[int] = []
@@ -289,7 +293,7 @@ def test_kill_9_of_the_writer_ends_its_workers_and_frees_the_folder(
     time.sleep(2.0)  # an orphan would finish its 0.8 s episode and write a shard by now
     assert sorted(p.name for p in out.glob("shard-*.npz")) == shards
     ds = ShardedDataset(out)
-    m = ds.generate(SOURCE, 8, 5, config, workers=2)  # the lock is free again
+    m = ds.generate(SOURCE, 8, 5, config, executor=Executor(workers=2))  # the lock is free
     assert m["complete"] and 0 < len(ds.last_run["generated"]) < 8
     data = ds.load()
     assert np.array_equal(np.unique(data["episode"]), np.arange(8))
@@ -301,7 +305,7 @@ def test_a_directory_where_a_shard_goes_is_refused_or_replaced_when_empty(
 ) -> None:
     """It was an IsADirectoryError from a worker's atomic write (probe set): a directory
     with files is refused before any episode, an empty one replaced by the shard."""
-    from controllers.dnn.dataset import DatasetError
+    from cryo_gym.controllers.dnn.dataset import DatasetError
 
     ds = ShardedDataset(tmp_path / "d")
     ds.generate(SOURCE, 2, 3, {"features": FEATURES})
@@ -315,3 +319,58 @@ def test_a_directory_where_a_shard_goes_is_refused_or_replaced_when_empty(
     (shard / "notes.txt").unlink()  # an empty directory: the shard takes its place
     m = ds.generate(SOURCE, 2, 3, {"features": FEATURES})
     assert shard.is_file() and len(m["shards"]) == 2
+
+
+class _Ref:
+    def __init__(self, value: object) -> None:
+        self.value = value
+
+
+class _FakeRay(types.ModuleType):
+    """Ray's API as the executor uses it, on this process: a cluster of 4 CPUs."""
+
+    def __init__(self) -> None:
+        super().__init__("ray")
+
+    def is_initialized(self) -> bool:
+        return True
+
+    def cluster_resources(self) -> dict[str, float]:
+        return {"CPU": 4.0}
+
+    def remote(self, fn):  # noqa: ANN001, ANN201
+        return types.SimpleNamespace(remote=lambda *a: _Ref(fn(*a)))
+
+    def wait(self, pending, num_returns=1):  # noqa: ANN001, ANN201
+        return pending[:num_returns], pending[num_returns:]
+
+    def get(self, ref):  # noqa: ANN001, ANN201
+        return ref.value
+
+
+def test_ray_throughput_is_per_cluster_cpu(tmp_path: Path, toy: Path, monkeypatch) -> None:
+    """On the Ray backend the data are those of the local run, and the per-worker rate
+    divides by the CPUs the cluster offers (not by one worker, nor by --workers)."""
+    ref = ShardedDataset(tmp_path / "ref").generate(SOURCE, 5, 2, {"features": FEATURES})
+    monkeypatch.setitem(sys.modules, "ray", _FakeRay())
+    ex = Executor("ray", workers=1)
+    m = ShardedDataset(tmp_path / "ray").generate(SOURCE, 5, 2, {"features": FEATURES},
+                                                  executor=ex)  # fmt: skip
+    assert m["hash"] == ref["hash"]
+    t = ex.throughput.as_dict()
+    assert t["units"] == 5 and t["workers"] == 4
+    assert t["units_per_s_per_worker"] == pytest.approx(t["units_per_s"] / 4)
+
+
+def test_ray_backend_makes_the_same_data_set(tmp_path: Path, toy: Path) -> None:
+    """A real local Ray cluster (skipped without Ray): the same data set hash as the local
+    run."""
+    ray = pytest.importorskip("ray")
+    ref = ShardedDataset(tmp_path / "ref").generate(SOURCE, 3, 4, {"features": FEATURES})
+    try:
+        ex = Executor("ray")
+        m = ShardedDataset(tmp_path / "ray").generate(SOURCE, 3, 4, {"features": FEATURES},
+                                                      executor=ex)  # fmt: skip
+    finally:
+        ray.shutdown()
+    assert m["hash"] == ref["hash"] and ex.throughput.workers >= 1

@@ -12,12 +12,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from controllers.dnn import export as ex
-from controllers.dnn import st_to_c
-from controllers.dnn.controller import resolve_model
-from controllers.dnn.model import DNNModel
+from cryo_gym.controllers.dnn import export as ex
+from cryo_gym.controllers.dnn import st_to_c
+from cryo_gym.controllers.dnn.controller import resolve_model
+from cryo_gym.controllers.dnn.model import DNNModel
+from cryo_gym.evaluation.cli import main
 from cryo_gym.numerics.codegen import find_compiler
-from evaluation.cli import main
 
 N = 10_000
 needs_cc = pytest.mark.skipif(find_compiler() is None, reason="no C compiler")

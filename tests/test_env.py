@@ -416,7 +416,7 @@ def test_normalized_env_maps_actions_observations_and_rewards() -> None:
 
 
 def test_normalized_env_is_of_order_one_under_the_pi_baseline() -> None:
-    from controllers import DecentralizedPI
+    from cryo_gym.controllers import DecentralizedPI
 
     e = gym.make("CryoColdBoxNormalized-v0", scenario="paper-pulses", dt=2.0)
     obs, info = e.reset(seed=0)

@@ -7,10 +7,10 @@ import json
 import numpy as np
 import pytest
 
-from controllers import DecentralizedPI, make_controller
+from cryo_gym.controllers import DecentralizedPI, make_controller
+from cryo_gym.evaluation import plot_episode, run_episode
+from cryo_gym.evaluation.cli import main
 from cryo_gym.plant import in_domain
-from evaluation import plot_episode, run_episode
-from evaluation.cli import main
 
 RUN_KEYS = {
     "J_c_cl", "J_s", "max_abs_error", "M_out_max", "violation_time_s", "terminated",
@@ -109,8 +109,8 @@ def test_robustness_shifts_the_load_and_reports_every_copy(pi_run, tmp_path) -> 
     """The benchmark's copy at offset 0 is the scenario itself (the PI's J_c_cl of the
     paper-pulses run), the shifted copies move the whole load profile and the PI's cost
     with it, and bad specs are refused by name."""
+    from cryo_gym.evaluation import robustness as rob
     from cryo_gym.scenarios import get_scenario
-    from evaluation import robustness as rob
 
     base = get_scenario("paper-pulses")
     up = rob.shifted(base, 1.0)
@@ -145,9 +145,9 @@ class _Failing(DecentralizedPI):
 
 
 def test_a_run_whose_controller_failed_is_flagged_and_exits_1(capsys) -> None:
-    from controllers import register_controller
-    from controllers.registry import CONTROLLERS
-    from evaluation.runner import FAILED_UPDATE_SHARE
+    from cryo_gym.controllers import register_controller
+    from cryo_gym.controllers.registry import CONTROLLERS
+    from cryo_gym.evaluation.runner import FAILED_UPDATE_SHARE
 
     s = run_episode(_Failing(), "nominal", episode_length=20.0).summary()
     assert (s["updates"], s["failed_updates"]) == (10, 5)
@@ -206,8 +206,8 @@ def test_every_json_output_is_strict(capsys) -> None:
 def test_an_episode_of_more_control_steps_than_the_runner_records_is_refused(capsys) -> None:
     """dt 0.01 s over 1e6 s would be 1e8 recorded steps (tens of GB): refused at once,
     naming episode_length and dt; the leaderboard names its own --out."""
-    from evaluation.cli import main
-    from evaluation.runner import MAX_EPISODE_STEPS
+    from cryo_gym.evaluation.cli import main
+    from cryo_gym.evaluation.runner import MAX_EPISODE_STEPS
 
     assert main(["run", "--dt", "0.01", "--episode-length", "1e6", "--no-progress"]) == 2
     err = capsys.readouterr().err
@@ -215,7 +215,7 @@ def test_an_episode_of_more_control_steps_than_the_runner_records_is_refused(cap
 
 
 def test_the_leaderboard_names_its_out_option(tmp_path, capsys) -> None:
-    from evaluation.cli import main
+    from cryo_gym.evaluation.cli import main
 
     (tmp_path / "f").write_text("x")
     argv = ["leaderboard", "--controllers", "pi", "--quick", "--out", str(tmp_path / "f" / "x")]

@@ -11,13 +11,13 @@ from pathlib import Path
 
 import pytest
 
-from controllers import DecentralizedPI, register_controller
-from controllers.registry import CONTROLLERS
 from cryo_gym import jsonio
+from cryo_gym.controllers import DecentralizedPI, register_controller
+from cryo_gym.controllers.registry import CONTROLLERS
+from cryo_gym.evaluation.cli import main
+from cryo_gym.evaluation.executor import EpisodeJob, EpisodeStore, Executor, run_episodes
 from cryo_gym.scenarios import Scenario, register_scenario
 from cryo_gym.scenarios.registry import unregister_scenario
-from evaluation.cli import main
-from evaluation.executor import EpisodeJob, EpisodeStore, Executor, run_episodes
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -80,8 +80,8 @@ def test_the_key_depends_on_everything_that_makes_the_result() -> None:
 KILLED = """
 import os, sys
 sys.path.insert(0, {root!r})
-from controllers import DecentralizedPI, register_controller
-from evaluation.leaderboard import run_leaderboard
+from cryo_gym.controllers import DecentralizedPI, register_controller
+from cryo_gym.evaluation.leaderboard import run_leaderboard
 
 class Dies(DecentralizedPI):
     name = "mortal"
@@ -95,7 +95,7 @@ def factory(**kw):
     c.seed_now = int(os.environ["SEED_NOW"]) if "SEED_NOW" in os.environ else -1
     return c
 
-import evaluation.executor as ex
+import cryo_gym.evaluation.executor as ex
 run = ex.run_job
 def run_job(job):
     os.environ["SEED_NOW"] = str(job.seed)
@@ -138,7 +138,7 @@ def test_module_class_and_import_on_the_command_line(tmp_path, capsys, monkeypat
     pkg.mkdir()
     (pkg / "__init__.py").write_text(
         textwrap.dedent("""
-        from controllers import DecentralizedPI, register_controller
+        from cryo_gym.controllers import DecentralizedPI, register_controller
         from cryo_gym.scenarios import Scenario, register_scenario
 
         class LevelP(DecentralizedPI):
@@ -200,7 +200,7 @@ def test_an_installed_plugin_reaches_the_leaderboard(plugin_site, tmp_path) -> N
     """A controller and a scenario of an installed third-party distribution, named by their
     entry points on the command line, run in the leaderboard's worker processes."""
     env = {**__import__("os").environ, "PYTHONPATH": str(plugin_site)}
-    cmd = [sys.executable, "-m", "evaluation.cli", "leaderboard", "--controllers", "pi",
+    cmd = [sys.executable, "-m", "cryo_gym.evaluation.cli", "leaderboard", "--controllers", "pi",
            "level-p", "--scenarios", "evening-ramp", "--seeds", "0", "--episode-length", "60",
            "--workers", "2", "--out", str(tmp_path), "--no-progress", "--json"]  # fmt: skip
     done = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=ROOT)

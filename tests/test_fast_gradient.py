@@ -6,7 +6,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from controllers.nmpc.fast_gradient import (
+from cryo_gym.controllers.nmpc.fast_gradient import (
     CompiledFastGradient,
     bb_step,
     fast_gradient,

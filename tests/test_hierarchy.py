@@ -7,8 +7,8 @@ import json
 import numpy as np
 import pytest
 
-from controllers import make_controller
-from controllers.hierarchy import (
+from cryo_gym.controllers import make_controller
+from cryo_gym.controllers.hierarchy import (
     AgentQuery,
     Context,
     Coordinator,
@@ -20,14 +20,14 @@ from controllers.hierarchy import (
     fixed_point,
     stage_cost,
 )
-from controllers.hierarchy.controller import parse_steps, shift_rows
-from controllers.nmpc.local import local_nmpc
+from cryo_gym.controllers.hierarchy.controller import parse_steps, shift_rows
+from cryo_gym.controllers.nmpc.local import local_nmpc
 from cryo_gym.coupling import SIGNAL_SCALE
+from cryo_gym.evaluation.cli import main
 from cryo_gym.parameters import PlantParams
 from cryo_gym.plant import shared_plant
 from cryo_gym.signals import SETPOINT_ORDER
 from cryo_gym.steady_state import initial_steady_state
-from evaluation.cli import main
 
 LOAD = 407.39
 

@@ -4,6 +4,8 @@ cycles, one source for the constants (docs/architecture.md).
 The layers: ``cryo_gym`` (the env and its model) imports nothing from ``controllers`` or
 ``evaluation``; ``controllers`` imports nothing from ``evaluation``; ``evaluation`` (the
 command line, the runner, the benchmarks) sits on top. Imports inside functions count.
+The folders ``controllers/`` and ``evaluation/`` install as ``cryo_gym.controllers`` and
+``cryo_gym.evaluation`` (pyproject.toml); the top-level names are never imported.
 """
 
 from __future__ import annotations
@@ -17,7 +19,17 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ("cryo_gym", "controllers", "evaluation")
+PACKAGES = ("cryo_gym", "controllers", "evaluation")  # the folders
+INSTALLED = {"cryo_gym": "cryo_gym", "controllers": "cryo_gym.controllers",
+             "evaluation": "cryo_gym.evaluation"}  # fmt: skip
+
+
+def _layer(module: str) -> str:
+    """The folder (``PACKAGES``) of an installed module name."""
+    for folder in ("controllers", "evaluation"):
+        if module == INSTALLED[folder] or module.startswith(INSTALLED[folder] + "."):
+            return folder
+    return module.split(".")[0]
 
 
 def _sources(*folders: str) -> list[Path]:
@@ -25,7 +37,8 @@ def _sources(*folders: str) -> list[Path]:
 
 
 def _module_name(path: Path) -> str:
-    parts = path.relative_to(ROOT).with_suffix("").parts
+    parts = list(path.relative_to(ROOT).with_suffix("").parts)
+    parts[0] = INSTALLED[parts[0]]
     return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
 
 
@@ -62,7 +75,7 @@ def test_the_env_package_imports_neither_controllers_nor_evaluation() -> None:
         f"{p.relative_to(ROOT)}:{line} imports {m}"
         for p in _sources("cryo_gym")
         for m, _names, line in _imports(p)
-        if m.split(".")[0] in ("controllers", "evaluation")
+        if _layer(m) in ("controllers", "evaluation")
     ]
     assert not bad, "\n".join(bad)
 
@@ -72,9 +85,34 @@ def test_controllers_do_not_import_evaluation() -> None:
         f"{p.relative_to(ROOT)}:{line} imports {m}"
         for p in _sources("controllers")
         for m, _names, line in _imports(p)
-        if m.split(".")[0] == "evaluation"
+        if _layer(m) == "evaluation"
     ]
     assert not bad, "\n".join(bad)
+
+
+@pytest.mark.parametrize("folder", [*PACKAGES, "scripts", "tests", "examples"])
+def test_no_module_imports_controllers_or_evaluation_by_their_folder_names(folder: str) -> None:
+    """``import controllers`` would load a second copy of the package (two registries) in
+    the repository, and a user's own ``controllers.py`` elsewhere: every import says
+    ``cryo_gym.controllers`` / ``cryo_gym.evaluation``."""
+    bad = [
+        f"{p.relative_to(ROOT)}:{line} imports {m}"
+        for p in _sources(folder)
+        if "build" not in p.relative_to(ROOT).parts
+        for m, _names, line in _imports(p)
+        if m.split(".")[0] in ("controllers", "evaluation")
+    ]
+    assert not bad, "\n".join(bad)
+
+
+def test_pyproject_installs_every_package_folder_under_its_name() -> None:
+    """The explicit ``[tool.setuptools] packages`` list holds every folder with an
+    ``__init__.py`` under its installed name, and maps the two moved folders."""
+    tomllib = pytest.importorskip("tomllib")  # Python >= 3.11
+    cfg = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
+    folders = sorted(_module_name(p) for f in PACKAGES for p in (ROOT / f).rglob("__init__.py"))
+    assert sorted(cfg["packages"]) == folders
+    assert cfg["package-dir"] == {v: k for k, v in INSTALLED.items() if k != v}
 
 
 @pytest.mark.parametrize("folder", [*PACKAGES, "scripts", "tests"])
@@ -128,3 +166,29 @@ def test_the_reference_drop_and_the_heater_range_are_spelled_in_signals_only() -
             if drop or heater:
                 bad.append(f"{p.relative_to(ROOT)}:{line}: {code}")
     assert not bad, "\n".join(bad)
+
+
+def test_a_users_own_evaluation_and_controllers_modules_do_not_shadow_the_packages(
+    tmp_path: Path,
+) -> None:
+    """A user's ``evaluation.py`` and ``controllers.py`` beside their script stay theirs,
+    and the project's packages (``cryo_gym.evaluation``, ``cryo_gym.controllers``) still
+    import and run."""
+    import importlib.util
+    import subprocess
+    import sys
+
+    for name in ("evaluation", "controllers"):
+        (tmp_path / f"{name}.py").write_text("MINE = True\n")
+    rl = "import cryo_gym.controllers.rl.train\n" if importlib.util.find_spec("torch") else ""
+    code = (
+        "import evaluation, controllers\n"
+        "import cryo_gym.evaluation.runner, cryo_gym.evaluation.cli\n" + rl
+        + "from cryo_gym.controllers import make_controller\n"
+        "assert evaluation.MINE and controllers.MINE\n"
+        "print(type(make_controller('pi', period=2.0)).__name__)\n"
+    )  # fmt: skip
+    out = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True,
+                         text=True, timeout=300)  # fmt: skip
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip() == "DecentralizedPI"

@@ -7,11 +7,11 @@ import json
 
 import pytest
 
-from controllers import DecentralizedPI, register_controller
-from controllers.registry import CONTROLLERS
-from evaluation import run_episode
-from evaluation.cli import main
-from evaluation.leaderboard import (
+from cryo_gym.controllers import DecentralizedPI, register_controller
+from cryo_gym.controllers.registry import CONTROLLERS
+from cryo_gym.evaluation import run_episode
+from cryo_gym.evaluation.cli import main
+from cryo_gym.evaluation.leaderboard import (
     default_controllers,
     markdown_table,
     oracles_label,
@@ -142,7 +142,7 @@ def test_bad_arguments(tmp_path, capsys) -> None:
 def test_run_leaderboard_refuses_seeds_and_names_of_the_wrong_type() -> None:
     """Through the Python API: a seed 1.5 or True is refused (not truncated to 1), and so is
     a controller or scenario that is not a name (not an AttributeError)."""
-    from evaluation.leaderboard import run_leaderboard
+    from cryo_gym.evaluation.leaderboard import run_leaderboard
 
     kw = {"workers": 1, "out": None, "progress": False, "episode_length": 4}
     for seeds in ([1.5], [True], ["0"]):
@@ -189,7 +189,7 @@ def test_a_controller_that_fails_is_a_row_not_a_crash() -> None:
 
 
 def test_quick_and_rl_options_choose_the_runs(monkeypatch) -> None:
-    import evaluation.leaderboard as lb
+    import cryo_gym.evaluation.leaderboard as lb
 
     seen = {}
 
@@ -209,7 +209,7 @@ def test_quick_and_rl_options_choose_the_runs(monkeypatch) -> None:
 
 def test_an_empty_list_of_controllers_or_scenarios_is_refused(tmp_path) -> None:
     """An empty list ran the defaults without a word (probe set); None still does."""
-    from evaluation.leaderboard import run_leaderboard
+    from cryo_gym.evaluation.leaderboard import run_leaderboard
 
     for kw in ({"controllers": []}, {"scenarios": []}):
         args = {"controllers": ["pi"], "scenarios": ["nominal"], **kw}
@@ -221,7 +221,7 @@ def test_an_empty_list_of_controllers_or_scenarios_is_refused(tmp_path) -> None:
 def test_a_scenario_file_given_twice_by_two_paths_is_refused(tmp_path, capsys, monkeypatch) -> None:
     """short.yaml and ./short.yaml are one scenario (the probe set ran it twice); --address
     without --backend ray is refused naming --address."""
-    from evaluation.cli import main
+    from cryo_gym.evaluation.cli import main
 
     monkeypatch.chdir(tmp_path)
     (tmp_path / "short.yaml").write_text("duration: 4\nload: 400\n")
@@ -238,7 +238,7 @@ def test_make_controller_names_a_bad_name_or_period() -> None:
     and period=inf was taken."""
     import numpy as np
 
-    from controllers import make_controller
+    from cryo_gym.controllers import make_controller
 
     for name in (None, 42):
         with pytest.raises(ValueError, match="controller name must be a string"):

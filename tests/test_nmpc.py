@@ -6,9 +6,9 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from controllers.nmpc.fast_gradient import fast_gradient
-from controllers.nmpc.local import LocalNMPC
-from controllers.nmpc.problem import ProblemData
+from cryo_gym.controllers.nmpc.fast_gradient import fast_gradient
+from cryo_gym.controllers.nmpc.local import LocalNMPC
+from cryo_gym.controllers.nmpc.problem import ProblemData
 from cryo_gym.parameters import PlantParams
 from cryo_gym.plant import shared_plant
 from cryo_gym.steady_state import initial_steady_state
@@ -128,9 +128,9 @@ def test_s4_tracks_a_turbine_outlet_set_point(setting) -> None:
 def test_decentralized_nmpc_in_closed_loop(capsys) -> None:
     import json
 
-    from controllers import make_controller
-    from evaluation import run_episode
-    from evaluation.cli import main
+    from cryo_gym.controllers import make_controller
+    from cryo_gym.evaluation import run_episode
+    from cryo_gym.evaluation.cli import main
 
     res = run_episode(make_controller("nmpc-fg"), "load-step-down", dt=2.0, episode_length=240.0)
     s = res.summary()
@@ -162,7 +162,7 @@ def test_fast_gradient_quality_kept_on_a_fixed_instance_set(setting, name, n_dat
     against the one before (Python loop, unscaled, always N_max): on a fixed set of
     solver-benchmark instances its J_bar (eps 1e-3) is at most 0.5 % worse, and no instance
     more than 2 % worse."""
-    from evaluation.bench.solver import EPS, build_dataset, j_bar
+    from cryo_gym.evaluation.bench.solver import EPS, build_dataset, j_bar
 
     plant = setting[0]
     new = LocalNMPC(plant, name)
@@ -179,7 +179,7 @@ def test_fast_gradient_quality_kept_on_a_fixed_instance_set(setting, name, n_dat
 
 @pytest.mark.parametrize("name", ["S1", "S4"])
 def test_mapaccum_horizon_gives_the_unrolled_cost_and_gradient(setting, name) -> None:
-    from controllers.nmpc.problem import LocalProblem
+    from cryo_gym.controllers.nmpc.problem import LocalProblem
 
     plant, x, u, out = setting
     r = np.array([61.0, 5.3]) if name == "S1" else np.array([out.tags["TTb130"] - 0.5])
@@ -213,7 +213,7 @@ def test_site_gradient_equals_casadis_and_evaluates_no_value_twice(setting, name
     CasADi's own reverse mode on the same merged cost, away from the optimum; and the
     property kernel's value functions are called as often as in the cost alone (the reverse
     sweep calls only Jacobians)."""
-    from controllers.nmpc.problem import LocalProblem
+    from cryo_gym.controllers.nmpc.problem import LocalProblem
 
     plant, x, u, out = setting
     r = np.array([61.0, 5.3]) if name == "S1" else np.array([out.tags["TTb130"] - 0.5])
@@ -248,7 +248,7 @@ def test_site_gradient_equals_casadis_and_evaluates_no_value_twice(setting, name
 def test_ipopts_compiled_cost_has_the_site_gradient(setting) -> None:
     """The cost IPOPT differentiates (``compiled_cost``): its Jacobian with respect to z is
     the fast gradient's gradient, with respect to p that of CasADi's AD (S4, compiled)."""
-    from controllers.nmpc.problem import LocalProblem
+    from cryo_gym.controllers.nmpc.problem import LocalProblem
 
     plant, x, u, out = setting
     pb = LocalProblem(plant, "S4")
@@ -267,7 +267,7 @@ def test_ipopts_compiled_cost_has_the_site_gradient(setting) -> None:
 
 
 def test_converged_breakdown_names_the_instances_that_carry_the_papers_mean() -> None:
-    from evaluation.bench.solver import EPS, converged_breakdown, j_bar
+    from cryo_gym.evaluation.bench.solver import EPS, converged_breakdown, j_bar
 
     J = np.array([10.0, 5.0, 2e-5, 1e-4])
     J_conv = np.array([9.0, 5.0, 1e-11, 2e-4])  # two optima below EPS = 1e-3
@@ -316,7 +316,7 @@ def test_clock_gaps_counts_the_gaps_between_readings() -> None:
     """``clock_gaps`` reports the longest gap between two clock readings and counts the
     gaps over 0.5, 1 and 2 ms (a scripted clock: gaps of 0.1 us, 0.7, 1.5 and 3 ms), stops
     after its duration and rejects a negative one; the real clock gives a finite spin."""
-    from evaluation.bench.solve_events import clock_gaps
+    from cryo_gym.evaluation.bench.solve_events import clock_gaps
 
     steps = iter([100, 700_000, 100, 1_500_000, 3_000_000, 100, 100, 10_000_000])
     t = [0]
@@ -338,7 +338,7 @@ def test_clock_gaps_counts_the_gaps_between_readings() -> None:
 
 def test_solver_benchmark_prints_the_clock_gaps() -> None:
     """The printed line of the record's ``clock_gaps``, run or not."""
-    from evaluation.bench.solver import gaps_line
+    from cryo_gym.evaluation.bench.solver import gaps_line
 
     gaps = {"duration_s": 5.0, "max_gap_s": 2.38e-3, "n_gaps_over_0p5ms": 50,
             "n_gaps_over_1ms": 9, "n_gaps_over_2ms": 1}  # fmt: skip
@@ -353,7 +353,7 @@ def test_solve_events_tell_interference_from_own_work() -> None:
     ticks are those of the thread's CPU, or of every CPU if it moved."""
     from types import SimpleNamespace
 
-    from evaluation.bench.solve_events import EventProbe
+    from cryo_gym.evaluation.bench.solve_events import EventProbe
 
     def ru(nivcsw=0, nvcsw=0, minflt=0, majflt=0):
         return SimpleNamespace(ru_nivcsw=nivcsw, ru_nvcsw=nvcsw, ru_minflt=minflt,
@@ -378,7 +378,7 @@ def test_solver_benchmark_record_holds_the_new_keys() -> None:
     """A small S4 ``solver-benchmark``: the clock-gap probe ran for its duration after the
     timed solves, the separate-calls cost and gradient was timed beside the combined one,
     and the printed table says both."""
-    from evaluation.bench.solver import markdown_table, run_solver_benchmark
+    from cryo_gym.evaluation.bench.solver import markdown_table, run_solver_benchmark
 
     rec = run_solver_benchmark("S4", n_data=3, n_converged=1, clock_probe_s=0.05)
     g = rec["clock_gaps"]
@@ -395,7 +395,7 @@ def test_solver_benchmark_record_holds_the_new_keys() -> None:
 def test_solver_benchmark_without_converged_instances() -> None:
     """``--n-converged 0`` (documented valid): the converged rows are null in the record
     and "not run" in the table, the other rows and ratios are there."""
-    from evaluation.bench.solver import markdown_table, run_solver_benchmark
+    from cryo_gym.evaluation.bench.solver import markdown_table, run_solver_benchmark
 
     rec = run_solver_benchmark("S4", n_data=2, n_converged=0, clock_probe_s=0.0)
     assert rec["solvers"]["ipopt_converged"] is None and rec["n_converged"] == 0

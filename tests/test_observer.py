@@ -1,4 +1,4 @@
-"""The state and heat-load estimator (controllers.estimation) and the output-feedback
+"""The state and heat-load estimator (cryo_gym.controllers.estimation) and the output-feedback
 controllers: nothing but the observation reaches them, the load step is tracked without a
 steady bias, no update emits a NaN, and the observe command and its record."""
 
@@ -12,8 +12,9 @@ import numpy as np
 import pytest
 
 import cryo_gym  # noqa: F401  (registers CryoColdBox-v0)
-from controllers import make_controller
-from controllers.estimation import (
+from cryo_gym import jsonio
+from cryo_gym.controllers import make_controller
+from cryo_gym.controllers.estimation import (
     ESTIMATED_ORACLES,
     EKFSettings,
     EstimatedSnapshot,
@@ -21,12 +22,11 @@ from controllers.estimation import (
     Feedback,
     parse_mismatch,
 )
-from controllers.registry import CONTROLLERS, MODEL_BASED
-from cryo_gym import jsonio
+from cryo_gym.controllers.registry import CONTROLLERS, MODEL_BASED
+from cryo_gym.evaluation.cli import main
+from cryo_gym.evaluation.observer import observe
+from cryo_gym.evaluation.robustness import label, parse_run, run_options
 from cryo_gym.parameters import PlantParams, scaled_params
-from evaluation.cli import main
-from evaluation.observer import observe
-from evaluation.robustness import label, parse_run, run_options
 
 ALLOWED_INFO = ("time", "applied_action", "initial_action")
 ALLOWED_ENV = ("params", "plant", "dt")
@@ -266,7 +266,7 @@ def test_observe_rejects_bad_options_before_running(args: list[str], message: st
 
 
 def test_the_leaderboard_lists_an_observer_variant_as_its_own_row() -> None:
-    from evaluation.leaderboard import markdown_table, run_leaderboard
+    from cryo_gym.evaluation.leaderboard import markdown_table, run_leaderboard
 
     res = run_leaderboard(["nmpc-fg", "nmpc-fg+ekf"], ["nominal"], [0], workers=1, out=None,
                           episode_length=20.0)  # fmt: skip

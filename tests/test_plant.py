@@ -494,7 +494,7 @@ def test_property_kernels_give_the_same_trajectory(plant_pi_vm, ref_ss_pi, monke
 
 
 def _call_counts(f) -> dict[str, int]:
-    from evaluation.bench.plant import property_calls
+    from cryo_gym.evaluation.bench.plant import property_calls
 
     return property_calls(f)
 

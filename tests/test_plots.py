@@ -14,12 +14,12 @@ import numpy as np
 import pytest
 from matplotlib.figure import Figure
 
-from controllers.rl.curves import plot_learning_curves
+from cryo_gym.controllers.rl.curves import plot_learning_curves
 from cryo_gym.envs.render import HISTORY_KEYS, figure, input_steps
-from evaluation import EpisodeResult, plot_episode
-from evaluation.bench.dnn_compare import overlay_figure, timing_figure
-from evaluation.hierarchy_benchmark import overlay
-from evaluation.leaderboard import plot_leaderboard
+from cryo_gym.evaluation import EpisodeResult, plot_episode
+from cryo_gym.evaluation.bench.dnn_compare import overlay_figure, timing_figure
+from cryo_gym.evaluation.hierarchy_benchmark import overlay
+from cryo_gym.evaluation.leaderboard import plot_leaderboard
 
 INPUTS = ("CV155", "NCR22_a", "DeltaP156")
 UNIT = re.compile(r"\[([^\]]+)\]")
@@ -106,7 +106,7 @@ def test_render_figure_reuses_a_given_figure_and_windows() -> None:
 
 
 def _history(res: EpisodeResult) -> dict[str, np.ndarray]:
-    from evaluation.plots import episode_history
+    from cryo_gym.evaluation.plots import episode_history
 
     return episode_history(res)
 
@@ -172,12 +172,13 @@ def test_leaderboard_and_learning_curves_return_figures(tmp_path: Path) -> None:
 
 _HEADLESS = """
 import sys, matplotlib
-import cryo_gym, controllers, evaluation, evaluation.plots, evaluation.leaderboard
-import evaluation.hierarchy_benchmark, evaluation.bench.dnn_compare, cryo_gym.envs.render
-import controllers.rl.curves
+import cryo_gym, cryo_gym.controllers, cryo_gym.evaluation, cryo_gym.evaluation.plots
+import cryo_gym.evaluation.leaderboard, cryo_gym.evaluation.hierarchy_benchmark
+import cryo_gym.evaluation.bench.dnn_compare, cryo_gym.envs.render
+import cryo_gym.controllers.rl.curves
 sys.path.insert(0, {tests!r})
 from test_plots import _result
-from evaluation import plot_episode
+from cryo_gym.evaluation import plot_episode
 plot_episode(_result(), {png!r})
 assert "matplotlib.pyplot" not in sys.modules, "pyplot imported"
 print(matplotlib.get_backend())

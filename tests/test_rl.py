@@ -13,14 +13,14 @@ import pytest
 # The RL stack (SB3 and torch) is not installed in CI's Python 3.10 / 3.13 runs (.ci/run).
 pytest.importorskip("stable_baselines3")
 
-from controllers import make_controller  # noqa: E402
-from controllers.rl.hyperparams import HyperparameterError, load_hyperparameters  # noqa: E402
-from controllers.rl.policy import PolicyLoadError  # noqa: E402
-from controllers.rl.train import train  # noqa: E402
+from cryo_gym.controllers import make_controller  # noqa: E402
+from cryo_gym.controllers.rl.hyperparams import HyperparameterError, load_hyperparameters  # noqa: E402
+from cryo_gym.controllers.rl.policy import PolicyLoadError  # noqa: E402
+from cryo_gym.controllers.rl.train import train  # noqa: E402
 from cryo_gym.envs import CryoColdBoxEnv  # noqa: E402
-from evaluation import run_episode  # noqa: E402
-from evaluation.cli import main  # noqa: E402
-from evaluation.runner import score  # noqa: E402
+from cryo_gym.evaluation import run_episode  # noqa: E402
+from cryo_gym.evaluation.cli import main  # noqa: E402
+from cryo_gym.evaluation.runner import score  # noqa: E402
 
 TINY_PPO = """
 CryoColdBoxNormalized-v0:
@@ -106,7 +106,7 @@ def test_runner_applies_the_training_wrappers(ppo_run) -> None:
     """The first applied action is the PI's plus the residual scale times the model's
     output on the normalised observation with the PI's action appended, mapped from
     [-1, 1] to the physical ranges."""
-    from controllers import DecentralizedPI
+    from cryo_gym.controllers import DecentralizedPI
     from cryo_gym.envs.wrappers import observation_scaling
 
     out, _ = ppo_run
@@ -137,7 +137,7 @@ def test_batched_and_dummy_training_envs_give_the_same_episodes() -> None:
     """The training vector env over the batched env and over SB3's DummyVecEnv: the same
     observations (with the PI's actions), rewards and episode ends for the same actions,
     a termination charged the penalty."""
-    from controllers.rl.vec import make_training_venv
+    from cryo_gym.controllers.rl.vec import make_training_venv
 
     kw = {"dt": 10.0, "reward_scale": 5e-6}
     lengths = {"nominal": 1500.0, "prbs": 3600.0}
@@ -229,7 +229,7 @@ def test_hyperparameter_files(tmp_path) -> None:
     their own section."""
     import yaml
 
-    from controllers.rl.hyperparams import default_file
+    from cryo_gym.controllers.rl.hyperparams import default_file
 
     for algo in ("ppo", "sac", "td3"):
         hp = load_hyperparameters(algo)
@@ -433,7 +433,7 @@ def test_hyperparameter_file_errors_name_the_field(tmp_path) -> None:
 def test_shipped_policies_load_by_name_without_pickles() -> None:
     """rl:ppo: package data (a few hundred kB at most, no pickle), loadable by
     name, residual policies around the PI with its oracles, named by their shipped name."""
-    from controllers.rl.policy import SHIPPED_POLICIES, shipped_folder
+    from cryo_gym.controllers.rl.policy import SHIPPED_POLICIES, shipped_folder
 
     for name in SHIPPED_POLICIES:
         folder = shipped_folder(name)
@@ -475,7 +475,7 @@ def test_hyperparameter_values_sb3_would_reject_late_are_refused_naming_them(
 ) -> None:
     """The probe set: an algorithm-named section was read as the env's, a NaN learning rate
     reached SB3's own message, a negative n_steps its AssertionError."""
-    from controllers.rl.hyperparams import HyperparameterError, load_hyperparameters
+    from cryo_gym.controllers.rl.hyperparams import HyperparameterError, load_hyperparameters
 
     path = tmp_path / "hp.yml"
     path.write_text(text)

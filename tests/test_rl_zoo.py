@@ -14,7 +14,7 @@ import pytest
 
 pytest.importorskip("rl_zoo3")
 
-from controllers.rl.hyperparams import default_file  # noqa: E402
+from cryo_gym.controllers.rl.hyperparams import default_file  # noqa: E402
 
 
 def _zoo_hyperparameters(algo: str, env_id: str, tmp_path) -> dict:

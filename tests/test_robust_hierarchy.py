@@ -11,24 +11,24 @@ import numpy as np
 import pytest
 
 import cryo_gym
-from controllers import make_controller
-from controllers.hierarchy import (
+from cryo_gym import costs
+from cryo_gym.controllers import make_controller
+from cryo_gym.controllers.hierarchy import (
     Context,
     Coordinator,
     CoordinatorSettings,
     NMPCAgent,
     OpenLoopAgent,
 )
-from controllers.nmpc.local import local_nmpc
-from controllers.nmpc.problem import LocalProblem, ProblemData, m_out_columns
-from controllers.nmpc.steady_map import MapGrid, QuasiSteadyMap, level_rate
-from controllers.nmpc.tail import TailSettings, tail_cost
-from cryo_gym import costs
+from cryo_gym.controllers.nmpc.local import local_nmpc
+from cryo_gym.controllers.nmpc.problem import LocalProblem, ProblemData, m_out_columns
+from cryo_gym.controllers.nmpc.steady_map import MapGrid, QuasiSteadyMap, level_rate
+from cryo_gym.controllers.nmpc.tail import TailSettings, tail_cost
+from cryo_gym.evaluation import run_episode
 from cryo_gym.parameters import BAR, PlantParams
 from cryo_gym.plant import shared_plant
 from cryo_gym.scenarios import builtin, get_scenario
 from cryo_gym.steady_state import initial_steady_state, solve_steady_state
-from evaluation import run_episode
 
 LOAD = 407.39
 DOCS = Path(__file__).resolve().parents[1] / "docs"
@@ -200,7 +200,7 @@ CELL_KEYS = {"median", "min", "max", "spread", "n", "n_terminated",
 
 
 def test_robustness_suite_record_keys(tmp_path) -> None:
-    from evaluation import robustness as rob
+    from cryo_gym.evaluation import robustness as rob
 
     shifted = rob.shifted(get_scenario("capacity-pulses"), 1.0)
     assert (shifted.prbs[0].low, shifted.prbs[0].high) == (351.0, 426.0)
@@ -228,12 +228,12 @@ def test_robustness_suite_record_keys(tmp_path) -> None:
 
 
 def test_cryo_gym_robustness_forwards_to_the_suite_and_runs_the_built_ins(tmp_path, capsys) -> None:
-    """``cryo-gym robustness`` is ``python -m evaluation.robustness`` (same options, exit 2 on
-    a bad one); the suite's default scenarios are the built-ins, not those registered at
+    """``cryo-gym robustness`` is ``python -m cryo_gym.evaluation.robustness`` (same options,
+    exit 2 on a bad one); the suite's default scenarios are the built-ins, not those registered at
     run time (importing the RL package registers its training scenarios)."""
-    import controllers.rl  # noqa: F401  (registers rl-training-load, rl-validation-*)
+    import cryo_gym.controllers.rl  # noqa: F401  (registers rl-training-load, rl-validation-*)
+    from cryo_gym.evaluation.cli import main
     from cryo_gym.scenarios import builtin_scenarios, list_scenarios
-    from evaluation.cli import main
 
     assert "rl-validation-pulses" in list_scenarios()
     assert "rl-validation-pulses" not in builtin_scenarios()
@@ -250,7 +250,7 @@ def test_cryo_gym_robustness_forwards_to_the_suite_and_runs_the_built_ins(tmp_pa
 
 @pytest.mark.slow
 def test_robustness_suite_runs_the_hierarchy_on_one_scenario() -> None:
-    from evaluation import robustness as rob
+    from cryo_gym.evaluation import robustness as rob
 
     rec = rob.suite(("hier-fg@2",), ("load-step-down",), (0,), (0.0,))
     cell = rec["summary"]["hier-fg@2"]["load-step-down"]
@@ -259,7 +259,7 @@ def test_robustness_suite_runs_the_hierarchy_on_one_scenario() -> None:
 
 
 def test_run_specs_take_options_after_a_colon_or_a_space_and_names_with_a_colon() -> None:
-    from evaluation.robustness import label, parse_spec
+    from cryo_gym.evaluation.robustness import label, parse_spec
 
     assert parse_spec("rl:ppo@2") == ("rl:ppo", 2.0, {})
     assert parse_spec("hier-fg@2:tail=0,budget=8") == ("hier-fg", 2.0, {"tail": 0, "budget": 8})
@@ -273,7 +273,7 @@ def test_run_specs_take_options_after_a_colon_or_a_space_and_names_with_a_colon(
 def test_robustness_keeps_each_episode_and_resumes(tmp_path, capsys) -> None:
     """A sweep run again reuses the episodes kept in OUT/episodes (a killed sweep resumes);
     --fresh reruns them; a changed shift is a new episode; --address needs --backend ray."""
-    from evaluation import robustness as rob
+    from cryo_gym.evaluation import robustness as rob
 
     argv = ["--suite", "--runs", "pi@2", "--baselines", "pi-classic@2", "--scenarios",
             "nominal", "--load-offsets=0", "--episode-length", "4",
@@ -301,7 +301,7 @@ def test_robustness_keeps_each_episode_and_resumes(tmp_path, capsys) -> None:
 def test_hierarchy_benchmark_keeps_each_episode_and_resumes(tmp_path) -> None:
     """The hierarchy benchmark's episodes are kept in OUT/episodes and reused when run
     again (a marked kept file shows up in the table); --fresh reruns them."""
-    from evaluation import hierarchy_benchmark as hb
+    from cryo_gym.evaluation import hierarchy_benchmark as hb
 
     argv = ["--controllers", "pi", "--scenarios", "load-step-down", "--jobs", "1",
             "--out", str(tmp_path), "--figure", str(tmp_path / "overlay.png")]  # fmt: skip
@@ -326,7 +326,7 @@ def test_hierarchy_benchmark_keeps_each_episode_and_resumes(tmp_path) -> None:
 )  # fmt: skip
 def test_a_bad_hierarchy_option_is_refused_naming_it(options, named) -> None:
     """The probe set found these refused with a numpy message or an internal name."""
-    from controllers import make_controller
+    from cryo_gym.controllers import make_controller
 
     with pytest.raises(ValueError, match=named):
         make_controller("hier-fg", period=2.0, **options)
@@ -335,7 +335,7 @@ def test_a_bad_hierarchy_option_is_refused_naming_it(options, named) -> None:
 def test_a_horizon_too_short_for_the_tail_is_refused_naming_steps() -> None:
     """steps='nan' was taken, and one move with the tail failed deep in the problem's build
     without naming steps (probe set); tail=0 runs a single move."""
-    from controllers import make_controller
+    from cryo_gym.controllers import make_controller
 
     for options in ({"steps": "nan"}, {"steps": "2.5"}, {"N": 1}):
         with pytest.raises(ValueError, match="steps"):

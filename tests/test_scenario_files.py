@@ -13,10 +13,10 @@ import pytest
 import yaml
 
 from cryo_gym import fileio
+from cryo_gym.evaluation.cli import main
 from cryo_gym.fileio import MAX_ALIAS_EXPANSION, TextFileError, load_yaml, quote
 from cryo_gym.scenarios import ScenarioError, get_scenario
 from cryo_gym.scenarios import files as scenario_files
-from evaluation.cli import main
 
 BOMB = "\n".join(
     ["duration: 100", "a: &a [lol, lol, lol, lol, lol, lol, lol, lol, lol]"]

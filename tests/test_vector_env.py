@@ -461,7 +461,7 @@ def test_compiled_calls_per_batch_step(dt: float, calls: dict) -> None:
     ("step"); y at the grid instants inside the step comes with the next sub-step's call
     (no call of y), y at the step's end with the end-of-step outputs ("out"), and the bath
     level after each sub-step with that sub-step's call (no saturation call, "sat")."""
-    from evaluation.bench.plant import batched_time_split
+    from cryo_gym.evaluation.bench.plant import batched_time_split
 
     v = CryoColdBoxVectorEnv(4, scenario="nominal", dt=dt)
     v.reset(seed=0)
@@ -473,7 +473,7 @@ def test_compiled_calls_per_batch_step(dt: float, calls: dict) -> None:
 def test_jacobian_across_steps_is_opt_in_and_within_the_accuracy_table() -> None:
     """W^-1 kept over 4 sub-steps (2 control steps of 2 s): half the W^-1 evaluations,
     a different trajectory, within the ROS2 errors of W^-1 reuse (docs/plant.md table)."""
-    from evaluation.bench.plant import batched_time_split
+    from cryo_gym.evaluation.bench.plant import batched_time_split
 
     kw = {"scenario": "paper-pulses", "dt": 2.0, "episode_length": 400.0}
     ref = CryoColdBoxVectorEnv(3, **kw)

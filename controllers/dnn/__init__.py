@@ -6,7 +6,7 @@
 - ``model``: the model file and its numpy inference.
 """
 
-from controllers.dnn.features import FeatureSpec
-from controllers.dnn.model import DNNModel
+from cryo_gym.controllers.dnn.features import FeatureSpec
+from cryo_gym.controllers.dnn.model import DNNModel
 
 __all__ = ["DNNModel", "FeatureSpec"]

@@ -19,10 +19,10 @@ from typing import Any
 
 import numpy as np
 
-from controllers.dnn.features import FeatureSpec
-from controllers.dnn.model import DNNModel, name_mismatch
-from controllers.hierarchy.agents import AgentAnswer, AgentQuery, stage_cost
-from controllers.nmpc.prediction import HorizonPrediction
+from cryo_gym.controllers.dnn.features import FeatureSpec
+from cryo_gym.controllers.dnn.model import DNNModel, name_mismatch
+from cryo_gym.controllers.hierarchy.agents import AgentAnswer, AgentQuery, stage_cost
+from cryo_gym.controllers.nmpc.prediction import HorizonPrediction
 from cryo_gym.signals import NMPC_INPUT_RANGES
 from cryo_gym.subsystems.base import Subsystem
 

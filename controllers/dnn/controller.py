@@ -25,9 +25,9 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from controllers.dnn.agent import DNNAgent
-from controllers.dnn.model import DNNModel
-from controllers.hierarchy.controller import HierarchicalController
+from cryo_gym.controllers.dnn.agent import DNNAgent
+from cryo_gym.controllers.dnn.model import DNNModel
+from cryo_gym.controllers.hierarchy.controller import HierarchicalController
 from cryo_gym.fileio import quote
 
 

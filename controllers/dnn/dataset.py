@@ -26,10 +26,12 @@ One writer at a time: ``generate`` holds an exclusive lock on ``.lock`` in the f
 second writer gets a ``DatasetBusyError`` naming the holder's pid. Readers (``load``) take
 no lock.
 
-Workers: a local process pool (``backend="process"``, default; spawned processes that
-die with the generating process: ``PR_SET_PDEATHSIG`` on Linux, and a check of the
-parent's pid every second everywhere), or Ray (``backend="ray"``: ``ray.init()`` on this
-machine, or ``address=`` an existing cluster; the shards are then written by this process).
+Workers: episodes run in this process, or on an ``executor`` given to ``generate``: any
+object with ``map_unordered(fn, items)`` yielding ``(index, fn(items[index]))`` as each
+finishes, such as the sweep executor ``cryo_gym.evaluation.executor.Executor`` (local
+worker processes that die with this one, or a Ray cluster), which ``cryo-gym dnn
+generate`` passes. Workers only generate; this process writes every shard and the
+manifest, so a worker needs no shared file system and an orphaned worker writes nothing.
 
 Errors: ``DatasetError`` (a ValueError) for a data set that cannot be used, naming the
 file (a damaged manifest or shard, a missing array or key).
@@ -41,17 +43,12 @@ import contextlib
 import hashlib
 import importlib
 import json
-import multiprocessing
 import os
-import signal
 import socket
-import sys
-import threading
 import time
 import warnings
 import zipfile
 from collections.abc import Callable, Iterable, Iterator, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 from typing import Any
 
@@ -204,36 +201,11 @@ def _write_shard(
     return entry
 
 
-def _run_episode(
-    source: str | EpisodeFn, out: str, episode: int, seed: int, config: dict[str, Any],
-    ident: str,
-) -> dict[str, Any]:  # fmt: skip
-    """Generate episode ``episode`` and write its shard (in a local worker)."""
-    return _write_shard(out, episode, _generate(source, episode, seed, config), ident)
-
-
-def _die_with(parent: int) -> None:
-    """A pool worker's initializer: end this process when ``parent`` (the generating
-    process) ends, by the kernel's parent-death signal on Linux and by a watcher thread
-    that checks the parent's pid every second (any POSIX system)."""
-    if sys.platform.startswith("linux"):
-        try:
-            import ctypes
-
-            libc = ctypes.CDLL(None, use_errno=True)
-            libc.prctl(1, signal.SIGKILL, 0, 0, 0)  # PR_SET_PDEATHSIG
-        except (OSError, AttributeError):
-            pass
-    if os.getppid() != parent:  # the parent ended before the signal was armed
-        os._exit(1)
-
-    def watch() -> None:
-        while True:
-            time.sleep(1.0)
-            if os.getppid() != parent:
-                os._exit(1)
-
-    threading.Thread(target=watch, name="parent-watch", daemon=True).start()
+def generate_item(item: tuple[str | EpisodeFn, int, int, dict[str, Any]]) -> dict[str, Any]:
+    """The arrays of one episode, ``item = (source, episode, seed, config)``: the unit of
+    work an executor runs (a module-level function, importable by its workers)."""
+    source, episode, seed, config = item
+    return _generate(source, episode, seed, config)
 
 
 @contextlib.contextmanager
@@ -328,9 +300,7 @@ class ShardedDataset:
         n_episodes: int,
         seed: int,
         config: dict[str, Any],
-        workers: int = 1,
-        backend: str = "process",
-        address: str | None = None,
+        executor: Any = None,
         progress: bool = False,
     ) -> dict[str, Any]:
         """Generate (or finish) ``n_episodes`` episodes; returns the manifest.
@@ -342,20 +312,20 @@ class ShardedDataset:
         fail verification are regenerated and a damaged manifest rebuilt (module
         docstring); ``last_run`` then holds the episodes ``generated`` in this call, those
         of them ``regenerated`` (listed before but failing verification), the shards
-        ``adopted`` (verified but not listed) and ``manifest_rebuilt``. ``workers``
-        processes (``backend="process"``) or Ray tasks. DatasetBusyError if another
-        process is writing the folder.
+        ``adopted`` (verified but not listed) and ``manifest_rebuilt``. ``executor``: where
+        the episodes run (module docstring; None: in this process). DatasetBusyError if
+        another process is writing the folder.
         """
         if int(n_episodes) < 1:
             raise ValueError(f"n_episodes must be >= 1, got {n_episodes}")
-        if int(workers) < 1:
-            raise ValueError(f"workers must be >= 1, got {workers}")
-        if backend not in ("process", "ray"):
-            raise ValueError(f"backend must be 'process' or 'ray', got {quote(backend)}")
+        if executor is not None and not callable(getattr(executor, "map_unordered", None)):
+            raise TypeError("executor must have a map_unordered(fn, items) method (e.g. "
+                            "cryo_gym.evaluation.executor.Executor), got "
+                            f"{type(executor).__name__}")  # fmt: skip
         self.out.mkdir(parents=True, exist_ok=True)
         with _writer_lock(self.out):
             return self._generate_locked(source, int(n_episodes), int(seed), config,
-                                         int(workers), backend, address, progress)  # fmt: skip
+                                         executor, progress)  # fmt: skip
 
     def _generate_locked(
         self,
@@ -363,9 +333,7 @@ class ShardedDataset:
         n_episodes: int,
         seed: int,
         config: dict[str, Any],
-        workers: int,
-        backend: str,
-        address: str | None,
+        executor: Any,
         progress: bool,
     ) -> dict[str, Any]:
         # The temporary files of a killed writer (its shards' and manifest's only).
@@ -461,8 +429,7 @@ class ShardedDataset:
 
             bar = tqdm(total=len(todo), desc="episodes", unit="episode")
         self.last_run = run
-        for entry in self._dispatch(source, todo, seed, config, workers, backend, address,
-                                    ident_hash):  # fmt: skip
+        for entry in self._dispatch(source, todo, seed, config, executor, ident_hash):
             m["shards"][f"{entry['episode']:05d}"] = entry
             self._write_manifest(m)
             run["generated"].append(int(entry["episode"]))
@@ -480,27 +447,18 @@ class ShardedDataset:
         todo: list[int],
         seed: int,
         config: dict[str, Any],
-        workers: int,
-        backend: str,
-        address: str | None,
+        executor: Any,
         ident: str,
     ) -> Iterable[dict[str, Any]]:
+        """The manifest entry of each episode of ``todo`` as its shard is written here."""
         out = str(self.out)
-        if backend == "ray":
-            yield from _ray_dispatch(source, out, todo, seed, config, address, ident)
-        elif workers == 1:
+        if executor is None:
             for e in todo:
-                yield _run_episode(source, out, e, seed, config, ident)
+                yield _write_shard(out, e, _generate(source, e, seed, config), ident)
         elif todo:
-            # Spawned (not forked) workers, whose parent is this process: they die with it.
-            with ProcessPoolExecutor(max_workers=workers,
-                                     mp_context=multiprocessing.get_context("spawn"),
-                                     initializer=_die_with,
-                                     initargs=(os.getpid(),)) as pool:  # fmt: skip
-                futures = [pool.submit(_run_episode, source, out, e, seed, config, ident)
-                           for e in todo]  # fmt: skip
-                for fut in as_completed(futures):
-                    yield fut.result()
+            items = [(source, e, seed, config) for e in todo]
+            for k, arrays in executor.map_unordered(generate_item, items):
+                yield _write_shard(out, todo[k], arrays, ident)
 
     def load(self, verify: bool = True, require: Sequence[str] = ()) -> dict[str, np.ndarray]:
         """All samples, shards in episode order, concatenated; checks every shard's hash
@@ -544,29 +502,3 @@ def _dataset_hash(m: dict[str, Any]) -> str:
     for key in sorted(m["shards"]):
         h.update(f"{key}:{m['shards'][key]['sha256']};".encode())
     return h.hexdigest()[:16]
-
-
-def _ray_dispatch(
-    source: str | EpisodeFn,
-    out: str,
-    todo: list[int],
-    seed: int,
-    config: dict[str, Any],
-    address: str | None,
-    ident: str,
-) -> Iterable[dict[str, Any]]:
-    try:
-        import ray
-    except ImportError as exc:
-        raise RuntimeError(
-            "backend 'ray' needs Ray: pip install 'cryo-gym[ray]' (or use the process pool)"
-        ) from exc
-    if not ray.is_initialized():
-        ray.init(address=address, ignore_reinit_error=True, log_to_driver=False)
-    # Remote nodes generate; this process writes the shards (no shared file system needed).
-    task = ray.remote(_generate)
-    pending = {task.remote(source, e, seed, config): e for e in todo}
-    while pending:
-        done, _ = ray.wait(list(pending), num_returns=1)
-        episode = pending.pop(done[0])
-        yield _write_shard(out, episode, ray.get(done[0]), ident)

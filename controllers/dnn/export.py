@@ -28,7 +28,7 @@ so that every evaluation sees the same numbers) and compare with the model in fl
 ``max_abs_error`` (plant units) and ``max_rel_error``, the error over max(|u|, 1e-6 of the
 output's span u_hi - u_lo), so that an output projected on 0 W counts by its absolute
 error. The ONNX file is run by onnxruntime; the ST text is translated to C by
-``controllers.dnn.st_to_c`` (a translator of exactly the emitted subset), compiled with the
+``cryo_gym.controllers.dnn.st_to_c`` (a translator of exactly the emitted subset), compiled with the
 system C compiler and run, which also times it.
 """
 
@@ -42,9 +42,9 @@ from typing import Any
 
 import numpy as np
 
-from controllers.dnn import st_to_c
-from controllers.dnn.model import DNNModel
 from cryo_gym import signals
+from cryo_gym.controllers.dnn import st_to_c
+from cryo_gym.controllers.dnn.model import DNNModel
 
 FORMATS = ("onnx", "st")
 SUFFIX = {"onnx": ".onnx", "st": ".st"}

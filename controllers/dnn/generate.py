@@ -29,8 +29,8 @@ from typing import Any
 
 import numpy as np
 
-from controllers.dnn.agent import input_bounds
-from controllers.dnn.features import FeatureSpec
+from cryo_gym.controllers.dnn.agent import input_bounds
+from cryo_gym.controllers.dnn.features import FeatureSpec
 from cryo_gym.plant import shared_plant
 from cryo_gym.signals import CV155_RANGE, HEATER_RANGE, REFERENCE_DP156, plant_to_action
 
@@ -154,7 +154,7 @@ def feature_config(config: dict[str, Any]) -> dict[str, Any]:
     """The data set's layout (names and output bounds), stored in its config. The output
     bounds are S1's local-problem box in the recorded hierarchy: the NMPC's input ranges,
     CV155 from the hierarchy's ``cv155_min`` (e.g. 25-100 % with the defaults)."""
-    from controllers.hierarchy.controller import HIER_CV155_MIN
+    from cryo_gym.controllers.hierarchy.controller import HIER_CV155_MIN
 
     sub = shared_plant().subsystems[config["subsystem"]]
     spec = FeatureSpec.for_subsystem(sub, config["N"])
@@ -251,7 +251,7 @@ def hierarchy_episode(
     import gymnasium as gym
 
     import cryo_gym  # noqa: F401  (registers the env)
-    from controllers.hierarchy import HierarchicalController
+    from cryo_gym.controllers.hierarchy import HierarchicalController
     from cryo_gym.scenarios.base import Scenario
 
     # A config written before the load designs (no ``load_signal``) is the "prbs" design.

@@ -1,6 +1,6 @@
 """A translator of a small subset of IEC 61131-3 Structured Text to C, and a harness that
 compiles and runs the translation: the independent check of ``cryo-gym dnn export --format
-st`` (``controllers.dnn.export``).
+st`` (``cryo_gym.controllers.dnn.export``).
 
 The subset is the one the exporter emits, and nothing more; anything else is refused with
 a ValueError naming the line:

@@ -34,7 +34,7 @@ from typing import Any
 
 import numpy as np
 
-from controllers.dnn.model import DNNModel
+from cryo_gym.controllers.dnn.model import DNNModel
 from cryo_gym.extras import require
 
 STRUCTURES = {"1x25": (25,), "2x25": (25, 25), "3x25": (25, 25, 25)}

@@ -11,9 +11,9 @@
 docs/observer.md describes the model, the tuning and the measured figures.
 """
 
-from controllers.estimation.beside import WithObserver
-from controllers.estimation.ekf import EKFSettings, ExtendedKalmanFilter
-from controllers.estimation.feedback import (
+from cryo_gym.controllers.estimation.beside import WithObserver
+from cryo_gym.controllers.estimation.ekf import EKFSettings, ExtendedKalmanFilter
+from cryo_gym.controllers.estimation.feedback import (
     ESTIMATED_ORACLES,
     OBSERVERS,
     TRUE_ORACLES,
@@ -21,7 +21,7 @@ from controllers.estimation.feedback import (
     attach_feedback,
     parse_mismatch,
 )
-from controllers.estimation.snapshot import EstimatedSnapshot
+from cryo_gym.controllers.estimation.snapshot import EstimatedSnapshot
 
 __all__ = [
     "ESTIMATED_ORACLES",

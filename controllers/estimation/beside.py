@@ -11,9 +11,9 @@ from typing import Any
 
 import numpy as np
 
-from controllers.base import Controller
-from controllers.estimation.feedback import Feedback
-from controllers.estimation.snapshot import EstimatedSnapshot
+from cryo_gym.controllers.base import Controller
+from cryo_gym.controllers.estimation.feedback import Feedback
+from cryo_gym.controllers.estimation.snapshot import EstimatedSnapshot
 
 HISTORY_FIELDS = ("t", "load", "load_std", "LTB131", "LTB131_measured")
 """What ``WithObserver.history`` holds per observation: time [s], the estimated load and

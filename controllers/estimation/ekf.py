@@ -54,7 +54,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from controllers.estimation.snapshot import EstimatedSnapshot
+from cryo_gym.controllers.estimation.snapshot import EstimatedSnapshot
 from cryo_gym.disturbance import BASELINE_LOAD
 from cryo_gym.numerics.buffers import Buffered
 from cryo_gym.numerics.codegen import compiled

@@ -9,7 +9,7 @@ One interface for every model-based controller (``nmpc-fg``, ``nmpc-ipopt``, ``h
   every control update: a ``PlantSnapshot``. With ``observer="none"`` it is
   ``env.snapshot()`` (the true state, the true coupling values, the current load: the
   oracles ``TRUE_ORACLES``); with ``observer="ekf"`` an ``EstimatedSnapshot`` from the
-  extended Kalman filter (``controllers.estimation.ekf``) on the observation, the applied
+  extended Kalman filter (``cryo_gym.controllers.estimation.ekf``) on the observation, the applied
   action and the time alone (``ESTIMATED_ORACLES``); the env is then only asked for its
   parameters;
 - ``statistics()``: the observer, the mismatch and the estimator's accounting.
@@ -27,7 +27,7 @@ import os
 import sys
 from typing import Any
 
-from controllers.estimation.ekf import EKFSettings, ExtendedKalmanFilter
+from cryo_gym.controllers.estimation.ekf import EKFSettings, ExtendedKalmanFilter
 from cryo_gym.envs.snapshot import PlantSnapshot
 from cryo_gym.parameters import MISMATCH_NAMES, MISMATCH_RANGE, PlantParams, scaled_params
 from cryo_gym.plant import ColdBoxPlant, shared_plant

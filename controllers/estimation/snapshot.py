@@ -1,7 +1,7 @@
 """EstimatedSnapshot: a ``PlantSnapshot`` built from an estimate instead of the true plant.
 
 Model-based controllers read the plant through one type (``cryo_gym.envs.snapshot``); an
-estimator (``controllers.estimation.ekf``) hands them this subclass, so that a controller
+estimator (``cryo_gym.controllers.estimation.ekf``) hands them this subclass, so that a controller
 cannot tell which it got except by ``estimated`` and the extra fields.
 """
 

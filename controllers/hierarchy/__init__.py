@@ -1,7 +1,7 @@
 """The fixed-point hierarchical controller (paper, section 2): local agents, routing G_in,
 fixed-point iteration, central cost J_c and the Py-BOBYQA set-point optimiser."""
 
-from controllers.hierarchy.agents import (
+from cryo_gym.controllers.hierarchy.agents import (
     AgentAnswer,
     AgentQuery,
     LocalAgent,
@@ -9,10 +9,14 @@ from controllers.hierarchy.agents import (
     OpenLoopAgent,
     stage_cost,
 )
-from controllers.hierarchy.controller import HierarchicalController
-from controllers.hierarchy.coordinator import Context, Coordinator, CoordinatorSettings
-from controllers.hierarchy.fixed_point import FixedPointResult, FixedPointSettings, fixed_point
-from controllers.hierarchy.routing import Routing
+from cryo_gym.controllers.hierarchy.controller import HierarchicalController
+from cryo_gym.controllers.hierarchy.coordinator import Context, Coordinator, CoordinatorSettings
+from cryo_gym.controllers.hierarchy.fixed_point import (
+    FixedPointResult,
+    FixedPointSettings,
+    fixed_point,
+)
+from cryo_gym.controllers.hierarchy.routing import Routing
 
 __all__ = [
     "AgentAnswer",

@@ -6,7 +6,7 @@ profile v_in_s (N, n_vin_s), one row per move, and the disturbance profile d_s, 
 you do? The ``AgentAnswer`` holds the input profile u_s, the outputs y_s, the outgoing
 coupling v_out_s, the local cost J_loc against r_s and J_s against the *desired* set-point
 r_s^d (the central cost's term), plus status, iterations and wall time. All of them come
-from one ``HorizonPrediction`` of the subsystem (``controllers.nmpc.prediction``): row i of
+from one ``HorizonPrediction`` of the subsystem (``cryo_gym.controllers.nmpc.prediction``): row i of
 u, y and v_out is move i, y and v_out read at the end of the move.
 
 Implementations:
@@ -28,10 +28,10 @@ from typing import Protocol
 
 import numpy as np
 
-from controllers.nmpc.local import SOLVERS, LocalNMPC
-from controllers.nmpc.prediction import HorizonPrediction
-from controllers.nmpc.problem import ProblemData
 from cryo_gym import costs
+from cryo_gym.controllers.nmpc.local import SOLVERS, LocalNMPC
+from cryo_gym.controllers.nmpc.prediction import HorizonPrediction
+from cryo_gym.controllers.nmpc.problem import ProblemData
 from cryo_gym.envs.snapshot import PlantSnapshot
 from cryo_gym.subsystems.base import Subsystem
 

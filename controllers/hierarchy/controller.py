@@ -10,13 +10,13 @@ agents. At each control period:
    control period and anchored at the plant's current coupling (``guess="shifted"``), or
    the current coupling held over the horizon (``guess="held"``, also the first update);
 3. correct the plant's quasi-steady map at the inputs applied now (``anchor``:
-   ``controllers.nmpc.steady_map.MapAnchor``);
+   ``cryo_gym.controllers.nmpc.steady_map.MapAnchor``);
 4. ``Coordinator.update``: J_c at the warm r and at r^d, then Py-BOBYQA on r within its
    budget, each J_c(r) at the fixed point, the tail included;
 5. apply the first move of the best evaluation's S1 and S4 input profiles.
 
 Every local problem holds S3's constraint and a tail cost from the plant's quasi-steady map
-(``controllers.nmpc.tail``; docs/hierarchy.md, "Beyond the horizon").
+(``cryo_gym.controllers.nmpc.tail``; docs/hierarchy.md, "Beyond the horizon").
 
 Options (``--option KEY=VALUE``): solver, N, step, budget, cyclic, fp_max, fp_tol,
 relaxation, anderson (0/1), anderson_memory, fg_iters (FG iterations per local solve; 0:
@@ -33,7 +33,7 @@ four terms; "own": each its own outputs, S1 with M_out), tail_moves ("every", de
 "last"), anchor (0/1), desired (0/1: J_c(r^d) at every update), observer ("none", or
 "ekf": step 1 reads the estimate of an extended Kalman filter on the observation instead,
 no oracle), mismatch (the model's parameter errors) and the ``ekf_*`` tuning
-(``controllers.estimation.Feedback``).
+(``cryo_gym.controllers.estimation.Feedback``).
 ``statistics()`` summarises the real-time accounting of the episode (docs/hierarchy.md).
 """
 
@@ -45,10 +45,10 @@ from typing import Any
 
 import numpy as np
 
-from controllers.base import Controller
-from controllers.estimation import attach_feedback
-from controllers.hierarchy.agents import NMPCAgent, OpenLoopAgent
-from controllers.hierarchy.coordinator import (
+from cryo_gym.controllers.base import Controller
+from cryo_gym.controllers.estimation import attach_feedback
+from cryo_gym.controllers.hierarchy.agents import NMPCAgent, OpenLoopAgent
+from cryo_gym.controllers.hierarchy.coordinator import (
     DEFAULT_BOUNDS,
     Context,
     Coordinator,
@@ -56,15 +56,15 @@ from controllers.hierarchy.coordinator import (
     Recorder,
     UpdateStats,
 )
-from controllers.hierarchy.fixed_point import FixedPointSettings
-from controllers.nmpc.local import MAX_MOVES, MAX_STEP, SOLVERS, LocalNMPC, local_nmpc
-from controllers.nmpc.steady_map import (
+from cryo_gym.controllers.hierarchy.fixed_point import FixedPointSettings
+from cryo_gym.controllers.nmpc.local import MAX_MOVES, MAX_STEP, SOLVERS, LocalNMPC, local_nmpc
+from cryo_gym.controllers.nmpc.steady_map import (
     MapAnchor,
     QuasiSteadyMap,
     map_key,
     slow_time_constant,
 )
-from controllers.nmpc.tail import TERMS, Tail, TailSettings
+from cryo_gym.controllers.nmpc.tail import TERMS, Tail, TailSettings
 from cryo_gym.signals import (
     CONTROL_PERIOD_RANGE,
     NMPC_INPUT_RANGES,
@@ -283,8 +283,8 @@ class HierarchicalController(Controller):
         return _open_loop_agent(plant, name, self.N, self.step, self.steps)
 
     def tail_model(self, plant: Any, name: str | None = None) -> Tail | None:
-        """The tail (``controllers.nmpc.tail``) of this controller on ``plant``: the plant's
-        quasi-steady map, tau and length defaulting to its slowest time constant; for
+        """The tail (``cryo_gym.controllers.nmpc.tail``) of this controller on ``plant``: the
+        plant's quasi-steady map, tau and length defaulting to its slowest time constant; for
         subsystem ``name``'s local problem its terms (S4's with M_out when ``m_out_local``
         is 2); None without the ``tail`` option."""
         if not self.use_tail:

@@ -34,9 +34,9 @@ import casadi as ca
 import numpy as np
 import pybobyqa
 
-from controllers.hierarchy.agents import AgentAnswer, AgentQuery, LocalAgent
-from controllers.hierarchy.fixed_point import FixedPointSettings, fixed_point
-from controllers.hierarchy.routing import Routing
+from cryo_gym.controllers.hierarchy.agents import AgentAnswer, AgentQuery, LocalAgent
+from cryo_gym.controllers.hierarchy.fixed_point import FixedPointSettings, fixed_point
+from cryo_gym.controllers.hierarchy.routing import Routing
 from cryo_gym.signals import SETPOINT_ORDER
 from cryo_gym.validation import is_real
 
@@ -56,7 +56,7 @@ class CoordinatorSettings:
     r (0: no optimisation, r = r^d, one evaluation); cyclic: components of r optimised per
     update (0: all); bounds: half-widths of the box around r^d (SETPOINT_ORDER names; 0
     pins a component at r^d); rhobeg: initial trust radius as a fraction of each box width;
-    sweep: "jacobi" or "seidel" (``SWEEPS``); tail: a ``controllers.nmpc.tail.Tail`` (None:
+    sweep: "jacobi" or "seidel" (``SWEEPS``); tail: a ``cryo_gym.controllers.nmpc.tail.Tail`` (None:
     none), whose central tail cost (all four terms, against r^d) J_c adds at the end of the
     horizon; desired_each_update: J_c(r^d) is evaluated at every update besides the warm
     r (within the budget), and the optimiser starts from the better of the two."""
@@ -220,7 +220,7 @@ class Coordinator:
         out = {k: float(v) for k, v in ctx.d.items()}
         out |= {f"ref:{k}": float(v) for k, v in zip(SETPOINT_ORDER, r)}
         if ctx.tail_bias is not None:
-            from controllers.nmpc.tail import BIAS
+            from cryo_gym.controllers.nmpc.tail import BIAS
 
             out |= dict(zip(BIAS, (float(b) for b in ctx.tail_bias)))
         for n, a in self.agents.items():
@@ -276,7 +276,7 @@ class Coordinator:
         """The central tail as one CasADi Function of the moves' inputs, end values, the
         bath, the map's correction and r^d (built once)."""
         if self._tail_fn is None:
-            from controllers.nmpc.tail import TERMS, move_weights, tail_cost
+            from cryo_gym.controllers.nmpc.tail import TERMS, move_weights, tail_cost
 
             t, N = self.settings.tail, self.N
             cv, dp, q = (ca.SX.sym(k, N) for k in ("cv", "dp", "q"))

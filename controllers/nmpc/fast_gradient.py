@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from controllers.nmpc.compile import FLAGS
+from cryo_gym.controllers.nmpc.compile import FLAGS
 from cryo_gym.numerics.buffers import Buffered
 from cryo_gym.numerics.codegen import compiled
 

@@ -32,10 +32,10 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from controllers.nmpc.fast_gradient import FastGradientResult, fast_gradient
-from controllers.nmpc.prediction import Prediction
-from controllers.nmpc.problem import WEIGHTS, LocalProblem, ProblemData
 from cryo_gym import costs
+from cryo_gym.controllers.nmpc.fast_gradient import FastGradientResult, fast_gradient
+from cryo_gym.controllers.nmpc.prediction import Prediction
+from cryo_gym.controllers.nmpc.problem import WEIGHTS, LocalProblem, ProblemData
 from cryo_gym.plant import ColdBoxPlant
 from cryo_gym.signals import NOMINAL_INPUTS, REFERENCE_LEVEL, subsystem_inputs
 from cryo_gym.steady_state import SteadyStateError, solve_steady_state

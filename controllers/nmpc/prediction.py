@@ -31,7 +31,7 @@ from functools import partial
 import casadi as ca
 import numpy as np
 
-from controllers.nmpc.compile import FLAGS
+from cryo_gym.controllers.nmpc.compile import FLAGS
 from cryo_gym.numerics.buffers import Buffered
 from cryo_gym.numerics.codegen import cached_transform, compiled
 from cryo_gym.numerics.integrators import GAMMA, ros2_stage

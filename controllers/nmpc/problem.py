@@ -25,11 +25,11 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from controllers.nmpc.compile import FLAGS, compiled_cost_with_gradient
-from controllers.nmpc.fast_gradient import CompiledFastGradient
-from controllers.nmpc.prediction import HorizonPrediction, Prediction, horizon_rhs, merged
-from controllers.nmpc.tail import BIAS, move_weights, tail_cost
 from cryo_gym import costs
+from cryo_gym.controllers.nmpc.compile import FLAGS, compiled_cost_with_gradient
+from cryo_gym.controllers.nmpc.fast_gradient import CompiledFastGradient
+from cryo_gym.controllers.nmpc.prediction import HorizonPrediction, Prediction, horizon_rhs, merged
+from cryo_gym.controllers.nmpc.tail import BIAS, move_weights, tail_cost
 from cryo_gym.disturbance import BASELINE_LOAD
 from cryo_gym.numerics.buffers import Buffered
 from cryo_gym.numerics.codegen import cached_transform, compiled, compiled_with_jacobian

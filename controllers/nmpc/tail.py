@@ -168,7 +168,7 @@ class Tail:
         """The quasi-steady values at (CV155 %, DeltaP156 Pa, q W), the level rate at the
         bath state (P_bath, M_bath); ``bias``: the four values' corrections
         (``steady_map.MapAnchor``; None: none)."""
-        from controllers.nmpc.steady_map import level_rate
+        from cryo_gym.controllers.nmpc.steady_map import level_rate
         from cryo_gym.parameters import BAR
 
         y = self.map(ca.vertcat(cv155, dp156_pa / BAR, q))

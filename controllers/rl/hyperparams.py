@@ -22,7 +22,7 @@ Every other key of the env section is passed to the SB3 algorithm's constructor 
 SB3 rejects unknown ones. The ``cryo-gym`` section (all optional):
 
 - ``residual``: ``pi`` or ``pi-classic``: the policy's actions are residuals around that PI
-  (``controllers.rl.residual``), ``none`` (default): the policy acts alone;
+  (``cryo_gym.controllers.rl.residual``), ``none`` (default): the policy acts alone;
 - ``residual_scale``: the residual's bound per input on the [-1, 1] scale (3 numbers or
   one; default 0.1, 0.2, 0.5);
 - ``termination_penalty``: reward charged per control step not survived when the plant
@@ -81,7 +81,7 @@ class Hyperparameters:
 def default_file(algo: str) -> Path:
     """The hyperparameter file shipped with cryo-gym for ``algo``."""
     check_algo(algo)
-    return Path(str(resources.files("controllers.rl") / "configs" / f"{algo}.yml"))
+    return Path(str(resources.files("cryo_gym.controllers.rl") / "configs" / f"{algo}.yml"))
 
 
 def check_algo(algo: str) -> str:
@@ -124,7 +124,7 @@ def load_hyperparameters(algo: str, path: str | Path | None = None) -> Hyperpara
 
 def parse_extensions(hp: Hyperparameters, ext: dict[str, Any], source: str) -> None:
     """The ``cryo-gym`` section into ``hp`` (module docstring)."""
-    from controllers.rl.residual import check_residual
+    from cryo_gym.controllers.rl.residual import check_residual
 
     unknown = set(ext) - {"residual", "residual_scale", "termination_penalty",
                           "termination_horizon", "init_action"}  # fmt: skip

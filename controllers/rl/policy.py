@@ -33,7 +33,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from controllers.base import Controller
+from cryo_gym.controllers.base import Controller
 from cryo_gym.extras import require
 from cryo_gym.fileio import TextFileError, atomic_write, quote, read_text
 
@@ -286,7 +286,7 @@ def shipped_folder(name: str) -> Path | None:
         return None
     from importlib import resources
 
-    folder = Path(str(resources.files("controllers.rl") / "policies" / name))
+    folder = Path(str(resources.files("cryo_gym.controllers.rl") / "policies" / name))
     return folder if folder.is_dir() else None
 
 
@@ -400,7 +400,7 @@ class RLPolicy(Controller):
             "load": "true" if self.env_kwargs["observe_load"] else "none",
         }
         # runs of CryoColdBoxNormalized-v0 (the normalised env's maps, then the statistics
-        # and, with a residual, the PI: controllers.rl.residual); older runs trained on
+        # and, with a residual, the PI: cryo_gym.controllers.rl.residual); older runs trained on
         # CryoColdBox-v0 with RescaleAction and VecNormalize only
         self.normalized_env = record.get("env_id") == "CryoColdBoxNormalized-v0"
         residual = record.get("residual")
@@ -415,7 +415,7 @@ class RLPolicy(Controller):
 
     def wrap_env(self, env: gym.Env) -> gym.Env:
         """``env`` (a CryoColdBox-v0) with the training wrappers and frozen statistics."""
-        from controllers.rl.wrappers import evaluation_wrappers
+        from cryo_gym.controllers.rl.wrappers import evaluation_wrappers
 
         base = env.unwrapped
         if abs(base.dt - self.trained_dt) > 1e-9:
@@ -447,8 +447,8 @@ class RLPolicy(Controller):
                 f"{self.period:g} s"
             )
         if self.residual_spec is not None:
-            from controllers.rl.residual import ResidualPI
-            from controllers.rl.vec import observation_names
+            from cryo_gym.controllers.rl.residual import ResidualPI
+            from cryo_gym.controllers.rl.vec import observation_names
             from cryo_gym.envs.wrappers import observation_scaling
 
             center, scale = observation_scaling(observation_names(self.env_kwargs))

@@ -3,7 +3,7 @@
 On the scale of ``CryoColdBoxNormalized-v0`` (actions in [-1, 1]^3, observations
 ``(obs - center) / scale``), for each of K envs:
 
-- the PI (``controllers.pi.DecentralizedPI``, ``pi`` mid-range or ``pi-classic``) reads the
+- the PI (``cryo_gym.controllers.pi.DecentralizedPI``, ``pi`` mid-range or ``pi-classic``) reads the
   physical observation (``center + scale * obs``) exactly as it does as a controller, and
   gives its action ``a_pi`` (mapped onto [-1, 1]^3);
 - the policy observes the env's observation with ``a_pi`` appended (3 more entries in
@@ -15,8 +15,8 @@ On the scale of ``CryoColdBoxNormalized-v0`` (actions in [-1, 1]^3, observations
 Oracles: those of the PI, i.e. none beyond the observation (``{"state": "measured",
 "load": "none"}``, or ``"true"`` load with ``observe_load``).
 
-``ResidualPI`` holds the K PIs; ``VecResidualPI`` (``controllers.rl.vec``) applies it to an
-SB3 vector env in training and ``RLPolicy`` (``controllers.rl.policy``) to the runner's env
+``ResidualPI`` holds the K PIs; ``VecResidualPI`` (``cryo_gym.controllers.rl.vec``) applies it to an
+SB3 vector env in training and ``RLPolicy`` (``cryo_gym.controllers.rl.policy``) to the runner's env
 in evaluation: the same numbers in both.
 """
 
@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from controllers.pi import DecentralizedPI
+from cryo_gym.controllers.pi import DecentralizedPI
 from cryo_gym.envs.control_step import ACTION_HIGH, ACTION_LOW
 
 RESIDUAL_BASES = {"pi": "mid-range", "pi-classic": "classic"}

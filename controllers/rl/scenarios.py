@@ -1,4 +1,5 @@
-"""The RL training and validation scenarios, registered when ``controllers.rl`` is imported.
+"""The RL training and validation scenarios, registered when ``cryo_gym.controllers.rl`` is
+imported.
 
 Scoring scenarios (``paper-pulses``, ``prbs`` seeds 0-2, ``load-step-up``,
 ``load-step-down``: the leaderboard's) never select a policy. The best-policy checkpoint of

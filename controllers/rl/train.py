@@ -1,6 +1,6 @@
 """Train an SB3 agent (PPO, SAC, TD3) on CryoColdBoxNormalized-v0: ``cryo-gym rl train``.
 
-``train`` builds the training vector env (``controllers.rl.vec``: the batched env by
+``train`` builds the training vector env (``cryo_gym.controllers.rl.vec``: the batched env by
 default, or SB3's ``DummyVecEnv`` / ``SubprocVecEnv`` of single envs; optionally residual
 actions around a PI), normalises observations with ``VecNormalize`` when the
 hyperparameters say so, trains, and writes to ``out``:
@@ -8,7 +8,7 @@ hyperparameters say so, trains, and writes to ``out``:
 - ``policy.npz`` (the policy's weights and constructor arguments) and, if the run
   normalises, ``vecnormalize.json`` (the statistics): what ``rl:DIR`` reads, no pickles;
 - ``best/``: the same files (and ``config.json``) of the best policy on the validation
-  episodes (``controllers.rl.scenarios``, never a scoring scenario), an SB3
+  episodes (``cryo_gym.controllers.rl.scenarios``, never a scoring scenario), an SB3
   ``EvalCallback``-style checkpoint, kept whenever an evaluation improves on it, and
   ``checkpoints/STEP/`` the same of every evaluated policy;
 - ``model.zip`` and ``vecnormalize.pkl``: SB3's own files, to continue training with SB3
@@ -41,15 +41,15 @@ from typing import Any
 
 import numpy as np
 
-from controllers.rl.curves import monitor_rows, plot_learning_curves
-from controllers.rl.hyperparams import Hyperparameters, check_algo, load_hyperparameters
-from controllers.rl.scenarios import (
+from cryo_gym.controllers.rl.curves import monitor_rows, plot_learning_curves
+from cryo_gym.controllers.rl.hyperparams import Hyperparameters, check_algo, load_hyperparameters
+from cryo_gym.controllers.rl.scenarios import (
     SCORING_SCENARIOS,
     TRAINING_SCENARIOS,
     VALIDATION_SCENARIOS,
     parse_episode,
 )
-from controllers.rl.vec import VEC_ENVS, make_training_venv
+from cryo_gym.controllers.rl.vec import VEC_ENVS, make_training_venv
 from cryo_gym.extras import require
 
 DEFAULT_SCENARIOS = TRAINING_SCENARIOS
@@ -207,7 +207,7 @@ def _make_callback(
 Scorer = Callable[..., Mapping[str, Any]]
 """(controller, scenario name, seed=0) -> the summary of one episode with at least the
 keys J_c_cl, terminated, termination_reason, simulated_s and violation_time_s
-(``evaluation.runner.score``): how training scores its policies."""
+(``cryo_gym.evaluation.runner.score``): how training scores its policies."""
 
 
 def validation_score(rows: Sequence[Mapping[str, Any]]) -> float:
@@ -240,17 +240,17 @@ def train(
     timesteps / n_envs override the hyperparameter file's n_timesteps / n_envs; eval_freq
     (env steps, default timesteps / 10; 0: only at the end) scores the policy on
     eval_scenarios (seed 0; never a scoring scenario: ValueError) with ``scorer`` (the
-    command line passes ``evaluation.runner.score``; None: no evaluation episodes and no
+    command line passes ``cryo_gym.evaluation.runner.score``; None: no evaluation episodes and no
     best-policy checkpoint); threads: torch CPU threads; max_wall_time [s]: stop (and
     save) after this much wall time even if fewer than timesteps steps are done;
-    vec_env: ``batched`` | ``dummy`` | ``subproc`` (``controllers.rl.vec``).
+    vec_env: ``batched`` | ``dummy`` | ``subproc`` (``cryo_gym.controllers.rl.vec``).
     """
     require("stable_baselines3", "rl train")  # fail early, naming the extra, if missing
     import torch
     from stable_baselines3.common.vec_env import VecNormalize
 
-    from controllers.pi import DecentralizedPI
-    from controllers.rl.policy import (
+    from cryo_gym.controllers.pi import DecentralizedPI
+    from cryo_gym.controllers.rl.policy import (
         CONFIG_FILE,
         MODEL_FILE,
         NORMALIZATION_FILE,

@@ -15,8 +15,8 @@ From the plants out:
    leaving the domain is never cheaper than staying at the worst cost) and, at an episode's
    end, its J_c_cl over the time survived, the time survived, whether it left the domain
    and its scenario in the info (for the monitor and TensorBoard);
-3. optionally ``VecResidualPI`` (``controllers.rl.residual``): residual actions around a PI,
-   the PI's action appended to the observation;
+3. optionally ``VecResidualPI`` (``cryo_gym.controllers.rl.residual``): residual actions around
+   a PI, the PI's action appended to the observation;
 4. SB3's ``VecMonitor`` (``monitor/vec.monitor.csv``) and, with ``normalize``,
    ``VecNormalize`` (observations).
 """
@@ -30,8 +30,8 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from controllers.rl.residual import ResidualPI
 from cryo_gym import costs
+from cryo_gym.controllers.rl.residual import ResidualPI
 
 VEC_ENVS = ("batched", "dummy", "subproc")
 MONITOR_KEYS = ("J_c_cl", "survived_s", "terminated_early", "scenario")
@@ -113,7 +113,7 @@ def make_vec_episodes(venv: Any, lengths: dict[str, float], dt: float, penalty: 
 
 def make_vec_residual(venv: Any, residual: ResidualPI) -> Any:
     """``VecResidualPI`` over ``venv``: the policy's actions are residuals around
-    ``residual``'s PIs, whose actions it observes (``controllers.rl.residual``)."""
+    ``residual``'s PIs, whose actions it observes (``cryo_gym.controllers.rl.residual``)."""
     base = _wrapper_base()
     space = venv.observation_space
     low = np.concatenate([space.low, -np.ones(3, np.float32)])

@@ -3,8 +3,8 @@
 Those runs trained on the physical env with gymnasium's ``RescaleAction`` to [-1, 1]^3 and
 SB3's ``VecNormalize`` of the observations; ``evaluation_wrappers`` rebuilds both on the
 runner's env with the saved statistics frozen (``FrozenObsNormalization``). Runs of
-``CryoColdBoxNormalized-v0`` (the current ``rl train``, ``controllers.rl.vec``) use the
-normalised env's maps instead (``controllers.rl.policy.normalized_env_maps``).
+``CryoColdBoxNormalized-v0`` (the current ``rl train``, ``cryo_gym.controllers.rl.vec``) use the
+normalised env's maps instead (``cryo_gym.controllers.rl.policy.normalized_env_maps``).
 """
 
 from __future__ import annotations

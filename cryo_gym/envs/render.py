@@ -1,6 +1,6 @@
 """The cold box's episode figure: the outputs against their set-points (left column) and
 the inputs and the heat load (right column), one quantity and one unit per axis. The env's
-``render()`` and ``evaluation.plot_episode`` both draw it with ``figure``.
+``render()`` and ``cryo_gym.evaluation.plot_episode`` both draw it with ``figure``.
 
 Inputs are drawn as the plant receives them, held over each control step (zero-order hold,
 ``drawstyle="steps-post"``); the load and the set-points are piecewise-constant profiles

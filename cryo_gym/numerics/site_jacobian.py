@@ -21,7 +21,7 @@ values (a_i, y_i) come from the same replay with the calls kept. The result equa
 CasADi's per-direction derivative wrappers of an external become its Jacobian call, one
 per point. The plant uses both (``cryo_gym.plant``, ``derivatives="sites"``).
 ``site_gradient`` is CasADi's reverse mode of a scalar cost with the same rewrite of its
-reverse wrappers (the local NMPC's cost gradient, ``controllers.nmpc.problem``).
+reverse wrappers (the local NMPC's cost gradient, ``cryo_gym.controllers.nmpc.problem``).
 """
 
 from __future__ import annotations

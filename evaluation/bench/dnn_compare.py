@@ -1,7 +1,8 @@
 """The paper's closed-loop comparison of section 5: the DNN for S1 inside the hierarchy.
 
     cryo-gym dnn compare [--scenario paper-pulses] [--model PATH] [--out DIR]
-                         [--figures DIR] [--episode-length S] [--seed S] [--jobs J] [--json]
+                         [--figures DIR] [--episode-length S] [--seed S] [--jobs J]
+                         [--backend process|ray] [--address ADDR] [--fresh] [--json]
 
 Runs three episodes on one scenario (seed 0 by default): ``hier-fg`` at 2 s (S1 and S4 by
 their NMPCs, the fast gradient), ``hier-dnn`` at 2 s and ``hier-dnn`` at 0.7 s (S1 by the
@@ -28,14 +29,22 @@ The S1 time per update is the hierarchy's own accounting (``UpdateStats.solve_ti
 reported by ``HierarchicalController.statistics()`` as ``local_time_per_update_s``). With
 ``--jobs 1`` (default) the runs are sequential, so the times are not disturbed by each
 other; ``--jobs 2`` runs them side by side on two cores.
+
+The episodes run on the sweep executor (``cryo_gym.evaluation.executor``: ``--jobs`` local
+workers, or ``--backend ray [--address ADDR]``), and each one's record is kept in
+``OUT/episodes`` as it finishes, keyed by the run, the scenario's content, the seed, the
+episode length, the model file's content and the package version: run again, the command
+reuses what is there (a killed comparison resumes; ``--fresh`` reruns everything). A
+reused record keeps the times measured when it ran.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
 import re
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -48,7 +57,8 @@ if TYPE_CHECKING:
 
 RUNS: tuple[tuple[str, float], ...] = (("hier-fg", 2.0), ("hier-dnn", 2.0), ("hier-dnn", 0.7))
 OUTPUTS = (("LTB131", "%"), ("TTb108", "K"), ("TTb130", "K"))
-# The runner's action columns (evaluation.plots.episode_history): CV155, NCR22_a, DeltaP156.
+# The runner's action columns (cryo_gym.evaluation.plots.episode_history): CV155, NCR22_a,
+# DeltaP156.
 INPUTS = (("NCR22_a", "W", 1), ("CV155", "%", 0), ("DeltaP156", "bar", 2))
 
 
@@ -62,8 +72,8 @@ def run_one(job: tuple[str, float, str, str | None, int, float | None, bool]) ->
     the per-update series (``series``: t, S1 time, S1 solves, update time, network time)
     and the traces of the overlay figure (``traces``)."""
     controller, period, scenario, model, seed, episode_length, progress = job
-    from controllers import make_controller
-    from evaluation import run_episode
+    from cryo_gym.controllers import make_controller
+    from cryo_gym.evaluation import run_episode
 
     kw: dict[str, Any] = {"model": model} if controller == "hier-dnn" and model else {}
     ctrl = make_controller(controller, period=period, **kw)
@@ -199,9 +209,15 @@ def compare(
     episode_length: float | None = None,
     jobs: int = 1,
     progress: bool = True,
+    backend: str = "process",
+    address: str | None = None,
+    fresh: bool = False,
 ) -> dict[str, Any]:
-    """Run the three episodes, write the table, JSON and figures; returns the JSON record."""
-    from controllers.dnn.controller import default_model_path
+    """Run the three episodes (those kept in ``out/episodes`` reused unless ``fresh``),
+    write the table, JSON and figures; returns the JSON record."""
+    from cryo_gym.controllers.dnn.controller import default_model_path
+    from cryo_gym.evaluation.executor import Executor, content_key, run_stored
+    from cryo_gym.scenarios import get_scenario
 
     out = Path(out)
     fig_dir = Path(figures) if figures is not None else out
@@ -210,20 +226,22 @@ def compare(
     model_path = str(Path(model) if model else default_model_path())
     jobs_list = [(c, p, scenario, model_path, seed, episode_length, progress and jobs == 1)
                  for c, p in RUNS]  # fmt: skip
+    scenario_content = dataclasses.asdict(get_scenario(scenario))
+    model_hash = hashlib.sha256(Path(model_path).read_bytes()).hexdigest()
+    keys = [content_key("dnn-compare", list(j[:2]), j[2], j[4], j[5], scenario_content,
+                        model_hash) for j in jobs_list]  # fmt: skip
+    executor = Executor(backend=backend, workers=jobs, address=address)
     t0 = time.perf_counter()
-    records: list[dict[str, Any]] = []
-    if jobs == 1:
-        records = [run_one(j) for j in jobs_list]
-    else:
-        with ProcessPoolExecutor(max_workers=jobs) as pool:
-            futures = {pool.submit(run_one, j): i for i, j in enumerate(jobs_list)}
-            done: dict[int, dict[str, Any]] = {}
-            for f in as_completed(futures):
-                done[futures[f]] = rec = f.result()
-                if progress:
-                    print(f"done: {rec['label']} in {rec['episode_wall_s']:.0f} s "
-                          f"({time.perf_counter() - t0:.0f} s)", file=sys.stderr)  # fmt: skip
-            records = [done[i] for i in range(len(jobs_list))]
+
+    def line(n: int, total: int, rec: dict[str, Any]) -> None:
+        if progress:
+            print(f"done: {rec['label']} in {rec['episode_wall_s']:.0f} s "
+                  f"({time.perf_counter() - t0:.0f} s)", file=sys.stderr)  # fmt: skip
+
+    records = run_stored(run_one, jobs_list, keys, executor, out / "episodes", fresh, line)
+    if executor.throughput.skipped and progress:
+        print(f"{executor.throughput.skipped} of {len(jobs_list)} episodes reused from "
+              f"{out / 'episodes'} (--fresh reruns them)", file=sys.stderr)  # fmt: skip
     length = f", first {episode_length:g} s" if episode_length else ""
     title = f"{scenario}{length}, seed {seed}: hierarchy with S1 by NMPC or by DNN"
     stem = re.sub(r"[^A-Za-z0-9_.-]", "_", Path(scenario).stem)
@@ -240,6 +258,8 @@ def compare(
         "episode_length": episode_length,
         "model": model_path,
         "jobs": jobs,
+        "backend": backend,
+        "episodes_reused": executor.throughput.skipped,
         "wall_s": time.perf_counter() - t0,
         "runs": [{k: v for k, v in r.items() if k not in ("traces", "series")} for r in records],
         "figures": figs,

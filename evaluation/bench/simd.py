@@ -1,6 +1,6 @@
 """us per plant call of the env's plant functions mapped over n plants: CasADi's serial
 map of the compiled function against ``numerics.simd_map``'s lane-parallel C, side by side
-and checked bitwise (``python -m evaluation.bench.simd [--n 64] [--runs 7]``)."""
+and checked bitwise (``python -m cryo_gym.evaluation.bench.simd [--n 64] [--runs 7]``)."""
 
 from __future__ import annotations
 

@@ -53,16 +53,16 @@ import casadi as ca
 import gymnasium as gym
 import numpy as np
 
-from controllers import DecentralizedPI
-from controllers.hierarchy.agents import AgentQuery
-from controllers.nmpc.local import SOLVERS, LocalNMPC
-from controllers.nmpc.problem import LocalProblem, ProblemData
+from cryo_gym.controllers import DecentralizedPI
+from cryo_gym.controllers.hierarchy.agents import AgentQuery
+from cryo_gym.controllers.nmpc.local import SOLVERS, LocalNMPC
+from cryo_gym.controllers.nmpc.problem import LocalProblem, ProblemData
+from cryo_gym.evaluation.bench.solve_events import EventProbe, SolveEvents, clock_gaps
 from cryo_gym.numerics.buffers import Buffered
 from cryo_gym.numerics.codegen import compiled
 from cryo_gym.parameters import PlantParams
 from cryo_gym.plant import ColdBoxPlant, shared_plant
 from cryo_gym.signals import action_to_plant, subsystem_inputs
-from evaluation.bench.solve_events import EventProbe, SolveEvents, clock_gaps
 
 EPS = 1e-3
 PAPER_N_MAX = 50

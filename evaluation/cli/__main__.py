@@ -1,7 +1,7 @@
-"""``python -m evaluation.cli``: the ``cryo-gym`` command."""
+"""``python -m cryo_gym.evaluation.cli``: the ``cryo-gym`` command."""
 
 import sys
 
-from evaluation.cli.commands import main
+from cryo_gym.evaluation.cli.commands import main
 
 sys.exit(main())

@@ -1,14 +1,14 @@
 """``cryo-gym bench-env``, ``bench-plant`` and ``solver-benchmark``: the speed benchmarks
-(``evaluation.bench``), text or --json."""
+(``cryo_gym.evaluation.bench``), text or --json."""
 
 from __future__ import annotations
 
 import argparse
 from typing import Any
 
+from cryo_gym.evaluation.cli.options import OptionError, in_range
 from cryo_gym.fileio import quote
 from cryo_gym.signals import CONTROL_PERIOD_RANGE
-from evaluation.cli.options import OptionError, in_range
 
 
 def add_parsers(sub: Any) -> None:
@@ -73,7 +73,7 @@ def add_parsers(sub: Any) -> None:
 
 def bench_plant_command(args: argparse.Namespace) -> dict[str, Any]:
     """Run ``cryo-gym bench-plant``; returns the JSON record."""
-    from evaluation.bench.plant import bench_plant
+    from cryo_gym.evaluation.bench.plant import bench_plant
 
     in_range("--seconds", args.seconds, 10.0, 1e5, "s")
     in_range("--runs", args.runs, 1, 50, "")
@@ -90,7 +90,7 @@ def bench_plant_command(args: argparse.Namespace) -> dict[str, Any]:
 
 def bench_env_command(args: argparse.Namespace) -> dict[str, Any]:
     """Run ``cryo-gym bench-env``; returns the JSON record."""
-    from evaluation.bench.plant import bench_env
+    from cryo_gym.evaluation.bench.plant import bench_env
 
     in_range("--steps", args.steps, 10, 100000, "")
     in_range("--runs", args.runs, 1, 50, "")
@@ -118,7 +118,7 @@ def bench_env_command(args: argparse.Namespace) -> dict[str, Any]:
 
 def solver_benchmark_command(args: argparse.Namespace) -> dict[str, Any]:
     """Run ``cryo-gym solver-benchmark``; returns the JSON record."""
-    from evaluation.bench.solver import run_solver_benchmark
+    from cryo_gym.evaluation.bench.solver import run_solver_benchmark
 
     in_range("--n-data", args.n_data, 1, 100000, "")
     in_range("--seed", args.seed, 0, 2**63 - 1, "")
@@ -134,18 +134,18 @@ def solver_benchmark_command(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def print_solver_benchmark(rec: dict[str, Any]) -> None:
-    from evaluation.bench.solver import markdown_table
+    from cryo_gym.evaluation.bench.solver import markdown_table
 
     print(markdown_table(rec))
 
 
 def print_bench_env_record(rec: dict[str, Any]) -> None:
-    from evaluation.bench.plant import print_bench_env
+    from cryo_gym.evaluation.bench.plant import print_bench_env
 
     print_bench_env(rec)
 
 
 def print_bench_plant_record(rec: dict[str, Any]) -> None:
-    from evaluation.bench.plant import print_bench
+    from cryo_gym.evaluation.bench.plant import print_bench
 
     print_bench(rec)

@@ -10,7 +10,7 @@ Subcommands:
   leaderboard       every controller on every scenario and seed (``leaderboard``)
   dnn               DNN imitation of S1's NMPC: generate, train, table2, bench, compare (``dnn``)
   observe           the heat-load and state estimator beside a controller (``observe``)
-  robustness        J_c_cl over seeds and load shifts (``evaluation.robustness``)
+  robustness        J_c_cl over seeds and load shifts (``cryo_gym.evaluation.robustness``)
   hierarchy-benchmark  the hierarchy against PI and decentralised NMPC (its own module)
 
 Every value in JSON output is SI (Pa, K, kg/s, W, J/kg; openings and level in %).
@@ -18,7 +18,7 @@ Exit status: 0 done; 2 a bad option value (the message names the option and its 
 range), a request that has no answer in range (``steady-state``: no steady state holds the
 level with the unknown inside its range), or an output file that cannot be written
 (checked before running); 1 a solver failure, or a run whose controller failed more than
-``evaluation.runner.FAILED_UPDATE_SHARE`` of its updates (the record is printed first,
+``cryo_gym.evaluation.runner.FAILED_UPDATE_SHARE`` of its updates (the record is printed first,
 ``controller_failed: true``).
 """
 
@@ -30,17 +30,17 @@ import sys
 from collections.abc import Callable, Sequence
 from typing import Any
 
-import evaluation.cli.bench as bench
-import evaluation.cli.dnn as dnn
-import evaluation.cli.leaderboard as leaderboard
-import evaluation.cli.observe as observe
-import evaluation.cli.rl as rl
-import evaluation.cli.run as run
-import evaluation.cli.steady_state as steady_state
+import cryo_gym.evaluation.cli.bench as bench
+import cryo_gym.evaluation.cli.dnn as dnn
+import cryo_gym.evaluation.cli.leaderboard as leaderboard
+import cryo_gym.evaluation.cli.observe as observe
+import cryo_gym.evaluation.cli.rl as rl
+import cryo_gym.evaluation.cli.run as run
+import cryo_gym.evaluation.cli.steady_state as steady_state
 from cryo_gym import jsonio
+from cryo_gym.evaluation.cli.options import OptionError
+from cryo_gym.evaluation.runner import FAILED_UPDATE_SHARE
 from cryo_gym.extras import MissingExtraError
-from evaluation.cli.options import OptionError
-from evaluation.runner import FAILED_UPDATE_SHARE
 
 Command = tuple[Callable[[argparse.Namespace], dict[str, Any]], Callable[[dict[str, Any]], None]]
 
@@ -58,8 +58,8 @@ COMMANDS: dict[str, Command] = {  # subcommand -> (run it and return the record,
 
 
 FORWARDED = {  # subcommand -> module whose main(argv, prog) takes the rest of the line
-    "robustness": "evaluation.robustness",
-    "hierarchy-benchmark": "evaluation.hierarchy_benchmark",
+    "robustness": "cryo_gym.evaluation.robustness",
+    "hierarchy-benchmark": "cryo_gym.evaluation.hierarchy_benchmark",
 }
 
 

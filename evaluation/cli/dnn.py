@@ -14,9 +14,9 @@
   cryo-gym dnn export   --format onnx|st [--model NAME|PATH] --out DIR [--n N] [--seed S]
                         [--json]
 
-``generate`` writes a sharded data set of closed-loop S1 solves (``controllers.dnn.generate``)
-and resumes a killed run when called again with the same arguments; called again with more
-``--episodes`` (same other arguments), it grows the data set.
+``generate`` writes a sharded data set of closed-loop S1 solves
+(``cryo_gym.controllers.dnn.generate``) and resumes a killed run when called again with the
+same arguments; called again with more ``--episodes`` (same other arguments), it grows the data set.
 
 ``train`` fits one network (or the three of Table 2 with ``--arch all``) on the successful
 samples of a data set written by ``dnn generate`` and saves ``nn-<L>-<H>.npz`` in ``--out``
@@ -25,7 +25,7 @@ with the architecture, scaling, input/output names and the data set's manifest h
 ``--force`` is given.
 ``compare`` runs hier-fg at 2 s, hier-dnn at 2 s and at 0.7 s on one scenario and writes
 the J_c_cl table, the overlay figure and the S1 computation-time figure
-(``evaluation.bench.dnn_compare``).
+(``cryo_gym.evaluation.bench.dnn_compare``).
 ``table2`` prints the paper's Table 2 from the model files in ``--models``: markdown, or
 with ``--json`` one object with ``rows``, each with ``structure``, ``architecture``,
 ``val_mse``, ``train_time_s``, ``n_train``, ``n_val``, ``epochs``.
@@ -38,9 +38,9 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from controllers.dnn.train import STRUCTURES, parse_arch
+from cryo_gym.controllers.dnn.train import STRUCTURES, parse_arch
+from cryo_gym.evaluation.cli.options import OptionError, in_range, writable_folder
 from cryo_gym.signals import CONTROL_PERIOD_RANGE
-from evaluation.cli.options import OptionError, in_range, writable_folder
 
 DEFAULT_MODELS = Path("out/dnn/models")
 DEFAULT_DATA = Path("out/dnn/data")
@@ -55,7 +55,8 @@ def add_parser(sub: Any) -> None:
     ge.add_argument("--out", default=str(DEFAULT_DATA), help="data set folder")
     ge.add_argument("--episodes", type=int, default=4, help="episodes [1, 100000]")
     ge.add_argument("--seed", type=int, default=0, help="data set seed >= 0")
-    ge.add_argument("--workers", type=int, default=1, help="local processes [1, 256]")
+    ge.add_argument("--workers", type=int, default=1,
+                    help="local worker processes [1, 64] (1: in this process)")  # fmt: skip
     ge.add_argument("--backend", choices=["process", "ray"], default="process")
     ge.add_argument("--address", help="Ray cluster address (with --backend ray)")
     ge.add_argument("--episode-length", type=float, default=600.0,
@@ -117,6 +118,18 @@ def add_parser(sub: Any) -> None:
     cp.add_argument("--seed", type=int, default=0, help="episode seed >= 0")
     cp.add_argument("--jobs", type=int, default=1,
                     help="processes [1, 3] (1: sequential, undisturbed timings)")  # fmt: skip
+    cp.add_argument(
+        "--backend",
+        choices=["process", "ray"],
+        default="process",
+        help="where the episodes run: local workers (default) or a Ray cluster",
+    )
+    cp.add_argument("--address", help="Ray cluster address (with --backend ray)")
+    cp.add_argument(
+        "--fresh",
+        action="store_true",
+        help="rerun every episode (ignore the records kept in OUT/episodes)",
+    )
     cp.add_argument("--no-progress", action="store_true")
     cp.add_argument("--json", action="store_true", help="print one JSON object")
 
@@ -135,8 +148,8 @@ def train_command(args: argparse.Namespace) -> dict[str, Any]:
     """Train and save; returns {"models": [...], "rows": [...]}."""
     import numpy as np
 
-    from controllers.dnn.dataset import ShardedDataset
-    from controllers.dnn.train import TrainConfig, train
+    from cryo_gym.controllers.dnn.dataset import ShardedDataset
+    from cryo_gym.controllers.dnn.train import TrainConfig, train
 
     if not 1 <= args.epochs <= 1_000_000:
         raise OptionError(f"--epochs must be in [1, 1e6], got {args.epochs}")
@@ -174,7 +187,7 @@ def train_command(args: argparse.Namespace) -> dict[str, Any]:
         check_columns(ds, data, spec)
     except (FileNotFoundError, ValueError) as err:
         raise OptionError(f"--data: {err}") from err
-    from controllers.dnn.generate import hierarchy_kwargs
+    from cryo_gym.controllers.dnn.generate import hierarchy_kwargs
 
     ok = np.asarray(data["success"], bool)
     meta = {
@@ -255,7 +268,7 @@ def table_row(model: Any) -> dict[str, Any]:
 
 
 def table2_command(args: argparse.Namespace) -> dict[str, Any]:
-    from controllers.dnn.model import DNNModel
+    from cryo_gym.controllers.dnn.model import DNNModel
 
     files = sorted(Path(args.models).glob("nn-*.npz"))
     if not files:
@@ -289,11 +302,12 @@ def generate_command(args: argparse.Namespace) -> dict[str, Any]:
     """Generate (or resume) a data set; returns its manifest summary and the speed."""
     import time
 
-    from controllers.dnn.dataset import ShardedDataset
-    from controllers.dnn.generate import DATA_DESIGNS, feature_config, make_config
+    from cryo_gym.controllers.dnn.dataset import ShardedDataset
+    from cryo_gym.controllers.dnn.generate import DATA_DESIGNS, feature_config, make_config
+    from cryo_gym.evaluation.executor import Executor
 
     for opt, v, lo, hi in (("--episodes", args.episodes, 1, 100_000),
-                           ("--workers", args.workers, 1, 256)):  # fmt: skip
+                           ("--workers", args.workers, 1, 64)):  # fmt: skip
         if not lo <= v <= hi:
             raise OptionError(f"{opt} must be in [{lo}, {hi}], got {v}")
     if args.seed < 0:
@@ -308,17 +322,24 @@ def generate_command(args: argparse.Namespace) -> dict[str, Any]:
                       dt=args.dt, hierarchy_setting=args.hierarchy_setting)  # fmt: skip
     cfg["features"] = feature_config(cfg)
     ds = ShardedDataset(args.out)
+    try:
+        executor = Executor(backend=args.backend, workers=args.workers, address=args.address)
+    except ValueError as err:
+        raise OptionError(f"--backend: {err}") from err
     t0 = time.perf_counter()
     try:
-        m = ds.generate("controllers.dnn.generate:hierarchy_episode", args.episodes, args.seed,
-                        cfg, workers=args.workers, backend=args.backend, address=args.address,
+        source = "cryo_gym.controllers.dnn.generate:hierarchy_episode"
+        m = ds.generate(source, args.episodes, args.seed, cfg, executor=executor,
                         progress=not args.no_progress)  # fmt: skip
     except ValueError as err:
         raise OptionError(f"--out: {err}") from err
     wall = time.perf_counter() - t0
     made = len(ds.last_run["generated"])
-    # Samples made in this call per second and worker (the mean shard size times made).
-    per_worker = m["n_samples"] * made / max(len(m["shards"]), 1) / wall / args.workers
+    # Samples made in this call per second, in total and per worker: the workers that ran
+    # (Ray: the CPUs the cluster offered), not the --workers asked for.
+    workers = executor.throughput.workers if made else None
+    rate = m["n_samples"] * made / max(len(m["shards"]), 1) / wall
+    per_worker = rate / workers if made and workers else None
     return {
         "out": str(ds.out), "hash": m["hash"], "complete": m["complete"],
         "episodes": len(m["shards"]), "episodes_generated_now": made,
@@ -326,7 +347,8 @@ def generate_command(args: argparse.Namespace) -> dict[str, Any]:
         "shards_adopted": len(ds.last_run["adopted"]),
         "manifest_rebuilt": ds.last_run["manifest_rebuilt"],
         "n_samples": m["n_samples"], "n_failed": m["n_failed"], "wall_s": wall,
-        "samples_per_s_per_worker": per_worker if made else None,
+        "workers": workers, "samples_per_s": rate if made else None,
+        "samples_per_s_per_worker": per_worker,
         "hours_for_900k_per_worker": 9e5 / per_worker / 3600 if made and per_worker else None,
     }  # fmt: skip
 
@@ -337,13 +359,13 @@ def bench_command(args: argparse.Namespace) -> dict[str, Any]:
 
     import numpy as np
 
-    from controllers.dnn.controller import resolve_model
-    from controllers.dnn.dataset import ShardedDataset
-    from controllers.dnn.features import FeatureSpec
-    from controllers.dnn.model import DNNModel, name_mismatch
-    from controllers.hierarchy.agents import stage_cost
-    from controllers.hierarchy.controller import hierarchy_nmpc
-    from controllers.nmpc.problem import ProblemData
+    from cryo_gym.controllers.dnn.controller import resolve_model
+    from cryo_gym.controllers.dnn.dataset import ShardedDataset
+    from cryo_gym.controllers.dnn.features import FeatureSpec
+    from cryo_gym.controllers.dnn.model import DNNModel, name_mismatch
+    from cryo_gym.controllers.hierarchy.agents import stage_cost
+    from cryo_gym.controllers.hierarchy.controller import hierarchy_nmpc
+    from cryo_gym.controllers.nmpc.problem import ProblemData
     from cryo_gym.plant import ColdBoxPlant
 
     if not 1 <= args.n <= 100_000:
@@ -413,13 +435,20 @@ def bench_command(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def compare_command(args: argparse.Namespace) -> dict[str, Any]:
-    """The closed-loop comparison of the paper's section 5 (``evaluation.bench.dnn_compare``)."""
-    from controllers.dnn.model import DNNModel
+    """The closed-loop comparison of the paper's section 5
+    (``cryo_gym.evaluation.bench.dnn_compare``)."""
+    from cryo_gym.controllers.dnn.model import DNNModel
+    from cryo_gym.evaluation.bench.dnn_compare import RUNS, compare
     from cryo_gym.scenarios import ScenarioError, get_scenario
-    from evaluation.bench.dnn_compare import RUNS, compare
 
     if not 1 <= args.jobs <= 3:
         raise OptionError(f"--jobs must be in [1, 3], got {args.jobs}")
+    if args.address is not None and args.backend != "ray":
+        raise OptionError("--address: a Ray cluster address needs --backend ray")
+    if args.backend == "ray":
+        from cryo_gym.extras import require
+
+        require("ray", "dnn compare --backend ray")
     if args.seed < 0:
         raise OptionError(f"--seed must be >= 0, got {args.seed}")
     longest = max(period for _name, period in RUNS)  # every run makes at least one step
@@ -438,7 +467,8 @@ def compare_command(args: argparse.Namespace) -> dict[str, Any]:
         writable_folder("--figures", args.figures)
     return compare(scenario=args.scenario, model=args.model, out=args.out,
                    figures=args.figures, seed=args.seed, episode_length=args.episode_length,
-                   jobs=args.jobs, progress=not args.no_progress)  # fmt: skip
+                   jobs=args.jobs, progress=not args.no_progress, backend=args.backend,
+                   address=args.address, fresh=args.fresh)  # fmt: skip
 
 
 # -- dnn export -----------------------------------------------------------------------------------
@@ -446,7 +476,7 @@ def add_export_parser(dsub: Any) -> None:
     """``cryo-gym dnn export --format onnx|st [--model NAME|PATH] --out DIR [--n N]
     [--seed S] [--json]``: the model as ``DIR/<model>.onnx`` or ``DIR/<model>.st``
     (IEC 61131-3 Structured Text), checked against the Python model on N inputs drawn in
-    its training input box (``controllers.dnn.export``)."""
+    its training input box (``cryo_gym.controllers.dnn.export``)."""
     ex = dsub.add_parser("export", help="the model as ONNX or IEC 61131-3 Structured Text, "
                          "checked against the Python model")  # fmt: skip
     ex.add_argument("--format", required=True, choices=["onnx", "st"],
@@ -461,11 +491,11 @@ def add_export_parser(dsub: Any) -> None:
 
 
 def export_command(args: argparse.Namespace) -> dict[str, Any]:
-    """Export and check; returns the record of ``controllers.dnn.export.export`` with the
+    """Export and check; returns the record of ``cryo_gym.controllers.dnn.export.export`` with the
     model's path and size."""
-    from controllers.dnn.controller import resolve_model
-    from controllers.dnn.export import export
-    from controllers.dnn.model import DNNModel
+    from cryo_gym.controllers.dnn.controller import resolve_model
+    from cryo_gym.controllers.dnn.export import export
+    from cryo_gym.controllers.dnn.model import DNNModel
 
     if not 1 <= args.n <= 1_000_000:
         raise OptionError(f"--n must be in [1, 1000000], got {args.n}")

@@ -1,13 +1,13 @@
 """``cryo-gym leaderboard``: the parser and the command (dispatched from
-``evaluation.cli.commands``)."""
+``cryo_gym.evaluation.cli.commands``)."""
 
 from __future__ import annotations
 
 import argparse
 from typing import Any
 
-from evaluation.cli.options import OptionError, add_executor_options, writable_folder
-from evaluation.leaderboard import (
+from cryo_gym.evaluation.cli.options import OptionError, add_executor_options, writable_folder
+from cryo_gym.evaluation.leaderboard import (
     DEFAULT_SCENARIOS,
     DEFAULT_SEEDS,
     QUICK_SCENARIOS,
@@ -70,7 +70,7 @@ def add_leaderboard_parser(sub: Any) -> None:
 
 def leaderboard_command(args: argparse.Namespace) -> dict[str, Any]:
     """Run ``cryo-gym leaderboard``; returns the JSON record."""
-    from evaluation.leaderboard import default_controllers, run_leaderboard
+    from cryo_gym.evaluation.leaderboard import default_controllers, run_leaderboard
 
     controllers = list(args.controllers or default_controllers())
     controllers += [f"rl:{d}" for d in args.rl]
@@ -103,7 +103,7 @@ def leaderboard_command(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def print_leaderboard(rec: dict[str, Any]) -> None:
-    from evaluation.leaderboard import markdown_table
+    from cryo_gym.evaluation.leaderboard import markdown_table
 
     print(markdown_table(rec))
     if "files" in rec:

@@ -1,7 +1,7 @@
 """``cryo-gym observe``: the heat-load and state estimator beside any controller.
 
 Runs ``--controller`` on ``--scenario`` with the extended Kalman filter reading the same
-observations (``evaluation.observer``), prints the RMS errors of the estimated load and
+observations (``cryo_gym.evaluation.observer``), prints the RMS errors of the estimated load and
 level, the load steps' settling times and the steady biases (``--json``: the record,
 strict JSON), and with ``--plot PNG`` draws the estimate against the truth.
 """
@@ -11,14 +11,14 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-from cryo_gym.signals import OBSERVATION_NOISE_RANGE
-from evaluation.cli.options import (
+from cryo_gym.evaluation.cli.options import (
     OptionError,
     add_import_option,
     check_png_path,
     in_range,
     parse_options,
 )
+from cryo_gym.signals import OBSERVATION_NOISE_RANGE
 
 
 def add_parser(sub: Any) -> None:
@@ -27,8 +27,8 @@ def add_parser(sub: Any) -> None:
         "observe",
         help="run the heat-load and state estimator beside a controller",
         description="Closed-loop episode of a controller with the extended Kalman filter "
-        "(controllers.estimation) beside it on the same observations: the RMS errors of the "
-        "estimated load [W] and level [%%], the settling time after each load step and the "
+        "(cryo_gym.controllers.estimation) beside it on the same observations: the RMS errors of "
+        "the estimated load [W] and level [%%], the settling time after each load step and the "
         "steady biases; --json prints one JSON object instead (docs/observer.md).",
     )
     ob.add_argument("--controller", default="pi", help="controller name (default pi)")
@@ -75,11 +75,11 @@ def add_parser(sub: Any) -> None:
 
 def command(args: argparse.Namespace) -> dict[str, Any]:
     """Run ``cryo-gym observe``; returns the JSON record."""
-    from controllers import make_controller
-    from controllers.estimation import Feedback
+    from cryo_gym.controllers import make_controller
+    from cryo_gym.controllers.estimation import Feedback
+    from cryo_gym.evaluation.observer import observe, plot_observer
     from cryo_gym.plugins import import_modules
     from cryo_gym.scenarios import ScenarioError, get_scenario
-    from evaluation.observer import observe, plot_observer
 
     if not 0 < args.dt <= 600:
         raise OptionError(f"--dt must be in (0, 600] s, got {args.dt:g}")
@@ -133,7 +133,7 @@ def _num(v: float | None, fmt: str) -> str:
 
 def print_record(rec: dict[str, Any]) -> None:
     """The record as text."""
-    from controllers.estimation.feedback import describe_mismatch
+    from cryo_gym.controllers.estimation.feedback import describe_mismatch
 
     print(f"EKF beside {rec['controller']} on {rec['scenario']}, dt = {rec['dt']:g} s, seed "
           f"{rec['seed']}, sensor noise {rec['observation_noise']:g} x, model mismatch "

@@ -55,7 +55,7 @@ def add_import_option(parser: Any) -> None:
 
 
 def add_executor_options(parser: Any) -> None:
-    """The sweep executor's options (``evaluation.executor``): ``--backend``,
+    """The sweep executor's options (``cryo_gym.evaluation.executor``): ``--backend``,
     ``--address``, ``--fresh`` and ``--import``."""
     parser.add_argument(
         "--backend", choices=["process", "ray"], default="process",

@@ -1,5 +1,5 @@
 """``cryo-gym rl train``: the parser and the command (dispatched from
-``evaluation.cli.commands``)."""
+``cryo_gym.evaluation.cli.commands``)."""
 
 from __future__ import annotations
 
@@ -7,12 +7,12 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from controllers.rl.hyperparams import ALGOS
-from controllers.rl.scenarios import VALIDATION_SCENARIOS
-from controllers.rl.train import DEFAULT_SCENARIOS
-from controllers.rl.vec import VEC_ENVS
+from cryo_gym.controllers.rl.hyperparams import ALGOS
+from cryo_gym.controllers.rl.scenarios import VALIDATION_SCENARIOS
+from cryo_gym.controllers.rl.train import DEFAULT_SCENARIOS
+from cryo_gym.controllers.rl.vec import VEC_ENVS
+from cryo_gym.evaluation.cli.options import OptionError, writable_folder
 from cryo_gym.fileio import quote
-from evaluation.cli.options import OptionError, writable_folder
 
 SAVED = ("config.json", "policy.npz", "model.zip")
 
@@ -90,8 +90,8 @@ def add_rl_parser(sub: Any) -> None:
 
 def rl_command(args: argparse.Namespace) -> dict[str, Any]:
     """Run ``cryo-gym rl train``; returns the record saved as config.json."""
-    from controllers.rl.train import train
-    from evaluation.runner import score
+    from cryo_gym.controllers.rl.train import train
+    from cryo_gym.evaluation.runner import score
 
     out = args.out or f"runs/{args.algo}"
     saved = [f for f in SAVED if (Path(out) / f).exists()]

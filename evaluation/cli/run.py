@@ -1,19 +1,19 @@
 """``cryo-gym run``: a controller on a scenario, scored with J_c_cl (text, or --json: the
-record of ``evaluation.runner.EpisodeResult.summary``, docs/evaluation.md)."""
+record of ``cryo_gym.evaluation.runner.EpisodeResult.summary``, docs/evaluation.md)."""
 
 from __future__ import annotations
 
 import argparse
 from typing import Any
 
-from cryo_gym.signals import OBSERVATION_NOISE_RANGE
-from evaluation.cli.options import (
+from cryo_gym.evaluation.cli.options import (
     OptionError,
     add_import_option,
     check_png_path,
     in_range,
     parse_options,
 )
+from cryo_gym.signals import OBSERVATION_NOISE_RANGE
 
 
 def add_parser(sub: Any) -> None:
@@ -65,10 +65,10 @@ def add_parser(sub: Any) -> None:
 
 def command(args: argparse.Namespace) -> dict[str, Any]:
     """Run ``cryo-gym run``; returns the JSON record."""
-    from controllers import make_controller
+    from cryo_gym.controllers import make_controller
+    from cryo_gym.evaluation import plot_episode, run_episode
     from cryo_gym.plugins import import_modules
     from cryo_gym.scenarios import ScenarioError, get_scenario
-    from evaluation import plot_episode, run_episode
 
     if not 0 < args.dt <= 600:
         raise OptionError(f"--dt must be in (0, 600] s, got {args.dt:g}")

@@ -6,9 +6,9 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
+from cryo_gym.evaluation.cli.options import OptionError, in_range
 from cryo_gym.parameters import BAR
 from cryo_gym.signals import HEATER_RANGE, REFERENCE_CV155, REFERENCE_LEVEL
-from evaluation.cli.options import OptionError, in_range
 
 
 class NoSteadyStateError(OptionError):

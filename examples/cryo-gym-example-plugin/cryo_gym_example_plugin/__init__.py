@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from controllers import Controller
+from cryo_gym.controllers import Controller
 from cryo_gym.scenarios import Scenario
 from cryo_gym.signals import INPUTS, REFERENCE_ACTION
 

@@ -1371,7 +1371,7 @@ def api_probes() -> list[Probe]:
                 """), expect="either" if valid_maybe else "error", names=(kw,),
                 group="api gym.make")  # fmt: skip
     for kw, v in (("observe_load", "'yes'"), ("observe_load", "2"), ("info_level", "'all'"),
-                  ("render_mode", "'human'"), ("setpoints", "{'XYZ': 1}"),
+                  ("setpoints", "{'XYZ': 1}"),
                   ("setpoints", "{'LTB131': float('nan')}"), ("setpoints", "[1, 2]"),
                   ("setpoints", "{'LTB131': 1e9}"), ("params", "{'a': 1}"),
                   ("scenario", "''"), ("scenario", "42"), ("scenario", "'nope'"),
@@ -1381,6 +1381,15 @@ def api_probes() -> list[Probe]:
             env = gym.make("CryoColdBox-v0", {kw}={v}, episode_length=4)
             env.reset(seed=0)
             """), names=(name, kw), group="api gym.make")  # fmt: skip
+    # "human" is one of the env's documented render modes (a window where there is a
+    # display): accepted, and a step with it gives a finite result.
+    add("gym.make render_mode='human'", D("""
+        env = gym.make("CryoColdBox-v0", render_mode="human", episode_length=4)
+        env.reset(seed=0)
+        obs, r, term, trunc, info = env.step(env.action_space.sample())
+        if not np.all(np.isfinite(obs)) or not np.isfinite(r):
+            silent("non-finite result with render_mode='human'")
+        """), expect="ok", group="api gym.make")  # fmt: skip
     states = {"zeros": "np.zeros(n)", "NaN": "np.full(n, np.nan)", "inf": "x0 + np.inf",
               "wrong shape": "np.zeros(n + 1)", "2-D": "x0[None, :]", "string": "'abc'",
               "negative": "-x0", "huge": "x0 * 1e6", "one NaN": "np.r_[np.nan, x0[1:]]",
@@ -1450,16 +1459,27 @@ def api_probes() -> list[Probe]:
                "huge": "np.full(3, 1e300)", "int64 big": "np.full(3, 2**62)"}  # fmt: skip
     for aname, expr in actions.items():
         clipped_ok = aname in ("huge", "int64 big")
-        add(f"action {aname} (single)", D(f"""
-            env = gym.make("CryoColdBox-v0", episode_length=4)
-            env.reset(seed=0)
-            obs, r, term, trunc, info = env.step({expr})
-            if not np.all(np.isfinite(obs)) or not np.isfinite(r):
-                silent(f"non-finite result: {{info.get('termination_reason')}}")
-            if not {clipped_ok}:
-                silent(f"accepted: applied {{info.get('applied_action')}}")
-            """), expect="either" if clipped_ok else "error", names=("action",),
-            group="api actions")  # fmt: skip
+        if aname == "2-D":  # (1, 3), as a batched policy returns it: documented as accepted
+            add("action 2-D (single)", D(f"""
+                env = gym.make("CryoColdBox-v0", episode_length=4)
+                env.reset(seed=0)
+                a = {expr}
+                obs, r, term, trunc, info = env.step(a)
+                want = np.clip(a.reshape(-1), env.action_space.low, env.action_space.high)
+                if not np.allclose(info.get("applied_action"), want):
+                    silent(f"a (1, 3) action misread: applied {{info.get('applied_action')}}")
+                """), expect="ok", group="api actions")  # fmt: skip
+        else:
+            add(f"action {aname} (single)", D(f"""
+                env = gym.make("CryoColdBox-v0", episode_length=4)
+                env.reset(seed=0)
+                obs, r, term, trunc, info = env.step({expr})
+                if not np.all(np.isfinite(obs)) or not np.isfinite(r):
+                    silent(f"non-finite result: {{info.get('termination_reason')}}")
+                if not {clipped_ok}:
+                    silent(f"accepted: applied {{info.get('applied_action')}}")
+                """), expect="either" if clipped_ok else "error", names=("action",),
+                group="api actions")  # fmt: skip
         if aname not in BATCHED_ACTIONS:
             continue
         add(f"action {aname} (batched)", D(f"""

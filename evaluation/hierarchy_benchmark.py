@@ -3,7 +3,7 @@
     python -m cryo_gym.evaluation.hierarchy_benchmark [--quick] [--jobs 2] [--out results/hierarchy]
         [--controllers pi,nmpc-fg,...] [--scenarios paper-pulses,...] [--ablation]
         [--option KEY=VALUE ...]   (options of hier-fg / hier-ipopt)
-        [--backend process|ray] [--address ADDR] [--fresh]
+        [--backend process|ray] [--address ADDR] [--fresh] [--import MODULE ...]
     cryo-gym hierarchy-benchmark ...   (the same command)
 
 Runs every (controller, scenario) episode at dt = 2 s, seed 0, on ``--jobs`` workers of the
@@ -185,6 +185,9 @@ def main(
     ap.add_argument("--address", default=None, help="a running Ray cluster (--backend ray)")
     ap.add_argument("--fresh", action="store_true",
                     help="rerun every episode (default: reuse those in OUT/episodes)")  # fmt: skip
+    from cryo_gym.evaluation.cli.options import add_import_option
+
+    add_import_option(ap)
     ap.add_argument("--out", default="results/hierarchy", help="output directory")
     ap.add_argument("--figure", default="docs/img/hierarchy-paper-pulses.png",
                     help="overlay figure (default: the one in docs/hierarchy.md)")  # fmt: skip
@@ -196,9 +199,11 @@ def main(
     if not 1 <= args.jobs <= 64:
         ap.error(f"--jobs must be in [1, 64], got {args.jobs}")
     from cryo_gym.evaluation.executor import check_backend_args
+    from cryo_gym.plugins import import_modules
 
     try:
         check_backend_args(args.backend, args.address)
+        import_modules(args.imports)
     except ValueError as err:
         ap.error(str(err))
     if args.sensitivity:
@@ -232,7 +237,8 @@ def main(
         keys = [content_key(list(j), dataclasses.asdict(get_scenario(j[1]))) for j in jobs]
     except ValueError as err:  # an unknown scenario, before any episode
         ap.error(str(err))
-    executor = Executor(backend=args.backend, workers=args.jobs, address=args.address)
+    executor = Executor(backend=args.backend, workers=args.jobs, address=args.address,
+                        imports=args.imports)  # fmt: skip
 
     def line(n: int, total: int, rec: dict[str, Any]) -> None:
         print(f"[{n}/{total}] {rec['label']} {rec['scenario']}: J_c_cl {rec['J_c_cl']:,.1f}",

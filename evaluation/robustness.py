@@ -4,12 +4,13 @@
                                      [--load-offsets -1,-0.5,0,0.5,1] [--model PATH]
                                      [--observation-noise X] [--jobs J] [--out DIR] [--json]
                                      [--backend process|ray] [--address ADDR] [--fresh]
+                                     [--import MODULE ...]
     python -m cryo_gym.evaluation.robustness --suite [--runs hier-fg@2 ...] [--scenarios a,b,...]
                                      [--seeds 0,1,2] [--load-offsets -1,0,1]
                                      [--baselines pi@2,pi-classic@2] [--episode-length S]
                                      [--model PATH] [--observation-noise X] [--jobs J]
                                      [--out DIR] [--json] [--backend process|ray]
-                                     [--address ADDR] [--fresh]
+                                     [--address ADDR] [--fresh] [--import MODULE ...]
 
 (``cryo-gym robustness ...`` is the same command.)
 
@@ -29,7 +30,9 @@ processes, or a Ray cluster with ``--backend ray [--address ADDR]``). Each episo
 is kept in ``OUT/episodes/`` as it finishes, under a hash of the run spec, the scenario's
 content, seed, shift, noise, episode length, a model file's content and the package
 version: a killed sweep run again resumes where it stopped, and a sweep that shares
-episodes with an earlier one reuses them (``--fresh`` reruns every episode).
+episodes with an earlier one reuses them (``--fresh`` reruns every episode). ``--import
+MODULE`` (repeatable) imports a module first, here and in every worker, so that its
+registrations of controllers and scenarios can be named in run specs and ``--scenarios``.
 
 Writes ``robustness.md``, ``robustness.json`` and ``robustness.png`` (J_c_cl against the
 shift) to ``--out``: ``scenario``, ``load_offsets_W``, ``observation_noise``, ``runs`` (one
@@ -68,6 +71,7 @@ from typing import Any
 import numpy as np
 
 from cryo_gym import jsonio
+from cryo_gym.evaluation.cli.options import add_import_option
 from cryo_gym.evaluation.executor import check_backend_args
 from cryo_gym.signals import OBSERVATION_NOISE_RANGE
 
@@ -216,12 +220,13 @@ def _sweep(
     address: str | None,
     store: str | Path | None,
     fresh: bool,
+    imports: tuple[str, ...] = (),
 ) -> list[dict[str, Any]]:
     """Every job's record, in the order of ``todo``: the stored ones reused, the others run
     on the executor and stored as they finish; a line on stderr per finished episode."""
     from cryo_gym.evaluation.executor import Executor, run_stored
 
-    executor = Executor(backend=backend, workers=workers, address=address)
+    executor = Executor(backend=backend, workers=workers, address=address, imports=imports)
 
     def line(n: int, total: int, rec: dict[str, Any]) -> None:
         print(f"[{n}/{total}] {rec['label']} {rec['scenario']} seed {rec['seed']} "
@@ -256,13 +261,17 @@ def robustness(
     address: str | None = None,
     store: str | Path | None = None,
     fresh: bool = False,
+    imports: tuple[str, ...] = (),
 ) -> dict[str, Any]:
     """Run every (controller, offset) episode; returns the JSON record of the module.
     ``jobs`` workers of ``backend`` (``cryo_gym.evaluation.executor``); with ``store`` (a folder)
     each episode's record is kept there as it finishes and reused when run again (not with
-    ``fresh``)."""
+    ``fresh``); ``imports``: modules imported first, here and in every worker (their
+    registrations of controllers and scenarios take effect)."""
+    from cryo_gym.plugins import import_modules
     from cryo_gym.scenarios import get_scenario
 
+    import_modules(list(imports))
     get_scenario(scenario)  # a bad name fails here, before any episode
     if not offsets:
         raise ValueError("--load-offsets: at least one offset is needed")
@@ -272,7 +281,7 @@ def robustness(
     noise = _check_noise(observation_noise)
     todo = [{"spec": s, "scenario": scenario, "seed": 0, "offset": float(o), "model": model,
              "noise": noise} for s in runs for o in offsets]  # fmt: skip
-    records = _sweep(todo, jobs, backend, address, store, fresh)
+    records = _sweep(todo, jobs, backend, address, store, fresh, imports)
     summary: dict[str, dict[str, Any]] = {}
     for lab in labels:
         mine = [r for r in records if r["label"] == lab]
@@ -320,12 +329,15 @@ def suite(
     address: str | None = None,
     store: str | Path | None = None,
     fresh: bool = False,
+    imports: tuple[str, ...] = (),
 ) -> dict[str, Any]:
     """Every run and baseline on every scenario, seed (random scenarios) and load shift;
     returns the suite's JSON record (module docstring). Workers and the store as for
     ``robustness``."""
+    from cryo_gym.plugins import import_modules
     from cryo_gym.scenarios import builtin_scenarios, get_scenario
 
+    import_modules(list(imports))
     names = tuple(scenarios) if scenarios else tuple(builtin_scenarios())
     scen = {n: get_scenario(n) for n in names}  # a bad name fails here, before any episode
     if not offsets or not seeds:
@@ -344,7 +356,7 @@ def suite(
         for n in names for seed in (seeds if scen[n].random else (0,))
         for o in offsets for spec in labels
     ]  # fmt: skip
-    records = _sweep(todo, jobs, backend, address, store, fresh)
+    records = _sweep(todo, jobs, backend, address, store, fresh, imports)
     return {
         "suite": True, "scenarios": list(names), "seeds": [int(x) for x in seeds],
         "load_offsets_W": [float(o) for o in offsets], "baselines": list(baselines),
@@ -495,6 +507,7 @@ def main(
     ap.add_argument("--address", default=None, help="a running Ray cluster (--backend ray)")
     ap.add_argument("--fresh", action="store_true",
                     help="rerun every episode (default: reuse those in OUT/episodes)")  # fmt: skip
+    add_import_option(ap)
     ap.add_argument("--out", default="results/robustness")
     ap.add_argument("--json", action="store_true", help="print the JSON record")
     ap.add_argument("--figure", default=None,
@@ -520,7 +533,7 @@ def main(
     suite_mode = a.suite or a.scenarios is not None
     default = SUITE_OFFSETS if suite_mode else DEFAULT_OFFSETS
     sweep = {"backend": a.backend, "address": a.address, "fresh": a.fresh,
-             "store": Path(a.out) / "episodes"}  # fmt: skip
+             "store": Path(a.out) / "episodes", "imports": tuple(a.imports)}  # fmt: skip
     try:
         check_backend_args(a.backend, a.address)
         offsets = _floats(a.load_offsets, "--load-offsets") if a.load_offsets else default

@@ -341,3 +341,44 @@ def test_a_horizon_too_short_for_the_tail_is_refused_naming_steps() -> None:
         with pytest.raises(ValueError, match="steps"):
             make_controller("hier-fg", period=2.0, **options)
     assert make_controller("hier-fg", period=2.0, steps="2.5", tail=0).N == 1
+
+
+def test_robustness_and_hierarchy_benchmark_take_import(tmp_path, capsys, monkeypatch) -> None:
+    """--import MODULE: its registered controller and scenario can be named in the suite's
+    run specs and --scenarios (here and in the workers); a module that does not import is
+    refused naming it."""
+    import textwrap
+
+    from cryo_gym.controllers.registry import CONTROLLERS
+    from cryo_gym.evaluation import hierarchy_benchmark as hb
+    from cryo_gym.evaluation import robustness as rob
+    from cryo_gym.scenarios.registry import unregister_scenario
+
+    (tmp_path / "rob_plugins.py").write_text(textwrap.dedent("""
+        from cryo_gym.controllers import DecentralizedPI, register_controller
+        from cryo_gym.scenarios import Scenario, register_scenario
+
+        register_controller("rob-pi", lambda **kw: DecentralizedPI(**kw))
+        register_scenario("rob-quiet", Scenario("rob-quiet", 8.0, 350.0))
+    """))  # fmt: skip
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.setenv("PYTHONPATH", str(tmp_path))
+    try:
+        argv = ["--suite", "--import", "rob_plugins", "--runs", "rob-pi@2", "--baselines",
+                "pi@2", "--scenarios", "rob-quiet", "--load-offsets=0", "--jobs", "2",
+                "--out", str(tmp_path / "rob"), "--json"]  # fmt: skip
+        assert rob.main(argv) == 0
+        rec = json.loads(capsys.readouterr().out)
+        # the same PI under two names: the same episode
+        assert rec["summary"]["rob-pi@2"]["rob-quiet"]["median"] == pytest.approx(
+            rec["summary"]["pi@2"]["rob-quiet"]["median"], rel=1e-12)  # fmt: skip
+        assert hb.main(["--import", "rob_plugins", "--controllers", "rob-pi", "--scenarios",
+                        "rob-quiet", "--jobs", "1", "--out", str(tmp_path / "hb"),
+                        "--figure", str(tmp_path / "hb.png")]) == 0  # fmt: skip
+        for main in (rob.main, hb.main):
+            with pytest.raises(SystemExit):
+                main(["--import", "no_such_module_xyz", "--out", str(tmp_path / "x")])
+            assert "--import no_such_module_xyz" in capsys.readouterr().err
+    finally:
+        CONTROLLERS.pop("rob-pi", None)
+        unregister_scenario("rob-quiet")

@@ -245,8 +245,10 @@ def main(
               file=sys.stderr, flush=True)  # fmt: skip
 
     records = run_stored(_run, jobs, keys, executor, out / "episodes", args.fresh, line)
-    order = {(c, s): i for i, (c, s, _, _) in enumerate(jobs)}
-    records.sort(key=lambda r: (r["scenario"], order[(r["controller"], r["scenario"])]))
+    # by scenario, then in the order of the jobs (run_stored keeps it); a record's
+    # "controller" is the controller's own name, which a registered alias need not share
+    order = {id(r): i for i, r in enumerate(records)}
+    records.sort(key=lambda r: (r["scenario"], order[id(r)]))
     name = "ablation" if args.ablation else "results"
     (out / f"{name}.json").write_text(
         json.dumps([{k: v for k, v in r.items() if k != "traces"} for r in records], indent=1)

@@ -226,3 +226,23 @@ def test_flowsheet_places_every_observation_and_action_tag(flowsheet, monkeypatc
     monkeypatch.setattr(flowsheet, "env_tags", lambda: {"LTB131": "measured", "TTb999": "measured"})
     with pytest.raises(ValueError, match="TTb999"):
         flowsheet.draw()
+
+
+def test_learning_curves_of_a_run_without_evaluations(tmp_path: Path) -> None:
+    """A run trained without evaluation episodes (``train(..., scorer=None)``, as
+    scripts/bench_rl_vec_env.py does) gets its figure: the evaluation axis says there are
+    none, instead of failing to log-scale an empty axis; the training axis stays log."""
+    run = tmp_path / "run"
+    (run / "monitor").mkdir(parents=True)
+    (run / "config.json").write_text(json.dumps({
+        "scenarios": ["prbs"], "eval_scenarios": ["rl-val"], "algo": "ppo",
+        "timesteps_done": 200, "wall_time_s": 60.0}))  # fmt: skip
+    (run / "monitor" / "0.monitor.csv").write_text(
+        '#{"t_start": 0}\nr,l,t,J_c_cl,survived_s,terminated_early,scenario\n'
+        "-1,100,1.0,5e4,200,False,prbs\n"
+    )
+    fig = plot_learning_curves(run)
+    assert (run / "learning_curves.png").stat().st_size > 5_000
+    train_ax, eval_ax = fig.axes[:2]
+    assert train_ax.get_yscale() == "log" and eval_ax.get_yscale() == "linear"
+    assert any("no evaluation episodes" in t.get_text() for t in eval_ax.texts)

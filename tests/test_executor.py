@@ -201,11 +201,15 @@ def test_an_installed_plugin_reaches_the_leaderboard(plugin_site, tmp_path) -> N
     entry points on the command line, run in the leaderboard's worker processes."""
     env = {**__import__("os").environ, "PYTHONPATH": str(plugin_site)}
     cmd = [sys.executable, "-m", "cryo_gym.evaluation.cli", "leaderboard", "--controllers", "pi",
-           "level-p", "--scenarios", "evening-ramp", "--seeds", "0", "--episode-length", "60",
-           "--workers", "2", "--out", str(tmp_path), "--no-progress", "--json"]  # fmt: skip
+           "level-p", "cryo_gym_example_plugin:LevelP", "--scenarios", "evening-ramp",
+           "--seeds", "0", "--episode-length", "60", "--workers", "2", "--out", str(tmp_path),
+           "--no-progress", "--json"]  # fmt: skip
     done = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=ROOT)
     assert done.returncode == 0, done.stderr[-2000:]
     rows = {r["controller"]: r for r in jsonio.loads_strict(done.stdout)["rows"]}
-    assert set(rows) == {"pi", "level-p"}
-    assert rows["level-p"]["scenario"] == "evening-ramp" and not rows["level-p"]["errors"]
-    assert rows["level-p"]["J_c_cl_mean"] > 0
+    assert set(rows) == {"pi", "level-p", "cryo_gym_example_plugin:LevelP"}
+    for name in ("level-p", "cryo_gym_example_plugin:LevelP"):  # entry point, module:Class
+        assert rows[name]["scenario"] == "evening-ramp" and not rows[name]["errors"]
+        assert rows[name]["J_c_cl_mean"] > 0
+    # the same class by its entry point and by module:Class: the same episode
+    assert rows["cryo_gym_example_plugin:LevelP"]["J_c_cl_mean"] == rows["level-p"]["J_c_cl_mean"]

@@ -84,11 +84,10 @@ def install_registrations(payload: bytes | None) -> None:
     _INSTALLED.add(payload)
 
 
-def _worker_init(payload: bytes | None, parent: int | None = None) -> None:
+def _worker_init(payload: bytes | None, parent: int) -> None:
     """A local worker's initializer: end with ``parent`` (``_die_with``), then install the
     registrations."""
-    if parent is not None:
-        _die_with(parent)
+    _die_with(parent)
     install_registrations(payload)
 
 

@@ -180,14 +180,9 @@ def main(
     ap.add_argument("--sensitivity", action="store_true",
                     help="print the level's response to DeltaP156 steps")  # fmt: skip
     ap.add_argument("--jobs", type=int, default=2, help="workers (default 2)")
-    ap.add_argument("--backend", default="process", choices=("process", "ray"),
-                    help="local worker processes or a Ray cluster (default process)")  # fmt: skip
-    ap.add_argument("--address", default=None, help="a running Ray cluster (--backend ray)")
-    ap.add_argument("--fresh", action="store_true",
-                    help="rerun every episode (default: reuse those in OUT/episodes)")  # fmt: skip
-    from cryo_gym.evaluation.cli.options import add_import_option
+    from cryo_gym.evaluation.cli.options import add_executor_options
 
-    add_import_option(ap)
+    add_executor_options(ap)
     ap.add_argument("--out", default="results/hierarchy", help="output directory")
     ap.add_argument("--figure", default="docs/img/hierarchy-paper-pulses.png",
                     help="overlay figure (default: the one in docs/hierarchy.md)")  # fmt: skip
@@ -245,10 +240,10 @@ def main(
               file=sys.stderr, flush=True)  # fmt: skip
 
     records = run_stored(_run, jobs, keys, executor, out / "episodes", args.fresh, line)
-    # by scenario, then in the order of the jobs (run_stored keeps it); a record's
-    # "controller" is the controller's own name, which a registered alias need not share
-    order = {id(r): i for i, r in enumerate(records)}
-    records.sort(key=lambda r: (r["scenario"], order[id(r)]))
+    # by scenario, then in the order of the jobs (run_stored keeps it, and the sort is
+    # stable); a record's "controller" is the controller's own name, which a registered
+    # alias need not share
+    records.sort(key=lambda r: r["scenario"])
     name = "ablation" if args.ablation else "results"
     (out / f"{name}.json").write_text(
         json.dumps([{k: v for k, v in r.items() if k != "traces"} for r in records], indent=1)

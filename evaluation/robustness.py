@@ -71,7 +71,7 @@ from typing import Any
 import numpy as np
 
 from cryo_gym import jsonio
-from cryo_gym.evaluation.cli.options import add_import_option
+from cryo_gym.evaluation.cli.options import add_executor_options
 from cryo_gym.evaluation.executor import check_backend_args
 from cryo_gym.signals import OBSERVATION_NOISE_RANGE
 
@@ -502,12 +502,7 @@ def main(
         help="sensor noise, a multiple of SENSOR_NOISE_STD [0, 10] (default 0)",
     )
     ap.add_argument("--jobs", type=int, default=1, help="workers (default 1)")
-    ap.add_argument("--backend", default="process", choices=("process", "ray"),
-                    help="local worker processes or a Ray cluster (default process)")  # fmt: skip
-    ap.add_argument("--address", default=None, help="a running Ray cluster (--backend ray)")
-    ap.add_argument("--fresh", action="store_true",
-                    help="rerun every episode (default: reuse those in OUT/episodes)")  # fmt: skip
-    add_import_option(ap)
+    add_executor_options(ap)
     ap.add_argument("--out", default="results/robustness")
     ap.add_argument("--json", action="store_true", help="print the JSON record")
     ap.add_argument("--figure", default=None,

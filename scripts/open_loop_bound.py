@@ -70,7 +70,7 @@ def score(u: np.ndarray, scenario: str, seed: int, interval: float) -> tuple[flo
     j = float(s["J_c_cl"])
     if s["terminated"]:
         duration = get_scenario(scenario).duration
-        j += TERMINATION_PENALTY * (1.0 + 1.0 - float(s["simulated_s"]) / duration)
+        j += TERMINATION_PENALTY * (1.0 + (1.0 - float(s["simulated_s"]) / duration))
     return j, res
 
 
@@ -173,7 +173,7 @@ def main(argv: list[str] | None = None) -> int:
     (out / "open_loop.json").write_text(json.dumps(rec, indent=1))
     _figure(traces, a.scenario, out / "open_loop.png")
     if a.json:
-        print(json.dumps({k: v for k, v in rec.items()}, indent=1))
+        print(json.dumps(rec, indent=1))
     else:
         print("| start | closed loop | replayed | best found | best / better PI | evaluations |")
         print("|---|---|---|---|---|---|")

@@ -39,7 +39,13 @@ from pathlib import Path
 from typing import Any
 
 from cryo_gym.controllers.dnn.train import STRUCTURES, parse_arch
-from cryo_gym.evaluation.cli.options import OptionError, in_range, writable_folder
+from cryo_gym.evaluation.cli.options import (
+    OptionError,
+    add_executor_options,
+    in_range,
+    writable_folder,
+)
+from cryo_gym.evaluation.executor import check_backend_args
 from cryo_gym.signals import CONTROL_PERIOD_RANGE
 
 DEFAULT_MODELS = Path("out/dnn/models")
@@ -118,18 +124,7 @@ def add_parser(sub: Any) -> None:
     cp.add_argument("--seed", type=int, default=0, help="episode seed >= 0")
     cp.add_argument("--jobs", type=int, default=1,
                     help="processes [1, 3] (1: sequential, undisturbed timings)")  # fmt: skip
-    cp.add_argument(
-        "--backend",
-        choices=["process", "ray"],
-        default="process",
-        help="where the episodes run: local workers (default) or a Ray cluster",
-    )
-    cp.add_argument("--address", help="Ray cluster address (with --backend ray)")
-    cp.add_argument(
-        "--fresh",
-        action="store_true",
-        help="rerun every episode (ignore the records kept in OUT/episodes)",
-    )
+    add_executor_options(cp, imports=False)
     cp.add_argument("--no-progress", action="store_true")
     cp.add_argument("--json", action="store_true", help="print one JSON object")
 
@@ -316,8 +311,10 @@ def generate_command(args: argparse.Namespace) -> dict[str, Any]:
     if Path(args.out).exists() and not Path(args.out).is_dir():  # nothing created here
         raise OptionError(f"--out: {args.out!r} is not a directory")
     in_range("--episode-length", args.episode_length, args.dt, 1e5, "s")
-    if args.address is not None and args.backend != "ray":
-        raise OptionError("--address: a Ray cluster address needs --backend ray")
+    try:
+        check_backend_args(args.backend, args.address)
+    except ValueError as err:
+        raise OptionError(str(err)) from err
     cfg = make_config(**DATA_DESIGNS[args.data_design], episode_length=args.episode_length,
                       dt=args.dt, hierarchy_setting=args.hierarchy_setting)  # fmt: skip
     cfg["features"] = feature_config(cfg)
@@ -443,8 +440,10 @@ def compare_command(args: argparse.Namespace) -> dict[str, Any]:
 
     if not 1 <= args.jobs <= 3:
         raise OptionError(f"--jobs must be in [1, 3], got {args.jobs}")
-    if args.address is not None and args.backend != "ray":
-        raise OptionError("--address: a Ray cluster address needs --backend ray")
+    try:
+        check_backend_args(args.backend, args.address)
+    except ValueError as err:
+        raise OptionError(str(err)) from err
     if args.backend == "ray":
         from cryo_gym.extras import require
 

@@ -54,9 +54,9 @@ def add_import_option(parser: Any) -> None:
     )  # fmt: skip
 
 
-def add_executor_options(parser: Any) -> None:
+def add_executor_options(parser: Any, imports: bool = True) -> None:
     """The sweep executor's options (``cryo_gym.evaluation.executor``): ``--backend``,
-    ``--address``, ``--fresh`` and ``--import``."""
+    ``--address``, ``--fresh`` and (``imports``) ``--import``."""
     parser.add_argument(
         "--backend", choices=["process", "ray"], default="process",
         help="where the episodes run: local worker processes (default) or a Ray cluster "
@@ -67,7 +67,8 @@ def add_executor_options(parser: Any) -> None:
         "--fresh", action="store_true",
         help="rerun every episode (ignore the results an earlier run kept in OUT/episodes)",
     )  # fmt: skip
-    add_import_option(parser)
+    if imports:
+        add_import_option(parser)
 
 
 def check_png_path(option: str, name: str) -> None:

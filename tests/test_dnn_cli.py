@@ -180,3 +180,33 @@ def test_generate_names_an_out_that_is_a_file_and_train_bounds_the_width(tmp_pat
     assert "--out:" in capsys.readouterr().err
     assert main(["dnn", "train", "--data", str(tmp_path), "--arch", "2x99999999"]) == 2
     assert "--arch" in capsys.readouterr().err
+
+
+def test_bench_without_a_data_set_draws_closed_loop_instances(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """dnn bench on a fresh machine: the model's data folder is not there, so the S1
+    instances come from short closed-loop runs of the data design, the same for a seed."""
+    from cryo_gym.controllers.dnn.controller import default_model_path
+    from cryo_gym.controllers.dnn.model import DNNModel
+    from cryo_gym.evaluation.cli.dnn import closed_loop_instances
+
+    model = DNNModel.load(default_model_path())
+    model.meta["data_dir"] = str(tmp_path / "not-here")  # trained on another machine
+    path = model.save(tmp_path / "m.npz")
+    assert main(["dnn", "bench", "--model", str(path), "--n", "3", "--json"]) == 0
+    rec = json.loads(capsys.readouterr().out)
+    assert rec["instances"] == "closed-loop" and rec["data"] is None and rec["n"] == 3
+    src = rec["closed_loop"]
+    assert src["episodes"] == 1 and src["solves"] >= 3
+    assert src["hierarchy"] == model.meta["hierarchy"]  # the hierarchy of the model's data
+    assert rec["fast_gradient_us_median"] > rec["inference_us_median"]
+    a = closed_loop_instances(model, 3, seed=0, progress=False)
+    b = closed_loop_instances(model, 3, seed=0, progress=False)
+    assert a["z"].shape == (src["solves"], model.n_in) and np.array_equal(a["z"], b["z"])
+    # every recorded instance is finite, and at least n solves succeeded
+    assert np.all(np.isfinite(a["z"])) and a["success"].sum() >= 3
+    assert main(["dnn", "bench", "--model", str(path), "--seed", "-1"]) == 2
+    assert "--seed must be >= 0" in capsys.readouterr().err
+    # a --data that is not there is still an error (only the model's own folder falls back)
+    assert main(["dnn", "bench", "--data", str(tmp_path / "not-here"), "--n", "2"]) == 2

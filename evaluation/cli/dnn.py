@@ -109,8 +109,11 @@ def add_parser(sub: Any) -> None:
 
     bn = dsub.add_parser("bench", help="DNN inference against S1's fast-gradient solve")
     bn.add_argument("--model", help="model file or shipped name (default: nn-2-25)")
-    bn.add_argument("--data", help="data set for the inputs (default: the model's own)")
+    bn.add_argument("--data", help="data set for the inputs (default: the model's own if it "
+                    "is on this machine, else S1 instances of short closed-loop runs)")  # fmt: skip
     bn.add_argument("--n", type=int, default=200, help="instances [1, 100000]")
+    bn.add_argument("--seed", type=int, default=0,
+                    help="seed of the closed-loop runs without a data set (>= 0)")  # fmt: skip
     bn.add_argument("--json", action="store_true", help="print one JSON object")
 
     cp = dsub.add_parser("compare", help="hier-fg 2 s vs hier-dnn 2 s and 0.7 s: table, figures")
@@ -350,6 +353,47 @@ def generate_command(args: argparse.Namespace) -> dict[str, Any]:
     }  # fmt: skip
 
 
+# Closed-loop instances for ``dnn bench`` without a data set: episodes of this length [s]
+# (about 150 S1 solves each at the data design's defaults), and at most this many episodes.
+BENCH_EPISODE_S = 40.0
+BENCH_MAX_EPISODES = 200
+
+
+def closed_loop_instances(model: Any, n: int, seed: int, progress: bool = True) -> dict[str, Any]:
+    """S1 instances of short closed-loop runs for ``model``, as ``dnn generate`` records
+    them: episodes of ``BENCH_EPISODE_S`` s of the default data design (``generate.
+    hierarchy_episode``, ``SeedSequence(seed)``'s children) in the hierarchy the model's
+    data were recorded in (its ``meta["hierarchy"]``), until ``n`` solves succeeded.
+    Returns {"z": (m, n_in), "success": (m,), "source": {...}}."""
+    import numpy as np
+
+    from cryo_gym.controllers.dnn.generate import hierarchy_episode, make_config
+
+    recorded = model.meta.get("hierarchy") or {}
+    cfg = make_config(N=int(model.meta.get("N") or 6), step=float(model.meta.get("step") or 10.0),
+                      episode_length=BENCH_EPISODE_S, hierarchy=dict(recorded))  # fmt: skip
+    seqs = np.random.SeedSequence(seed).spawn(BENCH_MAX_EPISODES)
+    zs, oks = [], []
+    done = 0
+    for episode, seq in enumerate(seqs):
+        if done >= n:
+            break
+        if progress:
+            print(f"dnn bench: closed-loop run {episode + 1} ({BENCH_EPISODE_S:.0f} s) for S1 "
+                  f"instances, {done}/{n} so far", file=sys.stderr, flush=True)  # fmt: skip
+        rows = hierarchy_episode(episode, seq, cfg)
+        zs.append(rows["z"])
+        oks.append(rows["success"])
+        done += int(np.sum(rows["success"]))
+    z, ok = np.concatenate(zs), np.concatenate(oks)
+    if not ok.any():
+        raise OptionError("--data: the closed-loop runs gave no successful S1 solve; give "
+                          "--data DIR")  # fmt: skip
+    source = {"episodes": len(zs), "episode_s": BENCH_EPISODE_S, "seed": seed,
+              "hierarchy": dict(recorded), "solves": int(z.shape[0])}  # fmt: skip
+    return {"z": z, "success": ok, "source": source}
+
+
 def bench_command(args: argparse.Namespace) -> dict[str, Any]:
     """DNN inference against the fast gradient on the same S1 instances."""
     import time
@@ -372,18 +416,21 @@ def bench_command(args: argparse.Namespace) -> dict[str, Any]:
         model = DNNModel.load(path)
     except (FileNotFoundError, ValueError) as err:
         raise OptionError(f"--model: {err}") from err
+    if args.seed < 0:
+        raise OptionError(f"--seed must be >= 0, got {args.seed}")
     data_dir = args.data or model.meta.get("data_dir")
-    if not data_dir:
-        raise OptionError("--data: the model names no data set; give --data DIR")
-    try:
-        ds = ShardedDataset(data_dir)
-        layout = data_features(ds, ds.manifest())  # the data's input names, checked below
-        data = ds.load(require=("z", "success"))
-    except (FileNotFoundError, ValueError) as err:
-        raise OptionError(f"--data: {err}") from err
-    bad = name_mismatch("input_names", model.meta.get("input_names"), layout["input_names"])
-    if bad is not None:
-        raise OptionError(f"--data: {data_dir} is not this model's data: {bad}")
+    if data_dir and not args.data and not Path(data_dir).is_dir():
+        data_dir = None  # the model's data set is not on this machine: closed-loop runs
+    if data_dir:
+        try:
+            ds = ShardedDataset(data_dir)
+            layout = data_features(ds, ds.manifest())  # the data's input names, checked below
+            data = ds.load(require=("z", "success"))
+        except (FileNotFoundError, ValueError) as err:
+            raise OptionError(f"--data: {err}") from err
+        bad = name_mismatch("input_names", model.meta.get("input_names"), layout["input_names"])
+        if bad is not None:
+            raise OptionError(f"--data: {data_dir} is not this model's data: {bad}")
     plant = ColdBoxPlant(cv156_mode="pi")
     N = int(model.meta.get("N") or 6)
     spec = FeatureSpec.for_subsystem(plant.subsystems["S1"], N)
@@ -391,6 +438,8 @@ def bench_command(args: argparse.Namespace) -> dict[str, Any]:
                              spec.input_feature_names)  # fmt: skip
     if mismatch is not None:
         raise OptionError(f"--model: {path} does not fit S1 of this plant: {mismatch}")
+    if not data_dir:
+        data = closed_loop_instances(model, args.n, args.seed, progress=not args.json)
     if data["z"].ndim != 2 or data["z"].shape[1] != spec.n_in:
         raise OptionError(f"--data: {data_dir}: z has shape {data['z'].shape}, the model "
                           f"takes {spec.n_in} inputs")  # fmt: skip
@@ -420,6 +469,9 @@ def bench_command(args: argparse.Namespace) -> dict[str, Any]:
     fg = np.array(t_fg) * 1e6
     rec = {
         "model": str(path), "n": int(idx.size), "cv155_min": cv155_min,
+        "instances": "data" if data_dir else "closed-loop",
+        "data": str(data_dir) if data_dir else None,
+        "closed_loop": data.get("source"),
         "inference_us_median": float(np.median(us)), "inference_us_max": float(np.max(us)),
         "fast_gradient_us_median": float(np.median(fg)),
         "fast_gradient_us_max": float(np.max(fg)),

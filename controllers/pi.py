@@ -53,11 +53,15 @@ class PILoop:
     def reset(self, u0: float) -> None:
         self.u, self.e_prev = float(np.clip(u0, self.lo, self.hi)), None
 
+    def law(self, u: Any, e: Any, de: Any, dt: float) -> Any:
+        """The step of the class docstring on floats or arrays: the new u from the last u,
+        the error e and its increment de."""
+        return np.clip(u + self.sign * self.Kp * (de + dt / self.Ti * e), self.lo, self.hi)
+
     def update(self, e: float, dt: float) -> float:
         de = 0.0 if self.e_prev is None else e - self.e_prev
         self.e_prev = e
-        self.u = float(np.clip(self.u + self.sign * self.Kp * (de + dt / self.Ti * e),
-                               self.lo, self.hi))  # fmt: skip
+        self.u = float(self.law(self.u, e, de, dt))
         return self.u
 
 
@@ -85,8 +89,13 @@ class DecentralizedPI(Controller):
         else:
             self.brayton = PILoop(Kp=0.5, Ti=60.0, lo=0.0, hi=12.0, sign=-1.0)
 
+    @staticmethod
+    def initial_action(info: dict[str, Any]) -> np.ndarray:
+        """(3,) the action the loops start from: the reset info's ``initial_action``."""
+        return np.asarray(info.get("initial_action", REFERENCE_ACTION), dtype=float)
+
     def reset(self, obs: np.ndarray, info: dict[str, Any], env: Any = None) -> None:
-        a0 = np.asarray(info.get("initial_action", REFERENCE_ACTION), dtype=float)
+        a0 = self.initial_action(info)
         self.jt.reset(a0[0])
         self.level.reset(a0[1])
         self.brayton.reset(a0[2])
@@ -101,3 +110,43 @@ class DecentralizedPI(Controller):
         else:
             dp = self.brayton.update(o[OBS["TTb130"]] - o[OBS["TTb130_sp"]], dt)
         return np.array([cv155, heater, dp], dtype=np.float32)
+
+
+class PIBank:
+    """K copies of one ``DecentralizedPI``'s loops, stepped together on (K, 11) observations
+    (the residual policies' K PIs, ``cryo_gym.controllers.rl.residual``). Each row gives the
+    numbers a ``DecentralizedPI`` of the same gains gives on its own, to the bit; ``u`` and
+    ``e_prev`` are (K, 3) in the action order (CV155 [%], NCR22_a [W], DeltaP156 [bar]),
+    NaN ``e_prev`` where a loop has no previous error yet."""
+
+    def __init__(self, pi: DecentralizedPI, n: int) -> None:
+        if n < 1:
+            raise ValueError(f"n must be >= 1 PI, got {n}")
+        self.pi = pi
+        self.loops = (pi.jt, pi.level, pi.brayton)  # the action order
+        self.u = np.zeros((n, 3))
+        self.e_prev = np.full((n, 3), np.nan)
+
+    def reset(self, j: int, info: dict[str, Any]) -> None:
+        """Row j starts again from its reset info's ``initial_action``."""
+        a0 = self.pi.initial_action(info)
+        self.u[j] = [float(np.clip(a0[k], lp.lo, lp.hi)) for k, lp in enumerate(self.loops)]
+        self.e_prev[j] = np.nan
+
+    def act(self, obs: np.ndarray, rows: Any = slice(None)) -> np.ndarray:
+        """(m, 3) float32 actions of ``rows`` from their (m, 11) physical observations."""
+        o = np.asarray(obs, dtype=float)
+        pi, dt = self.pi, self.pi.period
+        u, prev = self.u[rows], self.e_prev[rows]
+        e = np.empty_like(u)
+        e[:, 1] = o[:, OBS["LTB131"]] - o[:, OBS["LTB131_sp"]]
+        e[:, 0] = o[:, OBS["TTb108"]] - o[:, OBS["TTb108_sp"]]
+        out = np.empty_like(u)
+        for k in (1, 0, 2):  # the heater first: the mid-range loop's error is the heater's
+            if k == 2:
+                e[:, 2] = (out[:, 1] - pi.heater_mid if pi.pairing == "mid-range"
+                           else o[:, OBS["TTb130"]] - o[:, OBS["TTb130_sp"]])  # fmt: skip
+            de = np.where(np.isnan(prev[:, k]), 0.0, e[:, k] - prev[:, k])
+            out[:, k] = self.loops[k].law(u[:, k], e[:, k], de, dt)
+        self.u[rows], self.e_prev[rows] = out, e
+        return out.astype(np.float32)

@@ -31,6 +31,35 @@ def test_pi_holds_the_plant_through_the_paper_pulses(pi_run) -> None:
     assert s["n_cost_grid"] == 1500
 
 
+@pytest.mark.parametrize("pairing", ["mid-range", "classic"])
+def test_pi_bank_gives_each_pis_numbers_to_the_bit(pairing: str) -> None:
+    """PIBank (the residual policies' K PIs in one batch) against K DecentralizedPI, over
+    random observations with saturating errors, row resets and partial row updates."""
+    from cryo_gym.controllers.pi import OBS, PIBank
+
+    K, rng = 5, np.random.default_rng(3)
+    pis = [DecentralizedPI(period=2.0, pairing=pairing) for _ in range(K)]
+    bank = PIBank(DecentralizedPI(period=2.0, pairing=pairing), K)
+    # LTB131, TTb108, TTb130, M_out, PTb207, PTb218, TTb128, Feb150 and the set-points
+    center = np.array([60, 5.2, 10.0, 0.07, 1.2e5, 1.5e6, 13.0, 0.07, 60, 5.2, 10.0])
+    assert center.size == len(OBS)
+    for j in range(K):
+        info = {"initial_action": rng.uniform([40, 0, 0], [70, 55, 6])}
+        pis[j].reset(None, info)
+        bank.reset(j, info)
+    for step in range(60):
+        obs = center * (1 + rng.normal(0, 0.05 if step % 7 else 0.5, (K, len(OBS))))
+        rows = np.flatnonzero(rng.random(K) < 0.8)
+        got = bank.act(obs[rows], rows)
+        want = np.array([pis[j].act(obs[j], {}) for j in rows]).reshape(-1, 3)
+        assert got.dtype == np.float32 and np.array_equal(got, want), step
+        if step == 30:  # a row starts again mid-sequence
+            pis[2].reset(None, {})
+            bank.reset(2, {})
+    lo = [lp.lo for lp in (pis[0].jt, pis[0].level, pis[0].brayton)]
+    assert np.any(bank.u == lo) or np.any(bank.u == [100.0, 55.0, 12.0])  # some saturate
+
+
 def test_pi_beats_holding_the_initial_inputs(pi_run) -> None:
     class Hold(DecentralizedPI):
         name = "hold"

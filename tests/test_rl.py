@@ -81,6 +81,9 @@ def test_short_ppo_run_saves_what_it_documents(ppo_run) -> None:
     # in its time, which made it 6e10 steps/s when it was subtracted from the wall time
     assert 0 < saved["steps_per_s"] < 1e5
     assert saved["train_time_s"] < saved["wall_time_s"]
+    # its split: rollouts and updates, the evaluations inside the rollouts left out of both
+    assert saved["rollout_time_s"] > 0 and saved["update_time_s"] > 0
+    assert saved["rollout_time_s"] + saved["update_time_s"] <= saved["train_time_s"]
     # 120 s episodes of 60 steps: 256 steps over 2 envs hold at least 2 finished episodes
     # per env; env i runs scenario i
     with open(out / "monitor" / "vec.monitor.csv") as f:

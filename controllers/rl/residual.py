@@ -15,9 +15,10 @@ On the scale of ``CryoColdBoxNormalized-v0`` (actions in [-1, 1]^3, observations
 Oracles: those of the PI, i.e. none beyond the observation (``{"state": "measured",
 "load": "none"}``, or ``"true"`` load with ``observe_load``).
 
-``ResidualPI`` holds the K PIs; ``VecResidualPI`` (``cryo_gym.controllers.rl.vec``) applies it to an
-SB3 vector env in training and ``RLPolicy`` (``cryo_gym.controllers.rl.policy``) to the runner's env
-in evaluation: the same numbers in both.
+``ResidualPI`` holds the K PIs (one ``PIBank``, stepped together); ``VecResidualPI``
+(``cryo_gym.controllers.rl.vec``) applies it to an SB3 vector env in training and
+``RLPolicy`` (``cryo_gym.controllers.rl.policy``) to the runner's env in evaluation: the
+same numbers in both.
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from cryo_gym.controllers.pi import DecentralizedPI
+from cryo_gym.controllers.pi import DecentralizedPI, PIBank
 from cryo_gym.envs.control_step import ACTION_HIGH, ACTION_LOW
 
 RESIDUAL_BASES = {"pi": "mid-range", "pi-classic": "classic"}
@@ -64,13 +65,14 @@ class ResidualPI:
         base, s = check_residual(base, scale)
         self.base, self.n = base, int(n)
         self.scale = np.asarray(s, dtype=np.float64)
-        self.pis = [DecentralizedPI(period=dt, pairing=RESIDUAL_BASES[base]) for _ in range(n)]
+        self.pis = PIBank(DecentralizedPI(period=dt, pairing=RESIDUAL_BASES[base]), self.n)
         self.center = np.asarray(center, dtype=np.float64)[:N_BASE_OBS]
         self.obs_scale = np.asarray(obs_scale, dtype=np.float64)[:N_BASE_OBS]
         self.pi_action = np.zeros((n, 3), dtype=np.float32)  # on [-1, 1]
 
     def _physical(self, obs: np.ndarray) -> np.ndarray:
-        return self.center + self.obs_scale * np.asarray(obs, dtype=np.float64)[:N_BASE_OBS]
+        """(..., 11) physical measurements and set-points of (..., n_obs) observations."""
+        return self.center + self.obs_scale * np.asarray(obs, dtype=np.float64)[..., :N_BASE_OBS]
 
     def _normalized(self, a: np.ndarray) -> np.ndarray:
         return (2.0 * (np.asarray(a, np.float64) - ACTION_LOW) / (ACTION_HIGH - ACTION_LOW)
@@ -79,13 +81,17 @@ class ResidualPI:
     def reset(self, j: int, obs: np.ndarray, info: Mapping[str, Any]) -> None:
         """Env j starts an episode at ``obs`` (normalised) with ``info`` (its reset info:
         ``initial_action``): PI j is reset and gives its first action."""
-        phys = self._physical(obs)
-        self.pis[j].reset(phys, dict(info))
-        self.pi_action[j] = self._normalized(self.pis[j].act(phys, {}))
+        self.pis.reset(j, dict(info))
+        self.pi_action[j] = self._normalized(self.pis.act(self._physical(obs)[None], [j])[0])
 
     def update(self, j: int, obs: np.ndarray) -> None:
         """PI j's action for the next step, from env j's new observation (normalised)."""
-        self.pi_action[j] = self._normalized(self.pis[j].act(self._physical(obs), {}))
+        self.update_rows([j], np.asarray(obs)[None])
+
+    def update_rows(self, rows: Any, obs: np.ndarray) -> None:
+        """The PIs of ``rows`` (indices, or a boolean mask) step on their envs' new (m, n_obs)
+        observations (normalised), in one batch."""
+        self.pi_action[rows] = self._normalized(self.pis.act(self._physical(obs), rows))
 
     def observation(self, obs: np.ndarray, rows: Any = slice(None)) -> np.ndarray:
         """(m, n_obs + 3) observations (m, n_obs) with the PI actions of ``rows`` appended."""

@@ -165,7 +165,10 @@ def _make_callback(
     total: int, progress: bool, evaluate: Any, eval_freq: int, max_wall_time: float | None
 ) -> Any:
     """Progress bar, periodic evaluation, the wall-time budget and the training episodes'
-    TensorBoard scalars, as one SB3 callback."""
+    TensorBoard scalars, as one SB3 callback. ``rollout_s``: the wall time of the rollouts
+    (the envs, the wrappers and the policy's forward passes), less the evaluations run
+    inside them; ``update_s``: the wall time between a rollout's end and the next one's
+    start or the training's end (the algorithm's updates and logging)."""
     from stable_baselines3.common.callbacks import BaseCallback
 
     class Callback(BaseCallback):
@@ -173,11 +176,22 @@ def _make_callback(
             self.bar = None
             self.t0 = time.perf_counter()
             self.stopped_by_wall_time = False
+            self.rollout_s = self.update_s = 0.0
+            self.t_end: float | None = None
             self.next_eval = eval_freq if eval_freq > 0 else math.inf
             if progress:
                 from tqdm import tqdm
 
                 self.bar = tqdm(total=total, unit="step", desc="training", file=sys.stderr)
+
+        def _on_rollout_start(self) -> None:
+            self.t_rollout = time.perf_counter()
+            if self.t_end is not None:
+                self.update_s += self.t_rollout - self.t_end
+
+        def _on_rollout_end(self) -> None:
+            self.t_end = time.perf_counter()
+            self.rollout_s += self.t_end - self.t_rollout
 
         def _on_step(self) -> bool:
             if self.bar is not None:
@@ -190,7 +204,9 @@ def _make_callback(
                         "episodes/terminated", float(bool(info["terminated_early"]))
                     )
             if self.num_timesteps >= self.next_eval:
+                t0 = time.perf_counter()
                 evaluate(self.num_timesteps, self.logger)
+                self.t_rollout += time.perf_counter() - t0  # not the rollout's time
                 self.next_eval += eval_freq
             if max_wall_time is not None and time.perf_counter() - self.t0 > max_wall_time:
                 self.stopped_by_wall_time = True
@@ -198,6 +214,8 @@ def _make_callback(
             return True
 
         def _on_training_end(self) -> None:
+            if self.t_end is not None:
+                self.update_s += time.perf_counter() - self.t_end
             if self.bar is not None:
                 self.bar.close()
 
@@ -452,6 +470,10 @@ def train(
         "eval_wall_time_s": eval_time[0],
         "train_time_s": train_s,
         "steps_per_s": model.num_timesteps / train_s if train_s > 0 else None,
+        # of train_time_s: the rollouts (envs, wrappers, forward passes) and the
+        # algorithm's updates (the rest: the set-up before the first rollout, the envs' reset)
+        "rollout_time_s": callback.rollout_s,
+        "update_time_s": callback.update_s,
         "n_episodes": len(episodes),
         "n_episodes_terminated": int(sum(_truthy(e["terminated_early"]) for e in episodes)),
         "final_eval": {"score": validation_score(last), "rows": last} if last else None,

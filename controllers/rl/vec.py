@@ -136,16 +136,16 @@ def make_vec_residual(venv: Any, residual: ResidualPI) -> Any:
 
         def step_wait(self) -> tuple:
             obs, rewards, dones, infos = self.venv.step_wait()
-            for j in range(self.num_envs):
-                if dones[j]:
-                    final = infos[j].get("terminal_observation")
-                    if final is not None:  # with the PI action of the step that ended it
-                        infos[j]["terminal_observation"] = self.residual.observation(
-                            np.asarray(final)[None], [j]
-                        )[0]
-                    self.residual.reset(j, obs[j], self.venv.reset_infos[j])
-                else:
-                    self.residual.update(j, obs[j])
+            going = ~np.asarray(dones, dtype=bool)
+            if going.any():  # the PIs of the envs that go on, in one batch
+                self.residual.update_rows(going, obs[going])
+            for j in np.flatnonzero(~going):
+                final = infos[j].get("terminal_observation")
+                if final is not None:  # with the PI action of the step that ended it
+                    infos[j]["terminal_observation"] = self.residual.observation(
+                        np.asarray(final)[None], [j]
+                    )[0]
+                self.residual.reset(j, obs[j], self.venv.reset_infos[j])
             return self.residual.observation(obs), rewards, dones, infos
 
     return VecResidualPI()

@@ -33,10 +33,14 @@ def _info_list(infos: dict[str, Any], n: int) -> list[dict[str, Any]]:
     for key, value in infos.items():
         if key.startswith("_"):
             continue
-        mask = infos.get(f"_{key}", np.ones(n, dtype=bool))
-        per_env = _info_list(value, n) if isinstance(value, dict) else None
-        for j in np.flatnonzero(mask):
-            out[j][key] = per_env[j] if per_env is not None else value[j]
+        mask = infos.get(f"_{key}")
+        per_env = _info_list(value, n) if isinstance(value, dict) else value
+        if mask is None or mask.all():  # the usual step: every env has the key
+            for d, v in zip(out, per_env):
+                d[key] = v
+        else:
+            for j in np.flatnonzero(mask):
+                out[j][key] = per_env[j]
     return out
 
 

@@ -5,6 +5,7 @@ steady bias, no update emits a NaN, and the observe command and its record."""
 from __future__ import annotations
 
 import math
+from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
@@ -274,3 +275,50 @@ def test_the_leaderboard_lists_an_observer_variant_as_its_own_row() -> None:
     assert rows["nmpc-fg"]["oracles"]["state"] == "true"
     assert rows["nmpc-fg+ekf"]["oracles"] == ESTIMATED_ORACLES
     assert "coupling: estimated, load: estimated, state: estimated" in markdown_table(res)
+
+
+def test_observer_table_puts_each_episode_in_its_condition() -> None:
+    """scripts/observer_table.py: a controller with oracles reads no observation (its noisy
+    episodes are its noiseless ones, one column), the PI's noise column is its own, the
+    estimator and the mismatch get their columns, terminations are flagged."""
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[1] / "scripts" / "observer_table.py"
+    spec = importlib.util.spec_from_file_location("observer_table", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+
+    def run(ctrl: str, J: float, offset: float = 0.0, terminated: bool = False, **opt):
+        return {"controller": ctrl, "options": opt, "seed": 0, "offset_W": offset,
+                "J_c_cl": J, "terminated": terminated}  # fmt: skip
+
+    quiet = {
+        "scenario": "s",
+        "observation_noise": 0.0,
+        "runs": [
+            run("pi", 100.0),
+            run("hier-fg", 10.0, -1),
+            run("hier-fg", 30.0, 1),
+            run("hier-fg+ekf", 20.0, terminated=True),
+            run("hier-fg", 50.0, mismatch="0.03"),
+        ],
+    }
+    noisy = {"scenario": "s", "observation_noise": 1.0, "runs": [
+        run("pi", 200.0), run("hier-fg", 10.0, -1), run("hier-fg+ekf", 40.0)]}  # fmt: skip
+    lines = mod.table([quiet, noisy]).splitlines()
+    head = [h.strip() for h in lines[0].strip("|").split("|")]
+    assert head == [
+        "controller",
+        "oracles, noise none, mismatch none",
+        "ekf, noise none, mismatch none",
+        "oracles, noise 1x, mismatch none",
+        "ekf, noise 1x, mismatch none",
+        "oracles, noise none, mismatch 0.03",
+    ]
+    rows = {r.split("|")[1].strip(): [c.strip() for c in r.strip("|").split("|")[1:]]
+            for r in lines[2:]}  # fmt: skip
+    assert rows["`pi`"] == ["100", "", "200", "", ""]
+    # hier-fg's noisy oracle episode at -1 W is the same episode: counted once
+    assert rows["`hier-fg`"] == ["20 (10-30, 2)", "20, **1 terminated**", "", "40", "50"]
+    with pytest.raises(SystemExit, match="several scenarios"):
+        mod.table([quiet, {**noisy, "scenario": "t"}])

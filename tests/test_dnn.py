@@ -540,6 +540,77 @@ def test_dnn_agent_fallback_answers_out_of_range_calls(tiny_pipeline: dict, plan
         DNNAgent(sub, tiny_pipeline["model"], 6, 10.0, fallback=s4)
 
 
+def test_dnn_agent_teacher_labels_every_call_and_the_recorder_takes_the_label(
+    tiny_pipeline: dict, plant_pi
+) -> None:
+    """DAgger's labels: the network answers (its u drives the loop), the teacher answers
+    the same query, and the coordinator's sample holds the teacher's u, J_loc and status."""
+    from cryo_gym.controllers.dnn.agent import DNNAgent
+    from cryo_gym.controllers.hierarchy.agents import AgentQuery, NMPCAgent
+    from cryo_gym.controllers.hierarchy.controller import hierarchy_nmpc
+    from cryo_gym.controllers.hierarchy.coordinator import _sample
+
+    sub = plant_pi.subsystems["S1"]
+    fg = NMPCAgent(hierarchy_nmpc(plant_pi, "S1", 6, 10.0, None, 25.0, 0.0), "fast_gradient")
+    plain = DNNAgent(sub, tiny_pipeline["model"], 6, 10.0)
+    agent = DNNAgent(sub, tiny_pipeline["model"], 6, 10.0, teacher=fg)
+    r, x, v, dd = agent.spec.split(tiny_pipeline["data"]["z"][3])
+    q = AgentQuery(x, r, r, v, dd)
+    ans, net, ref = agent.answer(q), plain.answer(q), fg.answer(q)
+    assert np.array_equal(ans.u, net.u) and ans.label is not None
+    assert np.array_equal(ans.label.u, ref.u) and not np.allclose(ans.u, ref.u)
+    sample = _sample("S1", q, ans)
+    assert np.array_equal(sample["u"], ref.u) and sample["J_loc"] == ref.J_loc
+    assert sample["status"] == ref.status
+    assert net.label is None  # no teacher, no label: the sample is the answer itself
+    assert np.array_equal(_sample("S1", q, net)["u"], net.u)
+    assert agent.statistics()["labels"] == 1 and plain.statistics()["labels"] == 0
+    s4 = NMPCAgent(hierarchy_nmpc(plant_pi, "S4", 6, 10.0, None, 25.0, 0.0), "fast_gradient")
+    with pytest.raises(ValueError, match="teacher: an agent of S4"):
+        DNNAgent(sub, tiny_pipeline["model"], 6, 10.0, teacher=s4)
+
+
+def test_wide_design_starts_where_a_steady_state_exists_and_goes_beyond_the_capacity() -> None:
+    """--data-design wide: levels up to 520 W, the first capped at 410 W (the initial steady
+    state); the other designs' profiles are unchanged by the cap's key."""
+    from cryo_gym.controllers.dnn.generate import DATA_DESIGNS, load_profile, make_config
+
+    wide = make_config(**DATA_DESIGNS["wide"])
+    profiles = [load_profile(np.random.default_rng(k), wide, 3600.0) for k in range(20)]
+    assert all(p[0][1] <= 410.0 for p in profiles)
+    levels = np.array([v for p in profiles for _, v in p[1:]])
+    assert levels.max() > 480.0 and levels.min() >= 170.0 and levels.max() <= 520.0
+    cover = make_config()
+    assert "initial_load_max" not in cover  # the default config (and its hash) as before
+    with_cap = make_config(initial_load_max=1e6)  # a cap that never binds: the same draws
+    for k in range(5):
+        a = load_profile(np.random.default_rng(k), cover, 3600.0)
+        assert a == load_profile(np.random.default_rng(k), with_cap, 3600.0)
+
+
+def test_dagger_data_are_the_networks_states_with_the_teachers_labels(tiny_pipeline) -> None:
+    """generate's ``policy``: the same episode draws as the teacher's data (the first
+    query is the same), then the network's closed loop; every sample's u is the fast
+    gradient's answer, not the network's. The model rides in the config exactly."""
+    from cryo_gym.controllers.dnn.generate import hierarchy_episode, make_config
+    from cryo_gym.controllers.dnn.model import DNNModel
+
+    model = tiny_pipeline["model"]
+    assert DNNModel.from_dict(model.to_dict()).to_dict() == model.to_dict()
+    seq = np.random.SeedSequence(11)
+    hier = tiny_pipeline["cfg"]["hierarchy"]
+    base = hierarchy_episode(0, seq, make_config(episode_length=6.0, hierarchy=hier))
+    dag = hierarchy_episode(
+        0, seq, make_config(episode_length=6.0, hierarchy=hier, policy=model.to_dict())
+    )
+    assert np.array_equal(dag["z"][0], base["z"][0])  # the same draws, the same first query
+    assert dag["success"].all() and len(dag["z"]) >= 3 * 4
+    net = model.predict(dag["z"])
+    assert not np.allclose(net, dag["u"], atol=1e-3)  # labels, not the network's outputs
+    with pytest.raises(ValueError, match="policy must be a DNN model"):
+        make_config(policy="nn-2-25")
+
+
 def test_hier_dnn_runs_in_closed_loop(tiny_pipeline: dict) -> None:
     from cryo_gym.controllers import make_controller
     from cryo_gym.evaluation import run_episode

@@ -210,3 +210,42 @@ def test_bench_without_a_data_set_draws_closed_loop_instances(
     assert "--seed must be >= 0" in capsys.readouterr().err
     # a --data that is not there is still an error (only the model's own folder falls back)
     assert main(["dnn", "bench", "--data", str(tmp_path / "not-here"), "--n", "2"]) == 2
+
+
+def test_dagger_generate_with_a_policy_and_train_on_the_aggregate(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """dnn generate --policy (DAgger data in the model's recorded hierarchy) and dnn train
+    on several data sets: one layout and one hierarchy, the hashes recorded."""
+    pytest.importorskip("torch")
+    from cryo_gym.controllers.dnn.controller import default_model_path
+    from cryo_gym.controllers.dnn.model import DNNModel
+
+    shipped = DNNModel.load(default_model_path())
+    gen = ["dnn", "generate", "--episodes", "1", "--episode-length", "4", "--no-progress",
+           "--json"]  # fmt: skip
+    d1, d2, d0 = tmp_path / "d1", tmp_path / "d2", tmp_path / "d0"
+    assert main([*gen, "--out", str(d1), "--policy", "nn-2-25"]) == 0
+    rec = json.loads(capsys.readouterr().out)
+    assert rec["policy"] == "nn-2-25" and rec["n_samples"] > 0
+    config = json.loads((d1 / "manifest.json").read_text())["config"]
+    assert config["hierarchy"] == shipped.meta["hierarchy"]
+    assert DNNModel.from_dict(config["policy"]).to_dict() == shipped.to_dict()
+    assert main([*gen, "--out", str(d2), "--policy", "nn-2-25", "--seed", "1"]) == 0
+    assert main([*gen, "--out", str(d0)]) == 0  # the teacher in the current defaults
+    hashes = [json.loads((d / "manifest.json").read_text())["hash"] for d in (d1, d2)]
+    assert hashes[0] != hashes[1]
+    capsys.readouterr()
+    train = ["dnn", "train", "--arch", "1x4", "--epochs", "5", "--out", str(tmp_path / "m"),
+             "--no-progress", "--json", "--data"]  # fmt: skip
+    assert main([*train, str(d1), str(d2)]) == 0
+    meta = DNNModel.load(tmp_path / "m" / "nn-1-4.npz").meta
+    assert meta["data_hashes"] == hashes and meta["data_hash"] not in hashes
+    assert meta["hierarchy"] == shipped.meta["hierarchy"]
+    out = json.loads(capsys.readouterr().out)["rows"][0]
+    mans = [json.loads((d / "manifest.json").read_text()) for d in (d1, d2)]
+    assert out["n_train"] + out["n_val"] == sum(m["n_samples"] - m["n_failed"] for m in mans)
+    assert main([*train, str(d0), str(d1), "--force"]) == 2
+    assert "recorded in another hierarchy" in capsys.readouterr().err
+    assert main([*gen, "--out", str(tmp_path / "x"), "--policy", str(tmp_path / "no.npz")]) == 2
+    assert "--policy: no DNN model file" in capsys.readouterr().err

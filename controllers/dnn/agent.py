@@ -9,11 +9,16 @@ the training data's range (per input) are counted in ``out_of_range`` (and per i
 ``out_of_range_inputs``); by default the answer is still the network's (it extrapolates,
 as in the paper), and its status says ``"extrapolated"``. With a ``fallback`` agent (e.g.
 S1's fast-gradient NMPC agent), such a call is answered by the fallback instead, counted in
-``fallbacks``, its status the fallback's.
+``fallbacks``, its status the fallback's. With a ``teacher`` agent (DAgger: S1's
+fast-gradient NMPC agent), every call is still answered as above, and the teacher answers
+the same query too: its answer is the ``label`` the coordinator's recorder records (the
+state the network's closed loop visits, labelled by the NMPC), counted in ``labels``; the
+teacher's time is not in the answer's ``time_s``.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from typing import Any
 
@@ -41,7 +46,8 @@ class DNNAgent:
     step: the prediction move [s], or steps: the move lengths [s] (the same as the NMPC the
     network imitates; checked against the model's record); fallback: an agent of the same
     subsystem (``answer(query)``) that answers the calls out of the training data's range
-    (None: the network answers every call)."""
+    (None: the network answers every call); teacher: an agent of the same subsystem whose
+    answer to every query becomes the answer's ``label`` (DAgger; None: no label)."""
 
     controlled = True
 
@@ -53,6 +59,7 @@ class DNNAgent:
         step: float = 10.0,
         steps: tuple[float, ...] | None = None,
         fallback: Any | None = None,
+        teacher: Any | None = None,
     ) -> None:
         if steps:
             N = len(steps)
@@ -82,6 +89,10 @@ class DNNAgent:
         if fallback is not None and getattr(fallback, "name", sub.name) != sub.name:
             raise ValueError(f"fallback: an agent of {fallback.name}, not of {sub.name}")
         self.fallback = fallback
+        if teacher is not None and getattr(teacher, "name", sub.name) != sub.name:
+            raise ValueError(f"teacher: an agent of {teacher.name}, not of {sub.name}")
+        self.teacher = teacher
+        self.labels = 0
         self.calls = 0
         self.out_of_range = 0
         self.fallbacks = 0
@@ -90,6 +101,13 @@ class DNNAgent:
         self.fallback_s: list[float] = []
 
     def answer(self, query: AgentQuery) -> AgentAnswer:
+        ans = self._answer(query)
+        if self.teacher is None:
+            return ans
+        self.labels += 1
+        return dataclasses.replace(ans, label=self.teacher.answer(query))
+
+    def _answer(self, query: AgentQuery) -> AgentAnswer:
         t0 = time.perf_counter()
         z = self.spec.build(query.r, query.x, query.v_in, query.d)
         self.calls += 1
@@ -129,6 +147,7 @@ class DNNAgent:
             "out_of_range_inputs": {names[i]: int(self._oor_counts[i]) for i in order
                                     if self._oor_counts[i] > 0},
             "fallbacks": self.fallbacks,
+            "labels": self.labels,
             "fallback_s_median": float(np.median(f)) if f else float("nan"),
             "fallback_s_max": float(np.max(f)) if f else float("nan"),
             "inference_s_median": float(np.median(t)) if t else float("nan"),

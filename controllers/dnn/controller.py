@@ -58,27 +58,36 @@ def resolve_model(model: str | None) -> Path:
 
 
 FALLBACKS = ("none", "fg")
+LABELS = ("none", "fg")
 
 
 class HierarchicalDNN(HierarchicalController):
-    """``HierarchicalController`` with a DNN agent for S1 (``model``: path of the file;
-    ``fallback``: "none", or "fg" to answer out-of-range calls by S1's fast gradient)."""
+    """``HierarchicalController`` with a DNN agent for S1 (``model``: path of the file, a
+    shipped model's name, or a ``DNNModel``; ``fallback``: "none", or "fg" to answer
+    out-of-range calls by S1's fast gradient; ``label``: "none", or "fg" to have S1's fast
+    gradient answer every S1 query too, as the label its ``recorder`` records: DAgger's
+    data, ``dnn generate --policy``)."""
 
     def __init__(
-        self, period: float = 0.7, model: str | None = None, fallback: str = "none",
-        **kwargs: Any,
+        self, period: float = 0.7, model: str | DNNModel | None = None, fallback: str = "none",
+        label: str = "none", **kwargs: Any,
     ) -> None:  # fmt: skip
         if "solver" in kwargs and kwargs["solver"] != "fast_gradient":
             raise ValueError("hier-dnn runs S4 with the fast gradient; solver is not an option")
         if fallback not in FALLBACKS:
             raise ValueError(f"fallback must be one of {FALLBACKS}, got {quote(fallback)}")
-        model_path = resolve_model(model)
-        if not model_path.is_file():
-            raise ValueError(
-                f"model: no DNN model file at {model_path}; train one with "
-                "`cryo-gym dnn generate` and `cryo-gym dnn train` (docs/dnn.md)"
-            )
-        loaded = DNNModel.load(model_path)
+        if label not in LABELS:
+            raise ValueError(f"label must be one of {LABELS}, got {quote(label)}")
+        if isinstance(model, DNNModel):
+            model_path, loaded = Path(f"<{model.meta.get('name', 'model')} in memory>"), model
+        else:
+            model_path = resolve_model(model)
+            if not model_path.is_file():
+                raise ValueError(
+                    f"model: no DNN model file at {model_path}; train one with "
+                    "`cryo-gym dnn generate` and `cryo-gym dnn train` (docs/dnn.md)"
+                )
+            loaded = DNNModel.load(model_path)
         recorded = loaded.meta.get("hierarchy") or {}
         if not isinstance(recorded, dict):
             raise ValueError(f"model: {model_path}: meta 'hierarchy' must be an object of "
@@ -86,6 +95,7 @@ class HierarchicalDNN(HierarchicalController):
         self.recorded_hierarchy = {k: v for k, v in recorded.items() if k not in kwargs}
         super().__init__(period=period, **{**self.recorded_hierarchy, **kwargs})
         self.fallback = fallback
+        self.label = label
         self.model_path = model_path
         self.model = loaded
         self.name = self.feedback.label("hier-dnn")
@@ -95,8 +105,9 @@ class HierarchicalDNN(HierarchicalController):
         if name != "S1":
             return super().make_agent(plant, name)
         fb = super().make_agent(plant, name) if self.fallback == "fg" else None
+        teacher = super().make_agent(plant, name) if self.label == "fg" else None
         self.dnn_agent = DNNAgent(plant.subsystems["S1"], self.model, self.N, self.step,
-                                  self.steps, fallback=fb)  # fmt: skip
+                                  self.steps, fallback=fb, teacher=teacher)  # fmt: skip
         return self.dnn_agent
 
     def statistics(self) -> dict[str, Any]:

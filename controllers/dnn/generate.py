@@ -17,7 +17,11 @@ An episode (``hierarchy_episode``, the ``source`` of ``ShardedDataset.generate``
    defaults) on the plant, and records every S1 local solve made during the
    fixed-point iterations: z = (r_S1, x_S1, v_in_S1 profile, load profile), the target u_S1
    profile (N x 2), J_loc, the solver status and success (failed solves are kept, flagged,
-   and never trained on).
+   and never trained on). With a ``policy`` in the config (DAgger, ``dnn generate
+   --policy``: a network as ``DNNModel.to_dict``), the network drives S1 instead
+   (``HierarchicalDNN``), and every S1 query it answers is labelled by the fast gradient's
+   answer to the same query (``label="fg"``): the states are the network's closed loop's,
+   the targets the NMPC's.
 
 Every random draw comes from the episode's ``SeedSequence``, so the data set depends only
 on (seed, episode, config), not on the workers.
@@ -89,21 +93,37 @@ DEFAULT_CONFIG: dict[str, Any] = {
 }
 
 # Named data designs (``dnn generate --data-design``): "cover" (the default config above,
-# loads 170-430 W covering paper-pulses) and "prbs" (the design of the data sets recorded
-# before it: binary load 300/420 W, CV155 drawn, the heater solving for the level).
+# loads 170-430 W covering paper-pulses), "wide" (loads up to 520 W: through and beyond the
+# capacity edge near 420-430 W, as load-step-up's 507 W, capacity-ramp and capacity-pulses
+# go; pulses down from a 380-520 W baseline) and "prbs" (the design of the data sets
+# recorded before: binary load 300/420 W, CV155 drawn, the heater solving for the level).
+# Every design draws S1's set-points as PRBS programmes (LTB131 55-66 %, TTb108 5.0-5.6 K,
+# held 100-400 s), the kind of setpoint-programme.
 DATA_DESIGNS: dict[str, dict[str, Any]] = {
     "cover": {},
+    "wide": {"load_range": [170.0, 520.0], "load_baseline_range": [380.0, 520.0],
+             "initial_load_max": 410.0},
     "prbs": {"load_signal": "prbs", "load_range": [300.0, 420.0], "load_hold": [60.0, 300.0],
              "initial_state": "cv155"},
 }  # fmt: skip
 
 
+# Keys a config holds only when given (so that the configs, and the hashes, of the data
+# sets written without them stay what they were): ``policy``, the network whose closed loop
+# the data record (DAgger), as ``DNNModel.to_dict``; ``initial_load_max`` [W], a cap on the
+# profile's first level, where the initial steady state is drawn (above the capacity edge
+# the plant has none: "wide" starts at most there and may step beyond it later).
+OPTIONAL_KEYS = ("policy", "initial_load_max")
+
+
 def make_config(**overrides: Any) -> dict[str, Any]:
     """DEFAULT_CONFIG with ``overrides``; checks the ranges (ValueError naming the key)."""
-    unknown = set(overrides) - set(DEFAULT_CONFIG)
+    unknown = set(overrides) - set(DEFAULT_CONFIG) - set(OPTIONAL_KEYS)
     if unknown:
         raise ValueError(f"unknown data-generation keys {sorted(unknown)}")
     cfg = {**DEFAULT_CONFIG, **overrides}
+    if cfg.get("policy") is not None and not isinstance(cfg["policy"], dict):
+        raise ValueError("policy must be a DNN model as DNNModel.to_dict, or None")
     for key in ("load_range", "load_hold", "load_baseline_range", "LTB131_range",
                 "TTb108_range", "setpoint_hold", "cv155_range",
                 "initial_heater_range"):  # fmt: skip
@@ -196,6 +216,8 @@ def load_profile(rng: np.random.Generator, cfg: dict[str, Any], T: float) -> lis
         else:  # pulses: the baseline, then a pulse of a drawn depth, alternately
             level = float(rng.uniform(lo, base)) if pulse else base
             pulse = not pulse
+        if not out and cfg.get("initial_load_max") is not None:
+            level = min(level, float(cfg["initial_load_max"]))
         out.append((t, level))
         t += float(rng.uniform(*cfg["load_hold"]))
     return out
@@ -256,7 +278,8 @@ def hierarchy_episode(
 
     # A config written before the load designs (no ``load_signal``) is the "prbs" design.
     legacy = {} if "load_signal" in config else dict(DATA_DESIGNS["prbs"])
-    cfg = make_config(**(legacy | {k: v for k, v in config.items() if k in DEFAULT_CONFIG}))
+    keys = (*DEFAULT_CONFIG, *OPTIONAL_KEYS)
+    cfg = make_config(**(legacy | {k: v for k, v in config.items() if k in keys}))
     rng = np.random.default_rng(seq)
     T = float(cfg["episode_length"])
     load = load_profile(rng, cfg, T)
@@ -279,10 +302,19 @@ def hierarchy_episode(
         rows["success"].append(bool(ok and np.isfinite(sample["J_loc"])))
         rows["t"].append(clock[0])
 
-    ctrl = HierarchicalController(
-        period=cfg["dt"], solver="fast_gradient", N=cfg["N"], step=cfg["step"],
-        recorder=record, **hierarchy_kwargs(cfg),
-    )  # fmt: skip
+    if cfg.get("policy") is not None:  # DAgger: the network's loop, the NMPC's labels
+        from cryo_gym.controllers.dnn.controller import HierarchicalDNN
+        from cryo_gym.controllers.dnn.model import DNNModel
+
+        ctrl = HierarchicalDNN(
+            period=cfg["dt"], model=DNNModel.from_dict(cfg["policy"]), label="fg",
+            N=cfg["N"], step=cfg["step"], recorder=record, **hierarchy_kwargs(cfg),
+        )  # fmt: skip
+    else:
+        ctrl = HierarchicalController(
+            period=cfg["dt"], solver="fast_gradient", N=cfg["N"], step=cfg["step"],
+            recorder=record, **hierarchy_kwargs(cfg),
+        )  # fmt: skip
     env = gym.make("CryoColdBox-v0", scenario=scenario, dt=cfg["dt"],
                    initial_state={"x": init["x"], "action": init["action"]}).unwrapped  # fmt: skip
     obs, info = env.reset(seed=int(rng.integers(2**31)))

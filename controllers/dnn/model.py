@@ -128,6 +128,27 @@ class DNNModel:
         """True if any entry of z lies outside the training data's range."""
         return bool(np.any(z < self.z_lo) or np.any(z > self.z_hi))
 
+    # -- JSON -----------------------------------------------------------------------------
+    _ARRAYS = ("x_mean", "x_std", "y_mean", "y_std", "z_lo", "z_hi", "u_lo", "u_hi")
+
+    def to_dict(self) -> dict[str, Any]:
+        """The model as JSON-able lists (floats round-trip exactly): a data set's config
+        carries the policy it was recorded with this way (``dnn generate --policy``)."""
+        return {
+            "weights": [[W.tolist(), b.tolist()] for W, b in self.weights],
+            **{a: getattr(self, a).tolist() for a in self._ARRAYS},
+            "meta": {k: v for k, v in self.meta.items() if k != "training"},
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> DNNModel:
+        """The model of ``to_dict``; ValueError naming what is missing or inconsistent."""
+        missing = [k for k in ("weights", *cls._ARRAYS) if k not in d]
+        if missing:
+            raise ValueError(f"a DNN model as JSON needs {missing}")
+        return cls([(W, b) for W, b in d["weights"]], meta=dict(d.get("meta") or {}),
+                   **{a: d[a] for a in cls._ARRAYS})  # fmt: skip
+
     # -- file -----------------------------------------------------------------------------
     def save(self, path: str | Path) -> Path:
         """Write the model to ``path`` (``.npz``); returns the path."""

@@ -82,7 +82,8 @@ class AgentAnswer:
     when the solver failed and returned its warm start: the status then says so),
     iterations, time_s (wall time of the answer); margin: min property margin of the
     prediction (< 0: it left the tables); x_end: (n_x,) the predicted state at the end of
-    the horizon (None if unknown)."""
+    the horizon (None if unknown); label: the answer a recorder records in its place (DAgger:
+    the teacher's answer to the same query, ``DNNAgent(teacher=...)``), None for this one."""
 
     u: np.ndarray
     y: np.ndarray
@@ -95,6 +96,7 @@ class AgentAnswer:
     time_s: float
     margin: float
     x_end: np.ndarray | None = None
+    label: AgentAnswer | None = None
 
 
 class LocalAgent(Protocol):

@@ -426,7 +426,10 @@ class Coordinator:
 
 
 def _sample(name: str, q: AgentQuery, ans: AgentAnswer) -> dict[str, Any]:
+    """The recorder's sample of one local answer: the query, and the answer's u, J_loc and
+    status, or its ``label``'s where it carries one (DAgger: the teacher's)."""
+    rec = ans if ans.label is None else ans.label
     return {
         "subsystem": name, "x": q.x.copy(), "r": q.r.copy(), "v_in": q.v_in.copy(),
-        "d": q.d.copy(), "u": ans.u.copy(), "J_loc": ans.J_loc, "status": ans.status,
+        "d": q.d.copy(), "u": rec.u.copy(), "J_loc": rec.J_loc, "status": rec.status,
     }  # fmt: skip

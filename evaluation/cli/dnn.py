@@ -74,14 +74,20 @@ def add_parser(sub: Any) -> None:
                     help="hierarchy the data are recorded with: its current defaults, or "
                     "plain (CV155 >= 45 %%, R4 = 0, Jacobi; issue10 is its older "
                     "name)")  # fmt: skip
-    ge.add_argument("--data-design", choices=["cover", "prbs"], default="cover",
+    ge.add_argument("--data-design", choices=["cover", "wide", "prbs"], default="cover",
                     help="cover: loads 170-430 W, levels and pulses, heater drawn (default); "
-                    "prbs: binary load 300/420 W, CV155 drawn (the data sets before)")  # fmt: skip
+                    "wide: loads up to 520 W, beyond the capacity edge; prbs: binary load "
+                    "300/420 W, CV155 drawn (the data sets before)")  # fmt: skip
+    ge.add_argument("--policy", help="DAgger: a model file or shipped name whose network "
+                    "drives S1, its S1 queries labelled by the fast gradient (the data then "
+                    "run in the model's recorded hierarchy)")  # fmt: skip
     ge.add_argument("--no-progress", action="store_true")
     ge.add_argument("--json", action="store_true", help="print one JSON object")
 
     tr = dsub.add_parser("train", help="train NN-L-25 networks by RPROP (Table 2)")
-    tr.add_argument("--data", required=True, help="data set folder (from dnn generate)")
+    tr.add_argument("--data", required=True, nargs="+",
+                    help="data set folder(s) from dnn generate; several are aggregated "
+                    "(DAgger: the first data and each round's)")  # fmt: skip
     tr.add_argument("--arch", default="2x25", help="1x25, 2x25, 3x25, LxH, or all")
     tr.add_argument("--epochs", type=int, default=10_000, help="RPROP epochs [1, 1e6]")
     tr.add_argument("--seed", type=int, default=0, help="split and initialisation seed >= 0")
@@ -172,21 +178,42 @@ def train_command(args: argparse.Namespace) -> dict[str, Any]:
     if taken and not args.force:
         raise OptionError(f"--out: {', '.join(taken)} exists; --force overwrites it, or give "
                           "another --out")  # fmt: skip
-    ds = ShardedDataset(args.data)
-    try:
-        manifest = ds.manifest()
-        spec = data_features(ds, manifest)
-        if len(manifest["shards"]) != manifest["n_episodes"]:
-            raise OptionError(
-                f"--data: {args.data} is incomplete ({len(manifest['shards'])} of "
-                f"{manifest['n_episodes']} episodes): run dnn generate again to finish it"
-            )
-        data = ds.load(require=("z", "u", "success"))
-        check_columns(ds, data, spec)
-    except (FileNotFoundError, ValueError) as err:
-        raise OptionError(f"--data: {err}") from err
+    from cryo_gym.controllers.dnn.dataset import content_hash
     from cryo_gym.controllers.dnn.generate import hierarchy_kwargs
 
+    folders = [str(d) for d in args.data]
+    parts, manifests = [], []
+    spec: dict[str, Any] = {}
+    for folder in folders:
+        ds = ShardedDataset(folder)
+        try:
+            manifest = ds.manifest()
+            spec_i = data_features(ds, manifest)
+            if len(manifest["shards"]) != manifest["n_episodes"]:
+                raise OptionError(
+                    f"--data: {folder} is incomplete ({len(manifest['shards'])} of "
+                    f"{manifest['n_episodes']} episodes): run dnn generate again to finish it"
+                )
+            part = ds.load(require=("z", "u", "success"))
+            check_columns(ds, part, spec_i)
+        except (FileNotFoundError, ValueError) as err:
+            raise OptionError(f"--data: {err}") from err
+        if manifests:  # aggregated data sets: one layout, one hierarchy
+            first = manifests[0]
+            if spec_i != spec:
+                raise OptionError(f"--data: {folder} has another layout (config.features) "
+                                  f"than {folders[0]}")  # fmt: skip
+            if hierarchy_kwargs(manifest["config"]) != hierarchy_kwargs(first["config"]):
+                raise OptionError(f"--data: {folder} was recorded in another hierarchy "
+                                  f"({hierarchy_kwargs(manifest['config'])}) than {folders[0]} "
+                                  f"({hierarchy_kwargs(first['config'])})")  # fmt: skip
+        else:
+            spec = spec_i
+        parts.append(part)
+        manifests.append(manifest)
+    manifest = manifests[0]
+    data = {k: np.concatenate([p[k] for p in parts]) for k in ("z", "u", "success")}
+    hashes = [m.get("hash") for m in manifests]
     ok = np.asarray(data["success"], bool)
     meta = {
         "subsystem": manifest["config"].get("subsystem", "S1"),
@@ -194,11 +221,16 @@ def train_command(args: argparse.Namespace) -> dict[str, Any]:
         "step": manifest["config"].get("step"),
         "input_names": spec["input_names"],
         "output_names": spec["output_names"],
-        "data_hash": manifest.get("hash"),
-        "data_dir": str(Path(args.data)),  # as given: a hint for dnn bench, not a machine path
+        # one data set: its hash; several: a hash of theirs, each in data_hashes
+        "data_hash": hashes[0] if len(hashes) == 1 else content_hash(
+            {"hashes": np.array([str(h) for h in hashes])})[:16],
+        "data_dir": folders[0],  # as given: a hint for dnn bench, not a machine path
         # the hierarchy the data were recorded in: hier-dnn runs the network in it
         "hierarchy": hierarchy_kwargs(manifest["config"]),
-    }
+    }  # fmt: skip
+    if len(folders) > 1:
+        meta["data_hashes"] = hashes
+        meta["data_dirs"] = folders
     rows, paths = [], []
     for hidden in archs:
         cfg = TrainConfig(hidden=hidden, epochs=args.epochs, val_fraction=args.val_fraction,
@@ -296,6 +328,31 @@ def markdown_table2(rec: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def policy_config(cfg: dict[str, Any], policy: str) -> dict[str, Any]:
+    """``cfg`` for DAgger data of the model ``policy`` (a path or shipped name): the model
+    inline (``DNNModel.to_dict``) and its recorded hierarchy (``meta["hierarchy"]``) on top
+    of the config's; OptionError naming ``--policy`` for a model that does not fit."""
+    from cryo_gym.controllers.dnn.controller import resolve_model
+    from cryo_gym.controllers.dnn.generate import feature_config
+    from cryo_gym.controllers.dnn.model import DNNModel, name_mismatch
+
+    try:
+        model = DNNModel.load(resolve_model(policy))
+    except (FileNotFoundError, ValueError) as err:
+        raise OptionError(f"--policy: {err}") from err
+    for key in ("N", "step"):
+        if model.meta.get(key) is not None and float(model.meta[key]) != float(cfg[key]):
+            raise OptionError(f"--policy: the model imitates {key} = {model.meta[key]}, the "
+                              f"data are recorded with {cfg[key]}")  # fmt: skip
+    recorded = model.meta.get("hierarchy") or {}
+    out = {**cfg, "hierarchy": {**cfg["hierarchy"], **recorded}, "policy": model.to_dict()}
+    bad = name_mismatch("input_names", model.meta.get("input_names"),
+                        feature_config(out)["input_names"])  # fmt: skip
+    if bad is not None:
+        raise OptionError(f"--policy: the model does not fit S1 of this plant: {bad}")
+    return out
+
+
 def generate_command(args: argparse.Namespace) -> dict[str, Any]:
     """Generate (or resume) a data set; returns its manifest summary and the speed."""
     import time
@@ -320,6 +377,8 @@ def generate_command(args: argparse.Namespace) -> dict[str, Any]:
         raise OptionError(str(err)) from err
     cfg = make_config(**DATA_DESIGNS[args.data_design], episode_length=args.episode_length,
                       dt=args.dt, hierarchy_setting=args.hierarchy_setting)  # fmt: skip
+    if args.policy is not None:
+        cfg = policy_config(cfg, args.policy)
     cfg["features"] = feature_config(cfg)
     ds = ShardedDataset(args.out)
     try:
@@ -346,6 +405,7 @@ def generate_command(args: argparse.Namespace) -> dict[str, Any]:
         "episodes_regenerated": len(ds.last_run["regenerated"]),
         "shards_adopted": len(ds.last_run["adopted"]),
         "manifest_rebuilt": ds.last_run["manifest_rebuilt"],
+        "policy": None if args.policy is None else str(args.policy),
         "n_samples": m["n_samples"], "n_failed": m["n_failed"], "wall_s": wall,
         "workers": workers, "samples_per_s": rate if made else None,
         "samples_per_s_per_worker": per_worker,

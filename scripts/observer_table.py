@@ -14,6 +14,12 @@ observation, so its episodes with sensor noise are those without; they are shown
 the columns without noise. The PI pairings get rows of their own, in the oracles columns
 (they read the observation only, so theirs is the column with noise too). Records of
 different scenarios are refused.
+
+    python scripts/observer_table.py --suite OUT_DIR [OUT_DIR ...] [--markdown FILE]
+
+reads ``--suite`` records instead and prints one row per scenario: per model-based
+controller its median J_c_cl with its oracles and with the estimator (``oracles / ekf``,
+over the scenario's seeds and shifts, terminations flagged), and the better PI's median.
 """
 
 from __future__ import annotations
@@ -77,10 +83,48 @@ def table(records: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+def suite_table(records: list[dict[str, Any]]) -> str:
+    """Per scenario: each controller's median with its oracles / with the estimator, and
+    the better PI pairing's median (of the records' baselines)."""
+    eps: dict[tuple[str, str, str], dict[Any, tuple[float, bool]]] = defaultdict(dict)
+    order: list[str] = []
+    for rec in records:
+        noise = float(rec.get("observation_noise") or 0.0)
+        for run in rec["runs"]:
+            info, n, mis = condition(run, noise)
+            if n != "none" or mis != "none":
+                continue  # the suite table: no sensor noise, no mismatch
+            name = run["controller"].removesuffix("+ekf")
+            if run["scenario"] not in order:
+                order.append(run["scenario"])
+            key = (run["scenario"], name, info)
+            eps[key][(run["seed"], run["offset_W"])] = (run["J_c_cl"], bool(run["terminated"]))
+    names = [n for n in CONTROLLERS if any(k[1] == n for k in eps)]
+
+    def med(key: tuple[str, str, str]) -> str:
+        got = eps.get(key)
+        if not got:
+            return "-"
+        text = f"{np.median([j for j, _ in got.values()]):,.0f}"
+        bad = sum(t for _, t in got.values())
+        return text + (f" (**{bad} term.**)" if bad else "")
+
+    head = ["scenario", *(f"`{n}` oracles / ekf" for n in names), "better PI"]
+    lines = [f"| {' | '.join(head)} |", "|---|" + "---:|" * (len(head) - 1)]
+    for sc in order:
+        pis = [np.median([j for j, _ in eps[(sc, b, "oracles")].values()])
+               for b in BASELINES if (sc, b, "oracles") in eps]  # fmt: skip
+        best = f"{min(pis):,.0f}" if pis else "-"
+        cells = [sc, *(f"{med((sc, n, 'oracles'))} / {med((sc, n, 'ekf'))}" for n in names), best]
+        lines.append(f"| {' | '.join(cells)} |")
+    return "\n".join(lines)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("dirs", nargs="+", help="robustness --out folders")
     ap.add_argument("--markdown", help="also write the table to this file")
+    ap.add_argument("--suite", action="store_true", help="--suite records: a row per scenario")
     args = ap.parse_args()
     records = []
     for d in args.dirs:
@@ -88,7 +132,7 @@ def main() -> None:
         if not path.is_file():
             raise SystemExit(f"{d}: no robustness.json (run the robustness command first)")
         records.append(json.loads(path.read_text()))
-    text = table(records)
+    text = suite_table(records) if args.suite else table(records)
     print(text)
     if args.markdown:
         Path(args.markdown).write_text(text + "\n")

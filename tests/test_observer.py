@@ -322,3 +322,39 @@ def test_observer_table_puts_each_episode_in_its_condition() -> None:
     assert rows["`hier-fg`"] == ["20 (10-30, 2)", "20, **1 terminated**", "", "40", "50"]
     with pytest.raises(SystemExit, match="several scenarios"):
         mod.table([quiet, {**noisy, "scenario": "t"}])
+
+
+def test_observer_suite_table_pairs_oracles_and_estimator_per_scenario() -> None:
+    """The --suite form: a row per scenario, each controller's oracles / ekf medians, the
+    better PI; noisy and mismatched episodes are left out, terminations flagged."""
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[1] / "scripts" / "observer_table.py"
+    spec = importlib.util.spec_from_file_location("observer_table", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+
+    def run(ctrl: str, sc: str, J: float, seed: int = 0, terminated: bool = False, **opt):
+        return {"controller": ctrl, "options": opt, "scenario": sc, "seed": seed,
+                "offset_W": 0.0, "J_c_cl": J, "terminated": terminated}  # fmt: skip
+
+    quiet = {
+        "suite": True,
+        "observation_noise": 0.0,
+        "runs": [
+            run("pi", "a", 100.0),
+            run("pi-classic", "a", 80.0),
+            run("hier-fg", "a", 10.0),
+            run("hier-fg+ekf", "a", 12.0),
+            run("hier-fg+ekf", "a", 30.0, seed=1),
+            run("hier-fg+ekf", "a", 40.0, seed=2, terminated=True),
+            run("hier-fg", "a", 99.0, seed=5, mismatch="0.03"),
+            run("pi", "b", 7.0),
+            run("hier-fg+ekf", "b", 1.0),
+        ],
+    }
+    noisy = {"suite": True, "observation_noise": 1.0, "runs": [run("pi", "b", 1.0)]}  # fmt: skip
+    lines = mod.suite_table([quiet, noisy]).splitlines()
+    assert lines[0] == "| scenario | `hier-fg` oracles / ekf | better PI |"
+    assert lines[2] == "| a | 10 / 30 (**1 term.**) | 80 |"
+    assert lines[3] == "| b | - / 1 | 7 |"  # the noisy PI episode is not the baseline

@@ -242,6 +242,10 @@ def test_dagger_generate_with_a_policy_and_train_on_the_aggregate(
     meta = DNNModel.load(tmp_path / "m" / "nn-1-4.npz").meta
     assert meta["data_hashes"] == hashes and meta["data_hash"] not in hashes
     assert meta["hierarchy"] == shipped.meta["hierarchy"]
+    gens = meta["data_generation"]  # what made each set: hash, seed, config, the policy's hash
+    assert [g["hash"] for g in gens] == hashes and [g["seed"] for g in gens] == [0, 1]
+    assert gens[0]["config"]["policy_hash"] == gens[1]["config"]["policy_hash"]
+    assert "policy" not in gens[0]["config"] and gens[0]["config"]["episode_length"] == 4.0
     out = json.loads(capsys.readouterr().out)["rows"][0]
     mans = [json.loads((d / "manifest.json").read_text()) for d in (d1, d2)]
     assert out["n_train"] + out["n_val"] == sum(m["n_samples"] - m["n_failed"] for m in mans)

@@ -148,6 +148,26 @@ def model_filename(hidden: tuple[int, ...]) -> str:
     )
 
 
+def generation_record(manifest: dict[str, Any]) -> dict[str, Any]:
+    """What made a data set, from its manifest, for the models trained on it: its hash,
+    source, seed, episodes and config (its layout and any DAgger policy by a content hash,
+    not inline): with ``dnn generate``'s options these regenerate it."""
+    import json
+
+    import numpy as np
+
+    from cryo_gym.controllers.dnn.dataset import content_hash
+
+    cfg = dict(manifest.get("config") or {})
+    cfg.pop("features", None)
+    policy = cfg.pop("policy", None)
+    if policy is not None:
+        text = np.array(json.dumps(policy, sort_keys=True))
+        cfg["policy_hash"] = content_hash({"policy": text})[:16]
+    keys = ("hash", "source", "seed", "n_episodes", "code_version")
+    return {**{k: manifest.get(k) for k in keys}, "config": cfg}
+
+
 def train_command(args: argparse.Namespace) -> dict[str, Any]:
     """Train and save; returns {"models": [...], "rows": [...]}."""
     import numpy as np
@@ -231,6 +251,7 @@ def train_command(args: argparse.Namespace) -> dict[str, Any]:
     if len(folders) > 1:
         meta["data_hashes"] = hashes
         meta["data_dirs"] = folders
+    meta["data_generation"] = [generation_record(m) for m in manifests]
     rows, paths = [], []
     for hidden in archs:
         cfg = TrainConfig(hidden=hidden, epochs=args.epochs, val_fraction=args.val_fraction,

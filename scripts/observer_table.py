@@ -4,16 +4,18 @@
 
 Reads ``robustness.json`` in each ``OUT_DIR`` (the single-scenario mode of
 ``python -m cryo_gym.evaluation.robustness``, e.g. the commands of docs/observer.md,
-"Closed loop") and prints one markdown table: a row per model-based controller (its name
-without ``+ekf``), a column per condition, where a condition is the estimator or the
-oracles, the env's sensor noise (the record's ``observation_noise``) and the model
-mismatch (the run's ``mismatch`` option). A cell is the median J_c_cl over the episodes of
-that run (shifts and seeds), with the minimum-maximum and the number of episodes when
-there are several, and the terminations. A controller with its oracles reads no
-observation, so its episodes with sensor noise are those without; they are shown once, in
-the columns without noise. The PI pairings get rows of their own, in the oracles columns
-(they read the observation only, so theirs is the column with noise too). Records of
-different scenarios are refused.
+"Closed loop") and prints one markdown table: a row per run (``NAME@PERIOD`` with
+``NAME`` the controller without ``+ekf``, and its options but ``observer`` and
+``mismatch``), a column per condition, where a condition is the estimator or the oracles,
+the env's sensor noise (the record's ``observation_noise``) and the model mismatch (the
+run's ``mismatch`` option). A cell is the median J_c_cl over the episodes of that run
+(shifts and seeds), with the minimum-maximum and the number of episodes when there are
+several, and the terminations. A run that reads the true state (its ``oracles`` say
+``"state": "true"``) reads no observation, so its episodes with sensor noise are those
+without; they are shown once, in the columns without noise. The PI pairings get rows of
+their own, in the oracles columns (they read the observation only, so theirs is the
+column with noise too). Records of different scenarios are refused, and so are two
+different episodes of one run at the same seed and shift.
 
     python scripts/observer_table.py --suite OUT_DIR [OUT_DIR ...] [--markdown FILE]
 
@@ -34,16 +36,51 @@ import numpy as np
 
 BASELINES = ("pi", "pi-classic")
 CONTROLLERS = ("nmpc-fg", "nmpc-ipopt", "hier-fg", "hier-ipopt", "hier-dnn")
+COLUMN_OPTIONS = ("observer", "mismatch")  # told apart by the columns, not the rows
+
+Cells = dict[Any, dict[Any, tuple[float, bool]]]
 
 
 def condition(run: dict[str, Any], noise: float) -> tuple[str, str, str]:
     """(information, noise, mismatch) of one episode record."""
-    ekf = run["controller"].endswith("+ekf") or run.get("options", {}).get("observer") == "ekf"
-    mismatch = run.get("options", {}).get("mismatch")
+    opts = run.get("options") or {}
+    ekf = run["controller"].endswith("+ekf") or opts.get("observer") == "ekf"
     info = "ekf" if ekf else "oracles"  # a PI's "oracles": the observation only
-    if info == "oracles" and run["controller"] not in BASELINES:
-        noise = 0.0  # reads no observation: the same episode with or without noise
+    if (run.get("oracles") or {}).get("state") == "true":
+        noise = 0.0  # reads the true state, not the observation: the same episode either way
+    mismatch = opts.get("mismatch")
     return info, f"{noise:g}x" if noise else "none", "none" if mismatch is None else str(mismatch)
+
+
+def row_name(run: dict[str, Any]) -> str:
+    """A run's row: its controller without ``+ekf``, its period [s], and its options but
+    those the columns tell apart."""
+    opts = {k: v for k, v in (run.get("options") or {}).items() if k not in COLUMN_OPTIONS}
+    extra = "".join(f" {k}={v}" for k, v in sorted(opts.items()))
+    return f"{run['controller'].removesuffix('+ekf')}@{run['period']:g}{extra}"
+
+
+def put(cells: Cells, key: Any, run: dict[str, Any]) -> None:
+    """One episode into its cell; SystemExit if the cell holds another episode of the same
+    seed and shift already."""
+    slot, value = (run["seed"], run["offset_W"]), (run["J_c_cl"], bool(run["terminated"]))
+    held = cells[key].get(slot)
+    if held is not None and held != value:
+        raise SystemExit(
+            f"two episodes of {row_name(run)} at seed {run['seed']}, shift {run['offset_W']:g} W "
+            f"differ ({held[0]:g}, {value[0]:g})"
+        )
+    cells[key][slot] = value
+
+
+def ordered(names: set[str]) -> list[str]:
+    """The PI pairings, then the model-based controllers in the docs' order, then the rest."""
+    rank = {n: i for i, n in enumerate((*BASELINES, *CONTROLLERS))}
+    return sorted(names, key=lambda n: (rank.get(n.split("@")[0], len(rank)), n))
+
+
+def is_baseline(name: str) -> bool:
+    return name.split("@")[0] in BASELINES
 
 
 def cell(values: list[float], terminated: int) -> str:
@@ -57,26 +94,23 @@ def cell(values: list[float], terminated: int) -> str:
 
 
 def table(records: list[dict[str, Any]]) -> str:
+    """The single-scenario table: a row per run, a column per condition."""
     scenarios = {r["scenario"] for r in records}
     if len(scenarios) != 1:
         raise SystemExit(f"records of several scenarios: {sorted(scenarios)}")
-    eps: dict[tuple[str, tuple[str, str, str]], dict[Any, tuple[float, bool]]] = defaultdict(dict)
+    cells: Cells = defaultdict(dict)
     for rec in records:
+        noise = float(rec.get("observation_noise") or 0.0)
         for run in rec["runs"]:
-            name = run["controller"].removesuffix("+ekf")
-            key = (name, condition(run, float(rec.get("observation_noise") or 0.0)))
-            eps[key][(run["seed"], run["offset_W"])] = (run["J_c_cl"], bool(run["terminated"]))
-    conds = sorted(
-        {c for _, c in eps}, key=lambda c: (c[2] != "none", c[1] != "none", c[0] == "ekf")
-    )
-    names = [n for n in (*BASELINES, *CONTROLLERS) if any(k[0] == n for k in eps)]
-    names += sorted({k[0] for k in eps} - set(names))
+            put(cells, (row_name(run), condition(run, noise)), run)
+    conds = sorted({c for _, c in cells}, key=lambda c: (c[2] != "none", c[1] != "none",
+                                                         c[0] == "ekf"))  # fmt: skip
     head = [f"{i}, noise {n}, mismatch {m}" for i, n, m in conds]
     lines = [f"| controller | {' | '.join(head)} |", "|---|" + "---:|" * len(conds)]
-    for name in names:
+    for name in ordered({k[0] for k in cells}):
         row = []
         for c in conds:
-            got = eps.get((name, c))
+            got = cells.get((name, c))
             row.append("" if not got else cell([j for j, _ in got.values()],
                                                 sum(t for _, t in got.values())))  # fmt: skip
         lines.append(f"| `{name}` | {' | '.join(row)} |")
@@ -84,39 +118,37 @@ def table(records: list[dict[str, Any]]) -> str:
 
 
 def suite_table(records: list[dict[str, Any]]) -> str:
-    """Per scenario: each controller's median with its oracles / with the estimator, and
-    the better PI pairing's median (of the records' baselines)."""
-    eps: dict[tuple[str, str, str], dict[Any, tuple[float, bool]]] = defaultdict(dict)
+    """Per scenario: each run's median with its oracles / with the estimator, and the
+    better PI pairing's median (no sensor noise, no mismatch)."""
+    cells: Cells = defaultdict(dict)
     order: list[str] = []
     for rec in records:
         noise = float(rec.get("observation_noise") or 0.0)
         for run in rec["runs"]:
             info, n, mis = condition(run, noise)
             if n != "none" or mis != "none":
-                continue  # the suite table: no sensor noise, no mismatch
-            name = run["controller"].removesuffix("+ekf")
+                continue
             if run["scenario"] not in order:
                 order.append(run["scenario"])
-            key = (run["scenario"], name, info)
-            eps[key][(run["seed"], run["offset_W"])] = (run["J_c_cl"], bool(run["terminated"]))
-    names = [n for n in CONTROLLERS if any(k[1] == n for k in eps)]
+            put(cells, (run["scenario"], row_name(run), info), run)
+    names = [n for n in ordered({k[1] for k in cells}) if not is_baseline(n)]
 
     def med(key: tuple[str, str, str]) -> str:
-        got = eps.get(key)
+        got = cells.get(key)
         if not got:
             return "-"
-        text = f"{np.median([j for j, _ in got.values()]):,.0f}"
         bad = sum(t for _, t in got.values())
+        text = f"{np.median([j for j, _ in got.values()]):,.0f}"
         return text + (f" (**{bad} term.**)" if bad else "")
 
     head = ["scenario", *(f"`{n}` oracles / ekf" for n in names), "better PI"]
     lines = [f"| {' | '.join(head)} |", "|---|" + "---:|" * (len(head) - 1)]
     for sc in order:
-        pis = [np.median([j for j, _ in eps[(sc, b, "oracles")].values()])
-               for b in BASELINES if (sc, b, "oracles") in eps]  # fmt: skip
+        pis = [np.median([j for j, _ in got.values()]) for (s, n, i), got in cells.items()
+               if s == sc and i == "oracles" and is_baseline(n)]  # fmt: skip
         best = f"{min(pis):,.0f}" if pis else "-"
-        cells = [sc, *(f"{med((sc, n, 'oracles'))} / {med((sc, n, 'ekf'))}" for n in names), best]
-        lines.append(f"| {' | '.join(cells)} |")
+        pairs = [f"{med((sc, n, 'oracles'))} / {med((sc, n, 'ekf'))}" for n in names]
+        lines.append(f"| {' | '.join([sc, *pairs, best])} |")
     return "\n".join(lines)
 
 

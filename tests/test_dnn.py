@@ -609,6 +609,12 @@ def test_dagger_data_are_the_networks_states_with_the_teachers_labels(tiny_pipel
     assert not np.allclose(net, dag["u"], atol=1e-3)  # labels, not the network's outputs
     with pytest.raises(ValueError, match="policy must be a DNN model"):
         make_config(policy="nn-2-25")
+    with pytest.raises(ValueError, match="initial_load_max must be a load > 0 W"):
+        make_config(initial_load_max="high")
+    with pytest.raises(ValueError, match="needs \\['weights'"):
+        DNNModel.from_dict({})
+    with pytest.raises(ValueError, match="malformed weights"):
+        DNNModel.from_dict({**model.to_dict(), "weights": [[1.0]]})
 
 
 def test_hier_dnn_runs_in_closed_loop(tiny_pipeline: dict) -> None:

@@ -208,6 +208,8 @@ def test_bench_without_a_data_set_draws_closed_loop_instances(
     assert np.all(np.isfinite(a["z"])) and a["success"].sum() >= 3
     assert main(["dnn", "bench", "--model", str(path), "--seed", "-1"]) == 2
     assert "--seed must be >= 0" in capsys.readouterr().err
+    assert main(["dnn", "bench", "--model", str(path), "--n", "5001"]) == 2
+    assert "--n: at most 5000 instances without a data set" in capsys.readouterr().err
     # a --data that is not there is still an error (only the model's own folder falls back)
     assert main(["dnn", "bench", "--data", str(tmp_path / "not-here"), "--n", "2"]) == 2
 
@@ -251,5 +253,7 @@ def test_dagger_generate_with_a_policy_and_train_on_the_aggregate(
     assert out["n_train"] + out["n_val"] == sum(m["n_samples"] - m["n_failed"] for m in mans)
     assert main([*train, str(d0), str(d1), "--force"]) == 2
     assert "recorded in another hierarchy" in capsys.readouterr().err
+    assert main([*train, str(d1), str(d1), "--force"]) == 2
+    assert "give each data set once" in capsys.readouterr().err
     assert main([*gen, "--out", str(tmp_path / "x"), "--policy", str(tmp_path / "no.npz")]) == 2
     assert "--policy: no DNN model file" in capsys.readouterr().err

@@ -60,6 +60,32 @@ def test_pi_bank_gives_each_pis_numbers_to_the_bit(pairing: str) -> None:
     assert np.any(bank.u == lo) or np.any(bank.u == [100.0, 55.0, 12.0])  # some saturate
 
 
+def test_residual_pis_update_rows_by_mask_as_one_by_one() -> None:
+    """ResidualPI.update_rows (the batched training path, a mask of the envs that go on)
+    gives the rows' PI actions of update(j) one by one, and leaves the other rows alone."""
+    pytest.importorskip("stable_baselines3")
+    from cryo_gym.controllers.rl.residual import ResidualPI
+    from cryo_gym.controllers.rl.vec import observation_names
+    from cryo_gym.envs.wrappers import observation_scaling
+
+    center, scale = observation_scaling(observation_names({}))
+    rng = np.random.default_rng(5)
+    batch, single = (ResidualPI(4, "pi", [0.1, 0.2, 0.5], 2.0, center, scale) for _ in "ab")
+    obs0 = rng.normal(0, 0.3, (4, center.size)).astype(np.float32)
+    for j in range(4):
+        batch.reset(j, obs0[j], {})
+        single.reset(j, obs0[j], {})
+    for _ in range(20):
+        obs = rng.normal(0, 0.3, (4, center.size)).astype(np.float32)
+        going = rng.random(4) < 0.7
+        before = batch.pi_action.copy()
+        batch.update_rows(going, obs[going])
+        for j in np.flatnonzero(going):
+            single.update(j, obs[j])
+        assert np.array_equal(batch.pi_action, single.pi_action)
+        assert np.array_equal(batch.pi_action[~going], before[~going])
+
+
 def test_pi_beats_holding_the_initial_inputs(pi_run) -> None:
     class Hold(DecentralizedPI):
         name = "hold"

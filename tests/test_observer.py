@@ -289,8 +289,10 @@ def test_observer_table_puts_each_episode_in_its_condition() -> None:
     spec.loader.exec_module(mod)
 
     def run(ctrl: str, J: float, offset: float = 0.0, terminated: bool = False, **opt):
+        oracles = {} if ctrl.startswith("pi") or "+ekf" in ctrl else {"state": "true"}
         return {"controller": ctrl, "options": opt, "seed": 0, "offset_W": offset,
-                "J_c_cl": J, "terminated": terminated}  # fmt: skip
+                "J_c_cl": J, "terminated": terminated, "period": 2.0,
+                "oracles": oracles}  # fmt: skip
 
     quiet = {
         "scenario": "s",
@@ -317,11 +319,18 @@ def test_observer_table_puts_each_episode_in_its_condition() -> None:
     ]
     rows = {r.split("|")[1].strip(): [c.strip() for c in r.strip("|").split("|")[1:]]
             for r in lines[2:]}  # fmt: skip
-    assert rows["`pi`"] == ["100", "", "200", "", ""]
+    assert rows["`pi@2`"] == ["100", "", "200", "", ""]
     # hier-fg's noisy oracle episode at -1 W is the same episode: counted once
-    assert rows["`hier-fg`"] == ["20 (10-30, 2)", "20, **1 terminated**", "", "40", "50"]
+    assert rows["`hier-fg@2`"] == ["20 (10-30, 2)", "20, **1 terminated**", "", "40", "50"]
     with pytest.raises(SystemExit, match="several scenarios"):
         mod.table([quiet, {**noisy, "scenario": "t"}])
+    # two runs of one controller at other periods are two rows, not one
+    other = {**quiet, "runs": [{**run("hier-dnn", 5.0), "period": 0.7}, run("hier-dnn", 9.0)]}
+    rows = {r.split("|")[1].strip() for r in mod.table([other]).splitlines()[2:]}
+    assert rows == {"`hier-dnn@0.7`", "`hier-dnn@2`"}
+    clash = {**quiet, "runs": [run("hier-fg", 1.0), run("hier-fg", 2.0)]}
+    with pytest.raises(SystemExit, match="two episodes of hier-fg@2"):
+        mod.table([clash])
 
 
 def test_observer_suite_table_pairs_oracles_and_estimator_per_scenario() -> None:
@@ -335,8 +344,10 @@ def test_observer_suite_table_pairs_oracles_and_estimator_per_scenario() -> None
     spec.loader.exec_module(mod)
 
     def run(ctrl: str, sc: str, J: float, seed: int = 0, terminated: bool = False, **opt):
+        oracles = {} if ctrl.startswith("pi") or "+ekf" in ctrl else {"state": "true"}
         return {"controller": ctrl, "options": opt, "scenario": sc, "seed": seed,
-                "offset_W": 0.0, "J_c_cl": J, "terminated": terminated}  # fmt: skip
+                "offset_W": 0.0, "J_c_cl": J, "terminated": terminated, "period": 2.0,
+                "oracles": oracles}  # fmt: skip
 
     quiet = {
         "suite": True,
@@ -355,6 +366,6 @@ def test_observer_suite_table_pairs_oracles_and_estimator_per_scenario() -> None
     }
     noisy = {"suite": True, "observation_noise": 1.0, "runs": [run("pi", "b", 1.0)]}  # fmt: skip
     lines = mod.suite_table([quiet, noisy]).splitlines()
-    assert lines[0] == "| scenario | `hier-fg` oracles / ekf | better PI |"
+    assert lines[0] == "| scenario | `hier-fg@2` oracles / ekf | better PI |"
     assert lines[2] == "| a | 10 / 30 (**1 term.**) | 80 |"
     assert lines[3] == "| b | - / 1 | 7 |"  # the noisy PI episode is not the baseline

@@ -81,7 +81,7 @@ def test_short_ppo_run_saves_what_it_documents(ppo_run) -> None:
     # in its time, which made it 6e10 steps/s when it was subtracted from the wall time
     assert 0 < saved["steps_per_s"] < 1e5
     assert saved["train_time_s"] < saved["wall_time_s"]
-    # its split: rollouts and updates, the evaluations inside the rollouts left out of both
+    # its split: rollouts and updates (test_training_time_split_leaves_out_the_evaluations)
     assert saved["rollout_time_s"] > 0 and saved["update_time_s"] > 0
     assert saved["rollout_time_s"] + saved["update_time_s"] <= saved["train_time_s"]
     # 120 s episodes of 60 steps: 256 steps over 2 envs hold at least 2 finished episodes
@@ -92,6 +92,32 @@ def test_short_ppo_run_saves_what_it_documents(ppo_run) -> None:
     assert len(episodes) >= 4
     assert {e["scenario"] for e in episodes} == {"load-step-up", "prbs"}
     assert all(float(e["J_c_cl"]) > 0 for e in episodes)
+
+
+def test_training_time_split_leaves_out_the_evaluations(tmp_path) -> None:
+    """rollout_time_s and update_time_s: the evaluations run inside a rollout (here 1 s
+    each) are in neither, and a run stopped by its wall-time budget inside its first
+    rollout has that rollout's time as rollout time, no update time."""
+    import time
+
+    hp = tmp_path / "ppo.yml"
+    hp.write_text(TINY_PPO)
+    row = {"J_c_cl": 1.0, "terminated": False, "termination_reason": None,
+           "simulated_s": 120.0, "violation_time_s": 0.0}  # fmt: skip
+
+    def slow_scorer(policy, scenario, seed=0):
+        time.sleep(1.0)
+        return row
+
+    common = dict(timesteps=256, seed=0, scenarios=["prbs"], hyperparams=hp, progress=False,
+                  eval_scenarios=["rl-validation-pulses"], scorer=slow_scorer)  # fmt: skip
+    rec = train("ppo", out=tmp_path / "a", eval_freq=64, **common)
+    assert rec["eval_wall_time_s"] >= 4.0  # evaluations at 64, 128, 192 and 256 steps, at least
+    assert rec["rollout_time_s"] > 0 and rec["update_time_s"] > 0
+    assert rec["rollout_time_s"] + rec["update_time_s"] <= rec["train_time_s"]
+    stopped = train("ppo", out=tmp_path / "b", eval_freq=0, max_wall_time=1e-6, **common)
+    assert stopped["stopped_by_wall_time"] and stopped["timesteps_done"] < 256
+    assert stopped["rollout_time_s"] > 0 and stopped["update_time_s"] == 0.0
 
 
 def test_reloaded_policy_scores_like_the_trained_one(ppo_run) -> None:

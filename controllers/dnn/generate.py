@@ -124,6 +124,9 @@ def make_config(**overrides: Any) -> dict[str, Any]:
     cfg = {**DEFAULT_CONFIG, **overrides}
     if cfg.get("policy") is not None and not isinstance(cfg["policy"], dict):
         raise ValueError("policy must be a DNN model as DNNModel.to_dict, or None")
+    cap = cfg.get("initial_load_max")
+    if cap is not None and not (isinstance(cap, (int, float)) and cap > 0):
+        raise ValueError(f"initial_load_max must be a load > 0 W or None, got {cap!r}")
     for key in ("load_range", "load_hold", "load_baseline_range", "LTB131_range",
                 "TTb108_range", "setpoint_hold", "cv155_range",
                 "initial_heater_range"):  # fmt: skip

@@ -146,8 +146,11 @@ class DNNModel:
         missing = [k for k in ("weights", *cls._ARRAYS) if k not in d]
         if missing:
             raise ValueError(f"a DNN model as JSON needs {missing}")
-        return cls([(W, b) for W, b in d["weights"]], meta=dict(d.get("meta") or {}),
-                   **{a: d[a] for a in cls._ARRAYS})  # fmt: skip
+        try:
+            return cls([(W, b) for W, b in d["weights"]], meta=dict(d.get("meta") or {}),
+                       **{a: d[a] for a in cls._ARRAYS})  # fmt: skip
+        except (IndexError, TypeError, ValueError) as exc:  # layers not [W, b] pairs of arrays
+            raise ValueError(f"a DNN model as JSON with malformed weights: {exc}") from None
 
     # -- file -----------------------------------------------------------------------------
     def save(self, path: str | Path) -> Path:

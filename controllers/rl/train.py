@@ -178,6 +178,7 @@ def _make_callback(
             self.stopped_by_wall_time = False
             self.rollout_s = self.update_s = 0.0
             self.t_end: float | None = None
+            self.in_rollout = False
             self.next_eval = eval_freq if eval_freq > 0 else math.inf
             if progress:
                 from tqdm import tqdm
@@ -186,11 +187,13 @@ def _make_callback(
 
         def _on_rollout_start(self) -> None:
             self.t_rollout = time.perf_counter()
+            self.in_rollout = True
             if self.t_end is not None:
                 self.update_s += self.t_rollout - self.t_end
 
         def _on_rollout_end(self) -> None:
             self.t_end = time.perf_counter()
+            self.in_rollout = False
             self.rollout_s += self.t_end - self.t_rollout
 
         def _on_step(self) -> bool:
@@ -214,8 +217,11 @@ def _make_callback(
             return True
 
         def _on_training_end(self) -> None:
-            if self.t_end is not None:
-                self.update_s += time.perf_counter() - self.t_end
+            now = time.perf_counter()
+            if self.in_rollout:  # stopped inside a rollout (the wall-time budget): SB3
+                self.rollout_s += now - self.t_rollout  # calls no rollout end then
+            elif self.t_end is not None:
+                self.update_s += now - self.t_end
             if self.bar is not None:
                 self.bar.close()
 

@@ -218,8 +218,18 @@ def train_command(args: argparse.Namespace) -> dict[str, Any]:
             check_columns(ds, part, spec_i)
         except (FileNotFoundError, ValueError) as err:
             raise OptionError(f"--data: {err}") from err
-        if manifests:  # aggregated data sets: one layout, one hierarchy
+        if manifests:  # aggregated data sets: one layout, one hierarchy, each once
             first = manifests[0]
+            same = [f for f, m in zip(folders, manifests) if m.get("hash") == manifest.get("hash")]
+            if same:
+                raise OptionError(f"--data: {folder} is the data set of {same[0]} (hash "
+                                  f"{manifest.get('hash')}): give each data set once")  # fmt: skip
+            for key in ("subsystem", "N", "step", "dt"):
+                if manifest["config"].get(key) != first["config"].get(key):
+                    raise OptionError(
+                        f"--data: {folder} has {key} = {manifest['config'].get(key)}, "
+                        f"{folders[0]} {first['config'].get(key)}"
+                    )
             if spec_i != spec:
                 raise OptionError(f"--data: {folder} has another layout (config.features) "
                                   f"than {folders[0]}")  # fmt: skip
@@ -435,9 +445,11 @@ def generate_command(args: argparse.Namespace) -> dict[str, Any]:
 
 
 # Closed-loop instances for ``dnn bench`` without a data set: episodes of this length [s]
-# (about 150 S1 solves each at the data design's defaults), and at most this many episodes.
+# (about 150 S1 solves each at the data design's defaults, about 4 s), at most this many
+# episodes, and at most this many instances asked for (--n).
 BENCH_EPISODE_S = 40.0
 BENCH_MAX_EPISODES = 200
+BENCH_MAX_CLOSED_LOOP_N = 5000
 
 
 def closed_loop_instances(model: Any, n: int, seed: int, progress: bool = True) -> dict[str, Any]:
@@ -453,8 +465,11 @@ def closed_loop_instances(model: Any, n: int, seed: int, progress: bool = True) 
     recorded = model.meta.get("hierarchy") or {}
     cfg = make_config(N=int(model.meta.get("N") or 6), step=float(model.meta.get("step") or 10.0),
                       episode_length=BENCH_EPISODE_S, hierarchy=dict(recorded))  # fmt: skip
+    if n > BENCH_MAX_CLOSED_LOOP_N:
+        raise OptionError(f"--n: at most {BENCH_MAX_CLOSED_LOOP_N} instances without a data set "
+                          f"(closed-loop runs), got {n}; give --data DIR")  # fmt: skip
     seqs = np.random.SeedSequence(seed).spawn(BENCH_MAX_EPISODES)
-    zs, oks = [], []
+    zs, oks, skipped = [], [], 0
     done = 0
     for episode, seq in enumerate(seqs):
         if done >= n:
@@ -462,16 +477,20 @@ def closed_loop_instances(model: Any, n: int, seed: int, progress: bool = True) 
         if progress:
             print(f"dnn bench: closed-loop run {episode + 1} ({BENCH_EPISODE_S:.0f} s) for S1 "
                   f"instances, {done}/{n} so far", file=sys.stderr, flush=True)  # fmt: skip
-        rows = hierarchy_episode(episode, seq, cfg)
+        try:
+            rows = hierarchy_episode(episode, seq, cfg)
+        except RuntimeError:  # a draw without a steady state to start from: the next one
+            skipped += 1
+            continue
         zs.append(rows["z"])
         oks.append(rows["success"])
         done += int(np.sum(rows["success"]))
+    if done < n:
+        raise OptionError(f"--data: {len(seqs)} closed-loop runs gave {done} successful S1 "
+                          f"solves, fewer than --n {n}; give --data DIR")  # fmt: skip
     z, ok = np.concatenate(zs), np.concatenate(oks)
-    if not ok.any():
-        raise OptionError("--data: the closed-loop runs gave no successful S1 solve; give "
-                          "--data DIR")  # fmt: skip
-    source = {"episodes": len(zs), "episode_s": BENCH_EPISODE_S, "seed": seed,
-              "hierarchy": dict(recorded), "solves": int(z.shape[0])}  # fmt: skip
+    source = {"episodes": len(zs), "episodes_skipped": skipped, "episode_s": BENCH_EPISODE_S,
+              "seed": seed, "hierarchy": dict(recorded), "solves": int(z.shape[0])}  # fmt: skip
     return {"z": z, "success": ok, "source": source}
 
 

@@ -548,7 +548,7 @@ def test_dnn_agent_teacher_labels_every_call_and_the_recorder_takes_the_label(
     from cryo_gym.controllers.dnn.agent import DNNAgent
     from cryo_gym.controllers.hierarchy.agents import AgentQuery, NMPCAgent
     from cryo_gym.controllers.hierarchy.controller import hierarchy_nmpc
-    from cryo_gym.controllers.hierarchy.coordinator import _sample
+    from cryo_gym.controllers.hierarchy.coordinator import recorded_sample
 
     sub = plant_pi.subsystems["S1"]
     fg = NMPCAgent(hierarchy_nmpc(plant_pi, "S1", 6, 10.0, None, 25.0, 0.0), "fast_gradient")
@@ -559,11 +559,11 @@ def test_dnn_agent_teacher_labels_every_call_and_the_recorder_takes_the_label(
     ans, net, ref = agent.answer(q), plain.answer(q), fg.answer(q)
     assert np.array_equal(ans.u, net.u) and ans.label is not None
     assert np.array_equal(ans.label.u, ref.u) and not np.allclose(ans.u, ref.u)
-    sample = _sample("S1", q, ans)
+    sample = recorded_sample("S1", q, ans)
     assert np.array_equal(sample["u"], ref.u) and sample["J_loc"] == ref.J_loc
     assert sample["status"] == ref.status
     assert net.label is None  # no teacher, no label: the sample is the answer itself
-    assert np.array_equal(_sample("S1", q, net)["u"], net.u)
+    assert np.array_equal(recorded_sample("S1", q, net)["u"], net.u)
     assert agent.statistics()["labels"] == 1 and plain.statistics()["labels"] == 0
     s4 = NMPCAgent(hierarchy_nmpc(plant_pi, "S4", 6, 10.0, None, 25.0, 0.0), "fast_gradient")
     with pytest.raises(ValueError, match="teacher: an agent of S4"):

@@ -339,7 +339,7 @@ class Coordinator:
                 if a.controlled:
                     warm[n] = ans.u
                     if self.recorder is not None:
-                        self.recorder(_sample(n, q, ans))
+                        self.recorder(recorded_sample(n, q, ans))
             critical[0] += slowest + chain
             last["answers"], last["v"] = answers, v
             if not all(ans.success for ans in answers.values()):
@@ -425,7 +425,7 @@ class Coordinator:
         return best, stats
 
 
-def _sample(name: str, q: AgentQuery, ans: AgentAnswer) -> dict[str, Any]:
+def recorded_sample(name: str, q: AgentQuery, ans: AgentAnswer) -> dict[str, Any]:
     """The recorder's sample of one local answer: the query, and the answer's u, J_loc and
     status, or its ``label``'s where it carries one (DAgger: the teacher's)."""
     rec = ans if ans.label is None else ans.label

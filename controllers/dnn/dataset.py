@@ -140,10 +140,14 @@ def shard_record(path: Path) -> dict[str, Any] | None:
     return record if isinstance(record, dict) else None
 
 
+def json_hash(obj: Any) -> str:
+    """A short SHA-256 (16 hex digits) of a JSON-able object, keys sorted."""
+    return hashlib.sha256(json.dumps(obj, sort_keys=True).encode()).hexdigest()[:16]
+
+
 def identity(config: dict[str, Any], seed: int, source: str) -> str:
     """The identity hash of a data set (its config, seed and source; not its size)."""
-    text = json.dumps({"config": config, "seed": int(seed), "source": source}, sort_keys=True)
-    return hashlib.sha256(text.encode()).hexdigest()[:16]
+    return json_hash({"config": config, "seed": int(seed), "source": source})
 
 
 def resolve(source: str | EpisodeFn) -> EpisodeFn:

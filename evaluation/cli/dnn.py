@@ -152,18 +152,13 @@ def generation_record(manifest: dict[str, Any]) -> dict[str, Any]:
     """What made a data set, from its manifest, for the models trained on it: its hash,
     source, seed, episodes and config (its layout and any DAgger policy by a content hash,
     not inline): with ``dnn generate``'s options these regenerate it."""
-    import json
-
-    import numpy as np
-
-    from cryo_gym.controllers.dnn.dataset import content_hash
+    from cryo_gym.controllers.dnn.dataset import json_hash
 
     cfg = dict(manifest.get("config") or {})
     cfg.pop("features", None)
     policy = cfg.pop("policy", None)
     if policy is not None:
-        text = np.array(json.dumps(policy, sort_keys=True))
-        cfg["policy_hash"] = content_hash({"policy": text})[:16]
+        cfg["policy_hash"] = json_hash(policy)
     keys = ("hash", "source", "seed", "n_episodes", "code_version")
     return {**{k: manifest.get(k) for k in keys}, "config": cfg}
 
@@ -198,7 +193,7 @@ def train_command(args: argparse.Namespace) -> dict[str, Any]:
     if taken and not args.force:
         raise OptionError(f"--out: {', '.join(taken)} exists; --force overwrites it, or give "
                           "another --out")  # fmt: skip
-    from cryo_gym.controllers.dnn.dataset import content_hash
+    from cryo_gym.controllers.dnn.dataset import json_hash
     from cryo_gym.controllers.dnn.generate import hierarchy_kwargs
 
     folders = [str(d) for d in args.data]
@@ -252,8 +247,7 @@ def train_command(args: argparse.Namespace) -> dict[str, Any]:
         "input_names": spec["input_names"],
         "output_names": spec["output_names"],
         # one data set: its hash; several: a hash of theirs, each in data_hashes
-        "data_hash": hashes[0] if len(hashes) == 1 else content_hash(
-            {"hashes": np.array([str(h) for h in hashes])})[:16],
+        "data_hash": hashes[0] if len(hashes) == 1 else json_hash(hashes),
         "data_dir": folders[0],  # as given: a hint for dnn bench, not a machine path
         # the hierarchy the data were recorded in: hier-dnn runs the network in it
         "hierarchy": hierarchy_kwargs(manifest["config"]),

@@ -305,19 +305,16 @@ def hierarchy_episode(
         rows["success"].append(bool(ok and np.isfinite(sample["J_loc"])))
         rows["t"].append(clock[0])
 
+    kw = dict(period=cfg["dt"], N=cfg["N"], step=cfg["step"], recorder=record,
+              **hierarchy_kwargs(cfg))  # fmt: skip
     if cfg.get("policy") is not None:  # DAgger: the network's loop, the NMPC's labels
         from cryo_gym.controllers.dnn.controller import HierarchicalDNN
         from cryo_gym.controllers.dnn.model import DNNModel
 
-        ctrl = HierarchicalDNN(
-            period=cfg["dt"], model=DNNModel.from_dict(cfg["policy"]), label="fg",
-            N=cfg["N"], step=cfg["step"], recorder=record, **hierarchy_kwargs(cfg),
-        )  # fmt: skip
+        model = DNNModel.from_dict(cfg["policy"])
+        ctrl: HierarchicalController = HierarchicalDNN(model=model, label="fg", **kw)
     else:
-        ctrl = HierarchicalController(
-            period=cfg["dt"], solver="fast_gradient", N=cfg["N"], step=cfg["step"],
-            recorder=record, **hierarchy_kwargs(cfg),
-        )  # fmt: skip
+        ctrl = HierarchicalController(solver="fast_gradient", **kw)
     env = gym.make("CryoColdBox-v0", scenario=scenario, dt=cfg["dt"],
                    initial_state={"x": init["x"], "action": init["action"]}).unwrapped  # fmt: skip
     obs, info = env.reset(seed=int(rng.integers(2**31)))
